@@ -1,0 +1,202 @@
+"""The street-routing domain on OpenStreetMap graphs (paper, Sec. V-A "OpenStreetMap Navigation").
+
+Graphs follow osmnx's conventions: a directed ``MultiDiGraph`` as ``osmnx.save_graphml`` writes it, edge
+attributes ``length`` [m] and ``travel_time`` [s], optional node attribute ``elevation`` [m] and node
+coordinates ``x``, ``y`` (lon, lat). States are nodes; the actions at a node are its outgoing edges, so
+parallel edges are separate actions and the planner takes whichever is best for the weights.
+
+Features of a directed edge ``u -> v``, in this order: ``length``, ``travel_time``,
+``ascent = max(0, elevation(v) - elevation(u))`` (0 without elevations). A signed elevation sum would
+telescope to ``elevation(goal) - elevation(start)`` on every route and could never be learned from route
+choice; ascent can. An edge may carry ``elevation_change`` (signed, ``v`` minus ``u``) instead of node
+elevations, as the synthetic training network does.
+
+Start and goal when not given: the start is the node nearest the centroid of all node coordinates, the
+goal the node farthest from it by shortest route length (ties: the smaller position in node order).
+
+The training network ``street_3x3`` (:class:`StreetGrid`) is the paper's simplified network: a 3 x 3 grid
+of 9 nodes and 12 two-way streets; street ``i`` has length ``U[1, 5]``, travel time ``U[2, 5]`` and signed
+elevation change ``U[-1, 1]`` (ascent one way, its opposite the other way): 36 environment parameters.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import networkx as nx
+import numpy as np
+import torch
+
+from credtorch.envs.mdp import TabularMDP
+from credtorch.errors import CredError
+
+STREET_FEATURES: tuple[str, ...] = ("length", "travel_time", "ascent")
+
+
+@dataclass(frozen=True, eq=False)
+class StreetMap:
+    """A directed street graph with a start and a goal node (node ids as in the graph)."""
+
+    name: str
+    graph: nx.MultiDiGraph
+    start: Any = None
+    goal: Any = None
+
+    def __post_init__(self) -> None:
+        G = self.graph
+        if G.number_of_nodes() < 2:
+            raise CredError(f"{self.name}: a street map needs at least two nodes")
+        if not G.is_directed():
+            raise CredError(f"{self.name}: the street graph must be directed")
+        have_elev = [("elevation" in d) for _, d in G.nodes(data=True)]
+        if any(have_elev) and not all(have_elev):
+            missing = next(n for n, d in G.nodes(data=True) if "elevation" not in d)
+            raise CredError(f"{self.name}: node {missing} has no elevation while others have one")
+        for u, v, k, d in G.edges(keys=True, data=True):
+            for attr in ("length", "travel_time"):
+                if attr not in d:
+                    raise CredError(f"{self.name}: edge {u} -> {v} has no '{attr}' attribute")
+                try:
+                    x = float(d[attr])
+                except (TypeError, ValueError):
+                    raise CredError(f"{self.name}: edge {u} -> {v} has a non-numeric {attr} "
+                                    f"{d[attr]!r}") from None
+                if not math.isfinite(x) or x < 0:
+                    raise CredError(f"{self.name}: edge {u} -> {v} has {attr} {x}: it must be finite "
+                                    f"and non-negative")
+        start = self.start if self.start is not None else default_start(G)
+        goal = self.goal if self.goal is not None else default_goal(G, start)
+        for what, n in (("start", start), ("goal", goal)):
+            if n not in G:
+                raise CredError(f"{self.name}: {what} node {n!r} is not in the graph")
+        object.__setattr__(self, "start", start)
+        object.__setattr__(self, "goal", goal)
+
+    def to_mdp(self) -> TabularMDP:
+        G = self.graph
+        nodes = list(G.nodes)
+        index = {n: i for i, n in enumerate(nodes)}
+        out = [list(G.out_edges(n, keys=True, data=True)) for n in nodes]
+        S, A, D = len(nodes), max(1, max(len(o) for o in out)), len(STREET_FEATURES)
+        next_state = np.repeat(np.arange(S)[:, None], A, axis=1)
+        valid = np.zeros((S, A), dtype=bool)
+        features = np.zeros((S, A, D))
+        for s, edges in enumerate(out):
+            for a, (u, v, _k, d) in enumerate(edges):
+                next_state[s, a] = index[v]
+                valid[s, a] = True
+                features[s, a] = (float(d["length"]), float(d["travel_time"]), edge_ascent(G, u, v, d))
+        return TabularMDP(
+            name=self.name, next_state=torch.from_numpy(next_state),
+            features=torch.from_numpy(features), valid=torch.from_numpy(valid),
+            start=index[self.start], goal=index[self.goal], feature_names=STREET_FEATURES,
+            state_labels=nodes, meta={"domain": "street"},
+        )
+
+    @classmethod
+    def load(cls, path: str | Path, name: str | None = None, start: Any = None,
+             goal: Any = None) -> "StreetMap":
+        """Read an osmnx GraphML file; a missing or unreadable file is a :class:`CredError`."""
+        path = Path(path)
+        if not path.is_file():
+            raise CredError(f"no such map file: {path}")
+        import osmnx as ox  # imported here: osmnx is slow to import and only GraphML needs it
+
+        try:
+            G = ox.load_graphml(path)
+        except Exception as e:  # noqa: BLE001 - any parse failure is the file's fault
+            raise CredError(f"{path}: not a readable GraphML street graph ({type(e).__name__}: {e})") from None
+        if not isinstance(G, nx.MultiDiGraph):
+            G = nx.MultiDiGraph(G)
+        return cls(name=name or path.stem, graph=G, start=start, goal=goal)
+
+
+def edge_ascent(G: nx.MultiDiGraph, u: Any, v: Any, data: dict) -> float:
+    """``max(0, rise)`` of edge ``u -> v``: ``elevation_change`` if the edge has one, else node elevations."""
+    if "elevation_change" in data:
+        rise = float(data["elevation_change"])
+    elif "elevation" in G.nodes[u] and "elevation" in G.nodes[v]:
+        rise = float(G.nodes[v]["elevation"]) - float(G.nodes[u]["elevation"])
+    else:
+        rise = 0.0
+    if not math.isfinite(rise):
+        raise CredError(f"edge {u} -> {v} has a non-finite elevation change")
+    return max(0.0, rise)
+
+
+def default_start(G: nx.MultiDiGraph) -> Any:
+    """The node nearest the centroid of the node coordinates (first node when there are none)."""
+    nodes = list(G.nodes)
+    try:
+        xy = np.array([[float(G.nodes[n]["x"]), float(G.nodes[n]["y"])] for n in nodes])
+    except (KeyError, TypeError, ValueError):
+        return nodes[0]
+    d = ((xy - xy.mean(axis=0)) ** 2).sum(axis=1)
+    return nodes[int(np.argmin(d))]
+
+
+def default_goal(G: nx.MultiDiGraph, start: Any) -> Any:
+    """The node farthest from ``start`` by shortest route length among those reachable from it."""
+    if start not in G:
+        return start
+    dist = nx.single_source_dijkstra_path_length(G, start, weight="length")
+    order = {n: i for i, n in enumerate(G.nodes)}
+    return max(dist, key=lambda n: (dist[n], -order[n]))
+
+
+# -- the synthetic training network ----------------------------------------------------------------
+GRID_SIDE = 3
+#: Streets of the 3 x 3 network as (u, v) node pairs, node id = row * 3 + col: horizontal, then vertical.
+GRID_STREETS: tuple[tuple[int, int], ...] = tuple(
+    [(r * 3 + c, r * 3 + c + 1) for r in range(3) for c in range(2)]
+    + [(r * 3 + c, (r + 1) * 3 + c) for r in range(2) for c in range(3)]
+)
+#: Bounds of each street's (length, travel_time, elevation_change), as in the paper.
+STREET_PARAM_LOW = (1.0, 2.0, -1.0)
+STREET_PARAM_HIGH = (5.0, 5.0, 1.0)
+
+
+@dataclass(frozen=True, eq=False)
+class StreetGrid:
+    """The 3 x 3 training network. ``params`` has shape ``[12, 3]``: per street (length, travel_time,
+    elevation change from the lower- to the higher-numbered node). Start node 0, goal node 8."""
+
+    name: str
+    params: np.ndarray
+    start: int = 0
+    goal: int = 8
+
+    def __post_init__(self) -> None:
+        p = np.asarray(self.params, dtype=np.float64).reshape(len(GRID_STREETS), 3)
+        if not np.isfinite(p).all() or (p[:, :2] < 0).any():
+            raise CredError(f"{self.name}: street lengths and travel times must be finite and >= 0")
+        object.__setattr__(self, "params", p)
+
+    @classmethod
+    def bounds(cls) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper bounds of the flattened 36 parameters. Shapes ``[36]``, ``[36]``."""
+        n = len(GRID_STREETS)
+        return np.tile(STREET_PARAM_LOW, n), np.tile(STREET_PARAM_HIGH, n)
+
+    @classmethod
+    def sample(cls, rng: np.random.Generator, name: str = "street_3x3") -> "StreetGrid":
+        lo, hi = cls.bounds()
+        return cls(name=name, params=rng.uniform(lo, hi))
+
+    def to_graph(self) -> nx.MultiDiGraph:
+        G = nx.MultiDiGraph(name=self.name)
+        for n in range(GRID_SIDE * GRID_SIDE):
+            r, c = divmod(n, GRID_SIDE)
+            G.add_node(n, x=float(c), y=float(GRID_SIDE - 1 - r))
+        for (u, v), (length, tt, rise) in zip(GRID_STREETS, self.params):
+            G.add_edge(u, v, length=length, travel_time=tt, elevation_change=rise)
+            G.add_edge(v, u, length=length, travel_time=tt, elevation_change=-rise)
+        return G
+
+    def to_mdp(self) -> TabularMDP:
+        mdp = StreetMap(self.name, self.to_graph(), start=self.start, goal=self.goal).to_mdp()
+        mdp.meta["domain"] = "street"
+        return mdp
