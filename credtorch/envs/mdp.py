@@ -150,3 +150,75 @@ class TabularMDP:
             horizon=horizon or 0, action_labels=self.action_labels,
             meta={k: v for k, v in self.meta.items() if not k.startswith("_")},
         )
+
+
+@dataclass(frozen=True, eq=False)
+class MDPBatch:
+    """``E`` MDPs stacked for batched planning; smaller ones are padded with invalid actions and
+    unreachable self-looping states, which change no value or route.
+
+    Shapes:
+        next_state: ``[E, S, A]`` long; features: ``[E, S, A, D]``; valid: ``[E, S, A]`` bool;
+        start, goal, horizon: ``[E]`` long; goal_bonus: ``[E]`` float64.
+    """
+
+    mdps: tuple[TabularMDP, ...]
+    next_state: torch.Tensor
+    features: torch.Tensor
+    valid: torch.Tensor
+    start: torch.Tensor
+    goal: torch.Tensor
+    horizon: torch.Tensor
+    goal_bonus: torch.Tensor
+
+    @classmethod
+    def of(cls, mdps: "TabularMDP | Sequence[TabularMDP] | MDPBatch") -> "MDPBatch":
+        if isinstance(mdps, MDPBatch):
+            return mdps
+        if isinstance(mdps, TabularMDP):
+            mdps = [mdps]
+        mdps = tuple(mdps)
+        if not mdps:
+            raise ValueError("an MDP batch needs at least one MDP")
+        D = mdps[0].feature_dim
+        if any(m.feature_dim != D for m in mdps):
+            raise ValueError("all MDPs of a batch must have the same feature dimension")
+        S = max(m.num_states for m in mdps)
+        A = max(m.num_actions for m in mdps)
+        E = len(mdps)
+        same = all(m.num_states == S and m.num_actions == A for m in mdps)
+        if same:
+            next_state = torch.stack([m.next_state for m in mdps])
+            features = torch.stack([m.features for m in mdps])
+            valid = torch.stack([m.valid for m in mdps])
+        else:
+            next_state = torch.arange(S).view(1, S, 1).repeat(E, 1, A)
+            features = torch.zeros(E, S, A, D, dtype=torch.float64)
+            valid = torch.zeros(E, S, A, dtype=torch.bool)
+            for e, m in enumerate(mdps):
+                s, a = m.num_states, m.num_actions
+                next_state[e, :s, :a] = m.next_state
+                features[e, :s, :a] = m.features
+                valid[e, :s, :a] = m.valid
+        return cls(
+            mdps=mdps, next_state=next_state, features=features, valid=valid,
+            start=torch.tensor([m.start for m in mdps]), goal=torch.tensor([m.goal for m in mdps]),
+            horizon=torch.tensor([m.horizon for m in mdps]),
+            goal_bonus=torch.tensor([m.goal_bonus for m in mdps], dtype=torch.float64),
+        )
+
+    @property
+    def num_envs(self) -> int:
+        return int(self.next_state.shape[0])
+
+    @property
+    def num_states(self) -> int:
+        return int(self.next_state.shape[1])
+
+    @property
+    def num_actions(self) -> int:
+        return int(self.next_state.shape[2])
+
+    @property
+    def feature_dim(self) -> int:
+        return int(self.features.shape[3])

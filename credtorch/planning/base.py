@@ -1,0 +1,132 @@
+"""The one planner interface, the policies it returns, and deterministic batched rollouts.
+
+A :class:`Planner` maps reward weights to a :class:`Policy` in a batch of MDPs; the exact planner is value
+iteration (:mod:`credtorch.planning.value_iteration`), a learned weight-conditioned meta-policy can
+implement the same interface. A :class:`Policy` is non-stationary, as the optimal policy of a finite-horizon
+MDP is: it chooses an action from the state and the number of moves left.
+
+Dimension order everywhere: environments ``E``, then weights ``B``, then states ``S``, then actions ``A``;
+``D`` is the feature dimension and ``T`` the horizon.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import torch
+
+from credtorch.envs.mdp import MDPBatch, TabularMDP
+from credtorch.types import Trajectory
+
+
+def as_weights(weights: torch.Tensor, batch: MDPBatch) -> torch.Tensor:
+    """Weights ``[B, D]`` (shared by all environments) or ``[E, B, D]`` as float64 ``[E, B, D]``."""
+    w = torch.as_tensor(weights, dtype=torch.float64)
+    if w.ndim == 1:
+        w = w[None]
+    if w.ndim == 2:
+        w = w[None].expand(batch.num_envs, -1, -1)
+    if w.ndim != 3 or w.shape[0] != batch.num_envs or w.shape[2] != batch.feature_dim:
+        raise ValueError(f"weights of shape {tuple(w.shape)} do not fit {batch.num_envs} environments "
+                         f"with {batch.feature_dim} features")
+    return w
+
+
+def transition_rewards(batch: MDPBatch, weights: torch.Tensor,
+                       dtype: torch.dtype = torch.float64) -> torch.Tensor:
+    """``r[e, b, s, a] = w[e, b] . features[e, s, a] + goal_bonus[e] * [next is the goal]``,
+    ``-inf`` for invalid actions. Shape ``[E, B, S, A]``, a view of a weights-last ``[E, A, S, B]`` tensor
+    (the layout value iteration runs on)."""
+    w = as_weights(weights, batch).to(dtype)  # [E, B, D]
+    E, S, A, D = batch.features.shape
+    f = batch.features.to(dtype).permute(0, 2, 1, 3).reshape(E, A * S, D)  # [E, A * S, D]
+    r = torch.bmm(f, w.transpose(1, 2)).view(E, A, S, -1)  # [E, A, S, B]
+    to_goal = (batch.next_state == batch.goal.view(-1, 1, 1)).transpose(1, 2)  # [E, A, S]
+    bonus = (batch.goal_bonus.view(-1, 1, 1) * to_goal).to(dtype)
+    r += bonus.unsqueeze(3)
+    r.masked_fill_(~batch.valid.transpose(1, 2).unsqueeze(3), float("-inf"))
+    return r.permute(0, 3, 2, 1)
+
+
+class Policy(ABC):
+    """A batch of ``B`` policies in each of ``E`` environments."""
+
+    batch: MDPBatch
+    weights: torch.Tensor  # [E, B, D]
+
+    @abstractmethod
+    def act(self, states: torch.Tensor, steps_left: torch.Tensor) -> torch.Tensor:
+        """Actions ``[E, B]`` (long) in states ``[E, B]`` with ``steps_left`` ``[E]`` moves left."""
+
+
+class Planner(ABC):
+    """Turns reward weights into policies: ``plan(mdps, weights [B, D] or [E, B, D]) -> Policy``."""
+
+    @abstractmethod
+    def plan(self, mdps: TabularMDP | MDPBatch, weights: torch.Tensor) -> Policy:
+        ...
+
+
+@dataclass(frozen=True, eq=False)
+class Rollouts:
+    """Deterministic rollouts of a batch of policies from each environment's start.
+
+    Shapes: states ``[E, B, T + 1]`` (``-1`` after the trajectory ends), actions ``[E, B, T]`` (``-1``
+    after the end), features ``[E, B, D]`` (``Phi``), length and reached_goal ``[E, B]``.
+    """
+
+    batch: MDPBatch
+    states: torch.Tensor
+    actions: torch.Tensor
+    features: torch.Tensor
+    length: torch.Tensor
+    reached_goal: torch.Tensor
+
+    def trajectory(self, e: int, b: int) -> Trajectory:
+        n = int(self.length[e, b])
+        return Trajectory(
+            states=tuple(int(s) for s in self.states[e, b, : n + 1]),
+            actions=tuple(int(a) for a in self.actions[e, b, :n]),
+            features=self.features[e, b].clone(),
+            reached_goal=bool(self.reached_goal[e, b]),
+            env=self.batch.mdps[e],
+        )
+
+    def visited(self, e: int) -> torch.Tensor:
+        """Which states each rollout of environment ``e`` visits. Shape ``[B, S]`` bool."""
+        st = self.states[e]  # [B, T + 1]
+        B, S = st.shape[0], self.batch.num_states
+        out = torch.zeros(B, S + 1, dtype=torch.bool)
+        out.scatter_(1, torch.where(st < 0, S, st), True)
+        return out[:, :S]
+
+
+def rollout(policy: Policy) -> Rollouts:
+    """Roll every policy out from the start for at most its environment's horizon, stopping at the goal."""
+    batch = policy.batch
+    E, B = policy.weights.shape[:2]
+    T = int(batch.horizon.max())
+    ar_e = torch.arange(E).view(E, 1).expand(E, B)
+    s = batch.start.view(E, 1).expand(E, B).clone()
+    done = s == batch.goal.view(E, 1)
+    states = torch.full((E, B, T + 1), -1, dtype=torch.long)
+    actions = torch.full((E, B, T), -1, dtype=torch.long)
+    states[:, :, 0] = s
+    feats = torch.zeros(E, B, batch.feature_dim, dtype=torch.float64)
+    length = torch.zeros(E, B, dtype=torch.long)
+    for t in range(T):
+        steps_left = batch.horizon - t  # [E]
+        live = ~done & (steps_left.view(E, 1) > 0)
+        if not live.any():
+            break
+        a = policy.act(s, steps_left.clamp(min=1))  # [E, B]
+        nxt = batch.next_state[ar_e, s, a]  # [E, B]
+        feats += torch.where(live[..., None], batch.features[ar_e, s, a], 0.0)
+        s = torch.where(live, nxt, s)
+        actions[:, :, t] = torch.where(live, a, -1)
+        states[:, :, t + 1] = torch.where(live, s, -1)
+        length += live.long()
+        done = done | (s == batch.goal.view(E, 1))
+    reached = s == batch.goal.view(E, 1)
+    return Rollouts(batch, states, actions, feats, length, reached)

@@ -1,0 +1,155 @@
+"""Exact finite-horizon value iteration, batched over weights and environments in one tensor operation.
+
+Definition (the MDP of :mod:`credtorch.envs.mdp`): ``V_0(s) = 0``; for ``k = 1..T``
+
+    Q_k(s, a) = r(s, a) + V_{k-1}(next(s, a)),      V_k(s) = max_a Q_k(s, a),      V_k(goal) = 0,
+
+with ``r(s, a) = w . features(s, a) + goal_bonus * [next(s, a) = goal]`` and ``r = -inf`` for invalid
+actions. ``V_k(s)`` is the best return of at most ``k`` moves from ``s``; the goal is absorbing.
+
+The greedy policy with ``k`` moves left takes ``argmax_a Q_k(s, a)``, ties broken toward the lowest action
+index (``torch.argmax`` returns the first maximum), so rollouts are deterministic.
+
+Speed: the loop runs on a weights-last layout (``[E * S, B]`` values, ``[E, A, S, B]`` rewards) so that
+every operation is a contiguous vector operation over the ``B`` weights, with preallocated outputs. The
+default dtype is float32: rewards are accurate to about ``1e-7`` of the goal bonus, far below any real
+difference between routes; pass ``dtype=torch.float64`` for more.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from credtorch.envs.mdp import MDPBatch, TabularMDP
+from credtorch.planning.base import Planner, Policy, as_weights, transition_rewards
+
+
+def finite_horizon_values(batch: MDPBatch, rewards: torch.Tensor, horizon: int) -> torch.Tensor:
+    """All finite-horizon values. ``rewards`` ``[E, B, S, A]`` -> values ``[E, T + 1, S, B]``
+    (weights last), where ``values[:, k]`` is ``V_k``."""
+    E, B, S, A = rewards.shape
+    r = rewards.permute(0, 3, 2, 1).contiguous()  # [E, A, S, B]; free when made by transition_rewards
+    offsets = action_offsets(batch)
+    if offsets is not None:
+        return _value_iteration_shifted(batch, r, horizon, offsets)
+    offset = (torch.arange(E) * S).view(E, 1, 1)
+    idx = (batch.next_state.permute(0, 2, 1) + offset).reshape(-1)  # [E * A * S] into [E * S]
+    ar_e = torch.arange(E)
+    values = r.new_zeros(E, horizon + 1, S, B)
+    buf = r.new_empty(E * A * S, B)
+    for k in range(1, horizon + 1):
+        v_prev = values[:, k - 1].reshape(E * S, B)
+        torch.index_select(v_prev, 0, idx, out=buf)
+        q = buf.view(E, A, S, B)
+        q += r  # Q_k, [E, A, S, B]
+        v = values[:, k]  # [E, S, B], written in place
+        torch.amax(q, dim=1, out=v) if A > 4 else _max_over_actions(q, v)
+        v[ar_e, batch.goal] = 0.0  # the goal is absorbing
+    return values
+
+
+def action_offsets(batch: MDPBatch) -> list[int] | None:
+    """``o_a`` when every valid action ``a`` moves from ``s`` to ``s + o_a`` in every environment (a grid:
+    ``-W, +W, -1, +1``), else ``None``. Such MDPs are solved with shifted slices instead of a gather."""
+    S = batch.num_states
+    delta = batch.next_state - torch.arange(S).view(1, S, 1)  # [E, S, A]
+    out = []
+    for a in range(batch.num_actions):
+        d = delta[:, :, a][batch.valid[:, :, a]]
+        if d.numel() == 0 or bool((d != d[0]).any()):
+            return None
+        out.append(int(d[0]))
+    return out
+
+
+def _value_iteration_shifted(batch: MDPBatch, r: torch.Tensor, horizon: int,
+                             offsets: list[int]) -> torch.Tensor:
+    """The same recursion where ``next(s, a) = s + o_a``: ``Q_k[a] = r[a] + V_{k-1}[s + o_a]`` reads a
+    shifted slice of a zero-padded value table. Invalid actions have ``r = -inf``, so what they read from
+    the padding never matters. ``r`` ``[E, A, S, B]`` -> values ``[E, T + 1, S, B]`` (a view)."""
+    E, A, S, B = r.shape
+    P = max(abs(o) for o in offsets)
+    padded = r.new_empty(E, horizon + 1, S + 2 * P, B)
+    padded[:, :, :P] = 0.0
+    padded[:, :, P + S:] = 0.0
+    padded[:, 0] = 0.0
+    tmp = r.new_empty(E, S, B)
+    ar_e = torch.arange(E)
+    for k in range(1, horizon + 1):
+        v_prev = padded[:, k - 1]
+        v = padded[:, k, P:P + S]  # [E, S, B]
+        for a, o in enumerate(offsets):
+            dst = v if a == 0 else tmp
+            torch.add(r[:, a], v_prev[:, P + o:P + o + S], out=dst)
+            if a > 0:
+                torch.maximum(v, tmp, out=v)
+        v[ar_e, batch.goal] = 0.0  # the goal is absorbing
+    return padded[:, :, P:P + S]
+
+
+def _max_over_actions(q: torch.Tensor, out: torch.Tensor) -> None:
+    """``out = q.amax(1)`` for few actions: pairwise maxima are faster than a reduction over a short axis."""
+    torch.maximum(q[:, 0], q[:, 1], out=out) if q.shape[1] > 1 else out.copy_(q[:, 0])
+    for a in range(2, q.shape[1]):
+        torch.maximum(out, q[:, a], out=out)
+
+
+@dataclass(eq=False)
+class ValueIterationPolicy(Policy):
+    """Greedy policies of exact value iteration.
+
+    Shapes: weights ``[E, B, D]``, rewards ``[E, B, S, A]``, values ``[E, T + 1, S, B]`` (weights last).
+    """
+
+    batch: MDPBatch
+    weights: torch.Tensor
+    rewards: torch.Tensor
+    values: torch.Tensor
+
+    def _v(self, steps: torch.Tensor) -> torch.Tensor:
+        """``V_k`` with ``k = steps[e]`` per environment. Shape ``[E, B, S]``."""
+        E = self.values.shape[0]
+        return self.values[torch.arange(E), steps].transpose(1, 2)
+
+    def q_values(self, steps_left: int | None = None) -> torch.Tensor:
+        """``Q_k(s, a)`` for every state, ``k = steps_left`` (default: each environment's horizon).
+        Shape ``[E, B, S, A]``."""
+        E, B, S, A = self.rewards.shape
+        k = self.batch.horizon if steps_left is None else torch.full((E,), int(steps_left))
+        v_prev = self._v(k - 1)  # [E, B, S]
+        idx = self.batch.next_state.reshape(E, 1, S * A).expand(E, B, S * A)
+        return self.rewards + v_prev.gather(2, idx).view(E, B, S, A)
+
+    def state_values(self) -> torch.Tensor:
+        """``V_T(s)`` at each environment's horizon. Shape ``[E, B, S]``."""
+        return self._v(self.batch.horizon)
+
+    def optimal_return(self) -> torch.Tensor:
+        """``V_T(start)``: the best return, bonus included. Shape ``[E, B]``."""
+        E = self.values.shape[0]
+        return self.values[torch.arange(E), self.batch.horizon, self.batch.start]
+
+    def act(self, states: torch.Tensor, steps_left: torch.Tensor) -> torch.Tensor:
+        E, B = states.shape
+        ar_e = torch.arange(E).view(E, 1)
+        ar_b = torch.arange(B).view(1, B)
+        r = self.rewards[ar_e, ar_b, states]  # [E, B, A]
+        nxt = self.batch.next_state[ar_e, states]  # [E, B, A]
+        v_prev = self.values[ar_e.view(E, 1, 1), (steps_left - 1).view(E, 1, 1), nxt, ar_b.view(1, B, 1)]
+        return (r + v_prev).argmax(dim=2)  # [E, B]
+
+
+class ValueIteration(Planner):
+    """The exact planner: ``plan(mdps, weights)`` with weights ``[B, D]`` or ``[E, B, D]``."""
+
+    def __init__(self, dtype: torch.dtype = torch.float32) -> None:
+        self.dtype = dtype
+
+    def plan(self, mdps: TabularMDP | MDPBatch, weights: torch.Tensor) -> ValueIterationPolicy:
+        batch = MDPBatch.of(mdps)
+        w = as_weights(weights, batch)
+        r = transition_rewards(batch, w, self.dtype)
+        values = finite_horizon_values(batch, r, int(batch.horizon.max()))
+        return ValueIterationPolicy(batch, w, r, values)

@@ -1,0 +1,22 @@
+import numpy as np
+import pytest
+import torch
+
+from credtorch.envs import GridWorld
+
+
+@pytest.fixture
+def tiny_grid() -> GridWorld:
+    """A 3 x 3 map with all four terrains; start top-left, goal bottom-right."""
+    terrain = np.array([[0, 1, 2], [3, 2, 1], [0, 3, 0]])
+    return GridWorld("tiny", terrain, (0, 0), (2, 2))
+
+
+def ball_weights(n: int, d: int, seed: int, sign: float | None = None) -> torch.Tensor:
+    """``n`` weight vectors uniform in the unit ball (all components of one sign if ``sign`` is given)."""
+    g = torch.Generator().manual_seed(seed)
+    w = torch.randn(n, d, generator=g, dtype=torch.float64)
+    w = w / w.norm(dim=1, keepdim=True) * torch.rand(n, 1, generator=g, dtype=torch.float64) ** (1 / d)
+    if sign is not None:
+        w = sign * w.abs()
+    return w
