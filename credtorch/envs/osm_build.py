@@ -115,9 +115,9 @@ def _tags(data: dict) -> dict:
     return tags if isinstance(tags, dict) else {}
 
 
-def read_pbf_graph(pbf_path: str | Path) -> nx.MultiDiGraph:
-    """Steps 1-2 of the module docstring: the unsimplified driving graph of ``pbf_path`` with osmnx's
-    attributes and great-circle edge lengths."""
+def read_pbf_graph(pbf_path: str | Path, network_type: str = "driving") -> nx.MultiDiGraph:
+    """Steps 1-2 of the module docstring: the unsimplified graph of pyrosm's ``network_type`` of
+    ``pbf_path`` with osmnx's attributes and great-circle edge lengths."""
     import osmnx as ox
     import pyrosm
 
@@ -125,10 +125,10 @@ def read_pbf_graph(pbf_path: str | Path) -> nx.MultiDiGraph:
     if not pbf_path.is_file():
         raise CredError(f"no such OSM extract: {pbf_path}")
     osm = pyrosm.OSM(str(pbf_path))
-    nodes, edges = osm.get_network(network_type="driving", nodes=True)
+    nodes, edges = osm.get_network(network_type=network_type, nodes=True)
     if nodes is None or edges is None or len(edges) == 0:
-        raise CredError(f"{pbf_path}: no driving network in the extract")
-    raw = osm.to_graph(nodes, edges, graph_type="networkx", network_type="driving", retain_all=False,
+        raise CredError(f"{pbf_path}: no {network_type} network in the extract")
+    raw = osm.to_graph(nodes, edges, graph_type="networkx", network_type=network_type, retain_all=False,
                        osmnx_compatible=True, simplify=False, progress=False)
     if not isinstance(raw, nx.MultiDiGraph):
         raise CredError(f"{pbf_path}: pyrosm returned a {type(raw).__name__}, not a MultiDiGraph")

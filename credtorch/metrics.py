@@ -1,0 +1,135 @@
+"""The paper's four metrics (Sec. V-C), each defined here once.
+
+Belief entropy
+    Gaussian KDE of the belief samples (Scott's bandwidth, full covariance, as ``scipy.stats.gaussian_kde``)
+    evaluated at the centres of a regular grid over ``[-1, 1]^D``; the densities are normalised so that
+    ``sum_i p_i dV = 1`` on the grid (kernel mass outside the cube is dropped), and
+    ``H ~ -sum_i p_i log(p_i) dV``. The resolution bounds it from below by about ``log(dV)``: a belief
+    narrower than one cell reads as one cell wide.
+
+Reward difference, policy accuracy, Jaccard similarity: expectations over the belief, estimated as the
+mean over ``num_samples`` belief samples (MCMC samples carry equal weight). For each sample ``w_est`` the
+exact planner gives the optimal policy ``pi_est``; ``pi_gt`` is the optimal policy of the true ``w``.
+
+- ``reward_difference_pct = 100 * (R_est - R_gt) / |R_gt|`` with ``R = w_true . Phi(xi)`` the true reward
+  (no goal bonus) of the deterministic rollout from the start. It is ``<= 0``: the true policy is optimal.
+- ``policy_accuracy``: the fraction of states (all but the goal; every state can reach it) where the
+  action of ``pi_est`` is optimal for the true reward. Under a finite horizon the optimal policy depends
+  on the moves left; "the optimal action at a state" is that of a route *starting* there, i.e. with the
+  full horizon ``T`` left: ``argmax_a Q_T(s, a)``. Ties: ``pi_est`` takes the lowest-index maximiser (as
+  in rollouts), and its action counts as correct when it is *an* optimal action of the true reward,
+  ``Q_T^true(s, a_est) >= max_a Q_T^true(s, a) - tol`` with ``tol = 1e-5 * goal_bonus`` (float32
+  rounding of the values); equally good actions are equally right.
+- ``jaccard``: ``|V_est & V_gt| / |V_est | V_gt|`` over the sets of states the two rollouts visit
+  (start included).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from credtorch.envs.mdp import TabularMDP
+from credtorch.planning import Planner, ValueIteration, rollout
+from credtorch.planning.value_iteration import ValueIterationPolicy
+
+
+# -- belief entropy ----------------------------------------------------------------------------------
+def grid_points_per_dim(dim: int, max_points: int = 20_000) -> int:
+    """The finest grid of at most ``max_points`` points: 141 per axis in 2-D, 27 in 3-D, 11 in 4-D."""
+    return max(2, int(math.floor(max_points ** (1.0 / dim) + 1e-9)))
+
+
+def kde_log_density(samples: torch.Tensor, points: torch.Tensor, chunk: int = 4096) -> torch.Tensor:
+    """Gaussian KDE with Scott's rule (``factor = n^(-1/(d+4))``, kernel covariance = factor^2 * sample
+    covariance). samples ``[N, D]``, points ``[G, D]`` -> log densities ``[G]``."""
+    x = samples.to(torch.float64)
+    n, d = x.shape
+    factor = n ** (-1.0 / (d + 4))
+    cov = torch.cov(x.T).reshape(d, d) * factor ** 2 + 1e-12 * torch.eye(d, dtype=torch.float64)
+    L = torch.linalg.cholesky(cov)
+    z = torch.linalg.solve_triangular(L, x.T, upper=False).T  # whitened samples [N, D]
+    log_norm = -0.5 * d * math.log(2 * math.pi) - torch.log(torch.diagonal(L)).sum() - math.log(n)
+    out = torch.empty(points.shape[0], dtype=torch.float64)
+    for i in range(0, points.shape[0], chunk):
+        p = torch.linalg.solve_triangular(L, points[i:i + chunk].to(torch.float64).T, upper=False).T
+        d2 = torch.cdist(p, z).pow_(2)  # [G', N]
+        out[i:i + chunk] = torch.logsumexp(-0.5 * d2, dim=1) + log_norm
+    return out
+
+
+def belief_entropy(samples: torch.Tensor, points_per_dim: int | None = None,
+                   max_kde_samples: int = 1000) -> float:
+    """``H ~ -sum p log p dV`` of the KDE of ``samples`` ``[N, D]`` on a grid over ``[-1, 1]^D`` (nats).
+
+    At most ``max_kde_samples`` evenly strided samples enter the KDE (it is ``O(N * grid)``).
+    """
+    n, d = samples.shape
+    if n > max_kde_samples:
+        samples = samples[torch.linspace(0, n - 1, max_kde_samples).long()]
+    k = points_per_dim or grid_points_per_dim(d)
+    axis = -1.0 + (torch.arange(k, dtype=torch.float64) + 0.5) * (2.0 / k)  # cell centres
+    grid = torch.cartesian_prod(*([axis] * d)).reshape(-1, d)
+    dV = (2.0 / k) ** d
+    logp = kde_log_density(samples, grid)
+    logp = logp - (torch.logsumexp(logp, 0) + math.log(dV))  # normalise: sum p dV = 1
+    p = logp.exp()
+    return float(-(p * logp).sum() * dV)
+
+
+# -- metrics of a learned reward on a map ------------------------------------------------------------
+@dataclass(frozen=True)
+class PolicyMetrics:
+    """Expectations over belief samples, and the per-sample values behind them (``[n]`` tensors)."""
+
+    reward_difference_pct: float
+    policy_accuracy: float
+    jaccard: float
+    per_sample: dict
+
+    def as_dict(self) -> dict[str, float]:
+        return {"reward_difference_pct": self.reward_difference_pct, "policy_accuracy": self.policy_accuracy,
+                "jaccard": self.jaccard}
+
+
+def evenly_spaced(samples: torch.Tensor, n: int) -> torch.Tensor:
+    """``n`` samples at even strides through ``samples`` ``[N, D]`` (all of them if ``N <= n``)."""
+    N = samples.shape[0]
+    if N <= n:
+        return samples
+    return samples[torch.linspace(0, N - 1, n).round().long()]
+
+
+def policy_metrics(mdp: TabularMDP, true_w: torch.Tensor, samples: torch.Tensor, num_samples: int = 100,
+                   planner: Planner | None = None) -> PolicyMetrics:
+    """Reward difference (%), policy accuracy and Jaccard similarity of the belief ``samples`` ``[N, D]``
+    against the true weights ``[D]`` on ``mdp``, as defined in the module docstring."""
+    planner = planner or ValueIteration()
+    est = evenly_spaced(samples.to(torch.float64), num_samples)  # [n, D]
+    w = torch.cat([true_w.to(torch.float64).view(1, -1), est])  # [1 + n, D]: the truth first
+    policy = planner.plan(mdp, w)
+    ro = rollout(policy)
+    # reward difference, under the true reward, without the goal bonus
+    R = ro.features[0] @ w[0]  # [1 + n]
+    R_gt, R_est = R[0], R[1:]
+    diff = 100.0 * (R_est - R_gt) / R_gt.abs().clamp_min(1e-9)
+    # policy accuracy at full horizon
+    if not isinstance(policy, ValueIterationPolicy):
+        policy = ValueIteration().plan(mdp, w)
+    q = policy.q_values()[0]  # [1 + n, S, A]
+    a_est = q[1:].argmax(dim=2)  # [n, S]
+    q_true = q[0]  # [S, A]
+    tol = 1e-5 * mdp.goal_bonus
+    ok = q_true.gather(1, a_est.T).T >= q_true.max(dim=1).values.unsqueeze(0) - tol  # [n, S]
+    states = torch.ones(mdp.num_states, dtype=torch.bool)
+    states[mdp.goal] = False
+    acc = ok[:, states].double().mean(1)
+    # Jaccard of visited states
+    vis = ro.visited(0)  # [1 + n, S]
+    inter = (vis[1:] & vis[0]).sum(1).double()
+    union = (vis[1:] | vis[0]).sum(1).double()
+    jac = inter / union
+    return PolicyMetrics(float(diff.mean()), float(acc.mean()), float(jac.mean()),
+                         {"reward_difference_pct": diff, "policy_accuracy": acc, "jaccard": jac})

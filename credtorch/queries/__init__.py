@@ -1,0 +1,5 @@
+"""Query selection: mutual information (Eq. 2) and, in later modules, the query generators."""
+
+from credtorch.queries.information import best_pair, binary_entropy, information_gain, pair_indices
+
+__all__ = ["best_pair", "binary_entropy", "information_gain", "pair_indices"]
