@@ -4,6 +4,10 @@ import torch
 
 from credtorch.envs import GridWorld
 
+# Small tensor operations run fastest on one thread, and OpenMP threads that spin while another process
+# holds the second core slow them down by 10-40x. The CLI makes the same choice (see credtorch.cli).
+torch.set_num_threads(1)
+
 
 @pytest.fixture
 def tiny_grid() -> GridWorld:

@@ -27,7 +27,8 @@ class BoltzmannLikelihood:
 
     def logits(self, psi: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
         """``w . psi / tau`` for every query and weight: psi ``[Q, D]``, w ``[N, D]`` -> ``[Q, N]``."""
-        return (psi.to(w.dtype) @ w.T) / self.temperature
+        logits = psi.to(w.dtype) @ w.T
+        return logits if self.temperature == 1.0 else logits / self.temperature
 
     def log_likelihood(self, psi: torch.Tensor, answers: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
         """``sum_q log P(I_q | w)``: psi ``[Q, D]``, answers ``[Q]`` in {+1, -1}, w ``[N, D]`` -> ``[N]``."""

@@ -34,8 +34,9 @@ def information_gain(psi: torch.Tensor, samples: torch.Tensor,
     Computed in the samples' dtype (float32 samples are about twice as fast as float64).
     """
     logits = likelihood.logits(psi, samples)  # [P, N]
+    n = logits.shape[1]
     p = torch.sigmoid(logits)
-    cond = (F.softplus(logits) - p * logits).mean(1)  # E_w[H(I | w)], [P]
+    cond = (F.softplus(logits).sum(1) - torch.linalg.vecdot(p, logits)) / n  # E_w[H(I | w)], [P]
     marginal = binary_entropy(p.mean(1))  # H(I), [P]
     return (marginal - cond).clamp(0.0, LOG2)
 

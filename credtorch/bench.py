@@ -1,0 +1,71 @@
+"""Speed benchmarks behind ``cred bench``: numbers to print, never assertions.
+
+Each figure is the best of a few repetitions (the least disturbed by other work on the machine).
+
+- ``value_iteration.grid15_solves_per_s``: exact value-iteration solves per second on the 15 x 15
+  training map, a batch of 1,000 weight vectors in one call (planning only; ``grid15_rollouts_per_s``
+  adds the greedy rollouts).
+- ``mcmc``: one belief update at 30 answered queries with the default sampler; ``effective_samples_per_s``
+  is its effective sample size divided by its time.
+- ``information_gain.pair_samples_per_s``: mutual information of 190 pairs (the pairs of 20
+  trajectories) against 5,000 belief samples (float32), pairs x samples per second.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import time
+from typing import Callable
+
+import torch
+
+
+def _best_time(fn: Callable[[], object], repeats: int) -> float:
+    fn()  # warm-up
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def run_benchmarks(quick: bool = False) -> dict:
+    from credtorch.belief import Belief, sample_unit_ball
+    from credtorch.envs import load_mdp
+    from credtorch.planning import ValueIteration, rollout
+    from credtorch.queries import information_gain
+
+    reps = 2 if quick else 5
+    g = torch.Generator().manual_seed(0)
+    out: dict = {"machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
+                             "torch_threads": torch.get_num_threads(), "torch": torch.__version__}}
+
+    mdp = load_mdp("arid_highlands")
+    w = sample_unit_ball(1000, 4, g)
+    vi = ValueIteration()
+    t_plan = _best_time(lambda: vi.plan(mdp, w), reps)
+    t_both = _best_time(lambda: rollout(vi.plan(mdp, w)), reps)
+    out["value_iteration"] = {"grid15_solves_per_s": 1000 / t_plan, "grid15_rollouts_per_s": 1000 / t_both,
+                              "batch": 1000, "horizon": mdp.horizon}
+
+    true_w = torch.tensor([-0.5, 0.3, -0.6, 0.2], dtype=torch.float64)
+    psi = torch.randint(-6, 7, (30, 4), generator=g).double()
+    answers = torch.where(psi @ true_w >= 0, 1.0, -1.0)
+    belief = Belief.prior(4, g).update_many(psi[:29], answers[:29], g)
+    results = []
+    t_mcmc = _best_time(lambda: results.append(belief.update(psi[29], int(answers[29]), g)), reps)
+    ess = min(r.diagnostics["ess"] for r in results)
+    out["mcmc"] = {"effective_samples_per_s": ess / t_mcmc, "update_ms": 1000 * t_mcmc, "ess": ess,
+                   "samples": int(results[-1].samples.shape[0]), "answers": 30,
+                   "acceptance": results[-1].diagnostics["acceptance"]}
+
+    feats = torch.randint(0, 30, (20, 4), generator=g).float()
+    pairs = torch.triu_indices(20, 20, 1).T
+    psi_pairs = feats[pairs[:, 0]] - feats[pairs[:, 1]]
+    samples = results[-1].samples[:5000].float()
+    t_ig = _best_time(lambda: information_gain(psi_pairs, samples), reps * 4)
+    out["information_gain"] = {"pair_samples_per_s": psi_pairs.shape[0] * samples.shape[0] / t_ig,
+                               "ms_190x5000": 1000 * t_ig}
+    return out

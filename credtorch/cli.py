@@ -1,0 +1,224 @@
+"""The ``cred`` command: the only place that parses arguments, prints, and writes files.
+
+Errors a user can cause are :class:`~credtorch.errors.CredError`: one line on stderr, exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+import torch
+
+from credtorch.errors import CredError
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse whose usage errors are one line and exit status 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        raise SystemExit(2)
+
+
+def parse_weights(text: str) -> torch.Tensor:
+    try:
+        values = [float(x) for x in text.replace(" ", "").split(",") if x != ""]
+    except ValueError:
+        raise CredError(f"--weights must be comma-separated numbers, got {text!r}") from None
+    if not values:
+        raise CredError("--weights needs at least one number")
+    return torch.tensor(values, dtype=torch.float64)
+
+
+def parse_state(mdp, text: str) -> int:
+    """A state given as ``row,col`` on a grid or a node id on a street map."""
+    if mdp.meta.get("domain") == "gridworld":
+        parts = text.replace(" ", "").split(",")
+        try:
+            label: Any = tuple(int(p) for p in parts)
+        except ValueError:
+            raise CredError(f"a grid state is 'row,col', got {text!r}") from None
+        if len(label) != 2:
+            raise CredError(f"a grid state is 'row,col', got {text!r}")
+        H, W = mdp.meta["shape"]
+        if not (0 <= label[0] < H and 0 <= label[1] < W):
+            raise CredError(f"{mdp.name}: [{label[0]}, {label[1]}] is off the {H} x {W} map")
+        return mdp.index_of(label)
+    try:
+        return mdp.index_of(int(text))
+    except (ValueError, CredError):
+        return mdp.index_of(text)
+
+
+def _load(map_arg: str, start: str | None = None, goal: str | None = None):
+    from credtorch.envs import load_environment
+    from credtorch.envs.gridworld import GridWorld
+
+    env = load_environment(map_arg)
+    mdp = env.to_mdp()
+    if start is not None or goal is not None:
+        s = parse_state(mdp, start) if start is not None else None
+        g = parse_state(mdp, goal) if goal is not None else None
+        mdp = mdp.with_endpoints(s, g)
+        # keep the environment's endpoints in step for pictures
+        labels = mdp.state_labels
+        if isinstance(env, GridWorld):
+            env = GridWorld(env.name, env.terrain, tuple(labels[mdp.start]), tuple(labels[mdp.goal]))
+        else:
+            object.__setattr__(env, "start", labels[mdp.start])
+            object.__setattr__(env, "goal", labels[mdp.goal])
+    return env, mdp
+
+
+def _optimal_route(mdp, weights: torch.Tensor):
+    from credtorch.planning import ValueIteration, rollout
+    from credtorch.users import check_weights
+
+    w = check_weights(weights, mdp.feature_dim)
+    ro = rollout(ValueIteration(torch.float64).plan(mdp, w.view(1, -1)))
+    return w, ro.trajectory(0, 0)
+
+
+# -- commands ----------------------------------------------------------------------------------------
+def cmd_plan(args) -> int:
+    env, mdp = _load(args.map, args.start, args.goal)
+    w, traj = _optimal_route(mdp, parse_weights(args.weights))
+    reward = float(w @ traj.features)
+    ret = reward + (mdp.goal_bonus if traj.reached_goal else 0.0)
+    if args.json:
+        print(json.dumps({"states": traj.labels(), "features": traj.features.tolist(), "return": ret,
+                          "reached_goal": traj.reached_goal, "reward": reward, "goal_bonus": mdp.goal_bonus,
+                          "feature_names": list(mdp.feature_names), "map": mdp.name}))
+        return 0
+    print(f"map {mdp.name}: {len(traj.actions)} moves from {_fmt(traj.labels()[0])} to "
+          f"{_fmt(traj.labels()[-1])} ({'reaches' if traj.reached_goal else 'does not reach'} the goal)")
+    for name, x in zip(mdp.feature_names, traj.features.tolist()):
+        print(f"  {name:>12}: {x:g}")
+    print(f"  reward w.Phi = {reward:.6g}; return with goal bonus {mdp.goal_bonus:g} = {ret:.6g}")
+    print("  route: " + " ".join(_fmt(s) for s in traj.labels()))
+    return 0
+
+
+def _fmt(label: Any) -> str:
+    return f"({label[0]},{label[1]})" if isinstance(label, list) else str(label)
+
+
+def cmd_maps_list(args) -> int:
+    from credtorch.envs.maps import BUNDLED
+
+    for m in BUNDLED.values():
+        print(f"{m.name:16} {m.domain:10} {m.role:6} {m.description}")
+    return 0
+
+
+def cmd_maps_show(args) -> int:
+    out = Path(args.out)
+    if out.suffix.lower() not in (".png", ".pdf", ".svg"):
+        raise CredError(f"--out must end in .png, .pdf or .svg, got {out.name!r}")
+    if not out.parent.exists():
+        raise CredError(f"the folder {out.parent} does not exist")
+    env, mdp = _load(args.map, args.start, args.goal)
+    routes, labels = [], []
+    if args.weights is not None:
+        w, traj = _optimal_route(mdp, parse_weights(args.weights))
+        routes.append(traj.states)
+        labels.append("optimal route, w = (" + ", ".join(f"{x:.2g}" for x in w.tolist()) + ")")
+    from credtorch.viz import map_figure
+
+    fig = map_figure(env, mdp, routes, labels)
+    fig.savefig(out, dpi=120)
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from credtorch.bench import run_benchmarks
+
+    results = run_benchmarks(quick=args.quick)
+    if args.json:
+        print(json.dumps(results, indent=2))
+    else:
+        for group, vals in results.items():
+            for k, v in vals.items():
+                print(f"{group:>20}.{k}: {v:.6g}" if isinstance(v, float) else f"{group:>20}.{k}: {v}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="cred", description="CRED: active preference learning with counterfactual reasoning "
+                                         "and environment design.")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch threads (default 1: these small tensor operations run fastest on one)")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    map_help = "a bundled map's name (cred maps list) or a map file (.json grid, .graphml street)"
+    s = sub.add_parser("plan", help="the optimal route for given weights")
+    s.add_argument("--map", required=True, help=map_help)
+    s.add_argument("--weights", required=True, help="comma-separated weights, one per feature, norm <= 1")
+    s.add_argument("--start", help="start state: 'row,col' on a grid, a node id on a street map")
+    s.add_argument("--goal", help="goal state, as --start")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.set_defaults(func=cmd_plan)
+
+    m = sub.add_parser("maps", help="bundled maps")
+    msub = m.add_subparsers(dest="maps_command", required=True, parser_class=_Parser)
+    ml = msub.add_parser("list", help="list the bundled maps")
+    ml.set_defaults(func=cmd_maps_list)
+    ms = msub.add_parser("show", help="draw a map, with the optimal route when weights are given")
+    ms.add_argument("map", help=map_help)
+    ms.add_argument("--weights", help="comma-separated weights: draw the optimal route")
+    ms.add_argument("--start")
+    ms.add_argument("--goal")
+    ms.add_argument("--out", required=True, help="picture file (.png, .pdf, .svg)")
+    ms.set_defaults(func=cmd_maps_show)
+
+    b = sub.add_parser("bench", help="speed benchmarks (numbers printed)")
+    b.add_argument("--json", action="store_true")
+    b.add_argument("--quick", action="store_true", help="fewer repetitions")
+    b.set_defaults(func=cmd_bench)
+    return p
+
+
+#: Options whose values often start with '-' (negative weights): ``--weights -0.5,0.2`` is read as
+#: ``--weights=-0.5,0.2`` instead of argparse's "expected one argument".
+NEGATIVE_VALUE_OPTIONS = ("--weights", "--true-weights")
+
+
+def _join_negative_values(argv: Sequence[str]) -> list[str]:
+    out: list[str] = []
+    it = iter(argv)
+    for tok in it:
+        if tok in NEGATIVE_VALUE_OPTIONS:
+            nxt = next(it, None)
+            out.append(tok if nxt is None else f"{tok}={nxt}")
+        else:
+            out.append(tok)
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = _join_negative_values(sys.argv[1:] if argv is None else list(argv))
+    args = build_parser().parse_args(argv)
+    if args.threads < 1:
+        sys.stderr.write("cred: error: --threads must be at least 1\n")
+        return 2
+    torch.set_num_threads(args.threads)
+    try:
+        return int(args.func(args) or 0)
+    except CredError as e:
+        sys.stderr.write(f"cred: error: {e}\n")
+        return 2
+    except BrokenPipeError:  # output piped into a command that stopped reading (head)
+        sys.stderr.close()
+        return 0
+    except KeyboardInterrupt:
+        sys.stderr.write("cred: interrupted\n")
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,89 @@
+"""Pictures of maps and routes (matplotlib figures; the caller decides where they go).
+
+Terrain colours are the paper's (Fig. 2): brick red, gravel gray, sand moccasin, grass green. Street
+graphs are drawn with osmnx; routes in blue, the start as a white circle and the goal as a yellow star.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless: figures are written to files, never shown
+import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.colors import ListedColormap  # noqa: E402
+from matplotlib.patches import Patch  # noqa: E402
+
+from credtorch.envs.gridworld import TERRAIN_COLOURS, TERRAINS, GridWorld  # noqa: E402
+from credtorch.envs.maps import Environment  # noqa: E402
+from credtorch.envs.mdp import TabularMDP  # noqa: E402
+from credtorch.envs.street import StreetGrid, StreetMap  # noqa: E402
+
+ROUTE_COLOURS = ("tab:blue", "tab:orange", "tab:purple", "tab:red")
+
+
+def map_figure(env: Environment, mdp: TabularMDP, routes: Sequence[Sequence[int]] = (),
+               labels: Sequence[str] = (), title: str | None = None) -> plt.Figure:
+    """The map with zero or more routes (state indices of ``mdp``) drawn on it."""
+    if isinstance(env, GridWorld):
+        return _grid_figure(env, mdp, routes, labels, title)
+    return _street_figure(env, mdp, routes, labels, title)
+
+
+def _grid_figure(env: GridWorld, mdp: TabularMDP, routes, labels, title) -> plt.Figure:
+    H, W = env.shape
+    fig, ax = plt.subplots(figsize=(max(4, W * 0.4), max(4, H * 0.4) + 0.6))
+    cmap = ListedColormap([TERRAIN_COLOURS[t] for t in TERRAINS])
+    ax.imshow(env.terrain, cmap=cmap, vmin=-0.5, vmax=len(TERRAINS) - 0.5)
+    ax.set_xticks(range(W))
+    ax.set_yticks(range(H))
+    ax.tick_params(labelsize=6)
+    ax.set_xticks([x - 0.5 for x in range(1, W)], minor=True)
+    ax.set_yticks([y - 0.5 for y in range(1, H)], minor=True)
+    ax.grid(which="minor", color="white", linewidth=0.4)
+    for k, route in enumerate(routes):
+        rc = [mdp.state_labels[s] for s in route]
+        jitter = 0.08 * (k - (len(routes) - 1) / 2)
+        ax.plot([c + jitter for _, c in rc], [r + jitter for r, _ in rc], "-", lw=2.5,
+                color=ROUTE_COLOURS[k % len(ROUTE_COLOURS)], label=labels[k] if k < len(labels) else None)
+    sr, sc = env.start
+    gr, gc = env.goal
+    ax.plot(sc, sr, "o", ms=10, mfc="white", mec="black")
+    ax.plot(gc, gr, "*", ms=16, mfc="gold", mec="black")
+    handles = [Patch(color=TERRAIN_COLOURS[t], label=t) for t in TERRAINS]
+    if labels:
+        handles += ax.get_legend_handles_labels()[0]
+    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.04), ncol=4, fontsize=7,
+              frameon=False)
+    ax.set_title(title or env.name)
+    fig.tight_layout()
+    return fig
+
+
+def _street_figure(env: StreetMap | StreetGrid, mdp: TabularMDP, routes, labels, title) -> plt.Figure:
+    import osmnx as ox
+
+    G = env.to_graph() if isinstance(env, StreetGrid) else env.graph
+    if "crs" not in G.graph:
+        G.graph["crs"] = "EPSG:3857"  # synthetic planar coordinates: drawn as they are
+    fig, ax = ox.plot_graph(G, show=False, close=False, bgcolor="white", node_color="black", node_size=8,
+                            edge_color="#999999", edge_linewidth=0.8, figsize=(7, 7))
+    for k, route in enumerate(routes):
+        nodes = [mdp.state_labels[s] for s in route]
+        colour = ROUTE_COLOURS[k % len(ROUTE_COLOURS)]
+        if len(nodes) > 1:  # along the streets' geometry
+            ox.plot_graph_route(G, nodes, ax=ax, route_color=colour, route_linewidth=3, route_alpha=0.8,
+                                orig_dest_size=0, show=False, close=False)
+        if k < len(labels):
+            ax.plot([], [], "-", lw=3, color=colour, label=labels[k])
+    for node, style in ((env.start, dict(marker="o", ms=11, mfc="white", mec="black")),
+                        (env.goal, dict(marker="*", ms=18, mfc="gold", mec="black"))):
+        ax.plot(float(G.nodes[node]["x"]), float(G.nodes[node]["y"]), linestyle="none", zorder=5, **style)
+    if labels:
+        ax.legend(loc="lower right", fontsize=8)
+    ax.set_title(title or env.name)
+    if env.name in ("helsinki", "karhula", "san_francisco") or not isinstance(env, StreetGrid):
+        ax.annotate("(c) OpenStreetMap contributors, ODbL", (0.01, 0.01), xycoords="axes fraction",
+                    fontsize=7, color="#555555")
+    return fig
