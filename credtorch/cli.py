@@ -135,6 +135,160 @@ def cmd_maps_show(args) -> int:
     return 0
 
 
+def _write_json(path: Path, data) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1))
+    tmp.replace(path)  # atomic: an interrupted run never leaves half a file
+
+
+def _out_dir(text: str) -> Path:
+    out = Path(text)
+    if out.exists() and not out.is_dir():
+        raise CredError(f"--out {out} exists and is not a folder")
+    if not out.parent.exists():
+        raise CredError(f"the folder {out.parent} does not exist")
+    out.mkdir(exist_ok=True)
+    return out
+
+
+def cmd_run(args) -> int:
+    import numpy as np
+
+    from credtorch.experiment import RunSpec, execute_run, parse_methods
+    from credtorch.methods import DEFAULT_TEST_MAPS
+    from credtorch.users import check_weights
+
+    method = parse_methods([args.method])[0]
+    env, mdp = _load(args.map)
+    w = check_weights(parse_weights(args.true_weights), mdp.feature_dim)
+    if args.iterations < 1:
+        raise CredError("--iterations must be at least 1")
+    domain = mdp.meta.get("domain", "gridworld")
+    tests = tuple(args.test_map) if args.test_map else DEFAULT_TEST_MAPS[domain]
+    for t in tests:  # fail before the run, not after it
+        tm = _load(t)[1]
+        if tm.feature_dim != mdp.feature_dim:
+            raise CredError(f"test map {t} has {tm.feature_dim} features, the training map {mdp.feature_dim}")
+    out = _out_dir(args.out)
+    spec = RunSpec(method, args.map, tuple(w.tolist()), args.iterations, args.seed, tests)
+    state = {"config": asdict_spec(spec), "log": []}
+
+    def save(rec, belief):
+        state["log"].append(rec)
+        _write_json(out / "run.json", state)
+        np.save(out / "belief_samples.npy", belief.samples.numpy())
+        if not args.quiet:
+            m = rec.get("metrics", {}).get(mdp.name, {})
+            ig = "" if rec["info_gain"] is None else f" info gain {rec['info_gain']:.3f}"
+            sys.stderr.write(f"iteration {rec['iteration']:>3}: entropy {rec['entropy']:.3f}{ig}, "
+                             f"policy accuracy on {mdp.name} {m.get('policy_accuracy', float('nan')):.3f}\n")
+
+    execute_run(spec, on_iteration=save)
+    print(f"wrote {out / 'run.json'} and {out / 'belief_samples.npy'}")
+    return 0
+
+
+def asdict_spec(spec) -> dict:
+    from dataclasses import asdict
+
+    return asdict(spec)
+
+
+def cmd_evaluate(args) -> int:
+    import numpy as np
+
+    from credtorch.loop import evaluate_belief
+
+    run_dir = Path(args.run)
+    try:
+        run = json.loads((run_dir / "run.json").read_text())
+        samples = torch.from_numpy(np.load(run_dir / "belief_samples.npy", allow_pickle=False))
+        true_w = torch.tensor(run["config"]["true_weights"], dtype=torch.float64)
+    except FileNotFoundError as e:
+        raise CredError(f"{run_dir} is not a run folder ({Path(e.filename).name} is missing)") from None
+    except (ValueError, KeyError, json.JSONDecodeError) as e:
+        raise CredError(f"{run_dir}: unreadable run ({type(e).__name__}: {e})") from None
+    maps = {}
+    for m in args.map:
+        _, mdp = _load(m)
+        if mdp.feature_dim != samples.shape[1]:
+            raise CredError(f"map {m} has {mdp.feature_dim} features, the run's belief {samples.shape[1]}")
+        maps[mdp.name] = mdp
+    res = {"maps": evaluate_belief(type("B", (), {"samples": samples})(), true_w, maps, args.samples)}
+    if args.json:
+        print(json.dumps(res))
+    else:
+        for name, m in res["maps"].items():
+            print(f"{name:>18}: reward difference {m['reward_difference_pct']:8.3f} %, policy accuracy "
+                  f"{m['policy_accuracy']:.4f}, Jaccard {m['jaccard']:.4f}")
+    return 0
+
+
+QUICK = {"users": 3, "iterations": 10}
+
+
+def cmd_experiment(args) -> int:
+    from credtorch.experiment import ExperimentSpec, parse_methods, run_experiment
+
+    methods = parse_methods(args.methods) if args.methods else None
+    users = args.users if args.users is not None else (QUICK["users"] if args.quick else 10)
+    iterations = args.iterations if args.iterations is not None else (QUICK["iterations"] if args.quick else 30)
+    if not 1 <= users <= 10:
+        raise CredError("--users must lie in 1..10 (the ground truth has 10 users)")
+    if iterations < 1:
+        raise CredError("--iterations must be at least 1")
+    out = _out_dir(args.out)
+    domains = ("gridworld", "street") if args.domain == "both" else (args.domain,)
+    for domain in domains:
+        spec = ExperimentSpec(domain, users, iterations, methods or ExperimentSpec(domain).methods, args.seed)
+        bar = _progress(f"{domain}", disable=args.quiet)
+        results = run_experiment(spec, workers=args.workers, progress=bar)
+        bar(None, None)
+        dest = out / domain if len(domains) > 1 else out
+        dest.mkdir(exist_ok=True)
+        timings = results.pop("_timings")
+        _write_json(dest / "results.json", results)
+        _write_json(dest / "timings.json", {"seconds_per_iteration": timings})
+        _write_report(results, dest)
+        print(f"wrote {dest}/results.json, table.md, report.md and figures")
+    return 0
+
+
+def _progress(label: str, disable: bool = False):
+    from tqdm import tqdm
+
+    state: dict = {}
+
+    def update(done, total):
+        if disable:
+            return
+        if done is None:
+            if "bar" in state:
+                state["bar"].close()
+            return
+        if "bar" not in state:
+            state["bar"] = tqdm(total=total, desc=label, unit="run", file=sys.stderr)
+        state["bar"].update(done - state["bar"].n)
+
+    return update
+
+
+def _write_report(results: dict, dest: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    from credtorch import report
+
+    figures = {"entropy.png": report.entropy_figure(results), "info_gain.png": report.info_gain_figure(results),
+               "metrics_boxplots.png": report.metric_boxplots(results)}
+    if hasattr(report, "learning_curve_figure"):
+        figures["learning_curves.png"] = report.learning_curve_figure(results)
+    for name, fig in figures.items():
+        fig.savefig(dest / name, dpi=120, bbox_inches="tight")
+        plt.close(fig)
+    (dest / "table.md").write_text(report.results_table(results))
+    (dest / "report.md").write_text(report.hypotheses_report(results))
+
+
 def cmd_bench(args) -> int:
     from credtorch.bench import run_benchmarks
 
@@ -175,6 +329,37 @@ def build_parser() -> argparse.ArgumentParser:
     ms.add_argument("--goal")
     ms.add_argument("--out", required=True, help="picture file (.png, .pdf, .svg)")
     ms.set_defaults(func=cmd_maps_show)
+
+    r = sub.add_parser("run", help="one simulated user's active preference learning run")
+    r.add_argument("--map", required=True, help="training map: " + map_help)
+    r.add_argument("--method", required=True, help="rr, mbp, mbp-ed, cr or cred")
+    r.add_argument("--true-weights", required=True, help="the simulated user's weights, norm <= 1")
+    r.add_argument("--iterations", type=int, default=30)
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--out", required=True, help="folder for run.json and belief_samples.npy")
+    r.add_argument("--test-map", action="append", help="a map to evaluate on (repeatable; default: the "
+                                                       "domain's bundled test maps)")
+    r.add_argument("--quiet", action="store_true")
+    r.set_defaults(func=cmd_run)
+
+    e = sub.add_parser("evaluate", help="the metrics of a run's final belief on maps")
+    e.add_argument("--run", required=True, help="a folder written by cred run")
+    e.add_argument("--map", required=True, action="append", help=map_help + " (repeatable)")
+    e.add_argument("--samples", type=int, default=100, help="belief samples per metric")
+    e.add_argument("--json", action="store_true")
+    e.set_defaults(func=cmd_evaluate)
+
+    x = sub.add_parser("experiment", help="the paper's experiment: every method for every user")
+    x.add_argument("--domain", required=True, choices=("gridworld", "street", "both"))
+    x.add_argument("--users", type=int, help="ground-truth users (default 10; --quick 3)")
+    x.add_argument("--iterations", type=int, help="queries per run (default 30; --quick 10)")
+    x.add_argument("--methods", nargs="+", help="a subset of rr mbp mbp-ed cr cred")
+    x.add_argument("--seed", type=int, default=0)
+    x.add_argument("--workers", type=int, help="processes (default: one per core)")
+    x.add_argument("--quick", action="store_true", help="3 users, 10 iterations: a few minutes")
+    x.add_argument("--out", required=True)
+    x.add_argument("--quiet", action="store_true")
+    x.set_defaults(func=cmd_experiment)
 
     b = sub.add_parser("bench", help="speed benchmarks (numbers printed)")
     b.add_argument("--json", action="store_true")

@@ -199,4 +199,5 @@ class StreetGrid:
     def to_mdp(self) -> TabularMDP:
         mdp = StreetMap(self.name, self.to_graph(), start=self.start, goal=self.goal).to_mdp()
         mdp.meta["domain"] = "street"
+        mdp.meta["street_params"] = self.params.ravel().tolist()
         return mdp

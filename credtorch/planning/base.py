@@ -55,6 +55,11 @@ class Policy(ABC):
     batch: MDPBatch
     weights: torch.Tensor  # [E, B, D]
 
+    @property
+    def batch_shape(self) -> tuple[int, int]:
+        """``(E, B)``."""
+        return int(self.weights.shape[0]), int(self.weights.shape[1])
+
     @abstractmethod
     def act(self, states: torch.Tensor, steps_left: torch.Tensor) -> torch.Tensor:
         """Actions ``[E, B]`` (long) in states ``[E, B]`` with ``steps_left`` ``[E]`` moves left."""
@@ -105,7 +110,7 @@ class Rollouts:
 def rollout(policy: Policy) -> Rollouts:
     """Roll every policy out from the start for at most its environment's horizon, stopping at the goal."""
     batch = policy.batch
-    E, B = policy.weights.shape[:2]
+    E, B = policy.batch_shape
     T = int(batch.horizon.max())
     ar_e = torch.arange(E).view(E, 1).expand(E, B)
     s = batch.start.view(E, 1).expand(E, B).clone()
@@ -130,3 +135,44 @@ def rollout(policy: Policy) -> Rollouts:
         done = done | (s == batch.goal.view(E, 1))
     reached = s == batch.goal.view(E, 1)
     return Rollouts(batch, states, actions, feats, length, reached)
+
+
+def random_valid_actions(batch: MDPBatch, states: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+    """An action drawn uniformly among the valid ones of each state ``[E, B]`` -> ``[E, B]``."""
+    E, B = states.shape
+    valid = batch.valid[torch.arange(E).view(E, 1), states]  # [E, B, A]
+    u = torch.rand(valid.shape, generator=generator)
+    return torch.where(valid, u, -1.0).argmax(dim=2)
+
+
+class RandomPolicy(Policy):
+    """``B`` walkers per environment taking uniformly random valid actions (random rollouts)."""
+
+    def __init__(self, batch: MDPBatch, num: int, generator: torch.Generator) -> None:
+        self.batch, self.num, self.generator = batch, num, generator
+
+    @property
+    def batch_shape(self) -> tuple[int, int]:
+        return self.batch.num_envs, self.num
+
+    def act(self, states: torch.Tensor, steps_left: torch.Tensor) -> torch.Tensor:
+        return random_valid_actions(self.batch, states, self.generator)
+
+
+class EpsilonGreedy(Policy):
+    """``base``'s action, replaced with probability ``epsilon`` by a uniformly random valid action."""
+
+    def __init__(self, base: Policy, epsilon: float, generator: torch.Generator) -> None:
+        if not 0.0 <= epsilon <= 1.0:
+            raise ValueError(f"epsilon must lie in [0, 1], got {epsilon}")
+        self.base, self.epsilon, self.generator = base, epsilon, generator
+        self.batch, self.weights = base.batch, base.weights
+
+    @property
+    def batch_shape(self) -> tuple[int, int]:
+        return self.base.batch_shape
+
+    def act(self, states: torch.Tensor, steps_left: torch.Tensor) -> torch.Tensor:
+        greedy = self.base.act(states, steps_left)
+        explore = torch.rand(states.shape, generator=self.generator) < self.epsilon
+        return torch.where(explore, random_valid_actions(self.batch, states, self.generator), greedy)

@@ -1,0 +1,133 @@
+"""The paper's experiment: every method for every ground-truth user, on one domain.
+
+One run = one (method, user) pair: the loop of :mod:`credtorch.loop` with a simulated user, evaluated on
+the training map and the test maps at every iteration. Runs of one user share their random seeds across
+methods (common random numbers: the same answer noise stream, the same starting belief draws), derived
+from ``(seed, user)`` with ``numpy.random.SeedSequence``. Runs are independent, so they spread over
+processes; results do not depend on how many.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+import torch
+
+from credtorch.belief.belief import Belief
+from credtorch.envs.maps import load_environment
+from credtorch.loop import LoopConfig, active_preference_learning
+from credtorch.methods import DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, METHODS, make_generator
+from credtorch.users import SimulatedUser, check_weights, ground_truth_weights
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One simulated user's run."""
+
+    method: str
+    train_map: str
+    true_weights: tuple[float, ...]
+    iterations: int
+    seed: int
+    test_maps: tuple[str, ...] = ()
+    user: int = 0
+    metric_samples: int = 100
+
+
+def run_seeds(seed: int, user: int) -> tuple[int, int]:
+    """Seeds of the user's answers and of the algorithm, the same for every method."""
+    a, b = np.random.SeedSequence([seed, user]).generate_state(2)
+    return int(a), int(b)
+
+
+def execute_run(spec: RunSpec, on_iteration: Callable | None = None) -> tuple[dict, Belief]:
+    """Run one spec; returns ``({"spec", "log"}, final belief)``."""
+    train_env = load_environment(spec.train_map)
+    train = train_env.to_mdp()
+    domain = train.meta.get("domain", "gridworld")
+    test = {name: load_environment(name).to_mdp() for name in spec.test_maps}
+    true_w = check_weights(torch.tensor(spec.true_weights), train.feature_dim)
+    seed_user, seed_algo = run_seeds(spec.seed, spec.user)
+    user = SimulatedUser(true_w, torch.Generator().manual_seed(seed_user))
+    rng = torch.Generator().manual_seed(seed_algo)
+    generator = make_generator(spec.method, domain, train_env)
+    belief = Belief.prior(train.feature_dim, rng)
+    belief, log = active_preference_learning(
+        generator, user, belief, train, rng, LoopConfig(spec.iterations, spec.metric_samples),
+        eval_maps={train.name: train, **test}, true_w=true_w, on_iteration=on_iteration)
+    return {"spec": asdict(spec), "domain": domain, "log": log}, belief
+
+
+def _worker(spec: RunSpec) -> dict:
+    torch.set_num_threads(1)
+    result, _ = execute_run(spec)
+    return result
+
+
+@dataclass(frozen=True)
+class ExperimentSpec:
+    domain: str
+    users: int = 10
+    iterations: int = 30
+    methods: tuple[str, ...] = METHODS
+    seed: int = 0
+    train_map: str = ""
+    test_maps: tuple[str, ...] = field(default_factory=tuple)
+    metric_samples: int = 100
+
+    def resolved(self) -> "ExperimentSpec":
+        return ExperimentSpec(self.domain, self.users, self.iterations, self.methods, self.seed,
+                              self.train_map or DEFAULT_TRAIN_MAP[self.domain],
+                              self.test_maps or DEFAULT_TEST_MAPS[self.domain], self.metric_samples)
+
+
+def run_experiment(spec: ExperimentSpec, workers: int | None = None,
+                   progress: Callable[[int, int], None] | None = None) -> dict:
+    """Every method for every user; the results dict that ``results.json`` holds (timings left out, so
+    the same seed gives the same results)."""
+    spec = spec.resolved()
+    dim = load_environment(spec.train_map).to_mdp().feature_dim
+    users = ground_truth_weights(dim, num_users=10, seed=spec.seed)[: spec.users]
+    runs = [RunSpec(m, spec.train_map, tuple(users[u].tolist()), spec.iterations, spec.seed,
+                    tuple(spec.test_maps), u, spec.metric_samples)
+            for u in range(spec.users) for m in spec.methods]
+    workers = workers or os.cpu_count() or 1
+    results: list[dict | None] = [None] * len(runs)
+    if workers == 1:
+        for i, r in enumerate(runs):
+            results[i] = _worker(r)
+            if progress:
+                progress(i + 1, len(runs))
+    else:
+        import multiprocessing as mp
+
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+            futures = {pool.submit(_worker, r): i for i, r in enumerate(runs)}
+            for done, fut in enumerate(as_completed(futures), 1):
+                results[futures[fut]] = fut.result()
+                if progress:
+                    progress(done, len(runs))
+    out_runs, timings = [], []
+    for r in results:
+        assert r is not None
+        s = r["spec"]
+        timings.append([rec.pop("seconds") for rec in r["log"]])
+        out_runs.append({"method": s["method"], "user": s["user"], "true_weights": s["true_weights"],
+                         "log": r["log"]})
+    return {"domain": spec.domain, "train_map": spec.train_map, "test_maps": list(spec.test_maps),
+            "methods": [m for m in METHODS if m in spec.methods],
+            "config": {**asdict(spec), "users_weights": users.tolist()},
+            "runs": out_runs, "_timings": timings}
+
+
+def parse_methods(names: Sequence[str]) -> tuple[str, ...]:
+    from credtorch.errors import CredError
+
+    bad = [n for n in names if n not in METHODS]
+    if bad:
+        raise CredError(f"unknown method {bad[0]!r} (choose from {', '.join(METHODS)})")
+    return tuple(m for m in METHODS if m in names)

@@ -1,0 +1,57 @@
+"""The five query-generation methods of the paper by name, for both domains.
+
+``make_generator("cred", "gridworld")`` builds the method with its documented defaults; a registry of
+factories, one per method, keeps the choice in one place.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+from credtorch.envs.gridworld import GridWorld
+from credtorch.errors import CredError
+from credtorch.queries.base import QueryGenerator
+from credtorch.queries.counterfactual import Counterfactual
+from credtorch.queries.design import (DesignSpace, EnvironmentDesign, GridLatentDesignSpace,
+                                      StreetDesignSpace)
+from credtorch.queries.mean_belief_policy import MeanBeliefPolicy
+from credtorch.queries.random_rollouts import RandomRollouts
+
+METHODS: tuple[str, ...] = ("rr", "mbp", "mbp-ed", "cr", "cred")
+DISPLAY_NAMES = {"rr": "RR", "mbp": "MBP", "mbp-ed": "MBP+ED", "cr": "CR", "cred": "CRED"}
+DOMAINS = ("gridworld", "street")
+DEFAULT_TRAIN_MAP = {"gridworld": "arid_highlands", "street": "street_3x3"}
+DEFAULT_TEST_MAPS = {"gridworld": ("crossroads_pass", "coastal_village", "forest_desert"),
+                     "street": ("helsinki", "karhula", "san_francisco")}
+
+
+def design_space(domain: str, template=None) -> DesignSpace:
+    """The environment-design space of a domain (the grid VAE's latent space, or the 36 street params)."""
+    if domain == "street":
+        return StreetDesignSpace()
+    from credtorch.nn.grid_vae import load_grid_vae
+
+    if not isinstance(template, GridWorld):
+        from credtorch.envs import load_environment
+
+        template = load_environment(DEFAULT_TRAIN_MAP["gridworld"])
+    return GridLatentDesignSpace(load_grid_vae(), template)
+
+
+FACTORIES: dict[str, Callable[[str, object], QueryGenerator]] = {
+    "rr": lambda domain, env: RandomRollouts(),
+    "mbp": lambda domain, env: MeanBeliefPolicy(),
+    "mbp-ed": lambda domain, env: EnvironmentDesign(MeanBeliefPolicy(), design_space(domain, env)),
+    "cr": lambda domain, env: Counterfactual(),
+    "cred": lambda domain, env: EnvironmentDesign(Counterfactual(), design_space(domain, env)),
+}
+
+
+def make_generator(method: str, domain: str, train_env=None) -> QueryGenerator:
+    if method not in FACTORIES:
+        raise CredError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")
+    if domain not in DOMAINS:
+        raise CredError(f"unknown domain {domain!r} (choose from {', '.join(DOMAINS)})")
+    gen = FACTORIES[method](domain, train_env)
+    gen.name = method
+    return gen

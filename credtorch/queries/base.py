@@ -1,0 +1,60 @@
+"""The query-generator interface: propose the pair of trajectories to ask about.
+
+A generator sees the current belief and one or more environments and returns, per environment, the
+:class:`~credtorch.types.Query` it would ask there with its information gain (Eq. 2). Batching over
+environments lets environment design (:mod:`credtorch.queries.design`) score many candidate environments
+in one planning call.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import torch
+
+from credtorch.belief.belief import Belief
+from credtorch.envs.mdp import MDPBatch, TabularMDP
+from credtorch.metrics import evenly_spaced
+from credtorch.planning.base import Rollouts
+from credtorch.queries.information import information_gain, pair_indices
+from credtorch.types import Query
+
+
+@dataclass(frozen=True)
+class InformationConfig:
+    """``num_samples``: belief samples (evenly strided) that estimate the information gain of a pair."""
+
+    num_samples: int = 5000
+
+
+class QueryGenerator(ABC):
+    """Proposes queries: ``propose(belief, mdp, rng)``, or one per environment of a batch."""
+
+    name: str = "generator"
+
+    @abstractmethod
+    def propose_batch(self, belief: Belief, batch: MDPBatch, rng: torch.Generator) -> list[Query]:
+        """The query of each environment of ``batch``."""
+
+    def propose(self, belief: Belief, mdp: TabularMDP | MDPBatch, rng: torch.Generator) -> Query:
+        return self.propose_batch(belief, MDPBatch.of(mdp), rng)[0]
+
+
+def best_pairs_of_rollouts(ro: Rollouts, belief: Belief, info: InformationConfig) -> list[Query]:
+    """For each environment, the most informative pair among its ``B`` rollouts (first best on ties).
+
+    One information-gain call for every pair of every environment: ``[E * B (B - 1) / 2]`` pairs.
+    """
+    E, B, D = ro.features.shape
+    pairs = pair_indices(B)  # [P, 2]
+    psi = ro.features[:, pairs[:, 0]] - ro.features[:, pairs[:, 1]]  # [E, P, D]
+    samples = evenly_spaced(belief.samples, info.num_samples).float()
+    gains = information_gain(psi.reshape(-1, D).float(), samples, belief.likelihood).view(E, -1)  # [E, P]
+    best = gains.argmax(dim=1)  # [E]
+    out = []
+    for e in range(E):
+        k = int(best[e])
+        i, j = int(pairs[k, 0]), int(pairs[k, 1])
+        out.append(Query(ro.trajectory(e, i), ro.trajectory(e, j), ro.batch.mdps[e], float(gains[e, k])))
+    return out

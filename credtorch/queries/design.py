@@ -1,0 +1,173 @@
+"""Environment design (the paper's Algorithm 2): Bayesian optimisation of the environment in which a query
+is asked, wrapped around any query generator.
+
+    for t = 1..T:  propose theta_t by GP-UCB;  (A, B) = generator's query in env(theta_t);
+                   F_t = information gain of (A, B);  update the GP with (theta_t, F_t)
+    return the query of the best theta found
+
+The upper level maximises ``F(theta) = f(A*, B*, theta)``, the information gain of the pair that the
+wrapped generator (the lower level) finds in environment ``theta`` (Eq. 3). BoTorch does the BO: a
+``SingleTaskGP`` on ``theta`` scaled to the unit cube (outcomes standardised), ``UpperConfidenceBound``
+with ``beta = kappa^2`` (BoTorch's UCB is ``mu + sqrt(beta) * sigma``, so this is the paper's
+``mu + kappa * sigma``), maximised by ``optimize_acqf``. The first ``num_initial`` environments are a
+scrambled Sobol design, scored in one batched planning call.
+
+Design spaces (``theta`` -> environments):
+
+- :class:`StreetDesignSpace`: the 36 edge features of the 3 x 3 network directly (length, travel time,
+  elevation change of each of the 12 streets), within the training ranges, as the paper found best.
+- :class:`GridLatentDesignSpace`: the latent space of the grid VAE (:mod:`credtorch.nn.grid_vae`); a
+  latent vector decodes to per-cell terrain probabilities, whose argmax is the map. The start and goal
+  are those of the training map.
+
+Randomness: the Sobol seed and BoTorch's own random restarts are seeded from the caller's generator;
+BoTorch draws from torch's global generator, so those calls run inside ``torch.random.fork_rng`` and
+leave the global state as they found it.
+"""
+
+from __future__ import annotations
+
+import warnings
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from credtorch.belief.belief import Belief
+from credtorch.envs.gridworld import GridWorld
+from credtorch.envs.mdp import MDPBatch, TabularMDP
+from credtorch.envs.street import StreetGrid
+from credtorch.queries.base import QueryGenerator
+from credtorch.types import Query
+
+
+class DesignSpace(ABC):
+    """Environment parameters ``theta`` in a box, and the environments they make."""
+
+    @property
+    @abstractmethod
+    def bounds(self) -> torch.Tensor:
+        """Lower and upper bounds of ``theta``. Shape ``[2, d]``."""
+
+    @abstractmethod
+    def environments(self, theta: torch.Tensor) -> list[TabularMDP]:
+        """The environment of each row of ``theta`` ``[n, d]``."""
+
+    @property
+    def dim(self) -> int:
+        return int(self.bounds.shape[1])
+
+
+class StreetDesignSpace(DesignSpace):
+    """The 36 street parameters of the 3 x 3 training network, within the training ranges."""
+
+    def __init__(self) -> None:
+        lo, hi = StreetGrid.bounds()
+        self._bounds = torch.tensor(np.stack([lo, hi]), dtype=torch.float64)
+
+    @property
+    def bounds(self) -> torch.Tensor:
+        return self._bounds
+
+    def environments(self, theta: torch.Tensor) -> list[TabularMDP]:
+        return [StreetGrid(f"designed_street_{i}", t.numpy()).to_mdp() for i, t in enumerate(theta)]
+
+
+class GridLatentDesignSpace(DesignSpace):
+    """A box ``[-box, box]^L`` of the grid VAE's latent space; maps keep ``template``'s start and goal."""
+
+    def __init__(self, vae, template: GridWorld, box: float = 2.5) -> None:
+        self.vae, self.template = vae, template
+        L = int(vae.config.latent_dim)
+        self._bounds = torch.tensor([[-box] * L, [box] * L], dtype=torch.float64)
+
+    @property
+    def bounds(self) -> torch.Tensor:
+        return self._bounds
+
+    def environments(self, theta: torch.Tensor) -> list[TabularMDP]:
+        with torch.no_grad():
+            terrain = self.vae.decode_terrain(theta.to(torch.float32)).numpy()  # [n, H, W]
+        return [GridWorld(f"designed_grid_{i}", t, self.template.start, self.template.goal).to_mdp()
+                for i, t in enumerate(terrain)]
+
+
+@dataclass(frozen=True)
+class EnvironmentDesignConfig:
+    """``num_initial`` Sobol environments, then ``bo_iterations`` GP-UCB steps with ``kappa``.
+
+    Defaults keep one CRED query on the 15 x 15 map near 1-2 s on 2 cores (``cred bench``).
+    """
+
+    num_initial: int = 10
+    bo_iterations: int = 6
+    kappa: float = 2.0
+    num_restarts: int = 2
+    raw_samples: int = 64
+    #: L-BFGS iterations for the GP's hyperparameters and for the acquisition function; the GP starts
+    #: from the previous step's hyperparameters, so few are needed.
+    fit_maxiter: int = 40
+    acqf_maxiter: int = 40
+
+
+class EnvironmentDesign(QueryGenerator):
+    """Algorithm 2 around ``inner``: MBP+ED with :class:`MeanBeliefPolicy`, CRED with :class:`Counterfactual`."""
+
+    def __init__(self, inner: QueryGenerator, space: DesignSpace,
+                 config: EnvironmentDesignConfig = EnvironmentDesignConfig()) -> None:
+        self.inner, self.space, self.config = inner, space, config
+        self.name = f"{inner.name}-ed"
+        self.last_trace: list[float] = []
+
+    def propose_batch(self, belief: Belief, batch: MDPBatch, rng: torch.Generator) -> list[Query]:
+        # the environment is designed, so the given one only fixes how many queries are wanted
+        return [self.design(belief, rng) for _ in range(batch.num_envs)]
+
+    def design(self, belief: Belief, rng: torch.Generator) -> Query:
+        from botorch.acquisition import UpperConfidenceBound
+        from botorch.fit import fit_gpytorch_mll
+        from botorch.models import SingleTaskGP
+        from botorch.optim import optimize_acqf
+        from botorch.utils.sampling import draw_sobol_samples
+        from gpytorch.mlls import ExactMarginalLogLikelihood
+
+        cfg = self.config
+        d = self.space.dim
+        lo, hi = self.space.bounds
+        unit = torch.stack([torch.zeros(d), torch.ones(d)]).to(torch.float64)
+
+        def evaluate(x: torch.Tensor) -> list[Query]:
+            envs = self.space.environments(lo + x * (hi - lo))
+            return self.inner.propose_batch(belief, MDPBatch.of(envs), rng)
+
+        seed = int(torch.randint(0, 2 ** 31 - 1, (1,), generator=rng))
+        X = draw_sobol_samples(unit, n=cfg.num_initial, q=1, seed=seed).squeeze(1)  # [n0, d]
+        queries = evaluate(X)
+        Y = torch.tensor([q.info_gain for q in queries], dtype=torch.float64).view(-1, 1)
+        hyper = None
+        for t in range(cfg.bo_iterations):
+            if float(Y.std()) < 1e-9:  # a flat objective gives the GP nothing to learn: explore
+                x_next = torch.rand(1, d, generator=rng, dtype=torch.float64)
+            else:
+                with torch.random.fork_rng(), warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    torch.manual_seed(seed + t + 1)
+                    gp = SingleTaskGP(X, Y)
+                    if hyper is not None:  # warm start (the outcome transform is refitted to the new Y)
+                        gp.load_state_dict({k: v for k, v in hyper.items() if "outcome_transform" not in k},
+                                           strict=False)
+                    fit_gpytorch_mll(ExactMarginalLogLikelihood(gp.likelihood, gp),
+                                     optimizer_kwargs={"options": {"maxiter": cfg.fit_maxiter}})
+                    hyper = gp.state_dict()
+                    ucb = UpperConfidenceBound(gp, beta=cfg.kappa ** 2)
+                    x_next, _ = optimize_acqf(ucb, bounds=unit, q=1, num_restarts=cfg.num_restarts,
+                                              raw_samples=cfg.raw_samples,
+                                              options={"seed": seed + t, "maxiter": cfg.acqf_maxiter})
+                x_next = x_next.detach().view(1, d).clamp(0.0, 1.0)
+            q = evaluate(x_next)[0]
+            X = torch.cat([X, x_next])
+            Y = torch.cat([Y, torch.tensor([[q.info_gain]], dtype=torch.float64)])
+            queries.append(q)
+        self.last_trace = Y.view(-1).tolist()
+        return queries[int(torch.argmax(Y))]

@@ -1,0 +1,39 @@
+"""RR: mutual information maximised over pairs from a pool of random-rollout trajectories (Erdem et al.
+2020; the paper's baseline RR). The pool is generated once per environment, from uniformly random valid
+actions for up to the horizon (no constraint that a trajectory reaches the goal, as in the paper), and
+reused at every iteration, as "pre-generated trajectories" are.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+
+from credtorch.belief.belief import Belief
+from credtorch.envs.mdp import MDPBatch
+from credtorch.planning.base import RandomPolicy, rollout
+from credtorch.queries.base import InformationConfig, QueryGenerator, best_pairs_of_rollouts
+from credtorch.types import Query
+
+
+@dataclass(frozen=True)
+class RandomRolloutsConfig:
+    """``pool_size`` random trajectories per environment (all ``pool (pool - 1) / 2`` pairs are scored)."""
+
+    pool_size: int = 100
+    info: InformationConfig = field(default_factory=InformationConfig)
+
+
+class RandomRollouts(QueryGenerator):
+    name = "rr"
+
+    def __init__(self, config: RandomRolloutsConfig = RandomRolloutsConfig()) -> None:
+        self.config = config
+        self._pools: dict[tuple[int, ...], object] = {}
+
+    def propose_batch(self, belief: Belief, batch: MDPBatch, rng: torch.Generator) -> list[Query]:
+        key = tuple(id(m) for m in batch.mdps)
+        if key not in self._pools:  # the pre-generated pool of this environment
+            self._pools[key] = (batch, rollout(RandomPolicy(batch, self.config.pool_size, rng)))
+        return best_pairs_of_rollouts(self._pools[key][1], belief, self.config.info)

@@ -1,0 +1,244 @@
+"""credtorch.report on synthetic results dicts (no experiment is run)."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from credtorch import report  # noqa: E402
+
+METHODS = ["rr", "mbp", "mbp-ed", "cr", "cred"]
+TEST_MAPS = ["crossroads_pass", "coastal_village"]
+TRAIN = "arid_highlands"
+
+
+def make_results(n_users=3, n_iter=5, methods=METHODS, seed=0, cred_ig_boost=0.5, domain="gridworld",
+                 metric_fn=None):
+    """Synthetic results: iterations 0..n_iter. CRED is clearly better (fast convergence to ~perfect
+    metrics, higher info gain when ``cred_ig_boost > 0``). ``metric_fn(method, user, it, map_index)``
+    may override the metrics (returns (reward_diff, accuracy, jaccard))."""
+    rng = np.random.default_rng(seed)
+    runs = []
+    for m in methods:
+        good = m == "cred"
+        for u in range(n_users):
+            log = []
+            for it in range(n_iter + 1):
+                ig = None if it == 0 else float(1.0 / it + (cred_ig_boost if good else 0.0)
+                                                + 0.01 * rng.standard_normal())
+                mets = {}
+                for k, mp in enumerate([TRAIN] + TEST_MAPS):
+                    if metric_fn is not None:
+                        rd, acc, jac = metric_fn(m, u, it, k)
+                    elif good:
+                        p = min(1.0, it / 1.0)
+                        rd = -10 * (1 - p) - abs(0.1 * rng.standard_normal())
+                        acc = 0.8 + 0.19 * p + 0.005 * rng.random()
+                        jac = 0.7 + 0.29 * p + 0.005 * rng.random()
+                    else:
+                        p = it / n_iter
+                        rd = -10 * (1 - 0.5 * p) - abs(rng.standard_normal())
+                        acc = 0.8 + 0.1 * p + 0.01 * rng.random()
+                        jac = 0.7 + 0.1 * p + 0.02 * rng.random()
+                    mets[mp] = {"reward_difference_pct": float(rd), "policy_accuracy": float(acc),
+                                "jaccard": float(jac)}
+                log.append({"iteration": it, "entropy": float(3.0 - it * (0.4 if good else 0.2)),
+                            "info_gain": ig, "env": None if it == 0 else {"latent": [0.0]},
+                            "answer": None if it == 0 else 1, "seconds": 0.1, "metrics": mets})
+            runs.append({"method": m, "user": u, "true_weights": [0.5, -0.5], "log": log})
+    return {"domain": domain, "train_map": TRAIN, "test_maps": TEST_MAPS, "methods": list(methods),
+            "config": {"seed": seed}, "runs": runs}
+
+
+def row(table: str, name: str) -> list[str]:
+    for line in table.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if cells and cells[0] == name:
+            return cells[1:]
+    raise AssertionError(f"no row {name!r} in\n{table}")
+
+
+@pytest.fixture(scope="module")
+def results():
+    r = make_results()
+    json.loads(json.dumps(r))  # the schema is JSON-serialisable
+    return r
+
+
+def test_figures_render_to_png(results, tmp_path):
+    figs = {"entropy": report.entropy_figure(results), "info_gain": report.info_gain_figure(results),
+            "fig3": report.entropy_info_gain_figure(results),
+            "boxplots": report.metric_boxplots(results),
+            "learning": report.learning_curve_figure(results)}
+    for name, fig in figs.items():
+        path = tmp_path / f"{name}.png"
+        fig.savefig(path, dpi=80)
+        plt.close(fig)
+        assert path.stat().st_size > 10_000, name
+
+
+def test_curves_have_one_line_per_method_and_colours(results):
+    fig = report.entropy_figure(results)
+    lines = fig.axes[0].get_lines()
+    assert [ln.get_label() for ln in lines] == ["RR", "MBP", "MBP+ED", "CR", "CRED"]
+    assert matplotlib.colors.to_hex(lines[-1].get_color()) == "#9467bd"
+    np.testing.assert_allclose(lines[-1].get_ydata(), [3.0 - 0.4 * i for i in range(6)])
+    plt.close(fig)
+    fig = report.info_gain_figure(results)
+    assert list(fig.axes[0].get_lines()[0].get_xdata()) == [1, 2, 3, 4, 5]  # no info gain at iteration 0
+    plt.close(fig)
+
+
+def test_boxplots_means_and_iterations(results):
+    fig = report.metric_boxplots(results, iterations=[0, 2, 5, 99])  # 99 is not available: dropped
+    assert len(fig.axes) == 3
+    ax = fig.axes[1]
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["0", "2", "5"]
+    means = [ln for ln in ax.get_lines() if ln.get_marker() == "^"]
+    assert len(means) == 3 * 5
+    assert all(matplotlib.colors.to_hex(ln.get_markerfacecolor()) == "#000000" for ln in means)
+    # each mean triangle sits at the mean of the users x test-maps values
+    cred_last = report.metric_values(results, "cred", "policy_accuracy", 5)
+    assert cred_last.size == 3 * 2
+    assert any(math.isclose(ln.get_ydata()[0], cred_last.mean()) for ln in means)
+    plt.close(fig)
+    assert report.default_boxplot_iterations(30) == [0, 5, 10, 15, 20, 25, 30]
+    assert report.default_boxplot_iterations(4) == [0, 1, 2, 3, 4]
+    assert report.default_boxplot_iterations(12) == [0, 5, 10, 12]
+
+
+def test_table_rows_bold_and_asterisk(results):
+    t = report.results_table(results)
+    for name in ["RR", "MBP", "MBP+ED", "CR", "CRED"]:
+        row(t, name)
+    body = [ln for ln in t.splitlines() if ln.startswith("| ") and "---" not in ln]
+    assert len(body) == 1 + 5  # header + one row per method
+    cred = row(t, "CRED")
+    assert all(c.startswith("**") and c.endswith("**\\*") for c in cred), cred
+    for name in ["RR", "MBP", "MBP+ED", "CR"]:
+        assert all("**" not in c and "*" not in c for c in row(t, name))
+    # cell values are mean ± std over users x test maps
+    v = report.metric_values(results, "cred", "policy_accuracy", 5)
+    assert cred[1] == f"**{v.mean():.2f} ± {v.std():.2f}**\\*"
+    assert "ANOVA across all methods F =" in t
+
+
+def test_table_constant_values_no_asterisk():
+    r = make_results(metric_fn=lambda m, u, it, k: (-1.0, 0.9, 0.8))
+    t = report.results_table(r)
+    for name in ["RR", "CRED"]:
+        assert row(t, name) == ["**-1.00 ± 0.00**", "**0.90 ± 0.00**", "**0.80 ± 0.00**"]  # all tied best
+    assert "\\*" not in "".join(row(t, "CRED"))
+    assert "not testable (all values identical)" in t
+    assert "not significant vs every baseline" in t
+    c = report.compare_metric(r, "jaccard")
+    assert not c.cred_significant and math.isnan(c.overall.p)
+
+
+def test_table_asterisk_needs_every_baseline():
+    # CRED differs from all baselines but CR, which has the same distribution: no asterisk.
+    rng = np.random.default_rng(1)
+
+    def fn(m, u, it, k):
+        hi = m in ("cred", "cr")
+        return (-1.0 + rng.normal(0, 0.5) + (5 if hi else 0), 0.9 + rng.normal(0, 0.01),
+                0.8 + rng.normal(0, 0.01) + (0.1 if hi else 0))
+
+    r = make_results(n_users=5, metric_fn=fn)
+    t = report.results_table(r)
+    assert "\\*" not in "".join(row(t, "CRED"))
+    c = report.compare_metric(r, "reward_difference_pct")
+    assert c.pairwise["rr"].significant() and not c.pairwise["cr"].significant()
+    assert not c.cred_significant
+
+
+def test_missing_methods_skipped():
+    r = make_results(methods=["cr", "cred"])
+    t = report.results_table(r)
+    assert [ln.split("|")[1].strip() for ln in t.splitlines() if ln.startswith("| ")][1:] == ["CR", "CRED"]
+    md = report.hypotheses_report(r)
+    assert "Not run (skipped): RR, MBP, MBP+ED" in md
+    assert "| RR |" not in md
+    fig = report.metric_boxplots(r)
+    plt.close(fig)
+    only = make_results(methods=["cred"])
+    md = report.hypotheses_report(only)
+    assert [_verdict(md, h) for h in ("H1", "H2", "H3")] == ["cannot be assessed"] * 3
+
+
+def _verdict(md: str, h: str) -> str:
+    m = re.search(rf"Verdict: {h} \*\*(holds|does not hold|cannot be assessed)\*\*", md)
+    assert m, md
+    return m.group(1)
+
+
+def test_hypotheses_hold_when_cred_better(results):
+    md = report.hypotheses_report(results)
+    assert _verdict(md, "H1") == "holds"
+    assert _verdict(md, "H2") == "holds"
+    assert _verdict(md, "H3") == "holds"
+    assert "## Table I (here)" in md and "Comparison with the paper" in md
+    # paper comparison: synthetic CRED has reward diff ~ -0.1 (>= -0.70), accuracy ~0.99 (>= 0.98),
+    # Jaccard ~0.99 (>= 0.97)
+    assert "CRED **meets or beats** the paper's numbers" in md
+    assert "| CRED | -0.70 ± 6.58 |" in md
+
+
+def test_h1_fails_when_cred_info_gain_lower():
+    r = make_results(cred_ig_boost=-0.3)
+    md = report.hypotheses_report(r)
+    assert _verdict(md, "H1") == "does not hold"
+    ig = report.info_gain_summary(r, 1, 10)
+    assert ig["cred"].size == 3 * 5  # iterations 1..5 exist
+    assert ig["cred"].mean() < ig["rr"].mean()
+
+
+def test_convergence_iteration_hand_made():
+    its = [0, 1, 2, 3, 4, 5, 6]
+    assert report.convergence_iteration(its, [0.5, 0.7, 0.9, 0.995, 0.99, 1.0, 1.0]) == 3
+    # dips out of the band at 4: converged only from 5
+    assert report.convergence_iteration(its, [0.5, 0.99, 1.0, 1.0, 0.95, 1.0, 1.0]) == 5
+    assert report.convergence_iteration(its, [1.0] * 7) == 0
+    assert report.convergence_iteration(its, [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7]) == 6
+    assert report.convergence_iteration([], []) is None
+
+
+def test_h2_on_hand_made_curves():
+    # accuracy curves (same for every user and map): CRED converges at 2, RR (the best baseline, final 0.95)
+    # at 4, CR at 1 but to a low value (0.85): H2 compares with RR and holds.
+    curves = {"cred": [0.8, 0.9, 0.99, 1.0, 1.0, 1.0], "rr": [0.8, 0.85, 0.9, 0.93, 0.95, 0.95],
+              "cr": [0.8, 0.85, 0.85, 0.85, 0.85, 0.85]}
+    r = make_results(methods=["rr", "cr", "cred"],
+                     metric_fn=lambda m, u, it, k: (-1.0, curves[m][it], 0.9))
+    md = report.hypotheses_report(r)
+    assert _verdict(md, "H2") == "holds"
+    assert "best baseline by final value is RR (0.950, converged at iteration 4); CRED final 1.000, " \
+           "converged at iteration 2" in md
+    # CRED slower than RR: does not hold
+    curves["cred"] = [0.8, 0.9, 0.93, 0.95, 0.97, 1.0]
+    md = report.hypotheses_report(make_results(methods=["rr", "cr", "cred"],
+                                               metric_fn=lambda m, u, it, k: (-1.0, curves[m][it], 0.9)))
+    assert _verdict(md, "H2") == "does not hold"
+    assert "CRED final 1.000, converged at iteration 5: more iterations" in md
+
+
+def test_h3_fails_when_cred_worse_on_one_metric():
+    rng = np.random.default_rng(3)
+
+    def fn(m, u, it, k):
+        good = m == "cred"
+        return (-0.1 if good else -5.0 + rng.normal(), 0.99 if good else 0.9 + 0.01 * rng.random(),
+                0.5 if good else 0.9 + 0.01 * rng.random())  # CRED worse on Jaccard
+
+    md = report.hypotheses_report(make_results(metric_fn=fn))
+    assert _verdict(md, "H3") == "does not hold"
+    assert "not better than RR, MBP, MBP+ED, CR" in md
+    assert "CRED **does not meet** the paper's numbers" in md
