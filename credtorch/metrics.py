@@ -2,10 +2,10 @@
 
 Belief entropy
     Gaussian KDE of the belief samples (Scott's bandwidth, full covariance, as ``scipy.stats.gaussian_kde``)
-    evaluated at the centres of a regular grid over ``[-1, 1]^D``; the densities are normalised so that
-    ``sum_i p_i dV = 1`` on the grid (kernel mass outside the cube is dropped), and
-    ``H ~ -sum_i p_i log(p_i) dV``. The resolution bounds it from below by about ``log(dV)``: a belief
-    narrower than one cell reads as one cell wide.
+    evaluated at the centres of a regular grid over the region of ``[-1, 1]^D`` where it has mass; the
+    densities are normalised so that ``sum_i p_i dV = 1`` on the grid (kernel mass outside the unit cube
+    is dropped), and ``H ~ -sum_i p_i log(p_i) dV`` (the paper's formula, with the sign that makes it an
+    entropy).
 
 Reward difference, policy accuracy, Jaccard similarity: expectations over the belief, estimated as the
 mean over ``num_samples`` belief samples (MCMC samples carry equal weight). For each sample ``w_est`` the
@@ -37,8 +37,8 @@ from credtorch.planning.value_iteration import ValueIterationPolicy
 
 
 # -- belief entropy ----------------------------------------------------------------------------------
-def grid_points_per_dim(dim: int, max_points: int = 20_000) -> int:
-    """The finest grid of at most ``max_points`` points: 141 per axis in 2-D, 27 in 3-D, 11 in 4-D."""
+def grid_points_per_dim(dim: int, max_points: int = 10_000) -> int:
+    """The finest grid of at most ``max_points`` points: 100 per axis in 2-D, 21 in 3-D, 10 in 4-D."""
     return max(2, int(math.floor(max_points ** (1.0 / dim) + 1e-9)))
 
 
@@ -52,28 +52,43 @@ def kde_log_density(samples: torch.Tensor, points: torch.Tensor, chunk: int = 40
     L = torch.linalg.cholesky(cov)
     z = torch.linalg.solve_triangular(L, x.T, upper=False).T  # whitened samples [N, D]
     log_norm = -0.5 * d * math.log(2 * math.pi) - torch.log(torch.diagonal(L)).sum() - math.log(n)
+    z2 = (z * z).sum(1)  # [N]
     out = torch.empty(points.shape[0], dtype=torch.float64)
     for i in range(0, points.shape[0], chunk):
         p = torch.linalg.solve_triangular(L, points[i:i + chunk].to(torch.float64).T, upper=False).T
-        d2 = torch.cdist(p, z).pow_(2)  # [G', N]
-        out[i:i + chunk] = torch.logsumexp(-0.5 * d2, dim=1) + log_norm
+        # -0.5 ||p - z||^2 = p.z - 0.5 ||p||^2 - 0.5 ||z||^2, as one matrix product  [G', N]
+        e = torch.addmm(-0.5 * z2.unsqueeze(0), p, z.T)
+        shift = e.amax(dim=1, keepdim=True)  # log-sum-exp, stable
+        e.sub_(shift).exp_()
+        out[i:i + chunk] = e.sum(1).log() + shift.squeeze(1) - 0.5 * (p * p).sum(1) + log_norm
     return out
 
 
 def belief_entropy(samples: torch.Tensor, points_per_dim: int | None = None,
-                   max_kde_samples: int = 1000) -> float:
-    """``H ~ -sum p log p dV`` of the KDE of ``samples`` ``[N, D]`` on a grid over ``[-1, 1]^D`` (nats).
+                   max_kde_samples: int = 500) -> float:
+    """``H ~ -sum p log p dV`` of the KDE of ``samples`` ``[N, D]`` on a grid (nats).
 
-    At most ``max_kde_samples`` evenly strided samples enter the KDE (it is ``O(N * grid)``).
+    The grid covers the part of ``[-1, 1]^D`` where the KDE has mass: per axis, the samples' range
+    widened by 4 kernel standard deviations, clipped to ``[-1, 1]``. Outside it the density is below
+    ``exp(-8)`` of its peak, so the integral is unchanged, and narrow beliefs are resolved as finely as
+    wide ones (a fixed grid over the whole cube could not tell apart beliefs narrower than a cell).
+    At most ``max_kde_samples`` evenly strided samples enter the KDE (it costs ``O(N * grid)``).
     """
     n, d = samples.shape
     if n > max_kde_samples:
         samples = samples[torch.linspace(0, n - 1, max_kde_samples).long()]
+    x = samples.to(torch.float64)
     k = points_per_dim or grid_points_per_dim(d)
-    axis = -1.0 + (torch.arange(k, dtype=torch.float64) + 0.5) * (2.0 / k)  # cell centres
-    grid = torch.cartesian_prod(*([axis] * d)).reshape(-1, d)
-    dV = (2.0 / k) ** d
-    logp = kde_log_density(samples, grid)
+    factor = x.shape[0] ** (-1.0 / (d + 4))
+    h = x.std(dim=0) * factor  # kernel standard deviation per axis
+    lo = torch.clamp(x.min(0).values - 4 * h, min=-1.0)
+    hi = torch.clamp(x.max(0).values + 4 * h, max=1.0)
+    hi = torch.maximum(hi, lo + 1e-6)
+    step = (hi - lo) / k
+    axes = [lo[i] + (torch.arange(k, dtype=torch.float64) + 0.5) * step[i] for i in range(d)]  # cell centres
+    grid = torch.cartesian_prod(*axes).reshape(-1, d)
+    dV = float(step.prod())
+    logp = kde_log_density(x, grid)
     logp = logp - (torch.logsumexp(logp, 0) + math.log(dV))  # normalise: sum p dV = 1
     p = logp.exp()
     return float(-(p * logp).sum() * dV)
