@@ -95,20 +95,23 @@ class GridLatentDesignSpace(DesignSpace):
 
 @dataclass(frozen=True)
 class EnvironmentDesignConfig:
-    """``num_initial`` Sobol environments, then ``bo_iterations`` GP-UCB steps with ``kappa``.
+    """``num_initial`` Sobol environments (scored in one batched call), then ``bo_iterations`` GP-UCB steps.
 
-    Defaults keep one CRED query on the 15 x 15 map near 1-2 s on 2 cores (``cred bench``).
+    Chosen by measurement (street domain, CR inside, belief after 10 answers, 2 busy cores): 10 initial +
+    6 BO steps with 40 L-BFGS iterations took 2.6-4.1 s per query for a best information gain of
+    0.57-0.59; 16 initial + 4 BO steps with 20 iterations took 1.3-1.4 s for 0.56-0.60 (CR alone: 0.55).
+    The GP's fit is the cost; a wider batched initial design is nearly free.
     """
 
-    num_initial: int = 10
-    bo_iterations: int = 6
+    num_initial: int = 16
+    bo_iterations: int = 4
     kappa: float = 2.0
     num_restarts: int = 2
     raw_samples: int = 64
     #: L-BFGS iterations for the GP's hyperparameters and for the acquisition function; the GP starts
     #: from the previous step's hyperparameters, so few are needed.
-    fit_maxiter: int = 40
-    acqf_maxiter: int = 40
+    fit_maxiter: int = 20
+    acqf_maxiter: int = 20
 
 
 class EnvironmentDesign(QueryGenerator):
