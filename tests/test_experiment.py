@@ -1,0 +1,67 @@
+"""`cred run`, `cred evaluate`, `cred experiment` end to end on tiny budgets; the same seed gives the same
+results.json."""
+
+import json
+
+import numpy as np
+import pytest
+
+from credtorch.cli import main
+
+
+def run(capsys, *argv):
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_run_then_evaluate(capsys, tmp_path):
+    out = tmp_path / "run"
+    code, _, err = run(capsys, "run", "--map", "street_3x3", "--method", "cr", "--true-weights", "-0.2,-0.8,-0.5",
+                       "--iterations", "3", "--seed", "1", "--out", str(out), "--test-map", "helsinki")
+    assert code == 0, err
+    data = json.loads((out / "run.json").read_text())
+    assert [r["iteration"] for r in data["log"]] == [0, 1, 2, 3]
+    assert set(data["log"][-1]["metrics"]) == {"street_3x3", "helsinki"}
+    assert data["log"][1]["env"]["name"] == "street_3x3" and data["log"][1]["answer"] in (1, -1)
+    samples = np.load(out / "belief_samples.npy")
+    assert samples.shape[1] == 3 and (np.linalg.norm(samples, axis=1) <= 1 + 1e-12).all()
+    code, text, err = run(capsys, "evaluate", "--run", str(out), "--map", "helsinki", "--map", "karhula", "--json")
+    assert code == 0, err
+    res = json.loads(text)["maps"]
+    assert set(res) == {"helsinki", "karhula"}
+    assert set(res["helsinki"]) == {"reward_difference_pct", "policy_accuracy", "jaccard"}
+    # the run's last logged helsinki metrics are those of the final belief
+    assert res["helsinki"]["policy_accuracy"] == pytest.approx(data["log"][-1]["metrics"]["helsinki"]["policy_accuracy"])
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["run", "--map", "street_3x3", "--method", "magic", "--true-weights", "0,0,0", "--out", "x"], "unknown method"),
+    (["run", "--map", "street_3x3", "--method", "cr", "--true-weights", "0,0", "--out", "x"], "need 3 components"),
+    (["run", "--map", "street_3x3", "--method", "cr", "--true-weights", "0,0,0", "--out", "x", "--test-map",
+      "arid_highlands"], "test map arid_highlands has 4 features"),
+    (["evaluate", "--run", "/no/such/run", "--map", "helsinki"], "is not a run folder"),
+    (["experiment", "--domain", "street", "--users", "11", "--out", "x"], "--users must lie in 1..10"),
+    (["experiment", "--domain", "street", "--methods", "cred", "xx", "--out", "x"], "unknown method 'xx'"),
+])
+def test_bad_run_arguments(capsys, tmp_path, monkeypatch, argv, message):
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run(capsys, *argv)
+    assert code == 2 and message in err and err.count("\n") == 1
+
+
+@pytest.mark.slow
+def test_experiment_writes_everything_and_is_reproducible(capsys, tmp_path):
+    outs = []
+    for k in range(2):
+        out = tmp_path / f"exp{k}"
+        code, _, err = run(capsys, "experiment", "--domain", "street", "--users", "1", "--iterations", "2",
+                           "--methods", "rr", "cred", "--workers", "1", "--out", str(out), "--quiet")
+        assert code == 0, err
+        outs.append(out)
+    for name in ("results.json", "table.md", "report.md", "entropy.png", "info_gain.png", "metrics_boxplots.png"):
+        assert (outs[0] / name).stat().st_size > 100, name
+    assert (outs[0] / "results.json").read_text() == (outs[1] / "results.json").read_text()
+    res = json.loads((outs[0] / "results.json").read_text())
+    assert res["methods"] == ["rr", "cred"] and len(res["runs"]) == 2
+    assert "H1" in (outs[0] / "report.md").read_text()
