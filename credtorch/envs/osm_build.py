@@ -59,12 +59,12 @@ The pipeline of :func:`build_pbf_graph`, in osmnx's conventions (as ``osmnx.grap
    changes, as pyrosm's own simplification does, so that every edge has one type and one speed; node
    ``street_count`` as osmnx counts it (``osmnx.stats.count_streets_per_node``), on the whole extract.
 4. Speeds (:func:`add_speeds`) on the whole extract, ``travel_time`` [s] by ``osmnx.add_edge_travel_times``.
-   Every way at the speed of its own traffic: a way not for motor vehicles (a highway type that pyrosm's
-   driving network leaves out) at the fixed speed :data:`WAY_SPEEDS_KPH` gives its type, whatever its
-   ``maxspeed`` tag says: 5 km/h walking on foot ways, paths, pedestrian streets, tracks; 2.5 km/h on
-   steps; 15 km/h cycling on cycleways. A motor road as ``osmnx.add_edge_speeds`` gives it: its ``maxspeed``,
-   else the speed :data:`HWY_SPEEDS_KPH` gives its type, else the mean ``maxspeed`` of its type in the
-   extract, else :data:`FALLBACK_SPEED_KPH` (Finland's default limit in built-up areas).
+   Every way at the speed of its own traffic: a way not for motor vehicles (a highway type of
+   :data:`WAY_SPEEDS_KPH`, all left out of pyrosm's driving network) at the fixed speed given its type,
+   whatever its ``maxspeed`` tag says: 5 km/h walking on foot ways, paths, pedestrian streets, tracks;
+   2.5 km/h on steps; 15 km/h cycling on cycleways. A motor road as ``osmnx.add_edge_speeds`` gives it:
+   its ``maxspeed``, else the speed :data:`HWY_SPEEDS_KPH` gives its type, else the mean ``maxspeed`` of its
+   type in the extract, else :data:`FALLBACK_SPEED_KPH` (Finland's default limit in built-up areas).
 5. The center node (:func:`choose_center`): of the :data:`CENTER_CANDIDATES` (50) nodes nearest the centroid
    of all node coordinates of the simplified extract (:func:`centroid_order`: equirectangular distance,
    longitude scaled by the cosine of the mean latitude, ties by node id), the one whose map (steps 6-7)
@@ -111,9 +111,9 @@ DEFAULT_RADIUS_M = 500.0
 #: The pyrosm network type the maps are read as: every way of the street network open to the public
 #: (osmnx's ``"all"``; pyrosm's ``"all"`` would keep ``access=private`` ways too).
 NETWORK_TYPE = "all_public"
-#: Speeds [km/h] of the ways not for motor vehicles (the highway types pyrosm's driving network leaves out),
-#: whatever their ``maxspeed`` tags say: the speed of a way's own traffic, walking (5 km/h) on foot ways,
-#: half that on steps and ladders, urban cycling (15 km/h) on cycleways.
+#: Speeds [km/h] of the ways not for motor vehicles (the highway types that pyrosm's driving network leaves
+#: out, but for bus ways), whatever their ``maxspeed`` tags say: the speed of a way's own traffic, walking
+#: (5 km/h) on foot ways, half that on steps and ladders, urban cycling (15 km/h) on cycleways.
 WAY_SPEEDS_KPH: dict[str, float] = {
     "bridleway": 5.0, "corridor": 5.0, "cycleway": 15.0, "elevator": 5.0, "escalator": 5.0,
     "footway": 5.0, "ladder": 2.5, "path": 5.0, "pedestrian": 5.0, "steps": 2.5, "track": 5.0,
