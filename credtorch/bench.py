@@ -9,6 +9,13 @@ Each figure is the best of a few repetitions (the least disturbed by other work 
   is its effective sample size divided by its time.
 - ``information_gain.pair_samples_per_s``: mutual information of 190 pairs (the pairs of 20
   trajectories) against 5,000 belief samples (float32), pairs x samples per second.
+- ``queries``: seconds per query of each method with its defaults, on the 15 x 15 training map and on
+  the 3 x 3 street network, at a belief after 10 answers (``cred_grid15_s`` is the issue's "one CRED
+  query on the 15 x 15 training map").
+- ``reproduction``: seconds of one loop iteration (query, answer, belief update, entropy, metrics on
+  the training and the three test maps) per method and domain, and from them an estimate of the whole
+  reproduction (10 users x 30 iterations x 5 methods x 2 domains) spread over the machine's cores.
+  The measured wall time of a real run is in the README.
 """
 
 from __future__ import annotations
@@ -31,7 +38,7 @@ def _best_time(fn: Callable[[], object], repeats: int) -> float:
     return best
 
 
-def run_benchmarks(quick: bool = False) -> dict:
+def run_benchmarks(quick: bool = False, skip_queries: bool = False) -> dict:
     from credtorch.belief import Belief, sample_unit_ball
     from credtorch.envs import load_mdp
     from credtorch.planning import ValueIteration, rollout
@@ -68,4 +75,38 @@ def run_benchmarks(quick: bool = False) -> dict:
     t_ig = _best_time(lambda: information_gain(psi_pairs, samples), reps * 4)
     out["information_gain"] = {"pair_samples_per_s": psi_pairs.shape[0] * samples.shape[0] / t_ig,
                                "ms_190x5000": 1000 * t_ig}
+    if not skip_queries:
+        out["queries"], out["reproduction"] = _query_benchmarks(1 if quick else 3)
     return out
+
+
+def _query_benchmarks(reps: int) -> tuple[dict, dict]:
+    from credtorch.belief import Belief
+    from credtorch.envs import load_environment
+    from credtorch.loop import LoopConfig, active_preference_learning
+    from credtorch.methods import DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, METHODS, make_generator
+    from credtorch.users import SimulatedUser
+
+    queries: dict = {}
+    per_iteration: dict = {}
+    for domain, tag in (("gridworld", "grid15"), ("street", "street3x3")):
+        env = load_environment(DEFAULT_TRAIN_MAP[domain])
+        train = env.to_mdp()
+        tests = {n: load_environment(n).to_mdp() for n in DEFAULT_TEST_MAPS[domain]}
+        g = torch.Generator().manual_seed(1)
+        true_w = torch.full((train.feature_dim,), -0.5, dtype=torch.float64)
+        psi = torch.randint(-4, 5, (10, train.feature_dim), generator=g).double()
+        belief = Belief.prior(train.feature_dim, g).update_many(psi, torch.where(psi @ true_w >= 0, 1.0, -1.0), g)
+        for method in METHODS:
+            gen = make_generator(method, domain, env)
+            queries[f"{method.replace('-', '_')}_{tag}_s"] = _best_time(lambda: gen.propose(belief, train, g), reps)
+            user = SimulatedUser(true_w, torch.Generator().manual_seed(2))
+            t = time.perf_counter()
+            active_preference_learning(gen, user, belief, train, g, LoopConfig(iterations=2),
+                                       eval_maps=tests, true_w=true_w, start_iteration=0)
+            per_iteration[f"{method}_{domain}"] = (time.perf_counter() - t) / 3  # 3 records, 2 queries
+    total = sum(per_iteration.values()) * 10 * 30
+    cores = os.cpu_count() or 1
+    reproduction = {"seconds_per_iteration": per_iteration,
+                    "estimate_minutes": total / cores / 60, "cores": cores}
+    return queries, reproduction

@@ -292,13 +292,19 @@ def _write_report(results: dict, dest: Path) -> None:
 def cmd_bench(args) -> int:
     from credtorch.bench import run_benchmarks
 
-    results = run_benchmarks(quick=args.quick)
+    results = run_benchmarks(quick=args.quick, skip_queries=args.core_only)
     if args.json:
         print(json.dumps(results, indent=2))
     else:
-        for group, vals in results.items():
+        def show(prefix: str, vals: dict) -> None:
             for k, v in vals.items():
-                print(f"{group:>20}.{k}: {v:.6g}" if isinstance(v, float) else f"{group:>20}.{k}: {v}")
+                if isinstance(v, dict):
+                    show(f"{prefix}.{k}", v)
+                else:
+                    print(f"{prefix}.{k}: {v:.6g}" if isinstance(v, float) else f"{prefix}.{k}: {v}")
+
+        for group, vals in results.items():
+            show(group, vals)
     return 0
 
 
@@ -364,6 +370,8 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bench", help="speed benchmarks (numbers printed)")
     b.add_argument("--json", action="store_true")
     b.add_argument("--quick", action="store_true", help="fewer repetitions")
+    b.add_argument("--core-only", action="store_true",
+                   help="only planning, MCMC and information gain (not the query generators)")
     b.set_defaults(func=cmd_bench)
     return p
 

@@ -150,7 +150,7 @@ def test_usage_errors_are_one_line(capsys):
 
 
 def test_bench_prints_the_promised_keys(capsys):
-    code, out, _ = run(capsys, "bench", "--json", "--quick")
+    code, out, _ = run(capsys, "bench", "--json", "--quick", "--core-only")
     res = json.loads(out)
     assert code == 0
     assert res["value_iteration"]["grid15_solves_per_s"] > 0
