@@ -254,6 +254,25 @@ def cmd_experiment(args) -> int:
     return 0
 
 
+def cmd_report(args) -> int:
+    from credtorch.experiment import merge_results
+
+    loaded = []
+    for f in args.results:
+        try:
+            loaded.append(json.loads(Path(f).read_text()))
+        except FileNotFoundError:
+            raise CredError(f"no such results file: {f}") from None
+        except json.JSONDecodeError as e:
+            raise CredError(f"{f}: not valid JSON ({e})") from None
+    merged = merge_results(loaded)
+    out = _out_dir(args.out)
+    _write_json(out / "results.json", merged)
+    _write_report(merged, out)
+    print(f"wrote {out}/results.json, table.md, report.md and figures")
+    return 0
+
+
 def _progress(label: str, disable: bool = False):
     from tqdm import tqdm
 
@@ -366,6 +385,12 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--out", required=True)
     x.add_argument("--quiet", action="store_true")
     x.set_defaults(func=cmd_experiment)
+
+    rp = sub.add_parser("report", help="figures, Table I and the hypothesis report from results.json files "
+                                       "(several are merged: e.g. methods run separately)")
+    rp.add_argument("--results", required=True, nargs="+", help="results.json files of one domain")
+    rp.add_argument("--out", required=True)
+    rp.set_defaults(func=cmd_report)
 
     b = sub.add_parser("bench", help="speed benchmarks (numbers printed)")
     b.add_argument("--json", action="store_true")

@@ -131,3 +131,36 @@ def parse_methods(names: Sequence[str]) -> tuple[str, ...]:
     if bad:
         raise CredError(f"unknown method {bad[0]!r} (choose from {', '.join(METHODS)})")
     return tuple(m for m in METHODS if m in names)
+
+
+def merge_results(parts: Sequence[dict]) -> dict:
+    """One results dict from several of the same domain, maps and seed (e.g. methods run separately).
+
+    Runs are keyed by (method, user); a pair present twice must be identical, as the same seed makes it.
+    """
+    from credtorch.errors import CredError
+
+    if not parts:
+        raise CredError("no results to merge")
+    first = parts[0]
+    try:
+        runs: dict[tuple[str, int], dict] = {}
+        for p in parts:
+            for key in ("domain", "train_map", "test_maps"):
+                if p[key] != first[key]:
+                    raise CredError(f"cannot merge results with different {key}: {p[key]!r} and {first[key]!r}")
+            if p["config"].get("seed") != first["config"].get("seed"):
+                raise CredError("cannot merge results of different seeds")
+            for r in p["runs"]:
+                k = (r["method"], int(r["user"]))
+                if k in runs and runs[k] != r:
+                    raise CredError(f"two different runs of method {k[0]} for user {k[1]}")
+                runs[k] = r
+    except (KeyError, TypeError) as e:
+        raise CredError(f"not a results file of cred experiment (missing {e})") from None
+    methods = [m for m in METHODS if any(k[0] == m for k in runs)]
+    ordered = [runs[k] for k in sorted(runs, key=lambda k: (k[1], METHODS.index(k[0])))]
+    config = dict(first["config"])
+    config["methods"] = methods
+    return {"domain": first["domain"], "train_map": first["train_map"], "test_maps": first["test_maps"],
+            "methods": methods, "config": config, "runs": ordered}

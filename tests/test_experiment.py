@@ -52,16 +52,23 @@ def test_bad_run_arguments(capsys, tmp_path, monkeypatch, argv, message):
 
 @pytest.mark.slow
 def test_experiment_writes_everything_and_is_reproducible(capsys, tmp_path):
-    outs = []
-    for k in range(2):
-        out = tmp_path / f"exp{k}"
-        code, _, err = run(capsys, "experiment", "--domain", "street", "--users", "1", "--iterations", "2",
-                           "--methods", "rr", "cred", "--workers", "1", "--out", str(out), "--quiet")
-        assert code == 0, err
-        outs.append(out)
+    """The same seed gives the same results.json, also when the methods run separately and are merged."""
+    base = ["experiment", "--domain", "street", "--users", "1", "--iterations", "2", "--workers", "1", "--quiet"]
+    together = tmp_path / "together"
+    code, _, err = run(capsys, *base, "--methods", "rr", "cred", "--out", str(together))
+    assert code == 0, err
     for name in ("results.json", "table.md", "report.md", "entropy.png", "info_gain.png", "metrics_boxplots.png"):
-        assert (outs[0] / name).stat().st_size > 100, name
-    assert (outs[0] / "results.json").read_text() == (outs[1] / "results.json").read_text()
-    res = json.loads((outs[0] / "results.json").read_text())
-    assert res["methods"] == ["rr", "cred"] and len(res["runs"]) == 2
-    assert "H1" in (outs[0] / "report.md").read_text()
+        assert (together / name).stat().st_size > 100, name
+    parts = []
+    for m in ("cred", "rr"):
+        code, _, err = run(capsys, *base, "--methods", m, "--out", str(tmp_path / m))
+        assert code == 0, err
+        parts.append(str(tmp_path / m / "results.json"))
+    merged = tmp_path / "merged"
+    code, _, err = run(capsys, "report", "--results", *parts, "--out", str(merged))
+    assert code == 0, err
+    a = json.loads((together / "results.json").read_text())
+    b = json.loads((merged / "results.json").read_text())
+    assert a["runs"] == b["runs"] and a["methods"] == b["methods"] == ["rr", "cred"]
+    assert (together / "table.md").read_text() == (merged / "table.md").read_text()
+    assert "H1" in (together / "report.md").read_text()
