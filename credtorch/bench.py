@@ -104,7 +104,8 @@ def _query_benchmarks(reps: int) -> tuple[dict, dict]:
             t = time.perf_counter()
             active_preference_learning(gen, user, belief, train, g, LoopConfig(iterations=2),
                                        eval_maps=tests, true_w=true_w, start_iteration=0)
-            per_iteration[f"{method}_{domain}"] = (time.perf_counter() - t) / 3  # 3 records, 2 queries
+            # 2 queries and 3 records (the prior's too): charging it all to the 2 queries over-estimates a little
+            per_iteration[f"{method}_{domain}"] = (time.perf_counter() - t) / 2
     total = sum(per_iteration.values()) * 10 * 30
     cores = os.cpu_count() or 1
     reproduction = {"seconds_per_iteration": per_iteration,
