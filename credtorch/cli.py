@@ -195,26 +195,9 @@ def asdict_spec(spec) -> dict:
 
 
 def cmd_evaluate(args) -> int:
-    import numpy as np
+    from credtorch.experiment import evaluate_run
 
-    from credtorch.loop import evaluate_belief
-
-    run_dir = Path(args.run)
-    try:
-        run = json.loads((run_dir / "run.json").read_text())
-        samples = torch.from_numpy(np.load(run_dir / "belief_samples.npy", allow_pickle=False))
-        true_w = torch.tensor(run["config"]["true_weights"], dtype=torch.float64)
-    except FileNotFoundError as e:
-        raise CredError(f"{run_dir} is not a run folder ({Path(e.filename).name} is missing)") from None
-    except (ValueError, KeyError, json.JSONDecodeError) as e:
-        raise CredError(f"{run_dir}: unreadable run ({type(e).__name__}: {e})") from None
-    maps = {}
-    for m in args.map:
-        _, mdp = _load(m)
-        if mdp.feature_dim != samples.shape[1]:
-            raise CredError(f"map {m} has {mdp.feature_dim} features, the run's belief {samples.shape[1]}")
-        maps[mdp.name] = mdp
-    res = {"maps": evaluate_belief(type("B", (), {"samples": samples})(), true_w, maps, args.samples)}
+    res = evaluate_run(args.run, args.map, args.samples)
     if args.json:
         print(json.dumps(res))
     else:

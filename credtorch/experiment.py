@@ -164,3 +164,38 @@ def merge_results(parts: Sequence[dict]) -> dict:
     config["methods"] = methods
     return {"domain": first["domain"], "train_map": first["train_map"], "test_maps": first["test_maps"],
             "methods": methods, "config": config, "runs": ordered}
+
+
+def load_run(run_dir) -> tuple[torch.Tensor, torch.Tensor, dict]:
+    """A folder written by ``cred run``: final belief samples ``[N, D]``, true weights ``[D]``, run.json."""
+    import json
+    from pathlib import Path
+
+    from credtorch.errors import CredError
+
+    run_dir = Path(run_dir)
+    try:
+        run = json.loads((run_dir / "run.json").read_text())
+        samples = torch.from_numpy(np.load(run_dir / "belief_samples.npy", allow_pickle=False))
+        true_w = torch.tensor(run["config"]["true_weights"], dtype=torch.float64)
+    except FileNotFoundError as e:
+        raise CredError(f"{run_dir} is not a run folder ({Path(e.filename).name} is missing)") from None
+    except (ValueError, KeyError, json.JSONDecodeError) as e:
+        raise CredError(f"{run_dir}: unreadable run ({type(e).__name__}: {e})") from None
+    return samples, true_w, run
+
+
+def evaluate_run(run_dir, maps: Sequence[str], num_samples: int = 100) -> dict:
+    """``{"maps": {name: {reward_difference_pct, policy_accuracy, jaccard}}}`` of a run's final belief."""
+    from credtorch.errors import CredError
+    from credtorch.loop import evaluate_belief
+
+    samples, true_w, _ = load_run(run_dir)
+    mdps = {}
+    for m in maps:
+        mdp = load_environment(m).to_mdp()
+        if mdp.feature_dim != samples.shape[1]:
+            raise CredError(f"map {m} has {mdp.feature_dim} features, the run's belief {samples.shape[1]}")
+        mdps[mdp.name] = mdp
+    belief = Belief(samples, torch.zeros(0, samples.shape[1], dtype=torch.float64), torch.zeros(0))
+    return {"maps": evaluate_belief(belief, true_w, mdps, num_samples)}
