@@ -35,8 +35,9 @@ def information_gain(psi: torch.Tensor, samples: torch.Tensor,
     """
     logits = likelihood.logits(psi, samples)  # [P, N]
     n = logits.shape[1]
-    p = torch.sigmoid(logits)
-    cond = (F.softplus(logits).sum(1) - torch.linalg.vecdot(p, logits)) / n  # E_w[H(I | w)], [P]
+    sp = F.softplus(logits)  # -log(1 - p)
+    p = torch.exp(logits - sp)  # sigmoid(l) = exp(l - softplus(l)), reusing the softplus
+    cond = (sp.sum(1) - torch.linalg.vecdot(p, logits)) / n  # E_w[H(I | w)], [P]
     marginal = binary_entropy(p.mean(1))  # H(I), [P]
     return (marginal - cond).clamp(0.0, LOG2)
 
