@@ -6,6 +6,7 @@ Errors a user can cause are :class:`~credtorch.errors.CredError`: one line on st
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -66,11 +67,10 @@ def _load(map_arg: str, start: str | None = None, goal: str | None = None):
         mdp = mdp.with_endpoints(s, g)
         # keep the environment's endpoints in step for pictures
         labels = mdp.state_labels
+        start_label, goal_label = labels[mdp.start], labels[mdp.goal]
         if isinstance(env, GridWorld):
-            env = GridWorld(env.name, env.terrain, tuple(labels[mdp.start]), tuple(labels[mdp.goal]))
-        else:
-            object.__setattr__(env, "start", labels[mdp.start])
-            object.__setattr__(env, "goal", labels[mdp.goal])
+            start_label, goal_label = tuple(start_label), tuple(goal_label)
+        env = dataclasses.replace(env, start=start_label, goal=goal_label)
     return env, mdp
 
 

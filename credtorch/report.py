@@ -288,26 +288,27 @@ def _legend_below(fig: Figure, ms: Sequence[str]) -> None:
     fig.legend(handles=handles, loc="lower center", ncol=max(1, len(handles)), frameon=True)
 
 
-def entropy_figure(results: dict) -> Figure:
-    """Belief entropy (nats) per iteration (0 = prior): per method, the mean over users as a line and
-    ± one std (``ddof=0``) over users as a shaded band (paper Fig. 3, left)."""
+def _curve_figure(results: dict, key: str, ylabel: str, title: str) -> Figure:
+    """One Fig. 3 panel: per method, the mean over users of log ``key`` per iteration as a line and
+    ± one std (``ddof=0``) over users as a shaded band."""
     fig, ax = plt.subplots(figsize=(6, 4.2))
-    _band_panel(ax, results, lambda m: log_curve(results, m, "entropy"), "Belief entropy")
-    ax.set_title(f"{domain_name(results)}: belief entropy")
+    _band_panel(ax, results, lambda m: log_curve(results, m, key), ylabel)
+    ax.set_title(f"{domain_name(results)}: {title}")
     ax.legend(fontsize=8)
     fig.tight_layout()
     return fig
+
+
+def entropy_figure(results: dict) -> Figure:
+    """Belief entropy (nats) per iteration (0 = prior): per method, the mean over users as a line and
+    ± one std (``ddof=0``) over users as a shaded band (paper Fig. 3, left)."""
+    return _curve_figure(results, "entropy", "Belief entropy", "belief entropy")
 
 
 def info_gain_figure(results: dict) -> Figure:
     """Information gain of the query chosen at each iteration (1, 2, ...; none at 0): per method, mean
     over users as a line and ± one std over users as a band (paper Fig. 3, right)."""
-    fig, ax = plt.subplots(figsize=(6, 4.2))
-    _band_panel(ax, results, lambda m: log_curve(results, m, "info_gain"), "Information gain")
-    ax.set_title(f"{domain_name(results)}: information gain of the chosen query")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    return fig
+    return _curve_figure(results, "info_gain", "Information gain", "information gain of the chosen query")
 
 
 def entropy_info_gain_figure(results: dict) -> Figure:
