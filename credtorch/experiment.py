@@ -10,7 +10,9 @@ processes; results do not depend on how many.
 from __future__ import annotations
 
 import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
+import signal
+import sys
+import threading
 from dataclasses import asdict, dataclass, field
 from typing import Callable, Sequence
 
@@ -68,6 +70,20 @@ def _worker(spec: RunSpec) -> dict:
     return result
 
 
+def _indexed_worker(job: tuple[int, RunSpec]) -> tuple[int, dict]:
+    return job[0], _worker(job[1])
+
+
+#: Submission order: the slowest methods first (environment design costs about 3x the others per query),
+#: so that the last runs to finish are short ones and no core idles for long at the end. Results are put
+#: back in run order, so this changes the wall time only.
+_SCHEDULE = {"cred": 0, "mbp-ed": 1, "rr": 2, "cr": 3, "mbp": 4}
+
+
+def _sigterm_as_exit(signum, frame):  # pragma: no cover - exercised by the CLI test in a subprocess
+    sys.exit(128 + signum)
+
+
 @dataclass(frozen=True)
 class ExperimentSpec:
     domain: str
@@ -105,12 +121,22 @@ def run_experiment(spec: ExperimentSpec, workers: int | None = None,
     else:
         import multiprocessing as mp
 
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-            futures = {pool.submit(_worker, r): i for i, r in enumerate(runs)}
-            for done, fut in enumerate(as_completed(futures), 1):
-                results[futures[fut]] = fut.result()
-                if progress:
-                    progress(done, len(runs))
+        order = sorted(range(len(runs)), key=lambda i: (_SCHEDULE.get(runs[i].method, len(_SCHEDULE)), i))
+        # SIGTERM to this process becomes SystemExit, so leaving the ``with`` terminates the workers too
+        # (a spawn worker would otherwise run on after its parent is gone)
+        previous = None
+        if threading.current_thread() is threading.main_thread():
+            previous = signal.signal(signal.SIGTERM, _sigterm_as_exit)
+        try:
+            with mp.get_context("spawn").Pool(processes=workers) as pool:
+                jobs = [(i, runs[i]) for i in order]
+                for done, (i, r) in enumerate(pool.imap_unordered(_indexed_worker, jobs), 1):
+                    results[i] = r
+                    if progress:
+                        progress(done, len(runs))
+        finally:
+            if previous is not None:
+                signal.signal(signal.SIGTERM, previous)
     out_runs, timings = [], []
     for r in results:
         assert r is not None

@@ -81,3 +81,73 @@ def test_experiment_writes_everything_and_is_reproducible(capsys, tmp_path):
     assert a["runs"] == b["runs"] and a["methods"] == b["methods"] == ["rr", "cred"]
     assert (together / "table.md").read_text() == (merged / "table.md").read_text()
     assert "H1" in (together / "report.md").read_text()
+
+
+@pytest.mark.slow
+def test_process_pool_gives_the_same_results_as_one_process():
+    """Runs go to the pool slowest-first and come back out of order; the results keep run order."""
+    from credtorch.experiment import ExperimentSpec, run_experiment
+
+    spec = ExperimentSpec("street", users=2, iterations=1, methods=("mbp", "cr"))
+    one = run_experiment(spec, workers=1)
+    two = run_experiment(spec, workers=2)
+    one.pop("_timings"), two.pop("_timings")
+    assert one == two
+    assert [(r["method"], r["user"]) for r in two["runs"]] == [("mbp", 0), ("cr", 0), ("mbp", 1), ("cr", 1)]
+
+
+def _children(pid: int) -> list[int]:
+    from pathlib import Path
+
+    kids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            kids.append(int(stat.parent.name))
+    return kids
+
+
+def _running(pid: int) -> bool:
+    try:
+        state = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not __import__("os").path.isdir("/proc/self"), reason="needs Linux /proc")
+def test_sigterm_to_experiment_stops_its_workers(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "credtorch.cli", "experiment", "--domain", "street",
+                             "--users", "2", "--iterations", "30", "--methods", "cred", "--workers", "2",
+                             "--quiet", "--out", str(tmp_path / "x")], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE)
+    kids: list[int] = []
+    try:
+        deadline = time.time() + 60
+        while time.time() < deadline and len(kids) < 2:
+            time.sleep(0.5)
+            kids = _children(proc.pid)
+        assert len(kids) >= 2, "the workers never started"
+        time.sleep(2)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) != 0
+        time.sleep(1)
+        alive = [k for k in kids if _running(k)]
+        assert alive == [], f"workers still running after SIGTERM: {alive}"
+    finally:
+        for k in set(kids) | set(_children(proc.pid)):
+            try:
+                os.kill(k, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        proc.kill()
