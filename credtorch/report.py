@@ -48,7 +48,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
-from scipy.stats import f_oneway  # noqa: E402
+from scipy.stats import f_oneway, wilcoxon  # noqa: E402
 
 # -- names, colours, the paper's numbers -------------------------------------------------------------
 METHOD_ORDER: tuple[str, ...] = ("rr", "mbp", "mbp-ed", "cr", "cred")
@@ -688,6 +688,74 @@ def _paper_comparison(results: dict) -> list[str]:
     return out
 
 
+def paired_test(a: np.ndarray, b: np.ndarray) -> float | None:
+    """Two-sided Wilcoxon signed-rank p-value of the paired values ``a - b`` (one pair per (user, map):
+    the methods of one user share their random seeds, so pairing is sound); ``None`` when it cannot be
+    computed (unequal lengths, fewer than 2 pairs, or every difference zero)."""
+    if a.shape != b.shape or a.size < 2 or not np.any(a - b):
+        return None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return float(wilcoxon(a, b).pvalue)
+
+
+def _user_weights(results: dict) -> dict[int, list[float]]:
+    out: dict[int, list[float]] = {}
+    for r in results.get("runs", []):
+        if r.get("true_weights") is not None:
+            out.setdefault(int(r.get("user", 0)), list(r["true_weights"]))
+    return out
+
+
+def _spread(results: dict, bad: float = -10.0) -> list[str]:
+    """Where the reward-difference means come from: the prior's values, robust summaries, and users."""
+    fi = final_iteration(results)
+    ms = methods(results)
+    out = ["## Where the means come from", ""]
+    if fi is None or not ms:
+        return out + ["No runs."]
+    prior = {met: metric_values(results, ms[0], met, 0) for met in METRICS}
+    if all(v.size for v in prior.values()):
+        out += [f"Before any query (iteration 0, the prior; the same for every method), test-map means: "
+                + ", ".join(f"{TABLE_HEADERS[met]} {_g(float(prior[met].mean()))}" for met in METRICS)
+                + ". The paper reports about 0.90 policy accuracy at iteration 0 on its OSM test maps.", ""]
+    out += [f"Reward difference on the test maps at iteration {fi}, one value per (user, map). The mean is "
+            f"sensitive to a few bad (user, map) pairs; the median and the share worse than {bad:g} % show "
+            "how typical they are. *p (paired)*: Wilcoxon signed-rank test of CRED against the method, "
+            "paired by (user, map).", "",
+            "| Method | Mean | Median | Worst | Share < " + f"{bad:g} % | p (paired) vs CRED |", "|---|---|---|---|---|---|"]
+    vals = {m: metric_values(results, m, "reward_difference_pct", fi) for m in ms}
+    for m in ms:
+        v = vals[m]
+        if not v.size:
+            continue
+        p = None if m == OURS or OURS not in vals else paired_test(vals[OURS], v)
+        out.append(f"| {method_name(m)} | {v.mean():.2f} | {np.median(v):.2f} | {v.min():.2f} | "
+                   f"{(v < bad).mean():.2f} | {'–' if p is None else _p(p)} |")
+    weights = _user_weights(results)
+    users = sorted(weights)
+    if users:
+        out += ["", f"Per user: mean reward difference over the test maps at iteration {fi}, and the user's "
+                "smallest |true weight|: a component near 0 has a sign that a few answers cannot settle, and "
+                "on a new map the sign can change the route (a positive weight rewards detours).", "",
+                "| User | True weights | min \|w_i\| | " + " | ".join(method_name(m) for m in ms) + " |",
+                "|---|---|---|" + "---|" * len(ms)]
+        n_maps = len(results.get("test_maps", []))
+        for u in users:
+            cells = []
+            for m in ms:
+                run = next((r for r in _runs(results, m) if int(r.get("user", 0)) == u), None)
+                e = _entries(run).get(fi) if run else None
+                v = [((e or {}).get("metrics") or {}).get(mp, {}).get("reward_difference_pct")
+                     for mp in results.get("test_maps", [])]
+                v = [x for x in v if _finite(x)]
+                cells.append(f"{np.mean(v):.2f}" if v and len(v) == n_maps else "–")
+            w = weights[u]
+            out.append(f"| {u} | " + ", ".join(f"{x:+.2f}" for x in w) + f" | {min(abs(x) for x in w):.2f} | "
+                       + " | ".join(cells) + " |")
+    return out
+
+
 def hypotheses_report(results: dict, h1_iterations: tuple[int, int] = (1, 10), tol: float = 0.01,
                       reward_tol: float = 0.5, alpha: float = ALPHA) -> str:
     """``report.md`` for one domain: whether H1–H3 hold here, with the numbers, plus Table I and a
@@ -704,6 +772,9 @@ def hypotheses_report(results: dict, h1_iterations: tuple[int, int] = (1, 10), t
       all three metrics; per metric it says whether CRED differs significantly from every baseline.
     - Paper comparison: CRED "meets or beats" a paper number iff its mean, rounded to 2 decimals (as the
       paper prints), is ``>=`` the paper's mean (all metrics are higher-is-better).
+    - Where the means come from: the prior's (iteration 0) test-map values; per method the mean, median,
+      worst value and share below -10 % of the final reward difference, with a paired Wilcoxon test
+      against CRED; and each user's mean over the test maps next to their true weights.
 
     Methods missing from the results are skipped; a hypothesis without CRED or without any baseline
     "cannot be assessed"."""
@@ -722,6 +793,7 @@ def hypotheses_report(results: dict, h1_iterations: tuple[int, int] = (1, 10), t
     lines += _h3(results, alpha) + [""]
     lines += ["## Table I (here)", "", results_table(results, alpha=alpha).rstrip(), ""]
     lines += _paper_comparison(results) + [""]
+    lines += _spread(results) + [""]
     return "\n".join(lines)
 
 
@@ -731,5 +803,5 @@ __all__ = [
     "final_iteration", "metric_values", "metric_curve", "log_values", "log_curve", "one_way_anova",
     "compare_metric", "entropy_figure", "info_gain_figure", "entropy_info_gain_figure",
     "learning_curve_figure", "default_boxplot_iterations", "metric_boxplots", "results_table",
-    "convergence_iteration", "info_gain_summary", "hypotheses_report",
+    "convergence_iteration", "info_gain_summary", "hypotheses_report", "paired_test",
 ]

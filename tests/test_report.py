@@ -242,3 +242,30 @@ def test_h3_fails_when_cred_worse_on_one_metric():
     assert _verdict(md, "H3") == "does not hold"
     assert "not better than RR, MBP, MBP+ED, CR" in md
     assert "CRED **does not meet** the paper's numbers" in md
+
+
+def test_paired_test_known_cases():
+    a = np.arange(10, dtype=float)
+    assert report.paired_test(a, a) is None  # no differences
+    assert report.paired_test(a, a[:5]) is None  # unpaired
+    p = report.paired_test(a + 1.0 + 0.01 * a, a)  # every difference positive
+    assert p is not None and p < 0.01
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal(200)
+    assert report.paired_test(x, x + 0.01 * rng.standard_normal(200)) > 0.01
+
+
+def test_spread_section_medians_and_users():
+    def metric_fn(m, u, it, k):  # CRED: one very bad (user, map) pair, every other pair perfect
+        rd = -300.0 if (m == "cred" and u == 0 and k == 1 and it > 0) else (0.0 if m == "cred" else -2.0)
+        return rd, 0.9, 0.9
+
+    res = make_results(n_users=3, metric_fn=metric_fn)
+    text = report.hypotheses_report(res)
+    section = text[text.index("## Where the means come from"):]
+    row = next(line for line in section.splitlines() if line.startswith("| CRED |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[1] == "-50.00" and cells[2] == "0.00" and cells[3] == "-300.00"  # mean, median, worst
+    assert cells[4] == f"{1 / 6:.2f}"
+    user0 = next(line for line in section.splitlines() if line.startswith("| 0 |"))
+    assert user0.rstrip(" |").endswith("-150.00")  # CRED's mean over the two test maps for user 0
