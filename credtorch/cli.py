@@ -238,7 +238,7 @@ def cmd_experiment(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from credtorch.experiment import merge_results
+    from credtorch.experiment import combine_results
 
     loaded = []
     for f in args.results:
@@ -248,7 +248,7 @@ def cmd_report(args) -> int:
             raise CredError(f"no such results file: {f}") from None
         except json.JSONDecodeError as e:
             raise CredError(f"{f}: not valid JSON ({e})") from None
-    merged = merge_results(loaded)
+    merged = combine_results(loaded)
     out = _out_dir(args.out)
     _write_json(out / "results.json", merged)
     _write_report(merged, out)
@@ -370,7 +370,8 @@ def build_parser() -> argparse.ArgumentParser:
     x.set_defaults(func=cmd_experiment)
 
     rp = sub.add_parser("report", help="figures, Table I and the hypothesis report from results.json files "
-                                       "(several are merged: e.g. methods run separately)")
+                                       "(several are merged: methods run separately are joined, different "
+                                       "seeds are pooled as replicates)")
     rp.add_argument("--results", required=True, nargs="+", help="results.json files of one domain")
     rp.add_argument("--out", required=True)
     rp.set_defaults(func=cmd_report)

@@ -192,6 +192,45 @@ def merge_results(parts: Sequence[dict]) -> dict:
             "methods": methods, "config": config, "runs": ordered}
 
 
+def combine_results(parts: Sequence[dict]) -> dict:
+    """One results dict from several: parts of the same seed are merged (:func:`merge_results`), and
+    several seeds are pooled as replicates.
+
+    Each seed has its own ten ground-truth users, so pooling renumbers them: the run of user ``u`` of the
+    ``i``-th seed (seeds in increasing order) becomes user ``i * n + u``, with ``n`` one more than the
+    largest user index of any seed, and keeps its ``seed``. ``config["seeds"]`` lists the pooled seeds.
+    """
+    from credtorch.errors import CredError
+
+    if not parts:
+        raise CredError("no results to merge")
+    by_seed: dict = {}
+    try:
+        for p in parts:
+            by_seed.setdefault(p["config"].get("seed"), []).append(p)
+    except (KeyError, TypeError, AttributeError) as e:
+        raise CredError(f"not a results file of cred experiment (missing {e})") from None
+    merged = {seed: merge_results(group) for seed, group in by_seed.items()}
+    if len(merged) == 1:
+        return next(iter(merged.values()))
+    seeds = sorted(merged, key=lambda s: (s is None, s))
+    first = merged[seeds[0]]
+    for s in seeds[1:]:
+        for key in ("domain", "train_map", "test_maps"):
+            if merged[s][key] != first[key]:
+                raise CredError(f"cannot pool results with different {key}: {merged[s][key]!r} and {first[key]!r}")
+    n = 1 + max(int(r["user"]) for m in merged.values() for r in m["runs"])
+    runs = []
+    for i, s in enumerate(seeds):
+        for r in merged[s]["runs"]:
+            runs.append({**r, "user": i * n + int(r["user"]), "seed": s})
+    methods = [m for m in METHODS if any(r["method"] == m for r in runs)]
+    config = {k: v for k, v in first["config"].items() if k not in ("seed", "users_weights")}
+    config.update(methods=methods, seeds=seeds, users=len({r["user"] for r in runs}))
+    return {"domain": first["domain"], "train_map": first["train_map"], "test_maps": first["test_maps"],
+            "methods": methods, "config": config, "runs": runs}
+
+
 def load_run(run_dir) -> tuple[torch.Tensor, torch.Tensor, dict]:
     """A folder written by ``cred run``: final belief samples ``[N, D]``, true weights ``[D]``, run.json."""
     import json

@@ -785,6 +785,10 @@ def hypotheses_report(results: dict, h1_iterations: tuple[int, int] = (1, 10), t
              f"{', '.join(results.get('test_maps', [])) or '–'}; final iteration: {fi}; methods: "
              + (", ".join(f"{method_name(m)} ({len(_runs(results, m))} users)" for m in ms) or "none") + ".",
              ""]
+    seeds = (results.get("config") or {}).get("seeds")
+    if seeds:
+        lines += [f"Seeds {', '.join(str(s) for s in seeds)} pooled: each seed's ten ground-truth users are "
+                  "replicates, renumbered one after another.", ""]
     missing = [m for m in METHOD_ORDER if m not in ms]
     if missing:
         lines += [f"Not run (skipped): {', '.join(method_name(m) for m in missing)}.", ""]

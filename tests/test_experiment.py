@@ -151,3 +151,23 @@ def test_sigterm_to_experiment_stops_its_workers(tmp_path):
             except ProcessLookupError:
                 pass
         proc.kill()
+
+
+def test_combine_results_pools_seeds_and_merges_parts():
+    from credtorch.experiment import combine_results
+    from credtorch.errors import CredError
+
+    def part(seed, method, users, maps=("a", "b")):
+        return {"domain": "street", "train_map": "street_3x3", "test_maps": list(maps), "methods": [method],
+                "config": {"seed": seed, "users": len(users), "users_weights": []},
+                "runs": [{"method": method, "user": u, "true_weights": [seed, u], "log": []} for u in users]}
+
+    one = combine_results([part(0, "rr", [0, 1]), part(0, "cred", [0, 1])])  # one seed: a plain merge
+    assert one["config"]["seed"] == 0 and len(one["runs"]) == 4 and one["methods"] == ["rr", "cred"]
+    pooled = combine_results([part(3, "rr", [0, 1]), part(1, "rr", [0, 1]), part(1, "cred", [0, 1])])
+    assert pooled["config"]["seeds"] == [1, 3] and pooled["config"]["users"] == 4
+    assert sorted((r["method"], r["user"], r["seed"]) for r in pooled["runs"]) == [
+        ("cred", 0, 1), ("cred", 1, 1), ("rr", 0, 1), ("rr", 1, 1), ("rr", 2, 3), ("rr", 3, 3)]
+    assert next(r for r in pooled["runs"] if r["user"] == 3)["true_weights"] == [3, 1]
+    with pytest.raises(CredError, match="different test_maps"):
+        combine_results([part(0, "rr", [0]), part(1, "rr", [0], maps=("a",))])

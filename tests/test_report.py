@@ -269,3 +269,10 @@ def test_spread_section_medians_and_users():
     assert cells[4] == f"{1 / 6:.2f}"
     user0 = next(line for line in section.splitlines() if line.startswith("| 0 |"))
     assert user0.rstrip(" |").endswith("-150.00")  # CRED's mean over the two test maps for user 0
+
+
+def test_report_names_pooled_seeds():
+    res = make_results(n_users=2)
+    assert "pooled" not in report.hypotheses_report(res)
+    res["config"] = {**res.get("config", {}), "seeds": [0, 1, 2]}
+    assert "Seeds 0, 1, 2 pooled" in report.hypotheses_report(res)
