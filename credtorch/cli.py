@@ -220,6 +220,7 @@ def cmd_experiment(args) -> int:
         raise CredError("--users must lie in 1..10 (the ground truth has 10 users)")
     if iterations < 1:
         raise CredError("--iterations must be at least 1")
+    box = _box_iterations(args.box_iterations, iterations)
     out = _out_dir(args.out)
     domains = ("gridworld", "street") if args.domain == "both" else (args.domain,)
     for domain in domains:
@@ -232,7 +233,7 @@ def cmd_experiment(args) -> int:
         timings = results.pop("_timings")
         _write_json(dest / "results.json", results)
         _write_json(dest / "timings.json", {"seconds_per_iteration": timings})
-        _write_report(results, dest)
+        _write_report(results, dest, box)
         print(f"wrote {dest}/results.json, table.md, report.md and figures")
     return 0
 
@@ -249,9 +250,12 @@ def cmd_report(args) -> int:
         except json.JSONDecodeError as e:
             raise CredError(f"{f}: not valid JSON ({e})") from None
     merged = combine_results(loaded)
+    from credtorch.report import final_iteration
+
+    box = _box_iterations(args.box_iterations, final_iteration(merged) or 0)
     out = _out_dir(args.out)
     _write_json(out / "results.json", merged)
-    _write_report(merged, out)
+    _write_report(merged, out, box)
     print(f"wrote {out}/results.json, table.md, report.md and figures")
     return 0
 
@@ -275,13 +279,23 @@ def _progress(label: str, disable: bool = False):
     return update
 
 
-def _write_report(results: dict, dest: Path) -> None:
+def _box_iterations(values: list[int] | None, last: int) -> list[int] | None:
+    """``--box-iterations``, checked against the run length (``None``: the report's default choice)."""
+    if values is None:
+        return None
+    bad = [v for v in values if not 0 <= v <= last]
+    if bad:
+        raise CredError(f"--box-iterations must lie in 0..{last} (the runs' iterations): got {bad[0]}")
+    return sorted(set(values))
+
+
+def _write_report(results: dict, dest: Path, box_iterations: list[int] | None = None) -> None:
     import matplotlib.pyplot as plt
 
     from credtorch import report
 
     figures = {"entropy.png": report.entropy_figure(results), "info_gain.png": report.info_gain_figure(results),
-               "metrics_boxplots.png": report.metric_boxplots(results)}
+               "metrics_boxplots.png": report.metric_boxplots(results, box_iterations)}
     if hasattr(report, "learning_curve_figure"):
         figures["learning_curves.png"] = report.learning_curve_figure(results)
     for name, fig in figures.items():
@@ -367,6 +381,8 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--quick", action="store_true", help="3 users, 10 iterations: a few minutes")
     x.add_argument("--out", required=True)
     x.add_argument("--quiet", action="store_true")
+    x.add_argument("--box-iterations", type=int, nargs="+", metavar="IT",
+                   help="iterations of the box plots (default: every 5th and the last)")
     x.set_defaults(func=cmd_experiment)
 
     rp = sub.add_parser("report", help="figures, Table I and the hypothesis report from results.json files "
@@ -374,6 +390,8 @@ def build_parser() -> argparse.ArgumentParser:
                                        "seeds are pooled as replicates)")
     rp.add_argument("--results", required=True, nargs="+", help="results.json files of one domain")
     rp.add_argument("--out", required=True)
+    rp.add_argument("--box-iterations", type=int, nargs="+", metavar="IT",
+                    help="iterations of the box plots (default: every 5th and the last)")
     rp.set_defaults(func=cmd_report)
 
     b = sub.add_parser("bench", help="speed benchmarks (numbers printed)")

@@ -52,6 +52,8 @@ def test_run_then_evaluate(capsys, tmp_path):
     (["evaluate", "--run", "/no/such/run", "--map", "helsinki"], "is not a run folder"),
     (["experiment", "--domain", "street", "--users", "11", "--out", "x"], "--users must lie in 1..10"),
     (["experiment", "--domain", "street", "--methods", "cred", "xx", "--out", "x"], "unknown method 'xx'"),
+    (["experiment", "--domain", "street", "--iterations", "5", "--box-iterations", "0", "7", "--out", "x"],
+     "--box-iterations must lie in 0..5"),
 ])
 def test_bad_run_arguments(capsys, tmp_path, monkeypatch, argv, message):
     monkeypatch.chdir(tmp_path)
@@ -64,7 +66,7 @@ def test_experiment_writes_everything_and_is_reproducible(capsys, tmp_path):
     """The same seed gives the same results.json, also when the methods run separately and are merged."""
     base = ["experiment", "--domain", "street", "--users", "1", "--iterations", "2", "--workers", "1", "--quiet"]
     together = tmp_path / "together"
-    code, _, err = run(capsys, *base, "--methods", "rr", "cred", "--out", str(together))
+    code, _, err = run(capsys, *base, "--methods", "rr", "cred", "--box-iterations", "0", "2", "--out", str(together))
     assert code == 0, err
     for name in ("results.json", "table.md", "report.md", "entropy.png", "info_gain.png", "metrics_boxplots.png"):
         assert (together / name).stat().st_size > 100, name
