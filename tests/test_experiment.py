@@ -173,3 +173,19 @@ def test_combine_results_pools_seeds_and_merges_parts():
     assert next(r for r in pooled["runs"] if r["user"] == 3)["true_weights"] == [3, 1]
     with pytest.raises(CredError, match="different test_maps"):
         combine_results([part(0, "rr", [0]), part(1, "rr", [0], maps=("a",))])
+
+
+def test_ed_budget_script_on_a_tiny_budget(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "evaluate" / "ed_budget.py"
+    out = tmp_path / "b.json"
+    proc = subprocess.run([sys.executable, str(script), "--domain", "street", "--users", "1", "--answers", "1",
+                           "--seeds", "1", "--budgets", "4+1", "--out", str(out)],
+                          capture_output=True, text=True, check=True)
+    rows = json.loads(out.read_text())["rows"]
+    assert [r["method"] for r in rows] == ["rr", "cr", "cred 4+1"]
+    assert all(0.0 <= r["info_gain"] <= np.log(2) + 1e-6 for r in rows)
+    assert "| cred 4+1 |" in proc.stdout
