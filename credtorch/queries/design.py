@@ -101,6 +101,12 @@ class EnvironmentDesignConfig:
     6 BO steps with 40 L-BFGS iterations took 2.6-4.1 s per query for a best information gain of
     0.57-0.59; 16 initial + 4 BO steps with 20 iterations took 1.3-1.4 s for 0.56-0.60 (CR alone: 0.55).
     The GP's fit is the cost; a wider batched initial design is nearly free.
+
+    ``evaluate/ed_budget.py`` (results in ``results/ed_budget/``; training maps only, 5 users' beliefs after
+    3 and 10 answers) measured the information gain against the budget. Street (36-D): 16+4 gives 0.356 /
+    0.246, 16+12 gives 0.408 / 0.297 (RR at the same beliefs: 0.362 / 0.284) at about 2.6x the time, which
+    the 30-minute reproduction cannot afford. GridWorld (5-D latent): 16+4 gives 0.604 / 0.279, 48+0
+    (Sobol only) 0.604 / 0.291 in less time, 32+8 0.608 / 0.328 at 2x (RR 0.592 / 0.423).
     """
 
     num_initial: int = 16
