@@ -16,10 +16,11 @@ exact planner gives the optimal policy ``pi_est``; ``pi_gt`` is the optimal poli
 - ``policy_accuracy``: the fraction of states (all but the goal; every state can reach it) where the
   action of ``pi_est`` is optimal for the true reward. Under a finite horizon the optimal policy depends
   on the moves left; "the optimal action at a state" is that of a route *starting* there, i.e. with the
-  full horizon ``T`` left: ``argmax_a Q_T(s, a)``. Ties: ``pi_est`` takes the lowest-index maximiser (as
-  in rollouts), and its action counts as correct when it is *an* optimal action of the true reward,
-  ``Q_T^true(s, a_est) >= max_a Q_T^true(s, a) - tol`` with ``tol = 1e-5 * goal_bonus`` (float32
-  rounding of the values); equally good actions are equally right.
+  full horizon ``T`` left: ``argmax_a Q_T(s, a)``. Ties: ``pi_est`` takes the lowest-index maximiser
+  within the planner's tie tolerance (as in rollouts), and its action counts as correct when it is *an*
+  optimal action of the true reward, ``Q_T^true(s, a_est) >= max_a Q_T^true(s, a) - tol``, with ``tol``
+  the planner's tie tolerance (``1e-9 * goal_bonus``: the metrics plan in float64); equally good actions
+  are equally right.
 - ``jaccard``: ``|V_est & V_gt| / |V_est | V_gt|`` over the sets of states the two rollouts visit
   (start included).
 """
@@ -33,7 +34,7 @@ import torch
 
 from credtorch.envs.mdp import TabularMDP
 from credtorch.planning import Planner, ValueIteration, rollout
-from credtorch.planning.value_iteration import ValueIterationPolicy
+from credtorch.planning.value_iteration import ValueIterationPolicy, greedy_actions, tie_tolerance
 
 
 # -- belief entropy ----------------------------------------------------------------------------------
@@ -121,7 +122,7 @@ def policy_metrics(mdp: TabularMDP, true_w: torch.Tensor, samples: torch.Tensor,
                    planner: Planner | None = None) -> PolicyMetrics:
     """Reward difference (%), policy accuracy and Jaccard similarity of the belief ``samples`` ``[N, D]``
     against the true weights ``[D]`` on ``mdp``, as defined in the module docstring."""
-    planner = planner or ValueIteration()
+    planner = planner or ValueIteration(torch.float64)
     est = evenly_spaced(samples.to(torch.float64), num_samples)  # [n, D]
     w = torch.cat([true_w.to(torch.float64).view(1, -1), est])  # [1 + n, D]: the truth first
     policy = planner.plan(mdp, w)
@@ -132,11 +133,11 @@ def policy_metrics(mdp: TabularMDP, true_w: torch.Tensor, samples: torch.Tensor,
     diff = 100.0 * (R_est - R_gt) / R_gt.abs().clamp_min(1e-9)
     # policy accuracy at full horizon
     if not isinstance(policy, ValueIterationPolicy):
-        policy = ValueIteration().plan(mdp, w)
+        policy = ValueIteration(torch.float64).plan(mdp, w)
     q = policy.q_values()[0]  # [1 + n, S, A]
-    a_est = q[1:].argmax(dim=2)  # [n, S]
+    tol = tie_tolerance(q.dtype) * mdp.goal_bonus
+    a_est = greedy_actions(q[1:], tol)  # [n, S]
     q_true = q[0]  # [S, A]
-    tol = 1e-5 * mdp.goal_bonus
     ok = q_true.gather(1, a_est.T).T >= q_true.max(dim=1).values.unsqueeze(0) - tol  # [n, S]
     states = torch.ones(mdp.num_states, dtype=torch.bool)
     states[mdp.goal] = False

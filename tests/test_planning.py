@@ -153,3 +153,27 @@ def test_every_unit_ball_weight_reaches_the_goal():
         w = w / w.norm(dim=1, keepdim=True)  # the hardest case: on the sphere
         ro = rollout(ValueIteration().plan(mdp, w))
         assert bool(ro.reached_goal.all()), name
+
+
+def test_greedy_actions_breaks_near_ties_toward_the_lowest_index():
+    from credtorch.planning.value_iteration import greedy_actions
+
+    q = torch.tensor([[1.0, 1.0 + 1e-9, 0.5], [float("-inf"), 0.2, 0.2 + 1e-3], [float("-inf")] * 3],
+                     dtype=torch.float64)
+    assert greedy_actions(q, 1e-6).tolist() == [0, 2, 0]
+    assert greedy_actions(q, 0.0).tolist() == [1, 2, 0]
+    assert greedy_actions(q, 1e-2).tolist() == [0, 1, 0]
+
+
+def test_routes_do_not_depend_on_rounding_noise():
+    """Equal-feature routes tie under every weight vector; weights 1e-4 apart must take the same one
+    (without the tie tolerance, float rounding chose between them and Jaccard fell to about 0.96)."""
+    from credtorch.metrics import policy_metrics
+    from credtorch.users import ground_truth_weights
+
+    g = torch.Generator().manual_seed(0)
+    mdp = load_mdp("crossroads_pass")
+    for w in ground_truth_weights(4, num_users=10, seed=0):
+        samples = w + 1e-4 * torch.randn(20, 4, generator=g, dtype=torch.float64)
+        m = policy_metrics(mdp, w, samples, 20)
+        assert m.jaccard == 1.0 and m.policy_accuracy == 1.0, w

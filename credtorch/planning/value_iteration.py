@@ -8,12 +8,15 @@ with ``r(s, a) = w . features(s, a) + goal_bonus * [next(s, a) = goal]`` and ``r
 actions. ``V_k(s)`` is the best return of at most ``k`` moves from ``s``; the goal is absorbing.
 
 The greedy policy with ``k`` moves left takes ``argmax_a Q_k(s, a)``, ties broken toward the lowest action
-index (``torch.argmax`` returns the first maximum), so rollouts are deterministic.
-
-Speed: the loop runs on a weights-last layout (``[E * S, B]`` values, ``[E, A, S, B]`` rewards) so that
-every operation is a contiguous vector operation over the ``B`` weights, with preallocated outputs. The
-default dtype is float32: rewards are accurate to about ``1e-7`` of the goal bonus, far below any real
-difference between routes; pass ``dtype=torch.float64`` for more.
+index, so rollouts are deterministic. A tie is any ``Q`` within ``tie_tolerance(dtype) * goal_bonus`` of
+the maximum (:func:`greedy_actions`): two routes with the same features have the same return under every
+weight vector, but their float sums differ in the last bits depending on the order of the moves, and
+without a tolerance that rounding noise, not the weights, chose between them (on the GridWorld test maps
+it cost about 0.04 of Jaccard similarity to beliefs at the true weights; ``evaluate/metric_sensitivity.py``).
+The tolerance is ``1e-9`` of the bonus in float64 (noise about ``1e-13``) and ``2e-6`` in float32 (noise
+up to about ``1e-4`` absolute on a 15 x 15 grid, whose bonus is 113); real differences between routes are
+larger (a test compares with Dijkstra, where two routes differ by ``1.3e-3``). Use float64 where ties
+matter (the metrics do).
 """
 
 from __future__ import annotations
@@ -24,6 +27,23 @@ import torch
 
 from credtorch.envs.mdp import MDPBatch, TabularMDP
 from credtorch.planning.base import Planner, Policy, as_weights, transition_rewards
+
+
+#: Relative tolerance of a tie between actions (times the MDP's goal bonus), per dtype; also the tolerance
+#: with which :mod:`credtorch.metrics` counts an action as optimal.
+TIE_RTOL = {torch.float64: 1e-9, torch.float32: 2e-6}
+
+
+def tie_tolerance(dtype: torch.dtype) -> float:
+    return TIE_RTOL.get(dtype, 2e-6)
+
+
+def greedy_actions(q: torch.Tensor, tol: torch.Tensor | float) -> torch.Tensor:
+    """The lowest action index whose value is within ``tol`` of the best: ``q`` ``[..., A]`` -> ``[...]``.
+    ``tol`` broadcasts against ``q[..., :1]``. Invalid actions (``-inf``) are never chosen while a valid one
+    exists."""
+    near = q >= q.amax(dim=-1, keepdim=True) - tol
+    return near.to(torch.int8).argmax(dim=-1)  # argmax returns the first maximal index
 
 
 def finite_horizon_values(batch: MDPBatch, rewards: torch.Tensor, horizon: int) -> torch.Tensor:
@@ -138,7 +158,8 @@ class ValueIterationPolicy(Policy):
         r = self.rewards[ar_e, ar_b, states]  # [E, B, A]
         nxt = self.batch.next_state[ar_e, states]  # [E, B, A]
         v_prev = self.values[ar_e.view(E, 1, 1), (steps_left - 1).view(E, 1, 1), nxt, ar_b.view(1, B, 1)]
-        return (r + v_prev).argmax(dim=2)  # [E, B]
+        tol = (tie_tolerance(r.dtype) * self.batch.goal_bonus).to(r.dtype).view(E, 1, 1)
+        return greedy_actions(r + v_prev, tol)  # [E, B]
 
 
 class ValueIteration(Planner):
