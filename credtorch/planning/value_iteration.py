@@ -17,6 +17,11 @@ The tolerance is ``1e-9`` of the bonus in float64 (noise about ``1e-13``) and ``
 up to about ``1e-4`` absolute on a 15 x 15 grid, whose bonus is 113); real differences between routes are
 larger (a test compares with Dijkstra, where two routes differ by ``1.3e-3``). Use float64 where ties
 matter (the metrics do).
+
+Speed: the loop runs on a weights-last layout (``[E * S, B]`` values, ``[E, A, S, B]`` rewards) so that
+every operation is a contiguous vector operation over the ``B`` weights, with preallocated outputs. The
+default dtype is float32: rewards are accurate to about ``1e-7`` of the goal bonus, far below any real
+difference between routes; pass ``dtype=torch.float64`` for more.
 """
 
 from __future__ import annotations
@@ -35,7 +40,8 @@ TIE_RTOL = {torch.float64: 1e-9, torch.float32: 2e-6}
 
 
 def tie_tolerance(dtype: torch.dtype) -> float:
-    return TIE_RTOL.get(dtype, 2e-6)
+    """``TIE_RTOL`` of ``dtype``; other dtypes get float32's."""
+    return TIE_RTOL.get(dtype, TIE_RTOL[torch.float32])
 
 
 def greedy_actions(q: torch.Tensor, tol: torch.Tensor | float) -> torch.Tensor:
