@@ -119,14 +119,19 @@ def test_lightning_module_checkpoint_round_trip(tmp_path):
 def test_train_script_tiny_budget_and_export_round_trip(tmp_path):
     script = _train_script()
     out = tmp_path / "vae"
-    result = script.main(["--out-dir", str(out), "--n-train", "512", "--n-val", "256", "--epochs", "8",
+    result = script.main(["--out-dir", str(out), "--n-train", "512", "--n-val", "256", "--epochs", "14",
                           "--batch-size", "16", "--lr", "3e-3", "--channels", "16", "32", "32",
                           "--hidden", "64", "--decoder-channels", "16", "--quiet"])
     initial, final = result["initial"], result["final"]
-    assert final["loss"] < 0.9 * initial["loss"]
+    # What holds for any correct kernel: training first sits on a plateau (predicting each terrain's
+    # frequency, loss ~292) and leaves it after a number of epochs that depends on the last bits of the
+    # CPU's float32 kernels (epoch 5 with AVX2/AVX-512, epoch 7 with ATEN_CPU_CAPABILITY=default). 8 epochs
+    # ended on either side of the escape (0.80 or 0.92 of the initial loss); 14 end well past it on every
+    # kernel (0.64-0.66, accuracy 0.66 against 0.34 for always guessing the commonest terrain).
+    assert final["loss"] < 0.85 * initial["loss"]
     losses = [row["train/loss"] for row in result["history"]]
-    assert len(losses) == 8 and losses[-1] < losses[0]
-    assert final["acc"] > final["majority_class_acc"] + 0.05
+    assert len(losses) == 14 and losses[-1] < losses[0]
+    assert final["acc"] > final["majority_class_acc"] + 0.1
 
     meta = json.loads((out / "config.json").read_text())
     assert meta["training"]["n_train"] == 512

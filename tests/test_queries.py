@@ -39,10 +39,14 @@ def test_counterfactual_returns_the_best_pair_of_optimal_trajectories():
     w = cr.counterfactual_weights(belief, g2)
     ro = rollout(ValueIteration().plan(mdp, w))
     feats = ro.features[0]
-    best = max(float(information_gain((feats[i] - feats[j]).view(1, -1).float(),
-                                      belief.samples[torch.linspace(0, 49999, 5000).round().long()].float()))
-               for i in range(8) for j in range(i + 1, 8))
-    assert q.info_gain == pytest.approx(best, abs=1e-6)
+    samples = belief.samples[torch.linspace(0, belief.samples.shape[0] - 1, 5000).round().long()]
+    gains = {(i, j): float(information_gain((feats[i] - feats[j]).view(1, -1), samples.double()))
+             for i in range(8) for j in range(i + 1, 8)}  # float64, one pair at a time
+    best = max(gains.values())
+    # the chosen pair is the float64 best (first on ties) and its gain is exact to float64, on any CPU
+    first = next(k for k, g in gains.items() if g >= best - 1e-10)
+    assert q.info_gain == pytest.approx(best, abs=1e-12)
+    assert torch.equal(q.psi, feats[first[0]] - feats[first[1]])
     assert q.a.reached_goal and q.b.reached_goal and q.env is mdp
     assert 0 < q.info_gain <= np.log(2)
 

@@ -17,7 +17,7 @@ from credtorch.belief.belief import Belief
 from credtorch.envs.mdp import MDPBatch, TabularMDP
 from credtorch.metrics import evenly_spaced
 from credtorch.planning.base import Rollouts
-from credtorch.queries.information import information_gain, pair_indices
+from credtorch.queries.information import most_informative, pair_indices
 from credtorch.types import Query
 
 
@@ -44,14 +44,15 @@ class QueryGenerator(ABC):
 def best_pairs_of_rollouts(ro: Rollouts, belief: Belief, info: InformationConfig) -> list[Query]:
     """For each environment, the most informative pair among its ``B`` rollouts (first best on ties).
 
-    One information-gain call for every pair of every environment: ``[E * B (B - 1) / 2]`` pairs.
+    One information-gain call for every pair of every environment: ``[E * B (B - 1) / 2]`` pairs, in
+    float32, with the near-best pairs recomputed in float64 (:func:`most_informative`), so the chosen pair
+    and its reported gain do not turn on float32 rounding.
     """
     E, B, D = ro.features.shape
     pairs = pair_indices(B)  # [P, 2]
     psi = ro.features[:, pairs[:, 0]] - ro.features[:, pairs[:, 1]]  # [E, P, D]
-    samples = evenly_spaced(belief.samples, info.num_samples).float()
-    gains = information_gain(psi.reshape(-1, D).float(), samples, belief.likelihood).view(E, -1)  # [E, P]
-    best = gains.argmax(dim=1)  # [E]
+    samples = evenly_spaced(belief.samples, info.num_samples)
+    best, gains = most_informative(psi, samples, belief.likelihood)  # [E], [E, P]: decided in float64
     out = []
     for e in range(E):
         k = int(best[e])

@@ -39,6 +39,7 @@ from credtorch.envs.gridworld import GridWorld
 from credtorch.envs.mdp import MDPBatch, TabularMDP
 from credtorch.envs.street import StreetGrid
 from credtorch.queries.base import QueryGenerator
+from credtorch.queries.information import TIE_ATOL
 from credtorch.types import Query
 
 
@@ -179,4 +180,6 @@ class EnvironmentDesign(QueryGenerator):
             Y = torch.cat([Y, torch.tensor([[q.info_gain]], dtype=torch.float64)])
             queries.append(q)
         self.last_trace = Y.view(-1).tolist()
-        return queries[int(torch.argmax(Y))]
+        # the first environment within TIE_ATOL of the best gain (gains are float64-exact, see most_informative)
+        best = int((Y.view(-1) >= Y.max() - TIE_ATOL).to(torch.int8).argmax())
+        return queries[best]

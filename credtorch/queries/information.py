@@ -47,15 +47,50 @@ def pair_indices(n: int) -> torch.Tensor:
     return torch.triu_indices(n, n, offset=1).T
 
 
+#: Pairs whose float32 gain is within ``SCREEN_ATOL`` nats of the best float32 gain of their environment
+#: are recomputed in float64 before one is chosen. float32 and float64 gains of the same pair differ by at
+#: most about ``2e-6`` nats with 5,000 samples (1.5e-6 seen between AVX-512 and AVX2 kernels), so the
+#: float64 best pair is always among the screened ones.
+SCREEN_ATOL = 1e-3
+#: Float64 gains within ``TIE_ATOL`` nats of the best are a tie, won by the lowest pair index (float64
+#: rounding noise of a gain is below ``1e-13``).
+TIE_ATOL = 1e-10
+
+
+def most_informative(psi: torch.Tensor, samples: torch.Tensor,
+                     likelihood: BoltzmannLikelihood = BoltzmannLikelihood()) -> tuple[torch.Tensor, torch.Tensor]:
+    """The most informative query of each of ``E`` groups of ``P`` candidates, decided in float64.
+
+    psi ``[E, P, D]``, samples ``[N, D]`` -> ``(best [E] long, gains [E, P] float64)``.
+
+    Every gain is first computed in float32 (the fast path); the candidates within :data:`SCREEN_ATOL` of
+    their group's best are recomputed in float64, and the winner is the lowest index whose float64 gain
+    is within :data:`TIE_ATOL` of the best float64 gain. ``gains`` holds the float64 values of the
+    screened candidates and the float32 values (cast) of the others, so ``gains[e, best[e]]`` is exact to
+    float64 and the choice does not depend on the CPU's float32 kernels.
+    """
+    E, P, D = psi.shape
+    s64 = samples.to(torch.float64)
+    g32 = information_gain(psi.reshape(-1, D).float(), s64.float(), likelihood).view(E, P)  # [E, P]
+    cand = g32 >= g32.amax(dim=1, keepdim=True) - SCREEN_ATOL  # [E, P]
+    e_idx, p_idx = cand.nonzero(as_tuple=True)
+    gains = g32.to(torch.float64)
+    gains[e_idx, p_idx] = information_gain(psi[e_idx, p_idx].to(torch.float64), s64, likelihood)
+    refined = torch.where(cand, gains, float("-inf"))
+    near = refined >= refined.amax(dim=1, keepdim=True) - TIE_ATOL
+    return near.to(torch.int8).argmax(dim=1), gains  # argmax returns the first maximal index
+
+
 def best_pair(features: torch.Tensor, samples: torch.Tensor,
               likelihood: BoltzmannLikelihood = BoltzmannLikelihood()) -> tuple[int, int, float, torch.Tensor]:
-    """The most informative pair among ``M`` trajectories with features ``[M, D]``.
+    """The most informative pair among ``M`` trajectories with features ``[M, D]``
+    (:func:`most_informative`).
 
     Returns ``(i, j, gain, gains)``, ``gains`` ``[M (M - 1) / 2]`` in :func:`pair_indices` order; the first
     best pair wins ties.
     """
     pairs = pair_indices(features.shape[0])
     psi = features[pairs[:, 0]] - features[pairs[:, 1]]  # [P, D]
-    gains = information_gain(psi.to(samples.dtype), samples, likelihood)
-    k = int(torch.argmax(gains))
-    return int(pairs[k, 0]), int(pairs[k, 1]), float(gains[k]), gains
+    best, gains = most_informative(psi[None], samples, likelihood)
+    k = int(best[0])
+    return int(pairs[k, 0]), int(pairs[k, 1]), float(gains[0, k]), gains[0]
