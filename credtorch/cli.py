@@ -211,7 +211,8 @@ QUICK = {"users": 3, "iterations": 10}
 
 
 def cmd_experiment(args) -> int:
-    from credtorch.experiment import ExperimentSpec, parse_methods, run_experiment
+    from credtorch.experiment import ExperimentSpec, combine_results, parse_methods, run_experiments
+    from credtorch.sweep import make_backend
 
     methods = parse_methods(args.methods) if args.methods else None
     users = args.users if args.users is not None else (QUICK["users"] if args.quick else 10)
@@ -220,21 +221,53 @@ def cmd_experiment(args) -> int:
         raise CredError("--users must lie in 1..10 (the ground truth has 10 users)")
     if iterations < 1:
         raise CredError("--iterations must be at least 1")
+    if args.seed is not None and args.seeds is not None:
+        raise CredError("give --seed or --seeds, not both")
+    seeds = args.seeds if args.seeds is not None else [0 if args.seed is None else args.seed]
+    bad = [s for s in seeds if s < 0]
+    if bad:
+        raise CredError(f"seeds must be non-negative integers, got {bad[0]}")
+    twice = [s for i, s in enumerate(seeds) if s in seeds[:i]]
+    if twice:
+        raise CredError(f"--seeds lists seed {twice[0]} more than once")
+    if args.workers is not None and args.workers < 1:
+        raise CredError("--workers must be at least 1")
+    make_backend(args.backend, args.workers, args.ray_address)  # Ray missing, a stray --ray-address: fail now
     box = _box_iterations(args.box_iterations, iterations)
     out = _out_dir(args.out)
     domains = ("gridworld", "street") if args.domain == "both" else (args.domain,)
+    specs, folders = [], []
     for domain in domains:
-        spec = ExperimentSpec(domain, users, iterations, methods or ExperimentSpec(domain).methods, args.seed)
-        bar = _progress(f"{domain}", disable=args.quiet)
-        results = run_experiment(spec, workers=args.workers, progress=bar)
-        bar(None, None)
         dest = out / domain if len(domains) > 1 else out
-        dest.mkdir(exist_ok=True)
+        for seed in seeds:
+            specs.append(ExperimentSpec(domain, users, iterations, methods or ExperimentSpec(domain).methods, seed))
+            folders.append(dest / f"seed{seed}" if args.seeds is not None else dest)
+    for f in folders:
+        f.mkdir(parents=True, exist_ok=True)
+    bar = _progress(" + ".join(domains), disable=args.quiet)
+    all_results = run_experiments(specs, workers=args.workers, progress=bar, backend=args.backend,
+                                  ray_address=args.ray_address, runs_dirs=[f / "runs" for f in folders])
+    bar(None, None)
+    by_domain: dict[str, list[dict]] = {}
+    for results, dest in zip(all_results, folders):
         timings = results.pop("_timings")
+        skipped, stale = results.pop("_skipped"), results.pop("_stale")
+        if skipped or stale:
+            again = f"; {stale} stored runs of other settings ran again" if stale else ""
+            print(f"skipped {skipped} of {len(results['runs'])} runs already finished in {dest / 'runs'}{again}")
         _write_json(dest / "results.json", results)
         _write_json(dest / "timings.json", {"seconds_per_iteration": timings})
         _write_report(results, dest, box)
         print(f"wrote {dest}/results.json, table.md, report.md and figures")
+        by_domain.setdefault(results["domain"], []).append(results)
+    if args.seeds is not None:
+        for domain, parts in by_domain.items():
+            dest = out / domain if len(domains) > 1 else out
+            pooled = combine_results(parts)
+            _write_json(dest / "results.json", pooled)
+            _write_report(pooled, dest, box)
+            print(f"wrote {dest}/results.json, table.md, report.md and figures: seeds "
+                  f"{' '.join(map(str, sorted(seeds)))} pooled")
     return 0
 
 
@@ -376,10 +409,19 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--users", type=int, help="ground-truth users (default 10; --quick 3)")
     x.add_argument("--iterations", type=int, help="queries per run (default 30; --quick 10)")
     x.add_argument("--methods", nargs="+", help="a subset of rr mbp mbp-ed cr cred")
-    x.add_argument("--seed", type=int, default=0)
-    x.add_argument("--workers", type=int, help="processes (default: one per core)")
+    x.add_argument("--seed", type=int, help="seed of the users and the runs (default 0)")
+    x.add_argument("--seeds", type=int, nargs="+", metavar="S",
+                   help="several seeds: each in OUT[/DOMAIN]/seed<S>/, pooled in OUT[/DOMAIN]/")
+    x.add_argument("--workers", type=int, help="processes, or the local Ray cluster's CPUs (default: one per "
+                                              "core)")
+    x.add_argument("--backend", choices=("process", "ray"), default="process",
+                   help="where runs execute: a process pool here (default) or Ray")
+    x.add_argument("--ray-address", metavar="ADDR",
+                   help="join this Ray cluster (default: start a local one); with --backend ray")
     x.add_argument("--quick", action="store_true", help="3 users, 10 iterations: a few minutes")
-    x.add_argument("--out", required=True)
+    x.add_argument("--out", required=True, help="results folder; each finished run is kept in "
+                                                "OUT[/DOMAIN][/seed<S>]/runs/, and the same command again "
+                                                "skips the runs found there")
     x.add_argument("--quiet", action="store_true")
     x.add_argument("--box-iterations", type=int, nargs="+", metavar="IT",
                    help="iterations of the box plots (default: every 5th and the last)")

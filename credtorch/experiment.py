@@ -4,15 +4,14 @@ One run = one (method, user) pair: the loop of :mod:`credtorch.loop` with a simu
 the training map and the test maps at every iteration. Runs of one user share their random seeds across
 methods (common random numbers: the same answer noise stream, the same starting belief draws), derived
 from ``(seed, user)`` with ``numpy.random.SeedSequence``. Runs are independent, so they spread over
-processes; results do not depend on how many.
+processes or a Ray cluster (:mod:`credtorch.sweep`); results do not depend on how many, nor on the backend.
+Each finished run can be kept on disk as it completes, so that an interrupted experiment resumes
+(:func:`run_experiments`).
 """
 
 from __future__ import annotations
 
 import os
-import signal
-import sys
-import threading
 from dataclasses import asdict, dataclass, field
 from typing import Callable, Sequence
 
@@ -65,23 +64,16 @@ def execute_run(spec: RunSpec, on_iteration: Callable | None = None) -> tuple[di
 
 
 def _worker(spec: RunSpec) -> dict:
+    """One run in a worker (a pool process, a Ray task, or this process): the function every backend calls."""
     torch.set_num_threads(1)
     result, _ = execute_run(spec)
     return result
-
-
-def _indexed_worker(job: tuple[int, RunSpec]) -> tuple[int, dict]:
-    return job[0], _worker(job[1])
 
 
 #: Submission order: the slowest methods first (environment design costs about 3x the others per query),
 #: so that the last runs to finish are short ones and no core idles for long at the end. Results are put
 #: back in run order, so this changes the wall time only.
 _SCHEDULE = {"cred": 0, "mbp-ed": 1, "rr": 2, "cr": 3, "mbp": 4}
-
-
-def _sigterm_as_exit(signum, frame):  # pragma: no cover - exercised by the CLI test in a subprocess
-    sys.exit(128 + signum)
 
 
 @dataclass(frozen=True)
@@ -101,53 +93,161 @@ class ExperimentSpec:
                               self.test_maps or DEFAULT_TEST_MAPS[self.domain], self.metric_samples)
 
 
-def run_experiment(spec: ExperimentSpec, workers: int | None = None,
-                   progress: Callable[[int, int], None] | None = None) -> dict:
-    """Every method for every user; the results dict that ``results.json`` holds (timings left out, so
-    the same seed gives the same results)."""
-    spec = spec.resolved()
+def plan_runs(spec: ExperimentSpec) -> tuple[torch.Tensor, list[RunSpec]]:
+    """The ground-truth users' weights and the runs of a resolved spec, in run order (users, then methods)."""
     dim = load_environment(spec.train_map).to_mdp().feature_dim
     users = ground_truth_weights(dim, num_users=10, seed=spec.seed)[: spec.users]
     runs = [RunSpec(m, spec.train_map, tuple(users[u].tolist()), spec.iterations, spec.seed,
                     tuple(spec.test_maps), u, spec.metric_samples)
             for u in range(spec.users) for m in spec.methods]
-    workers = workers or os.cpu_count() or 1
-    results: list[dict | None] = [None] * len(runs)
-    if workers == 1:
-        for i, r in enumerate(runs):
-            results[i] = _worker(r)
-            if progress:
-                progress(i + 1, len(runs))
-    else:
-        import multiprocessing as mp
+    return users, runs
 
-        order = sorted(range(len(runs)), key=lambda i: (_SCHEDULE.get(runs[i].method, len(_SCHEDULE)), i))
-        # SIGTERM to this process becomes SystemExit, so leaving the ``with`` terminates the workers too
-        # (a spawn worker would otherwise run on after its parent is gone)
-        previous = None
-        if threading.current_thread() is threading.main_thread():
-            previous = signal.signal(signal.SIGTERM, _sigterm_as_exit)
+
+# -- finished runs on disk (resume) ------------------------------------------------------------------
+def run_file(runs_dir, run: RunSpec):
+    """Where a finished run is kept: ``RUNS_DIR/user<U>_<method>.json``."""
+    from pathlib import Path
+
+    return Path(runs_dir) / f"user{run.user}_{run.method}.json"
+
+
+def _jsonable(obj):
+    import json
+
+    return json.loads(json.dumps(obj))
+
+
+def load_finished_run(runs_dir, run: RunSpec) -> dict | None:
+    """The stored result of ``run`` when its file exists and holds exactly this spec, else None."""
+    import json
+
+    path = run_file(runs_dir, run)
+    try:
+        stored = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(stored, dict) or stored.get("spec") != _jsonable(asdict(run)) or "log" not in stored:
+        return None
+    return stored
+
+
+def write_atomic(path, text: str) -> None:
+    """``text`` to ``path`` so that a crash at any moment leaves the old file or the new one, never half of
+    one: a temporary file in the same folder, flushed and fsynced, then ``os.replace``."""
+    import tempfile
+    from pathlib import Path
+
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
         try:
-            with mp.get_context("spawn").Pool(processes=workers) as pool:
-                jobs = [(i, runs[i]) for i in order]
-                for done, (i, r) in enumerate(pool.imap_unordered(_indexed_worker, jobs), 1):
-                    results[i] = r
-                    if progress:
-                        progress(done, len(runs))
-        finally:
-            if previous is not None:
-                signal.signal(signal.SIGTERM, previous)
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    try:  # the rename itself survives a power cut once the folder is synced
+        dfd = os.open(path.parent, os.O_RDONLY)
+    except OSError:  # pragma: no cover - not on every platform
+        return
+    try:
+        os.fsync(dfd)
+    except OSError:  # pragma: no cover
+        pass
+    finally:
+        os.close(dfd)
+
+
+def run_experiments(specs: Sequence[ExperimentSpec], workers: int | None = None,
+                    progress: Callable[[int, int], None] | None = None, backend: str = "process",
+                    ray_address: str | None = None, runs_dirs: Sequence | None = None) -> list[dict]:
+    """Several experiments (e.g. seeds, domains) in one sweep over one backend; one results dict each, as
+    :func:`run_experiment` returns.
+
+    With ``runs_dirs`` (one folder per spec), each finished run is written there as it completes
+    (:func:`run_file`, atomically), runs already there with the same spec are not run again, and the results
+    are assembled from the files, so they are the same whether the runs came in one go or from a resume.
+    ``_skipped`` and ``_stale`` of each result count its runs taken from disk and its stored runs of other
+    settings that ran again. A stored run is matched by its :class:`RunSpec` only: after a change of the code
+    that changes results, delete the runs folder (or use a new ``--out``).
+    """
+    import json
+
+    from credtorch.sweep import make_backend
+
+    if runs_dirs is not None and len(runs_dirs) != len(specs):
+        raise ValueError("one runs folder per spec")
+    runner = make_backend(backend, workers, ray_address)
+    specs = [s.resolved() for s in specs]
+    plans = [plan_runs(s) for s in specs]
+    flat = [(k, i) for k, (_, runs) in enumerate(plans) for i in range(len(runs))]
+    results: list[list[dict | None]] = [[None] * len(runs) for _, runs in plans]
+    skipped, stale = [0] * len(specs), [0] * len(specs)
+    todo = []
+    for n, (k, i) in enumerate(flat):
+        run = plans[k][1][i]
+        if runs_dirs is not None:
+            stored = load_finished_run(runs_dirs[k], run)
+            if stored is not None:
+                results[k][i] = stored
+                skipped[k] += 1
+                continue
+            if run_file(runs_dirs[k], run).exists():
+                stale[k] += 1
+        todo.append(n)
+    total, done = len(flat), len(flat) - len(todo)
+    if progress and done:
+        progress(done, total)
+    for d in runs_dirs or ():
+        os.makedirs(d, exist_ok=True)
+
+    def finished(n: int, result: dict) -> None:
+        nonlocal done
+        k, i = flat[n]
+        if runs_dirs is not None:
+            text = json.dumps(result, indent=1)
+            write_atomic(run_file(runs_dirs[k], plans[k][1][i]), text)
+            result = json.loads(text)  # exactly what a resume reads back
+        results[k][i] = result
+        done += 1
+        if progress:
+            progress(done, total)
+
+    order = sorted(todo, key=lambda n: (_SCHEDULE.get(plans[flat[n][0]][1][flat[n][1]].method, len(_SCHEDULE)), n))
+    runner.run(_worker, [(n, plans[flat[n][0]][1][flat[n][1]]) for n in order], finished)
+    return [_assemble(spec, users, res, skipped[k], stale[k])
+            for k, (spec, (users, _), res) in enumerate(zip(specs, plans, results))]
+
+
+def _assemble(spec: ExperimentSpec, users: torch.Tensor, results: list, skipped: int, stale: int) -> dict:
     out_runs, timings = [], []
     for r in results:
         assert r is not None
         s = r["spec"]
-        timings.append([rec.pop("seconds") for rec in r["log"]])
+        log = [dict(rec) for rec in r["log"]]
+        timings.append([rec.pop("seconds") for rec in log])
         out_runs.append({"method": s["method"], "user": s["user"], "true_weights": s["true_weights"],
-                         "log": r["log"]})
+                         "log": log})
     return {"domain": spec.domain, "train_map": spec.train_map, "test_maps": list(spec.test_maps),
             "methods": [m for m in METHODS if m in spec.methods],
             "config": {**asdict(spec), "users_weights": users.tolist()},
-            "runs": out_runs, "_timings": timings}
+            "runs": out_runs, "_timings": timings, "_skipped": skipped, "_stale": stale}
+
+
+def run_experiment(spec: ExperimentSpec, workers: int | None = None,
+                   progress: Callable[[int, int], None] | None = None, backend: str = "process",
+                   ray_address: str | None = None, runs_dir=None) -> dict:
+    """Every method for every user; the results dict that ``results.json`` holds (timings, under
+    ``_timings``, and the resume counts ``_skipped``/``_stale`` are for the caller to pop, so the same seed
+    gives the same results). ``backend``: see :mod:`credtorch.sweep`; ``runs_dir``: see
+    :func:`run_experiments`."""
+    return run_experiments([spec], workers, progress, backend, ray_address,
+                           None if runs_dir is None else [runs_dir])[0]
 
 
 def parse_methods(names: Sequence[str]) -> tuple[str, ...]:
