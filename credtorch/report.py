@@ -1,14 +1,16 @@
 """Figures, Table I and a hypothesis report from an experiment's results (``results.json``).
 
 Pure functions: nothing is printed or written; figures come back as matplotlib ``Figure`` objects (Agg
-backend) and text as markdown strings, and the caller decides where they go.
+backend) and text as markdown strings, and the caller decides where they go. The statistics (per-user
+values, paired tests, Holm's correction, bootstrap intervals) live in :mod:`credtorch.stats`; this module
+only formats them.
 
 The results dict (what ``cred experiment`` writes) is::
 
     {"domain": "gridworld" | "street", "train_map": str, "test_maps": [str, ...],
      "methods": ["rr", "mbp", "mbp-ed", "cr", "cred"],          # any subset, in this order
      "config": {...},
-     "runs": [{"method": str, "user": int, "true_weights": [...],
+     "runs": [{"method": str, "user": int, "true_weights": [...],   # "seed": int when seeds were pooled
                "log": [{"iteration": 0, "entropy": float, "info_gain": None, "env": None,
                         "answer": None, "seconds": float,
                         "metrics": {map_name: {"reward_difference_pct": float,
@@ -21,15 +23,19 @@ after ``i`` answers.
 
 Definitions used throughout (each function's docstring repeats what applies to it):
 
-- A *value* of a metric for a method at an iteration is one (user, map) pair: the metric of that
-  user's run, at that iteration, on that map. Unless ``maps`` is given, the maps are the **test maps**
-  (``results["test_maps"]``), as in the paper's Fig. 4 and Table I. Missing / ``None`` / non-finite
-  entries are skipped.
-- ``mean ± std`` is ``numpy.mean`` ± ``numpy.std`` (population std, ``ddof=0``) over those values.
-- Significance is a one-way ANOVA (``scipy.stats.f_oneway``) at ``alpha = 0.05``. When all values are
-  identical the test is undefined (scipy returns nan): it is reported as "not testable" and treated as
-  *not significant*. When every group is constant but the groups differ, scipy returns ``F = inf``,
-  ``p = 0``: that perfect separation counts as significant.
+- The **unit** of every test and interval is the simulated user, ``(seed, user)`` (see
+  :mod:`credtorch.stats`): a user's value of a metric, for a method at an iteration, is their mean over
+  the evaluated maps (default: the **test maps**, ``results["test_maps"]``, as in the paper's Fig. 4 and
+  Table I). Missing / ``None`` / non-finite entries are skipped.
+- Means are means over users, with a 95 % percentile-bootstrap interval over users
+  (:func:`credtorch.stats.bootstrap_mean_ci`, ``n_resamples`` resamples, ``numpy.random.default_rng(seed)``).
+- Significance: two-sided paired Wilcoxon signed-rank tests over users (the methods of one user share
+  their seeds, so users are blocks), CRED against each baseline, Holm-corrected over the family of those
+  comparisons (one family per metric, or per hypothesis), at ``alpha = 0.05``; Friedman's test across all
+  methods (``>= 3``) as the omnibus test. A test that cannot be computed (every difference zero, fewer
+  than 2 users) has ``p = nan``, is reported as "not testable" and is *not significant*.
+- The figures and the "mean ± std" of the paper comparison are descriptive and use the (user, map)
+  values (:func:`metric_values`), like the paper's figures and Table I.
 - The *final iteration* (default everywhere) is the last iteration that every run in the results
   reached: ``min over runs of max(iteration in its log)``.
 """
@@ -37,9 +43,7 @@ Definitions used throughout (each function's docstring repeats what applies to i
 from __future__ import annotations
 
 import math
-import warnings
-from dataclasses import dataclass
-from typing import Iterable, Sequence
+from typing import Sequence
 
 import matplotlib
 
@@ -48,7 +52,16 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
-from scipy.stats import f_oneway, wilcoxon  # noqa: E402
+
+from credtorch import stats  # noqa: E402
+from credtorch.stats import (  # noqa: E402
+    CONFIDENCE,
+    N_RESAMPLES,
+    BootstrapCI,
+    Comparison,
+    PairedTest,
+    convergence_iteration,
+)
 
 # -- names, colours, the paper's numbers -------------------------------------------------------------
 METHOD_ORDER: tuple[str, ...] = ("rr", "mbp", "mbp-ed", "cr", "cred")
@@ -84,7 +97,7 @@ PAPER_TABLE: dict[str, dict[str, dict[str, tuple[float, float]]]] = {
     },
 }
 
-ALPHA = 0.05
+ALPHA = stats.ALPHA  # 0.05
 
 
 def method_name(method: str) -> str:
@@ -210,51 +223,6 @@ def log_curve(results: dict, method: str, key: str) -> tuple[np.ndarray, np.ndar
             sd.append(v.std())
     return np.asarray(its, dtype=int), np.asarray(mu, dtype=float), np.asarray(sd, dtype=float)
 
-
-# -- statistics --------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class Anova:
-    """A one-way ANOVA: ``F``, ``p`` (nan when not testable) and ``note`` (why not testable, or a
-    remark such as zero within-group variance; empty otherwise)."""
-
-    F: float
-    p: float
-    note: str = ""
-
-    def significant(self, alpha: float = ALPHA) -> bool:
-        """``p < alpha``; a nan ``p`` (not testable) is *not* significant."""
-        return math.isfinite(self.p) and self.p < alpha
-
-    def describe(self) -> str:
-        if not math.isfinite(self.p):
-            return f"not testable ({self.note}); treated as not significant"
-        s = f"F = {_g(self.F)}, p = {_p(self.p)}"
-        return f"{s} ({self.note})" if self.note else s
-
-
-def one_way_anova(*groups: Iterable[float]) -> Anova:
-    """``scipy.stats.f_oneway`` over the non-empty groups, guarded: fewer than two groups, all values
-    identical, or no within-group degrees of freedom give ``Anova(nan, nan, note)``; groups that are each
-    constant but differ give ``F = inf, p = 0`` (significant) with a note."""
-    gs = [np.asarray(list(g), dtype=float) for g in groups]
-    gs = [g[np.isfinite(g)] for g in gs]
-    gs = [g for g in gs if g.size]
-    if len(gs) < 2:
-        return Anova(math.nan, math.nan, "fewer than two groups with values")
-    allv = np.concatenate(gs)
-    if np.ptp(allv) == 0:
-        return Anova(math.nan, math.nan, "all values identical")
-    if allv.size - len(gs) < 1:
-        return Anova(math.nan, math.nan, "too few values")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        res = f_oneway(*gs)
-    F, p = float(res.statistic), float(res.pvalue)
-    if not math.isfinite(p):
-        return Anova(math.nan, math.nan, "degenerate data")
-    if math.isinf(F):
-        return Anova(F, p, "zero within-group variance")
-    return Anova(F, p)
 
 
 def _g(x: float) -> str:
@@ -402,111 +370,125 @@ def metric_boxplots(results: dict, iterations: list[int] | None = None,
     return fig
 
 
+
+def _ci(ci: BootstrapCI, digits: int = 2) -> str:
+    """``mean [low, high]``; ``mean (n = 1)`` without an interval; "–" without values."""
+    if ci.n == 0 or not math.isfinite(ci.mean):
+        return "–"
+    if not (math.isfinite(ci.low) and math.isfinite(ci.high)):
+        return f"{ci.mean:.{digits}f} (n = {ci.n})"
+    return f"{ci.mean:.{digits}f} [{ci.low:.{digits}f}, {ci.high:.{digits}f}]"
+
+
+def _interval(ci: BootstrapCI, digits: int = 2) -> str:
+    if not (math.isfinite(ci.low) and math.isfinite(ci.high)):
+        return "[no interval]"
+    return f"[{ci.low:+.{digits}f}, {ci.high:+.{digits}f}]"
+
+
+def _test_txt(t: PairedTest) -> str:
+    if not math.isfinite(t.p):
+        return f"not testable ({t.note})"
+    return f"p = {_p(t.p)}, Holm p = {_p(t.p_holm)}"
+
+
+def _friedman_txt(fr: stats.FriedmanTest) -> str:
+    if not math.isfinite(fr.p):
+        return f"not testable ({fr.note})"
+    return f"χ² = {_g(fr.statistic)}, p = {_p(fr.p)} ({fr.k} methods, {fr.n} users)"
+
+
+def _pairwise_txt(comp: Comparison, digits: int = 2) -> str:
+    return "; ".join(f"{method_name(b)} {t.mean_diff:+.{digits}f} {_interval(t.diff, digits)}, {_test_txt(t)}"
+                     for b, t in comp.pairwise.items())
+
+
 # -- Table I -----------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class MetricComparison:
-    """One metric at one iteration: per method the values, the across-method ANOVA, and CRED vs each
-    baseline (pairwise one-way ANOVA). ``cred_significant`` is True iff CRED and at least one baseline
-    have values and CRED differs significantly (p < alpha) from *every* baseline that has values."""
-
-    metric: str
-    iteration: int | None
-    values: dict[str, np.ndarray]
-    overall: Anova
-    pairwise: dict[str, Anova]
-    cred_significant: bool
-
-
 def compare_metric(results: dict, metric: str, iteration: int | None = None,
-                   maps: Sequence[str] | None = None, alpha: float = ALPHA) -> MetricComparison:
-    """The statistics behind one column of :func:`results_table` (see :class:`MetricComparison`).
-    ``iteration`` defaults to :func:`final_iteration`; values as :func:`metric_values`."""
+                   maps: Sequence[str] | None = None, alpha: float = ALPHA, n_resamples: int = N_RESAMPLES,
+                   seed: int = 0) -> Comparison:
+    """The statistics behind one column of :func:`results_table`: the per-user values of every method
+    (:func:`credtorch.stats.user_matrix`; a user's value is their mean over ``maps``, default the test
+    maps, at ``iteration``, default :func:`final_iteration`) and
+    :func:`credtorch.stats.compare_with_reference` with CRED as the reference: bootstrap CIs of each
+    mean over users, Friedman across all methods, paired Wilcoxon CRED vs each baseline with Holm over
+    the baselines. ``.significant_vs_all`` is the table's asterisk."""
     if iteration is None:
         iteration = final_iteration(results)
-    ms = methods(results)
-    vals = {m: (metric_values(results, m, metric, iteration, maps) if iteration is not None
-                else np.zeros(0)) for m in ms}
-    overall = one_way_anova(*[vals[m] for m in ms])
-    pairwise: dict[str, Anova] = {}
-    sig = False
-    if OURS in vals and vals[OURS].size:
-        pairwise = {b: one_way_anova(vals[OURS], vals[b]) for b in ms if b != OURS and vals[b].size}
-        sig = bool(pairwise) and all(a.significant(alpha) for a in pairwise.values())
-    return MetricComparison(metric, iteration, vals, overall, pairwise, sig)
+    matrix = stats.user_matrix(results, methods(results), metric, iteration, maps)
+    return stats.compare_with_reference(matrix, OURS, alpha, n_resamples, CONFIDENCE, seed)
 
 
 def results_table(results: dict, iteration: int | None = None, maps: Sequence[str] | None = None,
-                  alpha: float = ALPHA) -> str:
-    """Markdown in the form of the paper's Table I.
+                  alpha: float = ALPHA, n_resamples: int = N_RESAMPLES, seed: int = 0) -> str:
+    """Markdown in the form of the paper's Table I, with the simulated user as the unit.
 
     Rows: methods; columns: difference in rewards (%), policy accuracy, Jaccard similarity, all
-    "higher is better". Each cell is ``mean ± std`` (``ddof=0``, 2 decimals) over the (user, map) values
-    on ``maps`` (default: test maps) at ``iteration`` (default: :func:`final_iteration`); "–" if none.
-    The highest mean per column is bold (ties on the unrounded means: all tied are bold). An asterisk
-    after CRED's cell means CRED differs significantly from every baseline (pairwise one-way ANOVA,
-    p < alpha, for each baseline). Below the table, one line per metric: the ANOVA across all methods
-    and the pairwise CRED-vs-baseline p-values."""
+    "higher is better". Each cell is ``mean [low, high]`` (2 decimals): the mean over users of each
+    user's mean over ``maps`` (default: test maps) at ``iteration`` (default: :func:`final_iteration`),
+    and its 95 % percentile-bootstrap interval over users (``n_resamples`` resamples,
+    ``numpy.random.default_rng(seed)``); "–" if no values. The highest mean per column is bold (ties on
+    the unrounded means: all tied are bold). An asterisk after CRED's cell means CRED differs
+    significantly from every baseline: two-sided paired Wilcoxon signed-rank test over users, Holm's
+    correction over the CRED-vs-baseline comparisons of that metric, adjusted ``p < alpha``. Below the
+    table, one line per metric: Friedman's test across all methods, and per baseline the mean paired
+    difference CRED − baseline with its bootstrap interval and the raw and Holm-adjusted p."""
     if iteration is None:
         iteration = final_iteration(results)
     ms = methods(results)
-    comps = {met: compare_metric(results, met, iteration, maps, alpha) for met in METRICS}
+    comps = {met: compare_metric(results, met, iteration, maps, alpha, n_resamples, seed) for met in METRICS}
     where = "test maps" if maps is None else ", ".join(maps)
-    n_users = {m: len(_runs(results, m)) for m in ms}
-    lines = [f"**{domain_name(results)}**, {where}, iteration {iteration}: mean ± std over users × maps "
-             f"({', '.join(f'{method_name(m)} n = {comps[METRICS[0]].values[m].size}' for m in ms)}; "
-             f"users: {', '.join(f'{method_name(m)} {n_users[m]}' for m in ms)}).", "",
+    n_maps = len(_maps(results, maps))
+    n_users = {m: comps[METRICS[0]].cis[m].n for m in ms}
+    lines = [f"**{domain_name(results)}**, {where}, iteration {iteration}: mean over users "
+             f"[{100 * CONFIDENCE:g} % bootstrap interval over users, {n_resamples:,} resamples, seed {seed}]; "
+             f"a user's value is their mean over the {n_maps} {'test ' if maps is None else ''}"
+             f"map{'s' if n_maps != 1 else ''} "
+             f"(users: {', '.join(f'{method_name(m)} {n_users[m]}' for m in ms)}).", "",
              "| Method | " + " | ".join(TABLE_HEADERS[m] for m in METRICS) + " |",
              "|---|" + "---|" * len(METRICS)]
     best = {}
     for met in METRICS:
-        means = [v.mean() for v in comps[met].values.values() if v.size]
+        means = [c.mean for c in comps[met].cis.values() if c.n]
         best[met] = max(means) if means else None
     for m in ms:
         cells = []
         for met in METRICS:
-            v = comps[met].values[m]
-            cell = _pm(v)
-            if v.size and best[met] is not None and v.mean() >= best[met] - 1e-12 * max(1.0, abs(best[met])):
+            ci = comps[met].cis[m]
+            cell = _ci(ci)
+            if ci.n and best[met] is not None and ci.mean >= best[met] - 1e-12 * max(1.0, abs(best[met])):
                 cell = f"**{cell}**"
-            if m == OURS and comps[met].cred_significant:
+            if m == OURS and comps[met].significant_vs_all:
                 cell += "\\*"
             cells.append(cell)
         lines.append(f"| {method_name(m)} | " + " | ".join(cells) + " |")
     lines.append("")
-    lines.append(f"Bold: best mean. \\*: CRED significantly different from every baseline "
-                 f"(one-way ANOVA, p < {alpha}).")
+    k = len([m for m in ms if m != OURS])
+    lines.append(f"Bold: best mean. \\*: CRED differs significantly from every baseline: two-sided paired "
+                 f"Wilcoxon signed-rank test over users (users as blocks), Holm-corrected over the {k} "
+                 f"CRED-vs-baseline comparisons of the metric, adjusted p < {alpha}. Omnibus: Friedman's "
+                 "test across all methods, users as blocks.")
     lines.append("")
     for met in METRICS:
         c = comps[met]
-        s = f"- {TABLE_HEADERS[met]}: ANOVA across all methods {c.overall.describe()}"
+        s = f"- {TABLE_HEADERS[met]}: Friedman {_friedman_txt(c.friedman)}"
         if c.pairwise:
-            s += "; CRED vs " + ", ".join(
-                f"{method_name(b)} " + (f"p = {_p(a.p)}" if math.isfinite(a.p) else f"not testable ({a.note})")
-                for b, a in c.pairwise.items())
-            s += ("; significant vs every baseline" if c.cred_significant
-                  else "; not significant vs every baseline")
+            s += "; CRED − baseline, mean paired difference [95 % CI]: " + _pairwise_txt(c)
+            if c.significant_vs_all:
+                s += "; significant vs every baseline"
+            else:
+                sig = [method_name(b) for b, t in c.pairwise.items() if t.significant(alpha)]
+                s += ("; not significant vs every baseline (significant after Holm vs "
+                      + (", ".join(sig) if sig else "none") + ")")
         lines.append(s + ".")
     return "\n".join(lines) + "\n"
 
 
 # -- hypotheses --------------------------------------------------------------------------------------
-def convergence_iteration(iters: Sequence[int], values: Sequence[float], tol: float = 0.01) -> int | None:
-    """The first iteration from which the curve stays within ``tol`` of its final value:
-    ``min{iters[i] : |values[j] - values[-1]| <= tol for all j >= i}``; ``None`` for an empty curve.
-    (A curve that only reaches its final value at the end gives the last iteration.)"""
-    v = np.asarray(values, dtype=float)
-    if v.size == 0:
-        return None
-    ok = np.abs(v - v[-1]) <= tol + 1e-12
-    i = v.size - 1
-    while i > 0 and ok[i - 1]:
-        i -= 1
-    return int(list(iters)[i])
-
-
 def info_gain_summary(results: dict, first: int = 1, last: int = 10) -> dict[str, np.ndarray]:
     """Per method the information gains of the chosen queries at iterations ``first..last``
-    (inclusive), pooled over users and iterations (one value per (user, iteration))."""
+    (inclusive), pooled over users and iterations (one value per (user, iteration)); descriptive only:
+    H1's test uses each user's mean over these iterations (:func:`credtorch.stats.log_matrix`)."""
     out = {}
     for m in methods(results):
         vals = [log_values(results, m, "info_gain", it) for it in range(first, last + 1)]
@@ -514,87 +496,139 @@ def info_gain_summary(results: dict, first: int = 1, last: int = 10) -> dict[str
     return out
 
 
-def _verdict(holds: bool | None) -> str:
-    return {True: "**holds**", False: "**does not hold**", None: "**cannot be assessed**"}[holds]
+_VERDICTS = {True: "**holds**", False: "**does not hold**", None: "**cannot be assessed**",
+             "nsd": "**no significant difference**"}
 
 
-def _h1(results: dict, first: int, last: int, alpha: float) -> list[str]:
-    ig = info_gain_summary(results, first, last)
+def _verdict(holds) -> str:
+    return _VERDICTS[holds]
+
+
+def _reference_verdict(comp: Comparison):
+    """``True`` (CRED's mean above every baseline's and significant vs each after Holm), ``False`` (some
+    baseline significantly above CRED), ``"nsd"`` otherwise; ``None`` without CRED or baselines."""
+    if OURS not in comp.matrix.methods or not comp.pairwise:
+        return None
+    if comp.better_than_all:
+        return True
+    if comp.worse_than:
+        return False
+    return "nsd"
+
+
+def _h1(results: dict, first: int, last: int, alpha: float, n_resamples: int, seed: int) -> list[str]:
+    ms = methods(results)
+    comp = stats.compare_with_reference(stats.log_matrix(results, ms, "info_gain", range(first, last + 1)),
+                                        OURS, alpha, n_resamples, CONFIDENCE, seed)
+    fi = final_iteration(results)
+    ent = stats.compare_with_reference(stats.log_matrix(results, ms, "entropy", [] if fi is None else [fi]),
+                                       OURS, alpha, n_resamples, CONFIDENCE, seed)
     out = ["## H1: CRED's queries have higher information gain", "",
-           f"Information gain of the chosen query, iterations {first}–{last}, mean ± std over "
-           f"(user, iteration) pairs. Final belief entropy (nats, mean ± std over users) for context.", "",
-           "| Method | Info gain (it. %d–%d) | n | Final entropy |" % (first, last), "|---|---|---|---|"]
-    for m in methods(results):
-        fi = final_iteration(results, m)
-        ent = log_values(results, m, "entropy", fi) if fi is not None else np.zeros(0)
-        out.append(f"| {method_name(m)} | {_pm(ig[m], 3)} | {ig[m].size} | {_pm(ent, 3)} |")
+           f"Per user: the mean information gain of the chosen queries over iterations {first}–{last}. "
+           f"Cells: mean over users [95 % bootstrap interval over users]. Final belief entropy (nats, "
+           f"iteration {fi}) for context.", "",
+           "| Method | Info gain (it. %d–%d) | Users | Final entropy |" % (first, last), "|---|---|---|---|"]
+    for m in ms:
+        out.append(f"| {method_name(m)} | {_ci(comp.cis[m], 3)} | {comp.cis[m].n} | {_ci(ent.cis[m], 3)} |")
     out.append("")
-    bs = [b for b in baselines(results) if ig[b].size]
-    if OURS not in ig or ig[OURS].size == 0 or not bs:
+    verdict = _reference_verdict(comp)
+    if verdict is None:
         out.append(f"Verdict: H1 {_verdict(None)} (needs CRED and at least one baseline with info gains).")
         return out
-    c = ig[OURS].mean()
-    lower = [b for b in bs if not c > ig[b].mean()]
-    holds = not lower
-    tests = {b: one_way_anova(ig[OURS], ig[b]) for b in bs}
-    out.append("CRED vs baselines (one-way ANOVA on these values): " + ", ".join(
-        f"{method_name(b)} {tests[b].describe()}" for b in bs) + ".")
+    out.append(f"Friedman across methods: {_friedman_txt(comp.friedman)}. CRED − baseline (mean paired "
+               f"difference [95 % CI]; two-sided paired Wilcoxon signed-rank over users, Holm over the "
+               f"{len(comp.pairwise)} comparisons): {_pairwise_txt(comp, 3)}.")
     out.append("")
-    if holds:
-        out.append(f"Verdict: H1 {_verdict(True)} here: CRED's mean information gain ({c:.3f}) is above "
-                   f"every baseline's (best baseline {method_name(max(bs, key=lambda b: ig[b].mean()))} "
-                   f"{max(ig[b].mean() for b in bs):.3f}).")
+    crit = (f"criterion: CRED's mean above every baseline's and the Holm-corrected paired test against each "
+            f"significant at {alpha}")
+    c = comp.cis[OURS].mean
+    if verdict is True:
+        bb = max(comp.pairwise, key=lambda b: comp.pairwise[b].mean_b)
+        out.append(f"Verdict: H1 {_verdict(True)} here ({crit}): CRED's mean information gain ({c:.3f}) is "
+                   f"significantly above every baseline's (best baseline {method_name(bb)} "
+                   f"{comp.pairwise[bb].mean_b:.3f}).")
+    elif verdict is False:
+        out.append(f"Verdict: H1 {_verdict(False)} here ({crit}): "
+                   + ", ".join(f"{method_name(b)} ({comp.pairwise[b].mean_b:.3f})" for b in comp.worse_than)
+                   + f" significantly above CRED ({c:.3f}).")
     else:
-        out.append(f"Verdict: H1 {_verdict(False)} here: CRED's mean information gain ({c:.3f}) is not above "
-                   + ", ".join(f"{method_name(b)}'s ({ig[b].mean():.3f})" for b in lower) + ".")
+        ns = [b for b, t in comp.pairwise.items() if not (t.significant(alpha) and t.mean_diff > 0)]
+        out.append(f"Verdict: H1 {_verdict('nsd')} here ({crit}): CRED ({c:.3f}) is not significantly above "
+                   + ", ".join(f"{method_name(b)} ({comp.pairwise[b].mean_b:.3f})" for b in ns) + ".")
     return out
 
 
-def _h2(results: dict, tol: float, reward_tol: float) -> list[str]:
+def _share(x: float) -> str:
+    return "–" if not math.isfinite(x) else f"{100 * x:.1f} %"
+
+
+def _conv_cell(cb: stats.ConvergenceBootstrap, m: str) -> str:
+    if m not in cb.point:
+        return "–"
+    lo, hi = cb.low.get(m, math.nan), cb.high.get(m, math.nan)
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        return str(cb.point[m])
+    return f"{cb.point[m]} [{lo:.0f}, {hi:.0f}]"
+
+
+def _h2(results: dict, tol: float, reward_tol: float, n_resamples: int, seed: int,
+        share_needed: float = 0.95) -> list[str]:
     ms = methods(results)
+    fi = final_iteration(results)
+    its = [i for i in iterations(results) if fi is not None and i <= fi]
+    units = stats.all_units(results, ms)
     tols = {"policy_accuracy": tol, "reward_difference_pct": reward_tol, "jaccard": tol}
-    conv: dict[str, dict[str, tuple[float, int | None]]] = {met: {} for met in METRICS}
-    for met in METRICS:
-        for m in ms:
-            its, mu, _ = metric_curve(results, m, met)
-            if its.size:
-                conv[met][m] = (float(mu[-1]), convergence_iteration(its, mu, tols[met]))
+    boots = {met: stats.bootstrap_convergence({m: stats.user_curves(results, m, met, its, units) for m in ms},
+                                              its, OURS, tols[met], n_resamples, CONFIDENCE, seed)
+             for met in METRICS}
+    order = ("policy_accuracy", "reward_difference_pct", "jaccard")
     out = ["## H2: CRED learns accurate rewards in fewer iterations", "",
-           "Curves: mean over (user, test map) values per iteration. *Converged at* = first iteration from "
-           "which the mean stays within the tolerance of that method's final value (policy accuracy and "
-           f"Jaccard ±{tol}, reward difference ±{reward_tol} percentage points).", "",
-           "| Method | Final policy acc. | Converged at | Final reward diff. (%) | Converged at | "
-           "Final Jaccard | Converged at |", "|---|---|---|---|---|---|---|"]
+           "Curves: per iteration, the mean over users of each user's mean over the test maps. *Converged at* "
+           "= first iteration from which the mean curve stays within the tolerance of its final value "
+           f"(policy accuracy and Jaccard ±{tol}, reward difference ±{reward_tol} percentage points), with "
+           f"[a 95 % interval] from {n_resamples:,} bootstrap resamples of the users (the same resampled users "
+           "for every method; users with a value at every iteration for every method). *CRED before*: share "
+           "of resamples in which CRED converges strictly before that method.", "",
+           "| Method | Final policy acc. | Converged at | CRED before | Final reward diff. (%) | Converged at | "
+           "CRED before | Final Jaccard | Converged at | CRED before |", "|---|---|---|---|---|---|---|---|---|---|"]
     for m in ms:
         cells = []
-        for met in ("policy_accuracy", "reward_difference_pct", "jaccard"):
-            if m in conv[met]:
-                f, it = conv[met][m]
-                cells += [f"{f:.3f}" if met != "reward_difference_pct" else f"{f:.2f}", str(it)]
+        for met in order:
+            cb = boots[met]
+            if m in cb.point:
+                f = cb.final[m]
+                cells += [f"{f:.2f}" if met == "reward_difference_pct" else f"{f:.3f}", _conv_cell(cb, m),
+                          "–" if m == OURS else _share(cb.share_before.get(m, math.nan))]
             else:
-                cells += ["–", "–"]
+                cells += ["–", "–", "–"]
         out.append(f"| {method_name(m)} | " + " | ".join(cells) + " |")
     out.append("")
 
-    def judge(met: str, label: str) -> tuple[bool | None, str]:
-        c = conv[met]
-        bs = [b for b in c if b != OURS]
-        if OURS not in c or not bs:
-            return None, f"{label}: {_verdict(None)} (needs CRED and a baseline)."
-        best = max(bs, key=lambda b: c[b][0])  # first in order among ties
-        (cf, ci), (bf, bi) = c[OURS], c[best]
-        holds = ci < bi
-        s = (f"{label}: best baseline by final value is {method_name(best)} ({bf:.3f}, converged at "
-             f"iteration {bi}); CRED final {cf:.3f}, converged at iteration {ci}: "
-             f"{'fewer' if ci < bi else ('the same number of' if ci == bi else 'more')} iterations")
-        if cf < bf - tols[met]:
-            s += (f". Caveat: CRED's final value is below {method_name(best)}'s by {bf - cf:.3f}, so it "
-                  f"converges to a worse value")
-        return holds, s + "."
+    def judge(met: str, label: str):
+        cb = boots[met]
+        bs = [b for b in cb.point if b != OURS]
+        if OURS not in cb.point or not bs or not math.isfinite(cb.share_first):
+            why = cb.note or "needs CRED and a baseline"
+            return None, f"{label}: {_verdict(None)} ({why})."
+        s = cb.share_first
+        v = True if s >= share_needed else (False if s <= 1 - share_needed else "nsd")
+        best = max(bs, key=lambda b: cb.final[b])  # first in order among ties
+        line = (f"{label}: CRED converges at iteration {_conv_cell(cb, OURS)} and strictly first in "
+                f"{_share(s)} of {cb.n_resamples:,} resamples (before "
+                + ", ".join(f"{method_name(b)} {_share(cb.share_before[b])}" for b in bs)
+                + f"); best baseline by final value {method_name(best)} (final {cb.final[best]:.3f}, converged "
+                f"at {_conv_cell(cb, best)}), CRED final {cb.final[OURS]:.3f}")
+        if cb.final[OURS] < cb.final[best] - tols[met]:
+            line += (f". Caveat: CRED's final value is below {method_name(best)}'s by "
+                     f"{cb.final[best] - cb.final[OURS]:.3f}, so it converges to a worse value")
+        return v, line + "."
 
     holds, line = judge("policy_accuracy", "Policy accuracy")
-    out.append(f"Verdict: H2 {_verdict(holds)} here (criterion: CRED converges in fewer iterations than "
-               f"the best baseline, on policy accuracy).")
+    out.append(f"Verdict: H2 {_verdict(holds)} here (criterion, on policy accuracy: CRED converges strictly "
+               f"before every baseline in at least {100 * share_needed:g} % of the bootstrap resamples of the "
+               f"users; \"does not hold\" when it does so in at most {100 * (1 - share_needed):g} %)"
+               + (f": CRED is first in {_share(boots['policy_accuracy'].share_first)} of them."
+                  if holds is not None else "."))
     out.append("")
     out.append("- " + line)
     for met, label in (("reward_difference_pct", "Reward difference (secondary)"),
@@ -603,60 +637,70 @@ def _h2(results: dict, tol: float, reward_tol: float) -> list[str]:
     return out
 
 
-def _h3(results: dict, alpha: float) -> list[str]:
+def _h3(results: dict, alpha: float, n_resamples: int, seed: int) -> list[str]:
     it = final_iteration(results)
-    comps = {met: compare_metric(results, met, it, None, alpha) for met in METRICS}
+    comps = {met: compare_metric(results, met, it, None, alpha, n_resamples, seed) for met in METRICS}
+    k = len(baselines(results))
     out = ["## H3: CRED's rewards generalize better to the test maps", "",
-           f"Final iteration {it}, test maps, means over (user, map) values; significance by one-way "
-           f"ANOVA CRED vs each baseline (p < {alpha}).", ""]
-    ms = methods(results)
-    if OURS not in ms or not baselines(results):
+           f"Final iteration {it}, test maps; per user the mean over the test maps. CRED − baseline: mean "
+           f"paired difference over users [95 % bootstrap CI]; two-sided paired Wilcoxon signed-rank over "
+           f"users, Holm-corrected over the {k} comparisons of each metric (as in Table I), alpha = {alpha}.",
+           ""]
+    if OURS not in methods(results) or not baselines(results):
         out.append(f"Verdict: H3 {_verdict(None)} (needs CRED and at least one baseline).")
         return out
-    better_all = True
+    verdicts = {}
     for met in METRICS:
-        v = comps[met].values
-        if v[OURS].size == 0:
-            better_all = False
+        c = comps[met]
+        verdicts[met] = _reference_verdict(c)
+        if verdicts[met] is None:
             out.append(f"- {TABLE_HEADERS[met]}: no CRED values.")
             continue
-        c = v[OURS].mean()
-        bs = [b for b in baselines(results) if v[b].size]
-        not_better = [b for b in bs if not c > v[b].mean()]
-        better_all &= not not_better and bool(bs)
-        best = max(bs, key=lambda b: v[b].mean()) if bs else None
-        s = f"- {TABLE_HEADERS[met]}: CRED {c:.3f}"
-        if best is not None:
-            s += f", best baseline {method_name(best)} {v[best].mean():.3f}"
-            if met == "reward_difference_pct" and v[best].mean() != 0:
-                red = 100 * (1 - abs(c) / abs(v[best].mean()))
-                s += f" ({red:.0f}% reduction in |reward difference|; paper: 84% GridWorld, 97% OSM)"
-            elif met != "reward_difference_pct":
-                s += f" ({c - v[best].mean():+.3f} absolute)"
-        s += "; " + ("better than every baseline" if not not_better else
-                     "not better than " + ", ".join(method_name(b) for b in not_better))
-        sig = [b for b, a in comps[met].pairwise.items() if a.significant(alpha)]
-        s += ("; significant vs every baseline" if comps[met].cred_significant else
-              "; significant vs " + (", ".join(method_name(b) for b in sig) if sig else "none"))
+        cm = c.cis[OURS].mean
+        bs = list(c.pairwise)
+        best = max(bs, key=lambda b: c.cis[b].mean)
+        bm = c.cis[best].mean
+        s = f"- {TABLE_HEADERS[met]}: CRED {_ci(c.cis[OURS], 3)}, best baseline {method_name(best)} {bm:.3f}"
+        if met == "reward_difference_pct" and bm != 0:
+            s += (f" ({100 * (1 - abs(cm) / abs(bm)):.0f}% reduction in |reward difference|; "
+                  "paper: 84% GridWorld, 97% OSM)")
+        elif met != "reward_difference_pct":
+            s += f" ({cm - bm:+.3f} absolute)"
+        s += "; CRED − " + _pairwise_txt(c, 3)
+        if verdicts[met] is True:
+            s += "; significantly above every baseline"
+        else:
+            if c.worse_than:
+                s += "; significantly below " + ", ".join(method_name(b) for b in c.worse_than)
+            ns = [b for b, t in c.pairwise.items() if not (t.significant(alpha) and t.mean_diff > 0)
+                  and b not in c.worse_than]
+            if ns:
+                s += "; not significantly above " + ", ".join(method_name(b) for b in ns)
         out.append(s + ".")
     out.append("")
-    n_sig = sum(comps[m].cred_significant for m in METRICS)
-    if better_all:
-        out.append(f"Verdict: H3 {_verdict(True)} here: CRED's mean is above every baseline's on all three "
-                   f"metrics (significant vs every baseline on {n_sig} of 3).")
+    n_sig = sum(v is True for v in verdicts.values())
+    crit = ("criterion: on all three metrics CRED's mean is above every baseline's and the Holm-corrected "
+            "paired test against each is significant")
+    if n_sig == len(METRICS):
+        out.append(f"Verdict: H3 {_verdict(True)} here ({crit}).")
+    elif any(v is False for v in verdicts.values()):
+        worse = [TABLE_HEADERS[m] for m, v in verdicts.items() if v is False]
+        out.append(f"Verdict: H3 {_verdict(False)} here ({crit}): a baseline is significantly above CRED on "
+                   f"{', '.join(worse)}; CRED is significantly above every baseline on {n_sig} of 3 metrics.")
     else:
-        out.append(f"Verdict: H3 {_verdict(False)} here: CRED is not better than every baseline on all "
-                   f"three metrics (significant vs every baseline on {n_sig} of 3).")
+        out.append(f"Verdict: H3 {_verdict('nsd')} here ({crit}): CRED is significantly above every baseline on "
+                   f"{n_sig} of 3 metrics.")
     return out
 
 
-def _paper_comparison(results: dict) -> list[str]:
+def _paper_comparison(results: dict, n_resamples: int, seed: int) -> list[str]:
     dom = results.get("domain")
     out = ["## Comparison with the paper's Table I", ""]
     if dom not in PAPER_TABLE:
         return out + [f"No paper numbers for domain {dom!r}."]
     it = final_iteration(results)
-    out += [f"Paper ({DOMAIN_NAMES[dom]}) vs here (test maps, iteration {it}), mean ± std.", "",
+    out += [f"Paper ({DOMAIN_NAMES[dom]}) vs here (test maps, iteration {it}), mean ± std over (user, map) "
+            "values as the paper prints them (descriptive).", "",
             "| Method | " + " | ".join(f"{TABLE_HEADERS[m]} paper | here" for m in METRICS) + " |",
             "|---|" + "---|---|" * len(METRICS)]
     here = {}
@@ -671,7 +715,7 @@ def _paper_comparison(results: dict) -> list[str]:
     out.append("")
     if OURS not in methods(results):
         return out + ["CRED was not run: no comparison of CRED with the paper."]
-    parts, meets_all = [], True
+    parts, meets_all, inside = [], True, []
     for met in METRICS:
         v = here[(OURS, met)]
         p = PAPER_TABLE[dom][OURS][met][0]
@@ -682,32 +726,43 @@ def _paper_comparison(results: dict) -> list[str]:
         ok = round(float(v.mean()), 2) >= p
         meets_all &= ok
         parts.append(f"{TABLE_HEADERS[met]} {v.mean():.2f} vs {p:.2f} ({'meets/beats' if ok else 'below'})")
+        ci = stats.bootstrap_mean_ci(stats.user_values(results, OURS, met, it)[1], n_resamples, CONFIDENCE, seed)
+        inside.append(f"{TABLE_HEADERS[met]} {p:.2f} " + ("inside" if ci.contains(p) else "outside")
+                      + f" {_ci(ci)}")
     out.append(("CRED **meets or beats** the paper's numbers on all three metrics" if meets_all else
                 "CRED **does not meet** the paper's numbers on every metric")
                + " (means rounded to 2 decimals, higher is better): " + "; ".join(parts) + ".")
+    if inside:
+        out += ["", "The paper's CRED means against the 95 % bootstrap interval over users here: "
+                + "; ".join(inside) + "."]
     return out
 
 
 def paired_test(a: np.ndarray, b: np.ndarray) -> float | None:
-    """Two-sided Wilcoxon signed-rank p-value of the paired values ``a - b`` (one pair per (user, map):
-    the methods of one user share their random seeds, so pairing is sound); ``None`` when it cannot be
-    computed (unequal lengths, fewer than 2 pairs, or every difference zero)."""
-    if a.shape != b.shape or a.size < 2 or not np.any(a - b):
+    """Two-sided Wilcoxon signed-rank p-value of the paired values ``a`` and ``b``
+    (:func:`credtorch.stats.paired_wilcoxon`; the report passes one value per user); ``None`` when it
+    cannot be computed (unequal lengths, fewer than 2 pairs, or every difference zero)."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if a.shape != b.shape:
         return None
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return float(wilcoxon(a, b).pvalue)
+    p = stats.paired_wilcoxon(a, b, n_resamples=1).p
+    return p if math.isfinite(p) else None
 
 
-def _user_weights(results: dict) -> dict[int, list[float]]:
-    out: dict[int, list[float]] = {}
+def _user_weights(results: dict) -> dict:
+    out: dict = {}
     for r in results.get("runs", []):
         if r.get("true_weights") is not None:
-            out.setdefault(int(r.get("user", 0)), list(r["true_weights"]))
+            out.setdefault(stats.unit_of(r), list(r["true_weights"]))
     return out
 
 
-def _spread(results: dict, bad: float = -10.0) -> list[str]:
+def _unit_label(u) -> str:
+    s, user = u
+    return str(user) if s is None else f"{user} (seed {s})"
+
+
+def _spread(results: dict, alpha: float, n_resamples: int, seed: int, bad: float = -10.0) -> list[str]:
     """Where the reward-difference means come from: the prior's values, robust summaries, and users."""
     fi = final_iteration(results)
     ms = methods(results)
@@ -719,93 +774,116 @@ def _spread(results: dict, bad: float = -10.0) -> list[str]:
         out += [f"Before any query (iteration 0, the prior; the same for every method), test-map means: "
                 + ", ".join(f"{TABLE_HEADERS[met]} {_g(float(prior[met].mean()))}" for met in METRICS)
                 + ". The paper reports about 0.90 policy accuracy at iteration 0 on its OSM test maps.", ""]
-    out += [f"Reward difference on the test maps at iteration {fi}, one value per (user, map). The mean is "
-            f"sensitive to a few bad (user, map) pairs; the median and the share worse than {bad:g} % show "
-            "how typical they are. *p (paired)*: Wilcoxon signed-rank test of CRED against the method, "
-            "paired by (user, map).", "",
-            "| Method | Mean | Median | Worst | Share < " + f"{bad:g} % | p (paired) vs CRED |", "|---|---|---|---|---|---|"]
+    comp = compare_metric(results, "reward_difference_pct", fi, None, alpha, n_resamples, seed)
+    out += [f"Reward difference on the test maps at iteration {fi}. *Mean*, *Median*, *Worst*, *Share*: over "
+            f"the (user, map) values; the mean is sensitive to a few bad pairs, the median and the share worse "
+            f"than {bad:g} % show how typical they are. *CRED − method*: mean over users of the paired "
+            "difference of the users' test-map means [95 % bootstrap CI]; *p*: two-sided paired Wilcoxon "
+            "signed-rank test over users, raw and Holm-corrected over the baselines (as in Table I).", "",
+            "| Method | Mean | Median | Worst | Share < " + f"{bad:g} % | CRED − method | p | Holm p |",
+            "|---|---|---|---|---|---|---|---|"]
     vals = {m: metric_values(results, m, "reward_difference_pct", fi) for m in ms}
     for m in ms:
         v = vals[m]
         if not v.size:
             continue
-        p = None if m == OURS or OURS not in vals else paired_test(vals[OURS], v)
+        t = comp.pairwise.get(m)
+        if t is None:
+            d, p, ph = "–", "–", "–"
+        else:
+            d = f"{t.mean_diff:+.2f} {_interval(t.diff)}"
+            p, ph = ((_p(t.p), _p(t.p_holm)) if math.isfinite(t.p) else (f"not testable ({t.note})", "–"))
         out.append(f"| {method_name(m)} | {v.mean():.2f} | {np.median(v):.2f} | {v.min():.2f} | "
-                   f"{(v < bad).mean():.2f} | {'–' if p is None else _p(p)} |")
+                   f"{(v < bad).mean():.2f} | {d} | {p} | {ph} |")
     weights = _user_weights(results)
-    users = sorted(weights)
-    if users:
-        out += ["", f"Per user: mean reward difference over the test maps at iteration {fi}, and the user's "
-                "smallest |true weight|: a component near 0 has a sign that a few answers cannot settle, and "
-                "on a new map the sign can change the route (a positive weight rewards detours).", "",
-                "| User | True weights | min \|w_i\| | " + " | ".join(method_name(m) for m in ms) + " |",
+    units = [u for u in comp.matrix.units if u in weights]
+    if units:
+        out += ["", f"Per user (the unit of every test): mean reward difference over the test maps at iteration "
+                f"{fi}, and the user's smallest |true weight|: a component near 0 has a sign that a few answers "
+                "cannot settle, and on a new map the sign can change the route (a positive weight rewards "
+                "detours).", "",
+                "| User | True weights | min \\|w_i\\| | " + " | ".join(method_name(m) for m in ms) + " |",
                 "|---|---|---|" + "---|" * len(ms)]
-        n_maps = len(results.get("test_maps", []))
-        for u in users:
-            cells = []
-            for m in ms:
-                run = next((r for r in _runs(results, m) if int(r.get("user", 0)) == u), None)
-                e = _entries(run).get(fi) if run else None
-                v = [((e or {}).get("metrics") or {}).get(mp, {}).get("reward_difference_pct")
-                     for mp in results.get("test_maps", [])]
-                v = [x for x in v if _finite(x)]
-                cells.append(f"{np.mean(v):.2f}" if v and len(v) == n_maps else "–")
+        row_of = {u: i for i, u in enumerate(comp.matrix.units)}
+        for u in units:
+            row = comp.matrix.values[row_of[u]]
+            cells = ["–" if not math.isfinite(x) else f"{x:.2f}" for x in row]
             w = weights[u]
-            out.append(f"| {u} | " + ", ".join(f"{x:+.2f}" for x in w) + f" | {min(abs(x) for x in w):.2f} | "
-                       + " | ".join(cells) + " |")
+            out.append(f"| {_unit_label(u)} | " + ", ".join(f"{x:+.2f}" for x in w)
+                       + f" | {min(abs(x) for x in w):.2f} | " + " | ".join(cells) + " |")
     return out
 
 
 def hypotheses_report(results: dict, h1_iterations: tuple[int, int] = (1, 10), tol: float = 0.01,
-                      reward_tol: float = 0.5, alpha: float = ALPHA) -> str:
+                      reward_tol: float = 0.5, alpha: float = ALPHA, n_resamples: int = N_RESAMPLES,
+                      seed: int = 0) -> str:
     """``report.md`` for one domain: whether H1–H3 hold here, with the numbers, plus Table I and a
-    comparison with the paper.
+    comparison with the paper. The unit of every test and interval is the simulated user (``(seed,
+    user)``); tests are two-sided paired Wilcoxon signed-rank tests over users, CRED against each
+    baseline, Holm-corrected over the baselines; intervals are 95 % percentile bootstraps over users
+    (``n_resamples``, ``numpy.random.default_rng(seed)``). See :mod:`credtorch.stats`.
 
-    - **H1** holds iff CRED's mean information gain over iterations ``h1_iterations`` (inclusive; one
-      value per (user, iteration), see :func:`info_gain_summary`) is strictly above every baseline's.
-    - **H2** holds iff CRED's mean test policy accuracy converges (see :func:`convergence_iteration`,
-      tolerance ``tol``) at an earlier iteration than that of the best baseline, i.e. the baseline with
-      the highest final mean test policy accuracy (first in method order among ties). The same is
-      reported, as secondary, for reward difference (tolerance ``reward_tol`` percentage points) and
-      Jaccard (``tol``); a caveat is added when CRED converges to a value worse than the best baseline's.
-    - **H3** holds iff CRED's final-iteration mean on the test maps is strictly above every baseline's on
-      all three metrics; per metric it says whether CRED differs significantly from every baseline.
+    - **H1** (per user: mean information gain over iterations ``h1_iterations``, inclusive) **holds** iff
+      CRED's mean is above every baseline's *and* the Holm-corrected paired test against each is
+      significant at ``alpha``; **does not hold** iff some baseline is significantly above CRED; otherwise
+      **no significant difference**.
+    - **H2**: each method's convergence iteration is :func:`convergence_iteration` (tolerance ``tol``) of
+      its mean curve over users of test policy accuracy; a bootstrap over users (the same resampled users
+      for all methods) gives its 95 % interval and the share of resamples in which CRED converges strictly
+      before every baseline. **Holds** iff that share is ``>= 0.95``; **does not hold** iff it is
+      ``<= 0.05``; otherwise **no significant difference**. Reward difference (``reward_tol`` percentage
+      points) and Jaccard (``tol``) are reported the same way as secondary; a caveat is added when CRED
+      converges to a value worse than the best baseline's (by final value).
+    - **H3** **holds** iff on all three metrics (final iteration, test maps) CRED's mean is above every
+      baseline's and significant against each (Holm, as in Table I); **does not hold** iff some baseline
+      is significantly above CRED on some metric; otherwise **no significant difference**.
     - Paper comparison: CRED "meets or beats" a paper number iff its mean, rounded to 2 decimals (as the
-      paper prints), is ``>=`` the paper's mean (all metrics are higher-is-better).
+      paper prints), is ``>=`` the paper's mean (all metrics are higher-is-better); also whether the
+      paper's mean lies in the bootstrap interval over users here.
     - Where the means come from: the prior's (iteration 0) test-map values; per method the mean, median,
-      worst value and share below -10 % of the final reward difference, with a paired Wilcoxon test
-      against CRED; and each user's mean over the test maps next to their true weights.
+      worst value and share below -10 % of the final (user, map) reward differences, with the per-user
+      paired difference and test against CRED; and each user's mean over the test maps next to their
+      true weights.
 
     Methods missing from the results are skipped; a hypothesis without CRED or without any baseline
     "cannot be assessed"."""
     ms = methods(results)
     fi = final_iteration(results)
+    units = stats.all_units(results, ms)
     lines = [f"# CRED report: {domain_name(results)}", "",
              f"Train map: {results.get('train_map', '?')}; test maps: "
              f"{', '.join(results.get('test_maps', [])) or '–'}; final iteration: {fi}; methods: "
              + (", ".join(f"{method_name(m)} ({len(_runs(results, m))} users)" for m in ms) or "none") + ".",
+             "",
+             f"Statistics: the unit is the simulated user ({len(units)} here); a user's value is their mean over "
+             "the test maps (or over iterations, for information gain). Methods are compared paired by user "
+             "(a user's runs share their seeds across methods): two-sided Wilcoxon signed-rank tests of CRED "
+             "against each baseline with Holm's correction over the baselines, Friedman's test across all "
+             f"methods, alpha = {alpha}; intervals are 95 % percentile bootstraps over users ({n_resamples:,} "
+             f"resamples, seed {seed}). With n users the smallest possible two-sided Wilcoxon p is 2 / 2^n.",
              ""]
     seeds = (results.get("config") or {}).get("seeds")
     if seeds:
         lines += [f"Seeds {', '.join(str(s) for s in seeds)} pooled: each seed's ten ground-truth users are "
-                  "replicates, renumbered one after another.", ""]
+                  "replicates, renumbered one after another; each (seed, user) is its own unit.", ""]
     missing = [m for m in METHOD_ORDER if m not in ms]
     if missing:
         lines += [f"Not run (skipped): {', '.join(method_name(m) for m in missing)}.", ""]
-    lines += _h1(results, *h1_iterations, alpha) + [""]
-    lines += _h2(results, tol, reward_tol) + [""]
-    lines += _h3(results, alpha) + [""]
-    lines += ["## Table I (here)", "", results_table(results, alpha=alpha).rstrip(), ""]
-    lines += _paper_comparison(results) + [""]
-    lines += _spread(results) + [""]
+    lines += _h1(results, *h1_iterations, alpha, n_resamples, seed) + [""]
+    lines += _h2(results, tol, reward_tol, n_resamples, seed) + [""]
+    lines += _h3(results, alpha, n_resamples, seed) + [""]
+    lines += ["## Table I (here)", "", results_table(results, alpha=alpha, n_resamples=n_resamples,
+                                                     seed=seed).rstrip(), ""]
+    lines += _paper_comparison(results, n_resamples, seed) + [""]
+    lines += _spread(results, alpha, n_resamples, seed) + [""]
     return "\n".join(lines)
 
 
 __all__ = [
-    "METHOD_ORDER", "METHOD_NAMES", "METHOD_COLOURS", "METRICS", "METRIC_NAMES", "PAPER_TABLE",
-    "Anova", "MetricComparison", "method_name", "method_colour", "methods", "baselines", "iterations",
-    "final_iteration", "metric_values", "metric_curve", "log_values", "log_curve", "one_way_anova",
-    "compare_metric", "entropy_figure", "info_gain_figure", "entropy_info_gain_figure",
-    "learning_curve_figure", "default_boxplot_iterations", "metric_boxplots", "results_table",
-    "convergence_iteration", "info_gain_summary", "hypotheses_report", "paired_test",
+    "METHOD_ORDER", "METHOD_NAMES", "METHOD_COLOURS", "METRICS", "METRIC_NAMES", "PAPER_TABLE", "ALPHA",
+    "method_name", "method_colour", "methods", "baselines", "iterations", "final_iteration",
+    "metric_values", "metric_curve", "log_values", "log_curve", "compare_metric", "entropy_figure",
+    "info_gain_figure", "entropy_info_gain_figure", "learning_curve_figure", "default_boxplot_iterations",
+    "metric_boxplots", "results_table", "convergence_iteration", "info_gain_summary", "hypotheses_report",
+    "paired_test",
 ]

@@ -13,7 +13,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from credtorch import report  # noqa: E402
+from credtorch import report, stats  # noqa: E402
 
 METHODS = ["rr", "mbp", "mbp-ed", "cr", "cred"]
 TEST_MAPS = ["crossroads_pass", "coastal_village"]
@@ -66,9 +66,12 @@ def row(table: str, name: str) -> list[str]:
     raise AssertionError(f"no row {name!r} in\n{table}")
 
 
+N_USERS = 10  # with the user as the unit, 10 users are needed for a paired test to reach p < 0.05 / 4
+
+
 @pytest.fixture(scope="module")
 def results():
-    r = make_results()
+    r = make_results(n_users=N_USERS)
     json.loads(json.dumps(r))  # the schema is JSON-serialisable
     return r
 
@@ -107,7 +110,7 @@ def test_boxplots_means_and_iterations(results):
     assert all(matplotlib.colors.to_hex(ln.get_markerfacecolor()) == "#000000" for ln in means)
     # each mean triangle sits at the mean of the users x test-maps values
     cred_last = report.metric_values(results, "cred", "policy_accuracy", 5)
-    assert cred_last.size == 3 * 2
+    assert cred_last.size == N_USERS * 2
     assert any(math.isclose(ln.get_ydata()[0], cred_last.mean()) for ln in means)
     plt.close(fig)
     assert report.default_boxplot_iterations(30) == [0, 5, 10, 15, 20, 25, 30]
@@ -125,22 +128,27 @@ def test_table_rows_bold_and_asterisk(results):
     assert all(c.startswith("**") and c.endswith("**\\*") for c in cred), cred
     for name in ["RR", "MBP", "MBP+ED", "CR"]:
         assert all("**" not in c and "*" not in c for c in row(t, name))
-    # cell values are mean ± std over users x test maps
-    v = report.metric_values(results, "cred", "policy_accuracy", 5)
-    assert cred[1] == f"**{v.mean():.2f} ± {v.std():.2f}**\\*"
-    assert "ANOVA across all methods F =" in t
+    # cell values are the mean over users [95 % bootstrap CI over users] of each user's test-map mean
+    _, v = stats.user_values(results, "cred", "policy_accuracy", 5)
+    assert v.size == N_USERS
+    ci = stats.bootstrap_mean_ci(v, seed=0)
+    assert ci.mean == pytest.approx(report.metric_values(results, "cred", "policy_accuracy", 5).mean())
+    assert cred[1] == f"**{ci.mean:.2f} [{ci.low:.2f}, {ci.high:.2f}]**\\*"
+    assert "Friedman χ² =" in t and "Holm p = 0.008" in t  # 4 x 2 / 2**10
+    assert "anova" not in t.lower()
 
 
 def test_table_constant_values_no_asterisk():
     r = make_results(metric_fn=lambda m, u, it, k: (-1.0, 0.9, 0.8))
     t = report.results_table(r)
-    for name in ["RR", "CRED"]:
-        assert row(t, name) == ["**-1.00 ± 0.00**", "**0.90 ± 0.00**", "**0.80 ± 0.00**"]  # all tied best
+    for name in ["RR", "CRED"]:  # all tied best
+        assert row(t, name) == ["**-1.00 [-1.00, -1.00]**", "**0.90 [0.90, 0.90]**", "**0.80 [0.80, 0.80]**"]
     assert "\\*" not in "".join(row(t, "CRED"))
-    assert "not testable (all values identical)" in t
-    assert "not significant vs every baseline" in t
+    assert "Friedman not testable (all values tied within every user)" in t
+    assert "RR +0.00 [+0.00, +0.00], not testable (all differences zero)" in t
+    assert "not significant vs every baseline (significant after Holm vs none)" in t
     c = report.compare_metric(r, "jaccard")
-    assert not c.cred_significant and math.isnan(c.overall.p)
+    assert not c.significant_vs_all and math.isnan(c.friedman.p) and math.isnan(c.pairwise["rr"].p)
 
 
 def test_table_asterisk_needs_every_baseline():
@@ -152,12 +160,25 @@ def test_table_asterisk_needs_every_baseline():
         return (-1.0 + rng.normal(0, 0.5) + (5 if hi else 0), 0.9 + rng.normal(0, 0.01),
                 0.8 + rng.normal(0, 0.01) + (0.1 if hi else 0))
 
-    r = make_results(n_users=5, metric_fn=fn)
+    r = make_results(n_users=N_USERS, metric_fn=fn)
     t = report.results_table(r)
     assert "\\*" not in "".join(row(t, "CRED"))
     c = report.compare_metric(r, "reward_difference_pct")
     assert c.pairwise["rr"].significant() and not c.pairwise["cr"].significant()
-    assert not c.cred_significant
+    assert not c.significant_vs_all
+    assert "significant after Holm vs RR, MBP, MBP+ED)" in t
+
+
+def test_table_significance_needs_enough_users():
+    # CRED better for every user, but with 3 users the smallest Wilcoxon p is 2 / 2**3 = 0.25
+    t = report.results_table(make_results(n_users=3))
+    assert "\\*" not in "".join(row(t, "CRED")) and "p = 0.250" in t
+
+
+def test_table_is_reproducible_and_seeded(results):
+    assert report.results_table(results) == report.results_table(results)
+    assert report.results_table(results, seed=1) != report.results_table(results)
+    assert "10,000 resamples, seed 0" in report.results_table(results)
 
 
 def test_missing_methods_skipped():
@@ -175,7 +196,8 @@ def test_missing_methods_skipped():
 
 
 def _verdict(md: str, h: str) -> str:
-    m = re.search(rf"Verdict: {h} \*\*(holds|does not hold|cannot be assessed)\*\*", md)
+    m = re.search(rf"Verdict: {h} \*\*(holds|does not hold|no significant difference|cannot be assessed)\*\*",
+                  md)
     assert m, md
     return m.group(1)
 
@@ -190,15 +212,29 @@ def test_hypotheses_hold_when_cred_better(results):
     # Jaccard ~0.99 (>= 0.97)
     assert "CRED **meets or beats** the paper's numbers" in md
     assert "| CRED | -0.70 ± 6.58 |" in md
+    assert "anova" not in md.lower()
+    assert "strictly first in 100.0 % of 10,000 resamples" in md
+
+
+def test_hypotheses_with_few_users_are_not_significant():
+    md = report.hypotheses_report(make_results(n_users=3))  # CRED better for every user, but n = 3
+    assert _verdict(md, "H1") == "no significant difference"
+    assert _verdict(md, "H3") == "no significant difference"
 
 
 def test_h1_fails_when_cred_info_gain_lower():
-    r = make_results(cred_ig_boost=-0.3)
+    r = make_results(n_users=N_USERS, cred_ig_boost=-0.3)
     md = report.hypotheses_report(r)
     assert _verdict(md, "H1") == "does not hold"
+    assert "RR (" in md[md.index("Verdict: H1"):].splitlines()[0]
     ig = report.info_gain_summary(r, 1, 10)
-    assert ig["cred"].size == 3 * 5  # iterations 1..5 exist
+    assert ig["cred"].size == N_USERS * 5  # iterations 1..5 exist
     assert ig["cred"].mean() < ig["rr"].mean()
+
+
+def test_h1_no_significant_difference_when_equal():
+    r = make_results(n_users=N_USERS, cred_ig_boost=0.0)  # same info gain up to noise
+    assert _verdict(report.hypotheses_report(r), "H1") == "no significant difference"
 
 
 def test_convergence_iteration_hand_made():
@@ -212,22 +248,40 @@ def test_convergence_iteration_hand_made():
 
 
 def test_h2_on_hand_made_curves():
-    # accuracy curves (same for every user and map): CRED converges at 2, RR (the best baseline, final 0.95)
-    # at 4, CR at 1 but to a low value (0.85): H2 compares with RR and holds.
+    # accuracy curves (same for every user and map, so every bootstrap resample gives the same answer):
+    # CRED converges at 2, RR (the best baseline, final 0.95) at 4.
     curves = {"cred": [0.8, 0.9, 0.99, 1.0, 1.0, 1.0], "rr": [0.8, 0.85, 0.9, 0.93, 0.95, 0.95],
-              "cr": [0.8, 0.85, 0.85, 0.85, 0.85, 0.85]}
-    r = make_results(methods=["rr", "cr", "cred"],
-                     metric_fn=lambda m, u, it, k: (-1.0, curves[m][it], 0.9))
-    md = report.hypotheses_report(r)
+              "cr": [0.8, 0.85, 0.9, 0.92, 0.93, 0.93]}
+    fn = lambda m, u, it, k: (-1.0, curves[m][it], 0.9)  # noqa: E731
+    md = report.hypotheses_report(make_results(methods=["rr", "cr", "cred"], metric_fn=fn))
     assert _verdict(md, "H2") == "holds"
-    assert "best baseline by final value is RR (0.950, converged at iteration 4); CRED final 1.000, " \
-           "converged at iteration 2" in md
+    assert "Policy accuracy: CRED converges at iteration 2 [2, 2] and strictly first in 100.0 % of 10,000 " \
+           "resamples (before RR 100.0 %, CR 100.0 %); best baseline by final value RR (final 0.950, converged " \
+           "at 4 [4, 4]), CRED final 1.000." in md
+    assert "| CRED | 1.000 | 2 [2, 2] | – |" in md
+    # "first" means before *every* baseline: CR converging at 1 (to a low 0.85) makes H2 fail
+    curves["cr"] = [0.8, 0.85, 0.85, 0.85, 0.85, 0.85]
+    md = report.hypotheses_report(make_results(methods=["rr", "cr", "cred"], metric_fn=fn))
+    assert _verdict(md, "H2") == "does not hold"
+    assert "(before RR 100.0 %, CR 0.0 %)" in md
     # CRED slower than RR: does not hold
     curves["cred"] = [0.8, 0.9, 0.93, 0.95, 0.97, 1.0]
-    md = report.hypotheses_report(make_results(methods=["rr", "cr", "cred"],
-                                               metric_fn=lambda m, u, it, k: (-1.0, curves[m][it], 0.9)))
+    md = report.hypotheses_report(make_results(methods=["rr", "cred"], metric_fn=fn))
     assert _verdict(md, "H2") == "does not hold"
-    assert "CRED final 1.000, converged at iteration 5: more iterations" in md
+    assert "CRED converges at iteration 5 [5, 5] and strictly first in 0.0 %" in md
+
+
+def test_h2_uncertain_convergence_is_no_significant_difference():
+    # CRED's users step up at iteration 1, except user 0 at 5; RR's at 3. The mean curve converges at the
+    # latest step among the drawn users: CRED is first iff user 0 is not drawn, P = 0.9**10 = 0.35
+    def fn(m, u, it, k):
+        step = 3 if m == "rr" else (5 if u == 0 else 1)
+        return -1.0, 0.8 + 0.2 * (it >= step), 0.9
+
+    md = report.hypotheses_report(make_results(n_users=N_USERS, methods=["rr", "cred"], metric_fn=fn))
+    assert _verdict(md, "H2") == "no significant difference"
+    share = float(re.search(r"strictly first in ([0-9.]+) %", md).group(1)) / 100
+    assert share == pytest.approx(0.9 ** 10, abs=0.03)
 
 
 def test_h3_fails_when_cred_worse_on_one_metric():
@@ -238,9 +292,10 @@ def test_h3_fails_when_cred_worse_on_one_metric():
         return (-0.1 if good else -5.0 + rng.normal(), 0.99 if good else 0.9 + 0.01 * rng.random(),
                 0.5 if good else 0.9 + 0.01 * rng.random())  # CRED worse on Jaccard
 
-    md = report.hypotheses_report(make_results(metric_fn=fn))
+    md = report.hypotheses_report(make_results(n_users=N_USERS, metric_fn=fn))
     assert _verdict(md, "H3") == "does not hold"
-    assert "not better than RR, MBP, MBP+ED, CR" in md
+    assert "significantly below RR, MBP, MBP+ED, CR" in md
+    assert "a baseline is significantly above CRED on Jaccard Similarity (↑)" in md
     assert "CRED **does not meet** the paper's numbers" in md
 
 
@@ -276,3 +331,15 @@ def test_report_names_pooled_seeds():
     assert "pooled" not in report.hypotheses_report(res)
     res["config"] = {**res.get("config", {}), "seeds": [0, 1, 2]}
     assert "Seeds 0, 1, 2 pooled" in report.hypotheses_report(res)
+
+
+def test_pooled_seeds_with_the_same_user_numbers_are_separate_users():
+    a = make_results(n_users=5, seed=1)
+    b = make_results(n_users=5, seed=2)
+    pooled = {**a, "config": {"seeds": [0, 1]},
+              "runs": [{**r, "seed": 0} for r in a["runs"]] + [{**r, "seed": 1} for r in b["runs"]]}
+    c = report.compare_metric(pooled, "policy_accuracy")
+    assert c.cis["cred"].n == 10 and c.pairwise["rr"].n == 10  # 2 seeds x 5 users, not 5
+    assert c.significant_vs_all  # 10 units: CRED better for each, p = 2 / 2**10
+    md = report.hypotheses_report(pooled)
+    assert "the simulated user (10 here)" in md and "| 4 (seed 1) |" in md
