@@ -55,12 +55,12 @@ def parse_state(mdp, text: str) -> int:
         return mdp.index_of(text)
 
 
-def _load(map_arg: str, start: str | None = None, goal: str | None = None):
+def _load(map_arg: str, start: str | None = None, goal: str | None = None, model: str = "route-cost"):
     from credtorch.envs import load_environment
     from credtorch.envs.gridworld import GridWorld
 
     env = load_environment(map_arg)
-    mdp = env.to_mdp()
+    mdp = env.to_mdp().with_model(model)
     if start is not None or goal is not None:
         s = parse_state(mdp, start) if start is not None else None
         g = parse_state(mdp, goal) if goal is not None else None
@@ -85,20 +85,39 @@ def _optimal_route(mdp, weights: torch.Tensor):
 
 # -- commands ----------------------------------------------------------------------------------------
 def cmd_plan(args) -> int:
-    env, mdp = _load(args.map, args.start, args.goal)
-    w, traj = _optimal_route(mdp, parse_weights(args.weights))
+    from credtorch.planning.base import route_returns
+    from credtorch.planning import ValueIteration, rollout
+    from credtorch.users import check_weights
+
+    env, mdp = _load(args.map, args.start, args.goal, args.model)
+    w = check_weights(parse_weights(args.weights), mdp.feature_dim)
+    ro = rollout(ValueIteration(torch.float64).plan(mdp, w.view(1, -1)))
+    traj = ro.trajectory(0, 0)
     reward = float(w @ traj.features)
-    ret = reward + (mdp.goal_bonus if traj.reached_goal else 0.0)
+    n = len(traj.actions)
+    model = mdp.model_summary()
+    # the model's return: sum_t gamma^t (w.f_t - c_t) + gamma^(n-1) B [reached]
+    ret = float(route_returns(ro, w)[0, 0]) + (
+        mdp.goal_bonus * model["discount"] ** max(n - 1, 0) if traj.reached_goal else 0.0)
+    scale = mdp.meta.get("feature_scale")
     if args.json:
-        print(json.dumps({"states": traj.labels(), "features": traj.features.tolist(), "return": ret,
-                          "reached_goal": traj.reached_goal, "reward": reward, "goal_bonus": mdp.goal_bonus,
-                          "feature_names": list(mdp.feature_names), "map": mdp.name}))
+        out = {"states": traj.labels(), "features": traj.features.tolist(), "return": ret,
+               "reached_goal": traj.reached_goal, "reward": reward, "goal_bonus": mdp.goal_bonus,
+               "feature_names": list(mdp.feature_names), "map": mdp.name, "model": model,
+               "move_costs": [float(mdp.move_cost[s, a]) for s, a in zip(traj.states[:-1], traj.actions)]}
+        if scale is not None:
+            out["feature_scale"] = scale
+        print(json.dumps(out))
         return 0
-    print(f"map {mdp.name}: {len(traj.actions)} moves from {_fmt(traj.labels()[0])} to "
+    print(f"map {mdp.name}: {n} moves from {_fmt(traj.labels()[0])} to "
           f"{_fmt(traj.labels()[-1])} ({'reaches' if traj.reached_goal else 'does not reach'} the goal)")
-    for name, x in zip(mdp.feature_names, traj.features.tolist()):
-        print(f"  {name:>12}: {x:g}")
-    print(f"  reward w.Phi = {reward:.6g}; return with goal bonus {mdp.goal_bonus:g} = {ret:.6g}")
+    for k, (name, x) in enumerate(zip(mdp.feature_names, traj.features.tolist())):
+        unit = f" (= {x * scale[k]:g} in the map's units)" if scale is not None else ""
+        print(f"  {name:>12}: {x:g}{unit}")
+    horizon = "none (value iteration to convergence)" if model["horizon"] is None else model["horizon"]
+    print(f"  model {model['name']}: discount {model['discount']:g}, move cost {model['step_cost']:g} x |f|, "
+          f"goal reward {mdp.goal_bonus:g}, horizon {horizon}")
+    print(f"  reward w.Phi = {reward:.6g}; the model's return = {ret:.6g}")
     print("  route: " + " ".join(_fmt(s) for s in traj.labels()))
     return 0
 
@@ -159,7 +178,7 @@ def cmd_run(args) -> int:
     from credtorch.users import check_weights
 
     method = parse_methods([args.method])[0]
-    env, mdp = _load(args.map)
+    env, mdp = _load(args.map, model=args.model)
     w = check_weights(parse_weights(args.true_weights), mdp.feature_dim)
     if args.iterations < 1:
         raise CredError("--iterations must be at least 1")
@@ -170,7 +189,7 @@ def cmd_run(args) -> int:
         if tm.feature_dim != mdp.feature_dim:
             raise CredError(f"test map {t} has {tm.feature_dim} features, the training map {mdp.feature_dim}")
     out = _out_dir(args.out)
-    spec = RunSpec(method, args.map, tuple(w.tolist()), args.iterations, args.seed, tests)
+    spec = RunSpec(method, args.map, tuple(w.tolist()), args.iterations, args.seed, tests, model=args.model)
     state = {"config": asdict_spec(spec), "log": []}
 
     def save(rec, belief):
@@ -240,7 +259,8 @@ def cmd_experiment(args) -> int:
     for domain in domains:
         dest = out / domain if len(domains) > 1 else out
         for seed in seeds:
-            specs.append(ExperimentSpec(domain, users, iterations, methods or ExperimentSpec(domain).methods, seed))
+            specs.append(ExperimentSpec(domain, users, iterations, methods or ExperimentSpec(domain).methods, seed,
+                                        model=args.model))
             folders.append(dest / f"seed{seed}" if args.seeds is not None else dest)
     for f in folders:
         f.mkdir(parents=True, exist_ok=True)
@@ -357,6 +377,14 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def _model_argument(p) -> None:
+    from credtorch.envs.mdp import MODELS
+
+    p.add_argument("--model", choices=tuple(MODELS), default="route-cost",
+                   help="the planning model (default route-cost: every move costs (1.05 |f|), so routes never "
+                        "revisit a state; 'undiscounted' is the model before issue 7)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="cred", description="CRED: active preference learning with counterfactual reasoning "
                                          "and environment design.")
@@ -371,6 +399,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--start", help="start state: 'row,col' on a grid, a node id on a street map")
     s.add_argument("--goal", help="goal state, as --start")
     s.add_argument("--json", action="store_true", help="print one JSON object")
+    _model_argument(s)
     s.set_defaults(func=cmd_plan)
 
     m = sub.add_parser("maps", help="bundled maps")
@@ -395,6 +424,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--test-map", action="append", help="a map to evaluate on (repeatable; default: the "
                                                        "domain's bundled test maps)")
     r.add_argument("--quiet", action="store_true")
+    _model_argument(r)
     r.set_defaults(func=cmd_run)
 
     e = sub.add_parser("evaluate", help="the metrics of a run's final belief on maps")
@@ -418,6 +448,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="where runs execute: a process pool here (default) or Ray")
     x.add_argument("--ray-address", metavar="ADDR",
                    help="join this Ray cluster (default: start a local one); with --backend ray")
+    _model_argument(x)
     x.add_argument("--quick", action="store_true", help="3 users, 10 iterations: a few minutes")
     x.add_argument("--out", required=True, help="results folder; each finished run is kept in "
                                                 "OUT[/DOMAIN][/seed<S>]/runs/, and the same command again "

@@ -37,6 +37,7 @@ class RunSpec:
     test_maps: tuple[str, ...] = ()
     user: int = 0
     metric_samples: int = 100
+    model: str = "route-cost"  # the planning model (credtorch.envs.mdp.MODELS) of every map of the run
 
 
 def run_seeds(seed: int, user: int) -> tuple[int, int]:
@@ -48,9 +49,9 @@ def run_seeds(seed: int, user: int) -> tuple[int, int]:
 def execute_run(spec: RunSpec, on_iteration: Callable | None = None) -> tuple[dict, Belief]:
     """Run one spec; returns ``({"spec", "log"}, final belief)``."""
     train_env = load_environment(spec.train_map)
-    train = train_env.to_mdp()
+    train = train_env.to_mdp().with_model(spec.model)
     domain = train.meta.get("domain", "gridworld")
-    test = {name: load_environment(name).to_mdp() for name in spec.test_maps}
+    test = {name: load_environment(name).to_mdp().with_model(spec.model) for name in spec.test_maps}
     true_w = check_weights(torch.tensor(spec.true_weights), train.feature_dim)
     seed_user, seed_algo = run_seeds(spec.seed, spec.user)
     user = SimulatedUser(true_w, torch.Generator().manual_seed(seed_user))
@@ -86,11 +87,13 @@ class ExperimentSpec:
     train_map: str = ""
     test_maps: tuple[str, ...] = field(default_factory=tuple)
     metric_samples: int = 100
+    model: str = "route-cost"
 
     def resolved(self) -> "ExperimentSpec":
         return ExperimentSpec(self.domain, self.users, self.iterations, self.methods, self.seed,
                               self.train_map or DEFAULT_TRAIN_MAP[self.domain],
-                              self.test_maps or DEFAULT_TEST_MAPS[self.domain], self.metric_samples)
+                              self.test_maps or DEFAULT_TEST_MAPS[self.domain], self.metric_samples,
+                              self.model)
 
 
 def plan_runs(spec: ExperimentSpec) -> tuple[torch.Tensor, list[RunSpec]]:
@@ -98,7 +101,7 @@ def plan_runs(spec: ExperimentSpec) -> tuple[torch.Tensor, list[RunSpec]]:
     dim = load_environment(spec.train_map).to_mdp().feature_dim
     users = ground_truth_weights(dim, num_users=10, seed=spec.seed)[: spec.users]
     runs = [RunSpec(m, spec.train_map, tuple(users[u].tolist()), spec.iterations, spec.seed,
-                    tuple(spec.test_maps), u, spec.metric_samples)
+                    tuple(spec.test_maps), u, spec.metric_samples, spec.model)
             for u in range(spec.users) for m in spec.methods]
     return users, runs
 
@@ -355,10 +358,11 @@ def evaluate_run(run_dir, maps: Sequence[str], num_samples: int = 100) -> dict:
     from credtorch.errors import CredError
     from credtorch.loop import evaluate_belief
 
-    samples, true_w, _ = load_run(run_dir)
+    samples, true_w, run = load_run(run_dir)
+    model = run["config"].get("model", "undiscounted")  # runs before issue 7 planned undiscounted
     mdps = {}
     for m in maps:
-        mdp = load_environment(m).to_mdp()
+        mdp = load_environment(m).to_mdp().with_model(model)
         if mdp.feature_dim != samples.shape[1]:
             raise CredError(f"map {m} has {mdp.feature_dim} features, the run's belief {samples.shape[1]}")
         mdps[mdp.name] = mdp

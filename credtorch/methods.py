@@ -22,7 +22,7 @@ DISPLAY_NAMES = {"rr": "RR", "mbp": "MBP", "mbp-ed": "MBP+ED", "cr": "CR", "cred
 DOMAINS = ("gridworld", "street")
 DEFAULT_TRAIN_MAP = {"gridworld": "arid_highlands", "street": "street_3x3"}
 DEFAULT_TEST_MAPS = {"gridworld": ("crossroads_pass", "coastal_village", "forest_desert"),
-                     "street": ("helsinki", "karhula", "san_francisco")}
+                     "street": ("helsinki", "sf_north", "sf_south")}
 
 
 def design_space(domain: str, template=None) -> DesignSpace:

@@ -11,8 +11,10 @@ Reward difference, policy accuracy, Jaccard similarity: expectations over the be
 mean over ``num_samples`` belief samples (MCMC samples carry equal weight). For each sample ``w_est`` the
 exact planner gives the optimal policy ``pi_est``; ``pi_gt`` is the optimal policy of the true ``w``.
 
-- ``reward_difference_pct = 100 * (R_est - R_gt) / |R_gt|`` with ``R = w_true . Phi(xi)`` the true reward
-  (no goal bonus) of the deterministic rollout from the start. It is ``<= 0``: the true policy is optimal.
+- ``reward_difference_pct = 100 * (R_est - R_gt) / |R_gt|`` with ``R`` the true weights' return of the
+  deterministic rollout from the start under the map's planning model, without the goal reward
+  (:func:`credtorch.planning.base.route_returns`: ``sum_t gamma^t (w_true . f_t - c_t)``; ``w_true . Phi``
+  under the undiscounted model). It is ``<= 0``: the true policy maximises it among goal-reaching routes.
 - ``policy_accuracy``: the fraction of states (all but the goal; every state can reach it) where the
   action of ``pi_est`` is optimal for the true reward. Under a finite horizon the optimal policy depends
   on the moves left; "the optimal action at a state" is that of a route *starting* there, i.e. with the
@@ -34,6 +36,7 @@ import torch
 
 from credtorch.envs.mdp import TabularMDP
 from credtorch.planning import Planner, ValueIteration, rollout
+from credtorch.planning.base import route_returns
 from credtorch.planning.value_iteration import ValueIterationPolicy, greedy_actions, tie_tolerance
 
 
@@ -127,8 +130,8 @@ def policy_metrics(mdp: TabularMDP, true_w: torch.Tensor, samples: torch.Tensor,
     w = torch.cat([true_w.to(torch.float64).view(1, -1), est])  # [1 + n, D]: the truth first
     policy = planner.plan(mdp, w)
     ro = rollout(policy)
-    # reward difference, under the true reward, without the goal bonus
-    R = ro.features[0] @ w[0]  # [1 + n]
+    # reward difference, the true weights' return under the map's model, without the goal reward
+    R = route_returns(ro, w[0])[0]  # [1 + n]
     R_gt, R_est = R[0], R[1:]
     diff = 100.0 * (R_est - R_gt) / R_gt.abs().clamp_min(1e-9)
     # policy accuracy at full horizon

@@ -22,7 +22,25 @@ def test_plan_json_grid(capsys):
     # features count the terrain of each entered cell: one per move
     assert sum(res["features"]) == len(res["states"]) - 1
     w = [-0.5, -0.2, -0.6, -0.3]
-    assert res["return"] == pytest.approx(sum(a * b for a, b in zip(w, res["features"])) + res["goal_bonus"])
+    # the JSON states the model it optimised, enough to recompute the return
+    model = res["model"]
+    assert model["name"] == "route-cost" and model["discount"] == 1.0 and model["horizon"] is None
+    assert res["move_costs"] == pytest.approx([model["step_cost"] * 1.0] * (len(res["states"]) - 1))
+    assert res["return"] == pytest.approx(sum(a * b for a, b in zip(w, res["features"])) - sum(res["move_costs"])
+                                          + model["goal_reward"])
+    assert len({tuple(s) for s in res["states"]}) == len(res["states"])  # no state twice
+
+
+def test_plan_with_zero_weights_takes_a_direct_route(capsys):
+    code, out, err = run(capsys, "plan", "--map", "arid_highlands", "--weights", "0,0,0,0", "--json")
+    res = json.loads(out)
+    assert code == 0 and len(res["states"]) - 1 == 28  # the fewest moves from (0, 0) to (14, 14)
+    code, out, err = run(capsys, "plan", "--map", "arid_highlands", "--weights", "0,0,0,0", "--json",
+                         "--model", "undiscounted")
+    res = json.loads(out)
+    assert res["model"] == {"name": "undiscounted", "discount": 1.0, "goal_reward": res["goal_bonus"],
+                            "horizon": 56, "step_cost": 0.0}
+    assert len(res["states"]) - 1 == 56  # the old model walks back and forth until the horizon runs out
 
 
 def test_plan_json_street_with_start_and_goal(capsys):

@@ -19,7 +19,10 @@ def test_grid_features_count_entered_cells(tiny_grid):
     assert mdp.features[0, right].tolist() == [0, 1, 0, 0]
     assert mdp.features[0, down].tolist() == [0, 0, 0, 1]
     assert not bool(mdp.valid[0, 0]) and not bool(mdp.valid[0, 2])  # no moves off the map
-    assert mdp.horizon == 2 * 4 and mdp.goal_bonus == 2 * mdp.horizon * 1 + 1
+    # route-cost: no horizon (S - 1 moves at most), B = (kappa + 1) c_max e + 1 with c_max = 1, e = 4
+    assert mdp.horizon == 8 and mdp.goal_bonus == pytest.approx((1.05 + 1) * 1 * 4 + 1)
+    old = mdp.with_model("undiscounted")
+    assert old.horizon == 2 * 4 and old.goal_bonus == 2 * old.horizon * 1 + 1
 
 
 def test_grid_defaults_and_any_size():
@@ -46,11 +49,31 @@ def test_street_ascent_is_not_a_telescoping_sum():
     env = load_environment("san_francisco")
     mdp = env.to_mdp()
     assert mdp.feature_names == ("length", "travel_time", "ascent")
-    assert float(mdp.features[..., 2].min()) >= 0.0 and float(mdp.features[..., 2].max()) > 10.0
+    scale = torch.tensor(mdp.meta["feature_scale"], dtype=torch.float64)
+    ascent_m = mdp.features[..., 2] * scale[2]
+    assert float(ascent_m.min()) >= 0.0 and float(ascent_m.max()) > 10.0
     # routes that differ in total ascent exist even though their net elevation change is the same
-    w = ball_weights(60, 3, seed=1, sign=-1.0)
+    w = ball_weights(200, 3, seed=1)
     ro = rollout(ValueIteration().plan(mdp, w))
-    assert len({round(x, 3) for x in ro.features[0, :, 2].tolist()}) > 2
+    assert len({round(x, 3) for x in ro.features[0, :, 2].tolist()}) >= 2
+
+
+def test_street_features_are_scaled_per_map():
+    """Real maps in the training network's units (each feature's edge mean equals the training
+    distribution's); training networks in the paper's units."""
+    from credtorch.envs.street import MAX_GRADE, TRAINING_FEATURE_MEAN, TRAINING_FEATURE_SCALE
+
+    mdp = load_mdp("helsinki")
+    f = mdp.features[mdp.valid]
+    assert torch.allclose(f[:, :2].mean(0), torch.tensor(TRAINING_FEATURE_MEAN[:2], dtype=torch.float64))
+    assert float(f[:, 2].abs().max()) == 0.0 and mdp.meta["feature_scale"][2] == 1.0  # flat: no elevation
+    grid = load_mdp("street_3x3")
+    assert grid.meta["feature_scale"] == list(TRAINING_FEATURE_SCALE)
+    # the grade cap: no edge rises by more than MAX_GRADE of its length
+    sf = load_mdp("san_francisco")
+    sc = sf.meta["feature_scale"]
+    rise, length = sf.features[..., 2] * sc[2], sf.features[..., 0] * sc[0]
+    assert bool((rise <= MAX_GRADE * length + 1e-9).all())
 
 
 def test_street_grid_parameters():

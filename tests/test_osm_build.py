@@ -18,8 +18,10 @@ from credtorch.envs.street import StreetMap
 from credtorch.errors import CredError
 
 REPO = Path(__file__).resolve().parents[1]
-STREET_MAPS = ("helsinki", "karhula", "san_francisco")
+STREET_MAPS = ("helsinki", "karhula", "san_francisco", "sf_north", "sf_south")
 CUT_MAPS = ("helsinki", "karhula")
+SF_PIECES = tuple(osm_build.SF_PIECES)
+SHARED_SF = osm_build.shared_osm_dir() / osm_build.SAN_FRANCISCO_SOURCE
 
 
 def _bundled(name: str) -> nx.MultiDiGraph:
@@ -210,3 +212,91 @@ def test_bad_inputs_are_cred_errors(tmp_path):
         osm_build.build_pbf_graph(osm_build.pyrosm_extract("karhula"), center="random")
     with pytest.raises(CredError):
         osm_build.read_pbf_graph(osm_build.pyrosm_extract("karhula"), network_type="flying")
+
+
+# -- the San Francisco pieces with elevation -------------------------------------------------------------
+def test_sf_pieces_share_no_node_and_lie_either_side_of_the_split():
+    north, south = _bundled("sf_north"), _bundled("sf_south")
+    assert not set(north.nodes) & set(south.nodes)
+    split = float(north.graph["split_lat"])
+    assert float(south.graph["split_lat"]) == split
+    assert north.graph["piece"] == "north" and south.graph["piece"] == "south"
+    assert min(float(d["y"]) for _, d in north.nodes(data=True)) > split
+    assert max(float(d["y"]) for _, d in south.nodes(data=True)) < split
+
+
+@pytest.mark.parametrize("name", SF_PIECES)
+def test_sf_piece_has_floored_elevation_everywhere(name):
+    G = _bundled(name)
+    elev = {n: d["elevation"] for n, d in G.nodes(data=True)}
+    assert len(elev) == G.number_of_nodes()
+    assert all(isinstance(e, float) and math.isfinite(e) and e >= osm_build.ELEVATION_FLOOR_M for e in elev.values())
+    assert max(elev.values()) - min(elev.values()) >= 20.0  # a meaningful range of heights
+    for u, v, d in G.edges(data=True):  # grades follow the floored node elevations
+        assert d["grade"] == pytest.approx((elev[v] - elev[u]) / d["length"], rel=1e-12, abs=1e-15)
+        assert d["grade_abs"] == pytest.approx(abs(d["grade"]), rel=1e-12, abs=1e-15)
+    assert sum(elev[v] > elev[u] for u, v in G.edges()) >= G.number_of_edges() // 4  # many edges climb
+
+
+@pytest.mark.parametrize("name", SF_PIECES)
+def test_sf_piece_is_a_strongly_connected_street_network_of_useful_size(name):
+    G = _bundled(name)
+    assert 80 <= G.number_of_nodes() <= 180
+    assert nx.is_strongly_connected(G)
+    m = StreetMap.load(MAP_DIR / f"{name}.graphml", name=name)
+    hops = len(nx.shortest_path(m.graph, m.start, m.goal, weight="length")) - 1
+    assert hops >= 8
+    assert float(m.to_mdp().features[..., 2].max()) > 0  # ascent is a live feature
+
+
+@pytest.mark.parametrize("name", SF_PIECES)
+def test_sf_piece_rebuild_is_byte_identical_to_bundled(name, tmp_path):
+    if not SHARED_SF.is_file():
+        pytest.skip(f"shared data not present: {SHARED_SF}")
+    a = osm_build.save_map(osm_build.build_map(name), tmp_path / "a.graphml")
+    b = osm_build.save_map(osm_build.build_map(name), tmp_path / "b.graphml")
+    assert a.read_bytes() == b.read_bytes() == (MAP_DIR / f"{name}.graphml").read_bytes()
+
+
+def test_sf_pieces_come_from_the_shared_graph():
+    if not SHARED_SF.is_file():
+        pytest.skip(f"shared data not present: {SHARED_SF}")
+    G = osm_build.load_san_francisco()
+    assert min(d["elevation"] for _, d in G.nodes(data=True)) < 0  # the artefact the floor removes
+    for name in SF_PIECES:
+        H = _bundled(name)
+        assert set(H.nodes) <= set(G.nodes)
+        for u, v, k in H.edges(keys=True):
+            assert H.edges[u, v, k]["length"] == pytest.approx(G.edges[u, v, k]["length"], rel=1e-12)
+        for n, d in H.nodes(data=True):
+            assert d["elevation"] == max(osm_build.ELEVATION_FLOOR_M, G.nodes[n]["elevation"])
+
+
+def test_floor_elevations_and_split_rules():
+    G = nx.MultiDiGraph()
+    for n, (y, e) in {4: (1.0, -5.0), 2: (0.0, 3.0), 9: (1.0, 10.0), 1: (2.0, 0.0)}.items():
+        G.add_node(n, x=0.0, y=y, elevation=e)
+    G.add_edge(4, 2, length=4.0)
+    G.add_edge(2, 9, length=7.0)
+    assert osm_build.floor_elevations(G) == 1
+    assert [G.nodes[n]["elevation"] for n in (4, 2, 9, 1)] == [0.0, 3.0, 10.0, 0.0]
+    assert G.edges[4, 2, 0]["grade"] == pytest.approx(0.75) and G.edges[2, 9, 0]["grade_abs"] == pytest.approx(1.0)
+    south, north, split = osm_build.split_north_south(G)
+    assert south == [2, 4] and north == [9, 1] and split == 1.0  # ties in latitude by node id
+    G.add_node(7, x=0.0, y=0.5)
+    with pytest.raises(CredError):
+        osm_build.floor_elevations(G)
+    with pytest.raises(CredError):
+        osm_build.build_sf_piece("sf_east")
+
+
+def test_default_street_test_maps_are_bundled_test_maps():
+    from credtorch.envs.maps import BUNDLED
+    from credtorch.methods import DEFAULT_TEST_MAPS
+
+    names = DEFAULT_TEST_MAPS["street"]
+    assert names == ("helsinki", "sf_north", "sf_south")
+    for name in names:
+        assert BUNDLED[name].domain == "street" and BUNDLED[name].role == "test"
+    for name in SF_PIECES:
+        assert "with elevation" in BUNDLED[name].description

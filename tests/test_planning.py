@@ -14,54 +14,126 @@ from tests.conftest import ball_weights
 
 
 def brute_force_best(mdp, w):
-    """The best return over every action sequence of at most ``horizon`` moves (the goal ends it)."""
+    """The best return over every action sequence of at most ``horizon`` moves (the goal ends it), under
+    the MDP's planning model: ``sum_t gamma^t (w . f_t - c_t) + gamma^(n-1) B [goal]``."""
     nxt, val, feats = mdp.next_state.tolist(), mdp.valid.tolist(), mdp.features.numpy()
-    best = -np.inf
-    frontier = [(mdp.start, np.zeros(mdp.feature_dim))]
-    for _ in range(mdp.horizon):
+    cost, gamma = mdp.move_cost.numpy(), mdp.model.discount
+    best = 0.0  # stopping at once
+    frontier = [(mdp.start, 0.0)]
+    for t in range(mdp.horizon):
         new = []
-        for s, phi in frontier:
+        for s, ret in frontier:
             for a in range(mdp.num_actions):
                 if not val[s][a]:
                     continue
-                s2, phi2 = nxt[s][a], phi + feats[s, a]
+                s2, ret2 = nxt[s][a], ret + gamma ** t * (float(w @ feats[s, a]) - cost[s, a])
                 if s2 == mdp.goal:
-                    best = max(best, float(w @ phi2) + mdp.goal_bonus)
+                    best = max(best, ret2 + gamma ** t * mdp.goal_bonus)
                 else:
-                    new.append((s2, phi2))
-        # trajectories that stop here without reaching the goal have return w . phi
+                    new.append((s2, ret2))
+                    best = max(best, ret2)  # routes that stop here without reaching the goal
         frontier = new
-        for _s, phi in frontier:
-            best = max(best, float(w @ phi))
     return best
 
 
+def rollout_return(mdp, ro, w, b):
+    from credtorch.planning.base import route_returns
+
+    n = int(ro.length[0, b])
+    return float(route_returns(ro, w[b])[0, b]) + mdp.model.discount ** (n - 1) * mdp.goal_bonus * bool(
+        ro.reached_goal[0, b])
+
+
+MODEL_NAMES = ["route-cost", "discounted", "undiscounted"]
+
+
+@pytest.mark.parametrize("model", MODEL_NAMES)
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-def test_value_iteration_matches_brute_force_on_tiny_grid(tiny_grid, dtype):
-    mdp = tiny_grid.to_mdp().with_endpoints(horizon=6)
+def test_value_iteration_matches_brute_force_on_tiny_grid(tiny_grid, dtype, model):
+    mdp = tiny_grid.to_mdp().with_model(model).with_endpoints(horizon=6)
     w = ball_weights(12, 4, seed=0)
     policy = ValueIteration(dtype).plan(mdp, w)
     ro = rollout(policy)
-    tol = 1e-4 if dtype == torch.float32 else 1e-9
+    tol = 1e-4 * max(1.0, mdp.goal_bonus / 10) if dtype == torch.float32 else 1e-9
     for b in range(len(w)):
         best = brute_force_best(mdp, w[b].numpy())
         assert float(policy.optimal_return()[0, b]) == pytest.approx(best, abs=tol)
         # the deterministic greedy rollout achieves the optimal return and reaches the goal
-        got = float(ro.features[0, b] @ w[b]) + mdp.goal_bonus * bool(ro.reached_goal[0, b])
-        assert got == pytest.approx(best, abs=tol)
+        assert rollout_return(mdp, ro, w, b) == pytest.approx(best, abs=tol)
         assert bool(ro.reached_goal[0, b])
 
 
-def test_value_iteration_matches_brute_force_on_street_grid():
+@pytest.mark.parametrize("model", MODEL_NAMES)
+def test_value_iteration_matches_brute_force_on_street_grid(model):
     env = StreetGrid.sample(np.random.default_rng(3))
-    mdp = env.to_mdp().with_endpoints(horizon=6)
+    mdp = env.to_mdp().with_model(model).with_endpoints(horizon=6)
     w = ball_weights(10, 3, seed=1)
     policy = ValueIteration(torch.float64).plan(mdp, w)
     ro = rollout(policy)
     for b in range(len(w)):
         best = brute_force_best(mdp, w[b].numpy())
         assert float(policy.optimal_return()[0, b]) == pytest.approx(best, abs=1e-9)
-        assert float(ro.features[0, b] @ w[b]) + mdp.goal_bonus == pytest.approx(best, abs=1e-9)
+        assert rollout_return(mdp, ro, w, b) == pytest.approx(best, abs=1e-9)
+
+
+def test_value_iteration_to_convergence_matches_brute_force_without_a_horizon(tiny_grid):
+    """route-cost: no horizon; brute force over every route of up to S - 1 = 8 moves (all simple routes)."""
+    mdp = tiny_grid.to_mdp()
+    assert mdp.model.name == "route-cost" and mdp.horizon == 8 and mdp.model_summary()["horizon"] is None
+    w = ball_weights(6, 4, seed=7)
+    policy = ValueIteration(torch.float64).plan(mdp, w)
+    ro = rollout(policy)
+    for b in range(len(w)):
+        best = brute_force_best(mdp, w[b].numpy())
+        assert float(policy.optimal_return()[0, b]) == pytest.approx(best, abs=1e-9)
+        assert rollout_return(mdp, ro, w, b) == pytest.approx(best, abs=1e-9)
+
+
+def _weights_everywhere(d: int, n: int, seed: int) -> torch.Tensor:
+    """The origin, ``n`` weights on the unit sphere, ``n`` strictly inside the ball, and the axes (+-)."""
+    g = torch.Generator().manual_seed(seed)
+    sphere = torch.randn(n, d, generator=g, dtype=torch.float64)
+    sphere = sphere / sphere.norm(dim=1, keepdim=True)
+    inner = sphere * torch.rand(n, 1, generator=g, dtype=torch.float64)
+    eye = torch.eye(d, dtype=torch.float64)
+    return torch.cat([torch.zeros(1, d, dtype=torch.float64), sphere, inner, eye, -eye])
+
+
+def _assert_simple_goal_routes(mdp, w):
+    ro = rollout(ValueIteration(torch.float64).plan(mdp, w))
+    assert bool(ro.reached_goal.all()), mdp.name
+    for b in range(w.shape[0]):
+        route = ro.states[0, b, : int(ro.length[0, b]) + 1].tolist()
+        assert len(set(route)) == len(route), (mdp.name, w[b].tolist())
+
+
+@pytest.mark.parametrize("name", ["arid_highlands", "crossroads_pass", "coastal_village", "forest_desert",
+                                  "street_3x3", "helsinki", "karhula", "san_francisco", "sf_north", "sf_south"])
+def test_optimal_routes_reach_the_goal_and_never_revisit_a_state(name):
+    mdp = load_mdp(name)
+    _assert_simple_goal_routes(mdp, _weights_everywhere(mdp.feature_dim, 100, seed=11))
+    # the discounted model too (its goal reward is sized for that)
+    _assert_simple_goal_routes(mdp.with_model("discounted"), _weights_everywhere(mdp.feature_dim, 30, seed=12))
+
+
+def test_random_maps_routes_never_revisit_a_state():
+    from credtorch.envs.terrain_generator import generate_dataset
+
+    maps = generate_dataset(6, seed=3)
+    for i, terrain in enumerate(maps):
+        H, W = terrain.shape
+        env = GridWorld(f"random_{i}", terrain, (0, 0), (H - 1, W - 1))
+        _assert_simple_goal_routes(env.to_mdp(), _weights_everywhere(4, 60, seed=i))
+    for i in range(6):
+        mdp = StreetGrid.sample(np.random.default_rng(100 + i)).to_mdp()
+        _assert_simple_goal_routes(mdp, _weights_everywhere(3, 60, seed=i))
+
+
+def test_undiscounted_model_loops_under_positive_weights():
+    """The reason for the default: the old model walks back and forth until its horizon runs out."""
+    mdp = load_mdp("arid_highlands").with_model("undiscounted")
+    ro = rollout(ValueIteration(torch.float64).plan(mdp, torch.zeros(1, 4, dtype=torch.float64)))
+    assert int(ro.length[0, 0]) == mdp.horizon == 56
 
 
 def grid_dijkstra(env: GridWorld, cost: np.ndarray) -> tuple[float, int]:
@@ -77,11 +149,28 @@ def grid_dijkstra(env: GridWorld, cost: np.ndarray) -> tuple[float, int]:
 
 
 @pytest.mark.parametrize("name", ["arid_highlands", "coastal_village"])
-def test_negative_weights_match_dijkstra_on_grid(name):
+def test_route_cost_matches_dijkstra_on_grid(name):
+    """route-cost: a move onto terrain k costs kappa - w_k > 0 for every ||w|| <= 1: Dijkstra's problem."""
     from credtorch.envs import load_environment
 
     env = load_environment(name)
     mdp = env.to_mdp()
+    kappa = mdp.model.step_cost
+    w = ball_weights(40, 4, seed=2)
+    ro = rollout(ValueIteration(torch.float64).plan(mdp, w))
+    for b in range(len(w)):
+        cost, hops = grid_dijkstra(env, kappa - w[b].double().numpy())
+        assert bool(ro.reached_goal[0, b])
+        got = kappa * int(ro.length[0, b]) - float(ro.features[0, b] @ w[b])
+        assert got == pytest.approx(cost, abs=1e-9)
+
+
+@pytest.mark.parametrize("name", ["arid_highlands", "coastal_village"])
+def test_negative_weights_match_dijkstra_on_grid_undiscounted(name):
+    from credtorch.envs import load_environment
+
+    env = load_environment(name)
+    mdp = env.to_mdp().with_model("undiscounted")
     w = ball_weights(40, 4, seed=2, sign=-1.0)
     ro = rollout(ValueIteration(torch.float64).plan(mdp, w))
     checked = 0
@@ -95,26 +184,41 @@ def test_negative_weights_match_dijkstra_on_grid(name):
     assert checked >= 30
 
 
-def test_negative_weights_match_dijkstra_on_street_map():
+def test_route_cost_matches_dijkstra_on_street_map():
+    """Edge features recomputed from the raw graph (metres, seconds, capped ascent, divided by the map's
+    feature scale) and the route-cost move cost; Dijkstra over the parallel edges' best."""
     from credtorch.envs import load_environment
+    from credtorch.envs.street import MAX_GRADE
 
     env = load_environment("san_francisco")
     mdp = env.to_mdp()
-    w = ball_weights(8, 3, seed=4, sign=-1.0)
-    ro = rollout(ValueIteration(torch.float64).plan(mdp, w))
     G = env.graph
+    raw = {}
+    for u, v, k, d in G.edges(keys=True, data=True):
+        rise = G.nodes[v]["elevation"] - G.nodes[u]["elevation"]
+        raw[(u, v, k)] = np.array([d["length"], d["travel_time"], min(max(0.0, rise), MAX_GRADE * d["length"])])
+    allf = np.stack(list(raw.values()))
+    scale = np.where(allf.mean(0) > 0, allf.mean(0) / np.array([3.0, 3.5, 0.25]), 1.0)
+    assert np.allclose(scale, mdp.meta["feature_scale"])
+    norms = np.linalg.norm(allf / scale, axis=1)
+    f_min = 1e-3 * np.median(norms)
+    kappa = mdp.model.step_cost
+    w = ball_weights(8, 3, seed=4)
+    ro = rollout(ValueIteration(torch.float64).plan(mdp, w))
     for b in range(len(w)):
         wb = w[b].numpy()
 
         def cost(u, v, d):  # among parallel edges the best one
-            return min(-(wb @ np.array([e["length"], e["travel_time"],
-                                        max(0.0, G.nodes[v]["elevation"] - G.nodes[u]["elevation"])]))
-                       for e in d.values())
+            out = []
+            for k in d:
+                f = raw[(u, v, k)] / scale
+                out.append(kappa * max(np.linalg.norm(f), f_min) - wb @ f)
+            return min(out)
 
         length, path = nx.single_source_dijkstra(G, env.start, env.goal, weight=cost)
-        assert len(path) - 1 <= mdp.horizon
         assert bool(ro.reached_goal[0, b])
-        assert float(-(ro.features[0, b] @ w[b])) == pytest.approx(length, rel=1e-9)
+        from credtorch.planning.base import route_returns
+        assert float(-route_returns(ro, w[b])[0, b]) == pytest.approx(length, rel=1e-9)
 
 
 def test_batched_over_environments_equals_one_at_a_time():
@@ -166,7 +270,7 @@ def test_greedy_actions_breaks_near_ties_toward_the_lowest_index():
 
 
 def test_routes_do_not_depend_on_rounding_noise():
-    """Equal-feature routes tie under every weight vector; weights 1e-4 apart must take the same one
+    """Equal-feature routes tie under every weight vector; weights 1e-6 apart must take the same one
     (without the tie tolerance, float rounding chose between them and Jaccard fell to about 0.96)."""
     from credtorch.metrics import policy_metrics
     from credtorch.users import ground_truth_weights
@@ -174,6 +278,8 @@ def test_routes_do_not_depend_on_rounding_noise():
     g = torch.Generator().manual_seed(0)
     mdp = load_mdp("crossroads_pass")
     for w in ground_truth_weights(4, num_users=10, seed=0):
-        samples = w + 1e-4 * torch.randn(20, 4, generator=g, dtype=torch.float64)
+        # 1e-6: far above float64 rounding (1e-13) and the tie tolerance (1e-9 of the goal reward), far
+        # below the gaps between really different routes of these weights
+        samples = w + 1e-6 * torch.randn(20, 4, generator=g, dtype=torch.float64)
         m = policy_metrics(mdp, w, samples, 20)
         assert m.jaccard == 1.0 and m.policy_accuracy == 1.0, w

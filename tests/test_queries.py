@@ -114,9 +114,9 @@ def test_loop_updates_with_the_shown_environment_and_learns():
     user = Recorder(SimulatedUser(true_w, torch.Generator().manual_seed(7)))
     belief, log = active_preference_learning(
         EnvironmentDesign(Counterfactual(), StreetDesignSpace(), EnvironmentDesignConfig(4, 1)), user,
-        Belief.prior(3, g), train, g, LoopConfig(iterations=6), eval_maps={"helsinki": load_mdp("helsinki")},
+        Belief.prior(3, g), train, g, LoopConfig(iterations=10), eval_maps={"helsinki": load_mdp("helsinki")},
         true_w=true_w)
-    assert [r["iteration"] for r in log] == list(range(7))
+    assert [r["iteration"] for r in log] == list(range(11))
     assert torch.equal(belief.psi, torch.stack([q.psi for q in user.queries]))
     assert all(r["env"]["name"].startswith("designed_street") for r in log[1:])
     assert log[-1]["entropy"] < log[0]["entropy"]

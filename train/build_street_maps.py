@@ -1,6 +1,7 @@
-"""Rebuild the bundled street maps ``helsinki``, ``karhula`` and ``san_francisco`` (offline).
+"""Rebuild the bundled street maps ``helsinki``, ``karhula``, ``san_francisco``, ``sf_north``, ``sf_south`` (offline).
 
-    python train/build_street_maps.py                 # all three into credtorch/envs/maps/
+    python train/build_street_maps.py                 # all five into credtorch/envs/maps/
+    python train/build_street_maps.py --maps sf_north sf_south
     python train/build_street_maps.py --maps helsinki --out-dir /tmp/maps
     python train/build_street_maps.py --maps karhula --network-type driving --center centroid --out-dir /tmp/maps
 
@@ -40,7 +41,7 @@ class Args:
         p.add_argument("--center", choices=osm_build.CENTER_RULES, default=d["center"].default,
                        help="how their center node is chosen (see osm_build.choose_center)")
         p.add_argument("--shared-dir", type=Path, default=None,
-                       help="folder holding san_francisco_downtown.graphml")
+                       help="folder holding san_francisco_downtown.graphml (san_francisco, sf_north, sf_south)")
         p.add_argument("--no-geometry", dest="keep_geometry", action="store_false",
                        help="drop the 'geometry' of merged edges")
         return cls(**vars(p.parse_args(argv)))

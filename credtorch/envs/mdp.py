@@ -1,24 +1,48 @@
 """The tabular MDP that both domains compile to, and that every planner consumes.
 
-Definition (paper, Sec. III "Model", specialised as issue #2 asks): a deterministic, finite-horizon,
-undiscounted MDP. States are grid cells or street nodes; action ``a`` in state ``s`` moves to
-``next_state[s, a]`` and yields the feature vector ``features[s, a]`` (shape ``[D]``). A trajectory
-``xi`` of at most ``horizon`` moves has features ``Phi(xi) = sum_t features[s_t, a_t]`` and return
+States are grid cells or street nodes; action ``a`` in state ``s`` moves to ``next_state[s, a]`` and
+yields the feature vector ``features[s, a]`` (shape ``[D]``). A route ``xi = (s_0, a_0, ..., s_n)`` has
+features ``Phi(xi) = sum_t features[s_t, a_t]``: what a person is shown and what the preference model
+scores (``w . Phi``, :mod:`credtorch.belief.likelihood`). The goal is absorbing: a route ends when it
+enters it.
 
-    return(xi) = w . Phi(xi) + goal_bonus * [xi reaches the goal]
+What the *planner* maximises is the paper's discounted MDP (Sec. III, "Model": ``{S, A, T, R, gamma}``)
+with a reward per move and a goal reward,
 
-The goal is absorbing: a trajectory ends when it enters it. Nothing else enters the return, so the
-planner maximises exactly what the preference model scores (``w . Phi``) among goal-reaching routes.
+    return(xi) = sum_{t < n} gamma^t (w . features[s_t, a_t] - c(s_t, a_t)) + gamma^(n-1) B [s_n = goal],
 
-Horizon and bonus (chosen so that for every ``||w|| <= 1`` the optimal trajectory reaches the goal):
+where ``c`` is a per-move cost and ``B`` the goal reward, paid with the move that enters the goal (so it
+is discounted by ``gamma^(n-1)`` when ``gamma < 1``). A :class:`PlanningModel` fixes ``gamma``, ``c``,
+``B`` and the horizon; three are defined (:data:`MODELS`, ``docs`` of each below), all chosen so that for
+every ``||w|| <= 1`` the optimal route reaches the goal:
 
-- ``horizon = 2 * e`` where ``e`` is the largest number of moves any state needs to reach the goal
-  (its goal eccentricity): every state can reach the goal in time, with room for detours as long as
-  the shortest route again.
-- ``goal_bonus = 2 * horizon * c_max + 1`` with ``c_max = max ||features[s, a]||_2`` over valid moves.
-  Any trajectory of at most ``horizon`` moves has ``|w . Phi| <= horizon * c_max`` (Cauchy-Schwarz and
-  ``||w|| <= 1``), so a goal-reaching trajectory scores at least ``goal_bonus - horizon * c_max``, more
-  than the ``horizon * c_max`` any other can score.
+``route-cost`` (the default)
+    ``gamma = 1``, ``c(s, a) = kappa * max(||features[s, a]||_2, f_min)`` with ``kappa = 1 + delta``
+    (:data:`ROUTE_COST_DELTA`) and ``f_min = 1e-3 * median ||features||`` over valid moves, no horizon
+    (value iteration runs to convergence), ``B = (kappa + 1) * c_max * e + 1`` with ``c_max`` the largest
+    ``max(||f||, f_min)`` and ``e`` the largest number of moves any state needs to reach the goal.
+    By Cauchy-Schwarz ``w . f - c <= (1 - kappa) ||f|| < 0`` for every move and every ``||w|| <= 1``, so
+    every cycle strictly lowers the return: the optimal route never enters a state twice, and it is a
+    shortest path under the positive move costs ``c - w . f`` (Bellman-Ford: value iteration converges
+    exactly after at most ``S - 1`` sweeps). The fewest-hop route from any state costs at most
+    ``(kappa + 1) c_max e < B``, so reaching the goal beats stopping. Preferences still matter: on a grid
+    a move onto terrain ``k`` costs ``kappa - w_k`` in ``[delta, 2 + delta]``, a ratio of up to ``41``
+    between terrains, so detours through preferred terrain pay (route diversity is measured in
+    ``results/planning_models.md``). It is the "per-step cost scaled to each move's features" the
+    model-choice study compared; the cost is the known part of the reward every user shares (the
+    paper's "strong bias in the reward function towards reaching the goal").
+``discounted``
+    ``gamma`` = :data:`DISCOUNT`, no move cost, horizon ``T = 2 e``, and the goal reward that makes every
+    cycle lose for every ``||w|| <= 1``: removing a cycle of length ``L`` from a route changes its return
+    by ``gamma^k [C + (gamma^L - 1) R_rest]`` with ``|C| <= c_max (1 - gamma^L) / (1 - gamma)`` and
+    ``R_rest >= gamma^T B - c_max / (1 - gamma)``, which is positive when
+    ``B > 2 c_max / ((1 - gamma) gamma^T)``; ``B`` is that bound plus 1. The price is that an extra move
+    then costs more than any feature gain can repay, so routes shrink toward the fewest-hop ones
+    (measured in ``results/planning_models.md``).
+``undiscounted`` (the model before issue 7, kept as an option)
+    ``gamma = 1``, no move cost, horizon ``T = 2 e``, ``B = 2 T c_max + 1``: every route of at most ``T``
+    moves has ``|w . Phi| <= T c_max``, so goal-reaching routes win. Nothing forbids cycles: under
+    positive weights the optimal route walks back and forth until the horizon runs out.
 """
 
 from __future__ import annotations
@@ -31,15 +55,75 @@ import torch
 
 from credtorch.errors import CredError
 
+#: ``delta`` of the ``route-cost`` model: each move costs ``(1 + delta) ||f||``.
+ROUTE_COST_DELTA = 0.05
+#: ``gamma`` of the ``discounted`` model.
+DISCOUNT = 0.95
+
+
+@dataclass(frozen=True)
+class PlanningModel:
+    """How the planner turns weights into rewards (module docstring): ``discount`` (``gamma``),
+    ``step_cost`` (``kappa``, the move cost per unit of feature norm; 0 for none), ``finite_horizon``
+    (``True``: ``T = 2 e`` moves; ``False``: value iteration to convergence, no horizon)."""
+
+    name: str
+    discount: float = 1.0
+    step_cost: float = 0.0
+    finite_horizon: bool = True
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.discount <= 1.0:
+            raise ValueError(f"discount must lie in (0, 1], got {self.discount}")
+        if self.step_cost < 0:
+            raise ValueError("step_cost must be >= 0")
+        if not self.finite_horizon and not (self.discount == 1.0 and self.step_cost > 1.0):
+            raise ValueError("value iteration to convergence needs gamma = 1 and step_cost > 1 "
+                             "(every cycle must cost something)")
+
+
+MODELS: dict[str, PlanningModel] = {m.name: m for m in [
+    PlanningModel("route-cost", discount=1.0, step_cost=1.0 + ROUTE_COST_DELTA, finite_horizon=False),
+    PlanningModel("discounted", discount=DISCOUNT),
+    PlanningModel("undiscounted"),
+]}
+DEFAULT_MODEL = MODELS["route-cost"]
+
+
+def planning_model(name: "str | PlanningModel") -> PlanningModel:
+    """A model by name (:data:`MODELS`); an unknown name is a :class:`CredError`."""
+    if isinstance(name, PlanningModel):
+        return name
+    try:
+        return MODELS[name]
+    except KeyError:
+        raise CredError(f"unknown planning model {name!r} (known: {', '.join(MODELS)})") from None
+
+
+def goal_reward(model: PlanningModel, c_max: float, e: int, horizon: int) -> float:
+    """The goal reward ``B`` of ``model`` on a map whose largest move norm (floored) is ``c_max`` and whose
+    goal eccentricity is ``e`` (module docstring)."""
+    if model.step_cost > 0 and model.discount == 1.0:
+        return (model.step_cost + 1.0) * c_max * e + 1.0
+    if model.discount < 1.0:
+        g = model.discount
+        return 2.0 * (c_max + model.step_cost * c_max) / ((1.0 - g) * g ** horizon) + 1.0
+    return 2.0 * horizon * (c_max + model.step_cost * c_max) + 1.0
+
 
 @dataclass(frozen=True, eq=False)
 class TabularMDP:
-    """A deterministic finite-horizon MDP over ``S`` states with at most ``A`` actions per state.
+    """A deterministic MDP over ``S`` states with at most ``A`` actions per state, under a
+    :class:`PlanningModel` (module docstring).
 
     Shapes:
         next_state: ``[S, A]`` long; for an invalid action it is the state itself.
         features:   ``[S, A, D]`` float64; zero for invalid actions.
         valid:      ``[S, A]`` bool.
+        move_cost:  ``[S, A]`` float64, ``c(s, a)`` of the model (derived; zero for invalid actions).
+
+    ``horizon`` is the most moves a route may take: ``2 e`` under a finite-horizon model, ``S - 1`` (the
+    longest simple route) when value iteration runs to convergence. ``goal_bonus`` is the goal reward ``B``.
 
     ``state_labels[s]`` is how a state is named to users: ``(row, col)`` in a grid, the node id in a street
     graph. ``action_labels`` names the actions when they mean the same thing in every state (a grid).
@@ -57,6 +141,8 @@ class TabularMDP:
     goal_bonus: float = 0.0
     action_labels: tuple[str, ...] | None = None
     meta: dict = field(default_factory=dict)
+    model: PlanningModel = DEFAULT_MODEL
+    move_cost: torch.Tensor | None = None
 
     def __post_init__(self) -> None:
         S, A = self.next_state.shape
@@ -79,14 +165,46 @@ class TabularMDP:
         dead = [s for s in range(S) if s != self.goal and not bool(self.valid[s].any())]
         if dead:
             raise CredError(f"{self.name}: state {self.state_labels[dead[0]]} has no way out")
+        e = int(dist.max())  # the goal eccentricity
+        m = self.model
+        norms = self.features.norm(dim=-1) * self.valid  # [S, A]
+        c_max = float(norms.max()) if self.valid.any() else 0.0
+        if m.step_cost > 0:
+            f_min = 1e-3 * float(norms[self.valid].median()) if self.valid.any() else 0.0
+            f_min = f_min if f_min > 0 else 1e-3
+            floored = norms.clamp_min(f_min) * self.valid
+            c_max = float(floored.max())
+            object.__setattr__(self, "move_cost", m.step_cost * floored)
+        else:
+            object.__setattr__(self, "move_cost", torch.zeros_like(norms))
         if self.horizon <= 0:
-            object.__setattr__(self, "horizon", 2 * int(dist.max()))
+            object.__setattr__(self, "horizon", 2 * e if m.finite_horizon else max(1, S - 1))
         if self.horizon < dist[self.start]:
             raise CredError(f"{self.name}: horizon {self.horizon} is shorter than the "
                             f"{int(dist[self.start])} moves the goal needs")
         if self.goal_bonus <= 0.0:
-            c_max = float(self.features[self.valid].norm(dim=-1).max()) if self.valid.any() else 0.0
-            object.__setattr__(self, "goal_bonus", 2.0 * self.horizon * c_max + 1.0)
+            object.__setattr__(self, "goal_bonus", goal_reward(m, c_max, e, self.horizon))
+
+    def model_summary(self) -> dict:
+        """What the planner optimised, enough to recompute a route's return (module docstring):
+        ``{"name", "discount", "goal_reward", "horizon", "step_cost"}``; ``horizon`` is ``None`` when value
+        iteration runs to convergence, ``step_cost`` is ``kappa`` (each move costs ``kappa * max(||f||,
+        f_min)``, see ``move_cost``)."""
+        m = self.model
+        return {"name": m.name, "discount": m.discount, "goal_reward": self.goal_bonus,
+                "horizon": self.horizon if m.finite_horizon else None, "step_cost": m.step_cost}
+
+    def with_model(self, model: "str | PlanningModel") -> "TabularMDP":
+        """The same map under another planning model (horizon and goal reward recomputed)."""
+        model = planning_model(model)
+        if model == self.model:
+            return self
+        return TabularMDP(
+            name=self.name, next_state=self.next_state, features=self.features, valid=self.valid,
+            start=self.start, goal=self.goal, feature_names=self.feature_names,
+            state_labels=self.state_labels, action_labels=self.action_labels,
+            meta={k: v for k, v in self.meta.items() if not k.startswith("_")}, model=model,
+        )
 
     # -- sizes -------------------------------------------------------------------------------------
     @property
@@ -148,7 +266,7 @@ class TabularMDP:
             start=self.start if start is None else start, goal=self.goal if goal is None else goal,
             feature_names=self.feature_names, state_labels=self.state_labels,
             horizon=horizon or 0, action_labels=self.action_labels,
-            meta={k: v for k, v in self.meta.items() if not k.startswith("_")},
+            meta={k: v for k, v in self.meta.items() if not k.startswith("_")}, model=self.model,
         )
 
 
@@ -159,7 +277,8 @@ class MDPBatch:
 
     Shapes:
         next_state: ``[E, S, A]`` long; features: ``[E, S, A, D]``; valid: ``[E, S, A]`` bool;
-        start, goal, horizon: ``[E]`` long; goal_bonus: ``[E]`` float64.
+        start, goal, horizon: ``[E]`` long; goal_bonus: ``[E]`` float64; move_cost: ``[E, S, A]`` float64.
+    All MDPs of a batch share one :class:`PlanningModel` (``model``).
     """
 
     mdps: tuple[TabularMDP, ...]
@@ -170,6 +289,8 @@ class MDPBatch:
     goal: torch.Tensor
     horizon: torch.Tensor
     goal_bonus: torch.Tensor
+    move_cost: torch.Tensor
+    model: PlanningModel = DEFAULT_MODEL
 
     @classmethod
     def of(cls, mdps: "TabularMDP | Sequence[TabularMDP] | MDPBatch") -> "MDPBatch":
@@ -183,6 +304,8 @@ class MDPBatch:
         D = mdps[0].feature_dim
         if any(m.feature_dim != D for m in mdps):
             raise ValueError("all MDPs of a batch must have the same feature dimension")
+        if any(m.model != mdps[0].model for m in mdps):
+            raise ValueError("all MDPs of a batch must share one planning model")
         S = max(m.num_states for m in mdps)
         A = max(m.num_actions for m in mdps)
         E = len(mdps)
@@ -191,20 +314,24 @@ class MDPBatch:
             next_state = torch.stack([m.next_state for m in mdps])
             features = torch.stack([m.features for m in mdps])
             valid = torch.stack([m.valid for m in mdps])
+            move_cost = torch.stack([m.move_cost for m in mdps])
         else:
             next_state = torch.arange(S).view(1, S, 1).repeat(E, 1, A)
             features = torch.zeros(E, S, A, D, dtype=torch.float64)
             valid = torch.zeros(E, S, A, dtype=torch.bool)
+            move_cost = torch.zeros(E, S, A, dtype=torch.float64)
             for e, m in enumerate(mdps):
                 s, a = m.num_states, m.num_actions
                 next_state[e, :s, :a] = m.next_state
                 features[e, :s, :a] = m.features
                 valid[e, :s, :a] = m.valid
+                move_cost[e, :s, :a] = m.move_cost
         return cls(
             mdps=mdps, next_state=next_state, features=features, valid=valid,
             start=torch.tensor([m.start for m in mdps]), goal=torch.tensor([m.goal for m in mdps]),
             horizon=torch.tensor([m.horizon for m in mdps]),
             goal_bonus=torch.tensor([m.goal_bonus for m in mdps], dtype=torch.float64),
+            move_cost=move_cost, model=mdps[0].model,
         )
 
     @property

@@ -11,6 +11,23 @@ telescope to ``elevation(goal) - elevation(start)`` on every route and could nev
 choice; ascent can. An edge may carry ``elevation_change`` (signed, ``v`` minus ``u``) instead of node
 elevations, as the synthetic training network does.
 
+Feature scale (issue 7): the planner and the preference model see each feature divided by a per-map
+scale, ``features[s, a, k] = raw_k(edge) / scale_k`` (``feature_scale`` in the MDP's meta; ``cred plan
+--json`` prints it, and multiplying back gives metres and seconds). The training network and every network
+designed from it keep the paper's units (scale 1). A real map is expressed in the training network's
+units: ``scale_k = mean_k(map) / mean_k(training)``, with ``mean_k(map)`` the mean of ``raw_k`` over its
+edges and ``mean_k(training)`` = :data:`TRAINING_FEATURE_MEAN` (3 m, 3.5 s, 0.25 m: the means of length
+U[1, 5], travel time U[2, 5] and ascent max(0, U[-1, 1])); a feature that is 0 on every edge (ascent
+without elevation) keeps scale 1. A weight then means the same "per typical street" on every map: in raw
+units a weight learned on 1-5 m streets would meet 80 m streets, length (tens of metres) would drown
+travel time (seconds), and the learned trade-off would not transfer. Simulated users answer on the same
+scaled features, so their rationality (``w . psi`` against the temperature) is the paper's on the
+training network.
+
+Grade cap (issue 7): an edge's rise is capped at ``MAX_GRADE * length`` (35 %, above San Francisco's
+steepest streets, about 31.5 %): elevation rasters sampled at both ends of a short edge give grades up to
+150 %, an artefact. Synthetic edges with ``elevation_change`` are not capped.
+
 Start and goal when not given: the start is the node nearest the centroid of all node coordinates, the
 goal the node farthest from it by shortest route length (ties: the smaller position in node order).
 
@@ -34,6 +51,20 @@ from credtorch.envs.mdp import TabularMDP
 from credtorch.errors import CredError
 
 STREET_FEATURES: tuple[str, ...] = ("length", "travel_time", "ascent")
+#: Largest rise per metre of edge length that an elevation raster may give an edge (see above).
+MAX_GRADE = 0.35
+#: Mean features of an edge of the training network's distribution: length U[1, 5], travel time U[2, 5],
+#: ascent max(0, U[-1, 1]).
+TRAINING_FEATURE_MEAN: tuple[float, ...] = (3.0, 3.5, 0.25)
+#: The training network's own scale: the paper's units.
+TRAINING_FEATURE_SCALE: tuple[float, ...] = (1.0, 1.0, 1.0)
+
+
+def map_feature_scale(features: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """``mean_k(map) / mean_k(training)`` of each raw feature over the valid moves (1 where the feature is
+    0 everywhere): ``[S, A, D]``, ``[S, A]`` -> ``[D]``."""
+    mean = features[valid].mean(axis=0) if valid.any() else np.zeros(features.shape[-1])
+    return np.where(mean > 0, mean / np.asarray(TRAINING_FEATURE_MEAN), 1.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -75,7 +106,8 @@ class StreetMap:
         object.__setattr__(self, "start", start)
         object.__setattr__(self, "goal", goal)
 
-    def to_mdp(self) -> TabularMDP:
+    def to_mdp(self, feature_scale: "tuple[float, ...] | None" = None) -> TabularMDP:
+        """The MDP with features divided by ``feature_scale`` (default: this map's own, module docstring)."""
         G = self.graph
         nodes = list(G.nodes)
         index = {n: i for i, n in enumerate(nodes)}
@@ -89,11 +121,13 @@ class StreetMap:
                 next_state[s, a] = index[v]
                 valid[s, a] = True
                 features[s, a] = (float(d["length"]), float(d["travel_time"]), edge_ascent(G, u, v, d))
+        scale = (map_feature_scale(features, valid) if feature_scale is None
+                 else np.asarray(feature_scale, dtype=np.float64))
         return TabularMDP(
             name=self.name, next_state=torch.from_numpy(next_state),
-            features=torch.from_numpy(features), valid=torch.from_numpy(valid),
+            features=torch.from_numpy(features / scale), valid=torch.from_numpy(valid),
             start=index[self.start], goal=index[self.goal], feature_names=STREET_FEATURES,
-            state_labels=nodes, meta={"domain": "street"},
+            state_labels=nodes, meta={"domain": "street", "feature_scale": [float(x) for x in scale]},
         )
 
     @classmethod
@@ -115,16 +149,19 @@ class StreetMap:
 
 
 def edge_ascent(G: nx.MultiDiGraph, u: Any, v: Any, data: dict) -> float:
-    """``max(0, rise)`` of edge ``u -> v``: ``elevation_change`` if the edge has one, else node elevations."""
+    """``max(0, rise)`` of edge ``u -> v``: ``elevation_change`` if the edge has one, else node elevations,
+    capped at ``MAX_GRADE * length`` (module docstring)."""
+    cap = math.inf
     if "elevation_change" in data:
         rise = float(data["elevation_change"])
     elif "elevation" in G.nodes[u] and "elevation" in G.nodes[v]:
         rise = float(G.nodes[v]["elevation"]) - float(G.nodes[u]["elevation"])
+        cap = MAX_GRADE * float(data["length"])
     else:
         rise = 0.0
     if not math.isfinite(rise):
         raise CredError(f"edge {u} -> {v} has a non-finite elevation change")
-    return max(0.0, rise)
+    return min(max(0.0, rise), cap)
 
 
 def default_start(G: nx.MultiDiGraph) -> Any:
@@ -197,7 +234,8 @@ class StreetGrid:
         return G
 
     def to_mdp(self) -> TabularMDP:
-        mdp = StreetMap(self.name, self.to_graph(), start=self.start, goal=self.goal).to_mdp()
+        mdp = StreetMap(self.name, self.to_graph(), start=self.start, goal=self.goal).to_mdp(
+            feature_scale=TRAINING_FEATURE_SCALE)
         mdp.meta["domain"] = "street"
         mdp.meta["street_params"] = self.params.ravel().tolist()
         return mdp

@@ -35,16 +35,16 @@ def as_weights(weights: torch.Tensor, batch: MDPBatch) -> torch.Tensor:
 
 def transition_rewards(batch: MDPBatch, weights: torch.Tensor,
                        dtype: torch.dtype = torch.float64) -> torch.Tensor:
-    """``r[e, b, s, a] = w[e, b] . features[e, s, a] + goal_bonus[e] * [next is the goal]``,
-    ``-inf`` for invalid actions. Shape ``[E, B, S, A]``, a view of a weights-last ``[E, A, S, B]`` tensor
-    (the layout value iteration runs on)."""
+    """``r[e, b, s, a] = w[e, b] . features[e, s, a] - move_cost[e, s, a] + goal_bonus[e] * [next is the
+    goal]``, ``-inf`` for invalid actions (the planning model of :mod:`credtorch.envs.mdp`). Shape
+    ``[E, B, S, A]``, a view of a weights-last ``[E, A, S, B]`` tensor (the layout value iteration runs on)."""
     w = as_weights(weights, batch).to(dtype)  # [E, B, D]
     E, S, A, D = batch.features.shape
     f = batch.features.to(dtype).permute(0, 2, 1, 3).reshape(E, A * S, D)  # [E, A * S, D]
     r = torch.bmm(f, w.transpose(1, 2)).view(E, A, S, -1)  # [E, A, S, B]
     to_goal = (batch.next_state == batch.goal.view(-1, 1, 1)).transpose(1, 2)  # [E, A, S]
-    bonus = (batch.goal_bonus.view(-1, 1, 1) * to_goal).to(dtype)
-    r += bonus.unsqueeze(3)
+    bonus = batch.goal_bonus.view(-1, 1, 1) * to_goal - batch.move_cost.transpose(1, 2)  # [E, A, S]
+    r += bonus.to(dtype).unsqueeze(3)
     r.masked_fill_(~batch.valid.transpose(1, 2).unsqueeze(3), float("-inf"))
     return r.permute(0, 3, 2, 1)
 
@@ -135,6 +135,24 @@ def rollout(policy: Policy) -> Rollouts:
         done = done | (s == batch.goal.view(E, 1))
     reached = s == batch.goal.view(E, 1)
     return Rollouts(batch, states, actions, feats, length, reached)
+
+
+def route_returns(ro: "Rollouts", weights: torch.Tensor) -> torch.Tensor:
+    """The planning model's return of each rollout under ``weights`` ``[D]`` (one vector for all) or
+    ``[E, B, D]``, *without* the goal reward: ``sum_t gamma^t (w . f_t - c_t)`` in float64. Shape ``[E, B]``.
+    Under the undiscounted model it is ``w . Phi``."""
+    batch = ro.batch
+    E, B, T = ro.actions.shape
+    w = torch.as_tensor(weights, dtype=torch.float64)
+    w = w.view(1, 1, -1).expand(E, B, -1) if w.ndim == 1 else w
+    live = ro.actions >= 0  # [E, B, T]
+    s = ro.states[:, :, :T].clamp(min=0)
+    a = ro.actions.clamp(min=0)
+    ar_e = torch.arange(E).view(E, 1, 1)
+    f = batch.features[ar_e, s, a]  # [E, B, T, D]
+    r = (f * w.unsqueeze(2)).sum(-1) - batch.move_cost[ar_e, s, a]  # [E, B, T]
+    disc = batch.model.discount ** torch.arange(T, dtype=torch.float64)
+    return (r * live * disc).sum(-1)
 
 
 def random_valid_actions(batch: MDPBatch, states: torch.Tensor, generator: torch.Generator) -> torch.Tensor:

@@ -1,20 +1,25 @@
-"""Exact finite-horizon value iteration, batched over weights and environments in one tensor operation.
+"""Exact value iteration, batched over weights and environments in one tensor operation.
 
-Definition (the MDP of :mod:`credtorch.envs.mdp`): ``V_0(s) = 0``; for ``k = 1..T``
+Definition (the MDP and planning model of :mod:`credtorch.envs.mdp`): ``V_0(s) = 0``; for ``k = 1..T``
 
-    Q_k(s, a) = r(s, a) + V_{k-1}(next(s, a)),      V_k(s) = max_a Q_k(s, a),      V_k(goal) = 0,
+    Q_k(s, a) = r(s, a) + gamma V_{k-1}(next(s, a)),      V_k(s) = max_a Q_k(s, a),      V_k(goal) = 0,
 
-with ``r(s, a) = w . features(s, a) + goal_bonus * [next(s, a) = goal]`` and ``r = -inf`` for invalid
-actions. ``V_k(s)`` is the best return of at most ``k`` moves from ``s``; the goal is absorbing.
+with ``r(s, a) = w . features(s, a) - c(s, a) + B * [next(s, a) = goal]`` and ``r = -inf`` for invalid
+actions. ``V_k(s)`` is the best return of at most ``k`` moves from ``s``; the goal is absorbing. Under a
+finite-horizon model ``T`` is the horizon and the greedy policy is non-stationary (it reads ``Q_k`` with
+``k`` moves left). Under the ``route-cost`` model every move costs more than any ``||w|| <= 1`` can repay,
+so this is Bellman-Ford on positive costs: the recursion stops at the first ``K`` with ``V_K = V_{K-1}``
+exactly (at most ``S - 1`` sweeps; once a sweep changes nothing, no later one can), and the policy is the
+stationary greedy policy of ``V_K`` (``V_k = V_K`` for every ``k >= K``).
 
-The greedy policy with ``k`` moves left takes ``argmax_a Q_k(s, a)``, ties broken toward the lowest action
+The greedy policy takes ``argmax_a Q_k(s, a)``, ties broken toward the lowest action
 index, so rollouts are deterministic. A tie is any ``Q`` within ``tie_tolerance(dtype) * goal_bonus`` of
 the maximum (:func:`greedy_actions`): two routes with the same features have the same return under every
 weight vector, but their float sums differ in the last bits depending on the order of the moves, and
 without a tolerance that rounding noise, not the weights, chose between them (on the GridWorld test maps
 it cost about 0.04 of Jaccard similarity to beliefs at the true weights; ``evaluate/metric_sensitivity.py``).
 The tolerance is ``1e-9`` of the bonus in float64 (noise about ``1e-13``) and ``2e-6`` in float32 (noise
-up to about ``1e-4`` absolute on a 15 x 15 grid, whose bonus is 113); real differences between routes are
+up to about ``1e-4`` absolute on a 15 x 15 grid); real differences between routes are
 larger (a test compares with Dijkstra, where two routes differ by ``1.3e-3``). Use float64 where ties
 matter (the metrics do).
 
@@ -53,26 +58,39 @@ def greedy_actions(q: torch.Tensor, tol: torch.Tensor | float) -> torch.Tensor:
 
 
 def finite_horizon_values(batch: MDPBatch, rewards: torch.Tensor, horizon: int) -> torch.Tensor:
-    """All finite-horizon values. ``rewards`` ``[E, B, S, A]`` -> values ``[E, T + 1, S, B]``
-    (weights last), where ``values[:, k]`` is ``V_k``."""
+    """The value functions. ``rewards`` ``[E, B, S, A]`` -> values ``[E, K + 1, S, B]`` (weights last).
+
+    Finite-horizon model: ``K = horizon`` and ``values[:, k]`` is ``V_k``. Converging model (``route-cost``):
+    ``values`` is ``[E, 2, S, B]`` holding ``(V_{K-1}, V_K)``, equal once converged, where ``K <= horizon``
+    is the first sweep that changed nothing; the policy is stationary and reads ``values[:, -1]``.
+    """
     E, B, S, A = rewards.shape
     r = rewards.permute(0, 3, 2, 1).contiguous()  # [E, A, S, B]; free when made by transition_rewards
+    gamma = batch.model.discount
+    converge = not batch.model.finite_horizon
     offsets = action_offsets(batch)
     if offsets is not None:
-        return _value_iteration_shifted(batch, r, horizon, offsets)
+        return _value_iteration_shifted(batch, r, horizon, offsets, gamma, converge)
     offset = (torch.arange(E) * S).view(E, 1, 1)
     idx = (batch.next_state.permute(0, 2, 1) + offset).reshape(-1)  # [E * A * S] into [E * S]
     ar_e = torch.arange(E)
-    values = r.new_zeros(E, horizon + 1, S, B)
+    values = r.new_zeros(E, 2 if converge else horizon + 1, S, B)
     buf = r.new_empty(E * A * S, B)
     for k in range(1, horizon + 1):
-        v_prev = values[:, k - 1].reshape(E * S, B)
+        cur, prev = (k % 2, 1 - k % 2) if converge else (k, k - 1)
+        v_prev = values[:, prev].reshape(E * S, B)
         torch.index_select(v_prev, 0, idx, out=buf)
         q = buf.view(E, A, S, B)
+        if gamma != 1.0:
+            q *= gamma
         q += r  # Q_k, [E, A, S, B]
-        v = values[:, k]  # [E, S, B], written in place
+        v = values[:, cur]  # [E, S, B], written in place
         torch.amax(q, dim=1, out=v) if A > 4 else _max_over_actions(q, v)
         v[ar_e, batch.goal] = 0.0  # the goal is absorbing
+        if converge and torch.equal(v, values[:, prev]):
+            break
+    if converge and cur == 0:
+        values = values.flip(1)  # (V_{K-1}, V_K)
     return values
 
 
@@ -90,29 +108,37 @@ def action_offsets(batch: MDPBatch) -> list[int] | None:
     return out
 
 
-def _value_iteration_shifted(batch: MDPBatch, r: torch.Tensor, horizon: int,
-                             offsets: list[int]) -> torch.Tensor:
-    """The same recursion where ``next(s, a) = s + o_a``: ``Q_k[a] = r[a] + V_{k-1}[s + o_a]`` reads a
+def _value_iteration_shifted(batch: MDPBatch, r: torch.Tensor, horizon: int, offsets: list[int],
+                             gamma: float = 1.0, converge: bool = False) -> torch.Tensor:
+    """The same recursion where ``next(s, a) = s + o_a``: ``Q_k[a] = r[a] + gamma V_{k-1}[s + o_a]`` reads a
     shifted slice of a zero-padded value table. Invalid actions have ``r = -inf``, so what they read from
-    the padding never matters. ``r`` ``[E, A, S, B]`` -> values ``[E, T + 1, S, B]`` (a view)."""
+    the padding never matters. ``r`` ``[E, A, S, B]`` -> values as :func:`finite_horizon_values` (a view)."""
     E, A, S, B = r.shape
     P = max(abs(o) for o in offsets)
-    padded = r.new_empty(E, horizon + 1, S + 2 * P, B)
+    padded = r.new_empty(E, 2 if converge else horizon + 1, S + 2 * P, B)
     padded[:, :, :P] = 0.0
     padded[:, :, P + S:] = 0.0
     padded[:, 0] = 0.0
     tmp = r.new_empty(E, S, B)
     ar_e = torch.arange(E)
+    cur = 0
     for k in range(1, horizon + 1):
-        v_prev = padded[:, k - 1]
-        v = padded[:, k, P:P + S]  # [E, S, B]
+        cur, prev = (k % 2, 1 - k % 2) if converge else (k, k - 1)
+        v_prev = padded[:, prev]
+        v = padded[:, cur, P:P + S]  # [E, S, B]
         for a, o in enumerate(offsets):
             dst = v if a == 0 else tmp
-            torch.add(r[:, a], v_prev[:, P + o:P + o + S], out=dst)
+            if gamma == 1.0:
+                torch.add(r[:, a], v_prev[:, P + o:P + o + S], out=dst)
+            else:
+                torch.add(r[:, a], v_prev[:, P + o:P + o + S], alpha=gamma, out=dst)
             if a > 0:
                 torch.maximum(v, tmp, out=v)
         v[ar_e, batch.goal] = 0.0  # the goal is absorbing
-    return padded[:, :, P:P + S]
+        if converge and torch.equal(v, v_prev[:, P:P + S]):
+            break
+    out = padded[:, :, P:P + S]
+    return out.flip(1) if converge and cur == 0 else out
 
 
 def _max_over_actions(q: torch.Tensor, out: torch.Tensor) -> None:
@@ -134,10 +160,18 @@ class ValueIterationPolicy(Policy):
     rewards: torch.Tensor
     values: torch.Tensor
 
+    @property
+    def stationary(self) -> bool:
+        """True under a converging model: every ``k`` reads the converged ``V_K`` (``values[:, -1]``)."""
+        return not self.batch.model.finite_horizon
+
+    def _index(self, steps: torch.Tensor) -> torch.Tensor:
+        return torch.full_like(steps, self.values.shape[1] - 1) if self.stationary else steps
+
     def _v(self, steps: torch.Tensor) -> torch.Tensor:
         """``V_k`` with ``k = steps[e]`` per environment. Shape ``[E, B, S]``."""
         E = self.values.shape[0]
-        return self.values[torch.arange(E), steps].transpose(1, 2)
+        return self.values[torch.arange(E), self._index(steps)].transpose(1, 2)
 
     def q_values(self, steps_left: int | None = None) -> torch.Tensor:
         """``Q_k(s, a)`` for every state, ``k = steps_left`` (default: each environment's horizon).
@@ -146,7 +180,7 @@ class ValueIterationPolicy(Policy):
         k = self.batch.horizon if steps_left is None else torch.full((E,), int(steps_left))
         v_prev = self._v(k - 1)  # [E, B, S]
         idx = self.batch.next_state.reshape(E, 1, S * A).expand(E, B, S * A)
-        return self.rewards + v_prev.gather(2, idx).view(E, B, S, A)
+        return self.rewards + self.batch.model.discount * v_prev.gather(2, idx).view(E, B, S, A)
 
     def state_values(self) -> torch.Tensor:
         """``V_T(s)`` at each environment's horizon. Shape ``[E, B, S]``."""
@@ -155,7 +189,7 @@ class ValueIterationPolicy(Policy):
     def optimal_return(self) -> torch.Tensor:
         """``V_T(start)``: the best return, bonus included. Shape ``[E, B]``."""
         E = self.values.shape[0]
-        return self.values[torch.arange(E), self.batch.horizon, self.batch.start]
+        return self.values[torch.arange(E), self._index(self.batch.horizon), self.batch.start]
 
     def act(self, states: torch.Tensor, steps_left: torch.Tensor) -> torch.Tensor:
         E, B = states.shape
@@ -163,9 +197,11 @@ class ValueIterationPolicy(Policy):
         ar_b = torch.arange(B).view(1, B)
         r = self.rewards[ar_e, ar_b, states]  # [E, B, A]
         nxt = self.batch.next_state[ar_e, states]  # [E, B, A]
-        v_prev = self.values[ar_e.view(E, 1, 1), (steps_left - 1).view(E, 1, 1), nxt, ar_b.view(1, B, 1)]
+        k = self._index(steps_left - 1).view(E, 1, 1)
+        v_prev = self.values[ar_e.view(E, 1, 1), k, nxt, ar_b.view(1, B, 1)]
         tol = (tie_tolerance(r.dtype) * self.batch.goal_bonus).to(r.dtype).view(E, 1, 1)
-        return greedy_actions(r + v_prev, tol)  # [E, B]
+        gamma = self.batch.model.discount
+        return greedy_actions(r + (v_prev if gamma == 1.0 else gamma * v_prev), tol)  # [E, B]
 
 
 class ValueIteration(Planner):
