@@ -79,7 +79,10 @@ class GridLatentDesignSpace(DesignSpace):
     """A box ``[-box, box]^L`` of the grid VAE's latent space; maps keep ``template``'s start and goal."""
 
     def __init__(self, vae, template: GridWorld, box: float = 2.5) -> None:
-        self.vae, self.template = vae, template
+        import copy
+
+        # decoded in float64: the argmax terrain of a cell must not turn on float32 conv kernels (issue 7)
+        self.vae, self.template = copy.deepcopy(vae).double().eval(), template
         L = int(vae.config.latent_dim)
         self._bounds = torch.tensor([[-box] * L, [box] * L], dtype=torch.float64)
 
@@ -89,7 +92,7 @@ class GridLatentDesignSpace(DesignSpace):
 
     def environments(self, theta: torch.Tensor) -> list[TabularMDP]:
         with torch.no_grad():
-            terrain = self.vae.decode_terrain(theta.to(torch.float32)).numpy()  # [n, H, W]
+            terrain = self.vae.decode_terrain(theta.to(torch.float64)).numpy()  # [n, H, W]
         return [GridWorld(f"designed_grid_{i}", t, self.template.start, self.template.goal).to_mdp()
                 for i, t in enumerate(terrain)]
 
@@ -119,6 +122,12 @@ class EnvironmentDesignConfig:
     #: from the previous step's hyperparameters, so few are needed.
     fit_maxiter: int = 20
     acqf_maxiter: int = 20
+    #: BO's next point is rounded to a grid of ``1 / grid`` of the unit box (the box's width / 1000: 4 mm of
+    #: street length, 0.005 of a latent unit). The GP's fit and the acquisition optimiser (L-BFGS in float64)
+    #: differ in their last bits between CPUs' vector kernels, and without rounding those bits moved the
+    #: designed environment and, from there, the whole run (issue 7); rounded, the two kernels give the same
+    #: point unless an optimum lies within those bits of a grid boundary.
+    grid: int = 1000
 
 
 class EnvironmentDesign(QueryGenerator):
@@ -163,7 +172,9 @@ class EnvironmentDesign(QueryGenerator):
                 with torch.random.fork_rng(), warnings.catch_warnings():
                     warnings.simplefilter("ignore")
                     torch.manual_seed(seed + t + 1)
-                    gp = SingleTaskGP(X, Y)
+                    # the GP sees gains rounded to 1e-9 nats: belief samples differ in their last bits
+                    # between CPUs' kernels, and so do the gains; rounded, the fit's inputs are the same
+                    gp = SingleTaskGP(X, torch.round(Y * 1e9) / 1e9)
                     if hyper is not None:  # warm start (the outcome transform is refitted to the new Y)
                         gp.load_state_dict({k: v for k, v in hyper.items() if "outcome_transform" not in k},
                                            strict=False)
@@ -175,6 +186,7 @@ class EnvironmentDesign(QueryGenerator):
                                               raw_samples=cfg.raw_samples,
                                               options={"seed": seed + t, "maxiter": cfg.acqf_maxiter})
                 x_next = x_next.detach().view(1, d).clamp(0.0, 1.0)
+                x_next = torch.round(x_next * cfg.grid) / cfg.grid
             q = evaluate(x_next)[0]
             X = torch.cat([X, x_next])
             Y = torch.cat([Y, torch.tensor([[q.info_gain]], dtype=torch.float64)])
