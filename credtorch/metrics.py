@@ -113,6 +113,33 @@ class PolicyMetrics:
                 "jaccard": self.jaccard}
 
 
+@dataclass(frozen=True)
+class RouteDiversity:
+    """How many different optimal routes a set of weights gives on one map (issue 7's model choice)."""
+
+    distinct: int  # distinct optimal routes (state sequences)
+    distinct_simple: int  # of those, the ones that never enter a state twice
+    revisit_share: float  # share of the weights whose optimal route enters some state twice
+    reach_share: float  # share of the weights whose optimal route reaches the goal
+    zero_weight_moves: int  # moves of the optimal route of w = 0
+    fewest_moves: int  # fewest moves from the start to the goal
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+def route_diversity(mdp: TabularMDP, weights: torch.Tensor) -> RouteDiversity:
+    """The optimal routes of ``weights`` ``[B, D]`` on ``mdp`` (exact, float64), counted."""
+    w = torch.cat([torch.zeros(1, mdp.feature_dim, dtype=torch.float64), weights.to(torch.float64)])
+    ro = rollout(ValueIteration(torch.float64).plan(mdp, w))
+    routes = [tuple(ro.states[0, b, : int(ro.length[0, b]) + 1].tolist()) for b in range(1, w.shape[0])]
+    simple = [len(set(r)) == len(r) for r in routes]
+    return RouteDiversity(
+        distinct=len(set(routes)), distinct_simple=len({r for r, ok in zip(routes, simple) if ok}),
+        revisit_share=1.0 - sum(simple) / len(routes), reach_share=float(ro.reached_goal[0, 1:].double().mean()),
+        zero_weight_moves=int(ro.length[0, 0]), fewest_moves=int(mdp.hops_to_goal()[mdp.start]))
+
+
 def evenly_spaced(samples: torch.Tensor, n: int) -> torch.Tensor:
     """``n`` samples at even strides through ``samples`` ``[N, D]`` (all of them if ``N <= n``)."""
     N = samples.shape[0]
