@@ -814,6 +814,68 @@ def _spread(results: dict, alpha: float, n_resamples: int, seed: int, bad: float
     return out
 
 
+def _feature_names(results: dict, dim: int) -> list[str]:
+    from credtorch.envs.gridworld import TERRAINS
+    from credtorch.envs.street import STREET_FEATURES
+
+    names = {"gridworld": list(TERRAINS), "street": list(STREET_FEATURES)}.get(results.get("domain"), [])
+    return names if len(names) == dim else [f"w{k}" for k in range(dim)]
+
+
+def planning_model_of(results: dict) -> str:
+    """The planning model the runs used (``"undiscounted"`` for runs made before issue 7 added models)."""
+    return str((results.get("config") or {}).get("model", "undiscounted"))
+
+
+def _identification(results: dict, n_resamples: int, seed: int) -> list[str]:
+    """Iteration 0 per test map, and how well each weight is identified at the final iteration: per method
+    and feature, the mean over users of ``|mean_k - w_k|`` (the final belief mean against the truth) with a
+    95 % bootstrap interval over users, and the share of users whose mean has the true sign."""
+    fi = final_iteration(results)
+    ms = methods(results)
+    out = ["## Iteration 0 per test map, and which weights are learned", ""]
+    if fi is None or not ms:
+        return out + ["No runs."]
+    maps = list(results.get("test_maps", []))
+    if maps:
+        out += ["Before any query (iteration 0, the prior; the same for every method), per test map, mean over "
+                "users (the paper: about 0.90 policy accuracy at iteration 0 on its OSM maps):", "",
+                "| Test map | " + " | ".join(TABLE_HEADERS[m] for m in METRICS) + " |",
+                "|---|" + "---|" * len(METRICS)]
+        for mp in maps:
+            vals = [metric_values(results, ms[0], met, 0, [mp]) for met in METRICS]
+            out.append(f"| {mp} | " + " | ".join(f"{v.mean():.3f}" if v.size else "–" for v in vals) + " |")
+        out.append("")
+    rows = []
+    for m in ms:
+        runs = _runs(results, m)
+        errs, signs = [], []
+        for r in runs:
+            last = _entries(r).get(fi)
+            if last is None or "belief_mean" not in last:
+                continue
+            mean = np.asarray(last["belief_mean"], dtype=np.float64)
+            true = np.asarray(r["true_weights"], dtype=np.float64)
+            errs.append(np.abs(mean - true))
+            signs.append(np.sign(mean) == np.sign(true))
+        if errs:
+            rows.append((m, np.stack(errs), np.stack(signs)))
+    if not rows:
+        return out
+    names = _feature_names(results, rows[0][1].shape[1])
+    out += [f"Final belief mean against the true weights (iteration {fi}): per feature, the mean over users "
+            "of |mean_k − w_k| [95 % bootstrap CI over users], and the share of users whose mean has the true "
+            "sign.", "",
+            "| Method | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    for m, e, sg in rows:
+        cells = []
+        for k in range(e.shape[1]):
+            ci = stats.bootstrap_mean_ci(e[:, k], n_resamples=n_resamples, seed=seed)
+            cells.append(f"{e[:, k].mean():.3f} {_interval(ci, 3)}, sign {sg[:, k].mean():.2f}")
+        out.append(f"| {method_name(m)} | " + " | ".join(cells) + " |")
+    return out
+
+
 def hypotheses_report(results: dict, h1_iterations: tuple[int, int] = (1, 10), tol: float = 0.01,
                       reward_tol: float = 0.5, alpha: float = ALPHA, n_resamples: int = N_RESAMPLES,
                       seed: int = 0) -> str:
@@ -851,6 +913,7 @@ def hypotheses_report(results: dict, h1_iterations: tuple[int, int] = (1, 10), t
     fi = final_iteration(results)
     units = stats.all_units(results, ms)
     lines = [f"# CRED report: {domain_name(results)}", "",
+             f"Planning model: {planning_model_of(results)} (credtorch/envs/mdp.py). "
              f"Train map: {results.get('train_map', '?')}; test maps: "
              f"{', '.join(results.get('test_maps', [])) or '–'}; final iteration: {fi}; methods: "
              + (", ".join(f"{method_name(m)} ({len(_runs(results, m))} users)" for m in ms) or "none") + ".",
@@ -876,6 +939,7 @@ def hypotheses_report(results: dict, h1_iterations: tuple[int, int] = (1, 10), t
                                                      seed=seed).rstrip(), ""]
     lines += _paper_comparison(results, n_resamples, seed) + [""]
     lines += _spread(results, alpha, n_resamples, seed) + [""]
+    lines += _identification(results, n_resamples, seed) + [""]
     return "\n".join(lines)
 
 
