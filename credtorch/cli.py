@@ -377,6 +377,19 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_compare_queries(args) -> int:
+    from credtorch.compare import compare_queries, markdown_table
+    from credtorch.experiment import parse_methods
+
+    kwargs = {"methods": parse_methods(args.methods)} if args.methods else {}
+    result = compare_queries(args.domain, args.answers, args.users, args.seed, model=args.model, **kwargs)
+    if args.json:
+        print(json.dumps(result, indent=1))
+    else:
+        print(markdown_table(result), end="")
+    return 0
+
+
 def _model_argument(p) -> None:
     from credtorch.envs.mdp import MODELS
 
@@ -473,6 +486,19 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--core-only", action="store_true",
                    help="only planning, MCMC and information gain (not the query generators)")
     b.set_defaults(func=cmd_bench)
+
+    cq = sub.add_parser("compare-queries", help="every method's query scored on the same beliefs (beliefs "
+                                                "after k answered random queries): information gain, seconds, "
+                                                "CRED vs each baseline paired over users")
+    cq.add_argument("--domain", required=True, choices=("gridworld", "street"))
+    cq.add_argument("--answers", type=int, nargs="+", default=[3, 10], metavar="K",
+                    help="answers before the comparison (default 3 10; one answer stream per user)")
+    cq.add_argument("--users", type=int, default=5, help="ground-truth users, 1..10 (default 5)")
+    cq.add_argument("--seed", type=int, default=0, help="seed of the users, answers and queries (default 0)")
+    cq.add_argument("--methods", nargs="+", help="a subset of rr mbp mbp-ed cr cred (default all)")
+    cq.add_argument("--json", action="store_true", help="print the JSON result instead of a markdown table")
+    _model_argument(cq)
+    cq.set_defaults(func=cmd_compare_queries)
     return p
 
 

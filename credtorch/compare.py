@@ -1,0 +1,242 @@
+"""Every method's query scored on the same beliefs (``cred compare-queries``).
+
+In the experiment each method asks its queries at the belief that *its own* earlier answers produced, so a
+method that has learned more faces a narrower belief, where every query is worth less: comparing the
+information gains of the experiment's runs (hypothesis H1) mixes how good a method's query is with how far
+its run has got. This study removes the second part: the beliefs are fixed first, the same for every
+method, and then each method asks one query at each of them.
+
+Definitions
+    - *Users*: the first ``users`` of the ten ground-truth users of ``seed``
+      (:func:`credtorch.users.ground_truth_weights` ``(D, 10, seed=seed)``, as the experiment has them).
+    - *Belief after k answers*: the prior (:meth:`Belief.prior`), updated with the user's simulated answers
+      (:class:`SimulatedUser`) to ``k`` RANDOM queries: the RR generator (:class:`RandomRollouts`, one pool
+      of random rollouts on the training map, as in an RR run) proposes each query on the training map
+      (``DEFAULT_TRAIN_MAP[domain]``, planning model ``model``). There is one answer stream per user: the
+      belief after 10 answers is the belief after 3 answers with 7 more, not a new run. Random queries are
+      used so that no method under comparison chose the beliefs.
+    - *A method's query at a belief*: ``make_generator(method, domain, env).propose(belief, train, g)``
+      with a fresh generator and ``g`` a fresh ``torch.Generator`` whose seed is the same for every method
+      (common random numbers), so the methods differ only in how they choose.
+    - *Information gain*: :attr:`Query.info_gain`, the mutual information between the answer and the weights
+      (paper, Eq. 2; :func:`credtorch.queries.information.information_gain`) in nats, float64, estimated on
+      the same 5,000 evenly strided samples of the same belief for every method (MBP+ED and CRED ask in a
+      designed environment, the others in the training map; the gain is of the query as it would be asked).
+    - *Seconds*: wall time of the ``propose`` call (generator construction, e.g. loading the grid VAE, is
+      not counted; the BoTorch import is done before the first timed call).
+
+Seeds (no global random state is read or changed): ``SeedSequence([seed, user]).generate_state(3)`` gives
+the user's answer stream, the belief's stream (RR pool and MCMC) and the base of the query seeds; the
+query seed at ``k`` answers is ``SeedSequence([base, k]).generate_state(1)[0]``. The same ``seed`` gives
+the same gains (and everything but the seconds).
+
+Statistics (:mod:`credtorch.stats`, the user is the unit): per ``k``, CRED against each other method,
+paired by user: :func:`~credtorch.stats.paired_wilcoxon` (two-sided; with 5 users the smallest possible p
+is 0.0625), Holm-corrected over the baselines (:func:`~credtorch.stats.holm`), with the mean difference
+CRED - baseline and its 95 % percentile-bootstrap interval over users. ``nan`` (not computable, e.g. one
+user) is written as ``None``.
+
+Result shape (keys of ``answers``/``users``/``tests`` are the answer counts as strings, in increasing order)::
+
+    {"domain", "config": {train_map, model, seed, users, answers, methods, reference},
+     "answers": {"3": {"rr": {"info_gain": mean over users, "seconds": mean over users}, ...}, ...},
+     "users":   {"3": {"rr": [gain of user 0, gain of user 1, ...], ...}, ...},
+     "seconds": {"3": {"rr": [seconds of user 0, ...], ...}, ...},
+     "tests":   {"3": {"rr": {"p", "p_holm", "mean_diff", "ci": [lo, hi], "n", "note"}, ...}, ...}}
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from credtorch.belief.belief import Belief
+from credtorch.errors import CredError
+from credtorch.methods import DEFAULT_TRAIN_MAP, DOMAINS, METHODS, make_generator
+from credtorch.users import SimulatedUser, ground_truth_weights
+
+REFERENCE = "cred"
+MAX_USERS = 10  # the ground truth has ten users
+
+
+def compare_seeds(seed: int, user: int) -> tuple[int, int, int]:
+    """Seeds of the user's answers, of the belief (RR pool and MCMC), and the base of the query seeds."""
+    a, b, c = np.random.SeedSequence([seed, user]).generate_state(3)
+    return int(a), int(b), int(c)
+
+
+def query_seed(base: int, answers: int) -> int:
+    """The seed of every method's query generator at the belief after ``answers`` answers."""
+    return int(np.random.SeedSequence([base, answers]).generate_state(1)[0])
+
+
+def check_arguments(domain: str, answers: Sequence[int], users: int, seed: int,
+                    methods: Sequence[str]) -> tuple[list[int], list[str]]:
+    """The sorted distinct answer counts and the methods in :data:`METHODS` order; bad input is a
+    :class:`CredError`."""
+    if domain not in DOMAINS:
+        raise CredError(f"unknown domain {domain!r} (choose from {', '.join(DOMAINS)})")
+    if not 1 <= int(users) <= MAX_USERS:
+        raise CredError(f"--users must lie in 1..{MAX_USERS} (the ground truth has {MAX_USERS} users), got {users}")
+    if int(seed) < 0:
+        raise CredError(f"--seed must be a non-negative integer, got {seed}")
+    ks = [int(k) for k in answers]
+    if not ks:
+        raise CredError("--answers needs at least one count")
+    bad = [k for k in ks if k < 0]
+    if bad:
+        raise CredError(f"--answers must be non-negative counts, got {bad[0]}")
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise CredError(f"unknown method {unknown[0]!r} (choose from {', '.join(METHODS)})")
+    if not methods:
+        raise CredError("no methods to compare")
+    return sorted(set(ks)), [m for m in METHODS if m in methods]
+
+
+def training_map(domain: str, model: str = "route-cost"):
+    """``(environment, MDP)`` of the domain's training map under ``model``."""
+    from credtorch.envs import load_environment
+
+    env = load_environment(DEFAULT_TRAIN_MAP[domain])
+    return env, env.to_mdp().with_model(model)
+
+
+def random_answer_beliefs(train, true_w: torch.Tensor, seed: int, user: int,
+                          answers: Sequence[int]) -> dict[int, Belief]:
+    """The user's beliefs after each count in ``answers`` of answered RR queries on ``train``: one answer
+    stream, cut at each count (``{k: Belief}``; ``k = 0`` is the prior)."""
+    from credtorch.queries.random_rollouts import RandomRollouts
+
+    seed_answers, seed_belief, _ = compare_seeds(seed, user)
+    answerer = SimulatedUser(true_w, torch.Generator().manual_seed(seed_answers))
+    rng = torch.Generator().manual_seed(seed_belief)
+    belief = Belief.prior(train.feature_dim, rng)
+    rr = RandomRollouts()
+    out: dict[int, Belief] = {}
+    wanted = set(int(k) for k in answers)
+    for k in range(max(wanted) + 1):
+        if k in wanted:
+            out[k] = belief
+        if k == max(wanted):
+            break
+        q = rr.propose(belief, train, rng)
+        belief = belief.update(q.psi, answerer.answer(q).value, rng)
+    return out
+
+
+def ask(method: str, domain: str, env, train, belief: Belief, seed: int):
+    """``(query, seconds)``: one query of a freshly built ``method`` at ``belief``, generator seeded ``seed``."""
+    gen = make_generator(method, domain, env)
+    g = torch.Generator().manual_seed(int(seed))
+    t0 = time.perf_counter()
+    q = gen.propose(belief, train, g)
+    return q, time.perf_counter() - t0
+
+
+def _none_if_nan(x: float):
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def paired_tests(gains: dict[str, list[float]], reference: str = REFERENCE) -> dict[str, dict]:
+    """``reference`` against every other method of ``gains`` (per-user lists in user order), paired over
+    users, Holm over the baselines."""
+    from credtorch.stats import holm, paired_wilcoxon
+
+    if reference not in gains:
+        return {}
+    baselines = [m for m in gains if m != reference]
+    tests = {m: paired_wilcoxon(gains[reference], gains[m]) for m in baselines}
+    adjusted = holm([tests[m].p for m in baselines])
+    return {m: {"p": _none_if_nan(tests[m].p), "p_holm": _none_if_nan(p_h),
+                "mean_diff": _none_if_nan(tests[m].mean_diff),
+                "ci": [_none_if_nan(tests[m].diff.low), _none_if_nan(tests[m].diff.high)],
+                "n": tests[m].n, "note": tests[m].note}
+            for m, p_h in zip(baselines, adjusted)}
+
+
+def compare_queries(domain: str, answers: Sequence[int] = (3, 10), users: int = 5, seed: int = 0,
+                    methods: Sequence[str] = METHODS, model: str = "route-cost",
+                    progress=None) -> dict:
+    """Every method's one query at the same beliefs; the dict described in the module docstring.
+
+    ``progress(user, k, method)``, if given, is called before each query (for a progress line).
+    """
+    ks, methods = check_arguments(domain, answers, users, seed, methods)
+    env, train = training_map(domain, model)
+    weights = ground_truth_weights(train.feature_dim, 10, seed=int(seed))[: int(users)]
+    if any(m in ("mbp-ed", "cred") for m in methods):  # import BoTorch before the first timed call
+        import botorch.models  # noqa: F401
+        import botorch.optim  # noqa: F401
+    gains = {k: {m: [] for m in methods} for k in ks}
+    secs = {k: {m: [] for m in methods} for k in ks}
+    for u in range(int(users)):
+        beliefs = random_answer_beliefs(train, weights[u], int(seed), u, ks)
+        base = compare_seeds(int(seed), u)[2]
+        for k in ks:
+            for m in methods:
+                if progress is not None:
+                    progress(u, k, m)
+                q, s = ask(m, domain, env, train, beliefs[k], query_seed(base, k))
+                gains[k][m].append(float(q.info_gain))
+                secs[k][m].append(float(s))
+    return {
+        "domain": domain,
+        "config": {"train_map": train.name, "model": model, "seed": int(seed), "users": int(users),
+                   "answers": ks, "methods": methods, "reference": REFERENCE, "belief_queries": "rr"},
+        "answers": {str(k): {m: {"info_gain": float(np.mean(gains[k][m])), "seconds": float(np.mean(secs[k][m]))}
+                             for m in methods} for k in ks},
+        "users": {str(k): gains[k] for k in ks},
+        "seconds": {str(k): secs[k] for k in ks},
+        "tests": {str(k): paired_tests(gains[k]) for k in ks},
+    }
+
+
+def _fmt_p(p) -> str:
+    return "–" if p is None else f"{p:.3g}"
+
+
+def markdown_table(result: dict, with_ci: bool = True) -> str:
+    """Method, mean information gain at each answer count (with the 95 % bootstrap interval over users),
+    mean seconds per query, and CRED - baseline: mean difference, paired Wilcoxon p and Holm p."""
+    from credtorch.methods import DISPLAY_NAMES
+    from credtorch.stats import bootstrap_mean_ci
+
+    ks = list(result["answers"])
+    methods = result["config"]["methods"]
+    head = ["method"] + [f"info gain after {k} answers" for k in ks] + ["seconds / query"]
+    for k in ks:
+        head += [f"CRED − method at {k} (p, Holm p)"]
+    lines = [f"{result['domain']}: information gain (nats) of each method's query at the same beliefs "
+             f"(users 0-{result['config']['users'] - 1} of seed {result['config']['seed']}, beliefs after "
+             f"k answered random (RR) queries on {result['config']['train_map']}); mean over users"
+             + (" [95 % bootstrap CI]" if with_ci else ""), "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for m in methods:
+        cells = [DISPLAY_NAMES.get(m, m)]
+        for k in ks:
+            mean = result["answers"][k][m]["info_gain"]
+            if with_ci:
+                ci = bootstrap_mean_ci(result["users"][k][m])
+                band = f" [{ci.low:.3f}, {ci.high:.3f}]" if math.isfinite(ci.low) else ""
+            else:
+                band = ""
+            cells.append(f"{mean:.3f}{band}")
+        sec = np.mean([result["answers"][k][m]["seconds"] for k in ks])
+        cells.append(f"{sec:.2f}")
+        for k in ks:
+            t = result["tests"].get(k, {}).get(m)
+            if t is None:
+                cells.append("–")
+            else:
+                d = "–" if t["mean_diff"] is None else f"{t['mean_diff']:+.3f}"
+                cells.append(f"{d} (p {_fmt_p(t['p'])}, Holm {_fmt_p(t['p_holm'])})")
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append("p: two-sided paired Wilcoxon signed-rank over users; Holm over the baselines at each k.")
+    return "\n".join(lines) + "\n"
