@@ -47,46 +47,38 @@ def rollout_return(mdp, ro, w, b):
 MODEL_NAMES = ["route-cost", "discounted", "undiscounted"]
 
 
+def assert_matches_brute_force(mdp, w, dtype=torch.float64, tol=1e-9):
+    """Value iteration's optimal return and its greedy rollout's return equal brute force for each weight,
+    and the rollout reaches the goal."""
+    policy = ValueIteration(dtype).plan(mdp, w)
+    ro = rollout(policy)
+    for b in range(len(w)):
+        best = brute_force_best(mdp, w[b].numpy())
+        assert float(policy.optimal_return()[0, b]) == pytest.approx(best, abs=tol)
+        assert rollout_return(mdp, ro, w, b) == pytest.approx(best, abs=tol)
+        assert bool(ro.reached_goal[0, b])
+
+
 @pytest.mark.parametrize("model", MODEL_NAMES)
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_value_iteration_matches_brute_force_on_tiny_grid(tiny_grid, dtype, model):
     mdp = tiny_grid.to_mdp().with_model(model).with_endpoints(horizon=6)
-    w = ball_weights(12, 4, seed=0)
-    policy = ValueIteration(dtype).plan(mdp, w)
-    ro = rollout(policy)
     tol = 1e-4 * max(1.0, mdp.goal_bonus / 10) if dtype == torch.float32 else 1e-9
-    for b in range(len(w)):
-        best = brute_force_best(mdp, w[b].numpy())
-        assert float(policy.optimal_return()[0, b]) == pytest.approx(best, abs=tol)
-        # the deterministic greedy rollout achieves the optimal return and reaches the goal
-        assert rollout_return(mdp, ro, w, b) == pytest.approx(best, abs=tol)
-        assert bool(ro.reached_goal[0, b])
+    assert_matches_brute_force(mdp, ball_weights(12, 4, seed=0), dtype, tol)
 
 
 @pytest.mark.parametrize("model", MODEL_NAMES)
 def test_value_iteration_matches_brute_force_on_street_grid(model):
     env = StreetGrid.sample(np.random.default_rng(3))
     mdp = env.to_mdp().with_model(model).with_endpoints(horizon=6)
-    w = ball_weights(10, 3, seed=1)
-    policy = ValueIteration(torch.float64).plan(mdp, w)
-    ro = rollout(policy)
-    for b in range(len(w)):
-        best = brute_force_best(mdp, w[b].numpy())
-        assert float(policy.optimal_return()[0, b]) == pytest.approx(best, abs=1e-9)
-        assert rollout_return(mdp, ro, w, b) == pytest.approx(best, abs=1e-9)
+    assert_matches_brute_force(mdp, ball_weights(10, 3, seed=1))
 
 
 def test_value_iteration_to_convergence_matches_brute_force_without_a_horizon(tiny_grid):
     """route-cost: no horizon; brute force over every route of up to S - 1 = 8 moves (all simple routes)."""
     mdp = tiny_grid.to_mdp()
     assert mdp.model.name == "route-cost" and mdp.horizon == 8 and mdp.model_summary()["horizon"] is None
-    w = ball_weights(6, 4, seed=7)
-    policy = ValueIteration(torch.float64).plan(mdp, w)
-    ro = rollout(policy)
-    for b in range(len(w)):
-        best = brute_force_best(mdp, w[b].numpy())
-        assert float(policy.optimal_return()[0, b]) == pytest.approx(best, abs=1e-9)
-        assert rollout_return(mdp, ro, w, b) == pytest.approx(best, abs=1e-9)
+    assert_matches_brute_force(mdp, ball_weights(6, 4, seed=7))
 
 
 def _weights_everywhere(d: int, n: int, seed: int) -> torch.Tensor:
