@@ -155,9 +155,9 @@ def cmd_maps_show(args) -> int:
 
 
 def _write_json(path: Path, data) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1))
-    tmp.replace(path)  # atomic: an interrupted run never leaves half a file
+    from credtorch.experiment import write_atomic
+
+    write_atomic(path, json.dumps(data, indent=1))  # an interrupted run never leaves half a file
 
 
 def _out_dir(text: str) -> Path:

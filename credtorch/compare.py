@@ -145,19 +145,20 @@ def _none_if_nan(x: float):
 
 def paired_tests(gains: dict[str, list[float]], reference: str = REFERENCE) -> dict[str, dict]:
     """``reference`` against every other method of ``gains`` (per-user lists in user order), paired over
-    users, Holm over the baselines."""
-    from credtorch.stats import holm, paired_wilcoxon
+    users, Holm over the baselines (:func:`credtorch.stats.compare_with_reference`)."""
+    from credtorch.stats import UserMatrix, compare_with_reference
 
     if reference not in gains:
         return {}
-    baselines = [m for m in gains if m != reference]
-    tests = {m: paired_wilcoxon(gains[reference], gains[m]) for m in baselines}
-    adjusted = holm([tests[m].p for m in baselines])
-    return {m: {"p": _none_if_nan(tests[m].p), "p_holm": _none_if_nan(p_h),
-                "mean_diff": _none_if_nan(tests[m].mean_diff),
-                "ci": [_none_if_nan(tests[m].diff.low), _none_if_nan(tests[m].diff.high)],
-                "n": tests[m].n, "note": tests[m].note}
-            for m, p_h in zip(baselines, adjusted)}
+    methods = tuple(gains)
+    n = len(gains[reference])
+    matrix = UserMatrix(tuple(range(n)), methods, np.array([gains[m] for m in methods], dtype=float).T)
+    tests = compare_with_reference(matrix, reference).pairwise
+    return {m: {"p": _none_if_nan(t.p), "p_holm": _none_if_nan(t.p_holm),
+                "mean_diff": _none_if_nan(t.mean_diff),
+                "ci": [_none_if_nan(t.diff.low), _none_if_nan(t.diff.high)],
+                "n": t.n, "note": t.note}
+            for m, t in tests.items()}
 
 
 def compare_queries(domain: str, answers: Sequence[int] = (3, 10), users: int = 5, seed: int = 0,
