@@ -27,18 +27,13 @@ from pathlib import Path
 
 import torch
 
-from credtorch.belief import Belief
+from credtorch.belief import Belief, sample_unit_ball
 from credtorch.envs import BUNDLED, load_mdp
 from credtorch.envs.mdp import MODELS, PlanningModel
 from credtorch.metrics import policy_metrics, route_diversity
 from credtorch.users import ground_truth_weights
 
 CANDIDATES = [*MODELS.values(), PlanningModel("route-cost, delta 0.25", step_cost=1.25, finite_horizon=False)]
-
-
-def ball(n: int, d: int, g: torch.Generator) -> torch.Tensor:
-    w = torch.randn(n, d, generator=g, dtype=torch.float64)
-    return w / w.norm(dim=1, keepdim=True) * torch.rand(n, 1, generator=g, dtype=torch.float64) ** (1 / d)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -53,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     for name, bm in BUNDLED.items():
         base = load_mdp(name)
         d = base.feature_dim
-        w = ball(args.weights, d, torch.Generator().manual_seed(args.seed))
+        w = sample_unit_ball(args.weights, d, torch.Generator().manual_seed(args.seed))
         users = ground_truth_weights(d, num_users=10, seed=args.seed)
         prior = Belief.prior(d, torch.Generator().manual_seed(args.seed), num_samples=10_000).samples
         for model in CANDIDATES:
