@@ -499,7 +499,30 @@ def build_parser() -> argparse.ArgumentParser:
     cq.add_argument("--json", action="store_true", help="print the JSON result instead of a markdown table")
     _model_argument(cq)
     cq.set_defaults(func=cmd_compare_queries)
+    groups = {"cred": sub, "maps": msub}
+    for name in COMMAND_MODULES:
+        _register_module(groups, name)
     return p
+
+
+#: Modules that add their own subcommands: each defines ``register(groups)``, where ``groups["cred"]`` are
+#: the top-level subparsers and ``groups["maps"]`` those of ``cred maps``; it adds parsers (their class is
+#: :class:`_Parser`) whose ``func`` default runs the command and returns the exit status.
+COMMAND_MODULES: tuple[str, ...] = (
+    "credtorch.session",       # cred ask
+    "credtorch.serve",         # cred serve
+    "credtorch.maps_build",    # cred maps build
+    "credtorch.reward",        # cred export
+)
+
+
+def _register_module(groups: dict, name: str) -> None:
+    import importlib
+    import importlib.util
+
+    if importlib.util.find_spec(name) is None:  # TODO(integration): drop once every module has landed
+        return
+    importlib.import_module(name).register(groups)
 
 
 #: Options whose values often start with '-' (negative weights): ``--weights -0.5,0.2`` is read as
