@@ -352,3 +352,28 @@ def test_reward_model_checks_its_samples():
         RewardModel(("a", "b"), np.array([["x", "y"]]))
     one = RewardModel(("a", "b"), torch.tensor([[0.1, -0.2]]))  # one sample: zero spread, no nan
     assert torch.equal(one.covariance, torch.zeros(2, 2)) and one.describe()[0].strip().startswith("a: +0.100")
+
+
+def _plan_takes_reward() -> bool:
+    from credtorch.cli import build_parser
+
+    plan = build_parser()._subparsers._group_actions[0].choices["plan"]
+    return any("--reward" in a.option_strings for a in plan._actions)
+
+
+@pytest.mark.skipif(not _plan_takes_reward(), reason="cred plan --reward is not wired into credtorch/cli.py yet")
+def test_cred_plan_with_a_learned_reward(capsys, run_dir, tmp_path):
+    reward = load_reward(run_dir)
+    w = ",".join(repr(x) for x in reward.mean.tolist())
+    code, text, err = run(capsys, "plan", "--map", "crossroads_pass", "--weights", w, "--json")
+    assert code == 0, err
+    out = tmp_path / "reward.json"
+    assert run(capsys, "export", "--run", str(run_dir), "--out", str(out))[0] == 0
+    for source in (run_dir, out):
+        code, learned, err = run(capsys, "plan", "--map", "crossroads_pass", "--reward", str(source), "--json")
+        assert code == 0, err
+        assert json.loads(learned) == json.loads(text)
+    code, _, err = run(capsys, "plan", "--map", "street_3x3", "--reward", str(out))
+    assert code == 2 and "has features (length, travel_time, ascent)" in err and err.count("\n") == 1
+    code, _, err = run(capsys, "plan", "--map", "crossroads_pass", "--reward", str(tmp_path / "nope"))
+    assert code == 2 and "no such run folder or reward file" in err
