@@ -1,0 +1,90 @@
+"""Training of the meta-policies (:mod:`credtorch.nn.meta_policy`) by distillation from exact value iteration.
+
+Batches come from :func:`credtorch.nn.meta_policy_data.collate`: maps, weights ``[E, K, D]``, the exact
+cost-to-go ``D*`` ``[E, K, S]`` and the optimal-action mask ``[E, K, S, A]``. The loss, averaged over every
+state that is not the goal and can reach it, is
+
+    loss = mean (log rho - log rho*)^2  +  action_weight * mean -log sum_{a optimal} softmax_a(-(cost(s, a)
+           + D(next(s, a))) / (temperature * cbar))
+
+with ``rho* = D* / (hops * cbar)``: a relative error of the cost-to-go (every map size and cost scale
+weighs the same), and a cross-entropy that puts the greedy policy's probability on the optimal actions
+(the quantity the planner is judged by: action agreement). Logged per split: ``loss``, ``value`` (the
+first term), ``action`` (the second), ``agreement`` (share of states whose greedy action with the exact
+one-step cost is optimal).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import lightning as L
+import torch
+from torch import Tensor
+
+from credtorch.nn.meta_policy import MetaPolicyConfig, Problem, build_meta_policy
+
+
+def distillation_terms(net: torch.nn.Module, batch, temperature: float) -> dict[str, Tensor]:
+    """The loss terms and the agreement of one batch (module docstring)."""
+    mdps, w, D_star, opt = batch
+    problem = Problem.of(mdps, w)
+    rho = net(problem)  # [E, K, S] float32
+    E, K, S, A = problem.cost.shape
+    hops = problem.hops.unsqueeze(1).expand(E, K, S)
+    states = (hops > 0) & torch.isfinite(D_star)
+    scale = problem.scale.float()
+    target = (D_star / problem.scale).float()
+    value = (rho.log() - target.clamp_min(1e-6).log())[states].pow(2).mean()
+    D_hat = torch.where(hops > 0, rho * torch.where(states, scale, 0.0), 0.0)  # finite everywhere
+    nxt = mdps.next_state.reshape(E, 1, S * A).expand(E, K, S * A)
+    valid = mdps.valid.unsqueeze(1).expand(E, K, S, A)
+    total = problem.cost.float().masked_fill(~valid, 0.0) + D_hat.gather(2, nxt).view(E, K, S, A)
+    logits = (-total / (temperature * problem.cbar.float()[..., None, None])).masked_fill(~valid, -1e9)
+    logp = logits.log_softmax(-1)
+    good = opt & valid
+    action = -(logp.masked_fill(~good, -1e9).logsumexp(-1))[states].mean()
+    with torch.no_grad():
+        chosen = total.masked_fill(~valid, float("inf")).argmin(-1, keepdim=True)
+        agree = good.gather(-1, chosen).squeeze(-1)[states].float().mean()
+    return {"value": value, "action": action, "agreement": agree}
+
+
+class MetaPolicyModule(L.LightningModule):
+    """Owns a meta-policy network (built from its config dict) and trains it with AdamW on the loss above,
+    the learning rate cosine-annealed over the planned steps."""
+
+    def __init__(self, config: dict[str, Any], lr: float = 2e-3, weight_decay: float = 1e-5,
+                 action_weight: float = 1.0, temperature: float = 0.05) -> None:
+        super().__init__()
+        self.save_hyperparameters()
+        self.net = build_meta_policy(MetaPolicyConfig.from_dict(config))
+
+    def _step(self, batch, split: str) -> Tensor:
+        t = distillation_terms(self.net, batch, self.hparams.temperature)
+        loss = t["value"] + self.hparams.action_weight * t["action"]
+        n = int(batch[1].shape[0])
+        self.log(f"{split}/loss", loss, batch_size=n, prog_bar=split == "val")
+        for k in ("value", "action", "agreement"):
+            self.log(f"{split}/{k}", t[k], batch_size=n, prog_bar=k == "agreement")
+        return loss
+
+    def transfer_batch_to_device(self, batch, device, dataloader_idx: int):
+        """Batches hold an :class:`~credtorch.envs.mdp.MDPBatch` (a frozen dataclass Lightning cannot walk):
+        training runs on the CPU, where the batch already is."""
+        if torch.device(device).type != "cpu":
+            raise ValueError("meta-policy training runs on the CPU")
+        return batch
+
+    def training_step(self, batch, batch_idx: int) -> Tensor:
+        return self._step(batch, "train")
+
+    def validation_step(self, batch, batch_idx: int) -> Tensor:
+        return self._step(batch, "val")
+
+    def configure_optimizers(self):
+        opt = torch.optim.AdamW(self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
+        steps = max(1, int(self.trainer.estimated_stepping_batches))
+        return {"optimizer": opt,
+                "lr_scheduler": {"scheduler": torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps),
+                                 "interval": "step"}}

@@ -1,0 +1,375 @@
+"""Weight-conditioned meta-policies: one network per domain that plans for any reward weights ``w``.
+
+The paper trains one policy per sampled weight vector and names that cost as its limitation (Sec. VI); a
+*meta-policy* conditioned on ``w`` replaces those per-sample solves with one forward pass. What the network
+predicts, and why (the planning model is ``route-cost`` of :mod:`credtorch.envs.mdp`):
+
+Under ``route-cost`` every move costs ``c(s, a) - w . f(s, a) > 0`` and the optimal route is a shortest path,
+so the optimal value is ``V*(s) = B - D*(s; w)`` with the *cost-to-go* ``D*(s; w)`` (``D*(goal) = 0``). The
+network predicts ``D``, not action values or successor features, because
+
+* ``D*(s; w)`` is continuous (piecewise linear, concave) in ``w``, while the successor features
+  ``psi(s, w)`` (the optimal route's features) jump wherever the optimal route switches: ``D`` is the easier
+  regression target, and a route's features are exact sums along it anyway, so nothing needs ``psi``;
+* action values follow exactly from ``D`` with the known one-step cost:
+  ``Q(s, a; w) = B - (c(s, a) - w . f(s, a)) - D(next(s, a); w)``, so the greedy policy
+  ``argmin_a [cost(s, a) + D(next)]`` uses the exact immediate cost and only the learned cost-to-go of the
+  successors (a value per (cell, action) on a grid, a value per outgoing edge on a street graph).
+
+Normalisation (what makes one network fit maps of any size): the network outputs a positive ratio ``rho``
+and ``D(s) = rho(s) * hops(s) * cbar``, where ``hops(s)`` is the fewest moves from ``s`` to the goal (a
+breadth-first search, independent of ``w``) and ``cbar`` the mean move cost under ``w`` over the map's
+valid moves. ``rho`` is the optimal route's mean cost per hop relative to the map's mean: about 1 on every
+map size.
+
+``GridMetaPolicy`` is fully convolutional (a small U-Net with a global-context bottleneck: any ``H x W``);
+``StreetMetaPolicy`` is a PyTorch Geometric message-passing network on the directed multigraph (one edge per
+action, parallel edges kept) whose messages run from an edge's head to its tail with ``min`` aggregation,
+the shape of a Bellman-Ford update, repeated with shared weights. Both are plain ``nn.Module``; training is
+in :mod:`credtorch.nn.lightning.meta_policy_module`, the planners that use them in
+:mod:`credtorch.planning.learned`.
+
+Checkpoint format (a directory): ``model.pt`` (the state dict, read with ``weights_only=True``) and
+``config.json`` ``{"format": FORMAT, "model": <MetaPolicyConfig fields>, ...training data and metrics}``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+from torch.nn import functional as F
+
+from credtorch.envs.mdp import MDPBatch, TabularMDP
+from credtorch.errors import CredError
+
+FORMAT = "credtorch.meta_policy/1"
+#: ``<repo>/checkpoints/meta_policy/{gridworld,street}``
+DEFAULT_CHECKPOINTS: Path = Path(__file__).resolve().parents[2] / "checkpoints" / "meta_policy"
+DOMAINS = ("gridworld", "street")
+
+
+@dataclass(frozen=True)
+class MetaPolicyConfig:
+    """Sizes of a meta-policy. ``domain``: ``gridworld`` (U-Net with ``levels`` poolings) or ``street``
+    (``iterations`` message-passing steps with shared weights); ``hidden``: channel / node-state width;
+    ``feature_names``: the features ``w`` weighs, in order."""
+
+    domain: str
+    feature_names: tuple[str, ...]
+    hidden: int = 32
+    levels: int = 3
+    iterations: int = 16
+
+    def __post_init__(self) -> None:
+        if self.domain not in DOMAINS:
+            raise ValueError(f"domain must be one of {DOMAINS}, got {self.domain!r}")
+        object.__setattr__(self, "feature_names", tuple(self.feature_names))
+        if self.hidden < 1 or self.levels < 0 or self.iterations < 1:
+            raise ValueError("hidden >= 1, levels >= 0 and iterations >= 1")
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["feature_names"] = list(self.feature_names)
+        return d
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "MetaPolicyConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ValueError(f"unknown fields {sorted(unknown)}")
+        return cls(**data)
+
+
+# -- the quantities both networks use ------------------------------------------------------------------
+def hops_to_goal(mdp: TabularMDP) -> Tensor:
+    """Fewest moves from each state to the goal, ``-1`` where the goal cannot be reached. Shape ``[S]``
+    long. Grids (every cell passable) use the Manhattan distance; other maps a breadth-first search,
+    cached in ``mdp.meta["_hops"]``."""
+    cached = mdp.meta.get("_hops")
+    if cached is not None:
+        return cached
+    if mdp.meta.get("domain") == "gridworld":
+        H, W = mdp.meta["shape"]
+        s = torch.arange(H * W)
+        g = mdp.goal
+        h = (s // W - g // W).abs() + (s % W - g % W).abs()
+    else:
+        h = mdp.hops_to_goal()
+    mdp.meta["_hops"] = h
+    return h
+
+
+@dataclass(frozen=True, eq=False)
+class Problem:
+    """The shortest-path view of a batch of ``route-cost`` MDPs under weights (module docstring).
+
+    Shapes: ``weights`` ``[E, B, D]``; ``cost`` ``[E, B, S, A]`` float64 (``c - w . f``, ``+inf`` for
+    invalid actions); ``hops`` ``[E, S]`` long (``-1``: goal unreachable, padding); ``cbar`` ``[E, B]``
+    (mean cost of the valid moves); ``scale`` ``[E, B, S]`` = ``hops * cbar`` (0 at the goal, ``inf`` where
+    the goal is unreachable).
+    """
+
+    batch: MDPBatch
+    weights: Tensor
+    cost: Tensor
+    hops: Tensor
+    cbar: Tensor
+    scale: Tensor
+
+    @classmethod
+    def of(cls, batch: MDPBatch, weights: Tensor) -> "Problem":
+        from credtorch.planning.base import as_weights
+
+        if batch.model.finite_horizon or batch.model.discount != 1.0:
+            raise CredError(f"the learned planner plans under the route-cost model only, not "
+                            f"{batch.model.name!r}")
+        w = as_weights(weights, batch)  # [E, B, D]
+        E, S, A, D = batch.features.shape
+        wf = torch.einsum("esad,ebd->ebsa", batch.features, w)
+        cost = (batch.move_cost.unsqueeze(1) - wf).masked_fill(~batch.valid.unsqueeze(1), float("inf"))
+        hops = torch.full((E, S), -1, dtype=torch.long)
+        for e, m in enumerate(batch.mdps):
+            hops[e, : m.num_states] = hops_to_goal(m)
+        valid = batch.valid.unsqueeze(1)
+        cbar = torch.where(valid, cost, 0.0).sum((2, 3)) / valid.sum((2, 3)).clamp_min(1)
+        h = hops.to(torch.float64).unsqueeze(1)
+        scale = torch.where(h >= 0, h * cbar[..., None], float("inf"))
+        return cls(batch, w, cost, hops, cbar, scale)
+
+    def bellman(self, D: Tensor) -> Tensor:
+        """One exact Bellman update of a cost-to-go: ``(T D)(s) = min_a cost(s, a) + D(next(s, a))``,
+        ``(T D)(goal) = 0``. ``D`` ``[E, B, S]`` -> ``[E, B, S]``."""
+        E, B, S, A = self.cost.shape
+        nxt = self.batch.next_state.reshape(E, 1, S * A).expand(E, B, S * A)
+        out = (self.cost + D.gather(2, nxt).view(E, B, S, A)).amin(-1)
+        out[torch.arange(E), :, self.batch.goal] = 0.0
+        return out
+
+
+# -- GridWorld: a fully convolutional network ----------------------------------------------------------
+def _block(cin: int, cout: int) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, cout, 3, padding=1), nn.GELU(), nn.Conv2d(cout, cout, 3, padding=1),
+                         nn.GELU())
+
+
+class GridMetaPolicy(nn.Module):
+    """``rho(cell; w)`` on terrain grids of any size: a U-Net over per-cell inputs.
+
+    Inputs per cell, ``C = 2 D + 6`` channels: the terrain one-hot (``D``), the cost of entering the cell
+    under ``w`` divided by ``cbar``, ``w`` itself (``D``, broadcast), a goal indicator, the row and column
+    offsets to the goal and ``hops`` (each divided by ``H + W``), and ``log(1 + hops)``. ``levels`` times
+    2 x 2 max-pooling down, then the bottleneck joins the global mean of its features (so every cell sees
+    the whole map), then bilinear upsampling with skip connections back to full size; a 1 x 1 convolution
+    and softplus give ``rho > 0``.
+    """
+
+    def __init__(self, config: MetaPolicyConfig) -> None:
+        super().__init__()
+        self.config = c = config
+        D, h, L = len(c.feature_names), c.hidden, c.levels
+        width = [h * min(2 ** l, 2) for l in range(L + 1)]
+        self.enc = nn.ModuleList([_block(2 * D + 6 if l == 0 else width[l - 1], width[l]) for l in range(L + 1)])
+        self.mix = nn.Sequential(nn.Conv2d(2 * width[L], width[L], 1), nn.GELU())
+        self.dec = nn.ModuleList([_block(width[l + 1] + width[l], width[l]) for l in range(L)])
+        self.head = nn.Conv2d(width[0], 1, 1)
+
+    def forward_images(self, x: Tensor) -> Tensor:
+        """``x`` ``[N, C, H, W]`` -> ``rho`` ``[N, H, W]``."""
+        skips = []
+        for l, enc in enumerate(self.enc):
+            if l > 0:
+                x = F.max_pool2d(x, 2, ceil_mode=True)
+            x = enc(x)
+            skips.append(x)
+        g = x.mean((2, 3), keepdim=True).expand_as(x)
+        x = self.mix(torch.cat([x, g], 1))
+        for l in reversed(range(len(self.dec))):
+            skip = skips[l]
+            x = F.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=False)
+            x = self.dec[l](torch.cat([x, skip], 1))
+        return F.softplus(self.head(x)).squeeze(1) + 1e-3
+
+    def inputs(self, problem: Problem, e: int) -> Tensor:
+        """The input images of environment ``e`` for its ``B`` weights. Shape ``[B, C, H, W]`` float32."""
+        m = problem.batch.mdps[e]
+        H, W = m.meta["shape"]
+        S = H * W
+        terrain = torch.as_tensor(m.meta["terrain"]).long()  # [H, W]
+        D = m.feature_dim
+        onehot = F.one_hot(terrain, D).permute(2, 0, 1).double()  # [D, H, W]
+        cost = problem.cost[e, :, :S]  # [B, S, A]
+        B = cost.shape[0]
+        nxt = problem.batch.next_state[e, :S]  # [S, A]
+        valid = problem.batch.valid[e, :S]
+        entry = torch.zeros(B, S, dtype=torch.float64)  # cost of entering each cell
+        idx = nxt[valid]  # [V]
+        entry.scatter_reduce_(1, idx.view(1, -1).expand(B, -1), cost[:, valid], reduce="amax",
+                              include_self=False)
+        cbar = problem.cbar[e].view(B, 1)
+        s = torch.arange(S)
+        g = m.goal
+        dr = (s // W - g // W).double() / (H + W)
+        dc = (s % W - g % W).double() / (H + W)
+        hops = problem.hops[e, :S].double()
+        goal = (s == g).double()
+        per_cell = torch.stack([goal, dr, dc, hops / (H + W), torch.log1p(hops)]).view(1, 5, H, W).expand(B, -1, -1, -1)
+        w = problem.weights[e].view(B, D, 1, 1).expand(B, D, H, W)
+        x = torch.cat([onehot.unsqueeze(0).expand(B, -1, -1, -1), (entry / cbar).view(B, 1, H, W), w, per_cell], 1)
+        return x.float()
+
+    def forward(self, problem: Problem) -> Tensor:
+        """``rho`` of every state, ``[E, B, S]`` float32 (padding states of smaller maps: 1)."""
+        E, B, S, _ = problem.cost.shape
+        out = torch.ones(E, B, S)
+        for e, m in enumerate(problem.batch.mdps):
+            if m.meta.get("domain") != "gridworld":
+                raise CredError(f"{m.name}: the GridWorld meta-policy needs a grid map")
+            H, W = m.meta["shape"]
+            out[e, :, : H * W] = self.forward_images(self.inputs(problem, e)).reshape(B, H * W)
+        return out
+
+
+# -- street networks: message passing with PyTorch Geometric -------------------------------------------
+class _BellmanStep(nn.Module):
+    """One message-passing step: edge ``u -> v`` sends ``m = MLP([h_v, e_uv])`` to its tail ``u``; ``u``
+    takes the ``min`` over its out-edges and updates ``h_u += MLP([h_u, min m])``."""
+
+    def __init__(self, hidden: int, edge_dim: int) -> None:
+        super().__init__()
+        from torch_geometric.nn import MessagePassing
+
+        class _Conv(MessagePassing):
+            def __init__(self) -> None:
+                super().__init__(aggr="min", flow="source_to_target")
+
+            def forward(self, h: Tensor, edge_index: Tensor, edge_attr: Tensor, msg: nn.Module) -> Tensor:
+                self._msg = msg
+                return self.propagate(edge_index, h=h, edge_attr=edge_attr)
+
+            def message(self, h_j: Tensor, edge_attr: Tensor) -> Tensor:  # j: the edge's head
+                return self._msg(torch.cat([h_j, edge_attr], -1))
+
+        self.conv = _Conv()
+        self.msg = nn.Sequential(nn.Linear(hidden + edge_dim, hidden), nn.GELU(), nn.Linear(hidden, hidden))
+        self.upd = nn.Sequential(nn.Linear(2 * hidden, hidden), nn.GELU(), nn.Linear(hidden, hidden))
+
+    def forward(self, h: Tensor, edge_index: Tensor, edge_attr: Tensor) -> Tensor:
+        agg = self.conv(h, edge_index, edge_attr, self.msg)
+        return h + self.upd(torch.cat([h, agg], -1))
+
+
+class StreetMetaPolicy(nn.Module):
+    """``rho(node; w)`` on directed street multigraphs of any size.
+
+    Node inputs (3): goal indicator, ``hops / max hops``, ``log(1 + hops)``. Edge inputs (``2 D + 2``): the
+    move's cost under ``w`` and its move cost ``c`` divided by ``cbar``, its features ``f`` (already on the
+    training network's scale, :mod:`credtorch.envs.street`), and ``w``. ``iterations`` shared
+    :class:`_BellmanStep` s, then a linear head and softplus. The graphs of all (environment, weight)
+    pairs are one disjoint union (PyG's batching by offsets).
+    """
+
+    def __init__(self, config: MetaPolicyConfig) -> None:
+        super().__init__()
+        self.config = c = config
+        D, h = len(c.feature_names), c.hidden
+        self.node_in = nn.Linear(3, h)
+        self.step = _BellmanStep(h, 2 * D + 2)
+        self.head = nn.Linear(h, 1)
+
+    def graph(self, problem: Problem) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """The disjoint union of the ``E * B`` graphs: node inputs ``[E * B * S, 3]``, ``edge_index``
+        ``[2, M]`` (row 0 the edge's head, row 1 its tail: messages flow head -> tail), edge inputs
+        ``[M, 2 D + 2]``, and the flat index of every valid (e, b, s, a) ``[M]``."""
+        batch = problem.batch
+        E, B, S, A = problem.cost.shape
+        D = batch.feature_dim
+        hops = problem.hops.double()  # [E, S]
+        hmax = hops.amax(1, keepdim=True).clamp_min(1)
+        goal = torch.zeros(E, S, dtype=torch.float64)
+        goal[torch.arange(E), batch.goal] = 1.0
+        node = torch.stack([goal, hops.clamp_min(0) / hmax, torch.log1p(hops.clamp_min(0))], -1)  # [E, S, 3]
+        node = node.unsqueeze(1).expand(E, B, S, 3).reshape(-1, 3)
+        valid = batch.valid.unsqueeze(1).expand(E, B, S, A)
+        e_i, b_i, s_i, a_i = valid.nonzero(as_tuple=True)
+        base = (e_i * B + b_i) * S
+        tail = base + s_i
+        head = base + batch.next_state[e_i, s_i, a_i]
+        cbar = problem.cbar[e_i, b_i].unsqueeze(1)
+        attr = torch.cat([problem.cost[e_i, b_i, s_i, a_i].unsqueeze(1) / cbar,
+                          batch.move_cost[e_i, s_i, a_i].unsqueeze(1) / cbar,
+                          batch.features[e_i, s_i, a_i], problem.weights[e_i, b_i]], 1)
+        flat = ((e_i * B + b_i) * S + s_i) * A + a_i
+        return node.float(), torch.stack([head, tail]), attr.float(), flat
+
+    def forward(self, problem: Problem) -> Tensor:
+        """``rho`` of every state, ``[E, B, S]`` float32."""
+        E, B, S, _ = problem.cost.shape
+        x, edge_index, attr, _ = self.graph(problem)
+        h = self.node_in(x)
+        for _ in range(self.config.iterations):
+            h = self.step(h, edge_index, attr)
+        return (F.softplus(self.head(h)).squeeze(-1) + 1e-3).view(E, B, S)
+
+
+def build_meta_policy(config: MetaPolicyConfig) -> nn.Module:
+    """The network of ``config.domain``."""
+    return GridMetaPolicy(config) if config.domain == "gridworld" else StreetMetaPolicy(config)
+
+
+def cost_to_go(net: nn.Module, problem: Problem) -> Tensor:
+    """The network's cost-to-go ``D = rho * hops * cbar`` (module docstring), float64 ``[E, B, S]``; 0 at
+    the goal, ``inf`` where the goal cannot be reached."""
+    rho = net(problem).double()
+    D = torch.where(problem.hops.unsqueeze(1) >= 0, rho * problem.scale, float("inf"))
+    D[torch.arange(problem.cost.shape[0]), :, problem.batch.goal] = 0.0
+    return D
+
+
+# -- checkpoints ---------------------------------------------------------------------------------------
+def save_meta_policy(net: nn.Module, directory: str | Path, extra: dict[str, Any] | None = None) -> Path:
+    """Write ``model.pt`` (state dict) and ``config.json`` (``FORMAT``, the config, and ``extra``)."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    torch.save({k: v.detach().cpu().clone() for k, v in net.state_dict().items()}, directory / "model.pt")
+    meta = {"format": FORMAT, "model": net.config.to_dict(), **(extra or {})}
+    (directory / "config.json").write_text(json.dumps(meta, indent=1) + "\n")
+    return directory
+
+
+def load_meta_policy(directory: str | Path) -> tuple[nn.Module, dict[str, Any]]:
+    """A checkpoint directory -> (network in eval mode, its parsed config.json). The weights are read with
+    ``weights_only=True``; anything missing, foreign or pickled is a one-line :class:`CredError`."""
+    directory = Path(directory)
+    path = directory / "config.json"
+    if not path.is_file():
+        raise CredError(f"meta-policy checkpoint {directory}: no config.json there "
+                        f"(train one with train/train_meta_policy.py)")
+    try:
+        meta = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise CredError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT or not isinstance(meta.get("model"), dict):
+        raise CredError(f"{path}: not a meta-policy checkpoint (expected format {FORMAT!r})")
+    try:
+        config = MetaPolicyConfig.from_dict(meta["model"])
+    except (TypeError, ValueError) as e:
+        raise CredError(f"{path}: bad model config ({e})") from None
+    weights = directory / "model.pt"
+    if not weights.is_file():
+        raise CredError(f"meta-policy checkpoint {directory}: no model.pt there")
+    try:
+        state = torch.load(weights, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - pickled code, truncation, foreign formats all end here
+        raise CredError(f"{weights}: refused or unreadable ({type(e).__name__}: {str(e).splitlines()[0]})") from None
+    net = build_meta_policy(config)
+    try:
+        net.load_state_dict(state)
+    except (RuntimeError, TypeError, AttributeError) as e:
+        raise CredError(f"{weights}: weights do not fit the config in config.json ({e})") from None
+    return net.eval(), meta

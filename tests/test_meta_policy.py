@@ -1,0 +1,195 @@
+"""The learned planner: meta-policy networks, the certificate, the checked planner, checkpoints, training."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+import torch
+
+from credtorch.belief.belief import sample_unit_ball
+from credtorch.envs import load_mdp
+from credtorch.envs.mdp import MDPBatch
+from credtorch.errors import CredError
+from credtorch.nn.meta_policy import (DEFAULT_CHECKPOINTS, MetaPolicyConfig, Problem, build_meta_policy,
+                                      load_meta_policy, save_meta_policy)
+from credtorch.nn.meta_policy_data import exact_targets, random_grid, random_street
+from credtorch.planning import ValueIteration, rollout
+from credtorch.planning.base import route_returns
+from credtorch.planning.learned import (CheckedPlanner, LearnedPlanner, certificate_lower_bound,
+                                        load_planner, route_is_simple)
+
+
+def _net(domain: str, names, seed: int = 0, **kw):
+    torch.manual_seed(seed)  # only the init of an untrained test network
+    return build_meta_policy(MetaPolicyConfig(domain, tuple(names), hidden=8, iterations=3, **kw))
+
+
+MAPS = [("arid_highlands", "gridworld"), ("street_3x3", "street"), ("sf_north", "street")]
+
+
+def _weights(mdp, n=12, seed=0):
+    return sample_unit_ball(n, mdp.feature_dim, torch.Generator().manual_seed(seed))
+
+
+@pytest.mark.parametrize("name,domain", MAPS)
+def test_bellman_update_matches_one_value_iteration_backup(name, domain):
+    mdp = load_mdp(name)
+    w = _weights(mdp)
+    ex = exact_targets(mdp, w)
+    problem = Problem.of(MDPBatch.of(mdp), w)
+    D = ex.cost_to_go.unsqueeze(0)
+    assert torch.allclose(problem.bellman(D), D, atol=1e-9 * mdp.goal_bonus)  # D* is the fixed point
+    # a perturbed D: T D computed by brute force over actions
+    Dp = D + torch.rand(D.shape, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    Dp[..., mdp.goal] = 0.0
+    brute = torch.empty_like(Dp)
+    for s in range(mdp.num_states):
+        opts = [problem.cost[0, :, s, a] + Dp[0, :, int(mdp.next_state[s, a])]
+                for a in range(mdp.num_actions) if mdp.valid[s, a]]
+        brute[0, :, s] = torch.stack(opts).amin(0)
+    brute[..., mdp.goal] = 0.0
+    assert torch.allclose(problem.bellman(Dp), brute)
+
+
+@pytest.mark.parametrize("name,domain", MAPS)
+def test_enough_lookahead_makes_any_network_exact(name, domain):
+    mdp = load_mdp(name)
+    w = _weights(mdp)
+    net = _net(domain, mdp.feature_names)
+    exact = rollout(ValueIteration(torch.float64).plan(mdp, w))
+    learned = rollout(LearnedPlanner(net, lookahead=mdp.num_states).plan(mdp, w))
+    assert torch.allclose(route_returns(learned, w[None]), route_returns(exact, w[None]), rtol=0, atol=1e-9 * mdp.goal_bonus)
+    assert bool(route_is_simple(learned).all())
+
+
+@pytest.mark.parametrize("name,domain", MAPS)
+def test_certificate_is_a_lower_bound_on_the_optimal_cost(name, domain):
+    mdp = load_mdp(name)
+    w = _weights(mdp, n=24)
+    from credtorch.envs.mdp import MDPBatch
+
+    ex = exact_targets(mdp, w)
+    for seed in range(3):
+        net = _net(domain, mdp.feature_names, seed=seed)
+        planner = LearnedPlanner(net, lookahead=seed)
+        problem = Problem.of(MDPBatch.of(mdp), w)
+        D = planner.cost_to_go(problem)
+        lower = certificate_lower_bound(problem, D)[0]
+        assert bool((lower <= ex.cost_to_go[:, mdp.start] + 1e-9).all())
+    # the exact cost-to-go certifies itself
+    lower = certificate_lower_bound(problem, ex.cost_to_go.unsqueeze(0))[0]
+    assert torch.allclose(lower, ex.cost_to_go[:, mdp.start])
+
+
+@pytest.mark.parametrize("name,domain", MAPS)
+@pytest.mark.parametrize("rtol", [0.0, 0.05])
+def test_checked_planner_is_within_its_tolerance_of_the_optimum(name, domain, rtol):
+    mdp = load_mdp(name)
+    w = _weights(mdp, n=16)
+    planner = CheckedPlanner(LearnedPlanner(_net(domain, mdp.feature_names), lookahead=3), rtol=rtol)
+    ro = rollout(planner.plan(mdp, w))
+    exact = rollout(ValueIteration(torch.float64).plan(mdp, w))
+    got, best = -route_returns(ro, w[None])[0], -route_returns(exact, w[None])[0]
+    assert bool(route_is_simple(ro).all())
+    assert bool((got <= best * (1 + rtol) + 1e-9 * mdp.goal_bonus).all())
+    s = planner.stats
+    assert s.routes == 16 and s.certified + s.checked_exactly == 16 and s.fallback <= s.checked_exactly
+    if rtol == 0.0:
+        assert s.certified == 0
+
+
+def test_learned_planner_refuses_other_models_and_features():
+    mdp = load_mdp("arid_highlands")
+    net = _net("gridworld", mdp.feature_names)
+    with pytest.raises(CredError, match="route-cost"):
+        LearnedPlanner(net).plan(mdp.with_model("undiscounted"), _weights(mdp))
+    street = _net("street", ("a", "b", "c"))
+    with pytest.raises(CredError, match="features"):
+        LearnedPlanner(street).plan(load_mdp("sf_north"), _weights(load_mdp("sf_north")))
+
+
+def test_grid_network_takes_any_map_size():
+    rng = np.random.default_rng(0)
+    net = _net("gridworld", load_mdp("arid_highlands").feature_names)
+    for size in (5, 9, 33):
+        mdp = random_grid(rng, size)
+        pol = LearnedPlanner(net).plan(mdp, _weights(mdp, n=3))
+        assert pol.D.shape == (1, 3, size * size) and bool(torch.isfinite(pol.D).all())
+
+
+def test_checkpoint_round_trip_and_refused_pickle(tmp_path):
+    mdp = load_mdp("sf_north")
+    net = _net("street", mdp.feature_names)
+    save_meta_policy(net, tmp_path / "ck", extra={"planner": {"lookahead": 2}})
+    planner = load_planner(tmp_path / "ck")
+    assert planner.lookahead == 2
+    w = _weights(mdp, n=4)
+    assert torch.equal(planner.plan(mdp, w).D, LearnedPlanner(net, lookahead=2).plan(mdp, w).D)
+
+    marker = tmp_path / "ran"
+
+    class Evil:
+        def __reduce__(self):
+            return (os.system, (f"touch {marker}",))
+
+    torch.save({"x": Evil()}, tmp_path / "ck" / "model.pt")
+    with pytest.raises(CredError, match="refused or unreadable"):
+        load_meta_policy(tmp_path / "ck")
+    assert not marker.exists()
+    (tmp_path / "ck" / "config.json").write_text(json.dumps({"format": "something else"}))
+    with pytest.raises(CredError, match="not a meta-policy checkpoint"):
+        load_meta_policy(tmp_path / "ck")
+
+
+def test_training_script_tiny_budget_exports_a_loadable_checkpoint(tmp_path):
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "train_meta_policy", Path(__file__).resolve().parents[1] / "train" / "train_meta_policy.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out = mod.main(["--domain", "gridworld", "--n-train", "6", "--n-val", "2", "--epochs", "2",
+                    "--hidden", "4", "--out-dir", str(tmp_path / "g"), "--quiet", "--threads", "1"])
+    meta = json.loads((tmp_path / "g" / "config.json").read_text())
+    assert meta["data"]["maps"] == 6 and "val/agreement" in meta["metrics"]["held_out"]
+    assert len(out["history"]) == 2
+    planner = load_planner(tmp_path / "g", checked=True)
+    mdp = load_mdp("crossroads_pass")
+    w = _weights(mdp, n=4)
+    ro = rollout(planner.plan(mdp, w))
+    exact = rollout(ValueIteration(torch.float64).plan(mdp, w))
+    assert torch.allclose(route_returns(ro, w[None]), route_returns(exact, w[None]))
+
+
+def test_street_training_data_keeps_away_from_the_helsinki_test_map():
+    from credtorch.envs import load_environment
+    from credtorch.nn.meta_policy_data import HOLDOUT_M, _test_center, _xy, extract_graph
+
+    G = extract_graph("helsinki")
+    center = _test_center(G)
+    test_nodes = set(load_environment("helsinki").graph.nodes)
+    rng = np.random.default_rng(3)
+    for _ in range(4):
+        mdp = random_street(rng)
+        if mdp.num_states > 9 and set(mdp.state_labels) <= set(G.nodes):
+            assert not (set(mdp.state_labels) & test_nodes)
+            assert min(np.linalg.norm(_xy(G, n) - center) for n in mdp.state_labels) >= HOLDOUT_M
+
+
+@pytest.mark.parametrize("domain", ["gridworld", "street"])
+def test_shipped_checkpoint_loads_and_checked_planner_is_optimal_on_the_test_maps(domain):
+    if not (DEFAULT_CHECKPOINTS / domain / "config.json").is_file():
+        pytest.skip("no shipped checkpoint")
+    from credtorch.methods import DEFAULT_TEST_MAPS
+
+    planner = load_planner(domain=domain, checked=True)
+    for name in DEFAULT_TEST_MAPS[domain]:
+        mdp = load_mdp(name)
+        w = _weights(mdp, n=20, seed=5)
+        ro = rollout(planner.plan(mdp, w))
+        exact = rollout(ValueIteration(torch.float64).plan(mdp, w))
+        assert torch.allclose(route_returns(ro, w[None]), route_returns(exact, w[None]), atol=1e-9 * mdp.goal_bonus)
