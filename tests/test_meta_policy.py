@@ -136,7 +136,7 @@ def test_checkpoint_round_trip_and_refused_pickle(tmp_path):
             return (os.system, (f"touch {marker}",))
 
     torch.save({"x": Evil()}, tmp_path / "ck" / "model.pt")
-    with pytest.raises(CredError, match="refused or unreadable"):
+    with pytest.raises(CredError, match="refused"):
         load_meta_policy(tmp_path / "ck")
     assert not marker.exists()
     (tmp_path / "ck" / "config.json").write_text(json.dumps({"format": "something else"}))

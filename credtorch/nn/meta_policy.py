@@ -343,33 +343,28 @@ def save_meta_policy(net: nn.Module, directory: str | Path, extra: dict[str, Any
 
 
 def load_meta_policy(directory: str | Path) -> tuple[nn.Module, dict[str, Any]]:
-    """A checkpoint directory -> (network in eval mode, its parsed config.json). The weights are read with
-    ``weights_only=True``; anything missing, foreign or pickled is a one-line :class:`CredError`."""
+    """A checkpoint directory -> (network in eval mode, its parsed config.json). Files are read by
+    :mod:`credtorch.safeio` (the state dict with ``weights_only=True``): anything missing, foreign or
+    pickled is a one-line :class:`CredError`."""
+    from credtorch.safeio import load_state_dict, read_json
+
     directory = Path(directory)
     path = directory / "config.json"
     if not path.is_file():
         raise CredError(f"meta-policy checkpoint {directory}: no config.json there "
                         f"(train one with train/train_meta_policy.py)")
-    try:
-        meta = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise CredError(f"{path}: not valid JSON ({e})") from None
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT or not isinstance(meta.get("model"), dict):
+    meta = read_json(path, "meta-policy config")
+    if meta.get("format") != FORMAT or not isinstance(meta.get("model"), dict):
         raise CredError(f"{path}: not a meta-policy checkpoint (expected format {FORMAT!r})")
     try:
         config = MetaPolicyConfig.from_dict(meta["model"])
     except (TypeError, ValueError) as e:
         raise CredError(f"{path}: bad model config ({e})") from None
-    weights = directory / "model.pt"
-    if not weights.is_file():
-        raise CredError(f"meta-policy checkpoint {directory}: no model.pt there")
-    try:
-        state = torch.load(weights, map_location="cpu", weights_only=True)
-    except Exception as e:  # noqa: BLE001 - pickled code, truncation, foreign formats all end here
-        raise CredError(f"{weights}: refused or unreadable ({type(e).__name__}: {str(e).splitlines()[0]})") from None
+    state = load_state_dict(directory / "model.pt")
     net = build_meta_policy(config)
     try:
         net.load_state_dict(state)
     except (RuntimeError, TypeError, AttributeError) as e:
-        raise CredError(f"{weights}: weights do not fit the config in config.json ({e})") from None
+        raise CredError(f"{directory / 'model.pt'}: weights do not fit the config in config.json "
+                        f"({str(e).splitlines()[0] if str(e) else type(e).__name__})") from None
     return net.eval(), meta
