@@ -8,9 +8,20 @@
         belief = belief.update(query.psi, answer)                   # psi from the env the query was shown in
         log(iteration t)
 
+:class:`PreferenceLoop` holds the stages (propose, update, record), and :meth:`PreferenceLoop.run` (what
+:func:`active_preference_learning` calls) composes them with an :class:`~credtorch.users.Answerer` that is
+asked for each answer. A person's session (:mod:`credtorch.session`) uses the same stages, with the answer
+pushed in when the person gives it (a terminal line, a web request).
+
 Each log record holds the belief entropy, the information gain of the chosen query, a description of
-the query's environment, the answer, and (when the true weights are known, i.e. a simulated user) the
+the query's environment, the two routes of the query (their states as map labels and their features),
+the answer (+1 A, -1 B, 0 about equal), and (when the true weights are known, i.e. a simulated user) the
 three policy metrics on the training map and on every evaluation map.
+
+Random numbers: one ``torch.Generator`` shared by every stage (simulated runs: the stream the experiment's
+results were made with), or :class:`RoundSeeds`, an independent generator per round and stage derived
+from one seed, so that the belief after ``k`` answers depends on the seed and those answers only: a session
+rebuilt from its answer log, or after an undo, has the very same belief and next query.
 """
 
 from __future__ import annotations
@@ -19,6 +30,7 @@ import time
 from dataclasses import dataclass
 from typing import Callable, Mapping
 
+import numpy as np
 import torch
 
 from credtorch.belief.belief import Belief
@@ -26,6 +38,7 @@ from credtorch.envs.gridworld import DEFAULT_LEGEND, TERRAINS
 from credtorch.envs.mdp import TabularMDP
 from credtorch.metrics import belief_entropy, policy_metrics
 from credtorch.queries.base import QueryGenerator
+from credtorch.types import Query, Trajectory
 from credtorch.users import Answerer
 
 
@@ -35,6 +48,44 @@ class LoopConfig:
 
     iterations: int = 30
     metric_samples: int = 100
+
+
+@dataclass(frozen=True)
+class RoundSeeds:
+    """Independent generators per round and stage from one non-negative ``seed``: stage ``"prior"``
+    (iteration 0: the prior's draws), ``"propose"`` and ``"update"`` of round ``t`` each get
+    ``torch.Generator().manual_seed(SeedSequence([seed, t, stage code]))``. Nothing carries over between
+    rounds, so replaying ``k`` logged answers gives the same belief as answering them live."""
+
+    seed: int
+
+    STAGES = {"prior": 0, "propose": 1, "update": 2}
+
+    def generator(self, iteration: int, stage: str) -> torch.Generator:
+        code = self.STAGES[stage]
+        state = np.random.SeedSequence([int(self.seed), int(iteration), code]).generate_state(1, dtype=np.uint64)
+        return torch.Generator().manual_seed(int(state[0]))
+
+
+def describe_route(traj: Trajectory) -> dict:
+    """A route as JSON: ``states`` (map labels: ``[row, col]`` or node ids), ``features`` ``Phi`` (``D``
+    numbers), ``reached_goal``."""
+    return {"states": traj.labels(), "features": [float(x) for x in traj.features.tolist()],
+            "reached_goal": bool(traj.reached_goal)}
+
+
+def describe_query(query: Query) -> dict:
+    """A query as JSON: routes ``a`` and ``b`` (:func:`describe_route`), its environment
+    (:func:`describe_environment`) and its information gain (nats)."""
+    return {"a": describe_route(query.a), "b": describe_route(query.b), "env": describe_environment(query.env),
+            "info_gain": float(query.info_gain)}
+
+
+def psi_of(description: dict) -> torch.Tensor:
+    """``psi = Phi(A) - Phi(B)`` of a described query (:func:`describe_query`), float64. Shape ``[D]``."""
+    a = torch.tensor(description["a"]["features"], dtype=torch.float64)
+    b = torch.tensor(description["b"]["features"], dtype=torch.float64)
+    return a - b
 
 
 def describe_environment(mdp: TabularMDP) -> dict:
@@ -54,8 +105,77 @@ def evaluate_belief(belief: Belief, true_w: torch.Tensor, maps: Mapping[str, Tab
     return {name: policy_metrics(mdp, true_w, belief.samples, num_samples).as_dict() for name, mdp in maps.items()}
 
 
+class PreferenceLoop:
+    """The loop's stages for one training map: :meth:`propose`, :meth:`update`, :meth:`record`, and
+    :meth:`run`, which composes them with an answerer.
+
+    ``rng``: one generator for every stage, or :class:`RoundSeeds` (module docstring). ``eval_maps``
+    (name -> MDP) are scored at each record when ``true_w`` ``[D]`` is given (the training map always is).
+    """
+
+    def __init__(self, generator: QueryGenerator, train: TabularMDP, rng: torch.Generator | RoundSeeds,
+                 config: LoopConfig = LoopConfig(), eval_maps: Mapping[str, TabularMDP] | None = None,
+                 true_w: torch.Tensor | None = None) -> None:
+        self.generator = generator
+        self.train = train
+        self.rng = rng
+        self.config = config
+        self.maps = dict(eval_maps or {})
+        self.maps.setdefault(train.name, train)
+        self.true_w = true_w
+
+    def generator_for(self, iteration: int, stage: str) -> torch.Generator:
+        """The random generator of ``stage`` ("prior", "propose", "update") of round ``iteration``."""
+        return self.rng.generator(iteration, stage) if isinstance(self.rng, RoundSeeds) else self.rng
+
+    def propose(self, belief: Belief, iteration: int) -> Query:
+        """The query of round ``iteration`` (1-based) given the belief after the answers before it."""
+        return self.generator.propose(belief, self.train, self.generator_for(iteration, "propose"))
+
+    def update(self, belief: Belief, psi: torch.Tensor, answer: int, iteration: int) -> Belief:
+        """The belief after the answer (+1, -1 or 0) of round ``iteration`` to a query with ``psi`` ``[D]``."""
+        return belief.update(psi, answer, self.generator_for(iteration, "update"))
+
+    def record(self, iteration: int, belief: Belief, query: dict | None = None, answer: int | None = None,
+               seconds: float = 0.0) -> dict:
+        """The log record of round ``iteration`` after its answer (iteration 0: the prior, no query).
+        ``query`` is the described query (:func:`describe_query`)."""
+        rec = {"iteration": iteration, "entropy": belief_entropy(belief.samples),
+               "info_gain": None if query is None else float(query["info_gain"]),
+               "env": None if query is None else query["env"],
+               "query": None if query is None else {"a": query["a"], "b": query["b"]},
+               "answer": None if answer is None else int(answer),
+               "seconds": seconds}
+        if self.true_w is not None:
+            rec["metrics"] = evaluate_belief(belief, self.true_w, self.maps, self.config.metric_samples)
+        rec["belief_mean"] = belief.mean().tolist()
+        return rec
+
+    def run(self, answerer: Answerer, belief: Belief, on_iteration: Callable[[dict, Belief], None] | None = None,
+            start_iteration: int = 0) -> tuple[Belief, list[dict]]:
+        """Rounds ``start_iteration + 1 .. config.iterations`` (and the prior's record when starting at 0);
+        the final belief and the records made, each also passed to ``on_iteration`` as it is made."""
+        log: list[dict] = []
+
+        def keep(rec: dict) -> None:
+            log.append(rec)
+            if on_iteration is not None:
+                on_iteration(rec, belief)
+
+        if start_iteration == 0:
+            keep(self.record(0, belief))
+        for it in range(start_iteration + 1, self.config.iterations + 1):
+            t0 = time.perf_counter()
+            query = self.propose(belief, it)
+            answer = answerer.answer(query)
+            belief = self.update(belief, query.psi, answer.value, it)
+            keep(self.record(it, belief, describe_query(query), answer.value, time.perf_counter() - t0))
+        return belief, log
+
+
 def active_preference_learning(generator: QueryGenerator, answerer: Answerer, belief: Belief,
-                               train: TabularMDP, rng: torch.Generator, config: LoopConfig = LoopConfig(),
+                               train: TabularMDP, rng: torch.Generator | RoundSeeds,
+                               config: LoopConfig = LoopConfig(),
                                eval_maps: Mapping[str, TabularMDP] | None = None,
                                true_w: torch.Tensor | None = None,
                                on_iteration: Callable[[dict, Belief], None] | None = None,
@@ -63,32 +183,7 @@ def active_preference_learning(generator: QueryGenerator, answerer: Answerer, be
     """Run the loop for ``config.iterations`` queries; returns the final belief and the per-iteration log.
 
     ``eval_maps`` (name -> MDP) are scored each iteration when ``true_w`` is given; ``on_iteration`` sees
-    every record as it is made (progress, checkpoints).
+    every record as it is made (progress, checkpoints). See :class:`PreferenceLoop`.
     """
-    maps = dict(eval_maps or {})
-    maps.setdefault(train.name, train)
-    log: list[dict] = []
-
-    def record(it: int, query=None, answer=None, seconds=0.0) -> dict:
-        rec = {"iteration": it, "entropy": belief_entropy(belief.samples),
-               "info_gain": None if query is None else float(query.info_gain),
-               "env": None if query is None else describe_environment(query.env),
-               "answer": None if answer is None else int(answer),
-               "seconds": seconds}
-        if true_w is not None:
-            rec["metrics"] = evaluate_belief(belief, true_w, maps, config.metric_samples)
-        rec["belief_mean"] = belief.mean().tolist()
-        log.append(rec)
-        if on_iteration is not None:
-            on_iteration(rec, belief)
-        return rec
-
-    if start_iteration == 0:
-        record(0)
-    for it in range(start_iteration + 1, config.iterations + 1):
-        t0 = time.perf_counter()
-        query = generator.propose(belief, train, rng)
-        answer = answerer.answer(query)
-        belief = belief.update(query.psi, answer.value, rng)
-        record(it, query, answer.value, time.perf_counter() - t0)
-    return belief, log
+    return PreferenceLoop(generator, train, rng, config, eval_maps, true_w).run(
+        answerer, belief, on_iteration, start_iteration)

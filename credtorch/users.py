@@ -1,9 +1,13 @@
-"""Answerers: who says which trajectory of a query is preferred. A simulated user here; a person in the
-terminal or on a web page implements the same :class:`Answerer` interface.
+"""Answerers: who says which trajectory of a query is preferred. A simulated user here, behind the
+:class:`Answerer` interface the loop pulls answers from; a person answers through a session
+(:mod:`credtorch.session`: ``cred ask`` in a terminal, ``cred serve`` on a web page), which pushes each
+answer into the same loop stages (:class:`credtorch.loop.PreferenceLoop`) when it comes.
 
 Simulated users answer by the Boltzmann model (:class:`~credtorch.belief.likelihood.BoltzmannLikelihood`,
 the same object the belief uses to infer), with the features of the two trajectories in the environment
-the query was shown in. The paper's ground-truth users: the ``K = 10`` K-Means centres of 1,000 weight
+the query was shown in. With an ``equal_band`` (``delta`` > 0, in reward units) they also answer "about
+equal", by the weak-preference model of Biyik et al. 2019 (see the likelihood module); the default, no
+band, is the paper's strict user, and draws exactly the answers it always drew. The paper's ground-truth users: the ``K = 10`` K-Means centres of 1,000 weight
 vectors drawn uniformly from the unit ball (paper, Sec. VI), seeded.
 """
 
@@ -23,21 +27,40 @@ from credtorch.types import Answer, Query
 class Answerer(ABC):
     @abstractmethod
     def answer(self, query: Query) -> Answer:
-        """``+1`` if trajectory A is preferred, ``-1`` if B is."""
+        """``+1`` if trajectory A is preferred, ``-1`` if B is, ``0`` if they are about equal."""
 
 
 class SimulatedUser(Answerer):
-    """A Boltzmann-rational user with true weights ``true_w`` ``[D]``, drawing answers from ``generator``."""
+    """A Boltzmann-rational user with true weights ``true_w`` ``[D]``, drawing answers from ``generator``.
+
+    ``equal_band`` (``delta`` >= 0, reward units): answer "about equal" by the weak-preference model with
+    this threshold; ``None`` keeps ``likelihood.delta`` (0 by default: strict answers). Infer with the same
+    likelihood (:attr:`likelihood`), so that the model that simulates is the model that infers.
+    """
 
     def __init__(self, true_w: torch.Tensor, generator: torch.Generator,
-                 likelihood: BoltzmannLikelihood = BoltzmannLikelihood()) -> None:
+                 likelihood: BoltzmannLikelihood = BoltzmannLikelihood(),
+                 equal_band: float | None = None) -> None:
         self.true_w = torch.as_tensor(true_w, dtype=torch.float64)
         check_weights(self.true_w, self.true_w.numel())
         self.generator = generator
+        if equal_band is not None:
+            likelihood = with_equal_band(likelihood, equal_band)
         self.likelihood = likelihood
 
     def answer(self, query: Query) -> Answer:
         return Answer(self.likelihood.sample_answer(query.psi, self.true_w, self.generator))
+
+
+def with_equal_band(likelihood: BoltzmannLikelihood, equal_band: float) -> BoltzmannLikelihood:
+    """``likelihood`` with the weak-preference threshold ``delta = equal_band``; a :class:`CredError` for a
+    negative or non-finite band (it comes from the command line)."""
+    import math
+    from dataclasses import replace
+
+    if not (math.isfinite(equal_band) and equal_band >= 0):
+        raise CredError(f"the equal band must be a finite number >= 0, got {equal_band}")
+    return replace(likelihood, delta=float(equal_band))
 
 
 def ground_truth_weights(dim: int, num_users: int = 10, num_candidates: int = 1000,

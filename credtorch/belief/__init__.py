@@ -1,8 +1,10 @@
-"""The belief over reward weights: the Boltzmann likelihood, adaptive Metropolis, the posterior."""
+"""The belief over reward weights: the Boltzmann likelihood (strict and "about equal" answers), adaptive
+Metropolis, the posterior."""
 
-from credtorch.belief.belief import Belief, log_prior, sample_unit_ball
-from credtorch.belief.likelihood import BoltzmannLikelihood
+from credtorch.belief.belief import Belief, check_answers, log_prior, sample_unit_ball
+from credtorch.belief.likelihood import ABOUT_EQUAL, PREFER_A, PREFER_B, BoltzmannLikelihood
 from credtorch.belief.mcmc import AdaptiveMetropolisConfig, MCMCResult, adaptive_metropolis, effective_sample_size
 
-__all__ = ["Belief", "BoltzmannLikelihood", "AdaptiveMetropolisConfig", "MCMCResult", "adaptive_metropolis",
-           "effective_sample_size", "log_prior", "sample_unit_ball"]
+__all__ = ["ABOUT_EQUAL", "PREFER_A", "PREFER_B", "Belief", "BoltzmannLikelihood", "AdaptiveMetropolisConfig",
+           "MCMCResult", "adaptive_metropolis", "check_answers", "effective_sample_size", "log_prior",
+           "sample_unit_ball"]

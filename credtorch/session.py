@@ -1,0 +1,763 @@
+"""A person's preference-learning session: a durable answer log, a belief rebuilt from it, and ``cred ask``.
+
+A session lives in one folder (``--session DIR``):
+
+``session.json``
+    what the session is (:class:`SessionConfig`: training map, method, seed, rounds, equal band, ...),
+    written once (atomically) when the session starts; a resume reads it.
+``answers.jsonl``
+    the log, one JSON object a line, appended in order: ``{"event": "answer", "round": k, "answer": "a" |
+    "b" | "equal", "query": {...}, "time": ..., "seconds": ...}`` (``query``: both routes with their states
+    and features, the environment and the information gain, :func:`credtorch.loop.describe_query`), and
+    ``{"event": "undo", "round": k, "time": ...}`` taking back the answer of round ``k``. The log is the
+    truth: everything else in the folder is rebuilt from it.
+``run.json``, ``belief_samples.npy``
+    the layout ``cred run`` writes (``"config"`` with ``"true_weights": null``, ``"log"`` with one record
+    per answer, :meth:`credtorch.loop.PreferenceLoop.record`) and the current belief's samples, rewritten
+    atomically after every answer or undo, so that ``cred evaluate --run DIR`` works on a session folder.
+``query_NNN.png``
+    the picture of round ``NNN``'s two routes (:meth:`Session.save_picture`).
+
+Durability, after SQLite's and write-ahead logs' habits: an answer is one whole line, written with one
+``write`` to a file opened for appending, then ``fsync``-ed, *before* the belief is updated and the next
+query computed; so a session killed at any moment (SIGKILL included) has every answer it acknowledged. On
+open the log is replayed: the belief after ``k`` answers is a function of the seed and those answers only
+(:class:`credtorch.loop.RoundSeeds`: the prior, each round's proposal and each round's MCMC update draw from
+their own generator), so the rebuilt belief has the very same samples, and the next query is the one an
+uninterrupted session would ask. An undo is a log record too; the rebuilt belief after it is the belief
+before the undone answer, and the question of that round is asked again. A crash in the middle of writing a
+line leaves a torn last line: it is dropped (the file is truncated before it), :attr:`Session.notices` says
+so in one line, and the session goes on. Anything else that does not read as a log (a bad line before the
+last, a record out of order) is a :class:`~credtorch.errors.CredError` and the folder is left as it is.
+
+One process at a time holds a session (an exclusive ``flock`` on ``DIR/.lock``, released by the kernel
+even on SIGKILL), so ``cred ask`` and ``cred serve`` can take turns on one folder but never write it at once.
+
+"About equal" answers are the weak-preference model of Biyik et al. 2019
+(:mod:`credtorch.belief.likelihood`) with ``delta`` = the session's ``equal_band``.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import sys
+import threading
+import time
+from dataclasses import asdict, dataclass, fields, replace
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from credtorch.belief.belief import Belief
+from credtorch.belief.likelihood import ABOUT_EQUAL, PREFER_A, PREFER_B, BoltzmannLikelihood
+from credtorch.errors import CredError
+from credtorch.loop import LoopConfig, PreferenceLoop, RoundSeeds, describe_query, psi_of
+from credtorch.types import Query
+
+FORMAT = "credtorch-session/1"
+CONFIG_FILE, LOG_FILE, RUN_FILE, SAMPLES_FILE, LOCK_FILE = (
+    "session.json", "answers.jsonl", "run.json", "belief_samples.npy", ".lock")
+#: Answers as the log spells them, and their codes ``I`` (:mod:`credtorch.belief.likelihood`).
+ANSWER_CODES: dict[str, int] = {"a": PREFER_A, "b": PREFER_B, "equal": ABOUT_EQUAL}
+ANSWER_WORDS: dict[int, str] = {v: k for k, v in ANSWER_CODES.items()}
+#: The weak-preference threshold of a person's session, in reward units: with two equally good routes the
+#: model says "about equal" with probability ``tanh(1/2) = 0.46`` (``tau = 1``), and a strict answer says the
+#: preferred route is better by about one unit of reward (e.g. two cells of a terrain weighted 0.5).
+DEFAULT_EQUAL_BAND = 1.0
+#: Rounds of a session unless told otherwise: the paper's 30 queries.
+DEFAULT_ROUNDS = 30
+#: Units of the features as a person reads them: grid features count entered cells; street features,
+#: multiplied back by the map's ``feature_scale`` (:mod:`credtorch.envs.street`), are metres and seconds.
+STREET_UNITS = {"length": "m", "travel_time": "s", "ascent": "m"}
+
+
+# -- configuration --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SessionConfig:
+    """What a session is; fixed when it starts (only ``rounds`` may change on a resume).
+
+    ``train_map``: a bundled map's name or an absolute path to a map file; ``method``: one of
+    :data:`credtorch.methods.METHODS`; ``seed`` (>= 0): of :class:`~credtorch.loop.RoundSeeds`; ``rounds``:
+    answers to ask for; ``equal_band``: ``delta`` of the weak-preference likelihood (0: "about equal" is
+    not accepted); ``temperature``: ``tau`` of the likelihood; ``model``: the planning model.
+    """
+
+    train_map: str
+    method: str
+    seed: int = 0
+    rounds: int = DEFAULT_ROUNDS
+    equal_band: float = DEFAULT_EQUAL_BAND
+    temperature: float = 1.0
+    model: str = "route-cost"
+
+    def __post_init__(self) -> None:
+        from credtorch.envs.mdp import MODELS
+        from credtorch.methods import METHODS
+
+        if self.method not in METHODS:
+            raise CredError(f"unknown method {self.method!r} (choose from {', '.join(METHODS)})")
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
+            raise CredError(f"the seed must be a non-negative integer, got {self.seed!r}")
+        if not isinstance(self.rounds, int) or isinstance(self.rounds, bool) or self.rounds < 1:
+            raise CredError(f"the rounds must be a positive integer, got {self.rounds!r}")
+        for name in ("equal_band", "temperature"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise CredError(f"{name} must be a finite number, got {v!r}")
+        if self.equal_band < 0:
+            raise CredError(f"the equal band must be >= 0, got {self.equal_band}")
+        if self.temperature <= 0:
+            raise CredError(f"the temperature must be positive, got {self.temperature}")
+        if self.model not in MODELS:
+            raise CredError(f"unknown planning model {self.model!r} (choose from {', '.join(MODELS)})")
+
+    @property
+    def likelihood(self) -> BoltzmannLikelihood:
+        return BoltzmannLikelihood(float(self.temperature), delta=float(self.equal_band))
+
+    @staticmethod
+    def map_key(map_arg: str) -> str:
+        """How a session names its map: a bundled name as it is, a file as an absolute path (so that a
+        resume from another folder finds it)."""
+        from credtorch.envs.maps import BUNDLED
+
+        return map_arg if map_arg in BUNDLED else str(Path(map_arg).expanduser().resolve())
+
+
+def read_config(folder: str | Path) -> SessionConfig | None:
+    """The configuration of the session in ``folder``, or None when there is none yet."""
+    path = Path(folder) / CONFIG_FILE
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError) as e:
+        raise CredError(f"{path}: unreadable session file ({e})") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT or not isinstance(data.get("config"), dict):
+        raise CredError(f"{path}: not a session file of cred ask (format {FORMAT})")
+    known = {f.name for f in fields(SessionConfig)}
+    cfg = data["config"]
+    try:
+        return SessionConfig(**{k: v for k, v in cfg.items() if k in known})
+    except TypeError as e:
+        raise CredError(f"{path}: incomplete session configuration ({e})") from None
+
+
+def _write_config(folder: Path, config: SessionConfig) -> None:
+    from credtorch.experiment import write_atomic
+
+    write_atomic(folder / CONFIG_FILE, json.dumps({"format": FORMAT, "config": asdict(config)}, indent=1))
+
+
+def _write_bytes_atomic(path: Path, data: bytes) -> None:
+    """``data`` to ``path`` via a synced temporary file in the same folder and ``os.replace`` (the bytes
+    twin of :func:`credtorch.experiment.write_atomic`)."""
+    import tempfile
+
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def _fsync_dir(folder: Path) -> None:
+    try:
+        dfd = os.open(folder, os.O_RDONLY)
+    except OSError:  # pragma: no cover - not on every platform
+        return
+    try:
+        os.fsync(dfd)
+    except OSError:  # pragma: no cover
+        pass
+    finally:
+        os.close(dfd)
+
+
+def parse_answer(text: Any) -> int:
+    """An answer as people and the web page give it: ``a``, ``b``, ``=``/``equal`` (case and spaces
+    ignored), or a code +1, -1, 0. Returns the code; anything else is a :class:`CredError`."""
+    if isinstance(text, str):
+        word = text.strip().lower()
+        if word == "=":
+            word = "equal"
+        if word in ANSWER_CODES:
+            return ANSWER_CODES[word]
+    elif isinstance(text, int) and not isinstance(text, bool) and text in ANSWER_WORDS:
+        return int(text)
+    raise CredError(f"an answer is 'a', 'b' or 'equal' ('='), not {text!r}")
+
+
+class StaleQuery(CredError):
+    """An answer to a query that is no longer the current one (answered already, or undone): not counted."""
+
+
+# -- the session ------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class PendingQuery:
+    """The question of round ``round`` (1-based): ``query`` as planned, ``description`` as the log stores
+    it (JSON-exact), ``id`` unique over the session's history (``"<round>-<log records so far>"``: an
+    answer sent for an older id is stale), ``seconds`` it took to compute."""
+
+    id: str
+    round: int
+    query: Query
+    description: dict
+    seconds: float
+
+
+class Session:
+    """An open session (module docstring). Open with :meth:`open`; close with :meth:`close` or ``with``.
+
+    The API a front-end needs: :attr:`config`, :attr:`num_answers`, :attr:`finished`, :attr:`belief`,
+    :meth:`current_query`, :meth:`submit`, :meth:`undo`, :meth:`belief_summary`, :meth:`present`,
+    :meth:`save_picture`, :attr:`notices`. Methods are safe to call from several threads.
+    """
+
+    def __init__(self, folder: Path, config: SessionConfig, lock_fd: int | None) -> None:
+        from credtorch.envs import load_environment
+        from credtorch.methods import make_generator
+
+        self.folder = folder
+        self.config = config
+        self.notices: list[str] = []
+        self._lock = threading.RLock()
+        self._lock_fd = lock_fd
+        self._log_fd: int | None = None
+        self.env = load_environment(config.train_map)
+        self.train = self.env.to_mdp().with_model(config.model)
+        domain = self.train.meta.get("domain", "gridworld")
+        self.loop = PreferenceLoop(make_generator(config.method, domain, self.env), self.train,
+                                   RoundSeeds(config.seed), LoopConfig(config.rounds))
+        prior = Belief.prior(self.train.feature_dim, self.loop.generator_for(0, "prior"),
+                             likelihood=config.likelihood)
+        self._beliefs: list[Belief] = [prior]  # index k: the belief after k answers
+        self._records: list[dict] = [self.loop.record(0, prior)]
+        self._events = 0
+        self._pending: PendingQuery | None = None
+
+    # -- opening ---------------------------------------------------------------------------------------
+    @classmethod
+    def open(cls, folder: str | Path, config: SessionConfig | None = None) -> "Session":
+        """The session in ``folder``: resumed when ``folder`` holds one (``config``, if given, must be the
+        same but for ``rounds``, which is then updated), else started with ``config`` in a new or empty
+        folder (created with its parents). Replays the log; see :attr:`notices` for a dropped torn line."""
+        folder = Path(folder)
+        if folder.exists() and not folder.is_dir():
+            raise CredError(f"--session {folder} exists and is not a folder")
+        if config is not None:
+            config = replace(config, train_map=SessionConfig.map_key(config.train_map))
+        created = not folder.exists()
+        folder.mkdir(parents=True, exist_ok=True)
+        lock_fd = _lock(folder)
+        stored = None
+        try:
+            stored = read_config(folder)  # read under the lock
+            if stored is None:
+                if config is None:
+                    raise CredError(f"{folder} holds no session (no {CONFIG_FILE}): start one with --map and "
+                                    "--method")
+                if any(p.name != LOCK_FILE for p in folder.iterdir()):
+                    raise CredError(f"--session {folder} is not empty and holds no session ({CONFIG_FILE}); "
+                                    "choose a new folder")
+            elif config is not None:
+                for f in fields(SessionConfig):
+                    if f.name != "rounds" and getattr(config, f.name) != getattr(stored, f.name):
+                        raise CredError(f"the session in {folder} has {f.name} {getattr(stored, f.name)!r}, "
+                                        f"not {getattr(config, f.name)!r} (leave the option out to resume it)")
+            else:
+                config = stored
+            session = cls(folder, config, lock_fd)  # loads the map: a bad map fails before anything is written
+            if stored != config:  # a new session, or new rounds
+                _write_config(folder, config)
+        except BaseException:
+            os.close(lock_fd)
+            if created and stored is None:  # leave no trace of a session that never started
+                (folder / LOCK_FILE).unlink(missing_ok=True)
+                folder.rmdir()
+            raise
+        try:
+            session._replay()
+            session._checkpoint()
+        except BaseException:
+            session.close()
+            raise
+        return session
+
+    def close(self) -> None:
+        """Release the log and the session's lock."""
+        with self._lock:
+            for name in ("_log_fd", "_lock_fd"):
+                fd = getattr(self, name)
+                if fd is not None:
+                    os.close(fd)
+                    setattr(self, name, None)
+
+    def __enter__(self) -> "Session":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # -- state -----------------------------------------------------------------------------------------
+    @property
+    def belief(self) -> Belief:
+        """The belief after the answers so far."""
+        return self._beliefs[-1]
+
+    @property
+    def num_answers(self) -> int:
+        return len(self._beliefs) - 1
+
+    @property
+    def finished(self) -> bool:
+        """Whether every round (``config.rounds``) is answered."""
+        return self.num_answers >= self.config.rounds
+
+    @property
+    def feature_names(self) -> tuple[str, ...]:
+        return tuple(self.train.feature_names)
+
+    @property
+    def log(self) -> list[dict]:
+        """The run log (records of iteration 0 .. :attr:`num_answers`), as ``run.json`` holds it."""
+        return list(self._records)
+
+    def belief_summary(self) -> dict:
+        """``{"feature_names", "mean", "std", "answers", "rounds"}``: the learned weights (posterior mean
+        ``[D]``) and their spread (posterior standard deviation ``[D]``) after ``answers`` answers."""
+        with self._lock:
+            b = self.belief
+            return {"feature_names": list(self.feature_names), "mean": b.mean().tolist(), "std": b.std().tolist(),
+                    "answers": self.num_answers, "rounds": self.config.rounds}
+
+    # -- the questions ---------------------------------------------------------------------------------
+    def current_query(self) -> PendingQuery:
+        """The question of the next round, computed once and kept until it is answered or an answer is
+        undone (the same question every call, and after a resume)."""
+        with self._lock:
+            if self.finished:
+                raise CredError(f"all {self.config.rounds} rounds of this session are answered")
+            if self._pending is None:
+                k = self.num_answers + 1
+                t0 = time.perf_counter()
+                query = self.loop.propose(self.belief, k)
+                desc = json.loads(json.dumps(describe_query(query)))  # exactly what the log will hold
+                self._pending = PendingQuery(f"{k}-{self._events}", k, query, desc, time.perf_counter() - t0)
+            return self._pending
+
+    def submit(self, answer: Any, query_id: str | None = None) -> dict:
+        """Record the answer (``a``, ``b``, ``equal``/``=``, or a code) to the current question, durably,
+        then update the belief. ``query_id``: the :attr:`PendingQuery.id` the answer is for; another id
+        raises :class:`StaleQuery` and nothing is recorded. Returns the log record written."""
+        code = parse_answer(answer)
+        with self._lock:
+            if code == ABOUT_EQUAL and not self.config.likelihood.allows_equal:
+                raise CredError("'about equal' answers are off in this session (its equal band is 0)")
+            pending = self.current_query()
+            if query_id is not None and query_id != pending.id:
+                raise StaleQuery(f"query {query_id} is not the current one ({pending.id}): not counted")
+            event = {"event": "answer", "round": pending.round, "answer": ANSWER_WORDS[code],
+                     "query": pending.description, "time": _now(), "seconds": pending.seconds}
+            self._append(event)  # on disk before anything is computed from it
+            self._apply(event)
+            self._checkpoint()
+            return event
+
+    def undo(self) -> bool:
+        """Take back the last answer (a log record); False when there is none. The belief is then the one
+        before that answer, and its question is asked again."""
+        with self._lock:
+            if self.num_answers == 0:
+                return False
+            event = {"event": "undo", "round": self.num_answers, "time": _now()}
+            self._append(event)
+            self._apply(event)
+            self._checkpoint()
+            return True
+
+    # -- the log ---------------------------------------------------------------------------------------
+    def _apply(self, event: dict) -> None:
+        """One log record applied to the belief (live or in replay: the same code)."""
+        if event["event"] == "answer":
+            k = self.num_answers + 1
+            code = ANSWER_CODES[event["answer"]]
+            belief = self.loop.update(self.belief, psi_of(event["query"]), code, k)
+            self._beliefs.append(belief)
+            self._records.append(self.loop.record(k, belief, event["query"], code, float(event.get("seconds", 0.0))))
+        else:
+            self._beliefs.pop()
+            self._records.pop()
+        self._events += 1
+        self._pending = None
+
+    def _append(self, event: dict) -> None:
+        """One whole line, one ``write``, then ``fsync`` (and the folder's, when the file is new)."""
+        data = (json.dumps(event) + "\n").encode()
+        path = self.folder / LOG_FILE
+        if self._log_fd is None:
+            new = not path.exists()
+            self._log_fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+            if new:
+                _fsync_dir(self.folder)
+        view = memoryview(data)
+        while view:
+            n = os.write(self._log_fd, view)
+            view = view[n:]
+        os.fsync(self._log_fd)
+
+    def _replay(self) -> None:
+        path = self.folder / LOG_FILE
+        try:
+            data = path.read_bytes()
+        except FileNotFoundError:
+            return
+        lines = data.split(b"\n")
+        # a file that ends in "\n" splits into [..., b""]; otherwise the last piece is a line cut short
+        complete, last = lines[:-1], lines[-1]
+        events: list[tuple[int, dict]] = []
+        for i, raw in enumerate(complete):
+            if not raw.strip():
+                continue
+            event = self._parse_event(raw)
+            if event is None:
+                if i == len(complete) - 1 and not last.strip(b"\0 \t\r"):  # the last line is bad: torn
+                    self._drop_tail(path, data, sum(len(x) + 1 for x in complete[:i]))
+                    break
+                raise CredError(f"{path}: line {i + 1} is not a session record; the session cannot be rebuilt "
+                                "(the file is left as it is)")
+            events.append((i + 1, event))
+        else:
+            if last.strip(b"\0 \t\r"):
+                event = self._parse_event(last)
+                if event is None:
+                    self._drop_tail(path, data, len(data) - len(last))
+                else:  # a whole record whose newline was lost: keep it
+                    with open(path, "ab") as f:
+                        f.write(b"\n")
+                        f.flush()
+                        os.fsync(f.fileno())
+                    events.append((len(complete) + 1, event))
+        for line_no, event in events:
+            try:
+                self._check_order(event)
+                self._apply(event)
+            except CredError as e:
+                raise CredError(f"{path}: line {line_no}: {e}") from None
+
+    def _drop_tail(self, path: Path, data: bytes, keep: int) -> None:
+        with open(path, "r+b") as f:
+            f.truncate(keep)
+            f.flush()
+            os.fsync(f.fileno())
+        self.notices.append(f"{path.name}: dropped a torn last line ({len(data) - keep} bytes, a crash while it "
+                            "was written); every answer before it is kept")
+
+    def _parse_event(self, raw: bytes) -> dict | None:
+        """A log line as a record, or None when it is not one (torn, garbled)."""
+        try:
+            event = json.loads(raw.decode())
+        except (UnicodeDecodeError, ValueError):
+            return None
+        if not isinstance(event, dict) or not isinstance(event.get("round"), int):
+            return None
+        if event.get("event") == "undo":
+            return event
+        if event.get("event") != "answer" or event.get("answer") not in ANSWER_CODES:
+            return None
+        q = event.get("query")
+        D = self.train.feature_dim
+        try:
+            for side in ("a", "b"):
+                f = q[side]["features"]
+                if len(f) != D or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in f):
+                    return None
+                if not isinstance(q[side]["states"], list):
+                    return None
+            float(q["info_gain"])
+        except (KeyError, TypeError, ValueError):
+            return None
+        return event
+
+    def _check_order(self, event: dict) -> None:
+        if event["event"] == "answer" and event["round"] != self.num_answers + 1:
+            raise CredError(f"an answer to round {event['round']} after {self.num_answers} answers")
+        if event["event"] == "undo" and (self.num_answers == 0 or event["round"] != self.num_answers):
+            raise CredError(f"an undo of round {event['round']} after {self.num_answers} answers")
+
+    def _checkpoint(self) -> None:
+        """``run.json`` and ``belief_samples.npy`` of the current belief, each written atomically."""
+        from credtorch.experiment import write_atomic
+
+        c = self.config
+        run = {"config": {"method": c.method, "train_map": c.train_map, "true_weights": None,
+                          "iterations": c.rounds, "seed": c.seed, "test_maps": [], "user": None,
+                          "metric_samples": LoopConfig().metric_samples, "model": c.model,
+                          "equal_band": c.equal_band, "temperature": c.temperature, "session": FORMAT,
+                          "feature_names": list(self.feature_names)},
+               "log": self._records}
+        write_atomic(self.folder / RUN_FILE, json.dumps(run, indent=1))
+        buf = io.BytesIO()
+        np.save(buf, self.belief.samples.numpy(), allow_pickle=False)
+        _write_bytes_atomic(self.folder / SAMPLES_FILE, buf.getvalue())
+
+    # -- showing a question to a person ------------------------------------------------------------------
+    def picture_path(self, round_: int) -> Path:
+        return self.folder / f"query_{round_:03d}.png"
+
+    def present(self, pending: PendingQuery) -> dict:
+        """The question as a person reads it: ``{"id", "round", "rounds", "map", "designed", "a", "b"}``,
+        each route ``{"states", "moves", "features": [{"name", "value", "unit"}]}`` in the units of the
+        map (street features multiplied back by its ``feature_scale``), ``picture`` its file name."""
+        mdp = pending.query.env
+        units, scale = _display_units(mdp)
+        out: dict[str, Any] = {"id": pending.id, "round": pending.round, "rounds": self.config.rounds,
+                               "map": mdp.name, "designed": mdp is not self.train,
+                               "picture": self.picture_path(pending.round).name}
+        for side in ("a", "b"):
+            route = pending.description[side]
+            out[side] = {"states": route["states"], "moves": len(route["states"]) - 1,
+                         "reached_goal": route["reached_goal"],
+                         "features": [{"name": n, "value": v * s, "unit": u} for n, v, s, u in
+                                      zip(mdp.feature_names, route["features"], scale, units)]}
+        return out
+
+    def save_picture(self, pending: PendingQuery) -> Path:
+        """Draw the two routes of ``pending`` on their map (:func:`credtorch.viz.map_figure`: A and B in
+        two colours) to ``query_NNN.png``, atomically; returns the path."""
+        import matplotlib.pyplot as plt
+
+        from credtorch.viz import map_figure
+
+        q = pending.query
+        shown = self.present(pending)
+        labels = [f"route {side.upper()}: " + route_text(shown[side]) for side in ("a", "b")]
+        title = f"round {pending.round}: which route do you prefer?" + (
+            f" (designed map {q.env.name})" if shown["designed"] else "")
+        fig = map_figure(_environment_of(q.env, self.env, self.train), q.env, [q.a.states, q.b.states],
+                         labels, title)
+        buf = io.BytesIO()
+        try:
+            fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
+        finally:
+            plt.close(fig)
+        path = self.picture_path(pending.round)
+        _write_bytes_atomic(path, buf.getvalue())
+        return path
+
+
+def _now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="milliseconds")
+
+
+def _lock(folder: Path) -> int:
+    fd = os.open(folder / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX: no lock
+        return fd
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        raise CredError(f"the session in {folder} is open in another process (cred ask or cred serve); "
+                        "close that one first") from None
+    return fd
+
+
+def _display_units(mdp) -> tuple[list[str], list[float]]:
+    """Per feature: its unit and the factor to it (``feature_scale`` of a real street map). Grid features
+    count cells; the synthetic street networks (``street_3x3`` and designed ones) have no physical unit."""
+    D = mdp.feature_dim
+    if mdp.meta.get("domain") == "gridworld":
+        return ["cells"] * D, [1.0] * D
+    scale = [float(s) for s in mdp.meta.get("feature_scale", [1.0] * D)]
+    if "street_params" in mdp.meta:
+        return [""] * D, scale
+    return [STREET_UNITS.get(n, "") for n in mdp.feature_names], scale
+
+
+def _environment_of(mdp, train_env, train_mdp):
+    """The environment to draw a query's MDP on: the training map, or a designed grid / street network
+    rebuilt from the MDP's own description."""
+    from credtorch.envs.gridworld import GridWorld
+    from credtorch.envs.street import StreetGrid
+
+    if mdp is train_mdp:
+        return train_env
+    if mdp.meta.get("domain") == "gridworld":
+        labels = mdp.state_labels
+        return GridWorld(mdp.name, np.asarray(mdp.meta["terrain"]), tuple(labels[mdp.start]), tuple(labels[mdp.goal]))
+    if "street_params" in mdp.meta:
+        return StreetGrid(mdp.name, np.asarray(mdp.meta["street_params"]))
+    return train_env
+
+
+def route_text(route: dict) -> str:
+    """A presented route (:meth:`Session.present`) in one line: its features with names and units."""
+    parts = []
+    for f in route["features"]:
+        unit = "" if not f["unit"] else " cell" if f["unit"] == "cells" and f["value"] == 1 else f" {f['unit']}"
+        parts.append(f"{f['name'].replace('_', ' ')} {f['value']:.4g}{unit}")
+    return ", ".join(parts)
+
+
+# -- cred ask ------------------------------------------------------------------------------------------------
+HELP = "answer a (route A), b (route B), = (about equal), u (undo the last answer) or q (quit)"
+
+
+def _print_weights(session: Session, out) -> None:
+    s = session.belief_summary()
+    n = session.belief.samples.shape[0]
+    out.write(f"learned weights after {s['answers']} of {s['rounds']} answers "
+              f"(posterior mean +- standard deviation over {n} samples):\n")
+    width = max(len(name) for name in s["feature_names"])
+    for name, m, sd in zip(s["feature_names"], s["mean"], s["std"]):
+        out.write(f"  {name:>{width}} {m:+.3f} +- {sd:.3f}\n")
+    out.flush()
+
+
+def _print_question(session: Session, pending: PendingQuery, picture: Path, out) -> None:
+    shown = session.present(pending)
+    where = f"the designed map {shown['map']}" if shown["designed"] else f"map {shown['map']}"
+    out.write(f"\nround {pending.round} of {session.config.rounds}, {where} (picture: {picture})\n")
+    from credtorch.viz import ROUTE_COLOURS
+
+    for k, side in enumerate(("a", "b")):
+        r, colour = shown[side], ROUTE_COLOURS[k].removeprefix("tab:")
+        goal = "" if r["reached_goal"] else ", does not reach the goal"
+        out.write(f"  route {side.upper()} ({colour}): {r['moves']} moves{goal}; {route_text(r)}\n")
+    out.flush()
+
+
+def cmd_ask(args) -> int:
+    """``cred ask``: a person answers in this terminal, one answer a line from standard input."""
+    out, inp = sys.stdout, sys.stdin
+    folder = Path(args.session)
+    stored = read_config(folder)
+    if stored is None:
+        if args.map is None or args.method is None:
+            raise CredError(f"{folder} holds no session yet: start one with --map and --method")
+        config = SessionConfig(args.map, args.method, 0 if args.seed is None else args.seed,
+                               DEFAULT_ROUNDS if args.rounds is None else args.rounds,
+                               DEFAULT_EQUAL_BAND if args.equal_band is None else args.equal_band)
+    else:
+        given = {"train_map": None if args.map is None else SessionConfig.map_key(args.map), "method": args.method,
+                 "seed": args.seed, "equal_band": args.equal_band}
+        options = {"train_map": "--map", "method": "--method", "seed": "--seed", "equal_band": "--equal-band"}
+        for key, value in given.items():
+            if value is not None and value != getattr(stored, key):
+                raise CredError(f"the session in {folder} was started with {options[key]} {getattr(stored, key)}, "
+                                f"not {value}: leave {options[key]} out to resume it")
+        config = stored if args.rounds is None else replace(stored, rounds=args.rounds)
+    with Session.open(folder, config) as session:
+        for note in session.notices:
+            sys.stderr.write(f"cred ask: {note}\n")
+        c = session.config
+        state = "resumed" if stored is not None else "new"
+        out.write(f"{state} session {folder}: method {c.method} on {c.train_map}, {session.num_answers} of "
+                  f"{c.rounds} rounds answered\n{HELP}\n")
+        if session.num_answers:
+            _print_weights(session, out)
+        while not session.finished:
+            pending = session.current_query()
+            _print_question(session, pending, session.save_picture(pending), out)
+            while True:
+                out.write(f"round {pending.round}: route A or route B? [a/b/=/u/q] ")
+                out.flush()
+                line = inp.readline()
+                if line == "":
+                    out.write(f"\nend of input: {session.num_answers} answers saved in {folder}; resume with "
+                              f"cred ask --session {folder}\n")
+                    return 0
+                if not inp.isatty():  # answers piped in: show them after the prompt, as a terminal would
+                    out.write(line if line.endswith("\n") else line + "\n")
+                word = line.strip().lower()
+                if word in ("a", "b", "=") and (word != "=" or c.equal_band > 0):
+                    session.submit(word)
+                    _print_weights(session, out)
+                    break
+                if word == "u":
+                    if session.undo():
+                        out.write(f"took back the answer of round {pending.round - 1}; asking it again\n")
+                        _print_weights(session, out)
+                        break
+                    out.write("nothing to undo yet\n")
+                    continue
+                if word == "q":
+                    out.write(f"quit: {session.num_answers} answers saved in {folder}; resume with "
+                              f"cred ask --session {folder}\n")
+                    return 0
+                extra = " ('=' is off: this session's equal band is 0)" if word == "=" else ""
+                out.write(f"{HELP}{extra}\n")
+        out.write(f"all {c.rounds} rounds answered: {folder}/{RUN_FILE} and {SAMPLES_FILE} hold the learned "
+                  f"belief (cred evaluate --run {folder} --map MAP)\n")
+        out.flush()
+    return 0
+
+
+def _non_negative_int(text: str) -> int:
+    import argparse
+
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
+    return v
+
+
+def _positive_int(text: str) -> int:
+    import argparse
+
+    v = _non_negative_int(text)
+    if v < 1:
+        raise argparse.ArgumentTypeError("must be at least 1")
+    return v
+
+
+def _band(text: str) -> float:
+    import argparse
+
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return v
+
+
+def register(groups: dict) -> None:
+    """Add ``cred ask`` to the top-level subcommands."""
+    p = groups["cred"].add_parser(
+        "ask", help="answer preference queries yourself in this terminal (a session that survives a crash)",
+        description="Each round shows two routes (a picture DIR/query_NNN.png and their features) and reads "
+                    "one answer a line: a, b, = (about equal), u (undo), q (quit). Every answer is on disk "
+                    "(DIR/answers.jsonl, fsynced) before the next question; 'cred ask --session DIR' resumes.")
+    p.add_argument("--session", required=True, metavar="DIR", help="the session folder (new, or one to resume)")
+    p.add_argument("--map", help="training map of a new session: a bundled map's name (cred maps list) or a map "
+                                 "file (.json grid, .graphml street)")
+    p.add_argument("--method", help="query method of a new session: rr, mbp, mbp-ed, cr or cred")
+    p.add_argument("--rounds", type=_positive_int, help=f"answers to give (default {DEFAULT_ROUNDS}; on a resume: "
+                                                        "a new total)")
+    p.add_argument("--seed", type=_non_negative_int, help="seed of the session's queries and belief (default 0)")
+    p.add_argument("--equal-band", type=_band, metavar="DELTA",
+                   help=f"weak-preference threshold: how much better (in reward) a route must be not to be "
+                        f"'about equal' (default {DEFAULT_EQUAL_BAND}; 0 turns '=' off)")
+    p.set_defaults(func=cmd_ask)
