@@ -123,6 +123,9 @@ def test_grid_network_takes_any_map_size():
 def test_checkpoint_round_trip_and_refused_pickle(tmp_path):
     mdp = load_mdp("sf_north")
     net = _net("street", mdp.feature_names)
+    keys = set(net.state_dict())
+    LearnedPlanner(net).plan(mdp, _weights(mdp, n=2))  # a forward pass must not add parameters
+    assert set(net.state_dict()) == keys
     save_meta_policy(net, tmp_path / "ck", extra={"planner": {"lookahead": 2}})
     planner = load_planner(tmp_path / "ck")
     assert planner.lookahead == 2

@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     torch.set_num_threads(a.threads)
     L.seed_everything(a.seed, workers=True, verbose=False)
     train_seed, val_seed, loader_seed = (int(s) for s in np.random.SeedSequence(a.seed).generate_state(3))
-    say = (lambda *x: None) if a.quiet else print
+    say = (lambda *x, **k: None) if a.quiet else print
 
     t0 = time.perf_counter()
     train = make_examples(a.domain, a.n_train, train_seed, a.weights_per_map)
@@ -92,6 +92,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             row = {k: float(v) for k, v in trainer.callback_metrics.items()}
             row["epoch"] = trainer.current_epoch
             history.append(row)
+            say(f"epoch {row['epoch']:3d}  train/loss {row.get('train/loss', float('nan')):.4f}  "
+                f"val/loss {row.get('val/loss', float('nan')):.4f}  "
+                f"val/agreement {row.get('val/agreement', float('nan')):.4f}", flush=True)
 
     trainer = L.Trainer(accelerator="cpu", devices=1, max_epochs=a.epochs, logger=False,
                         enable_checkpointing=False, enable_progress_bar=a.progress_bar and not a.quiet,

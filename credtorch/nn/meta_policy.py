@@ -169,6 +169,9 @@ class GridMetaPolicy(nn.Module):
     and softplus give ``rho > 0``.
     """
 
+    #: At most this many cells (weights x cells per map) go through the network at once.
+    CHUNK_CELLS = 1 << 20
+
     def __init__(self, config: MetaPolicyConfig) -> None:
         super().__init__()
         self.config = c = config
@@ -231,36 +234,44 @@ class GridMetaPolicy(nn.Module):
             if m.meta.get("domain") != "gridworld":
                 raise CredError(f"{m.name}: the GridWorld meta-policy needs a grid map")
             H, W = m.meta["shape"]
-            out[e, :, : H * W] = self.forward_images(self.inputs(problem, e)).reshape(B, H * W)
+            x = self.inputs(problem, e)
+            chunk = max(1, self.CHUNK_CELLS // (H * W))  # bounds the activations' memory on big maps
+            out[e, :, : H * W] = torch.cat([self.forward_images(x[i:i + chunk])
+                                            for i in range(0, B, chunk)]).reshape(B, H * W)
         return out
 
 
 # -- street networks: message passing with PyTorch Geometric -------------------------------------------
+def _bellman_conv(hidden: int, edge_dim: int) -> nn.Module:
+    """A PyG ``MessagePassing`` layer with ``min`` aggregation whose message along an edge is
+    ``MLP([h_j, e])``, ``j`` the edge's source in ``edge_index`` (here: the edge's head)."""
+    from torch_geometric.nn import MessagePassing
+
+    class BellmanConv(MessagePassing):
+        def __init__(self) -> None:
+            super().__init__(aggr="min", flow="source_to_target")
+            self.mlp = nn.Sequential(nn.Linear(hidden + edge_dim, hidden), nn.GELU(), nn.Linear(hidden, hidden))
+
+        def forward(self, h: Tensor, edge_index: Tensor, edge_attr: Tensor) -> Tensor:
+            return self.propagate(edge_index, h=h, edge_attr=edge_attr)
+
+        def message(self, h_j: Tensor, edge_attr: Tensor) -> Tensor:
+            return self.mlp(torch.cat([h_j, edge_attr], -1))
+
+    return BellmanConv()
+
+
 class _BellmanStep(nn.Module):
     """One message-passing step: edge ``u -> v`` sends ``m = MLP([h_v, e_uv])`` to its tail ``u``; ``u``
     takes the ``min`` over its out-edges and updates ``h_u += MLP([h_u, min m])``."""
 
     def __init__(self, hidden: int, edge_dim: int) -> None:
         super().__init__()
-        from torch_geometric.nn import MessagePassing
-
-        class _Conv(MessagePassing):
-            def __init__(self) -> None:
-                super().__init__(aggr="min", flow="source_to_target")
-
-            def forward(self, h: Tensor, edge_index: Tensor, edge_attr: Tensor, msg: nn.Module) -> Tensor:
-                self._msg = msg
-                return self.propagate(edge_index, h=h, edge_attr=edge_attr)
-
-            def message(self, h_j: Tensor, edge_attr: Tensor) -> Tensor:  # j: the edge's head
-                return self._msg(torch.cat([h_j, edge_attr], -1))
-
-        self.conv = _Conv()
-        self.msg = nn.Sequential(nn.Linear(hidden + edge_dim, hidden), nn.GELU(), nn.Linear(hidden, hidden))
+        self.conv = _bellman_conv(hidden, edge_dim)
         self.upd = nn.Sequential(nn.Linear(2 * hidden, hidden), nn.GELU(), nn.Linear(hidden, hidden))
 
     def forward(self, h: Tensor, edge_index: Tensor, edge_attr: Tensor) -> Tensor:
-        agg = self.conv(h, edge_index, edge_attr, self.msg)
+        agg = self.conv(h, edge_index, edge_attr)
         return h + self.upd(torch.cat([h, agg], -1))
 
 

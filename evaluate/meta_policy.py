@@ -1,0 +1,193 @@
+"""How good the shipped meta-policies are: agreement with exact value iteration, route-return gaps, and what
+the checked planner does, on the bundled test maps, on held-out generated maps and on maps of other sizes.
+
+    python evaluate/meta_policy.py                       # writes results/meta_policy/
+    python evaluate/meta_policy.py --held-out 20 --weights 5 --out /tmp/mp   # a quick look
+
+For each map, ``--weights`` weight vectors uniform in the unit ball (seeded), and each lookahead ``k`` of the
+learned planner (``k`` exact Bellman updates after the network, :mod:`credtorch.planning.learned`):
+
+* ``agreement``: share of (weight, state) pairs, goal excluded, whose learned greedy action is optimal
+  (within value iteration's tie tolerance: the metrics' rule);
+* ``gap_pct``: ``100 * mean(R* - R) / mean |w . Phi*|`` over routes, where ``R`` is the model's return of
+  the learned route (goal reward included when it arrives) and ``R*`` the optimum's, ``Phi*`` the optimal
+  route's features; ``median_gap_pct`` the median of the per-route ``100 (R* - R) / |w . Phi*|``;
+* ``optimal``: share of routes with ``R >= R* - tie tolerance``; ``invalid``: share that does not reach the
+  goal or enters a state twice.
+
+The checked planner (the checkpoint's lookahead) is run with ``rtol = 0`` and ``rtol = 0.005``: its
+fallback and certificate rates, and whether every route it returns is optimal within its tolerance.
+Map groups: ``test`` (the bundled test maps), ``held_out`` (``--held-out`` maps from the training
+generators with a seed no training run uses), ``other_sizes`` (grids of sides 48 and 64; the bundled
+``san_francisco`` map and a 900 m cut of the unsimplified Helsinki extract with about 1,500 nodes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from credtorch.belief.belief import sample_unit_ball
+from credtorch.envs import load_mdp
+from credtorch.envs.mdp import MDPBatch
+from credtorch.methods import DEFAULT_TEST_MAPS
+from credtorch.nn.meta_policy import DEFAULT_CHECKPOINTS
+from credtorch.nn.meta_policy_data import GRID_SIZES, random_grid, random_street
+from credtorch.planning import ValueIteration, rollout
+from credtorch.planning.base import route_returns
+from credtorch.planning.learned import CheckedPlanner, LearnedPlanner, load_planner, route_is_simple
+from credtorch.planning.value_iteration import TIE_RTOL
+from credtorch.bench_scaling import action_agreement, grid_maps, street_maps
+
+HELD_OUT_SEED = 987_654  # no training run draws from it
+LOOKAHEADS = (0, 1, 2, 4, 8)
+
+
+def maps_of(domain: str, held_out: int) -> dict[str, list]:
+    rng = np.random.default_rng(HELD_OUT_SEED)
+    groups = {"test": [load_mdp(n) for n in DEFAULT_TEST_MAPS[domain]]}
+    if domain == "gridworld":
+        groups["held_out"] = [random_grid(rng, int(rng.choice(GRID_SIZES)), f"held{i}") for i in range(held_out)]
+        groups["other_sizes"] = grid_maps((48, 64), seed=HELD_OUT_SEED)
+    else:
+        groups["held_out"] = [random_street(rng, f"held{i}") for i in range(held_out)]
+        groups["other_sizes"] = [load_mdp("san_francisco")] + street_maps((900.0,))
+    return groups
+
+
+def score(planner: LearnedPlanner, mdp, w: torch.Tensor) -> dict:
+    """The per-map numbers of the module docstring for one learned planner."""
+    exact = ValueIteration(torch.float64).plan(mdp, w)
+    ro_x = rollout(exact)
+    pol = planner.plan(mdp, w)
+    ro = rollout(pol)
+    B = mdp.goal_bonus
+    W = w.unsqueeze(0)
+    R_star = route_returns(ro_x, W)[0] + B * ro_x.reached_goal[0]
+    R = route_returns(ro, W)[0] + B * ro.reached_goal[0]
+    wphi = (ro_x.features[0] * w).sum(-1).abs()
+    gap = (R_star - R).clamp_min(0)
+    tol = TIE_RTOL[torch.float64] * B
+    return {"agreement": action_agreement(pol, exact), "gap_sum": float(gap.sum()),
+            "wphi_sum": float(wphi.sum()), "gaps_pct": (100 * gap / wphi.clamp_min(1e-9)).tolist(),
+            "optimal": float((gap <= tol).double().mean()), "invalid": float((~route_is_simple(ro)).double().mean()),
+            "routes": int(w.shape[0])}
+
+
+def summarize(rows: list[dict]) -> dict:
+    n = sum(r["routes"] for r in rows)
+    gaps = [g for r in rows for g in r["gaps_pct"]]
+    return {"maps": len(rows), "routes": n,
+            "agreement": float(np.average([r["agreement"] for r in rows], weights=[r["routes"] for r in rows])),
+            "gap_pct": 100 * sum(r["gap_sum"] for r in rows) / max(sum(r["wphi_sum"] for r in rows), 1e-12),
+            "median_gap_pct": float(np.median(gaps)) if gaps else float("nan"),
+            "optimal": float(np.average([r["optimal"] for r in rows], weights=[r["routes"] for r in rows])),
+            "invalid": float(np.average([r["invalid"] for r in rows], weights=[r["routes"] for r in rows]))}
+
+
+def checked(base: LearnedPlanner, maps: list, weights: list[torch.Tensor], rtol: float) -> dict:
+    planner = CheckedPlanner(base, rtol=rtol)
+    worst = 0.0
+    t = time.perf_counter()
+    for mdp, w in zip(maps, weights):
+        ro = rollout(planner.plan(mdp, w))
+        ro_x = rollout(ValueIteration(torch.float64).plan(mdp, w))
+        cost, best = -route_returns(ro, w[None])[0], -route_returns(ro_x, w[None])[0]
+        excess = (cost - best * (1 + rtol)) / best.abs().clamp_min(1e-12)
+        worst = max(worst, float(excess.max()))
+    return {"rtol": rtol, **planner.stats.as_dict(),
+            "certified_rate": planner.stats.certified / max(planner.stats.routes, 1),
+            "worst_excess_over_tolerance": worst, "all_within_tolerance": worst <= 1e-9,
+            "seconds": time.perf_counter() - t}
+
+
+def main(argv: list[str] | None = None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--domains", nargs="+", default=["gridworld", "street"], choices=("gridworld", "street"))
+    p.add_argument("--held-out", type=int, default=200, help="generated held-out maps per domain")
+    p.add_argument("--weights", type=int, default=20, help="unit-ball weights per map")
+    p.add_argument("--out", type=Path, default=Path("results/meta_policy"))
+    p.add_argument("--threads", type=int, default=2)
+    a = p.parse_args(argv)
+    torch.set_num_threads(a.threads)
+    a.out.mkdir(parents=True, exist_ok=True)
+    result: dict = {"weights_per_map": a.weights, "held_out_maps": a.held_out, "lookaheads": list(LOOKAHEADS)}
+    for domain in a.domains:
+        if not (DEFAULT_CHECKPOINTS / domain / "config.json").is_file():
+            print(f"no checkpoint for {domain}; skipped", file=sys.stderr)
+            continue
+        shipped = load_planner(domain=domain)
+        groups = maps_of(domain, a.held_out)
+        gen = torch.Generator().manual_seed(HELD_OUT_SEED)
+        weights = {g: [sample_unit_ball(a.weights, m.feature_dim, gen) for m in ms] for g, ms in groups.items()}
+        out: dict = {"checkpoint_lookahead": shipped.lookahead, "groups": {}}
+        for g, ms in groups.items():
+            out["groups"][g] = {"maps": [m.name for m in ms][:10], "sizes": sorted({m.num_states for m in ms}),
+                                "by_lookahead": {}}
+            for k in LOOKAHEADS:
+                planner = LearnedPlanner(shipped.net, lookahead=k)
+                t = time.perf_counter()
+                rows = [score(planner, m, w) for m, w in zip(ms, weights[g])]
+                out["groups"][g]["by_lookahead"][str(k)] = {**summarize(rows), "seconds": time.perf_counter() - t}
+                print(f"{domain} {g} lookahead {k}: {out['groups'][g]['by_lookahead'][str(k)]}", file=sys.stderr)
+            out["groups"][g]["checked"] = [checked(shipped, ms, weights[g], r) for r in (0.0, 0.005)]
+        result[domain] = out
+    (a.out / "metrics.json").write_text(json.dumps(result, indent=1) + "\n")
+    write_report(result, a.out)
+    return result
+
+
+def write_report(result: dict, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    lines = ["# Meta-policy quality (`evaluate/meta_policy.py`)", "",
+             f"{result['weights_per_map']} unit-ball weights per map; {result['held_out_maps']} held-out "
+             "generated maps per domain. Agreement: share of (weight, state) pairs whose learned greedy action is "
+             "optimal; gap: 100 x mean(R* - R) / mean |w . Phi*| (%); optimal / invalid: share of routes.", ""]
+    domains = [d for d in ("gridworld", "street") if d in result]
+    fig, axes = plt.subplots(1, max(1, len(domains)), figsize=(5 * max(1, len(domains)), 3.6), squeeze=False)
+    for ax, d in zip(axes[0], domains):
+        lines += [f"## {d} (shipped lookahead {result[d]['checkpoint_lookahead']})", "",
+                  "| maps | lookahead | agreement | gap % | median gap % | optimal | invalid | seconds |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for g, res in result[d]["groups"].items():
+            ks = sorted(res["by_lookahead"], key=int)
+            for k in ks:
+                r = res["by_lookahead"][k]
+                lines.append(f"| {g} ({r['maps']}) | {k} | {r['agreement']:.4f} | {r['gap_pct']:.3f} | "
+                             f"{r['median_gap_pct']:.3f} | {r['optimal']:.3f} | {r['invalid']:.3f} | "
+                             f"{r['seconds']:.1f} |")
+            ax.plot([int(k) for k in ks], [res["by_lookahead"][k]["agreement"] for k in ks], "o-", label=g)
+        lines += ["", "Checked planner (shipped lookahead):", "",
+                  "| maps | rtol | routes | certified | solved exactly | fallback | invalid learned | all within tolerance |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for g, res in result[d]["groups"].items():
+            for c in res["checked"]:
+                lines.append(f"| {g} | {c['rtol']} | {c['routes']} | {c['certified']} | {c['checked_exactly']} | "
+                             f"{c['fallback']} ({c['fallback_rate']:.3f}) | {c['invalid']} | "
+                             f"{c['all_within_tolerance']} |")
+        lines.append("")
+        ax.axhline(0.99 if d == "gridworld" else 0.98, color="gray", ls="--", lw=1, label="issue's target")
+        ax.set_xscale("symlog", linthresh=1)
+        ax.set_xlabel("lookahead (exact Bellman updates after the network)")
+        ax.set_ylabel("action agreement")
+        ax.set_title(d)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "agreement.png", dpi=120)
+    plt.close(fig)
+    (out / "report.md").write_text("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()
