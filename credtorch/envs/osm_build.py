@@ -114,6 +114,15 @@ The result is deterministic: building twice writes byte-identical GraphML. The g
 network type (``network_type``), the center node (``center_node``) and the radius (``network_radius_m``);
 they are strings once loaded.
 
+Maps from any OSM data (``cred maps build``, :mod:`credtorch.maps_build`) follow the same steps, shared
+from here: a ``.pbf`` is read by :func:`read_pbf_graph` (steps 1-2); OSM XML by :func:`read_osm_xml_graph`
+and an osmnx GraphML file by :func:`read_graphml_network`, each keeping the ways that osmnx's own network
+filter selects (:func:`network_filter`, :data:`NETWORKS`); then :func:`prepare_network` (steps 3-4); in
+place of step 5 the street node nearest a given point (:func:`cut_at_point`), then steps 6-8; node
+elevations from a raster where given (:func:`raster_elevations`), with the San Francisco pieces' floor rule
+(:func:`floor_elevations`). Built at a bundled map's center node and radius from its extract, the map is
+the bundled one.
+
 Map data (c) OpenStreetMap contributors, available under the Open Database License (ODbL 1.0).
 """
 
@@ -173,6 +182,14 @@ SF_PIECES: dict[str, str] = {"sf_north": "north", "sf_south": "south"}
 #: set to it when the San Francisco pieces are built (:func:`floor_elevations`).
 ELEVATION_FLOOR_M = 0.0
 
+#: ``cred maps build --network`` -> (pyrosm network type of a ``.pbf``, osmnx network type of OSM XML and
+#: GraphML, every way two-way). ``all`` is what the bundled maps are read as (:data:`NETWORK_TYPE`).
+NETWORKS: dict[str, tuple[str, str, bool]] = {
+    "all": (NETWORK_TYPE, "all_public", False),
+    "drive": ("driving", "drive", False),
+    "walk": ("walking", "walk", True),
+}
+
 _EDGE_BASE_ATTRS = ("osmid", "oneway", "reversed")
 
 
@@ -196,6 +213,12 @@ def pyrosm_extract(name: str) -> Path:
     if not path.is_file():
         raise CredError(f"pyrosm's extract {PYROSM_EXTRACTS[name]!r} is missing: {path}")
     return path
+
+
+def _why(e: BaseException) -> str:
+    """An exception as one short line for a :class:`CredError` message: its type and first 200 characters."""
+    text = " ".join(str(e).split())
+    return f"{type(e).__name__}: {text[:200]}" if text else type(e).__name__
 
 
 def _present(value: Any) -> bool:
@@ -228,11 +251,16 @@ def read_pbf_graph(pbf_path: str | Path, network_type: str = NETWORK_TYPE, *,
     pbf_path = Path(pbf_path)
     if not pbf_path.is_file():
         raise CredError(f"no such OSM extract: {pbf_path}")
-    osm = pyrosm.OSM(str(pbf_path))
+    try:
+        osm = pyrosm.OSM(str(pbf_path))
+    except Exception as e:  # noqa: BLE001 - pyrosm's InvalidOSMFileError and the like: the file's fault
+        raise CredError(f"{pbf_path}: not a readable OSM PBF file ({type(e).__name__})") from None
     try:
         nodes, edges = osm.get_network(network_type=network_type, nodes=True)
-    except ValueError as e:
+    except ValueError as e:  # an unknown network type
         raise CredError(f"{pbf_path}: {e}") from None
+    except Exception as e:  # noqa: BLE001 - a corrupt body after a valid header: the file's fault
+        raise CredError(f"{pbf_path}: cannot read the OSM PBF file ({_why(e)})") from None
     if nodes is None or edges is None or len(edges) == 0:
         raise CredError(f"{pbf_path}: no {network_type} network in the extract")
     raw = osm.to_graph(nodes, edges, graph_type="networkx", network_type="driving" if oneway else network_type,
@@ -427,15 +455,11 @@ def build_pbf_graph(pbf_path: str | Path, radius_m: float = DEFAULT_RADIUS_M, *,
     import osmnx as ox
     import pyrosm
 
-    if not (math.isfinite(radius_m) and radius_m > 0):
-        raise CredError(f"the network radius must be a positive number of meters, got {radius_m}")
+    check_radius(radius_m)
     if center not in CENTER_RULES:
         raise CredError(f"unknown center rule {center!r} (known: {', '.join(CENTER_RULES)})")
     G = read_pbf_graph(pbf_path, network_type, oneway=oneway)
-    G = ox.simplify_graph(G, edge_attrs_differ=list(SIMPLIFY_ATTRS_DIFFER))
-    nx.set_node_attributes(G, ox.stats.count_streets_per_node(G), name="street_count")
-    G = _canonical_lists(G)  # before speeds: add_edge_speeds takes the first of a list of highway types
-    G = add_speeds(G, hwy_speeds=hwy_speeds, way_speeds=way_speeds, fallback_kph=fallback_kph)
+    G = prepare_network(G, hwy_speeds=hwy_speeds, way_speeds=way_speeds, fallback_kph=fallback_kph)
     if center == "tradeoffs":
         node, H = choose_center(G, radius_m, candidates, min_nodes)
     else:
@@ -447,16 +471,60 @@ def build_pbf_graph(pbf_path: str | Path, radius_m: float = DEFAULT_RADIUS_M, *,
     if not keep_geometry:
         for _, _, d in H.edges(data=True):
             d.pop("geometry", None)
-    graph_attrs = {
+    return canonical_graph(H, cut_graph_attrs(Path(pbf_path).name, network_type, node, radius_m,
+                                              f"pyrosm {pyrosm.__version__}"))
+
+
+def check_radius(radius_m: float) -> float:
+    """``radius_m`` as a float; a :class:`CredError` unless it is a finite number of meters above 0."""
+    try:
+        r = float(radius_m)
+    except (TypeError, ValueError):
+        raise CredError(f"the network radius must be a positive number of meters, got {radius_m!r}") from None
+    if not (math.isfinite(r) and r > 0):
+        raise CredError(f"the network radius must be a positive number of meters, got {radius_m}")
+    return r
+
+
+def prepare_network(G: nx.MultiDiGraph, *, simplified: bool = False,
+                    hwy_speeds: dict[str, float] | None = None,
+                    way_speeds: dict[str, float] | None = None,
+                    fallback_kph: float = FALLBACK_SPEED_KPH) -> nx.MultiDiGraph:
+    """Steps 3-4 of the module docstring on a whole street network ``G`` (osmnx conventions, edge
+    ``length`` [m] set): ``osmnx.simplify_graph(G, edge_attrs_differ=SIMPLIFY_ATTRS_DIFFER)`` unless
+    ``simplified`` (a graph that osmnx simplified already), node ``street_count``
+    (``osmnx.stats.count_streets_per_node``; a simplified graph keeps the counts it has, made on the data
+    it was simplified from), list values in sorted order, then edge ``speed_kph`` and ``travel_time`` by
+    :func:`add_speeds` (``hwy_speeds``, ``way_speeds``, ``fallback_kph``: see there)."""
+    import osmnx as ox
+
+    if not simplified:
+        G = ox.simplify_graph(G, edge_attrs_differ=list(SIMPLIFY_ATTRS_DIFFER))
+    counts = ox.stats.count_streets_per_node(G)
+    nx.set_node_attributes(G, {n: c for n, c in counts.items()
+                               if not (simplified and "street_count" in G.nodes[n])}, name="street_count")
+    G = _canonical_lists(G)  # before speeds: add_edge_speeds takes the first of a list of highway types
+    return add_speeds(G, hwy_speeds=hwy_speeds, way_speeds=way_speeds, fallback_kph=fallback_kph)
+
+
+def cut_graph_attrs(source: str, network_type: str, center: Any, radius_m: float,
+                    reader: str | None = None) -> dict[str, Any]:
+    """The graph attributes of a map cut from a street network (step 8 of the module docstring): ``crs``,
+    ``simplified``, ``created_with`` (this module, ``reader`` such as ``"pyrosm 0.25.0"`` where given, and
+    osmnx's version), the ``source`` file's name, the ``network_type`` it was read as, the
+    ``center_node`` and the ``network_radius_m``."""
+    import osmnx as ox
+
+    tools = ", ".join([t for t in (reader,) if t] + [f"osmnx {ox.__version__}"])
+    return {
         "crs": ox.settings.default_crs,
         "simplified": True,
-        "created_with": f"credtorch.envs.osm_build (pyrosm {pyrosm.__version__}, osmnx {ox.__version__})",
-        "source": Path(pbf_path).name,
+        "created_with": f"credtorch.envs.osm_build ({tools})",
+        "source": source,
         "network_type": network_type,
-        "center_node": node,
+        "center_node": center,
         "network_radius_m": float(radius_m),
     }
-    return canonical_graph(H, graph_attrs)
 
 
 def _canonical_lists(G: nx.MultiDiGraph) -> nx.MultiDiGraph:
@@ -580,6 +648,262 @@ def build_map(name: str, *, radius_m: float = DEFAULT_RADIUS_M, shared_dir: str 
         check_street_graph(G, name)
         return G
     raise CredError(f"unknown street map {name!r} (known: {', '.join(MAP_NAMES)})")
+
+
+# -- maps from any OSM data (cred maps build) --------------------------------------------------------
+def network_filter(osmnx_type: str) -> tuple[tuple[str, str, str], ...]:
+    """osmnx's way filter of network type ``osmnx_type`` (the Overpass QL that ``osmnx.graph_from_point``
+    would download with, ``osmnx._overpass._get_network_filter``) as rules ``(key, op, pattern)``: op
+    ``""`` (the tag must be present), ``"~"`` (its value must match the regular expression ``pattern``) or
+    ``"!~"`` (it must be absent or not match). Overpass matches a regular expression anywhere in the value,
+    as :func:`re.search` does."""
+    import re
+
+    from osmnx import _overpass
+
+    try:
+        text = _overpass._get_network_filter(osmnx_type)
+    except ValueError:
+        raise CredError(f"unknown osmnx network type {osmnx_type!r}") from None
+    pattern = re.compile(r'\["([^"]+)"(?:(!?~)"([^"]*)")?\]')
+    rules, end = [], 0
+    for m in pattern.finditer(text):
+        if m.start() != end:
+            break
+        rules.append((m.group(1), m.group(2) or "", m.group(3) or ""))
+        end = m.end()
+    if end != len(text.strip()) or not rules:  # osmnx changed its filter syntax: fail loudly, never silently
+        raise RuntimeError(f"cannot read osmnx's {osmnx_type!r} network filter: {text!r}")
+    return tuple(rules)
+
+
+def way_passes(data: dict, rules: Iterable[tuple[str, str, str]]) -> bool:
+    """Whether an edge's tags ``data`` pass every rule of :func:`network_filter`. An edge merged from
+    several ways holds a list of their values: it passes a ``"~"`` rule when every value matches and a
+    ``"!~"`` rule when none does (every merged way passes)."""
+    import re
+
+    for key, op, pat in rules:
+        value = data.get(key)
+        values = [str(v) for v in (value if isinstance(value, (list, tuple, set)) else [value]) if _present(v)]
+        if op == "":
+            if not values:
+                return False
+        elif op == "~":
+            if not values or not all(re.search(pat, v) for v in values):
+                return False
+        elif any(re.search(pat, v) for v in values):
+            return False
+    return True
+
+
+def filter_network(G: nx.MultiDiGraph, osmnx_type: str) -> nx.MultiDiGraph:
+    """In place: remove the edges of ``G`` whose tags fail osmnx's filter of ``osmnx_type``
+    (:func:`way_passes`), then the nodes left without an edge. Returns ``G``."""
+    rules = network_filter(osmnx_type)
+    G.remove_edges_from([(u, v, k) for u, v, k, d in G.edges(keys=True, data=True) if not way_passes(d, rules)])
+    G.remove_nodes_from([n for n in list(G.nodes) if G.degree(n) == 0])
+    return G
+
+
+def two_way(G: nx.MultiDiGraph) -> nx.MultiDiGraph:
+    """In place: every edge with ``oneway`` true gets its reverse (``reversed`` flipped, ``geometry``
+    reversed), and ``oneway`` becomes false on both: a walking network, which osmnx builds bidirectional
+    (``osmnx.settings.bidirectional_network_types``). Returns ``G``."""
+    add = []
+    for u, v, _k, d in G.edges(keys=True, data=True):
+        if d.get("oneway") in (True, "True", "true", 1):
+            d["oneway"] = False
+            back = dict(d, reversed=not bool(d.get("reversed", False)))
+            if "geometry" in d and hasattr(d["geometry"], "reverse"):
+                back["geometry"] = d["geometry"].reverse()
+            add.append((v, u, back))
+    for v, u, back in add:
+        G.add_edge(v, u, **back)
+    return G
+
+
+def read_osm_xml_graph(path: str | Path, network: str = "all") -> nx.MultiDiGraph:
+    """The unsimplified street network of an OSM XML file (API 0.6, as ``osmnx.graph_from_xml`` reads it):
+    ``graph_from_xml(path, bidirectional=<walk>, simplify=False, retain_all=True)``, every way kept whole
+    with osmnx's node and edge attributes and great-circle edge lengths [m], then the ways that osmnx's
+    network type :data:`NETWORKS` ``[network]`` would not have downloaded removed (:func:`filter_network`;
+    the tags it needs are read for it and dropped after). ``network``: a key of :data:`NETWORKS`."""
+    import osmnx as ox
+
+    _pyrosm_type, osmnx_type, both_ways = network_spec(network)
+    path = Path(path)
+    if not path.is_file():
+        raise CredError(f"no such OSM XML file: {path}")
+    rules = network_filter(osmnx_type)
+    keep = list(ox.settings.useful_tags_way)
+    extra = sorted({key for key, _, _ in rules} - set(keep))
+    ox.settings.useful_tags_way = keep + extra
+    try:
+        G = ox.graph_from_xml(path, bidirectional=both_ways, simplify=False, retain_all=True)
+    except Exception as e:  # noqa: BLE001 - any parse failure is the file's fault
+        raise CredError(f"{path}: not a readable OSM XML file ({_why(e)})") from None
+    finally:
+        ox.settings.useful_tags_way = keep
+    G = filter_network(G, osmnx_type)
+    for _, _, d in G.edges(data=True):
+        for key in extra:
+            d.pop(key, None)
+        d["length"] = float(d["length"])
+    if G.number_of_edges() == 0:
+        raise CredError(f"{path}: no ways of the {network} street network in the file")
+    return G
+
+
+def read_graphml_network(path: str | Path, network: str = "all") -> tuple[nx.MultiDiGraph, bool]:
+    """A street network from an osmnx GraphML file, and whether osmnx simplified it already (its graph
+    attribute ``simplified``). It must be in longitude/latitude (EPSG:4326) with edge ``length`` [m]; edges
+    failing osmnx's filter of :data:`NETWORKS` ``[network]`` are removed (:func:`filter_network`, on the tags
+    the file has), and a walking network is made two-way (:func:`two_way`)."""
+    import osmnx as ox
+
+    _pyrosm_type, osmnx_type, both_ways = network_spec(network)
+    path = Path(path)
+    if not path.is_file():
+        raise CredError(f"no such GraphML file: {path}")
+    try:
+        G = ox.load_graphml(path)
+    except Exception as e:  # noqa: BLE001 - any parse failure is the file's fault
+        raise CredError(f"{path}: not a readable GraphML street graph ({_why(e)})") from None
+    if not isinstance(G, nx.MultiDiGraph):
+        G = nx.MultiDiGraph(G)
+    crs = G.graph.get("crs", ox.settings.default_crs)
+    try:
+        projected = ox.projection.is_projected(crs)
+    except Exception:  # noqa: BLE001 - an unknown CRS string
+        raise CredError(f"{path}: unknown CRS {crs!r}") from None
+    if projected:
+        raise CredError(f"{path}: the graph is projected ({crs}); give one in longitude/latitude (EPSG:4326)")
+    for n, d in G.nodes(data=True):
+        if not all(isinstance(d.get(a), (int, float)) and math.isfinite(d[a]) for a in ("x", "y")):
+            raise CredError(f"{path}: node {n} has no numeric 'x'/'y' coordinates")
+    for u, v, d in G.edges(data=True):
+        if not isinstance(d.get("length"), (int, float)) or not math.isfinite(d["length"]) or d["length"] < 0:
+            raise CredError(f"{path}: edge {u} -> {v} has no numeric 'length'")
+    G = filter_network(G, osmnx_type)
+    if both_ways:
+        two_way(G)
+    if G.number_of_edges() == 0:
+        raise CredError(f"{path}: no edges of the {network} street network in the graph")
+    return G, bool(G.graph.get("simplified", False))
+
+
+def network_spec(network: str) -> tuple[str, str, bool]:
+    """``(pyrosm network type, osmnx network type, two-way)`` of ``cred maps build --network``
+    (:data:`NETWORKS`); a :class:`CredError` for an unknown one."""
+    if network not in NETWORKS:
+        raise CredError(f"unknown network {network!r} (known: {', '.join(NETWORKS)})")
+    return NETWORKS[network]
+
+
+def data_bounds(G: nx.MultiDiGraph) -> tuple[float, float, float, float]:
+    """``(lon_min, lat_min, lon_max, lat_max)`` of the node coordinates of ``G``."""
+    xs = [float(d["x"]) for _, d in G.nodes(data=True)]
+    ys = [float(d["y"]) for _, d in G.nodes(data=True)]
+    return min(xs), min(ys), max(xs), max(ys)
+
+
+def nodes_by_distance(G: nx.MultiDiGraph, lat: float, lon: float) -> tuple[list[Any], np.ndarray]:
+    """The nodes of ``G`` by great-circle distance [m] from ``(lat, lon)`` (``osmnx.distance.great_circle``),
+    nearest first, ties by node id, and those distances. Shapes ``[N]``, ``[N]``."""
+    import osmnx as ox
+
+    nodes = sorted(G.nodes)
+    ys = np.array([float(G.nodes[n]["y"]) for n in nodes])
+    xs = np.array([float(G.nodes[n]["x"]) for n in nodes])
+    d = np.asarray(ox.distance.great_circle(lat, lon, ys, xs), dtype=np.float64)
+    order = np.argsort(d, kind="stable")  # stable: equal distances keep id order
+    return [nodes[i] for i in order], d[order]
+
+
+def cut_at_point(G: nx.MultiDiGraph, lat: float, lon: float, radius_m: float,
+                 candidates: int = CENTER_CANDIDATES) -> tuple[Any, nx.MultiDiGraph]:
+    """The center node and the map of a given point (``cred maps build --center``), in place of step 5:
+    the point must lie in the bounding box of the nodes (:func:`data_bounds`); of its ``candidates``
+    nearest nodes within ``radius_m`` of it (:func:`nodes_by_distance`), the nearest whose map
+    (:func:`cut_graph`: steps 6-7) contains it and has at least two nodes. A point on the node of a map cut
+    by :func:`build_pbf_graph` gives that node and the same map."""
+    radius_m = check_radius(radius_m)
+    if not (math.isfinite(lat) and math.isfinite(lon)):
+        raise CredError(f"the center must be finite numbers, got {lat}, {lon}")
+    x0, y0, x1, y1 = data_bounds(G)
+    if not (y0 <= lat <= y1 and x0 <= lon <= x1):
+        raise CredError(f"the center {lat:g},{lon:g} is outside the data (lat {y0:.6f} to {y1:.6f}, "
+                        f"lon {x0:.6f} to {x1:.6f})")
+    order, dist = nodes_by_distance(G, lat, lon)
+    if dist[0] > radius_m:
+        raise CredError(f"the nearest street node is {dist[0]:.0f} m from the center {lat:g},{lon:g}, "
+                        f"farther than the radius {radius_m:g} m")
+    for node, d in zip(order[:max(1, int(candidates))], dist):
+        if d > radius_m:
+            break
+        H = cut_graph(G, node, radius_m)
+        if H is not None and H.number_of_nodes() >= 2:
+            return node, H
+    raise CredError(f"a radius of {radius_m:g} m around {lat:g},{lon:g} leaves fewer than two nodes that "
+                    f"can reach each other: use a larger --radius")
+
+
+def raster_elevations(G: nx.MultiDiGraph, raster_path: str | Path, band: int = 1) -> dict[Any, float]:
+    """Node elevations [m] from a raster (a GeoTIFF of heights in metres): the value of the cell that
+    holds each node, as ``osmnx.elevation.add_node_elevations_raster`` samples it (``rasterio``'s
+    ``DatasetReader.sample``), for the nodes the raster covers: inside its extent, on a cell that is not
+    nodata, with a finite value. Node coordinates (EPSG:4326) are transformed to the raster's CRS when it
+    has another. Returns ``{node: elevation}`` for the covered nodes only (osmnx's function would give
+    nodes outside the extent of a raster without a nodata value 0 m, and assumes the graph's CRS)."""
+    try:
+        import rasterio
+        import rasterio.transform
+        import rasterio.warp
+    except ImportError:
+        raise CredError("elevation from a raster needs the package rasterio: pip install rasterio") from None
+
+    raster_path = Path(raster_path)
+    if not raster_path.is_file():
+        raise CredError(f"no such elevation raster: {raster_path}")
+    try:
+        src = rasterio.open(raster_path)
+    except Exception as e:  # noqa: BLE001 - any open failure is the file's fault
+        raise CredError(f"{raster_path}: not a readable raster ({_why(e)})") from None
+    with src:
+        if src.crs is None:
+            raise CredError(f"{raster_path}: the raster has no coordinate reference system")
+        if not 1 <= band <= src.count:
+            raise CredError(f"{raster_path}: no band {band} (the raster has {src.count})")
+        nodes = list(G.nodes)
+        xs = [float(G.nodes[n]["x"]) for n in nodes]
+        ys = [float(G.nodes[n]["y"]) for n in nodes]
+        if src.crs.to_epsg() != 4326:
+            xs, ys = rasterio.warp.transform("EPSG:4326", src.crs, xs, ys)
+        rows, cols = rasterio.transform.rowcol(src.transform, xs, ys)
+        inside = [i for i, (r, c) in enumerate(zip(np.atleast_1d(rows), np.atleast_1d(cols)))
+                  if 0 <= r < src.height and 0 <= c < src.width]
+        out: dict[Any, float] = {}
+        try:
+            values = list(src.sample([(xs[i], ys[i]) for i in inside], indexes=band, masked=True))
+        except Exception as e:  # noqa: BLE001 - a corrupt raster body
+            raise CredError(f"{raster_path}: cannot read the raster ({_why(e)})") from None
+        for i, v in zip(inside, values):
+            if np.ma.is_masked(v):
+                continue
+            e = float(np.asarray(v).reshape(-1)[0])
+            if math.isfinite(e):
+                out[nodes[i]] = e
+    return out
+
+
+def raster_bounds_text(raster_path: str | Path) -> str:
+    """The extent of a raster in its own CRS, for messages: ``"x a to b, y c to d (CRS)"``."""
+    import rasterio
+
+    with rasterio.open(raster_path) as src:
+        b = src.bounds
+        return f"x {b.left:.6f} to {b.right:.6f}, y {b.bottom:.6f} to {b.top:.6f} ({src.crs})"
 
 
 def save_map(G: nx.MultiDiGraph, path: str | Path) -> Path:
