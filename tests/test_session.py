@@ -17,7 +17,7 @@ import pytest
 import torch
 
 from credtorch import cli
-from credtorch.session import HELP, Session, SessionConfig, StaleQuery
+from credtorch.session import HELP, Session, SessionConfig, StaleQuery, route_text
 
 GRID = SessionConfig("arid_highlands", "mbp", seed=0, rounds=4)
 
@@ -237,7 +237,7 @@ def test_sigkill_keeps_every_fsynced_answer(tmp_path):
     try:
         proc.stdin.write("".join(a + "\n" for a in sent).encode())
         proc.stdin.flush()
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 90
         while time.monotonic() < deadline:
             log = d / "answers.jsonl"
             if log.exists() and log.read_bytes().count(b"\n") >= 3:
@@ -272,3 +272,40 @@ def test_cred_on_a_tiny_budget(tmp_path, monkeypatch, capsys):
     with Session.open(d) as s:
         q = s.current_query()
         assert q.round == 2 and s.present(q)["designed"]
+
+
+def test_street_routes_are_shown_in_real_units(tmp_path):
+    """A real street map's features are scaled (credtorch.envs.street): shown multiplied back, in m and s."""
+    with Session.open(tmp_path / "s", SessionConfig("helsinki", "mbp", rounds=1)) as s:
+        pending = s.current_query()
+        shown = s.present(pending)
+        scale = s.train.meta["feature_scale"]
+        for side in ("a", "b"):
+            feats = shown[side]["features"]
+            assert [f["unit"] for f in feats] == ["m", "s", "m"]
+            raw = pending.description[side]["features"]
+            assert [f["value"] for f in feats] == pytest.approx([x * k for x, k in zip(raw, scale)])
+        assert "m, travel time" in route_text(shown["a"]) and route_text(shown["a"]).startswith("length ")
+
+
+def test_loop_log_records_both_routes_of_each_query():
+    """The loop (simulated runs too) logs the two routes of every query: states as map labels, features."""
+    from credtorch.belief.belief import Belief
+    from credtorch.envs import load_environment
+    from credtorch.loop import LoopConfig, active_preference_learning
+    from credtorch.methods import make_generator
+    from credtorch.users import SimulatedUser
+
+    env = load_environment("arid_highlands")
+    train = env.to_mdp()
+    g = torch.Generator().manual_seed(0)
+    user = SimulatedUser(torch.tensor([-0.4, 0.1, -0.5, 0.2]), torch.Generator().manual_seed(1))
+    belief, log = active_preference_learning(make_generator("mbp", "gridworld", env), user,
+                                             Belief.prior(4, g), train, g, LoopConfig(iterations=2))
+    assert log[0]["query"] is None
+    for rec, psi in zip(log[1:], belief.psi):
+        a, b = rec["query"]["a"], rec["query"]["b"]
+        assert a["states"][0] == [0, 0] and a["states"][-1] == [14, 14] and a["reached_goal"]
+        assert torch.equal(torch.tensor(a["features"]) - torch.tensor(b["features"]), psi)
+        # the features are those of the states' cells: one count per entered cell
+        assert sum(a["features"]) == len(a["states"]) - 1
