@@ -38,20 +38,26 @@ def design_space(domain: str, template=None) -> DesignSpace:
     return GridLatentDesignSpace(load_grid_vae(), template)
 
 
-FACTORIES: dict[str, Callable[[str, object], QueryGenerator]] = {
-    "rr": lambda domain, env: RandomRollouts(),
-    "mbp": lambda domain, env: MeanBeliefPolicy(),
-    "mbp-ed": lambda domain, env: EnvironmentDesign(MeanBeliefPolicy(), design_space(domain, env)),
-    "cr": lambda domain, env: Counterfactual(),
-    "cred": lambda domain, env: EnvironmentDesign(Counterfactual(), design_space(domain, env)),
+FACTORIES: dict[str, Callable[[str, object, object], QueryGenerator]] = {
+    "rr": lambda domain, env, planner: RandomRollouts(),
+    "mbp": lambda domain, env, planner: MeanBeliefPolicy(planner=planner),
+    "mbp-ed": lambda domain, env, planner: EnvironmentDesign(MeanBeliefPolicy(planner=planner),
+                                                             design_space(domain, env)),
+    "cr": lambda domain, env, planner: Counterfactual(planner=planner),
+    "cred": lambda domain, env, planner: EnvironmentDesign(Counterfactual(planner=planner),
+                                                           design_space(domain, env)),
 }
 
 
-def make_generator(method: str, domain: str, train_env=None) -> QueryGenerator:
+def make_generator(method: str, domain: str, train_env=None, planner: str = "exact") -> QueryGenerator:
+    """The method's query generator; ``planner`` (``exact``, ``learned`` or ``checked``,
+    :func:`credtorch.planning.learned.make_planner`) plans its counterfactual and mean-belief routes."""
     if method not in FACTORIES:
         raise CredError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")
     if domain not in DOMAINS:
         raise CredError(f"unknown domain {domain!r} (choose from {', '.join(DOMAINS)})")
-    gen = FACTORIES[method](domain, train_env)
+    from credtorch.planning.learned import make_planner
+
+    gen = FACTORIES[method](domain, train_env, make_planner(planner, domain) if planner != "exact" else None)
     gen.name = method
     return gen

@@ -221,3 +221,20 @@ def load_planner(path: str | Path | None = None, domain: str | None = None, *, c
     k = int(meta.get("planner", {}).get("lookahead", 0)) if lookahead is None else lookahead
     planner = LearnedPlanner(net, lookahead=k, config=meta)
     return CheckedPlanner(planner, rtol=rtol) if checked else planner
+
+
+#: ``--planner`` choices: exact value iteration, the shipped meta-policy, or the meta-policy checked by
+#: exact planning (:class:`CheckedPlanner`, ``rtol = 0``).
+PLANNERS: tuple[str, ...] = ("exact", "learned", "checked")
+
+
+def make_planner(name: str, domain: str, dtype: torch.dtype = torch.float32) -> Planner:
+    """The planner called ``name`` (:data:`PLANNERS`) for ``domain``; the learned ones load the shipped
+    checkpoint ``checkpoints/meta_policy/<domain>`` (a :class:`CredError` when it is missing)."""
+    from credtorch.errors import CredError
+
+    if name == "exact":
+        return ValueIteration(dtype)
+    if name not in PLANNERS:
+        raise CredError(f"unknown planner {name!r} (choose from {', '.join(PLANNERS)})")
+    return load_planner(domain=domain, checked=name == "checked")
