@@ -52,7 +52,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from credtorch.belief.belief import Belief
 from credtorch.belief.likelihood import ABOUT_EQUAL, PREFER_A, PREFER_B, BoltzmannLikelihood
@@ -442,7 +441,9 @@ class Session:
                                 "(the file is left as it is)")
             events.append((i + 1, event))
         else:
-            if last.strip(b"\0 \t\r"):
+            if last and not last.strip(b"\0 \t\r"):  # a tail of zeros or blanks (a power cut): drop it
+                self._drop_tail(path, data, len(data) - len(last))
+            elif last:
                 event = self._parse_event(last)
                 if event is None:
                     self._drop_tail(path, data, len(data) - len(last))

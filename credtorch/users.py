@@ -7,8 +7,9 @@ Simulated users answer by the Boltzmann model (:class:`~credtorch.belief.likelih
 the same object the belief uses to infer), with the features of the two trajectories in the environment
 the query was shown in. With an ``equal_band`` (``delta`` > 0, in reward units) they also answer "about
 equal", by the weak-preference model of Biyik et al. 2019 (see the likelihood module); the default, no
-band, is the paper's strict user, and draws exactly the answers it always drew. The paper's ground-truth users: the ``K = 10`` K-Means centres of 1,000 weight
-vectors drawn uniformly from the unit ball (paper, Sec. VI), seeded.
+band, is the paper's strict user, and draws exactly the answers it always drew. The paper's ground-truth
+users: the ``K = 10`` K-Means centres of 1,000 weight vectors drawn uniformly from the unit ball (paper,
+Sec. VI), seeded.
 """
 
 from __future__ import annotations

@@ -204,6 +204,11 @@ def test_torn_last_line_loses_only_that_line(tmp_path, monkeypatch, capsys):
     assert (d / "answers.jsonl").read_bytes() == whole
     with Session.open(d) as s:
         assert s.notices == [] and torch.equal(s.belief.samples, samples) and s.current_query().description == nxt
+    with open(d / "answers.jsonl", "ab") as f:
+        f.write(b"\0" * 64)  # a zero-filled tail, as a power cut can leave
+    with Session.open(d) as s:
+        assert len(s.notices) == 1 and s.num_answers == 2
+    assert (d / "answers.jsonl").read_bytes() == whole
     # a whole record whose newline was lost is kept
     with open(d / "answers.jsonl", "ab") as f:
         f.write(json.dumps({**events(d)[0], "round": 3}).encode())
