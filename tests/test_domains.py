@@ -60,12 +60,24 @@ def test_street_ascent_is_not_a_telescoping_sum():
 
 def test_street_features_are_scaled_per_map():
     """Real maps in the training network's units (each feature's edge mean equals the training
-    distribution's); training networks in the paper's units."""
-    from credtorch.envs.street import MAX_GRADE, TRAINING_FEATURE_MEAN, TRAINING_FEATURE_SCALE
+    distribution's, about 3 for every feature); training networks in the paper's units with ascent in
+    1/12 m."""
+    from credtorch.envs.street import (MAX_GRADE, TRAINING_FEATURE_MEAN, TRAINING_FEATURE_SCALE,
+                                       TRAINING_FEATURE_UNIT)
 
+    assert TRAINING_FEATURE_UNIT == (3.0, 3.5, 3.0)
     mdp = load_mdp("helsinki")
     f = mdp.features[mdp.valid]
-    assert torch.allclose(f[:, :2].mean(0), torch.tensor(TRAINING_FEATURE_MEAN[:2], dtype=torch.float64))
+    assert torch.allclose(f[:, :2].mean(0), torch.tensor(TRAINING_FEATURE_UNIT[:2], dtype=torch.float64))
+    for name in ("sf_north", "sf_south"):  # maps with elevation: all three features have edge mean 3-3.5
+        g = load_mdp(name)
+        fg = g.features[g.valid]
+        assert torch.allclose(fg.mean(0), torch.tensor(TRAINING_FEATURE_UNIT, dtype=torch.float64))
+    # the training network's ascent has edge mean 0.25 m in raw units, 3 in the scaled ones
+    rng = np.random.default_rng(0)
+    asc = torch.cat([StreetGrid.sample(rng).to_mdp().features[..., 2].flatten() for _ in range(400)])
+    nz = load_mdp("street_3x3").valid.flatten().repeat(400)
+    assert abs(float(asc[nz].mean()) - TRAINING_FEATURE_MEAN[2] / TRAINING_FEATURE_SCALE[2]) < 0.15
     assert float(f[:, 2].abs().max()) == 0.0 and mdp.meta["feature_scale"][2] == 1.0  # flat: no elevation
     grid = load_mdp("street_3x3")
     assert grid.meta["feature_scale"] == list(TRAINING_FEATURE_SCALE)

@@ -13,16 +13,29 @@ elevations, as the synthetic training network does.
 
 Feature scale (issue 7): the planner and the preference model see each feature divided by a per-map
 scale, ``features[s, a, k] = raw_k(edge) / scale_k`` (``feature_scale`` in the MDP's meta; ``cred plan
---json`` prints it, and multiplying back gives metres and seconds). The training network and every network
-designed from it keep the paper's units (scale 1). A real map is expressed in the training network's
-units: ``scale_k = mean_k(map) / mean_k(training)``, with ``mean_k(map)`` the mean of ``raw_k`` over its
-edges and ``mean_k(training)`` = :data:`TRAINING_FEATURE_MEAN` (3 m, 3.5 s, 0.25 m: the means of length
-U[1, 5], travel time U[2, 5] and ascent max(0, U[-1, 1])); a feature that is 0 on every edge (ascent
-without elevation) keeps scale 1. A weight then means the same "per typical street" on every map: in raw
-units a weight learned on 1-5 m streets would meet 80 m streets, length (tens of metres) would drown
-travel time (seconds), and the learned trade-off would not transfer. Simulated users answer on the same
-scaled features, so their rationality (``w . psi`` against the temperature) is the paper's on the
-training network.
+--json`` prints it, and multiplying back gives metres, seconds and metres of ascent). Every feature is put
+on one common footing, an edge mean of about 3 (:data:`TRAINING_FEATURE_UNIT`), so that a weight means
+"per typical street" for each feature and on every map:
+
+* the training network and every network designed from it (raw means 3 m, 3.5 s and 0.25 m: length
+  U[1, 5], travel time U[2, 5], ascent max(0, U[-1, 1])) use :data:`TRAINING_FEATURE_SCALE` = (1, 1,
+  1/12): length and travel time keep the paper's units, ascent is counted in units of 1/12 m, so its edge
+  mean is 3 like the others;
+* a real map is expressed in the training network's units: ``scale_k = TRAINING_FEATURE_SCALE_k *
+  mean_k(map) / TRAINING_FEATURE_MEAN_k``, ``mean_k(map)`` the mean of ``raw_k`` over its edges; a
+  feature that is 0 on every edge (ascent without elevation) keeps scale 1.
+
+Why ascent is rescaled (the issue's "poorly identified feature"): in the paper's units ascent is an
+order of magnitude smaller than length and time on the training network (a route's ascent about 1
+against lengths and times of 10-30), so under a weight prior uniform in the unit ball the ascent weight
+hardly changes which route a user prefers, and it was learned poorly: on the street test maps its final
+error was 0.12-0.22 against 0.05-0.13 for the others, with the wrong sign for 13-30 % of users
+(``results/route_cost`` before this change). Dividing a feature by a constant only re-parametrises the
+linear reward ``w . Phi`` (the paper's model, Sec. III); what changes is that the unit-ball prior and the
+simulated users' weights (K-Means centres of unit-ball draws) now give every feature a comparable effect,
+as feature normalisation does in APReL. In raw units, too, a weight learned on 1-5 m streets would meet
+80 m streets, and length (tens of metres) would drown travel time (seconds). Simulated users answer on the
+same scaled features.
 
 Grade cap (issue 7): an edge's rise is capped at ``MAX_GRADE * length`` (35 %, above San Francisco's
 steepest streets, about 31.5 %): elevation rasters sampled at both ends of a short edge give grades up to
@@ -56,15 +69,19 @@ MAX_GRADE = 0.35
 #: Mean features of an edge of the training network's distribution: length U[1, 5], travel time U[2, 5],
 #: ascent max(0, U[-1, 1]).
 TRAINING_FEATURE_MEAN: tuple[float, ...] = (3.0, 3.5, 0.25)
-#: The training network's own scale: the paper's units.
-TRAINING_FEATURE_SCALE: tuple[float, ...] = (1.0, 1.0, 1.0)
+#: The training network's own scale: the paper's units for length and travel time, ascent in 1/12 m, so
+#: that every feature's edge mean is about :data:`TRAINING_FEATURE_UNIT` (module docstring).
+TRAINING_FEATURE_SCALE: tuple[float, ...] = (1.0, 1.0, 1.0 / 12.0)
+#: The common edge mean of every feature as the planner sees it on the training network (3, 3.5, 3).
+TRAINING_FEATURE_UNIT: tuple[float, ...] = tuple(m / s for m, s in zip(TRAINING_FEATURE_MEAN, TRAINING_FEATURE_SCALE))
 
 
 def map_feature_scale(features: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """``mean_k(map) / mean_k(training)`` of each raw feature over the valid moves (1 where the feature is
-    0 everywhere): ``[S, A, D]``, ``[S, A]`` -> ``[D]``."""
+    """``TRAINING_FEATURE_SCALE_k * mean_k(map) / TRAINING_FEATURE_MEAN_k`` of each raw feature over the
+    valid moves (1 where the feature is 0 everywhere), so that each scaled feature's edge mean is
+    :data:`TRAINING_FEATURE_UNIT`: ``[S, A, D]``, ``[S, A]`` -> ``[D]``."""
     mean = features[valid].mean(axis=0) if valid.any() else np.zeros(features.shape[-1])
-    return np.where(mean > 0, mean / np.asarray(TRAINING_FEATURE_MEAN), 1.0)
+    return np.where(mean > 0, mean / np.asarray(TRAINING_FEATURE_UNIT), 1.0)
 
 
 @dataclass(frozen=True, eq=False)
