@@ -58,13 +58,14 @@ class Query:
 
 @dataclass(frozen=True)
 class Answer:
-    """``+1``: the user prefers ``A``; ``-1``: prefers ``B``."""
+    """``+1``: the user prefers ``A``; ``-1``: prefers ``B``; ``0``: about equal (a weak preference,
+    Biyik et al. 2019, :mod:`credtorch.belief.likelihood`)."""
 
     value: int
 
     def __post_init__(self) -> None:
-        if self.value not in (1, -1):
-            raise CredError(f"an answer is +1 (prefer A) or -1 (prefer B), not {self.value!r}")
+        if self.value not in (1, -1, 0):
+            raise CredError(f"an answer is +1 (prefer A), -1 (prefer B) or 0 (about equal), not {self.value!r}")
 
 
 def _jsonable(label: Any) -> Any:

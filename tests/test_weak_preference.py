@@ -14,20 +14,6 @@ from credtorch.types import Answer, Query, Trajectory
 from credtorch.users import SimulatedUser, with_equal_band
 
 
-def _answer_accepts_equal() -> bool:
-    try:
-        Answer(0)
-    except CredError:
-        return False
-    return True
-
-
-#: ``credtorch/types.py`` (not this change's file) must let ``Answer`` be 0 ("about equal") for a simulated
-#: user's weak answers to reach the loop; until it does, these tests are expected to fail with its CredError.
-needs_equal_answer = pytest.mark.xfail(not _answer_accepts_equal(), raises=CredError, strict=True,
-                                       reason="types.Answer does not accept 0 yet (see the session report)")
-
-
 def _sigmoid(x: float) -> float:
     return 1.0 / (1.0 + math.exp(-x))
 
@@ -199,7 +185,6 @@ def _query(psi_a, psi_b) -> Query:
     return Query(a, b, mdp)
 
 
-@needs_equal_answer
 def test_simulated_user_answers_about_equal_within_its_band():
     """Two routes of the same reward: a user with a wide band mostly says "about equal" (P = tanh(2) = 0.96),
     and one without a band never does."""
@@ -212,7 +197,6 @@ def test_simulated_user_answers_about_equal_within_its_band():
     assert ABOUT_EQUAL not in [plain.answer(q).value for _ in range(400)]
 
 
-@needs_equal_answer
 def test_loop_with_an_equal_band_user_learns_from_equal_answers():
     """The loop runs with a banded simulated user, its belief infers with the same likelihood, and the log
     keeps the equal answers and both routes of every query."""
