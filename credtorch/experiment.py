@@ -65,9 +65,12 @@ def execute_run(spec: RunSpec, on_iteration: Callable | None = None) -> tuple[di
 
 
 def _worker(spec: RunSpec) -> dict:
-    """One run in a worker (a pool process, a Ray task, or this process): the function every backend calls."""
+    """One run in a worker (a pool process, a Ray task, or this process): the function every backend calls.
+    After each iteration it reports the iteration's number (:func:`credtorch.sweep.report_progress`)."""
+    from credtorch.sweep import report_progress
+
     torch.set_num_threads(1)
-    result, _ = execute_run(spec)
+    result, _ = execute_run(spec, on_iteration=lambda rec, belief: report_progress(int(rec["iteration"])))
     return result
 
 
@@ -166,8 +169,13 @@ def write_atomic(path, text: str) -> None:
         os.close(dfd)
 
 
+#: ``progress(done, total, runs_done, runs_total)``: iterations (answered queries) done of all the sweep's
+#: runs, and whole runs done (see :func:`run_experiments`).
+Progress = Callable[[int, int, int, int], None]
+
+
 def run_experiments(specs: Sequence[ExperimentSpec], workers: int | None = None,
-                    progress: Callable[[int, int], None] | None = None, backend: str = "process",
+                    progress: Progress | None = None, backend: str = "process",
                     ray_address: str | None = None, runs_dirs: Sequence | None = None) -> list[dict]:
     """Several experiments (e.g. seeds, domains) in one sweep over one backend; one results dict each, as
     :func:`run_experiment` returns.
@@ -178,6 +186,13 @@ def run_experiments(specs: Sequence[ExperimentSpec], workers: int | None = None,
     ``_skipped`` and ``_stale`` of each result count its runs taken from disk and its stored runs of other
     settings that ran again. A stored run is matched by its :class:`RunSpec` only: after a change of the code
     that changes results, delete the runs folder (or use a new ``--out``).
+
+    ``progress(done, total, runs_done, runs_total)`` is called once before any work (runs found on disk
+    count as done) and then whenever a run reports an iteration or finishes: ``done`` of ``total`` is the
+    number of answered queries, a run of ``n`` iterations counting ``n`` (iteration 0, the prior, counts
+    nothing), and ``runs_done`` of ``runs_total`` whole runs. Iterations come from the workers as they
+    happen (:func:`credtorch.sweep.report_progress`); a run's count never goes back, and a finished run
+    counts all its iterations whatever messages were lost.
     """
     import json
 
@@ -204,13 +219,34 @@ def run_experiments(specs: Sequence[ExperimentSpec], workers: int | None = None,
                 stale[k] += 1
         todo.append(n)
     total, done = len(flat), len(flat) - len(todo)
-    if progress and done:
-        progress(done, total)
+    length = [plans[k][1][i].iterations for k, i in flat]  # iterations of each run
+    reached = [length[n] for n in range(len(flat))]
+    for n in todo:
+        reached[n] = 0
+    its_total = sum(length)
+    its_done = sum(reached)
+
+    def show() -> None:
+        if progress:
+            progress(its_done, its_total, done, total)
+
+    def advance(n: int, iteration) -> None:
+        nonlocal its_done
+        try:
+            it = min(int(iteration), length[n])
+        except (TypeError, ValueError):
+            return
+        if it > reached[n]:
+            its_done += it - reached[n]
+            reached[n] = it
+            show()
+
+    show()
     for d in runs_dirs or ():
         os.makedirs(d, exist_ok=True)
 
     def finished(n: int, result: dict) -> None:
-        nonlocal done
+        nonlocal done, its_done
         k, i = flat[n]
         if runs_dirs is not None:
             text = json.dumps(result, indent=1)
@@ -218,11 +254,13 @@ def run_experiments(specs: Sequence[ExperimentSpec], workers: int | None = None,
             result = json.loads(text)  # exactly what a resume reads back
         results[k][i] = result
         done += 1
-        if progress:
-            progress(done, total)
+        its_done += length[n] - reached[n]
+        reached[n] = length[n]
+        show()
 
     order = sorted(todo, key=lambda n: (_SCHEDULE.get(plans[flat[n][0]][1][flat[n][1]].method, len(_SCHEDULE)), n))
-    runner.run(_worker, [(n, plans[flat[n][0]][1][flat[n][1]]) for n in order], finished)
+    runner.run(_worker, [(n, plans[flat[n][0]][1][flat[n][1]]) for n in order], finished,
+               on_progress=advance if progress else None)
     return [_assemble(spec, users, res, skipped[k], stale[k])
             for k, (spec, (users, _), res) in enumerate(zip(specs, plans, results))]
 
@@ -243,7 +281,7 @@ def _assemble(spec: ExperimentSpec, users: torch.Tensor, results: list, skipped:
 
 
 def run_experiment(spec: ExperimentSpec, workers: int | None = None,
-                   progress: Callable[[int, int], None] | None = None, backend: str = "process",
+                   progress: Progress | None = None, backend: str = "process",
                    ray_address: str | None = None, runs_dir=None) -> dict:
     """Every method for every user; the results dict that ``results.json`` holds (timings, under
     ``_timings``, and the resume counts ``_skipped``/``_stale`` are for the caller to pop, so the same seed
@@ -334,30 +372,117 @@ def combine_results(parts: Sequence[dict]) -> dict:
             "methods": methods, "config": config, "runs": runs}
 
 
-def load_run(run_dir) -> tuple[torch.Tensor, torch.Tensor, dict]:
-    """A folder written by ``cred run``: final belief samples ``[N, D]``, true weights ``[D]``, run.json."""
+def _bad_run(run_dir, what: str):
+    from credtorch.errors import CredError
+
+    return CredError(f"{run_dir}: {what}")
+
+
+def load_run(run_dir) -> tuple[torch.Tensor, torch.Tensor | None, dict]:
+    """A run folder: final belief samples ``[N, D]``, true weights ``[D]`` (``None`` when run.json's
+    ``config.true_weights`` is null or absent), and run.json.
+
+    Written by ``cred run`` (a simulated user: the true weights are known) or by a person's session
+    (``cred ask``: ``"true_weights": null``), both as ``run.json`` (``{"config": {...}, "log": [...]}``) and
+    ``belief_samples.npy``. A missing file, an unreadable one, samples that are not a finite ``[N, D]`` array
+    with ``N, D >= 1``, or true weights that are not null and not ``D`` finite numbers of norm ``<= 1`` are a
+    :class:`CredError` naming the problem."""
     import json
     from pathlib import Path
 
     from credtorch.errors import CredError
 
     run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise CredError(f"{run_dir} is not a run folder (no such folder)")
     try:
         run = json.loads((run_dir / "run.json").read_text())
-        samples = torch.from_numpy(np.load(run_dir / "belief_samples.npy", allow_pickle=False))
-        true_w = torch.tensor(run["config"]["true_weights"], dtype=torch.float64)
+        arr = np.load(run_dir / "belief_samples.npy", allow_pickle=False)
     except FileNotFoundError as e:
         raise CredError(f"{run_dir} is not a run folder ({Path(e.filename).name} is missing)") from None
-    except (ValueError, KeyError, json.JSONDecodeError) as e:
-        raise CredError(f"{run_dir}: unreadable run ({type(e).__name__}: {e})") from None
+    except (OSError, ValueError, EOFError) as e:  # JSONDecodeError is a ValueError
+        raise _bad_run(run_dir, f"unreadable run ({type(e).__name__}: {e})") from None
+    if not isinstance(run, dict) or not isinstance(run.get("config"), dict):
+        raise _bad_run(run_dir, "run.json has no 'config' object (not written by cred run or cred ask)")
+    if arr.ndim != 2 or arr.shape[0] < 1 or arr.shape[1] < 1 or arr.dtype.kind not in "fiu":
+        raise _bad_run(run_dir, f"belief_samples.npy must be an [N, D] array of numbers, got shape "
+                                f"{list(arr.shape)} of {arr.dtype}")
+    samples = torch.from_numpy(np.ascontiguousarray(arr, dtype=np.float64))
+    if not bool(torch.isfinite(samples).all()):
+        raise _bad_run(run_dir, "belief_samples.npy holds values that are not finite")
+    raw = run["config"].get("true_weights")
+    dim = samples.shape[1]
+    if raw is None:
+        return samples, None, run
+    if (not isinstance(raw, list) or not raw
+            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in raw)):
+        raise _bad_run(run_dir, f"run.json's 'true_weights' must be a list of {dim} numbers or null, got "
+                                f"{json.dumps(raw)[:60]}")
+    if len(raw) != dim:
+        raise _bad_run(run_dir, f"run.json's 'true_weights' has {len(raw)} components, the belief samples {dim}")
+    try:
+        true_w = check_weights(torch.tensor(raw, dtype=torch.float64), dim)
+    except CredError as e:
+        raise _bad_run(run_dir, f"run.json's 'true_weights': {e}") from None
     return samples, true_w, run
 
 
+def learned_weights(samples: torch.Tensor, feature_names: Sequence[str]) -> dict:
+    """The learned reward of a belief: ``{"feature_names", "mean", "std", "samples"}``, with ``mean`` the
+    belief mean (the point estimate the experiment's logs record as ``belief_mean``; the mean of samples
+    in the unit ball lies in it) and ``std`` the per-feature standard deviation of the samples (``ddof=0``),
+    the belief's spread. ``samples``: ``[N, D]``."""
+    x = torch.as_tensor(samples, dtype=torch.float64)
+    return {"feature_names": list(feature_names), "mean": x.mean(0).tolist(),
+            "std": x.std(0, correction=0).tolist(), "samples": int(x.shape[0])}
+
+
+def optimal_route(mdp, weights: torch.Tensor):
+    """``(w, trajectory)``: the checked weights ``[D]`` and the optimal route under them (exact value
+    iteration in float64, greedy rollout from the MDP's start): :class:`credtorch.types.Trajectory`."""
+    from credtorch.planning import ValueIteration, rollout
+
+    w = check_weights(weights, mdp.feature_dim)
+    ro = rollout(ValueIteration(torch.float64).plan(mdp, w.view(1, -1)))
+    return w, ro.trajectory(0, 0)
+
+
+def describe_route(mdp, traj) -> dict:
+    """A route as JSON: ``states`` (labels: ``[row, col]`` on a grid, node ids on a street map), ``moves``,
+    ``reached_goal``, ``features`` (name -> the route's feature total ``Phi`` in the planner's units) and,
+    on street maps, ``features_in_map_units`` (``Phi_k`` times the map's ``feature_scale``)."""
+    phi = [float(x) for x in traj.features.tolist()]
+    out = {"states": traj.labels(), "moves": len(traj.actions), "reached_goal": bool(traj.reached_goal),
+           "features": dict(zip(mdp.feature_names, phi))}
+    scale = mdp.meta.get("feature_scale")
+    if scale is not None:
+        out["features_in_map_units"] = {n: x * float(c) for n, x, c in zip(mdp.feature_names, phi, scale)}
+    return out
+
+
+NO_TRUE_WEIGHTS = ("the run has no true weights (a person's session): reward difference, policy accuracy and "
+                   "Jaccard need them and are not available")
+
+
 def evaluate_run(run_dir, maps: Sequence[str], num_samples: int = 100) -> dict:
-    """``{"maps": {name: {reward_difference_pct, policy_accuracy, jaccard}}}`` of a run's final belief."""
+    """A run's final belief on ``maps``::
+
+        {"maps": {name: {reward_difference_pct, policy_accuracy, jaccard}},   # {} without true weights
+         "metrics_available": bool, "note": str (only when not available),
+         "model": the run's planning model, "true_weights": [D] or None,
+         "learned": learned_weights(...),                                     # mean and spread, named
+         "routes": {name: describe_route(...)}}   # the optimal route of the belief mean on each map
+
+    The metrics (:func:`credtorch.loop.evaluate_belief`, ``num_samples`` evenly strided belief samples,
+    ``>= 1``) need the true weights and are left out for a run without them (:func:`load_run`); the
+    learned reward's routes are there either way. Feature names are those of the first map."""
     from credtorch.errors import CredError
     from credtorch.loop import evaluate_belief
 
+    if isinstance(num_samples, bool) or int(num_samples) != num_samples or num_samples < 1:
+        raise CredError(f"--samples must be at least 1 (belief samples per metric), got {num_samples}")
+    if not maps:
+        raise CredError("name at least one map to evaluate on")
     samples, true_w, run = load_run(run_dir)
     model = run["config"].get("model", "undiscounted")  # runs before issue 7 planned undiscounted
     mdps = {}
@@ -366,5 +491,17 @@ def evaluate_run(run_dir, maps: Sequence[str], num_samples: int = 100) -> dict:
         if mdp.feature_dim != samples.shape[1]:
             raise CredError(f"map {m} has {mdp.feature_dim} features, the run's belief {samples.shape[1]}")
         mdps[mdp.name] = mdp
-    belief = Belief(samples, torch.zeros(0, samples.shape[1], dtype=torch.float64), torch.zeros(0))
-    return {"maps": evaluate_belief(belief, true_w, mdps, num_samples)}
+    first = next(iter(mdps.values()))
+    learned = learned_weights(samples, first.feature_names)
+    mean = torch.tensor(learned["mean"], dtype=torch.float64)
+    routes = {name: describe_route(mdp, optimal_route(mdp, mean)[1]) for name, mdp in mdps.items()}
+    out: dict = {"maps": {}, "metrics_available": true_w is not None, "model": model,
+                 "true_weights": None if true_w is None else true_w.tolist()}
+    if true_w is None:
+        out["note"] = NO_TRUE_WEIGHTS
+    else:
+        belief = Belief(samples, torch.zeros(0, samples.shape[1], dtype=torch.float64), torch.zeros(0))
+        out["maps"] = evaluate_belief(belief, true_w, mdps, int(num_samples))
+    out["learned"] = learned
+    out["routes"] = routes
+    return out

@@ -5,6 +5,13 @@ A backend takes a picklable module-level function and jobs ``(index, argument)``
 finish; jobs start in the order given. The caller puts results back in its own order, so nothing depends on
 the scheduling, and both backends call the very same function, so they give the same results.
 
+Progress from inside a job: ``fn`` may call :func:`report_progress` ``(value)`` (e.g. after each iteration of
+a run) in whatever process it runs; with an ``on_progress`` callback the backend calls
+``on_progress(index, value)`` in the calling process (from the thread that called ``run``, like
+``on_result``). Messages travel through a queue (a ``multiprocessing`` queue to the pool's workers, a
+``ray.util.queue.Queue`` actor on Ray), so they may arrive a little late, even after the job's result, and a
+message still in flight when a job finishes may be dropped: treat them as a display, never as data.
+
 - :class:`ProcessBackend` (``--backend process``, the default): a ``spawn`` process pool on this machine, or
   the calling process itself for one worker. A worker process that dies (killed, out of memory) breaks the
   pool: the jobs that had finished are kept, the pool is started again for the rest, up to ``max_retries``
@@ -30,6 +37,49 @@ from credtorch.errors import CredError
 
 Job = tuple[int, Any]
 OnResult = Callable[[int, Any], None]
+OnProgress = Callable[[int, Any], None]
+
+#: How often (seconds) the calling process looks for progress messages while it waits for results.
+PROGRESS_POLL_S = 0.25
+
+#: In a process running a job: where :func:`report_progress` sends its value (``None``: nobody listens).
+_channel: Callable[[Any], None] | None = None
+
+
+def report_progress(value: Any) -> None:
+    """Tell the caller of the sweep how far the running job got (``value`` must be picklable; a no-op when
+    the caller asked for no progress). See the module docstring."""
+    if _channel is not None:
+        _channel(value)
+
+
+def _run_job(fn: Callable[[Any], Any], index: int, arg: Any, send: Callable[[Any], None] | None) -> Any:
+    """``fn(arg)`` with :func:`report_progress` sending ``(index, value)`` through ``send``."""
+    global _channel
+    previous = _channel
+    _channel = None if send is None else (lambda value: send((index, value)))
+    try:
+        return fn(arg)
+    finally:
+        _channel = previous
+
+
+_pool_queue = None  # the progress queue of a pool worker (set by _init_pool_worker)
+
+
+def _init_pool_worker(queue) -> None:
+    global _pool_queue
+    _pool_queue = queue
+
+
+def _pool_job(fn: Callable[[Any], Any], index: int, arg: Any) -> Any:
+    """What a pool worker runs: ``fn(arg)``, its progress put on the pool's queue."""
+    return _run_job(fn, index, arg, None if _pool_queue is None else _pool_queue.put)
+
+
+def _ray_job(fn: Callable[[Any], Any], index: int, arg: Any, queue) -> Any:
+    """What a Ray task runs: ``fn(arg)``, its progress put on the sweep's Ray queue."""
+    return _run_job(fn, index, arg, None if queue is None else queue.put_nowait)
 
 BACKENDS = ("process", "ray")
 
@@ -41,7 +91,8 @@ class Backend:
 
     name = "?"
 
-    def run(self, fn: Callable[[Any], Any], jobs: Sequence[Job], on_result: OnResult) -> None:
+    def run(self, fn: Callable[[Any], Any], jobs: Sequence[Job], on_result: OnResult,
+            on_progress: OnProgress | None = None) -> None:
         raise NotImplementedError
 
 
@@ -72,35 +123,58 @@ class ProcessBackend(Backend):
         self.processes = processes or os.cpu_count() or 1
         self.max_retries = max_retries
 
-    def run(self, fn, jobs, on_result):
+    def run(self, fn, jobs, on_result, on_progress=None):
         if self.processes == 1 or len(jobs) <= 1:
+            send = None if on_progress is None else (lambda msg: on_progress(*msg))
             for i, arg in jobs:
-                on_result(i, fn(arg))
+                on_result(i, _run_job(fn, i, arg, send))
             return
         import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
+        import queue as queue_module
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
         from concurrent.futures.process import BrokenProcessPool
 
+        ctx = mp.get_context("spawn")
         pending = list(jobs)
         deaths = 0
         with _SigtermAsExit():
             while pending:
-                pool = ProcessPoolExecutor(max_workers=min(self.processes, len(pending)),
-                                           mp_context=mp.get_context("spawn"))
+                # a fresh queue per pool: a worker killed while writing may leave the old one's lock held
+                progress = ctx.Queue() if on_progress is not None else None
+
+                def drain() -> None:
+                    while progress is not None:
+                        try:
+                            i, value = progress.get_nowait()
+                        except (queue_module.Empty, OSError, EOFError, ValueError):
+                            return
+                        on_progress(i, value)
+
+                pool = ProcessPoolExecutor(max_workers=min(self.processes, len(pending)), mp_context=ctx,
+                                           initializer=_init_pool_worker, initargs=(progress,))
                 clean = False
                 try:
-                    futures = {pool.submit(fn, arg): (i, arg) for i, arg in pending}  # FIFO: jobs' order
+                    futures = {pool.submit(_pool_job, fn, i, arg): (i, arg) for i, arg in pending}  # FIFO
                     left = []
-                    for fut in as_completed(futures):
-                        try:
-                            result = fut.result()
-                        except BrokenProcessPool:
-                            left.append(futures[fut])
-                            continue
-                        on_result(futures[fut][0], result)
+                    waiting = set(futures)
+                    while waiting:
+                        finished, waiting = wait(waiting, timeout=PROGRESS_POLL_S if progress else None,
+                                                 return_when=FIRST_COMPLETED)
+                        drain()
+                        for fut in finished:
+                            try:
+                                result = fut.result()
+                            except BrokenProcessPool:
+                                left.append(futures[fut])
+                                continue
+                            on_result(futures[fut][0], result)
                     clean = True
                 finally:
                     _stop(pool, graceful=clean)
+                    if progress is not None:
+                        if clean:
+                            drain()
+                        progress.close()
                 if left:
                     deaths += 1
                     if deaths > self.max_retries:
@@ -165,19 +239,34 @@ class RayBackend(Backend):
             raise CredError(f"cannot reach the Ray cluster at {self.address}: {e}") from None
         return True
 
-    def run(self, fn, jobs, on_result):
+    def run(self, fn, jobs, on_result, on_progress=None):
         ray = import_ray()
         from ray.exceptions import WorkerCrashedError
 
         with _SigtermAsExit():
             started = self._init(ray)
             refs: dict = {}
+            progress = None
             try:
-                remote = ray.remote(num_cpus=1, max_retries=self.max_retries)(fn)
-                refs = {remote.remote(arg): i for i, arg in jobs}  # submitted in the jobs' order
+                if on_progress is not None:
+                    from ray.util.queue import Queue
+
+                    progress = Queue(actor_options={"num_cpus": 0})  # takes no CPU from the runs
+
+                def drain() -> None:
+                    if progress is None:
+                        return
+                    n = progress.qsize()
+                    for i, value in (progress.get_nowait_batch(n) if n else ()):
+                        on_progress(i, value)
+
+                remote = ray.remote(num_cpus=1, max_retries=self.max_retries)(_ray_job)
+                refs = {remote.remote(fn, i, arg, progress): i for i, arg in jobs}  # in the jobs' order
                 pending = list(refs)
                 while pending:
-                    ready, pending = ray.wait(pending, num_returns=1)
+                    ready, pending = ray.wait(pending, num_returns=1,
+                                              timeout=PROGRESS_POLL_S if progress is not None else None)
+                    drain()
                     for ref in ready:
                         try:
                             result = ray.get(ref)
@@ -185,17 +274,27 @@ class RayBackend(Backend):
                             raise CredError(f"a Ray worker died {self.max_retries + 1} times on one run; the "
                                             "finished runs are kept: run the same command again to resume") from None
                         on_result(refs.pop(ref), result)
+                drain()
             finally:
                 for ref in list(refs):  # left over after an error or a signal
                     try:
                         ray.cancel(ref, force=True)
                     except Exception:  # pragma: no cover - finished meanwhile
                         pass
+                if progress is not None:
+                    try:
+                        progress.shutdown(force=True)
+                    except Exception:  # pragma: no cover - the cluster is going anyway
+                        pass
                 if started:
                     ray.shutdown()
 
 
 def make_backend(name: str = "process", processes: int | None = None, address: str | None = None) -> Backend:
+    """The backend ``name`` with ``processes`` workers (``None``: one per core); :class:`CredError` for an
+    unknown name, a number of workers below 1, or an address without Ray."""
+    if processes is not None and (isinstance(processes, bool) or int(processes) != processes or processes < 1):
+        raise CredError(f"--workers must be at least 1, got {processes}")
     if name == "process":
         if address:
             raise CredError("--ray-address needs --backend ray")
