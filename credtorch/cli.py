@@ -18,11 +18,32 @@ from credtorch.errors import CredError
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse whose usage errors are one line and exit status 2."""
+    """argparse whose usage errors are one line and exit status 2, and whose "invalid choice" (a mistyped
+    subcommand, ``--domain grid``) suggests the closest choice (``difflib.get_close_matches``, cutoff 0.6)."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        sys.stderr.write(f"{self.prog}: error: {' '.join(message.split())}\n")
         raise SystemExit(2)
+
+    def _check_value(self, action, value):  # argparse's hook for choices (subcommands included)
+        if action.choices is not None and value not in action.choices:
+            import difflib
+
+            names = [str(c) for c in action.choices]
+            close = difflib.get_close_matches(str(value), names, n=1, cutoff=0.6)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise argparse.ArgumentError(action, f"invalid choice: {value!r}{hint} (choose from "
+                                                 f"{', '.join(names)})")
+
+
+def package_version() -> str:
+    """credtorch's installed version (``importlib.metadata``), or ``"unknown"`` when it is not installed."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("credtorch")
+    except PackageNotFoundError:
+        return "unknown"
 
 
 def parse_weights(text: str) -> torch.Tensor:
@@ -75,12 +96,34 @@ def _load(map_arg: str, start: str | None = None, goal: str | None = None, model
 
 
 def _optimal_route(mdp, weights: torch.Tensor):
-    from credtorch.planning import ValueIteration, rollout
-    from credtorch.users import check_weights
+    from credtorch.experiment import optimal_route
 
-    w = check_weights(weights, mdp.feature_dim)
-    ro = rollout(ValueIteration(torch.float64).plan(mdp, w.view(1, -1)))
-    return w, ro.trajectory(0, 0)
+    return optimal_route(mdp, weights)
+
+
+def format_learned_weights(learned: dict, true_weights: Sequence[float] | None = None) -> str:
+    """Lines for :func:`credtorch.experiment.learned_weights`: per feature, the belief mean ± its standard
+    deviation (the spread), and the true weight where it is known (a simulated user)."""
+    names = learned["feature_names"]
+    width = max(len(n) for n in names)
+    lines = [f"learned weights (belief mean ± std over {learned['samples']:,} samples"
+             + ("; true weights of the simulated user" if true_weights is not None else "") + "):"]
+    for k, name in enumerate(names):
+        true = "" if true_weights is None else f"   (true {true_weights[k]:+.3f})"
+        lines.append(f"  {name:>{width}} {learned['mean'][k]:+.3f} ± {learned['std'][k]:.3f}{true}")
+    return "\n".join(lines)
+
+
+def _route_text(route: dict) -> list[str]:
+    """Lines describing :func:`credtorch.experiment.describe_route`: moves, ends, named features."""
+    labels = route["states"]
+    lines = [f"{route['moves']} moves from {_fmt(labels[0])} to {_fmt(labels[-1])} "
+             f"({'reaches' if route['reached_goal'] else 'does not reach'} the goal)"]
+    units = route.get("features_in_map_units", {})
+    for name, x in route["features"].items():
+        extra = f" (= {units[name]:g} in the map's units)" if name in units else ""
+        lines.append(f"  {name:>12}: {x:g}{extra}")
+    return lines
 
 
 # -- commands ----------------------------------------------------------------------------------------
@@ -109,11 +152,12 @@ def cmd_plan(args) -> int:
             out["feature_scale"] = scale
         print(json.dumps(out))
         return 0
-    print(f"map {mdp.name}: {n} moves from {_fmt(traj.labels()[0])} to "
-          f"{_fmt(traj.labels()[-1])} ({'reaches' if traj.reached_goal else 'does not reach'} the goal)")
-    for k, (name, x) in enumerate(zip(mdp.feature_names, traj.features.tolist())):
-        unit = f" (= {x * scale[k]:g} in the map's units)" if scale is not None else ""
-        print(f"  {name:>12}: {x:g}{unit}")
+    from credtorch.experiment import describe_route
+
+    first, *rest = _route_text(describe_route(mdp, traj))
+    print(f"map {mdp.name}: {first}")
+    for line in rest:
+        print(line)
     horizon = "none (value iteration to convergence)" if model["horizon"] is None else model["horizon"]
     print(f"  model {model['name']}: discount {model['discount']:g}, move cost {model['step_cost']:g} x |f|, "
           f"goal reward {mdp.goal_bonus:g}, horizon {horizon}")
@@ -141,15 +185,14 @@ def cmd_maps_show(args) -> int:
     if not out.parent.exists():
         raise CredError(f"the folder {out.parent} does not exist")
     env, mdp = _load(args.map, args.start, args.goal)
+    from credtorch.viz import map_figure, route_label, save_figure
+
     routes, labels = [], []
     if args.weights is not None:
         w, traj = _optimal_route(mdp, parse_weights(args.weights))
         routes.append(traj.states)
-        labels.append("optimal route, w = (" + ", ".join(f"{x:.2g}" for x in w.tolist()) + ")")
-    from credtorch.viz import map_figure
-
-    fig = map_figure(env, mdp, routes, labels)
-    fig.savefig(out, dpi=120)
+        labels.append(route_label("optimal route", mdp, w, traj))
+    save_figure(map_figure(env, mdp, routes, labels), out)
     print(f"wrote {out}")
     return 0
 
@@ -160,14 +203,30 @@ def _write_json(path: Path, data) -> None:
     write_atomic(path, json.dumps(data, indent=1))  # an interrupted run never leaves half a file
 
 
-def _out_dir(text: str) -> Path:
+def _check_out_dir(text: str) -> Path:
+    """``--out`` as a folder that exists or can be made (missing parents are made too); nothing is created."""
     out = Path(text)
-    if out.exists() and not out.is_dir():
-        raise CredError(f"--out {out} exists and is not a folder")
-    if not out.parent.exists():
-        raise CredError(f"the folder {out.parent} does not exist")
-    out.mkdir(exist_ok=True)
+    for p in (out, *out.parents):
+        if p.exists():
+            if not p.is_dir():
+                raise CredError(f"--out {out}: {p} exists and is not a folder")
+            break
     return out
+
+
+def _out_dir(text: str) -> Path:
+    """``--out``, created with its missing parent folders."""
+    out = _check_out_dir(text)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise CredError(f"cannot create the folder {out}: {e.strerror or e}") from None
+    return out
+
+
+def _check_seed(seed: int, option: str = "--seed") -> None:
+    if seed < 0:
+        raise CredError(f"{option} must be a non-negative integer, got {seed}")
 
 
 def cmd_run(args) -> int:
@@ -178,6 +237,7 @@ def cmd_run(args) -> int:
     from credtorch.users import check_weights
 
     method = parse_methods([args.method])[0]
+    _check_seed(args.seed)
     env, mdp = _load(args.map, model=args.model)
     w = check_weights(parse_weights(args.true_weights), mdp.feature_dim)
     if args.iterations < 1:
@@ -188,6 +248,12 @@ def cmd_run(args) -> int:
         tm = _load(t)[1]
         if tm.feature_dim != mdp.feature_dim:
             raise CredError(f"test map {t} has {tm.feature_dim} features, the training map {mdp.feature_dim}")
+    out = _check_out_dir(args.out)
+    if (out / "answers.jsonl").exists():  # a person's answers are never overwritten, not even with --force
+        raise CredError(f"{out} holds a person's session (answers.jsonl): choose another --out")
+    if (out / "run.json").exists() and not args.force:
+        raise CredError(f"{out} already holds a run (run.json): choose another --out, or add --force to "
+                        "overwrite it")
     out = _out_dir(args.out)
     spec = RunSpec(method, args.map, tuple(w.tolist()), args.iterations, args.seed, tests, model=args.model)
     state = {"config": asdict_spec(spec), "log": []}
@@ -202,7 +268,10 @@ def cmd_run(args) -> int:
             sys.stderr.write(f"iteration {rec['iteration']:>3}: entropy {rec['entropy']:.3f}{ig}, "
                              f"policy accuracy on {mdp.name} {m.get('policy_accuracy', float('nan')):.3f}\n")
 
-    execute_run(spec, on_iteration=save)
+    from credtorch.experiment import learned_weights
+
+    _, belief = execute_run(spec, on_iteration=save)
+    print(format_learned_weights(learned_weights(belief.samples, mdp.feature_names), w.tolist()))
     print(f"wrote {out / 'run.json'} and {out / 'belief_samples.npy'}")
     return 0
 
@@ -216,14 +285,54 @@ def asdict_spec(spec) -> dict:
 def cmd_evaluate(args) -> int:
     from credtorch.experiment import evaluate_run
 
+    if args.pictures is not None:
+        pictures = _check_out_dir(args.pictures)
     res = evaluate_run(args.run, args.map, args.samples)
+    if args.pictures is not None:
+        res["pictures"] = _learned_route_pictures(args, res, _out_dir(str(pictures)))
     if args.json:
         print(json.dumps(res))
-    else:
+        return 0
+    print(format_learned_weights(res["learned"], res["true_weights"]))
+    if res["metrics_available"]:
         for name, m in res["maps"].items():
             print(f"{name:>18}: reward difference {m['reward_difference_pct']:8.3f} %, policy accuracy "
                   f"{m['policy_accuracy']:.4f}, Jaccard {m['jaccard']:.4f}")
+    else:
+        print(f"metrics: {res['note']}")
+        print("the learned reward's (the belief mean's) optimal routes:")
+        for name, route in res["routes"].items():
+            first, *rest = _route_text(route)
+            print(f"{name}: {first}")
+            for line in rest:
+                print(line)
+    for path in res.get("pictures", {}).values():
+        print(f"wrote {path}")
     return 0
+
+
+def _learned_route_pictures(args, res: dict, folder: Path) -> dict:
+    """``folder/<map>_learned_route.png`` per map: the belief mean's optimal route (and the true weights' when
+    known); returns map name -> path."""
+    from credtorch.viz import map_figure, route_label, save_figure
+
+    model = res["model"]
+    mean = torch.tensor(res["learned"]["mean"], dtype=torch.float64)
+    out = {}
+    for m in args.map:
+        env, mdp = _load(m, model=model)
+        routes, labels = [], []
+        w, traj = _optimal_route(mdp, mean)
+        routes.append(traj.states)
+        labels.append(route_label("learned reward's route", mdp, w, traj))
+        if res["true_weights"] is not None:
+            wt, tt = _optimal_route(mdp, torch.tensor(res["true_weights"], dtype=torch.float64))
+            routes.append(tt.states)
+            labels.append(route_label("true weights' route", mdp, wt, tt))
+        path = folder / f"{mdp.name}_learned_route.png"
+        save_figure(map_figure(env, mdp, routes, labels), path)
+        out[mdp.name] = str(path)
+    return out
 
 
 QUICK = {"users": 3, "iterations": 10}
@@ -264,10 +373,13 @@ def cmd_experiment(args) -> int:
             folders.append(dest / f"seed{seed}" if args.seeds is not None else dest)
     for f in folders:
         f.mkdir(parents=True, exist_ok=True)
-    bar = _progress(" + ".join(domains), disable=args.quiet)
-    all_results = run_experiments(specs, workers=args.workers, progress=bar, backend=args.backend,
-                                  ray_address=args.ray_address, runs_dirs=[f / "runs" for f in folders])
-    bar(None, None)
+    bar = _Progress(" + ".join(domains), disable=args.quiet)
+    try:
+        all_results = run_experiments(specs, workers=args.workers, progress=None if args.quiet else bar,
+                                      backend=args.backend,
+                                      ray_address=args.ray_address, runs_dirs=[f / "runs" for f in folders])
+    finally:
+        bar.close()
     by_domain: dict[str, list[dict]] = {}
     for results, dest in zip(all_results, folders):
         timings = results.pop("_timings")
@@ -313,23 +425,29 @@ def cmd_report(args) -> int:
     return 0
 
 
-def _progress(label: str, disable: bool = False):
-    from tqdm import tqdm
+class _Progress:
+    """The experiment's progress bar on stderr (tqdm): answered queries of all runs, with whole runs done as
+    a postfix; a :data:`credtorch.experiment.Progress` callback. Shown from the first call (before any run
+    finishes); nothing at all when ``disable`` (``--quiet``)."""
 
-    state: dict = {}
+    def __init__(self, label: str, disable: bool = False):
+        self.label, self.disable, self.bar = label, disable, None
 
-    def update(done, total):
-        if disable:
+    def __call__(self, done: int, total: int, runs_done: int, runs_total: int) -> None:
+        if self.disable:
             return
-        if done is None:
-            if "bar" in state:
-                state["bar"].close()
-            return
-        if "bar" not in state:
-            state["bar"] = tqdm(total=total, desc=label, unit="run", file=sys.stderr)
-        state["bar"].update(done - state["bar"].n)
+        if self.bar is None:
+            from tqdm import tqdm
 
-    return update
+            self.bar = tqdm(total=total, desc=self.label, unit="query", file=sys.stderr, dynamic_ncols=True,
+                            postfix=f"runs {runs_done}/{runs_total}")
+        self.bar.set_postfix_str(f"runs {runs_done}/{runs_total}", refresh=False)
+        self.bar.update(done - self.bar.n)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
 
 
 def _box_iterations(values: list[int] | None, last: int) -> list[int] | None:
@@ -361,7 +479,25 @@ def _write_report(results: dict, dest: Path, box_iterations: list[int] | None = 
 def cmd_bench(args) -> int:
     from credtorch.bench import run_benchmarks
 
-    results = run_benchmarks(quick=args.quick, skip_queries=args.core_only)
+    state: dict = {}
+
+    def progress(step: str, done: int, total: int) -> None:  # on stderr: stdout keeps the numbers (--json)
+        if args.quiet:
+            return
+        if "bar" not in state:
+            from tqdm import tqdm
+
+            state["bar"] = tqdm(total=total, desc="bench", unit="benchmark", file=sys.stderr,
+                                postfix=step)
+        bar = state["bar"]
+        bar.set_postfix_str(step, refresh=False)
+        bar.update(done - bar.n)
+
+    try:
+        results = run_benchmarks(quick=args.quick, skip_queries=args.core_only, progress=progress)
+    finally:
+        if "bar" in state:
+            state["bar"].close()
     if args.json:
         print(json.dumps(results, indent=2))
     else:
@@ -401,6 +537,7 @@ def _model_argument(p) -> None:
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="cred", description="CRED: active preference learning with counterfactual reasoning "
                                          "and environment design.")
+    p.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
     p.add_argument("--threads", type=int, default=1,
                    help="torch threads (default 1: these small tensor operations run fastest on one)")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -432,8 +569,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--method", required=True, help="rr, mbp, mbp-ed, cr or cred")
     r.add_argument("--true-weights", required=True, help="the simulated user's weights, norm <= 1")
     r.add_argument("--iterations", type=int, default=30)
-    r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--out", required=True, help="folder for run.json and belief_samples.npy")
+    r.add_argument("--seed", type=int, default=0, help="seed of the answers and the queries (>= 0; default 0)")
+    r.add_argument("--out", required=True, help="folder for run.json and belief_samples.npy (made with its "
+                                                "parents; a folder that already holds a run needs --force)")
+    r.add_argument("--force", action="store_true", help="overwrite the run already in --out")
     r.add_argument("--test-map", action="append", help="a map to evaluate on (repeatable; default: the "
                                                        "domain's bundled test maps)")
     r.add_argument("--quiet", action="store_true")
@@ -441,9 +580,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_run)
 
     e = sub.add_parser("evaluate", help="the metrics of a run's final belief on maps")
-    e.add_argument("--run", required=True, help="a folder written by cred run")
+    e.add_argument("--run", required=True, help="a folder written by cred run, or a person's session "
+                                                "(cred ask: no true weights, so the learned reward's routes "
+                                                "instead of the metrics)")
     e.add_argument("--map", required=True, action="append", help=map_help + " (repeatable)")
-    e.add_argument("--samples", type=int, default=100, help="belief samples per metric")
+    e.add_argument("--samples", type=int, default=100, help="belief samples per metric (>= 1; default 100)")
+    e.add_argument("--pictures", metavar="DIR", help="also draw the learned reward's route on each map: "
+                                                     "DIR/<map>_learned_route.png")
     e.add_argument("--json", action="store_true")
     e.set_defaults(func=cmd_evaluate)
 
@@ -485,6 +628,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--quick", action="store_true", help="fewer repetitions")
     b.add_argument("--core-only", action="store_true",
                    help="only planning, MCMC and information gain (not the query generators)")
+    b.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
     b.set_defaults(func=cmd_bench)
 
     cq = sub.add_parser("compare-queries", help="every method's query scored on the same beliefs (beliefs "
