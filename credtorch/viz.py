@@ -1,7 +1,10 @@
 """Pictures of maps and routes (matplotlib figures; the caller decides where they go).
 
 Terrain colours are the paper's (Fig. 2): brick red, gravel gray, sand moccasin, grass green. Street
-graphs are drawn with osmnx; routes in blue, the start as a white circle and the goal as a yellow star.
+graphs are drawn with osmnx; routes in blue, orange, purple, red (in that order), the start as a white
+circle and the goal as a yellow star. The legend, below the map (outside the axes, so it never covers the
+start, the goal or a route), names the start and the goal with their states, every route with its label
+(:func:`route_label`: the weights and the route's features, by name) and, on a grid, the terrains.
 """
 
 from __future__ import annotations
@@ -23,9 +26,64 @@ from credtorch.envs.street import StreetGrid, StreetMap  # noqa: E402
 ROUTE_COLOURS = ("tab:blue", "tab:orange", "tab:purple", "tab:red")
 
 
+def _named(names: Sequence[str], values: Sequence[float], fmt: str) -> str:
+    return ", ".join(f"{n} {format(float(v), fmt)}" for n, v in zip(names, values))
+
+
+def route_label(prefix: str, mdp: TabularMDP, weights=None, trajectory=None) -> str:
+    """A legend label naming the features: ``"<prefix>: w = brick -0.4, gravel +0.1, ..."`` for the
+    weights ``[D]`` it is optimal for, and a second line ``"Phi = brick 0, gravel 3, ... (N moves)"`` with the
+    route's feature totals (:class:`credtorch.types.Trajectory`) when given."""
+    names = mdp.feature_names
+    text = prefix
+    if weights is not None:
+        text += ": w = " + _named(names, [float(x) for x in weights], "+.2g")
+    if trajectory is not None:
+        text += ("\n" if weights is not None else ": ") + "Φ = " + _named(
+            names, trajectory.features.tolist(), ".3g") + f" ({len(trajectory.actions)} moves)"
+    return text
+
+
+def save_figure(fig: plt.Figure, path, dpi: int = 120) -> None:
+    """Write ``fig`` to ``path`` (the format from the suffix), trimmed to what is drawn, and close it."""
+    try:
+        fig.savefig(path, dpi=dpi, bbox_inches="tight")
+    finally:
+        plt.close(fig)
+
+
+def _endpoint_handles(start_text: str, goal_text: str) -> list:
+    return [plt.Line2D([], [], marker="o", ms=9, mfc="white", mec="black", ls="none",
+                       label=f"start {start_text}"),
+            plt.Line2D([], [], marker="*", ms=13, mfc="gold", mec="black", ls="none", label=f"goal {goal_text}")]
+
+
+def _legend_below(ax, handles: list, ncol: int) -> None:
+    """The legend under the axes (outside them: it covers nothing on the map)."""
+    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.02), ncol=ncol, fontsize=7,
+              frameon=False)
+
+
+def _route_legend(fig: plt.Figure, ax) -> None:
+    """The routes' labels, one per row, right under the map's own legend (start, goal, terrains), and a
+    layout that leaves room for both, so a plain ``savefig`` shows everything."""
+    from matplotlib.transforms import ScaledTranslation
+
+    handles, labels = ax.get_legend_handles_labels()  # the routes: only they carry labels
+    if handles:
+        first = ax.get_legend()
+        fig.canvas.draw()  # the first legend's height, in inches, does not depend on the layout
+        height = first.get_window_extent().height / fig.dpi
+        ax.add_artist(first)
+        ax.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, -0.02), ncol=1, fontsize=7,
+                  frameon=False, bbox_transform=ax.transAxes + ScaledTranslation(0, -height, fig.dpi_scale_trans))
+    fig.tight_layout()
+
+
 def map_figure(env: Environment, mdp: TabularMDP, routes: Sequence[Sequence[int]] = (),
                labels: Sequence[str] = (), title: str | None = None) -> plt.Figure:
-    """The map with zero or more routes (state indices of ``mdp``) drawn on it."""
+    """The map with zero or more routes (state indices of ``mdp``) drawn on it, ``labels[k]`` naming route
+    ``k`` in the legend (see :func:`route_label`), the start and goal marked and named in the legend."""
     if isinstance(env, GridWorld):
         return _grid_figure(env, mdp, routes, labels, title)
     return _street_figure(env, mdp, routes, labels, title)
@@ -51,13 +109,11 @@ def _grid_figure(env: GridWorld, mdp: TabularMDP, routes, labels, title) -> plt.
     gr, gc = env.goal
     ax.plot(sc, sr, "o", ms=10, mfc="white", mec="black")
     ax.plot(gc, gr, "*", ms=16, mfc="gold", mec="black")
-    handles = [Patch(color=TERRAIN_COLOURS[t], label=t) for t in TERRAINS]
-    if labels:
-        handles += ax.get_legend_handles_labels()[0]
-    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.04), ncol=4, fontsize=7,
-              frameon=False)
+    handles = _endpoint_handles(f"(row {sr}, col {sc})", f"(row {gr}, col {gc})")
+    handles += [Patch(color=TERRAIN_COLOURS[t], label=t) for t in TERRAINS]
+    _legend_below(ax, handles, ncol=6)
     ax.set_title(title or env.name)
-    fig.tight_layout()
+    _route_legend(fig, ax)
     return fig
 
 
@@ -73,16 +129,18 @@ def _street_figure(env: StreetMap | StreetGrid, mdp: TabularMDP, routes, labels,
         nodes = [mdp.state_labels[s] for s in route]
         colour = ROUTE_COLOURS[k % len(ROUTE_COLOURS)]
         if len(nodes) > 1:  # along the streets' geometry
-            ox.plot_graph_route(G, nodes, ax=ax, route_color=colour, route_linewidth=3, route_alpha=0.8,
-                                orig_dest_size=0, show=False, close=False)
+            # earlier routes wider, so a later route on the same streets leaves them visible
+            ox.plot_graph_route(G, nodes, ax=ax, route_color=colour, route_linewidth=3 + 3 * (len(routes) - 1 - k),
+                                route_alpha=0.8, orig_dest_size=0, show=False, close=False)
         if k < len(labels):
-            ax.plot([], [], "-", lw=3, color=colour, label=labels[k])
+            ax.plot([], [], "-", lw=3 + 3 * (len(routes) - 1 - k), color=colour, label=labels[k])
     for node, style in ((env.start, dict(marker="o", ms=11, mfc="white", mec="black")),
                         (env.goal, dict(marker="*", ms=18, mfc="gold", mec="black"))):
         ax.plot(float(G.nodes[node]["x"]), float(G.nodes[node]["y"]), linestyle="none", zorder=5, **style)
-    if labels:
-        ax.legend(loc="lower right", fontsize=8)
+    handles = _endpoint_handles(f"(node {env.start})", f"(node {env.goal})")
+    _legend_below(ax, handles, ncol=2)
     ax.set_title(title or env.name)
+    _route_legend(fig, ax)
     if env.name in ("helsinki", "karhula", "san_francisco") or not isinstance(env, StreetGrid):
         ax.annotate("(c) OpenStreetMap contributors, ODbL", (0.01, 0.01), xycoords="axes fraction",
                     fontsize=7, color="#555555")

@@ -102,11 +102,13 @@ def test_curves_have_one_line_per_method_and_colours(results):
 
 def test_boxplots_means_and_iterations(results):
     fig = report.metric_boxplots(results, iterations=[0, 2, 5, 99])  # 99 is not available: dropped
-    assert len(fig.axes) == 3
+    assert len(fig.axes) == 6  # a row of every iteration, and a row of the later ones zoomed
     ax = fig.axes[1]
     assert [t.get_text() for t in ax.get_xticklabels()] == ["0", "2", "5"]
+    assert [t.get_text() for t in fig.axes[4].get_xticklabels()] == ["2", "5"]
     means = [ln for ln in ax.get_lines() if ln.get_marker() == "^"]
     assert len(means) == 3 * 5
+    assert len([ln for ln in fig.axes[4].get_lines() if ln.get_marker() == "^"]) == 2 * 5
     assert all(matplotlib.colors.to_hex(ln.get_markerfacecolor()) == "#000000" for ln in means)
     # each mean triangle sits at the mean of the users x test-maps values
     cred_last = report.metric_values(results, "cred", "policy_accuracy", 5)
