@@ -16,6 +16,10 @@ Each figure is the best of a few repetitions (the least disturbed by other work 
   the training and the three test maps) per method and domain, and from them an estimate of the whole
   reproduction (10 users x 30 iterations x 5 methods x 2 domains) spread over the machine's cores.
   The measured wall time of a real run is in the README.
+
+Progress: ``run_benchmarks(progress=...)`` calls ``progress(step, done, total)`` before each of its
+``total`` steps (the three core benchmarks, then one per method and domain of the query benchmarks) and
+once at the end (``done == total``); ``cred bench`` draws it as a bar on stderr.
 """
 
 from __future__ import annotations
@@ -38,17 +42,39 @@ def _best_time(fn: Callable[[], object], repeats: int) -> float:
     return best
 
 
-def run_benchmarks(quick: bool = False, skip_queries: bool = False) -> dict:
+#: ``progress(step, done, total)``: the step about to run, the steps done and all of them.
+ProgressFn = Callable[[str, int, int], None]
+
+CORE_STEPS = ("value iteration", "MCMC", "information gain")
+
+
+def query_steps() -> list[str]:
+    """The query benchmarks' steps, in the order they run: ``"<method> <domain>"``."""
+    from credtorch.methods import METHODS
+
+    return [f"{method} {domain}" for domain in ("gridworld", "street") for method in METHODS]
+
+
+def run_benchmarks(quick: bool = False, skip_queries: bool = False, progress: ProgressFn | None = None) -> dict:
     from credtorch.belief import Belief, sample_unit_ball
     from credtorch.envs import load_mdp
     from credtorch.planning import ValueIteration, rollout
     from credtorch.queries import information_gain
+
+    steps = list(CORE_STEPS) + ([] if skip_queries else query_steps())
+    counter = {"done": 0}
+
+    def step(name: str | None = None) -> None:
+        if progress is not None:
+            progress(name or "done", counter["done"], len(steps))
+        counter["done"] += 1
 
     reps = 2 if quick else 5
     g = torch.Generator().manual_seed(0)
     out: dict = {"machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
                              "torch_threads": torch.get_num_threads(), "torch": torch.__version__}}
 
+    step(CORE_STEPS[0])
     mdp = load_mdp("arid_highlands")
     w = sample_unit_ball(1000, 4, g)
     vi = ValueIteration()
@@ -57,6 +83,7 @@ def run_benchmarks(quick: bool = False, skip_queries: bool = False) -> dict:
     out["value_iteration"] = {"grid15_solves_per_s": 1000 / t_plan, "grid15_rollouts_per_s": 1000 / t_both,
                               "batch": 1000, "horizon": mdp.horizon}
 
+    step(CORE_STEPS[1])
     true_w = torch.tensor([-0.5, 0.3, -0.6, 0.2], dtype=torch.float64)
     psi = torch.randint(-6, 7, (30, 4), generator=g).double()
     answers = torch.where(psi @ true_w >= 0, 1.0, -1.0)
@@ -68,6 +95,7 @@ def run_benchmarks(quick: bool = False, skip_queries: bool = False) -> dict:
                    "samples": int(results[-1].samples.shape[0]), "answers": 30,
                    "acceptance": results[-1].diagnostics["acceptance"]}
 
+    step(CORE_STEPS[2])
     feats = torch.randint(0, 30, (20, 4), generator=g).float()
     pairs = torch.triu_indices(20, 20, 1).T
     psi_pairs = feats[pairs[:, 0]] - feats[pairs[:, 1]]
@@ -76,11 +104,13 @@ def run_benchmarks(quick: bool = False, skip_queries: bool = False) -> dict:
     out["information_gain"] = {"pair_samples_per_s": psi_pairs.shape[0] * samples.shape[0] / t_ig,
                                "ms_190x5000": 1000 * t_ig}
     if not skip_queries:
-        out["queries"], out["reproduction"] = _query_benchmarks(1 if quick else 3)
+        out["queries"], out["reproduction"] = _query_benchmarks(1 if quick else 3, step)
+    counter["done"] = len(steps)
+    step()
     return out
 
 
-def _query_benchmarks(reps: int) -> tuple[dict, dict]:
+def _query_benchmarks(reps: int, step: Callable[[str], None] = lambda name: None) -> tuple[dict, dict]:
     from credtorch.belief import Belief
     from credtorch.envs import load_environment
     from credtorch.loop import LoopConfig, active_preference_learning
@@ -98,6 +128,7 @@ def _query_benchmarks(reps: int) -> tuple[dict, dict]:
         psi = torch.randint(-4, 5, (10, train.feature_dim), generator=g).double()
         belief = Belief.prior(train.feature_dim, g).update_many(psi, torch.where(psi @ true_w >= 0, 1.0, -1.0), g)
         for method in METHODS:
+            step(f"{method} {domain}")
             gen = make_generator(method, domain, env)
             queries[f"{method.replace('-', '_')}_{tag}_s"] = _best_time(lambda: gen.propose(belief, train, g), reps)
             user = SimulatedUser(true_w, torch.Generator().manual_seed(2))

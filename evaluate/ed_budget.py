@@ -11,13 +11,15 @@ For reference, the same belief gets an RR query and a CR query (no environment d
 
 Only the training map and the designed environments are used: nothing here looks at a test map, so the
 defaults it informs are not tuned on the test maps. Output: a JSON file (every value) and a markdown table
-on stdout (mean over users x answers x seeds).
+on stdout (mean over users x answers x seeds). A progress bar on stderr counts the proposed queries (and
+the beliefs built); ``--quiet`` turns it off.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -47,26 +49,34 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path)
+    p.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
+    from tqdm import tqdm
 
     env = load_environment(DEFAULT_TRAIN_MAP[args.domain])
     train = env.to_mdp()
     space = design_space(args.domain, env)
     users = ground_truth_weights(train.feature_dim, num_users=10, seed=args.seed)[: args.users]
     rows: list[dict] = []
+    # per (user, answers): the belief, an RR and a CR query, and seeds x budgets CRED queries
+    steps = len(users) * len(args.answers) * (3 + args.seeds * len(args.budgets))
+    bar = tqdm(total=steps, desc=f"ed_budget {args.domain}", unit="step", file=sys.stderr, disable=args.quiet)
     for u, w in enumerate(users):
         for k in args.answers:
+            bar.set_postfix_str(f"user {u}, {k} answers", refresh=False)
             rng = torch.Generator().manual_seed(1000 * args.seed + u)
             user = SimulatedUser(w, torch.Generator().manual_seed(2000 * args.seed + u))
             belief, _ = active_preference_learning(Counterfactual(), user, Belief.prior(train.feature_dim, rng),
                                                    train, rng, LoopConfig(iterations=k))
+            bar.update()
             for name in ("rr", "cr"):
                 gen = make_generator(name, args.domain, env)
                 t = time.perf_counter()
                 q = gen.propose(belief, train, torch.Generator().manual_seed(u))
                 rows.append({"user": u, "answers": k, "method": name, "seed": 0,
                              "info_gain": float(q.info_gain), "seconds": time.perf_counter() - t})
+                bar.update()
             for budget in args.budgets:
                 n0, n_bo = parse_budget(budget)
                 ed = EnvironmentDesign(Counterfactual(), space, EnvironmentDesignConfig(num_initial=n0,
@@ -76,6 +86,8 @@ def main(argv: list[str] | None = None) -> int:
                     q = ed.propose(belief, train, torch.Generator().manual_seed(10_000 + 100 * u + s))
                     rows.append({"user": u, "answers": k, "method": f"cred {budget}", "seed": s,
                                  "info_gain": float(q.info_gain), "seconds": time.perf_counter() - t})
+                    bar.update()
+    bar.close()
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps({"domain": args.domain, "args": {k: str(v) for k, v in vars(args).items()},
