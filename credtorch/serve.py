@@ -1,0 +1,405 @@
+"""``cred serve``: a person answers preference queries in a local web page (issue 10, section 2).
+
+The page (``credtorch/web/``: ``index.html``, ``app.js``, ``style.css``; plain HTML and JavaScript, no build
+step) shows the two routes of the current question as a picture (the session's ``query_NNN.png``,
+:meth:`credtorch.session.Session.save_picture`) and as text (features with names and units), buttons
+"route A" / "about equal" / "route B" / "undo", the round, and the learned weights with their spread.
+Everything durable is the session's (:mod:`credtorch.session`): the same folder, log and belief as
+``cred ask``, so a session moves between the two; a server killed at any moment (SIGKILL included) has
+every answer it acknowledged, and ``cred serve --session DIR`` resumes it.
+
+HTTP API (JSON; errors are ``{"error": "<one line>"}``):
+
+``GET /api/query``
+    the current question, :meth:`Session.present` with ``picture`` a URL: ``{"done": false, "id",
+    "round", "rounds", "answers", "map", "designed", "equal_allowed", "picture", "a", "b"}``, each route
+    ``{"states", "moves", "reached_goal", "features": [{"name", "value", "unit"}], "colour"}`` (the
+    route's colour in the picture, :data:`credtorch.viz.ROUTE_COLOURS`). When every round is answered:
+    ``{"done": true, "id": "done-<answers>", "round": null, "rounds", "answers", "message"}``.
+``POST /api/answer``
+    body ``{"id": <the question's id>, "answer": "a" | "b" | "equal"}``; answers the question, durably
+    (:meth:`Session.submit`), and returns the next question (as ``GET /api/query``). An ``id`` that is
+    not the current question's (answered already: a double click, another tab; or undone) is 409 and is
+    not counted; so is any answer once every round is answered.
+``POST /api/undo``
+    body ``{"id": <the id shown>}``: takes back the last answer (:meth:`Session.undo`) and returns the
+    question asked again. An ``id`` that is not the current one, or nothing to undo, is 409.
+``GET /api/belief``
+    :meth:`Session.belief_summary`: ``{"feature_names", "mean", "std", "answers", "rounds"}`` (posterior
+    mean and standard deviation of ``w``, each ``[D]``) and ``"samples"``, the number of belief samples.
+``GET /pictures/query_NNN.png``
+    a question's picture from the session folder.
+
+A malformed request (a body that is not JSON or not an object, a missing field, a field of the wrong type,
+an unknown answer) is 400 with a one-line reason; a POST that does not say ``Content-Type:
+application/json`` is 415 (so a form on another web site cannot answer: browsers send JSON across sites
+only after a CORS preflight, which this server never grants); a body over :data:`MAX_BODY` bytes is 413.
+Bound to a loopback address (the default, 127.0.0.1), only requests whose ``Host`` is a loopback name
+are served (Starlette's ``TrustedHostMiddleware``), so another site cannot reach the page by DNS
+rebinding. An unexpected error in a request is 500 with one line (and one line on the server's standard
+error); the server goes on.
+
+Computing the next question and updating the belief take seconds: they run in worker threads
+(``starlette.concurrency.run_in_threadpool``), never on the event loop; :class:`Session` is thread-safe,
+and answers and undos are taken one at a time (:attr:`SessionApi._writes`), so two requests for one
+question count once.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import sys
+import threading
+from dataclasses import replace
+from pathlib import Path
+from typing import Any, Callable
+
+from credtorch.errors import CredError
+from credtorch.session import (ANSWER_CODES, DEFAULT_EQUAL_BAND, DEFAULT_ROUNDS, RUN_FILE, SAMPLES_FILE, Session,
+                               SessionConfig, StaleQuery, _band, _non_negative_int, _positive_int, read_config)
+
+#: Where the page's files are (package data).
+WEB_DIR = Path(__file__).resolve().parent / "web"
+#: The largest request body accepted, in bytes (an answer is under 100).
+MAX_BODY = 16 * 1024
+DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 8765
+#: ``Host`` header names served when the server listens on a loopback address.
+LOOPBACK_NAMES = ("127.0.0.1", "localhost", "::1")
+PICTURE = re.compile(r"query_\d{3,}\.png")
+NO_STORE = {"Cache-Control": "no-store"}
+
+
+class ApiError(Exception):
+    """A request the API refuses: HTTP ``status`` and a one-line ``message``."""
+
+    def __init__(self, status: int, message: str) -> None:
+        super().__init__(message)
+        self.status = status
+        self.message = " ".join(str(message).split())
+
+
+class SessionApi:
+    """The API's work on one open :class:`Session`, in plain synchronous methods (the routes of
+    :func:`build_app` run them in worker threads). Each returns a JSON-ready dict or raises
+    :class:`ApiError`."""
+
+    def __init__(self, session: Session) -> None:
+        self.session = session
+        self._writes = threading.Lock()  # answers and undos one at a time (check, then act)
+        self._draw = threading.Lock()
+        self._drawn: set[str] = set()  # ids of the questions whose picture this server has drawn
+
+    # -- reading -----------------------------------------------------------------------------------------
+    def _done(self) -> dict:
+        s = self.session
+        n, rounds = s.num_answers, s.config.rounds
+        return {"done": True, "id": f"done-{n}", "round": None, "rounds": rounds, "answers": n,
+                "message": f"all {rounds} rounds answered: {s.folder / RUN_FILE} and {SAMPLES_FILE} hold the "
+                           f"learned belief (cred evaluate --run {s.folder} --map MAP)"}
+
+    def query(self) -> dict:
+        """The current question (computed when needed, its picture drawn once per question), or the
+        finished state (module docstring)."""
+        from matplotlib.colors import to_hex
+
+        from credtorch.viz import ROUTE_COLOURS
+
+        s = self.session
+        if s.finished:
+            return self._done()
+        pending = s.current_query()
+        with self._draw:
+            if pending.id not in self._drawn:
+                s.save_picture(pending)
+                self._drawn.add(pending.id)
+        shown = s.present(pending)
+        shown["picture"] = f"/pictures/{shown['picture']}?v={pending.id}"
+        for k, side in enumerate(("a", "b")):
+            shown[side]["colour"] = to_hex(ROUTE_COLOURS[k])
+        shown.update(done=False, answers=pending.round - 1, equal_allowed=s.config.likelihood.allows_equal)
+        return shown
+
+    def belief(self) -> dict:
+        """The learned weights: :meth:`Session.belief_summary` and the number of samples."""
+        summary = self.session.belief_summary()
+        summary["samples"] = int(self.session.belief.samples.shape[0])
+        return summary
+
+    # -- writing -----------------------------------------------------------------------------------------
+    def _current_id(self) -> str:
+        s = self.session
+        return self._done()["id"] if s.finished else s.current_query().id
+
+    def answer(self, query_id: str, answer: str) -> dict:
+        """Record ``answer`` to the question ``query_id`` (it must be the current one) and return the next
+        question."""
+        s = self.session
+        with self._writes:
+            if s.finished:
+                raise ApiError(409, f"all {s.config.rounds} rounds are answered; this answer is not counted")
+            round_text = query_id.split("-", 1)[0]
+            if round_text != str(s.num_answers + 1):  # an older round: stale, without computing anything
+                raise ApiError(409, f"query {query_id} is not the current one (round {s.num_answers + 1}): "
+                                    "not counted")
+            try:
+                s.submit(answer, query_id)
+            except StaleQuery as e:
+                raise ApiError(409, str(e)) from None
+            except CredError as e:
+                raise ApiError(400, str(e)) from None
+        return self.query()
+
+    def undo(self, query_id: str) -> dict:
+        """Take back the last answer, if ``query_id`` is the id now shown; return the question asked again."""
+        s = self.session
+        with self._writes:
+            current = self._current_id()
+            if query_id != current:
+                raise ApiError(409, f"{query_id} is not the question now shown ({current}): nothing undone")
+            if not s.undo():
+                raise ApiError(409, "nothing to undo yet")
+        return self.query()
+
+
+# -- requests ----------------------------------------------------------------------------------------------
+async def _json_object(request) -> dict:
+    """The request's body as a JSON object (415, 413 or 400 otherwise)."""
+    ctype = request.headers.get("content-type", "").split(";", 1)[0].strip().lower()
+    if ctype != "application/json":
+        raise ApiError(415, "send a JSON body with Content-Type: application/json")
+    body = bytearray()
+    async for chunk in request.stream():
+        body += chunk
+        if len(body) > MAX_BODY:
+            raise ApiError(413, f"the body is larger than {MAX_BODY} bytes")
+    try:
+        data = json.loads(bytes(body))
+    except ValueError as e:  # JSONDecodeError and UnicodeDecodeError
+        raise ApiError(400, f"the body is not JSON ({e})") from None
+    if not isinstance(data, dict):
+        raise ApiError(400, f"the body must be a JSON object like {{\"id\": ..., ...}}, not {type(data).__name__}")
+    return data
+
+
+def _string_field(data: dict, name: str) -> str:
+    if name not in data:
+        raise ApiError(400, f"missing field {name!r}")
+    value = data[name]
+    if not isinstance(value, str):
+        raise ApiError(400, f"field {name!r} must be a string, not {json.dumps(value)[:40]}")
+    return value
+
+
+def _answer_field(data: dict) -> str:
+    word = _string_field(data, "answer")
+    if word not in ANSWER_CODES:
+        *first, last = [repr(w) for w in ANSWER_CODES]
+        choices = f"{', '.join(first)} or {last}"
+        raise ApiError(400, f"answer must be {choices}, not {json.dumps(word)[:40]}")
+    return word
+
+
+def _log_line(text: str) -> None:
+    sys.stderr.write(" ".join(f"cred serve: {text}".split()) + "\n")
+    sys.stderr.flush()
+
+
+def build_app(session: Session, allowed_hosts: list[str] | None = None):
+    """The Starlette application of the page and the API (module docstring) over an open ``session``.
+    ``allowed_hosts``: the ``Host`` names served (None: any; :func:`cmd_serve` passes
+    :data:`LOOPBACK_NAMES` when it listens on a loopback address)."""
+    from starlette.applications import Starlette
+    from starlette.concurrency import run_in_threadpool
+    from starlette.exceptions import HTTPException
+    from starlette.middleware import Middleware
+    from starlette.middleware.trustedhost import TrustedHostMiddleware
+    from starlette.responses import FileResponse, JSONResponse
+    from starlette.routing import Mount, Route
+    from starlette.staticfiles import StaticFiles
+
+    api = SessionApi(session)
+
+    def endpoint(work: Callable[[Any], Any]):
+        """A route: ``work(request)`` (a coroutine) to JSON; refusals and failures to one-line errors."""
+
+        async def route(request):
+            try:
+                return JSONResponse(await work(request), headers=NO_STORE)
+            except ApiError as e:
+                return JSONResponse({"error": e.message}, status_code=e.status, headers=NO_STORE)
+            except Exception as e:  # nothing a request does stops the server
+                _log_line(f"internal error in {request.method} {request.url.path}: {type(e).__name__}: {e}")
+                return JSONResponse({"error": " ".join(f"internal error: {type(e).__name__}: {e}".split())},
+                                    status_code=500, headers=NO_STORE)
+
+        return route
+
+    async def get_query(request):
+        return await run_in_threadpool(api.query)
+
+    async def get_belief(request):
+        return await run_in_threadpool(api.belief)
+
+    async def post_answer(request):
+        data = await _json_object(request)
+        query_id, word = _string_field(data, "id"), _answer_field(data)
+        return await run_in_threadpool(api.answer, query_id, word)
+
+    async def post_undo(request):
+        data = await _json_object(request)
+        return await run_in_threadpool(api.undo, _string_field(data, "id"))
+
+    async def index(request):
+        return FileResponse(WEB_DIR / "index.html", headers=NO_STORE)
+
+    async def picture(request):
+        name = request.path_params["name"]
+        path = session.folder / name
+        if not PICTURE.fullmatch(name) or not path.is_file():
+            raise HTTPException(404, f"no picture {name}")
+        return FileResponse(path, media_type="image/png", headers=NO_STORE)
+
+    async def http_error(request, exc):
+        return JSONResponse({"error": " ".join(str(exc.detail).split())}, status_code=exc.status_code,
+                            headers=getattr(exc, "headers", None))
+
+    routes = [
+        Route("/", index),
+        Route("/api/query", endpoint(get_query)),
+        Route("/api/belief", endpoint(get_belief)),
+        Route("/api/answer", endpoint(post_answer), methods=["POST"]),
+        Route("/api/undo", endpoint(post_undo), methods=["POST"]),
+        Route("/pictures/{name}", picture),
+        Mount("/static", StaticFiles(directory=WEB_DIR), name="static"),
+    ]
+    middleware = [] if allowed_hosts is None else [Middleware(TrustedHostMiddleware, allowed_hosts=allowed_hosts)]
+    app = Starlette(routes=routes, middleware=middleware, exception_handlers={HTTPException: http_error})
+    app.state.api = api
+    return app
+
+
+# -- cred serve --------------------------------------------------------------------------------------------
+def session_config(args, command: str = "serve") -> SessionConfig:
+    """The configuration ``cred ask`` / ``cred serve`` open ``--session`` with: a new session's from
+    ``--map``, ``--method``, ``--seed``, ``--rounds``, ``--equal-band``; a stored one's, where a given option
+    must agree with it (``--rounds`` sets a new total)."""
+    folder = Path(args.session)
+    stored = read_config(folder)
+    if stored is None:
+        if args.map is None or args.method is None:
+            raise CredError(f"{folder} holds no session yet: start one with --map and --method")
+        return SessionConfig(args.map, args.method, 0 if args.seed is None else args.seed,
+                             DEFAULT_ROUNDS if args.rounds is None else args.rounds,
+                             DEFAULT_EQUAL_BAND if args.equal_band is None else args.equal_band)
+    given = {"train_map": None if args.map is None else SessionConfig.map_key(args.map), "method": args.method,
+             "seed": args.seed, "equal_band": args.equal_band}
+    options = {"train_map": "--map", "method": "--method", "seed": "--seed", "equal_band": "--equal-band"}
+    for key, value in given.items():
+        if value is not None and value != getattr(stored, key):
+            raise CredError(f"the session in {folder} was started with {options[key]} {getattr(stored, key)}, "
+                            f"not {value}: leave {options[key]} out to resume it")
+    return stored if args.rounds is None else replace(stored, rounds=args.rounds)
+
+
+def listen(host: str, port: int):
+    """A socket bound to ``host:port`` (``port`` 0: a free one), or a :class:`CredError` saying why not."""
+    import socket
+
+    try:
+        family, kind, proto, _, address = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM,
+                                                             flags=socket.AI_PASSIVE)[0]
+    except (socket.gaierror, UnicodeError) as e:
+        raise CredError(f"--host {host}: not an address of this machine ({e})") from None
+    sock = socket.socket(family, kind, proto)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind(address)
+    except OSError as e:
+        sock.close()
+        raise CredError(f"cannot listen on {host}:{port} ({e.strerror or e}); choose another --port") from None
+    return sock
+
+
+def _is_loopback(host: str) -> bool:
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def cmd_serve(args) -> int:
+    """``cred serve``: the page and its API on ``--host:--port`` until Ctrl-C."""
+    try:
+        import starlette  # noqa: F401
+        import uvicorn
+    except ImportError:
+        raise CredError("cred serve needs starlette and uvicorn: pip install starlette uvicorn") from None
+    folder = Path(args.session)
+    resumed = read_config(folder) is not None
+    config = session_config(args)
+    sock = listen(args.host, args.port)  # before the session: a busy port touches nothing
+    try:
+        session = Session.open(folder, config)
+    except BaseException:
+        sock.close()
+        raise
+    with session:
+        for note in session.notices:
+            _log_line(note)
+        host, port = sock.getsockname()[:2]
+        shown = f"[{host}]" if ":" in host else host
+        c = session.config
+        print(f"{'resumed' if resumed else 'new'} session {folder}: method {c.method} on {c.train_map}, "
+              f"{session.num_answers} of {c.rounds} rounds answered", flush=True)
+        if not _is_loopback(args.host):
+            print(f"listening on {args.host}: anyone who can reach this machine can answer", flush=True)
+        print(f"open http://{shown}:{port}/ in a browser (Ctrl-C to stop)", flush=True)
+        app = build_app(session, list(LOOPBACK_NAMES) if _is_loopback(args.host) else None)
+        server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning", access_log=False,
+                                               lifespan="off", timeout_graceful_shutdown=5))
+        try:
+            server.run(sockets=[sock])
+        except KeyboardInterrupt:  # uvicorn stops on Ctrl-C, then raises it again
+            pass
+        finally:
+            sock.close()
+        print(f"stopped: {session.num_answers} answers saved in {folder}; resume with cred serve --session "
+              f"{folder} (or cred ask --session {folder})", flush=True)
+    return 0
+
+
+def _port(text: str) -> int:
+    import argparse
+
+    v = _non_negative_int(text)
+    if v > 65535:
+        raise argparse.ArgumentTypeError(f"a port is 0..65535, got {v}")
+    return v
+
+
+def register(groups: dict) -> None:
+    """Add ``cred serve`` to the top-level subcommands."""
+    p = groups["cred"].add_parser(
+        "serve", help="answer preference queries yourself in a local web page (the session of cred ask)",
+        description="Serves a page that shows each round's two routes (a picture and their features) with "
+                    "buttons route A / about equal / route B / undo, the round and the learned weights. The "
+                    "session folder is cred ask's: every answer is on disk (DIR/answers.jsonl, fsynced) "
+                    "before the next question; 'cred serve --session DIR' or 'cred ask --session DIR' resumes.")
+    p.add_argument("--session", required=True, metavar="DIR", help="the session folder (new, or one to resume)")
+    p.add_argument("--map", help="training map of a new session: a bundled map's name (cred maps list) or a map "
+                                 "file (.json grid, .graphml street)")
+    p.add_argument("--method", help="query method of a new session: rr, mbp, mbp-ed, cr or cred")
+    p.add_argument("--rounds", type=_positive_int, help=f"answers to give (default {DEFAULT_ROUNDS}; on a resume: "
+                                                        "a new total)")
+    p.add_argument("--seed", type=_non_negative_int, help="seed of the session's queries and belief (default 0)")
+    p.add_argument("--equal-band", type=_band, metavar="DELTA",
+                   help=f"weak-preference threshold (default {DEFAULT_EQUAL_BAND}; 0 turns 'about equal' off)")
+    p.add_argument("--host", default=DEFAULT_HOST,
+                   help=f"address to listen on (default {DEFAULT_HOST}: this machine only)")
+    p.add_argument("--port", type=_port, default=DEFAULT_PORT, help=f"port (default {DEFAULT_PORT}; 0: a free one)")
+    p.set_defaults(func=cmd_serve)
