@@ -132,10 +132,34 @@ def cmd_plan(args) -> int:
     from credtorch.planning import ValueIteration, rollout
     from credtorch.users import check_weights
 
-    env, mdp = _load(args.map, args.start, args.goal, args.model)
-    w = check_weights(parse_weights(args.weights), mdp.feature_dim)
-    ro = rollout(ValueIteration(torch.float64).plan(mdp, w.view(1, -1)))
+    reward_model = None
+    if args.reward is not None:
+        from credtorch.reward import load_reward
+
+        reward_model = load_reward(args.reward)
+    model_name = args.model or (reward_model.model if reward_model is not None else "route-cost")
+    env, mdp = _load(args.map, args.start, args.goal, model_name)
+    w = (reward_model.weights_for(mdp) if reward_model is not None else
+         check_weights(parse_weights(args.weights), mdp.feature_dim))
+    domain = mdp.meta.get("domain", "gridworld")
+    if args.planner == "exact":
+        planner = ValueIteration(torch.float64)
+    else:
+        from credtorch.planning.learned import make_planner
+
+        planner = make_planner(args.planner, domain)
+    policy = planner.plan(mdp, w.view(1, -1))
+    ro = rollout(policy)
     traj = ro.trajectory(0, 0)
+    check = None
+    if args.planner != "exact":  # how far the route is from the exact optimum (the learned planner's gap)
+        best = rollout(ValueIteration(torch.float64).plan(mdp, w.view(1, -1)))
+        r_best = float(route_returns(best, w)[0, 0]) + (mdp.goal_bonus if bool(best.reached_goal[0, 0]) else 0.0)
+        r_got = float(route_returns(ro, w)[0, 0]) + (mdp.goal_bonus if traj.reached_goal else 0.0)
+        check = {"planner": args.planner, "optimal_return": r_best, "gap": r_best - r_got,
+                 "gap_pct_of_w_phi": 100.0 * (r_best - r_got) / max(abs(float(w @ best.features[0, 0])), 1e-12)}
+        if args.planner == "checked":
+            check["fallback"] = planner.stats.fallback > 0
     reward = float(w @ traj.features)
     n = len(traj.actions)
     model = mdp.model_summary()
@@ -150,6 +174,8 @@ def cmd_plan(args) -> int:
                "move_costs": [float(mdp.move_cost[s, a]) for s, a in zip(traj.states[:-1], traj.actions)]}
         if scale is not None:
             out["feature_scale"] = scale
+        if check is not None:
+            out["planner_check"] = check
         print(json.dumps(out))
         return 0
     from credtorch.experiment import describe_route
@@ -162,6 +188,12 @@ def cmd_plan(args) -> int:
     print(f"  model {model['name']}: discount {model['discount']:g}, move cost {model['step_cost']:g} x |f|, "
           f"goal reward {mdp.goal_bonus:g}, horizon {horizon}")
     print(f"  reward w.Phi = {reward:.6g}; the model's return = {ret:.6g}")
+    if check is not None:
+        extra = (", fell back to exact value iteration" if check.get("fallback") else "")
+        print(f"  planner {args.planner}: {check['gap']:.6g} below the exact optimum "
+              f"({check['gap_pct_of_w_phi']:.3g} % of |w.Phi*|){extra}")
+    if reward_model is not None:
+        print(f"  weights: the learned reward's mean ({args.reward}, {reward_model.num_answers} answers)")
     print("  route: " + " ".join(_fmt(s) for s in traj.labels()))
     return 0
 
@@ -255,7 +287,12 @@ def cmd_run(args) -> int:
         raise CredError(f"{out} already holds a run (run.json): choose another --out, or add --force to "
                         "overwrite it")
     out = _out_dir(args.out)
-    spec = RunSpec(method, args.map, tuple(w.tolist()), args.iterations, args.seed, tests, model=args.model)
+    from credtorch.users import with_equal_band
+    from credtorch.belief.likelihood import BoltzmannLikelihood
+
+    with_equal_band(BoltzmannLikelihood(), args.equal_band)  # a bad band fails before the run
+    spec = RunSpec(method, args.map, tuple(w.tolist()), args.iterations, args.seed, tests, model=args.model,
+                   planner=args.planner, equal_band=args.equal_band)
     state = {"config": asdict_spec(spec), "log": []}
 
     def save(rec, belief):
@@ -369,7 +406,7 @@ def cmd_experiment(args) -> int:
         dest = out / domain if len(domains) > 1 else out
         for seed in seeds:
             specs.append(ExperimentSpec(domain, users, iterations, methods or ExperimentSpec(domain).methods, seed,
-                                        model=args.model))
+                                        model=args.model, planner=args.planner, equal_band=args.equal_band))
             folders.append(dest / f"seed{seed}" if args.seeds is not None else dest)
     for f in folders:
         f.mkdir(parents=True, exist_ok=True)
@@ -493,8 +530,19 @@ def cmd_bench(args) -> int:
         bar.set_postfix_str(step, refresh=False)
         bar.update(done - bar.n)
 
+    if args.scaling and args.weights < 1:
+        raise CredError("--weights must be at least 1")
     try:
-        results = run_benchmarks(quick=args.quick, skip_queries=args.core_only, progress=progress)
+        if args.scaling:
+            from credtorch.bench_scaling import run_scaling, scaling_figure
+
+            results = run_scaling(num_weights=args.weights, repeats=1 if args.quick else 2, progress=progress)
+            fig = Path(args.figure)
+            fig.parent.mkdir(parents=True, exist_ok=True)
+            scaling_figure(results, fig)
+            results["figure"] = str(fig)
+        else:
+            results = run_benchmarks(quick=args.quick, skip_queries=args.core_only, progress=progress)
     finally:
         if "bar" in state:
             state["bar"].close()
@@ -526,6 +574,22 @@ def cmd_compare_queries(args) -> int:
     return 0
 
 
+def _planner_argument(p, text: str = "plans the query generators' routes (counterfactual rollouts, the "
+                                     "mean-belief policy): exact value iteration (default), the shipped "
+                                     "meta-policy (learned), or the meta-policy checked by exact planning "
+                                     "(checked); the metrics always plan exactly") -> None:
+    from credtorch.planning.learned import PLANNERS
+
+    p.add_argument("--planner", choices=PLANNERS, default="exact", help=text)
+
+
+def _equal_band_argument(p) -> None:
+    p.add_argument("--equal-band", type=float, default=0.0, metavar="DELTA",
+                   help="simulated users also answer 'about equal' (Biyik et al. 2019) when the reward "
+                        "difference is within about DELTA; the belief uses the same model (default 0: strict "
+                        "answers, the paper's)")
+
+
 def _model_argument(p) -> None:
     from credtorch.envs.mdp import MODELS
 
@@ -545,12 +609,18 @@ def build_parser() -> argparse.ArgumentParser:
     map_help = "a bundled map's name (cred maps list) or a map file (.json grid, .graphml street)"
     s = sub.add_parser("plan", help="the optimal route for given weights")
     s.add_argument("--map", required=True, help=map_help)
-    s.add_argument("--weights", required=True, help="comma-separated weights, one per feature, norm <= 1")
+    given = s.add_mutually_exclusive_group(required=True)
+    given.add_argument("--weights", help="comma-separated weights, one per feature, norm <= 1")
+    given.add_argument("--reward", help="a learned reward: a run or session folder (cred run, cred ask) or a "
+                                        "file written by cred export; plans with its mean weights")
     s.add_argument("--start", help="start state: 'row,col' on a grid, a node id on a street map")
     s.add_argument("--goal", help="goal state, as --start")
     s.add_argument("--json", action="store_true", help="print one JSON object")
     _model_argument(s)
-    s.set_defaults(func=cmd_plan)
+    _planner_argument(s, "the planner (default exact value iteration; learned: the shipped meta-policy, "
+                         "and the JSON's planner_check gives its gap to the exact optimum; checked: the "
+                         "meta-policy checked and corrected by exact planning)")
+    s.set_defaults(func=cmd_plan, model=None)  # model None: the learned reward's model, else route-cost
 
     m = sub.add_parser("maps", help="bundled maps")
     msub = m.add_subparsers(dest="maps_command", required=True, parser_class=_Parser)
@@ -577,6 +647,8 @@ def build_parser() -> argparse.ArgumentParser:
                                                        "domain's bundled test maps)")
     r.add_argument("--quiet", action="store_true")
     _model_argument(r)
+    _planner_argument(r)
+    _equal_band_argument(r)
     r.set_defaults(func=cmd_run)
 
     e = sub.add_parser("evaluate", help="the metrics of a run's final belief on maps")
@@ -605,6 +677,8 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--ray-address", metavar="ADDR",
                    help="join this Ray cluster (default: start a local one); with --backend ray")
     _model_argument(x)
+    _planner_argument(x)
+    _equal_band_argument(x)
     x.add_argument("--quick", action="store_true", help="3 users, 10 iterations: a few minutes")
     x.add_argument("--out", required=True, help="results folder; each finished run is kept in "
                                                 "OUT[/DOMAIN][/seed<S>]/runs/, and the same command again "
@@ -629,6 +703,12 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--core-only", action="store_true",
                    help="only planning, MCMC and information gain (not the query generators)")
     b.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
+    b.add_argument("--scaling", action="store_true",
+                   help="time against map size: exact, learned and checked planners on grids of side 15-256 and "
+                        "street graphs of about 100-5,000 nodes (credtorch/bench_scaling.py)")
+    b.add_argument("--weights", type=int, default=100, help="--scaling: weight vectors per map (default 100)")
+    b.add_argument("--figure", default="results/meta_policy/scaling.png",
+                   help="--scaling: where the log-log figure goes (default results/meta_policy/scaling.png)")
     b.set_defaults(func=cmd_bench)
 
     cq = sub.add_parser("compare-queries", help="every method's query scored on the same beliefs (beliefs "
@@ -671,7 +751,7 @@ def _register_module(groups: dict, name: str) -> None:
 
 #: Options whose values often start with '-' (negative weights): ``--weights -0.5,0.2`` is read as
 #: ``--weights=-0.5,0.2`` instead of argparse's "expected one argument".
-NEGATIVE_VALUE_OPTIONS = ("--weights", "--true-weights")
+NEGATIVE_VALUE_OPTIONS = ("--weights", "--true-weights", "--center")
 
 
 def _join_negative_values(argv: Sequence[str]) -> list[str]:

@@ -22,7 +22,8 @@ from credtorch.belief.belief import Belief
 from credtorch.envs.maps import load_environment
 from credtorch.loop import LoopConfig, active_preference_learning
 from credtorch.methods import DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, METHODS, make_generator
-from credtorch.users import SimulatedUser, check_weights, ground_truth_weights
+from credtorch.belief.likelihood import BoltzmannLikelihood
+from credtorch.users import SimulatedUser, check_weights, ground_truth_weights, with_equal_band
 
 
 @dataclass(frozen=True)
@@ -38,6 +39,13 @@ class RunSpec:
     user: int = 0
     metric_samples: int = 100
     model: str = "route-cost"  # the planning model (credtorch.envs.mdp.MODELS) of every map of the run
+    planner: str = "exact"  # plans the query generators' routes (credtorch.planning.learned.PLANNERS)
+    equal_band: float = 0.0  # > 0: the user may answer "about equal" (credtorch.users.with_equal_band)
+
+
+#: Spec fields added after runs were stored, with the value every older run had: a stored run without
+#: them is the same run as a spec with these values (so a rerun still resumes it).
+SPEC_DEFAULTS = {"planner": "exact", "equal_band": 0.0}
 
 
 def run_seeds(seed: int, user: int) -> tuple[int, int]:
@@ -54,10 +62,11 @@ def execute_run(spec: RunSpec, on_iteration: Callable | None = None) -> tuple[di
     test = {name: load_environment(name).to_mdp().with_model(spec.model) for name in spec.test_maps}
     true_w = check_weights(torch.tensor(spec.true_weights), train.feature_dim)
     seed_user, seed_algo = run_seeds(spec.seed, spec.user)
-    user = SimulatedUser(true_w, torch.Generator().manual_seed(seed_user))
+    likelihood = with_equal_band(BoltzmannLikelihood(), spec.equal_band)  # band 0: the paper's strict answers
+    user = SimulatedUser(true_w, torch.Generator().manual_seed(seed_user), likelihood)
     rng = torch.Generator().manual_seed(seed_algo)
-    generator = make_generator(spec.method, domain, train_env)
-    belief = Belief.prior(train.feature_dim, rng)
+    generator = make_generator(spec.method, domain, train_env, planner=spec.planner)
+    belief = Belief.prior(train.feature_dim, rng, likelihood=likelihood)
     belief, log = active_preference_learning(
         generator, user, belief, train, rng, LoopConfig(spec.iterations, spec.metric_samples),
         eval_maps={train.name: train, **test}, true_w=true_w, on_iteration=on_iteration)
@@ -91,12 +100,14 @@ class ExperimentSpec:
     test_maps: tuple[str, ...] = field(default_factory=tuple)
     metric_samples: int = 100
     model: str = "route-cost"
+    planner: str = "exact"
+    equal_band: float = 0.0
 
     def resolved(self) -> "ExperimentSpec":
         return ExperimentSpec(self.domain, self.users, self.iterations, self.methods, self.seed,
                               self.train_map or DEFAULT_TRAIN_MAP[self.domain],
                               self.test_maps or DEFAULT_TEST_MAPS[self.domain], self.metric_samples,
-                              self.model)
+                              self.model, self.planner, self.equal_band)
 
 
 def plan_runs(spec: ExperimentSpec) -> tuple[torch.Tensor, list[RunSpec]]:
@@ -104,7 +115,7 @@ def plan_runs(spec: ExperimentSpec) -> tuple[torch.Tensor, list[RunSpec]]:
     dim = load_environment(spec.train_map).to_mdp().feature_dim
     users = ground_truth_weights(dim, num_users=10, seed=spec.seed)[: spec.users]
     runs = [RunSpec(m, spec.train_map, tuple(users[u].tolist()), spec.iterations, spec.seed,
-                    tuple(spec.test_maps), u, spec.metric_samples, spec.model)
+                    tuple(spec.test_maps), u, spec.metric_samples, spec.model, spec.planner, spec.equal_band)
             for u in range(spec.users) for m in spec.methods]
     return users, runs
 
@@ -132,13 +143,15 @@ def load_finished_run(runs_dir, run: RunSpec) -> dict | None:
         stored = json.loads(path.read_text())
     except (OSError, ValueError):
         return None
-    if not isinstance(stored, dict) or stored.get("spec") != _jsonable(asdict(run)) or "log" not in stored:
+    if not isinstance(stored, dict) or not isinstance(stored.get("spec"), dict) or "log" not in stored:
+        return None
+    if {**SPEC_DEFAULTS, **stored["spec"]} != _jsonable(asdict(run)):
         return None
     return stored
 
 
-def write_atomic(path, text: str) -> None:
-    """``text`` to ``path`` so that a crash at any moment leaves the old file or the new one, never half of
+def write_atomic(path, text: str | bytes) -> None:
+    """``text`` (UTF-8) or bytes to ``path`` so that a crash at any moment leaves the old file or the new one, never half of
     one: a temporary file in the same folder, flushed and fsynced, then ``os.replace``."""
     import tempfile
     from pathlib import Path
@@ -146,7 +159,7 @@ def write_atomic(path, text: str) -> None:
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "w") as f:
+        with os.fdopen(fd, "wb") if isinstance(text, bytes) else os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(text)
             f.flush()
             os.fsync(f.fileno())

@@ -26,7 +26,6 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -36,6 +35,7 @@ import torch
 
 from credtorch.errors import CredError
 from credtorch import safeio
+from credtorch.experiment import write_atomic
 
 #: ``"format"`` of an exported reward file.
 FORMAT = "credtorch.reward/1"
@@ -362,30 +362,8 @@ def export_files(reward: RewardModel, out: Path,
     return json.dumps(record, indent=1) + "\n", data
 
 
-def _write_bytes_atomic(path: Path, data: bytes) -> None:
-    """``data`` to ``path`` atomically, as :func:`credtorch.experiment.write_atomic` does for text (a
-    temporary file in the same folder, fsynced, then ``os.replace``). TODO(integration): becomes
-    ``write_atomic(path, data)`` once that accepts bytes."""
-    import tempfile
-
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-
-
 def cmd_export(args) -> int:
     """``cred export --run DIR --out reward.json [--force] [--quantiles Q ...]``."""
-    from credtorch.experiment import write_atomic
 
     out = Path(args.out)
     if out.suffix.lower() != ".json":
@@ -407,7 +385,7 @@ def cmd_export(args) -> int:
         out.parent.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise CredError(f"cannot create the folder {out.parent} ({e.strerror or e})") from None
-    _write_bytes_atomic(samples_out, data)  # samples first: reward.json never names a file not yet there
+    write_atomic(samples_out, data)  # samples first: reward.json never names a file not yet there
     write_atomic(out, text)
     print(f"wrote {out} and {samples_out}: {reward.num_answers} answers, {reward.samples.shape[0]} samples, "
           f"learned on {reward.train_map or 'an unknown map'} ({reward.model})")

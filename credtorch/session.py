@@ -58,6 +58,7 @@ from credtorch.belief.likelihood import ABOUT_EQUAL, PREFER_A, PREFER_B, Boltzma
 from credtorch.errors import CredError
 from credtorch.loop import LoopConfig, PreferenceLoop, RoundSeeds, describe_query, psi_of
 from credtorch.types import Query
+from credtorch.experiment import write_atomic
 
 FORMAT = "credtorch-session/1"
 CONFIG_FILE, LOG_FILE, RUN_FILE, SAMPLES_FILE, LOCK_FILE = (
@@ -149,29 +150,8 @@ def read_config(folder: str | Path) -> SessionConfig | None:
 
 
 def _write_config(folder: Path, config: SessionConfig) -> None:
-    from credtorch.experiment import write_atomic
 
     write_atomic(folder / CONFIG_FILE, json.dumps({"format": FORMAT, "config": asdict(config)}, indent=1))
-
-
-def _write_bytes_atomic(path: Path, data: bytes) -> None:
-    """``data`` to ``path`` via a synced temporary file in the same folder and ``os.replace`` (the bytes
-    twin of :func:`credtorch.experiment.write_atomic`)."""
-    import tempfile
-
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
 
 
 def _fsync_dir(folder: Path) -> None:
@@ -502,7 +482,6 @@ class Session:
 
     def _checkpoint(self) -> None:
         """``run.json`` and ``belief_samples.npy`` of the current belief, each written atomically."""
-        from credtorch.experiment import write_atomic
 
         c = self.config
         run = {"config": {"method": c.method, "train_map": c.train_map, "true_weights": None,
@@ -514,7 +493,7 @@ class Session:
         write_atomic(self.folder / RUN_FILE, json.dumps(run, indent=1))
         buf = io.BytesIO()
         np.save(buf, self.belief.samples.numpy(), allow_pickle=False)
-        _write_bytes_atomic(self.folder / SAMPLES_FILE, buf.getvalue())
+        write_atomic(self.folder / SAMPLES_FILE, buf.getvalue())
 
     # -- showing a question to a person ------------------------------------------------------------------
     def picture_path(self, round_: int) -> Path:
@@ -557,7 +536,7 @@ class Session:
         finally:
             plt.close(fig)
         path = self.picture_path(pending.round)
-        _write_bytes_atomic(path, buf.getvalue())
+        write_atomic(path, buf.getvalue())
         return path
 
 

@@ -18,7 +18,7 @@ learned planner (``k`` exact Bellman updates after the network, :mod:`credtorch.
 The checked planner (the checkpoint's lookahead) is run with ``rtol = 0`` and ``rtol = 0.005``: its
 fallback and certificate rates, and whether every route it returns is optimal within its tolerance.
 Map groups: ``test`` (the bundled test maps), ``held_out`` (``--held-out`` maps from the training
-generators with a seed no training run uses), ``other_sizes`` (grids of sides 48 and 64; the bundled
+generators with a seed no training run uses), ``other_sizes`` (grids of sides 96 and 128; the bundled
 ``san_francisco`` map and a 900 m cut of the unsimplified Helsinki extract with about 1,500 nodes).
 """
 
@@ -35,7 +35,6 @@ import torch
 
 from credtorch.belief.belief import sample_unit_ball
 from credtorch.envs import load_mdp
-from credtorch.envs.mdp import MDPBatch
 from credtorch.methods import DEFAULT_TEST_MAPS
 from credtorch.nn.meta_policy import DEFAULT_CHECKPOINTS
 from credtorch.nn.meta_policy_data import GRID_SIZES, random_grid, random_street
@@ -54,7 +53,7 @@ def maps_of(domain: str, held_out: int) -> dict[str, list]:
     groups = {"test": [load_mdp(n) for n in DEFAULT_TEST_MAPS[domain]]}
     if domain == "gridworld":
         groups["held_out"] = [random_grid(rng, int(rng.choice(GRID_SIZES)), f"held{i}") for i in range(held_out)]
-        groups["other_sizes"] = grid_maps((48, 64), seed=HELD_OUT_SEED)
+        groups["other_sizes"] = grid_maps((96, 128), seed=HELD_OUT_SEED)
     else:
         groups["held_out"] = [random_street(rng, f"held{i}") for i in range(held_out)]
         groups["other_sizes"] = [load_mdp("san_francisco")] + street_maps((900.0,))

@@ -196,3 +196,68 @@ def test_shipped_checkpoint_loads_and_checked_planner_is_optimal_on_the_test_map
         ro = rollout(planner.plan(mdp, w))
         exact = rollout(ValueIteration(torch.float64).plan(mdp, w))
         assert torch.allclose(route_returns(ro, w[None]), route_returns(exact, w[None]), atol=1e-9 * mdp.goal_bonus)
+
+
+@pytest.mark.parametrize("name,weights", [("arid_highlands", "-0.5,-0.2,-0.6,-0.3"), ("sf_north", "-0.2,-0.5,-0.8")])
+def test_cred_plan_planner_option_prints_the_same_json(name, weights, capsys):
+    from credtorch.cli import main
+
+    domain = "gridworld" if name == "arid_highlands" else "street"
+    if not (DEFAULT_CHECKPOINTS / domain / "config.json").is_file():
+        pytest.skip("no shipped checkpoint")
+    assert main(["plan", "--map", name, "--weights", weights, "--json"]) == 0
+    exact = json.loads(capsys.readouterr().out)
+    for planner in ("learned", "checked"):
+        assert main(["plan", "--map", name, "--weights", weights, "--json", "--planner", planner]) == 0
+        out = json.loads(capsys.readouterr().out)
+        check = out.pop("planner_check")
+        assert set(out) == set(exact)
+        assert check["planner"] == planner and check["gap"] >= -1e-9
+        if planner == "checked":
+            assert abs(out["return"] - exact["return"]) <= 1e-9 * exact["goal_bonus"] and abs(check["gap"]) < 1e-6
+
+
+def test_cred_plan_refuses_a_learned_planner_under_another_model(capsys):
+    from credtorch.cli import main
+
+    assert main(["plan", "--map", "arid_highlands", "--weights", "-0.5,-0.2,-0.6,-0.3", "--planner", "learned",
+                 "--model", "undiscounted"]) == 2
+    assert "route-cost" in capsys.readouterr().err
+
+
+def test_stored_runs_from_before_the_planner_option_still_resume(tmp_path):
+    from dataclasses import asdict
+
+    from credtorch.experiment import RunSpec, load_finished_run, run_file
+
+    run = RunSpec("rr", "arid_highlands", (0.1, 0.2, 0.3, 0.4), 2, 0, ("crossroads_pass",))
+    old = {k: v for k, v in asdict(run).items() if k not in ("planner", "equal_band")}
+    old["true_weights"], old["test_maps"] = list(old["true_weights"]), list(old["test_maps"])
+    run_file(tmp_path, run).write_text(json.dumps({"spec": old, "log": []}))
+    assert load_finished_run(tmp_path, run) is not None
+    import dataclasses
+
+    assert load_finished_run(tmp_path, dataclasses.replace(run, planner="checked")) is None
+
+
+def test_scaling_benchmark_rows_slopes_and_figure(tmp_path):
+    from credtorch.bench_scaling import run_scaling, scaling_figure
+
+    planners = {"gridworld": LearnedPlanner(_net("gridworld", ("brick", "gravel", "sand", "grass"))),
+                "street": LearnedPlanner(_net("street", ("length", "travel_time", "ascent")))}
+    r = run_scaling(num_weights=3, repeats=1, sides=(8, 12), radii=(100.0, 160.0), planners=planners)
+    assert [row["size"] for row in r["gridworld"]] == [8, 12]
+    assert len(r["street"]) == 2 and r["street"][0]["nodes"] < r["street"][1]["nodes"]
+    for row in r["gridworld"] + r["street"]:
+        assert {"exact_s", "learned_s", "checked_s", "agreement", "fallback_rate"} <= set(row)
+        assert 0.0 <= row["agreement"] <= 1.0
+    assert set(r["slopes"]["gridworld"]) == {"exact_s", "learned_s", "checked_s"}
+    scaling_figure(r, tmp_path / "s.png")
+    assert (tmp_path / "s.png").stat().st_size > 1000
+
+
+def test_cred_bench_scaling_refuses_bad_weights(capsys):
+    from credtorch.cli import main
+
+    assert main(["bench", "--scaling", "--weights", "0"]) == 2
+    assert "--weights" in capsys.readouterr().err

@@ -299,7 +299,6 @@ class StreetMetaPolicy(nn.Module):
         ``[M, 2 D + 2]``, and the flat index of every valid (e, b, s, a) ``[M]``."""
         batch = problem.batch
         E, B, S, A = problem.cost.shape
-        D = batch.feature_dim
         hops = problem.hops.double()  # [E, S]
         hmax = hops.amax(1, keepdim=True).clamp_min(1)
         goal = torch.zeros(E, S, dtype=torch.float64)
