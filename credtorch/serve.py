@@ -334,11 +334,12 @@ def _is_loopback(host: str) -> bool:
 
 def cmd_serve(args) -> int:
     """``cred serve``: the page and its API on ``--host:--port`` until Ctrl-C."""
-    try:
-        import starlette  # noqa: F401
-        import uvicorn
-    except ImportError:
-        raise CredError("cred serve needs starlette and uvicorn: pip install starlette uvicorn") from None
+    import importlib.util
+
+    missing = [name for name in ("starlette", "uvicorn") if importlib.util.find_spec(name) is None]
+    if missing:
+        raise CredError(f"cred serve needs {' and '.join(missing)}: pip install starlette uvicorn")
+    import uvicorn
     folder = Path(args.session)
     resumed = read_config(folder) is not None
     config = session_config(args)

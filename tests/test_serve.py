@@ -488,9 +488,8 @@ def test_the_page_end_to_end_in_headless_chromium(tmp_path):
             finally:
                 browser.close()
     finally:
-        if server.proc.poll() is None:
-            rc, out = server.stop()
-            assert rc == 0 and "stopped: 5 answers saved" in out
+        stopped = server.stop() if server.proc.poll() is None else (None, "")
+    assert stopped[0] == 0 and "stopped: 5 answers saved" in stopped[1]
     assert errors == []
     words = ["a", "b", "equal", "a", "b"]
     assert answers(d) == words
