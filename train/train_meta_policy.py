@@ -35,9 +35,9 @@ from credtorch.nn.meta_policy_data import GRID_SIZES, collate, make_examples
 #: The shipped checkpoints' settings, per domain.
 DEFAULTS: dict[str, dict[str, Any]] = {
     "gridworld": {"n_train": 600, "n_val": 60, "epochs": 30, "hidden": 16, "levels": 3, "iterations": 1,
-                  "batch_size": 4, "lr": 3e-3},
-    "street": {"n_train": 500, "n_val": 60, "epochs": 25, "hidden": 32, "levels": 0, "iterations": 16,
-               "batch_size": 4, "lr": 2e-3},
+                  "batch_size": 4, "lr": 3e-3, "patience": 5},
+    "street": {"n_train": 900, "n_val": 60, "epochs": 40, "hidden": 32, "levels": 0, "iterations": 24,
+               "batch_size": 4, "lr": 2e-3, "patience": 8},
 }
 
 
@@ -50,7 +50,7 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
         p.add_argument("--" + k.replace("_", "-"), type=int)
     p.add_argument("--lr", type=float)
     p.add_argument("--weights-per-map", type=int, default=8, help="unit-ball weights per map")
-    p.add_argument("--patience", type=int, default=5, help="early stopping: epochs without a better val/loss")
+    p.add_argument("--patience", type=int, help="early stopping: epochs without a better val/loss")
     p.add_argument("--lookahead", type=int, default=0,
                    help="exact Bellman updates the exported planner applies to the network's output")
     p.add_argument("--threads", type=int, default=2)

@@ -42,7 +42,7 @@ GRID_SIZES: tuple[int, ...] = (8, 12, 15, 16, 20, 24, 32, 40, 48, 64)
 #: Helsinki pieces keep every node at least this far (m, straight line) from the bundled helsinki test
 #: map's centre; that map's nodes lie within 500 m of route length of it, so the pieces share no street.
 HOLDOUT_M = 550.0
-STREET_RADII_M = (120.0, 300.0)
+STREET_RADII_M = (120.0, 450.0)
 
 
 @dataclass(frozen=True, eq=False)
