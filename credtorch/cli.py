@@ -742,10 +742,7 @@ COMMAND_MODULES: tuple[str, ...] = (
 
 def _register_module(groups: dict, name: str) -> None:
     import importlib
-    import importlib.util
 
-    if importlib.util.find_spec(name) is None:  # TODO(integration): drop once every module has landed
-        return
     importlib.import_module(name).register(groups)
 
 

@@ -51,13 +51,13 @@ import json
 import re
 import sys
 import threading
-from dataclasses import replace
 from pathlib import Path
 from typing import Any, Callable
 
 from credtorch.errors import CredError
 from credtorch.session import (ANSWER_CODES, DEFAULT_EQUAL_BAND, DEFAULT_ROUNDS, RUN_FILE, SAMPLES_FILE, Session,
-                               SessionConfig, StaleQuery, _band, _non_negative_int, _positive_int, read_config)
+                               StaleQuery, _band, _non_negative_int, _positive_int, read_config,
+                               session_config)
 
 #: Where the page's files are (package data).
 WEB_DIR = Path(__file__).resolve().parent / "web"
@@ -280,28 +280,6 @@ def build_app(session: Session, allowed_hosts: list[str] | None = None):
 
 
 # -- cred serve --------------------------------------------------------------------------------------------
-def session_config(args, command: str = "serve") -> SessionConfig:
-    """The configuration ``cred ask`` / ``cred serve`` open ``--session`` with: a new session's from
-    ``--map``, ``--method``, ``--seed``, ``--rounds``, ``--equal-band``; a stored one's, where a given option
-    must agree with it (``--rounds`` sets a new total)."""
-    folder = Path(args.session)
-    stored = read_config(folder)
-    if stored is None:
-        if args.map is None or args.method is None:
-            raise CredError(f"{folder} holds no session yet: start one with --map and --method")
-        return SessionConfig(args.map, args.method, 0 if args.seed is None else args.seed,
-                             DEFAULT_ROUNDS if args.rounds is None else args.rounds,
-                             DEFAULT_EQUAL_BAND if args.equal_band is None else args.equal_band)
-    given = {"train_map": None if args.map is None else SessionConfig.map_key(args.map), "method": args.method,
-             "seed": args.seed, "equal_band": args.equal_band}
-    options = {"train_map": "--map", "method": "--method", "seed": "--seed", "equal_band": "--equal-band"}
-    for key, value in given.items():
-        if value is not None and value != getattr(stored, key):
-            raise CredError(f"the session in {folder} was started with {options[key]} {getattr(stored, key)}, "
-                            f"not {value}: leave {options[key]} out to resume it")
-    return stored if args.rounds is None else replace(stored, rounds=args.rounds)
-
-
 def listen(host: str, port: int):
     """A socket bound to ``host:port`` (``port`` 0: a free one), or a :class:`CredError` saying why not."""
     import socket

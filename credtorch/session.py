@@ -624,26 +624,34 @@ def _print_question(session: Session, pending: PendingQuery, picture: Path, out)
     out.flush()
 
 
-def cmd_ask(args) -> int:
-    """``cred ask``: a person answers in this terminal, one answer a line from standard input."""
-    out, inp = sys.stdout, sys.stdin
+def session_config(args) -> SessionConfig:
+    """The configuration ``cred ask`` / ``cred serve`` open ``--session`` with: a new session's from
+    ``--map``, ``--method``, ``--seed``, ``--rounds``, ``--equal-band``; a stored one's, where a given option
+    must agree with it (``--rounds`` sets a new total)."""
     folder = Path(args.session)
     stored = read_config(folder)
     if stored is None:
         if args.map is None or args.method is None:
             raise CredError(f"{folder} holds no session yet: start one with --map and --method")
-        config = SessionConfig(args.map, args.method, 0 if args.seed is None else args.seed,
-                               DEFAULT_ROUNDS if args.rounds is None else args.rounds,
-                               DEFAULT_EQUAL_BAND if args.equal_band is None else args.equal_band)
-    else:
-        given = {"train_map": None if args.map is None else SessionConfig.map_key(args.map), "method": args.method,
-                 "seed": args.seed, "equal_band": args.equal_band}
-        options = {"train_map": "--map", "method": "--method", "seed": "--seed", "equal_band": "--equal-band"}
-        for key, value in given.items():
-            if value is not None and value != getattr(stored, key):
-                raise CredError(f"the session in {folder} was started with {options[key]} {getattr(stored, key)}, "
-                                f"not {value}: leave {options[key]} out to resume it")
-        config = stored if args.rounds is None else replace(stored, rounds=args.rounds)
+        return SessionConfig(args.map, args.method, 0 if args.seed is None else args.seed,
+                             DEFAULT_ROUNDS if args.rounds is None else args.rounds,
+                             DEFAULT_EQUAL_BAND if args.equal_band is None else args.equal_band)
+    given = {"train_map": None if args.map is None else SessionConfig.map_key(args.map), "method": args.method,
+             "seed": args.seed, "equal_band": args.equal_band}
+    options = {"train_map": "--map", "method": "--method", "seed": "--seed", "equal_band": "--equal-band"}
+    for key, value in given.items():
+        if value is not None and value != getattr(stored, key):
+            raise CredError(f"the session in {folder} was started with {options[key]} {getattr(stored, key)}, "
+                            f"not {value}: leave {options[key]} out to resume it")
+    return stored if args.rounds is None else replace(stored, rounds=args.rounds)
+
+
+def cmd_ask(args) -> int:
+    """``cred ask``: a person answers in this terminal, one answer a line from standard input."""
+    out, inp = sys.stdout, sys.stdin
+    folder = Path(args.session)
+    stored = read_config(folder)
+    config = session_config(args)
     with Session.open(folder, config) as session:
         for note in session.notices:
             sys.stderr.write(f"cred ask: {note}\n")
