@@ -15,8 +15,8 @@ learned planner (``k`` exact Bellman updates after the network, :mod:`credtorch.
 * ``optimal``: share of routes with ``R >= R* - tie tolerance``; ``invalid``: share that does not reach the
   goal or enters a state twice.
 
-The checked planner (the checkpoint's lookahead) is run with ``rtol = 0`` and ``rtol = 0.005``: its
-fallback and certificate rates, and whether every route it returns is optimal within its tolerance.
+The checked planner (the checkpoint's lookahead): its fallback rate, the exact Bellman updates it needed
+against value iteration's sweeps on the same maps, and whether every route it returned is optimal.
 Map groups: ``test`` (the bundled test maps), ``held_out`` (``--held-out`` maps from the training
 generators with a seed no training run uses), ``other_sizes`` (grids of sides 96 and 128; the bundled
 ``san_francisco`` map and a 900 m cut of the unsimplified Helsinki extract with about 1,500 nodes).
@@ -90,20 +90,39 @@ def summarize(rows: list[dict]) -> dict:
             "invalid": float(np.average([r["invalid"] for r in rows], weights=[r["routes"] for r in rows]))}
 
 
-def checked(base: LearnedPlanner, maps: list, weights: list[torch.Tensor], rtol: float) -> dict:
-    planner = CheckedPlanner(base, rtol=rtol)
-    worst = 0.0
+def checked(base: LearnedPlanner, maps: list, weights: list[torch.Tensor]) -> dict:
+    """The checked planner on every map: its fallback rate, the Bellman updates it needed (against value
+    iteration's sweeps on the same map), and whether every route it returned is optimal."""
+    planner = CheckedPlanner(base)
+    worst, sweeps = 0.0, []
     t = time.perf_counter()
     for mdp, w in zip(maps, weights):
         ro = rollout(planner.plan(mdp, w))
-        ro_x = rollout(ValueIteration(torch.float64).plan(mdp, w))
+        vi = ValueIteration(torch.float64).plan(mdp, w)
+        ro_x = rollout(vi)
+        sweeps.append(_sweeps(vi))
         cost, best = -route_returns(ro, w[None])[0], -route_returns(ro_x, w[None])[0]
-        excess = (cost - best * (1 + rtol)) / best.abs().clamp_min(1e-12)
-        worst = max(worst, float(excess.max()))
-    return {"rtol": rtol, **planner.stats.as_dict(),
-            "certified_rate": planner.stats.certified / max(planner.stats.routes, 1),
-            "worst_excess_over_tolerance": worst, "all_within_tolerance": worst <= 1e-9,
+        worst = max(worst, float(((cost - best) / mdp.goal_bonus).max()))
+    st = planner.stats.as_dict()
+    return {**st, "value_iteration_mean_sweeps": float(np.mean(sweeps)),
+            "worst_excess_over_optimum": worst, "all_optimal": worst <= TIE_RTOL[torch.float64],
             "seconds": time.perf_counter() - t}
+
+
+def _sweeps(vi) -> int:
+    """Sweeps value iteration ran to its fixed point (the first ``k`` with ``V_k = V_{k-1}``): recounted
+    from the converged values, as the solver keeps only the last two."""
+    from credtorch.planning.learned import Problem
+
+    problem = Problem.of(vi.batch, vi.weights)
+    D = torch.zeros_like(problem.scale) + vi.batch.goal_bonus.view(-1, 1, 1)  # V_0 = 0, i.e. D_0 = B
+    D[torch.arange(D.shape[0]), :, vi.batch.goal] = 0.0
+    for k in range(1, problem.cost.shape[2] + 2):
+        new = problem.bellman(D)
+        if torch.equal(new, D):
+            return k
+        D = new
+    return k
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -135,7 +154,7 @@ def main(argv: list[str] | None = None) -> dict:
                 rows = [score(planner, m, w) for m, w in zip(ms, weights[g])]
                 out["groups"][g]["by_lookahead"][str(k)] = {**summarize(rows), "seconds": time.perf_counter() - t}
                 print(f"{domain} {g} lookahead {k}: {out['groups'][g]['by_lookahead'][str(k)]}", file=sys.stderr)
-            out["groups"][g]["checked"] = [checked(shipped, ms, weights[g], r) for r in (0.0, 0.005)]
+            out["groups"][g]["checked"] = checked(shipped, ms, weights[g])
         result[domain] = out
     (a.out / "metrics.json").write_text(json.dumps(result, indent=1) + "\n")
     write_report(result, a.out)
@@ -166,14 +185,16 @@ def write_report(result: dict, out: Path) -> None:
                              f"{r['median_gap_pct']:.3f} | {r['optimal']:.3f} | {r['invalid']:.3f} | "
                              f"{r['seconds']:.1f} |")
             ax.plot([int(k) for k in ks], [res["by_lookahead"][k]["agreement"] for k in ks], "o-", label=g)
-        lines += ["", "Checked planner (shipped lookahead):", "",
-                  "| maps | rtol | routes | certified | solved exactly | fallback | invalid learned | all within tolerance |",
-                  "|---|---|---|---|---|---|---|---|"]
+        lines += ["", "Checked planner (the shipped lookahead; exact: the learned policy's cost warm-starts exact "
+                  "Bellman updates):", "",
+                  "| maps | routes | fallback (route differs from the learned one) | learned route invalid | "
+                  "Bellman updates, mean (max) | value iteration sweeps, mean | all optimal |",
+                  "|---|---|---|---|---|---|---|"]
         for g, res in result[d]["groups"].items():
-            for c in res["checked"]:
-                lines.append(f"| {g} | {c['rtol']} | {c['routes']} | {c['certified']} | {c['checked_exactly']} | "
-                             f"{c['fallback']} ({c['fallback_rate']:.3f}) | {c['invalid']} | "
-                             f"{c['all_within_tolerance']} |")
+            c = res["checked"]
+            lines.append(f"| {g} | {c['routes']} | {c['fallback']} ({c['fallback_rate']:.3f}) | {c['invalid']} | "
+                         f"{c['mean_updates']:.1f} ({c['max_updates']}) | {c['value_iteration_mean_sweeps']:.1f} | "
+                         f"{c['all_optimal']} |")
         lines.append("")
         ax.axhline(0.99 if d == "gridworld" else 0.98, color="gray", ls="--", lw=1, label="issue's target")
         ax.set_xscale("symlog", linthresh=1)

@@ -1,4 +1,4 @@
-"""The learned planner: meta-policy networks, the certificate, the checked planner, checkpoints, training."""
+"""The learned planner: meta-policy networks, policy evaluation, the checked planner, checkpoints, training."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ from credtorch.nn.meta_policy import (DEFAULT_CHECKPOINTS, MetaPolicyConfig, Pro
 from credtorch.nn.meta_policy_data import exact_targets, random_grid, random_street
 from credtorch.planning import ValueIteration, rollout
 from credtorch.planning.base import route_returns
-from credtorch.planning.learned import (CheckedPlanner, LearnedPlanner, certificate_lower_bound,
+from credtorch.planning.learned import (CheckedPlanner, LearnedPlanner, evaluate_policy, exact_cost_to_go,
                                         load_planner, route_is_simple)
 
 
@@ -66,39 +66,79 @@ def test_enough_lookahead_makes_any_network_exact(name, domain):
 
 
 @pytest.mark.parametrize("name,domain", MAPS)
-def test_certificate_is_a_lower_bound_on_the_optimal_cost(name, domain):
+def test_policy_evaluation_and_the_warm_started_fixed_point_are_exact(name, domain):
     mdp = load_mdp(name)
-    w = _weights(mdp, n=24)
-    from credtorch.envs.mdp import MDPBatch
-
+    w = _weights(mdp, n=8)
+    problem = Problem.of(MDPBatch.of(mdp), w)
     ex = exact_targets(mdp, w)
-    for seed in range(3):
-        net = _net(domain, mdp.feature_names, seed=seed)
-        planner = LearnedPlanner(net, lookahead=seed)
-        problem = Problem.of(MDPBatch.of(mdp), w)
-        D = planner.cost_to_go(problem)
-        lower = certificate_lower_bound(problem, D)[0]
-        assert bool((lower <= ex.cost_to_go[:, mdp.start] + 1e-9).all())
-    # the exact cost-to-go certifies itself
-    lower = certificate_lower_bound(problem, ex.cost_to_go.unsqueeze(0))[0]
-    assert torch.allclose(lower, ex.cost_to_go[:, mdp.start])
+    # the optimal actions' exact cost is D*; a brute-force walk gives the same for the learned actions
+    net = _net(domain, mdp.feature_names)
+    pol = LearnedPlanner(net).plan(mdp, w)
+    acts = pol.q_values().argmax(-1)  # [1, B, S]
+    D_pi = evaluate_policy(problem, acts)
+    for b in range(2):
+        for s0 in range(0, mdp.num_states, max(1, mdp.num_states // 7)):
+            seen, s, total = set(), s0, 0.0
+            while s != mdp.goal and s not in seen:
+                seen.add(s)
+                a = int(acts[0, b, s])
+                total += float(problem.cost[0, b, s, a])
+                s = int(mdp.next_state[s, a])
+            expect = total if s == mdp.goal else float("inf")
+            assert D_pi[0, b, s0].item() == pytest.approx(expect, rel=1e-12)
+    assert bool((D_pi[0] >= ex.cost_to_go - 1e-9).all())  # a policy's cost is >= the optimum
+    D, updates = exact_cost_to_go(problem, D_pi)
+    assert torch.allclose(D[0], ex.cost_to_go, rtol=1e-12, atol=1e-9)
+    # from the optimal policy's own cost one update confirms the fixed point
+    opt = ex.optimal.to(torch.int8).argmax(-1).unsqueeze(0)
+    _, one = exact_cost_to_go(problem, evaluate_policy(problem, opt))
+    assert one <= 2 and updates >= one  # 2: the first update may move a rounding bit
 
 
 @pytest.mark.parametrize("name,domain", MAPS)
-@pytest.mark.parametrize("rtol", [0.0, 0.05])
-def test_checked_planner_is_within_its_tolerance_of_the_optimum(name, domain, rtol):
+def test_checked_planner_is_optimal_from_every_state(name, domain):
     mdp = load_mdp(name)
     w = _weights(mdp, n=16)
-    planner = CheckedPlanner(LearnedPlanner(_net(domain, mdp.feature_names), lookahead=3), rtol=rtol)
-    ro = rollout(planner.plan(mdp, w))
-    exact = rollout(ValueIteration(torch.float64).plan(mdp, w))
-    got, best = -route_returns(ro, w[None])[0], -route_returns(exact, w[None])[0]
+    planner = CheckedPlanner(LearnedPlanner(_net(domain, mdp.feature_names), lookahead=1))
+    policy = planner.plan(mdp, w)
+    ro = rollout(policy)
+    exact = ValueIteration(torch.float64).plan(mdp, w)
+    assert torch.allclose(route_returns(ro, w[None]), route_returns(rollout(exact), w[None]),
+                          atol=1e-9 * mdp.goal_bonus)
     assert bool(route_is_simple(ro).all())
-    assert bool((got <= best * (1 + rtol) + 1e-9 * mdp.goal_bonus).all())
-    s = planner.stats
-    assert s.routes == 16 and s.certified + s.checked_exactly == 16 and s.fallback <= s.checked_exactly
-    if rtol == 0.0:
-        assert s.certified == 0
+    # every state's action is optimal under exact value iteration (MBP's epsilon-greedy leaves the route)
+    states = torch.arange(mdp.num_states).repeat(16, 1).T  # [S, B]: one state per row
+    q = exact.q_values()[0]  # [B, S, A]
+    tol = 1e-9 * mdp.goal_bonus
+    for s in range(mdp.num_states):
+        if s == mdp.goal:
+            continue
+        a = policy.act(states[s].view(1, -1), torch.ones(1, dtype=torch.long))[0]  # [B]
+        got = q[torch.arange(16), s, a]
+        assert bool((got >= q[:, s].amax(-1) - tol).all())
+    st = planner.stats
+    assert st.routes == 16 and 0 <= st.invalid <= st.fallback <= 16 and st.updates[0] >= 1
+
+
+def test_checked_planner_keeps_an_optimal_learned_route_and_batches_maps_of_different_sizes():
+    grids = [load_mdp("arid_highlands"), random_grid(np.random.default_rng(1), 9)]
+    w = _weights(grids[0], n=6)
+    exact_net = LearnedPlanner(_net("gridworld", grids[0].feature_names), lookahead=500)  # exact D
+    planner = CheckedPlanner(exact_net)
+    ro = rollout(planner.plan(grids, w))
+    assert planner.stats.fallback == 0 and planner.stats.updates == [1]
+    for e, m in enumerate(grids):
+        ex = rollout(ValueIteration(torch.float64).plan(m, w))
+        assert torch.allclose(route_returns(ro, w.expand(2, -1, -1))[e], route_returns(ex, w[None])[0],
+                              atol=1e-9 * m.goal_bonus)
+    # a poor network in the same batch: still exact per map, and it falls back somewhere
+    poor = CheckedPlanner(LearnedPlanner(_net("gridworld", grids[0].feature_names, seed=3)))
+    ro = rollout(poor.plan(grids, w))
+    for e, m in enumerate(grids):
+        ex = rollout(ValueIteration(torch.float64).plan(m, w))
+        assert torch.allclose(route_returns(ro, w.expand(2, -1, -1))[e], route_returns(ex, w[None])[0],
+                              atol=1e-9 * m.goal_bonus)
+    assert poor.stats.fallback > 0
 
 
 def test_learned_planner_refuses_other_models_and_features():

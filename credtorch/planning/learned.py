@@ -9,35 +9,40 @@
     of value iteration and the metrics). It plans under the ``route-cost`` model only.
 
 :class:`CheckedPlanner`
-    Runs the learned planner, rolls every policy out, scores each route exactly (its features and move
-    costs are exact sums along it, in float64) and falls back to exact value iteration for every
-    (environment, weight) whose route is invalid (it does not reach the goal or enters a state twice) or
-    is worse than the exact optimum by more than ``rtol * |optimum|`` (plus the tie tolerance). Cheaper
-    than a full exact solve where it applies: a **certificate** from the learned cost-to-go. Let ``D`` be
-    the learned cost-to-go, ``delta = max_s max(0, D(s) - (T D)(s))`` its largest Bellman violation and
-    ``c_min > 0`` the smallest move cost; then ``h = (1 - lambda) D`` with ``lambda = delta / (delta +
-    c_min)`` satisfies ``h <= T h`` (for every move ``h(s) - cost - h(s') <= (1 - lambda)(cost + delta) -
-    cost <= delta - lambda (delta + c_min) = 0``), and since ``T`` is monotone and ``T^n h -> D*``
-    (Bellman-Ford on positive costs), ``h <= D*``: a proven lower bound on the optimal cost. A route of
-    exact cost ``C`` with ``C - h(start) <= tolerance`` is within the tolerance of the optimum without
-    solving the MDP: one Bellman update (``O(S A)``) instead of value iteration (``O(S A K)`` over ``K``
-    sweeps). Only the uncertified (environment, weight) pairs are solved exactly. With ``rtol = 0`` (the
-    default: "optimal", up to the tie tolerance) a certificate almost never holds, since ``h(start)`` is a
-    strict lower bound; it pays with a tolerance such as ``rtol = 0.005``. The planner counts what
-    happened (:attr:`CheckedPlanner.stats`).
+    Exact, with the network as a warm start. (1) The learned greedy action ``pi(s)`` in every state is
+    evaluated exactly: ``D_pi(s)``, the cost of following ``pi`` from ``s`` to the goal (``inf`` where it
+    never arrives), by pointer doubling in ``ceil(log2 S) + 1`` steps. (2) Bellman updates
+    ``D <- min(D, T D)`` from ``D_pi`` until nothing changes. ``D_pi`` is the cost of a policy, so ``D_pi >=
+    D*`` and ``T D_pi <= D_pi``; the updates decrease monotonically to the unique fixed point of ``T``,
+    ``D*`` (positive move costs: Bellman-Ford from above), so the result is exact (up to the tie
+    tolerance: :func:`exact_cost_to_go`), whatever the network predicted. The network only decides how many updates that takes: one when ``pi`` is optimal
+    everywhere, up to value iteration's own count (``S - 1`` at most) when it is useless. (3) The policy is
+    greedy in the exact ``cost + D*(next)`` with value iteration's tie tolerance and, among the optimal
+    actions, keeps the learned one where it is optimal (else the lowest index): its route from *any* state
+    is optimal (the epsilon-greedy MBP leaves the start's route), and it differs from the learned
+    planner's route exactly where that route was not optimal (a *fallback*). :attr:`CheckedPlanner.stats`
+    counts routes, fallbacks, learned routes that never arrive or revisit a state, and the updates used.
+    A cheaper *certificate* was tried first: from the learned ``D``, ``h = (1 - lambda) D`` with
+    ``lambda = delta / (delta + c_min)`` (``delta`` the largest Bellman violation, ``c_min`` the smallest
+    move cost) is a proven lower bound on ``D*``, so a route within a tolerance of ``h(start)`` needs no
+    solve; but the networks' violations make ``lambda`` about 0.45 on grids and 0.99 on street maps
+    (``h`` is half, or a hundredth, of ``D*``), so it never certified a route and was removed.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 from pathlib import Path
+
+import numpy as np
 
 import torch
 from torch import Tensor, nn
 
 from credtorch.envs.mdp import MDPBatch, TabularMDP
 from credtorch.nn.meta_policy import DEFAULT_CHECKPOINTS, Problem, cost_to_go, load_meta_policy
-from credtorch.planning.base import Planner, Policy, rollout, route_returns
+from credtorch.planning.base import Planner, Policy, rollout
 from credtorch.planning.value_iteration import TIE_RTOL, ValueIteration, greedy_actions
 
 
@@ -112,103 +117,110 @@ class CheckStats:
     """Counts over every (environment, weight) a :class:`CheckedPlanner` planned for."""
 
     routes: int = 0
-    certified: int = 0  # accepted by the certificate, no exact solve
-    checked_exactly: int = 0  # solved exactly to compare
-    fallback: int = 0  # replaced by the exact route
-    invalid: int = 0  # of the fallbacks: the learned route was invalid
+    fallback: int = 0  # routes from the start that differ from the learned planner's (it was not optimal)
+    invalid: int = 0  # of those: the learned route never arrived or entered a state twice
+    updates: list[int] = field(default_factory=list)  # Bellman updates per plan call
+    states: list[int] = field(default_factory=list)  # largest map (states) per plan call
 
     @property
     def fallback_rate(self) -> float:
         return self.fallback / self.routes if self.routes else 0.0
 
     def as_dict(self) -> dict:
-        return {"routes": self.routes, "certified": self.certified, "checked_exactly": self.checked_exactly,
-                "fallback": self.fallback, "invalid": self.invalid, "fallback_rate": self.fallback_rate}
+        return {"routes": self.routes, "fallback": self.fallback, "invalid": self.invalid,
+                "fallback_rate": self.fallback_rate, "plans": len(self.updates),
+                "mean_updates": float(np.mean(self.updates)) if self.updates else 0.0,
+                "max_updates": max(self.updates) if self.updates else 0}
+
+
+def evaluate_policy(problem: Problem, actions: Tensor) -> Tensor:
+    """``D_pi(s)``: the exact cost of following the deterministic policy ``actions`` ``[E, B, S]`` from every
+    state to the goal, ``inf`` where it never arrives (a cycle, an invalid action, padding). Pointer
+    doubling: after round ``k``, ``acc`` sums the first ``2^k`` moves and ``ptr`` is where they end; the goal
+    is absorbing at cost 0. Shape ``[E, B, S]`` float64."""
+    E, B, S, A = problem.cost.shape
+    nxt_all = problem.batch.next_state.unsqueeze(1).expand(E, B, S, A)
+    ptr = nxt_all.gather(3, actions.unsqueeze(-1)).squeeze(-1).clone()  # [E, B, S]
+    acc = problem.cost.gather(3, actions.unsqueeze(-1)).squeeze(-1).clone()
+    ar_e = torch.arange(E)
+    goal = problem.batch.goal
+    ptr[ar_e, :, goal] = goal.view(E, 1)
+    acc[ar_e, :, goal] = 0.0
+    for _ in range(max(1, math.ceil(math.log2(max(S, 2)))) + 1):
+        acc = acc + acc.gather(2, ptr)
+        ptr = ptr.gather(2, ptr)
+    return torch.where(ptr == goal.view(E, 1, 1), acc, float("inf"))
+
+
+def exact_cost_to_go(problem: Problem, D0: Tensor) -> tuple[Tensor, int]:
+    """``D*`` from a cost-to-go ``D0 >= D*`` with ``T D0 <= D0`` (a policy's cost): ``D <- min(D, T D)``
+    until no state improves by more than ``eps = TIE_RTOL[float64] * B / S`` (module docstring). Returns
+    ``(D, number of updates)``.
+
+    Why a tolerance and not exact equality: summing a route's costs in another order moves the last bits,
+    and such one-ulp decreases ripple along routes for as many updates as a route has moves. Stopped with
+    ``D - T D <= eps`` everywhere, summing along an optimal route from ``s`` gives ``D*(s) <= D(s) <= D*(s)
+    + S eps = D*(s) + TIE_RTOL * B``: exact up to value iteration's own tie tolerance."""
+    D = D0
+    E, B, S, _ = problem.cost.shape
+    eps = (TIE_RTOL[torch.float64] * problem.batch.goal_bonus / S).view(E, 1, 1)
+    for k in range(1, S + 2):
+        TD = problem.bellman(D)
+        new = torch.minimum(D, TD)
+        gain = torch.where(torch.isinf(D) & torch.isfinite(new), float("inf"), D - new)
+        if not bool((gain > eps).any()):
+            return new, k
+        D = new
+    raise RuntimeError("Bellman updates did not settle within S + 1 sweeps")  # impossible: positive costs
 
 
 class CheckedPolicy(Policy):
-    """The learned policy, with exact value iteration's policy wherever the check replaced it."""
+    """Greedy in the exact ``cost + D*(next)``; among the optimal actions the learned one where it is
+    optimal, else the lowest index. ``D`` ``[E, B, S]`` exact, ``learned`` ``[E, B, S]`` the learned actions."""
 
-    def __init__(self, learned: LearnedPolicy, exact: dict[int, tuple[Tensor, Policy]]) -> None:
-        self.learned, self.exact = learned, exact
-        self.batch, self.weights = learned.batch, learned.weights
+    def __init__(self, problem: Problem, D: Tensor, learned: Tensor) -> None:
+        self.problem, self.D, self.learned = problem, D, learned
+        self.batch, self.weights = problem.batch, problem.weights
 
     def act(self, states: Tensor, steps_left: Tensor) -> Tensor:
-        a = self.learned.act(states, steps_left)
-        for e, (idx, policy) in self.exact.items():
-            a[e, idx] = policy.act(states[e, idx].view(1, -1), steps_left[e:e + 1])[0]
-        return a
+        E, B = states.shape
+        ar_e, ar_b = torch.arange(E).view(E, 1), torch.arange(B).view(1, B)
+        total = self.problem.cost[ar_e, ar_b, states] + \
+            self.D[ar_e.view(E, 1, 1), ar_b.view(1, B, 1), self.batch.next_state[ar_e, states]]  # [E, B, A]
+        tol = (TIE_RTOL[torch.float64] * self.batch.goal_bonus).view(E, 1, 1)
+        optimal = total <= total.amin(-1, keepdim=True) + tol
+        mine = self.learned[ar_e, ar_b, states]  # [E, B]
+        keep = optimal.gather(2, mine.unsqueeze(-1)).squeeze(-1)
+        return torch.where(keep, mine, optimal.to(torch.int8).argmax(-1))
 
 
 class CheckedPlanner(Planner):
-    """The learned planner, checked and corrected by exact planning (module docstring)."""
+    """The learned planner made exact: its policy warm-starts exact Bellman updates (module docstring)."""
 
-    def __init__(self, learned: LearnedPlanner, rtol: float = 0.0, certificate: bool = True) -> None:
-        if rtol < 0:
-            raise ValueError("rtol must be >= 0")
-        self.learned, self.rtol, self.certificate = learned, rtol, certificate
-        self.exact = ValueIteration(torch.float64)
+    def __init__(self, learned: LearnedPlanner) -> None:
+        self.learned = learned
         self.stats = CheckStats()
 
     def plan(self, mdps: TabularMDP | MDPBatch, weights: Tensor) -> CheckedPolicy:
         policy = self.learned.plan(mdps, weights)
-        problem, batch = policy.problem, policy.batch
-        E, B = policy.batch_shape
-        ro = rollout(policy)
-        ok = route_is_simple(ro)
-        cost = -route_returns(ro, policy.weights)  # exact route cost C, float64 [E, B]
-        tie = TIE_RTOL[torch.float64] * batch.goal_bonus.view(E, 1)
-        certified = torch.zeros(E, B, dtype=torch.bool)
-        if self.certificate and self.rtol > 0:
-            lower = certificate_lower_bound(problem, policy.D)  # [E, B]
-            certified = ok & (cost - lower <= self.rtol * lower.abs() + tie)
-        exact: dict[int, tuple[Tensor, Policy]] = {}
+        problem = policy.problem
+        tol = (TIE_RTOL[torch.float64] * problem.batch.goal_bonus).view(-1, 1, 1)
+        learned_actions = greedy_actions(policy.q_values(), tol.unsqueeze(-1))  # [E, B, S]
+        D, updates = exact_cost_to_go(problem, evaluate_policy(problem, learned_actions))
+        checked = CheckedPolicy(problem, D, learned_actions)
+        ro_l, ro_c = rollout(policy), rollout(checked)
+        differs = (ro_l.states != ro_c.states).any(-1)
         s = self.stats
-        s.routes += E * B
-        s.certified += int(certified.sum())
-        for e in range(E):
-            idx = (~certified[e]).nonzero().view(-1)
-            if idx.numel() == 0:
-                continue
-            s.checked_exactly += int(idx.numel())
-            vi = self.exact.plan(batch.mdps[e], policy.weights[e, idx])
-            best = -(vi.optimal_return()[0] - batch.goal_bonus[e])  # the optimal cost D*(start)
-            worse = ~ok[e, idx] | (cost[e, idx] - best > self.rtol * best.abs() + tie[e])
-            s.fallback += int(worse.sum())
-            s.invalid += int((~ok[e, idx]).sum())
-            if worse.any():
-                exact[e] = (idx[worse], _Subset(vi, worse.nonzero().view(-1)))
-        return CheckedPolicy(policy, exact)
-
-
-class _Subset(Policy):
-    """Columns ``cols`` of a one-environment policy, acting on ``[1, len(cols)]`` states."""
-
-    def __init__(self, policy: Policy, cols: Tensor) -> None:
-        self.policy, self.cols = policy, cols
-        self.batch, self.weights = policy.batch, policy.weights[:, cols]
-
-    def act(self, states: Tensor, steps_left: Tensor) -> Tensor:
-        full = self.policy.batch.start.new_zeros(1, self.policy.weights.shape[1]) + self.policy.batch.goal.view(1, 1)
-        full[0, self.cols] = states[0]
-        return self.policy.act(full, steps_left)[:, self.cols]
-
-
-def certificate_lower_bound(problem: Problem, D: Tensor) -> Tensor:
-    """A proven lower bound ``h(start) <= D*(start)`` from any finite cost-to-go ``D`` ``[E, B, S]``
-    (module docstring: ``h = (1 - lambda) D``). Shape ``[E, B]`` float64."""
-    E, B, S, A = problem.cost.shape
-    reach = problem.hops.unsqueeze(1) >= 0  # [E, 1, S]
-    resid = torch.where(reach, D - problem.bellman(D), 0.0)
-    delta = resid.clamp_min(0.0).amax(-1)  # [E, B]
-    c_min = problem.cost.masked_fill(~problem.batch.valid.unsqueeze(1), float("inf")).amin((2, 3))
-    lam = delta / (delta + c_min)
-    start = D[torch.arange(E), :, problem.batch.start]  # [E, B]
-    return (1.0 - lam) * start
+        s.routes += differs.numel()
+        s.fallback += int(differs.sum())
+        s.invalid += int((differs & ~route_is_simple(ro_l)).sum())
+        s.updates.append(updates)
+        s.states.append(problem.batch.num_states)
+        return checked
 
 
 def load_planner(path: str | Path | None = None, domain: str | None = None, *, checked: bool = False,
-                 lookahead: int | None = None, rtol: float = 0.0) -> Planner:
+                 lookahead: int | None = None) -> Planner:
     """A ready :class:`Planner` from a meta-policy checkpoint directory (``config.json`` + ``model.pt``,
     read with ``weights_only=True``): ``path``, or the shipped ``checkpoints/meta_policy/<domain>``.
     ``checked`` wraps it in a :class:`CheckedPlanner`; ``lookahead`` defaults to the checkpoint's
@@ -220,11 +232,11 @@ def load_planner(path: str | Path | None = None, domain: str | None = None, *, c
     net, meta = load_meta_policy(path)
     k = int(meta.get("planner", {}).get("lookahead", 0)) if lookahead is None else lookahead
     planner = LearnedPlanner(net, lookahead=k, config=meta)
-    return CheckedPlanner(planner, rtol=rtol) if checked else planner
+    return CheckedPlanner(planner) if checked else planner
 
 
-#: ``--planner`` choices: exact value iteration, the shipped meta-policy, or the meta-policy checked by
-#: exact planning (:class:`CheckedPlanner`, ``rtol = 0``).
+#: ``--planner`` choices: exact value iteration, the shipped meta-policy, or the meta-policy made exact
+#: (:class:`CheckedPlanner`).
 PLANNERS: tuple[str, ...] = ("exact", "learned", "checked")
 
 
