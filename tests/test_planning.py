@@ -190,7 +190,8 @@ def test_route_cost_matches_dijkstra_on_street_map():
         rise = G.nodes[v]["elevation"] - G.nodes[u]["elevation"]
         raw[(u, v, k)] = np.array([d["length"], d["travel_time"], min(max(0.0, rise), MAX_GRADE * d["length"])])
     allf = np.stack(list(raw.values()))
-    scale = np.where(allf.mean(0) > 0, allf.mean(0) / np.array([3.0, 3.5, 0.25]), 1.0)
+    # every feature's edge mean becomes 3, 3.5, 3 (ascent counted in 1/12 m on the training network)
+    scale = np.where(allf.mean(0) > 0, allf.mean(0) / np.array([3.0, 3.5, 3.0]), 1.0)
     assert np.allclose(scale, mdp.meta["feature_scale"])
     norms = np.linalg.norm(allf / scale, axis=1)
     f_min = 1e-3 * np.median(norms)
