@@ -67,7 +67,8 @@ def main(argv: list[str] | None = None) -> dict:
         for r in rows:
             lines.append(f"| {method_name(r['method'])} | {r['metric']} | {r['users']} | {r['exact']:.4g} | "
                          f"{r['checked']:.4g} | {r['diff']:+.3g} [{r['ci'][0]:+.3g}, {r['ci'][1]:+.3g}] | "
-                         f"{r['p_holm']:.3g} | {'yes' if r['significant'] else 'no'} |")
+                         f"{'– (identical)' if r['note'] == 'all differences zero' else format(r['p_holm'], '.3g')} | "
+                         f"{'yes' if r['significant'] else 'no'} |")
         lines.append("")
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text("\n".join(lines) + "\n")
