@@ -136,6 +136,11 @@ def main(argv: list[str] | None = None) -> dict:
     torch.set_num_threads(a.threads)
     a.out.mkdir(parents=True, exist_ok=True)
     result: dict = {"weights_per_map": a.weights, "held_out_maps": a.held_out, "lookaheads": list(LOOKAHEADS)}
+    previous = a.out / "metrics.json"
+    if previous.is_file():  # a run over some domains keeps the others' results (same settings only)
+        old = json.loads(previous.read_text())
+        if all(old.get(k) == result[k] for k in ("weights_per_map", "held_out_maps", "lookaheads")):
+            result.update({d: old[d] for d in ("gridworld", "street") if d in old and d not in a.domains})
     for domain in a.domains:
         if not (DEFAULT_CHECKPOINTS / domain / "config.json").is_file():
             print(f"no checkpoint for {domain}; skipped", file=sys.stderr)
