@@ -223,10 +223,27 @@ def test_street_training_data_keeps_away_from_the_helsinki_test_map():
             assert min(np.linalg.norm(_xy(G, n) - center) for n in mdp.state_labels) >= HOLDOUT_M
 
 
+@pytest.mark.parametrize("domain,floor", [("gridworld", 0.90), ("street", 0.92)])
+def test_shipped_network_agrees_with_exact_planning_on_held_out_maps(domain, floor):
+    """The shipped network alone (lookahead 0) against exact value iteration on six maps from the held-out
+    generator (grids of sides 16-32): 0.939 (grids) and 0.970 (streets) when written, against 0.807 and
+    0.627 for an untrained network; results/meta_policy/ has 200 maps."""
+    from credtorch.bench_scaling import action_agreement
+
+    assert (DEFAULT_CHECKPOINTS / domain / "config.json").is_file(), "the meta-policy checkpoints ship"
+    planner = LearnedPlanner(load_planner(domain=domain).net, lookahead=0)
+    rng = np.random.default_rng(987_654)
+    agree = []
+    for i in range(6):
+        mdp = random_grid(rng, int(rng.choice((16, 24, 32)))) if domain == "gridworld" else random_street(rng)
+        w = _weights(mdp, n=5, seed=i)
+        agree.append(action_agreement(planner.plan(mdp, w), ValueIteration(torch.float64).plan(mdp, w)))
+    assert float(np.mean(agree)) >= floor, agree
+
+
 @pytest.mark.parametrize("domain", ["gridworld", "street"])
 def test_shipped_checkpoint_loads_and_checked_planner_is_optimal_on_the_test_maps(domain):
-    if not (DEFAULT_CHECKPOINTS / domain / "config.json").is_file():
-        pytest.skip("no shipped checkpoint")
+    assert (DEFAULT_CHECKPOINTS / domain / "config.json").is_file(), "the meta-policy checkpoints ship"
     from credtorch.methods import DEFAULT_TEST_MAPS
 
     planner = load_planner(domain=domain, checked=True)
@@ -243,8 +260,7 @@ def test_cred_plan_planner_option_prints_the_same_json(name, weights, capsys):
     from credtorch.cli import main
 
     domain = "gridworld" if name == "arid_highlands" else "street"
-    if not (DEFAULT_CHECKPOINTS / domain / "config.json").is_file():
-        pytest.skip("no shipped checkpoint")
+    assert (DEFAULT_CHECKPOINTS / domain / "config.json").is_file()
     assert main(["plan", "--map", name, "--weights", weights, "--json"]) == 0
     exact = json.loads(capsys.readouterr().out)
     for planner in ("learned", "checked"):
