@@ -155,6 +155,11 @@ def scaling_figure(result: dict, path) -> None:
                 slope = result["slopes"][domain].get(k)
                 ax.loglog([r[key] for r in rows], [r[k] for r in rows], "o-",
                           label=f"{name} (slope {slope:.2f})" if slope is not None else name)
+        from matplotlib.ticker import NullFormatter, ScalarFormatter
+
+        ax.xaxis.set_major_formatter(ScalarFormatter())
+        ax.xaxis.set_minor_formatter(NullFormatter())  # no overlapping minor labels
+        ax.set_xticks([r[key] for r in rows])
         ax.set_xlabel(label)
         ax.set_ylabel(f"seconds for {result['num_weights']} weights (plan + rollouts)")
         ax.set_title(domain)
