@@ -705,7 +705,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
     b.add_argument("--scaling", action="store_true",
                    help="time against map size: exact, learned and checked planners on grids of side 15-256 and "
-                        "street graphs of about 100-5,000 nodes (credtorch/bench_scaling.py)")
+                        "street graphs of about 150-5,700 nodes (credtorch/bench_scaling.py)")
     b.add_argument("--weights", type=int, default=100, help="--scaling: weight vectors per map (default 100)")
     b.add_argument("--figure", default="results/meta_policy/scaling.png",
                    help="--scaling: where the log-log figure goes (default results/meta_policy/scaling.png)")

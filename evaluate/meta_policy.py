@@ -129,7 +129,7 @@ def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--domains", nargs="+", default=["gridworld", "street"], choices=("gridworld", "street"))
     p.add_argument("--held-out", type=int, default=200, help="generated held-out maps per domain")
-    p.add_argument("--weights", type=int, default=20, help="unit-ball weights per map")
+    p.add_argument("--weights", type=int, default=10, help="unit-ball weights per map")
     p.add_argument("--out", type=Path, default=Path("results/meta_policy"))
     p.add_argument("--threads", type=int, default=2)
     a = p.parse_args(argv)
