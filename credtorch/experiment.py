@@ -170,8 +170,14 @@ def write_atomic(path, text: str | bytes) -> None:
         except OSError:
             pass
         raise
-    try:  # the rename itself survives a power cut once the folder is synced
-        dfd = os.open(path.parent, os.O_RDONLY)
+    fsync_folder(path.parent)  # the rename itself survives a power cut once the folder is synced
+
+
+def fsync_folder(folder) -> None:
+    """fsync a folder, so that a rename or a new file in it survives a power cut (a no-op where the
+    platform cannot open folders)."""
+    try:
+        dfd = os.open(folder, os.O_RDONLY)
     except OSError:  # pragma: no cover - not on every platform
         return
     try:

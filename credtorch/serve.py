@@ -55,8 +55,8 @@ from pathlib import Path
 from typing import Any, Callable
 
 from credtorch.errors import CredError
-from credtorch.session import (ANSWER_CODES, DEFAULT_EQUAL_BAND, DEFAULT_ROUNDS, RUN_FILE, SAMPLES_FILE, Session,
-                               StaleQuery, _band, _non_negative_int, _positive_int, read_config,
+from credtorch.session import (ANSWER_CODES, RUN_FILE, SAMPLES_FILE, Session,
+                               StaleQuery, _non_negative_int, add_session_arguments, read_config,
                                session_config)
 
 #: Where the page's files are (package data).
@@ -369,15 +369,7 @@ def register(groups: dict) -> None:
                     "buttons route A / about equal / route B / undo, the round and the learned weights. The "
                     "session folder is cred ask's: every answer is on disk (DIR/answers.jsonl, fsynced) "
                     "before the next question; 'cred serve --session DIR' or 'cred ask --session DIR' resumes.")
-    p.add_argument("--session", required=True, metavar="DIR", help="the session folder (new, or one to resume)")
-    p.add_argument("--map", help="training map of a new session: a bundled map's name (cred maps list) or a map "
-                                 "file (.json grid, .graphml street)")
-    p.add_argument("--method", help="query method of a new session: rr, mbp, mbp-ed, cr or cred")
-    p.add_argument("--rounds", type=_positive_int, help=f"answers to give (default {DEFAULT_ROUNDS}; on a resume: "
-                                                        "a new total)")
-    p.add_argument("--seed", type=_non_negative_int, help="seed of the session's queries and belief (default 0)")
-    p.add_argument("--equal-band", type=_band, metavar="DELTA",
-                   help=f"weak-preference threshold (default {DEFAULT_EQUAL_BAND}; 0 turns 'about equal' off)")
+    add_session_arguments(p)
     p.add_argument("--host", default=DEFAULT_HOST,
                    help=f"address to listen on (default {DEFAULT_HOST}: this machine only)")
     p.add_argument("--port", type=_port, default=DEFAULT_PORT, help=f"port (default {DEFAULT_PORT}; 0: a free one)")

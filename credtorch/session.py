@@ -58,7 +58,7 @@ from credtorch.belief.likelihood import ABOUT_EQUAL, PREFER_A, PREFER_B, Boltzma
 from credtorch.errors import CredError
 from credtorch.loop import LoopConfig, PreferenceLoop, RoundSeeds, describe_query, psi_of
 from credtorch.types import Query
-from credtorch.experiment import write_atomic
+from credtorch.experiment import fsync_folder, write_atomic
 
 FORMAT = "credtorch-session/1"
 CONFIG_FILE, LOG_FILE, RUN_FILE, SAMPLES_FILE, LOCK_FILE = (
@@ -155,16 +155,7 @@ def _write_config(folder: Path, config: SessionConfig) -> None:
 
 
 def _fsync_dir(folder: Path) -> None:
-    try:
-        dfd = os.open(folder, os.O_RDONLY)
-    except OSError:  # pragma: no cover - not on every platform
-        return
-    try:
-        os.fsync(dfd)
-    except OSError:  # pragma: no cover
-        pass
-    finally:
-        os.close(dfd)
+    fsync_folder(folder)
 
 
 def parse_answer(text: Any) -> int:
@@ -731,13 +722,8 @@ def _band(text: str) -> float:
     return v
 
 
-def register(groups: dict) -> None:
-    """Add ``cred ask`` to the top-level subcommands."""
-    p = groups["cred"].add_parser(
-        "ask", help="answer preference queries yourself in this terminal (a session that survives a crash)",
-        description="Each round shows two routes (a picture DIR/query_NNN.png and their features) and reads "
-                    "one answer a line: a, b, = (about equal), u (undo), q (quit). Every answer is on disk "
-                    "(DIR/answers.jsonl, fsynced) before the next question; 'cred ask --session DIR' resumes.")
+def add_session_arguments(p) -> None:
+    """The options ``cred ask`` and ``cred serve`` share: the session folder and a new session's settings."""
     p.add_argument("--session", required=True, metavar="DIR", help="the session folder (new, or one to resume)")
     p.add_argument("--map", help="training map of a new session: a bundled map's name (cred maps list) or a map "
                                  "file (.json grid, .graphml street)")
@@ -748,4 +734,14 @@ def register(groups: dict) -> None:
     p.add_argument("--equal-band", type=_band, metavar="DELTA",
                    help=f"weak-preference threshold: how much better (in reward) a route must be not to be "
                         f"'about equal' (default {DEFAULT_EQUAL_BAND}; 0 turns '=' off)")
+
+
+def register(groups: dict) -> None:
+    """Add ``cred ask`` to the top-level subcommands."""
+    p = groups["cred"].add_parser(
+        "ask", help="answer preference queries yourself in this terminal (a session that survives a crash)",
+        description="Each round shows two routes (a picture DIR/query_NNN.png and their features) and reads "
+                    "one answer a line: a, b, = (about equal), u (undo), q (quit). Every answer is on disk "
+                    "(DIR/answers.jsonl, fsynced) before the next question; 'cred ask --session DIR' resumes.")
+    add_session_arguments(p)
     p.set_defaults(func=cmd_ask)
