@@ -763,15 +763,10 @@ def read_graphml_network(path: str | Path, network: str = "all") -> tuple[nx.Mul
     import osmnx as ox
 
     _pyrosm_type, osmnx_type, both_ways = network_spec(network)
+    from credtorch.envs.street import read_graphml
+
     path = Path(path)
-    if not path.is_file():
-        raise CredError(f"no such GraphML file: {path}")
-    try:
-        G = ox.load_graphml(path)
-    except Exception as e:  # noqa: BLE001 - any parse failure is the file's fault
-        raise CredError(f"{path}: not a readable GraphML street graph ({_why(e)})") from None
-    if not isinstance(G, nx.MultiDiGraph):
-        G = nx.MultiDiGraph(G)
+    G = read_graphml(path, "GraphML file")
     crs = G.graph.get("crs", ox.settings.default_crs)
     try:
         projected = ox.projection.is_projected(crs)

@@ -152,17 +152,23 @@ class StreetMap:
              goal: Any = None) -> "StreetMap":
         """Read an osmnx GraphML file; a missing or unreadable file is a :class:`CredError`."""
         path = Path(path)
-        if not path.is_file():
-            raise CredError(f"no such map file: {path}")
-        import osmnx as ox  # imported here: osmnx is slow to import and only GraphML needs it
+        return cls(name=name or path.stem, graph=read_graphml(path), start=start, goal=goal)
 
-        try:
-            G = ox.load_graphml(path)
-        except Exception as e:  # noqa: BLE001 - any parse failure is the file's fault
-            raise CredError(f"{path}: not a readable GraphML street graph ({type(e).__name__}: {e})") from None
-        if not isinstance(G, nx.MultiDiGraph):
-            G = nx.MultiDiGraph(G)
-        return cls(name=name or path.stem, graph=G, start=start, goal=goal)
+
+def read_graphml(path: str | Path, what: str = "map file") -> nx.MultiDiGraph:
+    """An osmnx GraphML file as a ``MultiDiGraph``; a missing or unreadable file is a one-line
+    :class:`CredError` (``what`` names the file in it)."""
+    path = Path(path)
+    if not path.is_file():
+        raise CredError(f"no such {what}: {path}")
+    import osmnx as ox  # imported here: osmnx is slow to import and only GraphML needs it
+
+    try:
+        G = ox.load_graphml(path)
+    except Exception as e:  # noqa: BLE001 - any parse failure is the file's fault
+        why = f"{type(e).__name__}: {e}".splitlines()[0][:200]
+        raise CredError(f"{path}: not a readable GraphML street graph ({why})") from None
+    return G if isinstance(G, nx.MultiDiGraph) else nx.MultiDiGraph(G)
 
 
 def edge_ascent(G: nx.MultiDiGraph, u: Any, v: Any, data: dict) -> float:
