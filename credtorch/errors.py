@@ -7,3 +7,10 @@ a message that names the problem and where it is.
 
 class CredError(ValueError):
     """A problem with user input: its message is shown to the user as it is."""
+
+
+def reason(e: BaseException, limit: int = 200) -> str:
+    """An exception as one short line for a :class:`CredError` message: its type and the first ``limit``
+    characters of its text, whitespace collapsed."""
+    text = " ".join(str(e).split())
+    return f"{type(e).__name__}: {text[:limit]}" if text else type(e).__name__

@@ -61,7 +61,7 @@ import numpy as np
 import torch
 
 from credtorch.envs.mdp import TabularMDP
-from credtorch.errors import CredError
+from credtorch.errors import CredError, reason
 
 STREET_FEATURES: tuple[str, ...] = ("length", "travel_time", "ascent")
 #: Largest rise per metre of edge length that an elevation raster may give an edge (see above).
@@ -166,8 +166,7 @@ def read_graphml(path: str | Path, what: str = "map file") -> nx.MultiDiGraph:
     try:
         G = ox.load_graphml(path)
     except Exception as e:  # noqa: BLE001 - any parse failure is the file's fault
-        why = f"{type(e).__name__}: {e}".splitlines()[0][:200]
-        raise CredError(f"{path}: not a readable GraphML street graph ({why})") from None
+        raise CredError(f"{path}: not a readable GraphML street graph ({reason(e)})") from None
     return G if isinstance(G, nx.MultiDiGraph) else nx.MultiDiGraph(G)
 
 

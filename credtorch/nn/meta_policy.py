@@ -45,7 +45,7 @@ from torch import Tensor, nn
 from torch.nn import functional as F
 
 from credtorch.envs.mdp import MDPBatch, TabularMDP
-from credtorch.errors import CredError
+from credtorch.errors import CredError, reason
 
 FORMAT = "credtorch.meta_policy/1"
 #: ``<repo>/checkpoints/meta_policy/{gridworld,street}``
@@ -376,5 +376,5 @@ def load_meta_policy(directory: str | Path) -> tuple[nn.Module, dict[str, Any]]:
         net.load_state_dict(state)
     except (RuntimeError, TypeError, AttributeError) as e:
         raise CredError(f"{directory / 'model.pt'}: weights do not fit the config in config.json "
-                        f"({str(e).splitlines()[0] if str(e) else type(e).__name__})") from None
+                        f"({reason(e)})") from None
     return net.eval(), meta
