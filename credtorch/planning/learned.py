@@ -42,7 +42,7 @@ from torch import Tensor, nn
 
 from credtorch.envs.mdp import MDPBatch, TabularMDP
 from credtorch.nn.meta_policy import DEFAULT_CHECKPOINTS, Problem, cost_to_go, load_meta_policy
-from credtorch.planning.base import Planner, Policy, rollout
+from credtorch.planning.base import Planner, Policy
 from credtorch.planning.value_iteration import TIE_RTOL, ValueIteration, greedy_actions
 
 
@@ -133,23 +133,36 @@ class CheckStats:
                 "max_updates": max(self.updates) if self.updates else 0}
 
 
-def evaluate_policy(problem: Problem, actions: Tensor) -> Tensor:
-    """``D_pi(s)``: the exact cost of following the deterministic policy ``actions`` ``[E, B, S]`` from every
-    state to the goal, ``inf`` where it never arrives (a cycle, an invalid action, padding). Pointer
-    doubling: after round ``k``, ``acc`` sums the first ``2^k`` moves and ``ptr`` is where they end; the goal
-    is absorbing at cost 0. Shape ``[E, B, S]`` float64."""
+def _successors(problem: Problem, actions: Tensor) -> Tensor:
+    """Where the deterministic policy ``actions`` ``[E, B, S]`` moves from each state, the goal absorbing.
+    Shape ``[E, B, S]`` long."""
     E, B, S, A = problem.cost.shape
     nxt_all = problem.batch.next_state.unsqueeze(1).expand(E, B, S, A)
-    ptr = nxt_all.gather(3, actions.unsqueeze(-1)).squeeze(-1).clone()  # [E, B, S]
-    acc = problem.cost.gather(3, actions.unsqueeze(-1)).squeeze(-1).clone()
-    ar_e = torch.arange(E)
-    goal = problem.batch.goal
-    ptr[ar_e, :, goal] = goal.view(E, 1)
-    acc[ar_e, :, goal] = 0.0
+    ptr = nxt_all.gather(3, actions.unsqueeze(-1)).squeeze(-1).clone()
+    ptr[torch.arange(E), :, problem.batch.goal] = problem.batch.goal.view(E, 1)
+    return ptr
+
+
+def _along(ptr: Tensor, acc: Tensor, op) -> tuple[Tensor, Tensor]:
+    """Pointer doubling: ``acc`` ``[E, B, S]`` combined by ``op`` over the first ``2^k >= 2 S`` moves of
+    the policy whose successors are ``ptr``, and where those moves end. After round ``k``, ``acc`` covers
+    the first ``2^k`` moves; the goal is absorbing, so its own ``acc`` must be the identity of ``op``."""
+    S = ptr.shape[2]
     for _ in range(max(1, math.ceil(math.log2(max(S, 2)))) + 1):
-        acc = acc + acc.gather(2, ptr)
+        acc = op(acc, acc.gather(2, ptr))
         ptr = ptr.gather(2, ptr)
-    return torch.where(ptr == goal.view(E, 1, 1), acc, float("inf"))
+    return ptr, acc
+
+
+def evaluate_policy(problem: Problem, actions: Tensor) -> Tensor:
+    """``D_pi(s)``: the exact cost of following the deterministic policy ``actions`` ``[E, B, S]`` from every
+    state to the goal, ``inf`` where it never arrives (a cycle, an invalid action, padding), by pointer
+    doubling (:func:`_along`). Shape ``[E, B, S]`` float64."""
+    E = problem.cost.shape[0]
+    acc = problem.cost.gather(3, actions.unsqueeze(-1)).squeeze(-1).clone()
+    acc[torch.arange(E), :, problem.batch.goal] = 0.0
+    ptr, acc = _along(_successors(problem, actions), acc, torch.add)
+    return torch.where(ptr == problem.batch.goal.view(E, 1, 1), acc, float("inf"))
 
 
 def exact_cost_to_go(problem: Problem, D0: Tensor) -> tuple[Tensor, int]:
@@ -181,17 +194,18 @@ class CheckedPolicy(Policy):
     def __init__(self, problem: Problem, D: Tensor, learned: Tensor) -> None:
         self.problem, self.D, self.learned = problem, D, learned
         self.batch, self.weights = problem.batch, problem.weights
+        E, B, S, A = problem.cost.shape
+        nxt = self.batch.next_state.reshape(E, 1, S * A).expand(E, B, S * A)
+        total = problem.cost + D.gather(2, nxt).view(E, B, S, A)  # [E, B, S, A]
+        tol = (TIE_RTOL[torch.float64] * self.batch.goal_bonus).view(E, 1, 1, 1)
+        optimal = total <= total.amin(-1, keepdim=True) + tol
+        keep = optimal.gather(3, learned.unsqueeze(-1)).squeeze(-1)
+        #: the action of every state, ``[E, B, S]``: the policy is a table, so ``act`` is a lookup
+        self.actions = torch.where(keep, learned, optimal.to(torch.int8).argmax(-1))
 
     def act(self, states: Tensor, steps_left: Tensor) -> Tensor:
         E, B = states.shape
-        ar_e, ar_b = torch.arange(E).view(E, 1), torch.arange(B).view(1, B)
-        total = self.problem.cost[ar_e, ar_b, states] + \
-            self.D[ar_e.view(E, 1, 1), ar_b.view(1, B, 1), self.batch.next_state[ar_e, states]]  # [E, B, A]
-        tol = (TIE_RTOL[torch.float64] * self.batch.goal_bonus).view(E, 1, 1)
-        optimal = total <= total.amin(-1, keepdim=True) + tol
-        mine = self.learned[ar_e, ar_b, states]  # [E, B]
-        keep = optimal.gather(2, mine.unsqueeze(-1)).squeeze(-1)
-        return torch.where(keep, mine, optimal.to(torch.int8).argmax(-1))
+        return self.actions[torch.arange(E).view(E, 1), torch.arange(B).view(1, B), states]
 
 
 class CheckedPlanner(Planner):
@@ -206,14 +220,23 @@ class CheckedPlanner(Planner):
         problem = policy.problem
         tol = (TIE_RTOL[torch.float64] * problem.batch.goal_bonus).view(-1, 1, 1)
         learned_actions = greedy_actions(policy.q_values(), tol.unsqueeze(-1))  # [E, B, S]
-        D, updates = exact_cost_to_go(problem, evaluate_policy(problem, learned_actions))
+        D_pi = evaluate_policy(problem, learned_actions)
+        D, updates = exact_cost_to_go(problem, D_pi)
         checked = CheckedPolicy(problem, D, learned_actions)
-        ro_l, ro_c = rollout(policy), rollout(checked)
-        differs = (ro_l.states != ro_c.states).any(-1)
+        # the route from the start differs from the learned one iff it meets a state where the two policies
+        # act differently: OR of that along the checked policy's moves (pointer doubling, no rollout)
+        E = problem.cost.shape[0]
+        ar_e, start = torch.arange(E), problem.batch.start
+        other = checked.actions != learned_actions
+        other[ar_e, :, problem.batch.goal] = False
+        _, met = _along(_successors(problem, checked.actions), other, torch.logical_or)
+        differs = met[ar_e, :, start]  # [E, B]
+        # a deterministic route that never arrives is one that cycles: exactly the invalid learned routes
+        invalid = torch.isinf(D_pi[ar_e, :, start])
         s = self.stats
         s.routes += differs.numel()
         s.fallback += int(differs.sum())
-        s.invalid += int((differs & ~route_is_simple(ro_l)).sum())
+        s.invalid += int((differs & invalid).sum())
         s.updates.append(updates)
         s.states.append(problem.batch.num_states)
         return checked
