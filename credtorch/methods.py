@@ -13,7 +13,7 @@ from credtorch.errors import CredError
 from credtorch.queries.base import QueryGenerator
 from credtorch.queries.counterfactual import Counterfactual
 from credtorch.queries.design import (DesignSpace, EnvironmentDesign, GridLatentDesignSpace,
-                                      StreetDesignSpace)
+                                      StreetDesignSpace, SurrogateDesign)
 from credtorch.queries.mean_belief_policy import MeanBeliefPolicy
 from credtorch.queries.random_rollouts import RandomRollouts
 
@@ -25,10 +25,24 @@ DEFAULT_TEST_MAPS = {"gridworld": ("crossroads_pass", "coastal_village", "forest
                      "street": ("helsinki", "sf_north", "sf_south")}
 
 
-def design_space(domain: str, template=None) -> DesignSpace:
-    """The environment-design space of a domain (the grid VAE's latent space, or the 36 street params)."""
-    if domain == "street":
+#: Design spaces by name (``DesignSpace.name``) and their domain; the first of a domain is its default.
+DESIGN_SPACES: dict[str, str] = {"grid_vae_latent": "gridworld", "street_params": "street",
+                                 "street_graph_vae_latent": "street"}
+
+
+def design_space(domain: str, template=None, name: str | None = None) -> DesignSpace:
+    """The environment-design space ``name`` (default: the domain's first in :data:`DESIGN_SPACES`: the
+    grid VAE's latent space, or the 36 street params)."""
+    name = name or next(n for n, d in DESIGN_SPACES.items() if d == domain)
+    if DESIGN_SPACES.get(name) != domain:
+        raise CredError(f"unknown design space {name!r} for {domain} "
+                        f"(choose from {', '.join(n for n, d in DESIGN_SPACES.items() if d == domain)})")
+    if name == "street_params":
         return StreetDesignSpace()
+    if name == "street_graph_vae_latent":
+        from credtorch.queries.graph_design import load_street_latent_space
+
+        return load_street_latent_space()
     from credtorch.nn.grid_vae import load_grid_vae
 
     if not isinstance(template, GridWorld):
@@ -44,9 +58,18 @@ FACTORIES: dict[str, Callable[[str, object, object], QueryGenerator]] = {
     "mbp-ed": lambda domain, env, planner: EnvironmentDesign(MeanBeliefPolicy(planner=planner),
                                                              design_space(domain, env)),
     "cr": lambda domain, env, planner: Counterfactual(planner=planner),
-    "cred": lambda domain, env, planner: EnvironmentDesign(Counterfactual(planner=planner),
-                                                           design_space(domain, env)),
+    "cred": lambda domain, env, planner: surrogate_design(Counterfactual(planner=planner),
+                                                          design_space(domain, env)),
 }
+
+
+def surrogate_design(inner: Counterfactual, space: DesignSpace) -> SurrogateDesign:
+    """CRED's environment design: :class:`SurrogateDesign` with the shipped surrogate of ``space``
+    (``checkpoints/surrogate/<space.name>``; a missing or mismatched one is a one-line CredError)."""
+    from credtorch.nn.surrogate import default_checkpoint, load_surrogate
+
+    net, _ = load_surrogate(default_checkpoint(space), space)
+    return SurrogateDesign(inner, space, net)
 
 
 def make_generator(method: str, domain: str, train_env=None, planner: str = "exact") -> QueryGenerator:

@@ -674,7 +674,8 @@ def load_graph_vae(directory: str | Path = DEFAULT_CHECKPOINT) -> GraphVAE:
         state = torch.load(weights, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - torch raises several types for truncated or foreign files
         raise CredError(f"{weights}: cannot read the weights ({reason(e)})") from None
-    vae = GraphVAE(config)
+    with torch.random.fork_rng(devices=[]):  # the layers' random init must not move the global generator
+        vae = GraphVAE(config)
     try:
         vae.load_state_dict(state)
     except (RuntimeError, TypeError, AttributeError, KeyError) as e:

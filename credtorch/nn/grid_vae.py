@@ -223,7 +223,8 @@ def load_grid_vae(directory: str | Path = DEFAULT_CHECKPOINT) -> GridVAE:
         state = torch.load(weights, map_location="cpu", weights_only=True)
     except Exception as e:  # torch raises several types for truncated or foreign files
         raise CredError(f"{weights}: cannot read the weights ({type(e).__name__}: {e})") from None
-    vae = GridVAE(config)
+    with torch.random.fork_rng(devices=[]):  # the layers' random init must not move the global generator
+        vae = GridVAE(config)
     try:
         vae.load_state_dict(state)
     except (RuntimeError, TypeError, AttributeError) as e:

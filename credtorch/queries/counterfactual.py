@@ -62,6 +62,10 @@ class Counterfactual(QueryGenerator):
         return w[most_diverse(w, self.config.num_diverse)]
 
     def propose_batch(self, belief: Belief, batch: MDPBatch, rng: torch.Generator) -> list[Query]:
-        w = self.counterfactual_weights(belief, rng)  # the same counterfactuals in every environment
+        # the same counterfactuals in every environment
+        return self.queries_for_weights(belief, batch, self.counterfactual_weights(belief, rng))
+
+    def queries_for_weights(self, belief: Belief, batch: MDPBatch, w: torch.Tensor) -> list[Query]:
+        """Steps 3-4 with given counterfactual weights ``w`` ``[M, D]``: the best pair in each environment."""
         ro = rollout(self.planner.plan(batch, w))
         return best_pairs_of_rollouts(ro, belief, self.config.info)

@@ -20,6 +20,11 @@ Design spaces (``theta`` -> environments):
   latent vector decodes to per-cell terrain probabilities, whose argmax is the map. The start and goal
   are those of the training map.
 
+:class:`SurrogateDesign` is CRED's default upper level: a differentiable surrogate of the planner
+(:mod:`credtorch.nn.surrogate`) screens hundreds of environments and refines the best by gradient ascent
+on the surrogate's information gain; the best few are checked by exact planning, so the query shown is
+always exact. :class:`EnvironmentDesign` (BO) stays the upper level of MBP+ED, and of CRED on request.
+
 Randomness: the Sobol seed and BoTorch's own random restarts are seeded from the caller's generator;
 BoTorch draws from torch's global generator, so those calls run inside ``torch.random.fork_rng`` and
 leave the global state as they found it.
@@ -44,7 +49,10 @@ from credtorch.types import Query
 
 
 class DesignSpace(ABC):
-    """Environment parameters ``theta`` in a box, and the environments they make."""
+    """Environment parameters ``theta`` in a box, and the environments they make. ``name`` names the space
+    (a surrogate checkpoint of :mod:`credtorch.nn.surrogate` is stored and checked under it)."""
+
+    name: str = "design_space"
 
     @property
     @abstractmethod
@@ -63,6 +71,8 @@ class DesignSpace(ABC):
 class StreetDesignSpace(DesignSpace):
     """The 36 street parameters of the 3 x 3 training network, within the training ranges."""
 
+    name = "street_params"
+
     def __init__(self) -> None:
         lo, hi = StreetGrid.bounds()
         self._bounds = torch.tensor(np.stack([lo, hi]), dtype=torch.float64)
@@ -78,9 +88,19 @@ class StreetDesignSpace(DesignSpace):
 class GridLatentDesignSpace(DesignSpace):
     """A box ``[-box, box]^L`` of the grid VAE's latent space; maps keep ``template``'s start and goal."""
 
+    name = "grid_vae_latent"
+
     def __init__(self, vae, template: GridWorld, box: float = 2.5) -> None:
         import copy
+        import hashlib
 
+        h = hashlib.sha256()
+        for k, v in sorted(vae.state_dict().items()):
+            h.update(k.encode())
+            h.update(v.detach().cpu().contiguous().numpy().tobytes())
+        #: what the maps depend on besides theta: the decoder's weights and the template's endpoints
+        self._source = {"vae_sha256": h.hexdigest(), "start": list(map(int, template.start)),
+                        "goal": list(map(int, template.goal))}
         # decoded in float64: the argmax terrain of a cell must not turn on float32 conv kernels (issue 7)
         self.vae, self.template = copy.deepcopy(vae).double().eval(), template
         L = int(vae.config.latent_dim)
@@ -89,6 +109,9 @@ class GridLatentDesignSpace(DesignSpace):
     @property
     def bounds(self) -> torch.Tensor:
         return self._bounds
+
+    def source(self) -> dict:
+        return dict(self._source)
 
     def environments(self, theta: torch.Tensor) -> list[TabularMDP]:
         with torch.no_grad():
@@ -194,4 +217,119 @@ class EnvironmentDesign(QueryGenerator):
         self.last_trace = Y.view(-1).tolist()
         # the first environment within TIE_ATOL of the best gain (gains are float64-exact, see most_informative)
         best = int((Y.view(-1) >= Y.max() - TIE_ATOL).to(torch.int8).argmax())
+        return queries[best]
+
+
+@dataclass(frozen=True)
+class SurrogateDesignConfig:
+    """Budget of :class:`SurrogateDesign` (chosen by measurement, ``results/design_search/``): ``screen``
+    Sobol candidates scored by the surrogate, the best ``starts`` refined by ``steps`` projected Adam steps of
+    size ``lr`` (in the unit box); the surrogate's gain uses the first ``surrogate_weights`` of CR's
+    counterfactual weights (the most diverse ones: :func:`~credtorch.queries.counterfactual.most_diverse`
+    picks them in order) and ``info_samples`` evenly strided belief samples; the best ``exact_checks``
+    refined candidates (plus the best ``exact_checks // 2`` unrefined ones) are planned exactly with all of
+    CR's weights. ``grid``: as :class:`EnvironmentDesignConfig`."""
+
+    screen: int = 512
+    starts: int = 32
+    steps: int = 40
+    lr: float = 0.05
+    surrogate_weights: int = 8
+    info_samples: int = 128
+    exact_checks: int = 12
+    grid: int = 1000
+
+
+class SurrogateDesign(QueryGenerator):
+    """Environment design with a differentiable surrogate of the planner (:mod:`credtorch.nn.surrogate`),
+    around counterfactual reasoning (CRED's lower level, Algorithm 1).
+
+    With ``W`` ``[M, D]`` the counterfactual weights that CR draws from the belief, the upper level of Eq. 3
+    maximises ``F(theta) = max_{i<j} f(Phi*(theta, w_i), Phi*(theta, w_j))``, the information gain (Eq. 2)
+    of the best pair of counterfactual routes in ``env(theta)``. The exact ``F`` is piecewise constant
+    (and 0 wherever all counterfactuals take one route), so instead of BO on a few exact evaluations:
+
+    1. ``screen`` scrambled-Sobol points ``u`` of the unit box are scored by the surrogate's
+       ``F_hat(u) = max_{i<j<=K} f(Phi_hat(u, w_i) - Phi_hat(u, w_j))`` over the ``K = surrogate_weights``
+       most diverse counterfactuals (``info_samples`` belief samples);
+    2. the best ``starts`` are refined by projected Adam ascent on ``F_hat`` (gradients through the
+       surrogate, which is smooth in ``u``);
+    3. the refined points are rounded to the ``1 / grid`` lattice, and the best ``exact_checks`` of them,
+       with the best ``exact_checks // 2`` screened ones, are decoded into real environments in which CR is
+       run exactly with the same ``W`` (value iteration, gains in float64 on the full sample set);
+    4. the best exact query is returned (ties within ``TIE_ATOL``: the first checked).
+
+    Everything runs in float64 and candidates are ranked by gains rounded to 1e-9 nats with a stable sort,
+    so the chosen environment does not depend on the CPU's vector kernels (issue 7).
+    """
+
+    def __init__(self, inner, space: DesignSpace, surrogate,
+                 config: SurrogateDesignConfig = SurrogateDesignConfig()) -> None:
+        import copy
+
+        if not hasattr(inner, "counterfactual_weights"):
+            raise TypeError("SurrogateDesign needs a counterfactual inner generator (CR)")
+        self.inner, self.space, self.config = inner, space, config
+        self.surrogate = copy.deepcopy(surrogate).double().eval()
+        for p in self.surrogate.parameters():
+            p.requires_grad_(False)
+        self.name = f"{inner.name}-ed"
+        self.last_trace: list[float] = []
+
+    def propose_batch(self, belief: Belief, batch: MDPBatch, rng: torch.Generator) -> list[Query]:
+        return [self.design(belief, rng) for _ in range(batch.num_envs)]
+
+    def surrogate_gain(self, u: torch.Tensor, weights: torch.Tensor, samples: torch.Tensor,
+                       likelihood) -> torch.Tensor:
+        """``F_hat``: unit-box points ``[S, d]``, counterfactual weights ``[M, D]``, belief samples
+        ``[N, D]`` -> the surrogate's best-pair information gain ``[S]`` (differentiable in ``u``)."""
+        from credtorch.queries.information import information_gain, pair_indices
+
+        phi = self.surrogate.features(u, weights)  # [S, M, D]
+        pairs = pair_indices(weights.shape[0])
+        psi = phi[:, pairs[:, 0]] - phi[:, pairs[:, 1]]  # [S, P, D]
+        S, P, D = psi.shape
+        return information_gain(psi.reshape(S * P, D), samples, likelihood).view(S, P).amax(dim=1)
+
+    @staticmethod
+    def _ranked(gains: torch.Tensor) -> torch.Tensor:
+        """Indices by decreasing gain rounded to 1e-9 nats, stable (the first of equals first)."""
+        return torch.sort(-torch.round(gains * 1e9), stable=True).indices
+
+    def design(self, belief: Belief, rng: torch.Generator) -> Query:
+        from botorch.utils.sampling import draw_sobol_samples
+
+        from credtorch.metrics import evenly_spaced
+
+        cfg = self.config
+        d = self.space.dim
+        lo, hi = self.space.bounds
+        W = self.inner.counterfactual_weights(belief, rng).to(torch.float64)  # [M, D]
+        Ws = W[: cfg.surrogate_weights]  # [K, D], the most diverse first
+        samples = evenly_spaced(belief.samples, cfg.info_samples).to(torch.float64)
+        like = belief.likelihood
+        seed = int(torch.randint(0, 2 ** 31 - 1, (1,), generator=rng))
+        unit = torch.stack([torch.zeros(d), torch.ones(d)]).to(torch.float64)
+        U0 = draw_sobol_samples(unit, n=cfg.screen, q=1, seed=seed).squeeze(1)  # [screen, d]
+        with torch.no_grad():
+            f0 = torch.cat([self.surrogate_gain(U0[c:c + 256], Ws, samples, like) for c in range(0, len(U0), 256)])
+        order0 = self._ranked(f0)
+        U = U0[order0[: cfg.starts]].clone().requires_grad_(True)
+        opt = torch.optim.Adam([U], lr=cfg.lr)
+        for _ in range(cfg.steps):
+            loss = -self.surrogate_gain(U, Ws, samples, like).sum()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            with torch.no_grad():
+                U.clamp_(0.0, 1.0)
+        U = torch.round(U.detach() * cfg.grid) / cfg.grid
+        with torch.no_grad():
+            f = self.surrogate_gain(U, Ws, samples, like)
+        cand = torch.cat([U[self._ranked(f)[: cfg.exact_checks]], U0[order0[: cfg.exact_checks // 2]]])
+        envs = self.space.environments(lo + cand * (hi - lo))
+        queries = self.inner.queries_for_weights(belief, MDPBatch.of(envs), W)
+        Y = torch.tensor([q.info_gain for q in queries], dtype=torch.float64)
+        self.last_trace = Y.tolist()
+        best = int((Y >= Y.max() - TIE_ATOL).to(torch.int8).argmax())
         return queries[best]

@@ -1,0 +1,140 @@
+"""Environment design strategies for CRED, side by side: information gain of the chosen query and seconds.
+
+    python evaluate/design_search.py --domain street --users 5 --seed 7
+    python evaluate/design_search.py --domain gridworld --users 5 --seed 7 --variants bo surrogate
+
+At the same beliefs as ``cred compare-queries`` (each user's belief after 3 and 10 answers to random RR
+queries on the training map, :func:`credtorch.compare.random_answer_beliefs`; the users of ``--seed``, which
+should differ from the seeds the results are reported on, since these runs choose the defaults), every
+variant asks one CRED query with the same query seed; RR and CR are the references. Variants:
+
+- ``bo``: Algorithm 2 as the paper has it, :class:`EnvironmentDesign` (16 Sobol + 4 GP-UCB steps);
+- ``surrogate``: :class:`SurrogateDesign` with its defaults (CRED's default);
+- ``surrogate-noascent``: the same without gradient steps (screening only);
+- ``surrogate-big``: twice the screen, starts, steps and exact checks;
+- ``bo-graph`` and ``surrogate-graph``: BO and :class:`SurrogateDesign` in the street graph VAE's latent
+  space (:mod:`credtorch.queries.graph_design`; street only).
+
+Writes ``results/design_search/<domain>.json`` and ``.md``: mean information gain over users (95 %
+bootstrap interval), mean seconds, and each variant minus ``bo`` (paired Wilcoxon over users).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from credtorch.compare import compare_seeds, query_seed, random_answer_beliefs, training_map
+from credtorch.methods import design_space, make_generator
+from credtorch.queries.counterfactual import Counterfactual
+from credtorch.queries.design import EnvironmentDesign, SurrogateDesign, SurrogateDesignConfig
+from credtorch.users import ground_truth_weights
+
+ROOT = Path(__file__).resolve().parents[1]
+VARIANTS = ("rr", "cr", "bo", "surrogate", "surrogate-noascent", "surrogate-big", "bo-graph", "surrogate-graph")
+GRAPH_VARIANTS = ("bo-graph", "surrogate-graph")
+
+
+def build(variant: str, domain: str, env):
+    from credtorch.nn.surrogate import default_checkpoint, load_surrogate
+
+    if variant in ("rr", "cr"):
+        return make_generator(variant, domain, env)
+    if variant == "bo":
+        return EnvironmentDesign(Counterfactual(), design_space(domain, env))
+    if variant == "bo-graph":
+        from credtorch.queries.graph_design import load_street_latent_space
+
+        return EnvironmentDesign(Counterfactual(), load_street_latent_space())
+    if variant == "surrogate-graph":
+        from credtorch.queries.graph_design import load_street_latent_space
+
+        space = load_street_latent_space()
+    else:
+        space = design_space(domain, env)
+    net, _ = load_surrogate(default_checkpoint(space), space)
+    cfg = SurrogateDesignConfig()
+    if variant == "surrogate-noascent":
+        cfg = replace(cfg, steps=0)
+    elif variant == "surrogate-big":
+        cfg = replace(cfg, screen=2 * cfg.screen, starts=2 * cfg.starts, steps=2 * cfg.steps,
+                      exact_checks=2 * cfg.exact_checks)
+    return SurrogateDesign(Counterfactual(), space, net, cfg)
+
+
+def run(domain: str, users: int, seed: int, variants: list[str], answers=(3, 10)) -> dict:
+    import botorch.models  # noqa: F401  (import before the first timed call)
+
+    env, train = training_map(domain)
+    weights = ground_truth_weights(train.feature_dim, 10, seed=seed)[:users]
+    gens = {v: build(v, domain, env) for v in variants}
+    gains = {k: {v: [] for v in variants} for k in answers}
+    secs = {k: {v: [] for v in variants} for k in answers}
+    for u in range(users):
+        beliefs = random_answer_beliefs(train, weights[u], seed, u, answers)
+        base = compare_seeds(seed, u)[2]
+        for k in answers:
+            for v in variants:
+                g = torch.Generator().manual_seed(query_seed(base, k))
+                t0 = time.perf_counter()
+                q = gens[v].propose(beliefs[k], train, g)
+                secs[k][v].append(time.perf_counter() - t0)
+                gains[k][v].append(float(q.info_gain))
+            print(f"user {u} k {k}: " + "  ".join(f"{v} {gains[k][v][-1]:.3f} ({secs[k][v][-1]:.2f}s)"
+                                                  for v in variants), flush=True)
+    return {"domain": domain, "seed": seed, "users": users, "answers": list(answers), "variants": variants,
+            "gains": {str(k): gains[k] for k in answers}, "seconds": {str(k): secs[k] for k in answers}}
+
+
+def markdown(res: dict) -> str:
+    from credtorch.stats import bootstrap_mean_ci, paired_wilcoxon
+
+    lines = [f"{res['domain']}: CRED's environment design strategies at the same beliefs (users 0-{res['users'] - 1} "
+             f"of seed {res['seed']}, beliefs after k random answers); information gain (nats), mean over users "
+             f"[95 % bootstrap CI]; seconds per query", "",
+             "| variant | " + " | ".join(f"gain after {k}" for k in res["answers"]) + " | seconds | "
+             + " | ".join(f"− bo at {k} (p)" for k in res["answers"]) + " |",
+             "|---|" + "---|" * (2 * len(res["answers"]) + 1)]
+    for v in res["variants"]:
+        cells = [v]
+        for k in map(str, res["answers"]):
+            x = res["gains"][k][v]
+            ci = bootstrap_mean_ci(x)
+            cells.append(f"{np.mean(x):.3f} [{ci.low:.3f}, {ci.high:.3f}]")
+        cells.append(f"{np.mean([np.mean(res['seconds'][str(k)][v]) for k in res['answers']]):.2f}")
+        for k in map(str, res["answers"]):
+            if "bo" in res["variants"] and v != "bo":
+                d = np.array(res["gains"][k][v]) - np.array(res["gains"][k]["bo"])
+                p = paired_wilcoxon(res["gains"][k][v], res["gains"][k]["bo"]).p
+                cells.append(f"{d.mean():+.3f} (p {p:.3g})")
+            else:
+                cells.append("–")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n\np: two-sided paired Wilcoxon signed-rank over users (no correction: a tuning study).\n"
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--domain", choices=("gridworld", "street"), required=True)
+    p.add_argument("--users", type=int, default=5)
+    p.add_argument("--seed", type=int, default=7)
+    p.add_argument("--variants", nargs="+", choices=VARIANTS)
+    p.add_argument("--out", type=Path, default=ROOT / "results" / "design_search")
+    a = p.parse_args(argv)
+    torch.set_num_threads(1)
+    variants = a.variants or [v for v in VARIANTS if v not in GRAPH_VARIANTS or a.domain == "street"]
+    res = run(a.domain, a.users, a.seed, variants)
+    a.out.mkdir(parents=True, exist_ok=True)
+    (a.out / f"{a.domain}.json").write_text(json.dumps(res, indent=1) + "\n")
+    (a.out / f"{a.domain}.md").write_text(markdown(res))
+    print(markdown(res))
+
+
+if __name__ == "__main__":
+    main()
