@@ -214,3 +214,40 @@ def load_checkpoint_dir(directory: str | Path) -> tuple[dict[str, Any], dict[str
     if not weights.is_file():
         raise CredError(f"{d}: the model file {name} is missing")
     return config, load_state_dict(weights)
+
+
+def load_network(directory: str | Path, fmt: str, what: str, from_dict, build, hint: str = "") -> tuple[Any, dict]:
+    """``(network in eval mode, config.json)`` of a checkpoint folder of format ``fmt``: the one loader of
+    every network credtorch ships (grid VAE, graph VAE, meta-policy, planner surrogate).
+
+    ``config.json`` must be a JSON object with ``"format": fmt`` and a ``"model"`` object, which
+    ``from_dict`` turns into the network's config (``TypeError``/``ValueError`` for a bad one); ``build``
+    makes the network from it (under ``torch.random.fork_rng``, so the layers' random initialisation does
+    not move the global generator); ``model.pt`` is read by :func:`load_state_dict` (weights only) and must
+    fit. ``what`` names the network in messages, ``hint`` says how to make a checkpoint. Every problem is a
+    one-line :class:`CredError`.
+    """
+    from credtorch.errors import reason
+
+    d = Path(directory)
+    path = d / "config.json"
+    if not path.is_file():
+        raise CredError(f"{what} checkpoint {d}: no config.json there" + (f" ({hint})" if hint else ""))
+    meta = read_json(path, f"{what} config")
+    if meta.get("format") != fmt or not isinstance(meta.get("model"), dict):
+        raise CredError(f"{path}: not a {what} checkpoint (expected format {fmt!r} and a 'model' object)")
+    try:
+        config = from_dict(meta["model"])
+    except (TypeError, ValueError, KeyError) as e:
+        raise CredError(f"{path}: bad model config ({reason(e)})") from None
+    weights = d / DEFAULT_MODEL_FILE
+    if not weights.is_file():
+        raise CredError(f"{what} checkpoint {d}: no {DEFAULT_MODEL_FILE} there")
+    state = load_state_dict(weights)
+    with torch.random.fork_rng(devices=[]):
+        net = build(config)
+    try:
+        net.load_state_dict(state)
+    except (RuntimeError, TypeError, AttributeError, KeyError) as e:
+        raise CredError(f"{weights}: weights do not fit the config in config.json ({reason(e)})") from None
+    return net.eval(), meta

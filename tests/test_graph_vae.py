@@ -181,9 +181,9 @@ def test_bad_checkpoints_are_one_line_cred_errors(tmp_path):
     refused(bad, "no model.pt")
     # a pickled object instead of a state dict: weights_only refuses to run it
     torch.save({"evil": _Pickled()}, bad / "model.pt")
-    refused(bad, "cannot read the weights")
+    refused(bad, "refused: the file holds pickled code")
     (bad / "model.pt").write_bytes((tmp_path / "ok" / "model.pt").read_bytes()[:100])  # truncated
-    refused(bad, "cannot read the weights")
+    refused(bad, "cannot read the weights|refused: corrupt")
     save_graph_vae(GraphVAE(GraphVAEConfig(max_nodes=7, min_nodes=3, latent_dim=3, hidden=8, layers=1,
                                            decoder_hidden=16)), tmp_path / "other")
     (bad / "model.pt").write_bytes((tmp_path / "other" / "model.pt").read_bytes())  # another size

@@ -661,23 +661,9 @@ def load_graph_vae(directory: str | Path = DEFAULT_CHECKPOINT) -> GraphVAE:
     The weights are read with ``torch.load(weights_only=True)``, so loading runs no pickled code. A
     missing, corrupt or mismatched checkpoint is a one-line :class:`CredError` naming the file.
     """
-    directory = Path(directory)
-    meta = read_graph_vae_config(directory)
-    try:
-        config = GraphVAEConfig.from_dict(meta["model"])
-    except (TypeError, ValueError) as e:
-        raise CredError(f"{directory / 'config.json'}: bad model config ({reason(e)})") from None
-    weights = directory / "model.pt"
-    if not weights.is_file():
-        raise CredError(f"graph VAE checkpoint {directory}: no model.pt there")
-    try:
-        state = torch.load(weights, map_location="cpu", weights_only=True)
-    except Exception as e:  # noqa: BLE001 - torch raises several types for truncated or foreign files
-        raise CredError(f"{weights}: cannot read the weights ({reason(e)})") from None
-    with torch.random.fork_rng(devices=[]):  # the layers' random init must not move the global generator
-        vae = GraphVAE(config)
-    try:
-        vae.load_state_dict(state)
-    except (RuntimeError, TypeError, AttributeError, KeyError) as e:
-        raise CredError(f"{weights}: weights do not fit the config in config.json ({reason(e)})") from None
-    return vae.eval()
+    from credtorch.safeio import load_network
+
+    vae, _ = load_network(directory, FORMAT, "graph VAE", GraphVAEConfig.from_dict, GraphVAE,
+                          "train one with train/train_graph_vae.py")
+    return vae
+

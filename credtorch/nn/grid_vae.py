@@ -210,23 +210,9 @@ def load_grid_vae(directory: str | Path = DEFAULT_CHECKPOINT) -> GridVAE:
     The weights are read with ``torch.load(weights_only=True)``. A missing, corrupt or mismatched
     checkpoint is a :class:`CredError` naming the file.
     """
-    directory = Path(directory)
-    meta = read_grid_vae_config(directory)
-    try:
-        config = GridVAEConfig.from_dict(meta["model"])
-    except (TypeError, ValueError) as e:
-        raise CredError(f"{directory / 'config.json'}: bad model config ({e})") from None
-    weights = directory / "model.pt"
-    if not weights.is_file():
-        raise CredError(f"grid VAE checkpoint {directory}: no model.pt there")
-    try:
-        state = torch.load(weights, map_location="cpu", weights_only=True)
-    except Exception as e:  # torch raises several types for truncated or foreign files
-        raise CredError(f"{weights}: cannot read the weights ({type(e).__name__}: {e})") from None
-    with torch.random.fork_rng(devices=[]):  # the layers' random init must not move the global generator
-        vae = GridVAE(config)
-    try:
-        vae.load_state_dict(state)
-    except (RuntimeError, TypeError, AttributeError) as e:
-        raise CredError(f"{weights}: weights do not fit the config in config.json ({e})") from None
-    return vae.eval()
+    from credtorch.safeio import load_network
+
+    vae, _ = load_network(directory, FORMAT, "grid VAE", GridVAEConfig.from_dict, GridVAE,
+                          "train one with train/train_grid_vae.py")
+    return vae
+

@@ -45,7 +45,7 @@ from torch import Tensor, nn
 from torch.nn import functional as F
 
 from credtorch.envs.mdp import MDPBatch, TabularMDP
-from credtorch.errors import CredError, reason
+from credtorch.errors import CredError
 
 FORMAT = "credtorch.meta_policy/1"
 #: ``<repo>/checkpoints/meta_policy/{gridworld,street}``
@@ -356,25 +356,8 @@ def load_meta_policy(directory: str | Path) -> tuple[nn.Module, dict[str, Any]]:
     """A checkpoint directory -> (network in eval mode, its parsed config.json). Files are read by
     :mod:`credtorch.safeio` (the state dict with ``weights_only=True``): anything missing, foreign or
     pickled is a one-line :class:`CredError`."""
-    from credtorch.safeio import load_state_dict, read_json
+    from credtorch.safeio import load_network
 
-    directory = Path(directory)
-    path = directory / "config.json"
-    if not path.is_file():
-        raise CredError(f"meta-policy checkpoint {directory}: no config.json there "
-                        f"(train one with train/train_meta_policy.py)")
-    meta = read_json(path, "meta-policy config")
-    if meta.get("format") != FORMAT or not isinstance(meta.get("model"), dict):
-        raise CredError(f"{path}: not a meta-policy checkpoint (expected format {FORMAT!r})")
-    try:
-        config = MetaPolicyConfig.from_dict(meta["model"])
-    except (TypeError, ValueError) as e:
-        raise CredError(f"{path}: bad model config ({e})") from None
-    state = load_state_dict(directory / "model.pt")
-    net = build_meta_policy(config)
-    try:
-        net.load_state_dict(state)
-    except (RuntimeError, TypeError, AttributeError) as e:
-        raise CredError(f"{directory / 'model.pt'}: weights do not fit the config in config.json "
-                        f"({reason(e)})") from None
-    return net.eval(), meta
+    return load_network(directory, FORMAT, "meta-policy", MetaPolicyConfig.from_dict, build_meta_policy,
+                        "train one with train/train_meta_policy.py")
+

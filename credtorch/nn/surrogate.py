@@ -37,7 +37,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from credtorch.errors import CredError, reason
+from credtorch.errors import CredError
 
 FORMAT = "credtorch.surrogate/1"
 #: ``<repo>/checkpoints/surrogate/<space name>``
@@ -199,29 +199,18 @@ def load_surrogate(directory: str | Path, space=None) -> tuple[RouteFeatureSurro
     """A checkpoint folder -> ``(network in eval mode, config.json)``, read by :mod:`credtorch.safeio`
     (``weights_only=True``); with ``space``, its fingerprint must equal the checkpoint's. Any problem is a
     one-line :class:`CredError`."""
-    from credtorch.safeio import load_checkpoint_dir
+    from credtorch.safeio import load_network
 
     directory = Path(directory)
-    meta, state = load_checkpoint_dir(directory)
-    if meta.get("format") != FORMAT or not isinstance(meta.get("model"), dict):
-        raise CredError(f"{directory / 'config.json'}: not a surrogate checkpoint (expected format {FORMAT!r})")
-    try:
-        config = SurrogateConfig.from_dict(meta["model"])
-    except (TypeError, ValueError) as e:
-        raise CredError(f"{directory / 'config.json'}: bad model config ({e})") from None
-    with torch.random.fork_rng(devices=[]):  # the layers' random init must not move the global generator
-        net = RouteFeatureSurrogate(config)
-    try:
-        net.load_state_dict(state)
-    except (RuntimeError, TypeError, AttributeError) as e:
-        raise CredError(f"{directory / 'model.pt'}: weights do not fit the config ({reason(e)})") from None
+    net, meta = load_network(directory, FORMAT, "surrogate", SurrogateConfig.from_dict, RouteFeatureSurrogate,
+                             "train one with train/train_surrogate.py")
     if space is not None:
         want, got = space_fingerprint(space), meta.get("space")
         if got != want:
             raise CredError(f"{directory}: this surrogate was trained on design space "
                             f"{(got or {}).get('name')!r} with other bounds or decoder than {want['name']!r}; "
                             f"retrain it with train/train_surrogate.py")
-    return net.eval(), meta
+    return net, meta
 
 
 def default_checkpoint(space) -> Path:
