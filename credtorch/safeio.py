@@ -251,3 +251,15 @@ def load_network(directory: str | Path, fmt: str, what: str, from_dict, build, h
     except (RuntimeError, TypeError, AttributeError, KeyError) as e:
         raise CredError(f"{weights}: weights do not fit the config in config.json ({reason(e)})") from None
     return net.eval(), meta
+
+
+def state_sha256(module: torch.nn.Module) -> str:
+    """SHA-256 of a module's state dict (names and raw tensor bytes, in name order): what identifies a
+    decoder a design space or a surrogate depends on."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for k, v in sorted(module.state_dict().items()):
+        h.update(k.encode())
+        h.update(v.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()

@@ -92,14 +92,11 @@ class GridLatentDesignSpace(DesignSpace):
 
     def __init__(self, vae, template: GridWorld, box: float = 2.5) -> None:
         import copy
-        import hashlib
 
-        h = hashlib.sha256()
-        for k, v in sorted(vae.state_dict().items()):
-            h.update(k.encode())
-            h.update(v.detach().cpu().contiguous().numpy().tobytes())
+        from credtorch.safeio import state_sha256
+
         #: what the maps depend on besides theta: the decoder's weights and the template's endpoints
-        self._source = {"vae_sha256": h.hexdigest(), "start": list(map(int, template.start)),
+        self._source = {"vae_sha256": state_sha256(vae), "start": list(map(int, template.start)),
                         "goal": list(map(int, template.goal))}
         # decoded in float64: the argmax terrain of a cell must not turn on float32 conv kernels (issue 7)
         self.vae, self.template = copy.deepcopy(vae).double().eval(), template

@@ -53,15 +53,11 @@ class StreetLatentDesignSpace(DesignSpace):
     name = "street_graph_vae_latent"
 
     def __init__(self, vae: GraphVAE, box: float = DEFAULT_BOX) -> None:
-        import hashlib
+        from credtorch.safeio import state_sha256
 
         if not box > 0:
             raise ValueError(f"box must be positive, got {box}")
-        h = hashlib.sha256()
-        for k, v in sorted(vae.state_dict().items()):
-            h.update(k.encode())
-            h.update(v.detach().cpu().contiguous().numpy().tobytes())
-        self._source = {"vae_sha256": h.hexdigest(), "model": vae.config.to_dict()}
+        self._source = {"vae_sha256": state_sha256(vae), "model": vae.config.to_dict()}
         # decoded in float64: whether an edge exists must not turn on float32 kernels (issue 7)
         self.vae = copy.deepcopy(vae).double().eval()
         self.box = float(box)
