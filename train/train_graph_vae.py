@@ -38,6 +38,7 @@ import torch
 from credtorch.errors import CredError
 from credtorch.nn.graph_vae import (DEFAULT_CHECKPOINT, GraphVAEConfig, normalisation, piece_statistics,
                                     piece_to_data, sample_pieces, save_graph_vae, sf_pieces)
+from credtorch.nn.lightning.callbacks import EpochHistory
 from credtorch.nn.lightning.graph_vae_module import GraphVAEModule, loop_ascent_error
 
 _DEFAULT_CONFIG = GraphVAEConfig()
@@ -81,24 +82,6 @@ class Args:
         return cls(**vars(p.parse_args(argv)))
 
 
-class _History(L.Callback):
-    """Keeps (and prints) the epoch means of the logged metrics."""
-
-    def __init__(self, quiet: bool) -> None:
-        self.epochs: list[dict[str, float]] = []
-        self.quiet = quiet
-
-    def on_train_epoch_end(self, trainer: L.Trainer, module: L.LightningModule) -> None:
-        row = {k: float(v) for k, v in trainer.callback_metrics.items()}
-        row["epoch"] = trainer.current_epoch
-        self.epochs.append(row)
-        if not self.quiet:
-            nan = float("nan")
-            print(f"epoch {trainer.current_epoch:3d}  train/loss {row.get('train/loss', nan):8.3f}  "
-                  f"val/loss {row.get('val/loss', nan):8.3f}  val/kl {row.get('val/kl', nan):6.2f}  "
-                  f"val/edge_acc {row.get('val/edge_acc', nan):.4f}", flush=True)
-
-
 def _rounded(d: dict[str, float], digits: int = 4) -> dict[str, float]:
     return {k: round(float(v), digits) for k, v in d.items()}
 
@@ -128,7 +111,7 @@ def main(argv: list[str] | None = None, args: Args | None = None) -> dict[str, A
     train_loader = DataLoader([piece_to_data(p, config) for p in train_pieces], batch_size=a.batch_size,
                               shuffle=True, generator=loader_gen, drop_last=len(train_pieces) > a.batch_size)
     val_loader = DataLoader([piece_to_data(p, config) for p in val_pieces], batch_size=512)
-    history = _History(a.quiet)
+    history = EpochHistory(("train/loss", "val/loss", "val/kl", "val/edge_acc"), a.quiet)
     trainer = L.Trainer(accelerator="cpu", devices=1, max_epochs=a.epochs, logger=False,
                         enable_checkpointing=False, enable_progress_bar=a.progress_bar,
                         enable_model_summary=False, num_sanity_val_steps=0, callbacks=[history])

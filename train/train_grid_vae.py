@@ -26,6 +26,7 @@ from torch.utils.data import DataLoader, TensorDataset
 from credtorch.envs.terrain_generator import generate_dataset
 from credtorch.nn.grid_vae import DEFAULT_CHECKPOINT, GridVAEConfig, save_grid_vae
 from credtorch.nn.lightning import GridVAEModule
+from credtorch.nn.lightning.callbacks import EpochHistory
 
 _DEFAULT_CONFIG = GridVAEConfig()
 
@@ -71,24 +72,6 @@ class Args:
         return cls(**ns)
 
 
-class _History(L.Callback):
-    """Keeps (and prints) the epoch means of the logged metrics."""
-
-    def __init__(self, quiet: bool) -> None:
-        self.epochs: list[dict[str, float]] = []
-        self.quiet = quiet
-
-    def on_train_epoch_end(self, trainer: L.Trainer, module: L.LightningModule) -> None:
-        # runs after the epoch's validation, so both train/ and val/ epoch means are in callback_metrics
-        row = {k: float(v) for k, v in trainer.callback_metrics.items()}
-        row["epoch"] = trainer.current_epoch
-        self.epochs.append(row)
-        if not self.quiet:
-            print(f"epoch {trainer.current_epoch:3d}  train/loss {row.get('train/loss', float('nan')):8.2f}  "
-                  f"val/loss {row['val/loss']:8.2f}  val/kl {row['val/kl']:6.2f}  val/acc {row['val/acc']:.4f}",
-                  flush=True)
-
-
 def main(argv: list[str] | None = None, args: Args | None = None) -> dict[str, Any]:
     """Train and export; returns ``{"out_dir", "initial", "final", "history", "train_time_s"}``."""
     a = args if args is not None else Args.parse(argv)
@@ -110,7 +93,7 @@ def main(argv: list[str] | None = None, args: Args | None = None) -> dict[str, A
     train_loader = DataLoader(TensorDataset(train_maps), batch_size=a.batch_size, shuffle=True,
                               generator=loader_gen, drop_last=True)
     val_loader = DataLoader(TensorDataset(val_maps), batch_size=1024)
-    history = _History(a.quiet)
+    history = EpochHistory(("train/loss", "val/loss", "val/kl", "val/acc"), a.quiet)
     trainer = L.Trainer(accelerator="cpu", devices=1, max_epochs=a.epochs, logger=False,
                         enable_checkpointing=False, enable_progress_bar=a.progress_bar,
                         enable_model_summary=False, num_sanity_val_steps=0, callbacks=[history])

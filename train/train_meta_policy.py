@@ -30,6 +30,7 @@ from torch.utils.data import DataLoader
 from credtorch.envs.gridworld import TERRAINS
 from credtorch.envs.street import STREET_FEATURES
 from credtorch.nn.lightning import MetaPolicyModule
+from credtorch.nn.lightning.callbacks import EpochHistory
 from credtorch.nn.meta_policy import DEFAULT_CHECKPOINTS, MetaPolicyConfig, save_meta_policy
 from credtorch.nn.meta_policy_data import GRID_SIZES, collate, make_examples
 
@@ -87,35 +88,19 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     loader = DataLoader(train, batch_size=a.batch_size, shuffle=True, collate_fn=collate,
                         generator=torch.Generator().manual_seed(loader_seed))
     val_loader = DataLoader(val, batch_size=a.batch_size, collate_fn=collate)
-    history: list[dict[str, float]] = []
-
-    best: dict[str, Any] = {"loss": float("inf"), "state": None, "epoch": -1}
-
-    class _History(L.Callback):
-        """Keeps the epoch means and the weights of the epoch with the lowest val/loss (exported)."""
-
-        def on_train_epoch_end(self, trainer, _module) -> None:
-            row = {k: float(v) for k, v in trainer.callback_metrics.items()}
-            row["epoch"] = trainer.current_epoch
-            history.append(row)
-            if row.get("val/loss", float("inf")) < best["loss"]:
-                best.update(loss=row["val/loss"], epoch=row["epoch"], row=row,
-                            state={k: v.detach().clone() for k, v in _module.net.state_dict().items()})
-            say(f"epoch {row['epoch']:3d}  train/loss {row.get('train/loss', float('nan')):.4f}  "
-                f"val/loss {row.get('val/loss', float('nan')):.4f}  "
-                f"val/agreement {row.get('val/agreement', float('nan')):.4f}", flush=True)
+    history = EpochHistory(("train/loss", "val/loss", "val/agreement"), a.quiet, monitor="val/loss")
 
     trainer = L.Trainer(accelerator="cpu", devices=1, max_epochs=a.epochs, logger=False,
                         enable_checkpointing=False, enable_progress_bar=a.progress_bar and not a.quiet,
                         enable_model_summary=False, num_sanity_val_steps=0, deterministic=True,
-                        callbacks=[_History(), EarlyStopping("val/loss", patience=a.patience)])
+                        callbacks=[history, EarlyStopping("val/loss", patience=a.patience)])
     t1 = time.perf_counter()
     trainer.fit(module, loader, val_loader)
     train_time = time.perf_counter() - t1
 
-    if best["state"] is not None:  # early stopping ends `patience` epochs past the best: export the best
-        module.net.load_state_dict(best["state"])
-    final = dict(best.get("row") or (history[-1] if history else {}))
+    if history.best_state is not None:  # early stopping ends `patience` epochs past the best: export the best
+        module.net.load_state_dict(history.best_state)
+    final = dict(history.best_row or (history.epochs[-1] if history.epochs else {}))
     net = module.net.eval()
     sizes = sorted({x.mdp.num_states for x in train})
     training = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(a).items()
@@ -131,7 +116,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                             "map, with random terrain (credtorch.nn.meta_policy_data)"),
                  "seconds": round(data_time, 1)},
         "metrics": {"held_out": {k: final[k] for k in sorted(final) if k.startswith("val/")},
-                    "epochs": len(history), "best_epoch": best["epoch"], "train_time_s": round(train_time, 1),
+                    "epochs": len(history.epochs), "best_epoch": history.best_epoch, "train_time_s": round(train_time, 1),
                     "parameters": sum(p.numel() for p in net.parameters()),
                     "note": "held_out: the validation split at the exported (lowest val/loss) epoch; agreement: "
                             "share of states whose greedy action (lookahead 0) is optimal"},
@@ -140,7 +125,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     save_meta_policy(net, a.out_dir, extra=extra)
     say(json.dumps({"out_dir": str(a.out_dir), "train_time_s": round(train_time, 1),
                     "held_out": extra["metrics"]["held_out"]}, indent=1))
-    return {"out_dir": Path(a.out_dir), "history": history, "metrics": extra["metrics"],
+    return {"out_dir": Path(a.out_dir), "history": history.epochs, "metrics": extra["metrics"],
             "train_time_s": train_time}
 
 

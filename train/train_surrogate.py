@@ -35,14 +35,15 @@ import torch
 from lightning.pytorch.callbacks import EarlyStopping
 from torch.utils.data import DataLoader, TensorDataset
 
-from credtorch.methods import DEFAULT_TRAIN_MAP, DESIGN_SPACES, design_space
+from credtorch.methods import DESIGN_SPACES, design_space
+from credtorch.nn.lightning.callbacks import EpochHistory
 from credtorch.nn.lightning.surrogate_module import SurrogateModule
 from credtorch.nn.surrogate import (DEFAULT_CHECKPOINTS, RouteFeatureSurrogate, SurrogateConfig, feature_errors,
                                     flatten_examples, route_feature_data, save_surrogate, spearman)
 
 #: The shipped checkpoints' settings, per design space.
 DEFAULTS: dict[str, dict[str, Any]] = {
-    "street_params": {"n_train": 48_000, "n_val": 2_000, "epochs": 20},
+    "street_params": {"n_train": 96_000, "n_val": 2_000, "epochs": 24},
     "grid_vae_latent": {"n_train": 24_000, "n_val": 1_000, "epochs": 20},
     "street_graph_vae_latent": {"n_train": 48_000, "n_val": 2_000, "epochs": 20},
 }
@@ -147,37 +148,23 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     loader = DataLoader(tr, batch_size=a.batch_size, shuffle=True,
                         generator=torch.Generator().manual_seed(s_loader))
     val_loader = DataLoader(va, batch_size=8192)
-    history: list[dict[str, float]] = []
-    best: dict[str, Any] = {"score": float("inf"), "state": None, "epoch": -1}
-
-    class _History(L.Callback):
-        """Keeps the epoch means and the weights of the epoch with the lowest val/rel_mae (exported)."""
-
-        def on_train_epoch_end(self, trainer, _module) -> None:
-            row = {k: float(v) for k, v in trainer.callback_metrics.items()}
-            row["epoch"] = trainer.current_epoch
-            history.append(row)
-            if row.get("val/rel_mae", float("inf")) < best["score"]:
-                best.update(score=row["val/rel_mae"], epoch=row["epoch"],
-                            state={k: v.detach().clone() for k, v in _module.net.state_dict().items()})
-            say(f"epoch {row['epoch']:3d}  train/loss {row.get('train/loss', float('nan')):.4f}  "
-                f"val/rel_mae {row.get('val/rel_mae', float('nan')):.4f}", flush=True)
+    history = EpochHistory(("train/loss", "val/rel_mae"), a.quiet, monitor="val/rel_mae")
 
     trainer = L.Trainer(accelerator="cpu", devices=1, max_epochs=a.epochs, logger=False,
                         enable_checkpointing=False, enable_progress_bar=a.progress_bar and not a.quiet,
                         enable_model_summary=False, num_sanity_val_steps=0, deterministic=True,
-                        callbacks=[_History(), EarlyStopping("val/rel_mae", patience=a.patience)])
+                        callbacks=[history, EarlyStopping("val/rel_mae", patience=a.patience)])
     t1 = time.perf_counter()
     trainer.fit(module, loader, val_loader)
     train_time = time.perf_counter() - t1
-    if best["state"] is not None:
-        module.net.load_state_dict(best["state"])
+    if history.best_state is not None:
+        module.net.load_state_dict(history.best_state)
     net = module.net.eval()
 
     t2 = time.perf_counter()
     ranks = gain_rank_metrics(net, space, domain, a.gain_beliefs, a.gain_envs, s_gain % (2 ** 31))
-    metrics = {"feature_error": feature_errors(net, val), "gain_rank": ranks, "epochs": len(history),
-               "best_epoch": best["epoch"], "train_time_s": round(train_time, 1),
+    metrics = {"feature_error": feature_errors(net, val), "gain_rank": ranks, "epochs": len(history.epochs),
+               "best_epoch": history.best_epoch, "train_time_s": round(train_time, 1),
                "gain_rank_time_s": round(time.perf_counter() - t2, 1),
                "parameters": sum(p.numel() for p in net.parameters())}
     training = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(a).items()
@@ -193,7 +180,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     say(json.dumps({"out_dir": str(a.out_dir), "feature_error": metrics["feature_error"]["relative_mae"],
                     "spearman_mean": ranks.get("spearman_mean"),
                     "top16_regret_mean": ranks.get("top16_regret_mean")}, indent=1))
-    return {"out_dir": Path(a.out_dir), "history": history, "metrics": metrics}
+    return {"out_dir": Path(a.out_dir), "history": history.epochs, "metrics": metrics}
 
 
 if __name__ == "__main__":

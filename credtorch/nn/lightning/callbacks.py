@@ -1,0 +1,39 @@
+"""The one training-history callback of the ``train/`` scripts."""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import lightning as L
+
+
+class EpochHistory(L.Callback):
+    """Keeps the epoch means of the logged metrics (``epochs``: one dict per epoch, with ``"epoch"``) and
+    prints one line per epoch with the metrics ``show`` (unless ``quiet``).
+
+    With ``monitor``, it also keeps a copy of ``getattr(module, attr)``'s state dict at the epoch with the
+    lowest ``monitor`` value (``best_state``, ``best_epoch``, ``best_row``), which the scripts export, since
+    early stopping ends ``patience`` epochs past the best. ``on_train_epoch_end`` runs after the epoch's
+    validation, so both ``train/`` and ``val/`` epoch means are there.
+    """
+
+    def __init__(self, show: Sequence[str] = ("train/loss", "val/loss"), quiet: bool = False,
+                 monitor: str | None = None, attr: str = "net") -> None:
+        self.show, self.quiet, self.monitor, self.attr = tuple(show), quiet, monitor, attr
+        self.epochs: list[dict[str, float]] = []
+        self.best_score = float("inf")
+        self.best_state: dict[str, Any] | None = None
+        self.best_epoch = -1
+        self.best_row: dict[str, float] | None = None
+
+    def on_train_epoch_end(self, trainer: L.Trainer, module: L.LightningModule) -> None:
+        row = {k: float(v) for k, v in trainer.callback_metrics.items()}
+        row["epoch"] = trainer.current_epoch
+        self.epochs.append(row)
+        if self.monitor is not None and row.get(self.monitor, float("inf")) < self.best_score:
+            self.best_score, self.best_epoch, self.best_row = row[self.monitor], row["epoch"], row
+            net = getattr(module, self.attr)
+            self.best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
+        if not self.quiet:
+            cells = "  ".join(f"{k} {row.get(k, float('nan')):.4f}" for k in self.show)
+            print(f"epoch {trainer.current_epoch:3d}  {cells}", flush=True)
