@@ -216,12 +216,37 @@ def load_checkpoint_dir(directory: str | Path) -> tuple[dict[str, Any], dict[str
     return config, load_state_dict(weights)
 
 
+def save_network(net: torch.nn.Module, directory: str | Path, fmt: str, extra: dict[str, Any] | None = None) -> Path:
+    """Write a shipped network's checkpoint folder: ``model.pt`` (its state dict, detached CPU copies, read
+    back by :func:`load_state_dict`) and ``config.json`` ``{"format": fmt, "model": net.config.to_dict(),
+    **extra}``; the counterpart of :func:`load_network`."""
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    torch.save({k: v.detach().cpu().clone() for k, v in net.state_dict().items()}, d / DEFAULT_MODEL_FILE)
+    meta = {"format": fmt, "model": net.config.to_dict(), **(extra or {})}
+    (d / "config.json").write_text(json.dumps(meta, indent=1) + "\n")
+    return d
+
+
+def read_network_config(directory: str | Path, fmt: str, what: str, hint: str = "") -> dict:
+    """The parsed ``config.json`` of a checkpoint folder of format ``fmt`` (a JSON object with
+    ``"format": fmt`` and a ``"model"`` object); anything else is a one-line :class:`CredError`."""
+    d = Path(directory)
+    path = d / "config.json"
+    if not path.is_file():
+        raise CredError(f"{what} checkpoint {d}: no config.json there" + (f" ({hint})" if hint else ""))
+    meta = read_json(path, f"{what} config")
+    if meta.get("format") != fmt or not isinstance(meta.get("model"), dict):
+        raise CredError(f"{path}: not a {what} checkpoint (expected format {fmt!r} and a 'model' object)")
+    return meta
+
+
 def load_network(directory: str | Path, fmt: str, what: str, from_dict, build, hint: str = "") -> tuple[Any, dict]:
     """``(network in eval mode, config.json)`` of a checkpoint folder of format ``fmt``: the one loader of
     every network credtorch ships (grid VAE, graph VAE, meta-policy, planner surrogate).
 
-    ``config.json`` must be a JSON object with ``"format": fmt`` and a ``"model"`` object, which
-    ``from_dict`` turns into the network's config (``TypeError``/``ValueError`` for a bad one); ``build``
+    ``config.json`` is read by :func:`read_network_config`; its ``"model"`` object is turned by
+    ``from_dict`` into the network's config (``TypeError``/``ValueError`` for a bad one); ``build``
     makes the network from it (under ``torch.random.fork_rng``, so the layers' random initialisation does
     not move the global generator); ``model.pt`` is read by :func:`load_state_dict` (weights only) and must
     fit. ``what`` names the network in messages, ``hint`` says how to make a checkpoint. Every problem is a
@@ -230,16 +255,11 @@ def load_network(directory: str | Path, fmt: str, what: str, from_dict, build, h
     from credtorch.errors import reason
 
     d = Path(directory)
-    path = d / "config.json"
-    if not path.is_file():
-        raise CredError(f"{what} checkpoint {d}: no config.json there" + (f" ({hint})" if hint else ""))
-    meta = read_json(path, f"{what} config")
-    if meta.get("format") != fmt or not isinstance(meta.get("model"), dict):
-        raise CredError(f"{path}: not a {what} checkpoint (expected format {fmt!r} and a 'model' object)")
+    meta = read_network_config(d, fmt, what, hint)
     try:
         config = from_dict(meta["model"])
     except (TypeError, ValueError, KeyError) as e:
-        raise CredError(f"{path}: bad model config ({reason(e)})") from None
+        raise CredError(f"{d / 'config.json'}: bad model config ({reason(e)})") from None
     weights = d / DEFAULT_MODEL_FILE
     if not weights.is_file():
         raise CredError(f"{what} checkpoint {d}: no {DEFAULT_MODEL_FILE} there")

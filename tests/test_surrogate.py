@@ -12,7 +12,6 @@ import pytest
 import torch
 
 from credtorch.belief.belief import Belief
-from credtorch.envs.mdp import MDPBatch
 from credtorch.envs.street import StreetGrid
 from credtorch.errors import CredError
 from credtorch.methods import design_space, make_generator

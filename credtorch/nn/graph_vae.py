@@ -68,7 +68,6 @@ plus what the training script adds (its arguments and held-out metrics).
 
 from __future__ import annotations
 
-import json
 from collections import deque
 from dataclasses import asdict, dataclass, fields
 from functools import lru_cache
@@ -80,7 +79,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from credtorch.errors import CredError, reason
+from credtorch.errors import CredError
 
 #: Where the shipped checkpoint lives (``<repo>/checkpoints/graph_vae``).
 DEFAULT_CHECKPOINT: Path = Path(__file__).resolve().parents[2] / "checkpoints" / "graph_vae"
@@ -630,29 +629,16 @@ def piece_statistics(pieces: Sequence[StreetPiece]) -> dict[str, float]:
 # -- checkpoints ---------------------------------------------------------------------------------------
 def save_graph_vae(vae: GraphVAE, directory: str | Path, extra: dict[str, Any] | None = None) -> Path:
     """Write ``model.pt`` (state_dict) and ``config.json`` (config plus ``extra``) into ``directory``."""
-    directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
-    state = {k: v.detach().cpu().clone() for k, v in vae.state_dict().items()}
-    torch.save(state, directory / "model.pt")
-    meta = {"format": FORMAT, "model": vae.config.to_dict(), **(extra or {})}
-    (directory / "config.json").write_text(json.dumps(meta, indent=1) + "\n")
-    return directory
+    from credtorch.safeio import save_network
+
+    return save_network(vae, directory, FORMAT, extra)
 
 
 def read_graph_vae_config(directory: str | Path = DEFAULT_CHECKPOINT) -> dict[str, Any]:
     """The parsed ``config.json`` of a checkpoint directory (a :class:`CredError` if missing/invalid)."""
-    path = Path(directory) / "config.json"
-    if not path.is_file():
-        raise CredError(f"graph VAE checkpoint {Path(directory)}: no config.json there "
-                        f"(train one with train/train_graph_vae.py)")
-    try:
-        meta = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise CredError(f"{path}: not valid JSON ({reason(e)})") from None
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT or not isinstance(meta.get("model"), dict):
-        raise CredError(f"{path}: not a graph VAE checkpoint config (expected format {FORMAT!r} "
-                        f"and a 'model' object)")
-    return meta
+    from credtorch.safeio import read_network_config
+
+    return read_network_config(directory, FORMAT, "graph VAE", "train one with train/train_graph_vae.py")
 
 
 def load_graph_vae(directory: str | Path = DEFAULT_CHECKPOINT) -> GraphVAE:

@@ -14,7 +14,6 @@ script adds its arguments and held-out metrics).
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -23,7 +22,6 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from credtorch.errors import CredError
 
 #: Where the shipped checkpoint lives (``<repo>/checkpoints/grid_vae``); it may be absent in an install
 #: without the repository's ``checkpoints/`` folder, and :func:`load_grid_vae` then says so.
@@ -179,29 +177,16 @@ class GridVAE(nn.Module):
 # -- checkpoints ---------------------------------------------------------------------------------------
 def save_grid_vae(vae: GridVAE, directory: str | Path, extra: dict[str, Any] | None = None) -> Path:
     """Write ``model.pt`` (state_dict) and ``config.json`` (config plus ``extra``) into ``directory``."""
-    directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
-    state = {k: v.detach().cpu().clone() for k, v in vae.state_dict().items()}
-    torch.save(state, directory / "model.pt")
-    meta = {"format": FORMAT, "model": vae.config.to_dict(), **(extra or {})}
-    (directory / "config.json").write_text(json.dumps(meta, indent=1) + "\n")
-    return directory
+    from credtorch.safeio import save_network
+
+    return save_network(vae, directory, FORMAT, extra)
 
 
 def read_grid_vae_config(directory: str | Path = DEFAULT_CHECKPOINT) -> dict[str, Any]:
     """The parsed ``config.json`` of a checkpoint directory (a :class:`CredError` if missing/invalid)."""
-    path = Path(directory) / "config.json"
-    if not path.is_file():
-        raise CredError(f"grid VAE checkpoint {Path(directory)}: no config.json there "
-                        f"(train one with train/train_grid_vae.py)")
-    try:
-        meta = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise CredError(f"{path}: not valid JSON ({e})") from None
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT or not isinstance(meta.get("model"), dict):
-        raise CredError(f"{path}: not a grid VAE checkpoint config (expected format {FORMAT!r} "
-                        f"and a 'model' object)")
-    return meta
+    from credtorch.safeio import read_network_config
+
+    return read_network_config(directory, FORMAT, "grid VAE", "train one with train/train_grid_vae.py")
 
 
 def load_grid_vae(directory: str | Path = DEFAULT_CHECKPOINT) -> GridVAE:

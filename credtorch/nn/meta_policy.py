@@ -35,7 +35,6 @@ Checkpoint format (a directory): ``model.pt`` (the state dict, read with ``weigh
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -344,12 +343,9 @@ def cost_to_go(net: nn.Module, problem: Problem) -> Tensor:
 # -- checkpoints ---------------------------------------------------------------------------------------
 def save_meta_policy(net: nn.Module, directory: str | Path, extra: dict[str, Any] | None = None) -> Path:
     """Write ``model.pt`` (state dict) and ``config.json`` (``FORMAT``, the config, and ``extra``)."""
-    directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
-    torch.save({k: v.detach().cpu().clone() for k, v in net.state_dict().items()}, directory / "model.pt")
-    meta = {"format": FORMAT, "model": net.config.to_dict(), **(extra or {})}
-    (directory / "config.json").write_text(json.dumps(meta, indent=1) + "\n")
-    return directory
+    from credtorch.safeio import save_network
+
+    return save_network(net, directory, FORMAT, extra)
 
 
 def load_meta_policy(directory: str | Path) -> tuple[nn.Module, dict[str, Any]]:

@@ -28,7 +28,6 @@ fingerprint (name, bounds and, for a latent space, the decoder checkpoint's SHA-
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -187,12 +186,9 @@ def space_fingerprint(space) -> dict[str, Any]:
 def save_surrogate(net: RouteFeatureSurrogate, space, directory: str | Path,
                    extra: dict[str, Any] | None = None) -> Path:
     """Write ``model.pt`` (state dict) and ``config.json`` (``FORMAT``, config, space fingerprint, extra)."""
-    directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
-    torch.save({k: v.detach().cpu().clone() for k, v in net.state_dict().items()}, directory / "model.pt")
-    meta = {"format": FORMAT, "model": net.config.to_dict(), "space": space_fingerprint(space), **(extra or {})}
-    (directory / "config.json").write_text(json.dumps(meta, indent=1) + "\n")
-    return directory
+    from credtorch.safeio import save_network
+
+    return save_network(net, directory, FORMAT, {"space": space_fingerprint(space), **(extra or {})})
 
 
 def load_surrogate(directory: str | Path, space=None) -> tuple[RouteFeatureSurrogate, dict[str, Any]]:
