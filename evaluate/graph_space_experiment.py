@@ -39,7 +39,7 @@ def main(argv=None) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--baseline", type=Path, default=ROOT / "results" / "route_cost" / "seed0" / "street")
     p.add_argument("--out", type=Path, default=ROOT / "results" / "design_space_graph" / "street")
-    p.add_argument("--raw", type=Path, default=ROOT / "results" / "cred_surrogate" / "street",
+    p.add_argument("--raw", type=Path, default=ROOT / "results" / "cred_surrogate" / "seed0" / "street",
                    help="the same seed's experiment with CRED over the raw parameters, for the comparison")
     a = p.parse_args(argv)
     torch.set_num_threads(1)
