@@ -111,6 +111,21 @@ def goal_reward(model: PlanningModel, c_max: float, e: int, horizon: int) -> flo
     return 2.0 * horizon * (c_max + model.step_cost * c_max) + 1.0
 
 
+def breadth_first_hops(neighbours: "Sequence[Sequence[int]]", source: int) -> list[int]:
+    """Fewest hops from ``source`` to every node of a graph given as ``neighbours[u]`` (the nodes one hop
+    from ``u``), by breadth-first search; ``-1`` where ``source`` cannot reach. ``len(neighbours)`` nodes."""
+    hops = [-1] * len(neighbours)
+    hops[source] = 0
+    queue = deque([source])
+    while queue:
+        u = queue.popleft()
+        for v in neighbours[u]:
+            if hops[v] < 0:
+                hops[v] = hops[u] + 1
+                queue.append(v)
+    return hops
+
+
 @dataclass(frozen=True, eq=False)
 class TabularMDP:
     """A deterministic MDP over ``S`` states with at most ``A`` actions per state, under a
@@ -229,16 +244,7 @@ class TabularMDP:
             for a in range(A):
                 if val[s][a]:
                     preds[nxt[s][a]].append(s)
-        dist = [-1] * S
-        dist[self.goal] = 0
-        queue = deque([self.goal])
-        while queue:
-            v = queue.popleft()
-            for u in preds[v]:
-                if dist[u] < 0:
-                    dist[u] = dist[v] + 1
-                    queue.append(u)
-        return torch.tensor(dist)
+        return torch.tensor(breadth_first_hops(preds, self.goal))
 
     def label_of(self, s: int) -> Any:
         return self.state_labels[s]

@@ -68,7 +68,6 @@ plus what the training script adds (its arguments and held-out metrics).
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import asdict, dataclass, fields
 from functools import lru_cache
 from pathlib import Path
@@ -584,15 +583,9 @@ def street_from_outputs(out: dict[str, np.ndarray], c: GraphVAEConfig) -> Decode
     for i, j in pairs.tolist():
         adjacency[i].append(j)
         adjacency[j].append(i)
-    hops = [-1] * n
-    hops[0] = 0
-    queue = deque([0])
-    while queue:
-        u = queue.popleft()
-        for v in adjacency[u]:
-            if hops[v] < 0:
-                hops[v] = hops[u] + 1
-                queue.append(v)
+    from credtorch.envs.mdp import breadth_first_hops
+
+    hops = breadth_first_hops(adjacency, 0)
     goal = max(range(n), key=lambda i: (hops[i], i))  # farthest in hops; ties: the larger index
     piece = StreetPiece(xy=xy, elevation=elev, pairs=pairs.reshape(-1, 2), length=length, travel_time=tt,
                         source="decoded")

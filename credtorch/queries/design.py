@@ -85,7 +85,28 @@ class StreetDesignSpace(DesignSpace):
         return [StreetGrid(f"designed_street_{i}", t.numpy()).to_mdp() for i, t in enumerate(theta)]
 
 
-class GridLatentDesignSpace(DesignSpace):
+class LatentBoxSpace(DesignSpace):
+    """A box ``[-box, box]^L`` of a decoder's latent space: ``bounds`` ``[2, L]``, and ``source()``, what
+    the decoded maps depend on besides ``theta`` (the decoder's weights and whatever else the subclass
+    names), which a surrogate checkpoint is checked against."""
+
+    def __init__(self, latent_dim: int, box: float, source: dict) -> None:
+        if not box > 0:
+            raise ValueError(f"box must be positive, got {box}")
+        self.box = float(box)
+        L = int(latent_dim)
+        self._bounds = torch.tensor([[-self.box] * L, [self.box] * L], dtype=torch.float64)
+        self._source = dict(source)
+
+    @property
+    def bounds(self) -> torch.Tensor:
+        return self._bounds
+
+    def source(self) -> dict:
+        return dict(self._source)
+
+
+class GridLatentDesignSpace(LatentBoxSpace):
     """A box ``[-box, box]^L`` of the grid VAE's latent space; maps keep ``template``'s start and goal."""
 
     name = "grid_vae_latent"
@@ -95,20 +116,12 @@ class GridLatentDesignSpace(DesignSpace):
 
         from credtorch.safeio import state_sha256
 
-        #: what the maps depend on besides theta: the decoder's weights and the template's endpoints
-        self._source = {"vae_sha256": state_sha256(vae), "start": list(map(int, template.start)),
-                        "goal": list(map(int, template.goal))}
+        # the maps depend on the decoder's weights and the template's endpoints besides theta
+        super().__init__(vae.config.latent_dim, box,
+                         {"vae_sha256": state_sha256(vae), "start": list(map(int, template.start)),
+                          "goal": list(map(int, template.goal))})
         # decoded in float64: the argmax terrain of a cell must not turn on float32 conv kernels (issue 7)
         self.vae, self.template = copy.deepcopy(vae).double().eval(), template
-        L = int(vae.config.latent_dim)
-        self._bounds = torch.tensor([[-box] * L, [box] * L], dtype=torch.float64)
-
-    @property
-    def bounds(self) -> torch.Tensor:
-        return self._bounds
-
-    def source(self) -> dict:
-        return dict(self._source)
 
     def environments(self, theta: torch.Tensor) -> list[TabularMDP]:
         with torch.no_grad():

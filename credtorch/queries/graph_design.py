@@ -32,7 +32,7 @@ import torch
 from credtorch.envs.mdp import TabularMDP
 from credtorch.envs.street import StreetMap
 from credtorch.nn.graph_vae import DEFAULT_CHECKPOINT, GraphVAE, load_graph_vae
-from credtorch.queries.design import DesignSpace
+from credtorch.queries.design import LatentBoxSpace
 
 #: Half-width of the latent box. Measured on the shipped checkpoint (1,000 maps each; prior ``N(0, I)``:
 #: mean edge length 13.5 m, relief 0.63 m, 1.30 loops per map): uniform in ``[-2, 2]^8`` gives 14.7 m,
@@ -42,7 +42,7 @@ from credtorch.queries.design import DesignSpace
 DEFAULT_BOX = 2.0
 
 
-class StreetLatentDesignSpace(DesignSpace):
+class StreetLatentDesignSpace(LatentBoxSpace):
     """A box ``[-box, box]^L`` of the street graph VAE's latent space (module docstring).
 
     ``environments(theta)`` with ``theta`` ``[n, L]`` returns ``n`` street MDPs (``meta["domain"] ==
@@ -55,23 +55,11 @@ class StreetLatentDesignSpace(DesignSpace):
     def __init__(self, vae: GraphVAE, box: float = DEFAULT_BOX) -> None:
         from credtorch.safeio import state_sha256
 
-        if not box > 0:
-            raise ValueError(f"box must be positive, got {box}")
-        self._source = {"vae_sha256": state_sha256(vae), "model": vae.config.to_dict()}
+        super().__init__(vae.config.latent_dim, box,
+                         {"vae_sha256": state_sha256(vae), "model": vae.config.to_dict()})
         # decoded in float64: whether an edge exists must not turn on float32 kernels (issue 7)
         self.vae = copy.deepcopy(vae).double().eval()
-        self.box = float(box)
-        L = int(vae.config.latent_dim)
-        self._bounds = torch.tensor([[-self.box] * L, [self.box] * L], dtype=torch.float64)
         self.feature_scale = tuple(float(x) for x in vae.config.feature_scale)
-
-    @property
-    def bounds(self) -> torch.Tensor:
-        """``[2, L]``: ``-box`` and ``box`` in every latent direction."""
-        return self._bounds
-
-    def source(self) -> dict:
-        return dict(self._source)
 
     def environments(self, theta: torch.Tensor) -> list[TabularMDP]:
         """The street MDP of each row of ``theta`` ``[n, L]``."""
