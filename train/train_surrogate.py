@@ -84,9 +84,9 @@ def gain_rank_metrics(net: RouteFeatureSurrogate, space, domain: str, users: int
 
     from credtorch.belief.belief import sample_unit_ball
     from credtorch.compare import random_answer_beliefs, training_map
-    from credtorch.envs.mdp import MDPBatch
     from credtorch.queries.counterfactual import Counterfactual
-    from credtorch.queries.design import SurrogateDesign
+    from credtorch.metrics import evenly_spaced
+    from credtorch.queries.design import SurrogateDesign, ranked_by_gain
 
     if users < 1:
         return {}
@@ -95,7 +95,6 @@ def gain_rank_metrics(net: RouteFeatureSurrogate, space, domain: str, users: int
     true_w = sample_unit_ball(users, train.feature_dim, g)
     cr = Counterfactual()
     sd = SurrogateDesign(cr, space, net)
-    lo, hi = space.bounds
     unit = torch.stack([torch.zeros(space.dim), torch.ones(space.dim)]).to(torch.float64)
     rows = []
     for u in range(users):
@@ -103,14 +102,12 @@ def gain_rank_metrics(net: RouteFeatureSurrogate, space, domain: str, users: int
         for k, belief in beliefs.items():
             W = cr.counterfactual_weights(belief, g).to(torch.float64)
             U = draw_sobol_samples(unit, n=envs, q=1, seed=seed + 10 * u + k).squeeze(1)
-            exact = torch.tensor([q.info_gain for q in cr.queries_for_weights(
-                belief, MDPBatch.of(space.environments(lo + U * (hi - lo))), W)], dtype=torch.float64)
+            exact = torch.tensor([q.info_gain for q in cr.queries_for_weights(belief, sd.environments(U), W)],
+                                 dtype=torch.float64)
             with torch.no_grad():
-                from credtorch.metrics import evenly_spaced
-
                 pred = sd.surrogate_gain(U, W, evenly_spaced(belief.samples, 256).to(torch.float64),
                                          belief.likelihood)
-            top = sd._ranked(pred)[:16]
+            top = ranked_by_gain(pred)[:16]
             best = float(exact.max())
             rows.append({"user": u, "answers": k, "spearman": spearman(pred, exact),
                          "exact_best": best, "exact_median": float(exact.median()),

@@ -163,11 +163,12 @@ class EnvironmentDesignConfig:
     grid: int = 1000
 
 
-class EnvironmentDesign(QueryGenerator):
-    """Algorithm 2 around ``inner``: MBP+ED with :class:`MeanBeliefPolicy`, CRED with :class:`Counterfactual`."""
+class _Designer(QueryGenerator):
+    """What both upper levels share: an ``inner`` generator, a design space, a config; one designed query per
+    requested environment; a seeded Sobol start; decoding unit-box points; and the choice of the best
+    exact query. ``last_trace`` holds the exact gains of the environments evaluated by the last design."""
 
-    def __init__(self, inner: QueryGenerator, space: DesignSpace,
-                 config: EnvironmentDesignConfig = EnvironmentDesignConfig()) -> None:
+    def __init__(self, inner: QueryGenerator, space: DesignSpace, config) -> None:
         self.inner, self.space, self.config = inner, space, config
         self.name = f"{inner.name}-ed"
         self.last_trace: list[float] = []
@@ -176,25 +177,55 @@ class EnvironmentDesign(QueryGenerator):
         # the environment is designed, so the given one only fixes how many queries are wanted
         return [self.design(belief, rng) for _ in range(batch.num_envs)]
 
+    @abstractmethod
+    def design(self, belief: Belief, rng: torch.Generator) -> Query:
+        """One query in an environment designed for ``belief``."""
+
+    def sobol(self, n: int, rng: torch.Generator) -> tuple[int, torch.Tensor]:
+        """``(seed, U)``: a seed drawn from ``rng`` and ``n`` scrambled-Sobol points of the unit box from it,
+        ``[n, d]`` float64."""
+        from botorch.utils.sampling import draw_sobol_samples
+
+        seed = int(torch.randint(0, 2 ** 31 - 1, (1,), generator=rng))
+        d = self.space.dim
+        unit = torch.stack([torch.zeros(d), torch.ones(d)]).to(torch.float64)
+        return seed, draw_sobol_samples(unit, n=n, q=1, seed=seed).squeeze(1)
+
+    def environments(self, u: torch.Tensor) -> MDPBatch:
+        """The environments of unit-box points ``u`` ``[n, d]``, as one batch."""
+        lo, hi = self.space.bounds
+        return MDPBatch.of(self.space.environments(lo + u * (hi - lo)))
+
+    def best(self, queries: list[Query]) -> Query:
+        """The first query within ``TIE_ATOL`` of the best exact gain (gains are float64-exact, see
+        :func:`~credtorch.queries.information.most_informative`); records ``last_trace``."""
+        Y = torch.tensor([q.info_gain for q in queries], dtype=torch.float64)
+        self.last_trace = Y.tolist()
+        return queries[int((Y >= Y.max() - TIE_ATOL).to(torch.int8).argmax())]
+
+
+class EnvironmentDesign(_Designer):
+    """Algorithm 2 around ``inner``: MBP+ED with :class:`MeanBeliefPolicy`, CRED with :class:`Counterfactual`."""
+
+    def __init__(self, inner: QueryGenerator, space: DesignSpace,
+                 config: EnvironmentDesignConfig = EnvironmentDesignConfig()) -> None:
+        super().__init__(inner, space, config)
+
     def design(self, belief: Belief, rng: torch.Generator) -> Query:
         from botorch.acquisition import UpperConfidenceBound
         from botorch.fit import fit_gpytorch_mll
         from botorch.models import SingleTaskGP
         from botorch.optim import optimize_acqf
-        from botorch.utils.sampling import draw_sobol_samples
         from gpytorch.mlls import ExactMarginalLogLikelihood
 
         cfg = self.config
         d = self.space.dim
-        lo, hi = self.space.bounds
         unit = torch.stack([torch.zeros(d), torch.ones(d)]).to(torch.float64)
 
         def evaluate(x: torch.Tensor) -> list[Query]:
-            envs = self.space.environments(lo + x * (hi - lo))
-            return self.inner.propose_batch(belief, MDPBatch.of(envs), rng)
+            return self.inner.propose_batch(belief, self.environments(x), rng)
 
-        seed = int(torch.randint(0, 2 ** 31 - 1, (1,), generator=rng))
-        X = draw_sobol_samples(unit, n=cfg.num_initial, q=1, seed=seed).squeeze(1)  # [n0, d]
+        seed, X = self.sobol(cfg.num_initial, rng)  # [n0, d]
         queries = evaluate(X)
         Y = torch.tensor([q.info_gain for q in queries], dtype=torch.float64).view(-1, 1)
         hyper = None
@@ -224,10 +255,7 @@ class EnvironmentDesign(QueryGenerator):
             X = torch.cat([X, x_next])
             Y = torch.cat([Y, torch.tensor([[q.info_gain]], dtype=torch.float64)])
             queries.append(q)
-        self.last_trace = Y.view(-1).tolist()
-        # the first environment within TIE_ATOL of the best gain (gains are float64-exact, see most_informative)
-        best = int((Y.view(-1) >= Y.max() - TIE_ATOL).to(torch.int8).argmax())
-        return queries[best]
+        return self.best(queries)
 
 
 @dataclass(frozen=True)
@@ -250,7 +278,7 @@ class SurrogateDesignConfig:
     grid: int = 1000
 
 
-class SurrogateDesign(QueryGenerator):
+class SurrogateDesign(_Designer):
     """Environment design with a differentiable surrogate of the planner (:mod:`credtorch.nn.surrogate`),
     around counterfactual reasoning (CRED's lower level, Algorithm 1).
 
@@ -279,15 +307,10 @@ class SurrogateDesign(QueryGenerator):
 
         if not hasattr(inner, "counterfactual_weights"):
             raise TypeError("SurrogateDesign needs a counterfactual inner generator (CR)")
-        self.inner, self.space, self.config = inner, space, config
+        super().__init__(inner, space, config)
         self.surrogate = copy.deepcopy(surrogate).double().eval()
         for p in self.surrogate.parameters():
             p.requires_grad_(False)
-        self.name = f"{inner.name}-ed"
-        self.last_trace: list[float] = []
-
-    def propose_batch(self, belief: Belief, batch: MDPBatch, rng: torch.Generator) -> list[Query]:
-        return [self.design(belief, rng) for _ in range(batch.num_envs)]
 
     def surrogate_gain(self, u: torch.Tensor, weights: torch.Tensor, samples: torch.Tensor,
                        likelihood) -> torch.Tensor:
@@ -301,29 +324,17 @@ class SurrogateDesign(QueryGenerator):
         S, P, D = psi.shape
         return information_gain(psi.reshape(S * P, D), samples, likelihood).view(S, P).amax(dim=1)
 
-    @staticmethod
-    def _ranked(gains: torch.Tensor) -> torch.Tensor:
-        """Indices by decreasing gain rounded to 1e-9 nats, stable (the first of equals first)."""
-        return torch.sort(-torch.round(gains * 1e9), stable=True).indices
-
     def design(self, belief: Belief, rng: torch.Generator) -> Query:
-        from botorch.utils.sampling import draw_sobol_samples
-
         from credtorch.metrics import evenly_spaced
 
         cfg = self.config
-        d = self.space.dim
-        lo, hi = self.space.bounds
         W = self.inner.counterfactual_weights(belief, rng).to(torch.float64)  # [M, D]
         Ws = W[: cfg.surrogate_weights]  # [K, D], the most diverse first
         samples = evenly_spaced(belief.samples, cfg.info_samples).to(torch.float64)
         like = belief.likelihood
-        seed = int(torch.randint(0, 2 ** 31 - 1, (1,), generator=rng))
-        unit = torch.stack([torch.zeros(d), torch.ones(d)]).to(torch.float64)
-        U0 = draw_sobol_samples(unit, n=cfg.screen, q=1, seed=seed).squeeze(1)  # [screen, d]
+        _, U0 = self.sobol(cfg.screen, rng)  # [screen, d]
         with torch.no_grad():
-            f0 = torch.cat([self.surrogate_gain(U0[c:c + 256], Ws, samples, like) for c in range(0, len(U0), 256)])
-        order0 = self._ranked(f0)
+            order0 = ranked_by_gain(self.surrogate_gain(U0, Ws, samples, like))
         U = U0[order0[: cfg.starts]].clone().requires_grad_(True)
         opt = torch.optim.Adam([U], lr=cfg.lr)
         for _ in range(cfg.steps):
@@ -335,11 +346,12 @@ class SurrogateDesign(QueryGenerator):
                 U.clamp_(0.0, 1.0)
         U = torch.round(U.detach() * cfg.grid) / cfg.grid
         with torch.no_grad():
-            f = self.surrogate_gain(U, Ws, samples, like)
-        cand = torch.cat([U[self._ranked(f)[: cfg.exact_checks]], U0[order0[: cfg.exact_checks // 2]]])
-        envs = self.space.environments(lo + cand * (hi - lo))
-        queries = self.inner.queries_for_weights(belief, MDPBatch.of(envs), W)
-        Y = torch.tensor([q.info_gain for q in queries], dtype=torch.float64)
-        self.last_trace = Y.tolist()
-        best = int((Y >= Y.max() - TIE_ATOL).to(torch.int8).argmax())
-        return queries[best]
+            order = ranked_by_gain(self.surrogate_gain(U, Ws, samples, like))
+        cand = torch.cat([U[order[: cfg.exact_checks]], U0[order0[: cfg.exact_checks // 2]]])
+        return self.best(self.inner.queries_for_weights(belief, self.environments(cand), W))
+
+
+def ranked_by_gain(gains: torch.Tensor) -> torch.Tensor:
+    """Indices of ``gains`` ``[n]`` by decreasing gain rounded to 1e-9 nats, stable (the first of equals
+    first), so that a ranking does not turn on the last bits of the CPU's kernels."""
+    return torch.sort(-torch.round(gains * 1e9), stable=True).indices
