@@ -70,15 +70,14 @@ def compare(raw: Path, graph: Path, out: Path) -> str:
     at the final iteration (a user's value: the mean over the test maps); two-sided paired Wilcoxon."""
     import numpy as np
 
-    from credtorch.stats import bootstrap_mean_ci, paired_wilcoxon
+    from credtorch.report import final_iteration
+    from credtorch.stats import bootstrap_mean_ci, paired_wilcoxon, user_log_means, user_values
 
     def per_user(path: Path) -> dict[str, list[float]]:
         res = json.loads(path.read_text())
-        runs = sorted((r for r in res["runs"] if r["method"] == "cred"), key=lambda r: r["user"])
-        out = {"info gain (it. 1-10)": [float(np.mean([rec["info_gain"] for rec in r["log"][1:11]])) for r in runs]}
+        out = {"info gain (it. 1-10)": user_log_means(res, "cred", "info_gain", range(1, 11))[1]}
         for metric in ("reward_difference_pct", "policy_accuracy", "jaccard"):
-            out[metric] = [float(np.mean([r["log"][-1]["metrics"][m][metric] for m in res["test_maps"]]))
-                           for r in runs]
+            out[metric] = user_values(res, "cred", metric, final_iteration(res, "cred"))[1]
         return out
 
     a, b = per_user(raw / "results.json"), per_user(graph / "results.json")

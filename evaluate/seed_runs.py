@@ -12,11 +12,12 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import asdict, fields
 from pathlib import Path
 
-from credtorch.experiment import SPEC_DEFAULTS, run_file, write_atomic
+import torch
 
-SPEC_KEYS = ("train_map", "iterations", "seed", "test_maps", "metric_samples", "model", "planner", "equal_band")
+from credtorch.experiment import SPEC_DEFAULTS, ExperimentSpec, plan_runs, run_file, write_atomic
 
 
 def main(argv=None) -> None:
@@ -25,23 +26,27 @@ def main(argv=None) -> None:
     p.add_argument("runs_dir", type=Path)
     p.add_argument("--except", dest="skip", nargs="+", default=["cred"])
     a = p.parse_args(argv)
+    # one thread, as the CLI runs: the ground-truth users' K-Means centres move in their last bits with the
+    # thread count, and the stored specs must match the plan exactly
+    torch.set_num_threads(1)
     res = json.loads(a.results.read_text())
     # per-iteration seconds are kept beside results.json, one list per run in the same order
     seconds = json.loads((a.results.parent / "timings.json").read_text())["seconds_per_iteration"]
-    cfg = res["config"]
+    # the experiment's own run specs (what its resume logic compares), from the stored config
+    cfg = {**SPEC_DEFAULTS, **res["config"]}
+    spec = ExperimentSpec(**{f.name: (tuple(cfg[f.name]) if isinstance(cfg[f.name], list) else cfg[f.name])
+                             for f in fields(ExperimentSpec)})
+    runs = {(r.user, r.method): r for r in plan_runs(spec.resolved())[1]}
     a.runs_dir.mkdir(parents=True, exist_ok=True)
     n = 0
     for r, secs in zip(res["runs"], seconds):
         if r["method"] in a.skip:
             continue
-        spec = {"method": r["method"], "true_weights": r["true_weights"], "user": r["user"],
-                **{k: cfg.get(k, SPEC_DEFAULTS.get(k)) for k in SPEC_KEYS}}
-
-        class _R:  # run_file needs .user and .method
-            user, method = r["user"], r["method"]
-
-        write_atomic(run_file(a.runs_dir, _R), json.dumps({"spec": spec, "domain": res["domain"],
-                                                      "log": [{**rec, "seconds": t} for rec, t in zip(r["log"], secs)]}))
+        run = runs[(r["user"], r["method"])]
+        if list(run.true_weights) != r["true_weights"]:
+            raise SystemExit(f"{a.results}: user {r['user']}'s weights differ from the experiment's plan")
+        log = [{**rec, "seconds": t} for rec, t in zip(r["log"], secs)]
+        write_atomic(run_file(a.runs_dir, run), json.dumps({"spec": asdict(run), "domain": res["domain"], "log": log}))
         n += 1
     print(f"{n} runs written to {a.runs_dir}")
 
