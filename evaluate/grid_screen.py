@@ -1,0 +1,111 @@
+"""How informative can counterfactual queries on a 15 x 15 GridWorld map be? An exact screen of design spaces.
+
+    python evaluate/grid_screen.py                     # results/query_anatomy/grid_screen.{json,md}
+    python evaluate/grid_screen.py --users 1 --maps 64 --out /tmp/gs
+
+At each of the first ``--users`` users' beliefs after 3 and 10 random answers (seed ``--seed``, as
+``cred compare-queries`` builds them; seed 7 is the tuning seed, apart from the reported seed 0), CR's
+counterfactual weights (one draw, seeded) are planned **exactly** in ``--maps`` maps of each space, and
+the best pair's information gain over all maps is reported beside RR's query on the training map:
+
+* ``vae``: uniform points of the grid VAE's design box (CRED's GridWorld design space);
+* ``blocks5``, ``blocks3``, ``blocks1``: terrains of uniform random blocks of 5 x 5, 3 x 3 and 1 x 1 cells.
+
+Every map keeps the training map's start and goal. The best gain of many random maps bounds from below
+what a design in that space can reach; the screen shows whether a different 15 x 15 terrain space would
+close the gap to RR (``results/query_anatomy/report.md`` has why it cannot: the size of ``psi``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from credtorch.compare import compare_seeds, query_seed, random_answer_beliefs, training_map
+from credtorch.envs.gridworld import TERRAINS, GridWorld
+from credtorch.envs.mdp import MDPBatch
+from credtorch.methods import design_space, make_generator
+from credtorch.queries.counterfactual import Counterfactual
+from credtorch.users import ground_truth_weights
+
+ROOT = Path(__file__).resolve().parents[1]
+SPACES = ("vae", "blocks5", "blocks3", "blocks1")
+
+
+def maps_of(space: str, n: int, env, rng: torch.Generator) -> list:
+    """``n`` maps of ``space`` (module docstring) with ``env``'s start and goal."""
+    H, W = env.shape
+    if space == "vae":
+        ds = design_space("gridworld", env)
+        lo, hi = ds.bounds
+        return ds.environments(lo + torch.rand(n, ds.dim, generator=rng, dtype=torch.float64) * (hi - lo))
+    b = int(space.removeprefix("blocks"))
+    nb = -(-max(H, W) // b)
+    lab = torch.randint(0, len(TERRAINS), (n, nb, nb), generator=rng).numpy()
+    t = lab.repeat(b, 1).repeat(b, 2)[:, :H, :W]
+    return [GridWorld(f"{space}_{i}", t[i], env.start, env.goal).to_mdp() for i in range(n)]
+
+
+def screen(users: int, maps: int, seed: int, answers=(3, 10), chunk: int = 256) -> dict:
+    env, train = training_map("gridworld")
+    weights = ground_truth_weights(train.feature_dim, 10, seed=seed)[:users]
+    cr, rr = Counterfactual(), make_generator("rr", "gridworld", env)
+    out = {"seed": seed, "users": users, "maps": maps, "answers": list(answers), "spaces": list(SPACES),
+           "rr": {str(k): [] for k in answers},
+           "best": {str(k): {s: [] for s in SPACES} for k in answers},
+           "best_size": {str(k): {s: [] for s in SPACES} for k in answers}}
+    for u in range(users):
+        beliefs = random_answer_beliefs(train, weights[u], seed, u, answers)
+        base = compare_seeds(seed, u)[2]
+        for k in answers:
+            qs = int(query_seed(base, k))
+            out["rr"][str(k)].append(float(rr.propose(beliefs[k], train, torch.Generator().manual_seed(qs)).info_gain))
+            w = cr.counterfactual_weights(beliefs[k], torch.Generator().manual_seed(qs))
+            for i, s in enumerate(SPACES):
+                mdps = [m.with_model(train.model.name) for m in
+                        maps_of(s, maps, env, torch.Generator().manual_seed(qs + 1 + i))]
+                best, size = 0.0, 0.0
+                for c in range(0, maps, chunk):
+                    for q in cr.queries_for_weights(beliefs[k], MDPBatch.of(mdps[c:c + chunk]), w):
+                        if q.info_gain > best:
+                            best, size = float(q.info_gain), float(q.psi.norm())
+                out["best"][str(k)][s].append(best)
+                out["best_size"][str(k)][s].append(size)
+            print(f"user {u} k {k}: rr {out['rr'][str(k)][-1]:.3f} "
+                  + " ".join(f"{s} {out['best'][str(k)][s][-1]:.3f}" for s in SPACES), flush=True)
+    return out
+
+
+def markdown(res: dict) -> str:
+    lines = [f"GridWorld: best exact CR gain over {res['maps']} random maps per space (users 0-{res['users'] - 1} "
+             f"of seed {res['seed']}, beliefs after k random answers), against RR's query on the training map; "
+             "per user, and the size |psi| of the best pair", "",
+             "| answers | user | RR | " + " | ".join(res["spaces"]) + " |", "|---|---|---|" + "---|" * len(res["spaces"])]
+    for k in map(str, res["answers"]):
+        for u in range(res["users"]):
+            lines.append(f"| {k} | {u} | {res['rr'][k][u]:.3f} | " + " | ".join(
+                f"{res['best'][k][s][u]:.3f} ({res['best_size'][k][s][u]:.0f})" for s in res["spaces"]) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--users", type=int, default=3)
+    p.add_argument("--maps", type=int, default=1024)
+    p.add_argument("--seed", type=int, default=7)
+    p.add_argument("--out", type=Path, default=ROOT / "results" / "query_anatomy")
+    a = p.parse_args(argv)
+    torch.set_num_threads(1)
+    res = screen(a.users, a.maps, a.seed)
+    a.out.mkdir(parents=True, exist_ok=True)
+    (a.out / "grid_screen.json").write_text(json.dumps(res, indent=1) + "\n")
+    (a.out / "grid_screen.md").write_text(markdown(res))
+    print(markdown(res))
+
+
+if __name__ == "__main__":
+    main()
