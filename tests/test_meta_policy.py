@@ -208,6 +208,52 @@ def test_training_script_tiny_budget_exports_a_loadable_checkpoint(tmp_path):
     assert torch.allclose(route_returns(ro, w[None]), route_returns(exact, w[None]))
 
 
+def test_street_steps_cover_the_longest_route_when_asked():
+    """With ``hop_margin >= 0`` the street network runs max(iterations, most hops + margin) steps, so the
+    goal's message reaches every state; without it, a fixed number (the checkpoints before it)."""
+    mdp = load_mdp("sf_north")
+    problem = Problem.of(MDPBatch.of(mdp), _weights(mdp, n=2))
+    H = int(problem.hops.max())
+    assert H > 3
+    assert _net("street", mdp.feature_names).steps(problem) == 3
+    assert _net("street", mdp.feature_names, hop_margin=2).steps(problem) == H + 2
+    net = _net("street", mdp.feature_names, hop_margin=0)
+    calls = []
+    net.step.register_forward_hook(lambda *a: calls.append(1))
+    net(problem, extra=5)
+    assert len(calls) == H + 5
+    assert MetaPolicyConfig.from_dict({"domain": "street", "feature_names": ["a"], "hidden": 4,
+                                       "levels": 0, "iterations": 20}).hop_margin == -1
+
+
+def test_street_training_with_extra_steps_is_seeded_and_exports_its_step_rule(tmp_path):
+    """The street path of the training script: extra steps drawn from the run's seed (same seed, same
+    network), ``hop_margin`` exported in config.json and used by the loaded planner."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "train_meta_policy", Path(__file__).resolve().parents[1] / "train" / "train_meta_policy.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    args = ["--domain", "street", "--n-train", "4", "--n-val", "2", "--epochs", "1", "--hidden", "4",
+            "--iterations", "2", "--hop-margin", "1", "--extra-iterations", "3", "--quiet", "--threads", "1"]
+    for d in ("a", "b"):
+        mod.main(args + ["--out-dir", str(tmp_path / d)])
+    meta = json.loads((tmp_path / "a" / "config.json").read_text())
+    assert meta["model"]["hop_margin"] == 1 and meta["training"]["extra_iterations"] == 3
+    sa = torch.load(tmp_path / "a" / "model.pt", weights_only=True)
+    sb = torch.load(tmp_path / "b" / "model.pt", weights_only=True)
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    planner = load_planner(tmp_path / "a", checked=True)
+    assert planner.learned.net.config.hop_margin == 1
+    mdp = load_mdp("sf_north")
+    w = _weights(mdp, n=3)
+    ro = rollout(planner.plan(mdp, w))
+    exact = rollout(ValueIteration(torch.float64).plan(mdp, w))
+    assert torch.allclose(route_returns(ro, w[None]), route_returns(exact, w[None]), atol=1e-9 * mdp.goal_bonus)
+
+
 def test_street_training_data_keeps_away_from_the_helsinki_test_map():
     from credtorch.envs import load_environment
     from credtorch.nn.meta_policy_data import HOLDOUT_M, _test_center, _xy, extract_graph

@@ -37,9 +37,10 @@ from credtorch.nn.meta_policy_data import GRID_SIZES, collate, make_examples
 #: The shipped checkpoints' settings, per domain.
 DEFAULTS: dict[str, dict[str, Any]] = {
     "gridworld": {"n_train": 600, "n_val": 60, "epochs": 30, "hidden": 16, "levels": 3, "iterations": 1,
-                  "batch_size": 4, "lr": 1.5e-3, "patience": 8, "lookahead": 8},
-    "street": {"n_train": 600, "n_val": 60, "epochs": 24, "hidden": 32, "levels": 0, "iterations": 20,
-               "batch_size": 4, "lr": 2e-3, "patience": 5, "lookahead": 8},
+                  "hop_margin": -1, "extra_iterations": 0, "batch_size": 4, "lr": 1.5e-3, "patience": 8, "lookahead": 8},
+    "street": {"n_train": 600, "n_val": 60, "epochs": 40, "hidden": 32, "levels": 0, "iterations": 20,
+               "hop_margin": 4, "extra_iterations": 16, "batch_size": 4, "lr": 2e-3, "patience": 8,
+               "lookahead": 8},
 }
 
 
@@ -50,6 +51,10 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0, help="seeds the maps, the weights, the batch order")
     for k in ("n_train", "n_val", "epochs", "hidden", "levels", "iterations", "batch_size"):
         p.add_argument("--" + k.replace("_", "-"), type=int)
+    p.add_argument("--hop-margin", type=int,
+                   help="street: run max(iterations, most hops to the goal + this) steps (-1: iterations)")
+    p.add_argument("--extra-iterations", type=int,
+                   help="street: each training batch runs 0..this many steps more (a fixed-point step)")
     p.add_argument("--lr", type=float)
     p.add_argument("--weights-per-map", type=int, default=8, help="unit-ball weights per map")
     p.add_argument("--patience", type=int, help="early stopping: epochs without a better val/loss")
@@ -83,8 +88,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     say(f"{len(train)} training and {len(val)} validation maps with exact targets in {data_time:.0f} s")
 
     names = TERRAINS if a.domain == "gridworld" else STREET_FEATURES
-    config = MetaPolicyConfig(a.domain, tuple(names), hidden=a.hidden, levels=a.levels, iterations=a.iterations)
-    module = MetaPolicyModule(config.to_dict(), lr=a.lr)
+    config = MetaPolicyConfig(a.domain, tuple(names), hidden=a.hidden, levels=a.levels, iterations=a.iterations,
+                              hop_margin=a.hop_margin)
+    module = MetaPolicyModule(config.to_dict(), lr=a.lr, extra_iterations=a.extra_iterations, seed=a.seed)
     loader = DataLoader(train, batch_size=a.batch_size, shuffle=True, collate_fn=collate,
                         generator=torch.Generator().manual_seed(loader_seed))
     val_loader = DataLoader(val, batch_size=a.batch_size, collate_fn=collate)

@@ -55,7 +55,9 @@ DOMAINS = ("gridworld", "street")
 @dataclass(frozen=True)
 class MetaPolicyConfig:
     """Sizes of a meta-policy. ``domain``: ``gridworld`` (U-Net with ``levels`` poolings) or ``street``
-    (``iterations`` message-passing steps with shared weights); ``hidden``: channel / node-state width;
+    (message-passing steps with shared weights: ``iterations``, or, with ``hop_margin >= 0``,
+    ``max(iterations, H + hop_margin)`` where ``H`` is the most hops to the goal in the batch, so that the
+    goal's information reaches every state of a graph of any size); ``hidden``: channel / node-state width;
     ``feature_names``: the features ``w`` weighs, in order."""
 
     domain: str
@@ -63,6 +65,7 @@ class MetaPolicyConfig:
     hidden: int = 32
     levels: int = 3
     iterations: int = 16
+    hop_margin: int = -1
 
     def __post_init__(self) -> None:
         if self.domain not in DOMAINS:
@@ -279,8 +282,9 @@ class StreetMetaPolicy(nn.Module):
 
     Node inputs (3): goal indicator, ``hops / max hops``, ``log(1 + hops)``. Edge inputs (``2 D + 2``): the
     move's cost under ``w`` and its move cost ``c`` divided by ``cbar``, its features ``f`` (already on the
-    training network's scale, :mod:`credtorch.envs.street`), and ``w``. ``iterations`` shared
-    :class:`_BellmanStep` s, then a linear head and softplus. The graphs of all (environment, weight)
+    training network's scale, :mod:`credtorch.envs.street`), and ``w``. :meth:`steps` shared
+    :class:`_BellmanStep` s (``extra`` more when asked: training draws them, so that the state becomes a
+    fixed point of the step and more steps than needed change little), then a linear head and softplus. The graphs of all (environment, weight)
     pairs are one disjoint union (PyG's batching by offsets).
     """
 
@@ -316,12 +320,19 @@ class StreetMetaPolicy(nn.Module):
         flat = ((e_i * B + b_i) * S + s_i) * A + a_i
         return node.float(), torch.stack([head, tail]), attr.float(), flat
 
-    def forward(self, problem: Problem) -> Tensor:
-        """``rho`` of every state, ``[E, B, S]`` float32."""
+    def steps(self, problem: Problem) -> int:
+        """Message-passing steps for ``problem`` (:class:`MetaPolicyConfig`)."""
+        c = self.config
+        if c.hop_margin < 0:
+            return c.iterations
+        return max(c.iterations, int(problem.hops.max()) + c.hop_margin)
+
+    def forward(self, problem: Problem, extra: int = 0) -> Tensor:
+        """``rho`` of every state, ``[E, B, S]`` float32, after :meth:`steps` ``+ extra`` steps."""
         E, B, S, _ = problem.cost.shape
         x, edge_index, attr, _ = self.graph(problem)
         h = self.node_in(x)
-        for _ in range(self.config.iterations):
+        for _ in range(self.steps(problem) + extra):
             h = self.step(h, edge_index, attr)
         return (F.softplus(self.head(h)).squeeze(-1) + 1e-3).view(E, B, S)
 

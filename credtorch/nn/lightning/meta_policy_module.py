@@ -25,11 +25,12 @@ from torch import Tensor
 from credtorch.nn.meta_policy import MetaPolicyConfig, Problem, build_meta_policy
 
 
-def distillation_terms(net: torch.nn.Module, batch, temperature: float) -> dict[str, Tensor]:
-    """The loss terms and the agreement of one batch (module docstring)."""
+def distillation_terms(net: torch.nn.Module, batch, temperature: float, extra: int = 0) -> dict[str, Tensor]:
+    """The loss terms and the agreement of one batch (module docstring); ``extra`` message-passing steps
+    beyond the street network's own (0 for the grid network)."""
     mdps, w, D_star, opt = batch
     problem = Problem.of(mdps, w)
-    rho = net(problem)  # [E, K, S] float32
+    rho = net(problem, extra) if extra else net(problem)  # [E, K, S] float32
     E, K, S, A = problem.cost.shape
     hops = problem.hops.unsqueeze(1).expand(E, K, S)
     states = (hops > 0) & torch.isfinite(D_star)
@@ -55,13 +56,20 @@ class MetaPolicyModule(L.LightningModule):
     the learning rate cosine-annealed over the planned steps."""
 
     def __init__(self, config: dict[str, Any], lr: float = 2e-3, weight_decay: float = 1e-5,
-                 action_weight: float = 1.0, temperature: float = 0.05) -> None:
+                 action_weight: float = 1.0, temperature: float = 0.05, extra_iterations: int = 0,
+                 seed: int = 0) -> None:
         super().__init__()
         self.save_hyperparameters()
         self.net = build_meta_policy(MetaPolicyConfig.from_dict(config))
+        # street only: each training batch runs 0..extra_iterations more steps than the network's own,
+        # drawn from this generator (validation runs the network's own steps)
+        self._extra_rng = torch.Generator().manual_seed(seed)
 
     def _step(self, batch, split: str) -> Tensor:
-        t = distillation_terms(self.net, batch, self.hparams.temperature)
+        extra = 0
+        if split == "train" and self.hparams.extra_iterations > 0:
+            extra = int(torch.randint(0, self.hparams.extra_iterations + 1, (1,), generator=self._extra_rng))
+        t = distillation_terms(self.net, batch, self.hparams.temperature, extra)
         loss = t["value"] + self.hparams.action_weight * t["action"]
         n = int(batch[1].shape[0])
         self.log(f"{split}/loss", loss, batch_size=n, prog_bar=split == "val")
