@@ -21,7 +21,7 @@ import torch
 from credtorch.belief.belief import Belief
 from credtorch.envs.maps import load_environment
 from credtorch.loop import LoopConfig, active_preference_learning
-from credtorch.methods import DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, METHODS, make_generator
+from credtorch.methods import DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, METHODS, make_generator, network_fingerprints
 from credtorch.belief.likelihood import BoltzmannLikelihood
 from credtorch.users import SimulatedUser, check_weights, ground_truth_weights, with_equal_band
 
@@ -70,7 +70,8 @@ def execute_run(spec: RunSpec, on_iteration: Callable | None = None) -> tuple[di
     belief, log = active_preference_learning(
         generator, user, belief, train, rng, LoopConfig(spec.iterations, spec.metric_samples),
         eval_maps={train.name: train, **test}, true_w=true_w, on_iteration=on_iteration)
-    return {"spec": asdict(spec), "domain": domain, "log": log}, belief
+    return {"spec": asdict(spec), "domain": domain, "log": log,
+            "networks": network_fingerprints(spec.method, domain, spec.planner)}, belief
 
 
 def _worker(spec: RunSpec) -> dict:
@@ -135,7 +136,11 @@ def _jsonable(obj):
 
 
 def load_finished_run(runs_dir, run: RunSpec) -> dict | None:
-    """The stored result of ``run`` when its file exists and holds exactly this spec, else None."""
+    """The stored result of ``run`` when its file exists and holds exactly this spec, made with the networks
+    that would make it now (:func:`credtorch.methods.network_fingerprints`: a run of CRED stored before a
+    new surrogate, or a checked run before a new meta-policy, is stale and runs again), else None. A run
+    stored before fingerprints were recorded has no ``networks`` and is taken as it is (as
+    :data:`SPEC_DEFAULTS` takes fields added later)."""
     import json
 
     path = run_file(runs_dir, run)
@@ -146,6 +151,9 @@ def load_finished_run(runs_dir, run: RunSpec) -> dict | None:
     if not isinstance(stored, dict) or not isinstance(stored.get("spec"), dict) or "log" not in stored:
         return None
     if {**SPEC_DEFAULTS, **stored["spec"]} != _jsonable(asdict(run)):
+        return None
+    if "networks" in stored and stored["networks"] != network_fingerprints(run.method, stored.get("domain", ""),
+                                                                          run.planner):
         return None
     return stored
 

@@ -6,6 +6,8 @@ factories, one per method, keeps the choice in one place.
 
 from __future__ import annotations
 
+from functools import lru_cache
+from pathlib import Path
 from typing import Callable
 
 from credtorch.envs.gridworld import GridWorld
@@ -70,6 +72,52 @@ def surrogate_design(inner: Counterfactual, space: DesignSpace) -> SurrogateDesi
 
     net, _ = load_surrogate(default_checkpoint(space), space)
     return SurrogateDesign(inner, space, net)
+
+
+def network_files(method: str, domain: str, planner: str = "exact") -> dict[str, Path]:
+    """The shipped checkpoints whose weights decide what ``make_generator(method, domain, planner=planner)``
+    asks: the surrogate of the domain's default design space and, on GridWorld, the grid VAE (CRED); the
+    grid VAE (MBP+ED on GridWorld); the domain's meta-policy (every method that plans, under a ``learned``
+    or ``checked`` planner). ``{role: model.pt path}``; empty for RR and exact MBP / CR."""
+    from credtorch.nn.grid_vae import DEFAULT_CHECKPOINT as GRID_VAE
+    from credtorch.nn.meta_policy import DEFAULT_CHECKPOINTS as META_POLICY
+    from credtorch.nn.surrogate import DEFAULT_CHECKPOINTS as SURROGATE
+
+    files: dict[str, Path] = {}
+    if domain not in DOMAINS:
+        return files
+    space = next(n for n, d in DESIGN_SPACES.items() if d == domain)
+    if method == "cred":
+        files["surrogate"] = SURROGATE / space / "model.pt"
+    if method in ("cred", "mbp-ed") and space == "grid_vae_latent":
+        files["grid_vae"] = GRID_VAE / "model.pt"
+    if planner != "exact" and method != "rr":
+        files["meta_policy"] = META_POLICY / domain / "model.pt"
+    return files
+
+
+def network_fingerprints(method: str, domain: str, planner: str = "exact") -> dict[str, str]:
+    """SHA-256 of each file of :func:`network_files` (``"missing"`` where it is absent), so that a stored
+    run can tell whether it was made with the networks that would make it now."""
+    return {role: _file_sha256(path) for role, path in network_files(method, domain, planner).items()}
+
+
+def _file_sha256(path) -> str:
+    import os
+
+    try:
+        st = os.stat(path)
+    except OSError:
+        return "missing"
+    return _sha256_cached(str(path), st.st_mtime_ns, st.st_size)
+
+
+@lru_cache(maxsize=64)
+def _sha256_cached(path: str, mtime_ns: int, size: int) -> str:
+    import hashlib
+
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
 
 
 def make_generator(method: str, domain: str, train_env=None, planner: str = "exact") -> QueryGenerator:

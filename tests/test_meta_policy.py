@@ -343,6 +343,28 @@ def test_stored_runs_from_before_the_planner_option_still_resume(tmp_path):
     assert load_finished_run(tmp_path, dataclasses.replace(run, planner="checked")) is None
 
 
+def test_a_stored_run_made_with_other_networks_is_stale(tmp_path):
+    """Resume checks the networks a run was made with: a checked run stored under another meta-policy (or
+    a CRED run under another surrogate) runs again; the same networks, or a run stored before
+    fingerprints were recorded, resume."""
+    from credtorch.experiment import RunSpec, load_finished_run, run_file
+    from credtorch.methods import network_fingerprints
+
+    run = RunSpec("cr", "street_3x3", (0.1, 0.2, 0.3), 2, 0, ("sf_north",), planner="checked")
+    spec = json.loads(json.dumps(__import__("dataclasses").asdict(run)))
+    now = network_fingerprints("cr", "street", "checked")
+    assert set(now) == {"meta_policy"} and len(now["meta_policy"]) == 64
+    assert network_fingerprints("cr", "street") == {} and network_fingerprints("rr", "street", "checked") == {}
+    assert set(network_fingerprints("cred", "gridworld")) == {"surrogate", "grid_vae"}
+    path = run_file(tmp_path, run)
+    for networks, resumes in ((now, True), ({"meta_policy": "0" * 64}, False), ({}, False), (None, True)):
+        stored = {"spec": spec, "domain": "street", "log": []}
+        if networks is not None:
+            stored["networks"] = networks
+        path.write_text(json.dumps(stored))
+        assert (load_finished_run(tmp_path, run) is not None) == resumes, networks
+
+
 def test_scaling_benchmark_rows_slopes_and_figure(tmp_path):
     from credtorch.bench_scaling import run_scaling, scaling_figure
 
