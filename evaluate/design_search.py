@@ -12,6 +12,9 @@ variant asks one CRED query with the same query seed; RR and CR are the referenc
 - ``surrogate``: :class:`SurrogateDesign` with its defaults (CRED's default);
 - ``surrogate-noascent``: the same without gradient steps (screening only);
 - ``surrogate-big``: twice the screen, starts, steps and exact checks;
+- ``surrogate-checks``: every refined start checked exactly (``exact_checks = starts``, plus half as many
+  screened ones);
+- ``surrogate-samples``: four times the belief samples in the surrogate's gain;
 - ``bo-graph`` and ``surrogate-graph``: BO and :class:`SurrogateDesign` in the street graph VAE's latent
   space (:mod:`credtorch.queries.graph_design`; street only).
 
@@ -37,7 +40,8 @@ from credtorch.queries.design import EnvironmentDesign, SurrogateDesign, Surroga
 from credtorch.users import ground_truth_weights
 
 ROOT = Path(__file__).resolve().parents[1]
-VARIANTS = ("rr", "cr", "bo", "surrogate", "surrogate-noascent", "surrogate-big", "bo-graph", "surrogate-graph")
+VARIANTS = ("rr", "cr", "bo", "surrogate", "surrogate-noascent", "surrogate-big", "surrogate-checks",
+            "surrogate-samples", "bo-graph", "surrogate-graph")
 GRAPH_VARIANTS = ("bo-graph", "surrogate-graph")
 
 
@@ -62,6 +66,10 @@ def build(variant: str, domain: str, env):
     cfg = SurrogateDesignConfig()
     if variant == "surrogate-noascent":
         cfg = replace(cfg, steps=0)
+    elif variant == "surrogate-checks":
+        cfg = replace(cfg, exact_checks=cfg.starts)
+    elif variant == "surrogate-samples":
+        cfg = replace(cfg, info_samples=4 * cfg.info_samples)
     elif variant == "surrogate-big":
         cfg = replace(cfg, screen=2 * cfg.screen, starts=2 * cfg.starts, steps=2 * cfg.steps,
                       exact_checks=2 * cfg.exact_checks)
