@@ -69,13 +69,19 @@ def ground_truth_weights(dim: int, num_users: int = 10, num_candidates: int = 10
     """The K-Means centres of ``num_candidates`` uniform unit-ball weights. Shape ``[num_users, dim]``.
 
     Centres of points in the (convex) ball lie in the ball. Sorted by their first coordinate, then the
-    next, so user ``i`` is the same whatever order K-Means found them in.
+    next, so user ``i`` is the same whatever order K-Means found them in. K-Means runs on one OpenMP
+    thread: its sums are otherwise split over as many threads as torch has (``torch.set_num_threads``),
+    which moved the last bits of the centres (GridWorld's user 0 of seed 0: -0.4503355854599572 on one
+    thread, -0.45033558545995717 on two), and a run planned with other weights does not resume a stored one. One thread is what every
+    stored run was planned with.
     """
     from sklearn.cluster import KMeans
+    from threadpoolctl import threadpool_limits
 
     g = torch.Generator().manual_seed(seed)
     pts = sample_unit_ball(num_candidates, dim, g).numpy()
-    km = KMeans(n_clusters=num_users, n_init=10, random_state=seed).fit(pts)
+    with threadpool_limits(limits=1):
+        km = KMeans(n_clusters=num_users, n_init=10, random_state=seed).fit(pts)
     centres = km.cluster_centers_
     order = np.lexsort(centres.T[::-1])
     return torch.from_numpy(centres[order].copy())

@@ -151,3 +151,19 @@ def test_ground_truth_users_and_simulated_answers():
     answers = [user.answer(q).value for _ in range(2000)]
     p = torch.sigmoid(gt[0] @ q.psi)
     assert np.mean([a == 1 for a in answers]) == pytest.approx(float(p), abs=0.04)
+
+
+def test_ground_truth_users_do_not_depend_on_the_thread_count():
+    """The users (and so every run spec) are the same bits whatever torch's thread count; the value is the
+    one every stored run of seed 0 on GridWorld has (to 1e-12: another CPU's BLAS kernels may sum in
+    another order)."""
+    before = torch.get_num_threads()
+    try:
+        out = []
+        for t in (1, 2):
+            torch.set_num_threads(t)
+            out.append(ground_truth_weights(4, 10, seed=0))
+    finally:
+        torch.set_num_threads(before)
+    assert torch.equal(out[0], out[1])
+    assert abs(float(out[0][0, 0]) - -0.4503355854599572) < 1e-12
