@@ -3,10 +3,13 @@
     cred experiment --domain gridworld --seed 0 --planner checked --methods mbp cr cred --out results/meta_policy/checked/gridworld
     python evaluate/checked_vs_exact.py \\
         --pair gridworld results/route_cost/seed0/gridworld/results.json results/meta_policy/checked/gridworld/results.json \\
-        --pair street results/route_cost/seed0/street/results.json results/meta_policy/checked/street/results.json \\
+        --pair street results/cred_surrogate/seed0/street/results.json results/meta_policy/checked/street/results.json \\
         --out results/meta_policy/checked_vs_exact.md
 
 The same users (same seed: the same ground-truth weights and answer streams) run once with each planner.
+The exact reference must hold the same methods as the checked run was made with: for the street maps,
+``results/cred_surrogate`` (CRED with the surrogate design); the GridWorld pair predates the surrogate and
+has CRED with BO on both sides.
 The checked planner's routes are exact-optimal (:class:`credtorch.planning.learned.CheckedPlanner`); where
 several routes tie within value iteration's tolerance it keeps the learned planner's choice, so queries,
 answers and beliefs may differ from the exact run's, and the question is whether the final metrics do. For
