@@ -55,7 +55,9 @@ def run_seeds(seed: int, user: int) -> tuple[int, int]:
 
 
 def execute_run(spec: RunSpec, on_iteration: Callable | None = None) -> tuple[dict, Belief]:
-    """Run one spec; returns ``({"spec", "log"}, final belief)``."""
+    """Run one spec; returns ``({"spec", "domain", "log", "networks"}, final belief)``, ``networks`` the
+    fingerprints of the checkpoints that decided it (:func:`credtorch.methods.network_fingerprints`, taken
+    before the run starts)."""
     train_env = load_environment(spec.train_map)
     train = train_env.to_mdp().with_model(spec.model)
     domain = train.meta.get("domain", "gridworld")
@@ -65,13 +67,13 @@ def execute_run(spec: RunSpec, on_iteration: Callable | None = None) -> tuple[di
     likelihood = with_equal_band(BoltzmannLikelihood(), spec.equal_band)  # band 0: the paper's strict answers
     user = SimulatedUser(true_w, torch.Generator().manual_seed(seed_user), likelihood)
     rng = torch.Generator().manual_seed(seed_algo)
+    networks = network_fingerprints(spec.method, domain, spec.planner)
     generator = make_generator(spec.method, domain, train_env, planner=spec.planner)
     belief = Belief.prior(train.feature_dim, rng, likelihood=likelihood)
     belief, log = active_preference_learning(
         generator, user, belief, train, rng, LoopConfig(spec.iterations, spec.metric_samples),
         eval_maps={train.name: train, **test}, true_w=true_w, on_iteration=on_iteration)
-    return {"spec": asdict(spec), "domain": domain, "log": log,
-            "networks": network_fingerprints(spec.method, domain, spec.planner)}, belief
+    return {"spec": asdict(spec), "domain": domain, "log": log, "networks": networks}, belief
 
 
 def _worker(spec: RunSpec) -> dict:
@@ -139,8 +141,8 @@ def load_finished_run(runs_dir, run: RunSpec) -> dict | None:
     """The stored result of ``run`` when its file exists and holds exactly this spec, made with the networks
     that would make it now (:func:`credtorch.methods.network_fingerprints`: a run of CRED stored before a
     new surrogate, or a checked run before a new meta-policy, is stale and runs again), else None. A run
-    stored before fingerprints were recorded has no ``networks`` and is taken as it is (as
-    :data:`SPEC_DEFAULTS` takes fields added later)."""
+    without recorded ``networks`` (stored before they were recorded) is stale when its method uses any
+    network: which ones made it is unknown."""
     import json
 
     path = run_file(runs_dir, run)
@@ -152,8 +154,7 @@ def load_finished_run(runs_dir, run: RunSpec) -> dict | None:
         return None
     if {**SPEC_DEFAULTS, **stored["spec"]} != _jsonable(asdict(run)):
         return None
-    if "networks" in stored and stored["networks"] != network_fingerprints(run.method, stored.get("domain", ""),
-                                                                          run.planner):
+    if stored.get("networks", {}) != network_fingerprints(run.method, stored.get("domain", ""), run.planner):
         return None
     return stored
 
@@ -211,8 +212,9 @@ def run_experiments(specs: Sequence[ExperimentSpec], workers: int | None = None,
     (:func:`run_file`, atomically), runs already there with the same spec are not run again, and the results
     are assembled from the files, so they are the same whether the runs came in one go or from a resume.
     ``_skipped`` and ``_stale`` of each result count its runs taken from disk and its stored runs of other
-    settings that ran again. A stored run is matched by its :class:`RunSpec` only: after a change of the code
-    that changes results, delete the runs folder (or use a new ``--out``).
+    settings that ran again. A stored run is matched by its :class:`RunSpec` and by the fingerprints of the
+    networks it was made with (:func:`load_finished_run`); after a change of the code that changes
+    results, delete the runs folder (or use a new ``--out``).
 
     ``progress(done, total, runs_done, runs_total)`` is called once before any work (runs found on disk
     count as done) and then whenever a run reports an iteration or finishes: ``done`` of ``total`` is the
@@ -300,7 +302,7 @@ def _assemble(spec: ExperimentSpec, users: torch.Tensor, results: list, skipped:
         log = [dict(rec) for rec in r["log"]]
         timings.append([rec.pop("seconds") for rec in log])
         out_runs.append({"method": s["method"], "user": s["user"], "true_weights": s["true_weights"],
-                         "log": log})
+                         "networks": r.get("networks", {}), "log": log})
     return {"domain": spec.domain, "train_map": spec.train_map, "test_maps": list(spec.test_maps),
             "methods": [m for m in METHODS if m in spec.methods],
             "config": {**asdict(spec), "users_weights": users.tolist()},

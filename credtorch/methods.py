@@ -97,9 +97,12 @@ def network_files(method: str, domain: str, planner: str = "exact") -> dict[str,
 
 
 def network_fingerprints(method: str, domain: str, planner: str = "exact") -> dict[str, str]:
-    """SHA-256 of each file of :func:`network_files` (``"missing"`` where it is absent), so that a stored
-    run can tell whether it was made with the networks that would make it now."""
-    return {role: _file_sha256(path) for role, path in network_files(method, domain, planner).items()}
+    """SHA-256 of each checkpoint of :func:`network_files`: its ``model.pt`` and the ``config.json`` beside
+    it (which holds settings that change results, e.g. the meta-policy's lookahead), ``"missing"`` where a
+    file is absent; so that a stored run can tell whether it was made with the networks that would make
+    it now."""
+    return {role: _file_sha256(path) + "+" + _file_sha256(path.parent / "config.json")
+            for role, path in network_files(method, domain, planner).items()}
 
 
 def _file_sha256(path) -> str:

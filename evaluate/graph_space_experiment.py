@@ -11,6 +11,10 @@ methods' runs are copied from ``--baseline`` (:mod:`evaluate.seed_runs`), and ``
 assembles the folder (it finds every run finished) into ``results.json``, ``table.md`` and ``report.md``,
 comparable run by run with the baseline's CRED; ``comparison.md`` beside it pairs CRED over the graph
 latent with CRED over the raw parameters (``--raw``, the same seed's run with the default CRED) by user.
+
+A run spec has no design space, so these CRED runs record the default CRED's network fingerprints (the
+raw-parameter surrogate), not the graph VAE's: run it into a fresh ``--out``, since ``cred experiment``
+would redo them with the default design if that surrogate changed.
 """
 
 from __future__ import annotations

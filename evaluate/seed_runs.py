@@ -1,6 +1,6 @@
 """Copy finished runs of some methods from an experiment's results.json into a new runs folder, so that a
 rerun of ``cred experiment`` into that folder recomputes only the other methods (the resume logic skips a
-run whose stored spec equals the planned one).
+run whose stored spec equals the planned one and whose recorded networks are the current ones).
 
     python evaluate/seed_runs.py results/route_cost/seed0/gridworld/results.json \\
         results/cred_surrogate/gridworld/runs --except cred
@@ -18,6 +18,7 @@ from pathlib import Path
 import torch
 
 from credtorch.experiment import SPEC_DEFAULTS, ExperimentSpec, plan_runs, run_file, write_atomic
+from credtorch.methods import network_fingerprints
 
 
 def main(argv=None) -> None:
@@ -26,8 +27,7 @@ def main(argv=None) -> None:
     p.add_argument("runs_dir", type=Path)
     p.add_argument("--except", dest="skip", nargs="+", default=["cred"])
     a = p.parse_args(argv)
-    # one thread, as the CLI runs: the ground-truth users' K-Means centres move in their last bits with the
-    # thread count, and the stored specs must match the plan exactly
+    # one thread, as the CLI runs (the ground-truth users no longer depend on it, the rest of a plan may)
     torch.set_num_threads(1)
     res = json.loads(a.results.read_text())
     # per-iteration seconds are kept beside results.json, one list per run in the same order
@@ -46,7 +46,12 @@ def main(argv=None) -> None:
         if list(run.true_weights) != r["true_weights"]:
             raise SystemExit(f"{a.results}: user {r['user']}'s weights differ from the experiment's plan")
         log = [{**rec, "seconds": t} for rec, t in zip(r["log"], secs)]
-        write_atomic(run_file(a.runs_dir, run), json.dumps({"spec": asdict(run), "domain": res["domain"], "log": log}))
+        # the networks it was made with: as results.json recorded them, else (results made before they
+        # were recorded) the current ones: copying a run is the caller's word that its method's code and
+        # networks did not change since (``--except`` the methods whose did)
+        networks = r.get("networks", network_fingerprints(run.method, res["domain"], run.planner))
+        write_atomic(run_file(a.runs_dir, run), json.dumps({"spec": asdict(run), "domain": res["domain"], "log": log,
+                                                            "networks": networks}))
         n += 1
     print(f"{n} runs written to {a.runs_dir}")
 

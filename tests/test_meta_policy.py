@@ -215,8 +215,8 @@ def test_street_steps_cover_the_longest_route_when_asked():
     problem = Problem.of(MDPBatch.of(mdp), _weights(mdp, n=2))
     H = int(problem.hops.max())
     assert H > 3
-    assert _net("street", mdp.feature_names).steps(problem) == 3
-    assert _net("street", mdp.feature_names, hop_margin=2).steps(problem) == H + 2
+    assert _net("street", mdp.feature_names).steps(problem).tolist() == [3]
+    assert _net("street", mdp.feature_names, hop_margin=2).steps(problem).tolist() == [H + 2]
     net = _net("street", mdp.feature_names, hop_margin=0)
     calls = []
     net.step.register_forward_hook(lambda *a: calls.append(1))
@@ -224,6 +224,24 @@ def test_street_steps_cover_the_longest_route_when_asked():
     assert len(calls) == H + 5
     assert MetaPolicyConfig.from_dict({"domain": "street", "feature_names": ["a"], "hidden": 4,
                                        "levels": 0, "iterations": 20}).hop_margin == -1
+
+
+def test_a_maps_learned_values_do_not_depend_on_the_other_maps_of_its_batch():
+    """Each map stops at its own step count: sf_north's values alone and batched with the larger helsinki
+    map agree (to float32 matmul rounding); with the batch's largest count for all (training) they differ."""
+    small, big = load_mdp("sf_north"), load_mdp("helsinki")
+    w = _weights(small, n=2)
+    net = build_meta_policy(MetaPolicyConfig.from_dict(load_planner(domain="street").net.config.to_dict()))
+    net.load_state_dict(load_planner(domain="street").net.state_dict())
+    net.eval()
+    with torch.no_grad():
+        alone = net(Problem.of(MDPBatch.of(small), w))[0]
+        both = Problem.of(MDPBatch.of([small, big]), torch.stack([w, w]))
+        assert int(net.steps(both)[0]) < int(net.steps(both)[1])
+        batched = net(both)[0, :, : small.num_states]
+        shared = net(both, per_map=False)[0, :, : small.num_states]
+    assert torch.allclose(alone, batched, rtol=1e-4, atol=1e-5)
+    assert not torch.allclose(alone, shared, rtol=1e-4, atol=1e-5)
 
 
 def test_street_training_with_extra_steps_is_seeded_and_exports_its_step_rule(tmp_path):
@@ -236,15 +254,19 @@ def test_street_training_with_extra_steps_is_seeded_and_exports_its_step_rule(tm
         "train_meta_policy", Path(__file__).resolve().parents[1] / "train" / "train_meta_policy.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    args = ["--domain", "street", "--n-train", "4", "--n-val", "2", "--epochs", "1", "--hidden", "4",
+    args = ["--domain", "street", "--n-train", "8", "--n-val", "2", "--epochs", "1", "--hidden", "4",
             "--iterations", "2", "--hop-margin", "1", "--extra-iterations", "3", "--quiet", "--threads", "1"]
     for d in ("a", "b"):
         mod.main(args + ["--out-dir", str(tmp_path / d)])
+    mod.main(args[:-5] + ["--extra-iterations", "0", "--quiet", "--threads", "1", "--out-dir", str(tmp_path / "c")])
     meta = json.loads((tmp_path / "a" / "config.json").read_text())
     assert meta["model"]["hop_margin"] == 1 and meta["training"]["extra_iterations"] == 3
-    sa = torch.load(tmp_path / "a" / "model.pt", weights_only=True)
-    sb = torch.load(tmp_path / "b" / "model.pt", weights_only=True)
+    sa, sb, sc = (torch.load(tmp_path / d / "model.pt", weights_only=True) for d in "abc")
     assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    assert not all(torch.equal(sa[k], sc[k]) for k in sa), "the extra steps change what is learned"
+    with pytest.raises(SystemExit) as e:  # street options are refused for the grid network
+        mod.main(["--domain", "gridworld", "--extra-iterations", "2", "--out-dir", str(tmp_path / "g")])
+    assert e.value.code == 2
     planner = load_planner(tmp_path / "a", checked=True)
     assert planner.learned.net.config.hop_margin == 1
     mdp = load_mdp("sf_north")
@@ -345,24 +367,28 @@ def test_stored_runs_from_before_the_planner_option_still_resume(tmp_path):
 
 def test_a_stored_run_made_with_other_networks_is_stale(tmp_path):
     """Resume checks the networks a run was made with: a checked run stored under another meta-policy (or
-    a CRED run under another surrogate) runs again; the same networks, or a run stored before
-    fingerprints were recorded, resume."""
+    a CRED run under another surrogate), or one stored before fingerprints were recorded, runs again; the
+    same networks resume, and a run of a method without networks resumes without any."""
     from credtorch.experiment import RunSpec, load_finished_run, run_file
     from credtorch.methods import network_fingerprints
 
     run = RunSpec("cr", "street_3x3", (0.1, 0.2, 0.3), 2, 0, ("sf_north",), planner="checked")
     spec = json.loads(json.dumps(__import__("dataclasses").asdict(run)))
     now = network_fingerprints("cr", "street", "checked")
-    assert set(now) == {"meta_policy"} and len(now["meta_policy"]) == 64
+    assert set(now) == {"meta_policy"} and len(now["meta_policy"]) == 2 * 64 + 1  # model.pt + config.json
     assert network_fingerprints("cr", "street") == {} and network_fingerprints("rr", "street", "checked") == {}
     assert set(network_fingerprints("cred", "gridworld")) == {"surrogate", "grid_vae"}
     path = run_file(tmp_path, run)
-    for networks, resumes in ((now, True), ({"meta_policy": "0" * 64}, False), ({}, False), (None, True)):
+    for networks, resumes in ((now, True), ({"meta_policy": "0" * 64}, False), ({}, False), (None, False)):
         stored = {"spec": spec, "domain": "street", "log": []}
         if networks is not None:
             stored["networks"] = networks
         path.write_text(json.dumps(stored))
         assert (load_finished_run(tmp_path, run) is not None) == resumes, networks
+    exact = __import__("dataclasses").replace(run, planner="exact")
+    stored = {"spec": json.loads(json.dumps(__import__("dataclasses").asdict(exact))), "domain": "street", "log": []}
+    run_file(tmp_path, exact).write_text(json.dumps(stored))
+    assert load_finished_run(tmp_path, exact) is not None
 
 
 def test_scaling_benchmark_rows_slopes_and_figure(tmp_path):

@@ -65,6 +65,9 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--no-progress-bar", dest="progress_bar", action="store_false")
     p.add_argument("--quiet", action="store_true")
     a = p.parse_args(argv)
+    if a.domain == "gridworld" and ((a.hop_margin is not None and a.hop_margin >= 0)
+                                    or (a.extra_iterations is not None and a.extra_iterations > 0)):
+        p.error("--hop-margin and --extra-iterations are street options (the grid network is a U-Net)")
     for k, v in DEFAULTS[a.domain].items():
         if getattr(a, k) is None:
             setattr(a, k, v)

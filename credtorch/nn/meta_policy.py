@@ -320,20 +320,34 @@ class StreetMetaPolicy(nn.Module):
         flat = ((e_i * B + b_i) * S + s_i) * A + a_i
         return node.float(), torch.stack([head, tail]), attr.float(), flat
 
-    def steps(self, problem: Problem) -> int:
-        """Message-passing steps for ``problem`` (:class:`MetaPolicyConfig`)."""
+    def steps(self, problem: Problem) -> Tensor:
+        """Message-passing steps of each map of ``problem`` (:class:`MetaPolicyConfig`): ``[E]`` long,
+        ``max(iterations, H_e + hop_margin)`` with ``H_e`` the most hops to the goal in map ``e``, or
+        ``iterations`` for every map when ``hop_margin < 0``."""
         c = self.config
+        E = problem.cost.shape[0]
         if c.hop_margin < 0:
-            return c.iterations
-        return max(c.iterations, int(problem.hops.max()) + c.hop_margin)
+            return torch.full((E,), c.iterations, dtype=torch.long)
+        return (problem.hops.amax(1) + c.hop_margin).clamp_min(c.iterations)
 
-    def forward(self, problem: Problem, extra: int = 0) -> Tensor:
-        """``rho`` of every state, ``[E, B, S]`` float32, after :meth:`steps` ``+ extra`` steps."""
+    def forward(self, problem: Problem, extra: int = 0, per_map: bool = True) -> Tensor:
+        """``rho`` of every state, ``[E, B, S]`` float32, after :meth:`steps` ``+ extra`` steps.
+
+        ``per_map``: each map's graphs stop at their own step count (a map's values do not depend on the
+        other maps of the batch: the graphs are disjoint and a stopped graph is left as it is); ``False``:
+        every graph runs the batch's largest count, as training does (the shipped checkpoints were
+        trained so, and the surplus steps are what ``extra`` teaches the network to bear)."""
         E, B, S, _ = problem.cost.shape
         x, edge_index, attr, _ = self.graph(problem)
         h = self.node_in(x)
-        for _ in range(self.steps(problem) + extra):
-            h = self.step(h, edge_index, attr)
+        T = self.steps(problem) + extra  # [E]
+        total = int(T.max())
+        if not per_map:
+            T = torch.full_like(T, total)
+        node_T = T.repeat_interleave(B * S).unsqueeze(1)  # [E * B * S, 1], node order (e, b, s)
+        for t in range(total):
+            nxt = self.step(h, edge_index, attr)
+            h = nxt if bool((node_T > t).all()) else torch.where(node_T > t, nxt, h)
         return (F.softplus(self.head(h)).squeeze(-1) + 1e-3).view(E, B, S)
 
 

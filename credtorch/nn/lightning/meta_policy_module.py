@@ -22,7 +22,7 @@ import lightning as L
 import torch
 from torch import Tensor
 
-from credtorch.nn.meta_policy import MetaPolicyConfig, Problem, build_meta_policy
+from credtorch.nn.meta_policy import GridMetaPolicy, MetaPolicyConfig, Problem, build_meta_policy
 
 
 def distillation_terms(net: torch.nn.Module, batch, temperature: float, extra: int = 0) -> dict[str, Tensor]:
@@ -30,7 +30,9 @@ def distillation_terms(net: torch.nn.Module, batch, temperature: float, extra: i
     beyond the street network's own (0 for the grid network)."""
     mdps, w, D_star, opt = batch
     problem = Problem.of(mdps, w)
-    rho = net(problem, extra) if extra else net(problem)  # [E, K, S] float32
+    # street: every graph of the batch runs the batch's largest step count (+ extra), as the shipped
+    # network was trained; planning runs each map its own count
+    rho = net(problem) if isinstance(net, GridMetaPolicy) else net(problem, extra, per_map=False)  # [E, K, S]
     E, K, S, A = problem.cost.shape
     hops = problem.hops.unsqueeze(1).expand(E, K, S)
     states = (hops > 0) & torch.isfinite(D_star)
