@@ -38,6 +38,26 @@ DEFAULT_MODEL_FILE = "model.pt"
 MODEL_FILE_KEYS = ("model_file", "weights_file")
 
 
+class JsonConfig:
+    """Mixin of the networks' frozen config dataclasses (the ``model`` section of a ``config.json``):
+    :meth:`to_dict` gives JSON-ready fields (tuples as lists), :meth:`from_dict` is its inverse (lists back
+    to tuples; an unknown key is an error, so a config of another version is not half read)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        from dataclasses import asdict
+
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]):
+        from dataclasses import fields
+
+        unknown = set(data) - {f.name for f in fields(cls)}
+        if unknown:
+            raise ValueError(f"unknown {cls.__name__} fields: {sorted(unknown)}")
+        return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in data.items()})
+
+
 def _one_line(text: str, limit: int = 200) -> str:
     """``text`` on one line (ANSI escapes dropped, whitespace collapsed), at most ``limit`` characters."""
     text = re.sub(r"\x1b\[[0-9;]*m", "", str(text))

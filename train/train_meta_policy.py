@@ -24,13 +24,12 @@ from typing import Any
 import lightning as L
 import numpy as np
 import torch
-from lightning.pytorch.callbacks import EarlyStopping
 from torch.utils.data import DataLoader
 
 from credtorch.envs.gridworld import TERRAINS
 from credtorch.envs.street import STREET_FEATURES
 from credtorch.nn.lightning import MetaPolicyModule
-from credtorch.nn.lightning.callbacks import EpochHistory
+from credtorch.nn.lightning.callbacks import EpochHistory, fit_best_epoch
 from credtorch.nn.meta_policy import DEFAULT_CHECKPOINTS, MetaPolicyConfig, save_meta_policy
 from credtorch.nn.meta_policy_data import GRID_SIZES, collate, make_examples
 
@@ -99,16 +98,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     val_loader = DataLoader(val, batch_size=a.batch_size, collate_fn=collate)
     history = EpochHistory(("train/loss", "val/loss", "val/agreement"), a.quiet, monitor="val/loss")
 
-    trainer = L.Trainer(accelerator="cpu", devices=1, max_epochs=a.epochs, logger=False,
-                        enable_checkpointing=False, enable_progress_bar=a.progress_bar and not a.quiet,
-                        enable_model_summary=False, num_sanity_val_steps=0, deterministic=True,
-                        callbacks=[history, EarlyStopping("val/loss", patience=a.patience)])
-    t1 = time.perf_counter()
-    trainer.fit(module, loader, val_loader)
-    train_time = time.perf_counter() - t1
-
-    if history.best_state is not None:  # early stopping ends `patience` epochs past the best: export the best
-        module.net.load_state_dict(history.best_state)
+    # early stopping ends `patience` epochs past the best: the best epoch is exported
+    train_time = fit_best_epoch(module, loader, val_loader, history, epochs=a.epochs, patience=a.patience,
+                                progress_bar=a.progress_bar and not a.quiet)
     final = dict(history.best_row or (history.epochs[-1] if history.epochs else {}))
     net = module.net.eval()
     sizes = sorted({x.mdp.num_states for x in train})

@@ -32,11 +32,10 @@ from typing import Any
 import lightning as L
 import numpy as np
 import torch
-from lightning.pytorch.callbacks import EarlyStopping
 from torch.utils.data import DataLoader, TensorDataset
 
 from credtorch.methods import DESIGN_SPACES, design_space
-from credtorch.nn.lightning.callbacks import EpochHistory
+from credtorch.nn.lightning.callbacks import EpochHistory, fit_best_epoch
 from credtorch.nn.lightning.surrogate_module import SurrogateModule
 from credtorch.nn.surrogate import (DEFAULT_CHECKPOINTS, RouteFeatureSurrogate, SurrogateConfig, feature_errors,
                                     flatten_examples, route_feature_data, save_surrogate, spearman)
@@ -147,15 +146,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     val_loader = DataLoader(va, batch_size=8192)
     history = EpochHistory(("train/loss", "val/rel_mae"), a.quiet, monitor="val/rel_mae")
 
-    trainer = L.Trainer(accelerator="cpu", devices=1, max_epochs=a.epochs, logger=False,
-                        enable_checkpointing=False, enable_progress_bar=a.progress_bar and not a.quiet,
-                        enable_model_summary=False, num_sanity_val_steps=0, deterministic=True,
-                        callbacks=[history, EarlyStopping("val/rel_mae", patience=a.patience)])
-    t1 = time.perf_counter()
-    trainer.fit(module, loader, val_loader)
-    train_time = time.perf_counter() - t1
-    if history.best_state is not None:
-        module.net.load_state_dict(history.best_state)
+    train_time = fit_best_epoch(module, loader, val_loader, history, epochs=a.epochs, patience=a.patience,
+                                progress_bar=a.progress_bar and not a.quiet)
     net = module.net.eval()
 
     t2 = time.perf_counter()

@@ -68,7 +68,7 @@ plus what the training script adds (its arguments and held-out metrics).
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 from typing import Any, Sequence
@@ -79,6 +79,7 @@ import torch
 from torch import Tensor, nn
 
 from credtorch.errors import CredError
+from credtorch.safeio import JsonConfig
 
 #: Where the shipped checkpoint lives (``<repo>/checkpoints/graph_vae``).
 DEFAULT_CHECKPOINT: Path = Path(__file__).resolve().parents[2] / "checkpoints" / "graph_vae"
@@ -98,7 +99,7 @@ EDGE_FEATURES: tuple[str, ...] = ("log_length", "log_travel_time")
 
 
 @dataclass(frozen=True)
-class GraphVAEConfig:
+class GraphVAEConfig(JsonConfig):
     """Sizes of a :class:`GraphVAE` and the data's normalisation (set by the training script from the
     training pieces; the defaults are placeholders).
 
@@ -162,18 +163,6 @@ class GraphVAEConfig:
         """``P = N (N - 1) / 2``, the unordered node pairs."""
         return self.max_nodes * (self.max_nodes - 1) // 2
 
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready fields (tuples as lists)."""
-        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "GraphVAEConfig":
-        """Inverse of :meth:`to_dict`; unknown keys are an error."""
-        known = {f.name for f in fields(cls)}
-        unknown = set(data) - known
-        if unknown:
-            raise ValueError(f"unknown GraphVAEConfig fields: {sorted(unknown)}")
-        return cls(**data)
 
 
 @lru_cache(maxsize=8)

@@ -15,12 +15,13 @@ script adds its arguments and held-out metrics).
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 from torch import Tensor, nn
+from credtorch.safeio import JsonConfig
 
 
 #: Where the shipped checkpoint lives (``<repo>/checkpoints/grid_vae``); it may be absent in an install
@@ -31,7 +32,7 @@ FORMAT = "credtorch.grid_vae/1"
 
 
 @dataclass(frozen=True)
-class GridVAEConfig:
+class GridVAEConfig(JsonConfig):
     """Sizes of a :class:`GridVAE`.
 
     The defaults are the shipped model's (219,598 parameters, 0.9 MB); ``latent_dim = 5`` as the paper's
@@ -70,20 +71,6 @@ class GridVAEConfig:
         if min(self.channels) < 1:
             raise ValueError(f"channels must be positive, got {self.channels}")
 
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready fields (``channels`` as a list)."""
-        d = asdict(self)
-        d["channels"] = list(self.channels)
-        return d
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "GridVAEConfig":
-        """Inverse of :meth:`to_dict`; unknown keys are an error."""
-        known = {f.name for f in fields(cls)}
-        unknown = set(data) - known
-        if unknown:
-            raise ValueError(f"unknown GridVAEConfig fields: {sorted(unknown)}")
-        return cls(**data)
 
 
 class GridVAE(nn.Module):

@@ -35,7 +35,7 @@ Checkpoint format (a directory): ``model.pt`` (the state dict, read with ``weigh
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +45,7 @@ from torch.nn import functional as F
 
 from credtorch.envs.mdp import MDPBatch, TabularMDP
 from credtorch.errors import CredError
+from credtorch.safeio import JsonConfig
 
 FORMAT = "credtorch.meta_policy/1"
 #: ``<repo>/checkpoints/meta_policy/{gridworld,street}``
@@ -53,10 +54,10 @@ DOMAINS = ("gridworld", "street")
 
 
 @dataclass(frozen=True)
-class MetaPolicyConfig:
+class MetaPolicyConfig(JsonConfig):
     """Sizes of a meta-policy. ``domain``: ``gridworld`` (U-Net with ``levels`` poolings) or ``street``
     (message-passing steps with shared weights: ``iterations``, or, with ``hop_margin >= 0``,
-    ``max(iterations, H + hop_margin)`` where ``H`` is the most hops to the goal in the batch, so that the
+    ``max(iterations, H + hop_margin)`` where ``H`` is the most hops to the goal in the map, so that the
     goal's information reaches every state of a graph of any size); ``hidden``: channel / node-state width;
     ``feature_names``: the features ``w`` weighs, in order."""
 
@@ -73,19 +74,6 @@ class MetaPolicyConfig:
         object.__setattr__(self, "feature_names", tuple(self.feature_names))
         if self.hidden < 1 or self.levels < 0 or self.iterations < 1:
             raise ValueError("hidden >= 1, levels >= 0 and iterations >= 1")
-
-    def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["feature_names"] = list(self.feature_names)
-        return d
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "MetaPolicyConfig":
-        known = {f.name for f in fields(cls)}
-        unknown = set(data) - known
-        if unknown:
-            raise ValueError(f"unknown fields {sorted(unknown)}")
-        return cls(**data)
 
 
 # -- the quantities both networks use ------------------------------------------------------------------

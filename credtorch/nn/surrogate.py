@@ -29,7 +29,7 @@ fingerprint (name, bounds and, for a latent space, the decoder checkpoint's SHA-
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +37,7 @@ import torch
 from torch import Tensor, nn
 
 from credtorch.errors import CredError
+from credtorch.safeio import JsonConfig
 
 FORMAT = "credtorch.surrogate/1"
 #: ``<repo>/checkpoints/surrogate/<space name>``
@@ -44,7 +45,7 @@ DEFAULT_CHECKPOINTS: Path = Path(__file__).resolve().parents[2] / "checkpoints" 
 
 
 @dataclass(frozen=True)
-class SurrogateConfig:
+class SurrogateConfig(JsonConfig):
     """Sizes of a :class:`RouteFeatureSurrogate`: ``design_dim`` (``d``), ``feature_dim`` (``D``),
     ``hidden`` width and ``layers`` hidden layers; ``feature_names`` the features ``w`` weighs."""
 
@@ -54,20 +55,10 @@ class SurrogateConfig:
     layers: int = 4
     feature_names: tuple[str, ...] = ()
 
-    def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["feature_names"] = list(self.feature_names)
-        return d
-
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "SurrogateConfig":
-        known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"unknown fields {sorted(unknown)}")
-        d = dict(d)
-        d["feature_names"] = tuple(d.get("feature_names", ()))
-        cfg = cls(**d)
+        """:meth:`JsonConfig.from_dict`, with the sizes checked."""
+        cfg = super().from_dict(d)
         if min(cfg.design_dim, cfg.feature_dim, cfg.hidden, cfg.layers) < 1:
             raise ValueError("design_dim, feature_dim, hidden and layers must be >= 1")
         return cfg

@@ -1,4 +1,4 @@
-"""The one training-history callback of the ``train/`` scripts."""
+"""The one training-history callback of the ``train/`` scripts, and their one early-stopped fit."""
 
 from __future__ import annotations
 
@@ -37,3 +37,25 @@ class EpochHistory(L.Callback):
         if not self.quiet:
             cells = "  ".join(f"{k} {row.get(k, float('nan')):.4f}" for k in self.show)
             print(f"epoch {trainer.current_epoch:3d}  {cells}", flush=True)
+
+
+def fit_best_epoch(module: L.LightningModule, loader, val_loader, history: EpochHistory, *, epochs: int,
+                   patience: int, progress_bar: bool) -> float:
+    """Fit ``module`` under a deterministic CPU ``lightning.Trainer`` for at most ``epochs``, stopping early
+    after ``patience`` epochs without a lower ``history.monitor``, then load the best epoch's state (which
+    ``history`` kept) into ``getattr(module, history.attr)``: early stopping ends past the best. Returns the
+    fit's seconds."""
+    import time
+
+    from lightning.pytorch.callbacks import EarlyStopping
+
+    trainer = L.Trainer(accelerator="cpu", devices=1, max_epochs=epochs, logger=False,
+                        enable_checkpointing=False, enable_progress_bar=progress_bar,
+                        enable_model_summary=False, num_sanity_val_steps=0, deterministic=True,
+                        callbacks=[history, EarlyStopping(history.monitor, patience=patience)])
+    t = time.perf_counter()
+    trainer.fit(module, loader, val_loader)
+    seconds = time.perf_counter() - t
+    if history.best_state is not None:
+        getattr(module, history.attr).load_state_dict(history.best_state)
+    return seconds
