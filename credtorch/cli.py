@@ -275,6 +275,9 @@ def cmd_run(args) -> int:
     if args.iterations < 1:
         raise CredError("--iterations must be at least 1")
     domain = mdp.meta.get("domain", "gridworld")
+    from credtorch.methods import DESIGNING, check_design_space
+
+    check_design_space(domain, args.design_space)
     tests = tuple(args.test_map) if args.test_map else DEFAULT_TEST_MAPS[domain]
     for t in tests:  # fail before the run, not after it
         tm = _load(t)[1]
@@ -292,7 +295,8 @@ def cmd_run(args) -> int:
 
     with_equal_band(BoltzmannLikelihood(), args.equal_band)  # a bad band fails before the run
     spec = RunSpec(method, args.map, tuple(w.tolist()), args.iterations, args.seed, tests, model=args.model,
-                   planner=args.planner, equal_band=args.equal_band)
+                   planner=args.planner, equal_band=args.equal_band,
+                   design_space=args.design_space if method in DESIGNING else "")
     state = {"config": asdict_spec(spec), "log": []}
 
     def save(rec, belief):
@@ -398,6 +402,13 @@ def cmd_experiment(args) -> int:
     if args.workers is not None and args.workers < 1:
         raise CredError("--workers must be at least 1")
     make_backend(args.backend, args.workers, args.ray_address)  # Ray missing, a stray --ray-address: fail now
+    if args.design_space:
+        from credtorch.methods import DESIGN_SPACES, check_design_space
+
+        if args.domain == "both":
+            raise CredError(f"--design-space {args.design_space} belongs to one domain: give --domain "
+                            f"{DESIGN_SPACES.get(args.design_space, 'gridworld or street')}")
+        check_design_space(args.domain, args.design_space)
     box = _box_iterations(args.box_iterations, iterations)
     out = _out_dir(args.out)
     domains = ("gridworld", "street") if args.domain == "both" else (args.domain,)
@@ -406,7 +417,8 @@ def cmd_experiment(args) -> int:
         dest = out / domain if len(domains) > 1 else out
         for seed in seeds:
             specs.append(ExperimentSpec(domain, users, iterations, methods or ExperimentSpec(domain).methods, seed,
-                                        model=args.model, planner=args.planner, equal_band=args.equal_band))
+                                        model=args.model, planner=args.planner, equal_band=args.equal_band,
+                                        design_space=args.design_space))
             folders.append(dest / f"seed{seed}" if args.seeds is not None else dest)
     for f in folders:
         f.mkdir(parents=True, exist_ok=True)
@@ -590,6 +602,14 @@ def _equal_band_argument(p) -> None:
                         "answers, the paper's)")
 
 
+def _design_space_argument(p) -> None:
+    from credtorch.methods import DESIGN_SPACES
+
+    p.add_argument("--design-space", default="", metavar="NAME",
+                   help="where MBP+ED and CRED design environments: " + ", ".join(
+                       f"{n} ({d})" for n, d in DESIGN_SPACES.items()) + " (default: the domain's first)")
+
+
 def _model_argument(p) -> None:
     from credtorch.envs.mdp import MODELS
 
@@ -649,6 +669,7 @@ def build_parser() -> argparse.ArgumentParser:
     _model_argument(r)
     _planner_argument(r)
     _equal_band_argument(r)
+    _design_space_argument(r)
     r.set_defaults(func=cmd_run)
 
     e = sub.add_parser("evaluate", help="the metrics of a run's final belief on maps")
@@ -679,6 +700,7 @@ def build_parser() -> argparse.ArgumentParser:
     _model_argument(x)
     _planner_argument(x)
     _equal_band_argument(x)
+    _design_space_argument(x)
     x.add_argument("--quick", action="store_true", help="3 users, 10 iterations: a few minutes")
     x.add_argument("--out", required=True, help="results folder; each finished run is kept in "
                                                 "OUT[/DOMAIN][/seed<S>]/runs/, and the same command again "

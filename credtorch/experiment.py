@@ -21,7 +21,8 @@ import torch
 from credtorch.belief.belief import Belief
 from credtorch.envs.maps import load_environment
 from credtorch.loop import LoopConfig, active_preference_learning
-from credtorch.methods import DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, METHODS, make_generator, network_fingerprints
+from credtorch.methods import (DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, DESIGNING, METHODS, check_design_space,
+                               make_generator, network_fingerprints)
 from credtorch.belief.likelihood import BoltzmannLikelihood
 from credtorch.users import SimulatedUser, check_weights, ground_truth_weights, with_equal_band
 
@@ -41,11 +42,14 @@ class RunSpec:
     model: str = "route-cost"  # the planning model (credtorch.envs.mdp.MODELS) of every map of the run
     planner: str = "exact"  # plans the query generators' routes (credtorch.planning.learned.PLANNERS)
     equal_band: float = 0.0  # > 0: the user may answer "about equal" (credtorch.users.with_equal_band)
+    # where MBP+ED and CRED design environments (credtorch.methods.DESIGN_SPACES; "": the domain's default);
+    # always "" for the methods that do not design, so their runs are shared by every design space
+    design_space: str = ""
 
 
 #: Spec fields added after runs were stored, with the value every older run had: a stored run without
 #: them is the same run as a spec with these values (so a rerun still resumes it).
-SPEC_DEFAULTS = {"planner": "exact", "equal_band": 0.0}
+SPEC_DEFAULTS = {"planner": "exact", "equal_band": 0.0, "design_space": ""}
 
 
 def run_seeds(seed: int, user: int) -> tuple[int, int]:
@@ -67,8 +71,8 @@ def execute_run(spec: RunSpec, on_iteration: Callable | None = None) -> tuple[di
     likelihood = with_equal_band(BoltzmannLikelihood(), spec.equal_band)  # band 0: the paper's strict answers
     user = SimulatedUser(true_w, torch.Generator().manual_seed(seed_user), likelihood)
     rng = torch.Generator().manual_seed(seed_algo)
-    networks = network_fingerprints(spec.method, domain, spec.planner)
-    generator = make_generator(spec.method, domain, train_env, planner=spec.planner)
+    networks = network_fingerprints(spec.method, domain, spec.planner, spec.design_space)
+    generator = make_generator(spec.method, domain, train_env, planner=spec.planner, design_space=spec.design_space)
     belief = Belief.prior(train.feature_dim, rng, likelihood=likelihood)
     belief, log = active_preference_learning(
         generator, user, belief, train, rng, LoopConfig(spec.iterations, spec.metric_samples),
@@ -105,12 +109,14 @@ class ExperimentSpec:
     model: str = "route-cost"
     planner: str = "exact"
     equal_band: float = 0.0
+    design_space: str = ""  # of MBP+ED and CRED (RunSpec)
 
     def resolved(self) -> "ExperimentSpec":
         return ExperimentSpec(self.domain, self.users, self.iterations, self.methods, self.seed,
                               self.train_map or DEFAULT_TRAIN_MAP[self.domain],
                               self.test_maps or DEFAULT_TEST_MAPS[self.domain], self.metric_samples,
-                              self.model, self.planner, self.equal_band)
+                              self.model, self.planner, self.equal_band,
+                              check_design_space(self.domain, self.design_space))
 
 
 def plan_runs(spec: ExperimentSpec) -> tuple[torch.Tensor, list[RunSpec]]:
@@ -118,7 +124,8 @@ def plan_runs(spec: ExperimentSpec) -> tuple[torch.Tensor, list[RunSpec]]:
     dim = load_environment(spec.train_map).to_mdp().feature_dim
     users = ground_truth_weights(dim, num_users=10, seed=spec.seed)[: spec.users]
     runs = [RunSpec(m, spec.train_map, tuple(users[u].tolist()), spec.iterations, spec.seed,
-                    tuple(spec.test_maps), u, spec.metric_samples, spec.model, spec.planner, spec.equal_band)
+                    tuple(spec.test_maps), u, spec.metric_samples, spec.model, spec.planner, spec.equal_band,
+                    spec.design_space if m in DESIGNING else "")
             for u in range(spec.users) for m in spec.methods]
     return users, runs
 
@@ -154,7 +161,8 @@ def load_finished_run(runs_dir, run: RunSpec) -> dict | None:
         return None
     if {**SPEC_DEFAULTS, **stored["spec"]} != _jsonable(asdict(run)):
         return None
-    if stored.get("networks", {}) != network_fingerprints(run.method, stored.get("domain", ""), run.planner):
+    if stored.get("networks", {}) != network_fingerprints(run.method, stored.get("domain", ""), run.planner,
+                                                          run.design_space):
         return None
     return stored
 
@@ -347,6 +355,7 @@ def merge_results(parts: Sequence[dict]) -> dict:
                     raise CredError(f"cannot merge results with different {key}: {p[key]!r} and {first[key]!r}")
             if p["config"].get("seed") != first["config"].get("seed"):
                 raise CredError("cannot merge results of different seeds")
+            _same_design_space(p, first, "merge")
             for r in p["runs"]:
                 k = (r["method"], int(r["user"]))
                 if k in runs and runs[k] != r:
@@ -360,6 +369,18 @@ def merge_results(parts: Sequence[dict]) -> dict:
     config["methods"] = methods
     return {"domain": first["domain"], "train_map": first["train_map"], "test_maps": first["test_maps"],
             "methods": methods, "config": config, "runs": ordered}
+
+
+def _same_design_space(a: dict, b: dict, verb: str) -> None:
+    """A one-line CredError when two results' MBP+ED and CRED designed in different spaces (``""`` is the
+    domain's default space by name)."""
+    from credtorch.errors import CredError
+
+    from credtorch.methods import resolved_design_space
+
+    da, db = (resolved_design_space(r["domain"], r["config"].get("design_space", "")) for r in (a, b))
+    if da != db:
+        raise CredError(f"cannot {verb} results with different design spaces: {da} and {db}")
 
 
 def combine_results(parts: Sequence[dict]) -> dict:
@@ -389,6 +410,7 @@ def combine_results(parts: Sequence[dict]) -> dict:
         for key in ("domain", "train_map", "test_maps"):
             if merged[s][key] != first[key]:
                 raise CredError(f"cannot pool results with different {key}: {merged[s][key]!r} and {first[key]!r}")
+        _same_design_space(merged[s], first, "pool")
     n = 1 + max(int(r["user"]) for m in merged.values() for r in m["runs"])
     runs = []
     for i, s in enumerate(seeds):

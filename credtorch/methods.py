@@ -35,10 +35,7 @@ DESIGN_SPACES: dict[str, str] = {"grid_vae_latent": "gridworld", "street_params"
 def design_space(domain: str, template=None, name: str | None = None) -> DesignSpace:
     """The environment-design space ``name`` (default: the domain's first in :data:`DESIGN_SPACES`: the
     grid VAE's latent space, or the 36 street params)."""
-    name = name or next(n for n, d in DESIGN_SPACES.items() if d == domain)
-    if DESIGN_SPACES.get(name) != domain:
-        raise CredError(f"unknown design space {name!r} for {domain} "
-                        f"(choose from {', '.join(n for n, d in DESIGN_SPACES.items() if d == domain)})")
+    name = resolved_design_space(domain, name or "")
     if name == "street_params":
         return StreetDesignSpace()
     if name == "street_graph_vae_latent":
@@ -54,14 +51,33 @@ def design_space(domain: str, template=None, name: str | None = None) -> DesignS
     return GridLatentDesignSpace(load_grid_vae(), template)
 
 
-FACTORIES: dict[str, Callable[[str, object, object], QueryGenerator]] = {
-    "rr": lambda domain, env, planner: RandomRollouts(),
-    "mbp": lambda domain, env, planner: MeanBeliefPolicy(planner=planner),
-    "mbp-ed": lambda domain, env, planner: EnvironmentDesign(MeanBeliefPolicy(planner=planner),
-                                                             design_space(domain, env)),
-    "cr": lambda domain, env, planner: Counterfactual(planner=planner),
-    "cred": lambda domain, env, planner: surrogate_design(Counterfactual(planner=planner),
-                                                          design_space(domain, env)),
+#: The methods that design environments (and so depend on a design space).
+DESIGNING: tuple[str, ...] = ("mbp-ed", "cred")
+
+
+def check_design_space(domain: str, name: str) -> str:
+    """``name`` if it is a design space of ``domain`` (``""``: the domain's default), else a one-line
+    :class:`CredError` listing the domain's spaces."""
+    if name and DESIGN_SPACES.get(name) != domain:
+        raise CredError(f"unknown design space {name!r} for {domain} "
+                        f"(choose from {', '.join(n for n, d in DESIGN_SPACES.items() if d == domain)})")
+    return name
+
+
+def resolved_design_space(domain: str, name: str = "") -> str:
+    """The design space ``name`` stands for: itself, or the domain's default for ``""``."""
+    return check_design_space(domain, name) or next(n for n, d in DESIGN_SPACES.items() if d == domain)
+
+
+#: ``factory(domain, train_env, planner or None, design space name or "")`` -> the method's generator.
+FACTORIES: dict[str, Callable[[str, object, object, str], QueryGenerator]] = {
+    "rr": lambda domain, env, planner, space: RandomRollouts(),
+    "mbp": lambda domain, env, planner, space: MeanBeliefPolicy(planner=planner),
+    "mbp-ed": lambda domain, env, planner, space: EnvironmentDesign(MeanBeliefPolicy(planner=planner),
+                                                                    design_space(domain, env, space or None)),
+    "cr": lambda domain, env, planner, space: Counterfactual(planner=planner),
+    "cred": lambda domain, env, planner, space: surrogate_design(Counterfactual(planner=planner),
+                                                                 design_space(domain, env, space or None)),
 }
 
 
@@ -74,11 +90,13 @@ def surrogate_design(inner: Counterfactual, space: DesignSpace) -> SurrogateDesi
     return SurrogateDesign(inner, space, net)
 
 
-def network_files(method: str, domain: str, planner: str = "exact") -> dict[str, Path]:
-    """The shipped checkpoints whose weights decide what ``make_generator(method, domain, planner=planner)``
-    asks: the surrogate of the domain's default design space and, on GridWorld, the grid VAE (CRED); the
-    grid VAE (MBP+ED on GridWorld); the domain's meta-policy (every method that plans, under a ``learned``
-    or ``checked`` planner). ``{role: model.pt path}``; empty for RR and exact MBP / CR."""
+def network_files(method: str, domain: str, planner: str = "exact", design_space: str = "") -> dict[str, Path]:
+    """The shipped checkpoints whose weights decide what ``make_generator(method, domain, planner=planner,
+    design_space=design_space)`` asks: the surrogate of the design space (default: the domain's) and the
+    VAE that decodes it, the grid VAE or the graph VAE (CRED); that VAE (MBP+ED); the domain's meta-policy
+    (every method that plans, under a ``learned`` or ``checked`` planner). ``{role: model.pt path}``; empty
+    for RR and exact MBP / CR."""
+    from credtorch.nn.graph_vae import DEFAULT_CHECKPOINT as GRAPH_VAE
     from credtorch.nn.grid_vae import DEFAULT_CHECKPOINT as GRID_VAE
     from credtorch.nn.meta_policy import DEFAULT_CHECKPOINTS as META_POLICY
     from credtorch.nn.surrogate import DEFAULT_CHECKPOINTS as SURROGATE
@@ -86,23 +104,25 @@ def network_files(method: str, domain: str, planner: str = "exact") -> dict[str,
     files: dict[str, Path] = {}
     if domain not in DOMAINS:
         return files
-    space = next(n for n, d in DESIGN_SPACES.items() if d == domain)
+    space = resolved_design_space(domain, design_space)
     if method == "cred":
         files["surrogate"] = SURROGATE / space / "model.pt"
-    if method in ("cred", "mbp-ed") and space == "grid_vae_latent":
+    if method in DESIGNING and space == "grid_vae_latent":
         files["grid_vae"] = GRID_VAE / "model.pt"
+    if method in DESIGNING and space == "street_graph_vae_latent":
+        files["graph_vae"] = Path(GRAPH_VAE) / "model.pt"
     if planner != "exact" and method != "rr":
         files["meta_policy"] = META_POLICY / domain / "model.pt"
     return files
 
 
-def network_fingerprints(method: str, domain: str, planner: str = "exact") -> dict[str, str]:
+def network_fingerprints(method: str, domain: str, planner: str = "exact", design_space: str = "") -> dict[str, str]:
     """SHA-256 of each checkpoint of :func:`network_files`: its ``model.pt`` and the ``config.json`` beside
     it (which holds settings that change results, e.g. the meta-policy's lookahead), ``"missing"`` where a
     file is absent; so that a stored run can tell whether it was made with the networks that would make
     it now."""
     return {role: _file_sha256(path) + "+" + _file_sha256(path.parent / "config.json")
-            for role, path in network_files(method, domain, planner).items()}
+            for role, path in network_files(method, domain, planner, design_space).items()}
 
 
 def _file_sha256(path) -> str:
@@ -123,15 +143,20 @@ def _sha256_cached(path: str, mtime_ns: int, size: int) -> str:
         return hashlib.sha256(f.read()).hexdigest()
 
 
-def make_generator(method: str, domain: str, train_env=None, planner: str = "exact") -> QueryGenerator:
+def make_generator(method: str, domain: str, train_env=None, planner: str = "exact",
+                   design_space: str = "") -> QueryGenerator:
     """The method's query generator; ``planner`` (``exact``, ``learned`` or ``checked``,
-    :func:`credtorch.planning.learned.make_planner`) plans its counterfactual and mean-belief routes."""
+    :func:`credtorch.planning.learned.make_planner`) plans its counterfactual and mean-belief routes;
+    ``design_space`` (a name of :data:`DESIGN_SPACES`, ``""``: the domain's default) is where MBP+ED and
+    CRED design environments."""
     if method not in FACTORIES:
         raise CredError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")
     if domain not in DOMAINS:
         raise CredError(f"unknown domain {domain!r} (choose from {', '.join(DOMAINS)})")
     from credtorch.planning.learned import make_planner
 
-    gen = FACTORIES[method](domain, train_env, make_planner(planner, domain) if planner != "exact" else None)
+    check_design_space(domain, design_space)
+    gen = FACTORIES[method](domain, train_env, make_planner(planner, domain) if planner != "exact" else None,
+                            design_space)
     gen.name = method
     return gen

@@ -963,6 +963,13 @@ def _feature_names(results: dict, dim: int) -> list[str]:
     return names if len(names) == dim else [f"w{k}" for k in range(dim)]
 
 
+def _design_space_note(results: dict) -> str:
+    """`` Design space of MBP+ED and CRED: NAME.`` when the experiment named one (``--design-space``), else ``""``
+    (the domain's default, credtorch.methods.DESIGN_SPACES)."""
+    name = (results.get("config") or {}).get("design_space")
+    return f" Design space of MBP+ED and CRED: {name} (credtorch/methods.py)." if name else ""
+
+
 def planning_model_of(results: dict) -> str:
     """The planning model the runs used (``"undiscounted"`` for runs made before issue 7 added models)."""
     return str((results.get("config") or {}).get("model", "undiscounted"))
@@ -1084,7 +1091,8 @@ def hypotheses_report(results: dict, h1_iterations: tuple[int, int] = (1, 10), t
              f"Planning model: {planning_model_of(results)} (credtorch/envs/mdp.py). "
              f"Train map: {results.get('train_map', '?')}; test maps: "
              f"{', '.join(results.get('test_maps', [])) or '–'}; final iteration: {fi}; methods: "
-             + (", ".join(f"{method_name(m)} ({len(_runs(results, m))} users)" for m in ms) or "none") + ".",
+             + (", ".join(f"{method_name(m)} ({len(_runs(results, m))} users)" for m in ms) or "none") + "."
+             + _design_space_note(results),
              "",
              f"Statistics: the unit is the simulated user ({len(units)} here); a user's value is their mean over "
              "the test maps (or over iterations, for information gain). Methods are compared paired by user "

@@ -1,20 +1,19 @@
-"""CRED with the street graph VAE's latent space as its design space, in the street experiment of one seed.
+"""MBP+ED and CRED with the street graph VAE's latent space as their design space, in the street experiment of one seed.
 
     python evaluate/graph_space_experiment.py --seed 0 --out results/design_space_graph/street
 
-The experiment's CRED designs in the 36 raw street parameters; this runs CRED's 10 users of ``--seed`` again
-with :class:`~credtorch.queries.design.SurrogateDesign` over
-:func:`credtorch.queries.graph_design.load_street_latent_space` (its own surrogate,
-``checkpoints/surrogate/street_graph_vae_latent``), everything else as ``cred experiment`` has it
-(:func:`credtorch.experiment.execute_run`: the same users, seeds, maps and metrics). The other four
-methods' runs are copied from ``--baseline`` (:mod:`evaluate.seed_runs`), and ``cred experiment`` then
-assembles the folder (it finds every run finished) into ``results.json``, ``table.md`` and ``report.md``,
-comparable run by run with the baseline's CRED; ``comparison.md`` beside it pairs CRED over the graph
-latent with CRED over the raw parameters (``--raw``, the same seed's run with the default CRED) by user.
-
-A run spec has no design space, so these CRED runs record the default CRED's network fingerprints (the
-raw-parameter surrogate), not the graph VAE's: run it into a fresh ``--out``, since ``cred experiment``
-would redo them with the default design if that surrogate changed.
+The experiment designs in the 36 raw street parameters by default; this runs ``cred experiment --design-space
+street_graph_vae_latent`` for ``--seed``: MBP+ED's :class:`~credtorch.queries.design.EnvironmentDesign` and
+CRED's :class:`~credtorch.queries.design.SurrogateDesign` (with its own surrogate,
+``checkpoints/surrogate/street_graph_vae_latent``) search
+:func:`credtorch.queries.graph_design.load_street_latent_space`, everything else as ``cred experiment`` has it
+(the same users, seeds, maps and metrics). The runs of the three methods that design nothing (RR, MBP, CR)
+are copied from ``--baseline`` first (:mod:`evaluate.seed_runs`; a run spec's design space is empty for
+them, so they are the same runs), and ``cred experiment`` runs the rest and assembles the folder into
+``results.json``, ``table.md`` and ``report.md``; ``comparison.md`` beside it pairs CRED over the graph latent
+with CRED over the raw parameters (``--raw``, the same seed's run with the default CRED) by user. The runs
+record the design space and the fingerprints of its networks (the graph VAE and its surrogate), so a resume
+reruns them when either changes.
 """
 
 from __future__ import annotations
@@ -25,17 +24,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-import torch
-
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def graph_cred(domain, env, planner):
-    from credtorch.methods import surrogate_design
-    from credtorch.queries.counterfactual import Counterfactual
-    from credtorch.queries.graph_design import load_street_latent_space
-
-    return surrogate_design(Counterfactual(planner=planner), load_street_latent_space())
+SPACE = "street_graph_vae_latent"
 
 
 def main(argv=None) -> None:
@@ -45,25 +35,13 @@ def main(argv=None) -> None:
     p.add_argument("--out", type=Path, default=ROOT / "results" / "design_space_graph" / "street")
     p.add_argument("--raw", type=Path, default=ROOT / "results" / "cred_surrogate" / "seed0" / "street",
                    help="the same seed's experiment with CRED over the raw parameters, for the comparison")
+    p.add_argument("--workers", type=int, default=1)
     a = p.parse_args(argv)
-    torch.set_num_threads(1)
 
-    from credtorch import methods
-    from credtorch.experiment import ExperimentSpec, execute_run, plan_runs, run_file, write_atomic
-
-    runs_dir = a.out / "runs"
     subprocess.run([sys.executable, str(ROOT / "evaluate" / "seed_runs.py"), str(a.baseline / "results.json"),
-                    str(runs_dir), "--except", "cred"], check=True)
-    methods.FACTORIES["cred"] = graph_cred
-    _, runs = plan_runs(ExperimentSpec("street", seed=a.seed).resolved())
-    for run in runs:
-        if run.method != "cred" or run_file(runs_dir, run).exists():
-            continue
-        result, _ = execute_run(run)
-        write_atomic(run_file(runs_dir, run), json.dumps(result))
-        print(f"user {run.user} done", flush=True)
-    subprocess.run(["cred", "experiment", "--domain", "street", "--seed", str(a.seed), "--workers", "1",
-                    "--out", str(a.out)], check=True)
+                    str(a.out / "runs"), "--except", "cred", "mbp-ed"], check=True)
+    subprocess.run(["cred", "experiment", "--domain", "street", "--seed", str(a.seed), "--design-space", SPACE,
+                    "--workers", str(a.workers), "--out", str(a.out)], check=True)
     if (a.raw / "results.json").exists():
         print(compare(a.raw, a.out, a.out.parent / "comparison.md"))
 

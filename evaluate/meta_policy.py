@@ -3,6 +3,7 @@ the checked planner does, on the bundled test maps, on held-out generated maps a
 
     python evaluate/meta_policy.py                       # writes results/meta_policy/
     python evaluate/meta_policy.py --held-out 20 --weights 5 --out /tmp/mp   # a quick look
+    python evaluate/meta_policy.py --checkpoint /tmp/gridnet --out /tmp/gridnet_eval   # a candidate network
 
 For each map, ``--weights`` weight vectors uniform in the unit ball (seeded), and each lookahead ``k`` of the
 learned planner (``k`` exact Bellman updates after the network, :mod:`credtorch.planning.learned`):
@@ -132,7 +133,11 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--weights", type=int, default=10, help="unit-ball weights per map")
     p.add_argument("--out", type=Path, default=Path("results/meta_policy"))
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--checkpoint", type=Path, help="a meta-policy checkpoint folder to score instead of the "
+                                                   "shipped one (one domain: its own)")
     a = p.parse_args(argv)
+    if a.checkpoint is not None:
+        a.domains = [load_planner(a.checkpoint).net.config.domain]
     torch.set_num_threads(a.threads)
     a.out.mkdir(parents=True, exist_ok=True)
     result: dict = {"weights_per_map": a.weights, "held_out_maps": a.held_out, "lookaheads": list(LOOKAHEADS)}
@@ -142,10 +147,10 @@ def main(argv: list[str] | None = None) -> dict:
         if all(old.get(k) == result[k] for k in ("weights_per_map", "held_out_maps", "lookaheads")):
             result.update({d: old[d] for d in ("gridworld", "street") if d in old and d not in a.domains})
     for domain in a.domains:
-        if not (DEFAULT_CHECKPOINTS / domain / "config.json").is_file():
+        if a.checkpoint is None and not (DEFAULT_CHECKPOINTS / domain / "config.json").is_file():
             print(f"no checkpoint for {domain}; skipped", file=sys.stderr)
             continue
-        shipped = load_planner(domain=domain)
+        shipped = load_planner(a.checkpoint) if a.checkpoint is not None else load_planner(domain=domain)
         groups = maps_of(domain, a.held_out)
         gen = torch.Generator().manual_seed(HELD_OUT_SEED)
         weights = {g: [sample_unit_ball(a.weights, m.feature_dim, gen) for m in ms] for g, ms in groups.items()}

@@ -412,3 +412,80 @@ def test_cred_bench_scaling_refuses_bad_weights(capsys):
 
     assert main(["bench", "--scaling", "--weights", "0"]) == 2
     assert "--weights" in capsys.readouterr().err
+
+
+def _both_paths(net, problem, **kw):
+    """The Bellman network's values on its dense path and on PyG's, with the gradients of their sums."""
+    out = {}
+    for dense in (True, False):
+        net.runs_dense = (lambda d=dense: d)
+        net.zero_grad()
+        r = net(problem, **kw)
+        r.sum().backward()
+        out[dense] = (r.detach(), {k: p.grad.clone() for k, p in net.named_parameters()})
+    del net.runs_dense
+    return out[True], out[False]
+
+
+@pytest.mark.parametrize("domain", ["gridworld", "street"])
+def test_the_dense_bellman_step_is_the_pyg_step(domain):
+    """The dense path (grids: the ``[S, A]`` action table, the first layer split into ``W_h h + (W_e e + b)``,
+    checkpointed while training) gives PyG's values and gradients, on a batch of maps of different sizes
+    whose step counts differ (each map its own) and with the batch's largest count."""
+    rng = np.random.default_rng(3)
+    mdps = ([random_grid(rng, 5), random_grid(rng, 7)] if domain == "gridworld"
+            else [load_mdp("street_3x3"), load_mdp("sf_north")])
+    w = torch.stack([_weights(mdps[0], n=3, seed=s) for s in (0, 1)])
+    problem = Problem.of(MDPBatch.of(mdps), w)
+    net = _net(domain, mdps[0].feature_names, hop_margin=1, **({"arch": "bellman"} if domain == "gridworld" else {}))
+    net.train()
+    assert int(net.steps(problem)[0]) != int(net.steps(problem)[1])
+    for kw in ({}, {"per_map": False, "extra": 2}):
+        (vd, gd), (vp, gp) = _both_paths(net, problem, **kw)
+        assert torch.allclose(vd, vp, rtol=1e-4, atol=1e-6), kw
+        for k in gp:
+            assert torch.allclose(gd[k], gp[k], rtol=1e-3, atol=1e-5), (k, kw)
+    assert net.runs_dense() == (domain == "gridworld")
+
+
+def test_the_grid_architecture_is_named_in_the_config():
+    """``arch``: checkpoints written before it load as the U-Net (grids) or the Bellman network (streets);
+    the U-Net is refused on street graphs."""
+    from credtorch.nn.meta_policy import BellmanMetaPolicy, GridMetaPolicy
+
+    old = {"domain": "gridworld", "feature_names": ["a", "b"], "hidden": 4, "levels": 1, "iterations": 1}
+    assert MetaPolicyConfig.from_dict(old).arch == "unet"
+    assert isinstance(build_meta_policy(MetaPolicyConfig.from_dict(old)), GridMetaPolicy)
+    assert isinstance(build_meta_policy(MetaPolicyConfig.from_dict({**old, "arch": "bellman"})), BellmanMetaPolicy)
+    assert MetaPolicyConfig.from_dict({**old, "domain": "street"}).arch == "bellman"
+    with pytest.raises(ValueError, match="arch"):
+        MetaPolicyConfig("street", ("a",), arch="unet")
+    with pytest.raises(ValueError, match="arch"):
+        MetaPolicyConfig("gridworld", ("a",), arch="vin")
+
+
+def test_grid_bellman_training_tiny_budget_exports_its_architecture(tmp_path):
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "train_meta_policy", Path(__file__).resolve().parents[1] / "train" / "train_meta_policy.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    mod.main(["--domain", "gridworld", "--arch", "bellman", "--n-train", "4", "--n-val", "2", "--epochs", "1",
+              "--hidden", "4", "--iterations", "2", "--hop-margin", "1", "--extra-iterations", "2",
+              "--grid-sides", "5", "6", "--out-dir", str(tmp_path / "g"), "--quiet", "--threads", "1"])
+    meta = json.loads((tmp_path / "g" / "config.json").read_text())
+    assert meta["model"]["arch"] == "bellman" and meta["data"]["grid_sides"] == [5, 6]
+    planner = load_planner(tmp_path / "g", checked=True)
+    mdp = load_mdp("crossroads_pass")
+    w = _weights(mdp, n=3)
+    exact = rollout(ValueIteration(torch.float64).plan(mdp, w))
+    assert torch.allclose(route_returns(rollout(planner.plan(mdp, w)), w[None]), route_returns(exact, w[None]))
+    for bad in (["--arch", "unet", "--hop-margin", "2"], ["--grid-sides", "4"]):
+        with pytest.raises(SystemExit) as e:
+            mod.main(["--domain", "gridworld", *bad, "--out-dir", str(tmp_path / "x")])
+        assert e.value.code == 2
+    with pytest.raises(SystemExit) as e:
+        mod.main(["--domain", "street", "--arch", "unet", "--out-dir", str(tmp_path / "x")])
+    assert e.value.code == 2

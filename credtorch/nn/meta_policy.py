@@ -22,10 +22,14 @@ breadth-first search, independent of ``w``) and ``cbar`` the mean move cost unde
 valid moves. ``rho`` is the optimal route's mean cost per hop relative to the map's mean: about 1 on every
 map size.
 
-``GridMetaPolicy`` is fully convolutional (a small U-Net with a global-context bottleneck: any ``H x W``);
-``StreetMetaPolicy`` is a PyTorch Geometric message-passing network on the directed multigraph (one edge per
-action, parallel edges kept) whose messages run from an edge's head to its tail with ``min`` aggregation,
-the shape of a Bellman-Ford update, repeated with shared weights. Both are plain ``nn.Module``; training is
+``BellmanMetaPolicy`` (``arch="bellman"``) is a message-passing network on the directed multigraph of the
+MDP (one edge per action, parallel edges kept) whose messages run from an edge's head to its tail with
+``min`` aggregation, the shape of a Bellman-Ford update, repeated with shared weights about as many times
+as the map has hops to the goal. It is the street network (run with PyTorch Geometric on the multigraph)
+and, since issue 8's second grid network, the default GridWorld network too (run densely on the ``[S, A]``
+action table, the same step to rounding: a grid has at most four moves per cell, and PyG's scatter on the
+grid graph was 10x slower). ``GridMetaPolicy`` (``arch="unet"``) is the first GridWorld network, fully
+convolutional (a small U-Net with a global-context bottleneck: any ``H x W``). All are plain ``nn.Module``; training is
 in :mod:`credtorch.nn.lightning.meta_policy_module`, the planners that use them in
 :mod:`credtorch.planning.learned`.
 
@@ -53,13 +57,18 @@ DEFAULT_CHECKPOINTS: Path = Path(__file__).resolve().parents[2] / "checkpoints" 
 DOMAINS = ("gridworld", "street")
 
 
+ARCHS = ("unet", "bellman")
+
+
 @dataclass(frozen=True)
 class MetaPolicyConfig(JsonConfig):
-    """Sizes of a meta-policy. ``domain``: ``gridworld`` (U-Net with ``levels`` poolings) or ``street``
-    (message-passing steps with shared weights: ``iterations``, or, with ``hop_margin >= 0``,
-    ``max(iterations, H + hop_margin)`` where ``H`` is the most hops to the goal in the map, so that the
-    goal's information reaches every state of a graph of any size); ``hidden``: channel / node-state width;
-    ``feature_names``: the features ``w`` weighs, in order."""
+    """Sizes of a meta-policy. ``domain``: ``gridworld`` or ``street``; ``arch``: ``unet`` (grids only: a
+    U-Net with ``levels`` poolings) or ``bellman`` (message-passing steps with shared weights:
+    ``iterations``, or, with ``hop_margin >= 0``, ``max(iterations, H + hop_margin)`` where ``H`` is the
+    most hops to the goal in the map, so that the goal's information reaches every state of a map of any
+    size); ``""`` (as in checkpoints written before the field existed) is ``unet`` on grids and
+    ``bellman`` on streets. ``hidden``: channel / node-state width; ``feature_names``: the features ``w``
+    weighs, in order."""
 
     domain: str
     feature_names: tuple[str, ...]
@@ -67,11 +76,16 @@ class MetaPolicyConfig(JsonConfig):
     levels: int = 3
     iterations: int = 16
     hop_margin: int = -1
+    arch: str = ""
 
     def __post_init__(self) -> None:
         if self.domain not in DOMAINS:
             raise ValueError(f"domain must be one of {DOMAINS}, got {self.domain!r}")
         object.__setattr__(self, "feature_names", tuple(self.feature_names))
+        if not self.arch:
+            object.__setattr__(self, "arch", "unet" if self.domain == "gridworld" else "bellman")
+        if self.arch not in ARCHS or (self.domain == "street" and self.arch != "bellman"):
+            raise ValueError(f"arch must be one of {ARCHS} ('bellman' on street graphs), got {self.arch!r}")
         if self.hidden < 1 or self.levels < 0 or self.iterations < 1:
             raise ValueError("hidden >= 1, levels >= 0 and iterations >= 1")
 
@@ -264,17 +278,43 @@ class _BellmanStep(nn.Module):
         agg = self.conv(h, edge_index, edge_attr)
         return h + self.upd(torch.cat([h, agg], -1))
 
+    def edge_term(self, edge_attr: Tensor) -> Tensor:
+        """The edge's part of the message MLP's first layer, ``W_e e + b``, which no step changes:
+        ``[..., edge_dim]`` -> ``[..., hidden]``."""
+        lin = self.conv.mlp[0]
+        return edge_attr @ lin.weight[:, lin.weight.shape[1] - edge_attr.shape[-1]:].T + lin.bias
 
-class StreetMetaPolicy(nn.Module):
-    """``rho(node; w)`` on directed street multigraphs of any size.
+    def dense(self, h: Tensor, next_state: Tensor, invalid: Tensor, edge_term: Tensor) -> Tensor:
+        """The same step on a dense action table (:meth:`forward` to rounding: the first layer
+        ``W [h_j, e] + b`` is split into ``W_h h_j + (W_e e + b)``). ``h`` ``[N, S, C]``; ``next_state``
+        ``[N, S * A]`` long; ``invalid`` ``[N, S, A, 1]`` bool; ``edge_term`` ``[N, S, A, C]``
+        (:meth:`edge_term`). A state without valid actions aggregates 0, as PyG's ``min`` over no message."""
+        N, S, C = h.shape
+        A = edge_term.shape[2]
+        hj = h @ self.conv.mlp[0].weight[:, :C].T  # W_h h, then gathered at each move's head
+        g = hj.gather(1, next_state.unsqueeze(-1).expand(N, S * A, C)).view(N, S, A, C)
+        m = self.conv.mlp[2](self.conv.mlp[1](g + edge_term)).masked_fill(invalid, float("inf")).amin(2)
+        m = m.masked_fill(invalid.all(2), 0.0)
+        return h + self.upd(torch.cat([h, m], -1))
+
+
+class BellmanMetaPolicy(nn.Module):
+    """``rho(state; w)`` on the directed multigraph of any ``route-cost`` MDP (street graphs, grids) of
+    any size.
 
     Node inputs (3): goal indicator, ``hops / max hops``, ``log(1 + hops)``. Edge inputs (``2 D + 2``): the
-    move's cost under ``w`` and its move cost ``c`` divided by ``cbar``, its features ``f`` (already on the
-    training network's scale, :mod:`credtorch.envs.street`), and ``w``. :meth:`steps` shared
-    :class:`_BellmanStep` s (``extra`` more when asked: training draws them, so that the state becomes a
-    fixed point of the step and more steps than needed change little), then a linear head and softplus. The graphs of all (environment, weight)
-    pairs are one disjoint union (PyG's batching by offsets).
+    move's cost under ``w`` and its move cost ``c`` divided by ``cbar``, its features ``f`` (street: already
+    on the training network's scale, :mod:`credtorch.envs.street`; grid: the entered cell's terrain
+    one-hot), and ``w``. :meth:`steps` shared :class:`_BellmanStep` s (``extra`` more when asked: training
+    draws them, so that the state becomes a fixed point of the step and more steps than needed change
+    little), then a linear head and softplus. Street maps run on the disjoint union of the ``E * B``
+    graphs with PyG (batching by offsets); grids run the same step densely (:meth:`_BellmanStep.dense`,
+    weights in chunks of at most ``CHUNK_EDGES`` moves), with activation checkpointing of each step while
+    training, so that the memory of the backward pass does not grow with the step count.
     """
+
+    #: Dense path: at most this many (weight, state, action) moves go through one step at once.
+    CHUNK_EDGES = 1 << 21
 
     def __init__(self, config: MetaPolicyConfig) -> None:
         super().__init__()
@@ -284,10 +324,13 @@ class StreetMetaPolicy(nn.Module):
         self.step = _BellmanStep(h, 2 * D + 2)
         self.head = nn.Linear(h, 1)
 
-    def graph(self, problem: Problem) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """The disjoint union of the ``E * B`` graphs: node inputs ``[E * B * S, 3]``, ``edge_index``
-        ``[2, M]`` (row 0 the edge's head, row 1 its tail: messages flow head -> tail), edge inputs
-        ``[M, 2 D + 2]``, and the flat index of every valid (e, b, s, a) ``[M]``."""
+    def runs_dense(self) -> bool:
+        """Whether :meth:`forward` runs the dense path (grids) or PyG (street graphs)."""
+        return self.config.domain == "gridworld"
+
+    def _inputs(self, problem: Problem) -> tuple[Tensor, Tensor]:
+        """Node inputs ``[E, S, 3]`` float64 and edge inputs ``[E, B, S, A, 2 D + 2]`` float64 of every
+        move (invalid ones: 0), as the class docstring lists them."""
         batch = problem.batch
         E, B, S, A = problem.cost.shape
         hops = problem.hops.double()  # [E, S]
@@ -295,18 +338,30 @@ class StreetMetaPolicy(nn.Module):
         goal = torch.zeros(E, S, dtype=torch.float64)
         goal[torch.arange(E), batch.goal] = 1.0
         node = torch.stack([goal, hops.clamp_min(0) / hmax, torch.log1p(hops.clamp_min(0))], -1)  # [E, S, 3]
+        cbar = problem.cbar[..., None, None, None]  # [E, B, 1, 1, 1]
+        valid = batch.valid.unsqueeze(1).expand(E, B, S, A)
+        D = batch.features.shape[-1]
+        attr = torch.cat([torch.where(valid, problem.cost, 0.0).unsqueeze(-1) / cbar,
+                          batch.move_cost.unsqueeze(1).expand(E, B, S, A).unsqueeze(-1) / cbar,
+                          batch.features.unsqueeze(1).expand(E, B, S, A, D),
+                          problem.weights[:, :, None, None, :].expand(E, B, S, A, D)], -1)
+        return node, attr * valid.unsqueeze(-1)
+
+    def graph(self, problem: Problem) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """The disjoint union of the ``E * B`` graphs: node inputs ``[E * B * S, 3]``, ``edge_index``
+        ``[2, M]`` (row 0 the edge's head, row 1 its tail: messages flow head -> tail), edge inputs
+        ``[M, 2 D + 2]``, and the flat index of every valid (e, b, s, a) ``[M]``."""
+        batch = problem.batch
+        E, B, S, A = problem.cost.shape
+        node, attr = self._inputs(problem)
         node = node.unsqueeze(1).expand(E, B, S, 3).reshape(-1, 3)
         valid = batch.valid.unsqueeze(1).expand(E, B, S, A)
         e_i, b_i, s_i, a_i = valid.nonzero(as_tuple=True)
         base = (e_i * B + b_i) * S
         tail = base + s_i
         head = base + batch.next_state[e_i, s_i, a_i]
-        cbar = problem.cbar[e_i, b_i].unsqueeze(1)
-        attr = torch.cat([problem.cost[e_i, b_i, s_i, a_i].unsqueeze(1) / cbar,
-                          batch.move_cost[e_i, s_i, a_i].unsqueeze(1) / cbar,
-                          batch.features[e_i, s_i, a_i], problem.weights[e_i, b_i]], 1)
         flat = ((e_i * B + b_i) * S + s_i) * A + a_i
-        return node.float(), torch.stack([head, tail]), attr.float(), flat
+        return node.float(), torch.stack([head, tail]), attr[e_i, b_i, s_i, a_i].float(), flat
 
     def steps(self, problem: Problem) -> Tensor:
         """Message-passing steps of each map of ``problem`` (:class:`MetaPolicyConfig`): ``[E]`` long,
@@ -325,23 +380,55 @@ class StreetMetaPolicy(nn.Module):
         other maps of the batch: the graphs are disjoint and a stopped graph is left as it is); ``False``:
         every graph runs the batch's largest count, as training does (the shipped checkpoints were
         trained so, and the surplus steps are what ``extra`` teaches the network to bear)."""
-        E, B, S, _ = problem.cost.shape
-        x, edge_index, attr, _ = self.graph(problem)
-        h = self.node_in(x)
+        E, B, S, A = problem.cost.shape
         T = self.steps(problem) + extra  # [E]
         total = int(T.max())
         if not per_map:
             T = torch.full_like(T, total)
+        if self.runs_dense():
+            return self._forward_dense(problem, T)
+        x, edge_index, attr, _ = self.graph(problem)
+        h = self.node_in(x)
         node_T = T.repeat_interleave(B * S).unsqueeze(1)  # [E * B * S, 1], node order (e, b, s)
         for t in range(total):
             nxt = self.step(h, edge_index, attr)
             h = nxt if bool((node_T > t).all()) else torch.where(node_T > t, nxt, h)
         return (F.softplus(self.head(h)).squeeze(-1) + 1e-3).view(E, B, S)
 
+    def _forward_dense(self, problem: Problem, T: Tensor) -> Tensor:
+        """:meth:`forward` on the dense action tables, map by map and in chunks of weights (``T`` ``[E]``:
+        each map's step count)."""
+        from torch.utils.checkpoint import checkpoint
+
+        E, B, S, A = problem.cost.shape
+        node, attr = self._inputs(problem)
+        out = []
+        remat = torch.is_grad_enabled() and self.training
+        for e in range(E):
+            chunk = max(1, self.CHUNK_EDGES // (S * A))
+            nxt_e = problem.batch.next_state[e].reshape(1, S * A)
+            inv_e = (~problem.batch.valid[e]).view(1, S, A, 1)
+            rows = []
+            for i in range(0, B, chunk):
+                n = min(chunk, B - i)
+                h = self.node_in(node[e].float()).unsqueeze(0).expand(n, S, -1)
+                et = self.step.edge_term(attr[e, i:i + n].float())  # [n, S, A, C]
+                nxt, inv = nxt_e.expand(n, -1), inv_e.expand(n, -1, -1, -1)
+                for _ in range(int(T[e])):
+                    h = (checkpoint(self.step.dense, h, nxt, inv, et, use_reentrant=False) if remat
+                         else self.step.dense(h, nxt, inv, et))
+                rows.append(F.softplus(self.head(h)).squeeze(-1) + 1e-3)
+            out.append(torch.cat(rows))
+        return torch.stack(out)
+
+
+#: The street network's name before grids could use it too.
+StreetMetaPolicy = BellmanMetaPolicy
+
 
 def build_meta_policy(config: MetaPolicyConfig) -> nn.Module:
     """The network of ``config.domain``."""
-    return GridMetaPolicy(config) if config.domain == "gridworld" else StreetMetaPolicy(config)
+    return GridMetaPolicy(config) if config.arch == "unet" else BellmanMetaPolicy(config)
 
 
 def cost_to_go(net: nn.Module, problem: Problem) -> Tensor:

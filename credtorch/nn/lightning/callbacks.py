@@ -40,11 +40,11 @@ class EpochHistory(L.Callback):
 
 
 def fit_best_epoch(module: L.LightningModule, loader, val_loader, history: EpochHistory, *, epochs: int,
-                   patience: int, progress_bar: bool) -> float:
+                   patience: int, progress_bar: bool, gradient_clip_val: float | None = None) -> float:
     """Fit ``module`` under a deterministic CPU ``lightning.Trainer`` for at most ``epochs``, stopping early
     after ``patience`` epochs without a lower ``history.monitor``, then load the best epoch's state (which
-    ``history`` kept) into ``getattr(module, history.attr)``: early stopping ends past the best. Returns the
-    fit's seconds."""
+    ``history`` kept) into ``getattr(module, history.attr)``: early stopping ends past the best.
+    ``gradient_clip_val``: clip the gradients' global norm to it (Lightning's). Returns the fit's seconds."""
     import time
 
     from lightning.pytorch.callbacks import EarlyStopping
@@ -52,6 +52,7 @@ def fit_best_epoch(module: L.LightningModule, loader, val_loader, history: Epoch
     trainer = L.Trainer(accelerator="cpu", devices=1, max_epochs=epochs, logger=False,
                         enable_checkpointing=False, enable_progress_bar=progress_bar,
                         enable_model_summary=False, num_sanity_val_steps=0, deterministic=True,
+                        gradient_clip_val=gradient_clip_val,
                         callbacks=[history, EarlyStopping(history.monitor, patience=patience)])
     t = time.perf_counter()
     trainer.fit(module, loader, val_loader)

@@ -27,11 +27,11 @@ from credtorch.nn.meta_policy import GridMetaPolicy, MetaPolicyConfig, Problem, 
 
 def distillation_terms(net: torch.nn.Module, batch, temperature: float, extra: int = 0) -> dict[str, Tensor]:
     """The loss terms and the agreement of one batch (module docstring); ``extra`` message-passing steps
-    beyond the street network's own (0 for the grid network)."""
+    beyond the Bellman network's own (the U-Net has none)."""
     mdps, w, D_star, opt = batch
     problem = Problem.of(mdps, w)
-    # street: every graph of the batch runs the batch's largest step count (+ extra), as the shipped
-    # network was trained; planning runs each map its own count
+    # Bellman network: every map of the batch runs the batch's largest step count (+ extra), as the shipped
+    # street network was trained; planning runs each map its own count
     rho = net(problem) if isinstance(net, GridMetaPolicy) else net(problem, extra, per_map=False)  # [E, K, S]
     E, K, S, A = problem.cost.shape
     hops = problem.hops.unsqueeze(1).expand(E, K, S)
@@ -63,7 +63,7 @@ class MetaPolicyModule(L.LightningModule):
         super().__init__()
         self.save_hyperparameters()
         self.net = build_meta_policy(MetaPolicyConfig.from_dict(config))
-        # street only: each training batch runs 0..extra_iterations more steps than the network's own,
+        # Bellman network only: each training batch runs 0..extra_iterations more steps than the network's own,
         # drawn from this generator (validation runs the network's own steps)
         self._extra_rng = torch.Generator().manual_seed(seed)
 
