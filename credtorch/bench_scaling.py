@@ -15,6 +15,13 @@ greedy action is optimal under exact value iteration (the metrics' tie rule); ``
 of routes the checked planner (``rtol = 0``) replaced. ``slopes`` are least-squares slopes of log time
 against log size (time ~ size^slope); ``crossover`` the smallest measured size from which the learned
 planner is faster than exact value iteration with agreement >= 0.98 (``None``: no such size here).
+
+``max_learned_s``: once one learned call of a domain takes longer than this, its larger maps are not run
+through the learned and checked planners (their rows have ``"learned_skipped": true`` and exact times
+only; slopes use the measured rows): the Bellman network's time grows with cells x hops, so a 256 x 256 grid
+would take hours on a CPU. The map that crosses the cap is still measured in full (``repeats`` learned
+calls, one checked call and one more for the agreement), so the bench can run several times the cap
+beyond it; only ``learned_s`` is compared with the cap.
 """
 
 from __future__ import annotations
@@ -109,7 +116,8 @@ def _slope(xs: list[float], ys: list[float]) -> float | None:
 
 def run_scaling(num_weights: int = 100, repeats: int = 2, sides: Sequence[int] = GRID_SIDES,
                 radii: Sequence[float] = STREET_RADII_M, planners: dict | None = None,
-                progress: Callable[[str, int, int], None] | None = None) -> dict:
+                progress: Callable[[str, int, int], None] | None = None,
+                max_learned_s: float | None = 120.0) -> dict:
     """The numbers of the module docstring. ``planners`` maps a domain to a learned planner (default: the
     shipped checkpoints, where present)."""
     from credtorch.nn.meta_policy import DEFAULT_CHECKPOINTS
@@ -120,19 +128,25 @@ def run_scaling(num_weights: int = 100, repeats: int = 2, sides: Sequence[int] =
                     if (DEFAULT_CHECKPOINTS / d / "config.json").is_file()}
     jobs = [("gridworld", m, {"size": int(m.meta["shape"][0])}) for m in grid_maps(sides)]
     jobs += [("street", m, {"nodes": m.num_states}) for m in street_maps(radii)]
-    out: dict = {"gridworld": [], "street": [], "num_weights": num_weights}
+    out: dict = {"gridworld": [], "street": [], "num_weights": num_weights, "max_learned_s": max_learned_s}
+    too_slow: set[str] = set()
     for i, (domain, mdp, key) in enumerate(jobs):
         if progress is not None:
             progress(f"{domain} {mdp.num_states} states", i, len(jobs))
-        out[domain].append({**key, **_measure(mdp, planners, num_weights, i, repeats)})
+        use = {d: p for d, p in planners.items() if d not in too_slow}
+        row = {**key, **_measure(mdp, use, num_weights, i, repeats)}
+        if domain in too_slow and domain in planners:
+            row["learned_skipped"] = True
+        elif max_learned_s is not None and row.get("learned_s", 0.0) > max_learned_s:
+            too_slow.add(domain)
+        out[domain].append(row)
     if progress is not None:
         progress("done", len(jobs), len(jobs))
     out["slopes"], out["crossover"] = {}, {}
     for domain, key in (("gridworld", "size"), ("street", "nodes")):
         rows = out[domain]
-        sizes = [r[key] for r in rows]
-        out["slopes"][domain] = {k: _slope(sizes, [r[k] for r in rows]) for k in ("exact_s", "learned_s", "checked_s")
-                                 if rows and all(k in r for r in rows)}
+        out["slopes"][domain] = {k: _slope([r[key] for r in rows if k in r], [r[k] for r in rows if k in r])
+                                 for k in ("exact_s", "learned_s", "checked_s") if any(k in r for r in rows)}
         faster = [r[key] for r in rows if "learned_s" in r and r["learned_s"] < r["exact_s"]
                   and r["agreement"] >= 0.98]
         out["crossover"][domain] = min(faster) if faster else None
@@ -151,9 +165,9 @@ def scaling_figure(result: dict, path) -> None:
                                                ("street", "nodes", "street graph nodes"))):
         rows = result[domain]
         for k, name in (("exact_s", "exact value iteration"), ("learned_s", "learned"), ("checked_s", "checked")):
-            if rows and all(k in r for r in rows):
+            if any(k in r for r in rows):
                 slope = result["slopes"][domain].get(k)
-                ax.loglog([r[key] for r in rows], [r[k] for r in rows], "o-",
+                ax.loglog([r[key] for r in rows if k in r], [r[k] for r in rows if k in r], "o-",
                           label=f"{name} (slope {slope:.2f})" if slope is not None else name)
         from matplotlib.ticker import NullFormatter, ScalarFormatter
 

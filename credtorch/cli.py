@@ -277,7 +277,7 @@ def cmd_run(args) -> int:
     domain = mdp.meta.get("domain", "gridworld")
     from credtorch.methods import DESIGNING, check_design_space
 
-    check_design_space(domain, args.design_space)
+    space = check_design_space(domain, args.design_space)
     tests = tuple(args.test_map) if args.test_map else DEFAULT_TEST_MAPS[domain]
     for t in tests:  # fail before the run, not after it
         tm = _load(t)[1]
@@ -296,7 +296,7 @@ def cmd_run(args) -> int:
     with_equal_band(BoltzmannLikelihood(), args.equal_band)  # a bad band fails before the run
     spec = RunSpec(method, args.map, tuple(w.tolist()), args.iterations, args.seed, tests, model=args.model,
                    planner=args.planner, equal_band=args.equal_band,
-                   design_space=args.design_space if method in DESIGNING else "")
+                   design_space=space if method in DESIGNING else "")
     state = {"config": asdict_spec(spec), "log": []}
 
     def save(rec, belief):
@@ -405,9 +405,11 @@ def cmd_experiment(args) -> int:
     if args.design_space:
         from credtorch.methods import DESIGN_SPACES, check_design_space
 
+        if args.design_space not in DESIGN_SPACES:
+            raise CredError(f"unknown design space {args.design_space!r} (choose from {', '.join(DESIGN_SPACES)})")
         if args.domain == "both":
             raise CredError(f"--design-space {args.design_space} belongs to one domain: give --domain "
-                            f"{DESIGN_SPACES.get(args.design_space, 'gridworld or street')}")
+                            f"{DESIGN_SPACES[args.design_space]}")
         check_design_space(args.domain, args.design_space)
     box = _box_iterations(args.box_iterations, iterations)
     out = _out_dir(args.out)
@@ -544,11 +546,14 @@ def cmd_bench(args) -> int:
 
     if args.scaling and args.weights < 1:
         raise CredError("--weights must be at least 1")
+    if not args.max_learned_s > 0:
+        raise CredError("--max-learned-s must be positive")
     try:
         if args.scaling:
             from credtorch.bench_scaling import run_scaling, scaling_figure
 
-            results = run_scaling(num_weights=args.weights, repeats=1 if args.quick else 2, progress=progress)
+            results = run_scaling(num_weights=args.weights, repeats=1 if args.quick else 2, progress=progress,
+                                  max_learned_s=args.max_learned_s)
             fig = Path(args.figure)
             fig.parent.mkdir(parents=True, exist_ok=True)
             scaling_figure(results, fig)
@@ -607,7 +612,8 @@ def _design_space_argument(p) -> None:
 
     p.add_argument("--design-space", default="", metavar="NAME",
                    help="where MBP+ED and CRED design environments: " + ", ".join(
-                       f"{n} ({d})" for n, d in DESIGN_SPACES.items()) + " (default: the domain's first)")
+                       f"{n} ({d})" for n, d in DESIGN_SPACES.items()) + " (default: the domain's first; the "
+                       "other methods design nothing and ignore it)")
 
 
 def _model_argument(p) -> None:
@@ -729,6 +735,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="time against map size: exact, learned and checked planners on grids of side 15-256 and "
                         "street graphs of about 150-5,700 nodes (credtorch/bench_scaling.py)")
     b.add_argument("--weights", type=int, default=100, help="--scaling: weight vectors per map (default 100)")
+    b.add_argument("--max-learned-s", type=float, default=120.0, metavar="S",
+                   help="--scaling: after a learned call slower than S seconds, a domain's larger maps get exact "
+                        "times only (default 120)")
     b.add_argument("--figure", default="results/meta_policy/scaling.png",
                    help="--scaling: where the log-log figure goes (default results/meta_policy/scaling.png)")
     b.set_defaults(func=cmd_bench)

@@ -56,12 +56,13 @@ DESIGNING: tuple[str, ...] = ("mbp-ed", "cred")
 
 
 def check_design_space(domain: str, name: str) -> str:
-    """``name`` if it is a design space of ``domain`` (``""``: the domain's default), else a one-line
-    :class:`CredError` listing the domain's spaces."""
+    """``name`` as a run records it: ``""`` for the domain's default space (named or not, so that naming it
+    changes no run), the name for another space of ``domain``; a one-line :class:`CredError` listing the
+    domain's spaces for anything else."""
     if name and DESIGN_SPACES.get(name) != domain:
         raise CredError(f"unknown design space {name!r} for {domain} "
                         f"(choose from {', '.join(n for n, d in DESIGN_SPACES.items() if d == domain)})")
-    return name
+    return "" if name == next(n for n, d in DESIGN_SPACES.items() if d == domain) else name
 
 
 def resolved_design_space(domain: str, name: str = "") -> str:

@@ -131,13 +131,17 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--domains", nargs="+", default=["gridworld", "street"], choices=("gridworld", "street"))
     p.add_argument("--held-out", type=int, default=200, help="generated held-out maps per domain")
     p.add_argument("--weights", type=int, default=10, help="unit-ball weights per map")
-    p.add_argument("--out", type=Path, default=Path("results/meta_policy"))
+    p.add_argument("--out", type=Path, help="default results/meta_policy (the shipped networks' results; "
+                                            "with --checkpoint, give another folder)")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--checkpoint", type=Path, help="a meta-policy checkpoint folder to score instead of the "
                                                    "shipped one (one domain: its own)")
     a = p.parse_args(argv)
     if a.checkpoint is not None:
+        if a.out is None:
+            p.error("--checkpoint needs its own --out (results/meta_policy holds the shipped networks' results)")
         a.domains = [load_planner(a.checkpoint).net.config.domain]
+    a.out = a.out or Path("results/meta_policy")
     torch.set_num_threads(a.threads)
     a.out.mkdir(parents=True, exist_ok=True)
     result: dict = {"weights_per_map": a.weights, "held_out_maps": a.held_out, "lookaheads": list(LOOKAHEADS)}

@@ -49,7 +49,8 @@ def main(argv=None) -> None:
         # the networks it was made with: as results.json recorded them, else (results made before they
         # were recorded) the current ones: copying a run is the caller's word that its method's code and
         # networks did not change since (``--except`` the methods whose did)
-        networks = r.get("networks", network_fingerprints(run.method, res["domain"], run.planner))
+        networks = r.get("networks", network_fingerprints(run.method, res["domain"], run.planner,
+                                                                run.design_space))
         write_atomic(run_file(a.runs_dir, run), json.dumps({"spec": asdict(run), "domain": res["domain"], "log": log,
                                                             "networks": networks}))
         n += 1

@@ -27,6 +27,14 @@ def test_only_the_designing_methods_carry_the_design_space():
     assert [r for r in runs if r.method in ("rr", "mbp", "cr")] == [r for r in default if r.method in ("rr", "mbp", "cr")]
 
 
+def test_naming_the_default_space_is_the_default_run():
+    """``--design-space street_params`` (the street default, by name) changes no run spec, so it resumes the
+    runs made without the option."""
+    named = plan_runs(ExperimentSpec("street", users=1, design_space="street_params").resolved())[1]
+    assert named == plan_runs(ExperimentSpec("street", users=1).resolved())[1]
+    assert ExperimentSpec("gridworld", design_space="grid_vae_latent").resolved().design_space == ""
+
+
 def test_a_design_space_of_the_other_domain_is_refused():
     with pytest.raises(CredError, match="unknown design space 'street_params' for gridworld"):
         ExperimentSpec("gridworld", design_space="street_params").resolved()
@@ -72,7 +80,8 @@ def test_the_generator_searches_the_named_space():
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["experiment", "--domain", "both", "--design-space", GRAPH], "belongs to one domain"),
+    (["experiment", "--domain", "both", "--design-space", GRAPH], "belongs to one domain: give --domain street"),
+    (["experiment", "--domain", "both", "--design-space", "nowhere"], "unknown design space 'nowhere' (choose"),
     (["experiment", "--domain", "gridworld", "--design-space", GRAPH], "unknown design space"),
     (["run", "--map", "street_3x3", "--method", "cred", "--true-weights", "0.1,0.2,0.3", "--design-space",
       "grid_vae_latent"], "unknown design space 'grid_vae_latent' for street"),

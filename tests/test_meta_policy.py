@@ -428,7 +428,7 @@ def _both_paths(net, problem, **kw):
 
 
 @pytest.mark.parametrize("domain", ["gridworld", "street"])
-def test_the_dense_bellman_step_is_the_pyg_step(domain):
+def test_the_dense_bellman_step_is_the_pyg_step(domain, monkeypatch):
     """The dense path (grids: the ``[S, A]`` action table, the first layer split into ``W_h h + (W_e e + b)``,
     checkpointed while training) gives PyG's values and gradients, on a batch of maps of different sizes
     whose step counts differ (each map its own) and with the batch's largest count."""
@@ -440,11 +440,13 @@ def test_the_dense_bellman_step_is_the_pyg_step(domain):
     net = _net(domain, mdps[0].feature_names, hop_margin=1, **({"arch": "bellman"} if domain == "gridworld" else {}))
     net.train()
     assert int(net.steps(problem)[0]) != int(net.steps(problem)[1])
-    for kw in ({}, {"per_map": False, "extra": 2}):
+    S, A = problem.cost.shape[2:]
+    for chunk_edges, kw in ((1 << 21, {}), (1 << 21, {"per_map": False, "extra": 2}), (2 * S * A, {})):
+        monkeypatch.setattr(type(net), "CHUNK_EDGES", chunk_edges)  # the last: 2 weights per chunk (3 weights)
         (vd, gd), (vp, gp) = _both_paths(net, problem, **kw)
         assert torch.allclose(vd, vp, rtol=1e-4, atol=1e-6), kw
         for k in gp:
-            assert torch.allclose(gd[k], gp[k], rtol=1e-3, atol=1e-5), (k, kw)
+            assert torch.allclose(gd[k], gp[k], rtol=1e-3, atol=1e-5), (k, kw, chunk_edges)
     assert net.runs_dense() == (domain == "gridworld")
 
 
@@ -489,3 +491,18 @@ def test_grid_bellman_training_tiny_budget_exports_its_architecture(tmp_path):
     with pytest.raises(SystemExit) as e:
         mod.main(["--domain", "street", "--arch", "unet", "--out-dir", str(tmp_path / "x")])
     assert e.value.code == 2
+
+
+def test_scaling_benchmark_stops_the_learned_planner_past_its_time_cap():
+    """``max_learned_s``: after the first learned call slower than the cap, a domain's larger maps get exact
+    times only (``learned_skipped``), and the slopes use the rows that were measured."""
+    from credtorch.bench_scaling import run_scaling
+
+    planners = {"gridworld": LearnedPlanner(_net("gridworld", ("brick", "gravel", "sand", "grass")))}
+    r = run_scaling(num_weights=2, repeats=1, sides=(8, 10, 12), radii=(), planners=planners, max_learned_s=0.0)
+    rows = r["gridworld"]
+    assert "learned_s" in rows[0] and "learned_skipped" not in rows[0]
+    assert all(row.get("learned_skipped") and "learned_s" not in row and "exact_s" in row for row in rows[1:])
+    assert r["slopes"]["gridworld"]["learned_s"] is None and r["slopes"]["gridworld"]["exact_s"] is not None
+    full = run_scaling(num_weights=2, repeats=1, sides=(8, 10), radii=(), planners=planners, max_learned_s=None)
+    assert all("learned_s" in row for row in full["gridworld"])

@@ -41,6 +41,11 @@ DEFAULTS: dict[str, dict[str, Any]] = {
                "hop_margin": 4, "extra_iterations": 16, "batch_size": 4, "lr": 2e-3, "patience": 8,
                "lookahead": 8, "clip": None},
 }
+#: ``--domain gridworld --arch bellman`` (not shipped; results/meta_policy/grid_bellman/): the settings it
+#: was tried with, in place of the U-Net's where they differ.
+GRID_BELLMAN: dict[str, Any] = {"n_train": 300, "n_val": 40, "epochs": 10, "hidden": 32, "iterations": 4,
+                                "hop_margin": 4, "extra_iterations": 4, "lr": 1e-3, "patience": 5, "clip": 1.0,
+                                "grid_sides": [8, 12, 15, 16, 20, 24]}
 
 
 def parse(argv: list[str] | None = None) -> argparse.Namespace:
@@ -72,7 +77,8 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
         p.error("--arch unet is a gridworld network (street graphs: bellman)")
     if a.domain == "street" and a.grid_sides:
         p.error("--grid-sides is a gridworld option")
-    for k, v in DEFAULTS[a.domain].items():
+    bellman_grid = a.domain == "gridworld" and a.arch == "bellman"
+    for k, v in {**DEFAULTS[a.domain], **(GRID_BELLMAN if bellman_grid else {})}.items():
         if getattr(a, k) is None:
             setattr(a, k, v)
     if a.arch == "unet" and (a.hop_margin >= 0 or a.extra_iterations > 0):
@@ -101,7 +107,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
     names = TERRAINS if a.domain == "gridworld" else STREET_FEATURES
     config = MetaPolicyConfig(a.domain, tuple(names), hidden=a.hidden, levels=a.levels, iterations=a.iterations,
-                              hop_margin=a.hop_margin, arch=a.arch or "")
+                              hop_margin=a.hop_margin, arch=a.arch)
     module = MetaPolicyModule(config.to_dict(), lr=a.lr, extra_iterations=a.extra_iterations, seed=a.seed)
     loader = DataLoader(train, batch_size=a.batch_size, shuffle=True, collate_fn=collate,
                         generator=torch.Generator().manual_seed(loader_seed))

@@ -26,12 +26,11 @@ map size.
 MDP (one edge per action, parallel edges kept) whose messages run from an edge's head to its tail with
 ``min`` aggregation, the shape of a Bellman-Ford update, repeated with shared weights about as many times
 as the map has hops to the goal. It is the street network (run with PyTorch Geometric on the multigraph)
-and, since issue 8's second grid network, the default GridWorld network too (run densely on the ``[S, A]``
-action table, the same step to rounding: a grid has at most four moves per cell, and PyG's scatter on the
-grid graph was 10x slower). ``GridMetaPolicy`` (``arch="unet"``) is the first GridWorld network, fully
-convolutional (a small U-Net with a global-context bottleneck: any ``H x W``). All are plain ``nn.Module``; training is
-in :mod:`credtorch.nn.lightning.meta_policy_module`, the planners that use them in
-:mod:`credtorch.planning.learned`.
+and a GridWorld network too (``arch="bellman"``: run densely on the ``[S, A]`` action table, the same
+step to rounding, since a grid has at most four moves per cell). ``GridMetaPolicy`` (``arch="unet"``) is
+the first GridWorld network, fully convolutional (a small U-Net with a global-context bottleneck: any
+``H x W``). All are plain ``nn.Module``; training is in :mod:`credtorch.nn.lightning.meta_policy_module`,
+the planners that use them in :mod:`credtorch.planning.learned`.
 
 Checkpoint format (a directory): ``model.pt`` (the state dict, read with ``weights_only=True``) and
 ``config.json`` ``{"format": FORMAT, "model": <MetaPolicyConfig fields>, ...training data and metrics}``.
@@ -308,9 +307,11 @@ class BellmanMetaPolicy(nn.Module):
     one-hot), and ``w``. :meth:`steps` shared :class:`_BellmanStep` s (``extra`` more when asked: training
     draws them, so that the state becomes a fixed point of the step and more steps than needed change
     little), then a linear head and softplus. Street maps run on the disjoint union of the ``E * B``
-    graphs with PyG (batching by offsets); grids run the same step densely (:meth:`_BellmanStep.dense`,
-    weights in chunks of at most ``CHUNK_EDGES`` moves), with activation checkpointing of each step while
-    training, so that the memory of the backward pass does not grow with the step count.
+    graphs with PyG (batching by offsets); grids run the same step densely (:meth:`_BellmanStep.dense`, map
+    by map, weights in chunks of at most ``CHUNK_EDGES`` moves, which bounds the memory of planning), with
+    activation checkpointing of each step while training, so that the backward pass keeps only ``h``
+    (``n x S x C``) per step instead of every activation of the step. On one thread the two paths take
+    the same time for a training batch of four 24 x 24 maps (3.3 s).
     """
 
     #: Dense path: at most this many (weight, state, action) moves go through one step at once.
@@ -328,24 +329,23 @@ class BellmanMetaPolicy(nn.Module):
         """Whether :meth:`forward` runs the dense path (grids) or PyG (street graphs)."""
         return self.config.domain == "gridworld"
 
-    def _inputs(self, problem: Problem) -> tuple[Tensor, Tensor]:
-        """Node inputs ``[E, S, 3]`` float64 and edge inputs ``[E, B, S, A, 2 D + 2]`` float64 of every
-        move (invalid ones: 0), as the class docstring lists them."""
-        batch = problem.batch
-        E, B, S, A = problem.cost.shape
+    @staticmethod
+    def _node_inputs(problem: Problem) -> Tensor:
+        """Node inputs ``[E, S, 3]`` float64 (class docstring)."""
+        E, S = problem.hops.shape
         hops = problem.hops.double()  # [E, S]
         hmax = hops.amax(1, keepdim=True).clamp_min(1)
         goal = torch.zeros(E, S, dtype=torch.float64)
-        goal[torch.arange(E), batch.goal] = 1.0
-        node = torch.stack([goal, hops.clamp_min(0) / hmax, torch.log1p(hops.clamp_min(0))], -1)  # [E, S, 3]
-        cbar = problem.cbar[..., None, None, None]  # [E, B, 1, 1, 1]
-        valid = batch.valid.unsqueeze(1).expand(E, B, S, A)
-        D = batch.features.shape[-1]
-        attr = torch.cat([torch.where(valid, problem.cost, 0.0).unsqueeze(-1) / cbar,
-                          batch.move_cost.unsqueeze(1).expand(E, B, S, A).unsqueeze(-1) / cbar,
-                          batch.features.unsqueeze(1).expand(E, B, S, A, D),
-                          problem.weights[:, :, None, None, :].expand(E, B, S, A, D)], -1)
-        return node, attr * valid.unsqueeze(-1)
+        goal[torch.arange(E), problem.batch.goal] = 1.0
+        return torch.stack([goal, hops.clamp_min(0) / hmax, torch.log1p(hops.clamp_min(0))], -1)
+
+    @staticmethod
+    def _edge_inputs(cost: Tensor, move_cost: Tensor, features: Tensor, weights: Tensor, cbar: Tensor) -> Tensor:
+        """Edge inputs ``[..., 2 D + 2]`` float32 of moves given by their cost under ``w``, move cost and
+        ``cbar`` (each ``[...]``), features and ``w`` (each ``[..., D]``): the class docstring's list, the one
+        definition both paths use."""
+        return torch.cat([(cost / cbar).unsqueeze(-1), (move_cost / cbar).unsqueeze(-1), features, weights],
+                         -1).float()
 
     def graph(self, problem: Problem) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """The disjoint union of the ``E * B`` graphs: node inputs ``[E * B * S, 3]``, ``edge_index``
@@ -353,15 +353,16 @@ class BellmanMetaPolicy(nn.Module):
         ``[M, 2 D + 2]``, and the flat index of every valid (e, b, s, a) ``[M]``."""
         batch = problem.batch
         E, B, S, A = problem.cost.shape
-        node, attr = self._inputs(problem)
-        node = node.unsqueeze(1).expand(E, B, S, 3).reshape(-1, 3)
+        node = self._node_inputs(problem).unsqueeze(1).expand(E, B, S, 3).reshape(-1, 3)
         valid = batch.valid.unsqueeze(1).expand(E, B, S, A)
         e_i, b_i, s_i, a_i = valid.nonzero(as_tuple=True)
         base = (e_i * B + b_i) * S
         tail = base + s_i
         head = base + batch.next_state[e_i, s_i, a_i]
+        attr = self._edge_inputs(problem.cost[e_i, b_i, s_i, a_i], batch.move_cost[e_i, s_i, a_i],
+                                 batch.features[e_i, s_i, a_i], problem.weights[e_i, b_i], problem.cbar[e_i, b_i])
         flat = ((e_i * B + b_i) * S + s_i) * A + a_i
-        return node.float(), torch.stack([head, tail]), attr[e_i, b_i, s_i, a_i].float(), flat
+        return node.float(), torch.stack([head, tail]), attr, flat
 
     def steps(self, problem: Problem) -> Tensor:
         """Message-passing steps of each map of ``problem`` (:class:`MetaPolicyConfig`): ``[E]`` long,
@@ -401,18 +402,26 @@ class BellmanMetaPolicy(nn.Module):
         from torch.utils.checkpoint import checkpoint
 
         E, B, S, A = problem.cost.shape
-        node, attr = self._inputs(problem)
+        batch = problem.batch
+        node = self._node_inputs(problem)
+        D = batch.features.shape[-1]
         out = []
         remat = torch.is_grad_enabled() and self.training
         for e in range(E):
             chunk = max(1, self.CHUNK_EDGES // (S * A))
-            nxt_e = problem.batch.next_state[e].reshape(1, S * A)
-            inv_e = (~problem.batch.valid[e]).view(1, S, A, 1)
+            nxt_e = batch.next_state[e].reshape(1, S * A)
+            valid_e = batch.valid[e]  # [S, A]
+            inv_e = (~valid_e).view(1, S, A, 1)
             rows = []
             for i in range(0, B, chunk):
                 n = min(chunk, B - i)
                 h = self.node_in(node[e].float()).unsqueeze(0).expand(n, S, -1)
-                et = self.step.edge_term(attr[e, i:i + n].float())  # [n, S, A, C]
+                cost = torch.where(valid_e, problem.cost[e, i:i + n], 0.0)  # [n, S, A]; invalid moves: 0
+                attr = self._edge_inputs(cost, batch.move_cost[e].expand(n, S, A),
+                                         batch.features[e].expand(n, S, A, D),
+                                         problem.weights[e, i:i + n, None, None, :].expand(n, S, A, D),
+                                         problem.cbar[e, i:i + n, None, None].expand(n, S, A))
+                et = self.step.edge_term(attr * valid_e.view(1, S, A, 1))  # [n, S, A, C]
                 nxt, inv = nxt_e.expand(n, -1), inv_e.expand(n, -1, -1, -1)
                 for _ in range(int(T[e])):
                     h = (checkpoint(self.step.dense, h, nxt, inv, et, use_reentrant=False) if remat
