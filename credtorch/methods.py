@@ -55,6 +55,11 @@ def design_space(domain: str, template=None, name: str | None = None) -> DesignS
 DESIGNING: tuple[str, ...] = ("mbp-ed", "cred")
 
 
+def default_design_space(domain: str) -> str:
+    """The domain's default design space: its first in :data:`DESIGN_SPACES`."""
+    return next(n for n, d in DESIGN_SPACES.items() if d == domain)
+
+
 def check_design_space(domain: str, name: str) -> str:
     """``name`` as a run records it: ``""`` for the domain's default space (named or not, so that naming it
     changes no run), the name for another space of ``domain``; a one-line :class:`CredError` listing the
@@ -62,12 +67,12 @@ def check_design_space(domain: str, name: str) -> str:
     if name and DESIGN_SPACES.get(name) != domain:
         raise CredError(f"unknown design space {name!r} for {domain} "
                         f"(choose from {', '.join(n for n, d in DESIGN_SPACES.items() if d == domain)})")
-    return "" if name == next(n for n, d in DESIGN_SPACES.items() if d == domain) else name
+    return "" if name == default_design_space(domain) else name
 
 
 def resolved_design_space(domain: str, name: str = "") -> str:
     """The design space ``name`` stands for: itself, or the domain's default for ``""``."""
-    return check_design_space(domain, name) or next(n for n, d in DESIGN_SPACES.items() if d == domain)
+    return check_design_space(domain, name) or default_design_space(domain)
 
 
 #: ``factory(domain, train_env, planner or None, design space name or "")`` -> the method's generator.
@@ -75,10 +80,10 @@ FACTORIES: dict[str, Callable[[str, object, object, str], QueryGenerator]] = {
     "rr": lambda domain, env, planner, space: RandomRollouts(),
     "mbp": lambda domain, env, planner, space: MeanBeliefPolicy(planner=planner),
     "mbp-ed": lambda domain, env, planner, space: EnvironmentDesign(MeanBeliefPolicy(planner=planner),
-                                                                    design_space(domain, env, space or None)),
+                                                                    design_space(domain, env, space)),
     "cr": lambda domain, env, planner, space: Counterfactual(planner=planner),
     "cred": lambda domain, env, planner, space: surrogate_design(Counterfactual(planner=planner),
-                                                                 design_space(domain, env, space or None)),
+                                                                 design_space(domain, env, space)),
 }
 
 
@@ -111,7 +116,7 @@ def network_files(method: str, domain: str, planner: str = "exact", design_space
     if method in DESIGNING and space == "grid_vae_latent":
         files["grid_vae"] = GRID_VAE / "model.pt"
     if method in DESIGNING and space == "street_graph_vae_latent":
-        files["graph_vae"] = Path(GRAPH_VAE) / "model.pt"
+        files["graph_vae"] = GRAPH_VAE / "model.pt"
     if planner != "exact" and method != "rr":
         files["meta_policy"] = META_POLICY / domain / "model.pt"
     return files

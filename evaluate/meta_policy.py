@@ -137,10 +137,12 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--checkpoint", type=Path, help="a meta-policy checkpoint folder to score instead of the "
                                                    "shipped one (one domain: its own)")
     a = p.parse_args(argv)
+    candidate = None
     if a.checkpoint is not None:
         if a.out is None:
             p.error("--checkpoint needs its own --out (results/meta_policy holds the shipped networks' results)")
-        a.domains = [load_planner(a.checkpoint).net.config.domain]
+        candidate = load_planner(a.checkpoint)
+        a.domains = [candidate.net.config.domain]
     a.out = a.out or Path("results/meta_policy")
     torch.set_num_threads(a.threads)
     a.out.mkdir(parents=True, exist_ok=True)
@@ -154,7 +156,7 @@ def main(argv: list[str] | None = None) -> dict:
         if a.checkpoint is None and not (DEFAULT_CHECKPOINTS / domain / "config.json").is_file():
             print(f"no checkpoint for {domain}; skipped", file=sys.stderr)
             continue
-        shipped = load_planner(a.checkpoint) if a.checkpoint is not None else load_planner(domain=domain)
+        shipped = candidate if candidate is not None else load_planner(domain=domain)
         groups = maps_of(domain, a.held_out)
         gen = torch.Generator().manual_seed(HELD_OUT_SEED)
         weights = {g: [sample_unit_ball(a.weights, m.feature_dim, gen) for m in ms] for g, ms in groups.items()}

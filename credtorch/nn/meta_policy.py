@@ -407,8 +407,8 @@ class BellmanMetaPolicy(nn.Module):
         D = batch.features.shape[-1]
         out = []
         remat = torch.is_grad_enabled() and self.training
+        chunk = max(1, self.CHUNK_EDGES // (S * A))
         for e in range(E):
-            chunk = max(1, self.CHUNK_EDGES // (S * A))
             nxt_e = batch.next_state[e].reshape(1, S * A)
             valid_e = batch.valid[e]  # [S, A]
             inv_e = (~valid_e).view(1, S, A, 1)
