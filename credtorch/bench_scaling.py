@@ -12,7 +12,9 @@
 Each time is one call planning for all weights plus the greedy rollouts (what a query generator pays),
 the best of ``repeats``; ``agreement`` is the share of (weight, state) pairs, goal excluded, whose learned
 greedy action is optimal under exact value iteration (the metrics' tie rule); ``fallback_rate`` the share
-of routes the checked planner (``rtol = 0``) replaced. ``slopes`` are least-squares slopes of log time
+of routes the checked planner (``rtol = 0``) replaced; with loop repair (the shipped planners),
+``repaired_rate`` the share of routes it repaired and ``max_extra_updates`` the most extra Bellman updates
+one of them got (included in ``learned_s``). ``slopes`` are least-squares slopes of log time
 against log size (time ~ size^slope); ``crossover`` the smallest measured size from which the learned
 planner is faster than exact value iteration with agreement >= 0.98 (``None``: no such size here).
 
@@ -62,7 +64,7 @@ def action_agreement(learned_policy, exact_policy) -> float:
 def _measure(mdp, planners: dict, num_weights: int, seed: int, repeats: int) -> dict:
     from credtorch.belief.belief import sample_unit_ball
     from credtorch.planning import ValueIteration, rollout
-    from credtorch.planning.learned import CheckedPlanner
+    from credtorch.planning.learned import CheckedPlanner, LearnedPlanner
 
     w = sample_unit_ball(num_weights, mdp.feature_dim, torch.Generator().manual_seed(seed))
     exact_s, _ = _best(lambda: rollout(ValueIteration().plan(mdp, w)), repeats)
@@ -74,9 +76,12 @@ def _measure(mdp, planners: dict, num_weights: int, seed: int, repeats: int) -> 
     checked = CheckedPlanner(learned)
     checked_s, _ = _best(lambda: rollout(checked.plan(mdp, w)), 1)
     exact64 = ValueIteration(torch.float64).plan(mdp, w)
-    row.update(learned_s=learned_s, checked_s=checked_s,
-               agreement=action_agreement(learned.plan(mdp, w), exact64),
+    probe = LearnedPlanner(learned.net, learned.lookahead, learned.config, learned.repair)  # its own counts
+    row.update(learned_s=learned_s, checked_s=checked_s, agreement=action_agreement(probe.plan(mdp, w), exact64),
                fallback_rate=checked.stats.fallback_rate)
+    if learned.repair:
+        rep = probe.stats.as_dict()
+        row.update(repaired_rate=rep["repaired_rate"], max_extra_updates=rep["max_extra_updates"])
     return row
 
 

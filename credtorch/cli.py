@@ -160,6 +160,8 @@ def cmd_plan(args) -> int:
                  "gap_pct_of_w_phi": 100.0 * (r_best - r_got) / max(abs(float(w @ best.features[0, 0])), 1e-12)}
         if args.planner == "checked":
             check["fallback"] = planner.stats.fallback > 0
+        else:  # loop repair: extra exact Bellman updates because the network's route would have circled
+            check["repaired"] = planner.stats.repaired > 0
     reward = float(w @ traj.features)
     n = len(traj.actions)
     model = mdp.model_summary()
@@ -189,7 +191,8 @@ def cmd_plan(args) -> int:
           f"goal reward {mdp.goal_bonus:g}, horizon {horizon}")
     print(f"  reward w.Phi = {reward:.6g}; the model's return = {ret:.6g}")
     if check is not None:
-        extra = (", fell back to exact value iteration" if check.get("fallback") else "")
+        extra = (", fell back to exact value iteration" if check.get("fallback") else
+                 ", repaired: the network's route circled" if check.get("repaired") else "")
         print(f"  planner {args.planner}: {check['gap']:.6g} below the exact optimum "
               f"({check['gap_pct_of_w_phi']:.3g} % of |w.Phi*|){extra}")
     if reward_model is not None:

@@ -6,7 +6,9 @@ the checked planner does, on the bundled test maps, on held-out generated maps a
     python evaluate/meta_policy.py --checkpoint /tmp/gridnet --out /tmp/gridnet_eval   # a candidate network
 
 For each map, ``--weights`` weight vectors uniform in the unit ball (seeded), and each lookahead ``k`` of the
-learned planner (``k`` exact Bellman updates after the network, :mod:`credtorch.planning.learned`):
+learned planner (``k`` exact Bellman updates after the network, :mod:`credtorch.planning.learned`), with loop
+repair (the planner's default: extra Bellman updates where the route from the start would circle; the share
+of routes repaired and the updates they got) and without it (the network and the lookahead alone):
 
 * ``agreement``: share of (weight, state) pairs, goal excluded, whose learned greedy action is optimal
   (within value iteration's tie tolerance: the metrics' rule);
@@ -163,13 +165,17 @@ def main(argv: list[str] | None = None) -> dict:
         out: dict = {"checkpoint_lookahead": shipped.lookahead, "groups": {}}
         for g, ms in groups.items():
             out["groups"][g] = {"maps": [m.name for m in ms][:10], "sizes": sorted({m.num_states for m in ms}),
-                                "by_lookahead": {}}
+                                "by_lookahead": {}, "by_lookahead_no_repair": {}}
             for k in LOOKAHEADS:
-                planner = LearnedPlanner(shipped.net, lookahead=k)
-                t = time.perf_counter()
-                rows = [score(planner, m, w) for m, w in zip(ms, weights[g])]
-                out["groups"][g]["by_lookahead"][str(k)] = {**summarize(rows), "seconds": time.perf_counter() - t}
-                print(f"{domain} {g} lookahead {k}: {out['groups'][g]['by_lookahead'][str(k)]}", file=sys.stderr)
+                for repair, key in ((True, "by_lookahead"), (False, "by_lookahead_no_repair")):
+                    planner = LearnedPlanner(shipped.net, lookahead=k, repair=repair)
+                    t = time.perf_counter()
+                    rows = [score(planner, m, w) for m, w in zip(ms, weights[g])]
+                    r = {**summarize(rows), "seconds": time.perf_counter() - t}
+                    if repair:
+                        r["repair"] = planner.stats.as_dict()
+                    out["groups"][g][key][str(k)] = r
+                    print(f"{domain} {g} lookahead {k} repair {repair}: {r}", file=sys.stderr)
             out["groups"][g]["checked"] = checked(shipped, ms, weights[g])
         result[domain] = out
     (a.out / "metrics.json").write_text(json.dumps(result, indent=1) + "\n")
@@ -191,16 +197,33 @@ def write_report(result: dict, out: Path) -> None:
     fig, axes = plt.subplots(1, max(1, len(domains)), figsize=(5 * max(1, len(domains)), 3.6), squeeze=False)
     for ax, d in zip(axes[0], domains):
         lines += [f"## {d} (shipped lookahead {result[d]['checkpoint_lookahead']})", "",
-                  "| maps | lookahead | agreement | gap % | median gap % | optimal | invalid | seconds |",
-                  "|---|---|---|---|---|---|---|---|"]
+                  "With loop repair (the learned planner as shipped):", "",
+                  "| maps | lookahead | agreement | gap % | median gap % | optimal | invalid | repaired routes | "
+                  "of those solved exactly | updates per repaired route before that, mean (max) | seconds |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
         for g, res in result[d]["groups"].items():
             ks = sorted(res["by_lookahead"], key=int)
             for k in ks:
                 r = res["by_lookahead"][k]
+                rp = r.get("repair", {})
                 lines.append(f"| {g} ({r['maps']}) | {k} | {r['agreement']:.4f} | {r['gap_pct']:.3f} | "
                              f"{r['median_gap_pct']:.3f} | {r['optimal']:.3f} | {r['invalid']:.3f} | "
+                             f"{rp.get('repaired_rate', float('nan')):.3f} | {rp.get('solved_exactly', '-')} | "
+                             f"{rp.get('mean_extra_updates', float('nan')):.1f} ({rp.get('max_extra_updates', '-')}) | "
                              f"{r['seconds']:.1f} |")
             ax.plot([int(k) for k in ks], [res["by_lookahead"][k]["agreement"] for k in ks], "o-", label=g)
+        plain = [(g, res["by_lookahead_no_repair"]) for g, res in result[d]["groups"].items()
+                 if res.get("by_lookahead_no_repair")]
+        if plain:
+            lines += ["", "Without loop repair (the network and the lookahead alone):", "",
+                      "| maps | lookahead | agreement | gap % | median gap % | optimal | invalid | seconds |",
+                      "|---|---|---|---|---|---|---|---|"]
+            for g, by in plain:
+                for k in sorted(by, key=int):
+                    r = by[k]
+                    lines.append(f"| {g} ({r['maps']}) | {k} | {r['agreement']:.4f} | {r['gap_pct']:.3f} | "
+                                 f"{r['median_gap_pct']:.3f} | {r['optimal']:.3f} | {r['invalid']:.3f} | "
+                                 f"{r['seconds']:.1f} |")
         lines += ["", "Checked planner (the shipped lookahead; exact: the learned policy's cost warm-starts exact "
                   "Bellman updates):", "",
                   "| maps | routes | fallback (route differs from the learned one) | learned route invalid | "

@@ -141,6 +141,58 @@ def test_checked_planner_keeps_an_optimal_learned_route_and_batches_maps_of_diff
     assert poor.stats.fallback > 0
 
 
+def test_loop_repair_makes_every_route_from_the_start_arrive_and_leaves_the_others_alone():
+    grids = [load_mdp("arid_highlands"), random_grid(np.random.default_rng(1), 9)]
+    w = _weights(grids[0], n=16)
+    net = _net("gridworld", grids[0].feature_names, seed=3)  # untrained: some of its routes circle
+    raw_pol = LearnedPlanner(net, lookahead=2, repair=False).plan(grids, w)
+    raw = route_is_simple(rollout(raw_pol))  # [2, 16]
+    assert int((~raw).sum()) >= 3
+    planner = LearnedPlanner(net, lookahead=2)
+    pol = planner.plan(grids, w)
+    ro = rollout(pol)
+    assert bool(route_is_simple(ro).all())
+    # routes that arrived are untouched: the same cost-to-go, the same route
+    assert torch.equal(pol.D[raw], raw_pol.D[raw])
+    assert torch.equal(ro.states[raw], rollout(raw_pol).states[raw])
+    st = planner.stats
+    assert st.routes == 32 and st.repaired == int((~raw).sum()) and st.solved == 0
+    assert len(st.extra_updates) == st.repaired and min(st.extra_updates) >= 1
+    # the repaired cost-to-go is lookahead + extra exact updates of the network's: T^k of the raw one
+    e, b = (~raw).nonzero()[0].tolist()
+    D = raw_pol.D
+    for _ in range(st.extra_updates[0]):
+        D = raw_pol.problem.bellman(D)
+    assert torch.equal(pol.D[e, b], D[e, b])
+    # every route of a 174-state street map circles under an untrained network; all arrive after repair
+    mdp = load_mdp("sf_north")
+    ws = _weights(mdp, n=8)
+    street = _net("street", mdp.feature_names)
+    assert not bool(route_is_simple(rollout(LearnedPlanner(street, repair=False).plan(mdp, ws))).any())
+    assert bool(route_is_simple(rollout(LearnedPlanner(street).plan(mdp, ws))).all())
+
+
+def test_loop_repair_past_its_cap_solves_the_cycling_routes_exactly():
+    mdp = load_mdp("sf_north")
+    w = _weights(mdp, n=8)
+    exact = rollout(ValueIteration(torch.float64).plan(mdp, w))
+    planner = LearnedPlanner(_net("street", mdp.feature_names))
+    planner.max_extra_updates = 0
+    ro = rollout(planner.plan(mdp, w))
+    assert planner.stats.solved == planner.stats.repaired == 8
+    assert torch.allclose(route_returns(ro, w[None]), route_returns(exact, w[None]), atol=1e-9 * mdp.goal_bonus)
+    # the default cap (the most hops to the goal) reached by an untrained network whose holes are deep
+    deep = LearnedPlanner(_net("street", mdp.feature_names, seed=1))
+    ro = rollout(deep.plan(mdp, w))
+    hops = int(Problem.of(MDPBatch.of(mdp), w).hops.max())
+    assert deep.stats.solved == 8 and deep.stats.extra_updates == [hops] * 8 and len(deep.stats.exact_updates) == 1
+    assert torch.allclose(route_returns(ro, w[None]), route_returns(exact, w[None]), atol=1e-9 * mdp.goal_bonus)
+    # the checked planner warms its solve with the network's own policy, not a repaired one
+    checked = CheckedPlanner(LearnedPlanner(_net("street", mdp.feature_names)))
+    checked.plan(mdp, w)
+    assert checked.stats.invalid == 8 and checked.learned.stats.routes == 0
+
+
 def test_learned_planner_refuses_other_models_and_features():
     mdp = load_mdp("arid_highlands")
     net = _net("gridworld", mdp.feature_names)
@@ -340,6 +392,8 @@ def test_cred_plan_planner_option_prints_the_same_json(name, weights, capsys):
         assert check["planner"] == planner and check["gap"] >= -1e-9
         if planner == "checked":
             assert abs(out["return"] - exact["return"]) <= 1e-9 * exact["goal_bonus"] and abs(check["gap"]) < 1e-6
+        else:
+            assert isinstance(check["repaired"], bool) and out["reached_goal"]
 
 
 def test_cred_plan_refuses_a_learned_planner_under_another_model(capsys):

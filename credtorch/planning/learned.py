@@ -8,8 +8,25 @@
     one-step cost, ties broken toward the lowest action index within ``TIE_RTOL[float64] * B`` (the rule
     of value iteration and the metrics). It plans under the ``route-cost`` model only.
 
+    *Loop repair* (``repair=True``, the default): a cost-to-go that is too low somewhere is a hole the
+    greedy route can circle forever (along a cycle ``s_1 -> ... -> s_1`` of greedy moves,
+    ``sum_i (T D - D)(s_i) = sum_i cost_i > 0``: ``D`` underestimates there). After the network and the
+    lookahead, the greedy route from the start of every (map, weight) is followed exactly by pointer
+    doubling (:func:`evaluate_policy`). Where it never arrives, (1) exact Bellman updates ``D <- T D`` are
+    applied to that (map, weight) only, in blocks of 1, 2, 4, ... (at most ``MAX_BLOCK``) updates with a
+    check after each block, until its route arrives; they converge (with positive move costs and ``D >=
+    0``, ``T^k D = D*`` once ``k`` exceeds ``S + max D* / c_min``: a ``k``-move walk that has not arrived
+    costs at least ``k c_min``), but from below a hole fills by only its cycle's cost per update, so (2)
+    after as many updates as the most hops to the goal in the batch (a lower bound on the sweeps of an
+    exact solve) the routes still circling are solved exactly from above (:func:`exact_cost_to_go` from
+    their policy's cost, the checked planner's solve): the repair costs at most about twice an exact
+    solve of the routes it repairs. Routes that arrive are untouched, so repair changes no route that was
+    not invalid; :attr:`LearnedPlanner.stats` counts the repaired routes, their updates and the exact
+    solves. The routes from other states (MBP's epsilon-greedy detours) are not checked.
+
 :class:`CheckedPlanner`
-    Exact, with the network as a warm start. (1) The learned greedy action ``pi(s)`` in every state is
+    Exact, with the network as a warm start. (1) The learned greedy action ``pi(s)`` in every state (the
+    network and the lookahead, without loop repair: the solve below does that work anyway) is
     evaluated exactly: ``D_pi(s)``, the cost of following ``pi`` from ``s`` to the goal (``inf`` where it
     never arrives), by pointer doubling in ``ceil(log2 S) + 1`` steps. (2) Bellman updates
     ``D <- min(D, T D)`` from ``D_pi`` until nothing changes. ``D_pi`` is the cost of a policy, so ``D_pi >=
@@ -32,7 +49,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -61,6 +78,11 @@ class LearnedPolicy(Policy):
         total = self.problem.cost + self.D.gather(2, nxt).view(E, B, S, A)
         return self.batch.goal_bonus.view(E, 1, 1, 1) - total
 
+    def actions(self) -> Tensor:
+        """The greedy action of every state, ``[E, B, S]`` long: what :meth:`act` returns, for all states
+        at once (the same values, the same tie rule)."""
+        return _greedy_table(self.problem, self.D)
+
     def act(self, states: Tensor, steps_left: Tensor) -> Tensor:
         E, B = states.shape
         ar_e, ar_b = torch.arange(E).view(E, 1), torch.arange(B).view(1, B)
@@ -71,13 +93,49 @@ class LearnedPolicy(Policy):
         return greedy_actions(-(cost + d), tol)
 
 
+def _greedy_table(problem: Problem, D: Tensor) -> Tensor:
+    """Greedy actions of every state in ``cost(s, a) + D(next(s, a))``, the learned policy's tie rule.
+    ``D`` ``[E, B, S]`` -> ``[E, B, S]`` long."""
+    E, B, S, A = problem.cost.shape
+    nxt = problem.batch.next_state.reshape(E, 1, S * A).expand(E, B, S * A)
+    total = problem.cost + D.gather(2, nxt).view(E, B, S, A)
+    tol = (TIE_RTOL[torch.float64] * problem.batch.goal_bonus).view(E, 1, 1, 1)
+    return greedy_actions(-total, tol)
+
+
+@dataclass
+class RepairStats:
+    """What loop repair (module docstring) did over every (environment, weight) a :class:`LearnedPlanner`
+    planned for."""
+
+    routes: int = 0
+    repaired: int = 0  # routes from the start that never arrived after the network and the lookahead
+    solved: int = 0  # of those: still circling after the cap of updates, so solved exactly
+    extra_updates: list[int] = field(default_factory=list)  # per repaired route: updates from the network's D
+    exact_updates: list[int] = field(default_factory=list)  # per exact solve: its Bellman updates
+
+    def as_dict(self) -> dict:
+        u = self.extra_updates
+        return {"routes": self.routes, "repaired": self.repaired, "solved_exactly": self.solved,
+                "repaired_rate": self.repaired / self.routes if self.routes else 0.0,
+                "mean_extra_updates": float(np.mean(u)) if u else 0.0, "max_extra_updates": max(u, default=0),
+                "exact_solves": len(self.exact_updates), "max_exact_updates": max(self.exact_updates, default=0)}
+
+
 class LearnedPlanner(Planner):
     """``plan(mdps, weights)`` with a meta-policy network (module docstring)."""
 
-    def __init__(self, net: nn.Module, lookahead: int = 0, config: dict | None = None) -> None:
+    def __init__(self, net: nn.Module, lookahead: int = 0, config: dict | None = None, repair: bool = True) -> None:
         if lookahead < 0:
             raise ValueError("lookahead must be >= 0")
-        self.net, self.lookahead, self.config = net.eval(), lookahead, config or {}
+        self.net, self.lookahead, self.config, self.repair = net.eval(), lookahead, config or {}, repair
+        self.stats = RepairStats()
+        #: loop repair's updates from the network's values before the rest is solved exactly (``None``: the
+        #: most hops to the goal in the batch, a lower bound on the sweeps of an exact solve)
+        self.max_extra_updates: int | None = None
+
+    #: loop repair checks the routes after blocks of 1, 2, 4, ... updates, at most this many per block
+    MAX_BLOCK = 32
 
     @property
     def domain(self) -> str:
@@ -90,7 +148,9 @@ class LearnedPlanner(Planner):
             D = problem.bellman(D)
         return D
 
-    def plan(self, mdps: TabularMDP | MDPBatch, weights: Tensor) -> LearnedPolicy:
+    def plan(self, mdps: TabularMDP | MDPBatch, weights: Tensor, repair: bool | None = None) -> LearnedPolicy:
+        """The greedy policy of the network's cost-to-go after ``lookahead`` updates and, unless ``repair``
+        (default: the planner's own setting) is false, loop repair."""
         batch = MDPBatch.of(mdps)
         names = tuple(batch.mdps[0].feature_names)
         if names != tuple(self.net.config.feature_names):
@@ -99,7 +159,51 @@ class LearnedPlanner(Planner):
             raise CredError(f"the meta-policy was trained on features {list(self.net.config.feature_names)}, "
                             f"the map has {list(names)}")
         problem = Problem.of(batch, weights)
-        return LearnedPolicy(problem, self.cost_to_go(problem))
+        D = self.cost_to_go(problem)
+        return LearnedPolicy(problem, self.repair_loops(problem, D) if (self.repair if repair is None else repair)
+                             else D)
+
+    def repair_loops(self, problem: Problem, D: Tensor) -> Tensor:
+        """``D`` ``[E, B, S]`` with exact Bellman updates where the greedy route from the start never arrives
+        (module docstring: loop repair); counted in :attr:`stats`."""
+        E, B, S, _ = problem.cost.shape
+        ar_e, start = torch.arange(E), problem.batch.start
+        can = (problem.hops[ar_e, start] >= 0).view(E, 1)  # a start that cannot reach the goal is left
+        bad = _cycling(problem, D) & can  # [E, B]
+        st = self.stats
+        st.routes += E * B
+        if not bool(bad.any()):
+            return D
+        cols = bad.any(0)  # the weights with a circling route on some map: only those are worked on
+        sub = replace(problem, weights=problem.weights[:, cols], cost=problem.cost[:, cols],
+                      cbar=problem.cbar[:, cols], scale=problem.scale[:, cols])
+        Ds, todo = D[:, cols], bad[:, cols]
+        used = torch.zeros(todo.shape, dtype=torch.long)
+        cap = int(problem.hops.max()) if self.max_extra_updates is None else self.max_extra_updates
+        block = 1
+        while bool(todo.any()) and (k := min(block, cap - int(used.max()))) > 0:
+            for _ in range(k):
+                Ds = torch.where(todo.unsqueeze(-1), sub.bellman(Ds), Ds)
+            used += k * todo
+            todo = _cycling(sub, Ds) & can
+            block = min(2 * block, self.MAX_BLOCK)
+        if bool(todo.any()):  # the rest exactly, from above (Bellman-Ford from the policy's cost)
+            D_star, n = exact_cost_to_go(sub, evaluate_policy(sub, _greedy_table(sub, Ds)))
+            Ds = torch.where(todo.unsqueeze(-1), D_star, Ds)
+            st.exact_updates.append(n)
+        D = D.clone()
+        D[:, cols] = Ds
+        st.repaired += int(bad.sum())
+        st.solved += int(todo.sum())
+        st.extra_updates += used[bad[:, cols]].tolist()
+        return D
+
+
+def _cycling(problem: Problem, D: Tensor) -> Tensor:
+    """Whether the greedy route of ``D`` ``[E, B, S]`` from each map's start never arrives. ``[E, B]`` bool."""
+    E = problem.cost.shape[0]
+    D_pi = evaluate_policy(problem, _greedy_table(problem, D))
+    return torch.isinf(D_pi[torch.arange(E), :, problem.batch.start])
 
 
 def route_is_simple(ro) -> Tensor:
@@ -216,7 +320,7 @@ class CheckedPlanner(Planner):
         self.stats = CheckStats()
 
     def plan(self, mdps: TabularMDP | MDPBatch, weights: Tensor) -> CheckedPolicy:
-        policy = self.learned.plan(mdps, weights)
+        policy = self.learned.plan(mdps, weights, repair=False)  # the network's own policy warms the solve
         problem = policy.problem
         tol = (TIE_RTOL[torch.float64] * problem.batch.goal_bonus).view(-1, 1, 1)
         learned_actions = greedy_actions(policy.q_values(), tol.unsqueeze(-1))  # [E, B, S]
@@ -247,14 +351,15 @@ def load_planner(path: str | Path | None = None, domain: str | None = None, *, c
     """A ready :class:`Planner` from a meta-policy checkpoint directory (``config.json`` + ``model.pt``,
     read with ``weights_only=True``): ``path``, or the shipped ``checkpoints/meta_policy/<domain>``.
     ``checked`` wraps it in a :class:`CheckedPlanner`; ``lookahead`` defaults to the checkpoint's
-    ``planner.lookahead`` (0 when absent)."""
+    ``planner.lookahead`` (0 when absent); loop repair is on unless the checkpoint's ``planner.repair`` is
+    false."""
     if path is None:
         if domain is None:
             raise ValueError("give a checkpoint path or a domain")
         path = DEFAULT_CHECKPOINTS / domain
     net, meta = load_meta_policy(path)
     k = int(meta.get("planner", {}).get("lookahead", 0)) if lookahead is None else lookahead
-    planner = LearnedPlanner(net, lookahead=k, config=meta)
+    planner = LearnedPlanner(net, lookahead=k, config=meta, repair=bool(meta.get("planner", {}).get("repair", True)))
     return CheckedPlanner(planner) if checked else planner
 
 
