@@ -77,6 +77,7 @@ def _measure(mdp, planners: dict, num_weights: int, seed: int, repeats: int) -> 
     checked_s, _ = _best(lambda: rollout(checked.plan(mdp, w)), 1)
     exact64 = ValueIteration(torch.float64).plan(mdp, w)
     probe = LearnedPlanner(learned.net, learned.lookahead, learned.config, learned.repair)  # its own counts
+    probe.max_extra_updates = learned.max_extra_updates
     row.update(learned_s=learned_s, checked_s=checked_s, agreement=action_agreement(probe.plan(mdp, w), exact64),
                fallback_rate=checked.stats.fallback_rate)
     if learned.repair:

@@ -18,8 +18,8 @@ from credtorch.nn.meta_policy import (DEFAULT_CHECKPOINTS, MetaPolicyConfig, Pro
 from credtorch.nn.meta_policy_data import exact_targets, random_grid, random_street
 from credtorch.planning import ValueIteration, rollout
 from credtorch.planning.base import route_returns
-from credtorch.planning.learned import (CheckedPlanner, LearnedPlanner, evaluate_policy, exact_cost_to_go,
-                                        load_planner, route_is_simple)
+from credtorch.planning.learned import (LEARNED_PLANNER_VERSION, CheckedPlanner, LearnedPlanner, evaluate_policy,
+                                        exact_cost_to_go, load_planner, route_is_simple)
 
 
 def _net(domain: str, names, seed: int = 0, **kw):
@@ -158,18 +158,72 @@ def test_loop_repair_makes_every_route_from_the_start_arrive_and_leaves_the_othe
     st = planner.stats
     assert st.routes == 32 and st.repaired == int((~raw).sum()) and st.solved == 0
     assert len(st.extra_updates) == st.repaired and min(st.extra_updates) >= 1
-    # the repaired cost-to-go is lookahead + extra exact updates of the network's: T^k of the raw one
-    e, b = (~raw).nonzero()[0].tolist()
-    D = raw_pol.D
-    for _ in range(st.extra_updates[0]):
-        D = raw_pol.problem.bellman(D)
-    assert torch.equal(pol.D[e, b], D[e, b])
+    # each repaired cost-to-go is the raw one after its count of extra exact updates: T^k D (row-major
+    # order of the repaired (map, weight) pairs within the weights worked on = the order of extra_updates)
+    cols = (~raw).any(0)
+    pairs = (~raw[:, cols]).nonzero().tolist()
+    most_hops = raw_pol.problem.hops.amax(1)  # [E]: each map's own cap
+    assert any(e == 1 for e, _ in pairs)
+    for (e, j), k in zip(pairs, st.extra_updates):
+        assert 1 <= k <= int(most_hops[e])
+        b = int(cols.nonzero()[j])
+        D = raw_pol.D
+        for _ in range(k):
+            D = raw_pol.problem.bellman(D)
+        assert torch.equal(pol.D[e, b], D[e, b]), (e, b, k)
     # every route of a 174-state street map circles under an untrained network; all arrive after repair
     mdp = load_mdp("sf_north")
     ws = _weights(mdp, n=8)
     street = _net("street", mdp.feature_names)
     assert not bool(route_is_simple(rollout(LearnedPlanner(street, repair=False).plan(mdp, ws))).any())
     assert bool(route_is_simple(rollout(LearnedPlanner(street).plan(mdp, ws))).all())
+
+
+def test_loop_repair_with_a_low_cap_mixes_repaired_and_solved_routes_in_a_batch_of_sizes():
+    rng = np.random.default_rng(1)
+    grids = [load_mdp("arid_highlands"), random_grid(rng, 9), random_grid(rng, 5)]
+    w = _weights(grids[0], n=16)
+    net = _net("gridworld", grids[0].feature_names, seed=3)
+    raw_pol = LearnedPlanner(net, lookahead=2, repair=False).plan(grids, w)
+    raw = route_is_simple(rollout(raw_pol))
+    planner = LearnedPlanner(net, lookahead=2)
+    planner.max_extra_updates = 3
+    pol = planner.plan(grids, w)
+    ro = rollout(pol)
+    st = planner.stats
+    assert 0 < st.solved < st.repaired == int((~raw).sum()) and max(st.extra_updates) == 3
+    assert bool(route_is_simple(ro).all()) and torch.equal(pol.D[raw], raw_pol.D[raw])
+    # recomputed: blocks of 1 then 2 updates; a route that arrives after 1 keeps T D, after 3 T^3 D, and the
+    # rest was solved exactly
+    from credtorch.planning.learned import _cycling
+
+    bell = raw_pol.problem.bellman
+    D1 = bell(raw_pol.D)
+    D3 = bell(bell(D1))
+    f1 = ~raw & ~_cycling(raw_pol.problem, D1)
+    f3 = ~raw & ~f1 & ~_cycling(raw_pol.problem, D3)
+    solved = ~raw & ~f1 & ~f3
+    assert int(f1.sum()) > 0 and int(f3.sum()) > 0 and int(solved.sum()) == st.solved
+    assert torch.equal(pol.D[f1], D1[f1]) and torch.equal(pol.D[f3], D3[f3])
+    got = route_returns(ro, w.expand(3, -1, -1))  # [3, B]
+    for e, m in enumerate(grids):  # a route solved exactly is optimal
+        best = route_returns(rollout(ValueIteration(torch.float64).plan(m, w)), w[None])[0]
+        assert bool((got[e] >= best - 1e-9 * m.goal_bonus)[solved[e]].all())
+    # the greedy table loop repair checks is what the policy does at every state, ties included (D*)
+    exact_D = LearnedPlanner(net, lookahead=500, repair=False).plan(grids[0], w)
+    E, B, S = exact_D.D.shape
+    table = exact_D.actions()
+    for s0 in range(S):
+        states = torch.full((1, B), s0)
+        assert torch.equal(exact_D.act(states, torch.ones(1, dtype=torch.long)), table[:, :, s0])
+
+
+def test_load_planner_reads_the_repair_setting(tmp_path):
+    mdp = load_mdp("sf_north")
+    net = _net("street", mdp.feature_names)
+    save_meta_policy(net, tmp_path / "off", extra={"planner": {"lookahead": 0, "repair": False}})
+    save_meta_policy(net, tmp_path / "on", extra={"planner": {"lookahead": 0}})
+    assert load_planner(tmp_path / "off").repair is False and load_planner(tmp_path / "on").repair is True
 
 
 def test_loop_repair_past_its_cap_solves_the_cycling_routes_exactly():
@@ -352,7 +406,7 @@ def test_shipped_network_agrees_with_exact_planning_on_held_out_maps(domain, flo
     from credtorch.bench_scaling import action_agreement
 
     assert (DEFAULT_CHECKPOINTS / domain / "config.json").is_file(), "the meta-policy checkpoints ship"
-    planner = LearnedPlanner(load_planner(domain=domain).net, lookahead=0)
+    planner = LearnedPlanner(load_planner(domain=domain).net, lookahead=0, repair=False)
     rng = np.random.default_rng(987_654)
     agree = []
     for i in range(6):
@@ -432,6 +486,9 @@ def test_a_stored_run_made_with_other_networks_is_stale(tmp_path):
     assert set(now) == {"meta_policy"} and len(now["meta_policy"]) == 2 * 64 + 1  # model.pt + config.json
     assert network_fingerprints("cr", "street") == {} and network_fingerprints("rr", "street", "checked") == {}
     assert set(network_fingerprints("cred", "gridworld")) == {"surrogate", "grid_vae"}
+    # a learned run also records the learned planner's version (loop repair changed its routes)
+    learned = network_fingerprints("cr", "street", "learned")
+    assert learned == {**now, "learned_planner": LEARNED_PLANNER_VERSION}
     path = run_file(tmp_path, run)
     for networks, resumes in ((now, True), ({"meta_policy": "0" * 64}, False), ({}, False), (None, False)):
         stored = {"spec": spec, "domain": "street", "log": []}

@@ -8,21 +8,24 @@
     one-step cost, ties broken toward the lowest action index within ``TIE_RTOL[float64] * B`` (the rule
     of value iteration and the metrics). It plans under the ``route-cost`` model only.
 
-    *Loop repair* (``repair=True``, the default): a cost-to-go that is too low somewhere is a hole the
-    greedy route can circle forever (along a cycle ``s_1 -> ... -> s_1`` of greedy moves,
-    ``sum_i (T D - D)(s_i) = sum_i cost_i > 0``: ``D`` underestimates there). After the network and the
-    lookahead, the greedy route from the start of every (map, weight) is followed exactly by pointer
-    doubling (:func:`evaluate_policy`). Where it never arrives, (1) exact Bellman updates ``D <- T D`` are
-    applied to that (map, weight) only, in blocks of 1, 2, 4, ... (at most ``MAX_BLOCK``) updates with a
-    check after each block, until its route arrives; they converge (with positive move costs and ``D >=
-    0``, ``T^k D = D*`` once ``k`` exceeds ``S + max D* / c_min``: a ``k``-move walk that has not arrived
-    costs at least ``k c_min``), but from below a hole fills by only its cycle's cost per update, so (2)
-    after as many updates as the most hops to the goal in the batch (a lower bound on the sweeps of an
-    exact solve) the routes still circling are solved exactly from above (:func:`exact_cost_to_go` from
-    their policy's cost, the checked planner's solve): the repair costs at most about twice an exact
-    solve of the routes it repairs. Routes that arrive are untouched, so repair changes no route that was
-    not invalid; :attr:`LearnedPlanner.stats` counts the repaired routes, their updates and the exact
-    solves. The routes from other states (MBP's epsilon-greedy detours) are not checked.
+    *Loop repair* (``repair=True``, the default): along a cycle ``s_1 -> ... -> s_L -> s_1`` of greedy
+    moves, ``(T D)(s_i) = cost_i + D(s_{i+1})``, so ``sum_i (T D - D)(s_i) = sum_i cost_i > 0`` (up to the
+    tie tolerance): ``D`` is below ``T D`` somewhere on it (not a super-solution there, as ``D*`` and any
+    policy's cost are), and the greedy route can circle forever. After the network and the lookahead, the
+    greedy route from the start of every (map, weight) is followed exactly by pointer doubling
+    (:func:`evaluate_policy`, with the greedy table :meth:`LearnedPolicy.act` uses). Where it never
+    arrives, (1) exact Bellman updates ``D <- T D`` are applied to that (map, weight) only, in blocks of 1,
+    2, 4, ... (at most ``MAX_BLOCK``) updates with a check after each block, until its route arrives; they
+    converge (with positive move costs and ``D >= 0``, ``T^k D = D*`` once ``k`` exceeds ``S + max D* /
+    c_min``: a ``k``-move walk that has not arrived costs at least ``k c_min``), but a deficit fills by
+    only a cycle's cost per update, so (2) after as many updates as the map's most hops to the goal (a
+    lower bound on the sweeps of an exact solve) the routes still circling are solved exactly from above
+    (:func:`exact_cost_to_go` from their policy's cost, the checked planner's solve). So the repair's
+    Bellman updates are at most about twice an exact solve's for the routes it repairs; each check (about
+    ``log2 S`` gathers over all states) costs a few updates more, and one check runs on every call.
+    Routes that arrive are untouched, so repair changes no route that was not invalid;
+    :attr:`LearnedPlanner.stats` counts the repaired routes, their updates and the exact solves. The routes
+    from other states (MBP's epsilon-greedy detours) are not checked.
 
 :class:`CheckedPlanner`
     Exact, with the network as a warm start. (1) The learned greedy action ``pi(s)`` in every state (the
@@ -61,6 +64,11 @@ from credtorch.envs.mdp import MDPBatch, TabularMDP
 from credtorch.nn.meta_policy import DEFAULT_CHECKPOINTS, Problem, cost_to_go, load_meta_policy
 from credtorch.planning.base import Planner, Policy
 from credtorch.planning.value_iteration import TIE_RTOL, ValueIteration, greedy_actions
+
+
+#: Recorded in a ``--planner learned`` run's network fingerprints (:func:`credtorch.methods.network_fingerprints`):
+#: bump it when the learned planner's routes change without a checkpoint change. 2: loop repair.
+LEARNED_PLANNER_VERSION = "2-loop-repair"
 
 
 class LearnedPolicy(Policy):
@@ -175,21 +183,28 @@ class LearnedPlanner(Planner):
         if not bool(bad.any()):
             return D
         cols = bad.any(0)  # the weights with a circling route on some map: only those are worked on
-        sub = replace(problem, weights=problem.weights[:, cols], cost=problem.cost[:, cols],
-                      cbar=problem.cbar[:, cols], scale=problem.scale[:, cols])
+        sub = _weight_columns(problem, cols)
         Ds, todo = D[:, cols], bad[:, cols]
         used = torch.zeros(todo.shape, dtype=torch.long)
-        cap = int(problem.hops.max()) if self.max_extra_updates is None else self.max_extra_updates
+        # per map: its most hops to the goal (a lower bound on an exact solve's sweeps), or the set cap
+        cap = (problem.hops.amax(1) if self.max_extra_updates is None else
+               torch.full((E,), self.max_extra_updates, dtype=torch.long)).view(E, 1)
         block = 1
-        while bool(todo.any()) and (k := min(block, cap - int(used.max()))) > 0:
-            for _ in range(k):
-                Ds = torch.where(todo.unsqueeze(-1), sub.bellman(Ds), Ds)
-            used += k * todo
+        while bool((todo & (used < cap)).any()):
+            for _ in range(block):
+                active = todo & (used < cap)
+                if not bool(active.any()):
+                    break
+                Ds = torch.where(active.unsqueeze(-1), sub.bellman(Ds), Ds)
+                used += active
             todo = _cycling(sub, Ds) & can
             block = min(2 * block, self.MAX_BLOCK)
         if bool(todo.any()):  # the rest exactly, from above (Bellman-Ford from the policy's cost)
-            D_star, n = exact_cost_to_go(sub, evaluate_policy(sub, _greedy_table(sub, Ds)))
-            Ds = torch.where(todo.unsqueeze(-1), D_star, Ds)
+            c2 = todo.any(0)
+            sub2 = _weight_columns(sub, c2)
+            D2 = Ds[:, c2]
+            D_star, n = exact_cost_to_go(sub2, evaluate_policy(sub2, _greedy_table(sub2, D2)))
+            Ds[:, c2] = torch.where(todo[:, c2].unsqueeze(-1), D_star, D2)
             st.exact_updates.append(n)
         D = D.clone()
         D[:, cols] = Ds
@@ -197,6 +212,12 @@ class LearnedPlanner(Planner):
         st.solved += int(todo.sum())
         st.extra_updates += used[bad[:, cols]].tolist()
         return D
+
+
+def _weight_columns(problem: Problem, cols: Tensor) -> Problem:
+    """The same maps under the weights ``cols`` (``[B]`` bool) only."""
+    return replace(problem, weights=problem.weights[:, cols], cost=problem.cost[:, cols],
+                   cbar=problem.cbar[:, cols], scale=problem.scale[:, cols])
 
 
 def _cycling(problem: Problem, D: Tensor) -> Tensor:
@@ -322,8 +343,7 @@ class CheckedPlanner(Planner):
     def plan(self, mdps: TabularMDP | MDPBatch, weights: Tensor) -> CheckedPolicy:
         policy = self.learned.plan(mdps, weights, repair=False)  # the network's own policy warms the solve
         problem = policy.problem
-        tol = (TIE_RTOL[torch.float64] * problem.batch.goal_bonus).view(-1, 1, 1)
-        learned_actions = greedy_actions(policy.q_values(), tol.unsqueeze(-1))  # [E, B, S]
+        learned_actions = policy.actions()  # [E, B, S], what the learned policy's act() returns
         D_pi = evaluate_policy(problem, learned_actions)
         D, updates = exact_cost_to_go(problem, D_pi)
         checked = CheckedPolicy(problem, D, learned_actions)
