@@ -183,6 +183,12 @@ def main(argv: list[str] | None = None) -> dict:
     return result
 
 
+def _quality_cells(group: str, k: str, r: dict) -> str:
+    """The first seven cells of a quality row (maps to invalid), ending in ``|``."""
+    return (f"| {group} ({r['maps']}) | {k} | {r['agreement']:.4f} | {r['gap_pct']:.3f} | "
+            f"{r['median_gap_pct']:.3f} | {r['optimal']:.3f} | {r['invalid']:.3f} |")
+
+
 def write_report(result: dict, out: Path) -> None:
     import matplotlib
 
@@ -206,11 +212,9 @@ def write_report(result: dict, out: Path) -> None:
             for k in ks:
                 r = res["by_lookahead"][k]
                 rp = r.get("repair", {})
-                lines.append(f"| {g} ({r['maps']}) | {k} | {r['agreement']:.4f} | {r['gap_pct']:.3f} | "
-                             f"{r['median_gap_pct']:.3f} | {r['optimal']:.3f} | {r['invalid']:.3f} | "
-                             f"{rp.get('repaired_rate', float('nan')):.3f} | {rp.get('solved_exactly', '-')} | "
-                             f"{rp.get('mean_extra_updates', float('nan')):.1f} ({rp.get('max_extra_updates', '-')}) | "
-                             f"{r['seconds']:.1f} |")
+                lines.append(f"{_quality_cells(g, k, r)} {rp.get('repaired_rate', float('nan')):.3f} | "
+                             f"{rp.get('solved_exactly', '-')} | {rp.get('mean_extra_updates', float('nan')):.1f} "
+                             f"({rp.get('max_extra_updates', '-')}) | {r['seconds']:.1f} |")
             ax.plot([int(k) for k in ks], [res["by_lookahead"][k]["agreement"] for k in ks], "o-", label=g)
         plain = [(g, res["by_lookahead_no_repair"]) for g, res in result[d]["groups"].items()
                  if res.get("by_lookahead_no_repair")]
@@ -221,9 +225,7 @@ def write_report(result: dict, out: Path) -> None:
             for g, by in plain:
                 for k in sorted(by, key=int):
                     r = by[k]
-                    lines.append(f"| {g} ({r['maps']}) | {k} | {r['agreement']:.4f} | {r['gap_pct']:.3f} | "
-                                 f"{r['median_gap_pct']:.3f} | {r['optimal']:.3f} | {r['invalid']:.3f} | "
-                                 f"{r['seconds']:.1f} |")
+                    lines.append(f"{_quality_cells(g, k, r)} {r['seconds']:.1f} |")
         lines += ["", "Checked planner (the shipped lookahead; exact: the learned policy's cost warm-starts exact "
                   "Bellman updates):", "",
                   "| maps | routes | fallback (route differs from the learned one) | learned route invalid | "

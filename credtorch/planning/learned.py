@@ -81,10 +81,8 @@ class LearnedPolicy(Policy):
     def q_values(self) -> Tensor:
         """``Q(s, a) = B - cost(s, a) - D(next)`` for every state, ``-inf`` for invalid actions; the goal's
         own row is irrelevant. Shape ``[E, B, S, A]`` float64."""
-        E, B, S, A = self.problem.cost.shape
-        nxt = self.batch.next_state.reshape(E, 1, S * A).expand(E, B, S * A)
-        total = self.problem.cost + self.D.gather(2, nxt).view(E, B, S, A)
-        return self.batch.goal_bonus.view(E, 1, 1, 1) - total
+        E = self.problem.cost.shape[0]
+        return self.batch.goal_bonus.view(E, 1, 1, 1) - _move_totals(self.problem, self.D)
 
     def actions(self) -> Tensor:
         """The greedy action of every state, ``[E, B, S]`` long: what :meth:`act` returns, for all states
@@ -101,14 +99,19 @@ class LearnedPolicy(Policy):
         return greedy_actions(-(cost + d), tol)
 
 
+def _move_totals(problem: Problem, D: Tensor) -> Tensor:
+    """``cost(s, a) + D(next(s, a))`` for every state and action (``inf`` for invalid actions).
+    ``D`` ``[E, B, S]`` -> ``[E, B, S, A]`` float64."""
+    E, B, S, A = problem.cost.shape
+    nxt = problem.batch.next_state.reshape(E, 1, S * A).expand(E, B, S * A)
+    return problem.cost + D.gather(2, nxt).view(E, B, S, A)
+
+
 def _greedy_table(problem: Problem, D: Tensor) -> Tensor:
     """Greedy actions of every state in ``cost(s, a) + D(next(s, a))``, the learned policy's tie rule.
     ``D`` ``[E, B, S]`` -> ``[E, B, S]`` long."""
-    E, B, S, A = problem.cost.shape
-    nxt = problem.batch.next_state.reshape(E, 1, S * A).expand(E, B, S * A)
-    total = problem.cost + D.gather(2, nxt).view(E, B, S, A)
-    tol = (TIE_RTOL[torch.float64] * problem.batch.goal_bonus).view(E, 1, 1, 1)
-    return greedy_actions(-total, tol)
+    tol = (TIE_RTOL[torch.float64] * problem.batch.goal_bonus).view(-1, 1, 1, 1)
+    return greedy_actions(-_move_totals(problem, D), tol)
 
 
 @dataclass
@@ -221,10 +224,12 @@ def _weight_columns(problem: Problem, cols: Tensor) -> Problem:
 
 
 def _cycling(problem: Problem, D: Tensor) -> Tensor:
-    """Whether the greedy route of ``D`` ``[E, B, S]`` from each map's start never arrives. ``[E, B]`` bool."""
+    """Whether the greedy route of ``D`` ``[E, B, S]`` from each map's start never arrives (where its first
+    ``2^k >= 2 S`` moves end, by pointer doubling: :func:`_along` without a sum). ``[E, B]`` bool."""
     E = problem.cost.shape[0]
-    D_pi = evaluate_policy(problem, _greedy_table(problem, D))
-    return torch.isinf(D_pi[torch.arange(E), :, problem.batch.start])
+    ptr, _ = _along(_successors(problem, _greedy_table(problem, D)), None, None)
+    ar_e = torch.arange(E)
+    return ptr[ar_e, :, problem.batch.start] != problem.batch.goal.view(E, 1)
 
 
 def route_is_simple(ro) -> Tensor:
@@ -268,13 +273,15 @@ def _successors(problem: Problem, actions: Tensor) -> Tensor:
     return ptr
 
 
-def _along(ptr: Tensor, acc: Tensor, op) -> tuple[Tensor, Tensor]:
+def _along(ptr: Tensor, acc: Tensor | None, op) -> tuple[Tensor, Tensor | None]:
     """Pointer doubling: ``acc`` ``[E, B, S]`` combined by ``op`` over the first ``2^k >= 2 S`` moves of
     the policy whose successors are ``ptr``, and where those moves end. After round ``k``, ``acc`` covers
-    the first ``2^k`` moves; the goal is absorbing, so its own ``acc`` must be the identity of ``op``."""
+    the first ``2^k`` moves; the goal is absorbing, so its own ``acc`` must be the identity of ``op``.
+    ``acc=None``: only where the moves end."""
     S = ptr.shape[2]
     for _ in range(max(1, math.ceil(math.log2(max(S, 2)))) + 1):
-        acc = op(acc, acc.gather(2, ptr))
+        if acc is not None:
+            acc = op(acc, acc.gather(2, ptr))
         ptr = ptr.gather(2, ptr)
     return ptr, acc
 
@@ -319,9 +326,8 @@ class CheckedPolicy(Policy):
     def __init__(self, problem: Problem, D: Tensor, learned: Tensor) -> None:
         self.problem, self.D, self.learned = problem, D, learned
         self.batch, self.weights = problem.batch, problem.weights
-        E, B, S, A = problem.cost.shape
-        nxt = self.batch.next_state.reshape(E, 1, S * A).expand(E, B, S * A)
-        total = problem.cost + D.gather(2, nxt).view(E, B, S, A)  # [E, B, S, A]
+        E = problem.cost.shape[0]
+        total = _move_totals(problem, D)  # [E, B, S, A]
         tol = (TIE_RTOL[torch.float64] * self.batch.goal_bonus).view(E, 1, 1, 1)
         optimal = total <= total.amin(-1, keepdim=True) + tol
         keep = optimal.gather(3, learned.unsqueeze(-1)).squeeze(-1)
