@@ -13,7 +13,7 @@
     tie tolerance): ``D`` is below ``T D`` somewhere on it (not a super-solution there, as ``D*`` and any
     policy's cost are), and the greedy route can circle forever. After the network and the lookahead, the
     greedy route from the start of every (map, weight) is followed exactly by pointer doubling
-    (:func:`evaluate_policy`, with the greedy table :meth:`LearnedPolicy.act` uses). Where it never
+    (:func:`_cycling`, with the greedy table :meth:`LearnedPolicy.act` uses). Where it never
     arrives, (1) exact Bellman updates ``D <- T D`` are applied to that (map, weight) only, in blocks of 1,
     2, 4, ... (at most ``MAX_BLOCK``) updates with a check after each block, until its route arrives; they
     converge (with positive move costs and ``D >= 0``, ``T^k D = D*`` once ``k`` exceeds ``S + max D* /
