@@ -582,11 +582,17 @@ def cmd_bench(args) -> int:
 
 
 def cmd_compare_queries(args) -> int:
-    from credtorch.compare import compare_queries, markdown_table
+    from credtorch.compare import check_arguments, compare_queries, markdown_table, pool_seeds
     from credtorch.experiment import parse_methods
+    from credtorch.methods import METHODS
 
     kwargs = {"methods": parse_methods(args.methods)} if args.methods else {}
-    result = compare_queries(args.domain, args.answers, args.users, args.seed, model=args.model, **kwargs)
+    if len(set(args.seed)) != len(args.seed):
+        raise CredError(f"--seed values must be distinct, got {args.seed}")
+    for s in args.seed:  # every seed's arguments checked before the first (long) run
+        check_arguments(args.domain, args.answers, args.users, s, kwargs.get("methods", METHODS))
+    result = pool_seeds([compare_queries(args.domain, args.answers, args.users, s, model=args.model, **kwargs)
+                         for s in args.seed])
     if args.json:
         print(json.dumps(result, indent=1))
     else:
@@ -752,7 +758,9 @@ def build_parser() -> argparse.ArgumentParser:
     cq.add_argument("--answers", type=int, nargs="+", default=[3, 10], metavar="K",
                     help="answers before the comparison (default 3 10; one answer stream per user)")
     cq.add_argument("--users", type=int, default=5, help="ground-truth users, 1..10 (default 5)")
-    cq.add_argument("--seed", type=int, default=0, help="seed of the users, answers and queries (default 0)")
+    cq.add_argument("--seed", type=int, nargs="+", default=[0], metavar="S",
+                    help="seed of the users, answers and queries (default 0); several seeds pool their users "
+                         "(--users per seed) into one comparison")
     cq.add_argument("--methods", nargs="+", help="a subset of rr mbp mbp-ed cr cred (default all)")
     cq.add_argument("--json", action="store_true", help="print the JSON result instead of a markdown table")
     _model_argument(cq)

@@ -28,7 +28,8 @@ Definitions
 Seeds (no global random state is read or changed): ``SeedSequence([seed, user]).generate_state(3)`` gives
 the user's answer stream, the belief's stream (RR pool and MCMC) and the base of the query seeds; the
 query seed at ``k`` answers is ``SeedSequence([base, k]).generate_state(1)[0]``. The same ``seed`` gives
-the same gains (and everything but the seconds).
+the same gains (and everything but the seconds). Several seeds (``--seed 0 1 2``, :func:`pool_seeds`) give
+``users`` users per seed, each seed's users the ones that seed's experiment has, pooled as units.
 
 Statistics (:mod:`credtorch.stats`, the user is the unit): per ``k``, CRED against each other method,
 paired by user: :func:`~credtorch.stats.paired_wilcoxon` (two-sided; with 5 users the smallest possible p
@@ -39,6 +40,7 @@ user) is written as ``None``.
 Result shape (keys of ``answers``/``users``/``tests`` are the answer counts as strings, in increasing order)::
 
     {"domain", "config": {train_map, model, seed, users, answers, methods, reference},
+     # several seeds (:func:`pool_seeds`): "seeds" in place of "seed", and "units": [[seed, user], ...]
      "answers": {"3": {"rr": {"info_gain": mean over users, "seconds": mean over users}, ...}, ...},
      "users":   {"3": {"rr": [gain of user 0, gain of user 1, ...], ...}, ...},
      "seconds": {"3": {"rr": [seconds of user 0, ...], ...}, ...},
@@ -198,6 +200,40 @@ def compare_queries(domain: str, answers: Sequence[int] = (3, 10), users: int = 
     }
 
 
+def pool_seeds(results: Sequence[dict]) -> dict:
+    """One result from the results of several seeds (each :func:`compare_queries`'s dict, same domain,
+    model, answer counts and methods, distinct seeds): the users of every seed, in seed order, are the
+    units, so means, intervals and the paired tests run over all of them. ``config`` gets ``seeds`` (in
+    place of ``seed``) and ``units`` (``[seed, user]`` of each position in the per-user lists);
+    ``config["users"]`` stays the users per seed. One result is returned unchanged."""
+    if len(results) == 1:
+        return results[0]
+    first = results[0]
+    same = ("train_map", "model", "answers", "methods", "users")
+    for r in results[1:]:
+        if r["domain"] != first["domain"] or any(r["config"][key] != first["config"][key] for key in same):
+            raise CredError("compare-queries results pool only with the same domain, model, answers, methods "
+                            "and users")
+    seeds = [int(r["config"]["seed"]) for r in results]
+    if len(set(seeds)) != len(seeds):
+        raise CredError(f"--seed values must be distinct, got {seeds}")
+    ks, methods = list(first["users"]), first["config"]["methods"]
+    gains = {k: {m: [g for r in results for g in r["users"][k][m]] for m in methods} for k in ks}
+    secs = {k: {m: [t for r in results for t in r["seconds"][k][m]] for m in methods} for k in ks}
+    config = {key: v for key, v in first["config"].items() if key != "seed"}
+    config["seeds"] = seeds
+    config["units"] = [[s, u] for s in seeds for u in range(int(first["config"]["users"]))]
+    return {
+        "domain": first["domain"],
+        "config": config,
+        "answers": {k: {m: {"info_gain": float(np.mean(gains[k][m])), "seconds": float(np.mean(secs[k][m]))}
+                        for m in methods} for k in ks},
+        "users": gains,
+        "seconds": secs,
+        "tests": {k: paired_tests(gains[k]) for k in ks},
+    }
+
+
 def _fmt_p(p) -> str:
     return "–" if p is None else f"{p:.3g}"
 
@@ -213,8 +249,11 @@ def markdown_table(result: dict, with_ci: bool = True) -> str:
     head = ["method"] + [f"info gain after {k} answers" for k in ks] + ["seconds / query"]
     for k in ks:
         head += [f"CRED − method at {k} (p, Holm p)"]
+    c = result["config"]
+    seeds = (f"seed {c['seed']}" if "seed" in c else
+             f"seeds {', '.join(map(str, c['seeds']))}: {len(c['units'])} users")
     lines = [f"{result['domain']}: information gain (nats) of each method's query at the same beliefs "
-             f"(users 0-{result['config']['users'] - 1} of seed {result['config']['seed']}, beliefs after "
+             f"(users 0-{c['users'] - 1} of {seeds}, beliefs after "
              f"k answered random (RR) queries on {result['config']['train_map']}); mean over users"
              + (" [95 % bootstrap CI]" if with_ci else ""), "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]

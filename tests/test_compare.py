@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from credtorch.cli import main
+from credtorch.errors import CredError
 from credtorch.compare import (ask, compare_queries, compare_seeds, query_seed, random_answer_beliefs,
                                training_map)
 from credtorch.methods import METHODS
@@ -116,6 +117,8 @@ def test_cli_json_and_table(capsys):
     (["--domain", "street", "--users", "11"], "--users must lie in 1..10"),
     (["--domain", "street", "--answers", "3", "-1"], "--answers must be non-negative"),
     (["--domain", "street", "--methods", "xx"], "unknown method 'xx'"),
+    (["--domain", "street", "--seed", "0", "0"], "--seed values must be distinct"),
+    (["--domain", "street", "--seed", "0", "-1"], "--seed must be a non-negative integer"),
     (["--domain", "moon"], "invalid choice: 'moon'"),
 ])
 def test_bad_input_is_one_line_exit_2(capsys, argv, message):
@@ -125,3 +128,33 @@ def test_bad_input_is_one_line_exit_2(capsys, argv, message):
         code = e.code
     out, err = capsys.readouterr()
     assert code == 2 and message in err and err.count("\n") == 1 and "Traceback" not in err and out == ""
+
+
+def test_several_seeds_pool_their_users(capsys):
+    """``--seed 0 1``: each seed's users are its own single-seed run's, concatenated in seed order, and
+    the means and paired tests run over all of them; one seed is today's result unchanged."""
+    from credtorch.compare import paired_tests, pool_seeds
+
+    kw = dict(answers=(1,), users=2, methods=("rr", "cr", "cred"))
+    a, b = compare_queries("street", seed=0, **kw), compare_queries("street", seed=1, **kw)
+    assert pool_seeds([a]) is a
+    code = main(["compare-queries", "--domain", "street", "--answers", "1", "--users", "2", "--methods", "rr",
+                 "cr", "cred", "--seed", "0", "1", "--json"])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    pooled = json.loads(out)
+    assert pooled["config"]["seeds"] == [0, 1] and "seed" not in pooled["config"]
+    assert pooled["config"]["units"] == [[0, 0], [0, 1], [1, 0], [1, 1]]
+    for m in ("rr", "cr", "cred"):
+        v = a["users"]["1"][m] + b["users"]["1"][m]
+        assert pooled["users"]["1"][m] == v
+        assert pooled["answers"]["1"][m]["info_gain"] == pytest.approx(np.mean(v))
+    assert pooled["tests"]["1"] == json.loads(json.dumps(paired_tests({m: pooled["users"]["1"][m]
+                                                                        for m in ("rr", "cr", "cred")})))
+    assert pooled["tests"]["1"]["rr"]["n"] == 4 and set(pooled["tests"]["1"]) == {"rr", "cr"}
+    code = main(["compare-queries", "--domain", "street", "--answers", "1", "--users", "1", "--methods", "cr",
+                 "--seed", "0", "1"])
+    out, err = capsys.readouterr()
+    assert code == 0 and "seeds 0, 1: 2 users" in out
+    with pytest.raises(CredError, match="same domain"):
+        pool_seeds([a, compare_queries("street", seed=1, answers=(1,), users=1, methods=("rr", "cr"))])
