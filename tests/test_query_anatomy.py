@@ -6,6 +6,7 @@ import importlib.util
 from pathlib import Path
 
 import pytest
+import numpy as np
 import torch
 
 from credtorch.belief.likelihood import BoltzmannLikelihood
@@ -42,3 +43,64 @@ def test_larger_feature_differences_make_answers_less_noisy():
     u = torch.tensor([[1.0, 0.0, 0.0]], dtype=torch.float64)
     gains = [float(information_gain(s * u, samples, BoltzmannLikelihood())[0]) for s in (1.0, 5.0, 25.0, 125.0)]
     assert gains == sorted(gains) and gains[-1] > 0.6 and gains[0] < 0.05
+
+
+def _bound_module():
+    spec = importlib.util.spec_from_file_location(
+        "grid_bound", Path(__file__).resolve().parents[1] / "evaluate" / "grid_bound.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.parametrize("n0,L,dim", [(2, 4, 2), (3, 5, 3), (0, 3, 3), (4, 4, 4)])
+def test_bound_candidates_are_exactly_the_route_differences(n0, L, dim):
+    """Brute force: every a - b with a, b non-negative integer vectors of sums in [n0, L], up to sign and
+    without 0, is a candidate, with m(psi) the least L' that still holds it; and nothing else is."""
+    import itertools
+
+    psi, m = _bound_module().candidates(n0, L, dim)
+    got = {tuple(int(x) for x in p): int(k) for p, k in zip(psi, m)}
+    vecs = [v for v in itertools.product(range(L + 1), repeat=dim) if n0 <= sum(v) <= L]
+    want: dict[tuple, int] = {}
+    for a in vecs:
+        for b in vecs:
+            d = tuple(x - y for x, y in zip(a, b))
+            if not any(d):
+                continue
+            if next(x for x in d if x) < 0:
+                d = tuple(-x for x in d)
+            want[d] = min(want.get(d, L + 1), max(sum(a), sum(b)))
+    assert got == want
+
+
+def test_bound_is_above_every_real_query_of_short_routes():
+    """G(L) at a belief is at least the gain of CR's query on the training map and of every pair of
+    fewest-move routes of random terrains (each route has 28 moves, so G(28) bounds them); RR's walks are
+    longer and may exceed it."""
+    from credtorch.compare import random_answer_beliefs, training_map
+    from credtorch.envs.gridworld import GridWorld
+    from credtorch.planning import ValueIteration, rollout
+    from credtorch.queries.base import InformationConfig
+    from credtorch.metrics import evenly_spaced
+    from credtorch.users import ground_truth_weights
+
+    mod = _bound_module()
+    env, train = training_map("gridworld")
+    belief = random_answer_beliefs(train, ground_truth_weights(4, 10, seed=0)[0], 0, 0, (3,))[3]
+    psi, m = mod.candidates(28, 28, 4)
+    G = mod.bounds(belief, psi, m, [28], recheck=200)[28][0]
+    rng = np.random.default_rng(0)
+    full = evenly_spaced(belief.samples, InformationConfig().num_samples).to(torch.float64)
+    w = belief.samples[::500][:8].to(torch.float64)
+    best = 0.0
+    for i in range(6):
+        t = rng.integers(0, 4, env.shape)
+        mdp = GridWorld(f"r{i}", t, env.start, env.goal).to_mdp().with_model(train.model.name)
+        ro = rollout(ValueIteration(torch.float64).plan(mdp, w))
+        short = ro.length[0] == 28
+        f = ro.features[0][short].to(torch.float64)
+        if len(f) > 1:
+            d = (f[:, None] - f[None]).reshape(-1, 4)
+            best = max(best, float(information_gain(d, full, belief.likelihood).max()))
+    assert 0.3 < best <= G + 1e-9
