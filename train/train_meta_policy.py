@@ -35,17 +35,18 @@ from credtorch.nn.meta_policy_data import GRID_SIZES, collate, make_examples
 
 #: The shipped checkpoints' settings, per domain.
 DEFAULTS: dict[str, dict[str, Any]] = {
-    "gridworld": {"arch": "unet", "n_train": 600, "n_val": 60, "epochs": 30, "hidden": 16, "levels": 3, "iterations": 1,
-                  "hop_margin": -1, "extra_iterations": 0, "batch_size": 4, "lr": 1.5e-3, "patience": 8, "lookahead": 8, "clip": None},
+    "gridworld": {"arch": "unet", "n_train": 1200, "n_val": 60, "epochs": 30, "hidden": 16, "levels": 3, "iterations": 1,
+                  "hop_margin": -1, "extra_iterations": 0, "batch_size": 4, "lr": 1.5e-3, "patience": 8, "lookahead": 8,
+                  "clip": None, "threads": 1},
     "street": {"arch": "bellman", "n_train": 600, "n_val": 60, "epochs": 40, "hidden": 32, "levels": 0, "iterations": 20,
                "hop_margin": 4, "extra_iterations": 16, "batch_size": 4, "lr": 2e-3, "patience": 8,
-               "lookahead": 8, "clip": None},
+               "lookahead": 8, "clip": None, "threads": 2},
 }
 #: ``--domain gridworld --arch bellman`` (not shipped; results/meta_policy/grid_bellman/): the settings it
 #: was tried with, in place of the U-Net's where they differ.
 GRID_BELLMAN: dict[str, Any] = {"n_train": 300, "n_val": 40, "epochs": 10, "hidden": 32, "iterations": 4,
                                 "hop_margin": 4, "extra_iterations": 4, "lr": 1e-3, "patience": 5, "clip": 1.0,
-                                "grid_sides": [8, 12, 15, 16, 20, 24]}
+                                "grid_sides": [8, 12, 15, 16, 20, 24], "threads": 2}
 
 
 def parse(argv: list[str] | None = None) -> argparse.Namespace:
@@ -69,7 +70,9 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--lookahead", type=int,
                    help="exact Bellman updates the exported planner applies to the network's output (default 8: "
                         "on held-out maps they lift action agreement from 0.98 to 0.997 on streets)")
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--threads", type=int,
+                   help="torch threads (default: what the shipped checkpoint was trained with, gridworld 1, street 2; "
+                        "another count changes the last bits of the weights)")
     p.add_argument("--no-progress-bar", dest="progress_bar", action="store_false")
     p.add_argument("--quiet", action="store_true")
     a = p.parse_args(argv)
@@ -121,7 +124,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     net = module.net.eval()
     sizes = sorted({x.mdp.num_states for x in train})
     training = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(a).items()
-                if k not in ("out_dir", "quiet", "progress_bar", "threads")}
+                if k not in ("out_dir", "quiet", "progress_bar")}
     extra = {
         "planner": {"lookahead": a.lookahead, "model": "route-cost"},
         "training": training,
