@@ -95,7 +95,8 @@ def run(users: int, seed: int, lengths, recheck: int, answers=(3, 10)) -> dict:
     n0 = int(train.hops_to_goal()[train.start])
     lengths = sorted(set(int(L) for L in lengths))
     if lengths[0] < n0:
-        raise SystemExit(f"grid_bound: every route has at least {n0} moves; lengths must be >= {n0}")
+        print(f"grid_bound: every route has at least {n0} moves; --lengths must be >= {n0}", file=sys.stderr)
+        raise SystemExit(2)
     psi, m = candidates(n0, lengths[-1], train.feature_dim)
     print(f"{len(psi)} candidate psi (one of each +- pair) for L <= {lengths[-1]}", flush=True)
     weights = ground_truth_weights(train.feature_dim, 10, seed=seed)[:users]

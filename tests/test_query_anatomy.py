@@ -13,9 +13,9 @@ from credtorch.belief.likelihood import BoltzmannLikelihood
 from credtorch.queries.information import information_gain
 
 
-def _module():
-    spec = importlib.util.spec_from_file_location(
-        "query_anatomy", Path(__file__).resolve().parents[1] / "evaluate" / "query_anatomy.py")
+def _module(name: str = "query_anatomy"):
+    """``evaluate/<name>.py`` as a module."""
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / "evaluate" / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
@@ -45,21 +45,13 @@ def test_larger_feature_differences_make_answers_less_noisy():
     assert gains == sorted(gains) and gains[-1] > 0.6 and gains[0] < 0.05
 
 
-def _bound_module():
-    spec = importlib.util.spec_from_file_location(
-        "grid_bound", Path(__file__).resolve().parents[1] / "evaluate" / "grid_bound.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 @pytest.mark.parametrize("n0,L,dim", [(2, 4, 2), (3, 5, 3), (0, 3, 3), (4, 4, 4)])
 def test_bound_candidates_are_exactly_the_route_differences(n0, L, dim):
     """Brute force: every a - b with a, b non-negative integer vectors of sums in [n0, L], up to sign and
     without 0, is a candidate, with m(psi) the least L' that still holds it; and nothing else is."""
     import itertools
 
-    psi, m = _bound_module().candidates(n0, L, dim)
+    psi, m = _module("grid_bound").candidates(n0, L, dim)
     got = {tuple(int(x) for x in p): int(k) for p, k in zip(psi, m)}
     vecs = [v for v in itertools.product(range(L + 1), repeat=dim) if n0 <= sum(v) <= L]
     want: dict[tuple, int] = {}
@@ -85,7 +77,7 @@ def test_bound_is_above_every_real_query_of_short_routes():
     from credtorch.metrics import evenly_spaced
     from credtorch.users import ground_truth_weights
 
-    mod = _bound_module()
+    mod = _module("grid_bound")
     env, train = training_map("gridworld")
     belief = random_answer_beliefs(train, ground_truth_weights(4, 10, seed=0)[0], 0, 0, (3,))[3]
     psi, m = mod.candidates(28, 28, 4)
