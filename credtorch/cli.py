@@ -582,14 +582,13 @@ def cmd_bench(args) -> int:
 
 
 def cmd_compare_queries(args) -> int:
-    from credtorch.compare import check_arguments, compare_queries, markdown_table, pool_seeds
+    from credtorch.compare import (check_arguments, check_distinct_seeds, compare_queries, markdown_table,
+                                   pool_seeds)
     from credtorch.experiment import parse_methods
     from credtorch.methods import METHODS
 
     kwargs = {"methods": parse_methods(args.methods)} if args.methods else {}
-    if len(set(args.seed)) != len(args.seed):
-        raise CredError(f"--seed values must be distinct, got {args.seed}")
-    for s in args.seed:  # every seed's arguments checked before the first (long) run
+    for s in check_distinct_seeds(args.seed):  # every seed's arguments checked before the first (long) run
         check_arguments(args.domain, args.answers, args.users, s, kwargs.get("methods", METHODS))
     result = pool_seeds([compare_queries(args.domain, args.answers, args.users, s, model=args.model, **kwargs)
                          for s in args.seed])

@@ -200,6 +200,14 @@ def compare_queries(domain: str, answers: Sequence[int] = (3, 10), users: int = 
     }
 
 
+def check_distinct_seeds(seeds: Sequence[int]) -> list[int]:
+    """``seeds`` as a list; a repeated seed (its users would count twice) is a :class:`CredError`."""
+    seeds = [int(s) for s in seeds]
+    if len(set(seeds)) != len(seeds):
+        raise CredError(f"--seed values must be distinct, got {seeds}")
+    return seeds
+
+
 def pool_seeds(results: Sequence[dict]) -> dict:
     """One result from the results of several seeds (each :func:`compare_queries`'s dict, same domain,
     model, answer counts and methods, distinct seeds): the users of every seed, in seed order, are the
@@ -214,9 +222,7 @@ def pool_seeds(results: Sequence[dict]) -> dict:
         if r["domain"] != first["domain"] or any(r["config"][key] != first["config"][key] for key in same):
             raise CredError("compare-queries results pool only with the same domain, model, answers, methods "
                             "and users")
-    seeds = [int(r["config"]["seed"]) for r in results]
-    if len(set(seeds)) != len(seeds):
-        raise CredError(f"--seed values must be distinct, got {seeds}")
+    seeds = check_distinct_seeds([int(r["config"]["seed"]) for r in results])
     ks, methods = list(first["users"]), first["config"]["methods"]
     gains = {k: {m: [g for r in results for g in r["users"][k][m]] for m in methods} for k in ks}
     secs = {k: {m: [t for r in results for t in r["seconds"][k][m]] for m in methods} for k in ks}

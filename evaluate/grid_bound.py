@@ -76,7 +76,7 @@ def candidates(n0: int, L: int, dim: int) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def bounds(belief, psi: torch.Tensor, m: torch.Tensor, lengths, recheck: int, chunk: int = 1 << 15) -> dict:
-    """``{L: (G(L), best psi)}`` at ``belief`` (module docstring)."""
+    """``{L: (G(L), its best psi, the float32 screen's best gain)}`` at ``belief`` (module docstring)."""
     screen = evenly_spaced(belief.samples, SCREEN_SAMPLES).float()
     g = torch.cat([information_gain(psi[i:i + chunk], screen, belief.likelihood) for i in range(0, len(psi), chunk)])
     full = evenly_spaced(belief.samples, InformationConfig().num_samples).to(torch.float64)
@@ -129,7 +129,7 @@ def run(users: int, seed: int, lengths, recheck: int, answers=(3, 10)) -> dict:
         if stored["config"].get("seed") == seed and len(stored["users"][str(answers[0])]["cred"]) >= users:
             for k in answers:
                 res["gains"][str(k)]["cred"] = stored["users"][str(k)]["cred"][:users]
-    res["tests"] = {str(k): paired_tests({n: v for n, v in res["gains"][str(k)].items()}, reference="rr")
+    res["tests"] = {str(k): paired_tests(res["gains"][str(k)], reference="rr")
                     for k in answers}
     res["seconds"] = time.perf_counter() - t0
     return res
