@@ -43,6 +43,8 @@ ROOT = Path(__file__).resolve().parents[1]
 VARIANTS = ("rr", "cr", "bo", "surrogate", "surrogate-noascent", "surrogate-big", "surrogate-checks",
             "surrogate-samples", "bo-graph", "surrogate-graph")
 GRAPH_VARIANTS = ("bo-graph", "surrogate-graph")
+#: variants whose generator keeps state between queries (RR's pool), so each query gets a fresh one
+FRESH_PER_QUERY = ("rr",)
 
 
 def build(variant: str, domain: str, env):
@@ -90,14 +92,36 @@ def run(domain: str, users: int, seed: int, variants: list[str], answers=(3, 10)
         for k in answers:
             for v in variants:
                 g = torch.Generator().manual_seed(query_seed(base, k))
+                # RR keeps the pool of random routes it drew at its first query; built per query, as
+                # ``cred compare-queries`` asks it, its pool comes from this query's seed (not user 0's)
+                gen = build(v, domain, env) if v in FRESH_PER_QUERY else gens[v]
                 t0 = time.perf_counter()
-                q = gens[v].propose(beliefs[k], train, g)
+                q = gen.propose(beliefs[k], train, g)
                 secs[k][v].append(time.perf_counter() - t0)
                 gains[k][v].append(float(q.info_gain))
             print(f"user {u} k {k}: " + "  ".join(f"{v} {gains[k][v][-1]:.3f} ({secs[k][v][-1]:.2f}s)"
                                                   for v in variants), flush=True)
     return {"domain": domain, "seed": seed, "users": users, "answers": list(answers), "variants": variants,
             "gains": {str(k): gains[k] for k in answers}, "seconds": {str(k): secs[k] for k in answers}}
+
+
+def merge_previous(path: Path, res: dict) -> dict:
+    """``res`` plus the variants of an earlier run in ``path`` that this one did not rerun, when that run had
+    the same domain, seed, users and answers (the same beliefs and query seeds); otherwise ``res`` alone. So
+    ``--variants rr`` redoes one row and keeps the others."""
+    if not path.is_file():
+        return res
+    old = json.loads(path.read_text())
+    if any(old.get(k) != res[k] for k in ("domain", "seed", "users", "answers")):
+        return res
+    keep = [v for v in old["variants"] if v not in res["variants"]]
+    order = [v for v in old["variants"] if v in keep or v in res["variants"]]
+    order += [v for v in res["variants"] if v not in order]
+    merged = {**res, "variants": order}
+    for key in ("gains", "seconds"):
+        merged[key] = {k: {v: (res[key][k][v] if v in res["variants"] else old[key][k][v]) for v in order}
+                       for k in res[key]}
+    return merged
 
 
 def markdown(res: dict) -> str:
@@ -138,6 +162,7 @@ def main(argv=None) -> None:
     torch.set_num_threads(1)
     variants = a.variants or [v for v in VARIANTS if v not in GRAPH_VARIANTS or a.domain == "street"]
     res = run(a.domain, a.users, a.seed, variants)
+    res = merge_previous(a.out / f"{a.domain}.json", res)
     a.out.mkdir(parents=True, exist_ok=True)
     (a.out / f"{a.domain}.json").write_text(json.dumps(res, indent=1) + "\n")
     (a.out / f"{a.domain}.md").write_text(markdown(res))

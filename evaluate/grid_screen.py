@@ -25,10 +25,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from credtorch.compare import compare_seeds, query_seed, random_answer_beliefs, training_map
+from credtorch.compare import ask, compare_seeds, query_seed, random_answer_beliefs, training_map
 from credtorch.envs.gridworld import TERRAINS, GridWorld
 from credtorch.envs.mdp import MDPBatch
-from credtorch.methods import design_space, make_generator
+from credtorch.methods import design_space
 from credtorch.queries.counterfactual import Counterfactual
 from credtorch.users import ground_truth_weights
 
@@ -53,7 +53,7 @@ def maps_of(space: str, n: int, env, rng: torch.Generator) -> list:
 def screen(users: int, maps: int, seed: int, answers=(3, 10), chunk: int = 256) -> dict:
     env, train = training_map("gridworld")
     weights = ground_truth_weights(train.feature_dim, 10, seed=seed)[:users]
-    cr, rr = Counterfactual(), make_generator("rr", "gridworld", env)
+    cr = Counterfactual()
     out = {"seed": seed, "users": users, "maps": maps, "answers": list(answers), "spaces": list(SPACES),
            "rr": {str(k): [] for k in answers},
            "best": {str(k): {s: [] for s in SPACES} for k in answers},
@@ -63,7 +63,8 @@ def screen(users: int, maps: int, seed: int, answers=(3, 10), chunk: int = 256) 
         base = compare_seeds(seed, u)[2]
         for k in answers:
             qs = int(query_seed(base, k))
-            out["rr"][str(k)].append(float(rr.propose(beliefs[k], train, torch.Generator().manual_seed(qs)).info_gain))
+            # a fresh RR per query (its pool from this query's seed), as ``cred compare-queries`` asks it
+            out["rr"][str(k)].append(float(ask("rr", "gridworld", env, train, beliefs[k], qs)[0].info_gain))
             w = cr.counterfactual_weights(beliefs[k], torch.Generator().manual_seed(qs))
             for i, s in enumerate(SPACES):
                 mdps = [m.with_model(train.model.name) for m in

@@ -8,7 +8,9 @@ the checked planner does, on the bundled test maps, on held-out generated maps a
 For each map, ``--weights`` weight vectors uniform in the unit ball (seeded), and each lookahead ``k`` of the
 learned planner (``k`` exact Bellman updates after the network, :mod:`credtorch.planning.learned`), with loop
 repair (the planner's default: extra Bellman updates where the route from the start would circle; the share
-of routes repaired and the updates they got) and without it (the network and the lookahead alone):
+of routes repaired and the updates they got) and without it (the network and the lookahead alone), and
+the same lookahead and repair from the hop heuristic instead of the network (:class:`HopHeuristic`, no
+learning: what the network adds):
 
 * ``agreement``: share of (weight, state) pairs, goal excluded, whose learned greedy action is optimal
   (within value iteration's tie tolerance: the metrics' rule);
@@ -48,7 +50,21 @@ from credtorch.planning.value_iteration import TIE_RTOL
 from credtorch.bench_scaling import action_agreement, grid_maps, street_maps
 
 HELD_OUT_SEED = 987_654  # no training run draws from it
-LOOKAHEADS = (0, 1, 2, 4, 8)
+LOOKAHEADS = (0, 1, 2, 4, 8, 16, 32)
+
+
+class HopHeuristic(torch.nn.Module):
+    """The baseline without learning: the cost-to-go ratio ``rho = 1``, i.e. ``D_0(s) = hops(s) x`` the map's
+    mean move cost (the scale the network predicts against, :func:`credtorch.nn.meta_policy.cost_to_go`).
+    Behind :class:`LearnedPlanner` it gets the same lookahead and loop repair as the network, so the two
+    rows at one lookahead differ only in where the Bellman updates start: what the network adds."""
+
+    def __init__(self, config) -> None:
+        super().__init__()
+        self.config = config
+
+    def forward(self, problem) -> torch.Tensor:  # [E, B, S]
+        return torch.ones_like(problem.scale)
 
 
 def maps_of(domain: str, held_out: int) -> dict[str, list]:
@@ -136,9 +152,13 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--out", type=Path, help="default results/meta_policy (the shipped networks' results; "
                                             "with --checkpoint, give another folder)")
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--lookaheads", type=int, nargs="+", default=list(LOOKAHEADS),
+                   help=f"exact Bellman updates after the network to score (default {' '.join(map(str, LOOKAHEADS))})")
     p.add_argument("--checkpoint", type=Path, help="a meta-policy checkpoint folder to score instead of the "
                                                    "shipped one (one domain: its own)")
     a = p.parse_args(argv)
+    if min(a.lookaheads) < 0:
+        p.error("--lookaheads: the number of exact Bellman updates cannot be negative")
     candidate = None
     if a.checkpoint is not None:
         if a.out is None:
@@ -148,7 +168,7 @@ def main(argv: list[str] | None = None) -> dict:
     a.out = a.out or Path("results/meta_policy")
     torch.set_num_threads(a.threads)
     a.out.mkdir(parents=True, exist_ok=True)
-    result: dict = {"weights_per_map": a.weights, "held_out_maps": a.held_out, "lookaheads": list(LOOKAHEADS)}
+    result: dict = {"weights_per_map": a.weights, "held_out_maps": a.held_out, "lookaheads": sorted(set(a.lookaheads))}
     previous = a.out / "metrics.json"
     if previous.is_file():  # a run over some domains keeps the others' results (same settings only)
         old = json.loads(previous.read_text())
@@ -165,8 +185,8 @@ def main(argv: list[str] | None = None) -> dict:
         out: dict = {"checkpoint_lookahead": shipped.lookahead, "groups": {}}
         for g, ms in groups.items():
             out["groups"][g] = {"maps": [m.name for m in ms][:10], "sizes": sorted({m.num_states for m in ms}),
-                                "by_lookahead": {}, "by_lookahead_no_repair": {}}
-            for k in LOOKAHEADS:
+                                "by_lookahead": {}, "by_lookahead_no_repair": {}, "heuristic_by_lookahead": {}}
+            for k in result["lookaheads"]:
                 for repair, key in ((True, "by_lookahead"), (False, "by_lookahead_no_repair")):
                     planner = LearnedPlanner(shipped.net, lookahead=k, repair=repair)
                     t = time.perf_counter()
@@ -176,6 +196,12 @@ def main(argv: list[str] | None = None) -> dict:
                         r["repair"] = planner.stats.as_dict()
                     out["groups"][g][key][str(k)] = r
                     print(f"{domain} {g} lookahead {k} repair {repair}: {r}", file=sys.stderr)
+                base = LearnedPlanner(HopHeuristic(shipped.net.config), lookahead=k)
+                t = time.perf_counter()
+                rows = [score(base, m, w) for m, w in zip(ms, weights[g])]
+                r = {**summarize(rows), "seconds": time.perf_counter() - t, "repair": base.stats.as_dict()}
+                out["groups"][g]["heuristic_by_lookahead"][str(k)] = r
+                print(f"{domain} {g} lookahead {k} hop heuristic: {r}", file=sys.stderr)
             out["groups"][g]["checked"] = checked(shipped, ms, weights[g])
         result[domain] = out
     (a.out / "metrics.json").write_text(json.dumps(result, indent=1) + "\n")
@@ -226,6 +252,22 @@ def write_report(result: dict, out: Path) -> None:
                 for k in sorted(by, key=int):
                     r = by[k]
                     lines.append(f"{_quality_cells(g, k, r)} {r['seconds']:.1f} |")
+        base = [(g, res["heuristic_by_lookahead"]) for g, res in result[d]["groups"].items()
+                if res.get("heuristic_by_lookahead")]
+        if base:
+            lines += ["", "No network (baseline): the same lookahead and loop repair from the hop heuristic "
+                      "`D_0 = hops x mean move cost`; agreement against the network's at the same lookahead:", "",
+                      "| maps | lookahead | agreement | gap % | median gap % | optimal | invalid | network's agreement "
+                      "| repaired routes | seconds |", "|---|---|---|---|---|---|---|---|---|---|"]
+            for g, by in base:
+                for k in sorted(by, key=int):
+                    r = by[k]
+                    net_r = result[d]["groups"][g]["by_lookahead"].get(k, {})
+                    lines.append(f"{_quality_cells(g, k, r)} {net_r.get('agreement', float('nan')):.4f} | "
+                                 f"{r['repair']['repaired_rate']:.3f} | {r['seconds']:.1f} |")
+                ks = sorted(by, key=int)
+                ax.plot([int(k) for k in ks], [by[k]["agreement"] for k in ks], "x:", color="gray", alpha=0.7,
+                        label=f"{g}, no network" if g == base[0][0] else None)
         lines += ["", "Checked planner (the shipped lookahead; exact: the learned policy's cost warm-starts exact "
                   "Bellman updates):", "",
                   "| maps | routes | fallback (route differs from the learned one) | learned route invalid | "

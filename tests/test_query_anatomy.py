@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import json
 from pathlib import Path
 
 import pytest
@@ -96,3 +97,41 @@ def test_bound_is_above_every_real_query_of_short_routes():
             d = (f[:, None] - f[None]).reshape(-1, 4)
             best = max(best, float(information_gain(d, full, belief.likelihood).max()))
     assert 0.3 < best <= G + 1e-9
+
+
+def test_design_search_asks_rr_afresh_for_every_user():
+    """RR keeps the pool of routes it drew at its first query; the design study must not reuse user 0's
+    pool for user 1: each user's RR value is the query ``cred compare-queries`` asks (compare.ask)."""
+    from credtorch.compare import ask, compare_seeds, query_seed, random_answer_beliefs, training_map
+    from credtorch.users import ground_truth_weights
+
+    res = _module("design_search").run("street", users=2, seed=7, variants=["rr"], answers=(3,))
+    env, train = training_map("street")
+    w = ground_truth_weights(train.feature_dim, 10, seed=7)
+    for u in range(2):
+        belief = random_answer_beliefs(train, w[u], 7, u, (3,))[3]
+        q, _ = ask("rr", "street", env, train, belief, query_seed(compare_seeds(7, u)[2], 3))
+        assert res["gains"]["3"]["rr"][u] == pytest.approx(float(q.info_gain), abs=1e-12)
+
+
+def test_design_search_rerun_of_one_variant_keeps_the_others(tmp_path):
+    mod = _module("design_search")
+    old = {"domain": "street", "seed": 7, "users": 2, "answers": [3], "variants": ["rr", "cr", "bo"],
+           "gains": {"3": {"rr": [0.1, 0.2], "cr": [0.3, 0.4], "bo": [0.5, 0.6]}},
+           "seconds": {"3": {"rr": [1, 1], "cr": [2, 2], "bo": [3, 3]}}}
+    path = tmp_path / "street.json"
+    path.write_text(json.dumps(old))
+    new = {**old, "variants": ["rr"], "gains": {"3": {"rr": [0.7, 0.8]}}, "seconds": {"3": {"rr": [9, 9]}}}
+    merged = mod.merge_previous(path, new)
+    assert merged["variants"] == ["rr", "cr", "bo"]
+    assert merged["gains"]["3"] == {"rr": [0.7, 0.8], "cr": [0.3, 0.4], "bo": [0.5, 0.6]}
+    assert merged["seconds"]["3"]["rr"] == [9, 9] and merged["seconds"]["3"]["bo"] == [3, 3]
+    other_seed = {**new, "seed": 8}  # other beliefs: nothing of the old run may be mixed in
+    assert mod.merge_previous(path, other_seed) == other_seed
+    assert mod.merge_previous(tmp_path / "absent.json", new) == new
+
+
+def test_meta_policy_evaluation_refuses_a_negative_lookahead(tmp_path):
+    with pytest.raises(SystemExit) as e:
+        _module("meta_policy").main(["--lookaheads", "-1", "--out", str(tmp_path)])
+    assert e.value.code == 2
