@@ -125,15 +125,15 @@ def network_files(method: str, domain: str, planner: str = "exact", design_space
 def network_fingerprints(method: str, domain: str, planner: str = "exact", design_space: str = "") -> dict[str, str]:
     """SHA-256 of each checkpoint of :func:`network_files`: its ``model.pt`` and the ``config.json`` beside
     it (which holds settings that change results, e.g. the meta-policy's lookahead), ``"missing"`` where a
-    file is absent, and under ``planner="learned"`` the learned planner's version (its loop repair changes
-    routes without a checkpoint change); so that a stored run can tell whether it was made with the
+    file is absent, and under ``planner="learned"`` or ``"checked"`` that planner's version (loop repair and
+    the checked planner's tie rule change routes without a checkpoint change); so that a stored run can tell whether it was made with the
     networks that would make it now."""
     fp = {role: _file_sha256(path) + "+" + _file_sha256(path.parent / "config.json")
           for role, path in network_files(method, domain, planner, design_space).items()}
-    if planner == "learned" and "meta_policy" in fp:  # the planner's own code changes its routes too
-        from credtorch.planning.learned import LEARNED_PLANNER_VERSION
+    if planner in ("learned", "checked") and "meta_policy" in fp:  # the planner's own code changes routes too
+        from credtorch.planning.learned import CHECKED_PLANNER_VERSION, LEARNED_PLANNER_VERSION
 
-        fp["learned_planner"] = LEARNED_PLANNER_VERSION
+        fp[f"{planner}_planner"] = LEARNED_PLANNER_VERSION if planner == "learned" else CHECKED_PLANNER_VERSION
     return fp
 
 

@@ -18,7 +18,8 @@ from credtorch.nn.meta_policy import (DEFAULT_CHECKPOINTS, MetaPolicyConfig, Pro
 from credtorch.nn.meta_policy_data import exact_targets, random_grid, random_street
 from credtorch.planning import ValueIteration, rollout
 from credtorch.planning.base import route_returns
-from credtorch.planning.learned import (LEARNED_PLANNER_VERSION, CheckedPlanner, LearnedPlanner, evaluate_policy,
+from credtorch.planning.learned import (CHECKED_PLANNER_VERSION, LEARNED_PLANNER_VERSION, CheckedPlanner,
+                                        LearnedPlanner, evaluate_policy,
                                         exact_cost_to_go, load_planner, route_is_simple)
 
 
@@ -118,6 +119,50 @@ def test_checked_planner_is_optimal_from_every_state(name, domain):
         assert bool((got >= q[:, s].amax(-1) - tol).all())
     st = planner.stats
     assert st.routes == 16 and 0 <= st.invalid <= st.fallback <= 16 and st.updates[0] >= 1
+
+
+@pytest.mark.parametrize("name,domain", MAPS)
+def test_checked_planner_takes_value_iterations_action_in_every_state(name, domain):
+    """``ties="exact"`` (the default): among optimal actions value iteration's (the lowest index), so the
+    checked planner's table is float64 value iteration's in every state, whatever the network; with
+    ``ties="learned"`` it keeps the learned action wherever that one is optimal."""
+    mdp = load_mdp(name)
+    w = _weights(mdp, n=16)
+    B, S = w.shape[0], mdp.num_states
+    vi = ValueIteration(torch.float64).plan(mdp, w)
+    vi_actions = torch.stack([vi.act(torch.full((1, B), s), torch.full((1,), 10 ** 6)) for s in range(S)], -1)
+    base = LearnedPlanner(_net(domain, mdp.feature_names, seed=3))
+    exact_ties = CheckedPlanner(base).plan(mdp, w)
+    reach = torch.isfinite(exact_ties.D)  # states that cannot reach the goal have no optimal action
+    reach[..., mdp.goal] = False
+    assert torch.equal(exact_ties.actions[reach], vi_actions[reach])
+    learned = CheckedPlanner(base, ties="learned").plan(mdp, w)
+    q = vi.q_values()  # [1, B, S, A]
+    tol = 1e-9 * mdp.goal_bonus
+    opt_learned = q.gather(3, learned.learned.unsqueeze(-1)).squeeze(-1) >= q.amax(-1) - tol
+    assert torch.equal(learned.actions[reach & opt_learned], learned.learned[reach & opt_learned])
+    with pytest.raises(ValueError, match="ties"):
+        CheckedPlanner(base, ties="random")
+
+
+def test_checked_planner_of_the_cli_ties_as_float32_value_iteration():
+    """``make_planner("checked", ...)`` stands in for ``--planner exact`` (float32 value iteration): near-zero
+    weights (MBP's first belief mean) make many routes differ by less than float32's tie band and more than
+    float64's, and there it must choose as float32 value iteration does, not as float64's."""
+    from credtorch.planning.learned import make_planner
+
+    mdp = load_mdp("arid_highlands")
+    w = 0.01 * _weights(mdp, n=100, seed=2)
+    B, S = w.shape[0], mdp.num_states
+    acts = {}
+    for dt in (torch.float32, torch.float64):
+        vi = ValueIteration(dt).plan(mdp, w)
+        acts[dt] = torch.stack([vi.act(torch.full((1, B), s), torch.full((1,), 10 ** 6)) for s in range(S)], -1)
+    cli = make_planner("checked", "gridworld").plan(mdp, w).actions
+    strict = CheckedPlanner(load_planner(domain="gridworld")).plan(mdp, w).actions  # float64's band
+    assert int((cli != acts[torch.float32]).sum()) <= 5  # float32 rounding at the band's edge only
+    assert int((strict != acts[torch.float64]).sum()) == 0
+    assert int((strict != acts[torch.float32]).sum()) >= 50
 
 
 def test_checked_planner_keeps_an_optimal_learned_route_and_batches_maps_of_different_sizes():
@@ -483,12 +528,13 @@ def test_a_stored_run_made_with_other_networks_is_stale(tmp_path):
     run = RunSpec("cr", "street_3x3", (0.1, 0.2, 0.3), 2, 0, ("sf_north",), planner="checked")
     spec = json.loads(json.dumps(__import__("dataclasses").asdict(run)))
     now = network_fingerprints("cr", "street", "checked")
-    assert set(now) == {"meta_policy"} and len(now["meta_policy"]) == 2 * 64 + 1  # model.pt + config.json
+    assert set(now) == {"meta_policy", "checked_planner"} and len(now["meta_policy"]) == 2 * 64 + 1  # model + config
+    assert now["checked_planner"] == CHECKED_PLANNER_VERSION
     assert network_fingerprints("cr", "street") == {} and network_fingerprints("rr", "street", "checked") == {}
     assert set(network_fingerprints("cred", "gridworld")) == {"surrogate", "grid_vae"}
     # a learned run also records the learned planner's version (loop repair changed its routes)
     learned = network_fingerprints("cr", "street", "learned")
-    assert learned == {**now, "learned_planner": LEARNED_PLANNER_VERSION}
+    assert learned == {"meta_policy": now["meta_policy"], "learned_planner": LEARNED_PLANNER_VERSION}
     path = run_file(tmp_path, run)
     for networks, resumes in ((now, True), ({"meta_policy": "0" * 64}, False), ({}, False), (None, False)):
         stored = {"spec": spec, "domain": "street", "log": []}

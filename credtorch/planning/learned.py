@@ -37,10 +37,20 @@
     ``D*`` (positive move costs: Bellman-Ford from above), so the result is exact (up to the tie
     tolerance: :func:`exact_cost_to_go`), whatever the network predicted. The network only decides how many updates that takes: one when ``pi`` is optimal
     everywhere, up to value iteration's own count (``S - 1`` at most) when it is useless. (3) The policy is
-    greedy in the exact ``cost + D*(next)`` with value iteration's tie tolerance and, among the optimal
-    actions, keeps the learned one where it is optimal (else the lowest index): its route from *any* state
-    is optimal (the epsilon-greedy MBP leaves the start's route), and it differs from the learned
-    planner's route exactly where that route was not optimal (a *fallback*). :attr:`CheckedPlanner.stats`
+    greedy in the exact ``cost + D*(next)`` with value iteration's tie tolerance, so its route from *any*
+    state is optimal (the epsilon-greedy MBP leaves the start's route). Among optimal actions it takes, by
+    default (``ties="exact"``), value iteration's: the lowest index within ``ValueIteration(tie_dtype)``'s
+    tie band, so its routes are value iteration's routes. :func:`make_planner` gives ``--planner checked``
+    float32's band, as ``--planner exact`` plans in float32: near-zero weights (MBP's first belief mean)
+    make many routes differ by less than float32's band and more than float64's, and with float64's band
+    the checked planner took other routes there than the exact one (every MBP run of a seed differed from
+    its first query). Float32's band admits actions up to ``2e-6 B`` worse per move; the metrics plan
+    with float64's. With ``ties="learned"`` it keeps
+    the learned action where that is optimal: then it differs from the learned planner's route exactly
+    where that route was not optimal, but where optimal routes tie it may take another than value
+    iteration, and MBP, whose epsilon-greedy rollouts meet many tied states on GridWorld, asks other
+    questions (``results/meta_policy/checked_vs_exact.md``). A *fallback* is a route from the start that
+    differs from the learned planner's. :attr:`CheckedPlanner.stats`
     counts routes, fallbacks, learned routes that never arrive or revisit a state, and the updates used.
     A cheaper *certificate* was tried first: from the learned ``D``, ``h = (1 - lambda) D`` with
     ``lambda = delta / (delta + c_min)`` (``delta`` the largest Bellman violation, ``c_min`` the smallest
@@ -63,12 +73,15 @@ from torch import Tensor, nn
 from credtorch.envs.mdp import MDPBatch, TabularMDP
 from credtorch.nn.meta_policy import DEFAULT_CHECKPOINTS, Problem, cost_to_go, load_meta_policy
 from credtorch.planning.base import Planner, Policy
-from credtorch.planning.value_iteration import TIE_RTOL, ValueIteration, greedy_actions
+from credtorch.planning.value_iteration import TIE_RTOL, ValueIteration, greedy_actions, tie_tolerance
 
 
 #: Recorded in a ``--planner learned`` run's network fingerprints (:func:`credtorch.methods.network_fingerprints`):
 #: bump it when the learned planner's routes change without a checkpoint change. 2: loop repair.
 LEARNED_PLANNER_VERSION = "2-loop-repair"
+#: The same for ``--planner checked``. 2: value iteration's tie rule among optimal actions (before: the
+#: learned action's).
+CHECKED_PLANNER_VERSION = "2-exact-ties"
 
 
 class LearnedPolicy(Policy):
@@ -319,20 +332,35 @@ def exact_cost_to_go(problem: Problem, D0: Tensor) -> tuple[Tensor, int]:
     raise RuntimeError("Bellman updates did not settle within S + 1 sweeps")  # impossible: positive costs
 
 
-class CheckedPolicy(Policy):
-    """Greedy in the exact ``cost + D*(next)``; among the optimal actions the learned one where it is
-    optimal, else the lowest index. ``D`` ``[E, B, S]`` exact, ``learned`` ``[E, B, S]`` the learned actions."""
+#: how :class:`CheckedPolicy` chooses among optimal actions: ``"exact"``, value iteration's rule (the
+#: lowest index), so its routes are exact value iteration's; ``"learned"``, the learned action where it is
+#: optimal (else the lowest index)
+CHECKED_TIES: tuple[str, ...] = ("exact", "learned")
 
-    def __init__(self, problem: Problem, D: Tensor, learned: Tensor) -> None:
+
+class CheckedPolicy(Policy):
+    """Greedy in the exact ``cost + D*(next)``; among the optimal actions (within ``tie_tolerance(tie_dtype)
+    * B`` of the best, value iteration's band for that dtype) the lowest index (``ties="exact"``) or the
+    learned one where it is optimal (``ties="learned"``, else the lowest index). ``D`` ``[E, B, S]`` exact,
+    ``learned`` ``[E, B, S]`` the learned actions."""
+
+    def __init__(self, problem: Problem, D: Tensor, learned: Tensor, ties: str = "exact",
+                 tie_dtype: torch.dtype = torch.float64) -> None:
+        if ties not in CHECKED_TIES:
+            raise ValueError(f"ties must be one of {CHECKED_TIES}, got {ties!r}")
         self.problem, self.D, self.learned = problem, D, learned
         self.batch, self.weights = problem.batch, problem.weights
         E = problem.cost.shape[0]
         total = _move_totals(problem, D)  # [E, B, S, A]
-        tol = (TIE_RTOL[torch.float64] * self.batch.goal_bonus).view(E, 1, 1, 1)
+        tol = (tie_tolerance(tie_dtype) * self.batch.goal_bonus).view(E, 1, 1, 1)
         optimal = total <= total.amin(-1, keepdim=True) + tol
-        keep = optimal.gather(3, learned.unsqueeze(-1)).squeeze(-1)
-        #: the action of every state, ``[E, B, S]``: the policy is a table, so ``act`` is a lookup
-        self.actions = torch.where(keep, learned, optimal.to(torch.int8).argmax(-1))
+        lowest = optimal.to(torch.int8).argmax(-1)
+        if ties == "exact":
+            #: the action of every state, ``[E, B, S]``: the policy is a table, so ``act`` is a lookup
+            self.actions = lowest
+        else:
+            keep = optimal.gather(3, learned.unsqueeze(-1)).squeeze(-1)
+            self.actions = torch.where(keep, learned, lowest)
 
     def act(self, states: Tensor, steps_left: Tensor) -> Tensor:
         E, B = states.shape
@@ -342,8 +370,10 @@ class CheckedPolicy(Policy):
 class CheckedPlanner(Planner):
     """The learned planner made exact: its policy warm-starts exact Bellman updates (module docstring)."""
 
-    def __init__(self, learned: LearnedPlanner) -> None:
-        self.learned = learned
+    def __init__(self, learned: LearnedPlanner, ties: str = "exact", tie_dtype: torch.dtype = torch.float64) -> None:
+        if ties not in CHECKED_TIES:
+            raise ValueError(f"ties must be one of {CHECKED_TIES}, got {ties!r}")
+        self.learned, self.ties, self.tie_dtype = learned, ties, tie_dtype
         self.stats = CheckStats()
 
     def plan(self, mdps: TabularMDP | MDPBatch, weights: Tensor) -> CheckedPolicy:
@@ -352,7 +382,7 @@ class CheckedPlanner(Planner):
         learned_actions = policy.actions()  # [E, B, S], what the learned policy's act() returns
         D_pi = evaluate_policy(problem, learned_actions)
         D, updates = exact_cost_to_go(problem, D_pi)
-        checked = CheckedPolicy(problem, D, learned_actions)
+        checked = CheckedPolicy(problem, D, learned_actions, self.ties, self.tie_dtype)
         # the route from the start differs from the learned one iff it meets a state where the two policies
         # act differently: OR of that along the checked policy's moves (pointer doubling, no rollout)
         E = problem.cost.shape[0]
@@ -373,10 +403,10 @@ class CheckedPlanner(Planner):
 
 
 def load_planner(path: str | Path | None = None, domain: str | None = None, *, checked: bool = False,
-                 lookahead: int | None = None) -> Planner:
+                 lookahead: int | None = None, tie_dtype: torch.dtype = torch.float64) -> Planner:
     """A ready :class:`Planner` from a meta-policy checkpoint directory (``config.json`` + ``model.pt``,
     read with ``weights_only=True``): ``path``, or the shipped ``checkpoints/meta_policy/<domain>``.
-    ``checked`` wraps it in a :class:`CheckedPlanner`; ``lookahead`` defaults to the checkpoint's
+    ``checked`` wraps it in a :class:`CheckedPlanner` (with ``tie_dtype``'s tie band); ``lookahead`` defaults to the checkpoint's
     ``planner.lookahead`` (0 when absent); loop repair is on unless the checkpoint's ``planner.repair`` is
     false."""
     if path is None:
@@ -386,7 +416,7 @@ def load_planner(path: str | Path | None = None, domain: str | None = None, *, c
     net, meta = load_meta_policy(path)
     k = int(meta.get("planner", {}).get("lookahead", 0)) if lookahead is None else lookahead
     planner = LearnedPlanner(net, lookahead=k, config=meta, repair=bool(meta.get("planner", {}).get("repair", True)))
-    return CheckedPlanner(planner) if checked else planner
+    return CheckedPlanner(planner, tie_dtype=tie_dtype) if checked else planner
 
 
 #: ``--planner`` choices: exact value iteration, the shipped meta-policy, or the meta-policy made exact
@@ -396,11 +426,13 @@ PLANNERS: tuple[str, ...] = ("exact", "learned", "checked")
 
 def make_planner(name: str, domain: str, dtype: torch.dtype = torch.float32) -> Planner:
     """The planner called ``name`` (:data:`PLANNERS`) for ``domain``; the learned ones load the shipped
-    checkpoint ``checkpoints/meta_policy/<domain>`` (a :class:`CredError` when it is missing)."""
+    checkpoint ``checkpoints/meta_policy/<domain>`` (a :class:`CredError` when it is missing). The checked
+    one takes ``ValueIteration(dtype)``'s tie band (float32's by default, as ``"exact"``), so that it
+    chooses among optimal actions as the exact planner it stands in for does."""
     from credtorch.errors import CredError
 
     if name == "exact":
         return ValueIteration(dtype)
     if name not in PLANNERS:
         raise CredError(f"unknown planner {name!r} (choose from {', '.join(PLANNERS)})")
-    return load_planner(domain=domain, checked=name == "checked")
+    return load_planner(domain=domain, checked=name == "checked", tie_dtype=dtype)
