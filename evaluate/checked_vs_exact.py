@@ -1,18 +1,19 @@
 """The experiment with ``--planner checked`` against ``--planner exact``: is Table I the same, paired by user?
 
     cred experiment --domain gridworld --seed 0 --planner checked --methods mbp cr cred --out results/meta_policy/checked/gridworld
+    cred experiment --domain street --seed 0 --planner checked --methods mbp cr cred --out results/meta_policy/checked/street
     python evaluate/checked_vs_exact.py \\
-        --pair gridworld results/route_cost/seed0/gridworld/results.json results/meta_policy/checked/gridworld/results.json \\
+        --pair gridworld results/cred_surrogate/seed0/gridworld/results.json results/meta_policy/checked/gridworld/results.json \\
         --pair street results/cred_surrogate/seed0/street/results.json results/meta_policy/checked/street/results.json \\
         --out results/meta_policy/checked_vs_exact.md
 
 The same users (same seed: the same ground-truth weights and answer streams) run once with each planner.
-The exact reference must hold the same methods as the checked run was made with: for the street maps,
-``results/cred_surrogate`` (CRED with the surrogate design); the GridWorld pair predates the surrogate and
-has CRED with BO on both sides.
-The checked planner's routes are exact-optimal (:class:`credtorch.planning.learned.CheckedPlanner`); where
-several routes tie within value iteration's tolerance it keeps the learned planner's choice, so queries,
-answers and beliefs may differ from the exact run's, and the question is whether the final metrics do. For
+The exact reference must hold the same methods as the checked run was made with: ``results/cred_surrogate``
+(CRED with the surrogate design, the other methods as in ``results/route_cost``).
+The checked planner's routes are exact-optimal (:class:`credtorch.planning.learned.CheckedPlanner`), and
+among tied routes it takes value iteration's, with the float32 tie band ``--planner exact`` uses; float32
+rounding at the band's edge can still send a run elsewhere, so queries, answers and beliefs may differ
+from the exact run's, and the question is whether the final metrics do. For
 each domain, method and Table I metric (test maps, last iteration; a user's value is their mean over the
 test maps): the mean of each planner, the paired difference checked - exact with its 95 % bootstrap
 interval over users, and a two-sided paired Wilcoxon test, Holm-corrected over all comparisons of the
