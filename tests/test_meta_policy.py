@@ -475,7 +475,8 @@ def test_shipped_checkpoint_loads_and_checked_planner_is_optimal_on_the_test_map
         assert torch.allclose(route_returns(ro, w[None]), route_returns(exact, w[None]), atol=1e-9 * mdp.goal_bonus)
 
 
-@pytest.mark.parametrize("name,weights", [("arid_highlands", "-0.5,-0.2,-0.6,-0.3"), ("sf_north", "-0.2,-0.5,-0.8")])
+@pytest.mark.parametrize("name,weights", [("arid_highlands", "-0.5,-0.2,-0.6,-0.3"), ("sf_north", "-0.2,-0.5,-0.8"),
+                                          ("arid_highlands", "0.001,-0.001,0.002,0")])  # near zero: many ties
 def test_cred_plan_planner_option_prints_the_same_json(name, weights, capsys):
     from credtorch.cli import main
 
@@ -491,6 +492,7 @@ def test_cred_plan_planner_option_prints_the_same_json(name, weights, capsys):
         assert check["planner"] == planner and check["gap"] >= -1e-9
         if planner == "checked":
             assert abs(out["return"] - exact["return"]) <= 1e-9 * exact["goal_bonus"] and abs(check["gap"]) < 1e-6
+            assert out["states"] == exact["states"]  # among tied routes, the exact planner's
         else:
             assert isinstance(check["repaired"], bool) and out["reached_goal"]
 
