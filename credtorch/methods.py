@@ -133,7 +133,7 @@ def network_fingerprints(method: str, domain: str, planner: str = "exact", desig
     if planner in ("learned", "checked") and "meta_policy" in fp:  # the planner's own code changes routes too
         from credtorch.planning.learned import CHECKED_PLANNER_VERSION, LEARNED_PLANNER_VERSION
 
-        fp[f"{planner}_planner"] = LEARNED_PLANNER_VERSION if planner == "learned" else CHECKED_PLANNER_VERSION
+        fp[f"{planner}_planner"] = {"learned": LEARNED_PLANNER_VERSION, "checked": CHECKED_PLANNER_VERSION}[planner]
     return fp
 
 

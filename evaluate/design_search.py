@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from credtorch.compare import compare_seeds, query_seed, random_answer_beliefs, training_map
+from credtorch.compare import ask, compare_seeds, query_seed, random_answer_beliefs, training_map
 from credtorch.methods import design_space, make_generator
 from credtorch.queries.counterfactual import Counterfactual
 from credtorch.queries.design import EnvironmentDesign, SurrogateDesign, SurrogateDesignConfig
@@ -43,7 +43,8 @@ ROOT = Path(__file__).resolve().parents[1]
 VARIANTS = ("rr", "cr", "bo", "surrogate", "surrogate-noascent", "surrogate-big", "surrogate-checks",
             "surrogate-samples", "bo-graph", "surrogate-graph")
 GRAPH_VARIANTS = ("bo-graph", "surrogate-graph")
-#: variants whose generator keeps state between queries (RR's pool), so each query gets a fresh one
+#: variants whose generator keeps state between queries (RR keeps the pool of routes it drew at its first
+#: query), so each query gets a fresh one, its pool from this query's seed (not user 0's)
 FRESH_PER_QUERY = ("rr",)
 
 
@@ -83,7 +84,7 @@ def run(domain: str, users: int, seed: int, variants: list[str], answers=(3, 10)
 
     env, train = training_map(domain)
     weights = ground_truth_weights(train.feature_dim, 10, seed=seed)[:users]
-    gens = {v: build(v, domain, env) for v in variants}
+    gens = {v: build(v, domain, env) for v in variants if v not in FRESH_PER_QUERY}
     gains = {k: {v: [] for v in variants} for k in answers}
     secs = {k: {v: [] for v in variants} for k in answers}
     for u in range(users):
@@ -91,13 +92,14 @@ def run(domain: str, users: int, seed: int, variants: list[str], answers=(3, 10)
         base = compare_seeds(seed, u)[2]
         for k in answers:
             for v in variants:
-                g = torch.Generator().manual_seed(query_seed(base, k))
-                # RR keeps the pool of random routes it drew at its first query; built per query, as
-                # ``cred compare-queries`` asks it, its pool comes from this query's seed (not user 0's)
-                gen = build(v, domain, env) if v in FRESH_PER_QUERY else gens[v]
-                t0 = time.perf_counter()
-                q = gen.propose(beliefs[k], train, g)
-                secs[k][v].append(time.perf_counter() - t0)
+                qs = query_seed(base, k)
+                if v in FRESH_PER_QUERY:  # built per query, as ``cred compare-queries`` asks it
+                    q, sec = ask(v, domain, env, train, beliefs[k], qs)
+                else:
+                    t0 = time.perf_counter()
+                    q = gens[v].propose(beliefs[k], train, torch.Generator().manual_seed(qs))
+                    sec = time.perf_counter() - t0
+                secs[k][v].append(sec)
                 gains[k][v].append(float(q.info_gain))
             print(f"user {u} k {k}: " + "  ".join(f"{v} {gains[k][v][-1]:.3f} ({secs[k][v][-1]:.2f}s)"
                                                   for v in variants), flush=True)

@@ -35,6 +35,14 @@ def _weights(mdp, n=12, seed=0):
     return sample_unit_ball(n, mdp.feature_dim, torch.Generator().manual_seed(seed))
 
 
+def _vi_actions(mdp, w, dtype=torch.float64):
+    """Value iteration's greedy action in every state, ``[1, B, S]``."""
+    vi = ValueIteration(dtype).plan(mdp, w)
+    B = w.shape[0]
+    return vi, torch.stack([vi.act(torch.full((1, B), s), torch.full((1,), 10 ** 6))
+                            for s in range(mdp.num_states)], -1)
+
+
 @pytest.mark.parametrize("name,domain", MAPS)
 def test_bellman_update_matches_one_value_iteration_backup(name, domain):
     mdp = load_mdp(name)
@@ -128,9 +136,7 @@ def test_checked_planner_takes_value_iterations_action_in_every_state(name, doma
     ``ties="learned"`` it keeps the learned action wherever that one is optimal."""
     mdp = load_mdp(name)
     w = _weights(mdp, n=16)
-    B, S = w.shape[0], mdp.num_states
-    vi = ValueIteration(torch.float64).plan(mdp, w)
-    vi_actions = torch.stack([vi.act(torch.full((1, B), s), torch.full((1,), 10 ** 6)) for s in range(S)], -1)
+    vi, vi_actions = _vi_actions(mdp, w)
     base = LearnedPlanner(_net(domain, mdp.feature_names, seed=3))
     exact_ties = CheckedPlanner(base).plan(mdp, w)
     reach = torch.isfinite(exact_ties.D)  # states that cannot reach the goal have no optimal action
@@ -153,11 +159,7 @@ def test_checked_planner_of_the_cli_ties_as_float32_value_iteration():
 
     mdp = load_mdp("arid_highlands")
     w = 0.01 * _weights(mdp, n=100, seed=2)
-    B, S = w.shape[0], mdp.num_states
-    acts = {}
-    for dt in (torch.float32, torch.float64):
-        vi = ValueIteration(dt).plan(mdp, w)
-        acts[dt] = torch.stack([vi.act(torch.full((1, B), s), torch.full((1,), 10 ** 6)) for s in range(S)], -1)
+    acts = {dt: _vi_actions(mdp, w, dt)[1] for dt in (torch.float32, torch.float64)}
     cli = make_planner("checked", "gridworld").plan(mdp, w).actions
     strict = CheckedPlanner(load_planner(domain="gridworld")).plan(mdp, w).actions  # float64's band
     assert int((cli != acts[torch.float32]).sum()) <= 5  # float32 rounding at the band's edge only

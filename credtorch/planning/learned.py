@@ -338,6 +338,12 @@ def exact_cost_to_go(problem: Problem, D0: Tensor) -> tuple[Tensor, int]:
 CHECKED_TIES: tuple[str, ...] = ("exact", "learned")
 
 
+def _check_ties(ties: str) -> str:
+    if ties not in CHECKED_TIES:
+        raise ValueError(f"ties must be one of {CHECKED_TIES}, got {ties!r}")
+    return ties
+
+
 class CheckedPolicy(Policy):
     """Greedy in the exact ``cost + D*(next)``; among the optimal actions (within ``tie_tolerance(tie_dtype)
     * B`` of the best, value iteration's band for that dtype) the lowest index (``ties="exact"``) or the
@@ -346,8 +352,7 @@ class CheckedPolicy(Policy):
 
     def __init__(self, problem: Problem, D: Tensor, learned: Tensor, ties: str = "exact",
                  tie_dtype: torch.dtype = torch.float64) -> None:
-        if ties not in CHECKED_TIES:
-            raise ValueError(f"ties must be one of {CHECKED_TIES}, got {ties!r}")
+        _check_ties(ties)
         self.problem, self.D, self.learned = problem, D, learned
         self.batch, self.weights = problem.batch, problem.weights
         E = problem.cost.shape[0]
@@ -371,9 +376,7 @@ class CheckedPlanner(Planner):
     """The learned planner made exact: its policy warm-starts exact Bellman updates (module docstring)."""
 
     def __init__(self, learned: LearnedPlanner, ties: str = "exact", tie_dtype: torch.dtype = torch.float64) -> None:
-        if ties not in CHECKED_TIES:
-            raise ValueError(f"ties must be one of {CHECKED_TIES}, got {ties!r}")
-        self.learned, self.ties, self.tie_dtype = learned, ties, tie_dtype
+        self.learned, self.ties, self.tie_dtype = learned, _check_ties(ties), tie_dtype
         self.stats = CheckStats()
 
     def plan(self, mdps: TabularMDP | MDPBatch, weights: Tensor) -> CheckedPolicy:
