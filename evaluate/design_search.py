@@ -16,7 +16,11 @@ variant asks one CRED query with the same query seed; RR and CR are the referenc
   screened ones);
 - ``surrogate-samples``: four times the belief samples in the surrogate's gain;
 - ``bo-graph`` and ``surrogate-graph``: BO and :class:`SurrogateDesign` in the street graph VAE's latent
-  space (:mod:`credtorch.queries.graph_design`; street only).
+  space (:mod:`credtorch.queries.graph_design`; street only);
+- ``exact-search``: a diagnostic, not a method (about 40x a query's time): :class:`ExactSearch`, the
+  default design's exactly checked environments refined by an evolution strategy on the *exact* gain
+  (2,560 more exact evaluations). It asks whether the design space holds queries that beat RR, which a
+  better optimiser could find, or whether the space itself is the limit.
 
 Writes ``results/design_search/<domain>.json`` and ``.md``: mean information gain over users (95 %
 bootstrap interval), mean seconds, and each variant minus ``bo`` (paired Wilcoxon over users).
@@ -41,11 +45,47 @@ from credtorch.users import ground_truth_weights
 
 ROOT = Path(__file__).resolve().parents[1]
 VARIANTS = ("rr", "cr", "bo", "surrogate", "surrogate-noascent", "surrogate-big", "surrogate-checks",
-            "surrogate-samples", "bo-graph", "surrogate-graph")
+            "surrogate-samples", "bo-graph", "surrogate-graph", "exact-search")
 GRAPH_VARIANTS = ("bo-graph", "surrogate-graph")
 #: variants whose generator keeps state between queries (RR keeps the pool of routes it drew at its first
 #: query), so each query gets a fresh one, its pool from this query's seed (not user 0's)
 FRESH_PER_QUERY = ("rr",)
+
+
+class ExactSearch(SurrogateDesign):
+    """The default surrogate design, then an elitist evolution strategy on the exact gain.
+
+    The exact best-pair gain ``F(theta)`` (:class:`SurrogateDesign`) is piecewise smooth in ``theta``: while
+    the counterfactual weights ``W`` keep their routes, the routes' features move continuously with the
+    environment (on the street network they are sums of the design's street parameters). So local search
+    on exact evaluations climbs it where the surrogate's gradient is wrong. From the ``exact_checks * 3 / 2``
+    candidates of the default design, each of ``generations`` generations perturbs each of the ``elite``
+    best points found so far ``children`` times with Gaussian steps of ``sigma * decay ** g`` in the unit
+    box (clipped, rounded to the design's ``1 / grid`` lattice) and evaluates CR exactly in every child
+    with the same ``W``; the best exact query over everything evaluated is returned (ties: the first).
+    """
+
+    def __init__(self, *args, generations: int = 40, elite: int = 8, children: int = 8,
+                 sigma: float = 0.08, decay: float = 0.93, **kw) -> None:
+        super().__init__(*args, **kw)
+        self.generations, self.elite, self.children, self.sigma, self.decay = (
+            generations, elite, children, sigma, decay)
+
+    def design(self, belief, rng: torch.Generator):
+        W, X = self.candidates(belief, rng)
+        queries = self.inner.queries_for_weights(belief, self.environments(X), W)
+        gain = torch.tensor([q.info_gain for q in queries], dtype=torch.float64)
+        grid = self.config.grid
+        for g in range(self.generations):
+            top = torch.sort(-gain, stable=True).indices[: self.elite]
+            parents = X[top].repeat_interleave(self.children, dim=0)  # [elite * children, d]
+            step = torch.randn(parents.shape, generator=rng, dtype=torch.float64) * self.sigma * self.decay ** g
+            kids = torch.round((parents + step).clamp(0.0, 1.0) * grid) / grid
+            new = self.inner.queries_for_weights(belief, self.environments(kids), W)
+            X = torch.cat([X, kids])
+            queries += new
+            gain = torch.cat([gain, torch.tensor([q.info_gain for q in new], dtype=torch.float64)])
+        return self.best(queries)
 
 
 def build(variant: str, domain: str, env):
@@ -76,7 +116,7 @@ def build(variant: str, domain: str, env):
     elif variant == "surrogate-big":
         cfg = replace(cfg, screen=2 * cfg.screen, starts=2 * cfg.starts, steps=2 * cfg.steps,
                       exact_checks=2 * cfg.exact_checks)
-    return SurrogateDesign(Counterfactual(), space, net, cfg)
+    return (ExactSearch if variant == "exact-search" else SurrogateDesign)(Counterfactual(), space, net, cfg)
 
 
 def run(domain: str, users: int, seed: int, variants: list[str], answers=(3, 10)) -> dict:

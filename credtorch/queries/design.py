@@ -325,6 +325,12 @@ class SurrogateDesign(_Designer):
         return information_gain(psi.reshape(S * P, D), samples, likelihood).view(S, P).amax(dim=1)
 
     def design(self, belief: Belief, rng: torch.Generator) -> Query:
+        W, cand = self.candidates(belief, rng)
+        return self.best(self.inner.queries_for_weights(belief, self.environments(cand), W))
+
+    def candidates(self, belief: Belief, rng: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        """Steps 1-3: ``(W, cand)``, CR's counterfactual weights ``[M, D]`` and the unit-box points
+        ``[exact_checks + exact_checks // 2, d]`` to be checked exactly with them."""
         from credtorch.metrics import evenly_spaced
 
         cfg = self.config
@@ -347,8 +353,7 @@ class SurrogateDesign(_Designer):
         U = torch.round(U.detach() * cfg.grid) / cfg.grid
         with torch.no_grad():
             order = ranked_by_gain(self.surrogate_gain(U, Ws, samples, like))
-        cand = torch.cat([U[order[: cfg.exact_checks]], U0[order0[: cfg.exact_checks // 2]]])
-        return self.best(self.inner.queries_for_weights(belief, self.environments(cand), W))
+        return W, torch.cat([U[order[: cfg.exact_checks]], U0[order0[: cfg.exact_checks // 2]]])
 
 
 def ranked_by_gain(gains: torch.Tensor) -> torch.Tensor:
