@@ -15,6 +15,8 @@ variant asks one CRED query with the same query seed; RR and CR are the referenc
 - ``surrogate-checks``: every refined start checked exactly (``exact_checks = starts``, plus half as many
   screened ones);
 - ``surrogate-samples``: four times the belief samples in the surrogate's gain;
+- ``surrogate-m40``: CR with M = 40 counterfactual weights (of N = 200 drawn) instead of 20 (of 100):
+  780 pairs per checked environment instead of 190;
 - ``bo-graph`` and ``surrogate-graph``: BO and :class:`SurrogateDesign` in the street graph VAE's latent
   space (:mod:`credtorch.queries.graph_design`; street only);
 - ``exact-search``: a diagnostic, not a method (about 40x a query's time): :class:`ExactSearch`, the
@@ -39,13 +41,13 @@ import torch
 
 from credtorch.compare import ask, compare_seeds, query_seed, random_answer_beliefs, training_map
 from credtorch.methods import design_space, make_generator
-from credtorch.queries.counterfactual import Counterfactual
+from credtorch.queries.counterfactual import Counterfactual, CounterfactualConfig
 from credtorch.queries.design import EnvironmentDesign, SurrogateDesign, SurrogateDesignConfig
 from credtorch.users import ground_truth_weights
 
 ROOT = Path(__file__).resolve().parents[1]
 VARIANTS = ("rr", "cr", "bo", "surrogate", "surrogate-noascent", "surrogate-big", "surrogate-checks",
-            "surrogate-samples", "bo-graph", "surrogate-graph", "exact-search")
+            "surrogate-samples", "surrogate-m40", "bo-graph", "surrogate-graph", "exact-search")
 GRAPH_VARIANTS = ("bo-graph", "surrogate-graph")
 #: variants whose generator keeps state between queries (RR keeps the pool of routes it drew at its first
 #: query), so each query gets a fresh one, its pool from this query's seed (not user 0's)
@@ -116,7 +118,9 @@ def build(variant: str, domain: str, env):
     elif variant == "surrogate-big":
         cfg = replace(cfg, screen=2 * cfg.screen, starts=2 * cfg.starts, steps=2 * cfg.steps,
                       exact_checks=2 * cfg.exact_checks)
-    return (ExactSearch if variant == "exact-search" else SurrogateDesign)(Counterfactual(), space, net, cfg)
+    inner = Counterfactual(CounterfactualConfig(num_samples=200, num_diverse=40)) if variant == "surrogate-m40" \
+        else Counterfactual()
+    return (ExactSearch if variant == "exact-search" else SurrogateDesign)(inner, space, net, cfg)
 
 
 def run(domain: str, users: int, seed: int, variants: list[str], answers=(3, 10)) -> dict:
