@@ -85,11 +85,18 @@ def maze_terrain(H: int, W: int, kind: str, rng: np.random.Generator) -> np.ndar
     return np.where(open_cell, corridor, fill).astype(np.int64)
 
 
-def maps_of(space: str, n: int, env, rng: torch.Generator) -> list:
-    """``n`` maps of ``space`` (module docstring) with ``env``'s start and goal."""
+def maps_of(space: str, n: int, env, rng: torch.Generator, vae_dir: Path | None = None) -> list:
+    """``n`` maps of ``space`` (module docstring) with ``env``'s start and goal; ``vae_dir``: the grid VAE
+    checkpoint whose latent box ``vae`` is (default: the shipped one, CRED's design space)."""
     H, W = env.shape
     if space == "vae":
-        ds = design_space("gridworld", env)
+        if vae_dir is None:
+            ds = design_space("gridworld", env)
+        else:
+            from credtorch.nn.grid_vae import load_grid_vae
+            from credtorch.queries.design import GridLatentDesignSpace
+
+            ds = GridLatentDesignSpace(load_grid_vae(vae_dir), env)
         lo, hi = ds.bounds
         return ds.environments(lo + torch.rand(n, ds.dim, generator=rng, dtype=torch.float64) * (hi - lo))
     if space.startswith("maze"):
@@ -104,7 +111,7 @@ def maps_of(space: str, n: int, env, rng: torch.Generator) -> list:
 
 
 def screen(users: int, maps: int, seed: int, answers=(3, 10), chunk: int = 256,
-           spaces: tuple[str, ...] = SPACES) -> dict:
+           spaces: tuple[str, ...] = SPACES, vae_dir: Path | None = None) -> dict:
     env, train = training_map("gridworld")
     weights = ground_truth_weights(train.feature_dim, 10, seed=seed)[:users]
     cr = Counterfactual()
@@ -123,7 +130,7 @@ def screen(users: int, maps: int, seed: int, answers=(3, 10), chunk: int = 256,
             for s in spaces:
                 i = SPACES.index(s)  # each space's maps depend on the query and the space, not on the others run
                 mdps = [m.with_model(train.model.name) for m in
-                        maps_of(s, maps, env, torch.Generator().manual_seed(qs + 1 + i))]
+                        maps_of(s, maps, env, torch.Generator().manual_seed(qs + 1 + i), vae_dir)]
                 best, size = 0.0, 0.0
                 for c in range(0, maps, chunk):
                     for q in cr.queries_for_weights(beliefs[k], MDPBatch.of(mdps[c:c + chunk]), w):
@@ -133,6 +140,8 @@ def screen(users: int, maps: int, seed: int, answers=(3, 10), chunk: int = 256,
                 out["best_size"][str(k)][s].append(size)
             print(f"user {u} k {k}: rr {out['rr'][str(k)][-1]:.3f} "
                   + " ".join(f"{s} {out['best'][str(k)][s][-1]:.3f}" for s in spaces), flush=True)
+    if vae_dir is not None:
+        out["vae_dir"] = str(vae_dir)
     return out
 
 

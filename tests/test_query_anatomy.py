@@ -235,3 +235,31 @@ def test_exact_search_starts_from_the_default_design_and_only_climbs():
     assert len(es.last_trace) == n0 + 3 * 2 * 3
     assert es.last_trace[:n0] == base.last_trace  # the default design's candidates, evaluated the same
     assert q.info_gain >= q0.info_gain and q.info_gain == max(es.last_trace)
+
+
+def test_grid_vae_reconstruction_scores_recall_and_precision_per_terrain():
+    mod = _module("grid_vae_candidate")
+
+    class Stub:  # "reconstructs" every brick cell as gravel and everything else as it is
+        def one_hot(self, t):
+            return t
+
+        def encode(self, x):
+            return x, None
+
+        def decode_terrain(self, z):
+            return torch.where(z == 0, 1, z)
+
+    maps = torch.tensor([[[0, 1], [2, 3]], [[0, 0], [1, 3]]])
+    r = mod.reconstruction(Stub(), maps)
+    assert r["accuracy"] == pytest.approx(5 / 8)
+    assert r["recall"]["brick"] == 0.0 and r["recall"]["gravel"] == 1.0 and r["recall"]["grass"] == 1.0
+    assert r["precision"]["gravel"] == pytest.approx(2 / 5) and r["precision"]["brick"] == 0.0
+
+
+def test_grid_vae_candidate_refuses_a_missing_checkpoint(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        _module("grid_vae_candidate").main(["--candidate", str(tmp_path / "none"), "--out", str(tmp_path / "o")])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no config.json" in err[0] and not (tmp_path / "o").exists()
