@@ -32,9 +32,11 @@ DESIGN_SPACES: dict[str, str] = {"grid_vae_latent": "gridworld", "street_params"
                                  "street_graph_vae_latent": "street"}
 
 
-def design_space(domain: str, template=None, name: str | None = None) -> DesignSpace:
+def design_space(domain: str, template=None, name: str | None = None, grid_vae=None) -> DesignSpace:
     """The environment-design space ``name`` (default: the domain's first in :data:`DESIGN_SPACES`: the
-    grid VAE's latent space, or the 36 street params)."""
+    grid VAE's latent space, or the 36 street params). ``grid_vae``: a grid VAE checkpoint folder whose
+    latent space ``grid_vae_latent`` is, instead of the shipped ``checkpoints/grid_vae`` (for studies of a
+    candidate; the space's fingerprint records the decoder either way)."""
     name = resolved_design_space(domain, name or "")
     if name == "street_params":
         return StreetDesignSpace()
@@ -48,7 +50,7 @@ def design_space(domain: str, template=None, name: str | None = None) -> DesignS
         from credtorch.envs import load_environment
 
         template = load_environment(DEFAULT_TRAIN_MAP["gridworld"])
-    return GridLatentDesignSpace(load_grid_vae(), template)
+    return GridLatentDesignSpace(load_grid_vae() if grid_vae is None else load_grid_vae(grid_vae), template)
 
 
 #: The methods that design environments (and so depend on a design space).

@@ -90,13 +90,15 @@ class ExactSearch(SurrogateDesign):
         return self.best(queries)
 
 
-def build(variant: str, domain: str, env):
+def build(variant: str, domain: str, env, grid_vae: Path | None = None, surrogate: Path | None = None):
+    """The generator of ``variant``; ``grid_vae`` and ``surrogate``: a candidate grid VAE checkpoint whose
+    latent space GridWorld designs in, and the surrogate trained for that space (``--grid-vae``)."""
     from credtorch.nn.surrogate import default_checkpoint, load_surrogate
 
     if variant in ("rr", "cr"):
         return make_generator(variant, domain, env)
     if variant == "bo":
-        return EnvironmentDesign(Counterfactual(), design_space(domain, env))
+        return EnvironmentDesign(Counterfactual(), design_space(domain, env, grid_vae=grid_vae))
     if variant == "bo-graph":
         from credtorch.queries.graph_design import load_street_latent_space
 
@@ -106,8 +108,8 @@ def build(variant: str, domain: str, env):
 
         space = load_street_latent_space()
     else:
-        space = design_space(domain, env)
-    net, _ = load_surrogate(default_checkpoint(space), space)
+        space = design_space(domain, env, grid_vae=grid_vae)
+    net, _ = load_surrogate(surrogate or default_checkpoint(space), space)
     cfg = SurrogateDesignConfig()
     if variant == "surrogate-noascent":
         cfg = replace(cfg, steps=0)
@@ -123,12 +125,13 @@ def build(variant: str, domain: str, env):
     return (ExactSearch if variant == "exact-search" else SurrogateDesign)(inner, space, net, cfg)
 
 
-def run(domain: str, users: int, seed: int, variants: list[str], answers=(3, 10)) -> dict:
+def run(domain: str, users: int, seed: int, variants: list[str], answers=(3, 10),
+        grid_vae: Path | None = None, surrogate: Path | None = None) -> dict:
     import botorch.models  # noqa: F401  (import before the first timed call)
 
     env, train = training_map(domain)
     weights = ground_truth_weights(train.feature_dim, 10, seed=seed)[:users]
-    gens = {v: build(v, domain, env) for v in variants if v not in FRESH_PER_QUERY}
+    gens = {v: build(v, domain, env, grid_vae, surrogate) for v in variants if v not in FRESH_PER_QUERY}
     gains = {k: {v: [] for v in variants} for k in answers}
     secs = {k: {v: [] for v in variants} for k in answers}
     for u in range(users):
@@ -147,8 +150,11 @@ def run(domain: str, users: int, seed: int, variants: list[str], answers=(3, 10)
                 gains[k][v].append(float(q.info_gain))
             print(f"user {u} k {k}: " + "  ".join(f"{v} {gains[k][v][-1]:.3f} ({secs[k][v][-1]:.2f}s)"
                                                   for v in variants), flush=True)
-    return {"domain": domain, "seed": seed, "users": users, "answers": list(answers), "variants": variants,
-            "gains": {str(k): gains[k] for k in answers}, "seconds": {str(k): secs[k] for k in answers}}
+    out = {"domain": domain, "seed": seed, "users": users, "answers": list(answers), "variants": variants,
+           "gains": {str(k): gains[k] for k in answers}, "seconds": {str(k): secs[k] for k in answers}}
+    if grid_vae is not None:
+        out["grid_vae"], out["surrogate"] = str(grid_vae), str(surrogate)
+    return out
 
 
 def merge_previous(path: Path, res: dict) -> dict:
@@ -203,11 +209,17 @@ def main(argv=None) -> None:
     p.add_argument("--users", type=int, default=5)
     p.add_argument("--seed", type=int, default=7)
     p.add_argument("--variants", nargs="+", choices=VARIANTS)
+    p.add_argument("--grid-vae", type=Path, help="GridWorld: design in this grid VAE checkpoint's latent space "
+                   "(needs --surrogate, trained for it with train/train_surrogate.py --grid-vae, and its own --out)")
+    p.add_argument("--surrogate", type=Path, help="the surrogate checkpoint for --grid-vae's space")
     p.add_argument("--out", type=Path, default=ROOT / "results" / "design_search")
     a = p.parse_args(argv)
+    if a.grid_vae is not None and (a.domain != "gridworld" or a.surrogate is None
+                                   or a.out == ROOT / "results" / "design_search"):
+        p.error("--grid-vae needs --domain gridworld, --surrogate and its own --out")
     torch.set_num_threads(1)
     variants = a.variants or [v for v in VARIANTS if v not in GRAPH_VARIANTS or a.domain == "street"]
-    res = run(a.domain, a.users, a.seed, variants)
+    res = run(a.domain, a.users, a.seed, variants, grid_vae=a.grid_vae, surrogate=a.surrogate)
     res = merge_previous(a.out / f"{a.domain}.json", res)
     a.out.mkdir(parents=True, exist_ok=True)
     (a.out / f"{a.domain}.json").write_text(json.dumps(res, indent=1) + "\n")

@@ -90,13 +90,7 @@ def maps_of(space: str, n: int, env, rng: torch.Generator, vae_dir: Path | None 
     checkpoint whose latent box ``vae`` is (default: the shipped one, CRED's design space)."""
     H, W = env.shape
     if space == "vae":
-        if vae_dir is None:
-            ds = design_space("gridworld", env)
-        else:
-            from credtorch.nn.grid_vae import load_grid_vae
-            from credtorch.queries.design import GridLatentDesignSpace
-
-            ds = GridLatentDesignSpace(load_grid_vae(vae_dir), env)
+        ds = design_space("gridworld", env, grid_vae=vae_dir)
         lo, hi = ds.bounds
         return ds.environments(lo + torch.rand(n, ds.dim, generator=rng, dtype=torch.float64) * (hi - lo))
     if space.startswith("maze"):

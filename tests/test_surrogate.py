@@ -163,3 +163,42 @@ def test_training_script_tiny_budget(tmp_path):
     net, meta = load_surrogate(out, design_space("street"))
     assert meta["training"]["n_train"] == 64 and meta["metrics"]["epochs"] == 1
     assert set(meta["metrics"]["feature_error"]["relative_mae"]) == {"length", "travel_time", "ascent"}
+
+
+@pytest.mark.slow
+def test_training_script_for_a_candidate_grid_vae(tmp_path):
+    """``--grid-vae`` trains the surrogate of another VAE's latent space: it loads with that space (its
+    fingerprint is the decoder's) and is refused by the shipped one; without ``--out-dir`` it is refused."""
+    from credtorch.nn.grid_vae import GridVAE, GridVAEConfig, save_grid_vae
+
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(3)
+        vae = GridVAE(GridVAEConfig(latent_dim=3, channels=(8, 8, 8), hidden=16, decoder_channels=8,
+                                    decoder_layers=2))
+    save_grid_vae(vae.eval(), tmp_path / "vae")
+    cmd = [sys.executable, str(ROOT / "train" / "train_surrogate.py"), "--space", "grid_vae_latent",
+           "--grid-vae", str(tmp_path / "vae")]
+    refused = subprocess.run(cmd, capture_output=True, text=True)
+    assert refused.returncode == 2 and "--out-dir" in refused.stderr
+    out = tmp_path / "sur"
+    subprocess.run(cmd + ["--n-train", "32", "--n-val", "8", "--epochs", "1", "--gain-beliefs", "0",
+                          "--threads", "1", "--quiet", "--out-dir", str(out)], check=True, capture_output=True)
+    space = design_space("gridworld", grid_vae=tmp_path / "vae")
+    assert space.dim == 3
+    net, meta = load_surrogate(out, space)
+    with pytest.raises(CredError, match="design space"):
+        load_surrogate(out, design_space("gridworld"))
+
+
+def test_design_search_refuses_a_candidate_vae_without_its_surrogate_and_folder(tmp_path):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("design_search", ROOT / "evaluate" / "design_search.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    for extra in (["--domain", "gridworld"], ["--domain", "street", "--surrogate", "x", "--out", str(tmp_path)],
+                  ["--domain", "gridworld", "--surrogate", "x"]):
+        with pytest.raises(SystemExit) as e:
+            mod.main(["--grid-vae", str(tmp_path)] + extra)
+        assert e.value.code == 2
+    assert not any(tmp_path.iterdir())

@@ -52,6 +52,9 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--space", required=True, choices=tuple(DESIGN_SPACES))
     p.add_argument("--out-dir", type=Path, help="default: checkpoints/surrogate/<space>")
+    p.add_argument("--grid-vae", type=Path,
+                   help="grid_vae_latent only: the latent space of this grid VAE checkpoint instead of the shipped "
+                        "one (needs --out-dir: the shipped surrogate belongs to the shipped VAE)")
     p.add_argument("--seed", type=int, default=0, help="seeds the environments, weights, batch order, beliefs")
     p.add_argument("--n-train", type=int, help="training environments")
     p.add_argument("--n-val", type=int, help="held-out environments")
@@ -68,6 +71,8 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--progress-bar", action="store_true")
     p.add_argument("--quiet", action="store_true")
     a = p.parse_args(argv)
+    if a.grid_vae is not None and (a.space != "grid_vae_latent" or a.out_dir is None):
+        p.error("--grid-vae needs --space grid_vae_latent and its own --out-dir")
     for k, v in DEFAULTS[a.space].items():
         if getattr(a, k) is None:
             setattr(a, k, v)
@@ -125,7 +130,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     s_train, s_val, s_loader, s_gain = (int(s) for s in np.random.SeedSequence(a.seed).generate_state(4))
     say = (lambda *x, **k: None) if a.quiet else print
     domain = DESIGN_SPACES[a.space]
-    space = design_space(domain, name=a.space)
+    space = design_space(domain, name=a.space, grid_vae=a.grid_vae)
 
     t0 = time.perf_counter()
     train = route_feature_data(space, a.n_train, a.weights_per_env, torch.Generator().manual_seed(s_train))
