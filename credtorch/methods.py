@@ -44,13 +44,13 @@ def design_space(domain: str, template=None, name: str | None = None, grid_vae=N
         from credtorch.queries.graph_design import load_street_latent_space
 
         return load_street_latent_space()
-    from credtorch.nn.grid_vae import load_grid_vae
+    from credtorch.nn.grid_vae import DEFAULT_CHECKPOINT, load_grid_vae
 
     if not isinstance(template, GridWorld):
         from credtorch.envs import load_environment
 
         template = load_environment(DEFAULT_TRAIN_MAP["gridworld"])
-    return GridLatentDesignSpace(load_grid_vae() if grid_vae is None else load_grid_vae(grid_vae), template)
+    return GridLatentDesignSpace(load_grid_vae(grid_vae or DEFAULT_CHECKPOINT), template)
 
 
 #: The methods that design environments (and so depend on a design space).
