@@ -667,3 +667,91 @@ def test_scaling_benchmark_stops_the_learned_planner_past_its_time_cap():
     assert r["slopes"]["gridworld"]["learned_s"] is None and r["slopes"]["gridworld"]["exact_s"] is not None
     full = run_scaling(num_weights=2, repeats=1, sides=(8, 10), radii=(), planners=planners, max_learned_s=None)
     assert all("learned_s" in row for row in full["gridworld"])
+
+
+def _optimal_counts(mdp, w):
+    """Per weight and state, the terrain counts of value iteration's route to the goal: ``[B, S, D]``."""
+    _, act = _vi_actions(mdp, w)
+    B, S = w.shape[0], mdp.num_states
+    out = torch.zeros(B, S, mdp.feature_dim, dtype=torch.float64)
+    for b in range(B):
+        for s0 in range(S):
+            s = s0
+            while s != mdp.goal:
+                a = int(act[0, b, s])
+                out[b, s0] += mdp.features[s, a]
+                s = int(mdp.next_state[s, a])
+    return out
+
+
+def test_the_envelope_of_the_optimal_routes_counts_is_the_exact_cost_to_go():
+    """``D*(s; w) = min over routes of n . (kappa - w)``: with one component per weight, set to that
+    weight's optimal route (its terrain counts as length ratio and mix), the envelope gives ``D*`` for every
+    weight and state (each component is a real route, so none is below ``D*``; its own is ``D*``)."""
+    from credtorch.nn.meta_policy import EnvelopeMetaPolicy, hops_to_goal
+
+    mdp = random_grid(np.random.default_rng(3), 6)
+    w = _weights(mdp, n=7, seed=2)
+    counts = _optimal_counts(mdp, w)  # [B, S, D]
+    hops = hops_to_goal(mdp).double()
+    n = counts.sum(-1)  # route lengths
+    keep = hops > 0
+    length = torch.ones(w.shape[0], mdp.num_states, dtype=torch.float64)
+    length[:, keep] = n[:, keep] / hops[keep]
+    mix = torch.where(n.unsqueeze(-1) > 0, counts / n.clamp_min(1).unsqueeze(-1), 0.25)
+    problem = Problem.of(MDPBatch.of(mdp), w)
+    c = EnvelopeMetaPolicy.terrain_costs(problem, 0)  # [B, D]
+    terrain = torch.as_tensor(mdp.meta["terrain"]).reshape(-1)
+    entered = terrain[mdp.next_state]  # [S, A]
+    assert torch.allclose(problem.cost[0][:, mdp.valid], c[:, entered[mdp.valid]])  # the MDP's own move costs
+    rho = EnvelopeMetaPolicy.envelope(length, mix, c, problem.cbar[0].view(-1, 1, 1))
+    D = rho * hops * problem.cbar[0].view(-1, 1)
+    D_star = exact_targets(mdp, w).cost_to_go
+    assert torch.allclose(D[:, keep], D_star[:, keep], rtol=1e-9, atol=1e-9)
+    assert bool((length[:, keep] >= 1 - 1e-12).all())  # a route has at least hops moves
+
+
+def test_the_envelope_network_runs_its_u_net_once_per_map_for_any_weights():
+    """The trunk sees no ``w``: one call per map whatever ``B``, and a weight's values do not depend on the
+    other weights planned with it; any map size."""
+    from credtorch.nn.meta_policy import EnvelopeMetaPolicy
+
+    net = _net("gridworld", ("brick", "gravel", "sand", "grass"), arch="envelope", components=3)
+    assert isinstance(net, EnvelopeMetaPolicy)
+    calls = []
+    net.head.register_forward_hook(lambda *a: calls.append(1))
+    rng = np.random.default_rng(1)
+    mdps = [random_grid(rng, 7), random_grid(rng, 12)]
+    w = _weights(mdps[0], n=5)
+    with torch.no_grad():
+        rho = net(Problem.of(MDPBatch.of(mdps), w))
+        assert len(calls) == 2 and rho.shape == (2, 5, 144) and bool((rho > 0).all())
+        one = net(Problem.of(MDPBatch.of(mdps[1]), w[2:3]))
+    assert torch.allclose(one[0, 0], rho[1, 2], rtol=1e-5)
+    pol = LearnedPlanner(net).plan(mdps[1], w)
+    assert bool(torch.isfinite(pol.D).all())
+
+
+def test_envelope_training_tiny_budget_exports_its_architecture(tmp_path):
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "train_meta_policy", Path(__file__).resolve().parents[1] / "train" / "train_meta_policy.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    mod.main(["--domain", "gridworld", "--arch", "envelope", "--components", "3", "--n-train", "4", "--n-val", "2",
+              "--epochs", "1", "--hidden", "4", "--grid-sides", "5", "6", "--out-dir", str(tmp_path / "g"),
+              "--quiet", "--threads", "1"])
+    meta = json.loads((tmp_path / "g" / "config.json").read_text())
+    assert meta["model"]["arch"] == "envelope" and meta["model"]["components"] == 3
+    assert meta["data"]["weights_per_map"] == 16
+    planner = load_planner(tmp_path / "g", checked=True)
+    mdp = load_mdp("crossroads_pass")
+    w = _weights(mdp, n=3)
+    exact = rollout(ValueIteration(torch.float64).plan(mdp, w))
+    assert torch.allclose(route_returns(rollout(planner.plan(mdp, w)), w[None]), route_returns(exact, w[None]))
+    for bad in (["--domain", "gridworld", "--components", "4"], ["--domain", "street", "--arch", "envelope"]):
+        with pytest.raises(SystemExit) as e:
+            mod.main([*bad, "--out-dir", str(tmp_path / "x")])
+        assert e.value.code == 2

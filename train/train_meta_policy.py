@@ -37,16 +37,21 @@ from credtorch.nn.meta_policy_data import GRID_SIZES, collate, make_examples
 DEFAULTS: dict[str, dict[str, Any]] = {
     "gridworld": {"arch": "unet", "n_train": 1200, "n_val": 60, "epochs": 30, "hidden": 16, "levels": 3, "iterations": 1,
                   "hop_margin": -1, "extra_iterations": 0, "batch_size": 4, "lr": 1.5e-3, "patience": 8, "lookahead": 8,
-                  "clip": None, "threads": 1},
+                  "clip": None, "threads": 1, "weights_per_map": 8},
     "street": {"arch": "bellman", "n_train": 600, "n_val": 60, "epochs": 40, "hidden": 32, "levels": 0, "iterations": 20,
                "hop_margin": 4, "extra_iterations": 16, "batch_size": 4, "lr": 2e-3, "patience": 8,
-               "lookahead": 8, "clip": None, "threads": 2},
+               "lookahead": 8, "clip": None, "threads": 2, "weights_per_map": 8},
 }
 #: ``--domain gridworld --arch bellman`` (not shipped; results/meta_policy/grid_bellman/): the settings it
 #: was tried with, in place of the U-Net's where they differ.
 GRID_BELLMAN: dict[str, Any] = {"n_train": 300, "n_val": 40, "epochs": 10, "hidden": 32, "iterations": 4,
                                 "hop_margin": 4, "extra_iterations": 4, "lr": 1e-3, "patience": 5, "clip": 1.0,
                                 "grid_sides": [8, 12, 15, 16, 20, 24], "threads": 2}
+
+
+#: ``--domain gridworld --arch envelope``: in place of the U-Net's where they differ. The envelope runs its
+#: U-Net once per map whatever the number of weights, so a map carries more weights and there are more maps.
+GRID_ENVELOPE: dict[str, Any] = {"n_train": 2400, "weights_per_map": 16, "components": 16}
 
 
 def parse(argv: list[str] | None = None) -> argparse.Namespace:
@@ -56,8 +61,10 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0, help="seeds the maps, the weights, the batch order")
     for k in ("n_train", "n_val", "epochs", "hidden", "levels", "iterations", "batch_size"):
         p.add_argument("--" + k.replace("_", "-"), type=int)
-    p.add_argument("--arch", choices=("unet", "bellman"),
-                   help="gridworld: the U-Net or the Bellman message-passing network (street: always bellman)")
+    p.add_argument("--arch", choices=("unet", "envelope", "bellman"),
+                   help="gridworld: the U-Net, the U-Net's lower envelope of route summaries, or the Bellman "
+                        "message-passing network (street: always bellman)")
+    p.add_argument("--components", type=int, help="envelope: route summaries per cell (default 16)")
     p.add_argument("--grid-sides", type=int, nargs="+", help=f"gridworld: training map sides (default {GRID_SIZES})")
     p.add_argument("--hop-margin", type=int,
                    help="bellman: run max(iterations, most hops to the goal + this) steps (-1: iterations)")
@@ -65,7 +72,7 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
                    help="bellman: each training batch runs 0..this many steps more (a fixed-point step)")
     p.add_argument("--lr", type=float)
     p.add_argument("--clip", type=float, help="clip the gradients' global norm to this (default: no clipping)")
-    p.add_argument("--weights-per-map", type=int, default=8, help="unit-ball weights per map")
+    p.add_argument("--weights-per-map", type=int, help="unit-ball weights per map (default 8; envelope 16)")
     p.add_argument("--patience", type=int, help="early stopping: epochs without a better val/loss")
     p.add_argument("--lookahead", type=int,
                    help="exact Bellman updates the exported planner applies to the network's output (default 8: "
@@ -76,15 +83,17 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--no-progress-bar", dest="progress_bar", action="store_false")
     p.add_argument("--quiet", action="store_true")
     a = p.parse_args(argv)
-    if a.domain == "street" and a.arch == "unet":
-        p.error("--arch unet is a gridworld network (street graphs: bellman)")
+    if a.domain == "street" and a.arch in ("unet", "envelope"):
+        p.error(f"--arch {a.arch} is a gridworld network (street graphs: bellman)")
+    if a.components is not None and a.arch != "envelope":
+        p.error("--components is an option of the envelope network")
     if a.domain == "street" and a.grid_sides:
         p.error("--grid-sides is a gridworld option")
-    bellman_grid = a.domain == "gridworld" and a.arch == "bellman"
-    for k, v in {**DEFAULTS[a.domain], **(GRID_BELLMAN if bellman_grid else {})}.items():
+    own = {"bellman": GRID_BELLMAN, "envelope": GRID_ENVELOPE}.get(a.arch, {}) if a.domain == "gridworld" else {}
+    for k, v in {**DEFAULTS[a.domain], **own}.items():
         if getattr(a, k) is None:
             setattr(a, k, v)
-    if a.arch == "unet" and (a.hop_margin >= 0 or a.extra_iterations > 0):
+    if a.arch in ("unet", "envelope") and (a.hop_margin >= 0 or a.extra_iterations > 0):
         p.error("--hop-margin and --extra-iterations are options of the bellman network (not the U-Net)")
     if a.grid_sides is not None and min(a.grid_sides) < 5:
         p.error("--grid-sides must be >= 5 (the terrain generator's smallest map)")
@@ -110,7 +119,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
     names = TERRAINS if a.domain == "gridworld" else STREET_FEATURES
     config = MetaPolicyConfig(a.domain, tuple(names), hidden=a.hidden, levels=a.levels, iterations=a.iterations,
-                              hop_margin=a.hop_margin, arch=a.arch)
+                              hop_margin=a.hop_margin, arch=a.arch, components=a.components or 16)
     module = MetaPolicyModule(config.to_dict(), lr=a.lr, extra_iterations=a.extra_iterations, seed=a.seed)
     loader = DataLoader(train, batch_size=a.batch_size, shuffle=True, collate_fn=collate,
                         generator=torch.Generator().manual_seed(loader_seed))

@@ -29,7 +29,9 @@ as the map has hops to the goal. It is the street network (run with PyTorch Geom
 and a GridWorld network too (``arch="bellman"``: run densely on the ``[S, A]`` action table, the same
 step to rounding, since a grid has at most four moves per cell). ``GridMetaPolicy`` (``arch="unet"``) is
 the first GridWorld network, fully convolutional (a small U-Net with a global-context bottleneck: any
-``H x W``). All are plain ``nn.Module``; training is in :mod:`credtorch.nn.lightning.meta_policy_module`,
+``H x W``). ``EnvelopeMetaPolicy`` (``arch="envelope"``, grids) keeps that U-Net but gives it no ``w``:
+it predicts, once per map, ``components`` route summaries per cell and takes their lower envelope for every
+``w`` (its docstring), the exact shape of ``D*`` in ``w``. All are plain ``nn.Module``; training is in :mod:`credtorch.nn.lightning.meta_policy_module`,
 the planners that use them in :mod:`credtorch.planning.learned`.
 
 Checkpoint format (a directory): ``model.pt`` (the state dict, read with ``weights_only=True``) and
@@ -56,7 +58,7 @@ DEFAULT_CHECKPOINTS: Path = Path(__file__).resolve().parents[2] / "checkpoints" 
 DOMAINS = ("gridworld", "street")
 
 
-ARCHS = ("unet", "bellman")
+ARCHS = ("unet", "bellman", "envelope")
 
 
 @dataclass(frozen=True)
@@ -65,8 +67,9 @@ class MetaPolicyConfig(JsonConfig):
     U-Net with ``levels`` poolings) or ``bellman`` (message-passing steps with shared weights:
     ``iterations``, or, with ``hop_margin >= 0``, ``max(iterations, H + hop_margin)`` where ``H`` is the
     most hops to the goal in the map, so that the goal's information reaches every state of a map of any
-    size); ``""`` (as in checkpoints written before the field existed) is ``unet`` on grids and
-    ``bellman`` on streets. ``hidden``: channel / node-state width; ``feature_names``: the features ``w``
+    size) or ``envelope`` (grids only: the U-Net predicting ``components`` route summaries per cell, whose
+    lower envelope in ``w`` is the cost-to-go; ``components`` is read by it alone); ``""`` (as in
+    checkpoints written before the field existed) is ``unet`` on grids and ``bellman`` on streets. ``hidden``: channel / node-state width; ``feature_names``: the features ``w``
     weighs, in order."""
 
     domain: str
@@ -76,6 +79,7 @@ class MetaPolicyConfig(JsonConfig):
     iterations: int = 16
     hop_margin: int = -1
     arch: str = ""
+    components: int = 16
 
     def __post_init__(self) -> None:
         if self.domain not in DOMAINS:
@@ -85,8 +89,8 @@ class MetaPolicyConfig(JsonConfig):
             object.__setattr__(self, "arch", "unet" if self.domain == "gridworld" else "bellman")
         if self.arch not in ARCHS or (self.domain == "street" and self.arch != "bellman"):
             raise ValueError(f"arch must be one of {ARCHS} ('bellman' on street graphs), got {self.arch!r}")
-        if self.hidden < 1 or self.levels < 0 or self.iterations < 1:
-            raise ValueError("hidden >= 1, levels >= 0 and iterations >= 1")
+        if self.hidden < 1 or self.levels < 0 or self.iterations < 1 or self.components < 1:
+            raise ValueError("hidden >= 1, levels >= 0, iterations >= 1 and components >= 1")
 
 
 # -- the quantities both networks use ------------------------------------------------------------------
@@ -180,13 +184,27 @@ class GridMetaPolicy(nn.Module):
         self.config = c = config
         D, h, L = len(c.feature_names), c.hidden, c.levels
         width = [h * min(2 ** l, 2) for l in range(L + 1)]
-        self.enc = nn.ModuleList([_block(2 * D + 6 if l == 0 else width[l - 1], width[l]) for l in range(L + 1)])
+        self.enc = nn.ModuleList([_block(self.in_channels(D) if l == 0 else width[l - 1], width[l])
+                                  for l in range(L + 1)])
         self.mix = nn.Sequential(nn.Conv2d(2 * width[L], width[L], 1), nn.GELU())
         self.dec = nn.ModuleList([_block(width[l + 1] + width[l], width[l]) for l in range(L)])
-        self.head = nn.Conv2d(width[0], 1, 1)
+        self.head = nn.Conv2d(width[0], self.out_channels(c), 1)
+
+    @staticmethod
+    def in_channels(D: int) -> int:
+        """Input channels per cell for ``D`` features (class docstring)."""
+        return 2 * D + 6
+
+    @staticmethod
+    def out_channels(config: MetaPolicyConfig) -> int:
+        return 1
 
     def forward_images(self, x: Tensor) -> Tensor:
         """``x`` ``[N, C, H, W]`` -> ``rho`` ``[N, H, W]``."""
+        return F.softplus(self.trunk(x)).squeeze(1) + 1e-3
+
+    def trunk(self, x: Tensor) -> Tensor:
+        """The U-Net: ``x`` ``[N, C, H, W]`` -> the head's raw output ``[N, out_channels, H, W]``."""
         skips = []
         for l, enc in enumerate(self.enc):
             if l > 0:
@@ -199,7 +217,7 @@ class GridMetaPolicy(nn.Module):
             skip = skips[l]
             x = F.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=False)
             x = self.dec[l](torch.cat([x, skip], 1))
-        return F.softplus(self.head(x)).squeeze(1) + 1e-3
+        return self.head(x)
 
     def inputs(self, problem: Problem, e: int) -> Tensor:
         """The input images of environment ``e`` for its ``B`` weights. Shape ``[B, C, H, W]`` float32."""
@@ -242,6 +260,97 @@ class GridMetaPolicy(nn.Module):
             out[e, :, : H * W] = torch.cat([self.forward_images(x[i:i + chunk])
                                             for i in range(0, B, chunk)]).reshape(B, H * W)
         return out
+
+
+class EnvelopeMetaPolicy(GridMetaPolicy):
+    """``rho(cell; w)`` on terrain grids of any size as the lower envelope of ``J = components`` linear
+    functions of ``w``, predicted once per map by the U-Net of :class:`GridMetaPolicy` without ``w``.
+
+    Why this shape (a universal successor-feature / generalised policy improvement head, Barreto et al.
+    2017; Borsa et al. 2019): on a grid each move enters a cell of terrain ``t`` and costs
+    ``c_t(w) = kappa - w_t`` (``kappa`` the step cost, :mod:`credtorch.envs.mdp`), so a route's cost is
+    ``n . c(w)`` with ``n`` its count of entered cells per terrain, and
+
+        D*(s; w) = min over routes r from s of  n_r . c(w),
+
+    the lower envelope of linear functions of ``c(w)``. The network predicts ``J`` such count vectors per
+    cell, ``n_j(s) = hops(s) * l_j(s) * p_j(s)`` with a length ratio ``l_j >= 1`` (a route has at least
+    ``hops`` moves) and a terrain mix ``p_j`` on the simplex, and
+
+        D(s; w) = min_j n_j(s) . c(w),     rho = D / (hops * cbar).
+
+    The trunk sees the terrain one-hot (``D``), a goal indicator, the row and column offsets to the goal and
+    ``hops`` (divided by ``H + W``) and ``log(1 + hops)``: ``D + 5`` channels, none depending on ``w``; so a
+    plan for ``B`` weights runs the U-Net once per map, and each weight costs ``J (D + 1)`` operations per
+    cell. Head channels: ``J`` length logits, then ``J x D`` mix logits.
+    """
+
+    #: the envelope of at most this many (weight, component, cell) terms is formed at once
+    CHUNK_TERMS = 1 << 24
+
+    @staticmethod
+    def in_channels(D: int) -> int:
+        return D + 5
+
+    @staticmethod
+    def out_channels(config: MetaPolicyConfig) -> int:
+        return config.components * (len(config.feature_names) + 1)
+
+    def map_inputs(self, problem: Problem, e: int) -> Tensor:
+        """The ``w``-free input image of environment ``e``, ``[1, D + 5, H, W]`` float32."""
+        m = problem.batch.mdps[e]
+        H, W = m.meta["shape"]
+        S, D = H * W, m.feature_dim
+        terrain = torch.as_tensor(m.meta["terrain"]).long()
+        onehot = F.one_hot(terrain, D).permute(2, 0, 1).double()  # [D, H, W]
+        s = torch.arange(S)
+        g = m.goal
+        hops = problem.hops[e, :S].double()
+        per_cell = torch.stack([(s == g).double(), (s // W - g // W).double() / (H + W),
+                                (s % W - g % W).double() / (H + W), hops / (H + W), torch.log1p(hops)])
+        return torch.cat([onehot, per_cell.view(5, H, W)]).unsqueeze(0).float()
+
+    def routes(self, problem: Problem, e: int) -> tuple[Tensor, Tensor]:
+        """The predicted route summaries of environment ``e``: length ratios ``l`` ``[J, S]`` (``>= 1``) and
+        terrain mixes ``p`` ``[J, S, D]`` (rows on the simplex)."""
+        m = problem.batch.mdps[e]
+        H, W = m.meta["shape"]
+        J, D = self.config.components, m.feature_dim
+        out = self.trunk(self.map_inputs(problem, e))[0].reshape(-1, H * W)  # [J (D + 1), S]
+        length = 1.0 + F.softplus(out[:J])
+        mix = out[J:].view(J, D, H * W).permute(0, 2, 1).softmax(-1)
+        return length, mix
+
+    def forward(self, problem: Problem) -> Tensor:
+        """``rho`` of every state, ``[E, B, S]`` float32 (padding states of smaller maps: 1)."""
+        E, B, S, _ = problem.cost.shape
+        out = torch.ones(E, B, S)
+        for e, m in enumerate(problem.batch.mdps):
+            if m.meta.get("domain") != "gridworld":
+                raise CredError(f"{m.name}: the GridWorld meta-policy needs a grid map")
+            n = m.num_states
+            length, mix = self.routes(problem, e)  # [J, n], [J, n, D]
+            c = self.terrain_costs(problem, e).float()
+            cbar = problem.cbar[e].float().view(B, 1, 1)
+            chunk = max(1, self.CHUNK_TERMS // (mix.shape[0] * n))
+            out[e, :, :n] = torch.cat([self.envelope(length, mix, c[i:i + chunk], cbar[i:i + chunk])
+                                       for i in range(0, B, chunk)])
+        return out
+
+    @staticmethod
+    def terrain_costs(problem: Problem, e: int) -> Tensor:
+        """``c(w) = kappa - w``, the cost of entering a cell of each terrain under each weight of map ``e``:
+        ``[B, D]`` float64 (every valid grid move has ``||f|| = 1``, so its move cost is the step cost)."""
+        m = problem.batch.mdps[e]
+        return float(m.move_cost[m.valid].max()) - problem.weights[e]
+
+    @staticmethod
+    def envelope(length: Tensor, mix: Tensor, c: Tensor, cbar: Tensor) -> Tensor:
+        """``rho = min_j l_j (p_j . c) / cbar``: the cost-to-go ``min_j n_j . c`` over ``hops * cbar``
+        (class docstring). ``length`` ``[J, S]``, ``mix`` ``[J, S, D]``, ``c`` ``[B, D]`` (the cost of
+        entering each terrain), ``cbar`` ``[B, 1, 1]`` -> ``[B, S]``."""
+        per_hop = torch.einsum("jsd,bd->bjs", mix, c)  # [B, J, S]
+        return (length * per_hop / cbar).amin(1)
 
 
 # -- street networks: message passing with PyTorch Geometric -------------------------------------------
@@ -437,7 +546,7 @@ StreetMetaPolicy = BellmanMetaPolicy
 
 def build_meta_policy(config: MetaPolicyConfig) -> nn.Module:
     """The network of ``config.domain``."""
-    return GridMetaPolicy(config) if config.arch == "unet" else BellmanMetaPolicy(config)
+    return {"unet": GridMetaPolicy, "envelope": EnvelopeMetaPolicy, "bellman": BellmanMetaPolicy}[config.arch](config)
 
 
 def cost_to_go(net: nn.Module, problem: Problem) -> Tensor:
