@@ -755,3 +755,46 @@ def test_envelope_training_tiny_budget_exports_its_architecture(tmp_path):
         with pytest.raises(SystemExit) as e:
             mod.main([*bad, "--out-dir", str(tmp_path / "x")])
         assert e.value.code == 2
+
+
+def test_the_shifted_bellman_update_is_the_gathered_one_bit_for_bit():
+    """On one grid size the update reads shifted slices; on maps of mixed sizes or street graphs it gathers.
+    Both give the same bits, also after the weights are subset (loop repair's ``_weight_columns``)."""
+    from credtorch.planning.learned import _weight_columns
+
+    rng = np.random.default_rng(4)
+    grids = [random_grid(rng, 9), random_grid(rng, 9)]
+    for mdps in (grids, [grids[0], random_grid(rng, 6)], [load_mdp("sf_north")]):
+        w = _weights(mdps[0], n=5)
+        problem = Problem.of(MDPBatch.of(mdps), w)
+        D = torch.rand(problem.cost.shape[:3], generator=torch.Generator().manual_seed(0), dtype=torch.float64) * 50
+        for _ in range(3):
+            fast, slow = problem.bellman(D), problem.bellman_gather(D)
+            assert torch.equal(fast, slow)
+            D = fast
+        assert (problem._shifted[0] is not None) == (mdps is grids)
+        cols = torch.tensor([True, False, True, True, False])
+        sub = _weight_columns(problem, cols)
+        assert torch.equal(sub.bellman(D[:, cols]), sub.bellman_gather(D[:, cols]))
+
+
+def test_the_route_walk_finds_the_circling_routes_pointer_doubling_finds():
+    """``_cycling`` walks each route from the start to the goal or its first revisit; following every
+    state's greedy pointer for ``2^k >= 2 S`` moves (pointer doubling) must give the same answer."""
+    from credtorch.planning.learned import _along, _cycling, _greedy_table, _successors
+
+    rng = np.random.default_rng(5)
+    for mdps in ([random_grid(rng, 7), random_grid(rng, 11)], [load_mdp("sf_north")]):
+        w = _weights(mdps[0], n=16)
+        problem = Problem.of(MDPBatch.of(mdps), w)
+        E = len(mdps)
+        for scale in (0.0, 5.0, 50.0):  # from D = 0 (every route circles) to noise around D*
+            D = ValueIteration(torch.float64).plan(MDPBatch.of(mdps), w).state_values()
+            D = problem.batch.goal_bonus.view(E, 1, 1) - D
+            D = D + scale * torch.rand(D.shape, generator=torch.Generator().manual_seed(1), dtype=torch.float64) \
+                if scale else torch.zeros_like(D)
+            D[torch.arange(E), :, problem.batch.goal] = 0.0
+            ptr, _ = _along(_successors(problem, _greedy_table(problem, D)), None, None)
+            doubled = ptr[torch.arange(E), :, problem.batch.start] != problem.batch.goal.view(E, 1)
+            walked = _cycling(problem, D)
+            assert torch.equal(walked, doubled), (scale, walked.float().mean())

@@ -12,8 +12,8 @@
     moves, ``(T D)(s_i) = cost_i + D(s_{i+1})``, so ``sum_i (T D - D)(s_i) = sum_i cost_i > 0`` (up to the
     tie tolerance): ``D`` is below ``T D`` somewhere on it (not a super-solution there, as ``D*`` and any
     policy's cost are), and the greedy route can circle forever. After the network and the lookahead, the
-    greedy route from the start of every (map, weight) is followed exactly by pointer doubling
-    (:func:`_cycling`, with the greedy table :meth:`LearnedPolicy.act` uses). Where it never
+    greedy route from the start of every (map, weight) is walked exactly
+    (:func:`_cycling`, with :meth:`LearnedPolicy.act`). Where it never
     arrives, (1) exact Bellman updates ``D <- T D`` are applied to that (map, weight) only, in blocks of 1,
     2, 4, ... (at most ``MAX_BLOCK``) updates with a check after each block, until its route arrives; they
     converge (with positive move costs and ``D >= 0``, ``T^k D = D*`` once ``k`` exceeds ``S + max D* /
@@ -205,16 +205,25 @@ class LearnedPlanner(Planner):
         # per map: its most hops to the goal (a lower bound on an exact solve's sweeps), or the set cap
         cap = (problem.hops.amax(1) if self.max_extra_updates is None else
                torch.full((E,), self.max_extra_updates, dtype=torch.long)).view(E, 1)
+        # the updates run on a working set of the columns still being repaired, compacted when a quarter of
+        # it is done (a column's updates and checks depend on that column alone, so this changes no value)
+        work = torch.arange(Ds.shape[1])
+        wsub, Dw = sub, Ds
         block = 1
         while bool((todo & (used < cap)).any()):
             for _ in range(block):
-                active = todo & (used < cap)
+                active = (todo & (used < cap))[:, work]
                 if not bool(active.any()):
                     break
-                Ds = torch.where(active.unsqueeze(-1), sub.bellman(Ds), Ds)
-                used += active
-            todo = _cycling(sub, Ds) & can
+                Dw = torch.where(active.unsqueeze(-1), wsub.bellman(Dw), Dw)
+                used[:, work] += active
+            Ds[:, work] = Dw
+            todo[:, work] = _cycling(wsub, Dw) & can
             block = min(2 * block, self.MAX_BLOCK)
+            live = (todo & (used < cap))[:, work].any(0)
+            if 0 < int(live.sum()) <= 0.75 * len(work):
+                work = work[live]
+                wsub, Dw = _weight_columns(sub, work), Ds[:, work]
         if bool(todo.any()):  # the rest exactly, from above (Bellman-Ford from the policy's cost)
             c2 = todo.any(0)
             sub2 = _weight_columns(sub, c2)
@@ -237,12 +246,34 @@ def _weight_columns(problem: Problem, cols: Tensor) -> Problem:
 
 
 def _cycling(problem: Problem, D: Tensor) -> Tensor:
-    """Whether the greedy route of ``D`` ``[E, B, S]`` from each map's start never arrives (where its first
-    ``2^k >= 2 S`` moves end, by pointer doubling: :func:`_along` without a sum). ``[E, B]`` bool."""
-    E = problem.cost.shape[0]
-    ptr, _ = _along(_successors(problem, _greedy_table(problem, D)), None, None)
-    ar_e = torch.arange(E)
-    return ptr[ar_e, :, problem.batch.start] != problem.batch.goal.view(E, 1)
+    """Whether the greedy route of ``D`` ``[E, B, S]`` from each map's start never arrives. ``[E, B]`` bool.
+
+    The route is walked with :meth:`LearnedPolicy.act` (its moves, ties included), all ``E * B`` routes in
+    step: a deterministic route that enters a state twice circles forever, so each walk stops at the goal
+    or at its first revisit, within ``S`` moves. A walk costs its route's length in small steps, where
+    following every state's pointer by doubling (:func:`_along`) costs ``log2 S`` passes over all states:
+    on a 256 x 256 grid 0.02 s against 1.2 s for 100 weights."""
+    E, B, S, _ = problem.cost.shape
+    policy = LearnedPolicy(problem, D)
+    ar_e, ar_b = torch.arange(E).view(E, 1), torch.arange(B).view(1, B)
+    goal = problem.batch.goal.view(E, 1)
+    cur = problem.batch.start.view(E, 1).expand(E, B).clone()
+    seen = torch.zeros(E, B, S, dtype=torch.bool)
+    seen[ar_e, ar_b, cur] = True
+    walking = cur != goal  # [E, B]
+    circling = torch.zeros(E, B, dtype=torch.bool)
+    never = torch.zeros(E, dtype=torch.long)
+    for _ in range(S):
+        if not bool(walking.any()):
+            break
+        a = policy.act(cur, never)
+        nxt = torch.where(walking, problem.batch.next_state[ar_e, cur, a], cur)
+        again = walking & seen[ar_e, ar_b, nxt]
+        circling |= again
+        seen[ar_e, ar_b, nxt] = True
+        walking &= ~again & (nxt != goal)
+        cur = nxt
+    return circling | walking
 
 
 def route_is_simple(ro) -> Tensor:
