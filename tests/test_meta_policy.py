@@ -740,18 +740,21 @@ def test_envelope_training_tiny_budget_exports_its_architecture(tmp_path):
         "train_meta_policy", Path(__file__).resolve().parents[1] / "train" / "train_meta_policy.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    mod.main(["--domain", "gridworld", "--arch", "envelope", "--components", "3", "--n-train", "4", "--n-val", "2",
+    mod.main(["--domain", "gridworld", "--arch", "envelope", "--components", "3", "--route-weight", "0.5",
+              "--n-train", "4", "--n-val", "2",
               "--epochs", "1", "--hidden", "4", "--grid-sides", "5", "6", "--out-dir", str(tmp_path / "g"),
               "--quiet", "--threads", "1"])
     meta = json.loads((tmp_path / "g" / "config.json").read_text())
     assert meta["model"]["arch"] == "envelope" and meta["model"]["components"] == 3
-    assert meta["data"]["weights_per_map"] == 16
+    assert meta["data"]["weights_per_map"] == 16 and meta["training"]["route_weight"] == 0.5
+    assert "val/route" in meta["metrics"]["held_out"]
     planner = load_planner(tmp_path / "g", checked=True)
     mdp = load_mdp("crossroads_pass")
     w = _weights(mdp, n=3)
     exact = rollout(ValueIteration(torch.float64).plan(mdp, w))
     assert torch.allclose(route_returns(rollout(planner.plan(mdp, w)), w[None]), route_returns(exact, w[None]))
-    for bad in (["--domain", "gridworld", "--components", "4"], ["--domain", "street", "--arch", "envelope"]):
+    for bad in (["--domain", "gridworld", "--components", "4"], ["--domain", "gridworld", "--route-weight", "1"],
+                ["--domain", "street", "--arch", "envelope"]):
         with pytest.raises(SystemExit) as e:
             mod.main([*bad, "--out-dir", str(tmp_path / "x")])
         assert e.value.code == 2
@@ -798,3 +801,20 @@ def test_the_route_walk_finds_the_circling_routes_pointer_doubling_finds():
             doubled = ptr[torch.arange(E), :, problem.batch.start] != problem.batch.goal.view(E, 1)
             walked = _cycling(problem, D)
             assert torch.equal(walked, doubled), (scale, walked.float().mean())
+
+
+def test_route_features_are_the_optimal_routes_counts_and_cost_d_star():
+    """The training target of the envelope's route term: pointer doubling's sums equal a walk along value
+    iteration's route from every state, and their cost under ``w`` is ``D*``."""
+    from credtorch.nn.meta_policy_data import collate
+
+    mdp = random_grid(np.random.default_rng(6), 7)
+    w = _weights(mdp, n=6, seed=3)
+    ex = exact_targets(mdp, w)
+    walk = _optimal_counts(mdp, w)
+    assert torch.allclose(ex.route_features.double(), walk)
+    kappa = float(mdp.move_cost[mdp.valid].max())
+    assert torch.allclose(torch.einsum("ksd,kd->ks", walk, kappa - w), ex.cost_to_go, rtol=1e-9, atol=1e-9)
+    small = exact_targets(random_grid(np.random.default_rng(7), 5), w)
+    *_, psi = collate([ex, small])
+    assert psi.shape == (2, 6, 49, 4) and bool((psi[1, :, 25:] == 0).all())

@@ -65,6 +65,8 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
                    help="gridworld: the U-Net, the U-Net's lower envelope of route summaries, or the Bellman "
                         "message-passing network (street: always bellman)")
     p.add_argument("--components", type=int, help="envelope: route summaries per cell (default 16)")
+    p.add_argument("--route-weight", type=float,
+                   help="envelope: weight of the route-features loss term (default 0: the cost-to-go alone)")
     p.add_argument("--grid-sides", type=int, nargs="+", help=f"gridworld: training map sides (default {GRID_SIZES})")
     p.add_argument("--hop-margin", type=int,
                    help="bellman: run max(iterations, most hops to the goal + this) steps (-1: iterations)")
@@ -85,8 +87,8 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     a = p.parse_args(argv)
     if a.domain == "street" and a.arch in ("unet", "envelope"):
         p.error(f"--arch {a.arch} is a gridworld network (street graphs: bellman)")
-    if a.components is not None and a.arch != "envelope":
-        p.error("--components is an option of the envelope network")
+    if (a.components is not None or a.route_weight is not None) and a.arch != "envelope":
+        p.error("--components and --route-weight are options of the envelope network")
     if a.domain == "street" and a.grid_sides:
         p.error("--grid-sides is a gridworld option")
     own = {"bellman": GRID_BELLMAN, "envelope": GRID_ENVELOPE}.get(a.arch, {}) if a.domain == "gridworld" else {}
@@ -120,7 +122,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     names = TERRAINS if a.domain == "gridworld" else STREET_FEATURES
     config = MetaPolicyConfig(a.domain, tuple(names), hidden=a.hidden, levels=a.levels, iterations=a.iterations,
                               hop_margin=a.hop_margin, arch=a.arch, components=a.components or 16)
-    module = MetaPolicyModule(config.to_dict(), lr=a.lr, extra_iterations=a.extra_iterations, seed=a.seed)
+    module = MetaPolicyModule(config.to_dict(), lr=a.lr, extra_iterations=a.extra_iterations, seed=a.seed,
+                              route_weight=a.route_weight or 0.0)
     loader = DataLoader(train, batch_size=a.batch_size, shuffle=True, collate_fn=collate,
                         generator=torch.Generator().manual_seed(loader_seed))
     val_loader = DataLoader(val, batch_size=a.batch_size, collate_fn=collate)

@@ -355,10 +355,13 @@ class EnvelopeMetaPolicy(GridMetaPolicy):
         mix = out[J:].view(J, D, H * W).permute(0, 2, 1).softmax(-1)
         return length, mix
 
-    def forward(self, problem: Problem) -> Tensor:
-        """``rho`` of every state, ``[E, B, S]`` float32 (padding states of smaller maps: 1)."""
+    def forward(self, problem: Problem, routes: bool = False) -> Tensor | tuple[Tensor, Tensor]:
+        """``rho`` of every state, ``[E, B, S]`` float32 (padding states of smaller maps: 1); with ``routes``
+        also the chosen component's counts per hop ``l_j p_j`` ``[E, B, S, D]`` (0 on padding), the route
+        summary that training compares with the optimal route's features over ``hops``."""
         E, B, S, _ = problem.cost.shape
         out = torch.ones(E, B, S)
+        per_hop = torch.zeros(E, B, S, len(self.config.feature_names)) if routes else None
         for e, m in enumerate(problem.batch.mdps):
             if m.meta.get("domain") != "gridworld":
                 raise CredError(f"{m.name}: the GridWorld meta-policy needs a grid map")
@@ -367,9 +370,14 @@ class EnvelopeMetaPolicy(GridMetaPolicy):
             c = self.terrain_costs(problem, e).float()
             cbar = problem.cbar[e].float().view(B, 1, 1)
             chunk = max(1, self.CHUNK_TERMS // (mix.shape[0] * n))
-            out[e, :, :n] = torch.cat([self.envelope(length, mix, c[i:i + chunk], cbar[i:i + chunk])
-                                       for i in range(0, B, chunk)])
-        return out
+            rows = [self.envelope(length, mix, c[i:i + chunk], cbar[i:i + chunk], routes)
+                    for i in range(0, B, chunk)]
+            if routes:
+                out[e, :, :n] = torch.cat([r[0] for r in rows])
+                per_hop[e, :, :n] = torch.cat([r[1] for r in rows])
+            else:
+                out[e, :, :n] = torch.cat(rows)
+        return (out, per_hop) if routes else out
 
     @staticmethod
     def terrain_costs(problem: Problem, e: int) -> Tensor:
@@ -379,12 +387,19 @@ class EnvelopeMetaPolicy(GridMetaPolicy):
         return float(m.move_cost[m.valid].max()) - problem.weights[e]
 
     @staticmethod
-    def envelope(length: Tensor, mix: Tensor, c: Tensor, cbar: Tensor) -> Tensor:
+    def envelope(length: Tensor, mix: Tensor, c: Tensor, cbar: Tensor,
+                 routes: bool = False) -> Tensor | tuple[Tensor, Tensor]:
         """``rho = min_j l_j (p_j . c) / cbar``: the cost-to-go ``min_j n_j . c`` over ``hops * cbar``
         (class docstring). ``length`` ``[J, S]``, ``mix`` ``[J, S, D]``, ``c`` ``[B, D]`` (the cost of
-        entering each terrain), ``cbar`` ``[B, 1, 1]`` -> ``[B, S]``."""
+        entering each terrain), ``cbar`` ``[B, 1, 1]`` -> ``[B, S]``; with ``routes`` also the minimising
+        component's ``l_j p_j`` ``[B, S, D]``."""
         per_hop = torch.einsum("jsd,bd->bjs", mix, c)  # [B, J, S]
-        return (length * per_hop / cbar).amin(1)
+        rho, j = (length * per_hop / cbar).min(1)
+        if not routes:
+            return rho
+        S = length.shape[1]
+        chosen = (length.unsqueeze(-1) * mix)[j, torch.arange(S).view(1, S)]  # [B, S, D]
+        return rho, chosen
 
 
 # -- street networks: message passing with PyTorch Geometric -------------------------------------------

@@ -26,6 +26,7 @@ Everything is a function of the explicit generator passed in.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Sequence
@@ -51,16 +52,37 @@ STREET_RADII_M = (120.0, 450.0)
 
 @dataclass(frozen=True, eq=False)
 class Example:
-    """One map, ``K`` weights ``[K, D]``, optimal cost-to-go ``[K, S]`` and optimal actions ``[K, S, A]``."""
+    """One map, ``K`` weights ``[K, D]``, optimal cost-to-go ``[K, S]``, optimal actions ``[K, S, A]`` and
+    the optimal routes' features ``[K, S, D]`` float32 (:func:`route_features`)."""
 
     mdp: TabularMDP
     weights: torch.Tensor
     cost_to_go: torch.Tensor
     optimal: torch.Tensor
+    route_features: torch.Tensor | None = None
+
+
+def route_features(mdp: TabularMDP, actions: torch.Tensor) -> torch.Tensor:
+    """The features summed along the route of the deterministic policy ``actions`` ``[K, S]`` from every
+    state to the goal (the policy's successor features; on a grid the count of entered cells per
+    terrain), by pointer doubling: after round ``k`` each state's sum covers its first ``2^k`` moves, the
+    goal absorbing with zero features. ``[K, S, D]`` float64; a route that never arrives gets its first
+    ``2^k >= 2 S`` moves' sum (optimal routes arrive)."""
+    K, S = actions.shape
+    ptr = mdp.next_state.unsqueeze(0).expand(K, S, -1).gather(2, actions.unsqueeze(-1)).squeeze(-1).clone()
+    acc = mdp.features.unsqueeze(0).expand(K, S, -1, -1).gather(
+        2, actions.view(K, S, 1, 1).expand(K, S, 1, mdp.feature_dim)).squeeze(2).clone()
+    ptr[:, mdp.goal] = mdp.goal
+    acc[:, mdp.goal] = 0.0
+    for _ in range(max(1, math.ceil(math.log2(max(S, 2)))) + 1):
+        acc = acc + acc.gather(1, ptr.unsqueeze(-1).expand_as(acc))
+        ptr = ptr.gather(1, ptr)
+    return acc
 
 
 def exact_targets(mdp: TabularMDP, weights: torch.Tensor) -> Example:
-    """Exact value iteration's ``D* = B - V*`` (0 at the goal) and optimal-action mask on ``mdp``."""
+    """Exact value iteration's ``D* = B - V*`` (0 at the goal), optimal-action mask, and the features of
+    its route (its greedy action: the lowest index among the optimal ones) from every state, on ``mdp``."""
     vi = ValueIteration(torch.float64).plan(mdp, weights)
     V = vi.state_values()[0]  # [K, S]
     D = mdp.goal_bonus - V
@@ -68,7 +90,8 @@ def exact_targets(mdp: TabularMDP, weights: torch.Tensor) -> Example:
     q = vi.q_values()[0]  # [K, S, A]
     tol = TIE_RTOL[torch.float64] * mdp.goal_bonus
     opt = (q >= q.amax(-1, keepdim=True) - tol) & mdp.valid.unsqueeze(0)
-    return Example(mdp, weights.to(torch.float64), D, opt)
+    psi = route_features(mdp, opt.to(torch.int8).argmax(-1)).float()
+    return Example(mdp, weights.to(torch.float64), D, opt, psi)
 
 
 def random_grid(rng: np.random.Generator, size: int, name: str = "generated") -> TabularMDP:
@@ -172,16 +195,19 @@ def make_examples(domain: str, n: int, seed: int, weights_per_map: int = 8,
     return out
 
 
-def collate(examples: Sequence[Example]) -> tuple[MDPBatch, torch.Tensor, torch.Tensor, torch.Tensor]:
+def collate(examples: Sequence[Example]) -> tuple[MDPBatch, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """Stack examples with the same number of weights: (batch, weights ``[E, K, D]``, cost-to-go ``[E, K, S]``
-    (``nan`` on padding), optimal ``[E, K, S, A]``)."""
+    (``nan`` on padding), optimal ``[E, K, S, A]``, route features ``[E, K, S, D]`` float32 (0 on padding))."""
     batch = MDPBatch.of([x.mdp for x in examples])
     E, S, A = batch.num_envs, batch.num_states, batch.num_actions
-    K = examples[0].weights.shape[0]
+    K, F = examples[0].weights.shape
     D = torch.full((E, K, S), float("nan"), dtype=torch.float64)
     opt = torch.zeros(E, K, S, A, dtype=torch.bool)
+    psi = torch.zeros(E, K, S, F)
     for e, x in enumerate(examples):
         s, a = x.mdp.num_states, x.mdp.num_actions
         D[e, :, :s] = x.cost_to_go
         opt[e, :, :s, :a] = x.optimal
-    return batch, torch.stack([x.weights for x in examples]), D, opt
+        if x.route_features is not None:
+            psi[e, :, :s] = x.route_features
+    return batch, torch.stack([x.weights for x in examples]), D, opt, psi

@@ -11,7 +11,9 @@ with ``rho* = D* / (hops * cbar)``: a relative error of the cost-to-go (every ma
 weighs the same), and a cross-entropy that puts the greedy policy's probability on the optimal actions
 (the quantity the planner is judged by: action agreement). Logged per split: ``loss``, ``value`` (the
 first term), ``action`` (the second), ``agreement`` (share of states whose greedy action with the exact
-one-step cost is optimal).
+one-step cost is optimal). The envelope network (``route_weight > 0``) adds ``route_weight * route``:
+its chosen route summary against the optimal route's features (:func:`distillation_terms`), a
+successor-feature target with ``D`` (4 numbers per state on a grid instead of 1).
 """
 
 from __future__ import annotations
@@ -22,20 +24,30 @@ import lightning as L
 import torch
 from torch import Tensor
 
-from credtorch.nn.meta_policy import GridMetaPolicy, MetaPolicyConfig, Problem, build_meta_policy
+from credtorch.nn.meta_policy import EnvelopeMetaPolicy, GridMetaPolicy, MetaPolicyConfig, Problem, build_meta_policy
 
 
 def distillation_terms(net: torch.nn.Module, batch, temperature: float, extra: int = 0) -> dict[str, Tensor]:
     """The loss terms and the agreement of one batch (module docstring); ``extra`` message-passing steps
-    beyond the Bellman network's own (the U-Net has none)."""
-    mdps, w, D_star, opt = batch
+    beyond the Bellman network's own (the U-Net has none). ``route`` (envelope network only, else 0): the
+    squared error of the chosen component's counts per hop against the optimal route's features over
+    ``hops``, summed over features, averaged over states."""
+    mdps, w, D_star, opt, psi = batch
     problem = Problem.of(mdps, w)
-    # Bellman network: every map of the batch runs the batch's largest step count (+ extra), as the shipped
-    # street network was trained; planning runs each map its own count
-    rho = net(problem) if isinstance(net, GridMetaPolicy) else net(problem, extra, per_map=False)  # [E, K, S]
     E, K, S, A = problem.cost.shape
     hops = problem.hops.unsqueeze(1).expand(E, K, S)
     states = (hops > 0) & torch.isfinite(D_star)
+    route = torch.zeros(())
+    # Bellman network: every map of the batch runs the batch's largest step count (+ extra), as the shipped
+    # street network was trained; planning runs each map its own count
+    if isinstance(net, EnvelopeMetaPolicy):
+        rho, chosen = net(problem, routes=True)  # [E, K, S], [E, K, S, D]
+        target = psi / hops.clamp_min(1).unsqueeze(-1).float()
+        route = (chosen - target).pow(2).sum(-1)[states].mean()
+    elif isinstance(net, GridMetaPolicy):
+        rho = net(problem)
+    else:
+        rho = net(problem, extra, per_map=False)  # [E, K, S]
     scale = problem.scale.float()
     target = (D_star / problem.scale).float()
     value = (rho.log() - target.clamp_min(1e-6).log())[states].pow(2).mean()
@@ -50,7 +62,7 @@ def distillation_terms(net: torch.nn.Module, batch, temperature: float, extra: i
     with torch.no_grad():
         chosen = total.masked_fill(~valid, float("inf")).argmin(-1, keepdim=True)
         agree = good.gather(-1, chosen).squeeze(-1)[states].float().mean()
-    return {"value": value, "action": action, "agreement": agree}
+    return {"value": value, "action": action, "route": route, "agreement": agree}
 
 
 class MetaPolicyModule(L.LightningModule):
@@ -59,7 +71,7 @@ class MetaPolicyModule(L.LightningModule):
 
     def __init__(self, config: dict[str, Any], lr: float = 2e-3, weight_decay: float = 1e-5,
                  action_weight: float = 1.0, temperature: float = 0.05, extra_iterations: int = 0,
-                 seed: int = 0) -> None:
+                 seed: int = 0, route_weight: float = 0.0) -> None:
         super().__init__()
         self.save_hyperparameters()
         self.net = build_meta_policy(MetaPolicyConfig.from_dict(config))
@@ -72,10 +84,10 @@ class MetaPolicyModule(L.LightningModule):
         if split == "train" and self.hparams.extra_iterations > 0:
             extra = int(torch.randint(0, self.hparams.extra_iterations + 1, (1,), generator=self._extra_rng))
         t = distillation_terms(self.net, batch, self.hparams.temperature, extra)
-        loss = t["value"] + self.hparams.action_weight * t["action"]
+        loss = t["value"] + self.hparams.action_weight * t["action"] + self.hparams.route_weight * t["route"]
         n = int(batch[1].shape[0])
         self.log(f"{split}/loss", loss, batch_size=n, prog_bar=split == "val")
-        for k in ("value", "action", "agreement"):
+        for k in ("value", "action", "route", "agreement"):
             self.log(f"{split}/{k}", t[k], batch_size=n, prog_bar=k == "agreement")
         return loss
 
