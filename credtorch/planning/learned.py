@@ -354,10 +354,9 @@ def exact_cost_to_go(problem: Problem, D0: Tensor) -> tuple[Tensor, int]:
     E, B, S, _ = problem.cost.shape
     eps = (TIE_RTOL[torch.float64] * problem.batch.goal_bonus / S).view(E, 1, 1)
     for k in range(1, S + 2):
-        TD = problem.bellman(D)
-        new = torch.minimum(D, TD)
-        gain = torch.where(torch.isinf(D) & torch.isfinite(new), float("inf"), D - new)
-        if not bool((gain > eps).any()):
+        new = torch.minimum(D, problem.bellman(D))
+        # D - new: inf where a state first reaches the goal, nan (not > eps) where neither does
+        if not bool((D - new > eps).any()):
             return new, k
         D = new
     raise RuntimeError("Bellman updates did not settle within S + 1 sweeps")  # impossible: positive costs
