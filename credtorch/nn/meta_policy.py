@@ -164,18 +164,20 @@ class Problem:
             from credtorch.planning.value_iteration import action_offsets
 
             offsets = action_offsets(self.batch)
-            object.__setattr__(self, "_shifted", (offsets, None if offsets is None else
-                                                  self.cost.permute(3, 0, 1, 2).contiguous()))
-        offsets, cost_a = self._shifted[:2]
-        if offsets is None:
+            if offsets is not None:  # per-action costs, and a padded table and a scratch row kept for every
+                # update (allocating and first touching them each time took a third of an update's time)
+                E, B, S, _ = self.cost.shape
+                P = max(abs(o) for o in offsets)
+                pad = self.cost.new_zeros(E, B, S + 2 * P)
+                object.__setattr__(self, "_shifted", (offsets, self.cost.permute(3, 0, 1, 2).contiguous(), pad,
+                                                      self.cost.new_empty(E, B, S)))
+            else:
+                object.__setattr__(self, "_shifted", (None,))
+        if self._shifted[0] is None:
             return self.bellman_gather(D)
+        offsets, cost_a, padded, tmp = self._shifted
         E, B, S = D.shape
         P = max(abs(o) for o in offsets)
-        if len(self._shifted) == 2 or self._shifted[2].shape != (E, B, S + 2 * P) or self._shifted[2].dtype != D.dtype:
-            # the padded table and a scratch row are kept: allocating (and first touching) them each
-            # update took a third of its time on a 256 x 256 grid
-            object.__setattr__(self, "_shifted", (offsets, cost_a, D.new_zeros(E, B, S + 2 * P), D.new_empty(E, B, S)))
-        padded, tmp = self._shifted[2:]
         padded[..., P:P + S] = D
         out = torch.add(cost_a[0], padded[..., P + offsets[0]:P + offsets[0] + S])
         for a in range(1, len(offsets)):
@@ -258,9 +260,8 @@ class GridMetaPolicy(nn.Module):
         m = problem.batch.mdps[e]
         H, W = m.meta["shape"]
         S = H * W
-        terrain = torch.as_tensor(m.meta["terrain"]).long()  # [H, W]
         D = m.feature_dim
-        onehot = F.one_hot(terrain, D).permute(2, 0, 1).double()  # [D, H, W]
+        onehot, per_cell = self.map_channels(problem, e)
         cost = problem.cost[e, :, :S]  # [B, S, A]
         B = cost.shape[0]
         nxt = problem.batch.next_state[e, :S]  # [S, A]
@@ -270,16 +271,27 @@ class GridMetaPolicy(nn.Module):
         entry.scatter_reduce_(1, idx.view(1, -1).expand(B, -1), cost[:, valid], reduce="amax",
                               include_self=False)
         cbar = problem.cbar[e].view(B, 1)
+        w = problem.weights[e].view(B, D, 1, 1).expand(B, D, H, W)
+        x = torch.cat([onehot.unsqueeze(0).expand(B, -1, -1, -1), (entry / cbar).view(B, 1, H, W), w,
+                       per_cell.unsqueeze(0).expand(B, -1, -1, -1)], 1)
+        return x.float()
+
+    @staticmethod
+    def map_channels(problem: Problem, e: int) -> tuple[Tensor, Tensor]:
+        """The input channels of environment ``e`` that do not depend on ``w``: the terrain one-hot
+        ``[D, H, W]`` and ``[5, H, W]`` of goal indicator, row and column offsets to the goal and ``hops``
+        (each divided by ``H + W``), and ``log(1 + hops)``; float64."""
+        m = problem.batch.mdps[e]
+        H, W = m.meta["shape"]
+        S = H * W
+        terrain = torch.as_tensor(m.meta["terrain"]).long()  # [H, W]
+        onehot = F.one_hot(terrain, m.feature_dim).permute(2, 0, 1).double()
         s = torch.arange(S)
         g = m.goal
-        dr = (s // W - g // W).double() / (H + W)
-        dc = (s % W - g % W).double() / (H + W)
         hops = problem.hops[e, :S].double()
-        goal = (s == g).double()
-        per_cell = torch.stack([goal, dr, dc, hops / (H + W), torch.log1p(hops)]).view(1, 5, H, W).expand(B, -1, -1, -1)
-        w = problem.weights[e].view(B, D, 1, 1).expand(B, D, H, W)
-        x = torch.cat([onehot.unsqueeze(0).expand(B, -1, -1, -1), (entry / cbar).view(B, 1, H, W), w, per_cell], 1)
-        return x.float()
+        per_cell = torch.stack([(s == g).double(), (s // W - g // W).double() / (H + W),
+                                (s % W - g % W).double() / (H + W), hops / (H + W), torch.log1p(hops)])
+        return onehot, per_cell.view(5, H, W)
 
     def forward(self, problem: Problem) -> Tensor:
         """``rho`` of every state, ``[E, B, S]`` float32 (padding states of smaller maps: 1)."""
@@ -331,18 +343,9 @@ class EnvelopeMetaPolicy(GridMetaPolicy):
         return config.components * (len(config.feature_names) + 1)
 
     def map_inputs(self, problem: Problem, e: int) -> Tensor:
-        """The ``w``-free input image of environment ``e``, ``[1, D + 5, H, W]`` float32."""
-        m = problem.batch.mdps[e]
-        H, W = m.meta["shape"]
-        S, D = H * W, m.feature_dim
-        terrain = torch.as_tensor(m.meta["terrain"]).long()
-        onehot = F.one_hot(terrain, D).permute(2, 0, 1).double()  # [D, H, W]
-        s = torch.arange(S)
-        g = m.goal
-        hops = problem.hops[e, :S].double()
-        per_cell = torch.stack([(s == g).double(), (s // W - g // W).double() / (H + W),
-                                (s % W - g % W).double() / (H + W), hops / (H + W), torch.log1p(hops)])
-        return torch.cat([onehot, per_cell.view(5, H, W)]).unsqueeze(0).float()
+        """The ``w``-free input image of environment ``e``, ``[1, D + 5, H, W]`` float32
+        (:meth:`GridMetaPolicy.map_channels`)."""
+        return torch.cat(self.map_channels(problem, e)).unsqueeze(0).float()
 
     def routes(self, problem: Problem, e: int) -> tuple[Tensor, Tensor]:
         """The predicted route summaries of environment ``e``: length ratios ``l`` ``[J, S]`` (``>= 1``) and

@@ -26,7 +26,6 @@ Everything is a function of the explicit generator passed in.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Sequence
@@ -68,16 +67,16 @@ def route_features(mdp: TabularMDP, actions: torch.Tensor) -> torch.Tensor:
     terrain), by pointer doubling: after round ``k`` each state's sum covers its first ``2^k`` moves, the
     goal absorbing with zero features. ``[K, S, D]`` float64; a route that never arrives gets its first
     ``2^k >= 2 S`` moves' sum (optimal routes arrive)."""
+    from credtorch.planning.learned import _along
+
     K, S = actions.shape
     ptr = mdp.next_state.unsqueeze(0).expand(K, S, -1).gather(2, actions.unsqueeze(-1)).squeeze(-1).clone()
     acc = mdp.features.unsqueeze(0).expand(K, S, -1, -1).gather(
         2, actions.view(K, S, 1, 1).expand(K, S, 1, mdp.feature_dim)).squeeze(2).clone()
     ptr[:, mdp.goal] = mdp.goal
     acc[:, mdp.goal] = 0.0
-    for _ in range(max(1, math.ceil(math.log2(max(S, 2)))) + 1):
-        acc = acc + acc.gather(1, ptr.unsqueeze(-1).expand_as(acc))
-        ptr = ptr.gather(1, ptr)
-    return acc
+    _, acc = _along(ptr.unsqueeze(0), acc.unsqueeze(0), torch.add)
+    return acc[0]
 
 
 def exact_targets(mdp: TabularMDP, weights: torch.Tensor) -> Example:

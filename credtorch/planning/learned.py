@@ -318,14 +318,15 @@ def _successors(problem: Problem, actions: Tensor) -> Tensor:
 
 
 def _along(ptr: Tensor, acc: Tensor | None, op) -> tuple[Tensor, Tensor | None]:
-    """Pointer doubling: ``acc`` ``[E, B, S]`` combined by ``op`` over the first ``2^k >= 2 S`` moves of
-    the policy whose successors are ``ptr``, and where those moves end. After round ``k``, ``acc`` covers
-    the first ``2^k`` moves; the goal is absorbing, so its own ``acc`` must be the identity of ``op``.
-    ``acc=None``: only where the moves end."""
+    """Pointer doubling: ``acc`` ``[E, B, S]`` (or ``[E, B, S, D]``, a vector per state) combined by ``op``
+    over the first ``2^k >= 2 S`` moves of the policy whose successors are ``ptr`` ``[E, B, S]``, and where
+    those moves end. After round ``k``, ``acc`` covers the first ``2^k`` moves; the goal is absorbing, so
+    its own ``acc`` must be the identity of ``op``. ``acc=None``: only where the moves end."""
     S = ptr.shape[2]
     for _ in range(max(1, math.ceil(math.log2(max(S, 2)))) + 1):
         if acc is not None:
-            acc = op(acc, acc.gather(2, ptr))
+            idx = ptr if acc.dim() == 3 else ptr.unsqueeze(-1).expand_as(acc)
+            acc = op(acc, acc.gather(2, idx))
         ptr = ptr.gather(2, ptr)
     return ptr, acc
 
