@@ -818,3 +818,81 @@ def test_route_features_are_the_optimal_routes_counts_and_cost_d_star():
     small = exact_targets(random_grid(np.random.default_rng(7), 5), w)
     *_, psi = collate([ex, small])
     assert psi.shape == (2, 6, 49, 4) and bool((psi[1, :, 25:] == 0).all())
+
+
+def test_the_training_lookahead_is_the_planners_and_reaches_the_network_at_the_path_ends():
+    """``lookahead_cost_to_go`` is ``L`` of the planner's Bellman updates (float64: the same numbers), on
+    maps of mixed sizes (padding); its gradient reaches only the values the ``L``-move minimising paths end
+    at; and with enough steps any cost-to-go gives the optimal actions (agreement 1, loss near 0)."""
+    from credtorch.nn.lightning.meta_policy_module import distillation_terms, lookahead_cost_to_go
+    from credtorch.nn.meta_policy_data import collate
+
+    rng = np.random.default_rng(8)
+    mdps = [random_grid(rng, 7), random_grid(rng, 5)]
+    w = _weights(mdps[0], n=3, seed=2)
+    problem = Problem.of(MDPBatch.of(mdps), w)
+    E, K, S, A = problem.cost.shape
+    valid = problem.batch.valid.unsqueeze(1).expand(E, K, S, A)
+    D0 = torch.rand(E, K, S, generator=torch.Generator().manual_seed(3), dtype=torch.float64) * 20
+    D0 = torch.where(problem.hops.unsqueeze(1) > 0, D0, 0.0)
+    ref = D0.clone()
+    for L in range(4):
+        got = lookahead_cost_to_go(problem, D0, valid, L)
+        assert torch.allclose(got[0], ref[0], rtol=1e-12, atol=1e-12)
+        assert torch.allclose(got[1, :, :25], ref[1, :, :25], rtol=1e-12, atol=1e-12)
+        ref = problem.bellman(ref)
+    # one step: d D_1(s) / d D_0 is 1 at the argmin successor of s and 0 elsewhere
+    D = D0.clone().requires_grad_(True)
+    s = 10
+    lookahead_cost_to_go(problem, D, valid, 1)[0, 0, s].backward()
+    q = problem.cost[0, 0, s] + D0[0, 0][problem.batch.next_state[0, s]]
+    best = int(problem.batch.next_state[0, s, int(q.argmin())])
+    expect = torch.zeros(S, dtype=torch.float64)
+    if s != int(problem.batch.goal[0]):
+        expect[best] = 1.0
+    assert torch.equal(D.grad[0, 0], expect) and float(D.grad[1].abs().sum()) == 0.0
+
+    class Flat(torch.nn.Module):  # rho = 1: the hop heuristic, far from optimal on terrain
+        def forward(self, problem, extra=0, per_map=True):  # the Bellman network's signature
+            return torch.ones(problem.cost.shape[:3]) + 0 * self.p
+
+        def __init__(self):
+            super().__init__()
+            self.p = torch.nn.Parameter(torch.zeros(()))
+
+    batch = collate([exact_targets(m, w) for m in mdps])
+    far = distillation_terms(Flat(), batch, 0.05, lookahead=2 * S)
+    near = distillation_terms(Flat(), batch, 0.05, lookahead=0)
+    assert float(far["agreement"]) == 1.0 and float(far["agreement0"]) == float(near["agreement"]) < 1.0
+    assert float(far["action"]) < 0.05 < float(near["action"])
+
+
+def test_a_second_training_stage_starts_from_the_checkpoint_and_records_the_first(tmp_path):
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "train_meta_policy", Path(__file__).resolve().parents[1] / "train" / "train_meta_policy.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    common = ["--domain", "gridworld", "--n-train", "4", "--n-val", "2", "--hidden", "4", "--grid-sides", "5", "6",
+              "--quiet", "--threads", "1"]
+    mod.main([*common, "--epochs", "1", "--out-dir", str(tmp_path / "one")])
+    first, _ = load_meta_policy(tmp_path / "one")
+    out = mod.main([*common, "--epochs", "0", "--init", str(tmp_path / "one"), "--train-lookahead", "3",
+                    "--seed", "1", "--out-dir", str(tmp_path / "two")])
+    second, meta = load_meta_policy(tmp_path / "two")
+    assert out["history"] == []  # no epoch: the exported network is the first stage's
+    assert all(torch.equal(a, b) for a, b in zip(first.state_dict().values(), second.state_dict().values()))
+    assert meta["training"]["train_lookahead"] == 3 and meta["training"]["init"]["path"] == str(tmp_path / "one")
+    assert meta["training"]["init"]["training"]["seed"] == 0
+    mod.main([*common, "--epochs", "1", "--init", str(tmp_path / "one"), "--train-lookahead", "2",
+              "--out-dir", str(tmp_path / "three")])
+    third, meta = load_meta_policy(tmp_path / "three")
+    assert "val/agreement0" in meta["metrics"]["held_out"]
+    assert not all(torch.equal(a, b) for a, b in zip(first.state_dict().values(), third.state_dict().values()))
+    for bad in (["--train-lookahead", "-1"], ["--init", str(tmp_path / "nothing")],
+                ["--arch", "envelope", "--init", str(tmp_path / "one")]):
+        with pytest.raises(SystemExit) as e:
+            mod.main(["--domain", "gridworld", *bad, "--out-dir", str(tmp_path / "x")])
+        assert e.value.code == 2

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -30,7 +31,8 @@ from credtorch.envs.gridworld import TERRAINS
 from credtorch.envs.street import STREET_FEATURES
 from credtorch.nn.lightning import MetaPolicyModule
 from credtorch.nn.lightning.callbacks import EpochHistory, fit_best_epoch
-from credtorch.nn.meta_policy import DEFAULT_CHECKPOINTS, MetaPolicyConfig, save_meta_policy
+from credtorch.errors import CredError
+from credtorch.nn.meta_policy import DEFAULT_CHECKPOINTS, MetaPolicyConfig, load_meta_policy, save_meta_policy
 from credtorch.nn.meta_policy_data import GRID_SIZES, collate, make_examples
 
 #: The shipped checkpoints' settings, per domain.
@@ -79,6 +81,12 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--lookahead", type=int,
                    help="exact Bellman updates the exported planner applies to the network's output (default 8: "
                         "on held-out maps they lift action agreement from 0.98 to 0.997 on streets)")
+    p.add_argument("--train-lookahead", type=int,
+                   help="the action loss term on the greedy policy after this many exact Bellman updates of the "
+                        "network's output (the planner's lookahead, differentiated through; default 0)")
+    p.add_argument("--init", type=Path, metavar="DIR",
+                   help="start from this meta-policy checkpoint (its architecture; a second training stage, "
+                        "recorded in config.json's training.init)")
     p.add_argument("--threads", type=int,
                    help="torch threads (default: what the shipped checkpoint was trained with, gridworld 1, street 2; "
                         "another count changes the last bits of the weights)")
@@ -99,9 +107,26 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
         p.error("--hop-margin and --extra-iterations are options of the bellman network (not the U-Net)")
     if a.grid_sides is not None and min(a.grid_sides) < 5:
         p.error("--grid-sides must be >= 5 (the terrain generator's smallest map)")
+    if a.train_lookahead is None:
+        a.train_lookahead = 0
+    if a.train_lookahead < 0:
+        p.error("--train-lookahead must be >= 0")
     if a.out_dir is None:
         a.out_dir = DEFAULT_CHECKPOINTS / a.domain
     return a
+
+
+def initial(a: argparse.Namespace, config: MetaPolicyConfig) -> tuple[MetaPolicyConfig, dict[str, Any] | None]:
+    """``--init``: the checkpoint's network config (which must be of ``--domain`` and ``--arch``), its
+    state dict and its recorded training, else ``(config, None)``. A bad checkpoint is a :class:`CredError`."""
+    if a.init is None:
+        return config, None
+    net, meta = load_meta_policy(a.init)
+    if (net.config.domain, net.config.arch) != (config.domain, config.arch):
+        raise CredError(f"--init {a.init}: a {net.config.domain} {net.config.arch} network, not "
+                        f"{config.domain} {config.arch}")
+    return net.config, {"state": net.state_dict(), "path": str(a.init), "training": meta.get("training"),
+                        "metrics": meta.get("metrics")}
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
@@ -112,6 +137,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     train_seed, val_seed, loader_seed = (int(s) for s in np.random.SeedSequence(a.seed).generate_state(3))
     say = (lambda *x, **k: None) if a.quiet else print
 
+    names = TERRAINS if a.domain == "gridworld" else STREET_FEATURES
+    config = MetaPolicyConfig(a.domain, tuple(names), hidden=a.hidden, levels=a.levels, iterations=a.iterations,
+                              hop_margin=a.hop_margin, arch=a.arch, components=a.components or 16)
+    try:  # before the data, so that a bad --init costs nothing
+        config, init = initial(a, config)
+    except CredError as e:
+        print(f"train_meta_policy: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
+
     t0 = time.perf_counter()
     sides = tuple(a.grid_sides) if a.grid_sides else GRID_SIZES
     train = make_examples(a.domain, a.n_train, train_seed, a.weights_per_map, sizes=sides)
@@ -119,15 +153,14 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     data_time = time.perf_counter() - t0
     say(f"{len(train)} training and {len(val)} validation maps with exact targets in {data_time:.0f} s")
 
-    names = TERRAINS if a.domain == "gridworld" else STREET_FEATURES
-    config = MetaPolicyConfig(a.domain, tuple(names), hidden=a.hidden, levels=a.levels, iterations=a.iterations,
-                              hop_margin=a.hop_margin, arch=a.arch, components=a.components or 16)
     module = MetaPolicyModule(config.to_dict(), lr=a.lr, extra_iterations=a.extra_iterations, seed=a.seed,
-                              route_weight=a.route_weight or 0.0)
+                              route_weight=a.route_weight or 0.0, train_lookahead=a.train_lookahead)
+    if init is not None:
+        module.net.load_state_dict(init["state"])
     loader = DataLoader(train, batch_size=a.batch_size, shuffle=True, collate_fn=collate,
                         generator=torch.Generator().manual_seed(loader_seed))
     val_loader = DataLoader(val, batch_size=a.batch_size, collate_fn=collate)
-    history = EpochHistory(("train/loss", "val/loss", "val/agreement"), a.quiet, monitor="val/loss")
+    history = EpochHistory(("train/loss", "val/loss", "val/agreement", "val/agreement0"), a.quiet, monitor="val/loss")
 
     # early stopping ends `patience` epochs past the best: the best epoch is exported
     train_time = fit_best_epoch(module, loader, val_loader, history, epochs=a.epochs, patience=a.patience,
@@ -136,7 +169,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     net = module.net.eval()
     sizes = sorted({x.mdp.num_states for x in train})
     training = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(a).items()
-                if k not in ("out_dir", "quiet", "progress_bar")}
+                if k not in ("out_dir", "quiet", "progress_bar", "init")}
+    if init is not None:  # the first stage's recipe, as that checkpoint recorded it
+        training["init"] = {k: init[k] for k in ("path", "training", "metrics")}
     extra = {
         "planner": {"lookahead": a.lookahead, "model": "route-cost"},
         "training": training,
@@ -151,7 +186,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                     "epochs": len(history.epochs), "best_epoch": history.best_epoch, "train_time_s": round(train_time, 1),
                     "parameters": sum(p.numel() for p in net.parameters()),
                     "note": "held_out: the validation split at the exported (lowest val/loss) epoch; agreement: "
-                            "share of states whose greedy action (lookahead 0) is optimal"},
+                            f"share of states whose greedy action (lookahead {a.train_lookahead}) is optimal"
+                            + ("" if a.train_lookahead == 0 else "; agreement0: at lookahead 0")},
         "versions": {"torch": torch.__version__, "lightning": L.__version__},
     }
     save_meta_policy(net, a.out_dir, extra=extra)

@@ -14,6 +14,14 @@ first term), ``action`` (the second), ``agreement`` (share of states whose greed
 one-step cost is optimal). The envelope network (``route_weight > 0``) adds ``route_weight * route``:
 its chosen route summary against the optimal route's features (:func:`distillation_terms`), a
 successor-feature target with ``D`` (4 numbers per state on a grid instead of 1).
+
+``train_lookahead = L > 0`` moves the action term (and the logged ``agreement``) to the policy the planner
+actually runs with ``lookahead = L``: ``D`` in the cross-entropy is ``T^L D``, ``L`` exact Bellman updates of
+the network's cost-to-go, differentiated through (:func:`lookahead_cost_to_go`; the minimum's gradient
+goes to each state's minimising successor, so it reaches the network's values where the ``L``-move
+minimising paths end, the values the lookahead cannot correct). It trains the network for its use behind
+the lookahead rather than for lookahead 0 (differentiating through the planner, as value-iteration
+networks and TreeQN train their planning layers); ``agreement0`` logs lookahead 0's agreement.
 """
 
 from __future__ import annotations
@@ -27,11 +35,34 @@ from torch import Tensor
 from credtorch.nn.meta_policy import EnvelopeMetaPolicy, GridMetaPolicy, MetaPolicyConfig, Problem, build_meta_policy
 
 
-def distillation_terms(net: torch.nn.Module, batch, temperature: float, extra: int = 0) -> dict[str, Tensor]:
+def lookahead_cost_to_go(problem: Problem, D: Tensor, valid: Tensor, steps: int) -> Tensor:
+    """``steps`` exact Bellman updates ``D <- min_a cost(s, a) + D(next(s, a))`` of a cost-to-go ``D``
+    ``[E, K, S]`` in ``D``'s dtype, differentiable (the planner's lookahead,
+    :meth:`~credtorch.nn.meta_policy.Problem.bellman`, with autograd): the gradient reaches the network's
+    value at the end of each state's ``steps``-move minimising path. The goal stays 0; states that are not
+    the goal and cannot reach it (``hops < 0``, padding) keep ``D``. ``valid`` ``[E, K, S, A]``."""
+    if steps <= 0:
+        return D
+    E, K, S, A = problem.cost.shape
+    nxt = problem.batch.next_state.reshape(E, 1, S * A).expand(E, K, S * A)
+    cost = problem.cost.to(D.dtype).masked_fill(~valid, 0.0)
+    big = torch.finfo(D.dtype).max / 4  # an invalid action never wins a minimum, and no inf reaches autograd
+    hops = problem.hops.unsqueeze(1).expand(E, K, S)
+    for _ in range(steps):
+        step = (cost + D.gather(2, nxt).view(E, K, S, A)).masked_fill(~valid, big).amin(-1)
+        D = torch.where(hops > 0, step, torch.where(hops == 0, torch.zeros_like(D), D))
+    return D
+
+
+def distillation_terms(net: torch.nn.Module, batch, temperature: float, extra: int = 0,
+                       lookahead: int = 0) -> dict[str, Tensor]:
     """The loss terms and the agreement of one batch (module docstring); ``extra`` message-passing steps
     beyond the Bellman network's own (the U-Net has none). ``route`` (envelope network only, else 0): the
     squared error of the chosen component's counts per hop against the optimal route's features over
-    ``hops``, summed over features, averaged over states."""
+    ``hops``, summed over features, averaged over states. ``lookahead`` (``L``): the action term and
+    ``agreement`` are those of the greedy policy after ``L`` exact Bellman updates of the network's
+    cost-to-go (:func:`lookahead_cost_to_go`), the policy the planner runs with ``lookahead=L``;
+    ``agreement0`` is always lookahead 0's."""
     mdps, w, D_star, opt, psi = batch
     problem = Problem.of(mdps, w)
     E, K, S, A = problem.cost.shape
@@ -54,15 +85,24 @@ def distillation_terms(net: torch.nn.Module, batch, temperature: float, extra: i
     D_hat = torch.where(hops > 0, rho * torch.where(states, scale, 0.0), 0.0)  # finite everywhere
     nxt = mdps.next_state.reshape(E, 1, S * A).expand(E, K, S * A)
     valid = mdps.valid.unsqueeze(1).expand(E, K, S, A)
-    total = problem.cost.float().masked_fill(~valid, 0.0) + D_hat.gather(2, nxt).view(E, K, S, A)
-    logits = (-total / (temperature * problem.cbar.float()[..., None, None])).masked_fill(~valid, -1e9)
-    logp = logits.log_softmax(-1)
     good = opt & valid
-    action = -(logp.masked_fill(~good, -1e9).logsumexp(-1))[states].mean()
-    with torch.no_grad():
-        chosen = total.masked_fill(~valid, float("inf")).argmin(-1, keepdim=True)
-        agree = good.gather(-1, chosen).squeeze(-1)[states].float().mean()
-    return {"value": value, "action": action, "route": route, "agreement": agree}
+    cost = problem.cost.float().masked_fill(~valid, 0.0)
+
+    def greedy(D: Tensor) -> tuple[Tensor, Tensor]:
+        """The action cross-entropy and the agreement of the greedy policy of ``D``."""
+        total = cost + D.gather(2, nxt).view(E, K, S, A)
+        logits = (-total / (temperature * problem.cbar.float()[..., None, None])).masked_fill(~valid, -1e9)
+        ce = -(logits.log_softmax(-1).masked_fill(~good, -1e9).logsumexp(-1))[states].mean()
+        with torch.no_grad():
+            chosen = total.masked_fill(~valid, float("inf")).argmin(-1, keepdim=True)
+            agree = good.gather(-1, chosen).squeeze(-1)[states].float().mean()
+        return ce, agree
+
+    action, agree0 = greedy(D_hat)
+    agree = agree0
+    if lookahead > 0:
+        action, agree = greedy(lookahead_cost_to_go(problem, D_hat, valid, lookahead))
+    return {"value": value, "action": action, "route": route, "agreement": agree, "agreement0": agree0}
 
 
 class MetaPolicyModule(L.LightningModule):
@@ -71,7 +111,7 @@ class MetaPolicyModule(L.LightningModule):
 
     def __init__(self, config: dict[str, Any], lr: float = 2e-3, weight_decay: float = 1e-5,
                  action_weight: float = 1.0, temperature: float = 0.05, extra_iterations: int = 0,
-                 seed: int = 0, route_weight: float = 0.0) -> None:
+                 seed: int = 0, route_weight: float = 0.0, train_lookahead: int = 0) -> None:
         super().__init__()
         self.save_hyperparameters()
         self.net = build_meta_policy(MetaPolicyConfig.from_dict(config))
@@ -83,11 +123,12 @@ class MetaPolicyModule(L.LightningModule):
         extra = 0
         if split == "train" and self.hparams.extra_iterations > 0:
             extra = int(torch.randint(0, self.hparams.extra_iterations + 1, (1,), generator=self._extra_rng))
-        t = distillation_terms(self.net, batch, self.hparams.temperature, extra)
+        t = distillation_terms(self.net, batch, self.hparams.temperature, extra,
+                               lookahead=self.hparams.get("train_lookahead", 0))
         loss = t["value"] + self.hparams.action_weight * t["action"] + self.hparams.route_weight * t["route"]
         n = int(batch[1].shape[0])
         self.log(f"{split}/loss", loss, batch_size=n, prog_bar=split == "val")
-        for k in ("value", "action", "route", "agreement"):
+        for k in ("value", "action", "route", "agreement", "agreement0"):
             self.log(f"{split}/{k}", t[k], batch_size=n, prog_bar=k == "agreement")
         return loss
 
