@@ -268,16 +268,18 @@ def write_report(result: dict, out: Path) -> None:
                 ks = sorted(by, key=int)
                 ax.plot([int(k) for k in ks], [by[k]["agreement"] for k in ks], "x:", color="gray", alpha=0.7,
                         label=f"{g}, no network" if g == base[0][0] else None)
+        la = result[d]["checkpoint_lookahead"]
         lines += ["", "Checked planner (the shipped lookahead; exact: the learned policy's cost warm-starts exact "
-                  "Bellman updates):", "",
+                  f"Bellman updates; the lookahead's {la} come before them):", "",
                   "| maps | routes | fallback (route differs from the learned one) | learned route invalid | "
-                  "Bellman updates, mean (max) | value iteration sweeps, mean | all optimal |",
-                  "|---|---|---|---|---|---|---|"]
+                  f"Bellman updates after the warm start, mean (max) | with the lookahead's {la}, mean | "
+                  "value iteration sweeps, mean | all optimal |",
+                  "|---|---|---|---|---|---|---|---|"]
         for g, res in result[d]["groups"].items():
             c = res["checked"]
             lines.append(f"| {g} | {c['routes']} | {c['fallback']} ({c['fallback_rate']:.3f}) | {c['invalid']} | "
-                         f"{c['mean_updates']:.1f} ({c['max_updates']}) | {c['value_iteration_mean_sweeps']:.1f} | "
-                         f"{c['all_optimal']} |")
+                         f"{c['mean_updates']:.1f} ({c['max_updates']}) | {c['mean_updates'] + la:.1f} | "
+                         f"{c['value_iteration_mean_sweeps']:.1f} | {c['all_optimal']} |")
         lines.append("")
         ax.axhline(0.99 if d == "gridworld" else 0.98, color="gray", ls="--", lw=1, label="issue's target")
         ax.set_xscale("symlog", linthresh=1)

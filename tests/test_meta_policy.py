@@ -447,9 +447,9 @@ def test_street_training_data_keeps_away_from_the_helsinki_test_map():
 @pytest.mark.parametrize("domain,floor", [("gridworld", 0.90), ("street", 0.92)])
 def test_shipped_network_agrees_with_exact_planning_on_held_out_maps(domain, floor):
     """The shipped network alone (lookahead 0) against exact value iteration on six maps from the held-out
-    generator (grids of sides 16-32): 0.939 (grids) and 0.988 (streets, the network that covers every
-    hop; 0.970 for the first one) when written, against 0.807 and 0.627 for an untrained network;
-    results/meta_policy/ has 200 maps."""
+    generator (grids of sides 16-32): 0.939 (grids; 0.952 for the second-stage network trained behind
+    the lookahead) and 0.988 (streets, the network that covers every hop; 0.970 for the first one) when
+    written, against 0.807 and 0.627 for an untrained network; results/meta_policy/ has 200 maps."""
     from credtorch.bench_scaling import action_agreement
 
     assert (DEFAULT_CHECKPOINTS / domain / "config.json").is_file(), "the meta-policy checkpoints ship"

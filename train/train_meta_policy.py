@@ -1,7 +1,11 @@
 """Train a weight-conditioned meta-policy by distillation from exact value iteration, and export it.
 
-    python train/train_meta_policy.py --domain gridworld     # the shipped checkpoints/meta_policy/gridworld
     python train/train_meta_policy.py --domain street        # the shipped checkpoints/meta_policy/street
+    # the shipped checkpoints/meta_policy/gridworld, in two stages: distillation, then 10 epochs on new maps
+    # with the action loss behind the planner's 16-update lookahead (MetaPolicyModule's train_lookahead)
+    python train/train_meta_policy.py --domain gridworld --out-dir /tmp/grid_stage1
+    python train/train_meta_policy.py --domain gridworld --init /tmp/grid_stage1 --seed 1 --train-lookahead 16 \
+        --lookahead 16 --epochs 10 --lr 3e-4
     python train/train_meta_policy.py --domain gridworld --n-train 8 --n-val 4 --epochs 1 --out-dir /tmp/mp
 
 Maps and exact targets come from :mod:`credtorch.nn.meta_policy_data` (generated grids of sides 8-64; the
@@ -42,7 +46,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
                   "clip": None, "threads": 1, "weights_per_map": 8},
     "street": {"arch": "bellman", "n_train": 600, "n_val": 60, "epochs": 40, "hidden": 32, "levels": 0, "iterations": 20,
                "hop_margin": 4, "extra_iterations": 16, "batch_size": 4, "lr": 2e-3, "patience": 8,
-               "lookahead": 8, "clip": None, "threads": 2, "weights_per_map": 8},
+               "lookahead": 16, "clip": None, "threads": 2, "weights_per_map": 8},
 }
 #: ``--domain gridworld --arch bellman`` (not shipped; results/meta_policy/grid_bellman/): the settings it
 #: was tried with, in place of the U-Net's where they differ.
@@ -79,8 +83,9 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--weights-per-map", type=int, help="unit-ball weights per map (default 8; envelope 16)")
     p.add_argument("--patience", type=int, help="early stopping: epochs without a better val/loss")
     p.add_argument("--lookahead", type=int,
-                   help="exact Bellman updates the exported planner applies to the network's output (default 8: "
-                        "on held-out maps they lift action agreement from 0.98 to 0.997 on streets)")
+                   help="exact Bellman updates the exported planner applies to the network's output (default 16: "
+                        "on held-out maps they lift action agreement from 0.985 to 0.9995 on streets; they cost a few "
+                        "percent of the network's forward pass on large maps)")
     p.add_argument("--train-lookahead", type=int,
                    help="the action loss term on the greedy policy after this many exact Bellman updates of the "
                         "network's output (the planner's lookahead, differentiated through; default 0)")
