@@ -148,6 +148,13 @@ def run_scaling(num_weights: int = 100, repeats: int = 2, sides: Sequence[int] =
         out[domain].append(row)
     if progress is not None:
         progress("done", len(jobs), len(jobs))
+    return summarize_scaling(out)
+
+
+def summarize_scaling(out: dict) -> dict:
+    """``out`` with ``slopes`` (log-log fits per domain and planner) and ``crossover`` (the smallest size
+    where the learned planner is faster than exact with agreement >= 0.98, else ``None``) from its rows;
+    also for rows merged from separate runs."""
     out["slopes"], out["crossover"] = {}, {}
     for domain, key in (("gridworld", "size"), ("street", "nodes")):
         rows = out[domain]
