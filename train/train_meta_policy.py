@@ -86,9 +86,9 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
                    help="exact Bellman updates the exported planner applies to the network's output (default 16: "
                         "on held-out maps they lift action agreement from 0.985 to 0.9995 on streets; they cost a few "
                         "percent of the network's forward pass on large maps)")
-    p.add_argument("--train-lookahead", type=int,
+    p.add_argument("--train-lookahead", type=int, default=0,
                    help="the action loss term on the greedy policy after this many exact Bellman updates of the "
-                        "network's output (the planner's lookahead, differentiated through; default 0)")
+                        "network's output (the planner's lookahead, differentiated through; 0: the greedy policy of the output itself)")
     p.add_argument("--init", type=Path, metavar="DIR",
                    help="start from this meta-policy checkpoint (its architecture; a second training stage, "
                         "recorded in config.json's training.init)")
@@ -112,8 +112,6 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
         p.error("--hop-margin and --extra-iterations are options of the bellman network (not the U-Net)")
     if a.grid_sides is not None and min(a.grid_sides) < 5:
         p.error("--grid-sides must be >= 5 (the terrain generator's smallest map)")
-    if a.train_lookahead is None:
-        a.train_lookahead = 0
     if a.train_lookahead < 0:
         p.error("--train-lookahead must be >= 0")
     if a.out_dir is None:

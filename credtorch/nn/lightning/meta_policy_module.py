@@ -88,20 +88,21 @@ def distillation_terms(net: torch.nn.Module, batch, temperature: float, extra: i
     good = opt & valid
     cost = problem.cost.float().masked_fill(~valid, 0.0)
 
-    def greedy(D: Tensor) -> tuple[Tensor, Tensor]:
-        """The action cross-entropy and the agreement of the greedy policy of ``D``."""
-        total = cost + D.gather(2, nxt).view(E, K, S, A)
-        logits = (-total / (temperature * problem.cbar.float()[..., None, None])).masked_fill(~valid, -1e9)
-        ce = -(logits.log_softmax(-1).masked_fill(~good, -1e9).logsumexp(-1))[states].mean()
+    def q(D: Tensor) -> Tensor:
+        """``cost(s, a) + D(next(s, a))`` ``[E, K, S, A]``: what the greedy policy of ``D`` minimises."""
+        return cost + D.gather(2, nxt).view(E, K, S, A)
+
+    def agreement(total: Tensor) -> Tensor:
         with torch.no_grad():
             chosen = total.masked_fill(~valid, float("inf")).argmin(-1, keepdim=True)
-            agree = good.gather(-1, chosen).squeeze(-1)[states].float().mean()
-        return ce, agree
+            return good.gather(-1, chosen).squeeze(-1)[states].float().mean()
 
-    action, agree0 = greedy(D_hat)
-    agree = agree0
-    if lookahead > 0:
-        action, agree = greedy(lookahead_cost_to_go(problem, D_hat, valid, lookahead))
+    total0 = q(D_hat)
+    total = total0 if lookahead <= 0 else q(lookahead_cost_to_go(problem, D_hat, valid, lookahead))
+    logits = (-total / (temperature * problem.cbar.float()[..., None, None])).masked_fill(~valid, -1e9)
+    action = -(logits.log_softmax(-1).masked_fill(~good, -1e9).logsumexp(-1))[states].mean()
+    agree0 = agreement(total0)
+    agree = agree0 if lookahead <= 0 else agreement(total)
     return {"value": value, "action": action, "route": route, "agreement": agree, "agreement0": agree0}
 
 
@@ -124,7 +125,7 @@ class MetaPolicyModule(L.LightningModule):
         if split == "train" and self.hparams.extra_iterations > 0:
             extra = int(torch.randint(0, self.hparams.extra_iterations + 1, (1,), generator=self._extra_rng))
         t = distillation_terms(self.net, batch, self.hparams.temperature, extra,
-                               lookahead=self.hparams.get("train_lookahead", 0))
+                               lookahead=self.hparams.train_lookahead)
         loss = t["value"] + self.hparams.action_weight * t["action"] + self.hparams.route_weight * t["route"]
         n = int(batch[1].shape[0])
         self.log(f"{split}/loss", loss, batch_size=n, prog_bar=split == "val")
