@@ -864,7 +864,7 @@ def test_the_training_lookahead_is_the_planners_and_reaches_the_network_at_the_p
     far = distillation_terms(Flat(), batch, 0.05, lookahead=2 * S)
     near = distillation_terms(Flat(), batch, 0.05, lookahead=0)
     assert float(far["agreement"]) == 1.0 and float(far["agreement0"]) == float(near["agreement"]) < 1.0
-    assert float(far["action"]) < 0.05 < float(near["action"])
+    assert float(far["action"].detach()) < 0.05 < float(near["action"].detach())
 
 
 def test_a_second_training_stage_starts_from_the_checkpoint_and_records_the_first(tmp_path):
@@ -886,6 +886,14 @@ def test_a_second_training_stage_starts_from_the_checkpoint_and_records_the_firs
     assert all(torch.equal(a, b) for a, b in zip(first.state_dict().values(), second.state_dict().values()))
     assert meta["training"]["train_lookahead"] == 3 and meta["training"]["init"]["path"] == str(tmp_path / "one")
     assert meta["training"]["init"]["training"]["seed"] == 0
+    assert "val/agreement0" in meta["metrics"]["init_held_out"]
+    # the starting network on the new stage's split: with the first stage's seed and loss, that is the first
+    # stage's own validation at its exported epoch
+    mod.main([*common, "--epochs", "0", "--init", str(tmp_path / "one"), "--out-dir", str(tmp_path / "four")])
+    _, one = load_meta_policy(tmp_path / "one")
+    _, four = load_meta_policy(tmp_path / "four")
+    for k, v in one["metrics"]["held_out"].items():
+        assert four["metrics"]["init_held_out"][k] == pytest.approx(v, rel=1e-5), k
     mod.main([*common, "--epochs", "1", "--init", str(tmp_path / "one"), "--train-lookahead", "2",
               "--out-dir", str(tmp_path / "three")])
     third, meta = load_meta_policy(tmp_path / "three")

@@ -34,7 +34,7 @@ from torch.utils.data import DataLoader
 from credtorch.envs.gridworld import TERRAINS
 from credtorch.envs.street import STREET_FEATURES
 from credtorch.nn.lightning import MetaPolicyModule
-from credtorch.nn.lightning.callbacks import EpochHistory, fit_best_epoch
+from credtorch.nn.lightning.callbacks import EpochHistory, fit_best_epoch, validate
 from credtorch.errors import CredError
 from credtorch.nn.meta_policy import DEFAULT_CHECKPOINTS, MetaPolicyConfig, load_meta_policy, save_meta_policy
 from credtorch.nn.meta_policy_data import GRID_SIZES, collate, make_examples
@@ -164,6 +164,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                         generator=torch.Generator().manual_seed(loader_seed))
     val_loader = DataLoader(val, batch_size=a.batch_size, collate_fn=collate)
     history = EpochHistory(("train/loss", "val/loss", "val/agreement", "val/agreement0"), a.quiet, monitor="val/loss")
+    # a second stage: its starting network on this stage's validation split, the baseline of its gain
+    init_val = validate(module, val_loader) if init is not None else None
+    if init_val is not None:
+        say("the --init network on this validation split: "
+            + "  ".join(f"{k} {v:.4f}" for k, v in init_val.items() if k in history.show))
 
     # early stopping ends `patience` epochs past the best: the best epoch is exported
     train_time = fit_best_epoch(module, loader, val_loader, history, epochs=a.epochs, patience=a.patience,
@@ -188,7 +193,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "metrics": {"held_out": {k: final[k] for k in sorted(final) if k.startswith("val/")},
                     "epochs": len(history.epochs), "best_epoch": history.best_epoch, "train_time_s": round(train_time, 1),
                     "parameters": sum(p.numel() for p in net.parameters()),
-                    "note": "held_out: the validation split at the exported (lowest val/loss) epoch; agreement: "
+                    **({"init_held_out": init_val} if init_val is not None else {}),
+                    "note": "held_out: the validation split at the exported (lowest val/loss) epoch"
+                            + ("; init_held_out: the --init network on it before this stage" if init_val is not None
+                               else "") + "; agreement: "
                             f"share of states whose greedy action (lookahead {a.train_lookahead}) is optimal"
                             + ("" if a.train_lookahead == 0 else "; agreement0: at lookahead 0")},
         "versions": {"torch": torch.__version__, "lightning": L.__version__},

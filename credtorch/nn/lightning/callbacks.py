@@ -1,4 +1,5 @@
-"""The one training-history callback of the ``train/`` scripts, and their one early-stopped fit."""
+"""The one training-history callback of the ``train/`` scripts, their one early-stopped fit, and their one
+validation pass outside a fit."""
 
 from __future__ import annotations
 
@@ -60,3 +61,13 @@ def fit_best_epoch(module: L.LightningModule, loader, val_loader, history: Epoch
     if history.best_state is not None:
         getattr(module, history.attr).load_state_dict(history.best_state)
     return seconds
+
+
+def validate(module: L.LightningModule, val_loader) -> dict[str, float]:
+    """The epoch means of the ``val/`` metrics ``module`` logs on ``val_loader``, without training (a
+    deterministic CPU ``lightning.Trainer``; no callbacks, no progress bar): e.g. a first stage's network on
+    a second stage's validation split."""
+    trainer = L.Trainer(accelerator="cpu", devices=1, logger=False, enable_checkpointing=False,
+                        enable_progress_bar=False, enable_model_summary=False, deterministic=True)
+    (row,) = trainer.validate(module, val_loader, verbose=False)
+    return {k: float(v) for k, v in sorted(row.items()) if k.startswith("val/")}
