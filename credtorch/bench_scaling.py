@@ -47,10 +47,11 @@ def _best(fn: Callable[[], object], repeats: int) -> tuple[float, object]:
     return best, out
 
 
-def action_agreement(learned_policy, exact_policy) -> float:
+def action_agreement(learned_policy, exact_policy, per_weight: bool = False):
     """Share of (weight, state) pairs, the goal and states that cannot reach it excluded, where the learned
     policy's greedy action is optimal for the exact values (within the tie tolerance of value iteration,
-    the metrics' rule). Both policies are of one environment."""
+    the metrics' rule). Both policies are of one environment. ``per_weight``: the share for each weight
+    instead, a ``[B]`` float64 tensor (their mean is the share: every weight has the same states)."""
     from credtorch.planning.value_iteration import TIE_RTOL, greedy_actions
 
     tol = TIE_RTOL[torch.float64] * float(exact_policy.batch.goal_bonus[0])
@@ -58,7 +59,8 @@ def action_agreement(learned_policy, exact_policy) -> float:
     q = exact_policy.q_values()[0]  # [B, S, A]
     ok = q.gather(2, a.unsqueeze(-1)).squeeze(-1) >= q.amax(-1) - tol
     keep = learned_policy.problem.hops[0] > 0
-    return float(ok[:, keep].double().mean())
+    share = ok[:, keep].double().mean(1)
+    return share if per_weight else float(share.mean())
 
 
 def _measure(mdp, planners: dict, num_weights: int, seed: int, repeats: int) -> dict:

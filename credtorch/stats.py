@@ -61,7 +61,7 @@ __all__ = [
     "ALPHA", "N_RESAMPLES", "CONFIDENCE", "BootstrapCI", "PairedTest", "FriedmanTest", "UserMatrix",
     "Comparison", "ConvergenceBootstrap", "unit_of", "all_units", "user_values", "user_matrix",
     "user_log_means", "log_matrix",
-    "user_curves", "holm", "bootstrap_mean_ci", "bootstrap_mean_diff_ci", "paired_wilcoxon", "friedman",
+    "user_curves", "holm", "bootstrap_mean_ci", "bootstrap_grouped_mean_ci", "bootstrap_mean_diff_ci", "paired_wilcoxon", "friedman",
     "compare_with_reference", "convergence_iteration", "convergence_iterations", "bootstrap_convergence",
 ]
 
@@ -261,6 +261,42 @@ def bootstrap_mean_ci(values: Sequence[float], n_resamples: int = N_RESAMPLES, c
     a = (1.0 - confidence) / 2.0
     lo, hi = np.quantile(means, [a, 1.0 - a])
     return BootstrapCI(mean, float(lo), float(hi), n, confidence)
+
+
+def bootstrap_grouped_mean_ci(values: np.ndarray, resample_groups: bool, n_resamples: int = N_RESAMPLES,
+                              confidence: float = CONFIDENCE, seed: int | np.random.Generator = 0) -> BootstrapCI:
+    """Percentile bootstrap interval of the mean of ``values`` ``(G, K)``: ``K`` units in each of ``G`` groups
+    (e.g. the weights drawn for each map), every unit counting once.
+
+    Each resample draws, in every group, ``K`` of its units with replacement; with ``resample_groups`` it
+    first draws the ``G`` groups with replacement too (the two-stage bootstrap of nested samples, Davison &
+    Hinkley 1997, Sec. 3.8): use it when the groups are themselves a random sample (generated maps), not
+    when they are fixed (the bundled maps: then only the within-group draws vary). ``rng =
+    numpy.random.default_rng(seed)``; the quantiles as in :func:`bootstrap_mean_ci`. Fewer than 2 units in
+    all: ``(nan, nan)`` with a note; ``nan`` values are not allowed (every unit has its value)."""
+    v = np.asarray(values, dtype=float)
+    if v.ndim != 2:
+        raise ValueError(f"values must be (groups, units), got shape {v.shape}")
+    if not np.isfinite(v).all():
+        raise ValueError("values must be finite")
+    G, K = v.shape
+    if G * K == 0:
+        return BootstrapCI(math.nan, math.nan, math.nan, 0, confidence, "no values")
+    mean = float(v.mean())
+    if G * K < 2:
+        return BootstrapCI(mean, math.nan, math.nan, G * K, confidence, "fewer than 2 units: no interval")
+    rng = np.random.default_rng(seed)
+    means = np.empty(int(n_resamples))
+    chunk = max(1, 2_000_000 // (G * K))
+    for s in range(0, len(means), chunk):
+        b = min(chunk, len(means) - s)
+        g = rng.integers(0, G, size=(b, G)) if resample_groups else np.broadcast_to(np.arange(G), (b, G))
+        k = rng.integers(0, K, size=(b, G, K))
+        means[s:s + b] = v[g[:, :, None], k].mean(axis=(1, 2))
+    a = (1.0 - confidence) / 2.0
+    lo, hi = np.quantile(means, [a, 1.0 - a])
+    return BootstrapCI(mean, float(lo), float(hi), G * K, confidence,
+                       "groups and units resampled" if resample_groups else "units resampled within fixed groups")
 
 
 def _pairs(a, b) -> tuple[np.ndarray, np.ndarray]:

@@ -92,16 +92,29 @@ def score(planner: LearnedPlanner, mdp, w: torch.Tensor) -> dict:
     wphi = (ro_x.features[0] * w).sum(-1).abs()
     gap = (R_star - R).clamp_min(0)
     tol = TIE_RTOL[torch.float64] * B
-    return {"agreement": action_agreement(pol, exact), "gap_sum": float(gap.sum()),
+    per_weight = action_agreement(pol, exact, per_weight=True)
+    return {"agreement": float(per_weight.mean()), "agreements": per_weight.tolist(), "gap_sum": float(gap.sum()),
             "wphi_sum": float(wphi.sum()), "gaps_pct": (100 * gap / wphi.clamp_min(1e-9)).tolist(),
             "optimal": float((gap <= tol).double().mean()), "invalid": float((~route_is_simple(ro)).double().mean()),
             "routes": int(w.shape[0])}
 
 
-def summarize(rows: list[dict]) -> dict:
+#: the groups whose maps are a random sample (generated): their agreement interval resamples the maps too
+SAMPLED_GROUPS = ("held_out",)
+
+
+def summarize(rows: list[dict], sampled_maps: bool = False) -> dict:
+    """The group's numbers (module docstring) from :func:`score`'s rows. ``agreement_ci``: the 95 %
+    percentile-bootstrap interval of the agreement over the group's (map, weight) units
+    (:func:`credtorch.stats.bootstrap_grouped_mean_ci`): the weights of each map resampled, and the maps
+    too where they are a random sample (``sampled_maps``; generated maps), not where they are fixed (the
+    bundled maps, the larger maps)."""
+    from credtorch.stats import bootstrap_grouped_mean_ci
+
     n = sum(r["routes"] for r in rows)
     gaps = [g for r in rows for g in r["gaps_pct"]]
-    return {"maps": len(rows), "routes": n,
+    ci = bootstrap_grouped_mean_ci(np.array([r["agreements"] for r in rows]), resample_groups=sampled_maps)
+    return {"maps": len(rows), "routes": n, "agreement_ci": [ci.low, ci.high],
             "agreement": float(np.average([r["agreement"] for r in rows], weights=[r["routes"] for r in rows])),
             "gap_pct": 100 * sum(r["gap_sum"] for r in rows) / max(sum(r["wphi_sum"] for r in rows), 1e-12),
             "median_gap_pct": float(np.median(gaps)) if gaps else float("nan"),
@@ -191,7 +204,7 @@ def main(argv: list[str] | None = None) -> dict:
                     planner = LearnedPlanner(shipped.net, lookahead=k, repair=repair)
                     t = time.perf_counter()
                     rows = [score(planner, m, w) for m, w in zip(ms, weights[g])]
-                    r = {**summarize(rows), "seconds": time.perf_counter() - t}
+                    r = {**summarize(rows, g in SAMPLED_GROUPS), "seconds": time.perf_counter() - t}
                     if repair:
                         r["repair"] = planner.stats.as_dict()
                     out["groups"][g][key][str(k)] = r
@@ -199,7 +212,8 @@ def main(argv: list[str] | None = None) -> dict:
                 base = LearnedPlanner(HopHeuristic(shipped.net.config), lookahead=k)
                 t = time.perf_counter()
                 rows = [score(base, m, w) for m, w in zip(ms, weights[g])]
-                r = {**summarize(rows), "seconds": time.perf_counter() - t, "repair": base.stats.as_dict()}
+                r = {**summarize(rows, g in SAMPLED_GROUPS), "seconds": time.perf_counter() - t,
+                     "repair": base.stats.as_dict()}
                 out["groups"][g]["heuristic_by_lookahead"][str(k)] = r
                 print(f"{domain} {g} lookahead {k} hop heuristic: {r}", file=sys.stderr)
             out["groups"][g]["checked"] = checked(shipped, ms, weights[g])
@@ -224,21 +238,26 @@ def write_report(result: dict, out: Path) -> None:
     lines = ["# Meta-policy quality (`evaluate/meta_policy.py`)", "",
              f"{result['weights_per_map']} unit-ball weights per map; {result['held_out_maps']} held-out "
              "generated maps per domain. Agreement: share of (weight, state) pairs whose learned greedy action is "
-             "optimal; gap: 100 x mean(R* - R) / mean |w . Phi*| (%); optimal / invalid: share of routes.", ""]
+             "optimal; gap: 100 x mean(R* - R) / mean |w . Phi*| (%); optimal / invalid: share of routes. "
+             "Agreement 95 % CI: percentile bootstrap over the (map, weight) units, the weights of each map "
+             f"resampled, and the maps too for {', '.join(SAMPLED_GROUPS)} (generated maps; the other groups' maps "
+             "are fixed).", ""]
     domains = [d for d in ("gridworld", "street") if d in result]
     fig, axes = plt.subplots(1, max(1, len(domains)), figsize=(5 * max(1, len(domains)), 3.6), squeeze=False)
     for ax, d in zip(axes[0], domains):
         lines += [f"## {d} (shipped lookahead {result[d]['checkpoint_lookahead']})", "",
                   "With loop repair (the learned planner as shipped):", "",
-                  "| maps | lookahead | agreement | gap % | median gap % | optimal | invalid | repaired routes | "
-                  "of those solved exactly | updates per repaired route before that, mean (max) | seconds |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "| maps | lookahead | agreement | gap % | median gap % | optimal | invalid | agreement 95 % CI | "
+                  "repaired routes | of those solved exactly | updates per repaired route before that, mean (max) | "
+                  "seconds |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for g, res in result[d]["groups"].items():
             ks = sorted(res["by_lookahead"], key=int)
             for k in ks:
                 r = res["by_lookahead"][k]
                 rp = r.get("repair", {})
-                lines.append(f"{_quality_cells(g, k, r)} {rp.get('repaired_rate', float('nan')):.3f} | "
+                lo, hi = r.get("agreement_ci", (float("nan"), float("nan")))
+                lines.append(f"{_quality_cells(g, k, r)} {lo:.4f}-{hi:.4f} | {rp.get('repaired_rate', float('nan')):.3f} | "
                              f"{rp.get('solved_exactly', '-')} | {rp.get('mean_extra_updates', float('nan')):.1f} "
                              f"({rp.get('max_extra_updates', '-')}) | {r['seconds']:.1f} |")
             ax.plot([int(k) for k in ks], [res["by_lookahead"][k]["agreement"] for k in ks], "o-", label=g)

@@ -349,3 +349,27 @@ def test_results_dict_is_not_modified():
     stats.user_matrix(r, ["cr", "cred"], "policy_accuracy", 1)
     stats.user_curves(r, "cred", "policy_accuracy", [0, 1], stats.all_units(r, ["cred"]))
     assert r == before
+
+
+def test_the_grouped_bootstrap_resamples_units_within_fixed_groups_and_groups_only_when_asked():
+    rng = np.random.default_rng(3)
+    # constant within each group, different across groups: fixed groups leave nothing to resample
+    between = np.repeat(rng.normal(size=(30, 1)), 8, axis=1)
+    fixed = stats.bootstrap_grouped_mean_ci(between, resample_groups=False, n_resamples=2000, seed=1)
+    assert fixed.low == pytest.approx(fixed.mean) and fixed.high == pytest.approx(fixed.mean)
+    nested = stats.bootstrap_grouped_mean_ci(between, resample_groups=True, n_resamples=2000, seed=1)
+    assert nested.low < nested.mean - 0.05 and nested.high > nested.mean + 0.05
+    # within fixed groups the resampled mean's variance is sum_g var_g / K / G^2 (var with ddof 0):
+    # the 95 % interval is about +-1.96 of its square root
+    v = rng.gamma(2.0, size=(50, 10)) * rng.uniform(0.5, 2.0, size=(50, 1))
+    G, K = v.shape
+    sd = float(np.sqrt(v.var(axis=1).sum() / K) / G)
+    ci = stats.bootstrap_grouped_mean_ci(v, resample_groups=False, n_resamples=20_000, seed=2)
+    assert ci.mean == pytest.approx(v.mean())
+    assert (ci.high - ci.low) == pytest.approx(2 * 1.96 * sd, rel=0.05)
+    assert ci.low < ci.mean < ci.high and ci.n == G * K
+    assert stats.bootstrap_grouped_mean_ci(v, False, n_resamples=500, seed=2) == \
+        stats.bootstrap_grouped_mean_ci(v, False, n_resamples=500, seed=2)
+    assert np.isnan(stats.bootstrap_grouped_mean_ci(np.ones((1, 1)), True).low)
+    with pytest.raises(ValueError):
+        stats.bootstrap_grouped_mean_ci(np.ones(4), True)
