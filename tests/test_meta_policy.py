@@ -774,6 +774,12 @@ def test_the_shifted_bellman_update_is_the_gathered_one_bit_for_bit():
         for _ in range(3):
             fast, slow = problem.bellman(D), problem.bellman_gather(D)
             assert torch.equal(fast, slow)
+            # into a given table, the input itself included (the loops of updates write in place)
+            into, same = torch.full_like(D, -7.0), D.clone()
+            assert problem.bellman(D, out=into) is into and torch.equal(into, fast)
+            assert problem.bellman(same, out=same) is same and torch.equal(same, fast)
+            same = D.clone()
+            assert problem.bellman_gather(same, out=same) is same and torch.equal(same, fast)
             D = fast
         assert (problem._shifted[0] is not None) == (mdps is grids)
         cols = torch.tensor([True, False, True, True, False])

@@ -151,9 +151,11 @@ class Problem:
         scale = torch.where(h >= 0, h * cbar[..., None], float("inf"))
         return cls(batch, w, cost, hops, cbar, scale)
 
-    def bellman(self, D: Tensor) -> Tensor:
+    def bellman(self, D: Tensor, out: Tensor | None = None) -> Tensor:
         """One exact Bellman update of a cost-to-go: ``(T D)(s) = min_a cost(s, a) + D(next(s, a))``,
-        ``(T D)(goal) = 0``. ``D`` ``[E, B, S]`` -> ``[E, B, S]``.
+        ``(T D)(goal) = 0``. ``D`` ``[E, B, S]`` -> ``[E, B, S]``, written into ``out`` when given (which may
+        be ``D`` itself: ``D`` is read in full before ``out`` is written), else into a new tensor. Loops of
+        updates pass ``out`` so as not to allocate and first-touch a table per update.
 
         Where every action moves by a fixed offset in every map (one grid size:
         :func:`~credtorch.planning.value_iteration.action_offsets`), ``D(next(s, a))`` is a shifted slice of
@@ -174,23 +176,23 @@ class Problem:
             else:
                 object.__setattr__(self, "_shifted", (None,))
         if self._shifted[0] is None:
-            return self.bellman_gather(D)
+            return self.bellman_gather(D, out)
         offsets, cost_a, padded, tmp = self._shifted
         E, B, S = D.shape
         P = max(abs(o) for o in offsets)
         padded[..., P:P + S] = D
-        out = torch.add(cost_a[0], padded[..., P + offsets[0]:P + offsets[0] + S])
+        out = torch.add(cost_a[0], padded[..., P + offsets[0]:P + offsets[0] + S], out=out)
         for a in range(1, len(offsets)):
             torch.add(cost_a[a], padded[..., P + offsets[a]:P + offsets[a] + S], out=tmp)
             torch.minimum(out, tmp, out=out)
         out[torch.arange(E), :, self.batch.goal] = 0.0
         return out
 
-    def bellman_gather(self, D: Tensor) -> Tensor:
+    def bellman_gather(self, D: Tensor, out: Tensor | None = None) -> Tensor:
         """:meth:`bellman` on any maps, by gathering ``D`` at every move's head."""
         E, B, S, A = self.cost.shape
         nxt = self.batch.next_state.reshape(E, 1, S * A).expand(E, B, S * A)
-        out = (self.cost + D.gather(2, nxt).view(E, B, S, A)).amin(-1)
+        out = torch.amin(self.cost + D.gather(2, nxt).view(E, B, S, A), -1, out=out)
         out[torch.arange(E), :, self.batch.goal] = 0.0
         return out
 

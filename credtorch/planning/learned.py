@@ -168,8 +168,8 @@ class LearnedPlanner(Planner):
     def cost_to_go(self, problem: Problem) -> Tensor:
         with torch.no_grad():
             D = cost_to_go(self.net, problem)
-        for _ in range(self.lookahead):
-            D = problem.bellman(D)
+        for _ in range(self.lookahead):  # in place: D is the network's fresh table
+            problem.bellman(D, out=D)
         return D
 
     def plan(self, mdps: TabularMDP | MDPBatch, weights: Tensor, repair: bool | None = None) -> LearnedPolicy:
@@ -208,22 +208,25 @@ class LearnedPlanner(Planner):
         # the updates run on a working set of the columns still being repaired, compacted when a quarter of
         # it is done (a column's updates and checks depend on that column alone, so this changes no value)
         work = torch.arange(Ds.shape[1])
-        wsub, Dw = sub, Ds
+        wsub, Dw = sub, Ds  # Ds is this method's own copy, so the updates may write into it
+        buf = torch.empty_like(Dw)  # the update's table, written in place (no first touch per update)
         block = 1
         while bool((todo & (used < cap)).any()):
             for _ in range(block):
                 active = (todo & (used < cap))[:, work]
                 if not bool(active.any()):
                     break
-                Dw = torch.where(active.unsqueeze(-1), wsub.bellman(Dw), Dw)
+                torch.where(active.unsqueeze(-1), wsub.bellman(Dw, out=buf), Dw, out=Dw)
                 used[:, work] += active
-            Ds[:, work] = Dw
+            if Dw is not Ds:  # (until the first compaction the working set is Ds itself)
+                Ds[:, work] = Dw
             todo[:, work] = _cycling(wsub, Dw) & can
             block = min(2 * block, self.MAX_BLOCK)
             live = (todo & (used < cap))[:, work].any(0)
             if 0 < int(live.sum()) <= 0.75 * len(work):
                 work = work[live]
                 wsub, Dw = _weight_columns(sub, work), Ds[:, work]
+                buf = torch.empty_like(Dw)
         if bool(todo.any()):  # the rest exactly, from above (Bellman-Ford from the policy's cost)
             c2 = todo.any(0)
             sub2 = _weight_columns(sub, c2)
@@ -351,15 +354,18 @@ def exact_cost_to_go(problem: Problem, D0: Tensor) -> tuple[Tensor, int]:
     and such one-ulp decreases ripple along routes for as many updates as a route has moves. Stopped with
     ``D - T D <= eps`` everywhere, summing along an optimal route from ``s`` gives ``D*(s) <= D(s) <= D*(s)
     + S eps = D*(s) + TIE_RTOL * B``: exact up to value iteration's own tie tolerance."""
-    D = D0
     E, B, S, _ = problem.cost.shape
     eps = (TIE_RTOL[torch.float64] * problem.batch.goal_bonus / S).view(E, 1, 1)
+    # two tables used in turn (``D0`` itself is only read), a difference table and a flag table, written in
+    # place: the same operations as allocating them for every update, without the first touch of each
+    D, new, diff = D0, torch.empty_like(D0), torch.empty_like(D0)
+    flag = torch.empty(D0.shape, dtype=torch.bool)
     for k in range(1, S + 2):
-        new = torch.minimum(D, problem.bellman(D))
+        torch.minimum(D, problem.bellman(D, out=new), out=new)
         # D - new: inf where a state first reaches the goal, nan (not > eps) where neither does
-        if not bool((D - new > eps).any()):
+        if not bool(torch.gt(torch.sub(D, new, out=diff), eps, out=flag).any()):
             return new, k
-        D = new
+        D, new = new, (torch.empty_like(D0) if D is D0 else D)
     raise RuntimeError("Bellman updates did not settle within S + 1 sweeps")  # impossible: positive costs
 
 
