@@ -24,7 +24,7 @@ The checked planner (the checkpoint's lookahead): its fallback rate, the exact B
 against value iteration's sweeps on the same maps, and whether every route it returned is optimal.
 Map groups: ``test`` (the bundled test maps), ``held_out`` (``--held-out`` maps from the training
 generators with a seed no training run uses), ``other_sizes`` (grids of sides 96 and 128; the bundled
-``san_francisco`` map and a 900 m cut of the unsimplified Helsinki extract with about 1,500 nodes).
+``san_francisco`` map and a 900 m cut of the unsimplified Helsinki extract, 4,705 nodes).
 """
 
 from __future__ import annotations

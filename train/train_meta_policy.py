@@ -83,9 +83,10 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--weights-per-map", type=int, help="unit-ball weights per map (default 8; envelope 16)")
     p.add_argument("--patience", type=int, help="early stopping: epochs without a better val/loss")
     p.add_argument("--lookahead", type=int,
-                   help="exact Bellman updates the exported planner applies to the network's output (default 16: "
-                        "on held-out maps they lift action agreement from 0.985 to 0.9995 on streets; they cost a few "
-                        "percent of the network's forward pass on large maps)")
+                   help="exact Bellman updates the exported planner applies to the network's output (default: 16 on "
+                        "streets, 8 on grids, whose shipped second stage sets 16; on held-out street maps they lift "
+                        "action agreement from 0.985 to 0.9995; they cost a few percent of the network's forward "
+                        "pass on large maps)")
     p.add_argument("--train-lookahead", type=int, default=0,
                    help="the action loss term on the greedy policy after this many exact Bellman updates of the "
                         "network's output (the planner's lookahead, differentiated through; 0: the greedy policy of the output itself)")
