@@ -2,10 +2,12 @@
 the checked planner does, on the bundled test maps, on held-out generated maps and on maps of other sizes.
 
     python evaluate/meta_policy.py                       # writes results/meta_policy/
-    python evaluate/meta_policy.py --held-out 20 --weights 5 --out /tmp/mp   # a quick look
+    python evaluate/meta_policy.py --held-out 20 --weights 5 --test-weights 10 --out /tmp/mp   # a quick look
     python evaluate/meta_policy.py --checkpoint /tmp/gridnet --out /tmp/gridnet_eval   # a candidate network
 
-For each map, ``--weights`` weight vectors uniform in the unit ball (seeded), and each lookahead ``k`` of the
+For each map, ``--weights`` (default 10; ``--test-weights``, default 100, for the three bundled test maps, so
+that their small group's numbers are precise) weight vectors uniform in the unit ball (seeded, one stream per
+map group), and each lookahead ``k`` of the
 learned planner (``k`` exact Bellman updates after the network, :mod:`credtorch.planning.learned`), with loop
 repair (the planner's default: extra Bellman updates where the route from the start would circle; the share
 of routes repaired and the updates they got) and without it (the network and the lookahead alone), and
@@ -161,7 +163,10 @@ def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--domains", nargs="+", default=["gridworld", "street"], choices=("gridworld", "street"))
     p.add_argument("--held-out", type=int, default=200, help="generated held-out maps per domain")
-    p.add_argument("--weights", type=int, default=10, help="unit-ball weights per map")
+    p.add_argument("--weights", type=int, default=10, help="unit-ball weights per map (but the test maps')")
+    p.add_argument("--test-weights", type=int, default=100,
+                   help="unit-ball weights per bundled test map: three small maps, whose numbers need more weights "
+                        "per map than the 200 held-out maps' to be precise")
     p.add_argument("--out", type=Path, help="default results/meta_policy (the shipped networks' results; "
                                             "with --checkpoint, give another folder)")
     p.add_argument("--threads", type=int, default=2)
@@ -181,11 +186,15 @@ def main(argv: list[str] | None = None) -> dict:
     a.out = a.out or Path("results/meta_policy")
     torch.set_num_threads(a.threads)
     a.out.mkdir(parents=True, exist_ok=True)
-    result: dict = {"weights_per_map": a.weights, "held_out_maps": a.held_out, "lookaheads": sorted(set(a.lookaheads))}
+    if min(a.weights, a.test_weights, a.held_out) < 1:
+        p.error("--weights, --test-weights and --held-out must be at least 1")
+    result: dict = {"weights_per_map": a.weights, "test_weights_per_map": a.test_weights, "held_out_maps": a.held_out,
+                    "lookaheads": sorted(set(a.lookaheads))}
     previous = a.out / "metrics.json"
     if previous.is_file():  # a run over some domains keeps the others' results (same settings only)
         old = json.loads(previous.read_text())
-        if all(old.get(k) == result[k] for k in ("weights_per_map", "held_out_maps", "lookaheads")):
+        if all(old.get(k) == result[k] for k in ("weights_per_map", "test_weights_per_map", "held_out_maps",
+                                                  "lookaheads")):
             result.update({d: old[d] for d in ("gridworld", "street") if d in old and d not in a.domains})
     for domain in a.domains:
         if a.checkpoint is None and not (DEFAULT_CHECKPOINTS / domain / "config.json").is_file():
@@ -193,8 +202,11 @@ def main(argv: list[str] | None = None) -> dict:
             continue
         shipped = candidate if candidate is not None else load_planner(domain=domain)
         groups = maps_of(domain, a.held_out)
-        gen = torch.Generator().manual_seed(HELD_OUT_SEED)
-        weights = {g: [sample_unit_ball(a.weights, m.feature_dim, gen) for m in ms] for g, ms in groups.items()}
+        weights = {}
+        for i, (g, ms) in enumerate(groups.items()):  # each group its own stream: one's count moves no other's
+            gen = torch.Generator().manual_seed(HELD_OUT_SEED + i)
+            k = a.test_weights if g == "test" else a.weights
+            weights[g] = [sample_unit_ball(k, m.feature_dim, gen) for m in ms]
         out: dict = {"checkpoint_lookahead": shipped.lookahead, "groups": {}}
         for g, ms in groups.items():
             out["groups"][g] = {"maps": [m.name for m in ms][:10], "sizes": sorted({m.num_states for m in ms}),
@@ -236,8 +248,9 @@ def write_report(result: dict, out: Path) -> None:
     import matplotlib.pyplot as plt
 
     lines = ["# Meta-policy quality (`evaluate/meta_policy.py`)", "",
-             f"{result['weights_per_map']} unit-ball weights per map; {result['held_out_maps']} held-out "
-             "generated maps per domain. Agreement: share of (weight, state) pairs whose learned greedy action is "
+             f"{result['weights_per_map']} unit-ball weights per map, "
+             f"{result.get('test_weights_per_map', result['weights_per_map'])} per bundled test map; "
+             f"{result['held_out_maps']} held-out generated maps per domain. Agreement: share of (weight, state) pairs whose learned greedy action is "
              "optimal; gap: 100 x mean(R* - R) / mean |w . Phi*| (%); optimal / invalid: share of routes. "
              "Agreement 95 % CI: percentile bootstrap over the (map, weight) units, the weights of each map "
              f"resampled, and the maps too for {', '.join(SAMPLED_GROUPS)} (generated maps; the other groups' maps "
