@@ -910,3 +910,27 @@ def test_a_second_training_stage_starts_from_the_checkpoint_and_records_the_firs
         with pytest.raises(SystemExit) as e:
             mod.main(["--domain", "gridworld", *bad, "--out-dir", str(tmp_path / "x")])
         assert e.value.code == 2
+
+
+def test_the_planners_run_the_grid_unet_channels_last_with_the_same_values():
+    """``GridMetaPolicy.for_inference`` (the planners' layout) changes the memory layout, not the network:
+    its ``rho`` equals the default layout's up to float32 rounding, on maps of two sizes in one batch."""
+    import copy
+
+    from credtorch.planning.learned import LearnedPlanner
+
+    torch.manual_seed(0)
+    net = build_meta_policy(MetaPolicyConfig("gridworld", ("brick", "gravel", "sand", "grass"), hidden=8, levels=2))
+    rng = np.random.default_rng(2)
+    mdps = [random_grid(rng, 13), random_grid(rng, 7)]
+    problem = Problem.of(MDPBatch.of(mdps), _weights(mdps[0], n=6))
+    with torch.no_grad():
+        plain = net.eval()(problem)
+        fast_net = copy.deepcopy(net).for_inference()
+        fast = fast_net(problem)
+    assert fast_net.channels_last and not net.channels_last
+    assert fast_net.enc[0][0].weight.is_contiguous(memory_format=torch.channels_last)
+    assert torch.allclose(fast, plain, rtol=1e-5, atol=1e-6)
+    assert all(torch.equal(a, b) for a, b in zip(net.state_dict().values(), fast_net.state_dict().values()))
+    planner = LearnedPlanner(net, lookahead=2)
+    assert planner.net is net and net.channels_last and not net.training

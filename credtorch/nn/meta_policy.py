@@ -241,8 +241,21 @@ class GridMetaPolicy(nn.Module):
         """``x`` ``[N, C, H, W]`` -> ``rho`` ``[N, H, W]``."""
         return F.softplus(self.trunk(x)).squeeze(1) + 1e-3
 
+    #: whether the network runs in the channels-last memory layout (:meth:`for_inference`)
+    channels_last: bool = False
+
+    def for_inference(self) -> "GridMetaPolicy":
+        """This network in eval mode and the channels-last layout (parameters and inputs), in place: the same
+        values up to float32 rounding, about 1.5x faster on CPU (one thread; 100 weights on 128 x 128: 8.6 s
+        -> 5.6 s over chunks of 64 images). The planners use it; training keeps the default layout."""
+        self.to(memory_format=torch.channels_last)
+        self.channels_last = True
+        return self.eval()
+
     def trunk(self, x: Tensor) -> Tensor:
         """The U-Net: ``x`` ``[N, C, H, W]`` -> the head's raw output ``[N, out_channels, H, W]``."""
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
         skips = []
         for l, enc in enumerate(self.enc):
             if l > 0:

@@ -77,8 +77,9 @@ from credtorch.planning.value_iteration import TIE_RTOL, ValueIteration, greedy_
 
 
 #: Recorded in a ``--planner learned`` run's network fingerprints (:func:`credtorch.methods.network_fingerprints`):
-#: bump it when the learned planner's routes change without a checkpoint change. 2: loop repair.
-LEARNED_PLANNER_VERSION = "2-loop-repair"
+#: bump it when the learned planner's routes change without a checkpoint change. 2: loop repair. 3: the grid
+#: U-Net in the channels-last layout (float32 rounding of its output, so routes at near-ties may change).
+LEARNED_PLANNER_VERSION = "3-channels-last"
 #: The same for ``--planner checked``. 2: value iteration's tie rule among optimal actions (before: the
 #: learned action's).
 CHECKED_PLANNER_VERSION = "2-exact-ties"
@@ -152,7 +153,9 @@ class LearnedPlanner(Planner):
     def __init__(self, net: nn.Module, lookahead: int = 0, config: dict | None = None, repair: bool = True) -> None:
         if lookahead < 0:
             raise ValueError("lookahead must be >= 0")
-        self.net, self.lookahead, self.config, self.repair = net.eval(), lookahead, config or {}, repair
+        prepare = getattr(net, "for_inference", None)  # the grid U-Nets' faster layout
+        self.net = prepare() if prepare is not None else net.eval()
+        self.lookahead, self.config, self.repair = lookahead, config or {}, repair
         self.stats = RepairStats()
         #: loop repair's updates from the network's values before the rest is solved exactly (``None``: the
         #: most hops to the goal in the batch, a lower bound on the sweeps of an exact solve)
