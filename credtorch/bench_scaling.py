@@ -168,6 +168,27 @@ def summarize_scaling(out: dict) -> dict:
     return out
 
 
+def merge_scaling(now: dict, previous: dict, keep: Sequence[str]) -> dict:
+    """``now`` with the rows of the domains ``keep`` taken from ``previous`` (an earlier :func:`run_scaling`
+    result, e.g. one domain measured again on a quiet machine), the slopes and crossover recomputed
+    (:func:`summarize_scaling`). Each kept domain's ``measured`` note comes along. A ``previous`` of other
+    settings (``num_weights``) or without a kept domain's rows is a :class:`~credtorch.errors.CredError`."""
+    from credtorch.errors import CredError
+
+    if previous.get("num_weights") != now["num_weights"]:
+        raise CredError(f"the rows to keep were measured with {previous.get('num_weights')} weights, "
+                        f"not {now['num_weights']}")
+    out = dict(now)
+    for d in keep:
+        if not isinstance(previous.get(d), list) or not previous[d]:
+            raise CredError(f"the previous scaling result has no {d} rows to keep")
+        out[d] = previous[d]
+        note = previous.get("measured", {}).get(d)
+        if note is not None:
+            out.setdefault("measured", {})[d] = note
+    return summarize_scaling(out)
+
+
 def scaling_figure(result: dict, path) -> None:
     """Log-log time against size per domain, one line per planner, slopes in the legend."""
     import matplotlib

@@ -555,8 +555,26 @@ def cmd_bench(args) -> int:
         if args.scaling:
             from credtorch.bench_scaling import run_scaling, scaling_figure
 
+            from credtorch.bench_scaling import GRID_SIDES, STREET_RADII_M, merge_scaling
+
+            previous = None
+            if args.merge is not None:  # read first: a bad file costs no benchmark
+                try:
+                    previous = json.loads(Path(args.merge).read_text())
+                except (OSError, ValueError) as e:
+                    raise CredError(f"--merge {args.merge}: not a readable JSON file ({e.__class__.__name__})") from None
             results = run_scaling(num_weights=args.weights, repeats=1 if args.quick else 2, progress=progress,
-                                  max_learned_s=args.max_learned_s)
+                                  max_learned_s=args.max_learned_s,
+                                  sides=GRID_SIDES if "gridworld" in args.domains else (),
+                                  radii=STREET_RADII_M if "street" in args.domains else ())
+            import time
+
+            for d in args.domains:
+                results.setdefault("measured", {})[d] = (f"{time.strftime('%Y-%m-%d')}, cred bench --scaling "
+                                                         f"--domains {' '.join(args.domains)}")
+            if previous is not None:
+                results = merge_scaling(results, previous, keep=[d for d in ("gridworld", "street")
+                                                                  if d not in args.domains])
             fig = Path(args.figure)
             fig.parent.mkdir(parents=True, exist_ok=True)
             scaling_figure(results, fig)
@@ -746,6 +764,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--max-learned-s", type=float, default=120.0, metavar="S",
                    help="--scaling: after a learned call slower than S seconds, a domain's larger maps get exact "
                         "times only (default 120)")
+    b.add_argument("--domains", nargs="+", choices=("gridworld", "street"), default=["gridworld", "street"],
+                   help="--scaling: the domains to measure (default both)")
+    b.add_argument("--merge", metavar="JSON",
+                   help="--scaling: a previous --scaling --json output whose rows of the domains not measured now "
+                        "are kept (e.g. results/meta_policy/scaling.json)")
     b.add_argument("--figure", default="results/meta_policy/scaling.png",
                    help="--scaling: where the log-log figure goes (default results/meta_policy/scaling.png)")
     b.set_defaults(func=cmd_bench)

@@ -566,6 +566,19 @@ def test_scaling_benchmark_rows_slopes_and_figure(tmp_path):
     assert set(r["slopes"]["gridworld"]) == {"exact_s", "learned_s", "checked_s"}
     scaling_figure(r, tmp_path / "s.png")
     assert (tmp_path / "s.png").stat().st_size > 1000
+    # one domain measured again, the other's rows kept from before: slopes and crossover of the merged rows
+    from credtorch.bench_scaling import merge_scaling
+
+    grid_only = run_scaling(num_weights=3, repeats=1, sides=(8, 10, 12), radii=(), planners=planners)
+    assert grid_only["street"] == [] and grid_only["slopes"]["street"] == {}
+    merged = merge_scaling(grid_only, {**r, "measured": {"street": "before"}}, keep=["street"])
+    assert merged["street"] == r["street"] and [row["size"] for row in merged["gridworld"]] == [8, 10, 12]
+    assert merged["slopes"]["street"] == r["slopes"]["street"] and merged["measured"] == {"street": "before"}
+    assert merged["slopes"]["gridworld"] == grid_only["slopes"]["gridworld"]
+    with pytest.raises(CredError):
+        merge_scaling(grid_only, {**r, "num_weights": 100}, keep=["street"])
+    with pytest.raises(CredError):
+        merge_scaling(grid_only, grid_only, keep=["street"])
 
 
 def test_cred_bench_scaling_refuses_bad_weights(capsys):
@@ -573,6 +586,9 @@ def test_cred_bench_scaling_refuses_bad_weights(capsys):
 
     assert main(["bench", "--scaling", "--weights", "0"]) == 2
     assert "--weights" in capsys.readouterr().err
+    assert main(["bench", "--scaling", "--domains", "street", "--merge", "/nonexistent/scaling.json"]) == 2
+    err = capsys.readouterr().err
+    assert "--merge" in err and len(err.strip().splitlines()) == 1
 
 
 def _both_paths(net, problem, **kw):
