@@ -1,11 +1,13 @@
 """Train a weight-conditioned meta-policy by distillation from exact value iteration, and export it.
 
     python train/train_meta_policy.py --domain street        # the shipped checkpoints/meta_policy/street
-    # the shipped checkpoints/meta_policy/gridworld, in two stages: distillation, then 10 epochs on new maps
-    # with the action loss behind the planner's 16-update lookahead (MetaPolicyModule's train_lookahead)
+    # the shipped checkpoints/meta_policy/gridworld, in three stages: distillation, then 10 and 15 epochs on
+    # new maps with the action loss behind the planner's 16-update lookahead (MetaPolicyModule's train_lookahead)
     python train/train_meta_policy.py --domain gridworld --out-dir /tmp/grid_stage1
     python train/train_meta_policy.py --domain gridworld --init /tmp/grid_stage1 --seed 1 --train-lookahead 16 \
-        --lookahead 16 --epochs 10 --lr 3e-4
+        --lookahead 16 --epochs 10 --lr 3e-4 --out-dir /tmp/grid_stage2
+    python train/train_meta_policy.py --domain gridworld --init /tmp/grid_stage2 --seed 2 --train-lookahead 16 \
+        --lookahead 16 --epochs 15 --lr 3e-4
     python train/train_meta_policy.py --domain gridworld --n-train 8 --n-val 4 --epochs 1 --out-dir /tmp/mp
 
 Maps and exact targets come from :mod:`credtorch.nn.meta_policy_data` (generated grids of sides 8-64; the
