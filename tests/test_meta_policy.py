@@ -950,3 +950,27 @@ def test_the_planners_run_the_grid_unet_channels_last_with_the_same_values():
     assert all(torch.equal(a, b) for a, b in zip(net.state_dict().values(), fast_net.state_dict().values()))
     planner = LearnedPlanner(net, lookahead=2)
     assert planner.net is net and net.channels_last and not net.training
+
+
+def test_the_quality_report_pools_routes_and_resamples_maps_only_where_they_are_a_sample():
+    """``evaluate/meta_policy.summarize``: the agreement is the mean over (map, weight) units, and its
+    interval resamples the maps too only for a generated group (fixed maps: the weights alone vary)."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "evaluate_meta_policy", Path(__file__).resolve().parents[1] / "evaluate" / "meta_policy.py")
+    ev = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ev)
+
+    def row(agreements):
+        return {"agreement": float(np.mean(agreements)), "agreements": agreements, "gap_sum": 0.0, "wphi_sum": 1.0,
+                "gaps_pct": [0.0] * len(agreements), "optimal": 1.0, "invalid": 0.0, "routes": len(agreements)}
+
+    # every map's weights agree among themselves, the maps differ: only resampling maps gives an interval
+    rows = [row([0.9] * 4), row([1.0] * 4), row([0.95] * 4)]
+    fixed, sampled = ev.summarize(rows), ev.summarize(rows, sampled_maps=True)
+    assert fixed["agreement"] == pytest.approx(0.95) and fixed["routes"] == 12
+    assert fixed["agreement_ci"] == pytest.approx([0.95, 0.95])
+    assert sampled["agreement_ci"][0] < 0.94 and sampled["agreement_ci"][1] > 0.96
+    assert ev.SAMPLED_GROUPS == ("held_out",)
