@@ -834,6 +834,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stderr.write("cred: error: --threads must be at least 1\n")
         return 2
     torch.set_num_threads(args.threads)
+    from credtorch.allocator import keep_freed_memory
+
+    keep_freed_memory()  # fewer page faults in the planners' big tables (credtorch/allocator.py)
     try:
         return int(args.func(args) or 0)
     except CredError as e:

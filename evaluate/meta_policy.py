@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from credtorch.allocator import keep_freed_memory
 from credtorch.belief.belief import sample_unit_ball
 from credtorch.envs import load_mdp
 from credtorch.methods import DEFAULT_TEST_MAPS
@@ -185,6 +186,7 @@ def main(argv: list[str] | None = None) -> dict:
         a.domains = [candidate.net.config.domain]
     a.out = a.out or Path("results/meta_policy")
     torch.set_num_threads(a.threads)
+    keep_freed_memory()  # fewer page faults in the planners' big tables (credtorch/allocator.py)
     a.out.mkdir(parents=True, exist_ok=True)
     if min(a.weights, a.test_weights, a.held_out) < 1:
         p.error("--weights, --test-weights and --held-out must be at least 1")

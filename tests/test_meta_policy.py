@@ -974,3 +974,23 @@ def test_the_quality_report_pools_routes_and_resamples_maps_only_where_they_are_
     assert fixed["agreement_ci"] == pytest.approx([0.95, 0.95])
     assert sampled["agreement_ci"][0] < 0.94 and sampled["agreement_ci"][1] > 0.96
     assert ev.SAMPLED_GROUPS == ("held_out",)
+
+
+def test_keeping_freed_memory_is_applied_once_and_can_be_turned_off(monkeypatch):
+    """``credtorch.allocator.keep_freed_memory``: glibc's ``mallopt`` accepts the settings (this suite runs
+    on glibc Linux; the conftest applied them already), the answer is cached, and
+    ``CREDTORCH_MALLOC=default`` leaves the allocator alone."""
+    import platform
+
+    from credtorch import allocator
+
+    if platform.libc_ver()[0] != "glibc":
+        pytest.skip("glibc's mallopt")
+    assert allocator.keep_freed_memory() is True
+    monkeypatch.setattr(allocator, "_done", None)
+    monkeypatch.setenv("CREDTORCH_MALLOC", "default")
+    assert allocator.keep_freed_memory() is False and allocator._done is False
+    monkeypatch.delenv("CREDTORCH_MALLOC")
+    assert allocator.keep_freed_memory() is False  # cached: one decision per process
+    monkeypatch.setattr(allocator, "_done", None)
+    assert allocator.keep_freed_memory() is True

@@ -1,0 +1,52 @@
+"""Keep freed memory in the process instead of handing it back to the kernel (glibc ``malloc`` only).
+
+Why: glibc serves allocations above its mmap threshold (128 KiB at first, adjusted upwards up to 32 MiB
+as large blocks are freed) with fresh ``mmap`` pages and gives them back on ``free``; every new block is
+then zero-filled by the kernel on first touch, one page fault per 4 KiB page. The planners allocate
+tables of ``weights x states`` floats on every Bellman update and message-passing step, so on this
+project's machines (2-core VMs) most of a street learned plan was spent in the kernel: 100 weights on the
+1,887-node Helsinki cut took 29.5 s, of which 17.4 s system time and 7.0 million page faults; with the
+settings below 11.5 s (1.0 s system, 0.4 million faults). A 128 x 128 grid: learned 4.95 s -> 4.7 s,
+checked 8.0 s -> 7.0 s, exact value iteration 1.29 s -> 0.99 s (tables above 32 MiB are still mapped
+afresh: glibc's ceiling for the threshold).
+
+:func:`keep_freed_memory` sets, with ``mallopt`` (glibc's documented tunables, ``man 3 mallopt``):
+``M_MMAP_THRESHOLD`` = 32 MiB (blocks below it come from the heap, whose pages are reused), ``M_TRIM_THRESHOLD``
+= 1 GiB (free memory at the heap's top is kept up to that) and ``M_TOP_PAD`` = 256 MiB (the heap grows in
+steps of that, touched only when used). Only allocation changes, never a value. The ``cred`` command,
+``train/train_meta_policy.py``, ``evaluate/meta_policy.py`` and the test suite call it; a library user may too. It is a
+no-op where the C library has no ``mallopt`` (macOS, musl) or with ``CREDTORCH_MALLOC=default``.
+"""
+
+from __future__ import annotations
+
+import os
+
+#: glibc's ``mallopt`` parameter numbers (``malloc.h``)
+M_TRIM_THRESHOLD, M_TOP_PAD, M_MMAP_THRESHOLD = -1, -2, -3
+SETTINGS: dict[int, int] = {M_MMAP_THRESHOLD: 32 << 20, M_TRIM_THRESHOLD: 1 << 30, M_TOP_PAD: 256 << 20}
+
+_done: bool | None = None
+
+
+def keep_freed_memory() -> bool:
+    """Apply :data:`SETTINGS` once per process (module docstring); ``True`` if glibc accepted every one."""
+    global _done
+    if _done is not None:
+        return _done
+    _done = False
+    if os.environ.get("CREDTORCH_MALLOC", "") == "default":
+        return _done
+    try:
+        import ctypes
+        import ctypes.util
+
+        name = ctypes.util.find_library("c")
+        mallopt = getattr(ctypes.CDLL(name), "mallopt", None) if name else None
+    except OSError:
+        return _done
+    if mallopt is None:
+        return _done
+    mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
+    _done = all(mallopt(param, value) == 1 for param, value in SETTINGS.items())
+    return _done
