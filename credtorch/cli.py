@@ -553,9 +553,9 @@ def cmd_bench(args) -> int:
         raise CredError("--max-learned-s must be positive")
     try:
         if args.scaling:
-            from credtorch.bench_scaling import run_scaling, scaling_figure
+            import time
 
-            from credtorch.bench_scaling import GRID_SIDES, STREET_RADII_M, merge_scaling
+            from credtorch.bench_scaling import GRID_SIDES, STREET_RADII_M, merge_scaling, run_scaling, scaling_figure
 
             previous = None
             if args.merge is not None:  # read first: a bad file costs no benchmark
@@ -567,8 +567,6 @@ def cmd_bench(args) -> int:
                                   max_learned_s=args.max_learned_s,
                                   sides=GRID_SIDES if "gridworld" in args.domains else (),
                                   radii=STREET_RADII_M if "street" in args.domains else ())
-            import time
-
             for d in args.domains:
                 results.setdefault("measured", {})[d] = (f"{time.strftime('%Y-%m-%d')}, cred bench --scaling "
                                                          f"--domains {' '.join(args.domains)}")

@@ -87,7 +87,7 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--patience", type=int, help="early stopping: epochs without a better val/loss")
     p.add_argument("--lookahead", type=int,
                    help="exact Bellman updates the exported planner applies to the network's output (default: 16 on "
-                        "streets, 8 on grids, whose shipped second stage sets 16; on held-out street maps they lift "
+                        "streets, 8 on grids, whose shipped second and third stages set 16; on held-out street maps they lift "
                         "action agreement from 0.985 to 0.9995; they cost a few percent of the network's forward "
                         "pass on large maps)")
     p.add_argument("--train-lookahead", type=int, default=0,

@@ -246,8 +246,8 @@ class GridMetaPolicy(nn.Module):
 
     def for_inference(self) -> "GridMetaPolicy":
         """This network in eval mode and the channels-last layout (parameters and inputs), in place: the same
-        values up to float32 rounding, about 1.5x faster on CPU (one thread; 100 weights on 128 x 128: 8.6 s
-        -> 5.6 s over chunks of 64 images). The planners use it; training keeps the default layout."""
+        values up to float32 rounding, about 1.5x faster on CPU (one thread, AMD EPYC: 100 weights on 128 x 128,
+        5.8 s -> 3.1 s). The planners use it; training keeps the default layout."""
         self.to(memory_format=torch.channels_last)
         self.channels_last = True
         return self.eval()
