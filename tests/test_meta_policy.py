@@ -994,3 +994,113 @@ def test_keeping_freed_memory_is_applied_once_and_can_be_turned_off(monkeypatch)
     assert allocator.keep_freed_memory() is False  # cached: one decision per process
     monkeypatch.setattr(allocator, "_done", None)
     assert allocator.keep_freed_memory() is True
+
+
+def _grid_mdp(terrain, goal, start=(0, 0)):
+    from credtorch.envs.gridworld import GridWorld
+
+    return GridWorld(name="g", terrain=np.asarray(terrain), start=start, goal=goal).to_mdp()
+
+
+def test_the_coarse_cost_to_go_is_dijkstra_on_the_block_graph():
+    """:func:`coarse_cost_to_go` against networkx's Dijkstra on the block graph its docstring defines, on
+    a map whose blocks are partial at two edges and whose goal is inside."""
+    import networkx as nx
+
+    from credtorch.nn.meta_policy import coarse_cost_to_go
+
+    rng = np.random.default_rng(3)
+    H, W, f = 11, 8, 3
+    terrain = rng.integers(0, 4, (H, W))
+    mdp = _grid_mdp(terrain, goal=(7, 4))
+    w = _weights(mdp, n=5, seed=2)
+    prob = Problem.of(MDPBatch.of(mdp), w)
+    Dc, mb = coarse_cost_to_go(prob, 0, f)
+    Hc, Wc = 4, 3
+    assert Dc.shape == mb.shape == (5, Hc, Wc)
+    kappa = float(mdp.move_cost[mdp.valid].max())
+    for b in range(5):
+        entry = kappa - w[b].double().numpy()[terrain]
+        means = {(i, j): entry[i * f:(i + 1) * f, j * f:(j + 1) * f].mean() for i in range(Hc) for j in range(Wc)}
+        G = nx.DiGraph()
+        for (i, j), m in means.items():
+            for di, dj in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+                if (i + di, j + dj) in means:
+                    G.add_edge((i, j), (i + di, j + dj), weight=f * (m + means[i + di, j + dj]) / 2)
+        dist = nx.single_source_dijkstra_path_length(G.reverse(), (7 // f, 4 // f))
+        for (i, j), m in means.items():
+            assert mb[b, i, j].item() == pytest.approx(m, rel=1e-12)
+            assert Dc[b, i, j].item() == pytest.approx(dist[i, j], rel=1e-12)
+
+
+def test_the_coarse_ratio_is_one_on_a_map_of_one_terrain_and_follows_the_terrain_elsewhere():
+    from credtorch.nn.meta_policy import coarse_ratio
+
+    mdp = _grid_mdp(np.full((20, 13), 2), goal=(15, 3))
+    w = _weights(mdp, n=4)
+    rho = coarse_ratio(Problem.of(MDPBatch.of(mdp), w), 0, 4)
+    assert rho.shape == (4, 20, 13)
+    assert torch.allclose(rho, torch.ones_like(rho), rtol=1e-12)
+    # two terrains: the cheap half's ratio lies below the costly half's, for a weight that prefers the cheap one
+    terrain = np.zeros((16, 16), dtype=int)
+    terrain[:, 8:] = 3
+    mdp = _grid_mdp(terrain, goal=(8, 8))
+    w = torch.tensor([[0.9, 0.0, 0.0, -0.4]])
+    rho = coarse_ratio(Problem.of(MDPBatch.of(mdp), w), 0, 4)[0]
+    assert rho[:, :4].mean() < 1 < rho[:, 12:].mean()
+
+
+def test_a_coarse_channel_widened_from_a_network_gives_its_outputs_and_round_trips(tmp_path):
+    """``train_meta_policy --coarse`` from a network without the channel starts from that network's own
+    outputs (zero first-layer weights for the new channel); the config keeps the block, a checkpoint loads
+    it back, and the planners run the widened network on maps of any size."""
+    import importlib.util
+    from dataclasses import replace
+    from pathlib import Path
+
+    from credtorch.nn.meta_policy import GridMetaPolicy
+
+    spec = importlib.util.spec_from_file_location(
+        "train_meta_policy", Path(__file__).resolve().parents[1] / "train" / "train_meta_policy.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    net = _net("gridworld", ("brick", "gravel", "sand", "grass"))
+    wide = build_meta_policy(replace(net.config, coarse=4))
+    wide.load_state_dict(mod.widened_for_coarse(net.state_dict()))
+    assert wide.enc[0][0].in_channels == GridMetaPolicy.in_channels(4) + 1
+    for side in (9, 37):
+        mdp = random_grid(np.random.default_rng(side), side)
+        prob = Problem.of(MDPBatch.of(mdp), _weights(mdp, n=3))
+        with torch.no_grad():
+            assert torch.equal(net.eval()(prob), wide.eval()(prob))
+        # the new channel is read: other first-layer weights for it give other outputs
+        other = build_meta_policy(wide.config)
+        other.load_state_dict(wide.state_dict())
+        with torch.no_grad():
+            other.enc[0][0].weight[:, -1] = 1.0
+            assert not torch.equal(other(prob), wide(prob))
+    save_meta_policy(wide, tmp_path / "c")
+    back, _ = load_meta_policy(tmp_path / "c")
+    assert back.config.coarse == 4
+    assert LearnedPlanner(back, lookahead=2).plan(mdp, _weights(mdp, n=2)).actions().shape == (1, 2, 37 * 37)
+    with pytest.raises(ValueError):
+        MetaPolicyConfig("gridworld", ("a",), arch="envelope", coarse=4)
+    with pytest.raises(ValueError):
+        MetaPolicyConfig("gridworld", ("a",), coarse=-1)
+    # the training script: a tiny stage widened from a checkpoint, and the refusals
+    common = ["--domain", "gridworld", "--n-train", "4", "--n-val", "2", "--hidden", "4", "--grid-sides", "6", "9",
+              "--quiet", "--threads", "1"]
+    mod.main([*common, "--epochs", "1", "--out-dir", str(tmp_path / "one")])
+    first, _ = load_meta_policy(tmp_path / "one")
+    mod.main([*common, "--epochs", "0", "--init", str(tmp_path / "one"), "--coarse", "3",
+              "--out-dir", str(tmp_path / "two")])
+    second, meta = load_meta_policy(tmp_path / "two")
+    assert second.config.coarse == 3 and meta["training"]["coarse"] == 3
+    w1, w2 = first.state_dict()["enc.0.0.weight"], second.state_dict()["enc.0.0.weight"]
+    assert torch.equal(w2[:, :-1], w1) and not bool(w2[:, -1].any())
+    assert "val/loss" in meta["metrics"]["init_held_out"]
+    for bad in (["--coarse", "0"], ["--arch", "envelope", "--coarse", "2"],
+                ["--init", str(tmp_path / "two"), "--coarse", "2"]):
+        with pytest.raises(SystemExit) as e:
+            mod.main([*common, *bad, "--epochs", "0", "--out-dir", str(tmp_path / "x")])
+        assert e.value.code == 2

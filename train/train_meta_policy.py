@@ -25,6 +25,7 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -93,6 +94,11 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--train-lookahead", type=int, default=0,
                    help="the action loss term on the greedy policy after this many exact Bellman updates of the "
                         "network's output (the planner's lookahead, differentiated through; 0: the greedy policy of the output itself)")
+    p.add_argument("--coarse", type=int,
+                   help="unet: add the input channel of a value iteration on a map this many times coarser "
+                        "(credtorch.nn.meta_policy.coarse_ratio; default 0: none). With --init from a network "
+                        "without it, the new channel's first-layer weights start at 0, so training starts "
+                        "from that network's very outputs")
     p.add_argument("--init", type=Path, metavar="DIR",
                    help="start from this meta-policy checkpoint (its architecture; a second training stage, "
                         "recorded in config.json's training.init)")
@@ -118,6 +124,8 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
         p.error("--grid-sides must be >= 5 (the terrain generator's smallest map)")
     if a.train_lookahead < 0:
         p.error("--train-lookahead must be >= 0")
+    if a.coarse is not None and (a.coarse < 1 or a.arch != "unet"):
+        p.error("--coarse must be >= 1, and is an option of the unet network")
     if a.out_dir is None:
         a.out_dir = DEFAULT_CHECKPOINTS / a.domain
     return a
@@ -132,8 +140,24 @@ def initial(a: argparse.Namespace, config: MetaPolicyConfig) -> tuple[MetaPolicy
     if (net.config.domain, net.config.arch) != (config.domain, config.arch):
         raise CredError(f"--init {a.init}: a {net.config.domain} {net.config.arch} network, not "
                         f"{config.domain} {config.arch}")
-    return net.config, {"state": net.state_dict(), "path": str(a.init), "training": meta.get("training"),
-                        "metrics": meta.get("metrics")}
+    state = net.state_dict()
+    out = net.config
+    if a.coarse is not None and a.coarse != net.config.coarse:
+        if net.config.coarse:
+            raise CredError(f"--init {a.init}: its network reads a coarse channel of block {net.config.coarse}, "
+                            f"not {a.coarse}")
+        out = replace(net.config, coarse=a.coarse)
+        state = widened_for_coarse(state)
+    return out, {"state": state, "path": str(a.init), "training": meta.get("training"),
+                 "metrics": meta.get("metrics")}
+
+
+def widened_for_coarse(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """A U-Net state dict with one more input channel, last (the coarse channel of ``--coarse``), whose
+    first-layer weights are 0: the widened network's outputs are the given network's, to the bit."""
+    key = "enc.0.0.weight"  # the first 3 x 3 convolution, [out, in, 3, 3]
+    w = state[key]
+    return {**state, key: torch.cat([w, w.new_zeros(w.shape[0], 1, *w.shape[2:])], 1)}
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
@@ -147,7 +171,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
     names = TERRAINS if a.domain == "gridworld" else STREET_FEATURES
     config = MetaPolicyConfig(a.domain, tuple(names), hidden=a.hidden, levels=a.levels, iterations=a.iterations,
-                              hop_margin=a.hop_margin, arch=a.arch, components=a.components or 16)
+                              hop_margin=a.hop_margin, arch=a.arch, components=a.components or 16,
+                              coarse=a.coarse or 0)
     try:  # before the data, so that a bad --init costs nothing
         config, init = initial(a, config)
     except CredError as e:

@@ -68,7 +68,9 @@ class MetaPolicyConfig(JsonConfig):
     ``iterations``, or, with ``hop_margin >= 0``, ``max(iterations, H + hop_margin)`` where ``H`` is the
     most hops to the goal in the map, so that the goal's information reaches every state of a map of any
     size) or ``envelope`` (grids only: the U-Net predicting ``components`` route summaries per cell, whose
-    lower envelope in ``w`` is the cost-to-go; ``components`` is read by it alone); ``""`` (as in
+    lower envelope in ``w`` is the cost-to-go; ``components`` is read by it alone); ``coarse`` (``unet``
+    only): ``> 0`` adds the input channel ``log rho_c`` of :func:`coarse_ratio` with blocks of this side (0,
+    as in checkpoints written before the field existed: none); ``""`` (as in
     checkpoints written before the field existed) is ``unet`` on grids and ``bellman`` on streets. ``hidden``: channel / node-state width; ``feature_names``: the features ``w``
     weighs, in order."""
 
@@ -80,6 +82,7 @@ class MetaPolicyConfig(JsonConfig):
     hop_margin: int = -1
     arch: str = ""
     components: int = 16
+    coarse: int = 0
 
     def __post_init__(self) -> None:
         if self.domain not in DOMAINS:
@@ -91,6 +94,8 @@ class MetaPolicyConfig(JsonConfig):
             raise ValueError(f"arch must be one of {ARCHS} ('bellman' on street graphs), got {self.arch!r}")
         if self.hidden < 1 or self.levels < 0 or self.iterations < 1 or self.components < 1:
             raise ValueError("hidden >= 1, levels >= 0, iterations >= 1 and components >= 1")
+        if self.coarse < 0 or (self.coarse and self.arch != "unet"):
+            raise ValueError("coarse must be >= 0, and is an input of the 'unet' network only")
 
 
 # -- the quantities both networks use ------------------------------------------------------------------
@@ -110,6 +115,71 @@ def hops_to_goal(mdp: TabularMDP) -> Tensor:
         h = mdp.hops_to_goal()
     mdp.meta["_hops"] = h
     return h
+
+
+#: the 4-neighbour moves between blocks of :func:`coarse_cost_to_go`, as (row, column) steps
+_BLOCK_MOVES = ((-1, 0), (1, 0), (0, -1), (0, 1))
+
+
+def coarse_cost_to_go(problem: "Problem", e: int, block: int) -> tuple[Tensor, Tensor]:
+    """The cost-to-go of a coarsened copy of grid map ``e`` under each of its ``B`` weights:
+    ``(D_c, m)``, both ``[B, Hc, Wc]`` float64 with ``Hc = ceil(H / block)``, ``Wc = ceil(W / block)``.
+
+    Each cell's entry cost under ``w`` is ``kappa - w_t`` (``t`` its terrain; every move onto it costs
+    that, :meth:`EnvelopeMetaPolicy.terrain_costs`); a block of ``block x block`` cells (partial at the
+    bottom and right edges) has the mean entry cost ``m_b`` of its cells; moving to a 4-neighbour block costs
+    ``block * (m_b + m_b') / 2`` (about ``block`` cells, half in each). ``D_c`` is that coarse graph's exact
+    cost-to-go to the goal's block: Bellman-Ford from ``+inf`` (0 at the goal's block), float64, until
+    nothing changes, at most as many sweeps as blocks."""
+    m = problem.batch.mdps[e]
+    H, W = m.meta["shape"]
+    f = int(block)
+    terrain = torch.as_tensor(m.meta["terrain"]).long()  # [H, W]
+    entry = EnvelopeMetaPolicy.terrain_costs(problem, e)[:, terrain]  # [B, H, W]
+    B = entry.shape[0]
+    Hc, Wc = -(-H // f), -(-W // f)
+    pad = (0, Wc * f - W, 0, Hc * f - H)
+    total = F.avg_pool2d(F.pad(entry.unsqueeze(1), pad), f, divisor_override=1)
+    count = F.avg_pool2d(F.pad(torch.ones(1, 1, H, W, dtype=torch.float64), pad), f, divisor_override=1)
+    mb = (total / count).squeeze(1)  # [B, Hc, Wc]
+    gr, gc = m.goal // W // f, m.goal % W // f
+    inf = float("inf")
+    padded_m = F.pad(mb, (1, 1, 1, 1), value=inf)
+    steps = [f * (mb + padded_m[:, 1 + dr:1 + dr + Hc, 1 + dc:1 + dc + Wc]) / 2 for dr, dc in _BLOCK_MOVES]
+    Dc = torch.full((B, Hc, Wc), inf, dtype=torch.float64)
+    Dc[:, gr, gc] = 0.0
+    padded = torch.full((B, Hc + 2, Wc + 2), inf, dtype=torch.float64)
+    for _ in range(Hc * Wc):
+        padded[:, 1:-1, 1:-1] = Dc
+        new = Dc.clone()
+        for (dr, dc), step in zip(_BLOCK_MOVES, steps):
+            torch.minimum(new, step + padded[:, 1 + dr:1 + dr + Hc, 1 + dc:1 + dc + Wc], out=new)
+        if torch.equal(new, Dc):
+            break
+        Dc = new
+    return Dc, mb
+
+
+def coarse_ratio(problem: "Problem", e: int, block: int) -> Tensor:
+    """``rho_c``: :func:`coarse_cost_to_go` of grid map ``e`` as a ratio to ``hops * cbar``, for each of its
+    ``B`` weights, upsampled to the cells. Shape ``[B, H, W]`` float64.
+
+    Why: the U-Net sees a few dozen cells around each cell, so on maps larger than its training maps it
+    cannot know what lies between a cell and a far goal; value iteration on a map ``block`` times coarser
+    costs about ``block^3`` times less than the exact one and carries that global part (a two-level,
+    multigrid-style estimate; nothing here is learned). ``rho_c(b) = D_c(b) / (block * hops_c(b) * cbar)``
+    with ``hops_c`` the blocks' Manhattan distance to the goal's block, and ``m_b / cbar`` in the goal's
+    block, bilinearly upsampled (block centres, ``align_corners=False``): 1 everywhere on a map of one
+    terrain."""
+    m = problem.batch.mdps[e]
+    H, W = m.meta["shape"]
+    Dc, mb = coarse_cost_to_go(problem, e, block)
+    B, Hc, Wc = Dc.shape
+    gr, gc = m.goal // W // block, m.goal % W // block
+    hc = ((torch.arange(Hc).view(Hc, 1) - gr).abs() + (torch.arange(Wc).view(1, Wc) - gc).abs()).double()
+    cbar = problem.cbar[e].view(B, 1, 1)
+    rho = torch.where(hc > 0, Dc / (block * hc.clamp_min(1) * cbar), mb / cbar)
+    return F.interpolate(rho.unsqueeze(1), size=(H, W), mode="bilinear", align_corners=False).squeeze(1)
 
 
 @dataclass(frozen=True, eq=False)
@@ -208,7 +278,8 @@ class GridMetaPolicy(nn.Module):
 
     Inputs per cell, ``C = 2 D + 6`` channels: the terrain one-hot (``D``), the cost of entering the cell
     under ``w`` divided by ``cbar``, ``w`` itself (``D``, broadcast), a goal indicator, the row and column
-    offsets to the goal and ``hops`` (each divided by ``H + W``), and ``log(1 + hops)``. ``levels`` times
+    offsets to the goal and ``hops`` (each divided by ``H + W``), and ``log(1 + hops)``; with
+    ``config.coarse`` one more, last: ``log rho_c`` (:func:`coarse_ratio`, the coarse map's cost-to-go). ``levels`` times
     2 x 2 max-pooling down, then the bottleneck joins the global mean of its features (so every cell sees
     the whole map), then bilinear upsampling with skip connections back to full size; a 1 x 1 convolution
     and softplus give ``rho > 0``.
@@ -222,7 +293,8 @@ class GridMetaPolicy(nn.Module):
         self.config = c = config
         D, h, L = len(c.feature_names), c.hidden, c.levels
         width = [h * min(2 ** l, 2) for l in range(L + 1)]
-        self.enc = nn.ModuleList([_block(self.in_channels(D) if l == 0 else width[l - 1], width[l])
+        cin = self.in_channels(D) + (1 if c.coarse else 0)
+        self.enc = nn.ModuleList([_block(cin if l == 0 else width[l - 1], width[l])
                                   for l in range(L + 1)])
         self.mix = nn.Sequential(nn.Conv2d(2 * width[L], width[L], 1), nn.GELU())
         self.dec = nn.ModuleList([_block(width[l + 1] + width[l], width[l]) for l in range(L)])
@@ -287,9 +359,11 @@ class GridMetaPolicy(nn.Module):
                               include_self=False)
         cbar = problem.cbar[e].view(B, 1)
         w = problem.weights[e].view(B, D, 1, 1).expand(B, D, H, W)
-        x = torch.cat([onehot.unsqueeze(0).expand(B, -1, -1, -1), (entry / cbar).view(B, 1, H, W), w,
-                       per_cell.unsqueeze(0).expand(B, -1, -1, -1)], 1)
-        return x.float()
+        parts = [onehot.unsqueeze(0).expand(B, -1, -1, -1), (entry / cbar).view(B, 1, H, W), w,
+                 per_cell.unsqueeze(0).expand(B, -1, -1, -1)]
+        if self.config.coarse:
+            parts.append(coarse_ratio(problem, e, self.config.coarse).log().unsqueeze(1))
+        return torch.cat(parts, 1).float()
 
     @staticmethod
     def map_channels(problem: Problem, e: int) -> tuple[Tensor, Tensor]:
