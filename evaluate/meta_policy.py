@@ -25,8 +25,10 @@ learning: what the network adds):
 The checked planner (the checkpoint's lookahead): its fallback rate, the exact Bellman updates it needed
 against value iteration's sweeps on the same maps, and whether every route it returned is optimal.
 Map groups: ``test`` (the bundled test maps), ``held_out`` (``--held-out`` maps from the training
-generators with a seed no training run uses), ``other_sizes`` (grids of sides 96 and 128; the bundled
-``san_francisco`` map and a 900 m cut of the unsimplified Helsinki extract, 4,705 nodes).
+generators with a seed no training run uses), ``other_sizes`` (grids of sides 96 and 128, start and goal in
+opposite corners; the bundled ``san_francisco`` map and a 900 m cut of the unsimplified Helsinki extract,
+4,705 nodes), and on grids ``larger`` (``--larger`` generated maps of sides 80-128 with random start and goal,
+from another seed: a sample, where ``other_sizes`` are two fixed maps).
 """
 
 from __future__ import annotations
@@ -70,12 +72,46 @@ class HopHeuristic(torch.nn.Module):
         return torch.ones_like(problem.scale)
 
 
-def maps_of(domain: str, held_out: int) -> dict[str, list]:
+#: sides of the ``larger`` group's generated grids: beyond the training maps' (8-64)
+LARGER_SIDES = (80, 96, 112, 128)
+
+
+class CoarseHeuristic(torch.nn.Module):
+    """The second baseline without learning, for networks that read the coarse channel: ``rho = rho_c``, the
+    coarse map's cost-to-go ratio itself (:func:`credtorch.nn.meta_policy.coarse_ratio`, blocks of ``block``
+    cells), with the same lookahead and loop repair: what the network adds to the coarse value iteration
+    it reads."""
+
+    def __init__(self, config, block: int) -> None:
+        super().__init__()
+        self.config, self.block = config, block
+
+    def forward(self, problem) -> torch.Tensor:  # [E, B, S]
+        from credtorch.nn.meta_policy import coarse_ratio
+
+        out = torch.ones_like(problem.scale)
+        for e, m in enumerate(problem.batch.mdps):
+            out[e, :, : m.num_states] = coarse_ratio(problem, e, self.block).flatten(1)
+        return out
+
+
+#: the baselines without learning: (result key, the module, when it runs, the report's description)
+BASELINES = (("heuristic_by_lookahead", lambda c: HopHeuristic(c), lambda c: True,
+              "the hop heuristic `D_0 = hops x mean move cost`"),
+             ("coarse_by_lookahead", lambda c: CoarseHeuristic(c, c.coarse), lambda c: c.coarse > 0,
+              "the coarse value iteration the network reads, `rho = rho_c` (`coarse_ratio`)"))
+
+
+def maps_of(domain: str, held_out: int, larger: int = 0) -> dict[str, list]:
     rng = np.random.default_rng(HELD_OUT_SEED)
     groups = {"test": [load_mdp(n) for n in DEFAULT_TEST_MAPS[domain]]}
     if domain == "gridworld":
         groups["held_out"] = [random_grid(rng, int(rng.choice(GRID_SIZES)), f"held{i}") for i in range(held_out)]
         groups["other_sizes"] = grid_maps((96, 128), seed=HELD_OUT_SEED)
+        if larger:  # their own map stream, so that their count moves no other group's maps
+            big = np.random.default_rng(HELD_OUT_SEED + 1)
+            groups["larger"] = [random_grid(big, LARGER_SIDES[i % len(LARGER_SIDES)], f"larger{i}")
+                                for i in range(larger)]
     else:
         groups["held_out"] = [random_street(rng, f"held{i}") for i in range(held_out)]
         groups["other_sizes"] = [load_mdp("san_francisco")] + street_maps((900.0,))
@@ -103,7 +139,7 @@ def score(planner: LearnedPlanner, mdp, w: torch.Tensor) -> dict:
 
 
 #: the groups whose maps are a random sample (generated): their agreement interval resamples the maps too
-SAMPLED_GROUPS = ("held_out",)
+SAMPLED_GROUPS = ("held_out", "larger")
 
 
 def summarize(rows: list[dict], sampled_maps: bool = False) -> dict:
@@ -111,7 +147,7 @@ def summarize(rows: list[dict], sampled_maps: bool = False) -> dict:
     percentile-bootstrap interval of the agreement over the group's (map, weight) units
     (:func:`credtorch.stats.bootstrap_grouped_mean_ci`): the weights of each map resampled, and the maps
     too where they are a random sample (``sampled_maps``; generated maps), not where they are fixed (the
-    bundled maps, the larger maps)."""
+    bundled maps, the two grids and the street maps of ``other_sizes``)."""
     from credtorch.stats import bootstrap_grouped_mean_ci
 
     n = sum(r["routes"] for r in rows)
@@ -170,6 +206,9 @@ def main(argv: list[str] | None = None) -> dict:
                         "per map than the 200 held-out maps' to be precise")
     p.add_argument("--out", type=Path, help="default results/meta_policy (the shipped networks' results; "
                                             "with --checkpoint, give another folder)")
+    p.add_argument("--larger", type=int, default=20,
+                   help=f"gridworld: generated maps of sides {', '.join(map(str, LARGER_SIDES))} (beyond the training "
+                        "sides, random start and goal) in the group 'larger'; 0: none")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--lookaheads", type=int, nargs="+", default=list(LOOKAHEADS),
                    help=f"exact Bellman updates after the network to score (default {' '.join(map(str, LOOKAHEADS))})")
@@ -188,22 +227,22 @@ def main(argv: list[str] | None = None) -> dict:
     torch.set_num_threads(a.threads)
     keep_freed_memory()  # fewer page faults in the planners' big tables (credtorch/allocator.py)
     a.out.mkdir(parents=True, exist_ok=True)
-    if min(a.weights, a.test_weights, a.held_out) < 1:
-        p.error("--weights, --test-weights and --held-out must be at least 1")
+    if min(a.weights, a.test_weights, a.held_out) < 1 or a.larger < 0:
+        p.error("--weights, --test-weights and --held-out must be at least 1, --larger at least 0")
     result: dict = {"weights_per_map": a.weights, "test_weights_per_map": a.test_weights, "held_out_maps": a.held_out,
-                    "lookaheads": sorted(set(a.lookaheads))}
+                    "larger_maps": a.larger, "lookaheads": sorted(set(a.lookaheads))}
     previous = a.out / "metrics.json"
     if previous.is_file():  # a run over some domains keeps the others' results (same settings only)
         old = json.loads(previous.read_text())
         if all(old.get(k) == result[k] for k in ("weights_per_map", "test_weights_per_map", "held_out_maps",
-                                                  "lookaheads")):
+                                                  "larger_maps", "lookaheads")):
             result.update({d: old[d] for d in ("gridworld", "street") if d in old and d not in a.domains})
     for domain in a.domains:
         if a.checkpoint is None and not (DEFAULT_CHECKPOINTS / domain / "config.json").is_file():
             print(f"no checkpoint for {domain}; skipped", file=sys.stderr)
             continue
         shipped = candidate if candidate is not None else load_planner(domain=domain)
-        groups = maps_of(domain, a.held_out)
+        groups = maps_of(domain, a.held_out, a.larger)
         weights = {}
         for i, (g, ms) in enumerate(groups.items()):  # each group its own stream: one's count moves no other's
             gen = torch.Generator().manual_seed(HELD_OUT_SEED + i)
@@ -212,7 +251,7 @@ def main(argv: list[str] | None = None) -> dict:
         out: dict = {"checkpoint_lookahead": shipped.lookahead, "groups": {}}
         for g, ms in groups.items():
             out["groups"][g] = {"maps": [m.name for m in ms][:10], "sizes": sorted({m.num_states for m in ms}),
-                                "by_lookahead": {}, "by_lookahead_no_repair": {}, "heuristic_by_lookahead": {}}
+                                "by_lookahead": {}, "by_lookahead_no_repair": {}}
             for k in result["lookaheads"]:
                 for repair, key in ((True, "by_lookahead"), (False, "by_lookahead_no_repair")):
                     planner = LearnedPlanner(shipped.net, lookahead=k, repair=repair)
@@ -223,13 +262,16 @@ def main(argv: list[str] | None = None) -> dict:
                         r["repair"] = planner.stats.as_dict()
                     out["groups"][g][key][str(k)] = r
                     print(f"{domain} {g} lookahead {k} repair {repair}: {r}", file=sys.stderr)
-                base = LearnedPlanner(HopHeuristic(shipped.net.config), lookahead=k)
-                t = time.perf_counter()
-                rows = [score(base, m, w) for m, w in zip(ms, weights[g])]
-                r = {**summarize(rows, g in SAMPLED_GROUPS), "seconds": time.perf_counter() - t,
-                     "repair": base.stats.as_dict()}
-                out["groups"][g]["heuristic_by_lookahead"][str(k)] = r
-                print(f"{domain} {g} lookahead {k} hop heuristic: {r}", file=sys.stderr)
+                for key, make, applies, _ in BASELINES:
+                    if not applies(shipped.net.config):
+                        continue
+                    base = LearnedPlanner(make(shipped.net.config), lookahead=k)
+                    t = time.perf_counter()
+                    rows = [score(base, m, w) for m, w in zip(ms, weights[g])]
+                    r = {**summarize(rows, g in SAMPLED_GROUPS), "seconds": time.perf_counter() - t,
+                         "repair": base.stats.as_dict()}
+                    out["groups"][g].setdefault(key, {})[str(k)] = r
+                    print(f"{domain} {g} lookahead {k} {key}: {r}", file=sys.stderr)
             out["groups"][g]["checked"] = checked(shipped, ms, weights[g])
         result[domain] = out
     (a.out / "metrics.json").write_text(json.dumps(result, indent=1) + "\n")
@@ -252,7 +294,9 @@ def write_report(result: dict, out: Path) -> None:
     lines = ["# Meta-policy quality (`evaluate/meta_policy.py`)", "",
              f"{result['weights_per_map']} unit-ball weights per map, "
              f"{result.get('test_weights_per_map', result['weights_per_map'])} per bundled test map; "
-             f"{result['held_out_maps']} held-out generated maps per domain. Agreement: share of (weight, state) pairs whose learned greedy action is "
+             f"{result['held_out_maps']} held-out generated maps per domain"
+             + (f"; {result['larger_maps']} larger generated grids (sides {', '.join(map(str, LARGER_SIDES))}, random "
+                "start and goal)" if result.get("larger_maps") else "") + ". Agreement: share of (weight, state) pairs whose learned greedy action is "
              "optimal; gap: 100 x mean(R* - R) / mean |w . Phi*| (%); optimal / invalid: share of routes. "
              "Agreement 95 % CI: percentile bootstrap over the (map, weight) units, the weights of each map "
              f"resampled, and the maps too for {', '.join(SAMPLED_GROUPS)} (generated maps; the other groups' maps "
@@ -286,11 +330,12 @@ def write_report(result: dict, out: Path) -> None:
                 for k in sorted(by, key=int):
                     r = by[k]
                     lines.append(f"{_quality_cells(g, k, r)} {r['seconds']:.1f} |")
-        base = [(g, res["heuristic_by_lookahead"]) for g, res in result[d]["groups"].items()
-                if res.get("heuristic_by_lookahead")]
-        if base:
-            lines += ["", "No network (baseline): the same lookahead and loop repair from the hop heuristic "
-                      "`D_0 = hops x mean move cost`; agreement against the network's at the same lookahead:", "",
+        for key, _, _, what in BASELINES:
+            base = [(g, res[key]) for g, res in result[d]["groups"].items() if res.get(key)]
+            if not base:
+                continue
+            lines += ["", f"No network (baseline): the same lookahead and loop repair from {what}; agreement "
+                      "against the network's at the same lookahead:", "",
                       "| maps | lookahead | agreement | gap % | median gap % | optimal | invalid | network's agreement "
                       "| repaired routes | seconds |", "|---|---|---|---|---|---|---|---|---|---|"]
             for g, by in base:
@@ -300,8 +345,11 @@ def write_report(result: dict, out: Path) -> None:
                     lines.append(f"{_quality_cells(g, k, r)} {net_r.get('agreement', float('nan')):.4f} | "
                                  f"{r['repair']['repaired_rate']:.3f} | {r['seconds']:.1f} |")
                 ks = sorted(by, key=int)
-                ax.plot([int(k) for k in ks], [by[k]["agreement"] for k in ks], "x:", color="gray", alpha=0.7,
-                        label=f"{g}, no network" if g == base[0][0] else None)
+                hop = key == "heuristic_by_lookahead"
+                ax.plot([int(k) for k in ks], [by[k]["agreement"] for k in ks], "x:" if hop else "+--",
+                        color="gray" if hop else "tan", alpha=0.7,
+                        label=(f"{g}, no network" if hop else f"{g}, coarse value iteration alone")
+                        if g == base[0][0] else None)
         la = result[d]["checkpoint_lookahead"]
         lines += ["", "Checked planner (the shipped lookahead; exact: the learned policy's cost warm-starts exact "
                   f"Bellman updates; the lookahead's {la} come before them):", "",

@@ -973,7 +973,7 @@ def test_the_quality_report_pools_routes_and_resamples_maps_only_where_they_are_
     assert fixed["agreement"] == pytest.approx(0.95) and fixed["routes"] == 12
     assert fixed["agreement_ci"] == pytest.approx([0.95, 0.95])
     assert sampled["agreement_ci"][0] < 0.94 and sampled["agreement_ci"][1] > 0.96
-    assert ev.SAMPLED_GROUPS == ("held_out",)
+    assert ev.SAMPLED_GROUPS == ("held_out", "larger")
 
 
 def test_keeping_freed_memory_is_applied_once_and_can_be_turned_off(monkeypatch):
@@ -1104,3 +1104,34 @@ def test_a_coarse_channel_widened_from_a_network_gives_its_outputs_and_round_tri
         with pytest.raises(SystemExit) as e:
             mod.main([*common, *bad, "--epochs", "0", "--out-dir", str(tmp_path / "x")])
         assert e.value.code == 2
+
+
+def test_the_quality_report_scores_a_coarse_network_against_the_coarse_value_iteration_alone(tmp_path):
+    """``evaluate/meta_policy.py --checkpoint`` on a network with the coarse channel: the group ``larger``
+    (generated grids beyond the training sides) and the baseline of the coarse value iteration alone, whose
+    ``rho`` is :func:`coarse_ratio`'s."""
+    import importlib.util
+    from dataclasses import replace
+    from pathlib import Path
+
+    from credtorch.nn.meta_policy import coarse_ratio
+
+    spec = importlib.util.spec_from_file_location(
+        "evaluate_meta_policy", Path(__file__).resolve().parents[1] / "evaluate" / "meta_policy.py")
+    ev = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ev)
+    net = build_meta_policy(replace(_net("gridworld", ("brick", "gravel", "sand", "grass")).config, coarse=4))
+    save_meta_policy(net, tmp_path / "c", {"planner": {"lookahead": 2}})
+    mdp = random_grid(np.random.default_rng(5), 13)
+    prob = Problem.of(MDPBatch.of(mdp), _weights(mdp, n=3))
+    assert torch.equal(ev.CoarseHeuristic(net.config, 4)(prob)[0], coarse_ratio(prob, 0, 4).flatten(1))
+    maps = ev.maps_of("gridworld", 2, larger=5)
+    assert [m.meta["shape"][0] for m in maps["larger"]] == [80, 96, 112, 128, 80]
+    assert [m.name for m in ev.maps_of("gridworld", 2)["held_out"]] == [m.name for m in maps["held_out"]]
+    res = ev.main(["--checkpoint", str(tmp_path / "c"), "--held-out", "1", "--weights", "1", "--test-weights", "1",
+                   "--larger", "1", "--lookaheads", "0", "--threads", "1", "--out", str(tmp_path / "ev")])
+    groups = res["gridworld"]["groups"]
+    assert set(groups) == {"test", "held_out", "other_sizes", "larger"}
+    assert all("coarse_by_lookahead" in g and "heuristic_by_lookahead" in g for g in groups.values())
+    assert groups["larger"]["checked"]["all_optimal"]
+    assert "the coarse value iteration the network reads" in (tmp_path / "ev" / "report.md").read_text()

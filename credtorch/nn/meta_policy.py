@@ -285,8 +285,11 @@ class GridMetaPolicy(nn.Module):
     and softplus give ``rho > 0``.
     """
 
-    #: At most this many cells (weights x cells per map) go through the network at once.
-    CHUNK_CELLS = 1 << 20
+    #: At most this many cells (weights x cells per map) go through the network at once (at least one image).
+    #: Smaller chunks are faster on big maps, as their activations stay in cache (one thread, AMD EPYC, 100
+    #: weights: 256 x 256 11.7 s at 2^20 cells, 6.0 s at 2^17; 128 x 128 2.0 s -> 1.5 s); training batches
+    #: (at most 8 weights of a 64 x 64 map) fit in one chunk either way.
+    CHUNK_CELLS = 1 << 17
 
     def __init__(self, config: MetaPolicyConfig) -> None:
         super().__init__()
@@ -342,28 +345,35 @@ class GridMetaPolicy(nn.Module):
             x = self.dec[l](torch.cat([x, skip], 1))
         return self.head(x)
 
-    def inputs(self, problem: Problem, e: int) -> Tensor:
-        """The input images of environment ``e`` for its ``B`` weights. Shape ``[B, C, H, W]`` float32."""
+    def inputs(self, problem: Problem, e: int, rows: slice = slice(None), coarse: Tensor | None = None) -> Tensor:
+        """The input images of environment ``e`` for its weights ``rows`` (default all ``B``). Shape
+        ``[b, C, H, W]`` float32. ``coarse``: :meth:`coarse_channel` of all ``B`` weights when the caller
+        has it (computed here otherwise)."""
         m = problem.batch.mdps[e]
         H, W = m.meta["shape"]
         S = H * W
         D = m.feature_dim
         onehot, per_cell = self.map_channels(problem, e)
-        cost = problem.cost[e, :, :S]  # [B, S, A]
-        B = cost.shape[0]
+        cost = problem.cost[e, rows, :S]  # [b, S, A]
+        b = cost.shape[0]
         nxt = problem.batch.next_state[e, :S]  # [S, A]
         valid = problem.batch.valid[e, :S]
-        entry = torch.zeros(B, S, dtype=torch.float64)  # cost of entering each cell
+        entry = torch.zeros(b, S, dtype=torch.float64)  # cost of entering each cell
         idx = nxt[valid]  # [V]
-        entry.scatter_reduce_(1, idx.view(1, -1).expand(B, -1), cost[:, valid], reduce="amax",
+        entry.scatter_reduce_(1, idx.view(1, -1).expand(b, -1), cost[:, valid], reduce="amax",
                               include_self=False)
-        cbar = problem.cbar[e].view(B, 1)
-        w = problem.weights[e].view(B, D, 1, 1).expand(B, D, H, W)
-        parts = [onehot.unsqueeze(0).expand(B, -1, -1, -1), (entry / cbar).view(B, 1, H, W), w,
-                 per_cell.unsqueeze(0).expand(B, -1, -1, -1)]
+        cbar = problem.cbar[e, rows].view(b, 1)
+        w = problem.weights[e, rows].view(b, D, 1, 1).expand(b, D, H, W)
+        parts = [onehot.unsqueeze(0).expand(b, -1, -1, -1), (entry / cbar).view(b, 1, H, W), w,
+                 per_cell.unsqueeze(0).expand(b, -1, -1, -1)]
         if self.config.coarse:
-            parts.append(coarse_ratio(problem, e, self.config.coarse).log().unsqueeze(1))
+            parts.append((self.coarse_channel(problem, e) if coarse is None else coarse)[rows].unsqueeze(1))
         return torch.cat(parts, 1).float()
+
+    def coarse_channel(self, problem: Problem, e: int) -> Tensor:
+        """``log rho_c`` (:func:`coarse_ratio` with ``config.coarse``'s blocks) of environment ``e`` for its
+        ``B`` weights, ``[B, H, W]`` float64."""
+        return coarse_ratio(problem, e, self.config.coarse).log()
 
     @staticmethod
     def map_channels(problem: Problem, e: int) -> tuple[Tensor, Tensor]:
@@ -390,9 +400,11 @@ class GridMetaPolicy(nn.Module):
             if m.meta.get("domain") != "gridworld":
                 raise CredError(f"{m.name}: the GridWorld meta-policy needs a grid map")
             H, W = m.meta["shape"]
-            x = self.inputs(problem, e)
-            chunk = max(1, self.CHUNK_CELLS // (H * W))  # bounds the activations' memory on big maps
-            out[e, :, : H * W] = torch.cat([self.forward_images(x[i:i + chunk])
+            coarse = self.coarse_channel(problem, e) if self.config.coarse else None
+            # a chunk of weights at a time, inputs included: bounds the memory on big maps, and small chunks
+            # are faster (their activations stay in cache: CHUNK_CELLS)
+            chunk = max(1, self.CHUNK_CELLS // (H * W))
+            out[e, :, : H * W] = torch.cat([self.forward_images(self.inputs(problem, e, slice(i, i + chunk), coarse))
                                             for i in range(0, B, chunk)]).reshape(B, H * W)
         return out
 

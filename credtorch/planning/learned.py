@@ -78,8 +78,10 @@ from credtorch.planning.value_iteration import TIE_RTOL, ValueIteration, greedy_
 
 #: Recorded in a ``--planner learned`` run's network fingerprints (:func:`credtorch.methods.network_fingerprints`):
 #: bump it when the learned planner's routes change without a checkpoint change. 2: loop repair. 3: the grid
-#: U-Net in the channels-last layout (float32 rounding of its output, so routes at near-ties may change).
-LEARNED_PLANNER_VERSION = "3-channels-last"
+#: U-Net in the channels-last layout (float32 rounding of its output, so routes at near-ties may change). 4: the
+#: grid U-Net's smaller chunks of weights (``GridMetaPolicy.CHUNK_CELLS``; float32 rounding again, on maps over
+#: about 1,300 cells with 100 weights).
+LEARNED_PLANNER_VERSION = "4-small-chunks"
 #: The same for ``--planner checked``. 2: value iteration's tie rule among optimal actions (before: the
 #: learned action's).
 CHECKED_PLANNER_VERSION = "2-exact-ties"
