@@ -282,11 +282,12 @@ def test_loop_repair_past_its_cap_solves_the_cycling_routes_exactly():
     ro = rollout(planner.plan(mdp, w))
     assert planner.stats.solved == planner.stats.repaired == 8
     assert torch.allclose(route_returns(ro, w[None]), route_returns(exact, w[None]), atol=1e-9 * mdp.goal_bonus)
-    # the default cap (the most hops to the goal) reached by an untrained network whose holes are deep
+    # the default cap (REPAIR_EXACT_AFTER, or the most hops to the goal where fewer) reached by an untrained
+    # network whose holes are deep
     deep = LearnedPlanner(_net("street", mdp.feature_names, seed=1))
     ro = rollout(deep.plan(mdp, w))
-    hops = int(Problem.of(MDPBatch.of(mdp), w).hops.max())
-    assert deep.stats.solved == 8 and deep.stats.extra_updates == [hops] * 8 and len(deep.stats.exact_updates) == 1
+    cap = min(int(Problem.of(MDPBatch.of(mdp), w).hops.max()), LearnedPlanner.REPAIR_EXACT_AFTER)
+    assert deep.stats.solved == 8 and deep.stats.extra_updates == [cap] * 8 and deep.stats.exact_solves == 1
     assert torch.allclose(route_returns(ro, w[None]), route_returns(exact, w[None]), atol=1e-9 * mdp.goal_bonus)
     # the checked planner warms its solve with the network's own policy, not a repaired one
     checked = CheckedPlanner(LearnedPlanner(_net("street", mdp.feature_names)))

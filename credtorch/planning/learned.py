@@ -18,11 +18,14 @@
     2, 4, ... (at most ``MAX_BLOCK``) updates with a check after each block, until its route arrives; they
     converge (with positive move costs and ``D >= 0``, ``T^k D = D*`` once ``k`` exceeds ``S + max D* /
     c_min``: a ``k``-move walk that has not arrived costs at least ``k c_min``), but a deficit fills by
-    only a cycle's cost per update, so (2) after as many updates as the map's most hops to the goal (a
-    lower bound on the sweeps of an exact solve) the routes still circling are solved exactly from above
-    (:func:`exact_cost_to_go` from their policy's cost, the checked planner's solve). So the repair's
-    Bellman updates are at most about twice an exact solve's for the routes it repairs; each check (about
-    ``log2 S`` gathers over all states) costs a few updates more, and one check runs on every call.
+    only a cycle's cost per update, so (2) after ``REPAIR_EXACT_AFTER`` (32) updates, or the map's most hops
+    to the goal if fewer, the routes still circling are solved exactly, by Dijkstra's algorithm
+    (:func:`~credtorch.planning.shortest_path.dijkstra_cost_to_go`). Why 32: one weight's Dijkstra solve
+    costs about as much as 23 (256 x 256 grid) to 42 (128 x 128) of its Bellman updates (one thread, AMD
+    EPYC), so the updates stop once they have cost about one exact solve, the rule of renting skis until the
+    rent equals the price: a route's repair costs at most about twice the cheaper of the two in hindsight
+    (updates alone, or an exact solve at once). Each check (about ``log2 S`` gathers over all states) costs
+    a few updates more, and one check runs on every call.
     Routes that arrive are untouched, so repair changes no route that was not invalid;
     :attr:`LearnedPlanner.stats` counts the repaired routes, their updates and the exact solves. The routes
     from other states (MBP's epsilon-greedy detours) are not checked.
@@ -80,8 +83,9 @@ from credtorch.planning.value_iteration import TIE_RTOL, ValueIteration, greedy_
 #: bump it when the learned planner's routes change without a checkpoint change. 2: loop repair. 3: the grid
 #: U-Net in the channels-last layout (float32 rounding of its output, so routes at near-ties may change). 4: the
 #: grid U-Net's smaller chunks of weights (``GridMetaPolicy.CHUNK_CELLS``; float32 rounding again, on maps over
-#: about 1,300 cells with 100 weights).
-LEARNED_PLANNER_VERSION = "4-small-chunks"
+#: about 1,300 cells with 100 weights), and loop repair's exact solve by Dijkstra after at most
+#: ``REPAIR_EXACT_AFTER`` updates (was: after the map's most hops, from above).
+LEARNED_PLANNER_VERSION = "4-chunks-dijkstra-repair"
 #: The same for ``--planner checked``. 2: value iteration's tie rule among optimal actions (before: the
 #: learned action's).
 CHECKED_PLANNER_VERSION = "2-exact-ties"
@@ -139,14 +143,14 @@ class RepairStats:
     repaired: int = 0  # routes from the start that never arrived after the network and the lookahead
     solved: int = 0  # of those: still circling after the cap of updates, so solved exactly
     extra_updates: list[int] = field(default_factory=list)  # per repaired route: updates from the network's D
-    exact_updates: list[int] = field(default_factory=list)  # per exact solve: its Bellman updates
+    exact_solves: int = 0  # Dijkstra calls (each solves every still-circling weight of its batch at once)
 
     def as_dict(self) -> dict:
         u = self.extra_updates
         return {"routes": self.routes, "repaired": self.repaired, "solved_exactly": self.solved,
                 "repaired_rate": self.repaired / self.routes if self.routes else 0.0,
                 "mean_extra_updates": float(np.mean(u)) if u else 0.0, "max_extra_updates": max(u, default=0),
-                "exact_solves": len(self.exact_updates), "max_exact_updates": max(self.exact_updates, default=0)}
+                "exact_solves": self.exact_solves}
 
 
 class LearnedPlanner(Planner):
@@ -159,12 +163,14 @@ class LearnedPlanner(Planner):
         self.net = prepare() if prepare is not None else net.eval()
         self.lookahead, self.config, self.repair = lookahead, config or {}, repair
         self.stats = RepairStats()
-        #: loop repair's updates from the network's values before the rest is solved exactly (``None``: the
-        #: most hops to the goal in the batch, a lower bound on the sweeps of an exact solve)
+        #: loop repair's updates from the network's values before the rest is solved exactly (``None``:
+        #: ``REPAIR_EXACT_AFTER``, or a map's most hops to the goal where fewer: module docstring)
         self.max_extra_updates: int | None = None
 
     #: loop repair checks the routes after blocks of 1, 2, 4, ... updates, at most this many per block
     MAX_BLOCK = 32
+    #: loop repair's Bellman updates per route before it solves the route exactly (module docstring)
+    REPAIR_EXACT_AFTER = 32
 
     @property
     def domain(self) -> str:
@@ -207,8 +213,8 @@ class LearnedPlanner(Planner):
         sub = _weight_columns(problem, cols)
         Ds, todo = D[:, cols], bad[:, cols]
         used = torch.zeros(todo.shape, dtype=torch.long)
-        # per map: its most hops to the goal (a lower bound on an exact solve's sweeps), or the set cap
-        cap = (problem.hops.amax(1) if self.max_extra_updates is None else
+        # per map: REPAIR_EXACT_AFTER or its most hops to the goal where fewer, or the set cap
+        cap = (problem.hops.amax(1).clamp_max(self.REPAIR_EXACT_AFTER) if self.max_extra_updates is None else
                torch.full((E,), self.max_extra_updates, dtype=torch.long)).view(E, 1)
         # the updates run on a working set of the columns still being repaired, compacted when a quarter of
         # it is done (a column's updates and checks depend on that column alone, so this changes no value)
@@ -232,13 +238,13 @@ class LearnedPlanner(Planner):
                 work = work[live]
                 wsub, Dw = _weight_columns(sub, work), Ds[:, work]
                 buf = torch.empty_like(Dw)
-        if bool(todo.any()):  # the rest exactly, from above (Bellman-Ford from the policy's cost)
+        if bool(todo.any()):  # the rest exactly, by Dijkstra
+            from credtorch.planning.shortest_path import dijkstra_cost_to_go
+
             c2 = todo.any(0)
             sub2 = _weight_columns(sub, c2)
-            D2 = Ds[:, c2]
-            D_star, n = exact_cost_to_go(sub2, evaluate_policy(sub2, _greedy_table(sub2, D2)))
-            Ds[:, c2] = torch.where(todo[:, c2].unsqueeze(-1), D_star, D2)
-            st.exact_updates.append(n)
+            Ds[:, c2] = torch.where(todo[:, c2].unsqueeze(-1), dijkstra_cost_to_go(sub2), Ds[:, c2])
+            st.exact_solves += 1
         D = D.clone()
         D[:, cols] = Ds
         st.repaired += int(bad.sum())
@@ -392,7 +398,7 @@ class CheckedPolicy(Policy):
     learned one where it is optimal (``ties="learned"``, else the lowest index). ``D`` ``[E, B, S]`` exact,
     ``learned`` ``[E, B, S]`` the learned actions."""
 
-    def __init__(self, problem: Problem, D: Tensor, learned: Tensor, ties: str = "exact",
+    def __init__(self, problem: Problem, D: Tensor, learned: Tensor | None, ties: str = "exact",
                  tie_dtype: torch.dtype = torch.float64) -> None:
         _check_ties(ties)
         self.problem, self.D, self.learned = problem, D, learned
