@@ -14,9 +14,12 @@ the best of ``repeats``; ``agreement`` is the share of (weight, state) pairs, go
 greedy action is optimal under exact value iteration (the metrics' tie rule); ``fallback_rate`` the share
 of routes the checked planner (``rtol = 0``) replaced; with loop repair (the shipped planners),
 ``repaired_rate`` the share of routes it repaired and ``max_extra_updates`` the most extra Bellman updates
-one of them got (included in ``learned_s``). ``slopes`` are least-squares slopes of log time
-against log size (time ~ size^slope); ``crossover`` the smallest measured size from which the learned
-planner is faster than exact value iteration with agreement >= 0.98 (``None``: no such size here).
+one of them got (included in ``learned_s``); ``dijkstra_s`` the exact shortest-path planner
+(:class:`~credtorch.planning.shortest_path.ShortestPathPlanner`, float32's tie band as ``exact``), the fast exact
+baseline of the route-cost model. ``slopes`` are least-squares slopes of log time against log size (time ~
+size^slope); ``crossover`` the smallest measured size where the learned planner is faster than exact value
+iteration with agreement >= 0.98 (``None``: no such size here), ``crossover_vs_dijkstra`` the same against
+Dijkstra.
 
 ``max_learned_s``: once one learned call of a domain takes longer than this, its larger maps are not run
 through the learned and checked planners (their rows have ``"learned_skipped": true`` and exact times
@@ -68,9 +71,12 @@ def _measure(mdp, planners: dict, num_weights: int, seed: int, repeats: int) -> 
     from credtorch.planning import ValueIteration, rollout
     from credtorch.planning.learned import CheckedPlanner, LearnedPlanner
 
+    from credtorch.planning.shortest_path import ShortestPathPlanner
+
     w = sample_unit_ball(num_weights, mdp.feature_dim, torch.Generator().manual_seed(seed))
     exact_s, _ = _best(lambda: rollout(ValueIteration().plan(mdp, w)), repeats)
-    row = {"states": mdp.num_states, "exact_s": exact_s}
+    dijkstra_s, _ = _best(lambda: rollout(ShortestPathPlanner(torch.float32).plan(mdp, w)), repeats)
+    row = {"states": mdp.num_states, "exact_s": exact_s, "dijkstra_s": dijkstra_s}
     learned = planners.get(mdp.meta.get("domain"))
     if learned is None:
         return row
@@ -161,11 +167,19 @@ def summarize_scaling(out: dict) -> dict:
     for domain, key in (("gridworld", "size"), ("street", "nodes")):
         rows = out[domain]
         out["slopes"][domain] = {k: _slope([r[key] for r in rows if k in r], [r[k] for r in rows if k in r])
-                                 for k in ("exact_s", "learned_s", "checked_s") if any(k in r for r in rows)}
-        faster = [r[key] for r in rows if "learned_s" in r and r["learned_s"] < r["exact_s"]
-                  and r["agreement"] >= 0.98]
-        out["crossover"][domain] = min(faster) if faster else None
+                                 for k in ("exact_s", "dijkstra_s", "learned_s", "checked_s")
+                                 if any(k in r for r in rows)}
+        out["crossover"][domain] = _crossover(rows, key, "exact_s")
+        out.setdefault("crossover_vs_dijkstra", {})[domain] = _crossover(rows, key, "dijkstra_s")
     return out
+
+
+def _crossover(rows: list[dict], key: str, baseline: str):
+    """The smallest measured size where the learned planner is faster than ``baseline`` with agreement >=
+    0.98, else ``None``."""
+    ok = [r[key] for r in rows if "learned_s" in r and baseline in r and r["learned_s"] < r[baseline]
+          and r["agreement"] >= 0.98]
+    return min(ok) if ok else None
 
 
 def merge_scaling(now: dict, previous: dict, keep: Sequence[str]) -> dict:
@@ -200,7 +214,8 @@ def scaling_figure(result: dict, path) -> None:
     for ax, (domain, key, label) in zip(axes, (("gridworld", "size", "grid side n (n x n cells)"),
                                                ("street", "nodes", "street graph nodes"))):
         rows = result[domain]
-        for k, name in (("exact_s", "exact value iteration"), ("learned_s", "learned"), ("checked_s", "checked")):
+        for k, name in (("exact_s", "exact value iteration"), ("dijkstra_s", "exact Dijkstra"), ("learned_s", "learned"),
+                        ("checked_s", "checked")):
             if any(k in r for r in rows):
                 slope = result["slopes"][domain].get(k)
                 ax.loglog([r[key] for r in rows if k in r], [r[k] for r in rows if k in r], "o-",

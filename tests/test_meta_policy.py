@@ -562,9 +562,17 @@ def test_scaling_benchmark_rows_slopes_and_figure(tmp_path):
     assert [row["size"] for row in r["gridworld"]] == [8, 12]
     assert len(r["street"]) == 2 and r["street"][0]["nodes"] < r["street"][1]["nodes"]
     for row in r["gridworld"] + r["street"]:
-        assert {"exact_s", "learned_s", "checked_s", "agreement", "fallback_rate"} <= set(row)
+        assert {"exact_s", "dijkstra_s", "learned_s", "checked_s", "agreement", "fallback_rate"} <= set(row)
         assert 0.0 <= row["agreement"] <= 1.0
-    assert set(r["slopes"]["gridworld"]) == {"exact_s", "learned_s", "checked_s"}
+    assert set(r["slopes"]["gridworld"]) == {"exact_s", "dijkstra_s", "learned_s", "checked_s"}
+    assert set(r["crossover_vs_dijkstra"]) == {"gridworld", "street"}
+    # the crossover: the smallest size where learned is faster than the baseline with agreement >= 0.98
+    from credtorch.bench_scaling import summarize_scaling
+
+    rows = [{"size": n, "exact_s": 1.0, "dijkstra_s": 0.1, "learned_s": t, "agreement": a}
+            for n, t, a in ((8, 2.0, 0.99), (16, 0.5, 0.97), (32, 0.5, 0.99), (64, 0.05, 0.99))]
+    s = summarize_scaling({"gridworld": rows, "street": []})
+    assert s["crossover"]["gridworld"] == 32 and s["crossover_vs_dijkstra"]["gridworld"] == 64
     scaling_figure(r, tmp_path / "s.png")
     assert (tmp_path / "s.png").stat().st_size > 1000
     # one domain measured again, the other's rows kept from before: slopes and crossover of the merged rows
