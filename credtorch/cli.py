@@ -160,7 +160,7 @@ def cmd_plan(args) -> int:
                  "gap_pct_of_w_phi": 100.0 * (r_best - r_got) / max(abs(float(w @ best.features[0, 0])), 1e-12)}
         if args.planner == "checked":
             check["fallback"] = planner.stats.fallback > 0
-        else:  # loop repair: extra exact Bellman updates because the network's route would have circled
+        elif args.planner == "learned":  # loop repair: extra exact work because the network's route would circle
             check["repaired"] = planner.stats.repaired > 0
     reward = float(w @ traj.features)
     n = len(traj.actions)
@@ -617,8 +617,10 @@ def cmd_compare_queries(args) -> int:
 
 def _planner_argument(p, text: str = "plans the query generators' routes (counterfactual rollouts, the "
                                      "mean-belief policy): exact value iteration (default), the shipped "
-                                     "meta-policy (learned), or the meta-policy checked by exact planning "
-                                     "(checked); the metrics always plan exactly") -> None:
+                                     "meta-policy (learned), the meta-policy checked by exact planning "
+                                     "(checked), or exact shortest paths by Dijkstra (dijkstra, route-cost "
+                                     "model only; faster than value iteration on big maps); the metrics "
+                                     "always plan exactly") -> None:
     from credtorch.planning.learned import PLANNERS
 
     p.add_argument("--planner", choices=PLANNERS, default="exact", help=text)
@@ -669,7 +671,8 @@ def build_parser() -> argparse.ArgumentParser:
     _model_argument(s)
     _planner_argument(s, "the planner (default exact value iteration; learned: the shipped meta-policy, "
                          "and the JSON's planner_check gives its gap to the exact optimum; checked: the "
-                         "meta-policy checked and corrected by exact planning)")
+                         "meta-policy checked and corrected by exact planning; dijkstra: exact shortest "
+                         "paths, route-cost model only)")
     s.set_defaults(func=cmd_plan, model=None)  # model None: the learned reward's model, else route-cost
 
     m = sub.add_parser("maps", help="bundled maps")

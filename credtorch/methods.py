@@ -119,7 +119,7 @@ def network_files(method: str, domain: str, planner: str = "exact", design_space
         files["grid_vae"] = GRID_VAE / "model.pt"
     if method in DESIGNING and space == "street_graph_vae_latent":
         files["graph_vae"] = GRAPH_VAE / "model.pt"
-    if planner != "exact" and method != "rr":
+    if planner in ("learned", "checked") and method != "rr":
         files["meta_policy"] = META_POLICY / domain / "model.pt"
     return files
 
@@ -159,7 +159,7 @@ def _sha256_cached(path: str, mtime_ns: int, size: int) -> str:
 
 def make_generator(method: str, domain: str, train_env=None, planner: str = "exact",
                    design_space: str = "") -> QueryGenerator:
-    """The method's query generator; ``planner`` (``exact``, ``learned`` or ``checked``,
+    """The method's query generator; ``planner`` (``exact``, ``learned``, ``checked`` or ``dijkstra``,
     :func:`credtorch.planning.learned.make_planner`) plans its counterfactual and mean-belief routes;
     ``design_space`` (a name of :data:`DESIGN_SPACES`, ``""``: the domain's default) is where MBP+ED and
     CRED design environments."""

@@ -487,13 +487,13 @@ def test_cred_plan_planner_option_prints_the_same_json(name, weights, capsys):
     assert (DEFAULT_CHECKPOINTS / domain / "config.json").is_file()
     assert main(["plan", "--map", name, "--weights", weights, "--json"]) == 0
     exact = json.loads(capsys.readouterr().out)
-    for planner in ("learned", "checked"):
+    for planner in ("learned", "checked", "dijkstra"):
         assert main(["plan", "--map", name, "--weights", weights, "--json", "--planner", planner]) == 0
         out = json.loads(capsys.readouterr().out)
         check = out.pop("planner_check")
         assert set(out) == set(exact)
         assert check["planner"] == planner and check["gap"] >= -1e-9
-        if planner == "checked":
+        if planner in ("checked", "dijkstra"):
             assert abs(out["return"] - exact["return"]) <= 1e-9 * exact["goal_bonus"] and abs(check["gap"]) < 1e-6
             assert out["states"] == exact["states"]  # among tied routes, the exact planner's
         else:
@@ -503,9 +503,11 @@ def test_cred_plan_planner_option_prints_the_same_json(name, weights, capsys):
 def test_cred_plan_refuses_a_learned_planner_under_another_model(capsys):
     from credtorch.cli import main
 
-    assert main(["plan", "--map", "arid_highlands", "--weights", "-0.5,-0.2,-0.6,-0.3", "--planner", "learned",
-                 "--model", "undiscounted"]) == 2
-    assert "route-cost" in capsys.readouterr().err
+    for planner in ("learned", "dijkstra"):
+        assert main(["plan", "--map", "arid_highlands", "--weights", "-0.5,-0.2,-0.6,-0.3", "--planner", planner,
+                     "--model", "undiscounted"]) == 2
+        err = capsys.readouterr().err
+        assert "route-cost" in err and len(err.strip().splitlines()) == 1
 
 
 def test_stored_runs_from_before_the_planner_option_still_resume(tmp_path):

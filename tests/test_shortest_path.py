@@ -112,3 +112,20 @@ def test_loop_repair_solves_a_route_exactly_after_its_cap_of_updates():
     repaired = ~route_is_simple(rollout(LearnedPlanner(net, repair=False).plan(mdp, w)))[0]
     assert int(repaired.sum()) == st.repaired
     assert bool((got[repaired][solved] >= best[repaired][solved] - 1e-9 * mdp.goal_bonus).all())
+
+
+@pytest.mark.parametrize("method", ["mbp", "cr"])
+def test_a_run_planned_by_dijkstra_asks_what_the_exact_planner_asks(method):
+    """``--planner dijkstra`` stands in for ``--planner exact``: with float32's tie band (as the exact
+    planner's float32 value iteration) the same questions and answers, iteration by iteration."""
+    from credtorch.experiment import RunSpec, execute_run
+    from credtorch.methods import network_fingerprints
+
+    spec = RunSpec(method, "arid_highlands", (0.5, -0.3, 0.2, -0.6), 4, 0, ())
+    exact, _ = execute_run(spec)
+    fast, _ = execute_run(__import__("dataclasses").replace(spec, planner="dijkstra"))
+    assert fast["networks"] == {} == network_fingerprints(method, "gridworld", "dijkstra")
+    assert sum(rec["query"] is not None for rec in exact["log"]) == 4
+    for a, b in zip(exact["log"], fast["log"], strict=True):
+        for key in ("query", "answer", "env", "belief_mean", "metrics"):
+            assert a[key] == b[key], (a["iteration"], key)

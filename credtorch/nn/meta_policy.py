@@ -206,7 +206,7 @@ class Problem:
         from credtorch.planning.base import as_weights
 
         if batch.model.finite_horizon or batch.model.discount != 1.0:
-            raise CredError(f"the learned planner plans under the route-cost model only, not "
+            raise CredError(f"the learned and shortest-path planners plan under the route-cost model only, not "
                             f"{batch.model.name!r}")
         w = as_weights(weights, batch)  # [E, B, D]
         E, S, A, D = batch.features.shape

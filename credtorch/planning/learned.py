@@ -470,20 +470,25 @@ def load_planner(path: str | Path | None = None, domain: str | None = None, *, c
     return CheckedPlanner(planner, tie_dtype=tie_dtype) if checked else planner
 
 
-#: ``--planner`` choices: exact value iteration, the shipped meta-policy, or the meta-policy made exact
-#: (:class:`CheckedPlanner`).
-PLANNERS: tuple[str, ...] = ("exact", "learned", "checked")
+#: ``--planner`` choices: exact value iteration, the shipped meta-policy, the meta-policy made exact
+#: (:class:`CheckedPlanner`), or exact shortest paths by Dijkstra
+#: (:class:`~credtorch.planning.shortest_path.ShortestPathPlanner`, route-cost only: the fast exact planner).
+PLANNERS: tuple[str, ...] = ("exact", "learned", "checked", "dijkstra")
 
 
 def make_planner(name: str, domain: str, dtype: torch.dtype = torch.float32) -> Planner:
     """The planner called ``name`` (:data:`PLANNERS`) for ``domain``; the learned ones load the shipped
     checkpoint ``checkpoints/meta_policy/<domain>`` (a :class:`CredError` when it is missing). The checked
-    one takes ``ValueIteration(dtype)``'s tie band (float32's by default, as ``"exact"``), so that it
-    chooses among optimal actions as the exact planner it stands in for does."""
+    one and Dijkstra take ``ValueIteration(dtype)``'s tie band (float32's by default, as ``"exact"``), so that
+    they choose among optimal actions as the exact planner they stand in for does."""
     from credtorch.errors import CredError
 
     if name == "exact":
         return ValueIteration(dtype)
+    if name == "dijkstra":
+        from credtorch.planning.shortest_path import ShortestPathPlanner
+
+        return ShortestPathPlanner(dtype)
     if name not in PLANNERS:
         raise CredError(f"unknown planner {name!r} (choose from {', '.join(PLANNERS)})")
     return load_planner(domain=domain, checked=name == "checked", tie_dtype=dtype)
