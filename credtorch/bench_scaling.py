@@ -225,6 +225,7 @@ def scaling_figure(result: dict, path) -> None:
         ax.xaxis.set_major_formatter(ScalarFormatter())
         ax.xaxis.set_minor_formatter(NullFormatter())  # no overlapping minor labels
         ax.set_xticks([r[key] for r in rows])
+        ax.tick_params(axis="x", labelrotation=45)  # close sizes (street graphs of 4,705 and 5,735 nodes)
         ax.set_xlabel(label)
         ax.set_ylabel(f"seconds for {result['num_weights']} weights (plan + rollouts)")
         ax.set_title(domain)
