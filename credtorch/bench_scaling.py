@@ -70,7 +70,6 @@ def _measure(mdp, planners: dict, num_weights: int, seed: int, repeats: int) -> 
     from credtorch.belief.belief import sample_unit_ball
     from credtorch.planning import ValueIteration, rollout
     from credtorch.planning.learned import CheckedPlanner, LearnedPlanner
-
     from credtorch.planning.shortest_path import ShortestPathPlanner
 
     w = sample_unit_ball(num_weights, mdp.feature_dim, torch.Generator().manual_seed(seed))

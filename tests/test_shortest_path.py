@@ -57,6 +57,10 @@ def test_dijkstra_batches_maps_of_different_sizes_and_marks_what_cannot_reach_th
     assert bool(torch.isinf(D[1, :, small:]).all()) and bool(torch.isfinite(D[1, :, :small]).all())
     alone = dijkstra_cost_to_go(Problem.of(MDPBatch.of(grids[1]), w))
     assert torch.equal(D[1, :, :small], alone[0])
+    # only some (map, weight) pairs solved: theirs the same, the others left inf
+    only = torch.tensor([[True, False, False, True, False], [False, False, True, False, False]])
+    part = dijkstra_cost_to_go(problem, only)
+    assert torch.equal(part[only], D[only]) and bool(torch.isinf(part[~only]).all())
     # a one-way street graph where some states cannot reach the goal: inf there, as hops says
     street = load_mdp("sf_north")
     problem = Problem.of(MDPBatch.of(street), _weights(street, n=3))

@@ -345,15 +345,15 @@ class GridMetaPolicy(nn.Module):
             x = self.dec[l](torch.cat([x, skip], 1))
         return self.head(x)
 
-    def inputs(self, problem: Problem, e: int, rows: slice = slice(None), coarse: Tensor | None = None) -> Tensor:
+    def inputs(self, problem: Problem, e: int, rows: slice = slice(None), parts: tuple | None = None) -> Tensor:
         """The input images of environment ``e`` for its weights ``rows`` (default all ``B``). Shape
-        ``[b, C, H, W]`` float32. ``coarse``: :meth:`coarse_channel` of all ``B`` weights when the caller
-        has it (computed here otherwise)."""
+        ``[b, C, H, W]`` float32. ``parts``: :meth:`map_parts` of ``e`` when the caller has them (a caller
+        that builds the images a chunk of weights at a time computes them once; else computed here)."""
         m = problem.batch.mdps[e]
         H, W = m.meta["shape"]
         S = H * W
         D = m.feature_dim
-        onehot, per_cell = self.map_channels(problem, e)
+        onehot, per_cell, coarse = self.map_parts(problem, e) if parts is None else parts
         cost = problem.cost[e, rows, :S]  # [b, S, A]
         b = cost.shape[0]
         nxt = problem.batch.next_state[e, :S]  # [S, A]
@@ -366,14 +366,17 @@ class GridMetaPolicy(nn.Module):
         w = problem.weights[e, rows].view(b, D, 1, 1).expand(b, D, H, W)
         parts = [onehot.unsqueeze(0).expand(b, -1, -1, -1), (entry / cbar).view(b, 1, H, W), w,
                  per_cell.unsqueeze(0).expand(b, -1, -1, -1)]
-        if self.config.coarse:
-            parts.append((self.coarse_channel(problem, e) if coarse is None else coarse)[rows].unsqueeze(1))
+        if coarse is not None:
+            parts.append(coarse[rows].unsqueeze(1))
         return torch.cat(parts, 1).float()
 
-    def coarse_channel(self, problem: Problem, e: int) -> Tensor:
-        """``log rho_c`` (:func:`coarse_ratio` with ``config.coarse``'s blocks) of environment ``e`` for its
-        ``B`` weights, ``[B, H, W]`` float64."""
-        return coarse_ratio(problem, e, self.config.coarse).log()
+    def map_parts(self, problem: Problem, e: int) -> tuple[Tensor, Tensor, Tensor | None]:
+        """What :meth:`inputs` needs of environment ``e`` for all its weights at once: :meth:`map_channels`
+        and, with ``config.coarse``, ``log rho_c`` (:func:`coarse_ratio` with its blocks) ``[B, H, W]``
+        float64 (else ``None``)."""
+        onehot, per_cell = self.map_channels(problem, e)
+        coarse = coarse_ratio(problem, e, self.config.coarse).log() if self.config.coarse else None
+        return onehot, per_cell, coarse
 
     @staticmethod
     def map_channels(problem: Problem, e: int) -> tuple[Tensor, Tensor]:
@@ -400,11 +403,11 @@ class GridMetaPolicy(nn.Module):
             if m.meta.get("domain") != "gridworld":
                 raise CredError(f"{m.name}: the GridWorld meta-policy needs a grid map")
             H, W = m.meta["shape"]
-            coarse = self.coarse_channel(problem, e) if self.config.coarse else None
+            parts = self.map_parts(problem, e)
             # a chunk of weights at a time, inputs included: bounds the memory on big maps, and small chunks
             # are faster (their activations stay in cache: CHUNK_CELLS)
             chunk = max(1, self.CHUNK_CELLS // (H * W))
-            out[e, :, : H * W] = torch.cat([self.forward_images(self.inputs(problem, e, slice(i, i + chunk), coarse))
+            out[e, :, : H * W] = torch.cat([self.forward_images(self.inputs(problem, e, slice(i, i + chunk), parts))
                                             for i in range(0, B, chunk)]).reshape(B, H * W)
         return out
 

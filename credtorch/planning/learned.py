@@ -243,7 +243,7 @@ class LearnedPlanner(Planner):
 
             c2 = todo.any(0)
             sub2 = _weight_columns(sub, c2)
-            Ds[:, c2] = torch.where(todo[:, c2].unsqueeze(-1), dijkstra_cost_to_go(sub2), Ds[:, c2])
+            Ds[:, c2] = torch.where(todo[:, c2].unsqueeze(-1), dijkstra_cost_to_go(sub2, todo[:, c2]), Ds[:, c2])
             st.exact_solves += 1
         D = D.clone()
         D[:, cols] = Ds

@@ -34,9 +34,11 @@ from credtorch.planning.base import Planner
 CHUNK_STATES = 1 << 16
 
 
-def dijkstra_cost_to_go(problem) -> Tensor:
+def dijkstra_cost_to_go(problem, only: Tensor | None = None) -> Tensor:
     """``D*(s; w)`` of every (map, weight, state) of a :class:`~credtorch.nn.meta_policy.Problem`: 0 at the
-    goal, ``inf`` where the goal cannot be reached and on padding states. ``[E, B, S]`` float64."""
+    goal, ``inf`` where the goal cannot be reached and on padding states. ``[E, B, S]`` float64. ``only``
+    ``[E, B]`` bool: solve those (map, weight) pairs alone, the others' rows stay ``inf`` (loop repair
+    solves only its still-circling routes)."""
     from scipy.sparse import csr_matrix
     from scipy.sparse.csgraph import dijkstra
 
@@ -45,6 +47,9 @@ def dijkstra_cost_to_go(problem) -> Tensor:
     if B == 0:
         return out
     for e, m in enumerate(problem.batch.mdps):
+        chosen = torch.arange(B) if only is None else only[e].nonzero().flatten()  # the weights to solve
+        if len(chosen) == 0:
+            continue
         n = m.num_states
         valid = problem.batch.valid[e, :n]  # [n, A]
         src = torch.arange(n).view(n, 1).expand(n, A)[valid]
@@ -53,20 +58,21 @@ def dijkstra_cost_to_go(problem) -> Tensor:
         src, dst = src[keep], dst[keep]
         # one edge per (tail, head) pair, the cheapest of its parallel moves
         pair, inv = torch.unique(dst * n + src, return_inverse=True)
-        cost = problem.cost[e, :, :n][:, valid][:, keep]  # [B, V]
-        cheapest = torch.full((B, len(pair)), float("inf"), dtype=torch.float64)
-        cheapest.scatter_reduce_(1, inv.view(1, -1).expand(B, -1), cost, reduce="amin")
+        cost = problem.cost[e, chosen, :n][:, valid][:, keep]  # [b, V]
+        nb = len(chosen)
+        cheapest = torch.full((nb, len(pair)), float("inf"), dtype=torch.float64)
+        cheapest.scatter_reduce_(1, inv.view(1, -1).expand(nb, -1), cost, reduce="amin")
         head, tail = pair // n, pair % n  # reversed graph: an edge from each move's head to its tail
         k = max(1, CHUNK_STATES // n)  # weights per call: one graph of k disjoint copies
-        for i in range(0, B, k):
-            b = min(k, B - i)
+        for i in range(0, nb, k):
+            b = min(k, nb - i)
             offset = (torch.arange(b) * n).view(b, 1)
             rows, cols = (head.view(1, -1) + offset).flatten(), (tail.view(1, -1) + offset).flatten()
             graph = csr_matrix((cheapest[i:i + b].flatten().numpy(), (rows.numpy(), cols.numpy())),
                                shape=(b * n, b * n))
             goals = (torch.arange(b) * n + int(m.goal)).numpy()
             dist = dijkstra(graph, directed=True, indices=goals, min_only=True)
-            out[e, i:i + b, :n] = torch.from_numpy(np.ascontiguousarray(dist)).view(b, n)
+            out[e, chosen[i:i + b], :n] = torch.from_numpy(np.ascontiguousarray(dist)).view(b, n)
     return out
 
 
