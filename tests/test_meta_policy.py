@@ -1146,3 +1146,69 @@ def test_the_quality_report_scores_a_coarse_network_against_the_coarse_value_ite
     assert all("coarse_by_lookahead" in g and "heuristic_by_lookahead" in g for g in groups.values())
     assert groups["larger"]["checked"]["all_optimal"]
     assert "the coarse value iteration the network reads" in (tmp_path / "ev" / "report.md").read_text()
+
+
+def test_a_residual_network_starts_at_the_coarse_ratio_and_corrects_it():
+    """``residual``: an untrained network is the coarse value iteration itself (``rho = rho_c``, to float32's
+    rounding of ``log rho_c``), and its output moves ``rho`` by the factor ``exp(4 tanh(out / 4))``."""
+    from credtorch.nn.meta_policy import GridMetaPolicy, coarse_ratio
+
+    net = build_meta_policy(MetaPolicyConfig("gridworld", ("brick", "gravel", "sand", "grass"), hidden=4,
+                                             coarse=4, residual=True)).eval()
+    assert net.enc[0][0].in_channels == GridMetaPolicy.in_channels(4)  # 2 D + 5 goal and cost channels + log rho_c
+    for side in (9, 40):
+        mdp = random_grid(np.random.default_rng(side), side)
+        prob = Problem.of(MDPBatch.of(mdp), _weights(mdp, n=3))
+        rho_c = coarse_ratio(prob, 0, 4).flatten(1)
+        with torch.no_grad():
+            rho = net(prob)[0]
+        assert torch.allclose(rho.double(), rho_c, rtol=1e-6)
+        with torch.no_grad():
+            net.head.bias.fill_(1.0)
+            moved = net(prob)[0]
+            net.head.bias.zero_()
+        assert torch.allclose(moved.double(), rho_c * np.exp(4 * np.tanh(0.25)), rtol=1e-5)
+    with pytest.raises(ValueError):
+        MetaPolicyConfig("gridworld", ("a",), residual=True)
+
+
+def test_the_residual_network_reads_no_input_that_grows_with_the_map():
+    """The goal channels of a cell depend on its offset to the goal, not on the map's size: the same cell of
+    a 12 x 12 map and of a 60 x 60 map (the same goal offset) gets the same channels; every channel is within
+    [-1, 1]. The absolute ones (:meth:`GridMetaPolicy.map_channels`) differ between the two."""
+    from credtorch.nn.meta_policy import GridMetaPolicy
+
+    def channels(side, absolute=False):
+        mdp = _grid_mdp(np.zeros((side, side), dtype=int), goal=(3, 4))
+        prob = Problem.of(MDPBatch.of(mdp), _weights(mdp, n=1))
+        return (GridMetaPolicy.map_channels if absolute else GridMetaPolicy.residual_channels)(prob, 0)[1]
+
+    small, large = channels(12), channels(60)
+    assert small.shape == (4, 12, 12) and large.shape == (4, 60, 60)
+    assert torch.equal(small, large[:, :12, :12])
+    assert float(large.abs().max()) <= 1.0 and torch.equal(large[3, 59, 59], torch.tensor(1.0, dtype=torch.float64))
+    assert not torch.equal(channels(12, True), channels(60, True)[:, :12, :12])
+
+
+def test_train_meta_policy_trains_a_residual_network_from_scratch_and_refuses_bad_options(tmp_path):
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "train_meta_policy", Path(__file__).resolve().parents[1] / "train" / "train_meta_policy.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    common = ["--domain", "gridworld", "--n-train", "4", "--n-val", "2", "--hidden", "4", "--grid-sides", "6", "9",
+              "--quiet", "--threads", "1"]
+    mod.main([*common, "--epochs", "1", "--coarse", "3", "--residual", "--out-dir", str(tmp_path / "r")])
+    net, meta = load_meta_policy(tmp_path / "r")
+    assert net.config.residual and net.config.coarse == 3 and meta["training"]["residual"]
+    mdp = random_grid(np.random.default_rng(2), 21)
+    assert LearnedPlanner(net, lookahead=2).plan(mdp, _weights(mdp, n=2)).actions().shape == (1, 2, 21 * 21)
+    # a later stage reads residual from its --init checkpoint
+    mod.main([*common, "--epochs", "0", "--init", str(tmp_path / "r"), "--out-dir", str(tmp_path / "r2")])
+    assert load_meta_policy(tmp_path / "r2")[0].config.residual
+    for bad in (["--residual"], ["--residual", "--coarse", "3", "--init", str(tmp_path / "r")]):
+        with pytest.raises(SystemExit) as e:
+            mod.main([*common, *bad, "--epochs", "0", "--out-dir", str(tmp_path / "x")])
+        assert e.value.code == 2

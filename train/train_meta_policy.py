@@ -99,6 +99,9 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
                         "(credtorch.nn.meta_policy.coarse_ratio; default 0: none). With --init from a network "
                         "without it, the new channel's first-layer weights start at 0, so training starts "
                         "from that network's very outputs")
+    p.add_argument("--residual", action="store_true",
+                   help="unet with --coarse, from scratch: the network corrects the coarse ratio, rho = rho_c exp(out), "
+                        "and reads no input that grows with the map (MetaPolicyConfig.residual)")
     p.add_argument("--init", type=Path, metavar="DIR",
                    help="start from this meta-policy checkpoint (its architecture; a second training stage, "
                         "recorded in config.json's training.init)")
@@ -126,6 +129,8 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
         p.error("--train-lookahead must be >= 0")
     if a.coarse is not None and (a.coarse < 1 or a.arch != "unet"):
         p.error("--coarse must be >= 1, and is an option of the unet network")
+    if a.residual and (a.coarse is None or a.init is not None):
+        p.error("--residual needs --coarse and no --init (a later stage reads both from its --init checkpoint)")
     if a.out_dir is None:
         a.out_dir = DEFAULT_CHECKPOINTS / a.domain
     return a
@@ -172,7 +177,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     names = TERRAINS if a.domain == "gridworld" else STREET_FEATURES
     config = MetaPolicyConfig(a.domain, tuple(names), hidden=a.hidden, levels=a.levels, iterations=a.iterations,
                               hop_margin=a.hop_margin, arch=a.arch, components=a.components or 16,
-                              coarse=a.coarse or 0)
+                              coarse=a.coarse or 0, residual=a.residual)
     try:  # before the data, so that a bad --init costs nothing
         config, init = initial(a, config)
     except CredError as e:

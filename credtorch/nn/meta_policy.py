@@ -70,7 +70,9 @@ class MetaPolicyConfig(JsonConfig):
     size) or ``envelope`` (grids only: the U-Net predicting ``components`` route summaries per cell, whose
     lower envelope in ``w`` is the cost-to-go; ``components`` is read by it alone); ``coarse`` (``unet``
     only): ``> 0`` adds the input channel ``log rho_c`` of :func:`coarse_ratio` with blocks of this side (0,
-    as in checkpoints written before the field existed: none); ``""`` (as in
+    as in checkpoints written before the field existed: none); ``residual`` (``unet`` with ``coarse`` only):
+    the network's output is a correction of the coarse ratio, ``rho = rho_c * exp(out)``, and it reads no
+    input that grows with the map (:class:`GridMetaPolicy`); ``""`` (as in
     checkpoints written before the field existed) is ``unet`` on grids and ``bellman`` on streets. ``hidden``: channel / node-state width; ``feature_names``: the features ``w``
     weighs, in order."""
 
@@ -83,6 +85,7 @@ class MetaPolicyConfig(JsonConfig):
     arch: str = ""
     components: int = 16
     coarse: int = 0
+    residual: bool = False
 
     def __post_init__(self) -> None:
         if self.domain not in DOMAINS:
@@ -96,6 +99,8 @@ class MetaPolicyConfig(JsonConfig):
             raise ValueError("hidden >= 1, levels >= 0, iterations >= 1 and components >= 1")
         if self.coarse < 0 or (self.coarse and self.arch != "unet"):
             raise ValueError("coarse must be >= 0, and is an input of the 'unet' network only")
+        if self.residual and not self.coarse:
+            raise ValueError("residual corrects the coarse ratio: it needs coarse > 0 (and the 'unet' network)")
 
 
 # -- the quantities both networks use ------------------------------------------------------------------
@@ -283,7 +288,18 @@ class GridMetaPolicy(nn.Module):
     2 x 2 max-pooling down, then the bottleneck joins the global mean of its features (so every cell sees
     the whole map), then bilinear upsampling with skip connections back to full size; a 1 x 1 convolution
     and softplus give ``rho > 0``.
+
+    ``config.residual`` (a correction of the coarse value iteration): ``rho = rho_c * exp(4 tanh(out / 4))``
+    (a factor within ``e^-4 .. e^4``; the head starts at 0, so an untrained network is ``rho_c`` itself), and
+    the goal channels are ones that do not grow with the map: the goal indicator, the row and column offsets
+    to the goal divided by ``max(hops, 1)`` (the direction to the goal) and ``min(hops, 16) / 16`` (how near
+    it is), ``C = 2 D + 6`` with ``log rho_c``. Why: the channels divided by ``H + W`` and ``log(1 + hops)``
+    take values on a 128 x 128 map that no training map (sides 8-64) had, while the coarse ratio carries
+    what lies between a cell and a far goal on any map, so what is left to learn is a local correction.
     """
+
+    #: ``residual``: hops beyond this count as far (the channel ``min(hops, NEAR) / NEAR``)
+    NEAR = 16
 
     #: At most this many cells (weights x cells per map) go through the network at once (at least one image).
     #: Smaller chunks are faster on big maps, as their activations stay in cache (one thread, AMD EPYC, 100
@@ -296,12 +312,15 @@ class GridMetaPolicy(nn.Module):
         self.config = c = config
         D, h, L = len(c.feature_names), c.hidden, c.levels
         width = [h * min(2 ** l, 2) for l in range(L + 1)]
-        cin = self.in_channels(D) + (1 if c.coarse else 0)
+        cin = (self.in_channels(D) - 1 if c.residual else self.in_channels(D)) + (1 if c.coarse else 0)
         self.enc = nn.ModuleList([_block(cin if l == 0 else width[l - 1], width[l])
                                   for l in range(L + 1)])
         self.mix = nn.Sequential(nn.Conv2d(2 * width[L], width[L], 1), nn.GELU())
         self.dec = nn.ModuleList([_block(width[l + 1] + width[l], width[l]) for l in range(L)])
         self.head = nn.Conv2d(width[0], self.out_channels(c), 1)
+        if c.residual:  # start at the coarse value iteration: rho = rho_c
+            nn.init.zeros_(self.head.weight)
+            nn.init.zeros_(self.head.bias)
 
     @staticmethod
     def in_channels(D: int) -> int:
@@ -313,8 +332,11 @@ class GridMetaPolicy(nn.Module):
         return 1
 
     def forward_images(self, x: Tensor) -> Tensor:
-        """``x`` ``[N, C, H, W]`` -> ``rho`` ``[N, H, W]``."""
-        return F.softplus(self.trunk(x)).squeeze(1) + 1e-3
+        """``x`` ``[N, C, H, W]`` -> ``rho`` ``[N, H, W]`` (with ``residual``, ``x``'s last channel is ``log rho_c``)."""
+        out = self.trunk(x).squeeze(1)
+        if self.config.residual:
+            return (x[:, -1] + 4.0 * torch.tanh(out / 4.0)).exp()
+        return F.softplus(out) + 1e-3
 
     #: whether the network runs in the channels-last memory layout (:meth:`for_inference`)
     channels_last: bool = False
@@ -374,7 +396,7 @@ class GridMetaPolicy(nn.Module):
         """What :meth:`inputs` needs of environment ``e`` for all its weights at once: :meth:`map_channels`
         and, with ``config.coarse``, ``log rho_c`` (:func:`coarse_ratio` with its blocks) ``[B, H, W]``
         float64 (else ``None``)."""
-        onehot, per_cell = self.map_channels(problem, e)
+        onehot, per_cell = (self.residual_channels if self.config.residual else self.map_channels)(problem, e)
         coarse = coarse_ratio(problem, e, self.config.coarse).log() if self.config.coarse else None
         return onehot, per_cell, coarse
 
@@ -394,6 +416,22 @@ class GridMetaPolicy(nn.Module):
         per_cell = torch.stack([(s == g).double(), (s // W - g // W).double() / (H + W),
                                 (s % W - g % W).double() / (H + W), hops / (H + W), torch.log1p(hops)])
         return onehot, per_cell.view(5, H, W)
+
+    @classmethod
+    def residual_channels(cls, problem: Problem, e: int) -> tuple[Tensor, Tensor]:
+        """:meth:`map_channels` of the ``residual`` network: the terrain one-hot ``[D, H, W]`` and ``[4, H, W]``
+        of goal indicator, row and column offsets to the goal divided by ``max(hops, 1)`` and
+        ``min(hops, NEAR) / NEAR``; float64. None of them grows with the map."""
+        m = problem.batch.mdps[e]
+        H, W = m.meta["shape"]
+        onehot, _ = cls.map_channels(problem, e)
+        s = torch.arange(H * W)
+        g = m.goal
+        hops = problem.hops[e, : H * W].double()
+        per = hops.clamp_min(1)
+        per_cell = torch.stack([(s == g).double(), (s // W - g // W).double() / per, (s % W - g % W).double() / per,
+                                hops.clamp_max(cls.NEAR) / cls.NEAR])
+        return onehot, per_cell.view(4, H, W)
 
     def forward(self, problem: Problem) -> Tensor:
         """``rho`` of every state, ``[E, B, S]`` float32 (padding states of smaller maps: 1)."""
