@@ -1212,3 +1212,24 @@ def test_train_meta_policy_trains_a_residual_network_from_scratch_and_refuses_ba
         with pytest.raises(SystemExit) as e:
             mod.main([*common, *bad, "--epochs", "0", "--out-dir", str(tmp_path / "x")])
         assert e.value.code == 2
+
+
+def test_checked_planner_solves_by_dijkstra_where_the_warm_start_does_not_settle(monkeypatch):
+    """Where ``EXACT_AFTER`` updates from the learned policy's cost do not settle, the plan call's ``D*`` is
+    Dijkstra's: the same actions as float64 value iteration in every state that reaches the goal, and the
+    same as the warm start run to the end; the stats count it."""
+    mdp = random_grid(np.random.default_rng(4), 40)
+    w = _weights(mdp, n=6)
+    _, vi_actions = _vi_actions(mdp, w)
+    planner = CheckedPlanner(LearnedPlanner(_net("gridworld", mdp.feature_names, seed=1)))
+    got = planner.plan(mdp, w)
+    assert planner.stats.dijkstra == 1 and planner.stats.updates == [CheckedPlanner.EXACT_AFTER]
+    assert planner.stats.as_dict()["dijkstra"] == 1
+    reach = torch.isfinite(got.D)
+    reach[..., mdp.goal] = False
+    assert torch.equal(got.actions[reach], vi_actions[reach])
+    monkeypatch.setattr(CheckedPlanner, "EXACT_AFTER", 10 ** 6)
+    warm = CheckedPlanner(planner.learned)
+    slow = warm.plan(mdp, w)
+    assert warm.stats.dijkstra == 0 and warm.stats.updates[0] > 32
+    assert torch.allclose(slow.D, got.D, rtol=1e-12) and torch.equal(slow.actions, got.actions)

@@ -38,8 +38,15 @@
     ``D <- min(D, T D)`` from ``D_pi`` until nothing changes. ``D_pi`` is the cost of a policy, so ``D_pi >=
     D*`` and ``T D_pi <= D_pi``; the updates decrease monotonically to the unique fixed point of ``T``,
     ``D*`` (positive move costs: Bellman-Ford from above), so the result is exact (up to the tie
-    tolerance: :func:`exact_cost_to_go`), whatever the network predicted. The network only decides how many updates that takes: one when ``pi`` is optimal
-    everywhere, up to value iteration's own count (``S - 1`` at most) when it is useless. (3) The policy is
+    tolerance: :func:`exact_cost_to_go`), whatever the network predicted. The network only decides how many
+    updates that takes: one when ``pi`` is optimal everywhere, up to value iteration's own count (``S - 1``
+    at most) when it is useless. Where ``EXACT_AFTER`` (32, loop repair's number and reason) updates have
+    not settled it, the plan call's ``D*`` is solved from scratch by Dijkstra's algorithm instead
+    (:func:`~credtorch.planning.shortest_path.dijkstra_cost_to_go`; the two agree to about ``1e-12``
+    relative, within the tie tolerance). So the warm start is the cheaper check where the learned policy is
+    nearly optimal on a small map (the 15 x 15 maps: 14 updates for 100 weights), and Dijkstra where the
+    routes are long: 100 weights on a 128 x 128 grid took 246 updates, 5.5 s, from the learned policy
+    against 0.69 s by Dijkstra (one thread, AMD EPYC). (3) The policy is
     greedy in the exact ``cost + D*(next)`` with value iteration's tie tolerance, so its route from *any*
     state is optimal (the epsilon-greedy MBP leaves the start's route). Among optimal actions it takes, by
     default (``ties="exact"``), value iteration's: the lowest index within ``ValueIteration(tie_dtype)``'s
@@ -54,7 +61,7 @@
     iteration, and MBP, whose epsilon-greedy rollouts meet many tied states on GridWorld, asks other
     questions (``results/meta_policy/checked_vs_exact.md``). A *fallback* is a route from the start that
     differs from the learned planner's. :attr:`CheckedPlanner.stats`
-    counts routes, fallbacks, learned routes that never arrive or revisit a state, and the updates used.
+    counts routes, fallbacks, learned routes that never arrive or revisit a state, the updates used and the plan calls solved by Dijkstra.
     A cheaper *certificate* was tried first: from the learned ``D``, ``h = (1 - lambda) D`` with
     ``lambda = delta / (delta + c_min)`` (``delta`` the largest Bellman violation, ``c_min`` the smallest
     move cost) is a proven lower bound on ``D*``, so a route within a tolerance of ``h(start)`` needs no
@@ -88,7 +95,8 @@ from credtorch.planning.value_iteration import TIE_RTOL, ValueIteration, greedy_
 LEARNED_PLANNER_VERSION = "4-chunks-dijkstra-repair"
 #: The same for ``--planner checked``. 2: value iteration's tie rule among optimal actions (before: the
 #: learned action's).
-CHECKED_PLANNER_VERSION = "2-exact-ties"
+#: 3: Dijkstra's solve where 32 warm-started updates have not settled (before: updates until settled).
+CHECKED_PLANNER_VERSION = "3-dijkstra-after-32"
 
 
 class LearnedPolicy(Policy):
@@ -309,6 +317,7 @@ class CheckStats:
     invalid: int = 0  # of those: the learned route never arrived or entered a state twice
     updates: list[int] = field(default_factory=list)  # Bellman updates per plan call
     states: list[int] = field(default_factory=list)  # largest map (states) per plan call
+    dijkstra: int = 0  # plan calls whose updates did not settle within EXACT_AFTER, solved by Dijkstra
 
     @property
     def fallback_rate(self) -> float:
@@ -318,7 +327,7 @@ class CheckStats:
         return {"routes": self.routes, "fallback": self.fallback, "invalid": self.invalid,
                 "fallback_rate": self.fallback_rate, "plans": len(self.updates),
                 "mean_updates": float(np.mean(self.updates)) if self.updates else 0.0,
-                "max_updates": max(self.updates) if self.updates else 0}
+                "max_updates": max(self.updates) if self.updates else 0, "dijkstra": self.dijkstra}
 
 
 def _successors(problem: Problem, actions: Tensor) -> Tensor:
@@ -356,10 +365,10 @@ def evaluate_policy(problem: Problem, actions: Tensor) -> Tensor:
     return torch.where(ptr == problem.batch.goal.view(E, 1, 1), acc, float("inf"))
 
 
-def exact_cost_to_go(problem: Problem, D0: Tensor) -> tuple[Tensor, int]:
+def exact_cost_to_go(problem: Problem, D0: Tensor, max_updates: int | None = None) -> tuple[Tensor | None, int]:
     """``D*`` from a cost-to-go ``D0 >= D*`` with ``T D0 <= D0`` (a policy's cost): ``D <- min(D, T D)``
     until no state improves by more than ``eps = TIE_RTOL[float64] * B / S`` (module docstring). Returns
-    ``(D, number of updates)``.
+    ``(D, number of updates)``; ``(None, max_updates)`` when ``max_updates`` updates have not settled it.
 
     Why a tolerance and not exact equality: summing a route's costs in another order moves the last bits,
     and such one-ulp decreases ripple along routes for as many updates as a route has moves. Stopped with
@@ -372,6 +381,8 @@ def exact_cost_to_go(problem: Problem, D0: Tensor) -> tuple[Tensor, int]:
     D, new, diff = D0, torch.empty_like(D0), torch.empty_like(D0)
     flag = torch.empty(D0.shape, dtype=torch.bool)
     for k in range(1, S + 2):
+        if max_updates is not None and k > max_updates:
+            return None, max_updates
         torch.minimum(D, problem.bellman(D, out=new), out=new)
         # D - new: inf where a state first reaches the goal, nan (not > eps) where neither does
         if not bool(torch.gt(torch.sub(D, new, out=diff), eps, out=flag).any()):
@@ -427,12 +438,21 @@ class CheckedPlanner(Planner):
         self.learned, self.ties, self.tie_dtype = learned, _check_ties(ties), tie_dtype
         self.stats = CheckStats()
 
+    #: Bellman updates from the learned policy's cost before the plan call is solved by Dijkstra instead
+    #: (module docstring: loop repair's rule and number)
+    EXACT_AFTER = LearnedPlanner.REPAIR_EXACT_AFTER
+
     def plan(self, mdps: TabularMDP | MDPBatch, weights: Tensor) -> CheckedPolicy:
         policy = self.learned.plan(mdps, weights, repair=False)  # the network's own policy warms the solve
         problem = policy.problem
         learned_actions = policy.actions()  # [E, B, S], what the learned policy's act() returns
         D_pi = evaluate_policy(problem, learned_actions)
-        D, updates = exact_cost_to_go(problem, D_pi)
+        D, updates = exact_cost_to_go(problem, D_pi, self.EXACT_AFTER)
+        if D is None:  # not settled: solved from scratch (module docstring)
+            from credtorch.planning.shortest_path import dijkstra_cost_to_go
+
+            D = dijkstra_cost_to_go(problem)
+            self.stats.dijkstra += 1
         checked = CheckedPolicy(problem, D, learned_actions, self.ties, self.tie_dtype)
         # the route from the start differs from the learned one iff it meets a state where the two policies
         # act differently: OR of that along the checked policy's moves (pointer doubling, no rollout)
