@@ -39,9 +39,6 @@ def dijkstra_cost_to_go(problem, only: Tensor | None = None) -> Tensor:
     goal, ``inf`` where the goal cannot be reached and on padding states. ``[E, B, S]`` float64. ``only``
     ``[E, B]`` bool: solve those (map, weight) pairs alone, the others' rows stay ``inf`` (loop repair
     solves only its still-circling routes)."""
-    from scipy.sparse import csr_matrix
-    from scipy.sparse.csgraph import dijkstra
-
     E, B, S, A = problem.cost.shape
     out = torch.full((E, B, S), float("inf"), dtype=torch.float64)
     if B == 0:
@@ -54,25 +51,39 @@ def dijkstra_cost_to_go(problem, only: Tensor | None = None) -> Tensor:
         valid = problem.batch.valid[e, :n]  # [n, A]
         src = torch.arange(n).view(n, 1).expand(n, A)[valid]
         dst = problem.batch.next_state[e, :n][valid]
-        keep = src != dst  # a move that stays never shortens a route
-        src, dst = src[keep], dst[keep]
-        # one edge per (tail, head) pair, the cheapest of its parallel moves
-        pair, inv = torch.unique(dst * n + src, return_inverse=True)
-        cost = problem.cost[e, chosen, :n][:, valid][:, keep]  # [b, V]
-        nb = len(chosen)
-        cheapest = torch.full((nb, len(pair)), float("inf"), dtype=torch.float64)
-        cheapest.scatter_reduce_(1, inv.view(1, -1).expand(nb, -1), cost, reduce="amin")
-        head, tail = pair // n, pair % n  # reversed graph: an edge from each move's head to its tail
-        k = max(1, CHUNK_STATES // n)  # weights per call: one graph of k disjoint copies
-        for i in range(0, nb, k):
-            b = min(k, nb - i)
-            offset = (torch.arange(b) * n).view(b, 1)
-            rows, cols = (head.view(1, -1) + offset).flatten(), (tail.view(1, -1) + offset).flatten()
-            graph = csr_matrix((cheapest[i:i + b].flatten().numpy(), (rows.numpy(), cols.numpy())),
-                               shape=(b * n, b * n))
-            goals = (torch.arange(b) * n + int(m.goal)).numpy()
-            dist = dijkstra(graph, directed=True, indices=goals, min_only=True)
-            out[e, chosen[i:i + b], :n] = torch.from_numpy(np.ascontiguousarray(dist)).view(b, n)
+        out[e, chosen, :n] = distances_to(n, src, dst, problem.cost[e, chosen, :n][:, valid], int(m.goal))
+    return out
+
+
+def distances_to(n: int, src: Tensor, dst: Tensor, cost: Tensor, goal: int) -> Tensor:
+    """Shortest-path distances to ``goal`` in ``b`` weightings of one directed graph of ``n`` nodes: moves
+    ``src[v] -> dst[v]`` (``[V]`` long) costing ``cost[:, v]`` (``[b, V]`` float64, positive; ``inf``:
+    no move). ``[b, n]`` float64, ``inf`` where the goal cannot be reached. Moves that stay are dropped
+    (they never shorten a route), parallel moves keep their cheapest cost, and the weightings run as
+    disjoint copies, up to ``CHUNK_STATES`` nodes per call (module docstring). Each distance is
+    ``fl(c_1 + fl(c_2 + ...))`` summed from the goal back, as a Bellman update of the cost-to-go sums it."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    nb = cost.shape[0]
+    out = torch.full((nb, n), float("inf"), dtype=torch.float64)
+    keep = src != dst
+    src, dst, cost = src[keep], dst[keep], cost[:, keep]
+    # one edge per (tail, head) pair, the cheapest of its parallel moves
+    pair, inv = torch.unique(dst * n + src, return_inverse=True)
+    cheapest = torch.full((nb, len(pair)), float("inf"), dtype=torch.float64)
+    cheapest.scatter_reduce_(1, inv.view(1, -1).expand(nb, -1), cost.double(), reduce="amin")
+    head, tail = pair // n, pair % n  # reversed graph: an edge from each move's head to its tail
+    k = max(1, CHUNK_STATES // n)  # weightings per call: one graph of k disjoint copies
+    for i in range(0, nb, k):
+        b = min(k, nb - i)
+        offset = (torch.arange(b) * n).view(b, 1)
+        rows, cols = (head.view(1, -1) + offset).flatten(), (tail.view(1, -1) + offset).flatten()
+        graph = csr_matrix((cheapest[i:i + b].flatten().numpy(), (rows.numpy(), cols.numpy())),
+                           shape=(b * n, b * n))
+        goals = (torch.arange(b) * n + goal).numpy()
+        dist = dijkstra(graph, directed=True, indices=goals, min_only=True)
+        out[i:i + b] = torch.from_numpy(np.ascontiguousarray(dist)).view(b, n)
     return out
 
 
