@@ -50,19 +50,26 @@ def _best(fn: Callable[[], object], repeats: int) -> tuple[float, object]:
     return best, out
 
 
-def action_agreement(learned_policy, exact_policy, per_weight: bool = False):
-    """Share of (weight, state) pairs, the goal and states that cannot reach it excluded, where the learned
-    policy's greedy action is optimal for the exact values (within the tie tolerance of value iteration,
-    the metrics' rule). Both policies are of one environment. ``per_weight``: the share for each weight
-    instead, a ``[B]`` float64 tensor (their mean is the share: every weight has the same states)."""
+def optimal_actions(learned_policy, exact_policy) -> tuple[torch.Tensor, torch.Tensor]:
+    """Where the learned policy's greedy action is optimal for the exact values (within the tie tolerance of
+    value iteration, the metrics' rule): ``(ok [B, S] bool, hops [S] long)``, with each state's fewest moves
+    to the goal (``<= 0``: the goal, or a state that cannot reach it, which no agreement counts). Both
+    policies are of one environment."""
     from credtorch.planning.value_iteration import TIE_RTOL, greedy_actions
 
     tol = TIE_RTOL[torch.float64] * float(exact_policy.batch.goal_bonus[0])
     a = greedy_actions(learned_policy.q_values()[0], tol)  # [B, S]
     q = exact_policy.q_values()[0]  # [B, S, A]
     ok = q.gather(2, a.unsqueeze(-1)).squeeze(-1) >= q.amax(-1) - tol
-    keep = learned_policy.problem.hops[0] > 0
-    share = ok[:, keep].double().mean(1)
+    return ok, learned_policy.problem.hops[0]
+
+
+def action_agreement(learned_policy, exact_policy, per_weight: bool = False):
+    """Share of (weight, state) pairs, the goal and states that cannot reach it excluded, where the learned
+    policy's greedy action is optimal (:func:`optimal_actions`). ``per_weight``: the share for each weight
+    instead, a ``[B]`` float64 tensor (their mean is the share: every weight has the same states)."""
+    ok, hops = optimal_actions(learned_policy, exact_policy)
+    share = ok[:, hops > 0].double().mean(1)
     return share if per_weight else float(share.mean())
 
 

@@ -20,10 +20,15 @@ learning: what the network adds):
   the learned route (goal reward included when it arrives) and ``R*`` the optimum's, ``Phi*`` the optimal
   route's features; ``median_gap_pct`` the median of the per-route ``100 (R* - R) / |w . Phi*|``;
 * ``optimal``: share of routes with ``R >= R* - tie tolerance``; ``invalid``: share that does not reach the
-  goal or enters a state twice.
+  goal or enters a state twice;
+* ``agreement_by_hops``: the agreement of the states in each band of fewest moves to the goal (``HOP_BANDS``:
+  1-16, 17-32, 33-64, 65-128, over 128; ``None`` where a group has no such state): the relative error of a
+  learned cost-to-go is about the same at every distance, so its absolute error grows with the distance while
+  the margins between the actions do not, and larger maps have more far states.
 
 The checked planner (the checkpoint's lookahead): its fallback rate, the exact Bellman updates it needed
-against value iteration's sweeps on the same maps, and whether every route it returned is optimal.
+against value iteration's sweeps on the same maps, the maps it solved by Dijkstra instead (where
+``CheckedPlanner.EXACT_AFTER`` updates did not settle), and whether every route it returned is optimal.
 Map groups: ``test`` (the bundled test maps), ``held_out`` (``--held-out`` maps from the training
 generators with a seed no training run uses), ``other_sizes`` (grids of sides 96 and 128, start and goal in
 opposite corners; the bundled ``san_francisco`` map and a 900 m cut of the unsimplified Helsinki extract,
@@ -52,7 +57,7 @@ from credtorch.planning import ValueIteration, rollout
 from credtorch.planning.base import route_returns
 from credtorch.planning.learned import CheckedPlanner, LearnedPlanner, load_planner, route_is_simple
 from credtorch.planning.value_iteration import TIE_RTOL
-from credtorch.bench_scaling import action_agreement, grid_maps, street_maps
+from credtorch.bench_scaling import grid_maps, optimal_actions, street_maps
 
 HELD_OUT_SEED = 987_654  # no training run draws from it
 LOOKAHEADS = (0, 1, 2, 4, 8, 16, 32)
@@ -131,11 +136,25 @@ def score(planner: LearnedPlanner, mdp, w: torch.Tensor) -> dict:
     wphi = (ro_x.features[0] * w).sum(-1).abs()
     gap = (R_star - R).clamp_min(0)
     tol = TIE_RTOL[torch.float64] * B
-    per_weight = action_agreement(pol, exact, per_weight=True)
+    ok, hops = optimal_actions(pol, exact)
+    per_weight = ok[:, hops > 0].double().mean(1)  # bench_scaling.action_agreement's per-weight shares
+    band = torch.bucketize(hops, torch.tensor(HOP_BANDS[1:]), right=False)  # band j: HOP_BANDS[j] < hops <= [j + 1]
+    by_hops = [[int(ok[:, (hops > 0) & (band == j)].sum()), int(((hops > 0) & (band == j)).sum()) * ok.shape[0]]
+               for j in range(len(HOP_BANDS))]
     return {"agreement": float(per_weight.mean()), "agreements": per_weight.tolist(), "gap_sum": float(gap.sum()),
+            "by_hops": by_hops,
             "wphi_sum": float(wphi.sum()), "gaps_pct": (100 * gap / wphi.clamp_min(1e-9)).tolist(),
             "optimal": float((gap <= tol).double().mean()), "invalid": float((~route_is_simple(ro)).double().mean()),
             "routes": int(w.shape[0])}
+
+
+#: agreement by the fewest moves to the goal: band ``j`` holds the states with ``HOP_BANDS[j] < hops <=
+#: HOP_BANDS[j + 1]`` (the last band: above its bound)
+HOP_BANDS: tuple[int, ...] = (0, 16, 32, 64, 128)
+
+
+def _band_names() -> list[str]:
+    return [f"{lo + 1}-{hi}" for lo, hi in zip(HOP_BANDS, HOP_BANDS[1:])] + [f">{HOP_BANDS[-1]}"]
 
 
 #: the groups whose maps are a random sample (generated): their agreement interval resamples the maps too
@@ -158,7 +177,9 @@ def summarize(rows: list[dict], sampled_maps: bool = False) -> dict:
             "gap_pct": 100 * sum(r["gap_sum"] for r in rows) / max(sum(r["wphi_sum"] for r in rows), 1e-12),
             "median_gap_pct": float(np.median(gaps)) if gaps else float("nan"),
             "optimal": float(np.average([r["optimal"] for r in rows], weights=[r["routes"] for r in rows])),
-            "invalid": float(np.average([r["invalid"] for r in rows], weights=[r["routes"] for r in rows]))}
+            "invalid": float(np.average([r["invalid"] for r in rows], weights=[r["routes"] for r in rows])),
+            "agreement_by_hops": {name: (good / n if n else None) for name, (good, n) in
+                                  zip(_band_names(), np.sum([r["by_hops"] for r in rows], 0).tolist())}}
 
 
 def checked(base: LearnedPlanner, maps: list, weights: list[torch.Tensor]) -> dict:
@@ -320,6 +341,15 @@ def write_report(result: dict, out: Path) -> None:
                              f"{rp.get('solved_exactly', '-')} | {rp.get('mean_extra_updates', float('nan')):.1f} "
                              f"({rp.get('max_extra_updates', '-')}) | {r['seconds']:.1f} |")
             ax.plot([int(k) for k in ks], [res["by_lookahead"][k]["agreement"] for k in ks], "o-", label=g)
+        la = str(result[d]["checkpoint_lookahead"])
+        by_hops = [(g, res["by_lookahead"][la]["agreement_by_hops"]) for g, res in result[d]["groups"].items()
+                   if "agreement_by_hops" in res["by_lookahead"].get(la, {})]
+        if by_hops:
+            names = list(by_hops[0][1])
+            lines += ["", f"Agreement by the fewest moves to the goal (lookahead {la}, with loop repair):", "",
+                      "| maps | " + " | ".join(f"{n} moves" for n in names) + " |", "|---|" + "---|" * len(names)]
+            lines += [f"| {g} | " + " | ".join("-" if v is None else f"{v:.4f}" for v in h.values()) + " |"
+                      for g, h in by_hops]
         plain = [(g, res["by_lookahead_no_repair"]) for g, res in result[d]["groups"].items()
                  if res.get("by_lookahead_no_repair")]
         if plain:
@@ -352,15 +382,17 @@ def write_report(result: dict, out: Path) -> None:
                         if g == base[0][0] else None)
         la = result[d]["checkpoint_lookahead"]
         lines += ["", "Checked planner (the shipped lookahead; exact: the learned policy's cost warm-starts exact "
-                  f"Bellman updates; the lookahead's {la} come before them):", "",
+                  f"Bellman updates, the lookahead's {la} before them; a map whose updates have not settled after "
+                  "`CheckedPlanner.EXACT_AFTER` is solved by Dijkstra):", "",
                   "| maps | routes | fallback (route differs from the learned one) | learned route invalid | "
                   f"Bellman updates after the warm start, mean (max) | with the lookahead's {la}, mean | "
-                  "value iteration sweeps, mean | all optimal |",
-                  "|---|---|---|---|---|---|---|---|"]
+                  "maps solved by Dijkstra | value iteration sweeps, mean | all optimal |",
+                  "|---|---|---|---|---|---|---|---|---|"]
         for g, res in result[d]["groups"].items():
             c = res["checked"]
             lines.append(f"| {g} | {c['routes']} | {c['fallback']} ({c['fallback_rate']:.3f}) | {c['invalid']} | "
                          f"{c['mean_updates']:.1f} ({c['max_updates']}) | {c['mean_updates'] + la:.1f} | "
+                         f"{c.get('dijkstra', '-')} of {c['plans']} | "
                          f"{c['value_iteration_mean_sweeps']:.1f} | {c['all_optimal']} |")
         lines.append("")
         ax.axhline(0.99 if d == "gridworld" else 0.98, color="gray", ls="--", lw=1, label="issue's target")

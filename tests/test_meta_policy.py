@@ -976,7 +976,8 @@ def test_the_quality_report_pools_routes_and_resamples_maps_only_where_they_are_
 
     def row(agreements):
         return {"agreement": float(np.mean(agreements)), "agreements": agreements, "gap_sum": 0.0, "wphi_sum": 1.0,
-                "gaps_pct": [0.0] * len(agreements), "optimal": 1.0, "invalid": 0.0, "routes": len(agreements)}
+                "gaps_pct": [0.0] * len(agreements), "optimal": 1.0, "invalid": 0.0, "routes": len(agreements),
+                "by_hops": [[1, 2], [0, 0], [3, 4], [0, 0], [0, 0]]}
 
     # every map's weights agree among themselves, the maps differ: only resampling maps gives an interval
     rows = [row([0.9] * 4), row([1.0] * 4), row([0.95] * 4)]
@@ -985,6 +986,37 @@ def test_the_quality_report_pools_routes_and_resamples_maps_only_where_they_are_
     assert fixed["agreement_ci"] == pytest.approx([0.95, 0.95])
     assert sampled["agreement_ci"][0] < 0.94 and sampled["agreement_ci"][1] > 0.96
     assert ev.SAMPLED_GROUPS == ("held_out", "larger")
+    # the bands pool their (optimal, counted) pairs over the maps
+    assert fixed["agreement_by_hops"] == {"1-16": 0.5, "17-32": None, "33-64": 0.75, "65-128": None, ">128": None}
+
+
+def test_the_quality_reports_agreement_by_distance_counts_each_state_in_its_band():
+    """``score``'s ``by_hops``: for every band of :data:`HOP_BANDS`, the optimal (weight, state) pairs and all
+    pairs of the states in it, counted here state by state; the bands add up to the agreement."""
+    import importlib.util
+    from pathlib import Path
+
+    from credtorch.bench_scaling import optimal_actions
+
+    spec = importlib.util.spec_from_file_location(
+        "evaluate_meta_policy", Path(__file__).resolve().parents[1] / "evaluate" / "meta_policy.py")
+    ev = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ev)
+    mdp = random_grid(np.random.default_rng(9), 40)  # its farthest state: 73 moves
+    w = _weights(mdp, n=3)
+    planner = LearnedPlanner(_net("gridworld", mdp.feature_names, seed=2), lookahead=3, repair=False)
+    got = ev.score(planner, mdp, w)["by_hops"]
+    ok, hops = optimal_actions(planner.plan(mdp, w), ValueIteration(torch.float64).plan(mdp, w))
+    want = [[0, 0] for _ in ev.HOP_BANDS]
+    for s in range(mdp.num_states):
+        h = int(hops[s])
+        if h <= 0:
+            continue
+        j = max(i for i, lo in enumerate(ev.HOP_BANDS) if h > lo)
+        want[j][0] += int(ok[:, s].sum())
+        want[j][1] += 3
+    assert got == want and want[3][1] > 0 and want[4][1] == 0
+    assert sum(g for g, _ in got) / sum(n for _, n in got) == pytest.approx(ev.score(planner, mdp, w)["agreement"])
 
 
 def test_keeping_freed_memory_is_applied_once_and_can_be_turned_off(monkeypatch):
