@@ -1265,3 +1265,38 @@ def test_checked_planner_solves_by_dijkstra_where_the_warm_start_does_not_settle
     slow = warm.plan(mdp, w)
     assert warm.stats.dijkstra == 0 and warm.stats.updates[0] > 32
     assert torch.allclose(slow.D, got.D, rtol=1e-12) and torch.equal(slow.actions, got.actions)
+
+
+def test_the_far_weight_weighs_each_states_loss_by_its_hops():
+    """``far_weight = p``: the value term is the mean of each state's squared log error times
+    ``hops^p / mean(hops^p)`` over the counted states (here recomputed state by state from ``p = 0``'s
+    per-state errors); the agreements do not change."""
+    from credtorch.nn.lightning.meta_policy_module import distillation_terms
+    from credtorch.nn.meta_policy_data import collate
+
+    class Const(torch.nn.Module):  # rho = 1.3 everywhere: every state's log error is known
+        def forward(self, problem, extra=0, per_map=True):
+            return torch.full(problem.cost.shape[:3], 1.3) + 0 * self.p
+
+        def __init__(self):
+            super().__init__()
+            self.p = torch.nn.Parameter(torch.zeros(()))
+
+    rng = np.random.default_rng(5)
+    mdps = [random_grid(rng, 9), random_grid(rng, 6)]
+    w = _weights(mdps[0], n=2, seed=4)
+    batch = collate([exact_targets(m, w) for m in mdps])
+    _, _, D_star, _, _ = batch
+    problem = Problem.of(batch[0], batch[1])
+    hops = problem.hops.unsqueeze(1).expand_as(D_star)
+    states = (hops > 0) & torch.isfinite(D_star)
+    err = (np.log(1.3) - (D_star / problem.scale).clamp_min(1e-6).log()).pow(2)[states]
+    h = hops[states].double()
+    plain = distillation_terms(Const(), batch, 0.05)
+    for p in (1.0, 2.0):
+        got = distillation_terms(Const(), batch, 0.05, far_weight=p)
+        want = float((err * h ** p).sum() / (h ** p).sum())
+        assert float(got["value"]) == pytest.approx(want, rel=1e-5)
+        assert float(got["agreement"]) == float(plain["agreement"])
+    assert float(plain["value"]) == pytest.approx(float(err.mean()), rel=1e-5)
+    assert float(distillation_terms(Const(), batch, 0.05, far_weight=2.0)["value"]) != pytest.approx(float(err.mean()), rel=1e-3)

@@ -94,6 +94,9 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--train-lookahead", type=int, default=0,
                    help="the action loss term on the greedy policy after this many exact Bellman updates of the "
                         "network's output (the planner's lookahead, differentiated through; 0: the greedy policy of the output itself)")
+    p.add_argument("--far-weight", type=float, default=0.0,
+                   help="weigh each state's loss by hops^P, normalised to mean 1 (default 0: every state alike; "
+                        "MetaPolicyModule's far_weight)")
     p.add_argument("--coarse", type=int,
                    help="unet: add the input channel of a value iteration on a map this many times coarser "
                         "(credtorch.nn.meta_policy.coarse_ratio; default 0: none). With --init from a network "
@@ -127,6 +130,8 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
         p.error("--grid-sides must be >= 5 (the terrain generator's smallest map)")
     if a.train_lookahead < 0:
         p.error("--train-lookahead must be >= 0")
+    if a.far_weight < 0:
+        p.error("--far-weight must be >= 0")
     if a.coarse is not None and (a.coarse < 1 or a.arch != "unet"):
         p.error("--coarse must be >= 1, and is an option of the unet network")
     if a.residual and (a.coarse is None or a.init is not None):
@@ -192,7 +197,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     say(f"{len(train)} training and {len(val)} validation maps with exact targets in {data_time:.0f} s")
 
     module = MetaPolicyModule(config.to_dict(), lr=a.lr, extra_iterations=a.extra_iterations, seed=a.seed,
-                              route_weight=a.route_weight or 0.0, train_lookahead=a.train_lookahead)
+                              route_weight=a.route_weight or 0.0, train_lookahead=a.train_lookahead,
+                              far_weight=a.far_weight)
     if init is not None:
         module.net.load_state_dict(init["state"])
     loader = DataLoader(train, batch_size=a.batch_size, shuffle=True, collate_fn=collate,

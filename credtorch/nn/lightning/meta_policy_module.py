@@ -9,7 +9,8 @@ state that is not the goal and can reach it, is
 
 with ``rho* = D* / (hops * cbar)``: a relative error of the cost-to-go (every map size and cost scale
 weighs the same), and a cross-entropy that puts the greedy policy's probability on the optimal actions
-(the quantity the planner is judged by: action agreement). Logged per split: ``loss``, ``value`` (the
+(the quantity the planner is judged by: action agreement); with ``far_weight = p > 0`` both averages weigh
+each state by ``hops^p`` (normalised to mean 1). Logged per split: ``loss``, ``value`` (the
 first term), ``action`` (the second), ``agreement`` (share of states whose greedy action with the exact
 one-step cost is optimal). The envelope network (``route_weight > 0``) adds ``route_weight * route``:
 its chosen route summary against the optimal route's features (:func:`distillation_terms`), a
@@ -55,14 +56,17 @@ def lookahead_cost_to_go(problem: Problem, D: Tensor, valid: Tensor, steps: int)
 
 
 def distillation_terms(net: torch.nn.Module, batch, temperature: float, extra: int = 0,
-                       lookahead: int = 0) -> dict[str, Tensor]:
+                       lookahead: int = 0, far_weight: float = 0.0) -> dict[str, Tensor]:
     """The loss terms and the agreement of one batch (module docstring); ``extra`` message-passing steps
     beyond the Bellman network's own (the U-Net has none). ``route`` (envelope network only, else 0): the
     squared error of the chosen component's counts per hop against the optimal route's features over
     ``hops``, summed over features, averaged over states. ``lookahead`` (``L``): the action term and
     ``agreement`` are those of the greedy policy after ``L`` exact Bellman updates of the network's
     cost-to-go (:func:`lookahead_cost_to_go`), the policy the planner runs with ``lookahead=L``;
-    ``agreement0`` is always lookahead 0's."""
+    ``agreement0`` is always lookahead 0's. ``far_weight`` (``p``): the value and action terms weigh each
+    state by ``hops^p``, normalised to mean 1 over the batch's states (0: every state the same; the
+    agreements are never weighted): far states, whose actions a relative error of the cost-to-go decides
+    worst, count more."""
     mdps, w, D_star, opt, psi = batch
     problem = Problem.of(mdps, w)
     E, K, S, A = problem.cost.shape
@@ -81,7 +85,11 @@ def distillation_terms(net: torch.nn.Module, batch, temperature: float, extra: i
         rho = net(problem, extra, per_map=False)  # [E, K, S]
     scale = problem.scale.float()
     target = (D_star / problem.scale).float()
-    value = (rho.log() - target.clamp_min(1e-6).log())[states].pow(2).mean()
+    weight = torch.ones_like(rho)
+    if far_weight:
+        weight = hops.clamp_min(1).float().pow(far_weight)
+        weight = weight / weight[states].mean()
+    value = ((rho.log() - target.clamp_min(1e-6).log()).pow(2) * weight)[states].mean()
     D_hat = torch.where(hops > 0, rho * torch.where(states, scale, 0.0), 0.0)  # finite everywhere
     nxt = mdps.next_state.reshape(E, 1, S * A).expand(E, K, S * A)
     valid = mdps.valid.unsqueeze(1).expand(E, K, S, A)
@@ -100,7 +108,7 @@ def distillation_terms(net: torch.nn.Module, batch, temperature: float, extra: i
     total0 = q(D_hat)
     total = total0 if lookahead <= 0 else q(lookahead_cost_to_go(problem, D_hat, valid, lookahead))
     logits = (-total / (temperature * problem.cbar.float()[..., None, None])).masked_fill(~valid, -1e9)
-    action = -(logits.log_softmax(-1).masked_fill(~good, -1e9).logsumexp(-1))[states].mean()
+    action = -(logits.log_softmax(-1).masked_fill(~good, -1e9).logsumexp(-1) * weight)[states].mean()
     agree0 = agreement(total0)
     agree = agree0 if lookahead <= 0 else agreement(total)
     return {"value": value, "action": action, "route": route, "agreement": agree, "agreement0": agree0}
@@ -112,7 +120,7 @@ class MetaPolicyModule(L.LightningModule):
 
     def __init__(self, config: dict[str, Any], lr: float = 2e-3, weight_decay: float = 1e-5,
                  action_weight: float = 1.0, temperature: float = 0.05, extra_iterations: int = 0,
-                 seed: int = 0, route_weight: float = 0.0, train_lookahead: int = 0) -> None:
+                 seed: int = 0, route_weight: float = 0.0, train_lookahead: int = 0, far_weight: float = 0.0) -> None:
         super().__init__()
         self.save_hyperparameters()
         self.net = build_meta_policy(MetaPolicyConfig.from_dict(config))
@@ -125,7 +133,7 @@ class MetaPolicyModule(L.LightningModule):
         if split == "train" and self.hparams.extra_iterations > 0:
             extra = int(torch.randint(0, self.hparams.extra_iterations + 1, (1,), generator=self._extra_rng))
         t = distillation_terms(self.net, batch, self.hparams.temperature, extra,
-                               lookahead=self.hparams.train_lookahead)
+                               lookahead=self.hparams.train_lookahead, far_weight=self.hparams.far_weight)
         loss = t["value"] + self.hparams.action_weight * t["action"] + self.hparams.route_weight * t["route"]
         n = int(batch[1].shape[0])
         self.log(f"{split}/loss", loss, batch_size=n, prog_bar=split == "val")
