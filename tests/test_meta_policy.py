@@ -1300,3 +1300,53 @@ def test_the_far_weight_weighs_each_states_loss_by_its_hops():
         assert float(got["agreement"]) == float(plain["agreement"])
     assert float(plain["value"]) == pytest.approx(float(err.mean()), rel=1e-5)
     assert float(distillation_terms(Const(), batch, 0.05, far_weight=2.0)["value"]) != pytest.approx(float(err.mean()), rel=1e-3)
+
+
+def test_the_cost_to_go_error_by_distance_is_zero_for_the_exact_ratio_and_the_factor_for_a_scaled_one():
+    """``evaluate/cost_to_go_error.errors_by_band``: a "network" that returns ``rho* = D* / (hops cbar)``
+    has no error in any band; one that returns ``1.1 rho*`` has relative error 0.1 in every band and an
+    absolute one of 0.1 ``D* / cbar``, which grows with the distance."""
+    import importlib.util
+    from pathlib import Path
+
+    from credtorch.planning.shortest_path import dijkstra_cost_to_go
+
+    spec = importlib.util.spec_from_file_location(
+        "cost_to_go_error", Path(__file__).resolve().parents[1] / "evaluate" / "cost_to_go_error.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+
+    class Exact(torch.nn.Module):
+        def __init__(self, factor):
+            super().__init__()
+            self.factor = factor
+
+        def forward(self, problem, extra=0, per_map=True):
+            return (self.factor * dijkstra_cost_to_go(problem) / problem.scale).float()
+
+    mdp = random_grid(np.random.default_rng(9), 40)  # states up to 73 moves from the goal
+    w = [_weights(mdp, n=3)]
+    zero = mod.errors_by_band(Exact(1.0), [mdp], w)
+    assert all(b["relative"] is None or b["relative"] < 1e-6 for b in zero.values())
+    assert zero[">128"]["pairs"] == 0 and zero["65-128"]["pairs"] > 0
+    scaled = mod.errors_by_band(Exact(1.1), [mdp], w)
+    for name in ("1-16", "17-32", "33-64", "65-128"):
+        assert scaled[name]["relative"] == pytest.approx(0.1, rel=1e-5)
+    assert scaled["1-16"]["move_costs"] < scaled["33-64"]["move_costs"] < scaled["65-128"]["move_costs"]
+
+
+def test_far_weighted_training_keeps_finite_gradients_on_maps_with_padding():
+    """A batch of two map sizes (padding states, whose targets are nan): the far-weighted loss and its
+    gradients stay finite (they were nan when the weights multiplied before the states were picked)."""
+    from credtorch.nn.lightning.meta_policy_module import distillation_terms
+    from credtorch.nn.meta_policy_data import collate
+
+    rng = np.random.default_rng(6)
+    mdps = [random_grid(rng, 9), random_grid(rng, 6)]
+    w = _weights(mdps[0], n=2, seed=1)
+    batch = collate([exact_targets(m, w) for m in mdps])
+    net = build_meta_policy(MetaPolicyConfig("gridworld", ("brick", "gravel", "sand", "grass"), hidden=4))
+    t = distillation_terms(net, batch, 0.05, lookahead=2, far_weight=1.0)
+    (t["value"] + t["action"]).backward()
+    assert torch.isfinite(t["value"]) and torch.isfinite(t["action"])
+    assert all(bool(torch.isfinite(p.grad).all()) for p in net.parameters() if p.grad is not None)

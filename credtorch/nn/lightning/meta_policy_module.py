@@ -89,7 +89,8 @@ def distillation_terms(net: torch.nn.Module, batch, temperature: float, extra: i
     if far_weight:
         weight = hops.clamp_min(1).float().pow(far_weight)
         weight = weight / weight[states].mean()
-    value = ((rho.log() - target.clamp_min(1e-6).log()).pow(2) * weight)[states].mean()
+    # index the states first: padding and unreachable states hold nan, whose gradients would be nan too
+    value = ((rho.log() - target.clamp_min(1e-6).log())[states].pow(2) * weight[states]).mean()
     D_hat = torch.where(hops > 0, rho * torch.where(states, scale, 0.0), 0.0)  # finite everywhere
     nxt = mdps.next_state.reshape(E, 1, S * A).expand(E, K, S * A)
     valid = mdps.valid.unsqueeze(1).expand(E, K, S, A)
@@ -108,7 +109,7 @@ def distillation_terms(net: torch.nn.Module, batch, temperature: float, extra: i
     total0 = q(D_hat)
     total = total0 if lookahead <= 0 else q(lookahead_cost_to_go(problem, D_hat, valid, lookahead))
     logits = (-total / (temperature * problem.cbar.float()[..., None, None])).masked_fill(~valid, -1e9)
-    action = -(logits.log_softmax(-1).masked_fill(~good, -1e9).logsumexp(-1) * weight)[states].mean()
+    action = -(logits.log_softmax(-1).masked_fill(~good, -1e9).logsumexp(-1)[states] * weight[states]).mean()
     agree0 = agreement(total0)
     agree = agree0 if lookahead <= 0 else agreement(total)
     return {"value": value, "action": action, "route": route, "agreement": agree, "agreement0": agree0}
