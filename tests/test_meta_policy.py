@@ -23,6 +23,17 @@ from credtorch.planning.learned import (CHECKED_PLANNER_VERSION, LEARNED_PLANNER
                                         exact_cost_to_go, load_planner, route_is_simple)
 
 
+
+def _script(path: str):
+    """A script of the repository (``train/...`` or ``evaluate/...``) loaded as a module."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(Path(path).stem, Path(__file__).resolve().parents[1] / path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
 def _net(domain: str, names, seed: int = 0, **kw):
     torch.manual_seed(seed)  # only the init of an untrained test network
     return build_meta_policy(MetaPolicyConfig(domain, tuple(names), hidden=8, iterations=3, **kw))
@@ -342,13 +353,8 @@ def test_checkpoint_round_trip_and_refused_pickle(tmp_path):
 
 
 def test_training_script_tiny_budget_exports_a_loadable_checkpoint(tmp_path):
-    import importlib.util
-    from pathlib import Path
 
-    spec = importlib.util.spec_from_file_location(
-        "train_meta_policy", Path(__file__).resolve().parents[1] / "train" / "train_meta_policy.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = _script("train/train_meta_policy.py")
     out = mod.main(["--domain", "gridworld", "--n-train", "6", "--n-val", "2", "--epochs", "2",
                     "--hidden", "4", "--out-dir", str(tmp_path / "g"), "--quiet", "--threads", "1"])
     meta = json.loads((tmp_path / "g" / "config.json").read_text())
@@ -401,13 +407,8 @@ def test_a_maps_learned_values_do_not_depend_on_the_other_maps_of_its_batch():
 def test_street_training_with_extra_steps_is_seeded_and_exports_its_step_rule(tmp_path):
     """The street path of the training script: extra steps drawn from the run's seed (same seed, same
     network), ``hop_margin`` exported in config.json and used by the loaded planner."""
-    import importlib.util
-    from pathlib import Path
 
-    spec = importlib.util.spec_from_file_location(
-        "train_meta_policy", Path(__file__).resolve().parents[1] / "train" / "train_meta_policy.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = _script("train/train_meta_policy.py")
     args = ["--domain", "street", "--n-train", "8", "--n-val", "2", "--epochs", "1", "--hidden", "4",
             "--iterations", "2", "--hop-margin", "1", "--extra-iterations", "3", "--quiet", "--threads", "1"]
     for d in ("a", "b"):
@@ -655,13 +656,8 @@ def test_the_grid_architecture_is_named_in_the_config():
 
 
 def test_grid_bellman_training_tiny_budget_exports_its_architecture(tmp_path):
-    import importlib.util
-    from pathlib import Path
 
-    spec = importlib.util.spec_from_file_location(
-        "train_meta_policy", Path(__file__).resolve().parents[1] / "train" / "train_meta_policy.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = _script("train/train_meta_policy.py")
     mod.main(["--domain", "gridworld", "--arch", "bellman", "--n-train", "4", "--n-val", "2", "--epochs", "1",
               "--hidden", "4", "--iterations", "2", "--hop-margin", "1", "--extra-iterations", "2",
               "--grid-sides", "5", "6", "--out-dir", str(tmp_path / "g"), "--quiet", "--threads", "1"])
@@ -760,13 +756,8 @@ def test_the_envelope_network_runs_its_u_net_once_per_map_for_any_weights():
 
 
 def test_envelope_training_tiny_budget_exports_its_architecture(tmp_path):
-    import importlib.util
-    from pathlib import Path
 
-    spec = importlib.util.spec_from_file_location(
-        "train_meta_policy", Path(__file__).resolve().parents[1] / "train" / "train_meta_policy.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = _script("train/train_meta_policy.py")
     mod.main(["--domain", "gridworld", "--arch", "envelope", "--components", "3", "--route-weight", "0.5",
               "--n-train", "4", "--n-val", "2",
               "--epochs", "1", "--hidden", "4", "--grid-sides", "5", "6", "--out-dir", str(tmp_path / "g"),
@@ -901,13 +892,8 @@ def test_the_training_lookahead_is_the_planners_and_reaches_the_network_at_the_p
 
 
 def test_a_second_training_stage_starts_from_the_checkpoint_and_records_the_first(tmp_path):
-    import importlib.util
-    from pathlib import Path
 
-    spec = importlib.util.spec_from_file_location(
-        "train_meta_policy", Path(__file__).resolve().parents[1] / "train" / "train_meta_policy.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = _script("train/train_meta_policy.py")
     common = ["--domain", "gridworld", "--n-train", "4", "--n-val", "2", "--hidden", "4", "--grid-sides", "5", "6",
               "--quiet", "--threads", "1"]
     mod.main([*common, "--epochs", "1", "--out-dir", str(tmp_path / "one")])
@@ -966,13 +952,8 @@ def test_the_planners_run_the_grid_unet_channels_last_with_the_same_values():
 def test_the_quality_report_pools_routes_and_resamples_maps_only_where_they_are_a_sample():
     """``evaluate/meta_policy.summarize``: the agreement is the mean over (map, weight) units, and its
     interval resamples the maps too only for a generated group (fixed maps: the weights alone vary)."""
-    import importlib.util
-    from pathlib import Path
 
-    spec = importlib.util.spec_from_file_location(
-        "evaluate_meta_policy", Path(__file__).resolve().parents[1] / "evaluate" / "meta_policy.py")
-    ev = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(ev)
+    ev = _script("evaluate/meta_policy.py")
 
     def row(agreements):
         return {"agreement": float(np.mean(agreements)), "agreements": agreements, "gap_sum": 0.0, "wphi_sum": 1.0,
@@ -993,15 +974,10 @@ def test_the_quality_report_pools_routes_and_resamples_maps_only_where_they_are_
 def test_the_quality_reports_agreement_by_distance_counts_each_state_in_its_band():
     """``score``'s ``by_hops``: for every band of :data:`HOP_BANDS`, the optimal (weight, state) pairs and all
     pairs of the states in it, counted here state by state; the bands add up to the agreement."""
-    import importlib.util
-    from pathlib import Path
 
     from credtorch.bench_scaling import optimal_actions
 
-    spec = importlib.util.spec_from_file_location(
-        "evaluate_meta_policy", Path(__file__).resolve().parents[1] / "evaluate" / "meta_policy.py")
-    ev = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(ev)
+    ev = _script("evaluate/meta_policy.py")
     mdp = random_grid(np.random.default_rng(9), 40)  # its farthest state: 73 moves
     w = _weights(mdp, n=3)
     planner = LearnedPlanner(_net("gridworld", mdp.feature_names, seed=2), lookahead=3, repair=False)
@@ -1097,16 +1073,11 @@ def test_a_coarse_channel_widened_from_a_network_gives_its_outputs_and_round_tri
     """``train_meta_policy --coarse`` from a network without the channel starts from that network's own
     outputs (zero first-layer weights for the new channel); the config keeps the block, a checkpoint loads
     it back, and the planners run the widened network on maps of any size."""
-    import importlib.util
     from dataclasses import replace
-    from pathlib import Path
 
     from credtorch.nn.meta_policy import GridMetaPolicy
 
-    spec = importlib.util.spec_from_file_location(
-        "train_meta_policy", Path(__file__).resolve().parents[1] / "train" / "train_meta_policy.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = _script("train/train_meta_policy.py")
     net = _net("gridworld", ("brick", "gravel", "sand", "grass"))
     wide = build_meta_policy(replace(net.config, coarse=4))
     wide.load_state_dict(mod.widened_for_coarse(net.state_dict()))
@@ -1153,16 +1124,11 @@ def test_the_quality_report_scores_a_coarse_network_against_the_coarse_value_ite
     """``evaluate/meta_policy.py --checkpoint`` on a network with the coarse channel: the group ``larger``
     (generated grids beyond the training sides) and the baseline of the coarse value iteration alone, whose
     ``rho`` is :func:`coarse_ratio`'s."""
-    import importlib.util
     from dataclasses import replace
-    from pathlib import Path
 
     from credtorch.nn.meta_policy import coarse_ratio
 
-    spec = importlib.util.spec_from_file_location(
-        "evaluate_meta_policy", Path(__file__).resolve().parents[1] / "evaluate" / "meta_policy.py")
-    ev = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(ev)
+    ev = _script("evaluate/meta_policy.py")
     net = build_meta_policy(replace(_net("gridworld", ("brick", "gravel", "sand", "grass")).config, coarse=4))
     save_meta_policy(net, tmp_path / "c", {"planner": {"lookahead": 2}})
     mdp = random_grid(np.random.default_rng(5), 13)
@@ -1223,13 +1189,8 @@ def test_the_residual_network_reads_no_input_that_grows_with_the_map():
 
 
 def test_train_meta_policy_trains_a_residual_network_from_scratch_and_refuses_bad_options(tmp_path):
-    import importlib.util
-    from pathlib import Path
 
-    spec = importlib.util.spec_from_file_location(
-        "train_meta_policy", Path(__file__).resolve().parents[1] / "train" / "train_meta_policy.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = _script("train/train_meta_policy.py")
     common = ["--domain", "gridworld", "--n-train", "4", "--n-val", "2", "--hidden", "4", "--grid-sides", "6", "9",
               "--quiet", "--threads", "1"]
     mod.main([*common, "--epochs", "1", "--coarse", "3", "--residual", "--out-dir", str(tmp_path / "r")])
@@ -1276,11 +1237,7 @@ def test_the_far_weight_weighs_each_states_loss_by_its_hops():
 
     class Const(torch.nn.Module):  # rho = 1.3 everywhere: every state's log error is known
         def forward(self, problem, extra=0, per_map=True):
-            return torch.full(problem.cost.shape[:3], 1.3) + 0 * self.p
-
-        def __init__(self):
-            super().__init__()
-            self.p = torch.nn.Parameter(torch.zeros(()))
+            return torch.full(problem.cost.shape[:3], 1.3)
 
     rng = np.random.default_rng(5)
     mdps = [random_grid(rng, 9), random_grid(rng, 6)]
@@ -1306,15 +1263,10 @@ def test_the_cost_to_go_error_by_distance_is_zero_for_the_exact_ratio_and_the_fa
     """``evaluate/cost_to_go_error.errors_by_band``: a "network" that returns ``rho* = D* / (hops cbar)``
     has no error in any band; one that returns ``1.1 rho*`` has relative error 0.1 in every band and an
     absolute one of 0.1 ``D* / cbar``, which grows with the distance."""
-    import importlib.util
-    from pathlib import Path
 
     from credtorch.planning.shortest_path import dijkstra_cost_to_go
 
-    spec = importlib.util.spec_from_file_location(
-        "cost_to_go_error", Path(__file__).resolve().parents[1] / "evaluate" / "cost_to_go_error.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = _script("evaluate/cost_to_go_error.py")
 
     class Exact(torch.nn.Module):
         def __init__(self, factor):
