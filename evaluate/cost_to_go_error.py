@@ -36,17 +36,15 @@ def errors_by_band(net: torch.nn.Module, maps: list, weights: list[torch.Tensor]
     every map's (weight, state) pairs in the band (``None`` medians where it has none)."""
     rel: dict[int, list] = {j: [] for j in range(len(ev.HOP_BANDS))}
     ab: dict[int, list] = {j: [] for j in range(len(ev.HOP_BANDS))}
-    bounds = torch.tensor(ev.HOP_BANDS[1:])
     for m, w in zip(maps, weights):
         p = Problem.of(MDPBatch.of(m), w)
         with torch.no_grad():
             D = cost_to_go(net, p)[0].double()
         exact = dijkstra_cost_to_go(p)[0]
-        hops = p.hops[0]
-        band = torch.bucketize(hops, bounds)
+        band = ev.hop_bands(p.hops[0])
         err = (D - exact).abs()
         for j in rel:
-            sel = (hops > 0) & (band == j)
+            sel = band == j
             if sel.any():
                 rel[j].append((err[:, sel] / exact[:, sel]).flatten())
                 ab[j].append((err[:, sel] / p.cbar[0].view(-1, 1)).flatten())

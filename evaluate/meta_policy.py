@@ -138,9 +138,8 @@ def score(planner: LearnedPlanner, mdp, w: torch.Tensor) -> dict:
     tol = TIE_RTOL[torch.float64] * B
     ok, hops = optimal_actions(pol, exact)
     per_weight = ok[:, hops > 0].double().mean(1)  # bench_scaling.action_agreement's per-weight shares
-    band = torch.bucketize(hops, torch.tensor(HOP_BANDS[1:]), right=False)  # band j: HOP_BANDS[j] < hops <= [j + 1]
-    by_hops = [[int(ok[:, (hops > 0) & (band == j)].sum()), int(((hops > 0) & (band == j)).sum()) * ok.shape[0]]
-               for j in range(len(HOP_BANDS))]
+    band = hop_bands(hops)
+    by_hops = [[int(ok[:, band == j].sum()), int((band == j).sum()) * ok.shape[0]] for j in range(len(HOP_BANDS))]
     return {"agreement": float(per_weight.mean()), "agreements": per_weight.tolist(), "gap_sum": float(gap.sum()),
             "by_hops": by_hops,
             "wphi_sum": float(wphi.sum()), "gaps_pct": (100 * gap / wphi.clamp_min(1e-9)).tolist(),
@@ -151,6 +150,13 @@ def score(planner: LearnedPlanner, mdp, w: torch.Tensor) -> dict:
 #: agreement by the fewest moves to the goal: band ``j`` holds the states with ``HOP_BANDS[j] < hops <=
 #: HOP_BANDS[j + 1]`` (the last band: above its bound)
 HOP_BANDS: tuple[int, ...] = (0, 16, 32, 64, 128)
+
+
+def hop_bands(hops: torch.Tensor) -> torch.Tensor:
+    """Each state's band of :data:`HOP_BANDS` (``[S]`` long), ``-1`` for the goal and the states that cannot
+    reach it (``hops <= 0``), which no band counts."""
+    band = torch.bucketize(hops, torch.tensor(HOP_BANDS[1:]), right=False)  # HOP_BANDS[j] < hops <= [j + 1]
+    return torch.where(hops > 0, band, -1)
 
 
 def _band_names() -> list[str]:

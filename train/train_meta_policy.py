@@ -103,7 +103,7 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
                         "without it, the new channel's first-layer weights start at 0, so training starts "
                         "from that network's very outputs")
     p.add_argument("--residual", action="store_true",
-                   help="unet with --coarse, from scratch: the network corrects the coarse ratio, rho = rho_c exp(out), "
+                   help="unet with --coarse, from scratch: the network corrects the coarse ratio, rho = rho_c exp(4 tanh(out / 4)), "
                         "and reads no input that grows with the map (MetaPolicyConfig.residual)")
     p.add_argument("--init", type=Path, metavar="DIR",
                    help="start from this meta-policy checkpoint (its architecture; a second training stage, "

@@ -72,7 +72,7 @@ class MetaPolicyConfig(JsonConfig):
     lower envelope in ``w`` is the cost-to-go; ``components`` is read by it alone); ``coarse`` (``unet``
     only): ``> 0`` adds the input channel ``log rho_c`` of :func:`coarse_ratio` with blocks of this side (0,
     as in checkpoints written before the field existed: none); ``residual`` (``unet`` with ``coarse`` only):
-    the network's output is a correction of the coarse ratio, ``rho = rho_c * exp(out)``, and it reads no
+    the network's output is a correction of the coarse ratio, ``rho = rho_c * exp(4 tanh(out / 4))``, and it reads no
     input that grows with the map (:class:`GridMetaPolicy`); ``""`` (as in
     checkpoints written before the field existed) is ``unet`` on grids and ``bellman`` on streets. ``hidden``: channel / node-state width; ``feature_names``: the features ``w``
     weighs, in order."""
@@ -311,7 +311,8 @@ class GridMetaPolicy(nn.Module):
         self.config = c = config
         D, h, L = len(c.feature_names), c.hidden, c.levels
         width = [h * min(2 ** l, 2) for l in range(L + 1)]
-        cin = (self.in_channels(D) - 1 if c.residual else self.in_channels(D)) + (1 if c.coarse else 0)
+        # residual: 4 goal channels instead of 5 (residual_channels); coarse: one more, log rho_c
+        cin = self.in_channels(D) - (1 if c.residual else 0) + (1 if c.coarse else 0)
         self.enc = nn.ModuleList([_block(cin if l == 0 else width[l - 1], width[l])
                                   for l in range(L + 1)])
         self.mix = nn.Sequential(nn.Conv2d(2 * width[L], width[L], 1), nn.GELU())
@@ -407,14 +408,19 @@ class GridMetaPolicy(nn.Module):
         m = problem.batch.mdps[e]
         H, W = m.meta["shape"]
         S = H * W
-        terrain = torch.as_tensor(m.meta["terrain"]).long()  # [H, W]
-        onehot = F.one_hot(terrain, m.feature_dim).permute(2, 0, 1).double()
+        onehot = GridMetaPolicy.terrain_onehot(m)
         s = torch.arange(S)
         g = m.goal
         hops = problem.hops[e, :S].double()
         per_cell = torch.stack([(s == g).double(), (s // W - g // W).double() / (H + W),
                                 (s % W - g % W).double() / (H + W), hops / (H + W), torch.log1p(hops)])
         return onehot, per_cell.view(5, H, W)
+
+    @staticmethod
+    def terrain_onehot(m: TabularMDP) -> Tensor:
+        """The terrain one-hot of grid map ``m``, ``[D, H, W]`` float64."""
+        terrain = torch.as_tensor(m.meta["terrain"]).long()  # [H, W]
+        return F.one_hot(terrain, m.feature_dim).permute(2, 0, 1).double()
 
     @classmethod
     def residual_channels(cls, problem: Problem, e: int) -> tuple[Tensor, Tensor]:
@@ -423,7 +429,7 @@ class GridMetaPolicy(nn.Module):
         ``min(hops, NEAR) / NEAR``; float64. None of them grows with the map."""
         m = problem.batch.mdps[e]
         H, W = m.meta["shape"]
-        onehot, _ = cls.map_channels(problem, e)
+        onehot = cls.terrain_onehot(m)
         s = torch.arange(H * W)
         g = m.goal
         hops = problem.hops[e, : H * W].double()

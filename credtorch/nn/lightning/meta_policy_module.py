@@ -85,12 +85,13 @@ def distillation_terms(net: torch.nn.Module, batch, temperature: float, extra: i
         rho = net(problem, extra, per_map=False)  # [E, K, S]
     scale = problem.scale.float()
     target = (D_star / problem.scale).float()
-    weight = torch.ones_like(rho)
+    # each counted state's weight (1 unless far_weight); the states are picked before anything is weighed:
+    # padding and unreachable states hold nan, whose gradients would be nan too
+    weight = 1.0
     if far_weight:
-        weight = hops.clamp_min(1).float().pow(far_weight)
-        weight = weight / weight[states].mean()
-    # index the states first: padding and unreachable states hold nan, whose gradients would be nan too
-    value = ((rho.log() - target.clamp_min(1e-6).log())[states].pow(2) * weight[states]).mean()
+        weight = hops[states].clamp_min(1).float().pow(far_weight)
+        weight = weight / weight.mean()
+    value = ((rho.log() - target.clamp_min(1e-6).log())[states].pow(2) * weight).mean()
     D_hat = torch.where(hops > 0, rho * torch.where(states, scale, 0.0), 0.0)  # finite everywhere
     nxt = mdps.next_state.reshape(E, 1, S * A).expand(E, K, S * A)
     valid = mdps.valid.unsqueeze(1).expand(E, K, S, A)
@@ -109,7 +110,7 @@ def distillation_terms(net: torch.nn.Module, batch, temperature: float, extra: i
     total0 = q(D_hat)
     total = total0 if lookahead <= 0 else q(lookahead_cost_to_go(problem, D_hat, valid, lookahead))
     logits = (-total / (temperature * problem.cbar.float()[..., None, None])).masked_fill(~valid, -1e9)
-    action = -(logits.log_softmax(-1).masked_fill(~good, -1e9).logsumexp(-1)[states] * weight[states]).mean()
+    action = -(logits.log_softmax(-1).masked_fill(~good, -1e9).logsumexp(-1)[states] * weight).mean()
     agree0 = agreement(total0)
     agree = agree0 if lookahead <= 0 else agreement(total)
     return {"value": value, "action": action, "route": route, "agreement": agree, "agreement0": agree0}
