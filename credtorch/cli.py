@@ -14,6 +14,7 @@ from typing import Any, Sequence
 
 import torch
 
+from credtorch.planning.horizon import parse_horizon
 from credtorch.errors import CredError
 
 
@@ -299,7 +300,8 @@ def cmd_run(args) -> int:
     with_equal_band(BoltzmannLikelihood(), args.equal_band)  # a bad band fails before the run
     spec = RunSpec(method, args.map, tuple(w.tolist()), args.iterations, args.seed, tests, model=args.model,
                    planner=args.planner, equal_band=args.equal_band,
-                   design_space=space if method in DESIGNING else "")
+                   design_space=space if method in DESIGNING else "", horizon=parse_horizon(args.horizon).rule)
+    parse_horizon(spec.horizon).moves(mdp)  # a horizon the goal cannot be reached in fails before the run
     state = {"config": asdict_spec(spec), "log": []}
 
     def save(rec, belief):
@@ -314,7 +316,9 @@ def cmd_run(args) -> int:
 
     from credtorch.experiment import learned_weights
 
-    _, belief = execute_run(spec, on_iteration=save)
+    result, belief = execute_run(spec, on_iteration=save)
+    state.update(horizon=result["horizon"], budget=result["budget"])
+    _write_json(out / "run.json", state)
     print(format_learned_weights(learned_weights(belief.samples, mdp.feature_names), w.tolist()))
     print(f"wrote {out / 'run.json'} and {out / 'belief_samples.npy'}")
     return 0
@@ -414,6 +418,7 @@ def cmd_experiment(args) -> int:
             raise CredError(f"--design-space {args.design_space} belongs to one domain: give --domain "
                             f"{DESIGN_SPACES[args.design_space]}")
         check_design_space(args.domain, args.design_space)
+    horizon = parse_horizon(args.horizon).rule
     box = _box_iterations(args.box_iterations, iterations)
     out = _out_dir(args.out)
     domains = ("gridworld", "street") if args.domain == "both" else (args.domain,)
@@ -423,7 +428,7 @@ def cmd_experiment(args) -> int:
         for seed in seeds:
             specs.append(ExperimentSpec(domain, users, iterations, methods or ExperimentSpec(domain).methods, seed,
                                         model=args.model, planner=args.planner, equal_band=args.equal_band,
-                                        design_space=args.design_space))
+                                        design_space=args.design_space, horizon=horizon))
             folders.append(dest / f"seed{seed}" if args.seeds is not None else dest)
     for f in folders:
         f.mkdir(parents=True, exist_ok=True)
@@ -606,8 +611,9 @@ def cmd_compare_queries(args) -> int:
     kwargs = {"methods": parse_methods(args.methods)} if args.methods else {}
     for s in check_distinct_seeds(args.seed):  # every seed's arguments checked before the first (long) run
         check_arguments(args.domain, args.answers, args.users, s, kwargs.get("methods", METHODS))
-    result = pool_seeds([compare_queries(args.domain, args.answers, args.users, s, model=args.model, **kwargs)
-                         for s in args.seed])
+    horizon = parse_horizon(args.horizon)
+    result = pool_seeds([compare_queries(args.domain, args.answers, args.users, s, model=args.model,
+                                         horizon=horizon.rule, **kwargs) for s in args.seed])
     if args.json:
         print(json.dumps(result, indent=1))
     else:
@@ -640,6 +646,16 @@ def _design_space_argument(p) -> None:
                    help="where MBP+ED and CRED design environments: " + ", ".join(
                        f"{n} ({d})" for n, d in DESIGN_SPACES.items()) + " (default: the domain's first; the "
                        "other methods design nothing and ignore it)")
+
+
+def horizon_argument(p) -> None:
+    """``--horizon RULE``: the trajectory horizon of every method (:mod:`credtorch.planning.horizon`)."""
+    from credtorch.planning.horizon import DEFAULT_HORIZON
+
+    p.add_argument("--horizon", default=DEFAULT_HORIZON, metavar="RULE",
+                   help="the most moves of any trajectory shown, the same for every method: 2e (default: twice "
+                        "the goal eccentricity, the paper's fixed horizon), shortest (the map's fewest-move "
+                        "count), S-1 (states minus one, the planner's own bound), or a number of moves")
 
 
 def _model_argument(p) -> None:
@@ -703,6 +719,7 @@ def build_parser() -> argparse.ArgumentParser:
     _planner_argument(r)
     _equal_band_argument(r)
     _design_space_argument(r)
+    horizon_argument(r)
     r.set_defaults(func=cmd_run)
 
     e = sub.add_parser("evaluate", help="the metrics of a run's final belief on maps")
@@ -734,6 +751,7 @@ def build_parser() -> argparse.ArgumentParser:
     _planner_argument(x)
     _equal_band_argument(x)
     _design_space_argument(x)
+    horizon_argument(x)
     x.add_argument("--quick", action="store_true", help="3 users, 10 iterations: a few minutes")
     x.add_argument("--out", required=True, help="results folder; each finished run is kept in "
                                                 "OUT[/DOMAIN][/seed<S>]/runs/, and the same command again "
@@ -787,6 +805,7 @@ def build_parser() -> argparse.ArgumentParser:
     cq.add_argument("--methods", nargs="+", help="a subset of rr mbp mbp-ed cr cred (default all)")
     cq.add_argument("--json", action="store_true", help="print the JSON result instead of a markdown table")
     _model_argument(cq)
+    horizon_argument(cq)
     cq.set_defaults(func=cmd_compare_queries)
     groups = {"cred": sub, "maps": msub}
     for name in COMMAND_MODULES:

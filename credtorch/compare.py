@@ -11,12 +11,13 @@ Definitions
       (:func:`credtorch.users.ground_truth_weights` ``(D, 10, seed=seed)``, as the experiment has them).
     - *Belief after k answers*: the prior (:meth:`Belief.prior`), updated with the user's simulated answers
       (:class:`SimulatedUser`) to ``k`` RANDOM queries: the RR generator (:class:`RandomRollouts`, one pool
-      of random rollouts on the training map, as in an RR run) proposes each query on the training map
+      of random rollouts of at most ``T`` moves under :data:`BELIEF_HORIZON` on the training map, as in an
+      RR run, whatever horizon the methods are compared under) proposes each query on the training map
       (``DEFAULT_TRAIN_MAP[domain]``, planning model ``model``). There is one answer stream per user: the
       belief after 10 answers is the belief after 3 answers with 7 more, not a new run. Random queries are
       used so that no method under comparison chose the beliefs.
     - *A method's query at a belief*: ``make_generator(method, domain, env).propose(belief, train, g)``
-      with a fresh generator and ``g`` a fresh ``torch.Generator`` whose seed is the same for every method
+      with a fresh generator whose trajectories are capped at the compared ``horizon``, and ``g`` a fresh ``torch.Generator`` whose seed is the same for every method
       (common random numbers), so the methods differ only in how they choose.
     - *Information gain*: :attr:`Query.info_gain`, the mutual information between the answer and the weights
       (paper, Eq. 2; :func:`credtorch.queries.information.information_gain`) in nats, float64, estimated on
@@ -59,6 +60,11 @@ import torch
 from credtorch.belief.belief import Belief
 from credtorch.errors import CredError
 from credtorch.methods import DEFAULT_TRAIN_MAP, DOMAINS, METHODS, make_generator
+from credtorch.planning.horizon import DEFAULT_HORIZON, parse_horizon
+
+#: The horizon of the random (RR) queries that make the compared beliefs, whatever horizon the methods
+#: are compared under, so that comparisons under several horizons share their beliefs.
+BELIEF_HORIZON = DEFAULT_HORIZON
 from credtorch.users import SimulatedUser, ground_truth_weights
 
 REFERENCE = "cred"
@@ -118,7 +124,7 @@ def random_answer_beliefs(train, true_w: torch.Tensor, seed: int, user: int,
     answerer = SimulatedUser(true_w, torch.Generator().manual_seed(seed_answers))
     rng = torch.Generator().manual_seed(seed_belief)
     belief = Belief.prior(train.feature_dim, rng)
-    rr = RandomRollouts()
+    rr = RandomRollouts().with_horizon(BELIEF_HORIZON)
     out: dict[int, Belief] = {}
     wanted = set(int(k) for k in answers)
     for k in range(max(wanted) + 1):
@@ -131,13 +137,22 @@ def random_answer_beliefs(train, true_w: torch.Tensor, seed: int, user: int,
     return out
 
 
-def ask(method: str, domain: str, env, train, belief: Belief, seed: int):
-    """``(query, seconds)``: one query of a freshly built ``method`` at ``belief``, generator seeded ``seed``."""
-    gen = make_generator(method, domain, env)
+def ask(method: str, domain: str, env, train, belief: Belief, seed: int, horizon: str = DEFAULT_HORIZON):
+    """``(query, seconds)``: one query of a freshly built ``method`` at ``belief``, generator seeded ``seed``,
+    its trajectories capped at ``horizon``'s ``T``. ``method`` is a name of :data:`METHODS`, or a
+    :class:`~credtorch.queries.base.QueryGenerator` factory ``(domain, env, horizon) -> generator`` (a
+    variant of one, e.g. another candidate budget)."""
+    gen = make_generator(method, domain, env, horizon=horizon) if isinstance(method, str) else method(domain, env, horizon)
     g = torch.Generator().manual_seed(int(seed))
     t0 = time.perf_counter()
     q = gen.propose(belief, train, g)
     return q, time.perf_counter() - t0
+
+
+def ask_budget(method, domain: str, env, horizon: str) -> dict:
+    """The candidate budget of a method or variant (:meth:`~credtorch.queries.base.QueryGenerator.budget`)."""
+    gen = make_generator(method, domain, env, horizon=horizon) if isinstance(method, str) else method(domain, env, horizon)
+    return gen.budget()
 
 
 def _none_if_nan(x: float):
@@ -165,35 +180,47 @@ def paired_tests(gains: dict[str, list[float]], reference: str = REFERENCE) -> d
 
 def compare_queries(domain: str, answers: Sequence[int] = (3, 10), users: int = 5, seed: int = 0,
                     methods: Sequence[str] = METHODS, model: str = "route-cost",
-                    progress=None) -> dict:
+                    progress=None, horizon: str = DEFAULT_HORIZON, variants: dict | None = None) -> dict:
     """Every method's one query at the same beliefs; the dict described in the module docstring.
 
-    ``progress(user, k, method)``, if given, is called before each query (for a progress line).
+    ``horizon``: the trajectory horizon rule of every method's query (:mod:`credtorch.planning.horizon`); the
+    beliefs do not depend on it (their random queries are walks of :data:`BELIEF_HORIZON`), so runs under
+    several horizons compare at the same beliefs. ``variants``: more rows, ``{name: factory}`` with
+    ``factory(domain, env, horizon) -> QueryGenerator`` (e.g. RR with a smaller pool). ``progress(user, k,
+    method)``, if given, is called before each query (for a progress line).
     """
     ks, methods = check_arguments(domain, answers, users, seed, methods)
+    rule = parse_horizon(horizon)
+    variants = dict(variants or {})
     env, train = training_map(domain, model)
+    rule.moves(train)  # a horizon the goal cannot be reached in: one line, before the first query
     weights = ground_truth_weights(train.feature_dim, 10, seed=int(seed))[: int(users)]
     if any(m in ("mbp-ed", "cred") for m in methods):  # import BoTorch before the first timed call
         import botorch.models  # noqa: F401
         import botorch.optim  # noqa: F401
-    gains = {k: {m: [] for m in methods} for k in ks}
-    secs = {k: {m: [] for m in methods} for k in ks}
+    rows = list(methods) + list(variants)
+    makers = {**{m: m for m in methods}, **variants}
+    gains = {k: {m: [] for m in rows} for k in ks}
+    secs = {k: {m: [] for m in rows} for k in ks}
     for u in range(int(users)):
         beliefs = random_answer_beliefs(train, weights[u], int(seed), u, ks)
         base = compare_seeds(int(seed), u)[2]
         for k in ks:
-            for m in methods:
+            for m in rows:
                 if progress is not None:
                     progress(u, k, m)
-                q, s = ask(m, domain, env, train, beliefs[k], query_seed(base, k))
+                q, s = ask(makers[m], domain, env, train, beliefs[k], query_seed(base, k), rule.rule)
                 gains[k][m].append(float(q.info_gain))
                 secs[k][m].append(float(s))
     return {
         "domain": domain,
         "config": {"train_map": train.name, "model": model, "seed": int(seed), "users": int(users),
-                   "answers": ks, "methods": methods, "reference": REFERENCE, "belief_queries": "rr"},
+                   "answers": ks, "methods": rows, "reference": REFERENCE, "belief_queries": "rr",
+                   "horizon": {"rule": rule.rule, "moves": {train.name: rule.moves(train)}},
+                   "belief_horizon": BELIEF_HORIZON,
+                   "budget": {m: ask_budget(makers[m], domain, env, rule.rule) for m in rows}},
         "answers": {str(k): {m: {"info_gain": float(np.mean(gains[k][m])), "seconds": float(np.mean(secs[k][m]))}
-                             for m in methods} for k in ks},
+                             for m in rows} for k in ks},
         "users": {str(k): gains[k] for k in ks},
         "seconds": {str(k): secs[k] for k in ks},
         "tests": {str(k): paired_tests(gains[k]) for k in ks},
@@ -217,7 +244,7 @@ def pool_seeds(results: Sequence[dict]) -> dict:
     if len(results) == 1:
         return results[0]
     first = results[0]
-    same = ("train_map", "model", "answers", "methods", "users")
+    same = ("train_map", "model", "answers", "methods", "users", "horizon")
     for r in results[1:]:
         if r["domain"] != first["domain"] or any(r["config"][key] != first["config"][key] for key in same):
             raise CredError("compare-queries results pool only with the same domain, model, answers, methods "

@@ -24,6 +24,7 @@ from credtorch.loop import LoopConfig, active_preference_learning
 from credtorch.methods import (DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, DESIGNING, METHODS, check_design_space,
                                make_generator, network_fingerprints)
 from credtorch.belief.likelihood import BoltzmannLikelihood
+from credtorch.planning.horizon import DEFAULT_HORIZON, LEGACY_HORIZON, parse_horizon
 from credtorch.users import SimulatedUser, check_weights, ground_truth_weights, with_equal_band
 
 
@@ -45,11 +46,14 @@ class RunSpec:
     # where MBP+ED and CRED design environments (credtorch.methods.DESIGN_SPACES; "": the domain's default);
     # always "" for the methods that do not design, so their runs are shared by every design space
     design_space: str = ""
+    # the trajectory horizon rule (credtorch.planning.horizon) that caps every trajectory the method shows
+    horizon: str = DEFAULT_HORIZON
 
 
 #: Spec fields added after runs were stored, with the value every older run had: a stored run without
-#: them is the same run as a spec with these values (so a rerun still resumes it).
-SPEC_DEFAULTS = {"planner": "exact", "equal_band": 0.0, "design_space": ""}
+#: them is the same run as a spec with these values (so a rerun still resumes it). Runs stored before the
+#: horizon was a setting rolled out to the planner's bound, ``S - 1`` under ``route-cost``.
+SPEC_DEFAULTS = {"planner": "exact", "equal_band": 0.0, "design_space": "", "horizon": LEGACY_HORIZON}
 
 
 def run_seeds(seed: int, user: int) -> tuple[int, int]:
@@ -59,9 +63,11 @@ def run_seeds(seed: int, user: int) -> tuple[int, int]:
 
 
 def execute_run(spec: RunSpec, on_iteration: Callable | None = None) -> tuple[dict, Belief]:
-    """Run one spec; returns ``({"spec", "domain", "log", "networks"}, final belief)``, ``networks`` the
-    fingerprints of the checkpoints that decided it (:func:`credtorch.methods.network_fingerprints`, taken
-    before the run starts)."""
+    """Run one spec; returns ``({"spec", "domain", "log", "networks", "horizon", "budget"}, final belief)``,
+    ``networks`` the fingerprints of the checkpoints that decided it
+    (:func:`credtorch.methods.network_fingerprints`, taken before the run starts), ``horizon`` the trajectory
+    horizon (:func:`horizon_record`) and ``budget`` the candidates the method scores per query
+    (:meth:`credtorch.queries.base.QueryGenerator.budget`)."""
     train_env = load_environment(spec.train_map)
     train = train_env.to_mdp().with_model(spec.model)
     domain = train.meta.get("domain", "gridworld")
@@ -72,12 +78,24 @@ def execute_run(spec: RunSpec, on_iteration: Callable | None = None) -> tuple[di
     user = SimulatedUser(true_w, torch.Generator().manual_seed(seed_user), likelihood)
     rng = torch.Generator().manual_seed(seed_algo)
     networks = network_fingerprints(spec.method, domain, spec.planner, spec.design_space)
-    generator = make_generator(spec.method, domain, train_env, planner=spec.planner, design_space=spec.design_space)
+    horizon = parse_horizon(spec.horizon)
+    horizon.moves(train)  # a horizon the training map's goal cannot be reached in fails before the run
+    generator = make_generator(spec.method, domain, train_env, planner=spec.planner,
+                               design_space=spec.design_space, horizon=horizon)
     belief = Belief.prior(train.feature_dim, rng, likelihood=likelihood)
     belief, log = active_preference_learning(
         generator, user, belief, train, rng, LoopConfig(spec.iterations, spec.metric_samples),
         eval_maps={train.name: train, **test}, true_w=true_w, on_iteration=on_iteration)
-    return {"spec": asdict(spec), "domain": domain, "log": log, "networks": networks}, belief
+    return {"spec": asdict(spec), "domain": domain, "log": log, "networks": networks,
+            "horizon": horizon_record(horizon, train, log), "budget": generator.budget()}, belief
+
+
+def horizon_record(horizon, train, log: Sequence[dict]) -> dict:
+    """What a run records of its trajectory horizon: ``{"rule", "moves" (T of the training map),
+    "longest" (the most moves of any trajectory it showed)}``."""
+    shown = [len(rec["query"][k]["states"]) - 1 for rec in log if rec.get("query") for k in ("a", "b")]
+    return {"rule": str(horizon), "moves": {train.name: horizon.moves(train)},
+            "longest": max(shown) if shown else None}
 
 
 def _worker(spec: RunSpec) -> dict:
@@ -110,13 +128,15 @@ class ExperimentSpec:
     planner: str = "exact"
     equal_band: float = 0.0
     design_space: str = ""  # of MBP+ED and CRED (RunSpec)
+    horizon: str = DEFAULT_HORIZON  # the trajectory horizon rule of every method (RunSpec)
 
     def resolved(self) -> "ExperimentSpec":
         return ExperimentSpec(self.domain, self.users, self.iterations, self.methods, self.seed,
                               self.train_map or DEFAULT_TRAIN_MAP[self.domain],
                               self.test_maps or DEFAULT_TEST_MAPS[self.domain], self.metric_samples,
                               self.model, self.planner, self.equal_band,
-                              check_design_space(self.domain, self.design_space))
+                              check_design_space(self.domain, self.design_space),
+                              parse_horizon(self.horizon).rule)
 
 
 def plan_runs(spec: ExperimentSpec) -> tuple[torch.Tensor, list[RunSpec]]:
@@ -125,7 +145,7 @@ def plan_runs(spec: ExperimentSpec) -> tuple[torch.Tensor, list[RunSpec]]:
     users = ground_truth_weights(dim, num_users=10, seed=spec.seed)[: spec.users]
     runs = [RunSpec(m, spec.train_map, tuple(users[u].tolist()), spec.iterations, spec.seed,
                     tuple(spec.test_maps), u, spec.metric_samples, spec.model, spec.planner, spec.equal_band,
-                    spec.design_space if m in DESIGNING else "")
+                    spec.design_space if m in DESIGNING else "", spec.horizon)
             for u in range(spec.users) for m in spec.methods]
     return users, runs
 
@@ -310,7 +330,8 @@ def _assemble(spec: ExperimentSpec, users: torch.Tensor, results: list, skipped:
         log = [dict(rec) for rec in r["log"]]
         timings.append([rec.pop("seconds") for rec in log])
         out_runs.append({"method": s["method"], "user": s["user"], "true_weights": s["true_weights"],
-                         "networks": r.get("networks", {}), "log": log})
+                         "networks": r.get("networks", {}), "log": log,
+                         **{k: r[k] for k in ("horizon", "budget") if k in r}})
     return {"domain": spec.domain, "train_map": spec.train_map, "test_maps": list(spec.test_maps),
             "methods": [m for m in METHODS if m in spec.methods],
             "config": {**asdict(spec), "users_weights": users.tolist()},

@@ -12,6 +12,7 @@ from typing import Callable
 
 from credtorch.envs.gridworld import GridWorld
 from credtorch.errors import CredError
+from credtorch.planning.horizon import DEFAULT_HORIZON, parse_horizon
 from credtorch.queries.base import QueryGenerator
 from credtorch.queries.counterfactual import Counterfactual
 from credtorch.queries.design import (DesignSpace, EnvironmentDesign, GridLatentDesignSpace,
@@ -158,11 +159,13 @@ def _sha256_cached(path: str, mtime_ns: int, size: int) -> str:
 
 
 def make_generator(method: str, domain: str, train_env=None, planner: str = "exact",
-                   design_space: str = "") -> QueryGenerator:
+                   design_space: str = "", horizon: str = DEFAULT_HORIZON) -> QueryGenerator:
     """The method's query generator; ``planner`` (``exact``, ``learned``, ``checked`` or ``dijkstra``,
     :func:`credtorch.planning.learned.make_planner`) plans its counterfactual and mean-belief routes;
     ``design_space`` (a name of :data:`DESIGN_SPACES`, ``""``: the domain's default) is where MBP+ED and
-    CRED design environments."""
+    CRED design environments; ``horizon`` (a rule of :mod:`credtorch.planning.horizon`, default ``2e``) caps
+    every trajectory it shows, the same for every method."""
+    rule = parse_horizon(horizon)  # a bad rule fails before a checkpoint is read
     if method not in FACTORIES:
         raise CredError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")
     if domain not in DOMAINS:
@@ -173,4 +176,4 @@ def make_generator(method: str, domain: str, train_env=None, planner: str = "exa
     gen = FACTORIES[method](domain, train_env, make_planner(planner, domain) if planner != "exact" else None,
                             design_space)
     gen.name = method
-    return gen
+    return gen.with_horizon(rule)

@@ -15,6 +15,14 @@ exact planner gives the optimal policy ``pi_est``; ``pi_gt`` is the optimal poli
   deterministic rollout from the start under the map's planning model, without the goal reward
   (:func:`credtorch.planning.base.route_returns`: ``sum_t gamma^t (w_true . f_t - c_t)``; ``w_true . Phi``
   under the undiscounted model). It is ``<= 0``: the true policy maximises it among goal-reaching routes.
+- ``paper_reward_difference_pct = -|100 * (w_true . Phi_est - w_true . Phi_gt) / |w_true . Phi_gt||``: the
+  paper's "difference in rewards" (Sec. V-C) scored with the paper's reward ``R_H(xi) = w . Phi(xi)``
+  (Sec. III) of the same two routes, the move cost that every user shares left out. Where the true route
+  maximises ``w . Phi`` (the paper's model; the undiscounted model here) the inner difference is ``<= 0``
+  and this is exactly the paper's formula. Under ``route-cost`` the true route maximises ``w . Phi`` minus
+  the move cost, so a learned route can have *more* ``w . Phi`` (bought with more move cost) and the inner
+  difference either sign; the minus absolute value counts a deviation either way against the learned
+  reward, keeps "higher is better, 0 at best", and equals the paper's value wherever that is ``<= 0``.
 - ``policy_accuracy``: the fraction of states (all but the goal; every state can reach it) where the
   action of ``pi_est`` is optimal for the true reward. Under a finite horizon the optimal policy depends
   on the moves left; "the optimal action at a state" is that of a route *starting* there, i.e. with the
@@ -107,10 +115,11 @@ class PolicyMetrics:
     policy_accuracy: float
     jaccard: float
     per_sample: dict
+    paper_reward_difference_pct: float = float("nan")
 
     def as_dict(self) -> dict[str, float]:
         return {"reward_difference_pct": self.reward_difference_pct, "policy_accuracy": self.policy_accuracy,
-                "jaccard": self.jaccard}
+                "jaccard": self.jaccard, "paper_reward_difference_pct": self.paper_reward_difference_pct}
 
 
 @dataclass(frozen=True)
@@ -161,6 +170,9 @@ def policy_metrics(mdp: TabularMDP, true_w: torch.Tensor, samples: torch.Tensor,
     R = route_returns(ro, w[0])[0]  # [1 + n]
     R_gt, R_est = R[0], R[1:]
     diff = 100.0 * (R_est - R_gt) / R_gt.abs().clamp_min(1e-9)
+    # the paper's: the true reward w . Phi of the same routes, no move cost, as -|.| (module docstring)
+    P = (ro.features[0].to(torch.float64) * w[0]).sum(-1)  # [1 + n]
+    paper = -(100.0 * (P[1:] - P[0]) / P[0].abs().clamp_min(1e-9)).abs()
     # policy accuracy at full horizon
     if not isinstance(policy, ValueIterationPolicy):
         policy = ValueIteration(torch.float64).plan(mdp, w)
@@ -178,4 +190,5 @@ def policy_metrics(mdp: TabularMDP, true_w: torch.Tensor, samples: torch.Tensor,
     union = (vis[1:] | vis[0]).sum(1).double()
     jac = inter / union
     return PolicyMetrics(float(diff.mean()), float(acc.mean()), float(jac.mean()),
-                         {"reward_difference_pct": diff, "policy_accuracy": acc, "jaccard": jac})
+                         {"reward_difference_pct": diff, "policy_accuracy": acc, "jaccard": jac,
+                          "paper_reward_difference_pct": paper}, float(paper.mean()))

@@ -76,7 +76,21 @@ METRIC_NAMES: dict[str, str] = {"reward_difference_pct": "Difference in Rewards 
                                 "jaccard": "Jaccard Similarity"}
 TABLE_HEADERS: dict[str, str] = {"reward_difference_pct": "Diff. in Rewards (↑)",
                                  "policy_accuracy": "Policy Accuracy (↑)",
-                                 "jaccard": "Jaccard Similarity (↑)"}
+                                 "jaccard": "Jaccard Similarity (↑)",
+                                 "paper_reward_difference_pct": "Paper's Diff. in Rewards (↑)"}
+#: The paper's reward difference (:mod:`credtorch.metrics`: ``w . Phi`` alone, no move cost), reported beside
+#: Table I's three metrics where the runs recorded it; the hypotheses are judged on :data:`METRICS` and the
+#: ranking is checked under both reward differences.
+PAPER_METRIC = "paper_reward_difference_pct"
+METRIC_DEFINITIONS: dict[str, str] = {
+    "reward_difference_pct": "100 (R_est - R_gt) / |R_gt| with R the true weights' return under the planning "
+                             "model (w . Phi minus the move cost every user shares), of the optimal routes of "
+                             "a belief sample and of the true weights",
+    PAPER_METRIC: "the paper's (Sec. V-C): 100 (w . Phi_est - w . Phi_gt) / |w . Phi_gt|, the true reward w . Phi "
+                  "of the same two routes without the move cost, as -|.|: under route-cost a learned route can "
+                  "have more w . Phi than the true one (paying more move cost), and a deviation either way counts "
+                  "against it (where the paper's value is <= 0 the two are equal)",
+}
 DOMAIN_NAMES: dict[str, str] = {"gridworld": "GridWorld", "street": "OpenStreetMaps"}
 
 #: Table I of the paper: domain -> method -> metric -> (mean, std), test maps, final iteration.
@@ -560,24 +574,64 @@ def compare_metric(results: dict, metric: str, iteration: int | None = None,
     return stats.compare_with_reference(matrix, OURS, alpha, n_resamples, CONFIDENCE, seed)
 
 
+def table_metrics(results: dict) -> tuple[str, ...]:
+    """Table I's columns: :data:`METRICS`, and :data:`PAPER_METRIC` when any run recorded it."""
+    has = any(PAPER_METRIC in (m or {}) for r in results.get("runs", []) for rec in r.get("log", [])[-1:]
+              for m in (rec.get("metrics") or {}).values())
+    return METRICS + ((PAPER_METRIC,) if has else ())
+
+
+def horizon_note(results: dict) -> str:
+    """One sentence on the trajectory horizon ``T`` the runs share (rule, moves on the training map, the
+    longest trajectory each method showed); empty when the runs did not record it."""
+    runs = [r for r in results.get("runs", []) if r.get("horizon")]
+    if not runs:
+        rule = (results.get("config") or {}).get("horizon")
+        return f"Trajectory horizon T: {rule}." if rule else ""
+    rules = sorted({r["horizon"]["rule"] for r in runs})
+    moves = sorted({n for r in runs for n in r["horizon"]["moves"].values()})
+    longest = {m: max((r["horizon"].get("longest") or 0) for r in runs if r["method"] == m)
+               for m in methods(results) if any(r["method"] == m for r in runs)}
+    return (f"Trajectory horizon T: rule {', '.join(rules)}, {', '.join(map(str, moves))} moves on "
+            f"{results.get('train_map', 'the training map')}; the longest trajectory shown: "
+            + ", ".join(f"{method_name(m)} {n}" for m, n in longest.items()) + ".")
+
+
+def budget_cell(results: dict, method: str) -> str:
+    """The candidates a method scored per query (its runs' recorded ``budget``): ``trajectories / pairs``,
+    with the environments planned exactly when there are several; "–" when not recorded."""
+    b = next((r["budget"] for r in results.get("runs", []) if r["method"] == method and r.get("budget")), None)
+    if not b:
+        return "–"
+    cell = f"{b['trajectories']:,} / {b['pairs']:,}"
+    if b.get("environments", 1) > 1:
+        cell += f" in {b['environments']} envs"
+    if b.get("surrogate_environments"):
+        cell += f" (+ {b['surrogate_environments']} by the surrogate)"
+    return cell
+
+
 def results_table(results: dict, iteration: int | None = None, maps: Sequence[str] | None = None,
                   alpha: float = ALPHA, n_resamples: int = N_RESAMPLES, seed: int = 0) -> str:
     """Markdown in the form of the paper's Table I, with the simulated user as the unit.
 
     Rows: methods; columns: difference in rewards (%), policy accuracy, Jaccard similarity, all
-    "higher is better". Each cell is ``mean [low, high]`` (2 decimals): the mean over users of each
-    user's mean over ``maps`` (default: test maps) at ``iteration`` (default: :func:`final_iteration`),
-    and its 95 % percentile-bootstrap interval over users (``n_resamples`` resamples,
-    ``numpy.random.default_rng(seed)``); "–" if no values. The highest mean per column is bold (ties on
-    the unrounded means: all tied are bold). An asterisk after CRED's cell means CRED differs
-    significantly from every baseline: two-sided paired Wilcoxon signed-rank test over users, Holm's
-    correction over the CRED-vs-baseline comparisons of that metric, adjusted ``p < alpha``. Below the
-    table, one line per metric: Friedman's test across all methods, and per baseline the mean paired
-    difference CRED − baseline with its bootstrap interval and the raw and Holm-adjusted p."""
+    "higher is better", then the paper's difference in rewards (:data:`PAPER_METRIC`, where recorded) and
+    the candidates each method scored per query (:func:`budget_cell`). Each cell is ``mean [low, high]``
+    (2 decimals): the mean over users of each user's mean over ``maps`` (default: test maps) at
+    ``iteration`` (default: :func:`final_iteration`), and its 95 % percentile-bootstrap interval over users
+    (``n_resamples`` resamples, ``numpy.random.default_rng(seed)``); "–" if no values. The highest mean per
+    column is bold (ties on the unrounded means: all tied are bold). An asterisk after CRED's cell means
+    CRED differs significantly from every baseline: two-sided paired Wilcoxon signed-rank test over users,
+    Holm's correction over the CRED-vs-baseline comparisons of that metric, adjusted ``p < alpha``. Above
+    the table: the trajectory horizon (:func:`horizon_note`). Below it, each reward difference's definition
+    and, per metric, Friedman's test across all methods, and per baseline the mean paired difference CRED −
+    baseline with its bootstrap interval and the raw and Holm-adjusted p."""
     if iteration is None:
         iteration = final_iteration(results)
     ms = methods(results)
-    comps = {met: compare_metric(results, met, iteration, maps, alpha, n_resamples, seed) for met in METRICS}
+    cols = table_metrics(results)
+    comps = {met: compare_metric(results, met, iteration, maps, alpha, n_resamples, seed) for met in cols}
     where = "test maps" if maps is None else ", ".join(maps)
     n_maps = len(_maps(results, maps))
     n_users = {m: comps[METRICS[0]].cis[m].n for m in ms}
@@ -585,16 +639,19 @@ def results_table(results: dict, iteration: int | None = None, maps: Sequence[st
              f"[{100 * CONFIDENCE:g} % bootstrap interval over users, {n_resamples:,} resamples, seed {seed}]; "
              f"a user's value is their mean over the {n_maps} {'test ' if maps is None else ''}"
              f"map{'s' if n_maps != 1 else ''} "
-             f"(users: {', '.join(f'{method_name(m)} {n_users[m]}' for m in ms)}).", "",
-             "| Method | " + " | ".join(TABLE_HEADERS[m] for m in METRICS) + " |",
-             "|---|" + "---|" * len(METRICS)]
+             f"(users: {', '.join(f'{method_name(m)} {n_users[m]}' for m in ms)}).", ""]
+    note = horizon_note(results)
+    if note:
+        lines += [note, ""]
+    lines += ["| Method | " + " | ".join(TABLE_HEADERS[m] for m in cols) + " | candidates / query: trajectories / pairs |",
+              "|---|" + "---|" * (len(cols) + 1)]
     best = {}
-    for met in METRICS:
+    for met in cols:
         means = [c.mean for c in comps[met].cis.values() if c.n]
         best[met] = max(means) if means else None
     for m in ms:
         cells = []
-        for met in METRICS:
+        for met in cols:
             ci = comps[met].cis[m]
             cell = _ci(ci)
             if ci.n and best[met] is not None and ci.mean >= best[met] - 1e-12 * max(1.0, abs(best[met])):
@@ -602,6 +659,7 @@ def results_table(results: dict, iteration: int | None = None, maps: Sequence[st
             if m == OURS and comps[met].significant_vs_all:
                 cell += "\\*"
             cells.append(cell)
+        cells.append(budget_cell(results, m))
         lines.append(f"| {method_name(m)} | " + " | ".join(cells) + " |")
     lines.append("")
     k = len([m for m in ms if m != OURS])
@@ -610,7 +668,10 @@ def results_table(results: dict, iteration: int | None = None, maps: Sequence[st
                  f"CRED-vs-baseline comparisons of the metric, adjusted p < {alpha}. Omnibus: Friedman's "
                  "test across all methods, users as blocks.")
     lines.append("")
-    for met in METRICS:
+    for met in cols:
+        if met in METRIC_DEFINITIONS:
+            lines.append(f"- {TABLE_HEADERS[met]}: {METRIC_DEFINITIONS[met]}.")
+    for met in cols:
         c = comps[met]
         s = f"- {TABLE_HEADERS[met]}: Friedman {_friedman_txt(c.friedman)}"
         if c.pairwise:
@@ -831,7 +892,30 @@ def _h3(results: dict, alpha: float, n_resamples: int, seed: int) -> list[str]:
     else:
         out.append(f"Verdict: H3 {_verdict('nsd')} here ({crit}): CRED is significantly above every baseline on "
                    f"{n_sig} of 3 metrics.")
+    if PAPER_METRIC in table_metrics(results):
+        out += ["", ranking_under_both(results, it, alpha, n_resamples, seed)]
     return out
+
+
+def ranking_under_both(results: dict, iteration: int, alpha: float = ALPHA, n_resamples: int = N_RESAMPLES,
+                       seed: int = 0) -> str:
+    """One line: the methods ranked by their mean reward difference under this package's definition and
+    under the paper's (:data:`METRIC_DEFINITIONS`), whether the two rankings agree, and CRED against each
+    baseline under the paper's (paired, Holm)."""
+    ranks = {}
+    for met in ("reward_difference_pct", PAPER_METRIC):
+        c = compare_metric(results, met, iteration, None, alpha, n_resamples, seed)
+        ranks[met] = (sorted((m for m in methods(results) if c.cis[m].n), key=lambda m: -c.cis[m].mean), c)
+    ours, paper = ranks["reward_difference_pct"][0], ranks[PAPER_METRIC][0]
+    c = ranks[PAPER_METRIC][1]
+    txt = (f"Ranking by reward difference (best first): {' > '.join(method_name(m) for m in ours)}; by the "
+           f"paper's: {' > '.join(method_name(m) for m in paper)}"
+           + (" (the same)" if ours == paper else " (they differ)"))
+    if c.pairwise:
+        txt += "; under the paper's, CRED − " + _pairwise_txt(c, 3)
+        if c.worse_than:
+            txt += "; significantly below " + ", ".join(method_name(b) for b in c.worse_than)
+    return txt + "."
 
 
 def _paper_comparison(results: dict, n_resamples: int, seed: int) -> list[str]:
@@ -1092,7 +1176,8 @@ def hypotheses_report(results: dict, h1_iterations: tuple[int, int] = (1, 10), t
              f"Train map: {results.get('train_map', '?')}; test maps: "
              f"{', '.join(results.get('test_maps', [])) or '–'}; final iteration: {fi}; methods: "
              + (", ".join(f"{method_name(m)} ({len(_runs(results, m))} users)" for m in ms) or "none") + "."
-             + _design_space_note(results),
+             + _design_space_note(results)
+             + (" " + horizon_note(results) if horizon_note(results) else ""),
              "",
              f"Statistics: the unit is the simulated user ({len(units)} here); a user's value is their mean over "
              "the test maps (or over iterations, for information gain). Methods are compared paired by user "

@@ -55,6 +55,7 @@ import numpy as np
 
 from credtorch.belief.belief import Belief
 from credtorch.belief.likelihood import ABOUT_EQUAL, PREFER_A, PREFER_B, BoltzmannLikelihood
+from credtorch.planning.horizon import DEFAULT_HORIZON, LEGACY_HORIZON, parse_horizon
 from credtorch.errors import CredError
 from credtorch.loop import LoopConfig, PreferenceLoop, RoundSeeds, describe_query, psi_of
 from credtorch.types import Query
@@ -85,7 +86,9 @@ class SessionConfig:
     ``train_map``: a bundled map's name or an absolute path to a map file; ``method``: one of
     :data:`credtorch.methods.METHODS`; ``seed`` (>= 0): of :class:`~credtorch.loop.RoundSeeds`; ``rounds``:
     answers to ask for; ``equal_band``: ``delta`` of the weak-preference likelihood (0: "about equal" is
-    not accepted); ``temperature``: ``tau`` of the likelihood; ``model``: the planning model.
+    not accepted); ``temperature``: ``tau`` of the likelihood; ``model``: the planning model; ``horizon``:
+    the trajectory horizon rule of the routes shown (:mod:`credtorch.planning.horizon`; a session stored
+    before it was a setting has ``S-1``, the rule its routes were made with).
     """
 
     train_map: str
@@ -95,8 +98,10 @@ class SessionConfig:
     equal_band: float = DEFAULT_EQUAL_BAND
     temperature: float = 1.0
     model: str = "route-cost"
+    horizon: str = DEFAULT_HORIZON
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "horizon", parse_horizon(self.horizon).rule)
         from credtorch.envs.mdp import MODELS
         from credtorch.methods import METHODS
 
@@ -142,7 +147,7 @@ def read_config(folder: str | Path) -> SessionConfig | None:
     if not isinstance(data, dict) or data.get("format") != FORMAT or not isinstance(data.get("config"), dict):
         raise CredError(f"{path}: not a session file of cred ask (format {FORMAT})")
     known = {f.name for f in fields(SessionConfig)}
-    cfg = data["config"]
+    cfg = {"horizon": LEGACY_HORIZON, **data["config"]}
     try:
         return SessionConfig(**{k: v for k, v in cfg.items() if k in known})
     except TypeError as e:
@@ -211,7 +216,8 @@ class Session:
         self.env = load_environment(config.train_map)
         self.train = self.env.to_mdp().with_model(config.model)
         domain = self.train.meta.get("domain", "gridworld")
-        self.loop = PreferenceLoop(make_generator(config.method, domain, self.env), self.train,
+        parse_horizon(config.horizon).moves(self.train)  # a horizon the goal cannot be reached in: one line
+        self.loop = PreferenceLoop(make_generator(config.method, domain, self.env, horizon=config.horizon), self.train,
                                    RoundSeeds(config.seed), LoopConfig(config.rounds))
         prior = Belief.prior(self.train.feature_dim, self.loop.generator_for(0, "prior"),
                              likelihood=config.likelihood)
@@ -479,6 +485,7 @@ class Session:
                           "iterations": c.rounds, "seed": c.seed, "test_maps": [], "user": None,
                           "metric_samples": LoopConfig().metric_samples, "model": c.model,
                           "equal_band": c.equal_band, "temperature": c.temperature, "session": FORMAT,
+                          "horizon": c.horizon,
                           "feature_names": list(self.feature_names)},
                "log": self._records}
         write_atomic(self.folder / RUN_FILE, json.dumps(run, indent=1))
@@ -626,10 +633,13 @@ def session_config(args) -> SessionConfig:
             raise CredError(f"{folder} holds no session yet: start one with --map and --method")
         return SessionConfig(args.map, args.method, 0 if args.seed is None else args.seed,
                              DEFAULT_ROUNDS if args.rounds is None else args.rounds,
-                             DEFAULT_EQUAL_BAND if args.equal_band is None else args.equal_band)
+                             DEFAULT_EQUAL_BAND if args.equal_band is None else args.equal_band,
+                             horizon=DEFAULT_HORIZON if args.horizon is None else args.horizon)
     given = {"train_map": None if args.map is None else SessionConfig.map_key(args.map), "method": args.method,
-             "seed": args.seed, "equal_band": args.equal_band}
-    options = {"train_map": "--map", "method": "--method", "seed": "--seed", "equal_band": "--equal-band"}
+             "seed": args.seed, "equal_band": args.equal_band,
+             "horizon": None if args.horizon is None else parse_horizon(args.horizon).rule}
+    options = {"train_map": "--map", "method": "--method", "seed": "--seed", "equal_band": "--equal-band",
+               "horizon": "--horizon"}
     for key, value in given.items():
         if value is not None and value != getattr(stored, key):
             raise CredError(f"the session in {folder} was started with {options[key]} {getattr(stored, key)}, "
@@ -734,6 +744,9 @@ def add_session_arguments(p) -> None:
     p.add_argument("--equal-band", type=_band, metavar="DELTA",
                    help=f"weak-preference threshold: how much better (in reward) a route must be not to be "
                         f"'about equal' (default {DEFAULT_EQUAL_BAND}; 0 turns '=' off)")
+    p.add_argument("--horizon", metavar="RULE",
+                   help=f"the most moves of a route shown, for a new session: 2e (default: twice the goal "
+                        f"eccentricity), shortest, S-1 or a number of moves")
 
 
 def register(groups: dict) -> None:

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import torch
 
 from credtorch.envs.mdp import MDPBatch, TabularMDP
+from credtorch.planning.horizon import Horizon
 from credtorch.types import Trajectory
 
 
@@ -107,11 +108,17 @@ class Rollouts:
         return out[:, :S]
 
 
-def rollout(policy: Policy) -> Rollouts:
-    """Roll every policy out from the start for at most its environment's horizon, stopping at the goal."""
+def rollout(policy: Policy, horizon: "Horizon | None" = None) -> Rollouts:
+    """Roll every policy out from the start for at most ``T`` moves, stopping at the goal.
+
+    ``horizon``: the trajectory horizon rule (:class:`~credtorch.planning.horizon.Horizon`) whose ``T`` of
+    each map caps the rollouts shown as queries; ``None``: the planner's own bound ``batch.horizon``
+    (``S - 1`` under ``route-cost``, which no optimal route reaches), for routes that are not shown to a
+    person (the metrics, training data)."""
     batch = policy.batch
     E, B = policy.batch_shape
-    T = int(batch.horizon.max())
+    cap = batch.horizon if horizon is None else horizon.of_batch(batch)  # [E]
+    T = int(cap.max())
     ar_e = torch.arange(E).view(E, 1).expand(E, B)
     s = batch.start.view(E, 1).expand(E, B).clone()
     done = s == batch.goal.view(E, 1)
@@ -121,7 +128,7 @@ def rollout(policy: Policy) -> Rollouts:
     feats = torch.zeros(E, B, batch.feature_dim, dtype=torch.float64)
     length = torch.zeros(E, B, dtype=torch.long)
     for t in range(T):
-        steps_left = batch.horizon - t  # [E]
+        steps_left = cap - t  # [E]
         live = ~done & (steps_left.view(E, 1) > 0)
         if not live.any():
             break

@@ -17,6 +17,7 @@ from credtorch.belief.belief import Belief
 from credtorch.envs.mdp import MDPBatch, TabularMDP
 from credtorch.metrics import evenly_spaced
 from credtorch.planning.base import Rollouts
+from credtorch.planning.horizon import Horizon, parse_horizon
 from credtorch.queries.information import most_informative, pair_indices
 from credtorch.types import Query
 
@@ -29,9 +30,24 @@ class InformationConfig:
 
 
 class QueryGenerator(ABC):
-    """Proposes queries: ``propose(belief, mdp, rng)``, or one per environment of a batch."""
+    """Proposes queries: ``propose(belief, mdp, rng)``, or one per environment of a batch.
+
+    ``horizon``: the trajectory horizon rule (:mod:`credtorch.planning.horizon`) that caps every trajectory
+    the generator shows, in every environment it asks in; set it with :meth:`with_horizon`.
+    """
 
     name: str = "generator"
+    horizon: Horizon = Horizon()
+
+    def with_horizon(self, horizon: "Horizon | str") -> "QueryGenerator":
+        """Set the trajectory horizon (a rule or its text) and return ``self``."""
+        self.horizon = parse_horizon(horizon)
+        return self
+
+    def budget(self) -> dict:
+        """The candidates scored per query: ``{"trajectories", "pairs", "environments"}`` (trajectories and
+        pairs scored by exact planning and the information gain, summed over the environments)."""
+        return {}
 
     @abstractmethod
     def propose_batch(self, belief: Belief, batch: MDPBatch, rng: torch.Generator) -> list[Query]:
@@ -39,6 +55,13 @@ class QueryGenerator(ABC):
 
     def propose(self, belief: Belief, mdp: TabularMDP | MDPBatch, rng: torch.Generator) -> Query:
         return self.propose_batch(belief, MDPBatch.of(mdp), rng)[0]
+
+
+def candidate_budget(trajectories: int, environments: int = 1) -> dict:
+    """``{"trajectories", "pairs", "environments"}`` of a generator that scores every pair of
+    ``trajectories`` rollouts in each of ``environments`` environments."""
+    return {"trajectories": trajectories * environments,
+            "pairs": trajectories * (trajectories - 1) // 2 * environments, "environments": environments}
 
 
 def best_pairs_of_rollouts(ro: Rollouts, belief: Belief, info: InformationConfig) -> list[Query]:

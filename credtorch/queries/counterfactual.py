@@ -3,7 +3,8 @@
 1. Sample ``N`` weights ``w_1..w_N`` from the belief (uniformly among its samples).
 2. Keep the ``M`` most diverse by cosine distance, chosen sequentially: start from ``w_1``, then add the
    weight whose largest cosine similarity to the chosen ones is smallest (farthest-point selection).
-3. Plan exactly for each kept weight ("what if ``w_k`` were the true reward?") and roll out its policy.
+3. Plan exactly for each kept weight ("what if ``w_k`` were the true reward?") and roll out its policy
+   for at most the trajectory horizon ``T`` (:mod:`credtorch.planning.horizon`).
 4. Score every pair of the ``M`` trajectories by information gain (Eq. 2) and return the best pair.
 """
 
@@ -16,7 +17,7 @@ import torch
 from credtorch.belief.belief import Belief
 from credtorch.envs.mdp import MDPBatch
 from credtorch.planning import Planner, ValueIteration, rollout
-from credtorch.queries.base import InformationConfig, QueryGenerator, best_pairs_of_rollouts
+from credtorch.queries.base import InformationConfig, QueryGenerator, best_pairs_of_rollouts, candidate_budget
 from credtorch.types import Query
 
 
@@ -67,5 +68,8 @@ class Counterfactual(QueryGenerator):
 
     def queries_for_weights(self, belief: Belief, batch: MDPBatch, w: torch.Tensor) -> list[Query]:
         """Steps 3-4 with given counterfactual weights ``w`` ``[M, D]``: the best pair in each environment."""
-        ro = rollout(self.planner.plan(batch, w))
+        ro = rollout(self.planner.plan(batch, w), self.horizon)
         return best_pairs_of_rollouts(ro, belief, self.config.info)
+
+    def budget(self) -> dict:
+        return candidate_budget(self.config.num_diverse)

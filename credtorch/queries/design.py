@@ -173,6 +173,23 @@ class _Designer(QueryGenerator):
         self.name = f"{inner.name}-ed"
         self.last_trace: list[float] = []
 
+    @property
+    def horizon(self):  # the inner generator's: its trajectories are the ones shown, in designed environments
+        return self.inner.horizon
+
+    @horizon.setter
+    def horizon(self, value) -> None:
+        self.inner.horizon = value
+
+    def exact_environments(self) -> int:
+        """How many environments each design plans exactly with the inner generator."""
+        raise NotImplementedError
+
+    def budget(self) -> dict:
+        inner = self.inner.budget()
+        n = self.exact_environments()
+        return {"trajectories": inner["trajectories"] * n, "pairs": inner["pairs"] * n, "environments": n}
+
     def propose_batch(self, belief: Belief, batch: MDPBatch, rng: torch.Generator) -> list[Query]:
         # the environment is designed, so the given one only fixes how many queries are wanted
         return [self.design(belief, rng) for _ in range(batch.num_envs)]
@@ -210,6 +227,9 @@ class EnvironmentDesign(_Designer):
     def __init__(self, inner: QueryGenerator, space: DesignSpace,
                  config: EnvironmentDesignConfig = EnvironmentDesignConfig()) -> None:
         super().__init__(inner, space, config)
+
+    def exact_environments(self) -> int:
+        return self.config.num_initial + self.config.bo_iterations
 
     def design(self, belief: Belief, rng: torch.Generator) -> Query:
         from botorch.acquisition import UpperConfidenceBound
@@ -323,6 +343,17 @@ class SurrogateDesign(_Designer):
         psi = phi[:, pairs[:, 0]] - phi[:, pairs[:, 1]]  # [S, P, D]
         S, P, D = psi.shape
         return information_gain(psi.reshape(S * P, D), samples, likelihood).view(S, P).amax(dim=1)
+
+    def exact_environments(self) -> int:
+        return self.config.exact_checks + self.config.exact_checks // 2
+
+    def budget(self) -> dict:
+        """As :meth:`_Designer.budget`, plus what the surrogate scores: ``surrogate_environments`` (the
+        screened Sobol points and the refined starts) of ``surrogate_pairs`` pairs each."""
+        cfg = self.config
+        k = cfg.surrogate_weights
+        return {**super().budget(), "surrogate_environments": cfg.screen + cfg.starts,
+                "surrogate_pairs": k * (k - 1) // 2}
 
     def design(self, belief: Belief, rng: torch.Generator) -> Query:
         W, cand = self.candidates(belief, rng)

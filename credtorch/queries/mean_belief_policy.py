@@ -1,6 +1,6 @@
 """MBP: the mean-belief policy (Christiano et al. 2017; the paper's baseline MBP). The optimal policy of
 the belief mean ``E[w]``, taking a uniformly random valid action with probability ``epsilon`` (0.25 in
-the paper), is rolled out ``num_rollouts`` times; the most informative pair of its rollouts is asked.
+the paper), is rolled out ``num_rollouts`` times for at most the trajectory horizon ``T``; the most informative pair of its rollouts is asked.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from credtorch.belief.belief import Belief
 from credtorch.envs.mdp import MDPBatch
 from credtorch.planning import Planner, ValueIteration
 from credtorch.planning.base import EpsilonGreedy, rollout
-from credtorch.queries.base import InformationConfig, QueryGenerator, best_pairs_of_rollouts
+from credtorch.queries.base import InformationConfig, QueryGenerator, best_pairs_of_rollouts, candidate_budget
 from credtorch.types import Query
 
 
@@ -35,4 +35,7 @@ class MeanBeliefPolicy(QueryGenerator):
     def propose_batch(self, belief: Belief, batch: MDPBatch, rng: torch.Generator) -> list[Query]:
         w = belief.mean().view(1, 1, -1).expand(batch.num_envs, self.config.num_rollouts, -1)  # [E, K, D]
         policy = EpsilonGreedy(self.planner.plan(batch, w), self.config.epsilon, rng)
-        return best_pairs_of_rollouts(rollout(policy), belief, self.config.info)
+        return best_pairs_of_rollouts(rollout(policy, self.horizon), belief, self.config.info)
+
+    def budget(self) -> dict:
+        return candidate_budget(self.config.num_rollouts)

@@ -1,6 +1,6 @@
 """RR: mutual information maximised over pairs from a pool of random-rollout trajectories (Erdem et al.
 2020; the paper's baseline RR). The pool is generated once per environment, from uniformly random valid
-actions for up to the horizon (no constraint that a trajectory reaches the goal, as in the paper), and
+actions for up to the trajectory horizon ``T`` (:mod:`credtorch.planning.horizon`; no constraint that a trajectory reaches the goal, as in the paper), and
 reused at every iteration, as "pre-generated trajectories" are.
 """
 
@@ -13,7 +13,7 @@ import torch
 from credtorch.belief.belief import Belief
 from credtorch.envs.mdp import MDPBatch
 from credtorch.planning.base import RandomPolicy, rollout
-from credtorch.queries.base import InformationConfig, QueryGenerator, best_pairs_of_rollouts
+from credtorch.queries.base import InformationConfig, QueryGenerator, best_pairs_of_rollouts, candidate_budget
 from credtorch.types import Query
 
 
@@ -35,5 +35,8 @@ class RandomRollouts(QueryGenerator):
     def propose_batch(self, belief: Belief, batch: MDPBatch, rng: torch.Generator) -> list[Query]:
         key = tuple(id(m) for m in batch.mdps)
         if key not in self._pools:  # the pre-generated pool of this environment
-            self._pools[key] = (batch, rollout(RandomPolicy(batch, self.config.pool_size, rng)))
+            self._pools[key] = (batch, rollout(RandomPolicy(batch, self.config.pool_size, rng), self.horizon))
         return best_pairs_of_rollouts(self._pools[key][1], belief, self.config.info)
+
+    def budget(self) -> dict:
+        return candidate_budget(self.config.pool_size)

@@ -1,0 +1,185 @@
+"""The trajectory horizon ``T`` (credtorch.planning.horizon): one rule for every method's trajectories.
+
+The rules are checked against hand counts on small maps, every method's queries (in the training map and
+in designed environments) against ``T``, and RR in particular: its random walks must stop at ``T``, not at
+the planner's own bound ``S - 1``.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from credtorch.belief import Belief
+from credtorch.cli import main
+from credtorch.envs import GridWorld, load_environment
+from credtorch.errors import CredError
+from credtorch.methods import METHODS, make_generator
+from credtorch.planning import RandomPolicy, ValueIteration, rollout
+from credtorch.planning.horizon import Horizon, parse_horizon
+
+
+def line_map(n: int) -> GridWorld:
+    """A 1 x n corridor, start at the left end, goal at the right: fewest moves n - 1, eccentricity n - 1."""
+    return GridWorld("line", np.zeros((1, n), dtype=int), (0, 0), (0, n - 1))
+
+
+def test_rules_by_hand(tiny_grid):
+    mdp = tiny_grid.to_mdp()  # 3 x 3, goal in a corner: eccentricity 4, fewest moves from the start 4
+    assert Horizon("2e").moves(mdp) == 8
+    assert Horizon("shortest").moves(mdp) == 4
+    assert Horizon("S-1").moves(mdp) == 8
+    assert Horizon("6").moves(mdp) == 6
+    # a goal in the middle of the corridor: e = 3 (from the right end), fewest moves from the start 2
+    mid = GridWorld("mid", np.zeros((1, 6), dtype=int), (0, 0), (0, 2)).to_mdp()
+    assert (Horizon("2e").moves(mid), Horizon("shortest").moves(mid), Horizon("S-1").moves(mid)) == (6, 2, 5)
+    big = load_environment("arid_highlands").to_mdp()
+    assert (Horizon("2e").moves(big), Horizon("shortest").moves(big), Horizon("S-1").moves(big)) == (56, 28, 224)
+
+
+def test_finite_horizon_models_cap_at_the_planners_horizon():
+    mdp = line_map(5).to_mdp().with_model("undiscounted")  # its planner looks 2 e = 8 moves ahead
+    assert mdp.horizon == 8
+    assert Horizon("30").moves(mdp) == 8
+    assert Horizon("6").moves(mdp) == 6
+
+
+@pytest.mark.parametrize("text", ["0", "-3", "2x", "", "longest"])
+def test_bad_rules_are_credErrors(text):
+    with pytest.raises(CredError, match="unknown horizon"):
+        parse_horizon(text)
+
+
+def test_parse_normalises():
+    assert parse_horizon(None).rule == "2e"
+    assert parse_horizon("030").rule == "30"
+    assert parse_horizon("s-1").rule == "S-1"
+    assert parse_horizon(7).rule == "7"
+
+
+def test_a_horizon_shorter_than_the_goal_is_refused():
+    with pytest.raises(CredError, match="horizon 3 is shorter than the 4 moves the goal needs"):
+        Horizon("3").moves(line_map(5).to_mdp())
+
+
+def test_rollout_caps_at_T_and_still_stops_at_the_goal():
+    mdp = load_environment("arid_highlands").to_mdp()
+    g = torch.Generator().manual_seed(0)
+    walks = rollout(RandomPolicy(mdp_batch(mdp), 50, g), Horizon("30"))
+    assert int(walks.length.max()) == 30 and walks.states.shape[-1] == 31
+    route = rollout(ValueIteration(torch.float64).plan(mdp, torch.zeros(1, 4, dtype=torch.float64)), Horizon("2e"))
+    assert bool(route.reached_goal.all()) and int(route.length[0, 0]) == 28  # the goal comes first
+    brick = torch.tensor([[0.99, 0.0, 0.0, 0.0]], dtype=torch.float64)  # its optimal route detours: 38 moves
+    full = rollout(ValueIteration(torch.float64).plan(mdp, brick))
+    cut = rollout(ValueIteration(torch.float64).plan(mdp, brick), Horizon("shortest"))
+    assert int(full.length[0, 0]) == 38 and bool(full.reached_goal[0, 0])
+    assert int(cut.length[0, 0]) == 28 and not bool(cut.reached_goal[0, 0])
+    # the cut route is the full one's first 28 moves, and its features are theirs (one entered cell a move)
+    assert torch.equal(cut.states[0, 0], full.states[0, 0, :29])
+    assert float(cut.features[0, 0].sum()) == 28.0
+
+
+def mdp_batch(mdp):
+    from credtorch.envs.mdp import MDPBatch
+
+    return MDPBatch.of(mdp)
+
+
+def test_rr_walks_run_to_T_not_to_the_planners_bound():
+    """RR's pool on the 15 x 15 training map: random walks almost never reach the goal, so most run the whole
+    horizon; under ``2e`` that is 56 moves, the planner's bound would give 224."""
+    mdp = load_environment("arid_highlands").to_mdp()
+    belief = Belief.prior(4, torch.Generator().manual_seed(1))
+    for rule, T in (("2e", 56), ("shortest", 28), ("S-1", 224)):
+        rr = make_generator("rr", "gridworld", horizon=rule)
+        q = rr.propose(belief, mdp, torch.Generator().manual_seed(2))
+        pool = next(iter(rr._pools.values()))[1]
+        assert int(pool.length.max()) == T, rule
+        assert max(len(q.a.actions), len(q.b.actions)) <= T
+
+
+@pytest.mark.parametrize("domain, train", [("gridworld", "arid_highlands"), ("street", "street_3x3")])
+@pytest.mark.parametrize("rule", ["shortest", "2e"])
+def test_no_method_shows_a_trajectory_longer_than_T(domain, train, rule):
+    """Every method's query, in the training map or in the environment it designed, is at most ``T`` moves
+    of the map it is shown in."""
+    env = load_environment(train)
+    mdp = env.to_mdp()
+    belief = Belief.prior(mdp.feature_dim, torch.Generator().manual_seed(3))
+    for method in METHODS:
+        gen = make_generator(method, domain, env, horizon=rule)
+        assert gen.horizon.rule == rule
+        q = gen.propose(belief, mdp, torch.Generator().manual_seed(4))
+        T = Horizon(rule).moves(q.env)
+        assert max(len(q.a.actions), len(q.b.actions)) <= T, (method, rule)
+        assert len(q.a.states) == len(q.a.actions) + 1
+
+
+def test_designers_pass_the_horizon_to_the_generator_inside():
+    gen = make_generator("cred", "gridworld", horizon="shortest")
+    assert gen.inner.horizon.rule == "shortest"
+    gen.with_horizon("17")
+    assert gen.inner.horizon.rule == "17" and gen.horizon.rule == "17"
+
+
+def test_candidate_budgets():
+    b = {m: make_generator(m, "gridworld").budget() for m in METHODS}
+    assert b["rr"] == {"trajectories": 100, "pairs": 4950, "environments": 1}
+    assert b["mbp"] == b["cr"] == {"trajectories": 20, "pairs": 190, "environments": 1}
+    assert b["mbp-ed"] == {"trajectories": 400, "pairs": 3800, "environments": 20}  # 16 Sobol + 4 BO steps
+    assert b["cred"]["environments"] == 18 and b["cred"]["pairs"] == 18 * 190
+
+
+def test_stored_runs_without_a_horizon_are_legacy_runs():
+    """A run stored before the horizon was a setting rolled RR out to ``S - 1``: it resumes as ``S-1``."""
+    from dataclasses import asdict
+
+    from credtorch.experiment import SPEC_DEFAULTS, RunSpec
+
+    spec = RunSpec("rr", "arid_highlands", (0.1, 0.2, 0.3, 0.1), 2, 0)
+    assert spec.horizon == "2e"
+    old = {k: v for k, v in asdict(spec).items() if k != "horizon"}
+    assert {**SPEC_DEFAULTS, **old}["horizon"] == "S-1"
+
+
+def test_cli_records_the_horizon(capsys, tmp_path):
+    out = tmp_path / "u0"
+    code = main(["run", "--map", "arid_highlands", "--method", "rr", "--true-weights", "-0.4,0.2,-0.4,0.1",
+                 "--iterations", "2", "--test-map", "crossroads_pass", "--quiet", "--horizon", "40",
+                 "--out", str(out)])
+    capsys.readouterr()
+    assert code == 0
+    run = json.loads((out / "run.json").read_text())
+    assert run["config"]["horizon"] == "40"
+    assert run["horizon"] == {"rule": "40", "moves": {"arid_highlands": 40}, "longest": 40}
+    assert run["budget"]["pairs"] == 4950
+
+
+@pytest.mark.parametrize("value, message", [("5", "horizon 5 is shorter than the 28 moves the goal needs"),
+                                            ("many", "unknown horizon 'many'")])
+def test_cli_bad_horizon_is_one_line(capsys, tmp_path, value, message):
+    out = tmp_path / "u0"
+    code = main(["run", "--map", "arid_highlands", "--method", "cr", "--true-weights", "-0.4,0.2,-0.4,0.1",
+                 "--iterations", "1", "--quiet", "--horizon", value, "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and message in err and err.count("\n") == 1, err
+    assert not (out / "run.json").exists()
+
+
+def test_sessions_record_the_horizon_and_old_ones_read_as_legacy(tmp_path):
+    from credtorch.session import CONFIG_FILE, SessionConfig, read_config
+
+    assert SessionConfig("arid_highlands", "cr").horizon == "2e"
+    assert SessionConfig("arid_highlands", "cr", horizon="s-1").horizon == "S-1"
+    (tmp_path / CONFIG_FILE).write_text(json.dumps({"format": _format(), "config": {
+        "train_map": "arid_highlands", "method": "cr", "seed": 0, "rounds": 3}}))
+    assert read_config(tmp_path).horizon == "S-1"
+
+
+def _format():
+    from credtorch.session import FORMAT
+
+    return FORMAT
