@@ -63,7 +63,9 @@ def run_seeds(seed: int, user: int) -> tuple[int, int]:
 
 
 def execute_run(spec: RunSpec, on_iteration: Callable | None = None) -> tuple[dict, Belief]:
-    """Run one spec; returns ``({"spec", "domain", "log", "networks", "horizon", "budget"}, final belief)``,
+    """Run one spec; returns ``({"spec", "domain", "log", "networks", "horizon", "budget", "final_samples"},
+    final belief)``, ``final_samples`` the ``metric_samples`` evenly strided samples of the final belief that
+    its last metrics were computed on ``[n, D]``,
     ``networks`` the fingerprints of the checkpoints that decided it
     (:func:`credtorch.methods.network_fingerprints`, taken before the run starts), ``horizon`` the trajectory
     horizon (:func:`horizon_record`) and ``budget`` the candidates the method scores per query
@@ -86,8 +88,12 @@ def execute_run(spec: RunSpec, on_iteration: Callable | None = None) -> tuple[di
     belief, log = active_preference_learning(
         generator, user, belief, train, rng, LoopConfig(spec.iterations, spec.metric_samples),
         eval_maps={train.name: train, **test}, true_w=true_w, on_iteration=on_iteration)
+    from credtorch.metrics import evenly_spaced
+
     return {"spec": asdict(spec), "domain": domain, "log": log, "networks": networks,
-            "horizon": horizon_record(horizon, train, log), "budget": generator.budget()}, belief
+            "horizon": horizon_record(horizon, train, log), "budget": generator.budget(),
+            # the belief samples the final metrics used, so that a map added later is scored on the same ones
+            "final_samples": evenly_spaced(belief.samples, spec.metric_samples).tolist()}, belief
 
 
 def horizon_record(horizon, train, log: Sequence[dict]) -> dict:
@@ -331,7 +337,7 @@ def _assemble(spec: ExperimentSpec, users: torch.Tensor, results: list, skipped:
         timings.append([rec.pop("seconds") for rec in log])
         out_runs.append({"method": s["method"], "user": s["user"], "true_weights": s["true_weights"],
                          "networks": r.get("networks", {}), "log": log,
-                         **{k: r[k] for k in ("horizon", "budget") if k in r}})
+                         **{k: r[k] for k in ("horizon", "budget", "final_samples") if k in r}})
     return {"domain": spec.domain, "train_map": spec.train_map, "test_maps": list(spec.test_maps),
             "methods": [m for m in METHODS if m in spec.methods],
             "config": {**asdict(spec), "users_weights": users.tolist()},
