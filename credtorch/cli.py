@@ -300,7 +300,8 @@ def cmd_run(args) -> int:
     with_equal_band(BoltzmannLikelihood(), args.equal_band)  # a bad band fails before the run
     spec = RunSpec(method, args.map, tuple(w.tolist()), args.iterations, args.seed, tests, model=args.model,
                    planner=args.planner, equal_band=args.equal_band,
-                   design_space=space if method in DESIGNING else "", horizon=parse_horizon(args.horizon).rule)
+                   design_space=space if method in DESIGNING else "", horizon=parse_horizon(args.horizon).rule,
+                   diversity=args.diversity if method in ("cr", "cred") else "cosine")
     parse_horizon(spec.horizon).moves(mdp)  # a horizon the goal cannot be reached in fails before the run
     state = {"config": asdict_spec(spec), "log": []}
 
@@ -419,6 +420,8 @@ def cmd_experiment(args) -> int:
                             f"{DESIGN_SPACES[args.design_space]}")
         check_design_space(args.domain, args.design_space)
     horizon = parse_horizon(args.horizon).rule
+    if args.candidates and args.candidates < 2:
+        raise CredError(f"--candidates must be at least 2 (a query is a pair), got {args.candidates}")
     box = _box_iterations(args.box_iterations, iterations)
     out = _out_dir(args.out)
     domains = ("gridworld", "street") if args.domain == "both" else (args.domain,)
@@ -428,7 +431,8 @@ def cmd_experiment(args) -> int:
         for seed in seeds:
             specs.append(ExperimentSpec(domain, users, iterations, methods or ExperimentSpec(domain).methods, seed,
                                         model=args.model, planner=args.planner, equal_band=args.equal_band,
-                                        design_space=args.design_space, horizon=horizon))
+                                        design_space=args.design_space, horizon=horizon,
+                                        candidates=args.candidates, diversity=args.diversity))
             folders.append(dest / f"seed{seed}" if args.seeds is not None else dest)
     for f in folders:
         f.mkdir(parents=True, exist_ok=True)
@@ -658,6 +662,19 @@ def horizon_argument(p) -> None:
                         "count), S-1 (states minus one, the planner's own bound), or a number of moves")
 
 
+def candidates_argument(p) -> None:
+    p.add_argument("--candidates", type=int, default=0, metavar="N",
+                   help="every method scores N candidate trajectories per query: RR's pool of random walks, "
+                        "MBP's rollouts, CR's counterfactual weights (also inside MBP+ED and CRED); default: each "
+                        "method's own (RR 100, MBP 20, CR 20)")
+
+
+def diversity_argument(p) -> None:
+    p.add_argument("--diversity", choices=("cosine", "routes"), default="cosine",
+                   help="how CR and CRED pick their counterfactual weights among those drawn: cosine (the "
+                        "paper's, default) or routes (one weight per distinct optimal route first)")
+
+
 def _model_argument(p) -> None:
     from credtorch.envs.mdp import MODELS
 
@@ -720,6 +737,7 @@ def build_parser() -> argparse.ArgumentParser:
     _equal_band_argument(r)
     _design_space_argument(r)
     horizon_argument(r)
+    diversity_argument(r)
     r.set_defaults(func=cmd_run)
 
     e = sub.add_parser("evaluate", help="the metrics of a run's final belief on maps")
@@ -752,6 +770,8 @@ def build_parser() -> argparse.ArgumentParser:
     _equal_band_argument(x)
     _design_space_argument(x)
     horizon_argument(x)
+    candidates_argument(x)
+    diversity_argument(x)
     x.add_argument("--quick", action="store_true", help="3 users, 10 iterations: a few minutes")
     x.add_argument("--out", required=True, help="results folder; each finished run is kept in "
                                                 "OUT[/DOMAIN][/seed<S>]/runs/, and the same command again "

@@ -48,12 +48,17 @@ class RunSpec:
     design_space: str = ""
     # the trajectory horizon rule (credtorch.planning.horizon) that caps every trajectory the method shows
     horizon: str = DEFAULT_HORIZON
+    # > 0: every method scores this many candidate trajectories per query (credtorch.methods.with_candidates)
+    candidates: int = 0
+    # how CR and CRED pick their counterfactual weights (credtorch.queries.counterfactual.DIVERSITY_RULES)
+    diversity: str = "cosine"
 
 
 #: Spec fields added after runs were stored, with the value every older run had: a stored run without
 #: them is the same run as a spec with these values (so a rerun still resumes it). Runs stored before the
 #: horizon was a setting rolled out to the planner's bound, ``S - 1`` under ``route-cost``.
-SPEC_DEFAULTS = {"planner": "exact", "equal_band": 0.0, "design_space": "", "horizon": LEGACY_HORIZON}
+SPEC_DEFAULTS = {"planner": "exact", "equal_band": 0.0, "design_space": "", "horizon": LEGACY_HORIZON,
+                 "candidates": 0, "diversity": "cosine"}
 
 
 def run_seeds(seed: int, user: int) -> tuple[int, int]:
@@ -83,7 +88,8 @@ def execute_run(spec: RunSpec, on_iteration: Callable | None = None) -> tuple[di
     horizon = parse_horizon(spec.horizon)
     horizon.moves(train)  # a horizon the training map's goal cannot be reached in fails before the run
     generator = make_generator(spec.method, domain, train_env, planner=spec.planner,
-                               design_space=spec.design_space, horizon=horizon)
+                               design_space=spec.design_space, horizon=horizon, candidates=spec.candidates,
+                               diversity=spec.diversity)
     belief = Belief.prior(train.feature_dim, rng, likelihood=likelihood)
     belief, log = active_preference_learning(
         generator, user, belief, train, rng, LoopConfig(spec.iterations, spec.metric_samples),
@@ -135,6 +141,8 @@ class ExperimentSpec:
     equal_band: float = 0.0
     design_space: str = ""  # of MBP+ED and CRED (RunSpec)
     horizon: str = DEFAULT_HORIZON  # the trajectory horizon rule of every method (RunSpec)
+    candidates: int = 0  # candidate trajectories per query of every method, 0: each one's default (RunSpec)
+    diversity: str = "cosine"  # CR's and CRED's rule for counterfactual weights (RunSpec)
 
     def resolved(self) -> "ExperimentSpec":
         return ExperimentSpec(self.domain, self.users, self.iterations, self.methods, self.seed,
@@ -142,7 +150,7 @@ class ExperimentSpec:
                               self.test_maps or DEFAULT_TEST_MAPS[self.domain], self.metric_samples,
                               self.model, self.planner, self.equal_band,
                               check_design_space(self.domain, self.design_space),
-                              parse_horizon(self.horizon).rule)
+                              parse_horizon(self.horizon).rule, int(self.candidates), self.diversity)
 
 
 def plan_runs(spec: ExperimentSpec) -> tuple[torch.Tensor, list[RunSpec]]:
@@ -151,7 +159,8 @@ def plan_runs(spec: ExperimentSpec) -> tuple[torch.Tensor, list[RunSpec]]:
     users = ground_truth_weights(dim, num_users=10, seed=spec.seed)[: spec.users]
     runs = [RunSpec(m, spec.train_map, tuple(users[u].tolist()), spec.iterations, spec.seed,
                     tuple(spec.test_maps), u, spec.metric_samples, spec.model, spec.planner, spec.equal_band,
-                    spec.design_space if m in DESIGNING else "", spec.horizon)
+                    spec.design_space if m in DESIGNING else "", spec.horizon, spec.candidates,
+                    spec.diversity if m in ("cr", "cred") else "cosine")
             for u in range(spec.users) for m in spec.methods]
     return users, runs
 

@@ -158,13 +158,51 @@ def _sha256_cached(path: str, mtime_ns: int, size: int) -> str:
         return hashlib.sha256(f.read()).hexdigest()
 
 
+def with_candidates(gen: QueryGenerator, n: int) -> QueryGenerator:
+    """``gen`` scoring ``n`` candidate trajectories per environment instead of its default: RR's pool of
+    random rollouts, MBP's epsilon-greedy rollouts, CR's counterfactual weights (``M``; ``N`` raised to ``M``
+    where it is smaller), also inside MBP+ED and CRED. ``n <= 0`` leaves ``gen`` as it is. For comparisons
+    at a matched candidate budget (RR's 100 walks against CR's 20 routes by default)."""
+    from dataclasses import replace
+
+    if n <= 0:
+        return gen
+    if n < 2:
+        raise CredError(f"--candidates must be at least 2 (a query is a pair), got {n}")
+    target = getattr(gen, "inner", gen)
+    if isinstance(target, RandomRollouts):
+        target.config = replace(target.config, pool_size=n)
+    elif isinstance(target, MeanBeliefPolicy):
+        target.config = replace(target.config, num_rollouts=n)
+    elif isinstance(target, Counterfactual):
+        target.config = replace(target.config, num_diverse=n, num_samples=max(n, target.config.num_samples))
+    return gen
+
+
+def with_diversity(gen: QueryGenerator, rule: str) -> QueryGenerator:
+    """``gen`` with CR's diversity rule ``rule`` (:data:`~credtorch.queries.counterfactual.DIVERSITY_RULES`;
+    also CR inside CRED); no change for the methods without counterfactual weights."""
+    from dataclasses import replace
+
+    from credtorch.queries.counterfactual import DIVERSITY_RULES
+
+    if rule not in DIVERSITY_RULES:
+        raise CredError(f"unknown diversity rule {rule!r} (choose from {', '.join(DIVERSITY_RULES)})")
+    target = getattr(gen, "inner", gen)
+    if isinstance(target, Counterfactual):
+        target.config = replace(target.config, diversity=rule)
+    return gen
+
+
 def make_generator(method: str, domain: str, train_env=None, planner: str = "exact",
-                   design_space: str = "", horizon: str = DEFAULT_HORIZON) -> QueryGenerator:
+                   design_space: str = "", horizon: str = DEFAULT_HORIZON, candidates: int = 0,
+                   diversity: str = "cosine") -> QueryGenerator:
     """The method's query generator; ``planner`` (``exact``, ``learned``, ``checked`` or ``dijkstra``,
     :func:`credtorch.planning.learned.make_planner`) plans its counterfactual and mean-belief routes;
     ``design_space`` (a name of :data:`DESIGN_SPACES`, ``""``: the domain's default) is where MBP+ED and
     CRED design environments; ``horizon`` (a rule of :mod:`credtorch.planning.horizon`, default ``2e``) caps
-    every trajectory it shows, the same for every method."""
+    every trajectory it shows, the same for every method; ``candidates`` > 0: :func:`with_candidates`;
+    ``diversity``: how CR (and CRED's CR) picks its counterfactual weights, :func:`with_diversity`."""
     rule = parse_horizon(horizon)  # a bad rule fails before a checkpoint is read
     if method not in FACTORIES:
         raise CredError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")
@@ -176,4 +214,4 @@ def make_generator(method: str, domain: str, train_env=None, planner: str = "exa
     gen = FACTORIES[method](domain, train_env, make_planner(planner, domain) if planner != "exact" else None,
                             design_space)
     gen.name = method
-    return gen.with_horizon(rule)
+    return with_diversity(with_candidates(gen, int(candidates)), diversity).with_horizon(rule)

@@ -183,3 +183,39 @@ def _format():
     from credtorch.session import FORMAT
 
     return FORMAT
+
+
+# -- CR's counterfactual weights by the diversity of their routes -------------------------------------------
+def test_route_diverse_by_hand():
+    """Six weights, their routes' features: rows 0, 2 and 4 share one route, 1 and 5 another, 3 a third. One
+    weight per distinct route first (the first drawn of each: 0, 1, 3), in farthest-point order of the routes'
+    features from weight 0's route: route of 3 is farther (distance 5) than 1's (1); then the cosine rule fills up."""
+    from credtorch.queries.counterfactual import route_diverse
+
+    w = torch.tensor([[1.0, 0.0], [0.9, 0.1], [0.0, 1.0], [0.5, 0.5], [-1.0, 0.0], [0.8, 0.2]], dtype=torch.float64)
+    phi = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 0.0], [3.0, 4.0], [0.0, 0.0], [1.0, 0.0]], dtype=torch.float64)
+    assert route_diverse(w, phi, 2).tolist() == [0, 3]
+    assert route_diverse(w, phi, 3).tolist() == [0, 3, 1]
+    # a fourth: the weight least cosine-similar to 0, 3 and 1: weight 4 (-1, 0)
+    assert route_diverse(w, phi, 4).tolist() == [0, 3, 1, 4]
+    assert sorted(route_diverse(w, phi, 10).tolist()) == list(range(6))
+
+
+def test_routes_rule_gives_cr_distinct_routes_first():
+    from credtorch.belief import Belief
+
+    mdp = load_environment("arid_highlands").to_mdp()
+    belief = Belief.prior(4, torch.Generator().manual_seed(5))
+    cos = make_generator("cr", "gridworld")
+    rts = make_generator("cr", "gridworld", diversity="routes")
+    W_cos = cos.counterfactual_weights(belief, torch.Generator().manual_seed(6), mdp)
+    W_rts = rts.counterfactual_weights(belief, torch.Generator().manual_seed(6), mdp)
+    def distinct(W):
+        ro = rollout(ValueIteration(torch.float64).plan(mdp, W), Horizon("2e"))
+        return len({tuple(f) for f in torch.round(ro.features[0] * 1e6).tolist()})
+    assert W_rts.shape == W_cos.shape == (20, 4)
+    assert distinct(W_rts) >= distinct(W_cos)
+    # its query is the best pair over at least the cosine rule's routes of the same draw
+    q_c = cos.propose(belief, mdp, torch.Generator().manual_seed(6))
+    q_r = rts.propose(belief, mdp, torch.Generator().manual_seed(6))
+    assert q_r.info_gain >= q_c.info_gain - 1e-12

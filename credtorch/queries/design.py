@@ -172,6 +172,7 @@ class _Designer(QueryGenerator):
         self.inner, self.space, self.config = inner, space, config
         self.name = f"{inner.name}-ed"
         self.last_trace: list[float] = []
+        self.context: TabularMDP | None = None  # the map the last query was asked for (propose_batch)
 
     @property
     def horizon(self):  # the inner generator's: its trajectories are the ones shown, in designed environments
@@ -191,7 +192,9 @@ class _Designer(QueryGenerator):
         return {"trajectories": inner["trajectories"] * n, "pairs": inner["pairs"] * n, "environments": n}
 
     def propose_batch(self, belief: Belief, batch: MDPBatch, rng: torch.Generator) -> list[Query]:
-        # the environment is designed, so the given one only fixes how many queries are wanted
+        # the environment is designed, so the given one only fixes how many queries are wanted, and is
+        # where a routes diversity rule of the inner generator measures its weights' routes (``context``)
+        self.context = batch.mdps[0]
         return [self.design(belief, rng) for _ in range(batch.num_envs)]
 
     @abstractmethod
@@ -365,7 +368,7 @@ class SurrogateDesign(_Designer):
         from credtorch.metrics import evenly_spaced
 
         cfg = self.config
-        W = self.inner.counterfactual_weights(belief, rng).to(torch.float64)  # [M, D]
+        W = self.inner.counterfactual_weights(belief, rng, getattr(self, "context", None)).to(torch.float64)  # [M, D]
         Ws = W[: cfg.surrogate_weights]  # [K, D], the most diverse first
         samples = evenly_spaced(belief.samples, cfg.info_samples).to(torch.float64)
         like = belief.likelihood
