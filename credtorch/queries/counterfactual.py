@@ -129,3 +129,39 @@ class Counterfactual(QueryGenerator):
 
     def budget(self) -> dict:
         return candidate_budget(self.config.num_diverse)
+
+
+class CounterfactualWithWalks(Counterfactual):
+    """CR whose candidates are its ``M`` counterfactual routes *and* ``walks`` random walks (RR's pool,
+    :class:`~credtorch.planning.base.RandomPolicy`) in the same environment, all capped at the trajectory
+    horizon: every pair of the ``M + walks`` trajectories is scored (routes with routes, walks with walks,
+    and mixed pairs) and the best asked. Inside :class:`~credtorch.queries.design.SurrogateDesign` the
+    walks are drawn in each exactly checked designed environment. The walks' seed is drawn from the query's
+    generator together with the counterfactual weights, so a query is reproducible."""
+
+    name = "cr-walks"
+
+    def __init__(self, config: CounterfactualConfig = CounterfactualConfig(), planner: Planner | None = None,
+                 walks: int = 100) -> None:
+        super().__init__(config, planner)
+        self.walks = int(walks)
+        self._walk_seed = 0
+
+    def counterfactual_weights(self, belief: Belief, rng: torch.Generator,
+                               mdp: "TabularMDP | None" = None) -> torch.Tensor:
+        w = super().counterfactual_weights(belief, rng, mdp)
+        self._walk_seed = int(torch.randint(0, 2 ** 31 - 1, (1,), generator=rng))
+        return w
+
+    def queries_for_weights(self, belief: Belief, batch: MDPBatch, w: torch.Tensor) -> list[Query]:
+        from credtorch.planning.base import RandomPolicy, Rollouts
+
+        routes = rollout(self.planner.plan(batch, w), self.horizon)
+        walks = rollout(RandomPolicy(batch, self.walks, torch.Generator().manual_seed(self._walk_seed)), self.horizon)
+        both = Rollouts(batch, torch.cat([routes.states, walks.states], 1), torch.cat([routes.actions, walks.actions], 1),
+                        torch.cat([routes.features, walks.features], 1), torch.cat([routes.length, walks.length], 1),
+                        torch.cat([routes.reached_goal, walks.reached_goal], 1))
+        return best_pairs_of_rollouts(both, belief, self.config.info)
+
+    def budget(self) -> dict:
+        return candidate_budget(self.config.num_diverse + self.walks)
