@@ -1,0 +1,126 @@
+"""evaluate/test_map_routes.py and the two test maps whose users' routes differ most (``mill_creek``, ``sf_central``).
+
+Definitions (the script's docstring): a weight's optimal route is the state sequence of the rollout of its
+exact float64 optimal policy; routes are the same when their state sequences are identical; a route
+detours when it takes more moves than ``mdp.hops_to_goal()[mdp.start]``.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from credtorch.envs import GridWorld, load_environment
+from credtorch.metrics import route_diversity
+
+ROOT = Path(__file__).resolve().parents[1]
+MILL_CREEK = "mill_creek"
+SF_CENTRAL = "sf_central"
+
+
+def _module():
+    """``evaluate/test_map_routes.py`` as a module."""
+    name = "evaluate_test_map_routes"
+    if name not in sys.modules:  # registered first: its dataclass looks its module up while being made
+        spec = importlib.util.spec_from_file_location(name, ROOT / "evaluate" / "test_map_routes.py")
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[name] = mod
+        spec.loader.exec_module(mod)
+    return sys.modules[name]
+
+
+@pytest.fixture(scope="module")
+def tmr():
+    return _module()
+
+
+def _detour_grid() -> GridWorld:
+    """3 x 3, start (0, 0), goal (0, 2); terrain (b brick, v gravel, s sand, g grass)::
+
+        v s g        states 0 1 2
+        b b b               3 4 5
+        g g g               6 7 8
+
+    The only 2-move route is 0 -> 1 -> 2 (through the sand cell 1). Under ``route-cost`` a move onto
+    terrain k costs 1.05 - w_k (every feature vector is one-hot)."""
+    terrain = np.array([[1, 2, 3], [0, 0, 0], [3, 3, 3]])
+    return GridWorld("detour3", terrain, (0, 0), (0, 2))
+
+
+# brick lover, sand hater: direct 1.45 + 1.05 = 2.50; around the brick row 3 * 0.15 + 1.05 = 1.50
+BRICK = [0.9, 0.0, -0.4, 0.0]
+# sand lover: direct 0.55 + 1.05 = 1.60; around 3 * 1.55 + 1.05 = 5.70
+SAND = [-0.5, 0.0, 0.5, 0.0]
+# mild brick lover: direct 1.05 + 1.05 = 2.10 beats around 3 * 0.75 + 1.05 = 3.30
+MILD = [0.3, 0.0, 0.0, 0.0]
+
+
+def test_routes_and_detours_on_a_hand_made_map(tmr):
+    """Every route by hand, state by state, and the counts of the four weights (two of them equal)."""
+    mdp = _detour_grid().to_mdp()
+    w = torch.tensor([BRICK, SAND, BRICK, MILD], dtype=torch.float64)
+    around, direct = (0, 3, 4, 5, 2), (0, 1, 2)
+    assert tmr.fewest_moves(mdp) == 2
+    assert tmr.optimal_routes(mdp, w) == [around, direct, around, direct]
+    c = tmr.count_routes(mdp, w)
+    assert c.moves == (4, 2, 4, 2)
+    assert (c.weights, c.distinct, c.detouring_weights, c.detouring_distinct, c.fewest_moves) == (4, 2, 2, 1, 2)
+    assert route_diversity(mdp, w).distinct == c.distinct  # the library's count agrees
+
+
+def test_ties_between_shortest_routes_are_one_route_each(tmr):
+    """On a 3 x 3 all-grass map (corner to corner) every 4-move route ties for ``w = 0`` and for any
+    weights; the planner breaks ties toward the lowest action (up, down, left, right), so every weight
+    takes down, down, right, right, and nobody detours."""
+    mdp = GridWorld("grass3", np.full((3, 3), 3), (0, 0), (2, 2)).to_mdp()
+    w = torch.tensor([[0.0, 0.0, 0.0, 0.0], [0.1, -0.3, 0.2, 0.5], [-0.6, 0.2, 0.1, -0.7]], dtype=torch.float64)
+    assert tmr.optimal_routes(mdp, w) == [(0, 3, 6, 7, 8)] * 3
+    c = tmr.count_routes(mdp, w)
+    assert (c.distinct, c.detouring_weights, c.detouring_distinct, c.fewest_moves) == (1, 0, 0, 4)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_mill_creek_users_detour(tmr, seed):
+    """The new grid test map: at least 3 of the 10 ground-truth users' optimal routes are longer than the
+    fewest-move route (28 moves) and they take at least 5 distinct routes (measured: seed 0 6 and 9,
+    seed 1 5 and 8, seed 2 6 and 8). Seed 0 is the requirement; seeds 1 and 2 hold as well."""
+    env = load_environment(MILL_CREEK)
+    assert isinstance(env, GridWorld) and env.shape == (15, 15)
+    assert (env.start, env.goal) == ((0, 0), (14, 14))
+    mdp = env.to_mdp()
+    c = tmr.count_routes(mdp, tmr.users(mdp.feature_dim, seed))
+    assert c.fewest_moves == 28
+    assert c.detouring_weights >= 3
+    assert c.distinct >= 5
+
+
+def test_sf_central_loads_and_ball_weights_take_many_routes(tmr):
+    """The new street test map: a piece of the San Francisco graph with raster elevation, mixed road
+    classes and speeds; 200 unit-ball weights (seed 0) take at least 8 distinct optimal routes (9)."""
+    env = load_environment(SF_CENTRAL)
+    G = env.graph
+    assert G.graph["elevation_source"] == "sf_downtown_dem.tif"
+    assert G.graph["center_point"] == "37.7950000,-122.4030000"
+    assert len({float(d["speed_kph"]) for _, _, d in G.edges(data=True)}) >= 4
+    mdp = env.to_mdp()
+    assert mdp.feature_dim == 3 and 150 <= mdp.num_states <= 350
+    w = tmr.ball_weights(200, 3, 0)
+    assert route_diversity(mdp, w).distinct >= 8
+
+
+def test_script_writes_the_tables(tmr, tmp_path):
+    """``main`` on one map file and one seed writes routes.json and a markdown row for it."""
+    path = tmp_path / "detour3.json"
+    path.write_text(json.dumps(_detour_grid().to_json()))
+    assert tmr.main(["--maps", str(path), "--seeds", "0", "--weights", "20", "--out", str(tmp_path / "out")]) == 0
+    data = json.loads((tmp_path / "out" / "routes.json").read_text())
+    (row,) = data["rows"]
+    assert row["map"] == "detour3" and row["fewest_moves"] == 2 and row["states"] == 9
+    assert sum(m > 2 for m in row["seeds"]["0"]["user_moves"]) == row["seeds"]["0"]["detouring_users"]
+    assert "| detour3 | gridworld | 9 | 2 |" in (tmp_path / "out" / "routes.md").read_text()
