@@ -617,7 +617,7 @@ def results_table(results: dict, iteration: int | None = None, maps: Sequence[st
 
     Rows: methods; columns: difference in rewards (%), policy accuracy, Jaccard similarity, all
     "higher is better", then the paper's difference in rewards (:data:`PAPER_METRIC`, where recorded) and
-    the candidates each method scored per query (:func:`budget_cell`). Each cell is ``mean [low, high]``
+    the candidates each method scored per query (:func:`budget_cell`, where the runs recorded them). Each cell is ``mean [low, high]``
     (2 decimals): the mean over users of each user's mean over ``maps`` (default: test maps) at
     ``iteration`` (default: :func:`final_iteration`), and its 95 % percentile-bootstrap interval over users
     (``n_resamples`` resamples, ``numpy.random.default_rng(seed)``); "–" if no values. The highest mean per
@@ -643,8 +643,10 @@ def results_table(results: dict, iteration: int | None = None, maps: Sequence[st
     note = horizon_note(results)
     if note:
         lines += [note, ""]
-    lines += ["| Method | " + " | ".join(TABLE_HEADERS[m] for m in cols) + " | candidates / query: trajectories / pairs |",
-              "|---|" + "---|" * (len(cols) + 1)]
+    budgets = any(r.get("budget") for r in results.get("runs", []))  # runs made since they record it
+    lines += ["| Method | " + " | ".join(TABLE_HEADERS[m] for m in cols)
+              + (" | candidates / query: trajectories / pairs" if budgets else "") + " |",
+              "|---|" + "---|" * (len(cols) + budgets)]
     best = {}
     for met in cols:
         means = [c.mean for c in comps[met].cis.values() if c.n]
@@ -659,7 +661,8 @@ def results_table(results: dict, iteration: int | None = None, maps: Sequence[st
             if m == OURS and comps[met].significant_vs_all:
                 cell += "\\*"
             cells.append(cell)
-        cells.append(budget_cell(results, m))
+        if budgets:
+            cells.append(budget_cell(results, m))
         lines.append(f"| {method_name(m)} | " + " | ".join(cells) + " |")
     lines.append("")
     k = len([m for m in ms if m != OURS])
