@@ -142,9 +142,19 @@ def experiment_rows(results: dict) -> dict:
 
 
 def with_variant_runs(default: dict, variant: dict, method: str) -> dict:
-    """The default setting's results with ``method``'s runs replaced by the variant's (same users)."""
-    runs = [r for r in default["runs"] if r["method"] != method] + [r for r in variant["runs"] if r["method"] == method]
-    return {**default, "runs": runs}
+    """The default setting's results with ``method``'s runs replaced by the variant's, on the users both
+    have: a variant of one seed (its runs carry no ``seed``) is paired with that seed's users of the pooled
+    default (the users of the first pooled seed keep their numbers)."""
+    seeds = (variant.get("config") or {}).get("seeds")
+    if seeds is None:  # one seed: its runs are the default's of that seed
+        seed = (variant.get("config") or {}).get("seed", 0)
+        vr = [{**r, "seed": seed} for r in variant["runs"] if r["method"] == method]
+        keep = [r for r in default["runs"] if r.get("seed") == seed and r["method"] != method]
+    else:
+        vr = [r for r in variant["runs"] if r["method"] == method]
+        keep = [r for r in default["runs"] if r["method"] != method]
+    units = {(r.get("seed"), r["user"]) for r in vr}
+    return {**default, "runs": [r for r in keep if (r.get("seed"), r["user"]) in units] + vr}
 
 
 def write_table(out: Path, experiments: dict[str, Path]) -> None:
@@ -157,7 +167,8 @@ def write_table(out: Path, experiments: dict[str, Path]) -> None:
              "row), and the experiment's test-map metrics at iteration 30 (3 seeds pooled, 30 users). "
              "CRED − best: CRED minus the baseline with the best mean, Holm p over CRED's comparisons with "
              "every baseline (paired Wilcoxon over users). Budget rows: under 2e, only the named method's "
-             "candidates changed, CRED and the other baselines are the 2e runs.", ""]
+             "candidates changed; CRED and the other baselines are the 2e rows'. (a / b users): users of the "
+             "same-belief comparison / of the experiment.", ""]
     for domain in DOMAINS:
         data[domain] = {}
         default = None
@@ -179,6 +190,11 @@ def write_table(out: Path, experiments: dict[str, Path]) -> None:
             if not cmp_ and exp is None:
                 continue
             methods = list(cmp_.get("gains", {})) or list((exp or {}).get("metrics", {}).get("policy_accuracy", {}))
+            if "variant" in SETTINGS[setting]:  # the other rows are the 2e rows
+                methods = [m for m in methods if "@" in m]
+            n_cmp = cmp_.get("users")
+            n_exp = max(((exp or {}).get("users") or {}).values(), default=None)
+            label = setting + f" ({n_cmp or '–'} / {n_exp or '–'} users)"
             for m in methods:
                 g = cmp_.get("gains", {}).get(m, {})
                 em = m.partition("@")[0]
@@ -187,7 +203,7 @@ def write_table(out: Path, experiments: dict[str, Path]) -> None:
                     return "–" if v is None else f"{v:.{digits}f}"
                 b = cmp_.get("budget", {}).get(m)
                 bud = "–" if not b else f"{b['trajectories']:,} / {b['pairs']:,}"
-                lines.append(f"| {setting} | {_name(m)} | {bud} | {g.get('3', float('nan')):.3f} | "
+                lines.append(f"| {label} | {_name(m)} | {bud} | {g.get('3', float('nan')):.3f} | "
                              f"{g.get('10', float('nan')):.3f} | {met('reward_difference_pct')} | "
                              f"{met('paper_reward_difference_pct')} | {met('policy_accuracy', 3)} | "
                              f"{met('jaccard', 3)} |")
@@ -199,7 +215,7 @@ def write_table(out: Path, experiments: dict[str, Path]) -> None:
                 if not c or c["diff"] is None:
                     return "–"
                 return f"{c['diff']:+.3f} vs {_name(c['baseline'])} (Holm p {c['p_holm']:.2g})"
-            lines.append(f"| {setting} | **CRED − best** | | {cells.get('3', '–')} | {cells.get('10', '–')} | "
+            lines.append(f"| {label} | **CRED − best** | | {cells.get('3', '–')} | {cells.get('10', '–')} | "
                          f"{ecell('reward_difference_pct')} | {ecell('paper_reward_difference_pct')} | "
                          f"{ecell('policy_accuracy')} | {ecell('jaccard')} |")
         lines.append("")

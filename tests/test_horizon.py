@@ -219,3 +219,15 @@ def test_routes_rule_gives_cr_distinct_routes_first():
     q_c = cos.propose(belief, mdp, torch.Generator().manual_seed(6))
     q_r = rts.propose(belief, mdp, torch.Generator().manual_seed(6))
     assert q_r.info_gain >= q_c.info_gain - 1e-12
+
+
+def test_matched_candidate_budgets():
+    for n, pairs in ((20, 190), (100, 4950)):
+        for m in ("rr", "mbp", "cr"):
+            assert make_generator(m, "gridworld", candidates=n).budget()["pairs"] == pairs
+        assert make_generator("cred", "gridworld", candidates=n).inner.config.num_diverse == n
+    assert make_generator("cr", "gridworld", candidates=100).config.num_samples == 100  # N >= M
+    with pytest.raises(CredError, match="at least 2"):
+        make_generator("rr", "gridworld", candidates=1)
+    with pytest.raises(CredError, match="unknown diversity rule"):
+        make_generator("cr", "gridworld", diversity="euclid")
