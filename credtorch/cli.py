@@ -467,17 +467,9 @@ def cmd_experiment(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from credtorch.experiment import combine_results
+    from credtorch.experiment import combine_results, read_results
 
-    loaded = []
-    for f in args.results:
-        try:
-            loaded.append(json.loads(Path(f).read_text()))
-        except FileNotFoundError:
-            raise CredError(f"no such results file: {f}") from None
-        except json.JSONDecodeError as e:
-            raise CredError(f"{f}: not valid JSON ({e})") from None
-    merged = combine_results(loaded)
+    merged = combine_results([read_results(f) for f in args.results])
     from credtorch.report import final_iteration
 
     box = _box_iterations(args.box_iterations, final_iteration(merged) or 0)
@@ -784,7 +776,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp = sub.add_parser("report", help="figures, Table I and the hypothesis report from results.json files "
                                        "(several are merged: methods run separately are joined, different "
                                        "seeds are pooled as replicates)")
-    rp.add_argument("--results", required=True, nargs="+", help="results.json files of one domain")
+    rp.add_argument("--results", required=True, nargs="+", help="results.json files of one domain (or "
+                                                                "results.json.gz)")
     rp.add_argument("--out", required=True)
     rp.add_argument("--box-iterations", type=int, nargs="+", metavar="IT",
                     help="iterations of the box plots (default: every 5th and the last)")

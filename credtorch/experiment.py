@@ -364,6 +364,29 @@ def run_experiment(spec: ExperimentSpec, workers: int | None = None,
                            None if runs_dir is None else [runs_dir])[0]
 
 
+def read_results(path) -> dict:
+    """A ``results.json`` of ``cred experiment`` (or ``cred report``), plain or gzip-compressed
+    (``results.json.gz``, as the committed pooled results are kept); a missing or unreadable file is a
+    one-line :class:`~credtorch.errors.CredError`."""
+    import gzip
+    import json
+    from pathlib import Path
+
+    from credtorch.errors import CredError
+
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+        text = gzip.decompress(raw).decode("utf-8") if raw[:2] == b"\x1f\x8b" else raw.decode("utf-8")
+        return json.loads(text)
+    except FileNotFoundError:
+        raise CredError(f"no such results file: {path}") from None
+    except (OSError, EOFError, UnicodeDecodeError) as e:
+        raise CredError(f"{path}: unreadable results file ({e})") from None
+    except json.JSONDecodeError as e:
+        raise CredError(f"{path}: not valid JSON ({e})") from None
+
+
 def parse_methods(names: Sequence[str]) -> tuple[str, ...]:
     from credtorch.errors import CredError
 

@@ -157,8 +157,15 @@ def with_variant_runs(default: dict, variant: dict, method: str) -> dict:
     return {**default, "runs": [r for r in keep if (r.get("seed"), r["user"]) in units] + vr}
 
 
+def _results_file(folder: Path, domain: str) -> Path:
+    """``folder/domain/results.json``, or its ``.gz`` where only that is kept."""
+    plain = folder / domain / "results.json"
+    return plain if plain.exists() else plain.with_suffix(".json.gz")
+
+
 def write_table(out: Path, experiments: dict[str, Path]) -> None:
     from credtorch import report
+    from credtorch.experiment import read_results
 
     data: dict = {}
     lines = ["# How the verdict moves with the setting", "",
@@ -172,8 +179,8 @@ def write_table(out: Path, experiments: dict[str, Path]) -> None:
     for domain in DOMAINS:
         data[domain] = {}
         default = None
-        if "2e" in experiments and (experiments["2e"] / domain / "results.json").exists():
-            default = json.loads((experiments["2e"] / domain / "results.json").read_text())
+        if "2e" in experiments and _results_file(experiments["2e"], domain).exists():
+            default = read_results(_results_file(experiments["2e"], domain))
         lines += [f"## {report.DOMAIN_NAMES[domain]}", "",
                   "| setting | method | candidates / query | gain, 3 answers | gain, 10 answers | reward diff. % | "
                   "paper's reward diff. % | accuracy | Jaccard |", "|---|---|---|---|---|---|---|---|---|"]
@@ -181,8 +188,8 @@ def write_table(out: Path, experiments: dict[str, Path]) -> None:
             cmp_ = compare_rows(out, domain, setting)
             exp = None
             path = experiments.get(setting)
-            if path is not None and (path / domain / "results.json").exists():
-                res = json.loads((path / domain / "results.json").read_text())
+            if path is not None and _results_file(path, domain).exists():
+                res = read_results(_results_file(path, domain))
                 if "variant" in SETTINGS[setting] and default is not None:
                     res = with_variant_runs(default, res, SETTINGS[setting]["variant"][0])
                 exp = experiment_rows(res)

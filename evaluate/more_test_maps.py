@@ -48,6 +48,7 @@ def with_maps(results: dict, maps: list[str]) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     from credtorch import report
+    from credtorch.experiment import read_results
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--results", type=Path, required=True)
@@ -55,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    res = json.loads(args.results.read_text())
+    res = read_results(args.results)
     scored = with_maps(res, args.maps)
     every = list(res["test_maps"]) + [m for m in args.maps if m not in res["test_maps"]]
     parts = [f"# Table I per test map ({report.domain_name(res)})", "",

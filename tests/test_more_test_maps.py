@@ -47,3 +47,21 @@ def test_runs_without_final_samples_are_refused():
                                                         "log": [{"metrics": {}}]}]}
     with pytest.raises(SystemExit, match="no final_samples"):
         _script().with_maps(res, ["sf_south"])
+
+
+def test_results_read_plain_or_gzip(tmp_path):
+    import gzip
+    import json
+
+    from credtorch.errors import CredError
+    from credtorch.experiment import read_results
+
+    data = {"domain": "street", "runs": [{"x": 1.5}]}
+    (tmp_path / "results.json").write_text(json.dumps(data))
+    (tmp_path / "results.json.gz").write_bytes(gzip.compress(json.dumps(data).encode()))
+    assert read_results(tmp_path / "results.json") == read_results(tmp_path / "results.json.gz") == data
+    (tmp_path / "bad.json").write_text("{")
+    with pytest.raises(CredError, match="not valid JSON"):
+        read_results(tmp_path / "bad.json")
+    with pytest.raises(CredError, match="no such results file"):
+        read_results(tmp_path / "none.json")
