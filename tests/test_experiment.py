@@ -30,7 +30,7 @@ def test_run_then_evaluate(capsys, tmp_path):
     assert code == 0, err
     res = json.loads(text)["maps"]
     assert set(res) == {"helsinki", "karhula"}
-    assert set(res["helsinki"]) == {"reward_difference_pct", "policy_accuracy", "jaccard"}
+    assert set(res["helsinki"]) == {"reward_difference_pct", "policy_accuracy", "jaccard", "paper_reward_difference_pct"}
     # the evaluate/ script prints the same numbers
     import subprocess
     import sys
