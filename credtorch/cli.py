@@ -301,7 +301,7 @@ def cmd_run(args) -> int:
     spec = RunSpec(method, args.map, tuple(w.tolist()), args.iterations, args.seed, tests, model=args.model,
                    planner=args.planner, equal_band=args.equal_band,
                    design_space=space if method in DESIGNING else "", horizon=parse_horizon(args.horizon).rule,
-                   diversity=args.diversity if method in ("cr", "cred") else "cosine")
+                   diversity=args.diversity if method in ("cr", "cred", "cr-walks", "cred-walks") else "cosine")
     parse_horizon(spec.horizon).moves(mdp)  # a horizon the goal cannot be reached in fails before the run
     state = {"config": asdict_spec(spec), "log": []}
 

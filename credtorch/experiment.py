@@ -21,7 +21,7 @@ import torch
 from credtorch.belief.belief import Belief
 from credtorch.envs.maps import load_environment
 from credtorch.loop import LoopConfig, active_preference_learning
-from credtorch.methods import (DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, DESIGNING, METHODS, check_design_space,
+from credtorch.methods import (ALL_METHODS, DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, DESIGNING, METHODS, check_design_space,
                                make_generator, network_fingerprints)
 from credtorch.belief.likelihood import BoltzmannLikelihood
 from credtorch.planning.horizon import DEFAULT_HORIZON, LEGACY_HORIZON, parse_horizon
@@ -123,7 +123,7 @@ def _worker(spec: RunSpec) -> dict:
 #: Submission order: the slowest methods first (environment design costs about 3x the others per query),
 #: so that the last runs to finish are short ones and no core idles for long at the end. Results are put
 #: back in run order, so this changes the wall time only.
-_SCHEDULE = {"cred": 0, "mbp-ed": 1, "rr": 2, "cr": 3, "mbp": 4}
+_SCHEDULE = {"cred-walks": 0, "cred": 0, "mbp-ed": 1, "rr": 2, "cr-walks": 2, "cr": 3, "mbp": 4}
 
 
 @dataclass(frozen=True)
@@ -160,7 +160,7 @@ def plan_runs(spec: ExperimentSpec) -> tuple[torch.Tensor, list[RunSpec]]:
     runs = [RunSpec(m, spec.train_map, tuple(users[u].tolist()), spec.iterations, spec.seed,
                     tuple(spec.test_maps), u, spec.metric_samples, spec.model, spec.planner, spec.equal_band,
                     spec.design_space if m in DESIGNING else "", spec.horizon, spec.candidates,
-                    spec.diversity if m in ("cr", "cred") else "cosine")
+                    spec.diversity if m in ("cr", "cred", "cr-walks", "cred-walks") else "cosine")
             for u in range(spec.users) for m in spec.methods]
     return users, runs
 
@@ -348,7 +348,7 @@ def _assemble(spec: ExperimentSpec, users: torch.Tensor, results: list, skipped:
                          "networks": r.get("networks", {}), "log": log,
                          **{k: r[k] for k in ("horizon", "budget", "final_samples") if k in r}})
     return {"domain": spec.domain, "train_map": spec.train_map, "test_maps": list(spec.test_maps),
-            "methods": [m for m in METHODS if m in spec.methods],
+            "methods": [m for m in ALL_METHODS if m in spec.methods],
             "config": {**asdict(spec), "users_weights": users.tolist()},
             "runs": out_runs, "_timings": timings, "_skipped": skipped, "_stale": stale}
 
@@ -390,10 +390,10 @@ def read_results(path) -> dict:
 def parse_methods(names: Sequence[str]) -> tuple[str, ...]:
     from credtorch.errors import CredError
 
-    bad = [n for n in names if n not in METHODS]
+    bad = [n for n in names if n not in ALL_METHODS]
     if bad:
-        raise CredError(f"unknown method {bad[0]!r} (choose from {', '.join(METHODS)})")
-    return tuple(m for m in METHODS if m in names)
+        raise CredError(f"unknown method {bad[0]!r} (choose from {', '.join(ALL_METHODS)})")
+    return tuple(m for m in ALL_METHODS if m in names)
 
 
 def merge_results(parts: Sequence[dict]) -> dict:
@@ -422,8 +422,8 @@ def merge_results(parts: Sequence[dict]) -> dict:
                 runs[k] = r
     except (KeyError, TypeError) as e:
         raise CredError(f"not a results file of cred experiment (missing {e})") from None
-    methods = [m for m in METHODS if any(k[0] == m for k in runs)]
-    ordered = [runs[k] for k in sorted(runs, key=lambda k: (k[1], METHODS.index(k[0])))]
+    methods = [m for m in ALL_METHODS if any(k[0] == m for k in runs)]
+    ordered = [runs[k] for k in sorted(runs, key=lambda k: (k[1], ALL_METHODS.index(k[0])))]
     config = dict(first["config"])
     config["methods"] = methods
     return {"domain": first["domain"], "train_map": first["train_map"], "test_maps": first["test_maps"],
@@ -475,7 +475,7 @@ def combine_results(parts: Sequence[dict]) -> dict:
     for i, s in enumerate(seeds):
         for r in merged[s]["runs"]:
             runs.append({**r, "user": i * n + int(r["user"]), "seed": s})
-    methods = [m for m in METHODS if any(r["method"] == m for r in runs)]
+    methods = [m for m in ALL_METHODS if any(r["method"] == m for r in runs)]
     config = {k: v for k, v in first["config"].items() if k not in ("seed", "users_weights")}
     config.update(methods=methods, seeds=seeds, users=len({r["user"] for r in runs}))
     return {"domain": first["domain"], "train_map": first["train_map"], "test_maps": first["test_maps"],

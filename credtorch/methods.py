@@ -14,14 +14,20 @@ from credtorch.envs.gridworld import GridWorld
 from credtorch.errors import CredError
 from credtorch.planning.horizon import DEFAULT_HORIZON, parse_horizon
 from credtorch.queries.base import QueryGenerator
-from credtorch.queries.counterfactual import Counterfactual
+from credtorch.queries.counterfactual import Counterfactual, CounterfactualWithWalks
 from credtorch.queries.design import (DesignSpace, EnvironmentDesign, GridLatentDesignSpace,
                                       StreetDesignSpace, SurrogateDesign)
 from credtorch.queries.mean_belief_policy import MeanBeliefPolicy
 from credtorch.queries.random_rollouts import RandomRollouts
 
 METHODS: tuple[str, ...] = ("rr", "mbp", "mbp-ed", "cr", "cred")
-DISPLAY_NAMES = {"rr": "RR", "mbp": "MBP", "mbp-ed": "MBP+ED", "cr": "CR", "cred": "CRED"}
+#: Generators beyond the paper's five (``cred run`` / ``cred experiment --methods`` take them; the
+#: experiment runs only :data:`METHODS` unless asked): CR's counterfactual routes and random walks scored
+#: together (:class:`~credtorch.queries.counterfactual.CounterfactualWithWalks`), alone and inside CRED's design.
+EXTRA_METHODS: tuple[str, ...] = ("cr-walks", "cred-walks")
+ALL_METHODS: tuple[str, ...] = METHODS + EXTRA_METHODS
+DISPLAY_NAMES = {"rr": "RR", "mbp": "MBP", "mbp-ed": "MBP+ED", "cr": "CR", "cred": "CRED",
+                 "cr-walks": "CR+walks", "cred-walks": "CRED+walks"}
 DOMAINS = ("gridworld", "street")
 DEFAULT_TRAIN_MAP = {"gridworld": "arid_highlands", "street": "street_3x3"}
 DEFAULT_TEST_MAPS = {"gridworld": ("crossroads_pass", "coastal_village", "forest_desert"),
@@ -55,7 +61,7 @@ def design_space(domain: str, template=None, name: str | None = None, grid_vae=N
 
 
 #: The methods that design environments (and so depend on a design space).
-DESIGNING: tuple[str, ...] = ("mbp-ed", "cred")
+DESIGNING: tuple[str, ...] = ("mbp-ed", "cred", "cred-walks")
 
 
 def default_design_space(domain: str) -> str:
@@ -87,6 +93,9 @@ FACTORIES: dict[str, Callable[[str, object, object, str], QueryGenerator]] = {
     "cr": lambda domain, env, planner, space: Counterfactual(planner=planner),
     "cred": lambda domain, env, planner, space: surrogate_design(Counterfactual(planner=planner),
                                                                  design_space(domain, env, space)),
+    "cr-walks": lambda domain, env, planner, space: CounterfactualWithWalks(planner=planner),
+    "cred-walks": lambda domain, env, planner, space: surrogate_design(CounterfactualWithWalks(planner=planner),
+                                                                       design_space(domain, env, space)),
 }
 
 
@@ -114,7 +123,7 @@ def network_files(method: str, domain: str, planner: str = "exact", design_space
     if domain not in DOMAINS:
         return files
     space = resolved_design_space(domain, design_space)
-    if method == "cred":
+    if method in ("cred", "cred-walks"):
         files["surrogate"] = SURROGATE / space / "model.pt"
     if method in DESIGNING and space == "grid_vae_latent":
         files["grid_vae"] = GRID_VAE / "model.pt"
@@ -205,7 +214,7 @@ def make_generator(method: str, domain: str, train_env=None, planner: str = "exa
     ``diversity``: how CR (and CRED's CR) picks its counterfactual weights, :func:`with_diversity`."""
     rule = parse_horizon(horizon)  # a bad rule fails before a checkpoint is read
     if method not in FACTORIES:
-        raise CredError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")
+        raise CredError(f"unknown method {method!r} (choose from {', '.join(ALL_METHODS)})")
     if domain not in DOMAINS:
         raise CredError(f"unknown domain {domain!r} (choose from {', '.join(DOMAINS)})")
     from credtorch.planning.learned import make_planner

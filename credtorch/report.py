@@ -65,9 +65,10 @@ from credtorch.stats import (  # noqa: E402
 
 # -- names, colours, the paper's numbers -------------------------------------------------------------
 METHOD_ORDER: tuple[str, ...] = ("rr", "mbp", "mbp-ed", "cr", "cred")
-METHOD_NAMES: dict[str, str] = {"rr": "RR", "mbp": "MBP", "mbp-ed": "MBP+ED", "cr": "CR", "cred": "CRED"}
+METHOD_NAMES: dict[str, str] = {"rr": "RR", "mbp": "MBP", "mbp-ed": "MBP+ED", "cr": "CR", "cred": "CRED",
+                                "cr-walks": "CR+walks", "cred-walks": "CRED+walks"}
 METHOD_COLOURS: dict[str, str] = {"rr": "#1f77b4", "mbp": "#ff7f0e", "mbp-ed": "#2ca02c",
-                                  "cr": "#d62728", "cred": "#9467bd"}
+                                  "cr": "#d62728", "cred": "#9467bd", "cr-walks": "#8c564b", "cred-walks": "#e377c2"}
 OURS = "cred"
 
 METRICS: tuple[str, ...] = ("reward_difference_pct", "policy_accuracy", "jaccard")
