@@ -231,3 +231,20 @@ def test_matched_candidate_budgets():
         make_generator("rr", "gridworld", candidates=1)
     with pytest.raises(CredError, match="unknown diversity rule"):
         make_generator("cr", "gridworld", diversity="euclid")
+
+
+def test_cr_with_walks_scores_routes_and_walks_together():
+    """Same draw of counterfactual weights as CR (the walks' seed is drawn after them), so its best pair is
+    at least CR's; every trajectory within T; the candidates are the 20 routes and 100 walks."""
+    from credtorch.methods import EXTRA_METHODS
+
+    mdp = load_environment("arid_highlands").to_mdp()
+    belief = Belief.prior(4, torch.Generator().manual_seed(7))
+    cr = make_generator("cr", "gridworld").propose(belief, mdp, torch.Generator().manual_seed(8))
+    gen = make_generator("cr-walks", "gridworld")
+    both = gen.propose(belief, mdp, torch.Generator().manual_seed(8))
+    assert both.info_gain >= cr.info_gain - 1e-12
+    assert gen.budget() == {"trajectories": 120, "pairs": 7140, "environments": 1}
+    for method in EXTRA_METHODS:
+        q = make_generator(method, "gridworld", horizon="shortest").propose(belief, mdp, torch.Generator().manual_seed(9))
+        assert max(len(q.a.actions), len(q.b.actions)) <= Horizon("shortest").moves(q.env)
