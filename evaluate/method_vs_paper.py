@@ -1,0 +1,45 @@
+"""One method against the paper's five in the same runs: information gain over queries 1-10 and the test-map
+metrics at the final iteration, paired by user, Holm over the five comparisons.
+
+    python evaluate/method_vs_paper.py --method cr-walks --results results/fair/walks/gridworld/with_paper_methods/results.json
+
+The results file holds the method's runs and the paper methods' runs of the same users (``cred report
+--results A B`` merges them). Prints one line per measure: the method's mean, and per paper method the mean
+paired difference (method − other) with its Holm-corrected two-sided paired Wilcoxon p
+(:func:`credtorch.stats.compare_with_reference`).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def lines(results: dict, method: str) -> list[str]:
+    from credtorch import report, stats
+
+    ms = report.methods(results)
+    it = report.final_iteration(results)
+    measures = [("info gain, queries 1-10", stats.log_matrix(results, ms, "info_gain", list(range(1, 11))))]
+    measures += [(report.TABLE_HEADERS[m], stats.user_matrix(results, ms, m, it)) for m in report.table_metrics(results)]
+    out = []
+    for name, matrix in measures:
+        c = stats.compare_with_reference(matrix, method)
+        out.append(f"- {name}: {report.method_name(method)} {c.cis[method].mean:.4f}; "
+                   + "; ".join(f"− {report.method_name(b)} {t.mean_diff:+.3f} (Holm p {t.p_holm:.2g})"
+                               for b, t in c.pairwise.items()))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    from credtorch.experiment import read_results
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--results", required=True)
+    p.add_argument("--method", required=True)
+    args = p.parse_args(argv)
+    print("\n".join(lines(read_results(args.results), args.method)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
