@@ -672,7 +672,7 @@ def _model_argument(p) -> None:
 
     p.add_argument("--model", choices=tuple(MODELS), default="route-cost",
                    help="the planning model (default route-cost: every move costs (1.05 |f|), so routes never "
-                        "revisit a state; 'undiscounted' is the model before issue 7)")
+                        "revisit a state; 'undiscounted': no move cost, routes may loop until the horizon)")
 
 
 def build_parser() -> argparse.ArgumentParser:

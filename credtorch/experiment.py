@@ -594,7 +594,7 @@ def evaluate_run(run_dir, maps: Sequence[str], num_samples: int = 100) -> dict:
     if not maps:
         raise CredError("name at least one map to evaluate on")
     samples, true_w, run = load_run(run_dir)
-    model = run["config"].get("model", "undiscounted")  # runs before issue 7 planned undiscounted
+    model = run["config"].get("model", "undiscounted")  # a run whose config names no model planned undiscounted
     mdps = {}
     for m in maps:
         mdp = load_environment(m).to_mdp().with_model(model)

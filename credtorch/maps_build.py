@@ -1,4 +1,4 @@
-"""``cred maps build``: a street map from any OpenStreetMap data, with elevation from a raster (issue 10, sec. 3).
+"""``cred maps build``: a street map from any OpenStreetMap data, with elevation from a raster.
 
     cred maps build (--pbf FILE | --osm FILE | --graphml FILE) --center LAT,LON --radius M
                     [--dem RASTER.tif] [--network all|drive|walk] --out FILE.graphml

@@ -124,7 +124,7 @@ class PolicyMetrics:
 
 @dataclass(frozen=True)
 class RouteDiversity:
-    """How many different optimal routes a set of weights gives on one map (issue 7's model choice)."""
+    """How many different optimal routes a set of weights gives on one map (compares planning models)."""
 
     distinct: int  # distinct optimal routes (state sequences)
     distinct_simple: int  # of those, the ones that never enter a state twice

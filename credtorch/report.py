@@ -1059,7 +1059,7 @@ def _design_space_note(results: dict) -> str:
 
 
 def planning_model_of(results: dict) -> str:
-    """The planning model the runs used (``"undiscounted"`` for runs made before issue 7 added models)."""
+    """The planning model the runs used (``"undiscounted"`` for runs whose config names none: they planned undiscounted)."""
     return str((results.get("config") or {}).get("model", "undiscounted"))
 
 

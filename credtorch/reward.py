@@ -41,7 +41,7 @@ from credtorch.experiment import write_atomic
 FORMAT = "credtorch.reward/1"
 #: Quantile levels an export records unless told otherwise (5 %, median, 95 %).
 DEFAULT_QUANTILES = (0.05, 0.5, 0.95)
-#: The planning model of runs whose config names none (runs before issue 7 planned undiscounted; the rule
+#: The planning model of runs whose config names none (such runs planned undiscounted; the rule
 #: of :func:`credtorch.experiment.evaluate_run`).
 LEGACY_MODEL = "undiscounted"
 #: How far outside the unit ball a stored sample may lie (float rounding) before it is refused.

@@ -11,7 +11,7 @@ file that crosses the library's boundary is read here, in formats that hold data
   arrays (the only numpy arrays that are pickles); arrays whose dtype holds objects are refused too;
 - :func:`read_json`: JSON, the format of every config and record;
 - :func:`load_checkpoint_dir`: a checkpoint folder, ``config.json`` plus the state dict it names (the
-  layout of ``checkpoints/grid_vae/`` and of the meta-policy checkpoints of issue 8).
+  layout of ``checkpoints/grid_vae/`` and of the meta-policy checkpoints).
 
 Every failure a user can cause (a missing file, a corrupt one, one holding pickled code) is a
 :class:`~credtorch.errors.CredError` whose message is one line naming the file; the CLI prints it and

@@ -1,4 +1,4 @@
-"""``cred serve``: a person answers preference queries in a local web page (issue 10, section 2).
+"""``cred serve``: a person answers preference queries in a local web page.
 
 The page (``credtorch/web/``: ``index.html``, ``app.js``, ``style.css``; plain HTML and JavaScript, no build
 step) shows the two routes of the current question as a picture (the session's ``query_NNN.png``,

@@ -1,4 +1,4 @@
-"""Mutation check: do the tests catch wrong formulas? (issue 7, point 5)
+"""Mutation check: do the tests catch wrong formulas?
 
 Run by hand, not in CI (it copies the repository once per mutant and runs pytest in each copy; about ten
 minutes on two busy cores)::
@@ -197,7 +197,7 @@ def main(argv: list[str]) -> int:
         return 0
     cell = lambda x: f"`{x}`" if x else "**survived**"  # noqa: E731
     lines = [
-        "# Mutation check (issue 7, point 5)", "",
+        "# Mutation check", "",
         "Written by `evaluate/mutation_check.py` (run by hand, not in CI). Each mutant is one deliberate",
         "mistake applied to a copy of the repository; a test group *kills* it when one of its tests fails",
         "(the first failing test is named; `-x` stops there).", "",

@@ -2,7 +2,7 @@
 
     python evaluate/planning_models.py --out results/planning_models
 
-Issue 7 asks for a model under which, for every ``||w|| <= 1``, the optimal route reaches the goal and
+The question: a model under which, for every ``||w|| <= 1``, the optimal route reaches the goal and
 never enters a state twice, *and* the preferences still matter. For each bundled map and each candidate
 (:data:`credtorch.envs.mdp.MODELS`, plus ``route-cost`` with a larger margin ``delta = 0.25`` to show how
 the margin trades diversity) it reports, with the library's own functions:

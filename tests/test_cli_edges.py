@@ -1,4 +1,4 @@
-"""The rough edges a new user hit (issue 10, section 4): one line and exit status 2 instead of a traceback,
+"""The rough edges a new user hits: one line and exit status 2 instead of a traceback,
 run folders without true weights, learned weights printed with their names, --out and --force, --version,
 "did you mean", .gitignore, progress from the start, and the figures' scales, bands, units and legends."""
 

@@ -1,4 +1,4 @@
-"""Tests that catch wrong formulas (issue 7, point 5).
+"""Tests that catch wrong formulas.
 
 Each test checks a documented formula against a value computed another way: by hand on a tiny case, by
 brute force, or from a known bound. Each was written to kill a deliberate mistake that the rest of the

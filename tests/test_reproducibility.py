@@ -1,4 +1,4 @@
-"""Runs must not depend on the CPU's vector kernels (issue 7): the same run under ATen's portable kernels
+"""Runs must not depend on the CPU's vector kernels: the same run under ATen's portable kernels
 (``ATEN_CPU_CAPABILITY=default``) and under this CPU's native ones (AVX2 / AVX-512) shows the same queries.
 
 Before the fixes a CRED street run diverged at its first or second query: BO's next point and the GP's

@@ -39,7 +39,7 @@ every ``||w|| <= 1`` the optimal route reaches the goal:
     ``B > 2 c_max / ((1 - gamma) gamma^T)``; ``B`` is that bound plus 1. The price is that an extra move
     then costs more than any feature gain can repay, so routes shrink toward the fewest-hop ones
     (measured in ``results/planning_models.md``).
-``undiscounted`` (the model before issue 7, kept as an option)
+``undiscounted`` (no move cost; kept as an option)
     ``gamma = 1``, no move cost, horizon ``T = 2 e``, ``B = 2 T c_max + 1``: every route of at most ``T``
     moves has ``|w . Phi| <= T c_max``, so goal-reaching routes win. Nothing forbids cycles: under
     positive weights the optimal route walks back and forth until the horizon runs out.

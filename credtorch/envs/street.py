@@ -11,7 +11,7 @@ telescope to ``elevation(goal) - elevation(start)`` on every route and could nev
 choice; ascent can. An edge may carry ``elevation_change`` (signed, ``v`` minus ``u``) instead of node
 elevations, as the synthetic training network does.
 
-Feature scale (issue 7): the planner and the preference model see each feature divided by a per-map
+Feature scale: the planner and the preference model see each feature divided by a per-map
 scale, ``features[s, a, k] = raw_k(edge) / scale_k`` (``feature_scale`` in the MDP's meta; ``cred plan
 --json`` prints it, and multiplying back gives metres, seconds and metres of ascent). Every feature is put
 on one common footing, an edge mean of about 3 (:data:`TRAINING_FEATURE_UNIT`), so that a weight means
@@ -37,7 +37,7 @@ as feature normalisation does in APReL. In raw units, too, a weight learned on 1
 80 m streets, and length (tens of metres) would drown travel time (seconds). Simulated users answer on the
 same scaled features.
 
-Grade cap (issue 7): an edge's rise is capped at ``MAX_GRADE * length`` (35 %, above San Francisco's
+Grade cap: an edge's rise is capped at ``MAX_GRADE * length`` (35 %, above San Francisco's
 steepest streets, about 31.5 %): elevation rasters sampled at both ends of a short edge give grades up to
 150 %, an artefact. Synthetic edges with ``elevation_change`` are not capped.
 

@@ -120,7 +120,7 @@ class GridLatentDesignSpace(LatentBoxSpace):
         super().__init__(vae.config.latent_dim, box,
                          {"vae_sha256": state_sha256(vae), "start": list(map(int, template.start)),
                           "goal": list(map(int, template.goal))})
-        # decoded in float64: the argmax terrain of a cell must not turn on float32 conv kernels (issue 7)
+        # decoded in float64: the argmax terrain of a cell must not turn on float32 conv kernels
         self.vae, self.template = copy.deepcopy(vae).double().eval(), template
 
     def environments(self, theta: torch.Tensor) -> list[TabularMDP]:
@@ -158,7 +158,7 @@ class EnvironmentDesignConfig:
     #: BO's next point is rounded to a grid of ``1 / grid`` of the unit box (the box's width / 1000: 4 mm of
     #: street length, 0.005 of a latent unit). The GP's fit and the acquisition optimiser (L-BFGS in float64)
     #: differ in their last bits between CPUs' vector kernels, and without rounding those bits moved the
-    #: designed environment and, from there, the whole run (issue 7); rounded, the two kernels give the same
+    #: designed environment and, from there, the whole run; rounded, the two kernels give the same
     #: point unless an optimum lies within those bits of a grid boundary.
     grid: int = 1000
 
@@ -321,7 +321,7 @@ class SurrogateDesign(_Designer):
     4. the best exact query is returned (ties within ``TIE_ATOL``: the first checked).
 
     Everything runs in float64 and candidates are ranked by gains rounded to 1e-9 nats with a stable sort,
-    so the chosen environment does not depend on the CPU's vector kernels (issue 7).
+    so the chosen environment does not depend on the CPU's vector kernels.
     """
 
     def __init__(self, inner, space: DesignSpace, surrogate,

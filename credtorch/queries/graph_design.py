@@ -57,7 +57,7 @@ class StreetLatentDesignSpace(LatentBoxSpace):
 
         super().__init__(vae.config.latent_dim, box,
                          {"vae_sha256": state_sha256(vae), "model": vae.config.to_dict()})
-        # decoded in float64: whether an edge exists must not turn on float32 kernels (issue 7)
+        # decoded in float64: whether an edge exists must not turn on float32 kernels
         self.vae = copy.deepcopy(vae).double().eval()
         self.feature_scale = tuple(float(x) for x in vae.config.feature_scale)
 
