@@ -227,6 +227,23 @@ def compare_queries(domain: str, answers: Sequence[int] = (3, 10), users: int = 
     }
 
 
+def compare_queries_pooled(domain: str, answers: Sequence[int], users: int, seeds: Sequence[int],
+                           label: str = "", **kwargs) -> dict:
+    """:func:`compare_queries` for each of ``seeds`` (its other arguments ``kwargs``), pooled by
+    :func:`pool_seeds`; with a ``label``, a progress line on stderr (``label: seed S user U k K method``)."""
+    import sys
+
+    def run(s: int) -> dict:
+        progress = None if not label else (
+            lambda u, k, m: sys.stderr.write(f"\r{label}: seed {s} user {u} k {k} {m:12}"))
+        return compare_queries(domain, answers, users, s, progress=progress, **kwargs)
+
+    out = pool_seeds([run(s) for s in seeds])
+    if label:
+        sys.stderr.write("\n")
+    return out
+
+
 def check_distinct_seeds(seeds: Sequence[int]) -> list[int]:
     """``seeds`` as a list; a repeated seed (its users would count twice) is a :class:`CredError`."""
     seeds = [int(s) for s in seeds]

@@ -1181,7 +1181,7 @@ def hypotheses_report(results: dict, h1_iterations: tuple[int, int] = (1, 10), t
              f"{', '.join(results.get('test_maps', [])) or '–'}; final iteration: {fi}; methods: "
              + (", ".join(f"{method_name(m)} ({len(_runs(results, m))} users)" for m in ms) or "none") + "."
              + _design_space_note(results)
-             + (" " + horizon_note(results) if horizon_note(results) else ""),
+             + (" " + note if (note := horizon_note(results)) else ""),
              "",
              f"Statistics: the unit is the simulated user ({len(units)} here); a user's value is their mean over "
              "the test maps (or over iterations, for information gain). Methods are compared paired by user "

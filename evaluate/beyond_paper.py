@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -42,7 +41,7 @@ def factories() -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from credtorch.compare import compare_queries, pool_seeds
+    from credtorch.compare import compare_queries_pooled
     from credtorch.stats import holm, paired_wilcoxon
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -60,11 +59,8 @@ def main(argv: list[str] | None = None) -> int:
              "answers (compare-queries), horizon 2e for every trajectory. Mean information gain (nats); "
              "new − method: mean paired difference, Holm p over the five paper methods.", ""]
     for domain in args.domains:
-        res = pool_seeds([compare_queries(domain, (3, 10), args.users, s, methods=PAPER,
-                                          variants={v: made[v] for v in args.variants},
-                                          progress=lambda u, k, m: sys.stderr.write(f"\r{domain} seed {s} user {u} k {k} {m:12}"))
-                          for s in args.seeds])
-        sys.stderr.write("\n")
+        res = compare_queries_pooled(domain, (3, 10), args.users, args.seeds, label=domain, methods=PAPER,
+                                     variants={v: made[v] for v in args.variants})
         (args.out / f"{domain}.json").write_text(json.dumps(res, indent=1) + "\n")
         lines += [f"## {domain}", "", "| generator | candidates / query | gain, 3 answers | gain, 10 answers | "
                   "− best paper method at 3 (Holm p) | − best at 10 (Holm p) | beats every method |",

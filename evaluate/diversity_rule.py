@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +28,7 @@ def routes_factory(method: str):
 
 
 def main(argv: list[str] | None = None) -> int:
-    from credtorch.compare import compare_queries, pool_seeds
+    from credtorch.compare import compare_queries_pooled
     from credtorch.stats import holm, paired_wilcoxon
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -47,11 +46,8 @@ def main(argv: list[str] | None = None) -> int:
              "Holm over the domain's four comparisons.", ""]
     verdicts = {}
     for domain in args.domains:
-        res = pool_seeds([compare_queries(domain, (3, 10), args.users, s, methods=("cr", "cred"),
-                                          variants={f"{m}@routes": routes_factory(m) for m in ("cr", "cred")},
-                                          progress=lambda u, k, m: sys.stderr.write(f"\r{domain} seed {s} user {u} k {k} {m:12}"))
-                          for s in args.seeds])
-        sys.stderr.write("\n")
+        res = compare_queries_pooled(domain, (3, 10), args.users, args.seeds, label=domain, methods=("cr", "cred"),
+                                     variants={f"{m}@routes": routes_factory(m) for m in ("cr", "cred")})
         (args.out / f"{domain}.json").write_text(json.dumps(res, indent=1) + "\n")
         tests = {(m, k): paired_wilcoxon(res["users"][k][f"{m}@routes"], res["users"][k][m])
                  for m in ("cr", "cred") for k in ("3", "10")}

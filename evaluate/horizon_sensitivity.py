@@ -30,7 +30,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 
 SETTINGS: dict[str, dict] = {
@@ -55,7 +54,7 @@ def variant_factory(method: str, n: int):
 
 
 def run_compare(out: Path, settings: list[str], domains: list[str], users: int, seeds: list[int]) -> None:
-    from credtorch.compare import compare_queries, pool_seeds
+    from credtorch.compare import compare_queries_pooled
 
     for domain in domains:
         for setting in settings:
@@ -66,10 +65,8 @@ def run_compare(out: Path, settings: list[str], domains: list[str], users: int, 
             else:
                 kwargs = {}
             t0 = time.perf_counter()
-            res = pool_seeds([compare_queries(domain, (3, 10), users, s, horizon=cfg["horizon"], **kwargs,
-                                              progress=lambda u, k, mm: sys.stderr.write(
-                                                  f"\r{domain} {setting}: seed {s} user {u} k {k} {mm:8}"))
-                              for s in seeds])
+            res = compare_queries_pooled(domain, (3, 10), users, seeds, label=f"{domain} {setting}",
+                                         horizon=cfg["horizon"], **kwargs)
             sys.stderr.write(f"\r{domain} {setting}: {time.perf_counter() - t0:.0f} s{' ' * 30}\n")
             (out / f"compare_{domain}_{_slug(setting)}.json").write_text(json.dumps(res, indent=1) + "\n")
 

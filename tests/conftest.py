@@ -28,3 +28,25 @@ def ball_weights(n: int, d: int, seed: int, sign: float | None = None) -> torch.
     if sign is not None:
         w = sign * w.abs()
     return w
+
+
+def load_script(path: str):
+    """A script of the repository (``evaluate/...`` or ``train/...``, relative to its root) loaded as a module,
+    once per session (registered in ``sys.modules`` before it runs: a dataclass looks its module up)."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    name = "script_" + path.replace("/", "_").removesuffix(".py")
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / path)
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[name] = mod
+        spec.loader.exec_module(mod)
+    return sys.modules[name]
+
+
+@pytest.fixture(scope="session")
+def script():
+    """:func:`load_script` as a fixture: ``script("evaluate/more_test_maps.py")``."""
+    return load_script

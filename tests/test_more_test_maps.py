@@ -4,24 +4,15 @@ run's own evaluation gave it (its routes exactly)."""
 from __future__ import annotations
 
 import copy
-import importlib.util
-from pathlib import Path
 
 import pytest
 
 from credtorch.experiment import ExperimentSpec, run_experiment
 
-ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = "evaluate/more_test_maps.py"
 
 
-def _script():
-    spec = importlib.util.spec_from_file_location("more_test_maps", ROOT / "evaluate" / "more_test_maps.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def test_rescoring_a_runs_own_test_map_gives_its_logged_metrics():
+def test_rescoring_a_runs_own_test_map_gives_its_logged_metrics(script):
     res = run_experiment(ExperimentSpec("street", users=1, iterations=2, methods=("rr", "cr"),
                                         test_maps=("sf_south",)), workers=1)
     for key in ("_timings", "_skipped", "_stale"):
@@ -29,7 +20,7 @@ def test_rescoring_a_runs_own_test_map_gives_its_logged_metrics():
     logged = [copy.deepcopy(r["log"][-1]["metrics"]["sf_south"]) for r in res["runs"]]
     for r in res["runs"]:  # forget them, then score the map again from the stored samples
         del r["log"][-1]["metrics"]["sf_south"]
-    scored = _script().with_maps(res, ["sf_south", "sf_central"])
+    scored = script(SCRIPT).with_maps(res, ["sf_south", "sf_central"])
     for r, want in zip(scored["runs"], logged):
         got = r["log"][-1]["metrics"]
         # the route choices are the same (accuracy and Jaccard to the bit); the reward differences agree to
@@ -42,11 +33,11 @@ def test_rescoring_a_runs_own_test_map_gives_its_logged_metrics():
         assert len(r["final_samples"]) == 100
 
 
-def test_runs_without_final_samples_are_refused():
+def test_runs_without_final_samples_are_refused(script):
     res = {"config": {"model": "route-cost"}, "runs": [{"method": "rr", "user": 0, "true_weights": [0.1, 0.2, 0.3],
                                                         "log": [{"metrics": {}}]}]}
     with pytest.raises(SystemExit, match="no final_samples"):
-        _script().with_maps(res, ["sf_south"])
+        script(SCRIPT).with_maps(res, ["sf_south"])
 
 
 def test_results_read_plain_or_gzip(tmp_path):

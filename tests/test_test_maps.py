@@ -7,10 +7,7 @@ detours when it takes more moves than ``mdp.hops_to_goal()[mdp.start]``.
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,25 +16,13 @@ import torch
 from credtorch.envs import GridWorld, load_environment
 from credtorch.metrics import route_diversity
 
-ROOT = Path(__file__).resolve().parents[1]
 MILL_CREEK = "mill_creek"
 SF_CENTRAL = "sf_central"
 
 
-def _module():
-    """``evaluate/test_map_routes.py`` as a module."""
-    name = "evaluate_test_map_routes"
-    if name not in sys.modules:  # registered first: its dataclass looks its module up while being made
-        spec = importlib.util.spec_from_file_location(name, ROOT / "evaluate" / "test_map_routes.py")
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[name] = mod
-        spec.loader.exec_module(mod)
-    return sys.modules[name]
-
-
 @pytest.fixture(scope="module")
-def tmr():
-    return _module()
+def tmr(script):
+    return script("evaluate/test_map_routes.py")
 
 
 def _detour_grid() -> GridWorld:
