@@ -12,6 +12,7 @@ Each finished run can be kept on disk as it completes, so that an interrupted ex
 from __future__ import annotations
 
 import os
+import threading
 from dataclasses import asdict, dataclass, field
 from typing import Callable, Sequence
 
@@ -202,9 +203,30 @@ def load_finished_run(runs_dir, run: RunSpec) -> dict | None:
     return stored
 
 
+_UMASK_LOCK = threading.Lock()
+
+
+def current_umask() -> int:
+    """The process's umask, read without changing it where the platform tells (``Umask:`` of
+    ``/proc/self/status`` on Linux); elsewhere set and restored at once under a lock (``os.umask`` can only
+    be read by setting it)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    with _UMASK_LOCK:
+        mask = os.umask(0o077)
+        os.umask(mask)
+    return mask
+
+
 def write_atomic(path, text: str | bytes) -> None:
     """``text`` (UTF-8) or bytes to ``path`` so that a crash at any moment leaves the old file or the new one, never half of
-    one: a temporary file in the same folder, flushed and fsynced, then ``os.replace``."""
+    one: a temporary file in the same folder, flushed and fsynced, then ``os.replace``. The file gets the mode
+    ``open()`` would give a new one (``0o666`` less the umask), not ``mkstemp``'s ``0o600``."""
     import tempfile
     from pathlib import Path
 
@@ -215,6 +237,7 @@ def write_atomic(path, text: str | bytes) -> None:
             f.write(text)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~current_umask())
         os.replace(tmp, path)
     except BaseException:
         try:

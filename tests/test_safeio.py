@@ -211,3 +211,63 @@ def test_the_shipped_grid_vae_checkpoint_loads():
     from credtorch.nn.grid_vae import GridVAE, GridVAEConfig
 
     GridVAE(GridVAEConfig.from_dict(config["model"])).load_state_dict(state)
+
+
+# -- written files follow the umask --------------------------------------------------------------------
+@pytest.fixture
+def umask():
+    """Set the process umask for one test; the old one comes back afterwards."""
+    import os
+
+    old = os.umask(0o022)
+    os.umask(old)
+    yield os.umask
+    os.umask(old)
+
+
+@pytest.mark.parametrize("mask, mode", [(0o022, 0o644), (0o077, 0o600), (0o002, 0o664)])
+def test_atomic_writes_get_the_mode_open_gives(tmp_path, umask, mask, mode):
+    """write_atomic (results.json, run.json, cred export's files) and cred maps build's GraphML get
+    0o666 less the umask, as a file made by open() does, not mkstemp's 0o600."""
+    import networkx as nx
+
+    from credtorch.cli import _write_json
+    from credtorch.experiment import current_umask, write_atomic
+    from credtorch.maps_build import write_graphml
+
+    umask(mask)
+    assert current_umask() == mask
+    (tmp_path / "by_open.txt").write_text("x")
+    write_atomic(tmp_path / "text.txt", "x")
+    write_atomic(tmp_path / "bytes.bin", b"x")
+    _write_json(tmp_path / "results.json", {"a": 1})
+    G = nx.MultiDiGraph(crs="epsg:4326")
+    G.add_node(1, x=0.0, y=0.0)
+    G.add_node(2, x=0.001, y=0.0)
+    G.add_edge(1, 2, length=100.0)
+    write_graphml(G, tmp_path / "map.graphml")
+    assert (tmp_path / "by_open.txt").stat().st_mode & 0o777 == mode
+    for name in ("text.txt", "bytes.bin", "results.json", "map.graphml"):
+        assert (tmp_path / name).stat().st_mode & 0o777 == mode, name
+    assert current_umask() == mask  # reading it changed nothing
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["by_open.txt", "bytes.bin", "map.graphml",
+                                                           "results.json", "text.txt"]  # no temporary left
+
+
+def test_current_umask_without_proc(monkeypatch, umask):
+    """Where /proc/self/status cannot be read, the umask is read by setting it back at once."""
+    import builtins as b
+
+    from credtorch import experiment
+
+    real_open = b.open
+
+    def no_proc(file, *args, **kwargs):
+        if str(file).startswith("/proc/"):
+            raise FileNotFoundError(file)
+        return real_open(file, *args, **kwargs)
+
+    umask(0o027)
+    monkeypatch.setattr(b, "open", no_proc)
+    assert experiment.current_umask() == 0o027
+    assert experiment.current_umask() == 0o027
