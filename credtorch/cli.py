@@ -48,12 +48,15 @@ def package_version() -> str:
 
 
 def parse_weights(text: str) -> torch.Tensor:
+    parts = text.replace(" ", "").split(",")
+    if parts == [""]:
+        raise CredError("--weights needs at least one number")
+    if "" in parts:  # "-0.5,-0.2,", "0.1,,0.2": a number left out is an error, not skipped
+        raise CredError(f"--weights must be comma-separated numbers with none left out, got {text!r}")
     try:
-        values = [float(x) for x in text.replace(" ", "").split(",") if x != ""]
+        values = [float(x) for x in parts]
     except ValueError:
         raise CredError(f"--weights must be comma-separated numbers, got {text!r}") from None
-    if not values:
-        raise CredError("--weights needs at least one number")
     return torch.tensor(values, dtype=torch.float64)
 
 
@@ -843,9 +846,11 @@ def _register_module(groups: dict, name: str) -> None:
     importlib.import_module(name).register(groups)
 
 
-#: Options whose values often start with '-' (negative weights): ``--weights -0.5,0.2`` is read as
-#: ``--weights=-0.5,0.2`` instead of argparse's "expected one argument".
-NEGATIVE_VALUE_OPTIONS = ("--weights", "--true-weights", "--center")
+#: Options whose values often start with '-' (negative weights, a grid cell or coordinates off the map's
+#: corner): ``--weights -0.5,0.2`` is read as ``--weights=-0.5,0.2`` and ``--start -1,0`` as
+#: ``--start=-1,0`` instead of argparse's "expected one argument" (argparse takes only plain numbers such as
+#: ``-1`` for values, not ``-1,0``).
+NEGATIVE_VALUE_OPTIONS = ("--weights", "--true-weights", "--center", "--start", "--goal")
 
 
 def _join_negative_values(argv: Sequence[str]) -> list[str]:

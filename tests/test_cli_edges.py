@@ -574,3 +574,42 @@ def test_map_legend_names_start_goal_and_features_and_covers_nothing():
             assert ext.y1 <= box.y0 + 1, f"{name}: a legend reaches into the map"
             assert not ext.contains(*goal), f"{name}: the legend covers the goal"
         plt.close(fig)
+
+
+# -- weights and states given on the command line --------------------------------------------------------
+@pytest.mark.parametrize("weights", ["-0.5,-0.2,-0.6,-0.3,", ",-0.5,-0.2,-0.6,-0.3", "-0.5,,-0.2,-0.6,-0.3",
+                                     "-0.5,-0.2,-0.6, ,-0.3"])
+def test_weights_with_an_empty_component_are_one_line(capsys, weights):
+    code, out, err = run(capsys, "plan", "--map", "arid_highlands", f"--weights={weights}")
+    one_line_error(code, err, "none left out")
+    assert out == ""
+
+
+def test_true_weights_with_a_trailing_comma_are_one_line(capsys, tmp_path):
+    code, _, err = run(capsys, "run", "--map", "street_3x3", "--method", "rr", "--true-weights", "-0.2,-0.8,",
+                       "--iterations", "1", "--out", str(tmp_path / "r"))
+    one_line_error(code, err, "none left out")
+    assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("option, value, message", [
+    ("--start", "-1,0", "[-1, 0] is off the 15 x 15 map"),
+    ("--goal", "-1,-1", "[-1, -1] is off the 15 x 15 map"),
+    ("--start", "0,-2", "[0, -2] is off the 15 x 15 map"),
+])
+def test_negative_states_reach_the_command(capsys, option, value, message):
+    """``--start -1,0`` (a separate argument starting with '-') is the option's value, not argparse's
+    "expected one argument": the command rejects the cell for lying off the map."""
+    code, _, err = run(capsys, "plan", "--map", "arid_highlands", "--weights", "-0.5,-0.2,-0.6,-0.3",
+                       option, value)
+    one_line_error(code, err, message)
+    assert "expected one argument" not in err
+
+
+def test_negative_weights_and_states_as_separate_arguments(capsys, tmp_path):
+    code, out, err = run(capsys, "plan", "--map", "arid_highlands", "--weights", "-0.5,-0.2,-0.6,-0.3",
+                         "--start", "0,1", "--json")
+    assert code == 0, err
+    assert json.loads(out)["states"][0] == [0, 1]
+    code, _, err = run(capsys, "maps", "show", "arid_highlands", "--start", "-1,0", "--out", str(tmp_path / "x.png"))
+    one_line_error(code, err, "off the 15 x 15 map")
