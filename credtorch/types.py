@@ -40,6 +40,17 @@ class Trajectory:
             return list(self.states)
         return [_jsonable(self.env.state_labels[s]) for s in self.states]
 
+    def __repr__(self) -> str:
+        """One line: ``Trajectory(28 moves, (0, 0) -> (14, 14) on arid_highlands, reaches the goal,
+        Φ=[2, 20, 4, 2])``; the states as users name them when the map is known (not the map's tensors)."""
+        ends = [self.states[0], self.states[-1]]
+        if self.env is not None:
+            ends = [_label_text(self.env.state_labels[s]) for s in ends]
+        where = f" on {self.env.name}" if self.env is not None else ""
+        goal = "reaches the goal" if self.reached_goal else "does not reach the goal"
+        return (f"{type(self).__name__}({len(self.actions)} moves, {ends[0]} -> {ends[1]}{where}, {goal}, "
+                f"Φ={_rounded(self.features)})")
+
 
 @dataclass(frozen=True, eq=False)
 class Query:
@@ -66,6 +77,17 @@ class Answer:
     def __post_init__(self) -> None:
         if self.value not in (1, -1, 0):
             raise CredError(f"an answer is +1 (prefer A), -1 (prefer B) or 0 (about equal), not {self.value!r}")
+
+
+def _label_text(label: Any) -> str:
+    label = _jsonable(label)
+    return f"({', '.join(map(str, label))})" if isinstance(label, list) else str(label)
+
+
+def _rounded(values: torch.Tensor, limit: int = 8) -> str:
+    """``[2, 20, 4.5]``: a vector's first ``limit`` entries to 4 significant digits."""
+    xs = [f"{float(x):.4g}" for x in values.flatten()[:limit]]
+    return "[" + ", ".join(xs) + (", ..." if values.numel() > limit else "") + "]"
 
 
 def _jsonable(label: Any) -> Any:

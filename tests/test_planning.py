@@ -276,3 +276,29 @@ def test_routes_do_not_depend_on_rounding_noise():
         samples = w + 1e-6 * torch.randn(20, 4, generator=g, dtype=torch.float64)
         m = policy_metrics(mdp, w, samples, 20)
         assert m.jaccard == 1.0 and m.policy_accuracy == 1.0, w
+
+
+@pytest.mark.parametrize("name, w", [("arid_highlands", [-0.5, -0.2, -0.6, -0.3]),
+                                     ("street_3x3", [-0.3, -0.3, -0.3])])
+def test_routes_print_as_one_short_line(name, w):
+    """print(route) gives its class, moves, ends and Φ on one line, not the map's tensors."""
+    from credtorch.types import Trajectory
+
+    mdp = load_mdp(name)
+    w = torch.tensor(w, dtype=torch.float64)
+    ro = rollout(ValueIteration(torch.float64).plan(mdp, w.view(1, -1)))
+    route = ro.trajectory(0, 0)
+    start, end = mdp.state_labels[route.states[0]], mdp.state_labels[route.states[-1]]
+    text = repr(route)
+    assert text == str(route)
+    assert "\n" not in text and len(text) < 200, text
+    assert text.startswith("Trajectory(") and f"{len(route.actions)} moves" in text
+    fmt = (lambda x: f"({', '.join(map(str, x))})") if isinstance(start, tuple) else str
+    assert f"{fmt(start)} -> {fmt(end)} on {mdp.name}" in text and "reaches the goal" in text
+    assert "Φ=[" + ", ".join(f"{float(x):.4g}" for x in route.features) + "]" in text
+    bare = Trajectory((0, 1, 2), (3, 3), torch.tensor([1 / 3, 2.0]), False)
+    assert repr(bare) == "Trajectory(2 moves, 0 -> 2, does not reach the goal, Φ=[0.3333, 2])"
+    for r in (ro, rollout(ValueIteration(torch.float64).plan(mdp, torch.stack([w, 0.5 * w])))):
+        text = repr(r)
+        assert "\n" not in text and len(text) < 200 and text.startswith("Rollouts("), text
+        assert "moves" in text and "tensor" not in text

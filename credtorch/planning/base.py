@@ -89,6 +89,17 @@ class Rollouts:
     length: torch.Tensor
     reached_goal: torch.Tensor
 
+    def __repr__(self) -> str:
+        """One line (not the tensors): ``Rollouts(1 map x 3 weights, 12-28 moves, 3 of 3 reach the goal)``;
+        with one rollout, the :class:`~credtorch.types.Trajectory`'s own line inside."""
+        E, B = self.length.shape
+        if E * B == 1:
+            return f"{type(self).__name__}({self.trajectory(0, 0)!r})"
+        lo, hi = int(self.length.min()), int(self.length.max())
+        moves = f"{lo} moves" if lo == hi else f"{lo}-{hi} moves"
+        return (f"{type(self).__name__}({E} map{'s' * (E != 1)} x {B} weight{'s' * (B != 1)}, {moves}, "
+                f"{int(self.reached_goal.sum())} of {E * B} reach the goal)")
+
     def trajectory(self, e: int, b: int) -> Trajectory:
         n = int(self.length[e, b])
         return Trajectory(
