@@ -182,7 +182,7 @@ def cmd_plan(args) -> int:
             out["feature_scale"] = scale
         if check is not None:
             out["planner_check"] = check
-        print(json.dumps(out))
+        _print_json(out)
         return 0
     from credtorch.experiment import describe_route
 
@@ -234,6 +234,35 @@ def cmd_maps_show(args) -> int:
     save_figure(map_figure(env, mdp, routes, labels), out)
     print(f"wrote {out}")
     return 0
+
+
+#: Significant digits of the floats in JSON printed to a terminal (``--json``): ``21.0`` rather than
+#: ``20.999999999999986``. Output into a pipe or a file (``--json > out.json``, a script reading it) and the
+#: files the commands write (results.json, run.json, ...) keep every digit.
+PRINT_DIGITS = 6
+
+
+def _rounded(data: Any, digits: int = PRINT_DIGITS) -> Any:
+    """``data`` with every float rounded to ``digits`` significant digits (ints, strings, NaN kept)."""
+    if isinstance(data, float):
+        return float(f"{data:.{digits}g}")
+    if isinstance(data, dict):
+        return {k: _rounded(v, digits) for k, v in data.items()}
+    if isinstance(data, (list, tuple)):
+        return [_rounded(v, digits) for v in data]
+    return data
+
+
+def _stdout_is_terminal() -> bool:
+    try:
+        return sys.stdout.isatty()
+    except (AttributeError, ValueError):  # replaced or closed stdout
+        return False
+
+
+def _print_json(data: Any, indent: int | None = None) -> None:
+    """``data`` as JSON on stdout; on a terminal its floats to :data:`PRINT_DIGITS` significant digits."""
+    print(json.dumps(_rounded(data) if _stdout_is_terminal() else data, indent=indent))
 
 
 def _write_json(path: Path, data) -> None:
@@ -320,8 +349,10 @@ def cmd_run(args) -> int:
 
     from credtorch.experiment import learned_weights
 
-    result, belief = execute_run(spec, on_iteration=save)
+    result, belief = execute_run(spec, on_iteration=save, notify=lambda note: sys.stderr.write(f"cred run: {note}\n"))
     state.update(horizon=result["horizon"], budget=result["budget"])
+    if "design" in result:
+        state["design"] = result["design"]
     _write_json(out / "run.json", state)
     print(format_learned_weights(learned_weights(belief.samples, mdp.feature_names), w.tolist()))
     print(f"wrote {out / 'run.json'} and {out / 'belief_samples.npy'}")
@@ -343,7 +374,7 @@ def cmd_evaluate(args) -> int:
     if args.pictures is not None:
         res["pictures"] = _learned_route_pictures(args, res, _out_dir(str(pictures)))
     if args.json:
-        print(json.dumps(res))
+        _print_json(res)
         return 0
     print(format_learned_weights(res["learned"], res["true_weights"]))
     if res["metrics_available"]:
@@ -587,7 +618,7 @@ def cmd_bench(args) -> int:
         if "bar" in state:
             state["bar"].close()
     if args.json:
-        print(json.dumps(results, indent=2))
+        _print_json(results, indent=2)
     else:
         def show(prefix: str, vals: dict) -> None:
             for k, v in vals.items():
@@ -614,7 +645,7 @@ def cmd_compare_queries(args) -> int:
     result = pool_seeds([compare_queries(args.domain, args.answers, args.users, s, model=args.model,
                                          horizon=horizon.rule, **kwargs) for s in args.seed])
     if args.json:
-        print(json.dumps(result, indent=1))
+        _print_json(result, indent=1)
     else:
         print(markdown_table(result), end="")
     return 0

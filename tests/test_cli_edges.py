@@ -613,3 +613,68 @@ def test_negative_weights_and_states_as_separate_arguments(capsys, tmp_path):
     assert json.loads(out)["states"][0] == [0, 1]
     code, _, err = run(capsys, "maps", "show", "arid_highlands", "--start", "-1,0", "--out", str(tmp_path / "x.png"))
     one_line_error(code, err, "off the 15 x 15 map")
+
+
+# -- JSON on a terminal rounded, files and pipes every digit ---------------------------------------------
+def _floats(data):
+    if isinstance(data, float):
+        yield data
+    elif isinstance(data, dict):
+        for v in data.values():
+            yield from _floats(v)
+    elif isinstance(data, list):
+        for v in data:
+            yield from _floats(v)
+
+
+def _short(x: float) -> bool:
+    return math.isnan(x) or float(f"{x:.6g}") == x
+
+
+@pytest.fixture
+def terminal(monkeypatch):
+    """stdout is a terminal (capsys's is not)."""
+    import credtorch.cli as cli
+
+    monkeypatch.setattr(cli, "_stdout_is_terminal", lambda: True)
+
+
+def test_plan_json_on_a_terminal_is_rounded(capsys, terminal):
+    code, out, err = run(capsys, "plan", "--map", "arid_highlands", "--weights", "-0.5,-0.2,-0.6,-0.3", "--json")
+    assert code == 0, err
+    res = json.loads(out)
+    assert res["return"] == 21.0 and res["goal_bonus"] == 58.4 and "99999" not in out
+    code, out, err = run(capsys, "plan", "--map", "helsinki", "--weights", "-0.2,-0.5,-0.8", "--json")
+    assert code == 0, err
+    assert all(_short(x) for x in _floats(json.loads(out)))
+
+
+def test_json_into_a_pipe_keeps_every_digit(capsys):
+    from credtorch.cli import _stdout_is_terminal
+
+    assert not _stdout_is_terminal()
+    code, out, err = run(capsys, "plan", "--map", "arid_highlands", "--weights", "-0.5,-0.2,-0.6,-0.3", "--json")
+    assert code == 0, err
+    full = json.loads(out)["return"]
+    assert full != 21.0 and float(f"{full:.6g}") == 21.0
+
+
+def test_written_files_keep_every_digit_while_the_terminal_gets_six(capsys, tmp_path, monkeypatch):
+    import credtorch.cli as cli
+
+    out = tmp_path / "u0"
+    monkeypatch.setattr(cli, "_stdout_is_terminal", lambda: True)
+    code, _, err = run(capsys, *RUN, "--out", str(out))
+    assert code == 0, err
+    stored = json.loads((out / "run.json").read_text())
+    assert not all(_short(x) for x in _floats(stored))  # entropies, metrics: every digit
+    argv = ("evaluate", "--run", str(out), "--map", "street_3x3", "--json")
+    code, text, err = run(capsys, *argv)
+    assert code == 0, err
+    printed = json.loads(text)
+    monkeypatch.setattr(cli, "_stdout_is_terminal", lambda: False)
+    code, text, err = run(capsys, *argv)
+    assert code == 0, err
+    full = json.loads(text)
+    assert not all(_short(x) for x in _floats(full))
+    assert printed == cli._rounded(full) and all(_short(x) for x in _floats(printed))
