@@ -209,11 +209,29 @@ def _fmt(label: Any) -> str:
     return f"({label[0]},{label[1]})" if isinstance(label, list) else str(label)
 
 
+#: The roles ``cred maps list`` gives: the domain's default training map, one of its default test maps
+#: (``credtorch.methods.DEFAULT_TEST_MAPS``, what cred run and cred experiment evaluate on), or a map bundled
+#: to test on as well, named with ``--test-map``.
+MAP_ROLES = ("training map", "test map", "extra test map")
+
+
+def map_role(m) -> str:
+    """The role of a :class:`~credtorch.envs.maps.BundledMap` as the commands use it (:data:`MAP_ROLES`)."""
+    from credtorch.methods import DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP
+
+    if DEFAULT_TRAIN_MAP.get(m.domain) == m.name:
+        return MAP_ROLES[0]
+    if m.name in DEFAULT_TEST_MAPS.get(m.domain, ()):
+        return MAP_ROLES[1]
+    return MAP_ROLES[2] if m.role == "test" else m.role
+
+
 def cmd_maps_list(args) -> int:
     from credtorch.envs.maps import BUNDLED
 
+    width = max(len(r) for r in MAP_ROLES)
     for m in BUNDLED.values():
-        print(f"{m.name:16} {m.domain:10} {m.role:6} {m.description}")
+        print(f"{m.name:16} {m.domain:10} {map_role(m):{width}}  {m.description}")
     return 0
 
 
@@ -736,7 +754,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     m = sub.add_parser("maps", help="bundled maps")
     msub = m.add_subparsers(dest="maps_command", required=True, parser_class=_Parser)
-    ml = msub.add_parser("list", help="list the bundled maps")
+    ml = msub.add_parser("list", help="list the bundled maps",
+                         description="The bundled maps: name, domain, role and source. Roles: training map (the "
+                                     "domain's default training map), test map (a default test map of cred run "
+                                     "and cred experiment), extra test map (bundled, not a default: name it with "
+                                     "--test-map).")
     ml.set_defaults(func=cmd_maps_list)
     ms = msub.add_parser("show", help="draw a map, with the optimal route when weights are given")
     ms.add_argument("map", help=map_help)

@@ -678,3 +678,25 @@ def test_written_files_keep_every_digit_while_the_terminal_gets_six(capsys, tmp_
     full = json.loads(text)
     assert not all(_short(x) for x in _floats(full))
     assert printed == cli._rounded(full) and all(_short(x) for x in _floats(printed))
+
+
+# -- cred maps list: the roles the commands use --------------------------------------------------------
+def test_maps_list_roles_are_the_default_maps(capsys):
+    """'test map' only for the default test maps (what cred run and cred experiment evaluate on); a map
+    bundled besides them is an 'extra test map', never listed as one of the experiment's test maps."""
+    from credtorch.envs.maps import BUNDLED
+    from credtorch.methods import DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP
+
+    code, out, err = run(capsys, "maps", "list")
+    assert code == 0, err
+    roles = {}
+    for line in out.splitlines():
+        name, domain, rest = line.split(None, 2)
+        role = next(r for r in ("extra test map", "training map", "test map") if rest.startswith(r + " "))
+        roles[name] = (domain, role)
+    assert set(roles) == set(BUNDLED)
+    for domain in ("gridworld", "street"):
+        assert roles[DEFAULT_TRAIN_MAP[domain]] == (domain, "training map")
+        assert {n for n, (d, r) in roles.items() if d == domain and r == "test map"} == set(DEFAULT_TEST_MAPS[domain])
+    for name in ("karhula", "san_francisco", "mill_creek", "sf_central"):
+        assert roles[name][1] == "extra test map", name
