@@ -68,10 +68,13 @@ def run_seeds(seed: int, user: int) -> tuple[int, int]:
     return int(a), int(b)
 
 
-def execute_run(spec: RunSpec, on_iteration: Callable | None = None) -> tuple[dict, Belief]:
-    """Run one spec; returns ``({"spec", "domain", "log", "networks", "horizon", "budget", "final_samples"},
-    final belief)``, ``final_samples`` the ``metric_samples`` evenly strided samples of the final belief that
-    its last metrics were computed on ``[n, D]``,
+def execute_run(spec: RunSpec, on_iteration: Callable | None = None,
+                notify: Callable[[str], None] | None = None) -> tuple[dict, Belief]:
+    """Run one spec; returns ``({"spec", "domain", "log", "networks", "horizon", "budget", "final_samples"}
+    (and ``"design"`` for a method that designs environments: :meth:`~credtorch.queries.design._Designer.
+    design_record`), final belief)``, ``final_samples`` the ``metric_samples`` evenly strided samples of the
+    final belief that its last metrics were computed on ``[n, D]``; ``notify`` sees the design's note (one
+    line) before the first query, where there is one,
     ``networks`` the fingerprints of the checkpoints that decided it
     (:func:`credtorch.methods.network_fingerprints`, taken before the run starts), ``horizon`` the trajectory
     horizon (:func:`horizon_record`) and ``budget`` the candidates the method scores per query
@@ -91,16 +94,24 @@ def execute_run(spec: RunSpec, on_iteration: Callable | None = None) -> tuple[di
     generator = make_generator(spec.method, domain, train_env, planner=spec.planner,
                                design_space=spec.design_space, horizon=horizon, candidates=spec.candidates,
                                diversity=spec.diversity)
+    design = generator.design_record() if hasattr(generator, "design_record") else None
+    if design is not None and design["upper_level"] == "bo":
+        networks.pop("surrogate", None)  # the surrogate decides nothing in this run
+    if design is not None and design["note"] and notify is not None:
+        notify(design["note"])
     belief = Belief.prior(train.feature_dim, rng, likelihood=likelihood)
     belief, log = active_preference_learning(
         generator, user, belief, train, rng, LoopConfig(spec.iterations, spec.metric_samples),
         eval_maps={train.name: train, **test}, true_w=true_w, on_iteration=on_iteration)
     from credtorch.metrics import evenly_spaced
 
-    return {"spec": asdict(spec), "domain": domain, "log": log, "networks": networks,
-            "horizon": horizon_record(horizon, train, log), "budget": generator.budget(),
-            # the belief samples the final metrics used, so that a map added later is scored on the same ones
-            "final_samples": evenly_spaced(belief.samples, spec.metric_samples).tolist()}, belief
+    result = {"spec": asdict(spec), "domain": domain, "log": log, "networks": networks,
+              "horizon": horizon_record(horizon, train, log), "budget": generator.budget(),
+              # the belief samples the final metrics used, so that a map added later is scored on the same ones
+              "final_samples": evenly_spaced(belief.samples, spec.metric_samples).tolist()}
+    if design is not None:
+        result["design"] = design
+    return result, belief
 
 
 def horizon_record(horizon, train, log: Sequence[dict]) -> dict:

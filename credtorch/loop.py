@@ -105,6 +105,10 @@ def evaluate_belief(belief: Belief, true_w: torch.Tensor, maps: Mapping[str, Tab
     return {name: policy_metrics(mdp, true_w, belief.samples, num_samples).as_dict() for name, mdp in maps.items()}
 
 
+#: The note of a round in which the generator had no two different trajectories to ask about.
+NO_QUERY = "no two different trajectories to ask about"
+
+
 class PreferenceLoop:
     """The loop's stages for one training map: :meth:`propose`, :meth:`update`, :meth:`record`, and
     :meth:`run`, which composes them with an answerer.
@@ -128,8 +132,10 @@ class PreferenceLoop:
         """The random generator of ``stage`` ("prior", "propose", "update") of round ``iteration``."""
         return self.rng.generator(iteration, stage) if isinstance(self.rng, RoundSeeds) else self.rng
 
-    def propose(self, belief: Belief, iteration: int) -> Query:
-        """The query of round ``iteration`` (1-based) given the belief after the answers before it."""
+    def propose(self, belief: Belief, iteration: int) -> Query | None:
+        """The query of round ``iteration`` (1-based) given the belief after the answers before it; ``None``
+        where the generator has no two different trajectories to show (the round then asks nothing: its
+        record has no query, ``info_gain`` 0 and ``note`` :data:`NO_QUERY`)."""
         return self.generator.propose(belief, self.train, self.generator_for(iteration, "propose"))
 
     def update(self, belief: Belief, psi: torch.Tensor, answer: int, iteration: int) -> Belief:
@@ -167,6 +173,11 @@ class PreferenceLoop:
         for it in range(start_iteration + 1, self.config.iterations + 1):
             t0 = time.perf_counter()
             query = self.propose(belief, it)
+            if query is None:  # no two different trajectories to ask about: nothing asked, nothing learned
+                rec = self.record(it, belief, seconds=time.perf_counter() - t0)
+                rec.update(info_gain=0.0, note=NO_QUERY)
+                keep(rec)
+                continue
             answer = answerer.answer(query)
             belief = self.update(belief, query.psi, answer.value, it)
             keep(self.record(it, belief, describe_query(query), answer.value, time.perf_counter() - t0))

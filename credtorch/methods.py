@@ -99,12 +99,20 @@ FACTORIES: dict[str, Callable[[str, object, object, str], QueryGenerator]] = {
 }
 
 
-def surrogate_design(inner: Counterfactual, space: DesignSpace) -> SurrogateDesign:
+def surrogate_design(inner: Counterfactual, space: DesignSpace) -> SurrogateDesign | EnvironmentDesign:
     """CRED's environment design: :class:`SurrogateDesign` with the shipped surrogate of ``space``
-    (``checkpoints/surrogate/<space.name>``; a missing or mismatched one is a one-line CredError)."""
-    from credtorch.nn.surrogate import default_checkpoint, load_surrogate
+    (``checkpoints/surrogate/<space.name>``; a missing or unreadable one is a one-line CredError). Where
+    that surrogate does not cover the space (it was trained on maps of another size, start or goal, or
+    another decoder: :func:`~credtorch.nn.surrogate.space_fingerprint` differs), the paper's own upper
+    level instead: :class:`EnvironmentDesign` (BO on exact planning, Algorithm 2), whose ``note`` says so."""
+    from credtorch.nn.surrogate import default_checkpoint, load_surrogate, space_fingerprint
 
-    net, _ = load_surrogate(default_checkpoint(space), space)
+    net, meta = load_surrogate(default_checkpoint(space))
+    if meta.get("space") != space_fingerprint(space):
+        gen = EnvironmentDesign(inner, space)
+        gen.note = (f"the shipped surrogate of {space.name} does not cover this map (trained on another size, "
+                    "start or goal); environments are designed by Bayesian optimisation on exact planning")
+        return gen
     return SurrogateDesign(inner, space, net)
 
 

@@ -56,7 +56,7 @@ from typing import Any, Callable
 
 from credtorch.errors import CredError
 from credtorch.session import (ANSWER_CODES, RUN_FILE, SAMPLES_FILE, Session,
-                               StaleQuery, _non_negative_int, add_session_arguments, read_config,
+                               NoQuery, StaleQuery, _non_negative_int, add_session_arguments, read_config,
                                session_config)
 
 #: Where the page's files are (package data).
@@ -98,6 +98,11 @@ class SessionApi:
                 "message": f"all {rounds} rounds answered: {s.folder / RUN_FILE} and {SAMPLES_FILE} hold the "
                            f"learned belief (cred evaluate --run {s.folder} --map MAP)"}
 
+    def _stopped(self, why: NoQuery) -> dict:
+        n, rounds = self.session.num_answers, self.session.config.rounds
+        return {"done": True, "id": f"stopped-{n}", "round": None, "rounds": rounds, "answers": n,
+                "message": str(why)}
+
     def query(self) -> dict:
         """The current question (computed when needed, its picture drawn once per question), or the
         finished state (module docstring)."""
@@ -108,7 +113,10 @@ class SessionApi:
         s = self.session
         if s.finished:
             return self._done()
-        pending = s.current_query()
+        try:
+            pending = s.current_query()
+        except NoQuery as e:  # no two different routes: the session stops, its answers kept
+            return self._stopped(e)
         with self._draw:
             if pending.id not in self._drawn:
                 s.save_picture(pending)
@@ -129,7 +137,12 @@ class SessionApi:
     # -- writing -----------------------------------------------------------------------------------------
     def _current_id(self) -> str:
         s = self.session
-        return self._done()["id"] if s.finished else s.current_query().id
+        if s.finished:
+            return self._done()["id"]
+        try:
+            return s.current_query().id
+        except NoQuery as e:
+            return self._stopped(e)["id"]
 
     def answer(self, query_id: str, answer: str) -> dict:
         """Record ``answer`` to the question ``query_id`` (it must be the current one) and return the next

@@ -181,6 +181,11 @@ class StaleQuery(CredError):
     """An answer to a query that is no longer the current one (answered already, or undone): not counted."""
 
 
+class NoQuery(CredError):
+    """The method's candidates hold no two different routes: no question can be asked (never two equal
+    routes); the session keeps its answers and stops."""
+
+
 # -- the session ------------------------------------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
 class PendingQuery:
@@ -332,6 +337,9 @@ class Session:
                 k = self.num_answers + 1
                 t0 = time.perf_counter()
                 query = self.loop.propose(self.belief, k)
+                if query is None:
+                    raise NoQuery(f"round {k}: {self.config.method}'s candidates on {self.train.name} hold no two "
+                                  "different routes to ask about; the session stops here (its answers are kept)")
                 desc = json.loads(json.dumps(describe_query(query)))  # exactly what the log will hold
                 self._pending = PendingQuery(f"{k}-{self._events}", k, query, desc, time.perf_counter() - t0)
             return self._pending
@@ -558,14 +566,14 @@ def _lock(folder: Path) -> int:
 
 
 def _display_units(mdp) -> tuple[list[str], list[float]]:
-    """Per feature: its unit and the factor to it (``feature_scale`` of a real street map). Grid features
-    count cells; the synthetic street networks (``street_3x3`` and designed ones) have no physical unit."""
+    """Per feature: its unit and the factor to it (the map's ``feature_scale``). Grid features count cells;
+    street features are metres, seconds and metres of ascent, on the real maps and on the synthetic
+    networks (``street_3x3`` and designed ones, whose streets are given in those units:
+    :class:`~credtorch.envs.street.StreetGrid`)."""
     D = mdp.feature_dim
     if mdp.meta.get("domain") == "gridworld":
         return ["cells"] * D, [1.0] * D
     scale = [float(s) for s in mdp.meta.get("feature_scale", [1.0] * D)]
-    if "street_params" in mdp.meta:
-        return [""] * D, scale
     return [STREET_UNITS.get(n, "") for n in mdp.feature_names], scale
 
 
@@ -663,7 +671,11 @@ def cmd_ask(args) -> int:
         if session.num_answers:
             _print_weights(session, out)
         while not session.finished:
-            pending = session.current_query()
+            try:
+                pending = session.current_query()
+            except NoQuery as e:
+                out.write(f"{e}\n")
+                return 0
             _print_question(session, pending, session.save_picture(pending), out)
             while True:
                 out.write(f"round {pending.round}: route A or route B? [a/b/=/u/q] ")

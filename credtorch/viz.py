@@ -16,6 +16,7 @@ import matplotlib
 matplotlib.use("Agg")  # headless: figures are written to files, never shown
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.colors import ListedColormap  # noqa: E402
+import numpy as np  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
 from credtorch.envs.gridworld import TERRAIN_COLOURS, TERRAINS, GridWorld  # noqa: E402
@@ -117,12 +118,59 @@ def _grid_figure(env: GridWorld, mdp: TabularMDP, routes, labels, title) -> plt.
     return fig
 
 
+def to_scale_positions(G) -> dict:
+    """Node positions ``{node: (x, y)}`` of a synthetic street network (no coordinates of its own) that
+    draw each street as long as it is: a Kamada-Kawai layout (networkx) whose target distances are the
+    shortest-path lengths, started from the network's lattice and scaled by least squares so that one
+    drawn unit is one metre. A network of arbitrary street lengths has no exact drawing; the layout keeps
+    the drawn lengths close to the real ones (``drawn_lengths`` measures how close)."""
+    import networkx as nx
+
+    U = nx.Graph()
+    for u, v, d in G.edges(data=True):
+        if u != v and (not U.has_edge(u, v) or d["length"] < U[u][v]["length"]):
+            U.add_edge(u, v, length=float(d["length"]))
+    dist = dict(nx.shortest_path_length(U, weight="length"))
+    start = {n: (float(G.nodes[n]["x"]), float(G.nodes[n]["y"])) for n in U.nodes}
+    pos = nx.kamada_kawai_layout(U, dist=dist, pos=start)
+    drawn = [float(np.hypot(*(np.asarray(pos[u]) - np.asarray(pos[v])))) for u, v in U.edges]
+    real = [d["length"] for _, _, d in U.edges(data=True)]
+    k = float(np.dot(drawn, real) / np.dot(drawn, drawn))  # metres per layout unit
+    return {n: (k * float(x), k * float(y)) for n, (x, y) in pos.items()}
+
+
+def drawn_lengths(G, pos) -> tuple[np.ndarray, np.ndarray]:
+    """``(drawn, real)`` ``[E]``: each street's length in a drawing with positions ``pos``, and its length."""
+    drawn, real = [], []
+    for u, v, d in G.edges(data=True):
+        if u < v:
+            drawn.append(float(np.hypot(pos[u][0] - pos[v][0], pos[u][1] - pos[v][1])))
+            real.append(float(d["length"]))
+    return np.asarray(drawn), np.asarray(real)
+
+
+def _scale_bar(ax) -> None:
+    """A bar of a round number of metres in the lower right corner of a drawing in metres."""
+    x0, x1 = ax.get_xlim()
+    y0, y1 = ax.get_ylim()
+    target = (x1 - x0) / 5
+    bar = float(10 ** np.floor(np.log10(target)))
+    bar *= 5 if target / bar >= 5 else 2 if target / bar >= 2 else 1
+    x, y = x1 - (x1 - x0) * 0.04 - bar, y0 + (y1 - y0) * 0.04
+    ax.plot([x, x + bar], [y, y], "-", color="black", lw=2)
+    ax.annotate(f"{bar:g} m", (x + bar / 2, y), xytext=(0, 3), textcoords="offset points", ha="center",
+                va="bottom", fontsize=7)
+
+
 def _street_figure(env: StreetMap | StreetGrid, mdp: TabularMDP, routes, labels, title) -> plt.Figure:
     import osmnx as ox
 
     G = env.to_graph() if isinstance(env, StreetGrid) else env.graph
+    if isinstance(env, StreetGrid):  # drawn to scale, each street labelled with its length
+        for n, (x, y) in to_scale_positions(G).items():
+            G.nodes[n].update(x=x, y=y)
     if "crs" not in G.graph:
-        G.graph["crs"] = "EPSG:3857"  # synthetic planar coordinates: drawn as they are
+        G.graph["crs"] = "EPSG:3857"  # synthetic planar coordinates in metres: drawn as they are
     fig, ax = ox.plot_graph(G, show=False, close=False, bgcolor="white", node_color="black", node_size=8,
                             edge_color="#999999", edge_linewidth=0.8, figsize=(7, 7))
     for k, route in enumerate(routes):
@@ -137,6 +185,14 @@ def _street_figure(env: StreetMap | StreetGrid, mdp: TabularMDP, routes, labels,
     for node, style in ((env.start, dict(marker="o", ms=11, mfc="white", mec="black")),
                         (env.goal, dict(marker="*", ms=18, mfc="gold", mec="black"))):
         ax.plot(float(G.nodes[node]["x"]), float(G.nodes[node]["y"]), linestyle="none", zorder=5, **style)
+    if isinstance(env, StreetGrid):
+        for u, v, d in G.edges(data=True):
+            if u < v:
+                ax.annotate(f"{d['length']:.3g} m", ((G.nodes[u]["x"] + G.nodes[v]["x"]) / 2,
+                                                     (G.nodes[u]["y"] + G.nodes[v]["y"]) / 2),
+                            fontsize=7, color="#444444", ha="center", va="center",
+                            bbox=dict(boxstyle="round,pad=0.1", fc="white", ec="none", alpha=0.8))
+        _scale_bar(ax)
     handles = _endpoint_handles(f"(node {env.start})", f"(node {env.goal})")
     _legend_below(ax, handles, ncol=2)
     ax.set_title(title or env.name)

@@ -118,7 +118,7 @@ def test_loop_updates_with_the_shown_environment_and_learns():
         true_w=true_w)
     assert [r["iteration"] for r in log] == list(range(11))
     assert torch.equal(belief.psi, torch.stack([q.psi for q in user.queries]))
-    assert all(r["env"]["name"].startswith("designed_street") for r in log[1:])
+    assert all(r["env"]["name"].startswith("designed_street") for r in log[1:] if r["query"])
     assert log[-1]["entropy"] < log[0]["entropy"]
     assert set(log[-1]["metrics"]) == {"street_3x3", "helsinki"}
     # cosine similarity of the belief mean with the truth improves
@@ -139,3 +139,64 @@ def test_information_gain_of_batched_environments_matches_single():
         single = Counterfactual().propose_batch(belief, MDPBatch.of(m), torch.Generator().manual_seed(9))[0]
         assert qs[e].info_gain == pytest.approx(single.info_gain, abs=1e-6)
         del w
+
+
+# -- never two equal routes ------------------------------------------------------------------------------
+def _corridor():
+    """A 1 x 4 corridor: every route that never revisits a state is the straight line to the goal."""
+    from credtorch.envs.gridworld import GridWorld
+
+    return GridWorld("corridor", np.array([[0, 1, 2, 3]]), (0, 0), (0, 3)).to_mdp()
+
+
+def _two_routes():
+    """A 2 x 2 map: two routes (right-down, down-right) over different terrains."""
+    from credtorch.envs.gridworld import GridWorld
+
+    return GridWorld("square", np.array([[0, 1], [2, 3]]), (0, 0), (1, 1)).to_mdp()
+
+
+@pytest.mark.parametrize("make", [_corridor, _two_routes, lambda: load_mdp("arid_highlands"),
+                                  lambda: load_mdp("street_3x3"), lambda: load_mdp("sf_north")])
+@pytest.mark.parametrize("gen", [RandomRollouts, MeanBeliefPolicy, Counterfactual])
+def test_no_generator_asks_about_two_equal_routes(make, gen):
+    """Every query shows two trajectories with different features (so different states); where the
+    candidates hold none, the generator says so with ``None``."""
+    mdp = make()
+    for seed in range(4):
+        g = torch.Generator().manual_seed(seed)
+        belief = Belief.prior(mdp.feature_dim, g)
+        q = gen().propose(belief, mdp, g)
+        if q is None:
+            assert gen is not RandomRollouts or mdp.name == "corridor"
+            continue
+        assert q.a.features.sub(q.b.features).abs().max() > 1e-9
+        assert q.a.states != q.b.states
+
+
+def test_counterfactual_on_a_single_route_map_has_no_query_and_the_loop_moves_on():
+    mdp = _corridor()
+    g = torch.Generator().manual_seed(0)
+    belief = Belief.prior(mdp.feature_dim, g)
+    assert Counterfactual().propose(belief, mdp, g) is None
+    user = SimulatedUser(torch.tensor([-0.5, -0.2, -0.6, -0.3]), torch.Generator().manual_seed(1))
+    final, log = active_preference_learning(Counterfactual(), user, belief, mdp, g, LoopConfig(iterations=2))
+    assert [r["query"] for r in log[1:]] == [None, None]
+    assert [r["info_gain"] for r in log[1:]] == [0.0, 0.0]
+    assert all(r["note"] == "no two different trajectories to ask about" for r in log[1:])
+    assert torch.equal(final.samples, belief.samples)  # nothing asked, nothing learned
+
+
+def test_most_informative_never_picks_an_equal_pair_at_a_tie():
+    """All gains 0 (a belief that cannot tell the routes apart is not needed: equal routes give psi = 0):
+    the one pair of different routes is chosen even when it is not the first pair."""
+    from credtorch.queries.information import distinct_pairs, most_informative
+
+    psi = torch.tensor([[[0.0, 0.0], [0.0, 0.0], [1e-12, 0.0], [0.0, 2.0]]], dtype=torch.float64)
+    samples = torch.zeros(10, 2, dtype=torch.float64)  # every gain is 0 at w = 0
+    allowed = distinct_pairs(psi)
+    assert allowed.tolist() == [[False, False, False, True]]
+    best, _ = most_informative(psi, samples, allowed=allowed)
+    assert int(best[0]) == 3
+    best, _ = most_informative(psi, samples)
+    assert int(best[0]) == 0  # without the rule, the first of the tied pairs

@@ -497,3 +497,17 @@ def test_the_page_end_to_end_in_headless_chromium(tmp_path):
     assert np.array_equal(np.load(d / "belief_samples.npy"),
                           reference_samples(tmp_path, words, SessionConfig("arid_highlands", "mbp",
                                                                            rounds=rounds)).numpy())
+
+
+def test_a_map_without_two_different_routes_shows_why_the_session_stops(tmp_path):
+    """Never two equal routes: the page gets a finished state that says why, and nothing is recorded."""
+    corridor = tmp_path / "corridor.json"
+    corridor.write_text(json.dumps({"name": "corridor", "legend": {"b": "brick", "v": "gravel", "s": "sand",
+                                                                   "g": "grass"},
+                                    "rows": ["bvsg"], "start": [0, 0], "goal": [0, 3]}))
+    with Session.open(tmp_path / "s", SessionConfig(str(corridor), "cr", rounds=2)) as s:
+        c = TestClient(build_app(s))
+        q = c.get("/api/query").json()
+        assert q["done"] is True and q["id"] == "stopped-0" and "no two different routes" in q["message"]
+        assert "nothing to undo" in one_line_error(post(c, "/api/undo", {"id": "stopped-0"}), 409)
+        assert s.num_answers == 0

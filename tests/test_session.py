@@ -314,3 +314,35 @@ def test_loop_log_records_both_routes_of_each_query():
         assert torch.equal(torch.tensor(a["features"]) - torch.tensor(b["features"]), psi)
         # the features are those of the states' cells: one count per entered cell
         assert sum(a["features"]) == len(a["states"]) - 1
+
+
+def test_designed_street_networks_are_shown_in_units_and_drawn_to_scale(tmp_path):
+    """CRED's designed 3 x 3 networks: every feature shown with its unit (m, s, m), and the picture draws each
+    street about as long as it is (a lattice drawing would draw every street alike)."""
+    from credtorch.envs.street import StreetGrid
+    from credtorch.viz import drawn_lengths, to_scale_positions
+
+    with Session.open(tmp_path / "s", SessionConfig("street_3x3", "cred", rounds=1)) as s:
+        pending = s.current_query()
+        shown = s.present(pending)
+        assert shown["designed"]
+        for side in ("a", "b"):
+            assert [f["unit"] for f in shown[side]["features"]] == ["m", "s", "m"]
+        assert " m, travel time " in route_text(shown["a"]) and route_text(shown["a"]).endswith(" m")
+        G = StreetGrid("d", np.asarray(pending.query.env.meta["street_params"])).to_graph()
+    drawn, real = drawn_lengths(G, to_scale_positions(G))
+    assert np.corrcoef(drawn, real)[0, 1] > 0.9
+    assert np.median(np.abs(drawn / real - 1)) < 0.15  # one drawn unit is one metre
+
+
+def test_a_map_without_two_different_routes_stops_the_session_and_keeps_its_answers(tmp_path, monkeypatch, capsys):
+    """Never two equal routes: on a corridor (one route) CR has nothing to ask; cred ask says so and stops."""
+    corridor = tmp_path / "corridor.json"
+    corridor.write_text(json.dumps({"name": "corridor", "legend": {"b": "brick", "v": "gravel", "s": "sand",
+                                                                   "g": "grass"},
+                                    "rows": ["bvsg"], "start": [0, 0], "goal": [0, 3]}))
+    d = tmp_path / "s"
+    rc, out, err = ask(monkeypatch, capsys, d, "a\n", "--map", str(corridor), "--method", "cr", "--rounds", "2")
+    assert rc == 0, err
+    assert "no two different routes to ask about" in out and "route A or route B" not in out
+    assert not (d / "answers.jsonl").exists() or events(d) == []

@@ -220,8 +220,10 @@ STREET_PARAM_HIGH = (5.0, 5.0, 1.0)
 
 @dataclass(frozen=True, eq=False)
 class StreetGrid:
-    """The 3 x 3 training network. ``params`` has shape ``[12, 3]``: per street (length, travel_time,
-    elevation change from the lower- to the higher-numbered node). Start node 0, goal node 8."""
+    """The 3 x 3 training network. ``params`` has shape ``[12, 3]``: per street (length in metres, travel
+    time in seconds, elevation change in metres from the lower- to the higher-numbered node), the units of
+    the real maps (the paper's test ranges, [0.9, 405] and [0.1, 291], are metres and seconds). Start node 0,
+    goal node 8. It has no coordinates: :func:`credtorch.viz.to_scale_positions` draws it to scale."""
 
     name: str
     params: np.ndarray

@@ -132,11 +132,18 @@ class GridVAE(nn.Module):
         mu, logvar = self.encoder(self._with_coords(x_onehot)).chunk(2, dim=1)  # [B, L] each
         return mu, logvar.clamp(-12.0, 8.0)
 
-    def decode(self, z: Tensor) -> Tensor:
-        """``z`` ``[B, L]`` -> terrain logits ``[B, T, H, W]``."""
-        H, W = self.config.height, self.config.width
+    def decode(self, z: Tensor, shape: tuple[int, int] | None = None) -> Tensor:
+        """``z`` ``[B, L]`` -> terrain logits ``[B, T, H, W]``; ``shape`` ``(H, W)``: another map size than
+        the training one (the spatial-broadcast decoder is convolutional over a coordinate grid spanning
+        ``[-1, 1]`` either way, so a latent vector decodes to the same layout at any resolution)."""
+        H, W = shape or (self.config.height, self.config.width)
         tiled = z[:, :, None, None].expand(-1, -1, H, W)  # [B, L, H, W]
-        return self.decoder(self._with_coords(tiled))  # [B, T, H, W]
+        if (H, W) == (self.config.height, self.config.width):
+            return self.decoder(self._with_coords(tiled))  # [B, T, H, W]
+        rows = torch.linspace(-1.0, 1.0, H, dtype=z.dtype)[:, None].expand(H, W)
+        cols = torch.linspace(-1.0, 1.0, W, dtype=z.dtype)[None, :].expand(H, W)
+        coords = torch.stack([rows, cols])[None].expand(z.shape[0], -1, -1, -1)
+        return self.decoder(torch.cat([tiled, coords], dim=1))
 
     def forward(self, x: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """Encode, sample ``z = mu + sigma * eps`` in training mode (``z = mu`` in eval mode), decode.
@@ -151,9 +158,10 @@ class GridVAE(nn.Module):
         return self.decode(z), mu, logvar
 
     @torch.no_grad()
-    def decode_terrain(self, z: Tensor) -> Tensor:
-        """``z`` ``[B, L]`` -> most likely terrain per cell ``[B, H, W]`` long (argmax of the logits)."""
-        return self.decode(z).argmax(dim=1)
+    def decode_terrain(self, z: Tensor, shape: tuple[int, int] | None = None) -> Tensor:
+        """``z`` ``[B, L]`` -> most likely terrain per cell ``[B, H, W]`` long (argmax of the logits);
+        ``shape``: as :meth:`decode`."""
+        return self.decode(z, shape).argmax(dim=1)
 
     def one_hot(self, terrain: Tensor) -> Tensor:
         """``[B, H, W]`` long -> ``[B, T, H, W]`` float (the encoder's input)."""

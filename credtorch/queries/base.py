@@ -18,7 +18,7 @@ from credtorch.envs.mdp import MDPBatch, TabularMDP
 from credtorch.metrics import evenly_spaced
 from credtorch.planning.base import Rollouts
 from credtorch.planning.horizon import Horizon, parse_horizon
-from credtorch.queries.information import most_informative, pair_indices
+from credtorch.queries.information import distinct_pairs, most_informative, pair_indices
 from credtorch.types import Query
 
 
@@ -50,10 +50,12 @@ class QueryGenerator(ABC):
         return {}
 
     @abstractmethod
-    def propose_batch(self, belief: Belief, batch: MDPBatch, rng: torch.Generator) -> list[Query]:
-        """The query of each environment of ``batch``."""
+    def propose_batch(self, belief: Belief, batch: MDPBatch, rng: torch.Generator) -> list[Query | None]:
+        """The query of each environment of ``batch``; ``None`` for an environment in which the generator's
+        candidates hold no two different trajectories (no query is ever two equal routes)."""
 
-    def propose(self, belief: Belief, mdp: TabularMDP | MDPBatch, rng: torch.Generator) -> Query:
+    def propose(self, belief: Belief, mdp: TabularMDP | MDPBatch, rng: torch.Generator) -> Query | None:
+        """The query in ``mdp``, or ``None`` where the candidates hold no two different trajectories."""
         return self.propose_batch(belief, MDPBatch.of(mdp), rng)[0]
 
 
@@ -64,8 +66,10 @@ def candidate_budget(trajectories: int, environments: int = 1) -> dict:
             "pairs": trajectories * (trajectories - 1) // 2 * environments, "environments": environments}
 
 
-def best_pairs_of_rollouts(ro: Rollouts, belief: Belief, info: InformationConfig) -> list[Query]:
-    """For each environment, the most informative pair among its ``B`` rollouts (first best on ties).
+def best_pairs_of_rollouts(ro: Rollouts, belief: Belief, info: InformationConfig) -> list[Query | None]:
+    """For each environment, the most informative pair among its ``B`` rollouts (first best on ties), of
+    the pairs whose two trajectories differ (:func:`~credtorch.queries.information.distinct_pairs`: not
+    the same features, so not the same states); ``None`` for an environment where all rollouts are alike.
 
     One information-gain call for every pair of every environment: ``[E * B (B - 1) / 2]`` pairs, in
     float32, with the near-best pairs recomputed in float64 (:func:`most_informative`), so the chosen pair
@@ -75,10 +79,14 @@ def best_pairs_of_rollouts(ro: Rollouts, belief: Belief, info: InformationConfig
     pairs = pair_indices(B)  # [P, 2]
     psi = ro.features[:, pairs[:, 0]] - ro.features[:, pairs[:, 1]]  # [E, P, D]
     samples = evenly_spaced(belief.samples, info.num_samples)
-    best, gains = most_informative(psi, samples, belief.likelihood)  # [E], [E, P]: decided in float64
-    out = []
+    distinct = distinct_pairs(psi)  # [E, P]
+    best, gains = most_informative(psi, samples, belief.likelihood, distinct)  # [E], [E, P]: decided in float64
+    out: list[Query | None] = []
     for e in range(E):
         k = int(best[e])
+        if not bool(distinct[e, k]):
+            out.append(None)
+            continue
         i, j = int(pairs[k, 0]), int(pairs[k, 1])
         out.append(Query(ro.trajectory(e, i), ro.trajectory(e, j), ro.batch.mdps[e], float(gains[e, k])))
     return out

@@ -107,7 +107,10 @@ class LatentBoxSpace(DesignSpace):
 
 
 class GridLatentDesignSpace(LatentBoxSpace):
-    """A box ``[-box, box]^L`` of the grid VAE's latent space; maps keep ``template``'s start and goal."""
+    """A box ``[-box, box]^L`` of the grid VAE's latent space; the maps have ``template``'s size, start and
+    goal (the paper fixes the goal; a map of another size than the VAE's training maps is decoded at that
+    size, :meth:`~credtorch.nn.grid_vae.GridVAE.decode`). ``source()`` names the decoder's weights, the
+    start and goal, and the size where it is not the VAE's own."""
 
     name = "grid_vae_latent"
 
@@ -116,16 +119,19 @@ class GridLatentDesignSpace(LatentBoxSpace):
 
         from credtorch.safeio import state_sha256
 
-        # the maps depend on the decoder's weights and the template's endpoints besides theta
-        super().__init__(vae.config.latent_dim, box,
-                         {"vae_sha256": state_sha256(vae), "start": list(map(int, template.start)),
-                          "goal": list(map(int, template.goal))})
+        # the maps depend on the decoder's weights, the template's endpoints and its size besides theta
+        self.shape = tuple(int(n) for n in template.terrain.shape)
+        source = {"vae_sha256": state_sha256(vae), "start": list(map(int, template.start)),
+                  "goal": list(map(int, template.goal))}
+        if self.shape != (vae.config.height, vae.config.width):
+            source["shape"] = list(self.shape)
+        super().__init__(vae.config.latent_dim, box, source)
         # decoded in float64: the argmax terrain of a cell must not turn on float32 conv kernels
         self.vae, self.template = copy.deepcopy(vae).double().eval(), template
 
     def environments(self, theta: torch.Tensor) -> list[TabularMDP]:
         with torch.no_grad():
-            terrain = self.vae.decode_terrain(theta.to(torch.float64)).numpy()  # [n, H, W]
+            terrain = self.vae.decode_terrain(theta.to(torch.float64), self.shape).numpy()  # [n, H, W]
         return [GridWorld(f"designed_grid_{i}", t, self.template.start, self.template.goal).to_mdp()
                 for i, t in enumerate(terrain)]
 
@@ -173,6 +179,7 @@ class _Designer(QueryGenerator):
         self.name = f"{inner.name}-ed"
         self.last_trace: list[float] = []
         self.context: TabularMDP | None = None  # the map the last query was asked for (propose_batch)
+        self.note: str | None = None  # why this upper level was chosen, where it is not the method's own
 
     @property
     def horizon(self):  # the inner generator's: its trajectories are the ones shown, in designed environments
@@ -185,6 +192,11 @@ class _Designer(QueryGenerator):
     def exact_environments(self) -> int:
         """How many environments each design plans exactly with the inner generator."""
         raise NotImplementedError
+
+    def design_record(self) -> dict:
+        """What a run records of its design: ``{"space", "upper_level" ("surrogate" or "bo"), "note"}``."""
+        return {"space": self.space.name, "upper_level": "surrogate" if isinstance(self, SurrogateDesign) else "bo",
+                "note": self.note}
 
     def budget(self) -> dict:
         inner = self.inner.budget()
@@ -216,11 +228,16 @@ class _Designer(QueryGenerator):
         lo, hi = self.space.bounds
         return MDPBatch.of(self.space.environments(lo + u * (hi - lo)))
 
-    def best(self, queries: list[Query]) -> Query:
+    def best(self, queries: list[Query | None]) -> Query | None:
         """The first query within ``TIE_ATOL`` of the best exact gain (gains are float64-exact, see
-        :func:`~credtorch.queries.information.most_informative`); records ``last_trace``."""
-        Y = torch.tensor([q.info_gain for q in queries], dtype=torch.float64)
+        :func:`~credtorch.queries.information.most_informative`); records ``last_trace`` (gain 0 for an
+        environment without two different trajectories, ``None`` in ``queries``). ``None`` when no
+        environment had a query."""
+        Y = torch.tensor([gain_of(q) for q in queries], dtype=torch.float64)
         self.last_trace = Y.tolist()
+        Y = torch.where(torch.tensor([q is not None for q in queries]), Y, float("-inf"))
+        if not torch.isfinite(Y).any():
+            return None
         return queries[int((Y >= Y.max() - TIE_ATOL).to(torch.int8).argmax())]
 
 
@@ -250,7 +267,7 @@ class EnvironmentDesign(_Designer):
 
         seed, X = self.sobol(cfg.num_initial, rng)  # [n0, d]
         queries = evaluate(X)
-        Y = torch.tensor([q.info_gain for q in queries], dtype=torch.float64).view(-1, 1)
+        Y = torch.tensor([gain_of(q) for q in queries], dtype=torch.float64).view(-1, 1)
         hyper = None
         for t in range(cfg.bo_iterations):
             if float(Y.std()) < 1e-9:  # a flat objective gives the GP nothing to learn: explore
@@ -276,7 +293,7 @@ class EnvironmentDesign(_Designer):
                 x_next = torch.round(x_next * cfg.grid) / cfg.grid
             q = evaluate(x_next)[0]
             X = torch.cat([X, x_next])
-            Y = torch.cat([Y, torch.tensor([[q.info_gain]], dtype=torch.float64)])
+            Y = torch.cat([Y, torch.tensor([[gain_of(q)]], dtype=torch.float64)])
             queries.append(q)
         return self.best(queries)
 
@@ -388,6 +405,11 @@ class SurrogateDesign(_Designer):
         with torch.no_grad():
             order = ranked_by_gain(self.surrogate_gain(U, Ws, samples, like))
         return W, torch.cat([U[order[: cfg.exact_checks]], U0[order0[: cfg.exact_checks // 2]]])
+
+
+def gain_of(query: Query | None) -> float:
+    """A designed environment's objective: its query's information gain, 0 where it has no query."""
+    return 0.0 if query is None else float(query.info_gain)
 
 
 def ranked_by_gain(gains: torch.Tensor) -> torch.Tensor:

@@ -55,13 +55,26 @@ SCREEN_ATOL = 1e-3
 #: Float64 gains within ``TIE_ATOL`` nats of the best are a tie, won by the lowest pair index (float64
 #: rounding noise of a gain is below ``1e-13``).
 TIE_ATOL = 1e-10
+#: Two trajectories whose features differ by at most ``DISTINCT_ATOL`` in every component are the same to
+#: a person (same states give the same features; features are sums of per-move values of order 1-100): no
+#: pair of them is ever asked (:func:`distinct_pairs`).
+DISTINCT_ATOL = 1e-9
+
+
+def distinct_pairs(psi: torch.Tensor) -> torch.Tensor:
+    """Which candidate pairs show two different trajectories: ``psi`` ``[..., D]`` -> bool ``[...]``, False
+    where ``|psi|`` is at most :data:`DISTINCT_ATOL` in every component."""
+    return psi.abs().amax(dim=-1) > DISTINCT_ATOL
 
 
 def most_informative(psi: torch.Tensor, samples: torch.Tensor,
-                     likelihood: BoltzmannLikelihood = BoltzmannLikelihood()) -> tuple[torch.Tensor, torch.Tensor]:
+                     likelihood: BoltzmannLikelihood = BoltzmannLikelihood(),
+                     allowed: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """The most informative query of each of ``E`` groups of ``P`` candidates, decided in float64.
 
-    psi ``[E, P, D]``, samples ``[N, D]`` -> ``(best [E] long, gains [E, P] float64)``.
+    psi ``[E, P, D]``, samples ``[N, D]`` -> ``(best [E] long, gains [E, P] float64)``. ``allowed``
+    ``[E, P]`` bool: only these candidates may be chosen (a group with none returns index 0; the caller
+    checks ``allowed``).
 
     Every gain is first computed in float32 (the fast path); the candidates within :data:`SCREEN_ATOL` of
     their group's best are recomputed in float64, and the winner is the lowest index whose float64 gain
@@ -72,7 +85,10 @@ def most_informative(psi: torch.Tensor, samples: torch.Tensor,
     E, P, D = psi.shape
     s64 = samples.to(torch.float64)
     g32 = information_gain(psi.reshape(-1, D).float(), s64.float(), likelihood).view(E, P)  # [E, P]
-    cand = g32 >= g32.amax(dim=1, keepdim=True) - SCREEN_ATOL  # [E, P]
+    screen = g32 if allowed is None else torch.where(allowed, g32, float("-inf"))
+    cand = screen >= screen.amax(dim=1, keepdim=True) - SCREEN_ATOL  # [E, P]
+    if allowed is not None:
+        cand &= allowed
     e_idx, p_idx = cand.nonzero(as_tuple=True)
     gains = g32.to(torch.float64)
     gains[e_idx, p_idx] = information_gain(psi[e_idx, p_idx].to(torch.float64), s64, likelihood)
