@@ -857,8 +857,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--merge", metavar="JSON",
                    help="--scaling: a previous --scaling --json output whose rows of the domains not measured now "
                         "are kept (e.g. results/meta_policy/scaling.json)")
-    b.add_argument("--figure", default="results/meta_policy/scaling.png",
-                   help="--scaling: where the log-log figure goes (default results/meta_policy/scaling.png)")
+    b.add_argument("--figure", default="scaling.png",
+                   help="--scaling: where the log-log figure goes (default scaling.png in the current folder; "
+                        "the committed one is results/meta_policy/scaling.png)")
     b.set_defaults(func=cmd_bench)
 
     cq = sub.add_parser("compare-queries", help="every method's query scored on the same beliefs (beliefs "

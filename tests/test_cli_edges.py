@@ -256,7 +256,7 @@ def test_mistyped_subcommand_suggests_the_closest(capsys, argv, suggestion):
 @pytest.mark.skipif(shutil.which("git") is None or not (ROOT / ".git").exists(), reason="needs a git checkout")
 @pytest.mark.parametrize("path", ["redrawn/table.md", "results_quick/gridworld/results.json", "runs/u0/run.json",
                                   "runs/street/results.json", "pooled/results.json", "r/results.json", "map.png",
-                                  "results/grid/results.json"])
+                                  "results/grid/results.json", "karhula_250.graphml", "scaling.png"])
 def test_example_outputs_are_ignored(path):
     proc = subprocess.run(["git", "check-ignore", "-q", "--no-index", path], cwd=ROOT)
     assert proc.returncode == 0, f"{path} is not in .gitignore"
@@ -700,3 +700,33 @@ def test_maps_list_roles_are_the_default_maps(capsys):
         assert {n for n, (d, r) in roles.items() if d == domain and r == "test map"} == set(DEFAULT_TEST_MAPS[domain])
     for name in ("karhula", "san_francisco", "mill_creek", "sf_central"):
         assert roles[name][1] == "extra test map", name
+
+
+# -- default outputs go to the current folder, never into the repository ---------------------------------
+def test_bench_scaling_figure_defaults_to_the_current_folder(capsys, tmp_path, monkeypatch):
+    import credtorch.bench_scaling as bs
+
+    written = []
+    fake = {"gridworld": [], "street": [], "num_weights": 1}
+    monkeypatch.setattr(bs, "run_scaling", lambda **kwargs: dict(fake))
+    monkeypatch.setattr(bs, "scaling_figure", lambda result, path: (written.append(Path(path).resolve()),
+                                                                    Path(path).write_bytes(b"png")))
+    monkeypatch.chdir(tmp_path)
+    code, out, err = run(capsys, "bench", "--scaling", "--quick", "--quiet", "--json", "--domains", "gridworld")
+    assert code == 0, err
+    assert written == [tmp_path / "scaling.png"] and (tmp_path / "scaling.png").is_file()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["scaling.png"]  # no results/meta_policy/ made
+    assert json.loads(out)["figure"] == "scaling.png"
+    assert not written[0].is_relative_to(ROOT / "results")
+
+
+def test_maps_build_needs_out_and_writes_where_it_says(capsys, tmp_path, monkeypatch):
+    """cred maps build has no default output: without --out it is a one-line usage error; a relative --out
+    is in the current folder."""
+    from credtorch.maps_build import check_out
+
+    with pytest.raises(SystemExit) as e:
+        main(["maps", "build", "--pbf", "x.pbf", "--center", "60.5,26.9", "--radius", "100"])
+    one_line_error(e.value.code, capsys.readouterr().err, "the following arguments are required: --out")
+    monkeypatch.chdir(tmp_path)
+    assert check_out("karhula_250.graphml").resolve() == tmp_path / "karhula_250.graphml"
