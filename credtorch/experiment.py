@@ -400,8 +400,9 @@ def run_experiment(spec: ExperimentSpec, workers: int | None = None,
 
 def read_results(path) -> dict:
     """A ``results.json`` of ``cred experiment`` (or ``cred report``), plain or gzip-compressed
-    (``results.json.gz``, as the committed pooled results are kept); a missing or unreadable file is a
-    one-line :class:`~credtorch.errors.CredError`."""
+    (``results.json.gz``, as the committed results are kept; a path ``X`` that does not exist is read from
+    ``X.gz`` where that exists); a missing or unreadable file is a one-line
+    :class:`~credtorch.errors.CredError`."""
     import gzip
     import json
     from pathlib import Path
@@ -409,6 +410,8 @@ def read_results(path) -> dict:
     from credtorch.errors import CredError
 
     path = Path(path)
+    if not path.exists() and path.with_name(path.name + ".gz").exists():
+        path = path.with_name(path.name + ".gz")
     try:
         raw = path.read_bytes()
         text = gzip.decompress(raw).decode("utf-8") if raw[:2] == b"\x1f\x8b" else raw.decode("utf-8")

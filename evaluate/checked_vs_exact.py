@@ -64,7 +64,9 @@ def main(argv: list[str] | None = None) -> dict:
              "Same seed, same users; test maps at the last iteration; paired over users: mean difference "
              "checked − exact [95 % bootstrap CI], two-sided paired Wilcoxon, Holm over the rows of a domain.", ""]
     for domain, exact_path, checked_path in a.pair:
-        rows = compare(json.loads(Path(exact_path).read_text()), json.loads(Path(checked_path).read_text()))
+        from credtorch.experiment import read_results
+
+        rows = compare(read_results(exact_path), read_results(checked_path))
         out[domain] = rows
         lines += [f"## {domain}", "", "| method | metric | users | exact | checked | checked − exact [95 % CI] | "
                   "Holm p | significant |", "|---|---|---|---|---|---|---|---|"]

@@ -56,7 +56,9 @@ def compare(raw: Path, graph: Path, out: Path) -> str:
     from credtorch.stats import bootstrap_mean_ci, paired_wilcoxon, user_log_means, user_values
 
     def per_user(path: Path) -> dict[str, list[float]]:
-        res = json.loads(path.read_text())
+        from credtorch.experiment import read_results
+
+        res = read_results(path)
         out = {"info gain (it. 1-10)": user_log_means(res, "cred", "info_gain", range(1, 11))[1]}
         for metric in ("reward_difference_pct", "policy_accuracy", "jaccard"):
             out[metric] = user_values(res, "cred", metric, final_iteration(res, "cred"))[1]

@@ -29,7 +29,9 @@ def main(argv=None) -> None:
     a = p.parse_args(argv)
     # one thread, as the CLI runs (the ground-truth users no longer depend on it, the rest of a plan may)
     torch.set_num_threads(1)
-    res = json.loads(a.results.read_text())
+    from credtorch.experiment import read_results
+
+    res = read_results(a.results)
     # per-iteration seconds are kept beside results.json, one list per run in the same order
     seconds = json.loads((a.results.parent / "timings.json").read_text())["seconds_per_iteration"]
     # the experiment's own run specs (what its resume logic compares), from the stored config
