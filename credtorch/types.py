@@ -66,6 +66,11 @@ class Query:
         """``Phi(A) - Phi(B)``. Shape ``[D]``."""
         return self.a.features - self.b.features
 
+    def __repr__(self) -> str:
+        """Two lines, one per route (:meth:`Trajectory.__repr__`), headed by the map and the gain."""
+        return (f"Query(on {self.env.name}, information gain {self.info_gain:.4g} nats)\n  A: {self.a!r}\n"
+                f"  B: {self.b!r}")
+
 
 @dataclass(frozen=True)
 class Answer:

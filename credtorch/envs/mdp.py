@@ -200,6 +200,13 @@ class TabularMDP:
         if self.goal_bonus <= 0.0:
             object.__setattr__(self, "goal_bonus", goal_reward(m, c_max, e, self.horizon))
 
+    def __repr__(self) -> str:
+        """One line: the map's name, sizes, features, endpoints and planning model (not its tensors)."""
+        labels = self.state_labels
+        return (f"TabularMDP({self.name}: {self.num_states} states, {self.num_actions} actions, features "
+                f"{', '.join(self.feature_names)}, start {labels[self.start]!r}, goal {labels[self.goal]!r}, "
+                f"model {self.model.name}, horizon {self.horizon})")
+
     def model_summary(self) -> dict:
         """What the planner optimised, enough to recompute a route's return (module docstring):
         ``{"name", "discount", "goal_reward", "horizon", "step_cost"}``; ``horizon`` is ``None`` when value
