@@ -308,14 +308,14 @@ def test_routes_print_as_one_short_line(name, w):
 def test_maps_and_queries_print_without_tensors(name):
     """print(mdp) is one line (sizes, features, ends, model); print(query) one line per route."""
     from credtorch.belief import Belief
-    from credtorch.queries.counterfactual import Counterfactual
+    from credtorch.queries.random_rollouts import RandomRollouts
 
     mdp = load_mdp(name)
     text = repr(mdp)
     assert "\n" not in text and "tensor" not in text and len(text) < 250, text
     assert f"{mdp.num_states} states" in text and ", ".join(mdp.feature_names) in text and "route-cost" in text
     g = torch.Generator().manual_seed(0)
-    q = Counterfactual().propose(Belief.prior(mdp.feature_dim, g), mdp, g)
+    q = RandomRollouts().propose(Belief.prior(mdp.feature_dim, g), mdp, g)
     lines = repr(q).splitlines()
     assert len(lines) == 3 and "tensor" not in repr(q)
     assert lines[1] == f"  A: {q.a!r}" and lines[2] == f"  B: {q.b!r}"
