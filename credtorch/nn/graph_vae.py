@@ -78,11 +78,12 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from credtorch.checkpoints import checkpoint_dir
 from credtorch.errors import CredError
 from credtorch.safeio import JsonConfig
 
-#: Where the shipped checkpoint lives (``<repo>/checkpoints/graph_vae``).
-DEFAULT_CHECKPOINT: Path = Path(__file__).resolve().parents[2] / "checkpoints" / "graph_vae"
+#: Where the shipped checkpoint lives (``<checkpoints>/graph_vae``, :mod:`credtorch.checkpoints`; read at import).
+DEFAULT_CHECKPOINT: Path = checkpoint_dir("graph_vae", check=False)
 #: ``config.json["format"]`` of checkpoints this module writes and reads.
 FORMAT = "credtorch.graph_vae/1"
 #: Angles (degrees, counter-clockwise from east, around the bundled helsinki map's centre) of the

@@ -21,12 +21,13 @@ from typing import Any
 
 import torch
 from torch import Tensor, nn
+from credtorch.checkpoints import checkpoint_dir
 from credtorch.safeio import JsonConfig
 
 
-#: Where the shipped checkpoint lives (``<repo>/checkpoints/grid_vae``); it may be absent in an install
-#: without the repository's ``checkpoints/`` folder, and :func:`load_grid_vae` then says so.
-DEFAULT_CHECKPOINT: Path = Path(__file__).resolve().parents[2] / "checkpoints" / "grid_vae"
+#: Where the shipped checkpoint lives (``<checkpoints>/grid_vae``, :mod:`credtorch.checkpoints`; read at
+#: import); if it is absent, :func:`load_grid_vae` says so.
+DEFAULT_CHECKPOINT: Path = checkpoint_dir("grid_vae", check=False)
 #: ``config.json["format"]`` of checkpoints this module writes and reads.
 FORMAT = "credtorch.grid_vae/1"
 

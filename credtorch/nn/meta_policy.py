@@ -48,14 +48,15 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
+from credtorch.checkpoints import checkpoint_dir
 from credtorch.envs.mdp import MDPBatch, TabularMDP
 from credtorch.errors import CredError
 from credtorch.planning.shortest_path import distances_to
 from credtorch.safeio import JsonConfig
 
 FORMAT = "credtorch.meta_policy/1"
-#: ``<repo>/checkpoints/meta_policy/{gridworld,street}``
-DEFAULT_CHECKPOINTS: Path = Path(__file__).resolve().parents[2] / "checkpoints" / "meta_policy"
+#: ``<checkpoints>/meta_policy/{gridworld,street}`` (:mod:`credtorch.checkpoints`; read at import)
+DEFAULT_CHECKPOINTS: Path = checkpoint_dir("meta_policy", check=False)
 DOMAINS = ("gridworld", "street")
 
 

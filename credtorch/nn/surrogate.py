@@ -36,12 +36,13 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
+from credtorch.checkpoints import checkpoint_dir
 from credtorch.errors import CredError
 from credtorch.safeio import JsonConfig
 
 FORMAT = "credtorch.surrogate/1"
-#: ``<repo>/checkpoints/surrogate/<space name>``
-DEFAULT_CHECKPOINTS: Path = Path(__file__).resolve().parents[2] / "checkpoints" / "surrogate"
+#: ``<checkpoints>/surrogate/<space name>`` (:mod:`credtorch.checkpoints`; read at import)
+DEFAULT_CHECKPOINTS: Path = checkpoint_dir("surrogate", check=False)
 
 
 @dataclass(frozen=True)
