@@ -61,6 +61,7 @@ from credtorch.belief.belief import Belief
 from credtorch.errors import CredError
 from credtorch.methods import DEFAULT_TRAIN_MAP, DOMAINS, METHODS, make_generator
 from credtorch.planning.horizon import DEFAULT_HORIZON, parse_horizon
+from credtorch.queries.design import gain_of
 
 #: The horizon of the random (RR) queries that make the compared beliefs, whatever horizon the methods
 #: are compared under, so that comparisons under several horizons share their beliefs.
@@ -133,6 +134,8 @@ def random_answer_beliefs(train, true_w: torch.Tensor, seed: int, user: int,
         if k == max(wanted):
             break
         q = rr.propose(belief, train, rng)
+        if q is None:
+            raise CredError(f"{train.name}: random walks hold no two different trajectories to ask about")
         belief = belief.update(q.psi, answerer.answer(q).value, rng)
     return out
 
@@ -210,7 +213,7 @@ def compare_queries(domain: str, answers: Sequence[int] = (3, 10), users: int = 
                 if progress is not None:
                     progress(u, k, m)
                 q, s = ask(makers[m], domain, env, train, beliefs[k], query_seed(base, k), rule.rule)
-                gains[k][m].append(float(q.info_gain))
+                gains[k][m].append(gain_of(q))  # 0 where the method has no two different trajectories
                 secs[k][m].append(float(s))
     return {
         "domain": domain,

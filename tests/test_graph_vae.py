@@ -299,7 +299,9 @@ def test_environment_design_searches_the_latent_space(space):
     from credtorch.queries.counterfactual import Counterfactual
     from credtorch.queries.design import EnvironmentDesign, EnvironmentDesignConfig
 
-    g = torch.Generator().manual_seed(4)
+    # seed 7: every one of the 5 designed networks has two different counterfactual routes (with seed 4,
+    # none has: the design then returns no query rather than two equal routes)
+    g = torch.Generator().manual_seed(7)
     belief = Belief.prior(3, g)
     ed = EnvironmentDesign(Counterfactual(), space, EnvironmentDesignConfig(num_initial=4, bo_iterations=1))
     q = ed.propose(belief, load_mdp("street_3x3"), g)

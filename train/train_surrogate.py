@@ -90,7 +90,7 @@ def gain_rank_metrics(net: RouteFeatureSurrogate, space, domain: str, users: int
     from credtorch.compare import random_answer_beliefs, training_map
     from credtorch.queries.counterfactual import Counterfactual
     from credtorch.metrics import evenly_spaced
-    from credtorch.queries.design import SurrogateDesign, ranked_by_gain
+    from credtorch.queries.design import SurrogateDesign, gain_of, ranked_by_gain
 
     if users < 1:
         return {}
@@ -106,7 +106,7 @@ def gain_rank_metrics(net: RouteFeatureSurrogate, space, domain: str, users: int
         for k, belief in beliefs.items():
             W = cr.counterfactual_weights(belief, g).to(torch.float64)
             U = draw_sobol_samples(unit, n=envs, q=1, seed=seed + 10 * u + k).squeeze(1)
-            exact = torch.tensor([q.info_gain for q in cr.queries_for_weights(belief, sd.environments(U), W)],
+            exact = torch.tensor([gain_of(q) for q in cr.queries_for_weights(belief, sd.environments(U), W)],
                                  dtype=torch.float64)
             with torch.no_grad():
                 pred = sd.surrogate_gain(U, W, evenly_spaced(belief.samples, 256).to(torch.float64),
