@@ -254,7 +254,11 @@ def read_network_config(directory: str | Path, fmt: str, what: str, hint: str = 
     d = Path(directory)
     path = d / "config.json"
     if not path.is_file():
-        raise CredError(f"{what} checkpoint {d}: no config.json there" + (f" ({hint})" if hint else ""))
+        import os
+
+        where = os.environ.get("CREDTORCH_CHECKPOINTS", "").strip()
+        via = f" (CREDTORCH_CHECKPOINTS={where} has none)" if where else ""
+        raise CredError(f"{what} checkpoint {d}: no config.json there{via}" + (f" ({hint})" if hint else ""))
     meta = read_json(path, f"{what} config")
     if meta.get("format") != fmt or not isinstance(meta.get("model"), dict):
         raise CredError(f"{path}: not a {what} checkpoint (expected format {fmt!r} and a 'model' object)")

@@ -84,6 +84,7 @@ def test_the_constants_read_the_variable_at_import_and_a_bad_one_fails_in_one_li
                        cwd=tmp_path, capture_output=True, text=True)
     assert r.returncode == 2, r.stderr
     assert r.stderr.count("\n") == 1 and str(missing / "meta_policy" / "gridworld") in r.stderr, r.stderr
+    assert f"{ENV_VAR}={missing}" in r.stderr  # the line says where the path came from
 
 
 def test_pyproject_lists_every_package():
