@@ -24,7 +24,11 @@ variant asks one CRED query with the same query seed; RR and CR are the referenc
   (2,560 more exact evaluations). It asks whether the design space holds queries that beat RR, which a
   better optimiser could find, or whether the space itself is the limit.
 
-Writes ``results/design_search/<domain>.json`` and ``.md``: mean information gain over users (95 %
+Every variant's trajectories (RR's walks, CR's routes in every designed environment) are capped at the
+trajectory horizon ``--horizon`` (:mod:`credtorch.planning.horizon`; default ``2e``, 56 moves on the 15 x 15
+grids, 8 on the street network; ``results/design_search/`` ran RR's walks to ``S-1``), recorded in the output.
+
+Writes ``results/fair/redone/design_search/<domain>.json`` and ``.md``: mean information gain over users (95 %
 bootstrap interval), mean seconds, and each variant minus ``bo`` (paired Wilcoxon over users).
 """
 
@@ -39,10 +43,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from credtorch.compare import ask, compare_seeds, query_seed, random_answer_beliefs, training_map
+from credtorch.compare import BELIEF_HORIZON, ask, compare_seeds, query_seed, random_answer_beliefs, training_map
 from credtorch.methods import design_space, make_generator
+from credtorch.planning.horizon import DEFAULT_HORIZON, parse_horizon
 from credtorch.queries.counterfactual import Counterfactual, CounterfactualConfig
-from credtorch.queries.design import EnvironmentDesign, SurrogateDesign, SurrogateDesignConfig
+from credtorch.queries.design import EnvironmentDesign, SurrogateDesign, SurrogateDesignConfig, gain_of
 from credtorch.users import ground_truth_weights
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -76,7 +81,7 @@ class ExactSearch(SurrogateDesign):
     def design(self, belief, rng: torch.Generator):
         W, X = self.candidates(belief, rng)
         queries = self.inner.queries_for_weights(belief, self.environments(X), W)
-        gain = torch.tensor([q.info_gain for q in queries], dtype=torch.float64)
+        gain = torch.tensor([gain_of(q) for q in queries], dtype=torch.float64)
         grid = self.config.grid
         for g in range(self.generations):
             top = torch.sort(-gain, stable=True).indices[: self.elite]
@@ -86,17 +91,23 @@ class ExactSearch(SurrogateDesign):
             new = self.inner.queries_for_weights(belief, self.environments(kids), W)
             X = torch.cat([X, kids])
             queries += new
-            gain = torch.cat([gain, torch.tensor([q.info_gain for q in new], dtype=torch.float64)])
+            gain = torch.cat([gain, torch.tensor([gain_of(q) for q in new], dtype=torch.float64)])
         return self.best(queries)
 
 
-def build(variant: str, domain: str, env, grid_vae: Path | None = None, surrogate: Path | None = None):
-    """The generator of ``variant``; ``grid_vae`` and ``surrogate``: a candidate grid VAE checkpoint whose
-    latent space GridWorld designs in, and the surrogate trained for that space (``--grid-vae``)."""
+def build(variant: str, domain: str, env, grid_vae: Path | None = None, surrogate: Path | None = None,
+          horizon: str = DEFAULT_HORIZON):
+    """The generator of ``variant``, its trajectories capped at ``horizon``'s ``T``; ``grid_vae`` and
+    ``surrogate``: a candidate grid VAE checkpoint whose latent space GridWorld designs in, and the surrogate
+    trained for that space (``--grid-vae``)."""
+    return _build(variant, domain, env, grid_vae, surrogate, horizon).with_horizon(horizon)
+
+
+def _build(variant: str, domain: str, env, grid_vae: Path | None, surrogate: Path | None, horizon: str):
     from credtorch.nn.surrogate import default_checkpoint, load_surrogate
 
     if variant in ("rr", "cr"):
-        return make_generator(variant, domain, env)
+        return make_generator(variant, domain, env, horizon=horizon)
     if variant == "bo":
         return EnvironmentDesign(Counterfactual(), design_space(domain, env, grid_vae=grid_vae))
     if variant == "bo-graph":
@@ -126,12 +137,13 @@ def build(variant: str, domain: str, env, grid_vae: Path | None = None, surrogat
 
 
 def run(domain: str, users: int, seed: int, variants: list[str], answers=(3, 10),
-        grid_vae: Path | None = None, surrogate: Path | None = None) -> dict:
+        grid_vae: Path | None = None, surrogate: Path | None = None, horizon: str = DEFAULT_HORIZON) -> dict:
     import botorch.models  # noqa: F401  (import before the first timed call)
 
+    rule = parse_horizon(horizon)
     env, train = training_map(domain)
     weights = ground_truth_weights(train.feature_dim, 10, seed=seed)[:users]
-    gens = {v: build(v, domain, env, grid_vae, surrogate) for v in variants if v not in FRESH_PER_QUERY}
+    gens = {v: build(v, domain, env, grid_vae, surrogate, rule.rule) for v in variants if v not in FRESH_PER_QUERY}
     gains = {k: {v: [] for v in variants} for k in answers}
     secs = {k: {v: [] for v in variants} for k in answers}
     for u in range(users):
@@ -141,16 +153,17 @@ def run(domain: str, users: int, seed: int, variants: list[str], answers=(3, 10)
             for v in variants:
                 qs = query_seed(base, k)
                 if v in FRESH_PER_QUERY:  # built per query, as ``cred compare-queries`` asks it
-                    q, sec = ask(v, domain, env, train, beliefs[k], qs)
+                    q, sec = ask(v, domain, env, train, beliefs[k], qs, rule.rule)
                 else:
                     t0 = time.perf_counter()
                     q = gens[v].propose(beliefs[k], train, torch.Generator().manual_seed(qs))
                     sec = time.perf_counter() - t0
                 secs[k][v].append(sec)
-                gains[k][v].append(float(q.info_gain))
+                gains[k][v].append(gain_of(q))  # 0 where no query (never two different routes)
             print(f"user {u} k {k}: " + "  ".join(f"{v} {gains[k][v][-1]:.3f} ({secs[k][v][-1]:.2f}s)"
                                                   for v in variants), flush=True)
     out = {"domain": domain, "seed": seed, "users": users, "answers": list(answers), "variants": variants,
+           "horizon": {"rule": rule.rule, "moves": {train.name: rule.moves(train)}}, "belief_horizon": BELIEF_HORIZON,
            "gains": {str(k): gains[k] for k in answers}, "seconds": {str(k): secs[k] for k in answers}}
     if grid_vae is not None:
         out["grid_vae"], out["surrogate"] = str(grid_vae), str(surrogate)
@@ -159,12 +172,12 @@ def run(domain: str, users: int, seed: int, variants: list[str], answers=(3, 10)
 
 def merge_previous(path: Path, res: dict) -> dict:
     """``res`` plus the variants of an earlier run in ``path`` that this one did not rerun, when that run had
-    the same domain, seed, users and answers (the same beliefs and query seeds); otherwise ``res`` alone. So
-    ``--variants rr`` redoes one row and keeps the others."""
+    the same domain, seed, users, answers, horizon and belief horizon (the same beliefs, query seeds and
+    trajectories); otherwise ``res`` alone. So ``--variants rr`` redoes one row and keeps the others."""
     if not path.is_file():
         return res
     old = json.loads(path.read_text())
-    if any(old.get(k) != res[k] for k in ("domain", "seed", "users", "answers")):
+    if any(old.get(k) != res.get(k) for k in ("domain", "seed", "users", "answers", "horizon", "belief_horizon")):
         return res
     keep = [v for v in old["variants"] if v not in res["variants"]]
     order = [v for v in old["variants"] if v in keep or v in res["variants"]]
@@ -180,8 +193,10 @@ def markdown(res: dict) -> str:
     from credtorch.stats import bootstrap_mean_ci, paired_wilcoxon
 
     lines = [f"{res['domain']}: CRED's environment design strategies at the same beliefs (users 0-{res['users'] - 1} "
-             f"of seed {res['seed']}, beliefs after k random answers); information gain (nats), mean over users "
-             f"[95 % bootstrap CI]; seconds per query", "",
+             f"of seed {res['seed']}, beliefs after k random answers made with {res.get('belief_horizon', 'S-1')} "
+             f"walks); trajectory horizon {res.get('horizon', {}).get('rule', 'S-1')} ("
+             + ", ".join(f"{v} moves on {m}" for m, v in res.get("horizon", {}).get("moves", {}).items())
+             + "); information gain (nats), mean over users [95 % bootstrap CI]; seconds per query", "",
              "| variant | " + " | ".join(f"gain after {k}" for k in res["answers"]) + " | seconds | "
              + " | ".join(f"− bo at {k} (p)" for k in res["answers"]) + " |",
              "|---|" + "---|" * (2 * len(res["answers"]) + 1)]
@@ -212,14 +227,17 @@ def main(argv=None) -> None:
     p.add_argument("--grid-vae", type=Path, help="GridWorld: design in this grid VAE checkpoint's latent space "
                    "(needs --surrogate, trained for it with train/train_surrogate.py --grid-vae, and its own --out)")
     p.add_argument("--surrogate", type=Path, help="the surrogate checkpoint for --grid-vae's space")
-    p.add_argument("--out", type=Path, default=ROOT / "results" / "design_search")
+    p.add_argument("--horizon", default=DEFAULT_HORIZON,
+                   help="trajectory horizon of every variant's trajectories (credtorch.planning.horizon; default 2e)")
+    p.add_argument("--out", type=Path, default=ROOT / "results" / "fair" / "redone" / "design_search")
     a = p.parse_args(argv)
     if a.grid_vae is not None and (a.domain != "gridworld" or a.surrogate is None
-                                   or a.out == ROOT / "results" / "design_search"):
+                                   or a.out in (ROOT / "results" / "design_search",
+                                                ROOT / "results" / "fair" / "redone" / "design_search")):
         p.error("--grid-vae needs --domain gridworld, --surrogate and its own --out")
     torch.set_num_threads(1)
     variants = a.variants or [v for v in VARIANTS if v not in GRAPH_VARIANTS or a.domain == "street"]
-    res = run(a.domain, a.users, a.seed, variants, grid_vae=a.grid_vae, surrogate=a.surrogate)
+    res = run(a.domain, a.users, a.seed, variants, grid_vae=a.grid_vae, surrogate=a.surrogate, horizon=a.horizon)
     res = merge_previous(a.out / f"{a.domain}.json", res)
     a.out.mkdir(parents=True, exist_ok=True)
     (a.out / f"{a.domain}.json").write_text(json.dumps(res, indent=1) + "\n")

@@ -1,11 +1,11 @@
 """An exact upper bound on the information gain of any pair of GridWorld routes of a given length.
 
-    python evaluate/grid_bound.py                    # results/query_anatomy/grid_bound.{json,md}
+    python evaluate/grid_bound.py                    # results/fair/redone/grid_bound/grid_bound.{json,md}
     python evaluate/grid_bound.py --users 2 --lengths 28 32 --out /tmp/gb
 
-Why: on GridWorld RR's query is far more informative than CRED's (``results/compare_queries/``), and
-``evaluate/grid_screen.py`` found no 15 x 15 terrain space whose counterfactual queries come close. This
-script asks the question for *every* map at once.
+Why: with RR's walks run to ``S-1`` (224 moves) RR's GridWorld query was far more informative than CRED's
+(``results/compare_queries/``, ``results/query_anatomy/``), and ``evaluate/grid_screen.py`` found no 15 x 15
+terrain space whose counterfactual queries came close. This script asks the question for *every* map at once.
 
 A GridWorld move's features are the one-hot terrain of the cell it enters (:mod:`credtorch.envs.gridworld`),
 so a route of ``n`` moves has ``Phi = a``, a vector of ``D = 4`` non-negative integers with ``sum(a) = n``,
@@ -28,9 +28,13 @@ with 1,000 evenly spaced belief samples in float32; for each ``L`` the ``--reche
 float64 with the methods' 5,000 samples (``InformationConfig``), and ``G(L)`` is the best of those.
 
 The beliefs are ``cred compare-queries``'s (each user's belief after 3 and 10 answered random queries on the
-training map, seed ``--seed``), so RR's query (recomputed here) and CRED's (read from
-``results/compare_queries/gridworld.json`` when its seed and users match) sit beside the bound, paired by
-user: Wilcoxon signed-rank of each against RR, Holm over the comparisons at each answer count.
+training map, seed ``--seed``; the random queries are walks of :data:`credtorch.compare.BELIEF_HORIZON`), so
+RR's query (recomputed here under ``--horizon``, default ``2e``: walks of at most ``T`` = 56 moves on the
+15 x 15 maps, so ``G(T)`` bounds RR's query too) and CRED's (read from ``--compare``, by default the
+same-belief comparison ``results/fair/sensitivity/compare_gridworld_2e.json``, for the units ``[seed, user]``
+it holds, when its horizon and belief horizon are this run's; the stored RR gains of those units are checked
+against the recomputed ones) sit beside the bound, paired by user: Wilcoxon signed-rank of each against RR,
+Holm over the comparisons at each answer count. The output records the horizon and the file read.
 """
 
 from __future__ import annotations
@@ -44,14 +48,18 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from credtorch.compare import ask, compare_seeds, paired_tests, query_seed, random_answer_beliefs, training_map
+from credtorch.compare import (BELIEF_HORIZON, ask, compare_seeds, paired_tests, query_seed, random_answer_beliefs,
+                               training_map)
 from credtorch.metrics import evenly_spaced
+from credtorch.planning.horizon import DEFAULT_HORIZON, parse_horizon
 from credtorch.queries.base import InformationConfig
 from credtorch.queries.information import information_gain
 from credtorch.users import ground_truth_weights
 
 ROOT = Path(__file__).resolve().parents[1]
 SCREEN_SAMPLES = 1000
+#: The same-belief comparison whose CRED gains sit beside the bound (``evaluate/horizon_sensitivity.py``).
+COMPARE_FILE = ROOT / "results" / "fair" / "sensitivity" / "compare_gridworld_2e.json"
 
 
 def candidates(n0: int, L: int, dim: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -75,7 +83,7 @@ def candidates(n0: int, L: int, dim: int) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.as_tensor(np.concatenate(psis), dtype=torch.float32), torch.as_tensor(np.concatenate(ms))
 
 
-def bounds(belief, psi: torch.Tensor, m: torch.Tensor, lengths, recheck: int, chunk: int = 1 << 15) -> dict:
+def bounds(belief, psi: torch.Tensor, m: torch.Tensor, lengths, recheck: int, chunk: int = 1 << 10) -> dict:
     """``{L: (G(L), its best psi, the float32 screen's best gain)}`` at ``belief`` (module docstring)."""
     screen = evenly_spaced(belief.samples, SCREEN_SAMPLES).float()
     g = torch.cat([information_gain(psi[i:i + chunk], screen, belief.likelihood) for i in range(0, len(psi), chunk)])
@@ -90,7 +98,32 @@ def bounds(belief, psi: torch.Tensor, m: torch.Tensor, lengths, recheck: int, ch
     return out
 
 
-def run(users: int, seed: int, lengths, recheck: int, answers=(3, 10)) -> dict:
+def stored_gains(path: Path, seed: int, users: int, horizon: str, answers) -> dict | None:
+    """``{k: {method: [gain of user 0, ...]}}`` of users ``0..users-1`` of ``seed`` from a ``cred
+    compare-queries`` result (one seed, or several pooled: ``config["units"]``), or ``None`` with a line on
+    stderr when the file is absent, has another horizon or belief horizon, or lacks a user or count."""
+    if not path.is_file():
+        print(f"grid_bound: {path} not found; no CRED row", file=sys.stderr)
+        return None
+    stored = json.loads(path.read_text())
+    c = stored["config"]
+    rule = (c.get("horizon") or {}).get("rule")
+    if rule != horizon or c.get("belief_horizon") != BELIEF_HORIZON:
+        print(f"grid_bound: {path} has horizon {rule} / belief horizon {c.get('belief_horizon')}, not "
+              f"{horizon} / {BELIEF_HORIZON}; no CRED row", file=sys.stderr)
+        return None
+    units = c.get("units") or [[c["seed"], u] for u in range(int(c["users"]))]
+    index = {(int(s), int(u)): i for i, (s, u) in enumerate(units)}
+    if any((seed, u) not in index for u in range(users)) or any(str(k) not in stored["users"] for k in answers):
+        print(f"grid_bound: {path} lacks users 0-{users - 1} of seed {seed}; no CRED row", file=sys.stderr)
+        return None
+    pos = [index[(seed, u)] for u in range(users)]
+    return {str(k): {m: [v[i] for i in pos] for m, v in stored["users"][str(k)].items()} for k in answers}
+
+
+def run(users: int, seed: int, lengths, recheck: int, answers=(3, 10), horizon: str = DEFAULT_HORIZON,
+        compare_file: Path = COMPARE_FILE) -> dict:
+    rule = parse_horizon(horizon).rule
     env, train = training_map("gridworld")
     n0 = int(train.hops_to_goal()[train.start])
     lengths = sorted(set(int(L) for L in lengths))
@@ -102,6 +135,8 @@ def run(users: int, seed: int, lengths, recheck: int, answers=(3, 10)) -> dict:
     weights = ground_truth_weights(train.feature_dim, 10, seed=seed)[:users]
     keys = [f"bound_{L}" for L in lengths]
     res = {"seed": seed, "users": users, "fewest_moves": n0, "lengths": lengths, "candidates": len(psi),
+           "horizon": {"rule": rule, "moves": {train.name: parse_horizon(rule).moves(train)}},
+           "belief_horizon": BELIEF_HORIZON,
            "screen_samples": SCREEN_SAMPLES, "recheck": recheck, "answers": list(answers),
            "gains": {str(k): {n: [] for n in ["rr", *keys]} for k in answers},
            "rr_psi_norm": {str(k): [] for k in answers},
@@ -112,7 +147,7 @@ def run(users: int, seed: int, lengths, recheck: int, answers=(3, 10)) -> dict:
         beliefs = random_answer_beliefs(train, weights[u], seed, u, answers)
         base = compare_seeds(seed, u)[2]
         for k in answers:
-            q, _ = ask("rr", "gridworld", env, train, beliefs[k], query_seed(base, k))  # compare-queries' own call
+            q, _ = ask("rr", "gridworld", env, train, beliefs[k], query_seed(base, k), rule)  # compare-queries' call
             cell = res["gains"][str(k)]
             cell["rr"].append(float(q.info_gain))
             res["rr_psi_norm"][str(k)].append(float(q.psi.norm()))
@@ -123,12 +158,15 @@ def run(users: int, seed: int, lengths, recheck: int, answers=(3, 10)) -> dict:
             print(f"user {u} after {k}: RR {cell['rr'][-1]:.3f}  " + "  ".join(
                 f"G({L}) {cell[f'bound_{L}'][-1]:.3f}" for L in lengths) + f"  ({time.perf_counter() - t0:.0f} s)",
                 flush=True)
-    cq = ROOT / "results" / "compare_queries" / "gridworld.json"
-    if cq.exists():
-        stored = json.loads(cq.read_text())
-        if stored["config"].get("seed") == seed and len(stored["users"][str(answers[0])]["cred"]) >= users:
-            for k in answers:
-                res["gains"][str(k)]["cred"] = stored["users"][str(k)]["cred"][:users]
+    stored = stored_gains(Path(compare_file), seed, users, rule, answers)
+    if stored is not None and all("cred" in stored[str(k)] for k in answers):
+        res["compare_file"] = str(Path(compare_file).resolve().relative_to(ROOT)) \
+            if Path(compare_file).resolve().is_relative_to(ROOT) else str(compare_file)
+        for k in answers:
+            res["gains"][str(k)]["cred"] = stored[str(k)]["cred"]
+            if "rr" in stored[str(k)]:  # the same beliefs and query seeds: the same RR query
+                res.setdefault("rr_stored_max_abs_diff", {})[str(k)] = float(np.max(np.abs(
+                    np.array(stored[str(k)]["rr"]) - np.array(res["gains"][str(k)]["rr"]))))
     res["tests"] = {str(k): paired_tests(res["gains"][str(k)], reference="rr")
                     for k in answers}
     res["seconds"] = time.perf_counter() - t0
@@ -138,15 +176,19 @@ def run(users: int, seed: int, lengths, recheck: int, answers=(3, 10)) -> dict:
 def markdown(res: dict) -> str:
     names = [n for n in res["gains"][str(res["answers"][0])] if n != "rr"]
     label = {n: (f"G({n.split('_')[1]}): any pair of routes of <= {n.split('_')[1]} moves" if n.startswith("bound")
-                 else "CRED's query (`results/compare_queries/`)") for n in names}
+                 else f"CRED's query (`{res.get('compare_file', '?')}`)") for n in names}
     lines = [f"GridWorld, 15 x 15 maps with the training map's start and goal (fewest moves {res['fewest_moves']}): "
              f"the most information any pair of routes of at most L moves can carry, in any terrain "
              f"(`evaluate/grid_bound.py`; exact enumeration of {res['candidates']:,} feature differences), at the "
-             f"beliefs of `cred compare-queries` (users 0-{res['users'] - 1} of seed {res['seed']}); mean over "
-             "users, and the paired difference to RR's query", "",
+             f"beliefs of `cred compare-queries` (users 0-{res['users'] - 1} of seed {res['seed']}, beliefs made "
+             f"with {res.get('belief_horizon', 'S-1')} walks); trajectory horizon "
+             f"{res.get('horizon', {}).get('rule', 'S-1')} ("
+             + ", ".join(f"{v} moves on {m}" for m, v in res.get("horizon", {}).get("moves", {}).items())
+             + "); mean over users, and the paired difference to RR's query", "",
              "| query | " + " | ".join(f"gain after {k} | − RR (Holm p)" for k in res["answers"]) + " |",
              "|---|" + "---|---|" * len(res["answers"])]
-    rows = [("rr", "RR's query on the training map")] + [(n, label[n]) for n in names]
+    rows = [("rr", f"RR's query on the training map (walks of <= "
+                   f"{next(iter(res.get('horizon', {}).get('moves', {}).values()), '?')} moves)")] + [(n, label[n]) for n in names]
     for n, text in rows:
         cells = []
         for k in map(str, res["answers"]):
@@ -167,6 +209,13 @@ def markdown(res: dict) -> str:
             if n.startswith("bound"):
                 lines.append(f"- after {k}, {label[n].split(':')[0]}: " + "; ".join(
                     f"{tuple(p)} |psi| {np.linalg.norm(p):.0f}" for p in res["best_psi"][k][n]))
+    lines += ["", "Users whose row is above RR's query: " + "; ".join(
+        f"after {k}: " + ", ".join(f"{label[n].split(':')[0]} {sum(x > r for x, r in zip(res['gains'][k][n], res['gains'][k]['rr']))}"
+                                   f" of {len(res['gains'][k]['rr'])}" for n in names) for k in map(str, res["answers"])) + "."]
+    if "rr_stored_max_abs_diff" in res:
+        lines += ["", "RR's gains recomputed here against the same users' RR gains in the CRED file (same beliefs "
+                  "and query seeds): largest absolute difference " + ", ".join(
+                      f"{v:.2g} after {k}" for k, v in res["rr_stored_max_abs_diff"].items()) + "."]
     lines += ["", "p: two-sided paired Wilcoxon signed-rank over users; Holm over the rows at each count. Each "
               f"bound is screened with {res['screen_samples']} belief samples and its best {res['recheck']} "
               "rechecked with the methods' 5,000 in float64."]
@@ -177,15 +226,19 @@ def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--users", type=int, default=10)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--lengths", type=int, nargs="+", default=[28, 34, 40])
+    p.add_argument("--lengths", type=int, nargs="+", default=[28, 34, 40, 56])
     p.add_argument("--recheck", type=int, default=500)
-    p.add_argument("--out", type=Path, default=ROOT / "results" / "query_anatomy")
+    p.add_argument("--horizon", default=DEFAULT_HORIZON,
+                   help="trajectory horizon of RR's query (credtorch.planning.horizon; default 2e)")
+    p.add_argument("--compare", type=Path, default=COMPARE_FILE,
+                   help="the same-belief comparison (cred compare-queries JSON) CRED's gains are read from")
+    p.add_argument("--out", type=Path, default=ROOT / "results" / "fair" / "redone" / "grid_bound")
     a = p.parse_args(argv)
     if not 1 <= a.users <= 10:
         print("grid_bound: --users must be 1..10 (the ground truth has ten users)", file=sys.stderr)
         raise SystemExit(2)
     torch.set_num_threads(1)
-    res = run(a.users, a.seed, a.lengths, a.recheck)
+    res = run(a.users, a.seed, a.lengths, a.recheck, horizon=a.horizon, compare_file=a.compare)
     a.out.mkdir(parents=True, exist_ok=True)
     (a.out / "grid_bound.json").write_text(json.dumps(res, indent=1) + "\n")
     (a.out / "grid_bound.md").write_text(markdown(res))

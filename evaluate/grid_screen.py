@@ -1,6 +1,6 @@
 """How informative can counterfactual queries on a 15 x 15 GridWorld map be? An exact screen of design spaces.
 
-    python evaluate/grid_screen.py                     # results/query_anatomy/grid_screen.{json,md}
+    python evaluate/grid_screen.py                     # results/fair/redone/grid_screen/grid_screen.{json,md}
     python evaluate/grid_screen.py --users 1 --maps 64 --out /tmp/gs
 
 At each of the first ``--users`` users' beliefs after 3 and 10 random answers (seed ``--seed``, as
@@ -22,7 +22,10 @@ the best pair's information gain over all maps is reported beside RR's query on 
   more than about 20 corridor moves (at ``w`` = the corridor's unit vector, 28-44 moves in six mazes,
   mean 36; at the wall's, 28 in all six).
 
-Every map keeps the training map's start and goal. The best gain of many random maps bounds from below
+Every trajectory, RR's walks and CR's routes in every map, is capped at the trajectory horizon ``--horizon``
+(:mod:`credtorch.planning.horizon`; default ``2e``, 56 moves on the 15 x 15 maps; the screens in
+``results/query_anatomy/`` ran RR's walks to ``S-1``, 224 moves), recorded in the output; the beliefs' random
+queries are walks of :data:`credtorch.compare.BELIEF_HORIZON`. Every map keeps the training map's start and goal. The best gain of many random maps bounds from below
 what a design in that space can reach; the screen shows whether a different 15 x 15 terrain space would
 close the gap to RR (``results/query_anatomy/report.md`` has why it cannot: the size of ``psi``).
 """
@@ -36,10 +39,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from credtorch.compare import ask, compare_seeds, query_seed, random_answer_beliefs, training_map
+from credtorch.compare import BELIEF_HORIZON, ask, compare_seeds, query_seed, random_answer_beliefs, training_map
 from credtorch.envs.gridworld import TERRAINS, GridWorld
 from credtorch.envs.mdp import MDPBatch
 from credtorch.methods import design_space
+from credtorch.planning.horizon import DEFAULT_HORIZON, parse_horizon
 from credtorch.queries.counterfactual import Counterfactual
 from credtorch.users import ground_truth_weights
 
@@ -105,11 +109,13 @@ def maps_of(space: str, n: int, env, rng: torch.Generator, vae_dir: Path | None 
 
 
 def screen(users: int, maps: int, seed: int, answers=(3, 10), chunk: int = 256,
-           spaces: tuple[str, ...] = SPACES, vae_dir: Path | None = None) -> dict:
+           spaces: tuple[str, ...] = SPACES, vae_dir: Path | None = None, horizon: str = DEFAULT_HORIZON) -> dict:
+    rule = parse_horizon(horizon)
     env, train = training_map("gridworld")
     weights = ground_truth_weights(train.feature_dim, 10, seed=seed)[:users]
-    cr = Counterfactual()
+    cr = Counterfactual().with_horizon(rule)
     out = {"seed": seed, "users": users, "maps": maps, "answers": list(answers), "spaces": list(spaces),
+           "horizon": {"rule": rule.rule, "moves": {train.name: rule.moves(train)}}, "belief_horizon": BELIEF_HORIZON,
            "rr": {str(k): [] for k in answers},
            "best": {str(k): {s: [] for s in spaces} for k in answers},
            "best_size": {str(k): {s: [] for s in spaces} for k in answers}}
@@ -119,7 +125,7 @@ def screen(users: int, maps: int, seed: int, answers=(3, 10), chunk: int = 256,
         for k in answers:
             qs = int(query_seed(base, k))
             # a fresh RR per query (its pool from this query's seed), as ``cred compare-queries`` asks it
-            out["rr"][str(k)].append(float(ask("rr", "gridworld", env, train, beliefs[k], qs)[0].info_gain))
+            out["rr"][str(k)].append(float(ask("rr", "gridworld", env, train, beliefs[k], qs, rule.rule)[0].info_gain))
             w = cr.counterfactual_weights(beliefs[k], torch.Generator().manual_seed(qs))
             for s in spaces:
                 i = SPACES.index(s)  # each space's maps depend on the query and the space, not on the others run
@@ -128,7 +134,7 @@ def screen(users: int, maps: int, seed: int, answers=(3, 10), chunk: int = 256,
                 best, size = 0.0, 0.0
                 for c in range(0, maps, chunk):
                     for q in cr.queries_for_weights(beliefs[k], MDPBatch.of(mdps[c:c + chunk]), w):
-                        if q.info_gain > best:
+                        if q is not None and q.info_gain > best:  # None: a map without two different routes
                             best, size = float(q.info_gain), float(q.psi.norm())
                 out["best"][str(k)][s].append(best)
                 out["best_size"][str(k)][s].append(size)
@@ -141,7 +147,7 @@ def screen(users: int, maps: int, seed: int, answers=(3, 10), chunk: int = 256,
 
 def merge(old: dict, new: dict) -> dict:
     """``new``'s spaces added to (or replacing) ``old``'s, when both screened the same users, maps and beliefs."""
-    same = all(old.get(k) == new[k] for k in ("seed", "users", "maps", "answers", "rr"))
+    same = all(old.get(k) == new.get(k) for k in ("seed", "users", "maps", "answers", "rr", "horizon", "belief_horizon"))
     if not same:
         return new
     out = json.loads(json.dumps(old))
@@ -154,13 +160,18 @@ def merge(old: dict, new: dict) -> dict:
 
 def markdown(res: dict) -> str:
     lines = [f"GridWorld: best exact CR gain over {res['maps']} random maps per space (users 0-{res['users'] - 1} "
-             f"of seed {res['seed']}, beliefs after k random answers), against RR's query on the training map; "
-             "per user, and the size |psi| of the best pair", "",
+             f"of seed {res['seed']}, beliefs after k random answers made with {res.get('belief_horizon', 'S-1')} "
+             f"walks), against RR's query on the training map; trajectory horizon "
+             f"{res.get('horizon', {}).get('rule', 'S-1')} ("
+             + ", ".join(f"{v} moves on {m}" for m, v in res.get("horizon", {}).get("moves", {}).items())
+             + "); per user, and the size |psi| of the best pair", "",
              "| answers | user | RR | " + " | ".join(res["spaces"]) + " |", "|---|---|---|" + "---|" * len(res["spaces"])]
     for k in map(str, res["answers"]):
         for u in range(res["users"]):
             lines.append(f"| {k} | {u} | {res['rr'][k][u]:.3f} | " + " | ".join(
                 f"{res['best'][k][s][u]:.3f} ({res['best_size'][k][s][u]:.0f})" for s in res["spaces"]) + " |")
+        lines.append(f"| {k} | mean | {np.mean(res['rr'][k]):.3f} | " + " | ".join(
+            f"{np.mean(res['best'][k][s]):.3f}" for s in res["spaces"]) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -171,10 +182,12 @@ def main(argv=None) -> None:
     p.add_argument("--seed", type=int, default=7)
     p.add_argument("--spaces", nargs="+", choices=SPACES, default=list(SPACES),
                    help="the spaces to screen; others already in the output folder's file are kept")
-    p.add_argument("--out", type=Path, default=ROOT / "results" / "query_anatomy")
+    p.add_argument("--horizon", default=DEFAULT_HORIZON,
+                   help="trajectory horizon of every trajectory (credtorch.planning.horizon; default 2e)")
+    p.add_argument("--out", type=Path, default=ROOT / "results" / "fair" / "redone" / "grid_screen")
     a = p.parse_args(argv)
     torch.set_num_threads(1)
-    res = screen(a.users, a.maps, a.seed, spaces=tuple(a.spaces))
+    res = screen(a.users, a.maps, a.seed, spaces=tuple(a.spaces), horizon=a.horizon)
     old = a.out / "grid_screen.json"
     if old.exists():
         res = merge(json.loads(old.read_text()), res)

@@ -15,7 +15,9 @@ neither saw in training when both were trained with ``--seed 0``):
   information gain over the maps, beside RR's query on the training map.
 
 A design space limits design if a better one raises the best gain reachable in it; reconstruction alone
-does not say that. Writes ``<out>/report.json`` and ``report.md``.
+does not say that. Every trajectory (RR's walks, CR's routes) is capped at the trajectory horizon
+``--horizon`` (default ``2e``, 56 moves on the 15 x 15 maps; ``results/grid_vae_candidate/`` ran RR's walks
+to ``S-1``, 224 moves), recorded in the output. Writes ``<out>/report.json`` and ``report.md``.
 """
 
 from __future__ import annotations
@@ -67,7 +69,10 @@ def markdown(res: dict) -> str:
 
     names = list(res["checkpoints"])
     lines = ["Grid VAE: reconstruction on the training script's 2,000 held-out maps (seed 0) and the best exact CR "
-             f"gain over {res['maps']} points of each latent box (users 0-{res['users'] - 1} of seed {res['seed']})",
+             f"gain over {res['maps']} points of each latent box (users 0-{res['users'] - 1} of seed {res['seed']}; "
+             f"trajectory horizon {res.get('horizon', {}).get('rule', 'S-1')}, "
+             + ", ".join(f"{v} moves on {m}" for m, v in res.get("horizon", {}).get("moves", {}).items())
+             + f"; beliefs made with {res.get('belief_horizon', 'S-1')} walks)",
              "", "| | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
     for key in ("latent_dim", "beta"):
         lines.append(f"| {key} | " + " | ".join(str(res["checkpoints"][n][key]) for n in names) + " |")
@@ -90,12 +95,15 @@ def markdown(res: dict) -> str:
 def main(argv=None) -> None:
     from credtorch.errors import CredError
     from credtorch.nn.grid_vae import DEFAULT_CHECKPOINT, load_grid_vae, read_grid_vae_config
+    from credtorch.planning.horizon import DEFAULT_HORIZON
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--candidate", type=Path, required=True, help="a grid VAE checkpoint folder")
     p.add_argument("--users", type=int, default=3)
     p.add_argument("--maps", type=int, default=1024)
     p.add_argument("--seed", type=int, default=7)
+    p.add_argument("--horizon", default=DEFAULT_HORIZON,
+                   help="trajectory horizon of every trajectory (credtorch.planning.horizon; default 2e)")
     p.add_argument("--out", type=Path, required=True)
     a = p.parse_args(argv)
     torch.set_num_threads(1)
@@ -110,8 +118,8 @@ def main(argv=None) -> None:
     res = {"users": a.users, "maps": a.maps, "seed": a.seed, "answers": [3, 10], "checkpoints": {}}
     for name, (path, vae) in vaes.items():
         training = read_grid_vae_config(path).get("training", {})
-        sc = screen(a.users, a.maps, a.seed, spaces=("vae",), vae_dir=path)
-        res["rr"] = sc["rr"]
+        sc = screen(a.users, a.maps, a.seed, spaces=("vae",), vae_dir=path, horizon=a.horizon)
+        res["rr"], res["horizon"], res["belief_horizon"] = sc["rr"], sc["horizon"], sc["belief_horizon"]
         res["checkpoints"][name] = {
             "path": str(path), "latent_dim": vae.config.latent_dim, "beta": training.get("beta"),
             "reconstruction": reconstruction(vae, maps),

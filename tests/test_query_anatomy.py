@@ -263,3 +263,37 @@ def test_grid_vae_candidate_refuses_a_missing_checkpoint(tmp_path, capsys):
     assert e.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no config.json" in err[0] and not (tmp_path / "o").exists()
+
+
+def test_grid_bound_reads_cred_by_unit_and_only_under_its_horizon(tmp_path):
+    """CRED's gains come from a pooled same-belief comparison by [seed, user], and only when that file's
+    trajectory horizon and belief horizon are the run's (the old S-1 file must not be paired with 2e RR)."""
+    from credtorch.compare import BELIEF_HORIZON
+
+    mod = _module("grid_bound")
+    cfg = {"horizon": {"rule": "2e", "moves": {"m": 56}}, "belief_horizon": BELIEF_HORIZON, "users": 2,
+           "units": [[0, 0], [0, 1], [1, 0], [1, 1]]}
+    res = {"config": cfg, "users": {"3": {"cred": [1, 2, 3, 4], "rr": [5, 6, 7, 8]}, "10": {"cred": [9, 10, 11, 12]}}}
+    path = tmp_path / "c.json"
+    path.write_text(json.dumps(res))
+    got = mod.stored_gains(path, seed=1, users=2, horizon="2e", answers=(3, 10))
+    assert got == {"3": {"cred": [3, 4], "rr": [7, 8]}, "10": {"cred": [11, 12]}}
+    assert mod.stored_gains(path, seed=1, users=3, horizon="2e", answers=(3,)) is None  # no user 2 of seed 1
+    assert mod.stored_gains(path, seed=0, users=2, horizon="S-1", answers=(3,)) is None
+    old = {"config": {"seed": 0, "users": 2}, "users": res["users"]}  # before the horizon was a setting
+    path.write_text(json.dumps(old))
+    assert mod.stored_gains(path, seed=0, users=2, horizon="2e", answers=(3,)) is None
+    assert mod.stored_gains(tmp_path / "absent.json", seed=0, users=2, horizon="2e", answers=(3,)) is None
+
+
+def test_design_search_merges_only_runs_of_the_same_horizon(tmp_path):
+    mod = _module("design_search")
+    h = {"rule": "2e", "moves": {"street_3x3": 8}}
+    old = {"domain": "street", "seed": 7, "users": 1, "answers": [3], "variants": ["rr", "bo"], "horizon": h,
+           "belief_horizon": "2e", "gains": {"3": {"rr": [0.1], "bo": [0.2]}}, "seconds": {"3": {"rr": [1], "bo": [2]}}}
+    path = tmp_path / "street.json"
+    path.write_text(json.dumps(old))
+    new = {**old, "variants": ["rr"], "gains": {"3": {"rr": [0.3]}}, "seconds": {"3": {"rr": [3]}}}
+    assert mod.merge_previous(path, new)["variants"] == ["rr", "bo"]
+    other = {**new, "horizon": {"rule": "S-1", "moves": {"street_3x3": 8}}}
+    assert mod.merge_previous(path, other) == other
