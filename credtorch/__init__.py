@@ -9,8 +9,8 @@ from credtorch.errors import CredError
 
 __all__ = ["CredError", "RewardModel", "load_planner", "load_reward"]
 
-_LAZY = {"load_planner": "credtorch.planning.learned", "load_reward": "credtorch.reward",
-         "RewardModel": "credtorch.reward"}
+_LAZY = {"load_planner": "credtorch.planning.learned", "load_reward": "credtorch.apps.reward",
+         "RewardModel": "credtorch.apps.reward"}
 
 
 def __getattr__(name: str):

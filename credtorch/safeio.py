@@ -21,6 +21,7 @@ exits with status 2. Nothing here writes.
 from __future__ import annotations
 
 import json
+import os
 import re
 import warnings
 import zipfile
@@ -303,3 +304,40 @@ def state_sha256(module: torch.nn.Module) -> str:
         h.update(k.encode())
         h.update(v.detach().cpu().contiguous().numpy().tobytes())
     return h.hexdigest()
+
+
+def write_atomic(path, text: str | bytes) -> None:
+    """``text`` (UTF-8) or bytes to ``path`` so that a crash at any moment leaves the old file or the new one, never half of
+    one: a temporary file in the same folder, flushed and fsynced, then ``os.replace``."""
+    import tempfile
+
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") if isinstance(text, bytes) else os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    fsync_folder(path.parent)  # the rename itself survives a power cut once the folder is synced
+
+
+def fsync_folder(folder) -> None:
+    """fsync a folder, so that a rename or a new file in it survives a power cut (a no-op where the
+    platform cannot open folders)."""
+    try:
+        dfd = os.open(folder, os.O_RDONLY)
+    except OSError:  # pragma: no cover - not on every platform
+        return
+    try:
+        os.fsync(dfd)
+    except OSError:  # pragma: no cover
+        pass
+    finally:
+        os.close(dfd)

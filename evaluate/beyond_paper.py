@@ -5,7 +5,7 @@ design (CRED+walks), against the paper's methods.
     python evaluate/beyond_paper.py --out results/fair/beyond
 
 Per domain: the users of seeds 0, 1 and 2 (10 each), beliefs after 3 and 10 random answers
-(:func:`credtorch.compare.compare_queries`, horizon ``2e``, every trajectory capped at ``T``). Each new
+(:func:`credtorch.study.compare.compare_queries`, horizon ``2e``, every trajectory capped at ``T``). Each new
 generator is compared with every paper method (RR, MBP, MBP+ED, CR, CRED), paired by user: mean difference
 with its 95 % bootstrap interval, two-sided paired Wilcoxon, Holm over the five comparisons of that
 generator and answer count. A generator "beats every method" at a count when it is above each of them with
@@ -27,7 +27,7 @@ NAMES = {"rr": "RR", "mbp": "MBP", "mbp-ed": "MBP+ED", "cr": "CR", "cred": "CRED
 
 
 def factories() -> dict:
-    from credtorch.methods import design_space, surrogate_design
+    from credtorch.queries.methods import design_space, surrogate_design
     from credtorch.queries.counterfactual import CounterfactualWithWalks
     from credtorch.queries.design import EnvironmentDesign
     from credtorch.queries.random_rollouts import RandomRollouts
@@ -41,8 +41,8 @@ def factories() -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from credtorch.compare import compare_queries_pooled
-    from credtorch.stats import holm, paired_wilcoxon
+    from credtorch.study.compare import compare_queries_pooled
+    from credtorch.study.stats import holm, paired_wilcoxon
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, default=Path("results/fair/beyond"))

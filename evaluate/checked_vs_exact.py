@@ -29,8 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from credtorch import stats
-from credtorch.report import METRICS, final_iteration, method_name, methods
+from credtorch.study import stats
+from credtorch.study.report import METRICS, final_iteration, method_name, methods
 
 
 def compare(exact: dict, checked: dict) -> list[dict]:

@@ -1,9 +1,9 @@
-"""Every method's query scored on the same beliefs, both domains (:mod:`credtorch.compare`).
+"""Every method's query scored on the same beliefs, both domains (:mod:`credtorch.study.compare`).
 
     python evaluate/compare_queries.py                       # 10 users, beliefs after 3 and 10 answers
     python evaluate/compare_queries.py --users 3 --answers 2 --out /tmp/cq   # a quick look
 
-Writes ``OUT/{gridworld,street}.json`` (every value, :func:`credtorch.compare.compare_queries`) and
+Writes ``OUT/{gridworld,street}.json`` (every value, :func:`credtorch.study.compare.compare_queries`) and
 ``OUT/{gridworld,street}.md`` (the table: mean information gain with its 95 % bootstrap interval over
 users, seconds per query, CRED - baseline with the paired Wilcoxon p and the Holm p).
 """
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import torch
 
-from credtorch.compare import compare_queries, markdown_table
+from credtorch.study.compare import compare_queries, markdown_table
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -4,7 +4,7 @@
     python evaluate/design_search.py --domain gridworld --users 5 --seed 7 --variants bo surrogate
 
 At the same beliefs as ``cred compare-queries`` (each user's belief after 3 and 10 answers to random RR
-queries on the training map, :func:`credtorch.compare.random_answer_beliefs`; the users of ``--seed``, which
+queries on the training map, :func:`credtorch.study.compare.random_answer_beliefs`; the users of ``--seed``, which
 should differ from the seeds the results are reported on, since these runs choose the defaults), every
 variant asks one CRED query with the same query seed; RR and CR are the references. Variants:
 
@@ -39,11 +39,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from credtorch.compare import ask, compare_seeds, query_seed, random_answer_beliefs, training_map
-from credtorch.methods import design_space, make_generator
+from credtorch.study.compare import ask, compare_seeds, query_seed, random_answer_beliefs, training_map
+from credtorch.queries.methods import design_space, make_generator
 from credtorch.queries.counterfactual import Counterfactual, CounterfactualConfig
 from credtorch.queries.design import EnvironmentDesign, SurrogateDesign, SurrogateDesignConfig
-from credtorch.users import ground_truth_weights
+from credtorch.core.users import ground_truth_weights
 
 ROOT = Path(__file__).resolve().parents[1]
 VARIANTS = ("rr", "cr", "bo", "surrogate", "surrogate-noascent", "surrogate-big", "surrogate-checks",
@@ -177,7 +177,7 @@ def merge_previous(path: Path, res: dict) -> dict:
 
 
 def markdown(res: dict) -> str:
-    from credtorch.stats import bootstrap_mean_ci, paired_wilcoxon
+    from credtorch.study.stats import bootstrap_mean_ci, paired_wilcoxon
 
     lines = [f"{res['domain']}: CRED's environment design strategies at the same beliefs (users 0-{res['users'] - 1} "
              f"of seed {res['seed']}, beliefs after k random answers); information gain (nats), mean over users "

@@ -4,7 +4,7 @@ optimal routes (:func:`credtorch.queries.counterfactual.route_diverse`), at the 
     python evaluate/diversity_rule.py --out results/fair/diversity
 
 Per domain: the users of seeds 0, 1 and 2 (10 each), their beliefs after 3 and 10 random answers
-(:func:`credtorch.compare.compare_queries`, horizon ``2e``), and the query of CR and of CRED under each rule;
+(:func:`credtorch.study.compare.compare_queries`, horizon ``2e``), and the query of CR and of CRED under each rule;
 per method and answer count the mean gain (nats), the paired difference routes − cosine with its 95 %
 bootstrap interval over users, and the two-sided paired Wilcoxon p, Holm-corrected over the four
 comparisons of a domain (2 methods x 2 answer counts). The routes rule would become the default only if it
@@ -22,14 +22,14 @@ import torch
 
 
 def routes_factory(method: str):
-    from credtorch.methods import make_generator
+    from credtorch.queries.methods import make_generator
 
     return lambda domain, env, horizon: make_generator(method, domain, env, horizon=horizon, diversity="routes")
 
 
 def main(argv: list[str] | None = None) -> int:
-    from credtorch.compare import compare_queries_pooled
-    from credtorch.stats import holm, paired_wilcoxon
+    from credtorch.study.compare import compare_queries_pooled
+    from credtorch.study.stats import holm, paired_wilcoxon
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, default=Path("results/fair/diversity"))

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import torch
 
 from credtorch.errors import CredError
-from credtorch.experiment import evaluate_run
+from credtorch.study.experiment import evaluate_run
 
 
 @dataclass

@@ -52,8 +52,8 @@ def compare(raw: Path, graph: Path, out: Path) -> str:
     at the final iteration (a user's value: the mean over the test maps); two-sided paired Wilcoxon."""
     import numpy as np
 
-    from credtorch.report import final_iteration
-    from credtorch.stats import bootstrap_mean_ci, paired_wilcoxon, user_log_means, user_values
+    from credtorch.study.report import final_iteration
+    from credtorch.study.stats import bootstrap_mean_ci, paired_wilcoxon, user_log_means, user_values
 
     def per_user(path: Path) -> dict[str, list[float]]:
         res = json.loads(path.read_text())

@@ -12,14 +12,14 @@ Settings (rows):
 - ``RR 20`` / ``CR 100`` (under ``2e``): the matched candidate budgets, RR's pool cut to CR's 20
   trajectories (190 pairs) and CR raised to 100 counterfactual weights (4,950 pairs, RR's).
 
-``compare`` runs :func:`credtorch.compare.compare_queries` per setting and domain (the users of seeds 0, 1
+``compare`` runs :func:`credtorch.study.compare.compare_queries` per setting and domain (the users of seeds 0, 1
 and 2 pooled, beliefs after 3 and 10 random answers, the same beliefs for every setting:
-:data:`credtorch.compare.BELIEF_HORIZON`) and writes ``OUT/compare_<domain>_<setting>.json``.
+:data:`credtorch.study.compare.BELIEF_HORIZON`) and writes ``OUT/compare_<domain>_<setting>.json``.
 ``table`` writes ``OUT/sensitivity.md`` and ``.json`` from those files and from experiment folders
 (``--experiment SETTING=DIR``: DIR/<domain>/results.json, pooled seeds; for a budget row, its runs' RR or CR
 replace the default runs' in a copy of the ``2e`` results so that CRED is compared with them paired by
 user): per setting and method, the same-belief information gain at 3 and 10 answers, and at iteration 30 the
-test-map metrics (:mod:`credtorch.report`), each with CRED − the best baseline and its Holm p.
+test-map metrics (:mod:`credtorch.study.report`), each with CRED − the best baseline and its Holm p.
 """
 
 from __future__ import annotations
@@ -48,13 +48,13 @@ def _slug(setting: str) -> str:
 
 def variant_factory(method: str, n: int):
     """``(domain, env, horizon) -> generator``: ``method`` with ``n`` candidates (:func:`with_candidates`)."""
-    from credtorch.methods import make_generator
+    from credtorch.queries.methods import make_generator
 
     return lambda domain, env, horizon: make_generator(method, domain, env, horizon=horizon, candidates=n)
 
 
 def run_compare(out: Path, settings: list[str], domains: list[str], users: int, seeds: list[int]) -> None:
-    from credtorch.compare import compare_queries_pooled
+    from credtorch.study.compare import compare_queries_pooled
 
     for domain in domains:
         for setting in settings:
@@ -83,7 +83,7 @@ def _holm_line(tests: dict, ref_mean: float, means: dict) -> str:
 
 
 def _name(m: str) -> str:
-    from credtorch.methods import DISPLAY_NAMES
+    from credtorch.queries.methods import DISPLAY_NAMES
 
     base, _, n = m.partition("@")
     return DISPLAY_NAMES.get(base, base) + (f" {n}" if n else "")
@@ -104,7 +104,7 @@ def compare_rows(out: Path, domain: str, setting: str) -> dict:
                     base["answers"][k][m] = res["answers"][k][m]
         assert base["users"]["3"]["cred"] == res["users"]["3"]["cred"], "the variant run's CRED is the 2e one"
         base["config"]["budget"] = {**base["config"].get("budget", {}), **res["config"].get("budget", {})}
-        from credtorch.compare import paired_tests
+        from credtorch.study.compare import paired_tests
 
         keep = [m for m in base["users"]["3"] if m == "cred" or "@" in m
                 or m not in [v.partition("@")[0] for v in res["users"]["3"] if "@" in v]]
@@ -123,7 +123,7 @@ def compare_rows(out: Path, domain: str, setting: str) -> dict:
 
 def experiment_rows(results: dict) -> dict:
     """Per method the test-map metrics at the final iteration (mean over users) and CRED − best baseline."""
-    from credtorch import report
+    from credtorch.study import report
 
     it = report.final_iteration(results)
     out: dict = {"iteration": it, "metrics": {}, "cred_vs_best": {}, "users": {}}
@@ -161,8 +161,8 @@ def _results_file(folder: Path, domain: str) -> Path:
 
 
 def write_table(out: Path, experiments: dict[str, Path]) -> None:
-    from credtorch import report
-    from credtorch.experiment import read_results
+    from credtorch.study import report
+    from credtorch.study.experiment import read_results
 
     data: dict = {}
     lines = ["# How the verdict moves with the setting", "",

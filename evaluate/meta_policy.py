@@ -47,17 +47,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from credtorch.allocator import keep_freed_memory
+from credtorch.study.allocator import keep_freed_memory
 from credtorch.belief.belief import sample_unit_ball
 from credtorch.envs import load_mdp
-from credtorch.methods import DEFAULT_TEST_MAPS
+from credtorch.queries.methods import DEFAULT_TEST_MAPS
 from credtorch.nn.meta_policy import DEFAULT_CHECKPOINTS
 from credtorch.nn.meta_policy_data import GRID_SIZES, random_grid, random_street
 from credtorch.planning import ValueIteration, rollout
 from credtorch.planning.base import route_returns
 from credtorch.planning.learned import CheckedPlanner, LearnedPlanner, load_planner, route_is_simple
 from credtorch.planning.value_iteration import TIE_RTOL
-from credtorch.bench_scaling import grid_maps, optimal_actions, street_maps
+from credtorch.study.bench_scaling import grid_maps, optimal_actions, street_maps
 
 HELD_OUT_SEED = 987_654  # no training run draws from it
 LOOKAHEADS = (0, 1, 2, 4, 8, 16, 32)
@@ -170,10 +170,10 @@ SAMPLED_GROUPS = ("held_out", "larger")
 def summarize(rows: list[dict], sampled_maps: bool = False) -> dict:
     """The group's numbers (module docstring) from :func:`score`'s rows. ``agreement_ci``: the 95 %
     percentile-bootstrap interval of the agreement over the group's (map, weight) units
-    (:func:`credtorch.stats.bootstrap_grouped_mean_ci`): the weights of each map resampled, and the maps
+    (:func:`credtorch.study.stats.bootstrap_grouped_mean_ci`): the weights of each map resampled, and the maps
     too where they are a random sample (``sampled_maps``; generated maps), not where they are fixed (the
     bundled maps, the two grids and the street maps of ``other_sizes``)."""
-    from credtorch.stats import bootstrap_grouped_mean_ci
+    from credtorch.study.stats import bootstrap_grouped_mean_ci
 
     n = sum(r["routes"] for r in rows)
     gaps = [g for r in rows for g in r["gaps_pct"]]
@@ -252,7 +252,7 @@ def main(argv: list[str] | None = None) -> dict:
         a.domains = [candidate.net.config.domain]
     a.out = a.out or Path("results/meta_policy")
     torch.set_num_threads(a.threads)
-    keep_freed_memory()  # fewer page faults in the planners' big tables (credtorch/allocator.py)
+    keep_freed_memory()  # fewer page faults in the planners' big tables (credtorch/study/allocator.py)
     a.out.mkdir(parents=True, exist_ok=True)
     if min(a.weights, a.test_weights, a.held_out) < 1 or a.larger < 0:
         p.error("--weights, --test-weights and --held-out must be at least 1, --larger at least 0")

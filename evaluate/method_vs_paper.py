@@ -6,7 +6,7 @@ metrics at the final iteration, paired by user, Holm over the five comparisons.
 The results file holds the method's runs and the paper methods' runs of the same users (``cred report
 --results A B`` merges them). Prints one line per measure: the method's mean, and per paper method the mean
 paired difference (method − other) with its Holm-corrected two-sided paired Wilcoxon p
-(:func:`credtorch.stats.compare_with_reference`).
+(:func:`credtorch.study.stats.compare_with_reference`).
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import argparse
 
 
 def lines(results: dict, method: str) -> list[str]:
-    from credtorch import report, stats
+    from credtorch.study import report, stats
 
     ms = report.methods(results)
     it = report.final_iteration(results)
@@ -31,7 +31,7 @@ def lines(results: dict, method: str) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from credtorch.experiment import read_results
+    from credtorch.study.experiment import read_results
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--results", required=True)

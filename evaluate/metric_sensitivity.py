@@ -5,7 +5,7 @@ around each ground-truth user.
 
 For each ground-truth user ``w`` (seed ``--seed``) and each spread ``eps``, a synthetic belief of
 ``--samples`` weights ``w + eps * N(0, I)`` is scored with the experiment's own metrics
-(:func:`credtorch.metrics.policy_metrics`) on each test map; the table gives the means over users x maps.
+(:func:`credtorch.core.metrics.policy_metrics`) on each test map; the table gives the means over users x maps.
 It reads off what the paper's Table I asks of a belief: e.g. a GridWorld Jaccard of 0.97 needs the belief
 within about ``eps`` of the truth per component. The last two columns isolate ties: samples that lose no
 reward at all (their route is as good as the true one under the true weights) can still take another,
@@ -22,9 +22,9 @@ import math
 import torch
 
 from credtorch.envs import load_environment
-from credtorch.methods import DEFAULT_TEST_MAPS
-from credtorch.metrics import policy_metrics
-from credtorch.users import ground_truth_weights
+from credtorch.queries.methods import DEFAULT_TEST_MAPS
+from credtorch.core.metrics import policy_metrics
+from credtorch.core.users import ground_truth_weights
 
 
 def main(argv: list[str] | None = None) -> int:

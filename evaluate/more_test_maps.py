@@ -5,10 +5,10 @@
 
 Each run of ``cred experiment`` keeps the belief samples its last metrics were computed on
 (``final_samples``, the ``metric_samples`` evenly strided samples of the final belief). This script scores
-them on the given maps with the same function the loop uses (:func:`credtorch.loop.evaluate_belief`, exact
+them on the given maps with the same function the loop uses (:func:`credtorch.core.loop.evaluate_belief`, exact
 float64 planning under the run's planning model), so a map added after the runs gets the numbers it would
 have had in them. It adds those metrics to each run's final log record and writes, per map (the run's own
-test maps and the added ones) and for all of them together, Table I (:func:`credtorch.report.results_table`:
+test maps and the added ones) and for all of them together, Table I (:func:`credtorch.study.report.results_table`:
 mean over users with 95 % bootstrap intervals, CRED against each baseline paired by user, Holm).
 """
 
@@ -26,7 +26,7 @@ def with_maps(results: dict, maps: list[str]) -> dict:
     """A copy of ``results`` whose runs' final records also hold the metrics on ``maps``."""
     from credtorch.belief.belief import Belief
     from credtorch.envs.maps import load_environment
-    from credtorch.loop import evaluate_belief
+    from credtorch.core.loop import evaluate_belief
 
     out = copy.deepcopy(results)
     model = (out.get("config") or {}).get("model", "route-cost")
@@ -47,8 +47,8 @@ def with_maps(results: dict, maps: list[str]) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from credtorch import report
-    from credtorch.experiment import read_results
+    from credtorch.study import report
+    from credtorch.study.experiment import read_results
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--results", type=Path, required=True)

@@ -48,7 +48,7 @@ class Mutant:
     description: str
 
 
-M, Q, P = "credtorch/metrics.py", "credtorch/queries", "credtorch/planning"
+M, Q, P = "credtorch/core/metrics.py", "credtorch/queries", "credtorch/planning"
 MUTANTS: list[Mutant] = [
     # -- the four of the issue
     Mutant(M, "diff = 100.0 * (R_est - R_gt) / R_gt.abs().clamp_min(1e-9)",
@@ -68,10 +68,10 @@ MUTANTS: list[Mutant] = [
     Mutant("credtorch/belief/likelihood.py", "return 1 if float(torch.rand((), generator=generator, "
            "dtype=torch.float64)) < p else -1", "return -1 if float(torch.rand((), generator=generator, "
            "dtype=torch.float64)) < p else 1", "sampled answer: +1 with probability 1 - p"),
-    Mutant("credtorch/users.py", "return Answer(self.likelihood.sample_answer(query.psi, self.true_w, "
+    Mutant("credtorch/core/users.py", "return Answer(self.likelihood.sample_answer(query.psi, self.true_w, "
            "self.generator))", "return Answer(-self.likelihood.sample_answer(query.psi, self.true_w, "
            "self.generator))", "simulated user: answer sign flipped"),
-    Mutant("credtorch/users.py", "centres = km.cluster_centers_", "centres = pts[:num_users]",
+    Mutant("credtorch/core/users.py", "centres = km.cluster_centers_", "centres = pts[:num_users]",
            "ground-truth users: the first candidates instead of the K-Means centres"),
     # -- information gain
     Mutant(f"{Q}/information.py", "return (marginal - cond).clamp(0.0, LOG2)",
@@ -116,7 +116,7 @@ MUTANTS: list[Mutant] = [
     Mutant(f"{P}/base.py", "disc = batch.model.discount ** torch.arange(T, dtype=torch.float64)",
            "disc = torch.ones(T, dtype=torch.float64)", "route_returns ignores the discount"),
 ]
-#: The control that must be killed: a mutant that breaks ``import credtorch.metrics``.
+#: The control that must be killed: a mutant that breaks ``import credtorch.core.metrics``.
 IMPORT_BREAKER = Mutant(M, "from __future__ import annotations\n",
                         "from __future__ import annotations\nimport credtorch_no_such_module  # noqa\n",
                         "control: the copy's credtorch cannot be imported")

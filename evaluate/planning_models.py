@@ -7,10 +7,10 @@ never enters a state twice, *and* the preferences still matter. For each bundled
 (:data:`credtorch.envs.mdp.MODELS`, plus ``route-cost`` with a larger margin ``delta = 0.25`` to show how
 the margin trades diversity) it reports, with the library's own functions:
 
-- route diversity (:func:`credtorch.metrics.route_diversity`) of ``--weights`` weights uniform in the unit
+- route diversity (:func:`credtorch.core.metrics.route_diversity`) of ``--weights`` weights uniform in the unit
   ball (seed ``--seed``): distinct optimal routes, distinct simple ones, the share of weights whose route
   revisits a state, the share that reach the goal, and the moves of ``w = 0``'s route against the fewest;
-- iteration-0 scores (:func:`credtorch.metrics.policy_metrics`): the prior belief (uniform on the ball,
+- iteration-0 scores (:func:`credtorch.core.metrics.policy_metrics`): the prior belief (uniform on the ball,
   ``--samples`` evenly strided draws) scored against each of the 10 ground-truth users of the experiment
   (seed ``--seed``): mean policy accuracy, Jaccard and reward difference. The paper reports an
   iteration-0 street accuracy of about 0.90.
@@ -30,8 +30,8 @@ import torch
 from credtorch.belief import Belief, sample_unit_ball
 from credtorch.envs import BUNDLED, load_mdp
 from credtorch.envs.mdp import MODELS, PlanningModel
-from credtorch.metrics import policy_metrics, route_diversity
-from credtorch.users import ground_truth_weights
+from credtorch.core.metrics import policy_metrics, route_diversity
+from credtorch.core.users import ground_truth_weights
 
 CANDIDATES = [*MODELS.values(), PlanningModel("route-cost, delta 0.25", step_cost=1.25, finite_horizon=False)]
 

@@ -20,9 +20,9 @@ informative?"; it is a diagnostic, not a query anyone could ask (the size is a p
 It also records ``|psi|_1``: on GridWorld the number of cells by which the two trajectories' terrain
 counts differ.
 
-Same users, beliefs, query seeds and methods as :func:`credtorch.compare.compare_queries` (its docstring);
+Same users, beliefs, query seeds and methods as :func:`credtorch.study.compare.compare_queries` (its docstring);
 gains on the same 5,000 evenly strided belief samples, float64. Statistics: CRED against RR, paired by
-user (two-sided Wilcoxon, :func:`credtorch.stats.paired_wilcoxon`), for the gain, the size and the
+user (two-sided Wilcoxon, :func:`credtorch.study.stats.paired_wilcoxon`), for the gain, the size and the
 direction gain. Writes ``results/query_anatomy/<domain>.json`` and ``report.md``.
 """
 
@@ -36,12 +36,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from credtorch.compare import ask, compare_seeds, query_seed, random_answer_beliefs, training_map
-from credtorch.metrics import evenly_spaced
-from credtorch.methods import METHODS
+from credtorch.study.compare import ask, compare_seeds, query_seed, random_answer_beliefs, training_map
+from credtorch.core.metrics import evenly_spaced
+from credtorch.queries.methods import METHODS
 from credtorch.queries.base import InformationConfig
 from credtorch.queries.information import information_gain
-from credtorch.users import ground_truth_weights
+from credtorch.core.users import ground_truth_weights
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -85,8 +85,8 @@ def anatomy(domain: str, users: int, seed: int, answers=(3, 10), methods=METHODS
 
 
 def markdown(res: dict) -> str:
-    from credtorch.methods import DISPLAY_NAMES
-    from credtorch.stats import bootstrap_mean_ci, paired_wilcoxon
+    from credtorch.queries.methods import DISPLAY_NAMES
+    from credtorch.study.stats import bootstrap_mean_ci, paired_wilcoxon
 
     lines = [f"## {res['domain']}", "",
              f"Users 0-{res['users'] - 1} of seed {res['seed']}; beliefs after k answered random queries on "

@@ -15,14 +15,14 @@ each map's default planning model, ``route-cost``; see :mod:`credtorch.envs.mdp`
   start to the goal, whatever the terrain. A route *detours* (is *longer*) when its moves exceed it.
 - The *users* of seed ``S`` are the experiment's 10 ground-truth users,
   ``ground_truth_weights(D, num_users=10, seed=S)`` with ``D`` the map's feature dimension (GridWorld 4,
-  street 3), as :func:`credtorch.experiment.plan_runs` draws them (there from the training map, which has
+  street 3), as :func:`credtorch.study.experiment.plan_runs` draws them (there from the training map, which has
   the same dimension as the test maps of its domain).
 - Per map and seed: ``user_routes``, the number of distinct optimal routes among the 10 users;
   ``detouring_users``, how many of the 10 users' routes are longer than the fewest-move route;
   ``detouring_routes``, how many of the distinct user routes are longer; and the users' moves.
 - Per map (independent of the seed): ``ball_routes``, the number of distinct optimal routes of
   ``--weights`` (200) weights uniform in the unit ball drawn with ``--ball-seed`` (0), counted by
-  :func:`credtorch.metrics.route_diversity` (the count of ``evaluate/planning_models.py`` and
+  :func:`credtorch.core.metrics.route_diversity` (the count of ``evaluate/planning_models.py`` and
   ``results/planning_models.md``), and how many of those are longer than the fewest-move route.
 
 On a street map a move is an edge, so "longer" means more edges than the fewest-edge route, not more
@@ -60,10 +60,10 @@ import torch
 from credtorch.belief.belief import sample_unit_ball
 from credtorch.envs.maps import BUNDLED, load_environment
 from credtorch.envs.mdp import TabularMDP
-from credtorch.metrics import route_diversity
+from credtorch.core.metrics import route_diversity
 from credtorch.planning.base import rollout
 from credtorch.planning.value_iteration import ValueIteration
-from credtorch.users import ground_truth_weights
+from credtorch.core.users import ground_truth_weights
 
 Route = tuple[int, ...]
 
@@ -75,7 +75,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 def optimal_routes(mdp: TabularMDP, weights: torch.Tensor) -> list[Route]:
     """The optimal route (state sequence, start to goal) of each of ``weights`` ``[B, D]`` on ``mdp``:
-    exact float64 value iteration and its deterministic rollout, as :func:`credtorch.metrics.route_diversity`
+    exact float64 value iteration and its deterministic rollout, as :func:`credtorch.core.metrics.route_diversity`
     computes them."""
     ro = rollout(ValueIteration(torch.float64).plan(mdp, weights.to(torch.float64)))
     return [tuple(ro.states[0, b, : int(ro.length[0, b]) + 1].tolist()) for b in range(weights.shape[0])]
@@ -138,7 +138,7 @@ def map_source(name_or_path: str) -> str:
 
 def checked_count(mdp: TabularMDP, weights: torch.Tensor) -> RouteCount:
     """:func:`count_routes`, with its number of distinct routes checked against the library's count
-    (:func:`credtorch.metrics.route_diversity`, which plans and rolls out the same way but returns no
+    (:func:`credtorch.core.metrics.route_diversity`, which plans and rolls out the same way but returns no
     routes): the distinct counts this script reports are route_diversity's."""
     c = count_routes(mdp, weights)
     lib = route_diversity(mdp, weights).distinct

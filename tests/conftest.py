@@ -5,10 +5,10 @@ import torch
 from credtorch.envs import GridWorld
 
 # Small tensor operations run fastest on one thread, and OpenMP threads that spin while another process
-# holds the second core slow them down by 10-40x. The CLI makes the same choice (see credtorch.cli).
+# holds the second core slow them down by 10-40x. The CLI makes the same choice (see credtorch.apps.cli).
 torch.set_num_threads(1)
-# and, as the CLI does, keep freed memory in the process (credtorch/allocator.py: fewer page faults)
-from credtorch.allocator import keep_freed_memory  # noqa: E402
+# and, as the CLI does, keep freed memory in the process (credtorch/study/allocator.py: fewer page faults)
+from credtorch.study.allocator import keep_freed_memory  # noqa: E402
 
 keep_freed_memory()
 

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from credtorch.cli import main
+from credtorch.apps.cli import main
 
 
 def run(capsys, *argv):

@@ -20,7 +20,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
-from credtorch.cli import main  # noqa: E402
+from credtorch.apps.cli import main  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -112,7 +112,7 @@ def test_bad_experiment_arguments_are_one_line(capsys, tmp_path, extra, message)
 
 def test_make_backend_refuses_zero_workers():
     from credtorch.errors import CredError
-    from credtorch.sweep import make_backend
+    from credtorch.study.sweep import make_backend
 
     with pytest.raises(CredError, match="--workers must be at least 1, got 0"):
         make_backend("process", 0)
@@ -200,7 +200,7 @@ def test_evaluate_a_session_without_true_weights(capsys, tmp_path, weights):
 def test_evaluate_with_true_weights_works_as_before(capsys, tmp_path):
     from credtorch.belief import Belief
     from credtorch.envs import load_mdp
-    from credtorch.loop import evaluate_belief
+    from credtorch.core.loop import evaluate_belief
 
     folder = run_folder(tmp_path / "run", [-0.3, -0.6, -0.2])
     code, out, err = run(capsys, "evaluate", "--run", str(folder), "--map", "street_3x3", "--json")
@@ -271,7 +271,7 @@ def test_committed_results_are_not_ignored():
 
 # -- progress ------------------------------------------------------------------------------------------
 def test_experiment_progress_starts_at_once_and_counts_iterations():
-    from credtorch.experiment import ExperimentSpec, run_experiment
+    from credtorch.study.experiment import ExperimentSpec, run_experiment
 
     calls = []
     spec = ExperimentSpec("street", users=1, iterations=3, methods=("mbp",), test_maps=("street_3x3",))
@@ -282,7 +282,7 @@ def test_experiment_progress_starts_at_once_and_counts_iterations():
 
 
 def test_experiment_progress_counts_runs_found_on_disk(tmp_path):
-    from credtorch.experiment import ExperimentSpec, run_experiment
+    from credtorch.study.experiment import ExperimentSpec, run_experiment
 
     spec = ExperimentSpec("street", users=1, iterations=2, methods=("mbp", "cr"), test_maps=("street_3x3",))
     run_experiment(spec, workers=1, runs_dir=tmp_path)
@@ -307,7 +307,7 @@ def test_cli_experiment_shows_the_bar_before_the_first_run_ends(capsys, tmp_path
 
 def _progress_job(n: int) -> int:
     """Reports 1..n, then returns n (a module-level function: the spawn workers import it)."""
-    from credtorch.sweep import report_progress
+    from credtorch.study.sweep import report_progress
 
     for i in range(1, n + 1):
         report_progress(i)
@@ -318,7 +318,7 @@ def _progress_job(n: int) -> int:
 
 @pytest.mark.parametrize("processes", [1, 2])
 def test_process_backend_reports_progress_from_its_workers(processes):
-    from credtorch.sweep import ProcessBackend
+    from credtorch.study.sweep import ProcessBackend
 
     results, messages, events = {}, [], []
 
@@ -358,10 +358,10 @@ def test_ray_backend_reports_progress(monkeypatch):
     monkeypatch.setenv("RAY_USAGE_STATS_ENABLED", "0")
     import ray
 
-    from credtorch.sweep import RayBackend
+    from credtorch.study.sweep import RayBackend
 
     def job(n):  # a closure: Ray ships it by value
-        from credtorch.sweep import report_progress
+        from credtorch.study.sweep import report_progress
 
         for i in range(1, n + 1):
             report_progress(i)
@@ -388,8 +388,8 @@ def test_bench_progress_on_stderr_and_quiet(capsys):
 
 
 def test_bench_steps_cover_every_query_benchmark():
-    from credtorch.bench import CORE_STEPS, query_steps
-    from credtorch.methods import METHODS
+    from credtorch.study.bench import CORE_STEPS, query_steps
+    from credtorch.queries.methods import METHODS
 
     assert len(query_steps()) == 2 * len(METHODS) and len(CORE_STEPS) == 3
 
@@ -443,7 +443,7 @@ def legend_texts(fig) -> list[str]:
 
 
 def test_boxplots_zoom_the_later_iterations():
-    from credtorch import report
+    from credtorch.study import report
 
     results = prior_dominated_results()
     fig = report.metric_boxplots(results, [0, 5, 10])
@@ -475,7 +475,7 @@ def test_boxplots_zoom_the_later_iterations():
 
 
 def test_zoom_limits_by_hand():
-    from credtorch.report import zoom_limits
+    from credtorch.study.report import zoom_limits
 
     assert zoom_limits([], "jaccard") is None
     lo, hi = zoom_limits([(0.8, 0.9), (0.85, 1.0)], "jaccard")
@@ -485,7 +485,7 @@ def test_zoom_limits_by_hand():
 
 
 def test_learning_curves_show_all_three_metrics_clipped():
-    from credtorch import report
+    from credtorch.study import report
 
     results = prior_dominated_results()
     fig = report.learning_curve_figure(results)
@@ -507,7 +507,7 @@ def test_learning_curves_show_all_three_metrics_clipped():
 
 
 def test_curves_have_units_the_ln2_ceiling_and_say_what_the_bands_are():
-    from credtorch import report
+    from credtorch.study import report
 
     results = prior_dominated_results()
     fig = report.info_gain_figure(results)
@@ -530,7 +530,7 @@ def test_curves_have_units_the_ln2_ceiling_and_say_what_the_bands_are():
 
 
 def test_report_md_says_what_the_figures_show():
-    from credtorch import report
+    from credtorch.study import report
 
     text = report.hypotheses_report(prior_dominated_results(), n_resamples=200)
     section = text[text.index("## Figures"):]
@@ -545,8 +545,8 @@ def _display_point(ax, x, y):
 
 def test_map_legend_names_start_goal_and_features_and_covers_nothing():
     from credtorch.envs import load_environment
-    from credtorch.experiment import optimal_route
-    from credtorch.viz import map_figure, route_label
+    from credtorch.study.experiment import optimal_route
+    from credtorch.apps.viz import map_figure, route_label
 
     for name, w in (("street_3x3", [-0.5, -0.5, -0.5]), ("coastal_village", [-0.4, 0.1, -0.8, 0.2])):
         env = load_environment(name)

@@ -1,4 +1,4 @@
-"""``cred compare-queries``: every method's query scored on the same beliefs (credtorch.compare)."""
+"""``cred compare-queries``: every method's query scored on the same beliefs (credtorch.study.compare)."""
 
 import json
 
@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 import torch
 
-from credtorch.cli import main
+from credtorch.apps.cli import main
 from credtorch.errors import CredError
-from credtorch.compare import (ask, compare_queries, compare_seeds, query_seed, random_answer_beliefs,
+from credtorch.study.compare import (ask, compare_queries, compare_seeds, query_seed, random_answer_beliefs,
                                training_map)
-from credtorch.methods import METHODS
-from credtorch.metrics import evenly_spaced
+from credtorch.queries.methods import METHODS
+from credtorch.core.metrics import evenly_spaced
 from credtorch.queries.information import information_gain
-from credtorch.users import ground_truth_weights
+from credtorch.core.users import ground_truth_weights
 
 CHEAP = ("rr", "mbp", "cr")
 
@@ -133,7 +133,7 @@ def test_bad_input_is_one_line_exit_2(capsys, argv, message):
 def test_several_seeds_pool_their_users(capsys):
     """``--seed 0 1``: each seed's users are its own single-seed run's, concatenated in seed order, and
     the means and paired tests run over all of them; one seed is today's result unchanged."""
-    from credtorch.compare import paired_tests, pool_seeds
+    from credtorch.study.compare import paired_tests, pool_seeds
 
     kw = dict(answers=(1,), users=2, methods=("rr", "cr", "cred"))
     a, b = compare_queries("street", seed=0, **kw), compare_queries("street", seed=1, **kw)

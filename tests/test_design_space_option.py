@@ -9,10 +9,10 @@ import json
 
 import pytest
 
-from credtorch.cli import main
+from credtorch.apps.cli import main
 from credtorch.errors import CredError
-from credtorch.experiment import ExperimentSpec, RunSpec, load_finished_run, plan_runs, run_file
-from credtorch.methods import DESIGN_SPACES, make_generator, network_files, network_fingerprints
+from credtorch.study.experiment import ExperimentSpec, RunSpec, load_finished_run, plan_runs, run_file
+from credtorch.queries.methods import DESIGN_SPACES, make_generator, network_files, network_fingerprints
 
 GRAPH = "street_graph_vae_latent"
 
@@ -98,7 +98,7 @@ def test_every_design_space_names_a_domain():
 
 
 def test_results_of_different_design_spaces_are_not_merged_or_pooled():
-    from credtorch.experiment import combine_results
+    from credtorch.study.experiment import combine_results
 
     def part(seed, space, method):
         config = {"seed": seed, **({"design_space": space} if space is not None else {})}

@@ -5,10 +5,10 @@ import pytest
 import torch
 
 from credtorch.envs import BUNDLED, TERRAINS, GridWorld, StreetGrid, load_environment, load_mdp
-from credtorch.metrics import belief_entropy, policy_metrics
+from credtorch.core.metrics import belief_entropy, policy_metrics
 from credtorch.planning import ValueIteration, rollout
-from credtorch.users import SimulatedUser, ground_truth_weights
-from credtorch.types import Query
+from credtorch.core.users import SimulatedUser, ground_truth_weights
+from credtorch.core.types import Query
 from tests.conftest import ball_weights
 
 

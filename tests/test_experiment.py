@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from credtorch.cli import main
+from credtorch.apps.cli import main
 
 
 def run(capsys, *argv):
@@ -88,7 +88,7 @@ def test_experiment_writes_everything_and_is_reproducible(capsys, tmp_path):
 @pytest.mark.slow
 def test_process_pool_gives_the_same_results_as_one_process():
     """Runs go to the pool slowest-first and come back out of order; the results keep run order."""
-    from credtorch.experiment import ExperimentSpec, run_experiment
+    from credtorch.study.experiment import ExperimentSpec, run_experiment
 
     spec = ExperimentSpec("street", users=2, iterations=1, methods=("mbp", "cr"))
     one = run_experiment(spec, workers=1)
@@ -129,7 +129,7 @@ def test_sigterm_to_experiment_stops_its_workers(tmp_path):
     import sys
     import time
 
-    proc = subprocess.Popen([sys.executable, "-m", "credtorch.cli", "experiment", "--domain", "street",
+    proc = subprocess.Popen([sys.executable, "-m", "credtorch.apps.cli", "experiment", "--domain", "street",
                              "--users", "2", "--iterations", "30", "--methods", "cred", "--workers", "2",
                              "--quiet", "--out", str(tmp_path / "x")], stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE)
@@ -156,7 +156,7 @@ def test_sigterm_to_experiment_stops_its_workers(tmp_path):
 
 
 def test_combine_results_pools_seeds_and_merges_parts():
-    from credtorch.experiment import combine_results
+    from credtorch.study.experiment import combine_results
     from credtorch.errors import CredError
 
     def part(seed, method, users, maps=("a", "b")):

@@ -15,10 +15,10 @@ import torch
 from credtorch.belief import Belief, BoltzmannLikelihood, sample_unit_ball
 from credtorch.envs import GridWorld, load_mdp
 from credtorch.envs.mdp import DISCOUNT, ROUTE_COST_DELTA
-from credtorch.metrics import policy_metrics
+from credtorch.core.metrics import policy_metrics
 from credtorch.planning import ValueIteration, rollout
 from credtorch.queries import information_gain
-from credtorch.types import Query, Trajectory
+from credtorch.core.types import Query, Trajectory
 from tests.conftest import ball_weights
 
 
@@ -200,7 +200,7 @@ def test_likelihood_temperature_by_hand():
 
 def test_simulated_user_prefers_the_better_trajectory():
     """A user whose weights make A much better answers +1 with probability sigmoid(w . psi) ~ 0.95."""
-    from credtorch.users import SimulatedUser
+    from credtorch.core.users import SimulatedUser
 
     mdp = two_by_two().to_mdp()
     f_a, f_b = torch.tensor([3.0, 0, 0, 0], dtype=torch.float64), torch.zeros(4, dtype=torch.float64)
@@ -219,7 +219,7 @@ def test_ground_truth_users_are_k_means_centres():
     """Lloyd's fixed point: each centre is the mean of the candidate weights nearest to it, the candidates
     being ``num_candidates`` uniform draws from the unit ball (so the centres are spread through the ball,
     not concentrated on a few candidates)."""
-    from credtorch.users import ground_truth_weights
+    from credtorch.core.users import ground_truth_weights
 
     gt = ground_truth_weights(3, num_users=5, num_candidates=400, seed=2)
     pts = sample_unit_ball(400, 3, torch.Generator().manual_seed(2))

@@ -14,10 +14,10 @@ import pytest
 import torch
 
 from credtorch.belief import Belief
-from credtorch.cli import main
+from credtorch.apps.cli import main
 from credtorch.envs import GridWorld, load_environment
 from credtorch.errors import CredError
-from credtorch.methods import METHODS, make_generator
+from credtorch.queries.methods import METHODS, make_generator
 from credtorch.planning import RandomPolicy, ValueIteration, rollout
 from credtorch.planning.horizon import Horizon, parse_horizon
 
@@ -137,7 +137,7 @@ def test_stored_runs_without_a_horizon_are_legacy_runs():
     """A run stored before the horizon was a setting rolled RR out to ``S - 1``: it resumes as ``S-1``."""
     from dataclasses import asdict
 
-    from credtorch.experiment import SPEC_DEFAULTS, RunSpec
+    from credtorch.study.experiment import SPEC_DEFAULTS, RunSpec
 
     spec = RunSpec("rr", "arid_highlands", (0.1, 0.2, 0.3, 0.1), 2, 0)
     assert spec.horizon == "2e"
@@ -170,7 +170,7 @@ def test_cli_bad_horizon_is_one_line(capsys, tmp_path, value, message):
 
 
 def test_sessions_record_the_horizon_and_old_ones_read_as_legacy(tmp_path):
-    from credtorch.session import CONFIG_FILE, SessionConfig, read_config
+    from credtorch.apps.session import CONFIG_FILE, SessionConfig, read_config
 
     assert SessionConfig("arid_highlands", "cr").horizon == "2e"
     assert SessionConfig("arid_highlands", "cr", horizon="s-1").horizon == "S-1"
@@ -180,7 +180,7 @@ def test_sessions_record_the_horizon_and_old_ones_read_as_legacy(tmp_path):
 
 
 def _format():
-    from credtorch.session import FORMAT
+    from credtorch.apps.session import FORMAT
 
     return FORMAT
 
@@ -236,7 +236,7 @@ def test_matched_candidate_budgets():
 def test_cr_with_walks_scores_routes_and_walks_together():
     """Same draw of counterfactual weights as CR (the walks' seed is drawn after them), so its best pair is
     at least CR's; every trajectory within T; the candidates are the 20 routes and 100 walks."""
-    from credtorch.methods import EXTRA_METHODS
+    from credtorch.queries.methods import EXTRA_METHODS
 
     mdp = load_environment("arid_highlands").to_mdp()
     belief = Belief.prior(4, torch.Generator().manual_seed(7))

@@ -1,4 +1,4 @@
-"""``cred maps build``: street maps from any OSM data, with elevation from a raster (credtorch.maps_build)."""
+"""``cred maps build``: street maps from any OSM data, with elevation from a raster (credtorch.apps.maps_build)."""
 
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 import rasterio  # cred maps build --dem needs it: where it is missing these tests fail, they never skip
 
-from credtorch import maps_build
-from credtorch.cli import main
+from credtorch.apps import maps_build
+from credtorch.apps.cli import main
 from credtorch.envs import osm_build
 from credtorch.envs.maps import MAP_DIR
 from credtorch.envs.street import StreetMap

@@ -452,7 +452,7 @@ def test_shipped_network_agrees_with_exact_planning_on_held_out_maps(domain, flo
     generator (grids of sides 16-32): 0.939 (grids; 0.952 for the second-stage network trained behind
     the lookahead) and 0.988 (streets, the network that covers every hop; 0.970 for the first one) when
     written, against 0.807 and 0.627 for an untrained network; results/meta_policy/ has 200 maps."""
-    from credtorch.bench_scaling import action_agreement
+    from credtorch.study.bench_scaling import action_agreement
 
     assert (DEFAULT_CHECKPOINTS / domain / "config.json").is_file(), "the meta-policy checkpoints ship"
     planner = LearnedPlanner(load_planner(domain=domain).net, lookahead=0, repair=False)
@@ -468,7 +468,7 @@ def test_shipped_network_agrees_with_exact_planning_on_held_out_maps(domain, flo
 @pytest.mark.parametrize("domain", ["gridworld", "street"])
 def test_shipped_checkpoint_loads_and_checked_planner_is_optimal_on_the_test_maps(domain):
     assert (DEFAULT_CHECKPOINTS / domain / "config.json").is_file(), "the meta-policy checkpoints ship"
-    from credtorch.methods import DEFAULT_TEST_MAPS
+    from credtorch.queries.methods import DEFAULT_TEST_MAPS
 
     planner = load_planner(domain=domain, checked=True)
     for name in DEFAULT_TEST_MAPS[domain]:
@@ -482,7 +482,7 @@ def test_shipped_checkpoint_loads_and_checked_planner_is_optimal_on_the_test_map
 @pytest.mark.parametrize("name,weights", [("arid_highlands", "-0.5,-0.2,-0.6,-0.3"), ("sf_north", "-0.2,-0.5,-0.8"),
                                           ("arid_highlands", "0.001,-0.001,0.002,0")])  # near zero: many ties
 def test_cred_plan_planner_option_prints_the_same_json(name, weights, capsys):
-    from credtorch.cli import main
+    from credtorch.apps.cli import main
 
     domain = "gridworld" if name == "arid_highlands" else "street"
     assert (DEFAULT_CHECKPOINTS / domain / "config.json").is_file()
@@ -502,7 +502,7 @@ def test_cred_plan_planner_option_prints_the_same_json(name, weights, capsys):
 
 
 def test_cred_plan_refuses_a_learned_planner_under_another_model(capsys):
-    from credtorch.cli import main
+    from credtorch.apps.cli import main
 
     for planner in ("learned", "dijkstra"):
         assert main(["plan", "--map", "arid_highlands", "--weights", "-0.5,-0.2,-0.6,-0.3", "--planner", planner,
@@ -514,7 +514,7 @@ def test_cred_plan_refuses_a_learned_planner_under_another_model(capsys):
 def test_stored_runs_from_before_the_planner_option_still_resume(tmp_path):
     from dataclasses import asdict
 
-    from credtorch.experiment import RunSpec, load_finished_run, run_file
+    from credtorch.study.experiment import RunSpec, load_finished_run, run_file
 
     run = RunSpec("rr", "arid_highlands", (0.1, 0.2, 0.3, 0.4), 2, 0, ("crossroads_pass",))
     old = {k: v for k, v in asdict(run).items() if k not in ("planner", "equal_band")}
@@ -530,8 +530,8 @@ def test_a_stored_run_made_with_other_networks_is_stale(tmp_path):
     """Resume checks the networks a run was made with: a checked run stored under another meta-policy (or
     a CRED run under another surrogate), or one stored before fingerprints were recorded, runs again; the
     same networks resume, and a run of a method without networks resumes without any."""
-    from credtorch.experiment import RunSpec, load_finished_run, run_file
-    from credtorch.methods import network_fingerprints
+    from credtorch.study.experiment import RunSpec, load_finished_run, run_file
+    from credtorch.queries.methods import network_fingerprints
 
     run = RunSpec("cr", "street_3x3", (0.1, 0.2, 0.3), 2, 0, ("sf_north",), planner="checked")
     spec = json.loads(json.dumps(__import__("dataclasses").asdict(run)))
@@ -557,7 +557,7 @@ def test_a_stored_run_made_with_other_networks_is_stale(tmp_path):
 
 
 def test_scaling_benchmark_rows_slopes_and_figure(tmp_path):
-    from credtorch.bench_scaling import run_scaling, scaling_figure
+    from credtorch.study.bench_scaling import run_scaling, scaling_figure
 
     planners = {"gridworld": LearnedPlanner(_net("gridworld", ("brick", "gravel", "sand", "grass"))),
                 "street": LearnedPlanner(_net("street", ("length", "travel_time", "ascent")))}
@@ -570,7 +570,7 @@ def test_scaling_benchmark_rows_slopes_and_figure(tmp_path):
     assert set(r["slopes"]["gridworld"]) == {"exact_s", "dijkstra_s", "learned_s", "checked_s"}
     assert set(r["crossover_vs_dijkstra"]) == {"gridworld", "street"}
     # the crossover: the smallest size where learned is faster than the baseline with agreement >= 0.98
-    from credtorch.bench_scaling import summarize_scaling
+    from credtorch.study.bench_scaling import summarize_scaling
 
     rows = [{"size": n, "exact_s": 1.0, "dijkstra_s": 0.1, "learned_s": t, "agreement": a}
             for n, t, a in ((8, 2.0, 0.99), (16, 0.5, 0.97), (32, 0.5, 0.99), (64, 0.05, 0.99))]
@@ -579,7 +579,7 @@ def test_scaling_benchmark_rows_slopes_and_figure(tmp_path):
     scaling_figure(r, tmp_path / "s.png")
     assert (tmp_path / "s.png").stat().st_size > 1000
     # one domain measured again, the other's rows kept from before: slopes and crossover of the merged rows
-    from credtorch.bench_scaling import merge_scaling
+    from credtorch.study.bench_scaling import merge_scaling
 
     grid_only = run_scaling(num_weights=3, repeats=1, sides=(8, 10, 12), radii=(), planners=planners)
     assert grid_only["street"] == [] and grid_only["slopes"]["street"] == {}
@@ -594,7 +594,7 @@ def test_scaling_benchmark_rows_slopes_and_figure(tmp_path):
 
 
 def test_cred_bench_scaling_refuses_bad_weights(capsys):
-    from credtorch.cli import main
+    from credtorch.apps.cli import main
 
     assert main(["bench", "--scaling", "--weights", "0"]) == 2
     assert "--weights" in capsys.readouterr().err
@@ -680,7 +680,7 @@ def test_grid_bellman_training_tiny_budget_exports_its_architecture(tmp_path):
 def test_scaling_benchmark_stops_the_learned_planner_past_its_time_cap():
     """``max_learned_s``: after the first learned call slower than the cap, a domain's larger maps get exact
     times only (``learned_skipped``), and the slopes use the rows that were measured."""
-    from credtorch.bench_scaling import run_scaling
+    from credtorch.study.bench_scaling import run_scaling
 
     planners = {"gridworld": LearnedPlanner(_net("gridworld", ("brick", "gravel", "sand", "grass")))}
     r = run_scaling(num_weights=2, repeats=1, sides=(8, 10, 12), radii=(), planners=planners, max_learned_s=0.0)
@@ -975,7 +975,7 @@ def test_the_quality_reports_agreement_by_distance_counts_each_state_in_its_band
     """``score``'s ``by_hops``: for every band of :data:`HOP_BANDS`, the optimal (weight, state) pairs and all
     pairs of the states in it, counted here state by state; the bands add up to the agreement."""
 
-    from credtorch.bench_scaling import optimal_actions
+    from credtorch.study.bench_scaling import optimal_actions
 
     ev = _script("evaluate/meta_policy.py")
     mdp = random_grid(np.random.default_rng(9), 40)  # its farthest state: 73 moves
@@ -996,12 +996,12 @@ def test_the_quality_reports_agreement_by_distance_counts_each_state_in_its_band
 
 
 def test_keeping_freed_memory_is_applied_once_and_can_be_turned_off(monkeypatch):
-    """``credtorch.allocator.keep_freed_memory``: glibc's ``mallopt`` accepts the settings (this suite runs
+    """``credtorch.study.allocator.keep_freed_memory``: glibc's ``mallopt`` accepts the settings (this suite runs
     on glibc Linux; the conftest applied them already), the answer is cached, and
     ``CREDTORCH_MALLOC=default`` leaves the allocator alone."""
     import platform
 
-    from credtorch import allocator
+    from credtorch.study import allocator
 
     if platform.libc_ver()[0] != "glibc":
         pytest.skip("glibc's mallopt")

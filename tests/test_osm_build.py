@@ -292,7 +292,7 @@ def test_floor_elevations_and_split_rules():
 
 def test_default_street_test_maps_are_bundled_test_maps():
     from credtorch.envs.maps import BUNDLED
-    from credtorch.methods import DEFAULT_TEST_MAPS
+    from credtorch.queries.methods import DEFAULT_TEST_MAPS
 
     names = DEFAULT_TEST_MAPS["street"]
     assert names == ("helsinki", "sf_north", "sf_south")

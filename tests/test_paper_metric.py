@@ -1,4 +1,4 @@
-"""The paper's difference in rewards (credtorch.metrics, ``paper_reward_difference_pct``) against a hand
+"""The paper's difference in rewards (credtorch.core.metrics, ``paper_reward_difference_pct``) against a hand
 computation: every simple route of a 3 x 3 map enumerated, each weight's optimal route found by brute
 force under the route-cost model, and the paper's formula applied to ``w . Phi`` of the two routes."""
 
@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from credtorch.envs import GridWorld
-from credtorch.metrics import policy_metrics
+from credtorch.core.metrics import policy_metrics
 
 TERRAIN = np.array([[0, 1, 2], [3, 2, 1], [0, 3, 0]])
 KAPPA = 1.05  # route-cost: a move onto terrain k costs 1.05 |one-hot| = 1.05, its reward is w_k

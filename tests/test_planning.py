@@ -265,8 +265,8 @@ def test_greedy_actions_breaks_near_ties_toward_the_lowest_index():
 def test_routes_do_not_depend_on_rounding_noise():
     """Equal-feature routes tie under every weight vector; weights 1e-6 apart must take the same one
     (without the tie tolerance, float rounding chose between them and Jaccard fell to about 0.96)."""
-    from credtorch.metrics import policy_metrics
-    from credtorch.users import ground_truth_weights
+    from credtorch.core.metrics import policy_metrics
+    from credtorch.core.users import ground_truth_weights
 
     g = torch.Generator().manual_seed(0)
     mdp = load_mdp("crossroads_pass")

@@ -71,12 +71,12 @@ def test_bound_is_above_every_real_query_of_short_routes():
     """G(L) at a belief is at least the gain of CR's query on the training map and of every pair of
     fewest-move routes of random terrains (each route has 28 moves, so G(28) bounds them); RR's walks are
     longer and may exceed it."""
-    from credtorch.compare import random_answer_beliefs, training_map
+    from credtorch.study.compare import random_answer_beliefs, training_map
     from credtorch.envs.gridworld import GridWorld
     from credtorch.planning import ValueIteration, rollout
     from credtorch.queries.base import InformationConfig
-    from credtorch.metrics import evenly_spaced
-    from credtorch.users import ground_truth_weights
+    from credtorch.core.metrics import evenly_spaced
+    from credtorch.core.users import ground_truth_weights
 
     mod = _module("grid_bound")
     env, train = training_map("gridworld")
@@ -102,8 +102,8 @@ def test_bound_is_above_every_real_query_of_short_routes():
 def test_design_search_asks_rr_afresh_for_every_user():
     """RR keeps the pool of routes it drew at its first query; the design study must not reuse user 0's
     pool for user 1: each user's RR value is the query ``cred compare-queries`` asks (compare.ask)."""
-    from credtorch.compare import ask, compare_seeds, query_seed, random_answer_beliefs, training_map
-    from credtorch.users import ground_truth_weights
+    from credtorch.study.compare import ask, compare_seeds, query_seed, random_answer_beliefs, training_map
+    from credtorch.core.users import ground_truth_weights
 
     res = _module("design_search").run("street", users=2, seed=7, variants=["rr"], answers=(3,))
     env, train = training_map("street")
@@ -215,7 +215,7 @@ def test_exact_search_starts_from_the_default_design_and_only_climbs():
     query's generator), so its query is at least the default's; every evaluated gain is exact CR's, and
     its query is the best of them."""
     from credtorch.belief.belief import Belief
-    from credtorch.methods import design_space
+    from credtorch.queries.methods import design_space
     from credtorch.nn.surrogate import RouteFeatureSurrogate, SurrogateConfig
     from credtorch.queries.counterfactual import Counterfactual
     from credtorch.queries.design import SurrogateDesign, SurrogateDesignConfig

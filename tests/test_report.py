@@ -1,4 +1,4 @@
-"""credtorch.report on synthetic results dicts (no experiment is run)."""
+"""credtorch.study.report on synthetic results dicts (no experiment is run)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from credtorch import report, stats  # noqa: E402
+from credtorch.study import report, stats  # noqa: E402
 
 METHODS = ["rr", "mbp", "mbp-ed", "cr", "cred"]
 TEST_MAPS = ["crossroads_pass", "coastal_village"]

@@ -17,7 +17,7 @@ def _run(tmp_path, name, env_extra, train_map, weights, test_map):
     out = tmp_path / name
     env = {k: v for k, v in os.environ.items() if k != "ATEN_CPU_CAPABILITY"}
     env.update(env_extra)
-    subprocess.run([sys.executable, "-m", "credtorch.cli", "run", "--map", train_map, "--method", "cred",
+    subprocess.run([sys.executable, "-m", "credtorch.apps.cli", "run", "--map", train_map, "--method", "cred",
                     "--true-weights", weights, "--iterations", "3", "--quiet", "--out", str(out),
                     "--test-map", test_map], check=True, env=env, capture_output=True)
     return json.loads((out / "run.json").read_text())["log"]

@@ -1,4 +1,4 @@
-"""credtorch.reward: the learned reward for downstream planners, ``cred export`` and ``load_reward``."""
+"""credtorch.apps.reward: the learned reward for downstream planners, ``cred export`` and ``load_reward``."""
 
 import builtins
 import dataclasses
@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 import torch
 
-from credtorch.cli import main
+from credtorch.apps.cli import main
 from credtorch.envs import load_mdp
 from credtorch.errors import CredError
 from credtorch.planning import ValueIteration, rollout
 from credtorch.planning.base import Planner
-from credtorch.reward import RewardModel, load_reward
+from credtorch.apps.reward import RewardModel, load_reward
 
 MAP_DIR = Path(__file__).resolve().parents[1] / "credtorch" / "envs" / "maps"
 
@@ -355,13 +355,13 @@ def test_reward_model_checks_its_samples():
 
 
 def _plan_takes_reward() -> bool:
-    from credtorch.cli import build_parser
+    from credtorch.apps.cli import build_parser
 
     plan = build_parser()._subparsers._group_actions[0].choices["plan"]
     return any("--reward" in a.option_strings for a in plan._actions)
 
 
-@pytest.mark.skipif(not _plan_takes_reward(), reason="cred plan --reward is not wired into credtorch/cli.py yet")
+@pytest.mark.skipif(not _plan_takes_reward(), reason="cred plan --reward is not wired into credtorch/apps/cli.py yet")
 def test_cred_plan_with_a_learned_reward(capsys, run_dir, tmp_path):
     reward = load_reward(run_dir)
     w = ",".join(repr(x) for x in reward.mean.tolist())

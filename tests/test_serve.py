@@ -23,9 +23,9 @@ import numpy as np
 import pytest
 import torch
 
-from credtorch import cli
-from credtorch.session import Session, SessionConfig
-from credtorch.serve import LOOPBACK_NAMES, MAX_BODY, build_app
+from credtorch.apps import cli
+from credtorch.apps.session import Session, SessionConfig
+from credtorch.apps.serve import LOOPBACK_NAMES, MAX_BODY, build_app
 
 starlette_testclient = pytest.importorskip("starlette.testclient", reason="cred serve needs starlette (and httpx2)")
 TestClient = starlette_testclient.TestClient
@@ -319,12 +319,12 @@ def free_port() -> int:
 
 
 class Server:
-    """``python -m credtorch.cli serve ...`` in a subprocess, up once ``/api/belief`` answers."""
+    """``python -m credtorch.apps.cli serve ...`` in a subprocess, up once ``/api/belief`` answers."""
 
     def __init__(self, folder: Path, port: int, *options: str, timeout: float = 120) -> None:
         self.url = f"http://127.0.0.1:{port}"
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        self.proc = subprocess.Popen([sys.executable, "-m", "credtorch.cli", "serve", "--session", str(folder),
+        self.proc = subprocess.Popen([sys.executable, "-m", "credtorch.apps.cli", "serve", "--session", str(folder),
                                       "--port", str(port), *options], cwd=REPO, env=env,
                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         deadline = time.monotonic() + timeout

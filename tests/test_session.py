@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 import torch
 
-from credtorch import cli
-from credtorch.session import HELP, Session, SessionConfig, StaleQuery, route_text
+from credtorch.apps import cli
+from credtorch.apps.session import HELP, Session, SessionConfig, StaleQuery, route_text
 
 GRID = SessionConfig("arid_highlands", "mbp", seed=0, rounds=4)
 
@@ -236,7 +236,7 @@ def test_sigkill_keeps_every_fsynced_answer(tmp_path):
     d = tmp_path / "s"
     sent = ["a", "b", "=", "a", "b", "a", "=", "b"]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen([sys.executable, "-m", "credtorch.cli", "ask", "--map", "arid_highlands", "--method",
+    proc = subprocess.Popen([sys.executable, "-m", "credtorch.apps.cli", "ask", "--map", "arid_highlands", "--method",
                              "mbp", "--session", str(d), "--rounds", "20"],
                             stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
     try:
@@ -297,9 +297,9 @@ def test_loop_log_records_both_routes_of_each_query():
     """The loop (simulated runs too) logs the two routes of every query: states as map labels, features."""
     from credtorch.belief.belief import Belief
     from credtorch.envs import load_environment
-    from credtorch.loop import LoopConfig, active_preference_learning
-    from credtorch.methods import make_generator
-    from credtorch.users import SimulatedUser
+    from credtorch.core.loop import LoopConfig, active_preference_learning
+    from credtorch.queries.methods import make_generator
+    from credtorch.core.users import SimulatedUser
 
     env = load_environment("arid_highlands")
     train = env.to_mdp()

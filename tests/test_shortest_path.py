@@ -89,7 +89,7 @@ def test_loop_repair_solves_a_route_exactly_after_its_cap_of_updates():
     """On a grid whose routes need more than ``REPAIR_EXACT_AFTER`` updates (a cost-to-go with deep pits),
     the repair stops each circling route's updates at that cap and solves it by Dijkstra: every route
     arrives and is optimal."""
-    from credtorch.bench_scaling import grid_maps
+    from credtorch.study.bench_scaling import grid_maps
 
     mdp = grid_maps((40,))[0]  # start and goal in opposite corners
     w = _weights(mdp, n=6)
@@ -122,8 +122,8 @@ def test_loop_repair_solves_a_route_exactly_after_its_cap_of_updates():
 def test_a_run_planned_by_dijkstra_asks_what_the_exact_planner_asks(method):
     """``--planner dijkstra`` stands in for ``--planner exact``: with float32's tie band (as the exact
     planner's float32 value iteration) the same questions and answers, iteration by iteration."""
-    from credtorch.experiment import RunSpec, execute_run
-    from credtorch.methods import network_fingerprints
+    from credtorch.study.experiment import RunSpec, execute_run
+    from credtorch.queries.methods import network_fingerprints
 
     spec = RunSpec(method, "arid_highlands", (0.5, -0.3, 0.2, -0.6), 4, 0, ())
     exact, _ = execute_run(spec)

@@ -1,4 +1,4 @@
-"""credtorch.stats: per-user values, paired tests, Holm, bootstrap intervals, convergence."""
+"""credtorch.study.stats: per-user values, paired tests, Holm, bootstrap intervals, convergence."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.stats import friedmanchisquare, wilcoxon
 
-from credtorch import stats
+from credtorch.study import stats
 
 MAPS = ["m0", "m1"]
 
@@ -251,7 +251,7 @@ def test_pooled_seeds_are_separate_units():
 
 
 def test_pooled_seeds_through_combine_results():
-    from credtorch.experiment import combine_results
+    from credtorch.study.experiment import combine_results
 
     a = make_results(_two_methods(n_users=4, seed=1))
     b = make_results(_two_methods(n_users=4, seed=2))

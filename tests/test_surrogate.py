@@ -14,7 +14,7 @@ import torch
 from credtorch.belief.belief import Belief
 from credtorch.envs.street import StreetGrid
 from credtorch.errors import CredError
-from credtorch.methods import design_space, make_generator
+from credtorch.queries.methods import design_space, make_generator
 from credtorch.nn.surrogate import (RouteFeatureSurrogate, SurrogateConfig, default_checkpoint, feature_errors,
                                     load_surrogate, route_feature_data, save_surrogate)
 from credtorch.queries.counterfactual import Counterfactual
@@ -102,7 +102,7 @@ def test_surrogate_design_returns_an_exact_query_and_is_reproducible():
     assert a.info_gain == b.info_gain == pytest.approx(max(trace), abs=1e-10)
     assert len(trace) == cfg.exact_checks + cfg.exact_checks // 2
     # the reported gain is exact: recompute it from the two routes' features on the belief's samples
-    from credtorch.metrics import evenly_spaced
+    from credtorch.core.metrics import evenly_spaced
 
     exact = information_gain((a.a.features - a.b.features)[None].to(torch.float64),
                              evenly_spaced(belief.samples, 5000), belief.likelihood)

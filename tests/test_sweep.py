@@ -1,4 +1,4 @@
-"""Where runs execute (credtorch.sweep): the process pool and Ray give the same results.json; finished runs
+"""Where runs execute (credtorch.study.sweep): the process pool and Ray give the same results.json; finished runs
 are kept on disk and a rerun resumes; --seeds runs and pools several seeds."""
 
 import json
@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from credtorch.cli import main
+from credtorch.apps.cli import main
 
 # a tiny experiment: one cheap pair of methods, 2 queries, on the grid (a few seconds a run)
 TINY = ["experiment", "--domain", "gridworld", "--iterations", "2", "--methods", "rr", "cr", "--quiet"]
@@ -147,8 +147,8 @@ def test_ray_backend_without_ray_is_one_clear_line(capsys, tmp_path, monkeypatch
 def test_ray_is_imported_only_by_the_ray_backend():
     import subprocess
 
-    code = ("import sys, credtorch.cli, credtorch.experiment, credtorch.sweep; "
-            "credtorch.sweep.make_backend('process', 2); print('ray' in sys.modules)")
+    code = ("import sys, credtorch.apps.cli, credtorch.study.experiment, credtorch.study.sweep; "
+            "credtorch.study.sweep.make_backend('process', 2); print('ray' in sys.modules)")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert proc.stdout.strip() == "False"
 
@@ -165,7 +165,7 @@ def _die_once(arg):
 
 @pytest.mark.slow
 def test_process_pool_restarts_after_a_worker_dies(tmp_path):
-    from credtorch.sweep import ProcessBackend
+    from credtorch.study.sweep import ProcessBackend
 
     got = {}
     jobs = [(i, (str(tmp_path / "marker"), i)) for i in range(4)]
@@ -177,7 +177,7 @@ def test_process_pool_restarts_after_a_worker_dies(tmp_path):
 @pytest.mark.slow
 def test_process_pool_gives_up_after_max_retries(tmp_path):
     from credtorch.errors import CredError
-    from credtorch.sweep import ProcessBackend
+    from credtorch.study.sweep import ProcessBackend
 
     got = {}
     with pytest.raises(CredError, match="died 1 times.*run the same command again to resume"):
@@ -189,7 +189,7 @@ def test_process_pool_gives_up_after_max_retries(tmp_path):
 @pytest.mark.slow
 @needs_ray
 def test_ray_retries_a_task_whose_worker_died(tmp_path, ray_env):
-    from credtorch.sweep import RayBackend
+    from credtorch.study.sweep import RayBackend
 
     marker = str(tmp_path / "marker")
 

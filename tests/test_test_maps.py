@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from credtorch.envs import GridWorld, load_environment
-from credtorch.metrics import route_diversity
+from credtorch.core.metrics import route_diversity
 
 MILL_CREEK = "mill_creek"
 SF_CENTRAL = "sf_central"

@@ -10,8 +10,8 @@ import torch.nn.functional as F
 
 from credtorch.belief import ABOUT_EQUAL, Belief, BoltzmannLikelihood
 from credtorch.errors import CredError
-from credtorch.types import Answer, Query, Trajectory
-from credtorch.users import SimulatedUser, with_equal_band
+from credtorch.core.types import Answer, Query, Trajectory
+from credtorch.core.users import SimulatedUser, with_equal_band
 
 
 def _sigmoid(x: float) -> float:
@@ -202,8 +202,8 @@ def test_loop_with_an_equal_band_user_learns_from_equal_answers():
     keeps the equal answers and both routes of every query."""
     from credtorch.belief.mcmc import AdaptiveMetropolisConfig
     from credtorch.envs import load_environment
-    from credtorch.loop import LoopConfig, active_preference_learning
-    from credtorch.methods import make_generator
+    from credtorch.core.loop import LoopConfig, active_preference_learning
+    from credtorch.queries.methods import make_generator
 
     env = load_environment("street_3x3")
     train = env.to_mdp()

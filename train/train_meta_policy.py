@@ -34,7 +34,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
-from credtorch.allocator import keep_freed_memory
+from credtorch.study.allocator import keep_freed_memory
 from credtorch.envs.gridworld import TERRAINS
 from credtorch.envs.street import STREET_FEATURES
 from credtorch.nn.lightning import MetaPolicyModule
@@ -174,7 +174,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     """Train and export; returns ``{"out_dir", "history", "metrics", "train_time_s"}``."""
     a = parse(argv)
     torch.set_num_threads(a.threads)
-    keep_freed_memory()  # fewer page faults in the training's big tables (credtorch/allocator.py)
+    keep_freed_memory()  # fewer page faults in the training's big tables (credtorch/study/allocator.py)
     L.seed_everything(a.seed, workers=True, verbose=False)
     train_seed, val_seed, loader_seed = (int(s) for s in np.random.SeedSequence(a.seed).generate_state(3))
     say = (lambda *x, **k: None) if a.quiet else print

@@ -15,7 +15,7 @@ Held-out metrics written to ``config.json``:
 - ``feature_error``: per-feature mean absolute error of ``Phi_hat`` against ``Phi*``, relative to the mean
   ``|Phi*|``, on the validation environments;
 - ``gain_rank``: at ``gain_beliefs`` beliefs (synthetic users uniform in the unit ball, each answering 3 and
-  10 random (RR) queries on the domain's training map: :func:`credtorch.compare.random_answer_beliefs`,
+  10 random (RR) queries on the domain's training map: :func:`credtorch.study.compare.random_answer_beliefs`,
   seeds disjoint from the study seeds), for ``gain_envs`` Sobol environments: the Spearman rank correlation
   of the surrogate's best-pair gain ``F_hat`` with the exact one ``F`` (CR's counterfactual weights, exact
   planning, 5,000 samples), and ``top16_regret``: ``1 - max F over the surrogate's top 16 / max F``.
@@ -34,7 +34,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, TensorDataset
 
-from credtorch.methods import DESIGN_SPACES, design_space
+from credtorch.queries.methods import DESIGN_SPACES, design_space
 from credtorch.nn.lightning.callbacks import EpochHistory, fit_best_epoch
 from credtorch.nn.lightning.surrogate_module import SurrogateModule
 from credtorch.nn.surrogate import (DEFAULT_CHECKPOINTS, RouteFeatureSurrogate, SurrogateConfig, feature_errors,
@@ -87,9 +87,9 @@ def gain_rank_metrics(net: RouteFeatureSurrogate, space, domain: str, users: int
     from botorch.utils.sampling import draw_sobol_samples
 
     from credtorch.belief.belief import sample_unit_ball
-    from credtorch.compare import random_answer_beliefs, training_map
+    from credtorch.study.compare import random_answer_beliefs, training_map
     from credtorch.queries.counterfactual import Counterfactual
-    from credtorch.metrics import evenly_spaced
+    from credtorch.core.metrics import evenly_spaced
     from credtorch.queries.design import SurrogateDesign, ranked_by_gain
 
     if users < 1:
@@ -139,7 +139,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     say(f"{a.n_train} training and {a.n_val} held-out environments x {a.weights_per_env} weights, exact routes "
         f"in {data_time:.0f} s")
 
-    from credtorch.compare import training_map
+    from credtorch.study.compare import training_map
 
     names = training_map(domain)[1].feature_names
     config = SurrogateConfig(space.dim, len(names), hidden=a.hidden, layers=a.layers, feature_names=tuple(names))

@@ -114,7 +114,7 @@ The result is deterministic: building twice writes byte-identical GraphML. The g
 network type (``network_type``), the center node (``center_node``) and the radius (``network_radius_m``);
 they are strings once loaded.
 
-Maps from any OSM data (``cred maps build``, :mod:`credtorch.maps_build`) follow the same steps, shared
+Maps from any OSM data (``cred maps build``, :mod:`credtorch.apps.maps_build`) follow the same steps, shared
 from here: a ``.pbf`` is read by :func:`read_pbf_graph` (steps 1-2); OSM XML by :func:`read_osm_xml_graph`
 and an osmnx GraphML file by :func:`read_graphml_network`, each keeping the ways that osmnx's own network
 filter selects (:func:`network_filter`, :data:`NETWORKS`); then :func:`prepare_network` (steps 3-4); in

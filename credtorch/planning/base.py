@@ -18,7 +18,7 @@ import torch
 
 from credtorch.envs.mdp import MDPBatch, TabularMDP
 from credtorch.planning.horizon import Horizon
-from credtorch.types import Trajectory
+from credtorch.core.types import Trajectory
 
 
 def as_weights(weights: torch.Tensor, batch: MDPBatch) -> torch.Tensor:

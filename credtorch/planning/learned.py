@@ -86,7 +86,7 @@ from credtorch.planning.base import Planner, Policy
 from credtorch.planning.value_iteration import TIE_RTOL, ValueIteration, greedy_actions, tie_tolerance
 
 
-#: Recorded in a ``--planner learned`` run's network fingerprints (:func:`credtorch.methods.network_fingerprints`):
+#: Recorded in a ``--planner learned`` run's network fingerprints (:func:`credtorch.queries.methods.network_fingerprints`):
 #: bump it when the learned planner's routes change without a checkpoint change. 2: loop repair. 3: the grid
 #: U-Net in the channels-last layout (float32 rounding of its output, so routes at near-ties may change). 4: the
 #: grid U-Net's smaller chunks of weights (``GridMetaPolicy.CHUNK_CELLS``; float32 rounding again, on maps over

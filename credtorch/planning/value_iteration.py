@@ -40,7 +40,7 @@ from credtorch.planning.base import Planner, Policy, as_weights, transition_rewa
 
 
 #: Relative tolerance of a tie between actions (times the MDP's goal bonus), per dtype; also the tolerance
-#: with which :mod:`credtorch.metrics` counts an action as optimal.
+#: with which :mod:`credtorch.core.metrics` counts an action as optimal.
 TIE_RTOL = {torch.float64: 1e-9, torch.float32: 2e-6}
 
 

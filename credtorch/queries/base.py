@@ -1,7 +1,7 @@
 """The query-generator interface: propose the pair of trajectories to ask about.
 
 A generator sees the current belief and one or more environments and returns, per environment, the
-:class:`~credtorch.types.Query` it would ask there with its information gain (Eq. 2). Batching over
+:class:`~credtorch.core.types.Query` it would ask there with its information gain (Eq. 2). Batching over
 environments lets environment design (:mod:`credtorch.queries.design`) score many candidate environments
 in one planning call.
 """
@@ -15,11 +15,11 @@ import torch
 
 from credtorch.belief.belief import Belief
 from credtorch.envs.mdp import MDPBatch, TabularMDP
-from credtorch.metrics import evenly_spaced
+from credtorch.core.metrics import evenly_spaced
 from credtorch.planning.base import Rollouts
 from credtorch.planning.horizon import Horizon, parse_horizon
 from credtorch.queries.information import most_informative, pair_indices
-from credtorch.types import Query
+from credtorch.core.types import Query
 
 
 @dataclass(frozen=True)

@@ -45,7 +45,7 @@ from credtorch.envs.mdp import MDPBatch, TabularMDP
 from credtorch.envs.street import StreetGrid
 from credtorch.queries.base import QueryGenerator
 from credtorch.queries.information import TIE_ATOL
-from credtorch.types import Query
+from credtorch.core.types import Query
 
 
 class DesignSpace(ABC):
@@ -365,7 +365,7 @@ class SurrogateDesign(_Designer):
     def candidates(self, belief: Belief, rng: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
         """Steps 1-3: ``(W, cand)``, CR's counterfactual weights ``[M, D]`` and the unit-box points
         ``[exact_checks + exact_checks // 2, d]`` to be checked exactly with them."""
-        from credtorch.metrics import evenly_spaced
+        from credtorch.core.metrics import evenly_spaced
 
         cfg = self.config
         W = self.inner.counterfactual_weights(belief, rng, getattr(self, "context", None)).to(torch.float64)  # [M, D]

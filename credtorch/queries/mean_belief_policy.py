@@ -14,7 +14,7 @@ from credtorch.envs.mdp import MDPBatch
 from credtorch.planning import Planner, ValueIteration
 from credtorch.planning.base import EpsilonGreedy, rollout
 from credtorch.queries.base import InformationConfig, QueryGenerator, best_pairs_of_rollouts, candidate_budget
-from credtorch.types import Query
+from credtorch.core.types import Query
 
 
 @dataclass(frozen=True)

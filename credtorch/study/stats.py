@@ -1,6 +1,6 @@
 """Statistics for the experiment's results, with the simulated user as the unit of analysis.
 
-:mod:`credtorch.report` only formats; every number it tests or bootstraps comes from here.
+:mod:`credtorch.study.report` only formats; every number it tests or bootstraps comes from here.
 
 Why the user is the unit
     Each simulated user is one ground-truth reward (paper, Sec. V: 10 users from K-Means centres). The
@@ -8,11 +8,11 @@ Why the user is the unit
     are not independent: treating the 30 (user, map) pairs of 10 users × 3 maps as 30 observations
     inflates the sample size. Here every test uses one value per user (:func:`user_values`), and the
     methods are compared *paired* by user (the runs of one user share their random seeds across methods,
-    see :mod:`credtorch.experiment`), i.e. users are the blocks of a randomized complete block design.
+    see :mod:`credtorch.study.experiment`), i.e. users are the blocks of a randomized complete block design.
 
 Units
     A *unit* is ``(seed, user)``: ``run.get("seed")`` (``None`` for a single-seed results file) and
-    ``run["user"]``. When ``cred report`` pools several seeds (:func:`credtorch.experiment.
+    ``run["user"]``. When ``cred report`` pools several seeds (:func:`credtorch.study.experiment.
     combine_results`) each seed's users are distinct ground truths, so each (seed, user) is its own unit,
     even if two seeds used the same user numbers.
 

@@ -2,9 +2,9 @@
 
 The page (``credtorch/web/``: ``index.html``, ``app.js``, ``style.css``; plain HTML and JavaScript, no build
 step) shows the two routes of the current question as a picture (the session's ``query_NNN.png``,
-:meth:`credtorch.session.Session.save_picture`) and as text (features with names and units), buttons
+:meth:`credtorch.apps.session.Session.save_picture`) and as text (features with names and units), buttons
 "route A" / "about equal" / "route B" / "undo", the round, and the learned weights with their spread.
-Everything durable is the session's (:mod:`credtorch.session`): the same folder, log and belief as
+Everything durable is the session's (:mod:`credtorch.apps.session`): the same folder, log and belief as
 ``cred ask``, so a session moves between the two; a server killed at any moment (SIGKILL included) has
 every answer it acknowledged, and ``cred serve --session DIR`` resumes it.
 
@@ -14,7 +14,7 @@ HTTP API (JSON; errors are ``{"error": "<one line>"}``):
     the current question, :meth:`Session.present` with ``picture`` a URL: ``{"done": false, "id",
     "round", "rounds", "answers", "map", "designed", "equal_allowed", "picture", "a", "b"}``, each route
     ``{"states", "moves", "reached_goal", "features": [{"name", "value", "unit"}], "colour"}`` (the
-    route's colour in the picture, :data:`credtorch.viz.ROUTE_COLOURS`). When every round is answered:
+    route's colour in the picture, :data:`credtorch.apps.viz.ROUTE_COLOURS`). When every round is answered:
     ``{"done": true, "id": "done-<answers>", "round": null, "rounds", "answers", "message"}``.
 ``POST /api/answer``
     body ``{"id": <the question's id>, "answer": "a" | "b" | "equal"}``; answers the question, durably
@@ -55,7 +55,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from credtorch.errors import CredError
-from credtorch.session import (ANSWER_CODES, RUN_FILE, SAMPLES_FILE, Session,
+from credtorch.apps.session import (ANSWER_CODES, RUN_FILE, SAMPLES_FILE, Session,
                                StaleQuery, _non_negative_int, add_session_arguments, read_config,
                                session_config)
 
@@ -103,7 +103,7 @@ class SessionApi:
         finished state (module docstring)."""
         from matplotlib.colors import to_hex
 
-        from credtorch.viz import ROUTE_COLOURS
+        from credtorch.apps.viz import ROUTE_COLOURS
 
         s = self.session
         if s.finished:

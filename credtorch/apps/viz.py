@@ -33,7 +33,7 @@ def _named(names: Sequence[str], values: Sequence[float], fmt: str) -> str:
 def route_label(prefix: str, mdp: TabularMDP, weights=None, trajectory=None) -> str:
     """A legend label naming the features: ``"<prefix>: w = brick -0.4, gravel +0.1, ..."`` for the
     weights ``[D]`` it is optimal for, and a second line ``"Phi = brick 0, gravel 3, ... (N moves)"`` with the
-    route's feature totals (:class:`credtorch.types.Trajectory`) when given."""
+    route's feature totals (:class:`credtorch.core.types.Trajectory`) when given."""
     names = mdp.feature_names
     text = prefix
     if weights is not None:

@@ -1,10 +1,10 @@
 """The paper's experiment: every method for every ground-truth user, on one domain.
 
-One run = one (method, user) pair: the loop of :mod:`credtorch.loop` with a simulated user, evaluated on
+One run = one (method, user) pair: the loop of :mod:`credtorch.core.loop` with a simulated user, evaluated on
 the training map and the test maps at every iteration. Runs of one user share their random seeds across
 methods (common random numbers: the same answer noise stream, the same starting belief draws), derived
 from ``(seed, user)`` with ``numpy.random.SeedSequence``. Runs are independent, so they spread over
-processes or a Ray cluster (:mod:`credtorch.sweep`); results do not depend on how many, nor on the backend.
+processes or a Ray cluster (:mod:`credtorch.study.sweep`); results do not depend on how many, nor on the backend.
 Each finished run can be kept on disk as it completes, so that an interrupted experiment resumes
 (:func:`run_experiments`).
 """
@@ -20,12 +20,13 @@ import torch
 
 from credtorch.belief.belief import Belief
 from credtorch.envs.maps import load_environment
-from credtorch.loop import LoopConfig, active_preference_learning
-from credtorch.methods import (ALL_METHODS, DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, DESIGNING, METHODS, check_design_space,
+from credtorch.core.loop import LoopConfig, active_preference_learning
+from credtorch.safeio import write_atomic
+from credtorch.queries.methods import (ALL_METHODS, DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, DESIGNING, METHODS, check_design_space,
                                make_generator, network_fingerprints)
 from credtorch.belief.likelihood import BoltzmannLikelihood
 from credtorch.planning.horizon import DEFAULT_HORIZON, LEGACY_HORIZON, parse_horizon
-from credtorch.users import SimulatedUser, check_weights, ground_truth_weights, with_equal_band
+from credtorch.core.users import SimulatedUser, check_weights, ground_truth_weights, with_equal_band
 
 
 @dataclass(frozen=True)
@@ -42,13 +43,13 @@ class RunSpec:
     metric_samples: int = 100
     model: str = "route-cost"  # the planning model (credtorch.envs.mdp.MODELS) of every map of the run
     planner: str = "exact"  # plans the query generators' routes (credtorch.planning.learned.PLANNERS)
-    equal_band: float = 0.0  # > 0: the user may answer "about equal" (credtorch.users.with_equal_band)
-    # where MBP+ED and CRED design environments (credtorch.methods.DESIGN_SPACES; "": the domain's default);
+    equal_band: float = 0.0  # > 0: the user may answer "about equal" (credtorch.core.users.with_equal_band)
+    # where MBP+ED and CRED design environments (credtorch.queries.methods.DESIGN_SPACES; "": the domain's default);
     # always "" for the methods that do not design, so their runs are shared by every design space
     design_space: str = ""
     # the trajectory horizon rule (credtorch.planning.horizon) that caps every trajectory the method shows
     horizon: str = DEFAULT_HORIZON
-    # > 0: every method scores this many candidate trajectories per query (credtorch.methods.with_candidates)
+    # > 0: every method scores this many candidate trajectories per query (credtorch.queries.methods.with_candidates)
     candidates: int = 0
     # how CR and CRED pick their counterfactual weights (credtorch.queries.counterfactual.DIVERSITY_RULES)
     diversity: str = "cosine"
@@ -72,7 +73,7 @@ def execute_run(spec: RunSpec, on_iteration: Callable | None = None) -> tuple[di
     final belief)``, ``final_samples`` the ``metric_samples`` evenly strided samples of the final belief that
     its last metrics were computed on ``[n, D]``,
     ``networks`` the fingerprints of the checkpoints that decided it
-    (:func:`credtorch.methods.network_fingerprints`, taken before the run starts), ``horizon`` the trajectory
+    (:func:`credtorch.queries.methods.network_fingerprints`, taken before the run starts), ``horizon`` the trajectory
     horizon (:func:`horizon_record`) and ``budget`` the candidates the method scores per query
     (:meth:`credtorch.queries.base.QueryGenerator.budget`)."""
     train_env = load_environment(spec.train_map)
@@ -94,7 +95,7 @@ def execute_run(spec: RunSpec, on_iteration: Callable | None = None) -> tuple[di
     belief, log = active_preference_learning(
         generator, user, belief, train, rng, LoopConfig(spec.iterations, spec.metric_samples),
         eval_maps={train.name: train, **test}, true_w=true_w, on_iteration=on_iteration)
-    from credtorch.metrics import evenly_spaced
+    from credtorch.core.metrics import evenly_spaced
 
     return {"spec": asdict(spec), "domain": domain, "log": log, "networks": networks,
             "horizon": horizon_record(horizon, train, log), "budget": generator.budget(),
@@ -112,8 +113,8 @@ def horizon_record(horizon, train, log: Sequence[dict]) -> dict:
 
 def _worker(spec: RunSpec) -> dict:
     """One run in a worker (a pool process, a Ray task, or this process): the function every backend calls.
-    After each iteration it reports the iteration's number (:func:`credtorch.sweep.report_progress`)."""
-    from credtorch.sweep import report_progress
+    After each iteration it reports the iteration's number (:func:`credtorch.study.sweep.report_progress`)."""
+    from credtorch.study.sweep import report_progress
 
     torch.set_num_threads(1)
     result, _ = execute_run(spec, on_iteration=lambda rec, belief: report_progress(int(rec["iteration"])))
@@ -181,7 +182,7 @@ def _jsonable(obj):
 
 def load_finished_run(runs_dir, run: RunSpec) -> dict | None:
     """The stored result of ``run`` when its file exists and holds exactly this spec, made with the networks
-    that would make it now (:func:`credtorch.methods.network_fingerprints`: a run of CRED stored before a
+    that would make it now (:func:`credtorch.queries.methods.network_fingerprints`: a run of CRED stored before a
     new surrogate, or a checked run before a new meta-policy, is stale and runs again), else None. A run
     without recorded ``networks`` (stored before they were recorded) is stale when its method uses any
     network: which ones made it is unknown."""
@@ -200,44 +201,6 @@ def load_finished_run(runs_dir, run: RunSpec) -> dict | None:
                                                           run.design_space):
         return None
     return stored
-
-
-def write_atomic(path, text: str | bytes) -> None:
-    """``text`` (UTF-8) or bytes to ``path`` so that a crash at any moment leaves the old file or the new one, never half of
-    one: a temporary file in the same folder, flushed and fsynced, then ``os.replace``."""
-    import tempfile
-    from pathlib import Path
-
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") if isinstance(text, bytes) else os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-    fsync_folder(path.parent)  # the rename itself survives a power cut once the folder is synced
-
-
-def fsync_folder(folder) -> None:
-    """fsync a folder, so that a rename or a new file in it survives a power cut (a no-op where the
-    platform cannot open folders)."""
-    try:
-        dfd = os.open(folder, os.O_RDONLY)
-    except OSError:  # pragma: no cover - not on every platform
-        return
-    try:
-        os.fsync(dfd)
-    except OSError:  # pragma: no cover
-        pass
-    finally:
-        os.close(dfd)
 
 
 #: ``progress(done, total, runs_done, runs_total)``: iterations (answered queries) done of all the sweep's
@@ -263,12 +226,12 @@ def run_experiments(specs: Sequence[ExperimentSpec], workers: int | None = None,
     count as done) and then whenever a run reports an iteration or finishes: ``done`` of ``total`` is the
     number of answered queries, a run of ``n`` iterations counting ``n`` (iteration 0, the prior, counts
     nothing), and ``runs_done`` of ``runs_total`` whole runs. Iterations come from the workers as they
-    happen (:func:`credtorch.sweep.report_progress`); a run's count never goes back, and a finished run
+    happen (:func:`credtorch.study.sweep.report_progress`); a run's count never goes back, and a finished run
     counts all its iterations whatever messages were lost.
     """
     import json
 
-    from credtorch.sweep import make_backend
+    from credtorch.study.sweep import make_backend
 
     if runs_dirs is not None and len(runs_dirs) != len(specs):
         raise ValueError("one runs folder per spec")
@@ -358,7 +321,7 @@ def run_experiment(spec: ExperimentSpec, workers: int | None = None,
                    ray_address: str | None = None, runs_dir=None) -> dict:
     """Every method for every user; the results dict that ``results.json`` holds (timings, under
     ``_timings``, and the resume counts ``_skipped``/``_stale`` are for the caller to pop, so the same seed
-    gives the same results). ``backend``: see :mod:`credtorch.sweep`; ``runs_dir``: see
+    gives the same results). ``backend``: see :mod:`credtorch.study.sweep`; ``runs_dir``: see
     :func:`run_experiments`."""
     return run_experiments([spec], workers, progress, backend, ray_address,
                            None if runs_dir is None else [runs_dir])[0]
@@ -435,7 +398,7 @@ def _same_design_space(a: dict, b: dict, verb: str) -> None:
     domain's default space by name)."""
     from credtorch.errors import CredError
 
-    from credtorch.methods import resolved_design_space
+    from credtorch.queries.methods import resolved_design_space
 
     da, db = (resolved_design_space(r["domain"], r["config"].get("design_space", "")) for r in (a, b))
     if da != db:
@@ -549,7 +512,7 @@ def learned_weights(samples: torch.Tensor, feature_names: Sequence[str]) -> dict
 
 def optimal_route(mdp, weights: torch.Tensor):
     """``(w, trajectory)``: the checked weights ``[D]`` and the optimal route under them (exact value
-    iteration in float64, greedy rollout from the MDP's start): :class:`credtorch.types.Trajectory`."""
+    iteration in float64, greedy rollout from the MDP's start): :class:`credtorch.core.types.Trajectory`."""
     from credtorch.planning import ValueIteration, rollout
 
     w = check_weights(weights, mdp.feature_dim)
@@ -583,11 +546,11 @@ def evaluate_run(run_dir, maps: Sequence[str], num_samples: int = 100) -> dict:
          "learned": learned_weights(...),                                     # mean and spread, named
          "routes": {name: describe_route(...)}}   # the optimal route of the belief mean on each map
 
-    The metrics (:func:`credtorch.loop.evaluate_belief`, ``num_samples`` evenly strided belief samples,
+    The metrics (:func:`credtorch.core.loop.evaluate_belief`, ``num_samples`` evenly strided belief samples,
     ``>= 1``) need the true weights and are left out for a run without them (:func:`load_run`); the
     learned reward's routes are there either way. Feature names are those of the first map."""
     from credtorch.errors import CredError
-    from credtorch.loop import evaluate_belief
+    from credtorch.core.loop import evaluate_belief
 
     if isinstance(num_samples, bool) or int(num_samples) != num_samples or num_samples < 1:
         raise CredError(f"--samples must be at least 1 (belief samples per metric), got {num_samples}")

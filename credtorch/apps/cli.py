@@ -97,13 +97,13 @@ def _load(map_arg: str, start: str | None = None, goal: str | None = None, model
 
 
 def _optimal_route(mdp, weights: torch.Tensor):
-    from credtorch.experiment import optimal_route
+    from credtorch.study.experiment import optimal_route
 
     return optimal_route(mdp, weights)
 
 
 def format_learned_weights(learned: dict, true_weights: Sequence[float] | None = None) -> str:
-    """Lines for :func:`credtorch.experiment.learned_weights`: per feature, the belief mean ± its standard
+    """Lines for :func:`credtorch.study.experiment.learned_weights`: per feature, the belief mean ± its standard
     deviation (the spread), and the true weight where it is known (a simulated user)."""
     names = learned["feature_names"]
     width = max(len(n) for n in names)
@@ -116,7 +116,7 @@ def format_learned_weights(learned: dict, true_weights: Sequence[float] | None =
 
 
 def _route_text(route: dict) -> list[str]:
-    """Lines describing :func:`credtorch.experiment.describe_route`: moves, ends, named features."""
+    """Lines describing :func:`credtorch.study.experiment.describe_route`: moves, ends, named features."""
     labels = route["states"]
     lines = [f"{route['moves']} moves from {_fmt(labels[0])} to {_fmt(labels[-1])} "
              f"({'reaches' if route['reached_goal'] else 'does not reach'} the goal)"]
@@ -131,11 +131,11 @@ def _route_text(route: dict) -> list[str]:
 def cmd_plan(args) -> int:
     from credtorch.planning.base import route_returns
     from credtorch.planning import ValueIteration, rollout
-    from credtorch.users import check_weights
+    from credtorch.core.users import check_weights
 
     reward_model = None
     if args.reward is not None:
-        from credtorch.reward import load_reward
+        from credtorch.apps.reward import load_reward
 
         reward_model = load_reward(args.reward)
     model_name = args.model or (reward_model.model if reward_model is not None else "route-cost")
@@ -181,7 +181,7 @@ def cmd_plan(args) -> int:
             out["planner_check"] = check
         print(json.dumps(out))
         return 0
-    from credtorch.experiment import describe_route
+    from credtorch.study.experiment import describe_route
 
     first, *rest = _route_text(describe_route(mdp, traj))
     print(f"map {mdp.name}: {first}")
@@ -221,7 +221,7 @@ def cmd_maps_show(args) -> int:
     if not out.parent.exists():
         raise CredError(f"the folder {out.parent} does not exist")
     env, mdp = _load(args.map, args.start, args.goal)
-    from credtorch.viz import map_figure, route_label, save_figure
+    from credtorch.apps.viz import map_figure, route_label, save_figure
 
     routes, labels = [], []
     if args.weights is not None:
@@ -234,7 +234,7 @@ def cmd_maps_show(args) -> int:
 
 
 def _write_json(path: Path, data) -> None:
-    from credtorch.experiment import write_atomic
+    from credtorch.safeio import write_atomic
 
     write_atomic(path, json.dumps(data, indent=1))  # an interrupted run never leaves half a file
 
@@ -268,9 +268,9 @@ def _check_seed(seed: int, option: str = "--seed") -> None:
 def cmd_run(args) -> int:
     import numpy as np
 
-    from credtorch.experiment import RunSpec, execute_run, parse_methods
-    from credtorch.methods import DEFAULT_TEST_MAPS
-    from credtorch.users import check_weights
+    from credtorch.study.experiment import RunSpec, execute_run, parse_methods
+    from credtorch.queries.methods import DEFAULT_TEST_MAPS
+    from credtorch.core.users import check_weights
 
     method = parse_methods([args.method])[0]
     _check_seed(args.seed)
@@ -279,7 +279,7 @@ def cmd_run(args) -> int:
     if args.iterations < 1:
         raise CredError("--iterations must be at least 1")
     domain = mdp.meta.get("domain", "gridworld")
-    from credtorch.methods import DESIGNING, check_design_space
+    from credtorch.queries.methods import DESIGNING, check_design_space
 
     space = check_design_space(domain, args.design_space)
     tests = tuple(args.test_map) if args.test_map else DEFAULT_TEST_MAPS[domain]
@@ -294,7 +294,7 @@ def cmd_run(args) -> int:
         raise CredError(f"{out} already holds a run (run.json): choose another --out, or add --force to "
                         "overwrite it")
     out = _out_dir(args.out)
-    from credtorch.users import with_equal_band
+    from credtorch.core.users import with_equal_band
     from credtorch.belief.likelihood import BoltzmannLikelihood
 
     with_equal_band(BoltzmannLikelihood(), args.equal_band)  # a bad band fails before the run
@@ -315,7 +315,7 @@ def cmd_run(args) -> int:
             sys.stderr.write(f"iteration {rec['iteration']:>3}: entropy {rec['entropy']:.3f}{ig}, "
                              f"policy accuracy on {mdp.name} {m.get('policy_accuracy', float('nan')):.3f}\n")
 
-    from credtorch.experiment import learned_weights
+    from credtorch.study.experiment import learned_weights
 
     result, belief = execute_run(spec, on_iteration=save)
     state.update(horizon=result["horizon"], budget=result["budget"])
@@ -332,7 +332,7 @@ def asdict_spec(spec) -> dict:
 
 
 def cmd_evaluate(args) -> int:
-    from credtorch.experiment import evaluate_run
+    from credtorch.study.experiment import evaluate_run
 
     if args.pictures is not None:
         pictures = _check_out_dir(args.pictures)
@@ -363,7 +363,7 @@ def cmd_evaluate(args) -> int:
 def _learned_route_pictures(args, res: dict, folder: Path) -> dict:
     """``folder/<map>_learned_route.png`` per map: the belief mean's optimal route (and the true weights' when
     known); returns map name -> path."""
-    from credtorch.viz import map_figure, route_label, save_figure
+    from credtorch.apps.viz import map_figure, route_label, save_figure
 
     model = res["model"]
     mean = torch.tensor(res["learned"]["mean"], dtype=torch.float64)
@@ -388,8 +388,8 @@ QUICK = {"users": 3, "iterations": 10}
 
 
 def cmd_experiment(args) -> int:
-    from credtorch.experiment import ExperimentSpec, combine_results, parse_methods, run_experiments
-    from credtorch.sweep import make_backend
+    from credtorch.study.experiment import ExperimentSpec, combine_results, parse_methods, run_experiments
+    from credtorch.study.sweep import make_backend
 
     methods = parse_methods(args.methods) if args.methods else None
     users = args.users if args.users is not None else (QUICK["users"] if args.quick else 10)
@@ -411,7 +411,7 @@ def cmd_experiment(args) -> int:
         raise CredError("--workers must be at least 1")
     make_backend(args.backend, args.workers, args.ray_address)  # Ray missing, a stray --ray-address: fail now
     if args.design_space:
-        from credtorch.methods import DESIGN_SPACES, check_design_space
+        from credtorch.queries.methods import DESIGN_SPACES, check_design_space
 
         if args.design_space not in DESIGN_SPACES:
             raise CredError(f"unknown design space {args.design_space!r} (choose from {', '.join(DESIGN_SPACES)})")
@@ -467,10 +467,10 @@ def cmd_experiment(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from credtorch.experiment import combine_results, read_results
+    from credtorch.study.experiment import combine_results, read_results
 
     merged = combine_results([read_results(f) for f in args.results])
-    from credtorch.report import final_iteration
+    from credtorch.study.report import final_iteration
 
     box = _box_iterations(args.box_iterations, final_iteration(merged) or 0)
     out = _out_dir(args.out)
@@ -482,7 +482,7 @@ def cmd_report(args) -> int:
 
 class _Progress:
     """The experiment's progress bar on stderr (tqdm): answered queries of all runs, with whole runs done as
-    a postfix; a :data:`credtorch.experiment.Progress` callback. Shown from the first call (before any run
+    a postfix; a :data:`credtorch.study.experiment.Progress` callback. Shown from the first call (before any run
     finishes); nothing at all when ``disable`` (``--quiet``)."""
 
     def __init__(self, label: str, disable: bool = False):
@@ -518,7 +518,7 @@ def _box_iterations(values: list[int] | None, last: int) -> list[int] | None:
 def _write_report(results: dict, dest: Path, box_iterations: list[int] | None = None) -> None:
     import matplotlib.pyplot as plt
 
-    from credtorch import report
+    from credtorch.study import report
 
     figures = {"entropy.png": report.entropy_figure(results), "info_gain.png": report.info_gain_figure(results),
                "metrics_boxplots.png": report.metric_boxplots(results, box_iterations)}
@@ -532,7 +532,7 @@ def _write_report(results: dict, dest: Path, box_iterations: list[int] | None = 
 
 
 def cmd_bench(args) -> int:
-    from credtorch.bench import run_benchmarks
+    from credtorch.study.bench import run_benchmarks
 
     state: dict = {}
 
@@ -556,7 +556,7 @@ def cmd_bench(args) -> int:
         if args.scaling:
             import time
 
-            from credtorch.bench_scaling import GRID_SIDES, STREET_RADII_M, merge_scaling, run_scaling, scaling_figure
+            from credtorch.study.bench_scaling import GRID_SIDES, STREET_RADII_M, merge_scaling, run_scaling, scaling_figure
 
             previous = None
             if args.merge is not None:  # read first: a bad file costs no benchmark
@@ -599,10 +599,10 @@ def cmd_bench(args) -> int:
 
 
 def cmd_compare_queries(args) -> int:
-    from credtorch.compare import (check_arguments, check_distinct_seeds, compare_queries, markdown_table,
+    from credtorch.study.compare import (check_arguments, check_distinct_seeds, compare_queries, markdown_table,
                                    pool_seeds)
-    from credtorch.experiment import parse_methods
-    from credtorch.methods import METHODS
+    from credtorch.study.experiment import parse_methods
+    from credtorch.queries.methods import METHODS
 
     kwargs = {"methods": parse_methods(args.methods)} if args.methods else {}
     for s in check_distinct_seeds(args.seed):  # every seed's arguments checked before the first (long) run
@@ -636,7 +636,7 @@ def _equal_band_argument(p) -> None:
 
 
 def _design_space_argument(p) -> None:
-    from credtorch.methods import DESIGN_SPACES
+    from credtorch.queries.methods import DESIGN_SPACES
 
     p.add_argument("--design-space", default="", metavar="NAME",
                    help="where MBP+ED and CRED design environments: " + ", ".join(
@@ -791,7 +791,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
     b.add_argument("--scaling", action="store_true",
                    help="time against map size: exact, learned and checked planners on grids of side 15-256 and "
-                        "street graphs of about 150-5,700 nodes (credtorch/bench_scaling.py)")
+                        "street graphs of about 150-5,700 nodes (credtorch/study/bench_scaling.py)")
     b.add_argument("--weights", type=int, default=100, help="--scaling: weight vectors per map (default 100)")
     b.add_argument("--max-learned-s", type=float, default=120.0, metavar="S",
                    help="--scaling: after a learned call slower than S seconds, a domain's larger maps get exact "
@@ -830,10 +830,10 @@ def build_parser() -> argparse.ArgumentParser:
 #: the top-level subparsers and ``groups["maps"]`` those of ``cred maps``; it adds parsers (their class is
 #: :class:`_Parser`) whose ``func`` default runs the command and returns the exit status.
 COMMAND_MODULES: tuple[str, ...] = (
-    "credtorch.session",       # cred ask
-    "credtorch.serve",         # cred serve
-    "credtorch.maps_build",    # cred maps build
-    "credtorch.reward",        # cred export
+    "credtorch.apps.session",       # cred ask
+    "credtorch.apps.serve",         # cred serve
+    "credtorch.apps.maps_build",    # cred maps build
+    "credtorch.apps.reward",        # cred export
 )
 
 
@@ -867,9 +867,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stderr.write("cred: error: --threads must be at least 1\n")
         return 2
     torch.set_num_threads(args.threads)
-    from credtorch.allocator import keep_freed_memory
+    from credtorch.study.allocator import keep_freed_memory
 
-    keep_freed_memory()  # fewer page faults in the planners' big tables (credtorch/allocator.py)
+    keep_freed_memory()  # fewer page faults in the planners' big tables (credtorch/study/allocator.py)
     try:
         return int(args.func(args) or 0)
     except CredError as e:

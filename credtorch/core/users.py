@@ -1,7 +1,7 @@
 """Answerers: who says which trajectory of a query is preferred. A simulated user here, behind the
 :class:`Answerer` interface the loop pulls answers from; a person answers through a session
-(:mod:`credtorch.session`: ``cred ask`` in a terminal, ``cred serve`` on a web page), which pushes each
-answer into the same loop stages (:class:`credtorch.loop.PreferenceLoop`) when it comes.
+(:mod:`credtorch.apps.session`: ``cred ask`` in a terminal, ``cred serve`` on a web page), which pushes each
+answer into the same loop stages (:class:`credtorch.core.loop.PreferenceLoop`) when it comes.
 
 Simulated users answer by the Boltzmann model (:class:`~credtorch.belief.likelihood.BoltzmannLikelihood`,
 the same object the belief uses to infer), with the features of the two trajectories in the environment
@@ -22,7 +22,7 @@ import torch
 from credtorch.belief.belief import sample_unit_ball
 from credtorch.belief.likelihood import BoltzmannLikelihood
 from credtorch.errors import CredError
-from credtorch.types import Answer, Query
+from credtorch.core.types import Answer, Query
 
 
 class Answerer(ABC):

@@ -2,7 +2,7 @@
 
 Pure functions: nothing is printed or written; figures come back as matplotlib ``Figure`` objects (Agg
 backend) and text as markdown strings, and the caller decides where they go. The statistics (per-user
-values, paired tests, Holm's correction, bootstrap intervals) live in :mod:`credtorch.stats`; this module
+values, paired tests, Holm's correction, bootstrap intervals) live in :mod:`credtorch.study.stats`; this module
 only formats them.
 
 The results dict (what ``cred experiment`` writes) is::
@@ -24,11 +24,11 @@ after ``i`` answers.
 Definitions used throughout (each function's docstring repeats what applies to it):
 
 - The **unit** of every test and interval is the simulated user, ``(seed, user)`` (see
-  :mod:`credtorch.stats`): a user's value of a metric, for a method at an iteration, is their mean over
+  :mod:`credtorch.study.stats`): a user's value of a metric, for a method at an iteration, is their mean over
   the evaluated maps (default: the **test maps**, ``results["test_maps"]``, as in the paper's Fig. 4 and
   Table I). Missing / ``None`` / non-finite entries are skipped.
 - Means are means over users, with a 95 % percentile-bootstrap interval over users
-  (:func:`credtorch.stats.bootstrap_mean_ci`, ``n_resamples`` resamples, ``numpy.random.default_rng(seed)``).
+  (:func:`credtorch.study.stats.bootstrap_mean_ci`, ``n_resamples`` resamples, ``numpy.random.default_rng(seed)``).
 - Significance: two-sided paired Wilcoxon signed-rank tests over users (the methods of one user share
   their seeds, so users are blocks), CRED against each baseline, Holm-corrected over the family of those
   comparisons (one family per metric, or per hypothesis), at ``alpha = 0.05``; Friedman's test across all
@@ -53,8 +53,8 @@ import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
-from credtorch import stats  # noqa: E402
-from credtorch.stats import (  # noqa: E402
+from credtorch.study import stats  # noqa: E402
+from credtorch.study.stats import (  # noqa: E402
     CONFIDENCE,
     N_RESAMPLES,
     BootstrapCI,
@@ -79,7 +79,7 @@ TABLE_HEADERS: dict[str, str] = {"reward_difference_pct": "Diff. in Rewards (↑
                                  "policy_accuracy": "Policy Accuracy (↑)",
                                  "jaccard": "Jaccard Similarity (↑)",
                                  "paper_reward_difference_pct": "Paper's Diff. in Rewards (↑)"}
-#: The paper's reward difference (:mod:`credtorch.metrics`: ``w . Phi`` alone, no move cost), reported beside
+#: The paper's reward difference (:mod:`credtorch.core.metrics`: ``w . Phi`` alone, no move cost), reported beside
 #: Table I's three metrics where the runs recorded it; the hypotheses are judged on :data:`METRICS` and the
 #: ranking is checked under both reward differences.
 PAPER_METRIC = "paper_reward_difference_pct"
@@ -324,7 +324,7 @@ def _curve_figure(results: dict, key: str, ylabel: str, title: str) -> Figure:
 
 def entropy_figure(results: dict) -> Figure:
     """Belief entropy (nats: the differential entropy of a KDE of the belief samples,
-    :func:`credtorch.metrics.belief_entropy`, so it can be negative) per iteration (0 = prior): per
+    :func:`credtorch.core.metrics.belief_entropy`, so it can be negative) per iteration (0 = prior): per
     method, the mean over users as a line and ± one std (``ddof=0``) over users as a shaded band (paper
     Fig. 3, left)."""
     return _curve_figure(results, "entropy", "Belief entropy (nats)", "belief entropy")
@@ -564,9 +564,9 @@ def compare_metric(results: dict, metric: str, iteration: int | None = None,
                    maps: Sequence[str] | None = None, alpha: float = ALPHA, n_resamples: int = N_RESAMPLES,
                    seed: int = 0) -> Comparison:
     """The statistics behind one column of :func:`results_table`: the per-user values of every method
-    (:func:`credtorch.stats.user_matrix`; a user's value is their mean over ``maps``, default the test
+    (:func:`credtorch.study.stats.user_matrix`; a user's value is their mean over ``maps``, default the test
     maps, at ``iteration``, default :func:`final_iteration`) and
-    :func:`credtorch.stats.compare_with_reference` with CRED as the reference: bootstrap CIs of each
+    :func:`credtorch.study.stats.compare_with_reference` with CRED as the reference: bootstrap CIs of each
     mean over users, Friedman across all methods, paired Wilcoxon CRED vs each baseline with Holm over
     the baselines. ``.significant_vs_all`` is the table's asterisk."""
     if iteration is None:
@@ -694,7 +694,7 @@ def results_table(results: dict, iteration: int | None = None, maps: Sequence[st
 def info_gain_summary(results: dict, first: int = 1, last: int = 10) -> dict[str, np.ndarray]:
     """Per method the information gains of the chosen queries at iterations ``first..last``
     (inclusive), pooled over users and iterations (one value per (user, iteration)); descriptive only:
-    H1's test uses each user's mean over these iterations (:func:`credtorch.stats.log_matrix`)."""
+    H1's test uses each user's mean over these iterations (:func:`credtorch.study.stats.log_matrix`)."""
     out = {}
     for m in methods(results):
         vals = [log_values(results, m, "info_gain", it) for it in range(first, last + 1)]
@@ -969,7 +969,7 @@ def _paper_comparison(results: dict, n_resamples: int, seed: int) -> list[str]:
 
 def paired_test(a: np.ndarray, b: np.ndarray) -> float | None:
     """Two-sided Wilcoxon signed-rank p-value of the paired values ``a`` and ``b``
-    (:func:`credtorch.stats.paired_wilcoxon`; the report passes one value per user); ``None`` when it
+    (:func:`credtorch.study.stats.paired_wilcoxon`; the report passes one value per user); ``None`` when it
     cannot be computed (unequal lengths, fewer than 2 pairs, or every difference zero)."""
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     if a.shape != b.shape:
@@ -1053,9 +1053,9 @@ def _feature_names(results: dict, dim: int) -> list[str]:
 
 def _design_space_note(results: dict) -> str:
     """`` Design space of MBP+ED and CRED: NAME.`` when the experiment named one (``--design-space``), else ``""``
-    (the domain's default, credtorch.methods.DESIGN_SPACES)."""
+    (the domain's default, credtorch.queries.methods.DESIGN_SPACES)."""
     name = (results.get("config") or {}).get("design_space")
-    return f" Design space of MBP+ED and CRED: {name} (credtorch/methods.py)." if name else ""
+    return f" Design space of MBP+ED and CRED: {name} (credtorch/queries/methods.py)." if name else ""
 
 
 def planning_model_of(results: dict) -> str:
@@ -1145,7 +1145,7 @@ def hypotheses_report(results: dict, h1_iterations: tuple[int, int] = (1, 10), t
     comparison with the paper. The unit of every test and interval is the simulated user (``(seed,
     user)``); tests are two-sided paired Wilcoxon signed-rank tests over users, CRED against each
     baseline, Holm-corrected over the baselines; intervals are 95 % percentile bootstraps over users
-    (``n_resamples``, ``numpy.random.default_rng(seed)``). See :mod:`credtorch.stats`.
+    (``n_resamples``, ``numpy.random.default_rng(seed)``). See :mod:`credtorch.study.stats`.
 
     - **H1** (per user: mean information gain over iterations ``h1_iterations``, inclusive) **holds** iff
       CRED's mean is above every baseline's *and* the Holm-corrected paired test against each is

@@ -1,5 +1,5 @@
 // cred serve's page: shows the current question (GET /api/query), sends answers (POST /api/answer) and
-// undos (POST /api/undo), and shows the learned weights (GET /api/belief). credtorch/serve.py documents
+// undos (POST /api/undo), and shows the learned weights (GET /api/belief). credtorch/apps/serve.py documents
 // the API. Plain JavaScript, no build step, no library.
 "use strict";
 

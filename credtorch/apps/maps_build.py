@@ -42,7 +42,7 @@ each step), so that ``cred plan``, ``cred run`` and ``cred ask`` treat it as the
 6. Canonical order (step 8, byte-identical output for the same input), graph attributes ``source``,
    ``network_type``, ``center_node``, ``network_radius_m``, ``center_point`` (the ``LAT,LON`` asked for)
    and, with elevation, ``elevation_source`` and ``elevation_floor_m``; written atomically
-   (:func:`credtorch.experiment.write_atomic`): a failed build leaves any earlier file as it was, and an
+   (:func:`credtorch.safeio.write_atomic`): a failed build leaves any earlier file as it was, and an
    existing ``--out`` is replaced only with ``--force``.
 
 Every input error (a missing or unreadable file, a center outside the data, a radius that leaves fewer
@@ -202,11 +202,11 @@ def build_street_map(kind: str, path: str | Path, center: tuple[float, float], r
 
 def write_graphml(G: nx.MultiDiGraph, out: str | Path) -> Path:
     """``G`` as osmnx GraphML (``osm_build.save_map``) at ``out``, atomically
-    (:func:`credtorch.experiment.write_atomic`): written beside, then renamed over ``out``."""
+    (:func:`credtorch.safeio.write_atomic`): written beside, then renamed over ``out``."""
     import locale
     import tempfile
 
-    from credtorch.experiment import write_atomic
+    from credtorch.safeio import write_atomic
 
     out = Path(out)
     with tempfile.TemporaryDirectory(prefix="cred-maps-build-") as tmp:
@@ -244,11 +244,11 @@ def cmd_maps_build(args) -> int:
 
 
 def register(groups: dict) -> None:
-    """Add ``cred maps build`` to ``groups["maps"]`` (see ``credtorch.cli.COMMAND_MODULES``)."""
+    """Add ``cred maps build`` to ``groups["maps"]`` (see ``credtorch.apps.cli.COMMAND_MODULES``)."""
     b = groups["maps"].add_parser(
         "build", help="a street map from OSM data (.pbf, OSM XML or GraphML), with elevation from a GeoTIFF",
         description="Build a street map in the bundled maps' conventions (speeds, travel times, start and "
-                    "goal; see credtorch.maps_build). Map data (c) OpenStreetMap contributors, ODbL 1.0.")
+                    "goal; see credtorch.apps.maps_build). Map data (c) OpenStreetMap contributors, ODbL 1.0.")
     src = b.add_mutually_exclusive_group(required=True)
     src.add_argument("--pbf", metavar="FILE", help="an OSM PBF extract (read by pyrosm)")
     src.add_argument("--osm", metavar="FILE", help="an OSM XML file (read by osmnx.graph_from_xml)")

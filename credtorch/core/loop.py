@@ -9,8 +9,8 @@
         log(iteration t)
 
 :class:`PreferenceLoop` holds the stages (propose, update, record), and :meth:`PreferenceLoop.run` (what
-:func:`active_preference_learning` calls) composes them with an :class:`~credtorch.users.Answerer` that is
-asked for each answer. A person's session (:mod:`credtorch.session`) uses the same stages, with the answer
+:func:`active_preference_learning` calls) composes them with an :class:`~credtorch.core.users.Answerer` that is
+asked for each answer. A person's session (:mod:`credtorch.apps.session`) uses the same stages, with the answer
 pushed in when the person gives it (a terminal line, a web request).
 
 Each log record holds the belief entropy, the information gain of the chosen query, a description of
@@ -36,10 +36,10 @@ import torch
 from credtorch.belief.belief import Belief
 from credtorch.envs.gridworld import DEFAULT_LEGEND, TERRAINS
 from credtorch.envs.mdp import TabularMDP
-from credtorch.metrics import belief_entropy, policy_metrics
+from credtorch.core.metrics import belief_entropy, policy_metrics
 from credtorch.queries.base import QueryGenerator
-from credtorch.types import Query, Trajectory
-from credtorch.users import Answerer
+from credtorch.core.types import Query, Trajectory
+from credtorch.core.users import Answerer
 
 
 @dataclass(frozen=True)

@@ -8,12 +8,12 @@ A session lives in one folder (``--session DIR``):
 ``answers.jsonl``
     the log, one JSON object a line, appended in order: ``{"event": "answer", "round": k, "answer": "a" |
     "b" | "equal", "query": {...}, "time": ..., "seconds": ...}`` (``query``: both routes with their states
-    and features, the environment and the information gain, :func:`credtorch.loop.describe_query`), and
+    and features, the environment and the information gain, :func:`credtorch.core.loop.describe_query`), and
     ``{"event": "undo", "round": k, "time": ...}`` taking back the answer of round ``k``. The log is the
     truth: everything else in the folder is rebuilt from it.
 ``run.json``, ``belief_samples.npy``
     the layout ``cred run`` writes (``"config"`` with ``"true_weights": null``, ``"log"`` with one record
-    per answer, :meth:`credtorch.loop.PreferenceLoop.record`) and the current belief's samples, rewritten
+    per answer, :meth:`credtorch.core.loop.PreferenceLoop.record`) and the current belief's samples, rewritten
     atomically after every answer or undo, so that ``cred evaluate --run DIR`` works on a session folder.
 ``query_NNN.png``
     the picture of round ``NNN``'s two routes (:meth:`Session.save_picture`).
@@ -22,7 +22,7 @@ Durability, after SQLite's and write-ahead logs' habits: an answer is one whole 
 ``write`` to a file opened for appending, then ``fsync``-ed, *before* the belief is updated and the next
 query computed; so a session killed at any moment (SIGKILL included) has every answer it acknowledged. On
 open the log is replayed: the belief after ``k`` answers is a function of the seed and those answers only
-(:class:`credtorch.loop.RoundSeeds`: the prior, each round's proposal and each round's MCMC update draw from
+(:class:`credtorch.core.loop.RoundSeeds`: the prior, each round's proposal and each round's MCMC update draw from
 their own generator), so the rebuilt belief has the very same samples, and the next query is the one an
 uninterrupted session would ask. An undo is a log record too; the rebuilt belief after it is the belief
 before the undone answer, and the question of that round is asked again. A crash in the middle of writing a
@@ -57,9 +57,9 @@ from credtorch.belief.belief import Belief
 from credtorch.belief.likelihood import ABOUT_EQUAL, PREFER_A, PREFER_B, BoltzmannLikelihood
 from credtorch.planning.horizon import DEFAULT_HORIZON, LEGACY_HORIZON, parse_horizon
 from credtorch.errors import CredError
-from credtorch.loop import LoopConfig, PreferenceLoop, RoundSeeds, describe_query, psi_of
-from credtorch.types import Query
-from credtorch.experiment import fsync_folder, write_atomic
+from credtorch.core.loop import LoopConfig, PreferenceLoop, RoundSeeds, describe_query, psi_of
+from credtorch.core.types import Query
+from credtorch.safeio import fsync_folder, write_atomic
 
 FORMAT = "credtorch-session/1"
 CONFIG_FILE, LOG_FILE, RUN_FILE, SAMPLES_FILE, LOCK_FILE = (
@@ -84,7 +84,7 @@ class SessionConfig:
     """What a session is; fixed when it starts (only ``rounds`` may change on a resume).
 
     ``train_map``: a bundled map's name or an absolute path to a map file; ``method``: one of
-    :data:`credtorch.methods.METHODS`; ``seed`` (>= 0): of :class:`~credtorch.loop.RoundSeeds`; ``rounds``:
+    :data:`credtorch.queries.methods.METHODS`; ``seed`` (>= 0): of :class:`~credtorch.core.loop.RoundSeeds`; ``rounds``:
     answers to ask for; ``equal_band``: ``delta`` of the weak-preference likelihood (0: "about equal" is
     not accepted); ``temperature``: ``tau`` of the likelihood; ``model``: the planning model; ``horizon``:
     the trajectory horizon rule of the routes shown (:mod:`credtorch.planning.horizon`; a session stored
@@ -103,7 +103,7 @@ class SessionConfig:
     def __post_init__(self) -> None:
         object.__setattr__(self, "horizon", parse_horizon(self.horizon).rule)
         from credtorch.envs.mdp import MODELS
-        from credtorch.methods import METHODS
+        from credtorch.queries.methods import METHODS
 
         if self.method not in METHODS:
             raise CredError(f"unknown method {self.method!r} (choose from {', '.join(METHODS)})")
@@ -205,7 +205,7 @@ class Session:
 
     def __init__(self, folder: Path, config: SessionConfig, lock_fd: int | None) -> None:
         from credtorch.envs import load_environment
-        from credtorch.methods import make_generator
+        from credtorch.queries.methods import make_generator
 
         self.folder = folder
         self.config = config
@@ -515,11 +515,11 @@ class Session:
         return out
 
     def save_picture(self, pending: PendingQuery) -> Path:
-        """Draw the two routes of ``pending`` on their map (:func:`credtorch.viz.map_figure`: A and B in
+        """Draw the two routes of ``pending`` on their map (:func:`credtorch.apps.viz.map_figure`: A and B in
         two colours) to ``query_NNN.png``, atomically; returns the path."""
         import matplotlib.pyplot as plt
 
-        from credtorch.viz import map_figure
+        from credtorch.apps.viz import map_figure
 
         q = pending.query
         shown = self.present(pending)
@@ -613,7 +613,7 @@ def _print_question(session: Session, pending: PendingQuery, picture: Path, out)
     shown = session.present(pending)
     where = f"the designed map {shown['map']}" if shown["designed"] else f"map {shown['map']}"
     out.write(f"\nround {pending.round} of {session.config.rounds}, {where} (picture: {picture})\n")
-    from credtorch.viz import ROUTE_COLOURS
+    from credtorch.apps.viz import ROUTE_COLOURS
 
     for k, side in enumerate(("a", "b")):
         r, colour = shown[side], ROUTE_COLOURS[k].removeprefix("tab:")

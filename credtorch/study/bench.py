@@ -50,7 +50,7 @@ CORE_STEPS = ("value iteration", "MCMC", "information gain")
 
 def query_steps() -> list[str]:
     """The query benchmarks' steps, in the order they run: ``"<method> <domain>"``."""
-    from credtorch.methods import METHODS
+    from credtorch.queries.methods import METHODS
 
     return [f"{method} {domain}" for domain in ("gridworld", "street") for method in METHODS]
 
@@ -113,9 +113,9 @@ def run_benchmarks(quick: bool = False, skip_queries: bool = False, progress: Pr
 def _query_benchmarks(reps: int, step: Callable[[str], None] = lambda name: None) -> tuple[dict, dict]:
     from credtorch.belief import Belief
     from credtorch.envs import load_environment
-    from credtorch.loop import LoopConfig, active_preference_learning
-    from credtorch.methods import DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, METHODS, make_generator
-    from credtorch.users import SimulatedUser
+    from credtorch.core.loop import LoopConfig, active_preference_learning
+    from credtorch.queries.methods import DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, METHODS, make_generator
+    from credtorch.core.users import SimulatedUser
 
     queries: dict = {}
     per_iteration: dict = {}

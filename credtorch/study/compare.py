@@ -8,7 +8,7 @@ method, and then each method asks one query at each of them.
 
 Definitions
     - *Users*: the first ``users`` of the ten ground-truth users of ``seed``
-      (:func:`credtorch.users.ground_truth_weights` ``(D, 10, seed=seed)``, as the experiment has them).
+      (:func:`credtorch.core.users.ground_truth_weights` ``(D, 10, seed=seed)``, as the experiment has them).
     - *Belief after k answers*: the prior (:meth:`Belief.prior`), updated with the user's simulated answers
       (:class:`SimulatedUser`) to ``k`` RANDOM queries: the RR generator (:class:`RandomRollouts`, one pool
       of random rollouts of at most ``T`` moves under :data:`BELIEF_HORIZON` on the training map, as in an
@@ -32,9 +32,9 @@ query seed at ``k`` answers is ``SeedSequence([base, k]).generate_state(1)[0]``.
 the same gains (and everything but the seconds). Several seeds (``--seed 0 1 2``, :func:`pool_seeds`) give
 ``users`` users per seed, each seed's users the ones that seed's experiment has, pooled as units.
 
-Statistics (:mod:`credtorch.stats`, the user is the unit): per ``k``, CRED against each other method,
-paired by user: :func:`~credtorch.stats.paired_wilcoxon` (two-sided; with 5 users the smallest possible p
-is 0.0625), Holm-corrected over the baselines (:func:`~credtorch.stats.holm`), with the mean difference
+Statistics (:mod:`credtorch.study.stats`, the user is the unit): per ``k``, CRED against each other method,
+paired by user: :func:`~credtorch.study.stats.paired_wilcoxon` (two-sided; with 5 users the smallest possible p
+is 0.0625), Holm-corrected over the baselines (:func:`~credtorch.study.stats.holm`), with the mean difference
 CRED - baseline and its 95 % percentile-bootstrap interval over users. ``nan`` (not computable, e.g. one
 user) is written as ``None``.
 
@@ -59,13 +59,13 @@ import torch
 
 from credtorch.belief.belief import Belief
 from credtorch.errors import CredError
-from credtorch.methods import DEFAULT_TRAIN_MAP, DOMAINS, METHODS, make_generator
+from credtorch.queries.methods import DEFAULT_TRAIN_MAP, DOMAINS, METHODS, make_generator
 from credtorch.planning.horizon import DEFAULT_HORIZON, parse_horizon
 
 #: The horizon of the random (RR) queries that make the compared beliefs, whatever horizon the methods
 #: are compared under, so that comparisons under several horizons share their beliefs.
 BELIEF_HORIZON = DEFAULT_HORIZON
-from credtorch.users import SimulatedUser, ground_truth_weights
+from credtorch.core.users import SimulatedUser, ground_truth_weights
 
 REFERENCE = "cred"
 MAX_USERS = 10  # the ground truth has ten users
@@ -162,8 +162,8 @@ def _none_if_nan(x: float):
 
 def paired_tests(gains: dict[str, list[float]], reference: str = REFERENCE) -> dict[str, dict]:
     """``reference`` against every other method of ``gains`` (per-user lists in user order), paired over
-    users, Holm over the baselines (:func:`credtorch.stats.compare_with_reference`)."""
-    from credtorch.stats import UserMatrix, compare_with_reference
+    users, Holm over the baselines (:func:`credtorch.study.stats.compare_with_reference`)."""
+    from credtorch.study.stats import UserMatrix, compare_with_reference
 
     if reference not in gains:
         return {}
@@ -291,8 +291,8 @@ def _fmt_p(p) -> str:
 def markdown_table(result: dict, with_ci: bool = True) -> str:
     """Method, mean information gain at each answer count (with the 95 % bootstrap interval over users),
     mean seconds per query, and CRED - baseline: mean difference, paired Wilcoxon p and Holm p."""
-    from credtorch.methods import DISPLAY_NAMES
-    from credtorch.stats import bootstrap_mean_ci
+    from credtorch.queries.methods import DISPLAY_NAMES
+    from credtorch.study.stats import bootstrap_mean_ci
 
     ks = list(result["answers"])
     methods = result["config"]["methods"]

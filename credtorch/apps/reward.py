@@ -35,14 +35,14 @@ import torch
 
 from credtorch.errors import CredError
 from credtorch import safeio
-from credtorch.experiment import write_atomic
+from credtorch.safeio import write_atomic
 
 #: ``"format"`` of an exported reward file.
 FORMAT = "credtorch.reward/1"
 #: Quantile levels an export records unless told otherwise (5 %, median, 95 %).
 DEFAULT_QUANTILES = (0.05, 0.5, 0.95)
 #: The planning model of runs whose config names none (such runs planned undiscounted; the rule
-#: of :func:`credtorch.experiment.evaluate_run`).
+#: of :func:`credtorch.study.experiment.evaluate_run`).
 LEGACY_MODEL = "undiscounted"
 #: How far outside the unit ball a stored sample may lie (float rounding) before it is refused.
 BALL_TOLERANCE = 1e-9
@@ -147,7 +147,7 @@ class RewardModel:
     def weights_for(self, mdp) -> torch.Tensor:
         """``w_mean`` for planning on ``mdp`` (a :class:`~credtorch.envs.mdp.TabularMDP`), after
         :meth:`check_features`. Shape ``[D]`` float64."""
-        from credtorch.users import check_weights
+        from credtorch.core.users import check_weights
 
         self.check_features(mdp)
         return check_weights(self.mean, mdp.feature_dim)
@@ -171,7 +171,7 @@ class RewardModel:
         return mdp.with_model(self.model if model is None else model)
 
     def plan(self, map_: Any, planner=None, model: str | None = None):
-        """The optimal route from the map's start under ``w_mean``: a :class:`~credtorch.types.Trajectory`.
+        """The optimal route from the map's start under ``w_mean``: a :class:`~credtorch.core.types.Trajectory`.
 
         ``map_`` as in :meth:`as_mdp`; the map is planned under ``model`` (default: the reward's planning
         model). ``planner`` is any :class:`~credtorch.planning.base.Planner` (default: exact value
@@ -395,7 +395,7 @@ def cmd_export(args) -> int:
 
 
 def register(groups: dict) -> None:
-    """Adds ``cred export`` to the top-level subcommands (:data:`credtorch.cli.COMMAND_MODULES`)."""
+    """Adds ``cred export`` to the top-level subcommands (:data:`credtorch.apps.cli.COMMAND_MODULES`)."""
     p = groups["cred"].add_parser(
         "export", help="write a run's learned reward (feature names, mean, covariance, quantiles, samples) "
                        "for downstream planners: a JSON file and an .npz beside it, no pickles")
