@@ -9,7 +9,7 @@ from credtorch.errors import CredError
 
 __all__ = ["CredError", "RewardModel", "load_planner", "load_reward"]
 
-_LAZY = {"load_planner": "credtorch.planning.learned", "load_reward": "credtorch.apps.reward",
+_LAZY = {"load_planner": "credtorch.learned.registry", "load_reward": "credtorch.apps.reward",
          "RewardModel": "credtorch.apps.reward"}
 
 

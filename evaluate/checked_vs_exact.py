@@ -10,7 +10,7 @@
 The same users (same seed: the same ground-truth weights and answer streams) run once with each planner.
 The exact reference must hold the same methods as the checked run was made with: ``results/cred_surrogate``
 (CRED with the surrogate design, the other methods as in ``results/route_cost``).
-The checked planner's routes are exact-optimal (:class:`credtorch.planning.learned.CheckedPlanner`), and
+The checked planner's routes are exact-optimal (:class:`credtorch.learned.planners.CheckedPlanner`), and
 among tied routes it takes value iteration's, with the float32 tie band ``--planner exact`` uses; float32
 rounding at the band's edge can still send a run elsewhere, so queries, answers and beliefs may differ
 from the exact run's, and the question is whether the final metrics do. For

@@ -22,8 +22,9 @@ import torch
 
 from credtorch.belief.belief import sample_unit_ball
 from credtorch.envs.mdp import MDPBatch
-from credtorch.nn.meta_policy import Problem, cost_to_go
-from credtorch.planning.learned import load_planner
+from credtorch.learned.registry import load_planner
+from credtorch.nn.meta_policy import cost_to_go
+from credtorch.planning.problem import Problem
 from credtorch.planning.shortest_path import dijkstra_cost_to_go
 
 _spec = importlib.util.spec_from_file_location("evaluate_meta_policy", Path(__file__).with_name("meta_policy.py"))

@@ -39,11 +39,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from credtorch.study.compare import ask, compare_seeds, query_seed, random_answer_beliefs, training_map
-from credtorch.queries.methods import design_space, make_generator
+from credtorch.core.users import ground_truth_weights
 from credtorch.queries.counterfactual import Counterfactual, CounterfactualConfig
 from credtorch.queries.design import EnvironmentDesign, SurrogateDesign, SurrogateDesignConfig
-from credtorch.core.users import ground_truth_weights
+from credtorch.queries.methods import design_space, make_generator
+from credtorch.study.compare import ask, compare_seeds, query_seed, random_answer_beliefs, training_map
 
 ROOT = Path(__file__).resolve().parents[1]
 VARIANTS = ("rr", "cr", "bo", "surrogate", "surrogate-noascent", "surrogate-big", "surrogate-checks",

@@ -27,12 +27,12 @@ import numpy as np
 import torch
 
 from credtorch.belief import Belief
-from credtorch.envs import load_environment
 from credtorch.core.loop import LoopConfig, active_preference_learning
-from credtorch.queries.methods import DEFAULT_TRAIN_MAP, design_space, make_generator
+from credtorch.core.users import SimulatedUser, ground_truth_weights
+from credtorch.envs import load_environment
 from credtorch.queries.counterfactual import Counterfactual
 from credtorch.queries.design import EnvironmentDesign, EnvironmentDesignConfig
-from credtorch.core.users import SimulatedUser, ground_truth_weights
+from credtorch.queries.methods import DEFAULT_TRAIN_MAP, design_space, make_generator
 
 
 def parse_budget(text: str) -> tuple[int, int]:

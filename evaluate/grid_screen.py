@@ -36,12 +36,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from credtorch.study.compare import ask, compare_seeds, query_seed, random_answer_beliefs, training_map
+from credtorch.core.users import ground_truth_weights
 from credtorch.envs.gridworld import TERRAINS, GridWorld
 from credtorch.envs.mdp import MDPBatch
-from credtorch.queries.methods import design_space
 from credtorch.queries.counterfactual import Counterfactual
-from credtorch.core.users import ground_truth_weights
+from credtorch.queries.methods import design_space
+from credtorch.study.compare import ask, compare_seeds, query_seed, random_answer_beliefs, training_map
 
 ROOT = Path(__file__).resolve().parents[1]
 SPACES = ("vae", "blocks5", "blocks3", "blocks1", "maze", "maze_loops", "maze_mixed")

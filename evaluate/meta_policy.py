@@ -8,7 +8,7 @@ the checked planner does, on the bundled test maps, on held-out generated maps a
 For each map, ``--weights`` (default 10; ``--test-weights``, default 100, for the three bundled test maps, so
 that their small group's numbers are precise) weight vectors uniform in the unit ball (seeded, one stream per
 map group), and each lookahead ``k`` of the
-learned planner (``k`` exact Bellman updates after the network, :mod:`credtorch.planning.learned`), with loop
+learned planner (``k`` exact Bellman updates after the network, :mod:`credtorch.learned.planners`), with loop
 repair (the planner's default: extra Bellman updates where the route from the start would circle; the share
 of routes repaired and the updates they got) and without it (the network and the lookahead alone), and
 the same lookahead and repair from the hop heuristic instead of the network (:class:`HopHeuristic`, no
@@ -47,16 +47,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from credtorch.study.allocator import keep_freed_memory
 from credtorch.belief.belief import sample_unit_ball
 from credtorch.envs import load_mdp
-from credtorch.queries.methods import DEFAULT_TEST_MAPS
+from credtorch.learned.planners import CheckedPlanner, LearnedPlanner, route_is_simple
+from credtorch.learned.registry import load_planner
 from credtorch.nn.meta_policy import DEFAULT_CHECKPOINTS
 from credtorch.nn.meta_policy_data import GRID_SIZES, random_grid, random_street
 from credtorch.planning import ValueIteration, rollout
 from credtorch.planning.base import route_returns
-from credtorch.planning.learned import CheckedPlanner, LearnedPlanner, load_planner, route_is_simple
 from credtorch.planning.value_iteration import TIE_RTOL
+from credtorch.queries.methods import DEFAULT_TEST_MAPS
+from credtorch.study.allocator import keep_freed_memory
 from credtorch.study.bench_scaling import grid_maps, optimal_actions, street_maps
 
 HELD_OUT_SEED = 987_654  # no training run draws from it
@@ -83,7 +84,7 @@ LARGER_SIDES = (80, 96, 112, 128)
 
 class CoarseHeuristic(torch.nn.Module):
     """The second baseline without learning, for networks that read the coarse channel: ``rho = rho_c``, the
-    coarse map's cost-to-go ratio itself (:func:`credtorch.nn.meta_policy.coarse_ratio`, blocks of ``block``
+    coarse map's cost-to-go ratio itself (:func:`credtorch.nn.grid_meta_policy.coarse_ratio`, blocks of ``block``
     cells), with the same lookahead and loop repair: what the network adds to the coarse value iteration
     it reads."""
 
@@ -92,7 +93,7 @@ class CoarseHeuristic(torch.nn.Module):
         self.config, self.block = config, block
 
     def forward(self, problem) -> torch.Tensor:  # [E, B, S]
-        from credtorch.nn.meta_policy import coarse_ratio
+        from credtorch.nn.grid_meta_policy import coarse_ratio
 
         out = torch.ones_like(problem.scale)
         for e, m in enumerate(problem.batch.mdps):
@@ -210,7 +211,7 @@ def checked(base: LearnedPlanner, maps: list, weights: list[torch.Tensor]) -> di
 def _sweeps(vi) -> int:
     """Sweeps value iteration ran to its fixed point (the first ``k`` with ``V_k = V_{k-1}``): recounted
     from the converged values, as the solver keeps only the last two."""
-    from credtorch.planning.learned import Problem
+    from credtorch.planning.problem import Problem
 
     problem = Problem.of(vi.batch, vi.weights)
     D = torch.zeros_like(problem.scale) + vi.batch.goal_bonus.view(-1, 1, 1)  # V_0 = 0, i.e. D_0 = B

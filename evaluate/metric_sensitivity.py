@@ -21,10 +21,10 @@ import math
 
 import torch
 
-from credtorch.envs import load_environment
-from credtorch.queries.methods import DEFAULT_TEST_MAPS
 from credtorch.core.metrics import policy_metrics
 from credtorch.core.users import ground_truth_weights
+from credtorch.envs import load_environment
+from credtorch.queries.methods import DEFAULT_TEST_MAPS
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -28,10 +28,10 @@ from pathlib import Path
 import torch
 
 from credtorch.belief import Belief, sample_unit_ball
-from credtorch.envs import BUNDLED, load_mdp
-from credtorch.envs.mdp import MODELS, PlanningModel
 from credtorch.core.metrics import policy_metrics, route_diversity
 from credtorch.core.users import ground_truth_weights
+from credtorch.envs import BUNDLED, load_mdp
+from credtorch.envs.mdp import MODELS, PlanningModel
 
 CANDIDATES = [*MODELS.values(), PlanningModel("route-cost, delta 0.25", step_cost=1.25, finite_horizon=False)]
 

@@ -36,12 +36,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from credtorch.study.compare import ask, compare_seeds, query_seed, random_answer_beliefs, training_map
 from credtorch.core.metrics import evenly_spaced
-from credtorch.queries.methods import METHODS
+from credtorch.core.users import ground_truth_weights
 from credtorch.queries.base import InformationConfig
 from credtorch.queries.information import information_gain
-from credtorch.core.users import ground_truth_weights
+from credtorch.queries.methods import METHODS
+from credtorch.study.compare import ask, compare_seeds, query_seed, random_answer_beliefs, training_map
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -17,9 +17,9 @@ from pathlib import Path
 
 import torch
 
+from credtorch.queries.methods import network_fingerprints
 from credtorch.safeio import write_atomic
 from credtorch.study.experiment import SPEC_DEFAULTS, ExperimentSpec, plan_runs, run_file
-from credtorch.queries.methods import network_fingerprints
 
 
 def main(argv=None) -> None:

@@ -58,12 +58,12 @@ from typing import Sequence
 import torch
 
 from credtorch.belief.belief import sample_unit_ball
+from credtorch.core.metrics import route_diversity
+from credtorch.core.users import ground_truth_weights
 from credtorch.envs.maps import BUNDLED, load_environment
 from credtorch.envs.mdp import TabularMDP
-from credtorch.core.metrics import route_diversity
 from credtorch.planning.base import rollout
 from credtorch.planning.value_iteration import ValueIteration
-from credtorch.core.users import ground_truth_weights
 
 Route = tuple[int, ...]
 

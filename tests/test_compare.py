@@ -7,13 +7,13 @@ import pytest
 import torch
 
 from credtorch.apps.cli import main
+from credtorch.core.metrics import evenly_spaced
+from credtorch.core.users import ground_truth_weights
 from credtorch.errors import CredError
+from credtorch.queries.information import information_gain
+from credtorch.queries.methods import METHODS
 from credtorch.study.compare import (ask, compare_queries, compare_seeds, query_seed, random_answer_beliefs,
                                training_map)
-from credtorch.queries.methods import METHODS
-from credtorch.core.metrics import evenly_spaced
-from credtorch.queries.information import information_gain
-from credtorch.core.users import ground_truth_weights
 
 CHEAP = ("rr", "mbp", "cr")
 

@@ -11,8 +11,8 @@ import pytest
 
 from credtorch.apps.cli import main
 from credtorch.errors import CredError
-from credtorch.study.experiment import ExperimentSpec, RunSpec, load_finished_run, plan_runs, run_file
 from credtorch.queries.methods import DESIGN_SPACES, make_generator, network_files, network_fingerprints
+from credtorch.study.experiment import ExperimentSpec, RunSpec, load_finished_run, plan_runs, run_file
 
 GRAPH = "street_graph_vae_latent"
 

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 import torch
 
-from credtorch.envs import BUNDLED, TERRAINS, GridWorld, StreetGrid, load_environment, load_mdp
 from credtorch.core.metrics import belief_entropy, policy_metrics
-from credtorch.planning import ValueIteration, rollout
-from credtorch.core.users import SimulatedUser, ground_truth_weights
 from credtorch.core.types import Query
+from credtorch.core.users import SimulatedUser, ground_truth_weights
+from credtorch.envs import BUNDLED, TERRAINS, GridWorld, StreetGrid, load_environment, load_mdp
+from credtorch.planning import ValueIteration, rollout
 from tests.conftest import ball_weights
 
 

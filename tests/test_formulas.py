@@ -13,12 +13,12 @@ import pytest
 import torch
 
 from credtorch.belief import Belief, BoltzmannLikelihood, sample_unit_ball
+from credtorch.core.metrics import policy_metrics
+from credtorch.core.types import Query, Trajectory
 from credtorch.envs import GridWorld, load_mdp
 from credtorch.envs.mdp import DISCOUNT, ROUTE_COST_DELTA
-from credtorch.core.metrics import policy_metrics
 from credtorch.planning import ValueIteration, rollout
 from credtorch.queries import information_gain
-from credtorch.core.types import Query, Trajectory
 from tests.conftest import ball_weights
 
 

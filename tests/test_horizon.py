@@ -13,13 +13,13 @@ import numpy as np
 import pytest
 import torch
 
-from credtorch.belief import Belief
 from credtorch.apps.cli import main
+from credtorch.belief import Belief
 from credtorch.envs import GridWorld, load_environment
 from credtorch.errors import CredError
-from credtorch.queries.methods import METHODS, make_generator
 from credtorch.planning import RandomPolicy, ValueIteration, rollout
 from credtorch.planning.horizon import Horizon, parse_horizon
+from credtorch.queries.methods import METHODS, make_generator
 
 
 def line_map(n: int) -> GridWorld:

@@ -13,14 +13,16 @@ from credtorch.belief.belief import sample_unit_ball
 from credtorch.envs import load_mdp
 from credtorch.envs.mdp import MDPBatch
 from credtorch.errors import CredError
-from credtorch.nn.meta_policy import (DEFAULT_CHECKPOINTS, MetaPolicyConfig, Problem, build_meta_policy,
-                                      load_meta_policy, save_meta_policy)
+from credtorch.learned.planners import (CHECKED_PLANNER_VERSION, LEARNED_PLANNER_VERSION, CheckedPlanner,
+                                        LearnedPlanner, route_is_simple)
+from credtorch.learned.registry import load_planner
+from credtorch.nn.meta_policy import (DEFAULT_CHECKPOINTS, MetaPolicyConfig, build_meta_policy, load_meta_policy,
+                                      save_meta_policy)
 from credtorch.nn.meta_policy_data import exact_targets, random_grid, random_street
 from credtorch.planning import ValueIteration, rollout
 from credtorch.planning.base import route_returns
-from credtorch.planning.learned import (CHECKED_PLANNER_VERSION, LEARNED_PLANNER_VERSION, CheckedPlanner,
-                                        LearnedPlanner, evaluate_policy,
-                                        exact_cost_to_go, load_planner, route_is_simple)
+from credtorch.planning.cost_to_go import evaluate_policy, exact_cost_to_go
+from credtorch.planning.problem import Problem
 
 
 
@@ -166,7 +168,7 @@ def test_checked_planner_of_the_cli_ties_as_float32_value_iteration():
     """``make_planner("checked", ...)`` stands in for ``--planner exact`` (float32 value iteration): near-zero
     weights (MBP's first belief mean) make many routes differ by less than float32's tie band and more than
     float64's, and there it must choose as float32 value iteration does, not as float64's."""
-    from credtorch.planning.learned import make_planner
+    from credtorch.learned.registry import make_planner
 
     mdp = load_mdp("arid_highlands")
     w = 0.01 * _weights(mdp, n=100, seed=2)
@@ -253,7 +255,7 @@ def test_loop_repair_with_a_low_cap_mixes_repaired_and_solved_routes_in_a_batch_
     assert bool(route_is_simple(ro).all()) and torch.equal(pol.D[raw], raw_pol.D[raw])
     # recomputed: blocks of 1 then 2 updates; a route that arrives after 1 keeps T D, after 3 T^3 D, and the
     # rest was solved exactly
-    from credtorch.planning.learned import _cycling
+    from credtorch.learned.planners import _cycling
 
     bell = raw_pol.problem.bellman
     D1 = bell(raw_pol.D)
@@ -642,7 +644,8 @@ def test_the_dense_bellman_step_is_the_pyg_step(domain, monkeypatch):
 def test_the_grid_architecture_is_named_in_the_config():
     """``arch``: checkpoints written before it load as the U-Net (grids) or the Bellman network (streets);
     the U-Net is refused on street graphs."""
-    from credtorch.nn.meta_policy import BellmanMetaPolicy, GridMetaPolicy
+    from credtorch.nn.bellman_meta_policy import BellmanMetaPolicy
+    from credtorch.nn.grid_meta_policy import GridMetaPolicy
 
     old = {"domain": "gridworld", "feature_names": ["a", "b"], "hidden": 4, "levels": 1, "iterations": 1}
     assert MetaPolicyConfig.from_dict(old).arch == "unet"
@@ -711,7 +714,8 @@ def test_the_envelope_of_the_optimal_routes_counts_is_the_exact_cost_to_go():
     """``D*(s; w) = min over routes of n . (kappa - w)``: with one component per weight, set to that
     weight's optimal route (its terrain counts as length ratio and mix), the envelope gives ``D*`` for every
     weight and state (each component is a real route, so none is below ``D*``; its own is ``D*``)."""
-    from credtorch.nn.meta_policy import EnvelopeMetaPolicy, hops_to_goal
+    from credtorch.nn.envelope_meta_policy import EnvelopeMetaPolicy
+    from credtorch.planning.problem import hops_to_goal
 
     mdp = random_grid(np.random.default_rng(3), 6)
     w = _weights(mdp, n=7, seed=2)
@@ -737,7 +741,7 @@ def test_the_envelope_of_the_optimal_routes_counts_is_the_exact_cost_to_go():
 def test_the_envelope_network_runs_its_u_net_once_per_map_for_any_weights():
     """The trunk sees no ``w``: one call per map whatever ``B``, and a weight's values do not depend on the
     other weights planned with it; any map size."""
-    from credtorch.nn.meta_policy import EnvelopeMetaPolicy
+    from credtorch.nn.envelope_meta_policy import EnvelopeMetaPolicy
 
     net = _net("gridworld", ("brick", "gravel", "sand", "grass"), arch="envelope", components=3)
     assert isinstance(net, EnvelopeMetaPolicy)
@@ -781,7 +785,7 @@ def test_envelope_training_tiny_budget_exports_its_architecture(tmp_path):
 def test_the_shifted_bellman_update_is_the_gathered_one_bit_for_bit():
     """On one grid size the update reads shifted slices; on maps of mixed sizes or street graphs it gathers.
     Both give the same bits, also after the weights are subset (loop repair's ``_weight_columns``)."""
-    from credtorch.planning.learned import _weight_columns
+    from credtorch.learned.planners import _weight_columns
 
     rng = np.random.default_rng(4)
     grids = [random_grid(rng, 9), random_grid(rng, 9)]
@@ -808,7 +812,8 @@ def test_the_shifted_bellman_update_is_the_gathered_one_bit_for_bit():
 def test_the_route_walk_finds_the_circling_routes_pointer_doubling_finds():
     """``_cycling`` walks each route from the start to the goal or its first revisit; following every
     state's greedy pointer for ``2^k >= 2 S`` moves (pointer doubling) must give the same answer."""
-    from credtorch.planning.learned import _along, _cycling, _greedy_table, _successors
+    from credtorch.learned.planners import _cycling, _greedy_table
+    from credtorch.planning.cost_to_go import along, successors
 
     rng = np.random.default_rng(5)
     for mdps in ([random_grid(rng, 7), random_grid(rng, 11)], [load_mdp("sf_north")]):
@@ -821,7 +826,7 @@ def test_the_route_walk_finds_the_circling_routes_pointer_doubling_finds():
             D = D + scale * torch.rand(D.shape, generator=torch.Generator().manual_seed(1), dtype=torch.float64) \
                 if scale else torch.zeros_like(D)
             D[torch.arange(E), :, problem.batch.goal] = 0.0
-            ptr, _ = _along(_successors(problem, _greedy_table(problem, D)), None, None)
+            ptr, _ = along(successors(problem, _greedy_table(problem, D)), None, None)
             doubled = ptr[torch.arange(E), :, problem.batch.start] != problem.batch.goal.view(E, 1)
             walked = _cycling(problem, D)
             assert torch.equal(walked, doubled), (scale, walked.float().mean())
@@ -930,7 +935,7 @@ def test_the_planners_run_the_grid_unet_channels_last_with_the_same_values():
     its ``rho`` equals the default layout's up to float32 rounding, on maps of two sizes in one batch."""
     import copy
 
-    from credtorch.planning.learned import LearnedPlanner
+    from credtorch.learned.planners import LearnedPlanner
 
     torch.manual_seed(0)
     net = build_meta_policy(MetaPolicyConfig("gridworld", ("brick", "gravel", "sand", "grass"), hidden=8, levels=2))
@@ -1026,7 +1031,7 @@ def test_the_coarse_cost_to_go_is_dijkstra_on_the_block_graph():
     a map whose blocks are partial at two edges and whose goal is inside."""
     import networkx as nx
 
-    from credtorch.nn.meta_policy import coarse_cost_to_go
+    from credtorch.nn.grid_meta_policy import coarse_cost_to_go
 
     rng = np.random.default_rng(3)
     H, W, f = 11, 8, 3
@@ -1053,7 +1058,7 @@ def test_the_coarse_cost_to_go_is_dijkstra_on_the_block_graph():
 
 
 def test_the_coarse_ratio_is_one_on_a_map_of_one_terrain_and_follows_the_terrain_elsewhere():
-    from credtorch.nn.meta_policy import coarse_ratio
+    from credtorch.nn.grid_meta_policy import coarse_ratio
 
     mdp = _grid_mdp(np.full((20, 13), 2), goal=(15, 3))
     w = _weights(mdp, n=4)
@@ -1075,7 +1080,7 @@ def test_a_coarse_channel_widened_from_a_network_gives_its_outputs_and_round_tri
     it back, and the planners run the widened network on maps of any size."""
     from dataclasses import replace
 
-    from credtorch.nn.meta_policy import GridMetaPolicy
+    from credtorch.nn.grid_meta_policy import GridMetaPolicy
 
     mod = _script("train/train_meta_policy.py")
     net = _net("gridworld", ("brick", "gravel", "sand", "grass"))
@@ -1126,7 +1131,7 @@ def test_the_quality_report_scores_a_coarse_network_against_the_coarse_value_ite
     ``rho`` is :func:`coarse_ratio`'s."""
     from dataclasses import replace
 
-    from credtorch.nn.meta_policy import coarse_ratio
+    from credtorch.nn.grid_meta_policy import coarse_ratio
 
     ev = _script("evaluate/meta_policy.py")
     net = build_meta_policy(replace(_net("gridworld", ("brick", "gravel", "sand", "grass")).config, coarse=4))
@@ -1149,7 +1154,7 @@ def test_the_quality_report_scores_a_coarse_network_against_the_coarse_value_ite
 def test_a_residual_network_starts_at_the_coarse_ratio_and_corrects_it():
     """``residual``: an untrained network is the coarse value iteration itself (``rho = rho_c``, to float32's
     rounding of ``log rho_c``), and its output moves ``rho`` by the factor ``exp(4 tanh(out / 4))``."""
-    from credtorch.nn.meta_policy import GridMetaPolicy, coarse_ratio
+    from credtorch.nn.grid_meta_policy import GridMetaPolicy, coarse_ratio
 
     net = build_meta_policy(MetaPolicyConfig("gridworld", ("brick", "gravel", "sand", "grass"), hidden=4,
                                              coarse=4, residual=True)).eval()
@@ -1174,7 +1179,7 @@ def test_the_residual_network_reads_no_input_that_grows_with_the_map():
     """The goal channels of a cell depend on its offset to the goal, not on the map's size: the same cell of
     a 12 x 12 map and of a 60 x 60 map (the same goal offset) gets the same channels; every channel is within
     [-1, 1]. The absolute ones (:meth:`GridMetaPolicy.map_channels`) differ between the two."""
-    from credtorch.nn.meta_policy import GridMetaPolicy
+    from credtorch.nn.grid_meta_policy import GridMetaPolicy
 
     def channels(side, absolute=False):
         mdp = _grid_mdp(np.zeros((side, side), dtype=int), goal=(3, 4))

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from credtorch.envs import GridWorld
 from credtorch.core.metrics import policy_metrics
+from credtorch.envs import GridWorld
 
 TERRAIN = np.array([[0, 1, 2], [3, 2, 1], [0, 3, 0]])
 KAPPA = 1.05  # route-cost: a move onto terrain k costs 1.05 |one-hot| = 1.05, its reward is w_k

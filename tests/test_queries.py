@@ -7,17 +7,17 @@ import pytest
 import torch
 
 from credtorch.belief import Belief
+from credtorch.core.loop import LoopConfig, active_preference_learning
+from credtorch.core.types import Answer
+from credtorch.core.users import Answerer, SimulatedUser
 from credtorch.envs import load_mdp
 from credtorch.envs.mdp import MDPBatch
-from credtorch.core.loop import LoopConfig, active_preference_learning
 from credtorch.planning import ValueIteration, rollout
 from credtorch.queries import information_gain
 from credtorch.queries.counterfactual import Counterfactual, CounterfactualConfig, most_diverse
 from credtorch.queries.design import EnvironmentDesign, EnvironmentDesignConfig, StreetDesignSpace
 from credtorch.queries.mean_belief_policy import MeanBeliefPolicy
 from credtorch.queries.random_rollouts import RandomRollouts
-from credtorch.core.types import Answer
-from credtorch.core.users import Answerer, SimulatedUser
 
 
 def test_most_diverse_is_farthest_point_by_cosine():

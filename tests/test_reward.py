@@ -11,11 +11,11 @@ import pytest
 import torch
 
 from credtorch.apps.cli import main
+from credtorch.apps.reward import RewardModel, load_reward
 from credtorch.envs import load_mdp
 from credtorch.errors import CredError
 from credtorch.planning import ValueIteration, rollout
 from credtorch.planning.base import Planner
-from credtorch.apps.reward import RewardModel, load_reward
 
 MAP_DIR = Path(__file__).resolve().parents[1] / "credtorch" / "envs" / "maps"
 

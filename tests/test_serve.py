@@ -24,8 +24,8 @@ import pytest
 import torch
 
 from credtorch.apps import cli
-from credtorch.apps.session import Session, SessionConfig
 from credtorch.apps.serve import LOOPBACK_NAMES, MAX_BODY, build_app
+from credtorch.apps.session import Session, SessionConfig
 
 starlette_testclient = pytest.importorskip("starlette.testclient", reason="cred serve needs starlette (and httpx2)")
 TestClient = starlette_testclient.TestClient

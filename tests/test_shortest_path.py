@@ -9,11 +9,12 @@ import torch
 from credtorch.belief.belief import sample_unit_ball
 from credtorch.envs import load_mdp
 from credtorch.envs.mdp import MDPBatch
-from credtorch.nn.meta_policy import MetaPolicyConfig, Problem
+from credtorch.learned.planners import LearnedPlanner, route_is_simple
+from credtorch.nn.meta_policy import MetaPolicyConfig
 from credtorch.nn.meta_policy_data import random_grid
 from credtorch.planning import ValueIteration, rollout
 from credtorch.planning.base import route_returns
-from credtorch.planning.learned import LearnedPlanner, route_is_simple
+from credtorch.planning.problem import Problem
 from credtorch.planning.shortest_path import ShortestPathPlanner, dijkstra_cost_to_go
 
 

@@ -14,12 +14,12 @@ import torch
 from credtorch.belief.belief import Belief
 from credtorch.envs.street import StreetGrid
 from credtorch.errors import CredError
-from credtorch.queries.methods import design_space, make_generator
 from credtorch.nn.surrogate import (RouteFeatureSurrogate, SurrogateConfig, default_checkpoint, feature_errors,
                                     load_surrogate, route_feature_data, save_surrogate)
 from credtorch.queries.counterfactual import Counterfactual
 from credtorch.queries.design import SurrogateDesign, SurrogateDesignConfig
 from credtorch.queries.information import information_gain
+from credtorch.queries.methods import design_space, make_generator
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 import torch
 
-from credtorch.envs import GridWorld, load_environment
 from credtorch.core.metrics import route_diversity
+from credtorch.envs import GridWorld, load_environment
 
 MILL_CREEK = "mill_creek"
 SF_CENTRAL = "sf_central"

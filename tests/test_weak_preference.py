@@ -9,9 +9,9 @@ import torch
 import torch.nn.functional as F
 
 from credtorch.belief import ABOUT_EQUAL, Belief, BoltzmannLikelihood
-from credtorch.errors import CredError
 from credtorch.core.types import Answer, Query, Trajectory
 from credtorch.core.users import SimulatedUser, with_equal_band
+from credtorch.errors import CredError
 
 
 def _sigmoid(x: float) -> float:

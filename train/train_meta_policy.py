@@ -34,14 +34,14 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
-from credtorch.study.allocator import keep_freed_memory
 from credtorch.envs.gridworld import TERRAINS
 from credtorch.envs.street import STREET_FEATURES
+from credtorch.errors import CredError
 from credtorch.nn.lightning import MetaPolicyModule
 from credtorch.nn.lightning.callbacks import EpochHistory, fit_best_epoch, validate
-from credtorch.errors import CredError
 from credtorch.nn.meta_policy import DEFAULT_CHECKPOINTS, MetaPolicyConfig, load_meta_policy, save_meta_policy
 from credtorch.nn.meta_policy_data import GRID_SIZES, collate, make_examples
+from credtorch.study.allocator import keep_freed_memory
 
 #: The shipped checkpoints' settings, per domain.
 DEFAULTS: dict[str, dict[str, Any]] = {
@@ -99,7 +99,7 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
                         "MetaPolicyModule's far_weight)")
     p.add_argument("--coarse", type=int,
                    help="unet: add the input channel of a value iteration on a map this many times coarser "
-                        "(credtorch.nn.meta_policy.coarse_ratio; default 0: none). With --init from a network "
+                        "(credtorch.nn.grid_meta_policy.coarse_ratio; default 0: none). With --init from a network "
                         "without it, the new channel's first-layer weights start at 0, so training starts "
                         "from that network's very outputs")
     p.add_argument("--residual", action="store_true",

@@ -34,11 +34,11 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, TensorDataset
 
-from credtorch.queries.methods import DESIGN_SPACES, design_space
 from credtorch.nn.lightning.callbacks import EpochHistory, fit_best_epoch
 from credtorch.nn.lightning.surrogate_module import SurrogateModule
 from credtorch.nn.surrogate import (DEFAULT_CHECKPOINTS, RouteFeatureSurrogate, SurrogateConfig, feature_errors,
                                     flatten_examples, route_feature_data, save_surrogate, spearman)
+from credtorch.queries.methods import DESIGN_SPACES, design_space
 
 #: The shipped checkpoints' settings, per design space.
 DEFAULTS: dict[str, dict[str, Any]] = {

@@ -14,8 +14,8 @@ from typing import Any, Sequence
 
 import torch
 
-from credtorch.planning.horizon import parse_horizon
 from credtorch.errors import CredError
+from credtorch.planning.horizon import parse_horizon
 
 
 class _Parser(argparse.ArgumentParser):
@@ -146,7 +146,7 @@ def cmd_plan(args) -> int:
     if args.planner == "exact":
         planner = ValueIteration(torch.float64)
     else:
-        from credtorch.planning.learned import make_planner
+        from credtorch.learned.registry import make_planner
 
         planner = make_planner(args.planner, domain)
     policy = planner.plan(mdp, w.view(1, -1))
@@ -623,7 +623,7 @@ def _planner_argument(p, text: str = "plans the query generators' routes (counte
                                      "(checked), or exact shortest paths by Dijkstra (dijkstra, route-cost "
                                      "model only; faster than value iteration on big maps); the metrics "
                                      "always plan exactly") -> None:
-    from credtorch.planning.learned import PLANNERS
+    from credtorch.learned.registry import PLANNERS
 
     p.add_argument("--planner", choices=PLANNERS, default="exact", help=text)
 

@@ -33,8 +33,8 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from credtorch.errors import CredError
 from credtorch import safeio
+from credtorch.errors import CredError
 from credtorch.safeio import write_atomic
 
 #: ``"format"`` of an exported reward file.

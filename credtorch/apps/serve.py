@@ -54,10 +54,10 @@ import threading
 from pathlib import Path
 from typing import Any, Callable
 
-from credtorch.errors import CredError
 from credtorch.apps.session import (ANSWER_CODES, RUN_FILE, SAMPLES_FILE, Session,
                                StaleQuery, _non_negative_int, add_session_arguments, read_config,
                                session_config)
+from credtorch.errors import CredError
 
 #: Where the page's files are (package data).
 WEB_DIR = Path(__file__).resolve().parent / "web"

@@ -55,10 +55,10 @@ import numpy as np
 
 from credtorch.belief.belief import Belief
 from credtorch.belief.likelihood import ABOUT_EQUAL, PREFER_A, PREFER_B, BoltzmannLikelihood
-from credtorch.planning.horizon import DEFAULT_HORIZON, LEGACY_HORIZON, parse_horizon
-from credtorch.errors import CredError
 from credtorch.core.loop import LoopConfig, PreferenceLoop, RoundSeeds, describe_query, psi_of
 from credtorch.core.types import Query
+from credtorch.errors import CredError
+from credtorch.planning.horizon import DEFAULT_HORIZON, LEGACY_HORIZON, parse_horizon
 from credtorch.safeio import fsync_folder, write_atomic
 
 FORMAT = "credtorch-session/1"

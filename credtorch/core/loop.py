@@ -34,12 +34,12 @@ import numpy as np
 import torch
 
 from credtorch.belief.belief import Belief
-from credtorch.envs.gridworld import DEFAULT_LEGEND, TERRAINS
-from credtorch.envs.mdp import TabularMDP
 from credtorch.core.metrics import belief_entropy, policy_metrics
-from credtorch.queries.base import QueryGenerator
 from credtorch.core.types import Query, Trajectory
 from credtorch.core.users import Answerer
+from credtorch.envs.gridworld import DEFAULT_LEGEND, TERRAINS
+from credtorch.envs.mdp import TabularMDP
+from credtorch.queries.base import QueryGenerator
 
 
 @dataclass(frozen=True)

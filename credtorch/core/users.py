@@ -21,8 +21,8 @@ import torch
 
 from credtorch.belief.belief import sample_unit_ball
 from credtorch.belief.likelihood import BoltzmannLikelihood
-from credtorch.errors import CredError
 from credtorch.core.types import Answer, Query
+from credtorch.errors import CredError
 
 
 class Answerer(ABC):

@@ -67,7 +67,7 @@ def route_features(mdp: TabularMDP, actions: torch.Tensor) -> torch.Tensor:
     terrain), by pointer doubling: after round ``k`` each state's sum covers its first ``2^k`` moves, the
     goal absorbing with zero features. ``[K, S, D]`` float64; a route that never arrives gets its first
     ``2^k >= 2 S`` moves' sum (optimal routes arrive)."""
-    from credtorch.planning.learned import _along
+    from credtorch.planning.cost_to_go import along
 
     K, S = actions.shape
     ptr = mdp.next_state.unsqueeze(0).expand(K, S, -1).gather(2, actions.unsqueeze(-1)).squeeze(-1).clone()
@@ -75,7 +75,7 @@ def route_features(mdp: TabularMDP, actions: torch.Tensor) -> torch.Tensor:
         2, actions.view(K, S, 1, 1).expand(K, S, 1, mdp.feature_dim)).squeeze(2).clone()
     ptr[:, mdp.goal] = mdp.goal
     acc[:, mdp.goal] = 0.0
-    _, acc = _along(ptr.unsqueeze(0), acc.unsqueeze(0), torch.add)
+    _, acc = along(ptr.unsqueeze(0), acc.unsqueeze(0), torch.add)
     return acc[0]
 
 

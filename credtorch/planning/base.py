@@ -16,9 +16,9 @@ from dataclasses import dataclass
 
 import torch
 
+from credtorch.core.types import Trajectory
 from credtorch.envs.mdp import MDPBatch, TabularMDP
 from credtorch.planning.horizon import Horizon
-from credtorch.core.types import Trajectory
 
 
 def as_weights(weights: torch.Tensor, batch: MDPBatch) -> torch.Tensor:

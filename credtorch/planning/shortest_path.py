@@ -3,7 +3,7 @@ planners' shortest-path problem, and the exact step of loop repair.
 
 Under ``route-cost`` (:mod:`credtorch.envs.mdp`) every move costs ``c(s, a) - w . f(s, a) > 0``, ``V*(s) =
 B - D*(s; w)`` and ``D*`` is the shortest-path distance to the goal in the move graph weighted by those
-costs (:mod:`credtorch.nn.meta_policy`). Value iteration finds it in as many sweeps over all states as the
+costs (:mod:`credtorch.planning.problem`). Value iteration finds it in as many sweeps over all states as the
 longest optimal route has moves (``O(S^1.5)`` work on an ``n x n`` grid); Dijkstra's algorithm from the goal
 on the reversed graph finds it in ``O(S log S)`` (Dijkstra 1959; ``scipy.sparse.csgraph.dijkstra``, in C).
 Parallel moves between two states (street multigraphs) keep their cheapest cost; the distances are float64
@@ -16,7 +16,7 @@ Python overhead once per map, not per weight; big maps go a copy or a few at a t
 cache (72 weights of a 256 x 256 grid: 2.5 s in one call).
 
 :class:`ShortestPathPlanner` is the exact planner built on it: greedy in ``cost + D*(next)`` with value
-iteration's tie rule (:class:`~credtorch.planning.learned.CheckedPolicy` with ``ties="exact"``), so its
+iteration's tie rule (:class:`~credtorch.planning.cost_to_go.CheckedPolicy` with ``ties="exact"``), so its
 routes are value iteration's routes up to near-ties at the band's edge.
 """
 
@@ -28,6 +28,8 @@ from torch import Tensor
 
 from credtorch.envs.mdp import MDPBatch, TabularMDP
 from credtorch.planning.base import Planner
+from credtorch.planning.cost_to_go import CheckedPolicy
+from credtorch.planning.problem import Problem
 
 
 #: at most this many states (weights x states of a map) go into one Dijkstra call
@@ -35,7 +37,7 @@ CHUNK_STATES = 1 << 16
 
 
 def dijkstra_cost_to_go(problem, only: Tensor | None = None) -> Tensor:
-    """``D*(s; w)`` of every (map, weight, state) of a :class:`~credtorch.nn.meta_policy.Problem`: 0 at the
+    """``D*(s; w)`` of every (map, weight, state) of a :class:`~credtorch.planning.problem.Problem`: 0 at the
     goal, ``inf`` where the goal cannot be reached and on padding states. ``[E, B, S]`` float64. ``only``
     ``[E, B]`` bool: solve those (map, weight) pairs alone, the others' rows stay ``inf`` (loop repair
     solves only its still-circling routes)."""
@@ -96,8 +98,5 @@ class ShortestPathPlanner(Planner):
         self.tie_dtype = tie_dtype
 
     def plan(self, mdps: TabularMDP | MDPBatch, weights: Tensor):
-        from credtorch.nn.meta_policy import Problem
-        from credtorch.planning.learned import CheckedPolicy
-
         problem = Problem.of(MDPBatch.of(mdps), weights)
         return CheckedPolicy(problem, dijkstra_cost_to_go(problem), None, "exact", self.tie_dtype)

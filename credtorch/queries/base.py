@@ -14,12 +14,12 @@ from dataclasses import dataclass
 import torch
 
 from credtorch.belief.belief import Belief
-from credtorch.envs.mdp import MDPBatch, TabularMDP
 from credtorch.core.metrics import evenly_spaced
+from credtorch.core.types import Query
+from credtorch.envs.mdp import MDPBatch, TabularMDP
 from credtorch.planning.base import Rollouts
 from credtorch.planning.horizon import Horizon, parse_horizon
 from credtorch.queries.information import most_informative, pair_indices
-from credtorch.core.types import Query
 
 
 @dataclass(frozen=True)

@@ -17,10 +17,10 @@ from dataclasses import dataclass, field
 import torch
 
 from credtorch.belief.belief import Belief
+from credtorch.core.types import Query
 from credtorch.envs.mdp import MDPBatch, TabularMDP
 from credtorch.planning import Planner, ValueIteration, rollout
 from credtorch.queries.base import InformationConfig, QueryGenerator, best_pairs_of_rollouts, candidate_budget
-from credtorch.core.types import Query
 
 
 #: How CR picks its ``M`` weights among the ``N`` drawn: ``cosine`` (the paper's, Algorithm 1) or ``routes``

@@ -40,12 +40,12 @@ import numpy as np
 import torch
 
 from credtorch.belief.belief import Belief
+from credtorch.core.types import Query
 from credtorch.envs.gridworld import GridWorld
 from credtorch.envs.mdp import MDPBatch, TabularMDP
 from credtorch.envs.street import StreetGrid
 from credtorch.queries.base import QueryGenerator
 from credtorch.queries.information import TIE_ATOL
-from credtorch.core.types import Query
 
 
 class DesignSpace(ABC):

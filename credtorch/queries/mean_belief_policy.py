@@ -10,11 +10,11 @@ from dataclasses import dataclass, field
 import torch
 
 from credtorch.belief.belief import Belief
+from credtorch.core.types import Query
 from credtorch.envs.mdp import MDPBatch
 from credtorch.planning import Planner, ValueIteration
 from credtorch.planning.base import EpsilonGreedy, rollout
 from credtorch.queries.base import InformationConfig, QueryGenerator, best_pairs_of_rollouts, candidate_budget
-from credtorch.core.types import Query
 
 
 @dataclass(frozen=True)

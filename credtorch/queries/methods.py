@@ -143,7 +143,7 @@ def network_fingerprints(method: str, domain: str, planner: str = "exact", desig
     fp = {role: _file_sha256(path) + "+" + _file_sha256(path.parent / "config.json")
           for role, path in network_files(method, domain, planner, design_space).items()}
     if planner in ("learned", "checked") and "meta_policy" in fp:  # the planner's own code changes routes too
-        from credtorch.planning.learned import CHECKED_PLANNER_VERSION, LEARNED_PLANNER_VERSION
+        from credtorch.learned.planners import CHECKED_PLANNER_VERSION, LEARNED_PLANNER_VERSION
 
         fp[f"{planner}_planner"] = {"learned": LEARNED_PLANNER_VERSION, "checked": CHECKED_PLANNER_VERSION}[planner]
     return fp
@@ -207,7 +207,7 @@ def make_generator(method: str, domain: str, train_env=None, planner: str = "exa
                    design_space: str = "", horizon: str = DEFAULT_HORIZON, candidates: int = 0,
                    diversity: str = "cosine") -> QueryGenerator:
     """The method's query generator; ``planner`` (``exact``, ``learned``, ``checked`` or ``dijkstra``,
-    :func:`credtorch.planning.learned.make_planner`) plans its counterfactual and mean-belief routes;
+    :func:`credtorch.learned.registry.make_planner`) plans its counterfactual and mean-belief routes;
     ``design_space`` (a name of :data:`DESIGN_SPACES`, ``""``: the domain's default) is where MBP+ED and
     CRED design environments; ``horizon`` (a rule of :mod:`credtorch.planning.horizon`, default ``2e``) caps
     every trajectory it shows, the same for every method; ``candidates`` > 0: :func:`with_candidates`;
@@ -217,7 +217,7 @@ def make_generator(method: str, domain: str, train_env=None, planner: str = "exa
         raise CredError(f"unknown method {method!r} (choose from {', '.join(ALL_METHODS)})")
     if domain not in DOMAINS:
         raise CredError(f"unknown domain {domain!r} (choose from {', '.join(DOMAINS)})")
-    from credtorch.planning.learned import make_planner
+    from credtorch.learned.registry import make_planner
 
     check_design_space(domain, design_space)
     gen = FACTORIES[method](domain, train_env, make_planner(planner, domain) if planner != "exact" else None,

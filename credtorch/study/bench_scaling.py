@@ -76,7 +76,7 @@ def action_agreement(learned_policy, exact_policy, per_weight: bool = False):
 def _measure(mdp, planners: dict, num_weights: int, seed: int, repeats: int) -> dict:
     from credtorch.belief.belief import sample_unit_ball
     from credtorch.planning import ValueIteration, rollout
-    from credtorch.planning.learned import CheckedPlanner, LearnedPlanner
+    from credtorch.learned.planners import CheckedPlanner, LearnedPlanner
     from credtorch.planning.shortest_path import ShortestPathPlanner
 
     w = sample_unit_ball(num_weights, mdp.feature_dim, torch.Generator().manual_seed(seed))
@@ -141,7 +141,7 @@ def run_scaling(num_weights: int = 100, repeats: int = 2, sides: Sequence[int] =
     """The numbers of the module docstring. ``planners`` maps a domain to a learned planner (default: the
     shipped checkpoints, where present)."""
     from credtorch.nn.meta_policy import DEFAULT_CHECKPOINTS
-    from credtorch.planning.learned import load_planner
+    from credtorch.learned.registry import load_planner
 
     if planners is None:
         planners = {d: load_planner(domain=d) for d in ("gridworld", "street")

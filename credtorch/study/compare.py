@@ -59,8 +59,8 @@ import torch
 
 from credtorch.belief.belief import Belief
 from credtorch.errors import CredError
-from credtorch.queries.methods import DEFAULT_TRAIN_MAP, DOMAINS, METHODS, make_generator
 from credtorch.planning.horizon import DEFAULT_HORIZON, parse_horizon
+from credtorch.queries.methods import DEFAULT_TRAIN_MAP, DOMAINS, METHODS, make_generator
 
 #: The horizon of the random (RR) queries that make the compared beliefs, whatever horizon the methods
 #: are compared under, so that comparisons under several horizons share their beliefs.

@@ -19,14 +19,14 @@ import numpy as np
 import torch
 
 from credtorch.belief.belief import Belief
-from credtorch.envs.maps import load_environment
-from credtorch.core.loop import LoopConfig, active_preference_learning
-from credtorch.safeio import write_atomic
-from credtorch.queries.methods import (ALL_METHODS, DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, DESIGNING, METHODS, check_design_space,
-                               make_generator, network_fingerprints)
 from credtorch.belief.likelihood import BoltzmannLikelihood
-from credtorch.planning.horizon import DEFAULT_HORIZON, LEGACY_HORIZON, parse_horizon
+from credtorch.core.loop import LoopConfig, active_preference_learning
 from credtorch.core.users import SimulatedUser, check_weights, ground_truth_weights, with_equal_band
+from credtorch.envs.maps import load_environment
+from credtorch.planning.horizon import DEFAULT_HORIZON, LEGACY_HORIZON, parse_horizon
+from credtorch.queries.methods import (ALL_METHODS, DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, DESIGNING, METHODS,
+                                       check_design_space, make_generator, network_fingerprints)
+from credtorch.safeio import write_atomic
 
 
 @dataclass(frozen=True)
@@ -42,7 +42,7 @@ class RunSpec:
     user: int = 0
     metric_samples: int = 100
     model: str = "route-cost"  # the planning model (credtorch.envs.mdp.MODELS) of every map of the run
-    planner: str = "exact"  # plans the query generators' routes (credtorch.planning.learned.PLANNERS)
+    planner: str = "exact"  # plans the query generators' routes (credtorch.learned.registry.PLANNERS)
     equal_band: float = 0.0  # > 0: the user may answer "about equal" (credtorch.core.users.with_equal_band)
     # where MBP+ED and CRED design environments (credtorch.queries.methods.DESIGN_SPACES; "": the domain's default);
     # always "" for the methods that do not design, so their runs are shared by every design space

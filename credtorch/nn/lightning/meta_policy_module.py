@@ -33,13 +33,16 @@ import lightning as L
 import torch
 from torch import Tensor
 
-from credtorch.nn.meta_policy import EnvelopeMetaPolicy, GridMetaPolicy, MetaPolicyConfig, Problem, build_meta_policy
+from credtorch.nn.envelope_meta_policy import EnvelopeMetaPolicy
+from credtorch.nn.grid_meta_policy import GridMetaPolicy
+from credtorch.nn.meta_policy import MetaPolicyConfig, build_meta_policy
+from credtorch.planning.problem import Problem
 
 
 def lookahead_cost_to_go(problem: Problem, D: Tensor, valid: Tensor, steps: int) -> Tensor:
     """``steps`` exact Bellman updates ``D <- min_a cost(s, a) + D(next(s, a))`` of a cost-to-go ``D``
     ``[E, K, S]`` in ``D``'s dtype, differentiable (the planner's lookahead,
-    :meth:`~credtorch.nn.meta_policy.Problem.bellman`, with autograd): the gradient reaches the network's
+    :meth:`~credtorch.planning.problem.Problem.bellman`, with autograd): the gradient reaches the network's
     value at the end of each state's ``steps``-move minimising path. The goal stays 0; states that are not
     the goal and cannot reach it (``hops < 0``, padding) keep ``D``. ``valid`` ``[E, K, S, A]``."""
     if steps <= 0:

@@ -38,7 +38,7 @@
     ``D <- min(D, T D)`` from ``D_pi`` until nothing changes. ``D_pi`` is the cost of a policy, so ``D_pi >=
     D*`` and ``T D_pi <= D_pi``; the updates decrease monotonically to the unique fixed point of ``T``,
     ``D*`` (positive move costs: Bellman-Ford from above), so the result is exact (up to the tie
-    tolerance: :func:`exact_cost_to_go`), whatever the network predicted. The network only decides how many
+    tolerance: :func:`~credtorch.planning.cost_to_go.exact_cost_to_go`), whatever the network predicted. The network only decides how many
     updates that takes: one when ``pi`` is optimal everywhere, up to value iteration's own count (``S - 1``
     at most) when it is useless. Where ``EXACT_AFTER`` (32, loop repair's number and reason) updates have
     not settled it, the plan call's ``D*`` is solved from scratch by Dijkstra's algorithm instead
@@ -50,7 +50,7 @@
     greedy in the exact ``cost + D*(next)`` with value iteration's tie tolerance, so its route from *any*
     state is optimal (the epsilon-greedy MBP leaves the start's route). Among optimal actions it takes, by
     default (``ties="exact"``), value iteration's: the lowest index within ``ValueIteration(tie_dtype)``'s
-    tie band, so its routes are value iteration's routes. :func:`make_planner` gives ``--planner checked``
+    tie band, so its routes are value iteration's routes. :func:`~credtorch.learned.registry.make_planner` gives ``--planner checked``
     float32's band, as ``--planner exact`` plans in float32: near-zero weights (MBP's first belief mean)
     make many routes differ by less than float32's band and more than float64's, and with float64's band
     the checked planner took other routes there than the exact one (every MBP run of a seed differed from
@@ -71,9 +71,7 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 
 import numpy as np
 
@@ -81,9 +79,14 @@ import torch
 from torch import Tensor, nn
 
 from credtorch.envs.mdp import MDPBatch, TabularMDP
-from credtorch.nn.meta_policy import DEFAULT_CHECKPOINTS, Problem, cost_to_go, load_meta_policy
+from credtorch.errors import CredError
+from credtorch.nn.meta_policy import cost_to_go
 from credtorch.planning.base import Planner, Policy
-from credtorch.planning.value_iteration import TIE_RTOL, ValueIteration, greedy_actions, tie_tolerance
+from credtorch.planning.cost_to_go import (CheckedPolicy, along, check_ties, evaluate_policy, exact_cost_to_go,
+                                          move_totals, successors)
+from credtorch.planning.problem import Problem
+from credtorch.planning.shortest_path import dijkstra_cost_to_go
+from credtorch.planning.value_iteration import TIE_RTOL, greedy_actions
 
 
 #: Recorded in a ``--planner learned`` run's network fingerprints (:func:`credtorch.queries.methods.network_fingerprints`):
@@ -110,7 +113,7 @@ class LearnedPolicy(Policy):
         """``Q(s, a) = B - cost(s, a) - D(next)`` for every state, ``-inf`` for invalid actions; the goal's
         own row is irrelevant. Shape ``[E, B, S, A]`` float64."""
         E = self.problem.cost.shape[0]
-        return self.batch.goal_bonus.view(E, 1, 1, 1) - _move_totals(self.problem, self.D)
+        return self.batch.goal_bonus.view(E, 1, 1, 1) - move_totals(self.problem, self.D)
 
     def actions(self) -> Tensor:
         """The greedy action of every state, ``[E, B, S]`` long: what :meth:`act` returns, for all states
@@ -127,19 +130,11 @@ class LearnedPolicy(Policy):
         return greedy_actions(-(cost + d), tol)
 
 
-def _move_totals(problem: Problem, D: Tensor) -> Tensor:
-    """``cost(s, a) + D(next(s, a))`` for every state and action (``inf`` for invalid actions).
-    ``D`` ``[E, B, S]`` -> ``[E, B, S, A]`` float64."""
-    E, B, S, A = problem.cost.shape
-    nxt = problem.batch.next_state.reshape(E, 1, S * A).expand(E, B, S * A)
-    return problem.cost + D.gather(2, nxt).view(E, B, S, A)
-
-
 def _greedy_table(problem: Problem, D: Tensor) -> Tensor:
     """Greedy actions of every state in ``cost(s, a) + D(next(s, a))``, the learned policy's tie rule.
     ``D`` ``[E, B, S]`` -> ``[E, B, S]`` long."""
     tol = (TIE_RTOL[torch.float64] * problem.batch.goal_bonus).view(-1, 1, 1, 1)
-    return greedy_actions(-_move_totals(problem, D), tol)
+    return greedy_actions(-move_totals(problem, D), tol)
 
 
 @dataclass
@@ -197,8 +192,6 @@ class LearnedPlanner(Planner):
         batch = MDPBatch.of(mdps)
         names = tuple(batch.mdps[0].feature_names)
         if names != tuple(self.net.config.feature_names):
-            from credtorch.errors import CredError
-
             raise CredError(f"the meta-policy was trained on features {list(self.net.config.feature_names)}, "
                             f"the map has {list(names)}")
         problem = Problem.of(batch, weights)
@@ -247,8 +240,6 @@ class LearnedPlanner(Planner):
                 wsub, Dw = _weight_columns(sub, work), Ds[:, work]
                 buf = torch.empty_like(Dw)
         if bool(todo.any()):  # the rest exactly, by Dijkstra
-            from credtorch.planning.shortest_path import dijkstra_cost_to_go
-
             c2 = todo.any(0)
             sub2 = _weight_columns(sub, c2)
             Ds[:, c2] = torch.where(todo[:, c2].unsqueeze(-1), dijkstra_cost_to_go(sub2, todo[:, c2]), Ds[:, c2])
@@ -273,7 +264,7 @@ def _cycling(problem: Problem, D: Tensor) -> Tensor:
     The route is walked with :meth:`LearnedPolicy.act` (its moves, ties included), all ``E * B`` routes in
     step: a deterministic route that enters a state twice circles forever, so each walk stops at the goal
     or at its first revisit, within ``S`` moves. A walk costs its route's length in small steps, where
-    following every state's pointer by doubling (:func:`_along`) costs ``log2 S`` passes over all states:
+    following every state's pointer by doubling (:func:`along`) costs ``log2 S`` passes over all states:
     on a 256 x 256 grid 0.02 s against 1.2 s for 100 weights."""
     E, B, S, _ = problem.cost.shape
     policy = LearnedPolicy(problem, D)
@@ -330,112 +321,11 @@ class CheckStats:
                 "max_updates": max(self.updates) if self.updates else 0, "dijkstra": self.dijkstra}
 
 
-def _successors(problem: Problem, actions: Tensor) -> Tensor:
-    """Where the deterministic policy ``actions`` ``[E, B, S]`` moves from each state, the goal absorbing.
-    Shape ``[E, B, S]`` long."""
-    E, B, S, A = problem.cost.shape
-    nxt_all = problem.batch.next_state.unsqueeze(1).expand(E, B, S, A)
-    ptr = nxt_all.gather(3, actions.unsqueeze(-1)).squeeze(-1).clone()
-    ptr[torch.arange(E), :, problem.batch.goal] = problem.batch.goal.view(E, 1)
-    return ptr
-
-
-def _along(ptr: Tensor, acc: Tensor | None, op) -> tuple[Tensor, Tensor | None]:
-    """Pointer doubling: ``acc`` ``[E, B, S]`` (or ``[E, B, S, D]``, a vector per state) combined by ``op``
-    over the first ``2^k >= 2 S`` moves of the policy whose successors are ``ptr`` ``[E, B, S]``, and where
-    those moves end. After round ``k``, ``acc`` covers the first ``2^k`` moves; the goal is absorbing, so
-    its own ``acc`` must be the identity of ``op``. ``acc=None``: only where the moves end."""
-    S = ptr.shape[2]
-    for _ in range(max(1, math.ceil(math.log2(max(S, 2)))) + 1):
-        if acc is not None:
-            idx = ptr if acc.dim() == 3 else ptr.unsqueeze(-1).expand_as(acc)
-            acc = op(acc, acc.gather(2, idx))
-        ptr = ptr.gather(2, ptr)
-    return ptr, acc
-
-
-def evaluate_policy(problem: Problem, actions: Tensor) -> Tensor:
-    """``D_pi(s)``: the exact cost of following the deterministic policy ``actions`` ``[E, B, S]`` from every
-    state to the goal, ``inf`` where it never arrives (a cycle, an invalid action, padding), by pointer
-    doubling (:func:`_along`). Shape ``[E, B, S]`` float64."""
-    E = problem.cost.shape[0]
-    acc = problem.cost.gather(3, actions.unsqueeze(-1)).squeeze(-1).clone()
-    acc[torch.arange(E), :, problem.batch.goal] = 0.0
-    ptr, acc = _along(_successors(problem, actions), acc, torch.add)
-    return torch.where(ptr == problem.batch.goal.view(E, 1, 1), acc, float("inf"))
-
-
-def exact_cost_to_go(problem: Problem, D0: Tensor, max_updates: int | None = None) -> tuple[Tensor | None, int]:
-    """``D*`` from a cost-to-go ``D0 >= D*`` with ``T D0 <= D0`` (a policy's cost): ``D <- min(D, T D)``
-    until no state improves by more than ``eps = TIE_RTOL[float64] * B / S`` (module docstring). Returns
-    ``(D, number of updates)``; ``(None, max_updates)`` when ``max_updates`` updates have not settled it.
-
-    Why a tolerance and not exact equality: summing a route's costs in another order moves the last bits,
-    and such one-ulp decreases ripple along routes for as many updates as a route has moves. Stopped with
-    ``D - T D <= eps`` everywhere, summing along an optimal route from ``s`` gives ``D*(s) <= D(s) <= D*(s)
-    + S eps = D*(s) + TIE_RTOL * B``: exact up to value iteration's own tie tolerance."""
-    E, B, S, _ = problem.cost.shape
-    eps = (TIE_RTOL[torch.float64] * problem.batch.goal_bonus / S).view(E, 1, 1)
-    # two tables used in turn (``D0`` itself is only read), a difference table and a flag table, written in
-    # place: the same operations as allocating them for every update, without the first touch of each
-    D, new, diff = D0, torch.empty_like(D0), torch.empty_like(D0)
-    flag = torch.empty(D0.shape, dtype=torch.bool)
-    for k in range(1, S + 2):
-        if max_updates is not None and k > max_updates:
-            return None, max_updates
-        torch.minimum(D, problem.bellman(D, out=new), out=new)
-        # D - new: inf where a state first reaches the goal, nan (not > eps) where neither does
-        if not bool(torch.gt(torch.sub(D, new, out=diff), eps, out=flag).any()):
-            return new, k
-        D, new = new, (torch.empty_like(D0) if D is D0 else D)
-    raise RuntimeError("Bellman updates did not settle within S + 1 sweeps")  # impossible: positive costs
-
-
-#: how :class:`CheckedPolicy` chooses among optimal actions: ``"exact"``, value iteration's rule (the
-#: lowest index), so its routes are exact value iteration's; ``"learned"``, the learned action where it is
-#: optimal (else the lowest index)
-CHECKED_TIES: tuple[str, ...] = ("exact", "learned")
-
-
-def _check_ties(ties: str) -> str:
-    if ties not in CHECKED_TIES:
-        raise ValueError(f"ties must be one of {CHECKED_TIES}, got {ties!r}")
-    return ties
-
-
-class CheckedPolicy(Policy):
-    """Greedy in the exact ``cost + D*(next)``; among the optimal actions (within ``tie_tolerance(tie_dtype)
-    * B`` of the best, value iteration's band for that dtype) the lowest index (``ties="exact"``) or the
-    learned one where it is optimal (``ties="learned"``, else the lowest index). ``D`` ``[E, B, S]`` exact,
-    ``learned`` ``[E, B, S]`` the learned actions."""
-
-    def __init__(self, problem: Problem, D: Tensor, learned: Tensor | None, ties: str = "exact",
-                 tie_dtype: torch.dtype = torch.float64) -> None:
-        _check_ties(ties)
-        self.problem, self.D, self.learned = problem, D, learned
-        self.batch, self.weights = problem.batch, problem.weights
-        E = problem.cost.shape[0]
-        total = _move_totals(problem, D)  # [E, B, S, A]
-        tol = (tie_tolerance(tie_dtype) * self.batch.goal_bonus).view(E, 1, 1, 1)
-        optimal = total <= total.amin(-1, keepdim=True) + tol
-        lowest = optimal.to(torch.int8).argmax(-1)
-        if ties == "exact":
-            #: the action of every state, ``[E, B, S]``: the policy is a table, so ``act`` is a lookup
-            self.actions = lowest
-        else:
-            keep = optimal.gather(3, learned.unsqueeze(-1)).squeeze(-1)
-            self.actions = torch.where(keep, learned, lowest)
-
-    def act(self, states: Tensor, steps_left: Tensor) -> Tensor:
-        E, B = states.shape
-        return self.actions[torch.arange(E).view(E, 1), torch.arange(B).view(1, B), states]
-
-
 class CheckedPlanner(Planner):
     """The learned planner made exact: its policy warm-starts exact Bellman updates (module docstring)."""
 
     def __init__(self, learned: LearnedPlanner, ties: str = "exact", tie_dtype: torch.dtype = torch.float64) -> None:
-        self.learned, self.ties, self.tie_dtype = learned, _check_ties(ties), tie_dtype
+        self.learned, self.ties, self.tie_dtype = learned, check_ties(ties), tie_dtype
         self.stats = CheckStats()
 
     #: Bellman updates from the learned policy's cost before the plan call is solved by Dijkstra instead
@@ -449,8 +339,6 @@ class CheckedPlanner(Planner):
         D_pi = evaluate_policy(problem, learned_actions)
         D, updates = exact_cost_to_go(problem, D_pi, self.EXACT_AFTER)
         if D is None:  # not settled: solved from scratch (module docstring)
-            from credtorch.planning.shortest_path import dijkstra_cost_to_go
-
             D = dijkstra_cost_to_go(problem)
             self.stats.dijkstra += 1
         checked = CheckedPolicy(problem, D, learned_actions, self.ties, self.tie_dtype)
@@ -460,7 +348,7 @@ class CheckedPlanner(Planner):
         ar_e, start = torch.arange(E), problem.batch.start
         other = checked.actions != learned_actions
         other[ar_e, :, problem.batch.goal] = False
-        _, met = _along(_successors(problem, checked.actions), other, torch.logical_or)
+        _, met = along(successors(problem, checked.actions), other, torch.logical_or)
         differs = met[ar_e, :, start]  # [E, B]
         # a deterministic route that never arrives is one that cycles: exactly the invalid learned routes
         invalid = torch.isinf(D_pi[ar_e, :, start])
@@ -473,42 +361,3 @@ class CheckedPlanner(Planner):
         return checked
 
 
-def load_planner(path: str | Path | None = None, domain: str | None = None, *, checked: bool = False,
-                 lookahead: int | None = None, tie_dtype: torch.dtype = torch.float64) -> Planner:
-    """A ready :class:`Planner` from a meta-policy checkpoint directory (``config.json`` + ``model.pt``,
-    read with ``weights_only=True``): ``path``, or the shipped ``checkpoints/meta_policy/<domain>``.
-    ``checked`` wraps it in a :class:`CheckedPlanner` (with ``tie_dtype``'s tie band); ``lookahead`` defaults to the checkpoint's
-    ``planner.lookahead`` (0 when absent); loop repair is on unless the checkpoint's ``planner.repair`` is
-    false."""
-    if path is None:
-        if domain is None:
-            raise ValueError("give a checkpoint path or a domain")
-        path = DEFAULT_CHECKPOINTS / domain
-    net, meta = load_meta_policy(path)
-    k = int(meta.get("planner", {}).get("lookahead", 0)) if lookahead is None else lookahead
-    planner = LearnedPlanner(net, lookahead=k, config=meta, repair=bool(meta.get("planner", {}).get("repair", True)))
-    return CheckedPlanner(planner, tie_dtype=tie_dtype) if checked else planner
-
-
-#: ``--planner`` choices: exact value iteration, the shipped meta-policy, the meta-policy made exact
-#: (:class:`CheckedPlanner`), or exact shortest paths by Dijkstra
-#: (:class:`~credtorch.planning.shortest_path.ShortestPathPlanner`, route-cost only: the fast exact planner).
-PLANNERS: tuple[str, ...] = ("exact", "learned", "checked", "dijkstra")
-
-
-def make_planner(name: str, domain: str, dtype: torch.dtype = torch.float32) -> Planner:
-    """The planner called ``name`` (:data:`PLANNERS`) for ``domain``; the learned ones load the shipped
-    checkpoint ``checkpoints/meta_policy/<domain>`` (a :class:`CredError` when it is missing). The checked
-    one and Dijkstra take ``ValueIteration(dtype)``'s tie band (float32's by default, as ``"exact"``), so that
-    they choose among optimal actions as the exact planner they stand in for does."""
-    from credtorch.errors import CredError
-
-    if name == "exact":
-        return ValueIteration(dtype)
-    if name == "dijkstra":
-        from credtorch.planning.shortest_path import ShortestPathPlanner
-
-        return ShortestPathPlanner(dtype)
-    if name not in PLANNERS:
-        raise CredError(f"unknown planner {name!r} (choose from {', '.join(PLANNERS)})")
-    return load_planner(domain=domain, checked=name == "checked", tie_dtype=dtype)
