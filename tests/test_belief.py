@@ -8,6 +8,8 @@ import torch
 from credtorch.belief import (AdaptiveMetropolisConfig, Belief, BoltzmannLikelihood, adaptive_metropolis,
                               effective_sample_size, sample_unit_ball)
 
+pytestmark = pytest.mark.numerics  # results could turn on the CPU's kernels
+
 
 def grid_posterior(psi, answers, likelihood, k=401):
     axis = torch.linspace(-1, 1, k, dtype=torch.float64)

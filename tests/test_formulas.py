@@ -21,6 +21,8 @@ from credtorch.planning import ValueIteration, rollout
 from credtorch.queries import information_gain
 from tests.conftest import ball_weights
 
+pytestmark = pytest.mark.numerics  # results could turn on the CPU's kernels
+
 
 # -- the three policy metrics on a map small enough to solve by hand --------------------------------------
 def two_by_two() -> GridWorld:

@@ -2,10 +2,13 @@
 
 import math
 
+import pytest
 import torch
 
 from credtorch.belief import BoltzmannLikelihood, sample_unit_ball
 from credtorch.queries import best_pair, information_gain, pair_indices
+
+pytestmark = pytest.mark.numerics  # results could turn on the CPU's kernels
 
 
 def test_bounds_and_identical_trajectories():

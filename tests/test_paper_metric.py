@@ -11,6 +11,8 @@ import torch
 from credtorch.core.metrics import policy_metrics
 from credtorch.envs import GridWorld
 
+pytestmark = pytest.mark.numerics  # results could turn on the CPU's kernels
+
 TERRAIN = np.array([[0, 1, 2], [3, 2, 1], [0, 3, 0]])
 KAPPA = 1.05  # route-cost: a move onto terrain k costs 1.05 |one-hot| = 1.05, its reward is w_k
 

@@ -12,6 +12,8 @@ from credtorch.envs.mdp import MDPBatch
 from credtorch.planning import ValueIteration, rollout
 from tests.conftest import ball_weights
 
+pytestmark = pytest.mark.numerics  # results could turn on the CPU's kernels
+
 
 def brute_force_best(mdp, w):
     """The best return over every action sequence of at most ``horizon`` moves (the goal ends it), under

@@ -19,6 +19,8 @@ from credtorch.queries.design import EnvironmentDesign, EnvironmentDesignConfig,
 from credtorch.queries.mean_belief_policy import MeanBeliefPolicy
 from credtorch.queries.random_rollouts import RandomRollouts
 
+pytestmark = pytest.mark.numerics  # results could turn on the CPU's kernels
+
 
 def test_most_diverse_is_farthest_point_by_cosine():
     w = torch.tensor([[1.0, 0.0], [0.99, 0.1], [0.0, 1.0], [-1.0, 0.0], [0.7, 0.7]], dtype=torch.float64)

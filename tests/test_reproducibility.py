@@ -12,6 +12,8 @@ import sys
 
 import pytest
 
+pytestmark = pytest.mark.numerics  # results could turn on the CPU's kernels
+
 
 def _run(tmp_path, name, env_extra, train_map, weights, test_map):
     out = tmp_path / name

@@ -17,6 +17,8 @@ from credtorch.planning.base import route_returns
 from credtorch.planning.problem import Problem
 from credtorch.planning.shortest_path import ShortestPathPlanner, dijkstra_cost_to_go
 
+pytestmark = pytest.mark.numerics  # results could turn on the CPU's kernels
+
 
 def _weights(mdp, n=12, seed=0):
     return sample_unit_ball(n, mdp.feature_dim, torch.Generator().manual_seed(seed))

@@ -44,6 +44,7 @@ def _brute_force_route_features(mdp, w: torch.Tensor) -> np.ndarray:
     return best
 
 
+@pytest.mark.numerics
 def test_training_targets_are_the_exact_optimal_routes():
     space = design_space("street")
     data = route_feature_data(space, 6, 4, torch.Generator().manual_seed(3))
@@ -65,6 +66,7 @@ def _tiny_net(d: int, D: int, seed: int = 0) -> RouteFeatureSurrogate:
     return net.eval()
 
 
+@pytest.mark.numerics
 def test_surrogate_gain_is_the_best_pair_gain_of_the_predicted_features():
     net = _tiny_net(36, 3)
     space = design_space("street")
@@ -87,6 +89,7 @@ def test_surrogate_gain_is_the_best_pair_gain_of_the_predicted_features():
     assert uu.grad is not None and torch.isfinite(uu.grad).all() and uu.grad.abs().sum() > 0
 
 
+@pytest.mark.numerics
 def test_surrogate_design_returns_an_exact_query_and_is_reproducible():
     space = design_space("street")
     net = _tiny_net(36, 3)
@@ -137,6 +140,7 @@ def test_checkpoint_round_trip_and_refusals(tmp_path):
         load_surrogate(bad)
 
 
+@pytest.mark.slow  # a quality check of the shipped networks
 @pytest.mark.parametrize("domain", ["street", "gridworld"])
 def test_shipped_surrogate_loads_and_is_accurate_on_fresh_environments(domain):
     space = design_space(domain)

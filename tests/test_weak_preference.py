@@ -13,6 +13,8 @@ from credtorch.core.types import Answer, Query, Trajectory
 from credtorch.core.users import SimulatedUser, with_equal_band
 from credtorch.errors import CredError
 
+pytestmark = pytest.mark.numerics  # results could turn on the CPU's kernels
+
 
 def _sigmoid(x: float) -> float:
     return 1.0 / (1.0 + math.exp(-x))
