@@ -17,7 +17,8 @@ import pytest
 import torch
 
 from credtorch.apps import cli
-from credtorch.apps.session import HELP, Session, SessionConfig, StaleQuery, route_text
+from credtorch.apps.ask import HELP
+from credtorch.apps.session import Session, SessionConfig, StaleQuery, route_text
 
 GRID = SessionConfig("arid_highlands", "mbp", seed=0, rounds=4)
 

@@ -830,7 +830,7 @@ def build_parser() -> argparse.ArgumentParser:
 #: the top-level subparsers and ``groups["maps"]`` those of ``cred maps``; it adds parsers (their class is
 #: :class:`_Parser`) whose ``func`` default runs the command and returns the exit status.
 COMMAND_MODULES: tuple[str, ...] = (
-    "credtorch.apps.session",       # cred ask
+    "credtorch.apps.ask",           # cred ask
     "credtorch.apps.serve",         # cred serve
     "credtorch.apps.maps_build",    # cred maps build
     "credtorch.apps.reward",        # cred export
