@@ -1,6 +1,6 @@
 """``cred serve``: a person answers preference queries in a local web page.
 
-The page (``credtorch/web/``: ``index.html``, ``app.js``, ``style.css``; plain HTML and JavaScript, no build
+The page (``credtorch/apps/web/``: ``index.html``, ``app.js``, ``style.css``; plain HTML and JavaScript, no build
 step) shows the two routes of the current question as a picture (the session's ``query_NNN.png``,
 :meth:`credtorch.apps.session.Session.save_picture`) and as text (features with names and units), buttons
 "route A" / "about equal" / "route B" / "undo", the round, and the learned weights with their spread.
