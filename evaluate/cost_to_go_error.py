@@ -5,7 +5,7 @@
 The network's ``D`` (lookahead 0: :func:`credtorch.nn.meta_policy.cost_to_go`) against Dijkstra's ``D*``
 (:func:`credtorch.planning.shortest_path.dijkstra_cost_to_go`) on the grids of ``evaluate/meta_policy.py``'s
 ``held_out`` group with sides of at least ``--min-side`` and of its ``larger`` group, ``--weights`` unit-ball
-weights per map: per band of fewest moves to the goal (``evaluate/meta_policy.HOP_BANDS``), the median over
+weights per map: per band of fewest moves to the goal (:data:`credtorch.study.meta_policy_maps.HOP_BANDS`), the median over
 (weight, state) pairs of the relative error ``|D - D*| / D*`` and of the absolute one in mean move costs,
 ``|D - D*| / cbar``. A greedy action compares neighbouring cells' cost-to-go, which differ by about one
 move cost, so the second is the one that decides actions (``results/meta_policy/by_hops/README.md``).
@@ -14,7 +14,6 @@ move cost, so the second is the one that decides actions (``results/meta_policy/
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 from pathlib import Path
 
@@ -26,23 +25,19 @@ from credtorch.learned.registry import load_planner
 from credtorch.nn.meta_policy import cost_to_go
 from credtorch.planning.problem import Problem
 from credtorch.planning.shortest_path import dijkstra_cost_to_go
-
-_spec = importlib.util.spec_from_file_location("evaluate_meta_policy", Path(__file__).with_name("meta_policy.py"))
-ev = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(ev)
-
+from credtorch.study.meta_policy_maps import HOP_BANDS, band_names, hop_bands, maps_of
 
 def errors_by_band(net: torch.nn.Module, maps: list, weights: list[torch.Tensor]) -> dict[str, dict]:
     """``{band: {"relative": median |D - D*| / D*, "move_costs": median |D - D*| / cbar, "pairs": n}}`` over
     every map's (weight, state) pairs in the band (``None`` medians where it has none)."""
-    rel: dict[int, list] = {j: [] for j in range(len(ev.HOP_BANDS))}
-    ab: dict[int, list] = {j: [] for j in range(len(ev.HOP_BANDS))}
+    rel: dict[int, list] = {j: [] for j in range(len(HOP_BANDS))}
+    ab: dict[int, list] = {j: [] for j in range(len(HOP_BANDS))}
     for m, w in zip(maps, weights):
         p = Problem.of(MDPBatch.of(m), w)
         with torch.no_grad():
             D = cost_to_go(net, p)[0].double()
         exact = dijkstra_cost_to_go(p)[0]
-        band = ev.hop_bands(p.hops[0])
+        band = hop_bands(p.hops[0])
         err = (D - exact).abs()
         for j in rel:
             sel = band == j
@@ -54,7 +49,7 @@ def errors_by_band(net: torch.nn.Module, maps: list, weights: list[torch.Tensor]
         return float(torch.cat(xs).median()) if xs else None
 
     return {name: {"relative": median(rel[j]), "move_costs": median(ab[j]),
-                   "pairs": int(sum(len(x) for x in rel[j]))} for j, name in enumerate(ev._band_names())}
+                   "pairs": int(sum(len(x) for x in rel[j]))} for j, name in enumerate(band_names())}
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -70,7 +65,7 @@ def main(argv: list[str] | None = None) -> dict:
         p.error("--held-out, --larger and --weights must be at least 1")
     torch.set_num_threads(1)
     planner = load_planner(a.checkpoint) if a.checkpoint else load_planner(domain="gridworld")
-    groups = ev.maps_of("gridworld", a.held_out, larger=a.larger)
+    groups = maps_of("gridworld", a.held_out, larger=a.larger)
     out = {"checkpoint": str(a.checkpoint or "checkpoints/meta_policy/gridworld"), "weights_per_map": a.weights}
     for g in ("held_out", "larger"):
         maps = [m for m in groups[g] if g == "larger" or m.meta["shape"][0] >= a.min_side]

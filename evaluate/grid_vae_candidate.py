@@ -9,7 +9,7 @@ neither saw in training when both were trained with ``--seed 0``):
 
 * **reconstruction**: per-cell accuracy of ``argmax decode(mu(x))``, and each terrain's recall (share of
   its cells reconstructed as it) and precision;
-* **design**: :func:`grid_screen.screen` with the ``vae`` space decoded by each checkpoint: CR's
+* **design**: :func:`credtorch.study.grid_screen.screen` with the ``vae`` space decoded by each checkpoint: CR's
   counterfactual weights planned exactly in ``--maps`` uniform points of the latent box, at the beliefs
   of the first ``--users`` users of the tuning seed 7 after 3 and 10 random answers; the best pair's
   information gain over the maps, beside RR's query on the training map.
@@ -21,7 +21,6 @@ does not say that. Writes ``<out>/report.json`` and ``report.md``.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import sys
 from pathlib import Path
@@ -29,14 +28,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from credtorch.study.grid_screen import screen
+
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _screen_module():
-    spec = importlib.util.spec_from_file_location("grid_screen", ROOT / "evaluate" / "grid_screen.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def held_out_maps(n: int = 2000, seed: int = 0) -> torch.Tensor:
@@ -105,7 +99,6 @@ def main(argv=None) -> None:
     except CredError as e:
         print(f"grid_vae_candidate: {e}", file=sys.stderr)
         raise SystemExit(2)
-    screen = _screen_module().screen
     maps = held_out_maps()
     res = {"users": a.users, "maps": a.maps, "seed": a.seed, "answers": [3, 10], "checkpoints": {}}
     for name, (path, vae) in vaes.items():

@@ -48,19 +48,17 @@ import numpy as np
 import torch
 
 from credtorch.belief.belief import sample_unit_ball
-from credtorch.envs import load_mdp
 from credtorch.learned.planners import CheckedPlanner, LearnedPlanner, route_is_simple
 from credtorch.learned.registry import load_planner
 from credtorch.nn.meta_policy import DEFAULT_CHECKPOINTS
-from credtorch.nn.meta_policy_data import GRID_SIZES, random_grid, random_street
 from credtorch.planning import ValueIteration, rollout
 from credtorch.planning.base import route_returns
 from credtorch.planning.value_iteration import TIE_RTOL
-from credtorch.queries.methods import DEFAULT_TEST_MAPS
 from credtorch.study.allocator import keep_freed_memory
-from credtorch.study.bench_scaling import grid_maps, optimal_actions, street_maps
+from credtorch.study.bench_scaling import optimal_actions
+from credtorch.study.meta_policy_maps import (HELD_OUT_SEED, HOP_BANDS, LARGER_SIDES, band_names, hop_bands,
+                                             maps_of)
 
-HELD_OUT_SEED = 987_654  # no training run draws from it
 LOOKAHEADS = (0, 1, 2, 4, 8, 16, 32)
 
 
@@ -76,10 +74,6 @@ class HopHeuristic(torch.nn.Module):
 
     def forward(self, problem) -> torch.Tensor:  # [E, B, S]
         return torch.ones_like(problem.scale)
-
-
-#: sides of the ``larger`` group's generated grids: beyond the training maps' (8-64)
-LARGER_SIDES = (80, 96, 112, 128)
 
 
 class CoarseHeuristic(torch.nn.Module):
@@ -108,22 +102,6 @@ BASELINES = (("heuristic_by_lookahead", lambda c: HopHeuristic(c), lambda c: Tru
               "the coarse value iteration the network reads, `rho = rho_c` (`coarse_ratio`)"))
 
 
-def maps_of(domain: str, held_out: int, larger: int = 0) -> dict[str, list]:
-    rng = np.random.default_rng(HELD_OUT_SEED)
-    groups = {"test": [load_mdp(n) for n in DEFAULT_TEST_MAPS[domain]]}
-    if domain == "gridworld":
-        groups["held_out"] = [random_grid(rng, int(rng.choice(GRID_SIZES)), f"held{i}") for i in range(held_out)]
-        groups["other_sizes"] = grid_maps((96, 128), seed=HELD_OUT_SEED)
-        if larger:  # their own map stream, so that their count moves no other group's maps
-            big = np.random.default_rng(HELD_OUT_SEED + 1)
-            groups["larger"] = [random_grid(big, LARGER_SIDES[i % len(LARGER_SIDES)], f"larger{i}")
-                                for i in range(larger)]
-    else:
-        groups["held_out"] = [random_street(rng, f"held{i}") for i in range(held_out)]
-        groups["other_sizes"] = [load_mdp("san_francisco")] + street_maps((900.0,))
-    return groups
-
-
 def score(planner: LearnedPlanner, mdp, w: torch.Tensor) -> dict:
     """The per-map numbers of the module docstring for one learned planner."""
     exact = ValueIteration(torch.float64).plan(mdp, w)
@@ -148,22 +126,6 @@ def score(planner: LearnedPlanner, mdp, w: torch.Tensor) -> dict:
             "routes": int(w.shape[0])}
 
 
-#: agreement by the fewest moves to the goal: band ``j`` holds the states with ``HOP_BANDS[j] < hops <=
-#: HOP_BANDS[j + 1]`` (the last band: above its bound)
-HOP_BANDS: tuple[int, ...] = (0, 16, 32, 64, 128)
-
-
-def hop_bands(hops: torch.Tensor) -> torch.Tensor:
-    """Each state's band of :data:`HOP_BANDS` (``[S]`` long), ``-1`` for the goal and the states that cannot
-    reach it (``hops <= 0``), which no band counts."""
-    band = torch.bucketize(hops, torch.tensor(HOP_BANDS[1:]), right=False)  # HOP_BANDS[j] < hops <= [j + 1]
-    return torch.where(hops > 0, band, -1)
-
-
-def _band_names() -> list[str]:
-    return [f"{lo + 1}-{hi}" for lo, hi in zip(HOP_BANDS, HOP_BANDS[1:])] + [f">{HOP_BANDS[-1]}"]
-
-
 #: the groups whose maps are a random sample (generated): their agreement interval resamples the maps too
 SAMPLED_GROUPS = ("held_out", "larger")
 
@@ -186,7 +148,7 @@ def summarize(rows: list[dict], sampled_maps: bool = False) -> dict:
             "optimal": float(np.average([r["optimal"] for r in rows], weights=[r["routes"] for r in rows])),
             "invalid": float(np.average([r["invalid"] for r in rows], weights=[r["routes"] for r in rows])),
             "agreement_by_hops": {name: (good / n if n else None) for name, (good, n) in
-                                  zip(_band_names(), np.sum([r["by_hops"] for r in rows], 0).tolist())}}
+                                  zip(band_names(), np.sum([r["by_hops"] for r in rows], 0).tolist())}}
 
 
 def checked(base: LearnedPlanner, maps: list, weights: list[torch.Tensor]) -> dict:
