@@ -62,11 +62,6 @@
     questions (``results/meta_policy/checked_vs_exact.md``). A *fallback* is a route from the start that
     differs from the learned planner's. :attr:`CheckedPlanner.stats`
     counts routes, fallbacks, learned routes that never arrive or revisit a state, the updates used and the plan calls solved by Dijkstra.
-    A cheaper *certificate* was tried first: from the learned ``D``, ``h = (1 - lambda) D`` with
-    ``lambda = delta / (delta + c_min)`` (``delta`` the largest Bellman violation, ``c_min`` the smallest
-    move cost) is a proven lower bound on ``D*``, so a route within a tolerance of ``h(start)`` needs no
-    solve; but the networks' violations make ``lambda`` about 0.45 on grids and 0.99 on street maps
-    (``h`` is half, or a hundredth, of ``D*``), so it never certified a route and was removed.
 """
 
 from __future__ import annotations
@@ -90,15 +85,10 @@ from credtorch.planning.value_iteration import TIE_RTOL, greedy_actions
 
 
 #: Recorded in a ``--planner learned`` run's network fingerprints (:func:`credtorch.queries.methods.network_fingerprints`):
-#: bump it when the learned planner's routes change without a checkpoint change. 2: loop repair. 3: the grid
-#: U-Net in the channels-last layout (float32 rounding of its output, so routes at near-ties may change). 4: the
-#: grid U-Net's smaller chunks of weights (``GridMetaPolicy.CHUNK_CELLS``; float32 rounding again, on maps over
-#: about 1,300 cells with 100 weights), and loop repair's exact solve by Dijkstra after at most
-#: ``REPAIR_EXACT_AFTER`` updates (was: after the map's most hops, from above).
+#: bumped when the learned planner's routes change without a checkpoint change (what each version changed:
+#: CHANGELOG.md).
 LEARNED_PLANNER_VERSION = "4-chunks-dijkstra-repair"
-#: The same for ``--planner checked``. 2: value iteration's tie rule among optimal actions (before: the
-#: learned action's).
-#: 3: Dijkstra's solve where 32 warm-started updates have not settled (before: updates until settled).
+#: The same for ``--planner checked``.
 CHECKED_PLANNER_VERSION = "3-dijkstra-after-32"
 
 

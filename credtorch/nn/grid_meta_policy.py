@@ -34,7 +34,7 @@ def coarse_cost_to_go(problem: "Problem", e: int, block: int) -> tuple[Tensor, T
     ``block * (m_b + m_b') / 2`` (about ``block`` cells, half in each). ``D_c`` is that coarse graph's exact
     cost-to-go to the goal's block, float64, by Dijkstra's algorithm
     (:func:`~credtorch.planning.shortest_path.distances_to`: the same bits as Bellman-Ford run until nothing
-    changes, which it replaced; 100 weights on a 256 x 256 map with blocks of 4: 0.33 s -> 0.21 s)."""
+    changes)."""
     m = problem.batch.mdps[e]
     H, W = m.meta["shape"]
     f = int(block)
@@ -111,10 +111,8 @@ class GridMetaPolicy(nn.Module):
     #: ``residual``: hops beyond this count as far (the channel ``min(hops, NEAR) / NEAR``)
     NEAR = 16
 
-    #: At most this many cells (weights x cells per map) go through the network at once (at least one image).
-    #: Smaller chunks are faster on big maps, as their activations stay in cache (one thread, AMD EPYC, 100
-    #: weights: 256 x 256 11.7 s at 2^20 cells, 6.0 s at 2^17; 128 x 128 2.0 s -> 1.5 s); training batches
-    #: (at most 8 weights of a 64 x 64 map) fit in one chunk either way.
+    #: At most this many cells (weights x cells per map) go through the network at once (at least one image):
+    #: smaller chunks are faster on big maps, as their activations stay in cache (docs/speed.md).
     CHUNK_CELLS = 1 << 17
 
     def __init__(self, config: MetaPolicyConfig) -> None:
@@ -154,8 +152,8 @@ class GridMetaPolicy(nn.Module):
 
     def for_inference(self) -> "GridMetaPolicy":
         """This network in eval mode and the channels-last layout (parameters and inputs), in place: the same
-        values up to float32 rounding, about 1.5x faster on CPU (one thread, AMD EPYC: 100 weights on 128 x 128,
-        5.8 s -> 3.1 s). The planners use it; training keeps the default layout."""
+        values up to float32 rounding, about 1.5x faster on CPU (docs/speed.md). The planners use it; training
+        keeps the default layout."""
         self.to(memory_format=torch.channels_last)
         self.channels_last = True
         return self.eval()
