@@ -12,6 +12,7 @@ from credtorch.nn.meta_policy import build_meta_policy, save_meta_policy
 from credtorch.nn.meta_policy_data import random_grid
 from credtorch.planning import ValueIteration
 from credtorch.planning.problem import Problem
+from credtorch.study.meta_policy_maps import HOP_BANDS, maps_of
 
 from tests.conftest import load_script
 from tests.meta_policy_helpers import tiny_net, unit_weights
@@ -51,12 +52,12 @@ def test_the_quality_reports_agreement_by_distance_counts_each_state_in_its_band
     planner = LearnedPlanner(tiny_net("gridworld", mdp.feature_names, seed=2), lookahead=3, repair=False)
     got = ev.score(planner, mdp, w)["by_hops"]
     ok, hops = optimal_actions(planner.plan(mdp, w), ValueIteration(torch.float64).plan(mdp, w))
-    want = [[0, 0] for _ in ev.HOP_BANDS]
+    want = [[0, 0] for _ in HOP_BANDS]
     for s in range(mdp.num_states):
         h = int(hops[s])
         if h <= 0:
             continue
-        j = max(i for i, lo in enumerate(ev.HOP_BANDS) if h > lo)
+        j = max(i for i, lo in enumerate(HOP_BANDS) if h > lo)
         want[j][0] += int(ok[:, s].sum())
         want[j][1] += 3
     assert got == want and want[3][1] > 0 and want[4][1] == 0
@@ -77,9 +78,9 @@ def test_the_quality_report_scores_a_coarse_network_against_the_coarse_value_ite
     mdp = random_grid(np.random.default_rng(5), 13)
     prob = Problem.of(MDPBatch.of(mdp), unit_weights(mdp, n=3))
     assert torch.equal(ev.CoarseHeuristic(net.config, 4)(prob)[0], coarse_ratio(prob, 0, 4).flatten(1))
-    maps = ev.maps_of("gridworld", 2, larger=5)
+    maps = maps_of("gridworld", 2, larger=5)
     assert [m.meta["shape"][0] for m in maps["larger"]] == [80, 96, 112, 128, 80]
-    assert [m.name for m in ev.maps_of("gridworld", 2)["held_out"]] == [m.name for m in maps["held_out"]]
+    assert [m.name for m in maps_of("gridworld", 2)["held_out"]] == [m.name for m in maps["held_out"]]
     res = ev.main(["--checkpoint", str(tmp_path / "c"), "--held-out", "1", "--weights", "1", "--test-weights", "1",
                    "--larger", "1", "--lookaheads", "0", "--threads", "1", "--out", str(tmp_path / "ev")])
     groups = res["gridworld"]["groups"]
