@@ -21,7 +21,9 @@ exits with status 2. Nothing here writes.
 from __future__ import annotations
 
 import json
+import os
 import re
+import threading
 import warnings
 import zipfile
 from pathlib import Path
@@ -307,3 +309,62 @@ def state_sha256(module: torch.nn.Module) -> str:
         h.update(k.encode())
         h.update(v.detach().cpu().contiguous().numpy().tobytes())
     return h.hexdigest()
+
+
+_UMASK_LOCK = threading.Lock()
+
+
+def current_umask() -> int:
+    """The process's umask, read without changing it where the platform tells (``Umask:`` of
+    ``/proc/self/status`` on Linux); elsewhere set and restored at once under a lock (``os.umask`` can only
+    be read by setting it)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    with _UMASK_LOCK:
+        mask = os.umask(0o077)
+        os.umask(mask)
+    return mask
+
+
+def write_atomic(path, text: str | bytes) -> None:
+    """``text`` (UTF-8) or bytes to ``path`` so that a crash at any moment leaves the old file or the new one, never half of
+    one: a temporary file in the same folder, flushed and fsynced, then ``os.replace``. The file gets the mode
+    ``open()`` would give a new one (``0o666`` less the umask), not ``mkstemp``'s ``0o600``."""
+    import tempfile
+
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") if isinstance(text, bytes) else os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~current_umask())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    fsync_folder(path.parent)  # the rename itself survives a power cut once the folder is synced
+
+
+def fsync_folder(folder) -> None:
+    """fsync a folder, so that a rename or a new file in it survives a power cut (a no-op where the
+    platform cannot open folders)."""
+    try:
+        dfd = os.open(folder, os.O_RDONLY)
+    except OSError:  # pragma: no cover - not on every platform
+        return
+    try:
+        os.fsync(dfd)
+    except OSError:  # pragma: no cover
+        pass
+    finally:
+        os.close(dfd)

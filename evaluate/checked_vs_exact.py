@@ -10,7 +10,7 @@
 The same users (same seed: the same ground-truth weights and answer streams) run once with each planner.
 The exact reference must hold the same methods as the checked run was made with: ``results/cred_surrogate``
 (CRED with the surrogate design, the other methods as in ``results/route_cost``).
-The checked planner's routes are exact-optimal (:class:`credtorch.planning.learned.CheckedPlanner`), and
+The checked planner's routes are exact-optimal (:class:`credtorch.learned.planners.CheckedPlanner`), and
 among tied routes it takes value iteration's, with the float32 tie band ``--planner exact`` uses; float32
 rounding at the band's edge can still send a run elsewhere, so queries, answers and beliefs may differ
 from the exact run's, and the question is whether the final metrics do. For
@@ -29,8 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from credtorch import stats
-from credtorch.report import METRICS, final_iteration, method_name, methods
+from credtorch.study import stats
+from credtorch.study.report import METRICS, final_iteration, method_name, methods
 
 
 def compare(exact: dict, checked: dict) -> list[dict]:
@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> dict:
              "Same seed, same users; test maps at the last iteration; paired over users: mean difference "
              "checked − exact [95 % bootstrap CI], two-sided paired Wilcoxon, Holm over the rows of a domain.", ""]
     for domain, exact_path, checked_path in a.pair:
-        from credtorch.experiment import read_results
+        from credtorch.study.experiment import read_results
 
         rows = compare(read_results(exact_path), read_results(checked_path))
         out[domain] = rows

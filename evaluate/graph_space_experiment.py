@@ -52,11 +52,11 @@ def compare(raw: Path, graph: Path, out: Path) -> str:
     at the final iteration (a user's value: the mean over the test maps); two-sided paired Wilcoxon."""
     import numpy as np
 
-    from credtorch.report import final_iteration
-    from credtorch.stats import bootstrap_mean_ci, paired_wilcoxon, user_log_means, user_values
+    from credtorch.study.report import final_iteration
+    from credtorch.study.stats import bootstrap_mean_ci, paired_wilcoxon, user_log_means, user_values
 
     def per_user(path: Path) -> dict[str, list[float]]:
-        from credtorch.experiment import read_results
+        from credtorch.study.experiment import read_results
 
         res = read_results(path)
         out = {"info gain (it. 1-10)": user_log_means(res, "cred", "info_gain", range(1, 11))[1]}

@@ -28,7 +28,7 @@ with 1,000 evenly spaced belief samples in float32; for each ``L`` the ``--reche
 float64 with the methods' 5,000 samples (``InformationConfig``), and ``G(L)`` is the best of those.
 
 The beliefs are ``cred compare-queries``'s (each user's belief after 3 and 10 answered random queries on the
-training map, seed ``--seed``; the random queries are walks of :data:`credtorch.compare.BELIEF_HORIZON`), so
+training map, seed ``--seed``; the random queries are walks of :data:`credtorch.study.compare.BELIEF_HORIZON`), so
 RR's query (recomputed here under ``--horizon``, default ``2e``: walks of at most ``T`` = 56 moves on the
 15 x 15 maps, so ``G(T)`` bounds RR's query too) and CRED's (read from ``--compare``, by default the
 same-belief comparison ``results/fair/sensitivity/compare_gridworld_2e.json``, for the units ``[seed, user]``
@@ -48,13 +48,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from credtorch.compare import (BELIEF_HORIZON, ask, compare_seeds, paired_tests, query_seed, random_answer_beliefs,
-                               training_map)
-from credtorch.metrics import evenly_spaced
+from credtorch.core.metrics import evenly_spaced
+from credtorch.core.users import ground_truth_weights
 from credtorch.planning.horizon import DEFAULT_HORIZON, parse_horizon
+from credtorch.study.compare import (BELIEF_HORIZON, ask, compare_seeds, paired_tests, query_seed, random_answer_beliefs,
+                                     training_map)
 from credtorch.queries.base import InformationConfig
 from credtorch.queries.information import information_gain
-from credtorch.users import ground_truth_weights
 
 ROOT = Path(__file__).resolve().parents[1]
 SCREEN_SAMPLES = 1000

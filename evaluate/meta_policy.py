@@ -8,7 +8,7 @@ the checked planner does, on the bundled test maps, on held-out generated maps a
 For each map, ``--weights`` (default 10; ``--test-weights``, default 100, for the three bundled test maps, so
 that their small group's numbers are precise) weight vectors uniform in the unit ball (seeded, one stream per
 map group), and each lookahead ``k`` of the
-learned planner (``k`` exact Bellman updates after the network, :mod:`credtorch.planning.learned`), with loop
+learned planner (``k`` exact Bellman updates after the network, :mod:`credtorch.learned.planners`), with loop
 repair (the planner's default: extra Bellman updates where the route from the start would circle; the share
 of routes repaired and the updates they got) and without it (the network and the lookahead alone), and
 the same lookahead and repair from the hop heuristic instead of the network (:class:`HopHeuristic`, no
@@ -47,19 +47,18 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from credtorch.allocator import keep_freed_memory
 from credtorch.belief.belief import sample_unit_ball
-from credtorch.envs import load_mdp
-from credtorch.methods import DEFAULT_TEST_MAPS
+from credtorch.learned.planners import CheckedPlanner, LearnedPlanner, route_is_simple
+from credtorch.learned.registry import load_planner
 from credtorch.nn.meta_policy import DEFAULT_CHECKPOINTS
-from credtorch.nn.meta_policy_data import GRID_SIZES, random_grid, random_street
 from credtorch.planning import ValueIteration, rollout
 from credtorch.planning.base import route_returns
-from credtorch.planning.learned import CheckedPlanner, LearnedPlanner, load_planner, route_is_simple
 from credtorch.planning.value_iteration import TIE_RTOL
-from credtorch.bench_scaling import grid_maps, optimal_actions, street_maps
+from credtorch.study.allocator import keep_freed_memory
+from credtorch.study.bench_scaling import optimal_actions
+from credtorch.study.meta_policy_maps import (HELD_OUT_SEED, HOP_BANDS, LARGER_SIDES, band_names, hop_bands,
+                                             maps_of)
 
-HELD_OUT_SEED = 987_654  # no training run draws from it
 LOOKAHEADS = (0, 1, 2, 4, 8, 16, 32)
 
 
@@ -77,13 +76,9 @@ class HopHeuristic(torch.nn.Module):
         return torch.ones_like(problem.scale)
 
 
-#: sides of the ``larger`` group's generated grids: beyond the training maps' (8-64)
-LARGER_SIDES = (80, 96, 112, 128)
-
-
 class CoarseHeuristic(torch.nn.Module):
     """The second baseline without learning, for networks that read the coarse channel: ``rho = rho_c``, the
-    coarse map's cost-to-go ratio itself (:func:`credtorch.nn.meta_policy.coarse_ratio`, blocks of ``block``
+    coarse map's cost-to-go ratio itself (:func:`credtorch.nn.grid_meta_policy.coarse_ratio`, blocks of ``block``
     cells), with the same lookahead and loop repair: what the network adds to the coarse value iteration
     it reads."""
 
@@ -92,7 +87,7 @@ class CoarseHeuristic(torch.nn.Module):
         self.config, self.block = config, block
 
     def forward(self, problem) -> torch.Tensor:  # [E, B, S]
-        from credtorch.nn.meta_policy import coarse_ratio
+        from credtorch.nn.grid_meta_policy import coarse_ratio
 
         out = torch.ones_like(problem.scale)
         for e, m in enumerate(problem.batch.mdps):
@@ -105,22 +100,6 @@ BASELINES = (("heuristic_by_lookahead", lambda c: HopHeuristic(c), lambda c: Tru
               "the hop heuristic `D_0 = hops x mean move cost`"),
              ("coarse_by_lookahead", lambda c: CoarseHeuristic(c, c.coarse), lambda c: c.coarse > 0,
               "the coarse value iteration the network reads, `rho = rho_c` (`coarse_ratio`)"))
-
-
-def maps_of(domain: str, held_out: int, larger: int = 0) -> dict[str, list]:
-    rng = np.random.default_rng(HELD_OUT_SEED)
-    groups = {"test": [load_mdp(n) for n in DEFAULT_TEST_MAPS[domain]]}
-    if domain == "gridworld":
-        groups["held_out"] = [random_grid(rng, int(rng.choice(GRID_SIZES)), f"held{i}") for i in range(held_out)]
-        groups["other_sizes"] = grid_maps((96, 128), seed=HELD_OUT_SEED)
-        if larger:  # their own map stream, so that their count moves no other group's maps
-            big = np.random.default_rng(HELD_OUT_SEED + 1)
-            groups["larger"] = [random_grid(big, LARGER_SIDES[i % len(LARGER_SIDES)], f"larger{i}")
-                                for i in range(larger)]
-    else:
-        groups["held_out"] = [random_street(rng, f"held{i}") for i in range(held_out)]
-        groups["other_sizes"] = [load_mdp("san_francisco")] + street_maps((900.0,))
-    return groups
 
 
 def score(planner: LearnedPlanner, mdp, w: torch.Tensor) -> dict:
@@ -147,22 +126,6 @@ def score(planner: LearnedPlanner, mdp, w: torch.Tensor) -> dict:
             "routes": int(w.shape[0])}
 
 
-#: agreement by the fewest moves to the goal: band ``j`` holds the states with ``HOP_BANDS[j] < hops <=
-#: HOP_BANDS[j + 1]`` (the last band: above its bound)
-HOP_BANDS: tuple[int, ...] = (0, 16, 32, 64, 128)
-
-
-def hop_bands(hops: torch.Tensor) -> torch.Tensor:
-    """Each state's band of :data:`HOP_BANDS` (``[S]`` long), ``-1`` for the goal and the states that cannot
-    reach it (``hops <= 0``), which no band counts."""
-    band = torch.bucketize(hops, torch.tensor(HOP_BANDS[1:]), right=False)  # HOP_BANDS[j] < hops <= [j + 1]
-    return torch.where(hops > 0, band, -1)
-
-
-def _band_names() -> list[str]:
-    return [f"{lo + 1}-{hi}" for lo, hi in zip(HOP_BANDS, HOP_BANDS[1:])] + [f">{HOP_BANDS[-1]}"]
-
-
 #: the groups whose maps are a random sample (generated): their agreement interval resamples the maps too
 SAMPLED_GROUPS = ("held_out", "larger")
 
@@ -170,10 +133,10 @@ SAMPLED_GROUPS = ("held_out", "larger")
 def summarize(rows: list[dict], sampled_maps: bool = False) -> dict:
     """The group's numbers (module docstring) from :func:`score`'s rows. ``agreement_ci``: the 95 %
     percentile-bootstrap interval of the agreement over the group's (map, weight) units
-    (:func:`credtorch.stats.bootstrap_grouped_mean_ci`): the weights of each map resampled, and the maps
+    (:func:`credtorch.study.stats.bootstrap_grouped_mean_ci`): the weights of each map resampled, and the maps
     too where they are a random sample (``sampled_maps``; generated maps), not where they are fixed (the
     bundled maps, the two grids and the street maps of ``other_sizes``)."""
-    from credtorch.stats import bootstrap_grouped_mean_ci
+    from credtorch.study.stats import bootstrap_grouped_mean_ci
 
     n = sum(r["routes"] for r in rows)
     gaps = [g for r in rows for g in r["gaps_pct"]]
@@ -185,7 +148,7 @@ def summarize(rows: list[dict], sampled_maps: bool = False) -> dict:
             "optimal": float(np.average([r["optimal"] for r in rows], weights=[r["routes"] for r in rows])),
             "invalid": float(np.average([r["invalid"] for r in rows], weights=[r["routes"] for r in rows])),
             "agreement_by_hops": {name: (good / n if n else None) for name, (good, n) in
-                                  zip(_band_names(), np.sum([r["by_hops"] for r in rows], 0).tolist())}}
+                                  zip(band_names(), np.sum([r["by_hops"] for r in rows], 0).tolist())}}
 
 
 def checked(base: LearnedPlanner, maps: list, weights: list[torch.Tensor]) -> dict:
@@ -210,7 +173,7 @@ def checked(base: LearnedPlanner, maps: list, weights: list[torch.Tensor]) -> di
 def _sweeps(vi) -> int:
     """Sweeps value iteration ran to its fixed point (the first ``k`` with ``V_k = V_{k-1}``): recounted
     from the converged values, as the solver keeps only the last two."""
-    from credtorch.planning.learned import Problem
+    from credtorch.planning.problem import Problem
 
     problem = Problem.of(vi.batch, vi.weights)
     D = torch.zeros_like(problem.scale) + vi.batch.goal_bonus.view(-1, 1, 1)  # V_0 = 0, i.e. D_0 = B
@@ -252,7 +215,7 @@ def main(argv: list[str] | None = None) -> dict:
         a.domains = [candidate.net.config.domain]
     a.out = a.out or Path("results/meta_policy")
     torch.set_num_threads(a.threads)
-    keep_freed_memory()  # fewer page faults in the planners' big tables (credtorch/allocator.py)
+    keep_freed_memory()  # fewer page faults in the planners' big tables (credtorch/study/allocator.py)
     a.out.mkdir(parents=True, exist_ok=True)
     if min(a.weights, a.test_weights, a.held_out) < 1 or a.larger < 0:
         p.error("--weights, --test-weights and --held-out must be at least 1, --larger at least 0")

@@ -17,8 +17,9 @@ from pathlib import Path
 
 import torch
 
-from credtorch.experiment import SPEC_DEFAULTS, ExperimentSpec, plan_runs, run_file, write_atomic
-from credtorch.methods import network_fingerprints
+from credtorch.queries.methods import network_fingerprints
+from credtorch.safeio import write_atomic
+from credtorch.study.experiment import SPEC_DEFAULTS, ExperimentSpec, plan_runs, run_file
 
 
 def main(argv=None) -> None:
@@ -29,7 +30,7 @@ def main(argv=None) -> None:
     a = p.parse_args(argv)
     # one thread, as the CLI runs (the ground-truth users no longer depend on it, the rest of a plan may)
     torch.set_num_threads(1)
-    from credtorch.experiment import read_results
+    from credtorch.study.experiment import read_results
 
     res = read_results(a.results)
     # per-iteration seconds are kept beside results.json, one list per run in the same order

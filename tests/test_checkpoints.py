@@ -79,7 +79,7 @@ def test_the_constants_read_the_variable_at_import_and_a_bad_one_fails_in_one_li
     root = tmp_path.resolve()
     assert out == [str(root / p) for p in ("graph_vae", "grid_vae", "meta_policy", "surrogate")]
     missing = tmp_path / "missing"
-    r = subprocess.run([sys.executable, "-m", "credtorch.cli", "plan", "--map", "arid_highlands", "--weights",
+    r = subprocess.run([sys.executable, "-m", "credtorch.apps.cli", "plan", "--map", "arid_highlands", "--weights",
                         "-0.5,-0.2,-0.6,-0.3", "--planner", "learned"], env=_env(**{ENV_VAR: str(missing)}),
                        cwd=tmp_path, capture_output=True, text=True)
     assert r.returncode == 2, r.stderr

@@ -10,8 +10,8 @@ import pytest
 import torch
 
 from credtorch.envs import GridWorld
-from credtorch.experiment import RunSpec, execute_run
-from credtorch.methods import design_space, make_generator
+from credtorch.study.experiment import RunSpec, execute_run
+from credtorch.queries.methods import design_space, make_generator
 from credtorch.queries.design import EnvironmentDesign, SurrogateDesign
 
 
@@ -65,7 +65,7 @@ def test_cred_on_a_map_the_surrogate_does_not_cover_falls_back_to_bo_and_records
 
 
 def test_cred_run_on_a_small_map_from_the_command_line(tmp_path, capsys):
-    from credtorch.cli import main
+    from credtorch.apps.cli import main
 
     out = tmp_path / "run"
     assert main(["run", "--map", _map_file(tmp_path), "--method", "cred", "--true-weights", "-0.5,-0.2,-0.6,-0.3",

@@ -12,6 +12,8 @@ from credtorch.envs.mdp import MDPBatch
 from credtorch.planning import ValueIteration, rollout
 from tests.conftest import ball_weights
 
+pytestmark = pytest.mark.numerics  # results could turn on the CPU's kernels
+
 
 def brute_force_best(mdp, w):
     """The best return over every action sequence of at most ``horizon`` moves (the goal ends it), under
@@ -265,8 +267,8 @@ def test_greedy_actions_breaks_near_ties_toward_the_lowest_index():
 def test_routes_do_not_depend_on_rounding_noise():
     """Equal-feature routes tie under every weight vector; weights 1e-6 apart must take the same one
     (without the tie tolerance, float rounding chose between them and Jaccard fell to about 0.96)."""
-    from credtorch.metrics import policy_metrics
-    from credtorch.users import ground_truth_weights
+    from credtorch.core.metrics import policy_metrics
+    from credtorch.core.users import ground_truth_weights
 
     g = torch.Generator().manual_seed(0)
     mdp = load_mdp("crossroads_pass")
@@ -282,7 +284,7 @@ def test_routes_do_not_depend_on_rounding_noise():
                                      ("street_3x3", [-0.3, -0.3, -0.3])])
 def test_routes_print_as_one_short_line(name, w):
     """print(route) gives its class, moves, ends and Φ on one line, not the map's tensors."""
-    from credtorch.types import Trajectory
+    from credtorch.core.types import Trajectory
 
     mdp = load_mdp(name)
     w = torch.tensor(w, dtype=torch.float64)

@@ -71,12 +71,12 @@ def test_bound_is_above_every_real_query_of_short_routes():
     """G(L) at a belief is at least the gain of CR's query on the training map and of every pair of
     fewest-move routes of random terrains (each route has 28 moves, so G(28) bounds them); RR's walks are
     longer and may exceed it."""
-    from credtorch.compare import random_answer_beliefs, training_map
+    from credtorch.study.compare import random_answer_beliefs, training_map
     from credtorch.envs.gridworld import GridWorld
     from credtorch.planning import ValueIteration, rollout
     from credtorch.queries.base import InformationConfig
-    from credtorch.metrics import evenly_spaced
-    from credtorch.users import ground_truth_weights
+    from credtorch.core.metrics import evenly_spaced
+    from credtorch.core.users import ground_truth_weights
 
     mod = _module("grid_bound")
     env, train = training_map("gridworld")
@@ -102,8 +102,8 @@ def test_bound_is_above_every_real_query_of_short_routes():
 def test_design_search_asks_rr_afresh_for_every_user():
     """RR keeps the pool of routes it drew at its first query; the design study must not reuse user 0's
     pool for user 1: each user's RR value is the query ``cred compare-queries`` asks (compare.ask)."""
-    from credtorch.compare import ask, compare_seeds, query_seed, random_answer_beliefs, training_map
-    from credtorch.users import ground_truth_weights
+    from credtorch.study.compare import ask, compare_seeds, query_seed, random_answer_beliefs, training_map
+    from credtorch.core.users import ground_truth_weights
 
     res = _module("design_search").run("street", users=2, seed=7, variants=["rr"], answers=(3,))
     env, train = training_map("street")
@@ -137,85 +137,12 @@ def test_meta_policy_evaluation_refuses_a_negative_lookahead(tmp_path):
     assert e.value.code == 2
 
 
-def _corridor_reach(t: np.ndarray, corridor: int, start=(0, 0)) -> set:
-    """Cells of terrain ``corridor`` reachable from ``start`` through 4-neighbours of that terrain."""
-    from collections import deque
-
-    H, W = t.shape
-    seen, todo = {start}, deque([start])
-    while todo:
-        r, c = todo.popleft()
-        for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1)):
-            n = (r + dr, c + dc)
-            if 0 <= n[0] < H and 0 <= n[1] < W and n not in seen and t[n] == corridor:
-                seen.add(n)
-                todo.append(n)
-    return seen
-
-
-def test_maze_corridors_are_a_spanning_tree_of_the_even_cells():
-    mod = _module("grid_screen")
-    for seed in range(20):
-        t = mod.maze_terrain(15, 15, "maze", np.random.default_rng(seed))
-        corridor = t[0, 0]
-        assert len(np.unique(t)) == 2
-        n = 8 * 8  # corridor lattice: the cells at even (row, column)
-        assert (t[::2, ::2] == corridor).all()
-        assert int((t == corridor).sum()) == n + (n - 1)  # n cells joined by n - 1 openings: a tree
-        reach = _corridor_reach(t, corridor)
-        assert len(reach) == 2 * n - 1 and (14, 14) in reach  # connected, so start and goal are joined
-        assert t.tolist() == mod.maze_terrain(15, 15, "maze", np.random.default_rng(seed)).tolist()
-        loops = mod.maze_terrain(15, 15, "maze_loops", np.random.default_rng(seed))
-        assert int((loops == loops[0, 0]).sum()) >= 2 * n - 1
-        mixed = mod.maze_terrain(15, 15, "maze_mixed", np.random.default_rng(seed))
-        c = mixed[0, 0]
-        assert len(_corridor_reach(mixed, c)) == 2 * n - 1 == int((mixed == c).sum())  # walls never share it
-
-
-def test_maze_trees_are_uniform_over_the_spanning_trees():
-    """On the 2 x 3 lattice (a 3 x 5 map) Wilson's algorithm draws each of the 15 spanning trees with
-    probability 1/15; a depth-first maze would draw only the 8 Hamiltonian paths."""
-    mod = _module("grid_screen")
-    rng = np.random.default_rng(0)
-    counts: dict = {}
-    draws = 6000
-    for _ in range(draws):
-        t = mod.maze_terrain(3, 5, "maze", rng)
-        key = tuple((t == t[0, 0]).ravel().tolist())
-        counts[key] = counts.get(key, 0) + 1
-    assert len(counts) == 15
-    assert all(abs(c - draws / 15) < 5 * (draws / 15 * 14 / 15) ** 0.5 for c in counts.values())
-
-
-def test_maze_routes_follow_the_corridor_when_it_is_preferred():
-    """The point of the maze spaces: a weight that prefers the corridor's terrain makes the exact route
-    longer than the 28 moves of the fewest-move route; one that prefers the walls' takes 28."""
-    from credtorch.envs.gridworld import GridWorld
-    from credtorch.planning import ValueIteration, rollout
-
-    mod = _module("grid_screen")
-    lengths = {"corridor": [], "wall": []}
-    for seed in range(6):
-        t = mod.maze_terrain(15, 15, "maze", np.random.default_rng(seed))
-        corridor = int(t[0, 0])
-        wall = int(next(x for x in np.unique(t) if x != corridor))
-        mdp = GridWorld("m", t, (0, 0), (14, 14)).to_mdp().with_model("route-cost")
-        for which, k in (("corridor", corridor), ("wall", wall)):
-            w = torch.zeros(1, mdp.feature_dim, dtype=torch.float64)
-            w[0, k] = 1.0
-            ro = rollout(ValueIteration(torch.float64).plan(mdp, w))
-            assert bool(ro.reached_goal[0, 0])
-            lengths[which].append(int(ro.length[0, 0]))
-    assert min(lengths["corridor"]) >= 28 and np.mean(lengths["corridor"]) > 32
-    assert np.mean(lengths["wall"]) < np.mean(lengths["corridor"])
-
-
 def test_exact_search_starts_from_the_default_design_and_only_climbs():
     """The exact-search diagnostic evaluates the default design's candidates first (the same draws of the
     query's generator), so its query is at least the default's; every evaluated gain is exact CR's, and
     its query is the best of them."""
     from credtorch.belief.belief import Belief
-    from credtorch.methods import design_space
+    from credtorch.queries.methods import design_space
     from credtorch.nn.surrogate import RouteFeatureSurrogate, SurrogateConfig
     from credtorch.queries.counterfactual import Counterfactual
     from credtorch.queries.design import SurrogateDesign, SurrogateDesignConfig
@@ -268,7 +195,7 @@ def test_grid_vae_candidate_refuses_a_missing_checkpoint(tmp_path, capsys):
 def test_grid_bound_reads_cred_by_unit_and_only_under_its_horizon(tmp_path):
     """CRED's gains come from a pooled same-belief comparison by [seed, user], and only when that file's
     trajectory horizon and belief horizon are the run's (the old S-1 file must not be paired with 2e RR)."""
-    from credtorch.compare import BELIEF_HORIZON
+    from credtorch.study.compare import BELIEF_HORIZON
 
     mod = _module("grid_bound")
     cfg = {"horizon": {"rule": "2e", "moves": {"m": 56}}, "belief_horizon": BELIEF_HORIZON, "users": 2,

@@ -231,9 +231,9 @@ def test_atomic_writes_get_the_mode_open_gives(tmp_path, umask, mask, mode):
     0o666 less the umask, as a file made by open() does, not mkstemp's 0o600."""
     import networkx as nx
 
-    from credtorch.cli import _write_json
-    from credtorch.experiment import current_umask, write_atomic
-    from credtorch.maps_build import write_graphml
+    from credtorch.apps.cli import _write_json
+    from credtorch.safeio import current_umask, write_atomic
+    from credtorch.apps.maps_build import write_graphml
 
     umask(mask)
     assert current_umask() == mask
@@ -258,7 +258,7 @@ def test_current_umask_without_proc(monkeypatch, umask):
     """Where /proc/self/status cannot be read, the umask is read by setting it back at once."""
     import builtins as b
 
-    from credtorch import experiment
+    from credtorch import safeio
 
     real_open = b.open
 
@@ -269,5 +269,5 @@ def test_current_umask_without_proc(monkeypatch, umask):
 
     umask(0o027)
     monkeypatch.setattr(b, "open", no_proc)
-    assert experiment.current_umask() == 0o027
-    assert experiment.current_umask() == 0o027
+    assert safeio.current_umask() == 0o027
+    assert safeio.current_umask() == 0o027

@@ -14,12 +14,12 @@ import torch
 from credtorch.belief.belief import Belief
 from credtorch.envs.street import StreetGrid
 from credtorch.errors import CredError
-from credtorch.methods import design_space, make_generator
 from credtorch.nn.surrogate import (RouteFeatureSurrogate, SurrogateConfig, default_checkpoint, feature_errors,
                                     load_surrogate, route_feature_data, save_surrogate)
 from credtorch.queries.counterfactual import Counterfactual
 from credtorch.queries.design import SurrogateDesign, SurrogateDesignConfig
 from credtorch.queries.information import information_gain
+from credtorch.queries.methods import design_space, make_generator
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -44,6 +44,7 @@ def _brute_force_route_features(mdp, w: torch.Tensor) -> np.ndarray:
     return best
 
 
+@pytest.mark.numerics
 def test_training_targets_are_the_exact_optimal_routes():
     space = design_space("street")
     data = route_feature_data(space, 6, 4, torch.Generator().manual_seed(3))
@@ -65,6 +66,7 @@ def _tiny_net(d: int, D: int, seed: int = 0) -> RouteFeatureSurrogate:
     return net.eval()
 
 
+@pytest.mark.numerics
 def test_surrogate_gain_is_the_best_pair_gain_of_the_predicted_features():
     net = _tiny_net(36, 3)
     space = design_space("street")
@@ -87,6 +89,7 @@ def test_surrogate_gain_is_the_best_pair_gain_of_the_predicted_features():
     assert uu.grad is not None and torch.isfinite(uu.grad).all() and uu.grad.abs().sum() > 0
 
 
+@pytest.mark.numerics
 def test_surrogate_design_returns_an_exact_query_and_is_reproducible():
     space = design_space("street")
     net = _tiny_net(36, 3)
@@ -102,7 +105,7 @@ def test_surrogate_design_returns_an_exact_query_and_is_reproducible():
     assert a.info_gain == b.info_gain == pytest.approx(max(trace), abs=1e-10)
     assert len(trace) == cfg.exact_checks + cfg.exact_checks // 2
     # the reported gain is exact: recompute it from the two routes' features on the belief's samples
-    from credtorch.metrics import evenly_spaced
+    from credtorch.core.metrics import evenly_spaced
 
     exact = information_gain((a.a.features - a.b.features)[None].to(torch.float64),
                              evenly_spaced(belief.samples, 5000), belief.likelihood)
@@ -137,6 +140,7 @@ def test_checkpoint_round_trip_and_refusals(tmp_path):
         load_surrogate(bad)
 
 
+@pytest.mark.slow  # a quality check of the shipped networks
 @pytest.mark.parametrize("domain", ["street", "gridworld"])
 def test_shipped_surrogate_loads_and_is_accurate_on_fresh_environments(domain):
     space = design_space(domain)

@@ -34,14 +34,14 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
-from credtorch.allocator import keep_freed_memory
 from credtorch.envs.gridworld import TERRAINS
 from credtorch.envs.street import STREET_FEATURES
+from credtorch.errors import CredError
 from credtorch.nn.lightning import MetaPolicyModule
 from credtorch.nn.lightning.callbacks import EpochHistory, fit_best_epoch, validate
-from credtorch.errors import CredError
 from credtorch.nn.meta_policy import DEFAULT_CHECKPOINTS, MetaPolicyConfig, load_meta_policy, save_meta_policy
 from credtorch.nn.meta_policy_data import GRID_SIZES, collate, make_examples
+from credtorch.study.allocator import keep_freed_memory
 
 #: The shipped checkpoints' settings, per domain.
 DEFAULTS: dict[str, dict[str, Any]] = {
@@ -99,7 +99,7 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
                         "MetaPolicyModule's far_weight)")
     p.add_argument("--coarse", type=int,
                    help="unet: add the input channel of a value iteration on a map this many times coarser "
-                        "(credtorch.nn.meta_policy.coarse_ratio; default 0: none). With --init from a network "
+                        "(credtorch.nn.grid_meta_policy.coarse_ratio; default 0: none). With --init from a network "
                         "without it, the new channel's first-layer weights start at 0, so training starts "
                         "from that network's very outputs")
     p.add_argument("--residual", action="store_true",
@@ -174,7 +174,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     """Train and export; returns ``{"out_dir", "history", "metrics", "train_time_s"}``."""
     a = parse(argv)
     torch.set_num_threads(a.threads)
-    keep_freed_memory()  # fewer page faults in the training's big tables (credtorch/allocator.py)
+    keep_freed_memory()  # fewer page faults in the training's big tables (credtorch/study/allocator.py)
     L.seed_everything(a.seed, workers=True, verbose=False)
     train_seed, val_seed, loader_seed = (int(s) for s in np.random.SeedSequence(a.seed).generate_state(3))
     say = (lambda *x, **k: None) if a.quiet else print

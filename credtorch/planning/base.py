@@ -16,9 +16,9 @@ from dataclasses import dataclass
 
 import torch
 
+from credtorch.core.types import Trajectory
 from credtorch.envs.mdp import MDPBatch, TabularMDP
 from credtorch.planning.horizon import Horizon
-from credtorch.types import Trajectory
 
 
 def as_weights(weights: torch.Tensor, batch: MDPBatch) -> torch.Tensor:
@@ -91,7 +91,7 @@ class Rollouts:
 
     def __repr__(self) -> str:
         """One line (not the tensors): ``Rollouts(1 map x 3 weights, 12-28 moves, 3 of 3 reach the goal)``;
-        with one rollout, the :class:`~credtorch.types.Trajectory`'s own line inside."""
+        with one rollout, the :class:`~credtorch.core.types.Trajectory`'s own line inside."""
         E, B = self.length.shape
         if E * B == 1:
             return f"{type(self).__name__}({self.trajectory(0, 0)!r})"

@@ -1,0 +1,100 @@
+"""Answerers: who says which trajectory of a query is preferred. A simulated user here, behind the
+:class:`Answerer` interface the loop pulls answers from; a person answers through a session
+(:mod:`credtorch.apps.session`: ``cred ask`` in a terminal, ``cred serve`` on a web page), which pushes each
+answer into the same loop stages (:class:`credtorch.core.loop.PreferenceLoop`) when it comes.
+
+Simulated users answer by the Boltzmann model (:class:`~credtorch.belief.likelihood.BoltzmannLikelihood`,
+the same object the belief uses to infer), with the features of the two trajectories in the environment
+the query was shown in. With an ``equal_band`` (``delta`` > 0, in reward units) they also answer "about
+equal", by the weak-preference model of Biyik et al. 2019 (see the likelihood module); the default, no
+band, is the paper's strict user, and draws exactly the answers it always drew. The paper's ground-truth
+users: the ``K = 10`` K-Means centres of 1,000 weight vectors drawn uniformly from the unit ball (paper,
+Sec. VI), seeded.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+
+import numpy as np
+import torch
+
+from credtorch.belief.belief import sample_unit_ball
+from credtorch.belief.likelihood import BoltzmannLikelihood
+from credtorch.core.types import Answer, Query
+from credtorch.errors import CredError
+
+
+class Answerer(ABC):
+    @abstractmethod
+    def answer(self, query: Query) -> Answer:
+        """``+1`` if trajectory A is preferred, ``-1`` if B is, ``0`` if they are about equal."""
+
+
+class SimulatedUser(Answerer):
+    """A Boltzmann-rational user with true weights ``true_w`` ``[D]``, drawing answers from ``generator``.
+
+    ``equal_band`` (``delta`` >= 0, reward units): answer "about equal" by the weak-preference model with
+    this threshold; ``None`` keeps ``likelihood.delta`` (0 by default: strict answers). Infer with the same
+    likelihood (:attr:`likelihood`), so that the model that simulates is the model that infers.
+    """
+
+    def __init__(self, true_w: torch.Tensor, generator: torch.Generator,
+                 likelihood: BoltzmannLikelihood = BoltzmannLikelihood(),
+                 equal_band: float | None = None) -> None:
+        self.true_w = torch.as_tensor(true_w, dtype=torch.float64)
+        check_weights(self.true_w, self.true_w.numel())
+        self.generator = generator
+        if equal_band is not None:
+            likelihood = with_equal_band(likelihood, equal_band)
+        self.likelihood = likelihood
+
+    def answer(self, query: Query) -> Answer:
+        return Answer(self.likelihood.sample_answer(query.psi, self.true_w, self.generator))
+
+
+def with_equal_band(likelihood: BoltzmannLikelihood, equal_band: float) -> BoltzmannLikelihood:
+    """``likelihood`` with the weak-preference threshold ``delta = equal_band``; a :class:`CredError` for a
+    negative or non-finite band (it comes from the command line)."""
+    import math
+    from dataclasses import replace
+
+    if not (math.isfinite(equal_band) and equal_band >= 0):
+        raise CredError(f"the equal band must be a finite number >= 0, got {equal_band}")
+    return replace(likelihood, delta=float(equal_band))
+
+
+def ground_truth_weights(dim: int, num_users: int = 10, num_candidates: int = 1000,
+                         seed: int = 0) -> torch.Tensor:
+    """The K-Means centres of ``num_candidates`` uniform unit-ball weights. Shape ``[num_users, dim]``.
+
+    Centres of points in the (convex) ball lie in the ball. Sorted by their first coordinate, then the
+    next, so user ``i`` is the same whatever order K-Means found them in. K-Means runs on one OpenMP
+    thread: its sums are otherwise split over as many threads as torch has (``torch.set_num_threads``),
+    which moved the last bits of the centres (GridWorld's user 0 of seed 0: -0.4503355854599572 on one
+    thread, -0.45033558545995717 on two), and a run planned with other weights does not resume a stored one. One thread is what every
+    stored run was planned with.
+    """
+    from sklearn.cluster import KMeans
+    from threadpoolctl import threadpool_limits
+
+    g = torch.Generator().manual_seed(seed)
+    pts = sample_unit_ball(num_candidates, dim, g).numpy()
+    with threadpool_limits(limits=1):
+        km = KMeans(n_clusters=num_users, n_init=10, random_state=seed).fit(pts)
+    centres = km.cluster_centers_
+    order = np.lexsort(centres.T[::-1])
+    return torch.from_numpy(centres[order].copy())
+
+
+def check_weights(w: torch.Tensor, dim: int) -> torch.Tensor:
+    """A weight vector of ``dim`` finite components with ``||w|| <= 1``, else a :class:`CredError`."""
+    w = torch.as_tensor(w, dtype=torch.float64).reshape(-1)
+    if w.numel() != dim:
+        raise CredError(f"the weights need {dim} components for this map, got {w.numel()}")
+    if not bool(torch.isfinite(w).all()):
+        raise CredError("the weights must be finite numbers")
+    n = float(w.norm())
+    if n > 1.0 + 1e-9:
+        raise CredError(f"the weights must have norm <= 1 (the belief lives in the unit ball), got {n:.4g}")
+    return w

@@ -1,0 +1,234 @@
+"""The five query-generation methods of the paper by name, for both domains.
+
+``make_generator("cred", "gridworld")`` builds the method with its documented defaults; a registry of
+factories, one per method, keeps the choice in one place.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+from typing import Callable
+
+from credtorch.envs.gridworld import GridWorld
+from credtorch.errors import CredError
+from credtorch.planning.horizon import DEFAULT_HORIZON, parse_horizon
+from credtorch.queries.base import QueryGenerator
+from credtorch.queries.counterfactual import Counterfactual, CounterfactualWithWalks
+from credtorch.queries.design import (DesignSpace, EnvironmentDesign, GridLatentDesignSpace,
+                                      StreetDesignSpace, SurrogateDesign)
+from credtorch.queries.mean_belief_policy import MeanBeliefPolicy
+from credtorch.queries.random_rollouts import RandomRollouts
+
+METHODS: tuple[str, ...] = ("rr", "mbp", "mbp-ed", "cr", "cred")
+#: Generators beyond the paper's five (``cred run`` / ``cred experiment --methods`` take them; the
+#: experiment runs only :data:`METHODS` unless asked): CR's counterfactual routes and random walks scored
+#: together (:class:`~credtorch.queries.counterfactual.CounterfactualWithWalks`), alone and inside CRED's design.
+EXTRA_METHODS: tuple[str, ...] = ("cr-walks", "cred-walks")
+ALL_METHODS: tuple[str, ...] = METHODS + EXTRA_METHODS
+DISPLAY_NAMES = {"rr": "RR", "mbp": "MBP", "mbp-ed": "MBP+ED", "cr": "CR", "cred": "CRED",
+                 "cr-walks": "CR+walks", "cred-walks": "CRED+walks"}
+DOMAINS = ("gridworld", "street")
+DEFAULT_TRAIN_MAP = {"gridworld": "arid_highlands", "street": "street_3x3"}
+DEFAULT_TEST_MAPS = {"gridworld": ("crossroads_pass", "coastal_village", "forest_desert"),
+                     "street": ("helsinki", "sf_north", "sf_south")}
+
+
+#: Design spaces by name (``DesignSpace.name``) and their domain; the first of a domain is its default.
+DESIGN_SPACES: dict[str, str] = {"grid_vae_latent": "gridworld", "street_params": "street",
+                                 "street_graph_vae_latent": "street"}
+
+
+def design_space(domain: str, template=None, name: str | None = None, grid_vae=None) -> DesignSpace:
+    """The environment-design space ``name`` (default: the domain's first in :data:`DESIGN_SPACES`: the
+    grid VAE's latent space, or the 36 street params). ``grid_vae``: a grid VAE checkpoint folder whose
+    latent space ``grid_vae_latent`` is, instead of the shipped ``checkpoints/grid_vae`` (for studies of a
+    candidate; the space's fingerprint records the decoder either way)."""
+    name = resolved_design_space(domain, name or "")
+    if name == "street_params":
+        return StreetDesignSpace()
+    if name == "street_graph_vae_latent":
+        from credtorch.queries.graph_design import load_street_latent_space
+
+        return load_street_latent_space()
+    from credtorch.nn.grid_vae import DEFAULT_CHECKPOINT, load_grid_vae
+
+    if not isinstance(template, GridWorld):
+        from credtorch.envs import load_environment
+
+        template = load_environment(DEFAULT_TRAIN_MAP["gridworld"])
+    return GridLatentDesignSpace(load_grid_vae(grid_vae or DEFAULT_CHECKPOINT), template)
+
+
+#: The methods that design environments (and so depend on a design space).
+DESIGNING: tuple[str, ...] = ("mbp-ed", "cred", "cred-walks")
+
+
+def default_design_space(domain: str) -> str:
+    """The domain's default design space: its first in :data:`DESIGN_SPACES`."""
+    return next(n for n, d in DESIGN_SPACES.items() if d == domain)
+
+
+def check_design_space(domain: str, name: str) -> str:
+    """``name`` as a run records it: ``""`` for the domain's default space (named or not, so that naming it
+    changes no run), the name for another space of ``domain``; a one-line :class:`CredError` listing the
+    domain's spaces for anything else."""
+    if name and DESIGN_SPACES.get(name) != domain:
+        raise CredError(f"unknown design space {name!r} for {domain} "
+                        f"(choose from {', '.join(n for n, d in DESIGN_SPACES.items() if d == domain)})")
+    return "" if name == default_design_space(domain) else name
+
+
+def resolved_design_space(domain: str, name: str = "") -> str:
+    """The design space ``name`` stands for: itself, or the domain's default for ``""``."""
+    return check_design_space(domain, name) or default_design_space(domain)
+
+
+#: ``factory(domain, train_env, planner or None, design space name or "")`` -> the method's generator.
+FACTORIES: dict[str, Callable[[str, object, object, str], QueryGenerator]] = {
+    "rr": lambda domain, env, planner, space: RandomRollouts(),
+    "mbp": lambda domain, env, planner, space: MeanBeliefPolicy(planner=planner),
+    "mbp-ed": lambda domain, env, planner, space: EnvironmentDesign(MeanBeliefPolicy(planner=planner),
+                                                                    design_space(domain, env, space)),
+    "cr": lambda domain, env, planner, space: Counterfactual(planner=planner),
+    "cred": lambda domain, env, planner, space: surrogate_design(Counterfactual(planner=planner),
+                                                                 design_space(domain, env, space)),
+    "cr-walks": lambda domain, env, planner, space: CounterfactualWithWalks(planner=planner),
+    "cred-walks": lambda domain, env, planner, space: surrogate_design(CounterfactualWithWalks(planner=planner),
+                                                                       design_space(domain, env, space)),
+}
+
+
+def surrogate_design(inner: Counterfactual, space: DesignSpace) -> SurrogateDesign | EnvironmentDesign:
+    """CRED's environment design: :class:`SurrogateDesign` with the shipped surrogate of ``space``
+    (``checkpoints/surrogate/<space.name>``; a missing or unreadable one is a one-line CredError). Where
+    that surrogate does not cover the space (it was trained on maps of another size, start or goal, or
+    another decoder: :func:`~credtorch.nn.surrogate.space_fingerprint` differs), the paper's own upper
+    level instead: :class:`EnvironmentDesign` (BO on exact planning, Algorithm 2), whose ``note`` says so."""
+    from credtorch.nn.surrogate import default_checkpoint, load_surrogate, space_fingerprint
+
+    net, meta = load_surrogate(default_checkpoint(space))
+    if meta.get("space") != space_fingerprint(space):
+        gen = EnvironmentDesign(inner, space)
+        gen.note = (f"the shipped surrogate of {space.name} does not cover this map (trained on another size, "
+                    "start or goal); environments are designed by Bayesian optimisation on exact planning")
+        return gen
+    return SurrogateDesign(inner, space, net)
+
+
+def network_files(method: str, domain: str, planner: str = "exact", design_space: str = "") -> dict[str, Path]:
+    """The shipped checkpoints whose weights decide what ``make_generator(method, domain, planner=planner,
+    design_space=design_space)`` asks: the surrogate of the design space (default: the domain's) and the
+    VAE that decodes it, the grid VAE or the graph VAE (CRED); that VAE (MBP+ED); the domain's meta-policy
+    (every method that plans, under a ``learned`` or ``checked`` planner). ``{role: model.pt path}``; empty
+    for RR and exact MBP / CR."""
+    from credtorch.nn.graph_vae import DEFAULT_CHECKPOINT as GRAPH_VAE
+    from credtorch.nn.grid_vae import DEFAULT_CHECKPOINT as GRID_VAE
+    from credtorch.nn.meta_policy import DEFAULT_CHECKPOINTS as META_POLICY
+    from credtorch.nn.surrogate import DEFAULT_CHECKPOINTS as SURROGATE
+
+    files: dict[str, Path] = {}
+    if domain not in DOMAINS:
+        return files
+    space = resolved_design_space(domain, design_space)
+    if method in ("cred", "cred-walks"):
+        files["surrogate"] = SURROGATE / space / "model.pt"
+    if method in DESIGNING and space == "grid_vae_latent":
+        files["grid_vae"] = GRID_VAE / "model.pt"
+    if method in DESIGNING and space == "street_graph_vae_latent":
+        files["graph_vae"] = GRAPH_VAE / "model.pt"
+    if planner in ("learned", "checked") and method != "rr":
+        files["meta_policy"] = META_POLICY / domain / "model.pt"
+    return files
+
+
+def network_fingerprints(method: str, domain: str, planner: str = "exact", design_space: str = "") -> dict[str, str]:
+    """SHA-256 of each checkpoint of :func:`network_files`: its ``model.pt`` and the ``config.json`` beside
+    it (which holds settings that change results, e.g. the meta-policy's lookahead), ``"missing"`` where a
+    file is absent, and under ``planner="learned"`` or ``"checked"`` that planner's version (loop repair and
+    the checked planner's tie rule change routes without a checkpoint change); so that a stored run can tell whether it was made with the
+    networks that would make it now."""
+    fp = {role: _file_sha256(path) + "+" + _file_sha256(path.parent / "config.json")
+          for role, path in network_files(method, domain, planner, design_space).items()}
+    if planner in ("learned", "checked") and "meta_policy" in fp:  # the planner's own code changes routes too
+        from credtorch.learned.planners import CHECKED_PLANNER_VERSION, LEARNED_PLANNER_VERSION
+
+        fp[f"{planner}_planner"] = {"learned": LEARNED_PLANNER_VERSION, "checked": CHECKED_PLANNER_VERSION}[planner]
+    return fp
+
+
+def _file_sha256(path) -> str:
+    import os
+
+    try:
+        st = os.stat(path)
+    except OSError:
+        return "missing"
+    return _sha256_cached(str(path), st.st_mtime_ns, st.st_size)
+
+
+@lru_cache(maxsize=64)
+def _sha256_cached(path: str, mtime_ns: int, size: int) -> str:
+    import hashlib
+
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
+
+
+def with_candidates(gen: QueryGenerator, n: int) -> QueryGenerator:
+    """``gen`` scoring ``n`` candidate trajectories per environment instead of its default: RR's pool of
+    random rollouts, MBP's epsilon-greedy rollouts, CR's counterfactual weights (``M``; ``N`` raised to ``M``
+    where it is smaller), also inside MBP+ED and CRED. ``n <= 0`` leaves ``gen`` as it is. For comparisons
+    at a matched candidate budget (RR's 100 walks against CR's 20 routes by default)."""
+    from dataclasses import replace
+
+    if n <= 0:
+        return gen
+    if n < 2:
+        raise CredError(f"--candidates must be at least 2 (a query is a pair), got {n}")
+    target = getattr(gen, "inner", gen)
+    if isinstance(target, RandomRollouts):
+        target.config = replace(target.config, pool_size=n)
+    elif isinstance(target, MeanBeliefPolicy):
+        target.config = replace(target.config, num_rollouts=n)
+    elif isinstance(target, Counterfactual):
+        target.config = replace(target.config, num_diverse=n, num_samples=max(n, target.config.num_samples))
+    return gen
+
+
+def with_diversity(gen: QueryGenerator, rule: str) -> QueryGenerator:
+    """``gen`` with CR's diversity rule ``rule`` (:data:`~credtorch.queries.counterfactual.DIVERSITY_RULES`;
+    also CR inside CRED); no change for the methods without counterfactual weights."""
+    from dataclasses import replace
+
+    from credtorch.queries.counterfactual import DIVERSITY_RULES
+
+    if rule not in DIVERSITY_RULES:
+        raise CredError(f"unknown diversity rule {rule!r} (choose from {', '.join(DIVERSITY_RULES)})")
+    target = getattr(gen, "inner", gen)
+    if isinstance(target, Counterfactual):
+        target.config = replace(target.config, diversity=rule)
+    return gen
+
+
+def make_generator(method: str, domain: str, train_env=None, planner: str = "exact",
+                   design_space: str = "", horizon: str = DEFAULT_HORIZON, candidates: int = 0,
+                   diversity: str = "cosine") -> QueryGenerator:
+    """The method's query generator; ``planner`` (``exact``, ``learned``, ``checked`` or ``dijkstra``,
+    :func:`credtorch.learned.registry.make_planner`) plans its counterfactual and mean-belief routes;
+    ``design_space`` (a name of :data:`DESIGN_SPACES`, ``""``: the domain's default) is where MBP+ED and
+    CRED design environments; ``horizon`` (a rule of :mod:`credtorch.planning.horizon`, default ``2e``) caps
+    every trajectory it shows, the same for every method; ``candidates`` > 0: :func:`with_candidates`;
+    ``diversity``: how CR (and CRED's CR) picks its counterfactual weights, :func:`with_diversity`."""
+    rule = parse_horizon(horizon)  # a bad rule fails before a checkpoint is read
+    if method not in FACTORIES:
+        raise CredError(f"unknown method {method!r} (choose from {', '.join(ALL_METHODS)})")
+    if domain not in DOMAINS:
+        raise CredError(f"unknown domain {domain!r} (choose from {', '.join(DOMAINS)})")
+    from credtorch.learned.registry import make_planner
+
+    check_design_space(domain, design_space)
+    gen = FACTORIES[method](domain, train_env, make_planner(planner, domain) if planner != "exact" else None,
+                            design_space)
+    gen.name = method
+    return with_diversity(with_candidates(gen, int(candidates)), diversity).with_horizon(rule)

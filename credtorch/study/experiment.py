@@ -1,0 +1,595 @@
+"""The paper's experiment: every method for every ground-truth user, on one domain.
+
+One run = one (method, user) pair: the loop of :mod:`credtorch.core.loop` with a simulated user, evaluated on
+the training map and the test maps at every iteration. Runs of one user share their random seeds across
+methods (common random numbers: the same answer noise stream, the same starting belief draws), derived
+from ``(seed, user)`` with ``numpy.random.SeedSequence``. Runs are independent, so they spread over
+processes or a Ray cluster (:mod:`credtorch.study.sweep`); results do not depend on how many, nor on the backend.
+Each finished run can be kept on disk as it completes, so that an interrupted experiment resumes
+(:func:`run_experiments`).
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from dataclasses import asdict, dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+import torch
+
+from credtorch.belief.belief import Belief
+from credtorch.belief.likelihood import BoltzmannLikelihood
+from credtorch.core.loop import LoopConfig, active_preference_learning
+from credtorch.core.users import SimulatedUser, check_weights, ground_truth_weights, with_equal_band
+from credtorch.envs.maps import load_environment
+from credtorch.planning.horizon import DEFAULT_HORIZON, LEGACY_HORIZON, parse_horizon
+from credtorch.queries.methods import (ALL_METHODS, DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, DESIGNING, METHODS,
+                                       check_design_space, make_generator, network_fingerprints)
+from credtorch.safeio import write_atomic
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One simulated user's run."""
+
+    method: str
+    train_map: str
+    true_weights: tuple[float, ...]
+    iterations: int
+    seed: int
+    test_maps: tuple[str, ...] = ()
+    user: int = 0
+    metric_samples: int = 100
+    model: str = "route-cost"  # the planning model (credtorch.envs.mdp.MODELS) of every map of the run
+    planner: str = "exact"  # plans the query generators' routes (credtorch.learned.registry.PLANNERS)
+    equal_band: float = 0.0  # > 0: the user may answer "about equal" (credtorch.core.users.with_equal_band)
+    # where MBP+ED and CRED design environments (credtorch.queries.methods.DESIGN_SPACES; "": the domain's default);
+    # always "" for the methods that do not design, so their runs are shared by every design space
+    design_space: str = ""
+    # the trajectory horizon rule (credtorch.planning.horizon) that caps every trajectory the method shows
+    horizon: str = DEFAULT_HORIZON
+    # > 0: every method scores this many candidate trajectories per query (credtorch.queries.methods.with_candidates)
+    candidates: int = 0
+    # how CR and CRED pick their counterfactual weights (credtorch.queries.counterfactual.DIVERSITY_RULES)
+    diversity: str = "cosine"
+
+
+#: Spec fields added after runs were stored, with the value every older run had: a stored run without
+#: them is the same run as a spec with these values (so a rerun still resumes it). Runs stored before the
+#: horizon was a setting rolled out to the planner's bound, ``S - 1`` under ``route-cost``.
+SPEC_DEFAULTS = {"planner": "exact", "equal_band": 0.0, "design_space": "", "horizon": LEGACY_HORIZON,
+                 "candidates": 0, "diversity": "cosine"}
+
+
+def run_seeds(seed: int, user: int) -> tuple[int, int]:
+    """Seeds of the user's answers and of the algorithm, the same for every method."""
+    a, b = np.random.SeedSequence([seed, user]).generate_state(2)
+    return int(a), int(b)
+
+
+def execute_run(spec: RunSpec, on_iteration: Callable | None = None,
+                notify: Callable[[str], None] | None = None) -> tuple[dict, Belief]:
+    """Run one spec; returns ``({"spec", "domain", "log", "networks", "horizon", "budget", "final_samples"}
+    (and ``"design"`` for a method that designs environments: :meth:`~credtorch.queries.design._Designer.
+    design_record`), final belief)``, ``final_samples`` the ``metric_samples`` evenly strided samples of the
+    final belief that its last metrics were computed on ``[n, D]``; ``notify`` sees the design's note (one
+    line) before the first query, where there is one,
+    ``networks`` the fingerprints of the checkpoints that decided it
+    (:func:`credtorch.queries.methods.network_fingerprints`, taken before the run starts), ``horizon`` the trajectory
+    horizon (:func:`horizon_record`) and ``budget`` the candidates the method scores per query
+    (:meth:`credtorch.queries.base.QueryGenerator.budget`)."""
+    train_env = load_environment(spec.train_map)
+    train = train_env.to_mdp().with_model(spec.model)
+    domain = train.meta.get("domain", "gridworld")
+    test = {name: load_environment(name).to_mdp().with_model(spec.model) for name in spec.test_maps}
+    true_w = check_weights(torch.tensor(spec.true_weights), train.feature_dim)
+    seed_user, seed_algo = run_seeds(spec.seed, spec.user)
+    likelihood = with_equal_band(BoltzmannLikelihood(), spec.equal_band)  # band 0: the paper's strict answers
+    user = SimulatedUser(true_w, torch.Generator().manual_seed(seed_user), likelihood)
+    rng = torch.Generator().manual_seed(seed_algo)
+    networks = network_fingerprints(spec.method, domain, spec.planner, spec.design_space)
+    horizon = parse_horizon(spec.horizon)
+    horizon.moves(train)  # a horizon the training map's goal cannot be reached in fails before the run
+    generator = make_generator(spec.method, domain, train_env, planner=spec.planner,
+                               design_space=spec.design_space, horizon=horizon, candidates=spec.candidates,
+                               diversity=spec.diversity)
+    design = generator.design_record() if hasattr(generator, "design_record") else None
+    if design is not None and design["upper_level"] == "bo":
+        networks.pop("surrogate", None)  # the surrogate decides nothing in this run
+    if design is not None and design["note"] and notify is not None:
+        notify(design["note"])
+    belief = Belief.prior(train.feature_dim, rng, likelihood=likelihood)
+    belief, log = active_preference_learning(
+        generator, user, belief, train, rng, LoopConfig(spec.iterations, spec.metric_samples),
+        eval_maps={train.name: train, **test}, true_w=true_w, on_iteration=on_iteration)
+    from credtorch.core.metrics import evenly_spaced
+
+    result = {"spec": asdict(spec), "domain": domain, "log": log, "networks": networks,
+              "horizon": horizon_record(horizon, train, log), "budget": generator.budget(),
+              # the belief samples the final metrics used, so that a map added later is scored on the same ones
+              "final_samples": evenly_spaced(belief.samples, spec.metric_samples).tolist()}
+    if design is not None:
+        result["design"] = design
+    return result, belief
+
+
+def horizon_record(horizon, train, log: Sequence[dict]) -> dict:
+    """What a run records of its trajectory horizon: ``{"rule", "moves" (T of the training map),
+    "longest" (the most moves of any trajectory it showed)}``."""
+    shown = [len(rec["query"][k]["states"]) - 1 for rec in log if rec.get("query") for k in ("a", "b")]
+    return {"rule": str(horizon), "moves": {train.name: horizon.moves(train)},
+            "longest": max(shown) if shown else None}
+
+
+def _worker(spec: RunSpec) -> dict:
+    """One run in a worker (a pool process, a Ray task, or this process): the function every backend calls.
+    After each iteration it reports the iteration's number (:func:`credtorch.study.sweep.report_progress`)."""
+    from credtorch.study.sweep import report_progress
+
+    torch.set_num_threads(1)
+    result, _ = execute_run(spec, on_iteration=lambda rec, belief: report_progress(int(rec["iteration"])))
+    return result
+
+
+#: Submission order: the slowest methods first (environment design costs about 3x the others per query),
+#: so that the last runs to finish are short ones and no core idles for long at the end. Results are put
+#: back in run order, so this changes the wall time only.
+_SCHEDULE = {"cred-walks": 0, "cred": 0, "mbp-ed": 1, "rr": 2, "cr-walks": 2, "cr": 3, "mbp": 4}
+
+
+@dataclass(frozen=True)
+class ExperimentSpec:
+    domain: str
+    users: int = 10
+    iterations: int = 30
+    methods: tuple[str, ...] = METHODS
+    seed: int = 0
+    train_map: str = ""
+    test_maps: tuple[str, ...] = field(default_factory=tuple)
+    metric_samples: int = 100
+    model: str = "route-cost"
+    planner: str = "exact"
+    equal_band: float = 0.0
+    design_space: str = ""  # of MBP+ED and CRED (RunSpec)
+    horizon: str = DEFAULT_HORIZON  # the trajectory horizon rule of every method (RunSpec)
+    candidates: int = 0  # candidate trajectories per query of every method, 0: each one's default (RunSpec)
+    diversity: str = "cosine"  # CR's and CRED's rule for counterfactual weights (RunSpec)
+
+    def resolved(self) -> "ExperimentSpec":
+        return ExperimentSpec(self.domain, self.users, self.iterations, self.methods, self.seed,
+                              self.train_map or DEFAULT_TRAIN_MAP[self.domain],
+                              self.test_maps or DEFAULT_TEST_MAPS[self.domain], self.metric_samples,
+                              self.model, self.planner, self.equal_band,
+                              check_design_space(self.domain, self.design_space),
+                              parse_horizon(self.horizon).rule, int(self.candidates), self.diversity)
+
+
+def plan_runs(spec: ExperimentSpec) -> tuple[torch.Tensor, list[RunSpec]]:
+    """The ground-truth users' weights and the runs of a resolved spec, in run order (users, then methods)."""
+    dim = load_environment(spec.train_map).to_mdp().feature_dim
+    users = ground_truth_weights(dim, num_users=10, seed=spec.seed)[: spec.users]
+    runs = [RunSpec(m, spec.train_map, tuple(users[u].tolist()), spec.iterations, spec.seed,
+                    tuple(spec.test_maps), u, spec.metric_samples, spec.model, spec.planner, spec.equal_band,
+                    spec.design_space if m in DESIGNING else "", spec.horizon, spec.candidates,
+                    spec.diversity if m in ("cr", "cred", "cr-walks", "cred-walks") else "cosine")
+            for u in range(spec.users) for m in spec.methods]
+    return users, runs
+
+
+# -- finished runs on disk (resume) ------------------------------------------------------------------
+def run_file(runs_dir, run: RunSpec):
+    """Where a finished run is kept: ``RUNS_DIR/user<U>_<method>.json``."""
+    from pathlib import Path
+
+    return Path(runs_dir) / f"user{run.user}_{run.method}.json"
+
+
+def _jsonable(obj):
+    import json
+
+    return json.loads(json.dumps(obj))
+
+
+def load_finished_run(runs_dir, run: RunSpec) -> dict | None:
+    """The stored result of ``run`` when its file exists and holds exactly this spec, made with the networks
+    that would make it now (:func:`credtorch.queries.methods.network_fingerprints`: a run of CRED stored before a
+    new surrogate, or a checked run before a new meta-policy, is stale and runs again), else None. A run
+    without recorded ``networks`` (stored before they were recorded) is stale when its method uses any
+    network: which ones made it is unknown."""
+    import json
+
+    path = run_file(runs_dir, run)
+    try:
+        stored = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(stored, dict) or not isinstance(stored.get("spec"), dict) or "log" not in stored:
+        return None
+    if {**SPEC_DEFAULTS, **stored["spec"]} != _jsonable(asdict(run)):
+        return None
+    if stored.get("networks", {}) != network_fingerprints(run.method, stored.get("domain", ""), run.planner,
+                                                          run.design_space):
+        return None
+    return stored
+
+
+#: ``progress(done, total, runs_done, runs_total)``: iterations (answered queries) done of all the sweep's
+#: runs, and whole runs done (see :func:`run_experiments`).
+Progress = Callable[[int, int, int, int], None]
+
+
+def run_experiments(specs: Sequence[ExperimentSpec], workers: int | None = None,
+                    progress: Progress | None = None, backend: str = "process",
+                    ray_address: str | None = None, runs_dirs: Sequence | None = None) -> list[dict]:
+    """Several experiments (e.g. seeds, domains) in one sweep over one backend; one results dict each, as
+    :func:`run_experiment` returns.
+
+    With ``runs_dirs`` (one folder per spec), each finished run is written there as it completes
+    (:func:`run_file`, atomically), runs already there with the same spec are not run again, and the results
+    are assembled from the files, so they are the same whether the runs came in one go or from a resume.
+    ``_skipped`` and ``_stale`` of each result count its runs taken from disk and its stored runs of other
+    settings that ran again. A stored run is matched by its :class:`RunSpec` and by the fingerprints of the
+    networks it was made with (:func:`load_finished_run`); after a change of the code that changes
+    results, delete the runs folder (or use a new ``--out``).
+
+    ``progress(done, total, runs_done, runs_total)`` is called once before any work (runs found on disk
+    count as done) and then whenever a run reports an iteration or finishes: ``done`` of ``total`` is the
+    number of answered queries, a run of ``n`` iterations counting ``n`` (iteration 0, the prior, counts
+    nothing), and ``runs_done`` of ``runs_total`` whole runs. Iterations come from the workers as they
+    happen (:func:`credtorch.study.sweep.report_progress`); a run's count never goes back, and a finished run
+    counts all its iterations whatever messages were lost.
+    """
+    import json
+
+    from credtorch.study.sweep import make_backend
+
+    if runs_dirs is not None and len(runs_dirs) != len(specs):
+        raise ValueError("one runs folder per spec")
+    runner = make_backend(backend, workers, ray_address)
+    specs = [s.resolved() for s in specs]
+    plans = [plan_runs(s) for s in specs]
+    flat = [(k, i) for k, (_, runs) in enumerate(plans) for i in range(len(runs))]
+    results: list[list[dict | None]] = [[None] * len(runs) for _, runs in plans]
+    skipped, stale = [0] * len(specs), [0] * len(specs)
+    todo = []
+    for n, (k, i) in enumerate(flat):
+        run = plans[k][1][i]
+        if runs_dirs is not None:
+            stored = load_finished_run(runs_dirs[k], run)
+            if stored is not None:
+                results[k][i] = stored
+                skipped[k] += 1
+                continue
+            if run_file(runs_dirs[k], run).exists():
+                stale[k] += 1
+        todo.append(n)
+    total, done = len(flat), len(flat) - len(todo)
+    length = [plans[k][1][i].iterations for k, i in flat]  # iterations of each run
+    reached = [length[n] for n in range(len(flat))]
+    for n in todo:
+        reached[n] = 0
+    its_total = sum(length)
+    its_done = sum(reached)
+
+    def show() -> None:
+        if progress:
+            progress(its_done, its_total, done, total)
+
+    def advance(n: int, iteration) -> None:
+        nonlocal its_done
+        try:
+            it = min(int(iteration), length[n])
+        except (TypeError, ValueError):
+            return
+        if it > reached[n]:
+            its_done += it - reached[n]
+            reached[n] = it
+            show()
+
+    show()
+    for d in runs_dirs or ():
+        os.makedirs(d, exist_ok=True)
+
+    def finished(n: int, result: dict) -> None:
+        nonlocal done, its_done
+        k, i = flat[n]
+        if runs_dirs is not None:
+            text = json.dumps(result, indent=1)
+            write_atomic(run_file(runs_dirs[k], plans[k][1][i]), text)
+            result = json.loads(text)  # exactly what a resume reads back
+        results[k][i] = result
+        done += 1
+        its_done += length[n] - reached[n]
+        reached[n] = length[n]
+        show()
+
+    order = sorted(todo, key=lambda n: (_SCHEDULE.get(plans[flat[n][0]][1][flat[n][1]].method, len(_SCHEDULE)), n))
+    runner.run(_worker, [(n, plans[flat[n][0]][1][flat[n][1]]) for n in order], finished,
+               on_progress=advance if progress else None)
+    return [_assemble(spec, users, res, skipped[k], stale[k])
+            for k, (spec, (users, _), res) in enumerate(zip(specs, plans, results))]
+
+
+def _assemble(spec: ExperimentSpec, users: torch.Tensor, results: list, skipped: int, stale: int) -> dict:
+    out_runs, timings = [], []
+    for r in results:
+        assert r is not None
+        s = r["spec"]
+        log = [dict(rec) for rec in r["log"]]
+        timings.append([rec.pop("seconds") for rec in log])
+        out_runs.append({"method": s["method"], "user": s["user"], "true_weights": s["true_weights"],
+                         "networks": r.get("networks", {}), "log": log,
+                         **{k: r[k] for k in ("horizon", "budget", "final_samples") if k in r}})
+    return {"domain": spec.domain, "train_map": spec.train_map, "test_maps": list(spec.test_maps),
+            "methods": [m for m in ALL_METHODS if m in spec.methods],
+            "config": {**asdict(spec), "users_weights": users.tolist()},
+            "runs": out_runs, "_timings": timings, "_skipped": skipped, "_stale": stale}
+
+
+def run_experiment(spec: ExperimentSpec, workers: int | None = None,
+                   progress: Progress | None = None, backend: str = "process",
+                   ray_address: str | None = None, runs_dir=None) -> dict:
+    """Every method for every user; the results dict that ``results.json`` holds (timings, under
+    ``_timings``, and the resume counts ``_skipped``/``_stale`` are for the caller to pop, so the same seed
+    gives the same results). ``backend``: see :mod:`credtorch.study.sweep`; ``runs_dir``: see
+    :func:`run_experiments`."""
+    return run_experiments([spec], workers, progress, backend, ray_address,
+                           None if runs_dir is None else [runs_dir])[0]
+
+
+def read_results(path) -> dict:
+    """A ``results.json`` of ``cred experiment`` (or ``cred report``), plain or gzip-compressed
+    (``results.json.gz``, as the committed results are kept; a path ``X`` that does not exist is read from
+    ``X.gz`` where that exists); a missing or unreadable file is a one-line
+    :class:`~credtorch.errors.CredError`."""
+    import gzip
+    import json
+    from pathlib import Path
+
+    from credtorch.errors import CredError
+
+    path = Path(path)
+    if not path.exists() and path.with_name(path.name + ".gz").exists():
+        path = path.with_name(path.name + ".gz")
+    try:
+        raw = path.read_bytes()
+        text = gzip.decompress(raw).decode("utf-8") if raw[:2] == b"\x1f\x8b" else raw.decode("utf-8")
+        return json.loads(text)
+    except FileNotFoundError:
+        raise CredError(f"no such results file: {path}") from None
+    except (OSError, EOFError, UnicodeDecodeError) as e:
+        raise CredError(f"{path}: unreadable results file ({e})") from None
+    except json.JSONDecodeError as e:
+        raise CredError(f"{path}: not valid JSON ({e})") from None
+
+
+def parse_methods(names: Sequence[str]) -> tuple[str, ...]:
+    from credtorch.errors import CredError
+
+    bad = [n for n in names if n not in ALL_METHODS]
+    if bad:
+        raise CredError(f"unknown method {bad[0]!r} (choose from {', '.join(ALL_METHODS)})")
+    return tuple(m for m in ALL_METHODS if m in names)
+
+
+def merge_results(parts: Sequence[dict]) -> dict:
+    """One results dict from several of the same domain, maps and seed (e.g. methods run separately).
+
+    Runs are keyed by (method, user); a pair present twice must be identical, as the same seed makes it.
+    """
+    from credtorch.errors import CredError
+
+    if not parts:
+        raise CredError("no results to merge")
+    first = parts[0]
+    try:
+        runs: dict[tuple[str, int], dict] = {}
+        for p in parts:
+            for key in ("domain", "train_map", "test_maps"):
+                if p[key] != first[key]:
+                    raise CredError(f"cannot merge results with different {key}: {p[key]!r} and {first[key]!r}")
+            if p["config"].get("seed") != first["config"].get("seed"):
+                raise CredError("cannot merge results of different seeds")
+            _same_design_space(p, first, "merge")
+            for r in p["runs"]:
+                k = (r["method"], int(r["user"]))
+                if k in runs and runs[k] != r:
+                    raise CredError(f"two different runs of method {k[0]} for user {k[1]}")
+                runs[k] = r
+    except (KeyError, TypeError) as e:
+        raise CredError(f"not a results file of cred experiment (missing {e})") from None
+    methods = [m for m in ALL_METHODS if any(k[0] == m for k in runs)]
+    ordered = [runs[k] for k in sorted(runs, key=lambda k: (k[1], ALL_METHODS.index(k[0])))]
+    config = dict(first["config"])
+    config["methods"] = methods
+    return {"domain": first["domain"], "train_map": first["train_map"], "test_maps": first["test_maps"],
+            "methods": methods, "config": config, "runs": ordered}
+
+
+def _same_design_space(a: dict, b: dict, verb: str) -> None:
+    """A one-line CredError when two results' MBP+ED and CRED designed in different spaces (``""`` is the
+    domain's default space by name)."""
+    from credtorch.errors import CredError
+
+    from credtorch.queries.methods import resolved_design_space
+
+    da, db = (resolved_design_space(r["domain"], r["config"].get("design_space", "")) for r in (a, b))
+    if da != db:
+        raise CredError(f"cannot {verb} results with different design spaces: {da} and {db}")
+
+
+def combine_results(parts: Sequence[dict]) -> dict:
+    """One results dict from several: parts of the same seed are merged (:func:`merge_results`), and
+    several seeds are pooled as replicates.
+
+    Each seed has its own ten ground-truth users, so pooling renumbers them: the run of user ``u`` of the
+    ``i``-th seed (seeds in increasing order) becomes user ``i * n + u``, with ``n`` one more than the
+    largest user index of any seed, and keeps its ``seed``. ``config["seeds"]`` lists the pooled seeds.
+    """
+    from credtorch.errors import CredError
+
+    if not parts:
+        raise CredError("no results to merge")
+    by_seed: dict = {}
+    try:
+        for p in parts:
+            by_seed.setdefault(p["config"].get("seed"), []).append(p)
+    except (KeyError, TypeError, AttributeError) as e:
+        raise CredError(f"not a results file of cred experiment (missing {e})") from None
+    merged = {seed: merge_results(group) for seed, group in by_seed.items()}
+    if len(merged) == 1:
+        return next(iter(merged.values()))
+    seeds = sorted(merged, key=lambda s: (s is None, s))
+    first = merged[seeds[0]]
+    for s in seeds[1:]:
+        for key in ("domain", "train_map", "test_maps"):
+            if merged[s][key] != first[key]:
+                raise CredError(f"cannot pool results with different {key}: {merged[s][key]!r} and {first[key]!r}")
+        _same_design_space(merged[s], first, "pool")
+    n = 1 + max(int(r["user"]) for m in merged.values() for r in m["runs"])
+    runs = []
+    for i, s in enumerate(seeds):
+        for r in merged[s]["runs"]:
+            runs.append({**r, "user": i * n + int(r["user"]), "seed": s})
+    methods = [m for m in ALL_METHODS if any(r["method"] == m for r in runs)]
+    config = {k: v for k, v in first["config"].items() if k not in ("seed", "users_weights")}
+    config.update(methods=methods, seeds=seeds, users=len({r["user"] for r in runs}))
+    return {"domain": first["domain"], "train_map": first["train_map"], "test_maps": first["test_maps"],
+            "methods": methods, "config": config, "runs": runs}
+
+
+def _bad_run(run_dir, what: str):
+    from credtorch.errors import CredError
+
+    return CredError(f"{run_dir}: {what}")
+
+
+def load_run(run_dir) -> tuple[torch.Tensor, torch.Tensor | None, dict]:
+    """A run folder: final belief samples ``[N, D]``, true weights ``[D]`` (``None`` when run.json's
+    ``config.true_weights`` is null or absent), and run.json.
+
+    Written by ``cred run`` (a simulated user: the true weights are known) or by a person's session
+    (``cred ask``: ``"true_weights": null``), both as ``run.json`` (``{"config": {...}, "log": [...]}``) and
+    ``belief_samples.npy``. A missing file, an unreadable one, samples that are not a finite ``[N, D]`` array
+    with ``N, D >= 1``, or true weights that are not null and not ``D`` finite numbers of norm ``<= 1`` are a
+    :class:`CredError` naming the problem."""
+    import json
+    from pathlib import Path
+
+    from credtorch.errors import CredError
+
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise CredError(f"{run_dir} is not a run folder (no such folder)")
+    try:
+        run = json.loads((run_dir / "run.json").read_text())
+        arr = np.load(run_dir / "belief_samples.npy", allow_pickle=False)
+    except FileNotFoundError as e:
+        raise CredError(f"{run_dir} is not a run folder ({Path(e.filename).name} is missing)") from None
+    except (OSError, ValueError, EOFError) as e:  # JSONDecodeError is a ValueError
+        raise _bad_run(run_dir, f"unreadable run ({type(e).__name__}: {e})") from None
+    if not isinstance(run, dict) or not isinstance(run.get("config"), dict):
+        raise _bad_run(run_dir, "run.json has no 'config' object (not written by cred run or cred ask)")
+    if arr.ndim != 2 or arr.shape[0] < 1 or arr.shape[1] < 1 or arr.dtype.kind not in "fiu":
+        raise _bad_run(run_dir, f"belief_samples.npy must be an [N, D] array of numbers, got shape "
+                                f"{list(arr.shape)} of {arr.dtype}")
+    samples = torch.from_numpy(np.ascontiguousarray(arr, dtype=np.float64))
+    if not bool(torch.isfinite(samples).all()):
+        raise _bad_run(run_dir, "belief_samples.npy holds values that are not finite")
+    raw = run["config"].get("true_weights")
+    dim = samples.shape[1]
+    if raw is None:
+        return samples, None, run
+    if (not isinstance(raw, list) or not raw
+            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in raw)):
+        raise _bad_run(run_dir, f"run.json's 'true_weights' must be a list of {dim} numbers or null, got "
+                                f"{json.dumps(raw)[:60]}")
+    if len(raw) != dim:
+        raise _bad_run(run_dir, f"run.json's 'true_weights' has {len(raw)} components, the belief samples {dim}")
+    try:
+        true_w = check_weights(torch.tensor(raw, dtype=torch.float64), dim)
+    except CredError as e:
+        raise _bad_run(run_dir, f"run.json's 'true_weights': {e}") from None
+    return samples, true_w, run
+
+
+def learned_weights(samples: torch.Tensor, feature_names: Sequence[str]) -> dict:
+    """The learned reward of a belief: ``{"feature_names", "mean", "std", "samples"}``, with ``mean`` the
+    belief mean (the point estimate the experiment's logs record as ``belief_mean``; the mean of samples
+    in the unit ball lies in it) and ``std`` the per-feature standard deviation of the samples (``ddof=0``),
+    the belief's spread. ``samples``: ``[N, D]``."""
+    x = torch.as_tensor(samples, dtype=torch.float64)
+    return {"feature_names": list(feature_names), "mean": x.mean(0).tolist(),
+            "std": x.std(0, correction=0).tolist(), "samples": int(x.shape[0])}
+
+
+def optimal_route(mdp, weights: torch.Tensor):
+    """``(w, trajectory)``: the checked weights ``[D]`` and the optimal route under them (exact value
+    iteration in float64, greedy rollout from the MDP's start): :class:`credtorch.core.types.Trajectory`."""
+    from credtorch.planning import ValueIteration, rollout
+
+    w = check_weights(weights, mdp.feature_dim)
+    ro = rollout(ValueIteration(torch.float64).plan(mdp, w.view(1, -1)))
+    return w, ro.trajectory(0, 0)
+
+
+def describe_route(mdp, traj) -> dict:
+    """A route as JSON: ``states`` (labels: ``[row, col]`` on a grid, node ids on a street map), ``moves``,
+    ``reached_goal``, ``features`` (name -> the route's feature total ``Phi`` in the planner's units) and,
+    on street maps, ``features_in_map_units`` (``Phi_k`` times the map's ``feature_scale``)."""
+    phi = [float(x) for x in traj.features.tolist()]
+    out = {"states": traj.labels(), "moves": len(traj.actions), "reached_goal": bool(traj.reached_goal),
+           "features": dict(zip(mdp.feature_names, phi))}
+    scale = mdp.meta.get("feature_scale")
+    if scale is not None:
+        out["features_in_map_units"] = {n: x * float(c) for n, x, c in zip(mdp.feature_names, phi, scale)}
+    return out
+
+
+NO_TRUE_WEIGHTS = ("the run has no true weights (a person's session): reward difference, policy accuracy and "
+                   "Jaccard need them and are not available")
+
+
+def evaluate_run(run_dir, maps: Sequence[str], num_samples: int = 100) -> dict:
+    """A run's final belief on ``maps``::
+
+        {"maps": {name: {reward_difference_pct, policy_accuracy, jaccard}},   # {} without true weights
+         "metrics_available": bool, "note": str (only when not available),
+         "model": the run's planning model, "true_weights": [D] or None,
+         "learned": learned_weights(...),                                     # mean and spread, named
+         "routes": {name: describe_route(...)}}   # the optimal route of the belief mean on each map
+
+    The metrics (:func:`credtorch.core.loop.evaluate_belief`, ``num_samples`` evenly strided belief samples,
+    ``>= 1``) need the true weights and are left out for a run without them (:func:`load_run`); the
+    learned reward's routes are there either way. Feature names are those of the first map."""
+    from credtorch.errors import CredError
+    from credtorch.core.loop import evaluate_belief
+
+    if isinstance(num_samples, bool) or int(num_samples) != num_samples or num_samples < 1:
+        raise CredError(f"--samples must be at least 1 (belief samples per metric), got {num_samples}")
+    if not maps:
+        raise CredError("name at least one map to evaluate on")
+    samples, true_w, run = load_run(run_dir)
+    model = run["config"].get("model", "undiscounted")  # a run whose config names no model planned undiscounted
+    mdps = {}
+    for m in maps:
+        mdp = load_environment(m).to_mdp().with_model(model)
+        if mdp.feature_dim != samples.shape[1]:
+            raise CredError(f"map {m} has {mdp.feature_dim} features, the run's belief {samples.shape[1]}")
+        mdps[mdp.name] = mdp
+    first = next(iter(mdps.values()))
+    learned = learned_weights(samples, first.feature_names)
+    mean = torch.tensor(learned["mean"], dtype=torch.float64)
+    routes = {name: describe_route(mdp, optimal_route(mdp, mean)[1]) for name, mdp in mdps.items()}
+    out: dict = {"maps": {}, "metrics_available": true_w is not None, "model": model,
+                 "true_weights": None if true_w is None else true_w.tolist()}
+    if true_w is None:
+        out["note"] = NO_TRUE_WEIGHTS
+    else:
+        belief = Belief(samples, torch.zeros(0, samples.shape[1], dtype=torch.float64), torch.zeros(0))
+        out["maps"] = evaluate_belief(belief, true_w, mdps, int(num_samples))
+    out["learned"] = learned
+    out["routes"] = routes
+    return out
