@@ -84,8 +84,11 @@ def _load(map_arg: str, start: str | None = None, goal: str | None = None, model
     from credtorch.envs import load_environment
     from credtorch.envs.gridworld import GridWorld
 
+    from credtorch.envs.registry import planning_model_for  # native for an environment's own reward
+
     env = load_environment(map_arg)
-    mdp = env.to_mdp().with_model(model)
+    mdp = env.to_mdp()
+    mdp = mdp.with_model(planning_model_for(mdp.meta.get("domain", ""), model))
     if start is not None or goal is not None:
         s = parse_state(mdp, start) if start is not None else None
         g = parse_state(mdp, goal) if goal is not None else None
@@ -348,7 +351,7 @@ def cmd_run(args) -> int:
     from credtorch.belief.likelihood import BoltzmannLikelihood
 
     with_equal_band(BoltzmannLikelihood(), args.equal_band)  # a bad band fails before the run
-    spec = RunSpec(method, args.map, tuple(w.tolist()), args.iterations, args.seed, tests, model=args.model,
+    spec = RunSpec(method, args.map, tuple(w.tolist()), args.iterations, args.seed, tests, model=mdp.model.name,
                    planner=args.planner, equal_band=args.equal_band,
                    design_space=space if method in DESIGNING else "", horizon=parse_horizon(args.horizon).rule,
                    diversity=args.diversity if method in ("cr", "cred", "cr-walks", "cred-walks") else "cosine")
@@ -444,6 +447,10 @@ def cmd_experiment(args) -> int:
     from credtorch.sweep import make_backend
 
     methods = parse_methods(args.methods) if args.methods else None
+    from credtorch.envs import registry  # a registered domain (mo:<env id>, ...) and its default methods
+
+    if args.domain not in registry.RESERVED:
+        registry.require_domain(args.domain)
     users = args.users if args.users is not None else (QUICK["users"] if args.quick else 10)
     iterations = args.iterations if args.iterations is not None else (QUICK["iterations"] if args.quick else 30)
     if not 1 <= users <= 10:
@@ -481,7 +488,7 @@ def cmd_experiment(args) -> int:
     for domain in domains:
         dest = out / domain if len(domains) > 1 else out
         for seed in seeds:
-            specs.append(ExperimentSpec(domain, users, iterations, methods or ExperimentSpec(domain).methods, seed,
+            specs.append(ExperimentSpec(domain, users, iterations, methods or registry.default_methods(domain), seed,
                                         model=args.model, planner=args.planner, equal_band=args.equal_band,
                                         design_space=args.design_space, horizon=horizon,
                                         candidates=args.candidates, diversity=args.diversity))
@@ -800,7 +807,11 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(func=cmd_evaluate)
 
     x = sub.add_parser("experiment", help="the paper's experiment: every method for every user")
-    x.add_argument("--domain", required=True, choices=("gridworld", "street", "both"))
+    from credtorch.envs.registry import DomainChoices
+
+    x.add_argument("--domain", required=True, metavar="DOMAIN", choices=DomainChoices(("gridworld", "street", "both")),
+                   help="gridworld, street, both, or a registered domain (mo:deep-sea-treasure-v0, "
+                        "mo:fruit-tree-v0, a domain of credtorch.envs.registry)")
     x.add_argument("--users", type=int, help="ground-truth users (default 10; --quick 3)")
     x.add_argument("--iterations", type=int, help="queries per run (default 30; --quick 10)")
     x.add_argument("--methods", nargs="+", help="a subset of rr mbp mbp-ed cr cred")

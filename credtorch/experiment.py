@@ -157,18 +157,23 @@ class ExperimentSpec:
     diversity: str = "cosine"  # CR's and CRED's rule for counterfactual weights (RunSpec)
 
     def resolved(self) -> "ExperimentSpec":
-        return ExperimentSpec(self.domain, self.users, self.iterations, self.methods, self.seed,
+        from credtorch.envs import registry  # a registered domain's model and methods (credtorch.envs.registry)
+
+        return ExperimentSpec(self.domain, self.users, self.iterations,
+                              registry.check_methods(self.domain, self.methods), self.seed,
                               self.train_map or DEFAULT_TRAIN_MAP[self.domain],
                               self.test_maps or DEFAULT_TEST_MAPS[self.domain], self.metric_samples,
-                              self.model, self.planner, self.equal_band,
+                              registry.planning_model_for(self.domain, self.model), self.planner, self.equal_band,
                               check_design_space(self.domain, self.design_space),
                               parse_horizon(self.horizon).rule, int(self.candidates), self.diversity)
 
 
 def plan_runs(spec: ExperimentSpec) -> tuple[torch.Tensor, list[RunSpec]]:
     """The ground-truth users' weights and the runs of a resolved spec, in run order (users, then methods)."""
+    from credtorch.envs.registry import ground_truth_users  # ground_truth_weights, or a domain's own
+
     dim = load_environment(spec.train_map).to_mdp().feature_dim
-    users = ground_truth_weights(dim, num_users=10, seed=spec.seed)[: spec.users]
+    users = ground_truth_users(spec.domain, dim, seed=spec.seed)[: spec.users]
     runs = [RunSpec(m, spec.train_map, tuple(users[u].tolist()), spec.iterations, spec.seed,
                     tuple(spec.test_maps), u, spec.metric_samples, spec.model, spec.planner, spec.equal_band,
                     spec.design_space if m in DESIGNING else "", spec.horizon, spec.candidates,

@@ -10,7 +10,9 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Callable
 
+from credtorch.envs import registry
 from credtorch.envs.gridworld import GridWorld
+from credtorch.envs.registry import DomainTable
 from credtorch.errors import CredError
 from credtorch.planning.horizon import DEFAULT_HORIZON, parse_horizon
 from credtorch.queries.base import QueryGenerator
@@ -29,9 +31,10 @@ ALL_METHODS: tuple[str, ...] = METHODS + EXTRA_METHODS
 DISPLAY_NAMES = {"rr": "RR", "mbp": "MBP", "mbp-ed": "MBP+ED", "cr": "CR", "cred": "CRED",
                  "cr-walks": "CR+walks", "cred-walks": "CRED+walks"}
 DOMAINS = ("gridworld", "street")
-DEFAULT_TRAIN_MAP = {"gridworld": "arid_highlands", "street": "street_3x3"}
-DEFAULT_TEST_MAPS = {"gridworld": ("crossroads_pass", "coastal_village", "forest_desert"),
-                     "street": ("helsinki", "sf_north", "sf_south")}
+#: Registered domains (credtorch.envs.registry) answer these tables too: their map, their test maps.
+DEFAULT_TRAIN_MAP = DomainTable({"gridworld": "arid_highlands", "street": "street_3x3"}, "train_map")
+DEFAULT_TEST_MAPS = DomainTable({"gridworld": ("crossroads_pass", "coastal_village", "forest_desert"),
+                                 "street": ("helsinki", "sf_north", "sf_south")}, "test_maps")
 
 
 #: Design spaces by name (``DesignSpace.name``) and their domain; the first of a domain is its default.
@@ -44,6 +47,8 @@ def design_space(domain: str, template=None, name: str | None = None, grid_vae=N
     grid VAE's latent space, or the 36 street params). ``grid_vae``: a grid VAE checkpoint folder whose
     latent space ``grid_vae_latent`` is, instead of the shipped ``checkpoints/grid_vae`` (for studies of a
     candidate; the space's fingerprint records the decoder either way)."""
+    if domain not in DOMAINS:  # a registered domain's own space (credtorch.envs.registry)
+        return registry.design_space(domain, template)
     name = resolved_design_space(domain, name or "")
     if name == "street_params":
         return StreetDesignSpace()
@@ -66,6 +71,8 @@ DESIGNING: tuple[str, ...] = ("mbp-ed", "cred", "cred-walks")
 
 def default_design_space(domain: str) -> str:
     """The domain's default design space: its first in :data:`DESIGN_SPACES`."""
+    if domain not in DOMAINS:
+        return registry.design_space_name(domain)
     return next(n for n, d in DESIGN_SPACES.items() if d == domain)
 
 
@@ -73,6 +80,8 @@ def check_design_space(domain: str, name: str) -> str:
     """``name`` as a run records it: ``""`` for the domain's default space (named or not, so that naming it
     changes no run), the name for another space of ``domain``; a one-line :class:`CredError` listing the
     domain's spaces for anything else."""
+    if domain not in DOMAINS:
+        return registry.check_design_space(domain, name)
     if name and DESIGN_SPACES.get(name) != domain:
         raise CredError(f"unknown design space {name!r} for {domain} "
                         f"(choose from {', '.join(n for n, d in DESIGN_SPACES.items() if d == domain)})")
@@ -107,6 +116,11 @@ def surrogate_design(inner: Counterfactual, space: DesignSpace) -> SurrogateDesi
     level instead: :class:`EnvironmentDesign` (BO on exact planning, Algorithm 2), whose ``note`` says so."""
     from credtorch.nn.surrogate import default_checkpoint, load_surrogate, space_fingerprint
 
+    if space.name not in DESIGN_SPACES:  # a registered domain's space: no surrogate ships for it
+        gen = EnvironmentDesign(inner, space)
+        gen.note = (f"no surrogate is trained for design space {space.name}; environments are designed by "
+                    "Bayesian optimisation on exact planning")
+        return gen
     net, meta = load_surrogate(default_checkpoint(space))
     if meta.get("space") != space_fingerprint(space):
         gen = EnvironmentDesign(inner, space)
@@ -223,8 +237,8 @@ def make_generator(method: str, domain: str, train_env=None, planner: str = "exa
     rule = parse_horizon(horizon)  # a bad rule fails before a checkpoint is read
     if method not in FACTORIES:
         raise CredError(f"unknown method {method!r} (choose from {', '.join(ALL_METHODS)})")
-    if domain not in DOMAINS:
-        raise CredError(f"unknown domain {domain!r} (choose from {', '.join(DOMAINS)})")
+    if domain not in DOMAINS:  # a registered domain, else one line naming the known ones
+        registry.check_methods(registry.require_domain(domain).name, [method])
     from credtorch.planning.learned import make_planner
 
     check_design_space(domain, design_space)

@@ -177,7 +177,7 @@ def policy_metrics(mdp: TabularMDP, true_w: torch.Tensor, samples: torch.Tensor,
     if not isinstance(policy, ValueIterationPolicy):
         policy = ValueIteration(torch.float64).plan(mdp, w)
     q = policy.q_values()[0]  # [1 + n, S, A]
-    tol = tie_tolerance(q.dtype) * mdp.goal_bonus
+    tol = tie_tolerance(q.dtype) * mdp.tie_scale
     a_est = greedy_actions(q[1:], tol)  # [n, S]
     q_true = q[0]  # [S, A]
     ok = q_true.gather(1, a_est.T).T >= q_true.max(dim=1).values.unsqueeze(0) - tol  # [n, S]

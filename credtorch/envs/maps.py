@@ -83,10 +83,16 @@ BUNDLED: dict[str, BundledMap] = {m.name: m for m in [
 
 
 def load_environment(name_or_path: str | Path) -> Environment:
-    """A bundled map by name, or a map file by path (``.json`` grid, ``.graphml`` street)."""
+    """A bundled map by name, a registered domain's map by name (``mo:deep-sea-treasure-v0``,
+    :mod:`credtorch.envs.registry`), or a map file by path (``.json`` grid, ``.graphml`` street)."""
     key = str(name_or_path)
     if key in BUNDLED:
         return BUNDLED[key].load()
+    from credtorch.envs.registry import load_registered  # a registered domain's map (credtorch.envs.registry)
+
+    registered = load_registered(key)
+    if registered is not None:
+        return registered
     path = Path(key)
     suffix = path.suffix.lower()
     if suffix == ".json":
@@ -94,7 +100,8 @@ def load_environment(name_or_path: str | Path) -> Environment:
     if suffix in (".graphml", ".xml"):
         return StreetMap.load(path)
     if not path.exists():
-        raise CredError(f"unknown map {key!r}: not a bundled map ({', '.join(BUNDLED)}) nor an existing file")
+        raise CredError(f"unknown map {key!r}: not a bundled map ({', '.join(BUNDLED)}), a registered domain's "
+                        "map (mo:<env id>, ...) nor an existing file")
     raise CredError(f"{key}: unknown map file type {suffix!r} (use .json for grids, .graphml for streets)")
 
 

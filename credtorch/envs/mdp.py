@@ -43,6 +43,16 @@ every ``||w|| <= 1`` the optimal route reaches the goal:
     ``gamma = 1``, no move cost, horizon ``T = 2 e``, ``B = 2 T c_max + 1``: every route of at most ``T``
     moves has ``|w . Phi| <= T c_max``, so goal-reaching routes win. Nothing forbids cycles: under
     positive weights the optimal route walks back and forth until the horizon runs out.
+``native`` (an environment's own reward: :mod:`credtorch.envs.mo_gym`)
+    ``gamma = 1``, no move cost, no goal reward (``B = 0``): the return is ``w . Phi`` of at most ``T``
+    moves, the scalarised return ``w . sum_t r_t`` of an environment whose per-step vector reward is the
+    feature vector. The "goal" is the absorbing sink that every terminating transition enters; ``T`` is the
+    map's own time limit (``meta["time_limit"]``) where it has one, else ``2 e``. Nothing makes a route end
+    early: a weight whose best return never terminates walks until ``T`` (a truncated episode).
+
+A map whose ``meta`` holds ``"time_limit"`` plans for that many moves under every finite-horizon model.
+Ties between actions are judged relative to ``tie_scale`` (``B``, or where ``B = 0`` the largest return
+``T c_max`` any ``||w|| <= 1`` can reach; :mod:`credtorch.planning.value_iteration`).
 """
 
 from __future__ import annotations
@@ -71,6 +81,8 @@ class PlanningModel:
     discount: float = 1.0
     step_cost: float = 0.0
     finite_horizon: bool = True
+    #: ``False``: no goal reward (``B = 0``), the ``native`` model
+    goal_reward: bool = True
 
     def __post_init__(self) -> None:
         if not 0.0 < self.discount <= 1.0:
@@ -86,6 +98,7 @@ MODELS: dict[str, PlanningModel] = {m.name: m for m in [
     PlanningModel("route-cost", discount=1.0, step_cost=1.0 + ROUTE_COST_DELTA, finite_horizon=False),
     PlanningModel("discounted", discount=DISCOUNT),
     PlanningModel("undiscounted"),
+    PlanningModel("native", goal_reward=False),
 ]}
 DEFAULT_MODEL = MODELS["route-cost"]
 
@@ -137,8 +150,10 @@ class TabularMDP:
         valid:      ``[S, A]`` bool.
         move_cost:  ``[S, A]`` float64, ``c(s, a)`` of the model (derived; zero for invalid actions).
 
-    ``horizon`` is the most moves a route may take: ``2 e`` under a finite-horizon model, ``S - 1`` (the
-    longest simple route) when value iteration runs to convergence. ``goal_bonus`` is the goal reward ``B``.
+    ``horizon`` is the most moves a route may take: ``2 e`` under a finite-horizon model (or
+    ``meta["time_limit"]`` where the map has one), ``S - 1`` (the longest simple route) when value iteration
+    runs to convergence. ``goal_bonus`` is the goal reward ``B`` (0 under ``native``); ``tie_scale`` the
+    scale of returns that action ties are judged against (``B``; ``horizon * c_max`` where ``B = 0``).
 
     ``state_labels[s]`` is how a state is named to users: ``(row, col)`` in a grid, the node id in a street
     graph. ``action_labels`` names the actions when they mean the same thing in every state (a grid).
@@ -158,6 +173,7 @@ class TabularMDP:
     meta: dict = field(default_factory=dict)
     model: PlanningModel = DEFAULT_MODEL
     move_cost: torch.Tensor | None = None
+    tie_scale: float = 0.0
 
     def __post_init__(self) -> None:
         S, A = self.next_state.shape
@@ -193,12 +209,17 @@ class TabularMDP:
         else:
             object.__setattr__(self, "move_cost", torch.zeros_like(norms))
         if self.horizon <= 0:
-            object.__setattr__(self, "horizon", 2 * e if m.finite_horizon else max(1, S - 1))
+            limit = int(self.meta.get("time_limit") or 0)
+            object.__setattr__(self, "horizon", (limit or 2 * e) if m.finite_horizon else max(1, S - 1))
         if self.horizon < dist[self.start]:
             raise CredError(f"{self.name}: horizon {self.horizon} is shorter than the "
                             f"{int(dist[self.start])} moves the goal needs")
-        if self.goal_bonus <= 0.0:
+        if self.goal_bonus <= 0.0 and m.goal_reward:
             object.__setattr__(self, "goal_bonus", goal_reward(m, c_max, e, self.horizon))
+        if not m.goal_reward:
+            object.__setattr__(self, "goal_bonus", 0.0)
+        object.__setattr__(self, "tie_scale", self.goal_bonus if self.goal_bonus > 0
+                           else max(self.horizon * c_max, 1e-12))
 
     def model_summary(self) -> dict:
         """What the planner optimised, enough to recompute a route's return (module docstring):
@@ -283,7 +304,8 @@ class MDPBatch:
 
     Shapes:
         next_state: ``[E, S, A]`` long; features: ``[E, S, A, D]``; valid: ``[E, S, A]`` bool;
-        start, goal, horizon: ``[E]`` long; goal_bonus: ``[E]`` float64; move_cost: ``[E, S, A]`` float64.
+        start, goal, horizon: ``[E]`` long; goal_bonus, tie_scale: ``[E]`` float64; move_cost: ``[E, S, A]``
+        float64.
     All MDPs of a batch share one :class:`PlanningModel` (``model``).
     """
 
@@ -297,6 +319,7 @@ class MDPBatch:
     goal_bonus: torch.Tensor
     move_cost: torch.Tensor
     model: PlanningModel = DEFAULT_MODEL
+    tie_scale: torch.Tensor | None = None  # [E] float64, TabularMDP.tie_scale
 
     @classmethod
     def of(cls, mdps: "TabularMDP | Sequence[TabularMDP] | MDPBatch") -> "MDPBatch":
@@ -338,6 +361,7 @@ class MDPBatch:
             horizon=torch.tensor([m.horizon for m in mdps]),
             goal_bonus=torch.tensor([m.goal_bonus for m in mdps], dtype=torch.float64),
             move_cost=move_cost, model=mdps[0].model,
+            tie_scale=torch.tensor([m.tie_scale for m in mdps], dtype=torch.float64),
         )
 
     @property

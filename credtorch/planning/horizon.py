@@ -11,7 +11,8 @@ A :class:`Horizon` is a rule that gives each map its ``T``:
 - ``2e`` (the default): twice the goal eccentricity ``e`` (the most fewest-move hops from any state to
   the goal); 56 moves on the bundled 15 x 15 grids, 8 on the 3 x 3 street network. The finite-horizon
   models of :mod:`credtorch.envs.mdp` plan for ``2 e`` too, so this is the horizon the paper's model and
-  credtorch's earlier models used.
+  credtorch's earlier models used. A map with its own episode limit (``meta["time_limit"]``: an
+  environment of :mod:`credtorch.envs.mo_gym`, 100 moves in deep-sea-treasure) takes that limit instead.
 - ``shortest``: the map's fewest-move count from the start to the goal (28 on the 15 x 15 grids): only
   a fewest-move route arrives.
 - ``S-1``: the number of states minus one, the longest simple route (224 on a 15 x 15 grid), the bound
@@ -62,7 +63,7 @@ class Horizon:
         hops = _hops(mdp)
         fewest = int(hops[mdp.start])
         if self.rule == "2e":
-            T = 2 * int(hops.max())
+            T = int(mdp.meta.get("time_limit") or 0) or 2 * int(hops.max())
         elif self.rule == "shortest":
             T = fewest
         elif self.rule == "S-1":

@@ -13,9 +13,10 @@ exactly (at most ``S - 1`` sweeps; once a sweep changes nothing, no later one ca
 stationary greedy policy of ``V_K`` (``V_k = V_K`` for every ``k >= K``).
 
 The greedy policy takes ``argmax_a Q_k(s, a)``, ties broken toward the lowest action
-index, so rollouts are deterministic. A tie is any ``Q`` within ``tie_tolerance(dtype) * goal_bonus`` of
-the maximum (:func:`greedy_actions`): two routes with the same features have the same return under every
-weight vector, but their float sums differ in the last bits depending on the order of the moves, and
+index, so rollouts are deterministic. A tie is any ``Q`` within ``tie_tolerance(dtype) * tie_scale`` of
+the maximum (``tie_scale``: the goal bonus; under the ``native`` model, which has none, ``T c_max``;
+:func:`greedy_actions`): two routes with the same features have the same return under every weight vector,
+but their float sums differ in the last bits depending on the order of the moves, and
 without a tolerance that rounding noise, not the weights, chose between them (on the GridWorld test maps
 it cost about 0.04 of Jaccard similarity to beliefs at the true weights; ``evaluate/metric_sensitivity.py``).
 The tolerance is ``1e-9`` of the bonus in float64 (noise about ``1e-13``) and ``2e-6`` in float32 (noise
@@ -199,7 +200,7 @@ class ValueIterationPolicy(Policy):
         nxt = self.batch.next_state[ar_e, states]  # [E, B, A]
         k = self._index(steps_left - 1).view(E, 1, 1)
         v_prev = self.values[ar_e.view(E, 1, 1), k, nxt, ar_b.view(1, B, 1)]
-        tol = (tie_tolerance(r.dtype) * self.batch.goal_bonus).to(r.dtype).view(E, 1, 1)
+        tol = (tie_tolerance(r.dtype) * self.batch.tie_scale).to(r.dtype).view(E, 1, 1)
         gamma = self.batch.model.discount
         return greedy_actions(r + (v_prev if gamma == 1.0 else gamma * v_prev), tol)  # [E, B]
 

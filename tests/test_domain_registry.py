@@ -1,0 +1,140 @@
+"""A domain of one's own: a small tabular domain registered without editing credtorch runs all five methods;
+a domain without a design space says so in one line."""
+
+from dataclasses import dataclass
+from importlib.metadata import EntryPoint
+
+import pytest
+import torch
+
+from credtorch.belief.belief import Belief
+from credtorch.envs import load_environment
+from credtorch.envs.base import Environment
+from credtorch.envs.mdp import TabularMDP
+from credtorch.envs import registry
+from credtorch.errors import CredError
+from credtorch.methods import DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, METHODS, make_generator
+from credtorch.queries.design import DesignSpace
+
+
+# -- the whole domain: a map, its compilation, and a design space (under 50 lines) ----------------------
+@dataclass(frozen=True)
+class Ridge:
+    """A 3 x 4 grid walked right or down from the top-left to the bottom-right cell. Entering cell (r, c)
+    yields the features (scenery, climb) = (theta_0 c / 3 + (1 - theta_0) r / 2, theta_1 r / 2)."""
+
+    theta: tuple = (0.7, 0.4)
+    name: str = "ridge"
+
+    def to_mdp(self) -> TabularMDP:
+        H, W = 3, 4
+        s = torch.arange(H * W)
+        r, c = s // W, s % W
+        cell = torch.stack([self.theta[0] * c / (W - 1) + (1 - self.theta[0]) * r / (H - 1),
+                            self.theta[1] * r / (H - 1)], 1).double()  # [S, 2]
+        nxt = torch.stack([torch.where(c < W - 1, s + 1, s), torch.where(r < H - 1, s + W, s)], 1)  # right, down
+        valid = nxt != s[:, None]
+        return TabularMDP(self.name, nxt, cell[nxt] * valid[..., None], valid, start=0, goal=H * W - 1,
+                          feature_names=("scenery", "climb"), state_labels=[(int(a), int(b)) for a, b in zip(r, c)],
+                          action_labels=("right", "down"))
+
+
+class RidgeSpace(DesignSpace):
+    """theta in [0.05, 0.95]^2."""
+
+    name = "ridge_theta"
+
+    @property
+    def bounds(self) -> torch.Tensor:
+        return torch.tensor([[0.05, 0.05], [0.95, 0.95]], dtype=torch.float64)
+
+    def environments(self, theta: torch.Tensor) -> list[TabularMDP]:
+        return [Ridge(tuple(t.tolist()), f"ridge_{i}").to_mdp() for i, t in enumerate(theta)]
+
+
+@pytest.fixture
+def ridge():
+    registry.register_domain("ridge", Ridge, maps={"ridge_flat": lambda: Ridge((0.5, 0.1), "ridge_flat")},
+                             test_maps=("ridge_flat",), design_space=lambda template: RidgeSpace(), replace=True)
+    registry.register_domain("ridge_plain", lambda: Ridge(name="ridge_plain"), replace=True)  # no design space
+    yield
+    registry.unregister_domain("ridge")
+    registry.unregister_domain("ridge_plain")
+
+
+# -- tests ----------------------------------------------------------------------------------------------
+def test_the_registered_domain_loads_by_name(ridge):
+    env = load_environment("ridge")
+    assert isinstance(env, Environment) and isinstance(Ridge(), Environment)
+    mdp = env.to_mdp()
+    assert mdp.meta["domain"] == "ridge" and mdp.feature_names == ("scenery", "climb")
+    assert load_environment("ridge_flat").to_mdp().meta["domain"] == "ridge"
+    assert DEFAULT_TRAIN_MAP["ridge"] == "ridge" and DEFAULT_TEST_MAPS["ridge"] == ("ridge_flat",)
+    assert DEFAULT_TEST_MAPS["ridge_plain"] == ("ridge_plain",)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_the_five_methods_run_on_it(ridge, method):
+    env = load_environment("ridge")
+    rng = torch.Generator().manual_seed(0)
+    belief = Belief.prior(2, rng, num_samples=200)
+    gen = make_generator(method, "ridge", env)
+    q = gen.propose(belief, env.to_mdp(), rng)
+    assert q is not None and not torch.equal(q.a.features, q.b.features)
+    assert 0.0 <= q.info_gain <= 0.6932
+    if method in ("mbp-ed", "cred"):
+        assert q.env.name.startswith("ridge_")  # a designed environment
+    if method == "cred":  # no surrogate ships for a registered space: BO on exact planning, said in one line
+        assert "no surrogate" in gen.note and "\n" not in gen.note
+
+
+@pytest.mark.parametrize("method", ["mbp-ed", "cred"])
+def test_design_without_a_design_space_is_one_line(ridge, method):
+    with pytest.raises(CredError, match="offers no design space") as e:
+        make_generator(method, "ridge_plain", load_environment("ridge_plain"))
+    assert "\n" not in str(e.value)
+    assert registry.default_methods("ridge_plain") == ("rr", "mbp", "cr")
+    assert registry.default_methods("ridge") == METHODS
+
+
+def test_an_experiment_spec_resolves_on_it(ridge):
+    from credtorch.experiment import ExperimentSpec, plan_runs
+
+    spec = ExperimentSpec("ridge", users=2, iterations=1).resolved()
+    assert spec.train_map == "ridge" and spec.test_maps == ("ridge_flat",) and spec.model == "route-cost"
+    users, runs = plan_runs(spec)
+    assert users.shape == (2, 2) and len(runs) == 2 * len(METHODS)
+    with pytest.raises(CredError, match="offers no design space"):
+        ExperimentSpec("ridge_plain").resolved()
+
+
+def test_bad_names_are_one_line(ridge):
+    with pytest.raises(CredError, match="unknown domain 'nowhere'"):
+        make_generator("rr", "nowhere")
+    with pytest.raises(CredError, match="built-in domain or bundled map"):
+        registry.register_domain("gridworld", Ridge)
+    with pytest.raises(CredError, match="registered already"):
+        registry.register_domain("ridge", Ridge)
+    registry.register_domain("broken", lambda: 42, replace=True)
+    try:
+        with pytest.raises(CredError, match="has no to_mdp"):
+            load_environment("broken")
+    finally:
+        registry.unregister_domain("broken")
+
+
+def _register_from_entry_point():
+    registry.register_domain("ridge_ep", lambda: Ridge(name="ridge_ep"), replace=True)
+
+
+def test_an_entry_point_registers_lazily(monkeypatch):
+    import importlib.metadata
+
+    ep = EntryPoint("ridge_ep", "tests.test_domain_registry:_register_from_entry_point", registry.ENTRY_POINT_GROUP)
+    monkeypatch.setattr(importlib.metadata, "entry_points",
+                        lambda group=None: [ep] if group == registry.ENTRY_POINT_GROUP else [])
+    monkeypatch.setattr(registry, "_entry_points_read", False)
+    try:
+        assert load_environment("ridge_ep").to_mdp().meta["domain"] == "ridge_ep"
+    finally:
+        registry.unregister_domain("ridge_ep")
