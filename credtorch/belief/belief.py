@@ -10,17 +10,28 @@ preferred), ``-1`` (B preferred), and ``0`` ("about equal", the weak-preference 
 when the likelihood's ``delta > 0``). The belief is represented
 by samples from adaptive Metropolis chains (:mod:`credtorch.belief.mcmc`); each update restarts the chains
 from the previous samples (the old posterior is close to the new one), so burn-in stays short.
+
+Evidence of any other type (a choice among ``K``, a ranking, a demonstration, or a pair given as an item:
+:mod:`credtorch.belief.evidence`) enters through :meth:`Belief.observe`; the belief keeps every item in
+``evidence`` and its log posterior is
+
+    log p(w | evidence)  =  log prior(w) + sum_q log P(I_q | w) + sum_e log P(e | w)     (+ const).
+
+``sampler``: ``None`` (the default) samples each posterior by adaptive Metropolis; an
+:class:`~credtorch.belief.smc.SMCConfig` updates it by sequential Monte Carlo instead
+(:mod:`credtorch.belief.smc`: reweight the samples by the new evidence, resample-move when the ESS is low).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import torch
 
 from credtorch.belief.likelihood import ABOUT_EQUAL, PREFER_A, PREFER_B, BoltzmannLikelihood
 from credtorch.errors import CredError
 from credtorch.belief.mcmc import AdaptiveMetropolisConfig, MCMCResult, adaptive_metropolis
+from credtorch.belief.smc import SMCConfig, smc_update
 
 
 def sample_unit_ball(n: int, d: int, generator: torch.Generator,
@@ -52,7 +63,13 @@ class Belief:
     """Samples ``[N, D]`` of the posterior given the answered queries ``psi`` ``[Q, D]``, ``answers`` ``[Q]``
 (float64, each +1, -1 or 0).
 
-    Immutable: :meth:`update` returns a new belief.
+    Immutable: :meth:`update` and :meth:`observe` return a new belief.
+
+    ``evidence``: the items given to :meth:`observe`, in order (each with ``log_likelihood(w [N, D]) ->
+    [N]`` and ``describe() -> dict``). ``sampler``: ``None`` (adaptive Metropolis) or an
+    :class:`~credtorch.belief.smc.SMCConfig`. ``particles``: under SMC, the weighted particle set
+    ``(x [N, D], log-weights [N])`` whose systematic resample ``samples`` is (``None``: ``samples`` are the
+    particles, equally weighted).
     """
 
     samples: torch.Tensor
@@ -61,15 +78,19 @@ class Belief:
     likelihood: BoltzmannLikelihood = BoltzmannLikelihood()
     config: AdaptiveMetropolisConfig = AdaptiveMetropolisConfig()
     diagnostics: dict = field(default_factory=dict)
+    evidence: tuple = ()
+    sampler: SMCConfig | None = None
+    particles: tuple | None = None
 
     @classmethod
     def prior(cls, dim: int, generator: torch.Generator, num_samples: int | None = None,
               likelihood: BoltzmannLikelihood = BoltzmannLikelihood(),
-              config: AdaptiveMetropolisConfig = AdaptiveMetropolisConfig()) -> "Belief":
+              config: AdaptiveMetropolisConfig = AdaptiveMetropolisConfig(),
+              sampler: SMCConfig | None = None) -> "Belief":
         """The prior, as ``num_samples`` exact uniform draws (default: as many as an update keeps)."""
         n = num_samples or config.num_chains * config.num_steps
         return cls(sample_unit_ball(n, dim, generator), torch.zeros(0, dim, dtype=torch.float64),
-                   torch.zeros(0, dtype=torch.float64), likelihood, config)
+                   torch.zeros(0, dtype=torch.float64), likelihood, config, sampler=sampler)
 
     @property
     def dim(self) -> int:
@@ -88,8 +109,44 @@ class Belief:
         return self.samples.std(0)
 
     def log_posterior(self, w: torch.Tensor) -> torch.Tensor:
-        """Unnormalised log posterior ``[N, D] -> [N]`` (``-inf`` outside the unit ball)."""
-        return log_prior(w) + self.likelihood.log_likelihood(self.psi, self.answers, w)
+        """Unnormalised log posterior ``[N, D] -> [N]`` (``-inf`` outside the unit ball): the prior, the
+        pairs' answers and every evidence item's log-likelihood."""
+        lp = log_prior(w) + self.likelihood.log_likelihood(self.psi, self.answers, w)
+        for item in self.evidence:
+            lp = lp + item.log_likelihood(w)
+        return lp
+
+    def record(self) -> list[dict]:
+        """Everything the belief was told, in two parts: the pairs' answers (``kind`` "pair", in order),
+        then the evidence items (their ``describe()``, in the order observed)."""
+        pairs = [{"kind": "pair", "psi": p.tolist(), "answer": int(a)} for p, a in zip(self.psi, self.answers)]
+        return pairs + [item.describe() for item in self.evidence]
+
+    def observe(self, evidence, generator: torch.Generator) -> "Belief":
+        """The posterior after one evidence item or a sequence of them (:mod:`credtorch.belief.evidence`:
+        a pair's, a choice's or a ranking's answer, a demonstration); they are kept in ``evidence``."""
+        items = tuple(evidence) if isinstance(evidence, (list, tuple)) else (evidence,)
+        for item in items:
+            if not callable(getattr(item, "log_likelihood", None)):
+                raise CredError(f"evidence is an item with a log_likelihood, not {type(item).__name__}")
+        nxt = replace(self, evidence=self.evidence + items, diagnostics={})
+        if self.sampler is not None:
+            def new_loglik(w):
+                total = w.new_zeros(w.shape[0])
+                for item in items:
+                    total = total + item.log_likelihood(w)
+                return total
+            return nxt._smc(new_loglik, generator)
+        result = nxt.sample_posterior(generator)
+        return replace(nxt, samples=result.samples, diagnostics={"acceptance": result.acceptance, "ess": result.ess()})
+
+    def _smc(self, new_loglik, generator: torch.Generator) -> "Belief":
+        """This belief (its evidence already extended) updated from the previous one's particles by SMC."""
+        x, log_w = self.particles if self.particles is not None else (
+            self.samples, torch.zeros(self.samples.shape[0], dtype=torch.float64))
+        samples, x, log_w, diag = smc_update(x, log_w, new_loglik(x), self.log_posterior, self.sampler, generator)
+        particles = None if bool((log_w == 0).all()) and samples is x else (x, log_w)
+        return replace(self, samples=samples, particles=particles, diagnostics=diag)
 
     def update(self, psi: torch.Tensor, answer: int, generator: torch.Generator) -> "Belief":
         """The posterior after one more answer ``I`` to a query with ``psi`` ``[D]``: ``+1`` (A preferred),
@@ -103,12 +160,17 @@ class Belief:
         answer under a likelihood without weak preferences (``delta = 0``: such an answer has probability 0).
         """
         check_answers(answers, self.likelihood)
-        psi_all = torch.cat([self.psi, psi.to(torch.float64).view(-1, self.dim)])
-        ans_all = torch.cat([self.answers, answers.to(torch.float64).view(-1)])
-        nxt = Belief(self.samples, psi_all, ans_all, self.likelihood, self.config)
+        psi_new = psi.to(torch.float64).view(-1, self.dim)
+        ans_new = answers.to(torch.float64).view(-1)
+        psi_all = torch.cat([self.psi, psi_new])
+        ans_all = torch.cat([self.answers, ans_new])
+        nxt = Belief(self.samples, psi_all, ans_all, self.likelihood, self.config, {}, self.evidence, self.sampler,
+                     self.particles)
+        if self.sampler is not None:
+            return nxt._smc(lambda w: self.likelihood.log_likelihood(psi_new, ans_new, w), generator)
         result = nxt.sample_posterior(generator)
         return Belief(result.samples, psi_all, ans_all, self.likelihood, self.config,
-                      {"acceptance": result.acceptance, "ess": result.ess()})
+                      {"acceptance": result.acceptance, "ess": result.ess()}, self.evidence, self.sampler)
 
     def sample_posterior(self, generator: torch.Generator) -> MCMCResult:
         """Run the chains, started from a random subset of the current samples."""

@@ -124,3 +124,10 @@ class BoltzmannLikelihood:
         if u < float(probs[0]):
             return PREFER_A
         return PREFER_B if u < float(probs[0] + probs[1]) else ABOUT_EQUAL
+
+
+# The other query types and evidence (a choice among K, a ranking, a demonstration) live beside this
+# module and are re-exported here, so that every likelihood is importable from one place.
+from credtorch.belief.evidence import (ChoiceEvidence, ChoiceModel, DemonstrationEvidence,  # noqa: E402
+                                       DemonstrationLikelihood, PairEvidence, PairModel, RankingEvidence,
+                                       RankingModel, plackett_luce_log_prob, query_model)
