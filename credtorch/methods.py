@@ -213,13 +213,15 @@ def with_diversity(gen: QueryGenerator, rule: str) -> QueryGenerator:
 
 def make_generator(method: str, domain: str, train_env=None, planner: str = "exact",
                    design_space: str = "", horizon: str = DEFAULT_HORIZON, candidates: int = 0,
-                   diversity: str = "cosine") -> QueryGenerator:
+                   diversity: str = "cosine", acquisition: str = "mutual_information") -> QueryGenerator:
     """The method's query generator; ``planner`` (``exact``, ``learned``, ``checked`` or ``dijkstra``,
     :func:`credtorch.planning.learned.make_planner`) plans its counterfactual and mean-belief routes;
     ``design_space`` (a name of :data:`DESIGN_SPACES`, ``""``: the domain's default) is where MBP+ED and
     CRED design environments; ``horizon`` (a rule of :mod:`credtorch.planning.horizon`, default ``2e``) caps
     every trajectory it shows, the same for every method; ``candidates`` > 0: :func:`with_candidates`;
-    ``diversity``: how CR (and CRED's CR) picks its counterfactual weights, :func:`with_diversity`."""
+    ``diversity``: how CR (and CRED's CR) picks its counterfactual weights, :func:`with_diversity`;
+    ``acquisition``: how its pairs are chosen (:func:`credtorch.queries.acquisition.with_acquisition`; the
+    default, mutual information, leaves the generator as it was)."""
     rule = parse_horizon(horizon)  # a bad rule fails before a checkpoint is read
     if method not in FACTORIES:
         raise CredError(f"unknown method {method!r} (choose from {', '.join(ALL_METHODS)})")
@@ -231,4 +233,8 @@ def make_generator(method: str, domain: str, train_env=None, planner: str = "exa
     gen = FACTORIES[method](domain, train_env, make_planner(planner, domain) if planner != "exact" else None,
                             design_space)
     gen.name = method
+    if acquisition != "mutual_information":
+        from credtorch.queries.acquisition import with_acquisition
+
+        with_acquisition(gen, acquisition)
     return with_diversity(with_candidates(gen, int(candidates)), diversity).with_horizon(rule)

@@ -24,9 +24,12 @@ from credtorch.types import Query
 
 @dataclass(frozen=True)
 class InformationConfig:
-    """``num_samples``: belief samples (evenly strided) that estimate the information gain of a pair."""
+    """``num_samples``: belief samples (evenly strided) that estimate the information gain of a pair;
+    ``acquisition``: how the pair is chosen, a name of :data:`credtorch.queries.acquisition.ACQUISITIONS`
+    (the default, mutual information, is the paper's Eq. 2 and takes the fast path below)."""
 
     num_samples: int = 5000
+    acquisition: str = "mutual_information"
 
 
 class QueryGenerator(ABC):
@@ -75,6 +78,10 @@ def best_pairs_of_rollouts(ro: Rollouts, belief: Belief, info: InformationConfig
     float32, with the near-best pairs recomputed in float64 (:func:`most_informative`), so the chosen pair
     and its reported gain do not turn on float32 rounding.
     """
+    if info.acquisition != "mutual_information":
+        from credtorch.queries.acquisition import best_pairs_by_acquisition
+
+        return best_pairs_by_acquisition(ro, belief, info)
     E, B, D = ro.features.shape
     pairs = pair_indices(B)  # [P, 2]
     psi = ro.features[:, pairs[:, 0]] - ro.features[:, pairs[:, 1]]  # [E, P, D]
