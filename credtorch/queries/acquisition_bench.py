@@ -1,0 +1,93 @@
+"""Speed of the query types, acquisitions and belief samplers at APReL's problem size (``cred bench
+--query-types``): numbers to print, never assertions; each the best of a few repetitions.
+
+- ``belief_update``: one belief update at the 30th answer (``d = 4``, 29 answers before it), by adaptive
+  Metropolis with its defaults (``am_default``: 1,000 chains, 50 kept steps, 50,000 samples), by adaptive
+  Metropolis with ``N`` chains keeping one state each (``am_N``: ``N`` samples, 30 burn-in steps), and by
+  SMC on ``N`` particles (``smc_N``, default :class:`~credtorch.belief.smc.SMCConfig`; the time is the mean
+  over the 30 updates of a whole run, resample-moves included, and ``smc_N_resamples`` how many there were).
+- ``best_query``: the search for the best query among ``M`` = 20 or 50 trajectories (random features,
+  ``d = 4``) with ``N`` = 100 or 1,000 belief samples (after 30 answers), per query type (``pair``: all
+  ``M (M - 1) / 2`` pairs, ``choice3`` and ``ranking3``: all ``C(M, 3)`` sets of three) and acquisition,
+  float64 (:func:`~credtorch.queries.acquisition.best_query_among`); ``pair_mi_fast`` is the generators'
+  float32-screened pair search (:func:`~credtorch.queries.information.most_informative`).
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import time
+from typing import Callable
+
+import torch
+
+SIZES_TRAJECTORIES = (20, 50)
+SIZES_SAMPLES = (100, 1000)
+QUERY_TYPES = (("pair", 2), ("choice3", 3), ("ranking3", 3))
+
+
+def _best_time(fn: Callable[[], object], repeats: int) -> float:
+    fn()
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def query_type_benchmarks(quick: bool = False) -> dict:
+    from credtorch.belief import AdaptiveMetropolisConfig, Belief, BoltzmannLikelihood, SMCConfig
+    from credtorch.queries.acquisition import ACQUISITIONS, best_query_among
+    from credtorch.queries.information import most_informative, pair_indices
+
+    reps = 1 if quick else 3
+    g = torch.Generator().manual_seed(0)
+    lik = BoltzmannLikelihood()
+    true_w = torch.tensor([-0.5, 0.3, -0.6, 0.2], dtype=torch.float64)
+    psi = torch.randn(30, 4, generator=g, dtype=torch.float64) * 2
+    answers = torch.tensor([float(lik.sample_answer(psi[i], true_w, g)) for i in range(30)])
+    out: dict = {"machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
+                             "torch_threads": torch.get_num_threads()}}
+
+    upd: dict = {}
+    before = Belief.prior(4, g).update_many(psi[:29], answers[:29], g)
+    upd["am_default_ms"] = 1000 * _best_time(lambda: before.update(psi[29], int(answers[29]), g), reps)
+    upd["am_default_samples"] = int(before.samples.shape[0])
+    posterior = before.update(psi[29], int(answers[29]), g)
+    for n in SIZES_SAMPLES:
+        cfg = AdaptiveMetropolisConfig(num_chains=n, burn_in=30, num_steps=1)
+        b = Belief.prior(4, g, config=cfg).update_many(psi[:29], answers[:29], g)
+        upd[f"am_{n}_ms"] = 1000 * _best_time(lambda: b.update(psi[29], int(answers[29]), g), reps)
+        times = []
+        for _ in range(reps):
+            s = Belief.prior(4, g, num_samples=n, sampler=SMCConfig())
+            resamples = 0
+            t = time.perf_counter()
+            for q in range(30):
+                s = s.update(psi[q], int(answers[q]), g)
+                resamples += int(s.diagnostics["resampled"])
+            times.append((time.perf_counter() - t) / 30)
+        upd[f"smc_{n}_ms"] = 1000 * min(times)
+        upd[f"smc_{n}_resamples"] = resamples
+    out["belief_update"] = upd
+
+    bq: dict = {}
+    for m in SIZES_TRAJECTORIES:
+        feats = torch.randint(0, 30, (m, 4), generator=g).to(torch.float64)
+        for n in SIZES_SAMPLES:
+            samples = posterior.samples[torch.linspace(0, posterior.samples.shape[0] - 1, n).round().long()]
+            pairs = pair_indices(m)
+            psi_p = (feats[pairs[:, 0]] - feats[pairs[:, 1]])[None]
+            bq[f"pair_mi_fast_M{m}_N{n}_ms"] = 1000 * _best_time(lambda: most_informative(psi_p, samples, lik), reps)
+            for qt, k in QUERY_TYPES:
+                qtype = qt.rstrip("3")
+                for name, acq in ACQUISITIONS.items():
+                    if qtype not in acq.applies_to:
+                        continue
+                    gen = torch.Generator().manual_seed(1)
+                    t = _best_time(lambda: best_query_among(feats, samples, k, qtype, name, lik, gen), reps)
+                    bq[f"{qt}_{name}_M{m}_N{n}_ms"] = 1000 * t
+    out["best_query"] = bq
+    return out
