@@ -99,6 +99,10 @@ def test_max_regret_by_brute_force_over_pairs_of_samples():
                 if ra_i > rb_i and rb_j > ra_j:  # A optimal for w_i, B for w_j
                     best = max(best, (ra_i - rb_i) + (rb_j - ra_j))
         assert float(got[q]) == pytest.approx(best, abs=1e-12)
+    # samples that all order the pair the same way: no regret
+    agree = samples.abs() * torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64) + 1e-3
+    one_way = torch.tensor([[[1.0, 0.0, 0.0], [0.0, 0.0, 0.0]]], dtype=torch.float64)
+    assert float(get_acquisition("max_regret")(one_way, agree, model)[0]) == 0.0
     # the same regret whatever the temperature or "about equal" answers
     assert torch.equal(got, get_acquisition("max_regret")(feats, samples, MODELS["weak"]))
 

@@ -116,12 +116,14 @@ def test_bad_answers_are_one_line_errors():
 # -- demonstrations ----------------------------------------------------------------------------------
 
 def tiny_mdp(horizon=5):
-    """0 -> 1 (f=[1, 0]), 0 -> goal 2 (f=[0, 1]), 0 -> 0 (f=[.5, .5]); 1 -> 0 (f=[0, -1]), 1 -> 2 (f=[1, 1])."""
-    nxt = torch.tensor([[1, 2, 0], [0, 2, 1], [2, 2, 2]])
-    valid = torch.tensor([[True, True, True], [True, True, False], [False, False, False]])
+    """0 -> 1 (f=[1, 0]), 0 -> goal 2 (f=[0, 1]), 0 -> 0 (f=[.5, .5]); 1 -> 0 (f=[0, -1]), 1 -> 2 (f=[1, 1]);
+    the goal has a move out (2 -> 0, f=[-1, .3]) that no trajectory takes: a route ends when it enters it."""
+    nxt = torch.tensor([[1, 2, 0], [0, 2, 1], [0, 2, 2]])
+    valid = torch.tensor([[True, True, True], [True, True, False], [True, False, False]])
     feats = torch.zeros(3, 3, 2, dtype=torch.float64)
     feats[0, 0], feats[0, 1], feats[0, 2] = torch.tensor([1.0, 0.0]), torch.tensor([0.0, 1.0]), torch.tensor([0.5, 0.5])
     feats[1, 0], feats[1, 1] = torch.tensor([0.0, -1.0]), torch.tensor([1.0, 1.0])
+    feats[2, 0] = torch.tensor([-1.0, 0.3])
     return TabularMDP("tiny", nxt, feats, valid, 0, 2, ("x", "y"), ["s0", "s1", "goal"], horizon=horizon)
 
 
@@ -157,6 +159,10 @@ def test_log_partition_is_the_sum_over_every_trajectory(T, tau):
     assert float(lik.log_partition(torch.zeros(1, 2, dtype=torch.float64))) == pytest.approx(math.log(len(trajs)))
     total = sum(DemonstrationEvidence(t, lik).log_likelihood(w).exp() for t in trajs)
     assert torch.allclose(total, torch.ones(w.shape[0], dtype=torch.float64), atol=1e-12)
+    # several demonstrations at once: the sum of their log-likelihoods (one log Z each)
+    both = lik.log_likelihood(phis[:2], w)
+    assert torch.allclose(both, sum(DemonstrationEvidence(t, lik).log_likelihood(w) for t in trajs[:2]),
+                          atol=1e-12, rtol=0)
 
 
 def test_demonstrations_outside_the_set_are_refused():
@@ -171,6 +177,8 @@ def test_demonstrations_outside_the_set_are_refused():
         DemonstrationEvidence(Trajectory((0, 0, 0, 0, 2), (2, 2, 2, 1), z, True), lik)
     with pytest.raises(CredError, match="not a move"):
         DemonstrationEvidence(Trajectory((0, 1, 2), (0, 0), z, True), lik)
+    with pytest.raises(CredError, match="goes on"):
+        DemonstrationEvidence(Trajectory((0, 2, 0, 2), (1, 0, 1), z, True), lik)
     with pytest.raises(CredError, match="sum of its moves"):
         DemonstrationEvidence(Trajectory((0, 2), (1,), torch.tensor([5.0, 5.0]), True), lik)
     ok = DemonstrationEvidence(Trajectory((0, 1, 2), (0, 1), torch.tensor([2.0, 1.0]), True), lik)

@@ -85,6 +85,9 @@ def test_smc_agrees_with_adaptive_metropolis_at_30_answers_in_4d():
         smc = smc.update(psi[q], int(answers[q]), gs)
         resampled += smc.diagnostics["resampled"]
     assert resampled >= 2 and smc.num_answers == 30
+    # the moves keep the particles diverse (resampling alone would leave few distinct ones)
+    distinct = torch.unique(smc.samples, dim=0).shape[0] / smc.samples.shape[0]
+    assert distinct > 0.5, distinct
     ess = min(am.diagnostics["ess"], 2000.0)
     ca, cs = torch.cov(am.samples.T), torch.cov(smc.samples.T)
     sd = ca.diagonal().sqrt()
