@@ -212,3 +212,28 @@ def test_generators_take_a_named_acquisition():
         make_generator("rr", "street", acquisition="nope")
     with pytest.raises(CredError, match="does not score pairs"):
         with_acquisition(object(), "random")
+
+
+def test_cred_run_and_experiment_take_an_acquisition(tmp_path, capsys):
+    """--acquisition on cred run is recorded in run.json and decides the pairs; a bad name is one line, exit 2;
+    an experiment's runs carry it."""
+    import json
+
+    from credtorch.apps.cli import main
+    from credtorch.study.experiment import ExperimentSpec, plan_runs
+
+    args = ["run", "--map", "arid_highlands", "--method", "cr", "--true-weights", "-0.5,-0.2,-0.6,-0.3",
+            "--iterations", "2", "--quiet", "--test-map", "mill_creek"]
+    logs = {}
+    for name in ("mutual_information", "volume_removal"):
+        assert main(args + ["--out", str(tmp_path / name), "--acquisition", name]) == 0
+        run = json.loads((tmp_path / name / "run.json").read_text())
+        assert run["config"]["acquisition"] == name
+        logs[name] = [r["query"] for r in run["log"][1:]]
+    assert logs["mutual_information"] != logs["volume_removal"]
+    capsys.readouterr()
+    assert main(args + ["--out", str(tmp_path / "bad"), "--acquisition", "nope"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "unknown acquisition 'nope'" in err and not (tmp_path / "bad").exists()
+    _, runs = plan_runs(ExperimentSpec("gridworld", users=1, acquisition="thompson").resolved())
+    assert {r.acquisition for r in runs} == {"thompson"}

@@ -321,12 +321,13 @@ def _check_seed(seed: int, option: str = "--seed") -> None:
 def cmd_run(args) -> int:
     import numpy as np
 
-    from credtorch.study.experiment import RunSpec, execute_run, parse_methods
+    from credtorch.study.experiment import RunSpec, check_acquisition, execute_run, parse_methods
     from credtorch.queries.methods import DEFAULT_TEST_MAPS
     from credtorch.core.users import check_weights
 
     method = parse_methods([args.method])[0]
     _check_seed(args.seed)
+    acquisition = check_acquisition(args.acquisition)
     env, mdp = _load(args.map, model=args.model)
     w = check_weights(parse_weights(args.true_weights), mdp.feature_dim)
     if args.iterations < 1:
@@ -354,7 +355,8 @@ def cmd_run(args) -> int:
     spec = RunSpec(method, args.map, tuple(w.tolist()), args.iterations, args.seed, tests, model=mdp.model.name,
                    planner=args.planner, equal_band=args.equal_band,
                    design_space=space if method in DESIGNING else "", horizon=parse_horizon(args.horizon).rule,
-                   diversity=args.diversity if method in ("cr", "cred", "cr-walks", "cred-walks") else "cosine")
+                   diversity=args.diversity if method in ("cr", "cred", "cr-walks", "cred-walks") else "cosine",
+                   acquisition=acquisition)
     parse_horizon(spec.horizon).moves(mdp)  # a horizon the goal cannot be reached in fails before the run
     state = {"config": asdict_spec(spec), "log": []}
 
@@ -443,7 +445,8 @@ QUICK = {"users": 3, "iterations": 10}
 
 
 def cmd_experiment(args) -> int:
-    from credtorch.study.experiment import ExperimentSpec, combine_results, parse_methods, run_experiments
+    from credtorch.study.experiment import (ExperimentSpec, check_acquisition, combine_results, parse_methods,
+                                            run_experiments)
     from credtorch.study.sweep import make_backend
 
     methods = parse_methods(args.methods) if args.methods else None
@@ -482,6 +485,7 @@ def cmd_experiment(args) -> int:
     if args.candidates and args.candidates < 2:
         raise CredError(f"--candidates must be at least 2 (a query is a pair), got {args.candidates}")
     box = _box_iterations(args.box_iterations, iterations)
+    acquisition = check_acquisition(args.acquisition)
     out = _out_dir(args.out)
     domains = ("gridworld", "street") if args.domain == "both" else (args.domain,)
     specs, folders = [], []
@@ -491,7 +495,8 @@ def cmd_experiment(args) -> int:
             specs.append(ExperimentSpec(domain, users, iterations, methods or registry.default_methods(domain), seed,
                                         model=args.model, planner=args.planner, equal_band=args.equal_band,
                                         design_space=args.design_space, horizon=horizon,
-                                        candidates=args.candidates, diversity=args.diversity))
+                                        candidates=args.candidates, diversity=args.diversity,
+                                        acquisition=acquisition))
             folders.append(dest / f"seed{seed}" if args.seeds is not None else dest)
     for f in folders:
         f.mkdir(parents=True, exist_ok=True)
@@ -730,6 +735,15 @@ def diversity_argument(p) -> None:
                         "paper's, default) or routes (one weight per distinct optimal route first)")
 
 
+def acquisition_argument(p) -> None:
+    from credtorch.queries.acquisition import ACQUISITIONS
+
+    p.add_argument("--acquisition", default="mutual_information", metavar="NAME",
+                   help="how each query's pair is chosen among a method's candidates: "
+                        + ", ".join(ACQUISITIONS) + " (default mutual_information, the paper's; "
+                        "environment design still ranks environments by mutual information)")
+
+
 def _model_argument(p) -> None:
     from credtorch.envs.mdp import MODELS
 
@@ -797,6 +811,7 @@ def build_parser() -> argparse.ArgumentParser:
     _design_space_argument(r)
     horizon_argument(r)
     diversity_argument(r)
+    acquisition_argument(r)
     r.set_defaults(func=cmd_run)
 
     e = sub.add_parser("evaluate", help="the metrics of a run's final belief on maps")
@@ -835,6 +850,7 @@ def build_parser() -> argparse.ArgumentParser:
     horizon_argument(x)
     candidates_argument(x)
     diversity_argument(x)
+    acquisition_argument(x)
     x.add_argument("--quick", action="store_true", help="3 users, 10 iterations: a few minutes")
     x.add_argument("--out", required=True, help="results folder; each finished run is kept in "
                                                 "OUT[/DOMAIN][/seed<S>]/runs/, and the same command again "

@@ -54,13 +54,15 @@ class RunSpec:
     candidates: int = 0
     # how CR and CRED pick their counterfactual weights (credtorch.queries.counterfactual.DIVERSITY_RULES)
     diversity: str = "cosine"
+    # how each query's pair is chosen among the candidates (credtorch.queries.acquisition.ACQUISITIONS)
+    acquisition: str = "mutual_information"
 
 
 #: Spec fields added after runs were stored, with the value every older run had: a stored run without
 #: them is the same run as a spec with these values (so a rerun still resumes it). Runs stored before the
 #: horizon was a setting rolled out to the planner's bound, ``S - 1`` under ``route-cost``.
 SPEC_DEFAULTS = {"planner": "exact", "equal_band": 0.0, "design_space": "", "horizon": LEGACY_HORIZON,
-                 "candidates": 0, "diversity": "cosine"}
+                 "candidates": 0, "diversity": "cosine", "acquisition": "mutual_information"}
 
 
 def run_seeds(seed: int, user: int) -> tuple[int, int]:
@@ -94,7 +96,7 @@ def execute_run(spec: RunSpec, on_iteration: Callable | None = None,
     horizon.moves(train)  # a horizon the training map's goal cannot be reached in fails before the run
     generator = make_generator(spec.method, domain, train_env, planner=spec.planner,
                                design_space=spec.design_space, horizon=horizon, candidates=spec.candidates,
-                               diversity=spec.diversity)
+                               diversity=spec.diversity, acquisition=spec.acquisition)
     design = generator.design_record() if hasattr(generator, "design_record") else None
     if design is not None and design["upper_level"] == "bo":
         networks.pop("surrogate", None)  # the surrogate decides nothing in this run
@@ -156,6 +158,7 @@ class ExperimentSpec:
     horizon: str = DEFAULT_HORIZON  # the trajectory horizon rule of every method (RunSpec)
     candidates: int = 0  # candidate trajectories per query of every method, 0: each one's default (RunSpec)
     diversity: str = "cosine"  # CR's and CRED's rule for counterfactual weights (RunSpec)
+    acquisition: str = "mutual_information"  # every method's pair choice (RunSpec)
 
     def resolved(self) -> "ExperimentSpec":
         from credtorch.envs import registry  # a registered domain's model and methods (credtorch.envs.registry)
@@ -166,7 +169,18 @@ class ExperimentSpec:
                               self.test_maps or DEFAULT_TEST_MAPS[self.domain], self.metric_samples,
                               registry.planning_model_for(self.domain, self.model), self.planner, self.equal_band,
                               check_design_space(self.domain, self.design_space),
-                              parse_horizon(self.horizon).rule, int(self.candidates), self.diversity)
+                              parse_horizon(self.horizon).rule, int(self.candidates), self.diversity,
+                              check_acquisition(self.acquisition))
+
+
+def check_acquisition(name: str) -> str:
+    """``name`` if it is an acquisition function of :data:`credtorch.queries.acquisition.ACQUISITIONS` that
+    applies to pairs, else a one-line :class:`~credtorch.errors.CredError` listing them."""
+    from credtorch.belief.evidence import PairModel
+    from credtorch.queries.acquisition import get_acquisition
+
+    get_acquisition(name).check(PairModel())
+    return name
 
 
 def plan_runs(spec: ExperimentSpec) -> tuple[torch.Tensor, list[RunSpec]]:
@@ -178,7 +192,8 @@ def plan_runs(spec: ExperimentSpec) -> tuple[torch.Tensor, list[RunSpec]]:
     runs = [RunSpec(m, spec.train_map, tuple(users[u].tolist()), spec.iterations, spec.seed,
                     tuple(spec.test_maps), u, spec.metric_samples, spec.model, spec.planner, spec.equal_band,
                     spec.design_space if m in DESIGNING else "", spec.horizon, spec.candidates,
-                    spec.diversity if m in ("cr", "cred", "cr-walks", "cred-walks") else "cosine")
+                    spec.diversity if m in ("cr", "cred", "cr-walks", "cred-walks") else "cosine",
+                    spec.acquisition)
             for u in range(spec.users) for m in spec.methods]
     return users, runs
 
