@@ -160,6 +160,18 @@ def _results_file(folder: Path, domain: str) -> Path:
     return plain if plain.exists() else plain.with_suffix(".json.gz")
 
 
+def _experiment(folder: Path, domain: str) -> dict | None:
+    """An experiment folder's pooled results of ``domain``: ``folder/domain/results.json[.gz]``, or else the
+    seeds' ``folder/seed<S>/domain/results.json[.gz]`` pooled (:func:`credtorch.study.experiment.
+    combine_results`, as ``cred report`` pools them); ``None`` where neither exists."""
+    from credtorch.study.experiment import combine_results, read_results
+
+    if _results_file(folder, domain).exists():
+        return read_results(_results_file(folder, domain))
+    seeds = sorted(p for p in folder.glob("seed*") if _results_file(p, domain).exists())
+    return combine_results([read_results(_results_file(p, domain)) for p in seeds]) if seeds else None
+
+
 def write_table(out: Path, experiments: dict[str, Path]) -> None:
     from credtorch.study import report
     from credtorch.study.experiment import read_results
@@ -176,8 +188,8 @@ def write_table(out: Path, experiments: dict[str, Path]) -> None:
     for domain in DOMAINS:
         data[domain] = {}
         default = None
-        if "2e" in experiments and _results_file(experiments["2e"], domain).exists():
-            default = read_results(_results_file(experiments["2e"], domain))
+        if "2e" in experiments:
+            default = _experiment(experiments["2e"], domain)
         lines += [f"## {report.DOMAIN_NAMES[domain]}", "",
                   "| setting | method | candidates / query | gain, 3 answers | gain, 10 answers | reward diff. % | "
                   "paper's reward diff. % | accuracy | Jaccard |", "|---|---|---|---|---|---|---|---|---|"]
@@ -185,8 +197,8 @@ def write_table(out: Path, experiments: dict[str, Path]) -> None:
             cmp_ = compare_rows(out, domain, setting)
             exp = None
             path = experiments.get(setting)
-            if path is not None and _results_file(path, domain).exists():
-                res = read_results(_results_file(path, domain))
+            res = _experiment(path, domain) if path is not None else None
+            if res is not None:
                 if "variant" in SETTINGS[setting] and default is not None:
                     res = with_variant_runs(default, res, SETTINGS[setting]["variant"][0])
                 exp = experiment_rows(res)
