@@ -364,7 +364,7 @@ def write_report(result: dict, out: Path) -> None:
                          f"{c.get('dijkstra', '-')} of {c['plans']} | "
                          f"{c['value_iteration_mean_sweeps']:.1f} | {c['all_optimal']} |")
         lines.append("")
-        ax.axhline(0.99 if d == "gridworld" else 0.98, color="gray", ls="--", lw=1, label="issue's target")
+        ax.axhline(0.99 if d == "gridworld" else 0.98, color="gray", ls="--", lw=1, label="target")
         ax.set_xscale("symlog", linthresh=1)
         ax.set_xticks([int(k) for k in result["lookaheads"]], [str(k) for k in result["lookaheads"]])
         ax.set_xlabel("lookahead (exact Bellman updates after the network)")

@@ -50,7 +50,7 @@ class Mutant:
 
 M, Q, P = "credtorch/core/metrics.py", "credtorch/queries", "credtorch/planning"
 MUTANTS: list[Mutant] = [
-    # -- the four of the issue
+    # -- the metrics
     Mutant(M, "diff = 100.0 * (R_est - R_gt) / R_gt.abs().clamp_min(1e-9)",
            "diff = 100.0 * (R_est - R_gt) / R_est.abs().clamp_min(1e-9)",
            "reward difference divided by |R_est| instead of |R_gt|"),

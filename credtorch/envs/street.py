@@ -25,7 +25,7 @@ on one common footing, an edge mean of about 3 (:data:`TRAINING_FEATURE_UNIT`), 
   mean_k(map) / TRAINING_FEATURE_MEAN_k``, ``mean_k(map)`` the mean of ``raw_k`` over its edges; a
   feature that is 0 on every edge (ascent without elevation) keeps scale 1.
 
-Why ascent is rescaled (the issue's "poorly identified feature"): in the paper's units ascent is an
+Why ascent is rescaled (a poorly identified feature otherwise): in the paper's units ascent is an
 order of magnitude smaller than length and time on the training network (a route's ascent about 1
 against lengths and times of 10-30), so under a weight prior uniform in the unit ball the ascent weight
 hardly changes which route a user prefers, and it was learned poorly: on the street test maps its final

@@ -10,8 +10,8 @@ Each figure is the best of a few repetitions (the least disturbed by other work 
 - ``information_gain.pair_samples_per_s``: mutual information of 190 pairs (the pairs of 20
   trajectories) against 5,000 belief samples (float32), pairs x samples per second.
 - ``queries``: seconds per query of each method with its defaults, on the 15 x 15 training map and on
-  the 3 x 3 street network, at a belief after 10 answers (``cred_grid15_s`` is the issue's "one CRED
-  query on the 15 x 15 training map").
+  the 3 x 3 street network, at a belief after 10 answers (``cred_grid15_s`` is one CRED query on the 15 x 15
+  training map).
 - ``reproduction``: seconds of one loop iteration (query, answer, belief update, entropy, metrics on
   the training and the three test maps) per method and domain, and from them an estimate of the whole
   reproduction (10 users x 30 iterations x 5 methods x 2 domains) spread over the machine's cores.
