@@ -321,13 +321,15 @@ def _check_seed(seed: int, option: str = "--seed") -> None:
 def cmd_run(args) -> int:
     import numpy as np
 
-    from credtorch.study.experiment import RunSpec, check_acquisition, execute_run, parse_methods
+    from credtorch.study.experiment import (RunSpec, check_acquisition, check_batch, check_batch_method, execute_run,
+                                            parse_methods)
     from credtorch.queries.methods import DEFAULT_TEST_MAPS
     from credtorch.core.users import check_weights
 
     method = parse_methods([args.method])[0]
     _check_seed(args.seed)
     acquisition = check_acquisition(args.acquisition)
+    batch, batch_method = check_batch(args.batch), check_batch_method(args.batch_method)
     env, mdp = _load(args.map, model=args.model)
     w = check_weights(parse_weights(args.true_weights), mdp.feature_dim)
     if args.iterations < 1:
@@ -356,7 +358,7 @@ def cmd_run(args) -> int:
                    planner=args.planner, equal_band=args.equal_band,
                    design_space=space if method in DESIGNING else "", horizon=parse_horizon(args.horizon).rule,
                    diversity=args.diversity if method in ("cr", "cred", "cr-walks", "cred-walks") else "cosine",
-                   acquisition=acquisition)
+                   acquisition=acquisition, batch=batch, batch_method=batch_method)
     parse_horizon(spec.horizon).moves(mdp)  # a horizon the goal cannot be reached in fails before the run
     state = {"config": asdict_spec(spec), "log": []}
 
@@ -367,7 +369,10 @@ def cmd_run(args) -> int:
         if not args.quiet:
             m = rec.get("metrics", {}).get(mdp.name, {})
             ig = "" if rec["info_gain"] is None else f" info gain {rec['info_gain']:.3f}"
-            sys.stderr.write(f"iteration {rec['iteration']:>3}: entropy {rec['entropy']:.3f}{ig}, "
+            head = f"iteration {rec['iteration']:>3}"
+            if batch > 1:
+                head = f"round {rec['iteration']:>3} ({rec.get('questions', 0)} questions answered)"
+            sys.stderr.write(f"{head}: entropy {rec['entropy']:.3f}{ig}, "
                              f"policy accuracy on {mdp.name} {m.get('policy_accuracy', float('nan')):.3f}\n")
 
     from credtorch.study.experiment import learned_weights
@@ -445,7 +450,8 @@ QUICK = {"users": 3, "iterations": 10}
 
 
 def cmd_experiment(args) -> int:
-    from credtorch.study.experiment import (ExperimentSpec, check_acquisition, combine_results, parse_methods,
+    from credtorch.study.experiment import (ExperimentSpec, check_acquisition, check_batch, check_batch_method,
+                                            combine_results, parse_methods,
                                             run_experiments)
     from credtorch.study.sweep import make_backend
 
@@ -486,6 +492,7 @@ def cmd_experiment(args) -> int:
         raise CredError(f"--candidates must be at least 2 (a query is a pair), got {args.candidates}")
     box = _box_iterations(args.box_iterations, iterations)
     acquisition = check_acquisition(args.acquisition)
+    batch, batch_method = check_batch(args.batch), check_batch_method(args.batch_method)
     out = _out_dir(args.out)
     domains = ("gridworld", "street") if args.domain == "both" else (args.domain,)
     specs, folders = [], []
@@ -496,7 +503,7 @@ def cmd_experiment(args) -> int:
                                         model=args.model, planner=args.planner, equal_band=args.equal_band,
                                         design_space=args.design_space, horizon=horizon,
                                         candidates=args.candidates, diversity=args.diversity,
-                                        acquisition=acquisition))
+                                        acquisition=acquisition, batch=batch, batch_method=batch_method))
             folders.append(dest / f"seed{seed}" if args.seeds is not None else dest)
     for f in folders:
         f.mkdir(parents=True, exist_ok=True)
@@ -744,6 +751,17 @@ def acquisition_argument(p) -> None:
                         "environment design still ranks environments by mutual information)")
 
 
+def batch_arguments(p) -> None:
+    from credtorch.queries.batch import BATCH_METHODS
+
+    p.add_argument("--batch", type=int, default=1, metavar="B",
+                   help="questions asked per round, all answered before one belief update (Biyik and Sadigh "
+                        "2018); --iterations counts rounds (default 1: one question per round, the paper's)")
+    p.add_argument("--batch-method", default="greedy", metavar="NAME",
+                   help="how a round's questions are chosen among the candidates: " + ", ".join(BATCH_METHODS)
+                        + " (default greedy: the B best; docs/queries.md)")
+
+
 def _model_argument(p) -> None:
     from credtorch.envs.mdp import MODELS
 
@@ -812,6 +830,7 @@ def build_parser() -> argparse.ArgumentParser:
     horizon_argument(r)
     diversity_argument(r)
     acquisition_argument(r)
+    batch_arguments(r)
     r.set_defaults(func=cmd_run)
 
     e = sub.add_parser("evaluate", help="the metrics of a run's final belief on maps")
@@ -851,6 +870,7 @@ def build_parser() -> argparse.ArgumentParser:
     candidates_argument(x)
     diversity_argument(x)
     acquisition_argument(x)
+    batch_arguments(x)
     x.add_argument("--quick", action="store_true", help="3 users, 10 iterations: a few minutes")
     x.add_argument("--out", required=True, help="results folder; each finished run is kept in "
                                                 "OUT[/DOMAIN][/seed<S>]/runs/, and the same command again "

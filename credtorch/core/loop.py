@@ -44,10 +44,15 @@ from credtorch.queries.base import QueryGenerator
 
 @dataclass(frozen=True)
 class LoopConfig:
-    """``metric_samples`` belief samples estimate each policy metric (evenly strided through the chains)."""
+    """``metric_samples`` belief samples estimate each policy metric (evenly strided through the chains).
+    ``batch``: questions asked per round (:meth:`PreferenceLoop.run`), chosen by the rule ``batch_method``
+    (:data:`credtorch.queries.batch.BATCH_METHODS`); ``iterations`` counts rounds, so a run asks
+    ``iterations * batch`` questions."""
 
     iterations: int = 30
     metric_samples: int = 100
+    batch: int = 1
+    batch_method: str = "greedy"
 
 
 @dataclass(frozen=True)
@@ -170,6 +175,11 @@ class PreferenceLoop:
 
         if start_iteration == 0:
             keep(self.record(0, belief))
+        if self.config.batch != 1:
+            for it in range(start_iteration + 1, self.config.iterations + 1):
+                belief, rec = self.run_round(answerer, belief, it)
+                keep(rec)
+            return belief, log
         for it in range(start_iteration + 1, self.config.iterations + 1):
             t0 = time.perf_counter()
             query = self.propose(belief, it)
@@ -182,6 +192,44 @@ class PreferenceLoop:
             belief = self.update(belief, query.psi, answer.value, it)
             keep(self.record(it, belief, describe_query(query), answer.value, time.perf_counter() - t0))
         return belief, log
+
+    def run_round(self, answerer: Answerer, belief: Belief, iteration: int) -> tuple[Belief, dict]:
+        """One round of ``b = config.batch`` questions: ``b`` queries from the generator's
+        :meth:`~credtorch.queries.base.QueryGenerator.propose_many`, each answered by ``answerer``, then one
+        belief update with all ``b`` answers (:meth:`~credtorch.belief.belief.Belief.update_many`). The record
+        (:meth:`record`, the first query as its ``query``) adds ``batch`` (every described query with its
+        ``answer``), ``info_gains`` (each query's own Eq. 2), ``questions`` (the answers the belief holds after
+        the round: those answered so far, this round included; a round whose generator has fewer than ``b`` different pairs asks all of them and says so in
+        its ``note``, one with none asks nothing, :data:`NO_QUERY`), and its ``info_gain`` is the batch's joint information
+        (:func:`~credtorch.queries.batch.batch_information`, on the belief before the round). Returns the
+        belief after the round and its record."""
+        from credtorch.core.metrics import evenly_spaced
+        from credtorch.queries.batch import batch_information
+
+        t0 = time.perf_counter()
+        b = self.config.batch
+        queries = self.generator.propose_many(belief, self.train, self.generator_for(iteration, "propose"), b,
+                                              self.config.batch_method, at_most=True)
+        if not queries:  # no two different trajectories to ask about: nothing asked, nothing learned
+            rec = self.record(iteration, belief, seconds=time.perf_counter() - t0)
+            rec.update(info_gain=0.0, info_gains=[], batch=[], questions=belief.num_answers, note=NO_QUERY)
+            return belief, rec
+        answers = [int(answerer.answer(q).value) for q in queries]
+        psi = torch.stack([q.psi.to(torch.float64) for q in queries])  # [b, D]
+        joint = batch_information(psi, evenly_spaced(belief.samples, BATCH_INFO_SAMPLES), belief.likelihood)
+        belief = belief.update_many(psi, torch.tensor(answers, dtype=torch.float64),
+                                    self.generator_for(iteration, "update"))
+        described = [describe_query(q) for q in queries]
+        rec = self.record(iteration, belief, described[0], answers[0], time.perf_counter() - t0)
+        rec.update(info_gain=joint, info_gains=[float(q.info_gain) for q in queries],
+                   batch=[{**d, "answer": a} for d, a in zip(described, answers)], questions=belief.num_answers)
+        if len(queries) < b:
+            rec["note"] = f"{len(queries)} different pairs to ask about, fewer than the batch of {b}"
+        return belief, rec
+
+
+#: Belief samples (evenly strided) that estimate a batch's joint information in a round's record.
+BATCH_INFO_SAMPLES = 2000
 
 
 def active_preference_learning(generator: QueryGenerator, answerer: Answerer, belief: Belief,

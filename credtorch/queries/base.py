@@ -16,6 +16,7 @@ import torch
 from credtorch.belief.belief import Belief
 from credtorch.core.metrics import evenly_spaced
 from credtorch.core.types import Query
+from credtorch.errors import CredError
 from credtorch.envs.mdp import MDPBatch, TabularMDP
 from credtorch.planning.base import Rollouts
 from credtorch.planning.horizon import Horizon, parse_horizon
@@ -60,6 +61,24 @@ class QueryGenerator(ABC):
     def propose(self, belief: Belief, mdp: TabularMDP | MDPBatch, rng: torch.Generator) -> Query | None:
         """The query in ``mdp``, or ``None`` where the candidates hold no two different trajectories."""
         return self.propose_batch(belief, MDPBatch.of(mdp), rng)[0]
+
+    def candidate_rollouts(self, belief: Belief, batch: MDPBatch, rng: torch.Generator) -> Rollouts:
+        """The trajectories whose pairs the generator scores in each environment of ``batch`` (features
+        ``[E, B, D]``), drawing from ``rng`` exactly what :meth:`propose_batch` draws."""
+        raise CredError(f"the generator {self.name!r} does not propose batches of queries")
+
+    def propose_many(self, belief: Belief, mdp: TabularMDP, rng: torch.Generator, b: int,
+                     method: str = "greedy", at_most: bool = False) -> list[Query]:
+        """``b`` queries to ask at once in ``mdp``, chosen among the pairs of :meth:`candidate_rollouts` by
+        the batch rule ``method`` (:data:`credtorch.queries.batch.BATCH_METHODS`;
+        :func:`credtorch.queries.batch.batch_of_rollouts`): never two equal routes in a query, never a
+        pair twice. A batch larger than the candidate pairs is a one-line :class:`CredError`, or, with
+        ``at_most``, a batch of all of them (none: ``[]``)."""
+        from credtorch.queries.batch import batch_of_rollouts, check_batch_method
+
+        check_batch_method(method)
+        ro = self.candidate_rollouts(belief, MDPBatch.of(mdp), rng)
+        return batch_of_rollouts(ro, belief, self.config.info, b, method, at_most)
 
 
 def candidate_budget(trajectories: int, environments: int = 1) -> dict:

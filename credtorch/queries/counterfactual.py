@@ -122,10 +122,17 @@ class Counterfactual(QueryGenerator):
         # the same counterfactuals in every environment, their diversity measured in the first
         return self.queries_for_weights(belief, batch, self.counterfactual_weights(belief, rng, batch.mdps[0]))
 
+    def candidate_rollouts(self, belief: Belief, batch: MDPBatch, rng: torch.Generator):
+        """Steps 1-3: the counterfactual routes of every environment of ``batch``, features ``[E, M, D]``."""
+        return self.rollouts_for_weights(batch, self.counterfactual_weights(belief, rng, batch.mdps[0]))
+
+    def rollouts_for_weights(self, batch: MDPBatch, w: torch.Tensor):
+        """Step 3 with given counterfactual weights ``w`` ``[M, D]``: their routes, features ``[E, M, D]``."""
+        return rollout(self.planner.plan(batch, w), self.horizon)
+
     def queries_for_weights(self, belief: Belief, batch: MDPBatch, w: torch.Tensor) -> list[Query]:
         """Steps 3-4 with given counterfactual weights ``w`` ``[M, D]``: the best pair in each environment."""
-        ro = rollout(self.planner.plan(batch, w), self.horizon)
-        return best_pairs_of_rollouts(ro, belief, self.config.info)
+        return best_pairs_of_rollouts(self.rollouts_for_weights(batch, w), belief, self.config.info)
 
     def budget(self) -> dict:
         return candidate_budget(self.config.num_diverse)
@@ -153,7 +160,7 @@ class CounterfactualWithWalks(Counterfactual):
         self._walk_seed = int(torch.randint(0, 2 ** 31 - 1, (1,), generator=rng))
         return w
 
-    def queries_for_weights(self, belief: Belief, batch: MDPBatch, w: torch.Tensor) -> list[Query]:
+    def rollouts_for_weights(self, batch: MDPBatch, w: torch.Tensor):
         from credtorch.planning.base import RandomPolicy, Rollouts
 
         routes = rollout(self.planner.plan(batch, w), self.horizon)
@@ -161,7 +168,7 @@ class CounterfactualWithWalks(Counterfactual):
         both = Rollouts(batch, torch.cat([routes.states, walks.states], 1), torch.cat([routes.actions, walks.actions], 1),
                         torch.cat([routes.features, walks.features], 1), torch.cat([routes.length, walks.length], 1),
                         torch.cat([routes.reached_goal, walks.reached_goal], 1))
-        return best_pairs_of_rollouts(both, belief, self.config.info)
+        return both
 
     def budget(self) -> dict:
         return candidate_budget(self.config.num_diverse + self.walks)

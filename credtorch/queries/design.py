@@ -209,9 +209,43 @@ class _Designer(QueryGenerator):
         self.context = batch.mdps[0]
         return [self.design(belief, rng) for _ in range(batch.num_envs)]
 
+    def design(self, belief: Belief, rng: torch.Generator) -> Query | None:
+        """One query in an environment designed for ``belief``: the best of :meth:`design_queries`."""
+        return self.best(self.design_queries(belief, rng))
+
     @abstractmethod
-    def design(self, belief: Belief, rng: torch.Generator) -> Query:
-        """One query in an environment designed for ``belief``."""
+    def design_queries(self, belief: Belief, rng: torch.Generator) -> list[Query | None]:
+        """The inner generator's query in every environment the design planned exactly (``None`` where an
+        environment holds no two different trajectories), in the order they were planned."""
+
+    def propose_many(self, belief: Belief, mdp: TabularMDP, rng: torch.Generator, b: int,
+                     method: str = "greedy", at_most: bool = False) -> list[Query]:
+        """``b`` queries at once from one design: the candidates are the queries of the environments the
+        design planned exactly (:meth:`design_queries`; one per environment, the later of two queries of
+        equal environments and routes dropped), scored by their information gain, chosen by ``method``
+        (:func:`credtorch.queries.batch.select_batch` on their ``psi``): ``greedy`` asks the best ``b``
+        designed environments' queries. A batch larger than the designed queries is a one-line
+        :class:`~credtorch.errors.CredError`, or, with ``at_most``, a batch of all of them."""
+        from credtorch.core.loop import describe_environment
+        from credtorch.queries.batch import check_batch_method, check_batch_size, select_batch
+
+        check_batch_method(method)
+        self.context = mdp
+        found = [q for q in self.design_queries(belief, rng) if q is not None]
+        unique, seen = [], set()
+        for q in found:
+            key = (repr(describe_environment(q.env)), tuple(q.a.labels()), tuple(q.b.labels()))
+            if key not in seen:
+                seen.add(key)
+                unique.append(q)
+        if at_most:
+            b = min(int(b), len(unique))
+            if b == 0:
+                return []
+        check_batch_size(b, len(unique))
+        psi = torch.stack([q.psi.to(torch.float64) for q in unique])
+        gains = torch.tensor([gain_of(q) for q in unique], dtype=torch.float64)
+        return [unique[k] for k in select_batch(psi, gains, b, method).tolist()]
 
     def sobol(self, n: int, rng: torch.Generator) -> tuple[int, torch.Tensor]:
         """``(seed, U)``: a seed drawn from ``rng`` and ``n`` scrambled-Sobol points of the unit box from it,
@@ -251,7 +285,7 @@ class EnvironmentDesign(_Designer):
     def exact_environments(self) -> int:
         return self.config.num_initial + self.config.bo_iterations
 
-    def design(self, belief: Belief, rng: torch.Generator) -> Query:
+    def design_queries(self, belief: Belief, rng: torch.Generator) -> list[Query | None]:
         from botorch.acquisition import UpperConfidenceBound
         from botorch.fit import fit_gpytorch_mll
         from botorch.models import SingleTaskGP
@@ -295,7 +329,7 @@ class EnvironmentDesign(_Designer):
             X = torch.cat([X, x_next])
             Y = torch.cat([Y, torch.tensor([[gain_of(q)]], dtype=torch.float64)])
             queries.append(q)
-        return self.best(queries)
+        return queries
 
 
 @dataclass(frozen=True)
@@ -375,9 +409,9 @@ class SurrogateDesign(_Designer):
         return {**super().budget(), "surrogate_environments": cfg.screen + cfg.starts,
                 "surrogate_pairs": k * (k - 1) // 2}
 
-    def design(self, belief: Belief, rng: torch.Generator) -> Query:
+    def design_queries(self, belief: Belief, rng: torch.Generator) -> list[Query | None]:
         W, cand = self.candidates(belief, rng)
-        return self.best(self.inner.queries_for_weights(belief, self.environments(cand), W))
+        return self.inner.queries_for_weights(belief, self.environments(cand), W)
 
     def candidates(self, belief: Belief, rng: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
         """Steps 1-3: ``(W, cand)``, CR's counterfactual weights ``[M, D]`` and the unit-box points

@@ -33,9 +33,12 @@ class MeanBeliefPolicy(QueryGenerator):
         self.planner = planner or ValueIteration()
 
     def propose_batch(self, belief: Belief, batch: MDPBatch, rng: torch.Generator) -> list[Query]:
+        return best_pairs_of_rollouts(self.candidate_rollouts(belief, batch, rng), belief, self.config.info)
+
+    def candidate_rollouts(self, belief: Belief, batch: MDPBatch, rng: torch.Generator):
         w = belief.mean().view(1, 1, -1).expand(batch.num_envs, self.config.num_rollouts, -1)  # [E, K, D]
         policy = EpsilonGreedy(self.planner.plan(batch, w), self.config.epsilon, rng)
-        return best_pairs_of_rollouts(rollout(policy, self.horizon), belief, self.config.info)
+        return rollout(policy, self.horizon)
 
     def budget(self) -> dict:
         return candidate_budget(self.config.num_rollouts)

@@ -33,10 +33,13 @@ class RandomRollouts(QueryGenerator):
         self._pools: dict[tuple[int, ...], object] = {}
 
     def propose_batch(self, belief: Belief, batch: MDPBatch, rng: torch.Generator) -> list[Query]:
+        return best_pairs_of_rollouts(self.candidate_rollouts(belief, batch, rng), belief, self.config.info)
+
+    def candidate_rollouts(self, belief: Belief, batch: MDPBatch, rng: torch.Generator):
         key = tuple(id(m) for m in batch.mdps)
         if key not in self._pools:  # the pre-generated pool of this environment
             self._pools[key] = (batch, rollout(RandomPolicy(batch, self.config.pool_size, rng), self.horizon))
-        return best_pairs_of_rollouts(self._pools[key][1], belief, self.config.info)
+        return self._pools[key][1]
 
     def budget(self) -> dict:
         return candidate_budget(self.config.pool_size)

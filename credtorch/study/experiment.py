@@ -56,13 +56,18 @@ class RunSpec:
     diversity: str = "cosine"
     # how each query's pair is chosen among the candidates (credtorch.queries.acquisition.ACQUISITIONS)
     acquisition: str = "mutual_information"
+    # questions asked per round (iterations are rounds) and how a round's are chosen
+    # (credtorch.queries.batch.BATCH_METHODS)
+    batch: int = 1
+    batch_method: str = "greedy"
 
 
 #: Spec fields added after runs were stored, with the value every older run had: a stored run without
 #: them is the same run as a spec with these values (so a rerun still resumes it). Runs stored before the
 #: horizon was a setting rolled out to the planner's bound, ``S - 1`` under ``route-cost``.
 SPEC_DEFAULTS = {"planner": "exact", "equal_band": 0.0, "design_space": "", "horizon": LEGACY_HORIZON,
-                 "candidates": 0, "diversity": "cosine", "acquisition": "mutual_information"}
+                 "candidates": 0, "diversity": "cosine", "acquisition": "mutual_information", "batch": 1,
+                 "batch_method": "greedy"}
 
 
 def run_seeds(seed: int, user: int) -> tuple[int, int]:
@@ -104,7 +109,8 @@ def execute_run(spec: RunSpec, on_iteration: Callable | None = None,
         notify(design["note"])
     belief = Belief.prior(train.feature_dim, rng, likelihood=likelihood)
     belief, log = active_preference_learning(
-        generator, user, belief, train, rng, LoopConfig(spec.iterations, spec.metric_samples),
+        generator, user, belief, train, rng, LoopConfig(spec.iterations, spec.metric_samples, spec.batch,
+                                                                 spec.batch_method),
         eval_maps={train.name: train, **test}, true_w=true_w, on_iteration=on_iteration)
     from credtorch.core.metrics import evenly_spaced
 
@@ -120,7 +126,8 @@ def execute_run(spec: RunSpec, on_iteration: Callable | None = None,
 def horizon_record(horizon, train, log: Sequence[dict]) -> dict:
     """What a run records of its trajectory horizon: ``{"rule", "moves" (T of the training map),
     "longest" (the most moves of any trajectory it showed)}``."""
-    shown = [len(rec["query"][k]["states"]) - 1 for rec in log if rec.get("query") for k in ("a", "b")]
+    shown = [len(q[k]["states"]) - 1 for rec in log if rec.get("query")
+             for q in rec.get("batch", [rec["query"]]) for k in ("a", "b")]
     return {"rule": str(horizon), "moves": {train.name: horizon.moves(train)},
             "longest": max(shown) if shown else None}
 
@@ -159,6 +166,8 @@ class ExperimentSpec:
     candidates: int = 0  # candidate trajectories per query of every method, 0: each one's default (RunSpec)
     diversity: str = "cosine"  # CR's and CRED's rule for counterfactual weights (RunSpec)
     acquisition: str = "mutual_information"  # every method's pair choice (RunSpec)
+    batch: int = 1  # questions per round of every run (RunSpec)
+    batch_method: str = "greedy"  # how a round's questions are chosen (RunSpec)
 
     def resolved(self) -> "ExperimentSpec":
         from credtorch.envs import registry  # a registered domain's model and methods (credtorch.envs.registry)
@@ -170,7 +179,8 @@ class ExperimentSpec:
                               registry.planning_model_for(self.domain, self.model), self.planner, self.equal_band,
                               check_design_space(self.domain, self.design_space),
                               parse_horizon(self.horizon).rule, int(self.candidates), self.diversity,
-                              check_acquisition(self.acquisition))
+                              check_acquisition(self.acquisition), check_batch(self.batch),
+                              check_batch_method(self.batch_method))
 
 
 def check_acquisition(name: str) -> str:
@@ -183,6 +193,23 @@ def check_acquisition(name: str) -> str:
     return name
 
 
+def check_batch(b: int) -> int:
+    """``b`` if it is a whole number of questions per round, at least 1; else a one-line CredError."""
+    from credtorch.errors import CredError
+
+    if isinstance(b, bool) or int(b) != b or int(b) < 1:
+        raise CredError(f"--batch is the number of questions per round, at least 1, got {b}")
+    return int(b)
+
+
+def check_batch_method(name: str) -> str:
+    """``name`` if it is a batch rule of :data:`credtorch.queries.batch.BATCH_METHODS`; else a one-line
+    CredError."""
+    from credtorch.queries.batch import check_batch_method as check
+
+    return check(name)
+
+
 def plan_runs(spec: ExperimentSpec) -> tuple[torch.Tensor, list[RunSpec]]:
     """The ground-truth users' weights and the runs of a resolved spec, in run order (users, then methods)."""
     from credtorch.envs.registry import ground_truth_users  # ground_truth_weights, or a domain's own
@@ -193,7 +220,7 @@ def plan_runs(spec: ExperimentSpec) -> tuple[torch.Tensor, list[RunSpec]]:
                     tuple(spec.test_maps), u, spec.metric_samples, spec.model, spec.planner, spec.equal_band,
                     spec.design_space if m in DESIGNING else "", spec.horizon, spec.candidates,
                     spec.diversity if m in ("cr", "cred", "cr-walks", "cred-walks") else "cosine",
-                    spec.acquisition)
+                    spec.acquisition, spec.batch, spec.batch_method)
             for u in range(spec.users) for m in spec.methods]
     return users, runs
 

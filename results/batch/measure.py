@@ -1,0 +1,60 @@
+"""Batch queries on GridWorld with CR: b = 1 (30 rounds) against b = 5 (6 rounds) and b = 10 (3 rounds), greedy
+and dpp, 30 questions for each of the first 5 ground-truth users of seed 0. Writes results/batch/batch.json.
+
+    PYTHONPATH=. python results/batch/measure.py
+"""
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import wilcoxon
+
+from credtorch.envs.registry import ground_truth_users
+from credtorch.queries.methods import DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP
+from credtorch.study.experiment import RunSpec, execute_run
+
+QUESTIONS, USERS, SEED = 30, 5, 0
+CONFIGS = [(1, "greedy"), (5, "greedy"), (5, "dpp"), (10, "greedy"), (10, "dpp")]
+METRICS = ("reward_difference_pct", "policy_accuracy", "jaccard")
+train, tests = DEFAULT_TRAIN_MAP["gridworld"], tuple(DEFAULT_TEST_MAPS["gridworld"])
+users = ground_truth_users("gridworld", 4, seed=SEED)[:USERS]
+rows = []
+for u in range(USERS):
+    for b, method in CONFIGS:
+        spec = RunSpec("cr", train, tuple(users[u].tolist()), QUESTIONS // b, SEED, tests, u,
+                       batch=b, batch_method=method)
+        t0 = time.perf_counter()
+        res, _ = execute_run(spec)
+        wall = time.perf_counter() - t0
+        last = res["log"][-1]["metrics"]
+        asked = res["log"][-1].get("questions", QUESTIONS)  # a round may ask fewer than b (its note)
+        row = {"user": u, "batch": b, "method": method, "rounds": QUESTIONS // b, "questions": asked, "wall_s": wall,
+               "info_per_question": sum(r["info_gain"] or 0.0 for r in res["log"][1:]) / asked,
+               "final_entropy": res["log"][-1]["entropy"]}
+        for m in METRICS:
+            row[m] = float(np.mean([last[t][m] for t in tests]))
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+
+summary = {}
+for b, method in CONFIGS:
+    sel = [r for r in rows if r["batch"] == b and r["method"] == method]
+    summary[f"b{b}_{method}"] = {k: float(np.mean([r[k] for r in sel])) for k in
+                                 ("questions", "wall_s", "info_per_question", "final_entropy") + METRICS}
+tests_ = {}
+base = sorted([r for r in rows if r["batch"] == 1], key=lambda r: r["user"])
+for b, method in CONFIGS[1:]:
+    other = sorted([r for r in rows if r["batch"] == b and r["method"] == method], key=lambda r: r["user"])
+    tests_[f"b{b}_{method}_vs_b1"] = {}
+    for k in ("info_per_question", "wall_s") + METRICS:
+        x = np.array([r[k] for r in other]) - np.array([r[k] for r in base])
+        p = float(wilcoxon(x).pvalue) if np.any(x != 0) else 1.0
+        tests_[f"b{b}_{method}_vs_b1"][k] = {"mean_diff": float(x.mean()), "wilcoxon_p": p}
+out = {"setup": {"domain": "gridworld", "method": "cr", "train": train, "tests": tests, "users": USERS,
+                 "seed": SEED, "questions": QUESTIONS, "configs": CONFIGS,
+                 "test_metrics": "mean over the 3 test maps of the final belief (Table I metrics)"},
+       "runs": rows, "summary": summary, "paired_wilcoxon": tests_}
+Path("results/batch/batch.json").write_text(json.dumps(out, indent=1))
+print(json.dumps({"summary": summary, "paired_wilcoxon": tests_}, indent=1))
