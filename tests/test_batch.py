@@ -48,15 +48,25 @@ def test_pam_is_a_local_optimum_and_finds_separated_clusters(monkeypatch):
     assert B.medoid_cost(dy, B.k_medoids(dy, 3)) == pytest.approx(_brute_medoids(y, 3), abs=1e-12)
 
 
-def test_medoids_rule_uses_the_pool_and_is_optimal_there():
-    g = torch.Generator().manual_seed(1)
-    psi = torch.randn(12, 2, generator=g, dtype=torch.float64)
+@pytest.mark.parametrize("seed", range(4))
+def test_medoids_rule_uses_the_pool_and_is_optimal_there(seed):
+    g = torch.Generator().manual_seed(seed)
+    psi = torch.randn(12, 2, generator=g, dtype=torch.float64) ** 3  # heavy tails: outliers
     scores = torch.arange(12, dtype=torch.float64)  # pool of b = 2: the 8 highest, indices 11..4
     got = B.select_batch(psi, scores, 2, "medoids")
     assert set(got.tolist()) <= set(range(4, 12))
     pool = psi[4:]
     d = torch.cdist(pool, pool)
     assert B.medoid_cost(d, [i - 4 for i in got.tolist()]) == pytest.approx(_brute_medoids(pool, 2), abs=1e-12)
+
+
+def test_medoid_of_a_line_is_its_median():
+    # Euclidean k-medoids (not squared): the 1-medoid of 0, 1, 2, 3, 100 is 2 (squared distances: 3)
+    x = torch.tensor([[0.0], [1.0], [2.0], [3.0], [100.0]], dtype=torch.float64)
+    assert B.k_medoids(torch.cdist(x, x), 1) == [2]
+    # b = 1: the pool is the 4 best (0, 1, 2, 3); 1 and 2 tie at cost 4, the first wins
+    scores = torch.tensor([5.0, 4.0, 3.0, 2.0, 1.0], dtype=torch.float64)
+    assert B.select_batch(x, scores, 1, "medoids").tolist() == [1]
 
 
 def test_hull_vertices_of_a_square_with_inner_points():
@@ -124,11 +134,11 @@ def test_dpp_greedy_matches_determinants_and_enumeration(seed):
 
 def test_dpp_kernel_definition():
     psi = torch.tensor([[0.0], [1.0], [3.0]], dtype=torch.float64)
-    q = torch.tensor([0.5, 1.0, 2.0], dtype=torch.float64)
+    q = torch.tensor([0.5, 1.0, 3.0], dtype=torch.float64)
     L = B.dpp_kernel(psi, q)
     sigma = 2.0  # median of 1, 3, 2
-    assert float(L[0, 2]) == pytest.approx(0.5 * 2.0 * math.exp(-9 / (2 * sigma ** 2)), rel=1e-14)
-    assert float(L[1, 1]) == pytest.approx(1.0, rel=1e-14)
+    assert float(L[0, 2]) == pytest.approx(0.5 * 3.0 * math.exp(-9 / (2 * sigma ** 2)), rel=1e-14)
+    assert float(L[2, 2]) == pytest.approx(9.0, rel=1e-14)
 
 
 def test_dpp_prefers_a_diverse_pair_over_two_near_copies():
@@ -273,3 +283,38 @@ def test_at_most_asks_every_pair_when_fewer_than_b(grid):
     cr = Counterfactual(CounterfactualConfig(num_diverse=3))
     qs = cr.propose_many(belief, grid, torch.Generator().manual_seed(1), 10, "dpp", at_most=True)
     assert 1 <= len(qs) <= 3 and len({_signature(q) for q in qs}) == len(qs)
+
+
+def test_environment_design_batch_is_the_best_designed_queries(grid):
+    from credtorch.belief.belief import Belief
+    from credtorch.queries.counterfactual import Counterfactual
+    from credtorch.queries.design import _Designer
+
+    belief = Belief.prior(grid.feature_dim, torch.Generator().manual_seed(0))
+    q = Counterfactual().propose_many(belief, grid, torch.Generator().manual_seed(1), 3, "greedy")
+
+    class Fixed(_Designer):  # the queries of 5 "designed" environments: one empty, one planned twice
+        def design_queries(self, belief, rng):
+            return [q[2], None, q[1], q[2], q[0]]
+
+    d = Fixed(Counterfactual(), None, None)
+    got = d.propose_many(belief, grid, torch.Generator(), 2, "greedy")
+    assert [g is x for g, x in zip(got, [q[0], q[1]])] == [True, True]  # by gain; q is in decreasing gain
+    assert d.design(belief, torch.Generator()) is q[0]
+    assert len(d.propose_many(belief, grid, torch.Generator(), 3, "dpp")) == 3
+    with pytest.raises(CredError):
+        d.propose_many(belief, grid, torch.Generator(), 4)
+    assert len(d.propose_many(belief, grid, torch.Generator(), 4, at_most=True)) == 3
+
+
+def test_experiment_spec_carries_the_batch_to_every_run():
+    from credtorch.study.experiment import ExperimentSpec, plan_runs
+
+    spec = ExperimentSpec("gridworld", users=2, iterations=3, methods=("cr", "rr"), batch=5,
+                          batch_method="dpp").resolved()
+    assert (spec.batch, spec.batch_method) == (5, "dpp")
+    _, runs = plan_runs(spec)
+    assert {(r.batch, r.batch_method) for r in runs} == {(5, "dpp")}
+    for bad in (dict(batch=0), dict(batch_method="kmeans")):
+        with pytest.raises(CredError):
+            ExperimentSpec("gridworld", users=1, iterations=1, methods=("cr",), **bad).resolved()

@@ -234,7 +234,7 @@ class _Designer(QueryGenerator):
         found = [q for q in self.design_queries(belief, rng) if q is not None]
         unique, seen = [], set()
         for q in found:
-            key = (repr(describe_environment(q.env)), tuple(q.a.labels()), tuple(q.b.labels()))
+            key = (repr(describe_environment(q.env)), repr(q.a.labels()), repr(q.b.labels()))
             if key not in seen:
                 seen.add(key)
                 unique.append(q)
