@@ -9,12 +9,14 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 from scipy.stats import wilcoxon
 
 from credtorch.envs.registry import ground_truth_users
 from credtorch.queries.methods import DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP
 from credtorch.study.experiment import RunSpec, execute_run
 
+torch.set_num_threads(1)  # one core; the timings are of a shared machine, CPU time is the steadier one
 QUESTIONS, USERS, SEED = 30, 5, 0
 CONFIGS = [(1, "greedy"), (5, "greedy"), (5, "dpp"), (10, "greedy"), (10, "dpp")]
 METRICS = ("reward_difference_pct", "policy_accuracy", "jaccard")
@@ -25,14 +27,18 @@ for u in range(USERS):
     for b, method in CONFIGS:
         spec = RunSpec("cr", train, tuple(users[u].tolist()), QUESTIONS // b, SEED, tests, u,
                        batch=b, batch_method=method)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res, _ = execute_run(spec)
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         last = res["log"][-1]["metrics"]
         asked = res["log"][-1].get("questions", QUESTIONS)  # a round may ask fewer than b (its note)
-        row = {"user": u, "batch": b, "method": method, "rounds": QUESTIONS // b, "questions": asked, "wall_s": wall,
+        row = {"user": u, "batch": b, "method": method, "rounds": QUESTIONS // b, "questions": asked, "wall_s": wall, "cpu_s": cpu,
                "info_per_question": sum(r["info_gain"] or 0.0 for r in res["log"][1:]) / asked,
-               "final_entropy": res["log"][-1]["entropy"]}
+               "final_entropy": res["log"][-1]["entropy"],
+               # what was learned: the belief's entropy drop (nats) per question answered
+               "entropy_drop_per_question": (res["log"][0]["entropy"] - res["log"][-1]["entropy"]) / asked,
+               # propose + answer + update of every round, without the per-round metrics
+               "learning_s": sum(r["seconds"] for r in res["log"][1:])}
         for m in METRICS:
             row[m] = float(np.mean([last[t][m] for t in tests]))
         rows.append(row)
@@ -42,19 +48,22 @@ summary = {}
 for b, method in CONFIGS:
     sel = [r for r in rows if r["batch"] == b and r["method"] == method]
     summary[f"b{b}_{method}"] = {k: float(np.mean([r[k] for r in sel])) for k in
-                                 ("questions", "wall_s", "info_per_question", "final_entropy") + METRICS}
+                                 ("questions", "wall_s", "cpu_s", "learning_s", "info_per_question", "entropy_drop_per_question",
+                                  "final_entropy") + METRICS}
 tests_ = {}
 base = sorted([r for r in rows if r["batch"] == 1], key=lambda r: r["user"])
 for b, method in CONFIGS[1:]:
     other = sorted([r for r in rows if r["batch"] == b and r["method"] == method], key=lambda r: r["user"])
     tests_[f"b{b}_{method}_vs_b1"] = {}
-    for k in ("info_per_question", "wall_s") + METRICS:
+    for k in ("info_per_question", "entropy_drop_per_question", "wall_s", "cpu_s", "learning_s") + METRICS:
         x = np.array([r[k] for r in other]) - np.array([r[k] for r in base])
         p = float(wilcoxon(x).pvalue) if np.any(x != 0) else 1.0
         tests_[f"b{b}_{method}_vs_b1"][k] = {"mean_diff": float(x.mean()), "wilcoxon_p": p}
 out = {"setup": {"domain": "gridworld", "method": "cr", "train": train, "tests": tests, "users": USERS,
-                 "seed": SEED, "questions": QUESTIONS, "configs": CONFIGS,
-                 "test_metrics": "mean over the 3 test maps of the final belief (Table I metrics)"},
+                 "seed": SEED, "threads": 1, "questions": QUESTIONS, "configs": CONFIGS,
+                 "test_metrics": "mean over the 3 test maps of the final belief (Table I metrics)",
+                 "info_per_question": "sum over rounds of the batch's joint mutual information (nats) on the belief "
+                                      "before the round, divided by the questions answered"},
        "runs": rows, "summary": summary, "paired_wilcoxon": tests_}
 Path("results/batch/batch.json").write_text(json.dumps(out, indent=1))
 print(json.dumps({"summary": summary, "paired_wilcoxon": tests_}, indent=1))
