@@ -1,7 +1,7 @@
 """Batch queries on GridWorld with CR: b = 1 (30 rounds) against b = 5 (6 rounds) and b = 10 (3 rounds), greedy
 and dpp, 30 questions for each of the first 5 ground-truth users of seed 0. Writes results/batch/batch.json.
 
-    PYTHONPATH=. python results/batch/measure.py
+    python evaluate/batch_sizes.py
 """
 
 import json
