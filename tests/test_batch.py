@@ -318,3 +318,20 @@ def test_experiment_spec_carries_the_batch_to_every_run():
     for bad in (dict(batch=0), dict(batch_method="kmeans")):
         with pytest.raises(CredError):
             ExperimentSpec("gridworld", users=1, iterations=1, methods=("cr",), **bad).resolved()
+
+
+@pytest.mark.parametrize("extra,message", [(["--batch", "11"], "at most 10 questions per round"),
+                                           (["--batch", "5", "--candidates", "3"], "larger than the 3 pairs")])
+def test_a_batch_too_large_is_one_line_and_writes_nothing(tmp_path, capsys, extra, message):
+    from credtorch.apps.cli import main
+
+    cmd = ["run", "--method", "cr", "--map", "arid_highlands", "--true-weights=-0.45,0.21,-0.45,0.03",
+           "--iterations", "1", "--out", str(tmp_path / "r")]
+    if "--candidates" in extra:  # cred experiment has --candidates
+        cmd = ["experiment", "--domain", "gridworld", "--methods", "cr", "--users", "1", "--iterations", "1",
+               "--out", str(tmp_path / "r")]
+    capsys.readouterr()
+    assert main(cmd + extra) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err, err
+    assert not (tmp_path / "r").exists()

@@ -492,7 +492,7 @@ def cmd_experiment(args) -> int:
         raise CredError(f"--candidates must be at least 2 (a query is a pair), got {args.candidates}")
     box = _box_iterations(args.box_iterations, iterations)
     acquisition = check_acquisition(args.acquisition)
-    batch, batch_method = check_batch(args.batch), check_batch_method(args.batch_method)
+    batch, batch_method = check_batch(args.batch, args.candidates), check_batch_method(args.batch_method)
     out = _out_dir(args.out)
     domains = ("gridworld", "street") if args.domain == "both" else (args.domain,)
     specs, folders = [], []

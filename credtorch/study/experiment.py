@@ -193,12 +193,27 @@ def check_acquisition(name: str) -> str:
     return name
 
 
-def check_batch(b: int) -> int:
-    """``b`` if it is a whole number of questions per round, at least 1; else a one-line CredError."""
+#: The most questions per round: a round's joint information (:func:`credtorch.queries.batch.
+#: batch_information`) enumerates every combination of its answers, ``3^b`` with "about equal".
+MAX_BATCH = 10
+
+
+def check_batch(b: int, candidates: int = 0) -> int:
+    """``b`` if it is a whole number of questions per round, 1 to :data:`MAX_BATCH`, and (with ``candidates``
+    > 0 trajectories per query, ``--candidates``) at most their ``candidates (candidates - 1) / 2`` pairs;
+    else a one-line CredError (before anything is written). Every method's default candidates hold more
+    pairs (or designed environments) than :data:`MAX_BATCH`."""
     from credtorch.errors import CredError
+
+    pairs = int(candidates) * (int(candidates) - 1) // 2
+    if candidates and not isinstance(b, bool) and int(b) == b and int(b) > pairs:
+        raise CredError(f"--batch {b} is larger than the {pairs} pairs of --candidates {candidates}")
 
     if isinstance(b, bool) or int(b) != b or int(b) < 1:
         raise CredError(f"--batch is the number of questions per round, at least 1, got {b}")
+    if int(b) > MAX_BATCH:
+        raise CredError(f"--batch {b}: at most {MAX_BATCH} questions per round (a round's joint information "
+                        "enumerates every combination of its answers)")
     return int(b)
 
 
