@@ -650,7 +650,7 @@ def cmd_bench(args) -> int:
             scaling_figure(results, fig)
             results["figure"] = str(fig)
         elif args.query_types:
-            from credtorch.queries.acquisition_bench import query_type_benchmarks
+            from credtorch.study.acquisition_bench import query_type_benchmarks
 
             results = query_type_benchmarks(quick=args.quick)
         else:
@@ -901,7 +901,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "street graphs of about 150-5,700 nodes (credtorch/study/bench_scaling.py)")
     b.add_argument("--query-types", action="store_true",
                    help="time belief updates (adaptive Metropolis, SMC) and the best-query search of every query "
-                        "type and acquisition at APReL's size (credtorch/queries/acquisition_bench.py)")
+                        "type and acquisition at APReL's size (credtorch.study.acquisition_bench.py)")
     b.add_argument("--weights", type=int, default=100, help="--scaling: weight vectors per map (default 100)")
     b.add_argument("--max-learned-s", type=float, default=120.0, metavar="S",
                    help="--scaling: after a learned call slower than S seconds, a domain's larger maps get exact "

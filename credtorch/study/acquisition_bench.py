@@ -18,23 +18,14 @@ from __future__ import annotations
 import os
 import platform
 import time
-from typing import Callable
 
 import torch
+
+from credtorch.study.bench import _best_time
 
 SIZES_TRAJECTORIES = (20, 50)
 SIZES_SAMPLES = (100, 1000)
 QUERY_TYPES = (("pair", 2), ("choice3", 3), ("ranking3", 3))
-
-
-def _best_time(fn: Callable[[], object], repeats: int) -> float:
-    fn()
-    best = float("inf")
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t)
-    return best
 
 
 def query_type_benchmarks(quick: bool = False) -> dict:
