@@ -321,13 +321,15 @@ def _check_seed(seed: int, option: str = "--seed") -> None:
 def cmd_run(args) -> int:
     import numpy as np
 
-    from credtorch.study.experiment import (RunSpec, check_acquisition, check_batch, check_batch_method, execute_run,
+    from credtorch.study.experiment import (RunSpec, check_batch, check_batch_method, execute_run,
                                             parse_methods)
     from credtorch.queries.methods import DEFAULT_TEST_MAPS
     from credtorch.core.users import check_weights
 
     method = parse_methods([args.method])[0]
     _check_seed(args.seed)
+    from credtorch.queries.acquisition import check_acquisition
+
     acquisition = check_acquisition(args.acquisition)
     batch, batch_method = check_batch(args.batch), check_batch_method(args.batch_method)
     env, mdp = _load(args.map, model=args.model)
@@ -450,7 +452,7 @@ QUICK = {"users": 3, "iterations": 10}
 
 
 def cmd_experiment(args) -> int:
-    from credtorch.study.experiment import (ExperimentSpec, check_acquisition, check_batch, check_batch_method,
+    from credtorch.study.experiment import (ExperimentSpec, check_batch, check_batch_method,
                                             combine_results, parse_methods,
                                             run_experiments)
     from credtorch.study.sweep import make_backend
@@ -491,6 +493,8 @@ def cmd_experiment(args) -> int:
     if args.candidates and args.candidates < 2:
         raise CredError(f"--candidates must be at least 2 (a query is a pair), got {args.candidates}")
     box = _box_iterations(args.box_iterations, iterations)
+    from credtorch.queries.acquisition import check_acquisition
+
     acquisition = check_acquisition(args.acquisition)
     batch, batch_method = check_batch(args.batch, args.candidates), check_batch_method(args.batch_method)
     out = _out_dir(args.out)

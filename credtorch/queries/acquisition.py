@@ -267,11 +267,18 @@ def best_pairs_by_acquisition(ro, belief, info) -> list:
     return out
 
 
+def check_acquisition(name: str) -> str:
+    """``name`` if it is an acquisition of :data:`ACQUISITIONS` that applies to pairs (what every generator
+    asks), else a one-line :class:`~credtorch.errors.CredError` listing them."""
+    get_acquisition(name).check(PairModel())
+    return name
+
+
 def with_acquisition(gen, name: str):
     """``gen`` choosing its pairs by the acquisition ``name`` (:data:`ACQUISITIONS`; the generators RR, MBP,
     CR, also inside MBP+ED and CRED, whose configs hold an ``info``); environment design still ranks
     environments by their best pair's mutual information. Returns ``gen``."""
-    get_acquisition(name).check(PairModel())
+    check_acquisition(name)
     target = getattr(gen, "inner", gen)
     config = getattr(target, "config", None)
     if config is None or not hasattr(config, "info"):

@@ -171,6 +171,7 @@ class ExperimentSpec:
 
     def resolved(self) -> "ExperimentSpec":
         from credtorch.envs import registry  # a registered domain's model and methods (credtorch.envs.registry)
+        from credtorch.queries.acquisition import check_acquisition
 
         return ExperimentSpec(self.domain, self.users, self.iterations,
                               registry.check_methods(self.domain, self.methods), self.seed,
@@ -181,16 +182,6 @@ class ExperimentSpec:
                               parse_horizon(self.horizon).rule, int(self.candidates), self.diversity,
                               check_acquisition(self.acquisition), check_batch(self.batch),
                               check_batch_method(self.batch_method))
-
-
-def check_acquisition(name: str) -> str:
-    """``name`` if it is an acquisition function of :data:`credtorch.queries.acquisition.ACQUISITIONS` that
-    applies to pairs, else a one-line :class:`~credtorch.errors.CredError` listing them."""
-    from credtorch.belief.evidence import PairModel
-    from credtorch.queries.acquisition import get_acquisition
-
-    get_acquisition(name).check(PairModel())
-    return name
 
 
 #: The most questions per round: a round's joint information (:func:`credtorch.queries.batch.
