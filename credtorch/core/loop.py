@@ -106,8 +106,11 @@ def describe_environment(mdp: TabularMDP) -> dict:
 
 def evaluate_belief(belief: Belief, true_w: torch.Tensor, maps: Mapping[str, TabularMDP],
                     num_samples: int = 100) -> dict[str, dict[str, float]]:
-    """The three policy metrics of the belief on each map."""
-    return {name: policy_metrics(mdp, true_w, belief.samples, num_samples).as_dict() for name, mdp in maps.items()}
+    """The three policy metrics of the belief on each map (a rollout environment,
+    :class:`~credtorch.envs.gym_rollout.RolloutEnvironment`, computes its own with its policy)."""
+    return {name: (mdp.policy_metrics(true_w, belief.samples, num_samples) if getattr(mdp, "is_rollout", False)
+                   else policy_metrics(mdp, true_w, belief.samples, num_samples)).as_dict()
+            for name, mdp in maps.items()}
 
 
 #: The note of a round in which the generator had no two different trajectories to ask about.

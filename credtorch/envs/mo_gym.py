@@ -269,6 +269,10 @@ def domain_for(name: str):
     from credtorch.envs.registry import Domain
 
     env_id = name[len(PREFIX):]
+    from credtorch.envs import mo_rollout
+
+    if env_id in mo_rollout.ROLLOUT_ENVS:  # continuous state: run through its meta-policy
+        return mo_rollout.domain_for(env_id)
     _make(env_id).close()  # exists and has an adapter, else one line
     return Domain(name, lambda: MOGymEnvironment(env_id), test_maps=TEST_MAPS.get(env_id, (name,)), model="native",
                   positive_weights=True,

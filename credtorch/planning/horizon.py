@@ -57,6 +57,8 @@ class Horizon:
 
     def moves(self, mdp: TabularMDP) -> int:
         """``T`` of one map, in moves (capped at the planner's horizon under a finite-horizon model)."""
+        if getattr(mdp, "is_rollout", False):  # a run environment: its own time limit, under every rule
+            return int(mdp.time_limit)
         cache = mdp.meta.setdefault("_trajectory_horizon", {})
         if self.rule in cache:
             return cache[self.rule]

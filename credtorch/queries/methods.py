@@ -239,6 +239,8 @@ def make_generator(method: str, domain: str, train_env=None, planner: str = "exa
     rule = parse_horizon(horizon)  # a bad rule fails before a checkpoint is read
     if method not in FACTORIES:
         raise CredError(f"unknown method {method!r} (choose from {', '.join(ALL_METHODS)})")
+    if getattr(train_env, "is_rollout", False):  # an environment that is run, not compiled
+        return _rollout_generator(method, train_env, int(candidates), acquisition)
     if domain not in DOMAINS:  # a registered domain, else one line naming the known ones
         registry.check_methods(registry.require_domain(domain).name, [method])
     from credtorch.learned.registry import make_planner
@@ -252,3 +254,22 @@ def make_generator(method: str, domain: str, train_env=None, planner: str = "exa
 
         with_acquisition(gen, acquisition)
     return with_diversity(with_candidates(gen, int(candidates)), diversity).with_horizon(rule)
+
+
+def _rollout_generator(method: str, env, candidates: int, acquisition: str) -> QueryGenerator:
+    """RR, MBP or CR on a rollout environment (:mod:`credtorch.queries.rollout_methods`); another method, or
+    MBP / CR on an environment without a policy for a weight, is a one-line :class:`CredError`."""
+    from credtorch.queries.rollout_methods import NEEDS_POLICY, ROLLOUT_FACTORIES
+
+    if method not in ROLLOUT_FACTORIES:
+        raise CredError(f"{env.name} is run, not compiled: it takes {', '.join(ROLLOUT_FACTORIES)} (environment "
+                        f"design needs a design space and exact planning), not {method}")
+    if method in NEEDS_POLICY and env.policy is None:
+        raise CredError(f"{env.name} has no policy for a weight (no meta-policy): {method} cannot run on it; rr can")
+    gen = ROLLOUT_FACTORIES[method]()
+    gen.name = method
+    if acquisition != "mutual_information":
+        from credtorch.queries.acquisition import with_acquisition
+
+        with_acquisition(gen, acquisition)
+    return with_candidates(gen, candidates)

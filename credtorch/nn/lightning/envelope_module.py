@@ -1,0 +1,182 @@
+"""Envelope Q-learning of the weight-conditioned Q-network (:mod:`credtorch.nn.mo_q_network`).
+
+Yang, Sun and Narasimhan, "A Generalized Algorithm for Multi-Objective Reinforcement Learning and Policy
+Adaptation" (NeurIPS 2019), Algorithm 1, as morl-baselines' ``Envelope`` implements it (uniform replay
+here, no prioritised replay). Each training step
+
+1. moves each of ``num_envs`` copies of the environment one step, epsilon-greedily under its episode's
+   weight ``w_e`` (drawn uniformly on the simplex, :func:`simplex_weights`, at each reset; epsilon decays
+   linearly from 1 to ``final_epsilon`` over ``exploration_fraction`` of the steps), storing ``(s, a, r, s',
+   terminated)`` (``r`` the vector reward ``[D]``; a time-limit truncation is not terminal);
+2. draws a minibatch of ``batch_size`` transitions and ``num_sample_w`` weights ``W`` from the simplex and
+   pairs every transition with every weight ``w in W``; the envelope target is
+
+       y(s, a, w) = r + gamma (1 - terminated) Q_target(s', a*, w*),
+       (a*, w*)   = argmax_{a', w' in W} w . Q(s', a', w')
+
+   (the online network picks, the target network evaluates: double Q-learning), a vector ``[D]``;
+3. minimises ``(1 - lambda) |Q(s, a, w) - y|^2 / D + lambda (w . Q(s, a, w) - w . y)^2`` (the vector loss
+   and the scalarised auxiliary loss; the homotopy ``lambda`` rises linearly from 0 to ``final_homotopy``)
+   by Adam with the gradient norm clipped to ``max_grad_norm``; the target network copies the online one
+   every ``target_update`` steps.
+
+All randomness comes from one ``numpy.random.Generator`` seeded by ``seed`` (environment resets take
+seeds from it) and one ``torch.Generator`` for the network's initialisation: the same seed gives the same
+network on the same machine.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import asdict, dataclass
+from typing import Callable
+
+import lightning as L
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from credtorch.nn.mo_q_network import MOQConfig, WeightConditionedQ
+
+
+@dataclass(frozen=True)
+class EnvelopeConfig:
+    """The training's settings (module docstring)."""
+
+    steps: int = 60_000
+    num_envs: int = 4
+    gamma: float = 0.98
+    lr: float = 3e-4
+    batch_size: int = 64
+    num_sample_w: int = 4
+    buffer_size: int = 200_000
+    learning_starts: int = 500
+    final_epsilon: float = 0.05
+    exploration_fraction: float = 0.5
+    final_homotopy: float = 1.0
+    target_update: int = 200
+    max_grad_norm: float = 1.0
+    seed: int = 0
+
+
+def simplex_weights(rng: np.random.Generator, n: int, d: int) -> np.ndarray:
+    """``n`` weights uniform on the probability simplex in ``R^d`` (Dirichlet(1, ..., 1)). ``[n, d]``."""
+    return rng.dirichlet(np.ones(d), size=n).astype(np.float32)
+
+
+class EnvelopeQLearning(L.LightningModule):
+    """Trains a :class:`WeightConditionedQ` on environments made by ``make_env()`` (Gymnasium environments
+    with a vector reward of ``D`` components and a discrete action space). Manual optimisation: each
+    training step is one environment step of every copy and one update (module docstring)."""
+
+    def __init__(self, make_env: Callable[[], object], net_config: MOQConfig,
+                 config: EnvelopeConfig = EnvelopeConfig()) -> None:
+        super().__init__()
+        self.automatic_optimization = False
+        self.config = config
+        gen = torch.Generator().manual_seed(config.seed)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(int(torch.randint(0, 2**31 - 1, (1,), generator=gen)))
+            self.net = WeightConditionedQ(net_config)
+        self.target = copy.deepcopy(self.net).requires_grad_(False)
+        self.rng = np.random.default_rng(config.seed)
+        self.envs = [make_env() for _ in range(config.num_envs)]
+        d, n = net_config.reward_dim, config.buffer_size
+        self.obs_buf = np.zeros((n, net_config.obs_dim), np.float32)
+        self.next_buf = np.zeros((n, net_config.obs_dim), np.float32)
+        self.act_buf = np.zeros(n, np.int64)
+        self.rew_buf = np.zeros((n, d), np.float32)
+        self.term_buf = np.zeros(n, np.float32)
+        self.size = self.pos = 0
+        self.obs = np.stack([self._reset(e) for e in self.envs]).astype(np.float32)
+        self.w = simplex_weights(self.rng, config.num_envs, d)
+        self.episode_returns: list[np.ndarray] = []  # vector returns of finished episodes
+        self._ret = np.zeros((config.num_envs, d))
+        self.updates = 0
+
+    def _reset(self, env) -> np.ndarray:
+        obs, _ = env.reset(seed=int(self.rng.integers(2**31 - 1)))
+        return obs
+
+    def configure_optimizers(self):
+        return torch.optim.Adam(self.net.parameters(), lr=self.config.lr)
+
+    def epsilon(self) -> float:
+        c = self.config
+        frac = min(1.0, self.global_step / max(1.0, c.exploration_fraction * c.steps))
+        return 1.0 + frac * (c.final_epsilon - 1.0)
+
+    def homotopy(self) -> float:
+        return self.config.final_homotopy * min(1.0, self.global_step / max(1, self.config.steps))
+
+    def _collect(self) -> None:
+        c = self.config
+        greedy = self.net.act(torch.from_numpy(self.obs), torch.from_numpy(self.w)).numpy()
+        explore = self.rng.random(c.num_envs) < self.epsilon()
+        actions = np.where(explore, self.rng.integers(0, self.net.config.num_actions, c.num_envs), greedy)
+        for e, env in enumerate(self.envs):
+            nxt, r, terminated, truncated, _ = env.step(int(actions[e]))
+            i = self.pos
+            self.obs_buf[i], self.next_buf[i], self.act_buf[i] = self.obs[e], nxt, actions[e]
+            self.rew_buf[i], self.term_buf[i] = r, float(terminated)
+            self.pos = (self.pos + 1) % c.buffer_size
+            self.size = min(self.size + 1, c.buffer_size)
+            self._ret[e] += r
+            if terminated or truncated:
+                self.episode_returns.append(self._ret[e].copy())
+                self._ret[e] = 0.0
+                nxt = self._reset(env)
+                self.w[e] = simplex_weights(self.rng, 1, self.w.shape[1])[0]
+            self.obs[e] = nxt
+
+    def envelope_loss(self, obs, actions, rewards, next_obs, terminated, weights) -> torch.Tensor:
+        """The loss of step 3 for transitions ``obs [n, obs_dim]``, ``actions [n]``, ``rewards [n, D]``,
+        ``next_obs``, ``terminated [n]`` paired with each of ``weights`` ``[m, D]`` (``n m`` terms)."""
+        n, m = obs.shape[0], weights.shape[0]
+        w = weights.repeat_interleave(n, 0)  # [m n, D]: weight-major
+        o, a, r = obs.repeat(m, 1), actions.repeat(m), rewards.repeat(m, 1)
+        o2, done = next_obs.repeat(m, 1), terminated.repeat(m)
+        with torch.no_grad():
+            N = o2.shape[0]
+            W = weights.repeat(N, 1)  # [N m, D]: every next state with every sampled weight
+            o2m = o2.repeat_interleave(m, 0)
+            q_next = self.net(o2m, W).view(N, m, -1, w.shape[1])  # [N, m, A, D]
+            scal = torch.einsum("nd,nwad->nwa", w, q_next)
+            best_a = scal.max(dim=2)  # over actions: values [N, m], indices [N, m]
+            best_w = best_a.values.argmax(dim=1)  # [N]
+            a_star = best_a.indices.gather(1, best_w[:, None]).squeeze(1)  # [N]
+            q_t = self.target(o2m, W).view(N, m, -1, w.shape[1])
+            target_next = q_t[torch.arange(N), best_w, a_star]  # [N, D]
+            y = r + self.config.gamma * (1.0 - done)[:, None] * target_next
+        q = self.net(o, w)[torch.arange(o.shape[0]), a]  # [N, D]
+        lam = self.homotopy()
+        vector = F.mse_loss(q, y)
+        scalar = F.mse_loss((q * w).sum(1), (y * w).sum(1))
+        return (1.0 - lam) * vector + lam * scalar
+
+    def training_step(self, batch, batch_idx):
+        c = self.config
+        self._collect()
+        if self.size < max(c.learning_starts, c.batch_size):
+            return None
+        idx = self.rng.integers(0, self.size, c.batch_size)
+        t = lambda x: torch.from_numpy(x[idx])  # noqa: E731
+        weights = torch.from_numpy(simplex_weights(self.rng, c.num_sample_w, self.rew_buf.shape[1]))
+        loss = self.envelope_loss(t(self.obs_buf), t(self.act_buf), t(self.rew_buf), t(self.next_buf),
+                                  t(self.term_buf), weights)
+        opt = self.optimizers()
+        opt.zero_grad()
+        self.manual_backward(loss)
+        torch.nn.utils.clip_grad_norm_(self.net.parameters(), c.max_grad_norm)
+        opt.step()
+        self.updates += 1
+        if self.updates % c.target_update == 0:
+            self.target.load_state_dict(self.net.state_dict())
+        self.last_loss = float(loss.detach())
+        return None
+
+    def train_dataloader(self):
+        return torch.utils.data.DataLoader(range(self.config.steps), batch_size=None)
+
+    def settings(self) -> dict:
+        return asdict(self.config)

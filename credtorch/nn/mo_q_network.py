@@ -1,0 +1,120 @@
+"""The weight-conditioned multi-objective Q-network: the meta-policy of environments with continuous state.
+
+Where a map has too many states to compile into a :class:`~credtorch.envs.mdp.TabularMDP` (MO-Gymnasium's
+``minecart-deterministic-v0``: position, speed, heading and cart load are real numbers), no exact planner
+exists, and the paper would train one RL policy per sampled weight. This network replaces those policies
+with one: ``Q(s, w) -> [A, D]``, the vector-valued action values of the greedy policy for the scalarisation
+weight ``w``, so that the policy for any counterfactual weight is ``pi_w(s) = argmax_a w . Q(s, w)[a]``, one
+forward pass per move for a whole batch of weights.
+
+It is the network of Envelope Q-learning (Yang, Sun and Narasimhan, "A Generalized Algorithm for
+Multi-Objective Reinforcement Learning and Policy Adaptation", NeurIPS 2019; the architecture of
+morl-baselines' ``Envelope``): an MLP over the concatenation of the observation ``[obs_dim]`` and the
+weight ``[D]``, ``hidden`` layers of ``width`` ReLU units, and ``A * D`` outputs reshaped to ``[A, D]``.
+Training: :class:`credtorch.nn.lightning.envelope_module.EnvelopeQLearning`; the shipped checkpoint:
+``checkpoints/mo_policy/<env id>/`` (``model.pt``, a state dict read with ``weights_only=True``, and
+``config.json``, ``{"format": FORMAT, "model": <MOQConfig>, "training": {...}, "quality": {...}}``), made by
+``train/train_mo_policy.py``.
+
+Weights: the network serves weights in the positive orthant, L1-normalised (:func:`serve_weights`), the
+weights it was trained on (MO-Gymnasium's objectives are all maximised, and the reference front speaks
+for them). A weight with a negative component is served by its projection onto the orthant.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+from torch import Tensor, nn
+
+from credtorch.errors import CredError
+
+#: The checkpoint format this module reads and writes.
+FORMAT = "credtorch-mo-q/1"
+
+
+@dataclass(frozen=True)
+class MOQConfig:
+    """``obs_dim`` observation size, ``num_actions`` ``A``, ``reward_dim`` ``D``, ``width`` units in each of
+    ``hidden`` layers; ``env_id`` the Gymnasium id it was trained on."""
+
+    obs_dim: int
+    num_actions: int
+    reward_dim: int
+    width: int = 256
+    hidden: int = 3
+    env_id: str = ""
+
+
+class WeightConditionedQ(nn.Module):
+    """``forward(obs [N, obs_dim], w [N, D]) -> Q [N, A, D]`` (module docstring)."""
+
+    def __init__(self, config: MOQConfig) -> None:
+        super().__init__()
+        self.config = config
+        layers: list[nn.Module] = []
+        n_in = config.obs_dim + config.reward_dim
+        for _ in range(config.hidden):
+            layers += [nn.Linear(n_in, config.width), nn.ReLU()]
+            n_in = config.width
+        layers.append(nn.Linear(n_in, config.num_actions * config.reward_dim))
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, obs: Tensor, w: Tensor) -> Tensor:
+        q = self.net(torch.cat([obs, w], dim=-1))
+        return q.view(*obs.shape[:-1], self.config.num_actions, self.config.reward_dim)
+
+    @torch.no_grad()
+    def act(self, obs: Tensor, w: Tensor) -> Tensor:
+        """Greedy actions ``[N]`` (long) for observations ``[N, obs_dim]`` under weights ``[N, D]`` (already
+        served: :func:`serve_weights`): ``argmax_a w . Q(s, w)[a]``, scored in float64 so that the choice
+        does not turn on float32 rounding of the dot product (ties: the lowest action)."""
+        q = self(obs, w).to(torch.float64)  # [N, A, D]
+        return torch.einsum("nad,nd->na", q, w.to(torch.float64)).argmax(dim=1)
+
+
+def serve_weights(w: Tensor) -> Tensor:
+    """The weights the network is asked for: ``w`` ``[..., D]`` clamped to the positive orthant and
+    L1-normalised (all-zero after clamping: uniform). Scaling a weight does not change its optimal
+    policy, so only the direction matters. Same shape, float32."""
+    w = torch.as_tensor(w, dtype=torch.float32).clamp_min(0.0)
+    total = w.sum(dim=-1, keepdim=True)
+    uniform = torch.full_like(w, 1.0 / w.shape[-1])
+    return torch.where(total > 0, w / total.clamp_min(1e-12), uniform)
+
+
+def save_mo_q(net: WeightConditionedQ, folder: str | Path, **extra) -> Path:
+    """Write ``model.pt`` and ``config.json`` (with ``extra`` sections) into ``folder``; returns it."""
+    from credtorch.safeio import write_atomic
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    torch.save(net.state_dict(), folder / "model.pt")
+    doc = {"format": FORMAT, "model": asdict(net.config), **extra}
+    write_atomic(folder / "config.json", json.dumps(doc, indent=2) + "\n")
+    return folder
+
+
+def load_mo_q(folder: str | Path) -> tuple[WeightConditionedQ, dict]:
+    """The network in ``folder`` (eval mode) and its config.json document. A missing or mismatched
+    checkpoint is a one-line :class:`CredError`."""
+    folder = Path(folder)
+    path = folder / "config.json"
+    try:
+        doc = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise CredError(f"no meta-policy checkpoint at {folder} (no config.json there)") from None
+    except (OSError, ValueError) as exc:
+        raise CredError(f"{path}: not a meta-policy config ({exc})") from None
+    if doc.get("format") != FORMAT:
+        raise CredError(f"{path}: format {doc.get('format')!r}, expected {FORMAT!r}")
+    net = WeightConditionedQ(MOQConfig(**doc["model"]))
+    try:
+        state = torch.load(folder / "model.pt", map_location="cpu", weights_only=True)
+        net.load_state_dict(state)
+    except (OSError, RuntimeError, KeyError) as exc:
+        raise CredError(f"{folder / 'model.pt'}: cannot load the meta-policy ({str(exc).splitlines()[0]})") from None
+    return net.eval(), doc
