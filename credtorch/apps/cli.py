@@ -657,6 +657,10 @@ def cmd_bench(args) -> int:
             from credtorch.study.acquisition_bench import query_type_benchmarks
 
             results = query_type_benchmarks(quick=args.quick)
+        elif args.meta_policy_rl:
+            from credtorch.study.mo_policy_bench import bench_rows
+
+            results = {"meta_policy_rl": bench_rows(quick=args.quick)}
         else:
             results = run_benchmarks(quick=args.quick, skip_queries=args.core_only, progress=progress)
     finally:
@@ -906,6 +910,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--query-types", action="store_true",
                    help="time belief updates (adaptive Metropolis, SMC) and the best-query search of every query "
                         "type and acquisition at APReL's size (credtorch.study.acquisition_bench.py)")
+    b.add_argument("--meta-policy-rl", action="store_true",
+                   help="on mo:minecart-deterministic-v0: the meta-policy's seconds to serve 20 counterfactual "
+                        "weights against per-weight RL training's seconds per 1,000 steps "
+                        "(credtorch/study/mo_policy_bench.py)")
     b.add_argument("--weights", type=int, default=100, help="--scaling: weight vectors per map (default 100)")
     b.add_argument("--max-learned-s", type=float, default=120.0, metavar="S",
                    help="--scaling: after a learned call slower than S seconds, a domain's larger maps get exact "

@@ -20,6 +20,11 @@ here, no prioritised replay). Each training step
    by Adam with the gradient norm clipped to ``max_grad_norm``; the target network copies the online one
    every ``target_update`` steps.
 
+With ``fixed_weight`` every episode and every update uses that one weight (``W = {w}``): the target is
+then double DQN's on the scalarised value, ``y = r + gamma (1 - terminated) Q_target(s', argmax_a' w .
+Q(s', a', w), w)``, and the network is one RL policy for one weight, the per-sample training the meta-policy
+replaces (:mod:`credtorch.study.mo_policy_bench`).
+
 All randomness comes from one ``numpy.random.Generator`` seeded by ``seed`` (environment resets take
 seeds from it) and one ``torch.Generator`` for the network's initialisation: the same seed gives the same
 network on the same machine.
@@ -57,6 +62,7 @@ class EnvelopeConfig:
     target_update: int = 200
     max_grad_norm: float = 1.0
     seed: int = 0
+    fixed_weight: tuple[float, ...] | None = None
 
 
 def simplex_weights(rng: np.random.Generator, n: int, d: int) -> np.ndarray:
@@ -89,10 +95,16 @@ class EnvelopeQLearning(L.LightningModule):
         self.term_buf = np.zeros(n, np.float32)
         self.size = self.pos = 0
         self.obs = np.stack([self._reset(e) for e in self.envs]).astype(np.float32)
-        self.w = simplex_weights(self.rng, config.num_envs, d)
+        self.w = self._episode_weights(config.num_envs)
         self.episode_returns: list[np.ndarray] = []  # vector returns of finished episodes
         self._ret = np.zeros((config.num_envs, d))
         self.updates = 0
+
+    def _episode_weights(self, n: int) -> np.ndarray:
+        d = self.rew_buf.shape[1]
+        if self.config.fixed_weight is not None:
+            return np.tile(np.asarray(self.config.fixed_weight, np.float32), (n, 1))
+        return simplex_weights(self.rng, n, d)
 
     def _reset(self, env) -> np.ndarray:
         obs, _ = env.reset(seed=int(self.rng.integers(2**31 - 1)))
@@ -126,7 +138,7 @@ class EnvelopeQLearning(L.LightningModule):
                 self.episode_returns.append(self._ret[e].copy())
                 self._ret[e] = 0.0
                 nxt = self._reset(env)
-                self.w[e] = simplex_weights(self.rng, 1, self.w.shape[1])[0]
+                self.w[e] = self._episode_weights(1)[0]
             self.obs[e] = nxt
 
     def envelope_loss(self, obs, actions, rewards, next_obs, terminated, weights) -> torch.Tensor:
@@ -161,7 +173,7 @@ class EnvelopeQLearning(L.LightningModule):
             return None
         idx = self.rng.integers(0, self.size, c.batch_size)
         t = lambda x: torch.from_numpy(x[idx])  # noqa: E731
-        weights = torch.from_numpy(simplex_weights(self.rng, c.num_sample_w, self.rew_buf.shape[1]))
+        weights = torch.from_numpy(self._episode_weights(1 if c.fixed_weight is not None else c.num_sample_w))
         loss = self.envelope_loss(t(self.obs_buf), t(self.act_buf), t(self.rew_buf), t(self.next_buf),
                                   t(self.term_buf), weights)
         opt = self.optimizers()

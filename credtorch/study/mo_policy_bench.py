@@ -1,0 +1,130 @@
+"""The weight-conditioned meta-policy against per-weight RL on a continuous-state environment.
+
+Where no exact planner exists, the paper's counterfactual reasoning would train one RL policy per sampled
+weight. The meta-policy (:mod:`credtorch.nn.mo_q_network`, one Envelope Q-network for every weight) replaces
+those trainings with one forward pass per move. Two measurements, side by side:
+
+- :func:`per_weight_comparison`: for a few simplex weights, one policy trained for that weight alone (the
+  same Envelope Q-learning with ``fixed_weight``: double DQN on the scalarised value, the same network,
+  ``steps`` training steps), its seconds and its undiscounted scalarised return against the reference
+  front's best, beside the meta-policy's return for the same weight; and the seconds the meta-policy takes
+  to serve 20 counterfactual weights (their 20 episodes, as CR runs them), against 20 per-weight trainings
+  (the measured mean seconds of one, times 20);
+- :func:`bench_rows` (``cred bench --meta-policy-rl``): the same two times measured live and short: the
+  meta-policy's 20 episodes, and per-weight training's seconds per 1,000 steps.
+
+Regret of a return ``R`` for weight ``w``: ``100 (best - R) / |best|`` with ``best = max_v w . v`` over the
+front (``pareto_front(gamma=1)``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+import torch
+
+
+def _regret(w: np.ndarray, R: float, front: np.ndarray) -> tuple[float, float]:
+    best = float((front @ w).max())
+    return best, 100.0 * (best - R) / max(abs(best), 1e-9)
+
+
+def serve_seconds(env, n: int = 20, seed: int = 0, reps: int = 1) -> float:
+    """Seconds for the environment's policy to run the episodes of ``n`` simplex weights (best of ``reps``)."""
+    from credtorch.nn.lightning.envelope_module import simplex_weights
+
+    W = torch.from_numpy(simplex_weights(np.random.default_rng(seed), n, env.feature_dim)).double()
+    best = float("inf")
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        env.policy_episodes(W)
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def train_for_weight(env_id: str, w: np.ndarray, steps: int, seed: int = 0, width: int = 128, hidden: int = 3):
+    """One policy for the weight ``w`` alone (module docstring): ``(network, seconds)``."""
+    import lightning as L
+
+    from credtorch.envs.mo_rollout import _make
+    from credtorch.nn.lightning.envelope_module import EnvelopeConfig, EnvelopeQLearning
+    from credtorch.nn.mo_q_network import MOQConfig
+
+    probe = _make(env_id)
+    cfg = MOQConfig(int(probe.observation_space.shape[0]), int(probe.action_space.n),
+                    int(probe.unwrapped.reward_space.shape[0]), width, hidden, env_id)
+    ec = replace(EnvelopeConfig(steps=steps, seed=seed), fixed_weight=tuple(float(x) for x in w),
+                 final_homotopy=0.0)
+    module = EnvelopeQLearning(lambda: _make(env_id), cfg, ec)
+    trainer = L.Trainer(max_steps=steps, accelerator="cpu", logger=False, enable_checkpointing=False,
+                        enable_progress_bar=False, enable_model_summary=False)
+    t0 = time.perf_counter()
+    trainer.fit(module)
+    return module.net.eval(), time.perf_counter() - t0
+
+
+def per_weight_comparison(env_id: str = "minecart-deterministic-v0", weights: int = 3, steps: int = 20_000,
+                          seed: int = 0) -> dict:
+    """The comparison of the module docstring, as a JSON-able dict."""
+    from credtorch.envs.mo_rollout import rollout_environment, shipped_meta_policy
+    from credtorch.nn.lightning.envelope_module import simplex_weights
+
+    torch.set_num_threads(1)
+    meta_net, doc = shipped_meta_policy(env_id)
+    meta = rollout_environment(env_id, net=meta_net)
+    front = meta.reference_front
+    W = simplex_weights(np.random.default_rng(seed + 1000), weights, meta.feature_dim).astype(np.float64)
+    rows = []
+    for k, w in enumerate(W):
+        net, seconds = train_for_weight(env_id, w, steps, seed + k)
+        single = rollout_environment(env_id, net=net)
+        phi_single = single.features_of(single.policy_episodes(torch.from_numpy(w)[None])[0]).numpy()
+        phi_meta = meta.features_of(meta.policy_episodes(torch.from_numpy(w)[None])[0]).numpy()
+        best, reg_single = _regret(w, float(phi_single @ w), front)
+        _, reg_meta = _regret(w, float(phi_meta @ w), front)
+        rows.append({"w": [round(float(x), 4) for x in w], "best": best, "seconds": round(seconds, 1),
+                     "per_weight_return": float(phi_single @ w), "per_weight_regret_pct": reg_single,
+                     "meta_return": float(phi_meta @ w), "meta_regret_pct": reg_meta})
+    serve = serve_seconds(meta, 20, seed, reps=3)
+    mean_train = float(np.mean([r["seconds"] for r in rows]))
+    return {"env_id": env_id, "steps_per_weight": steps, "threads": 1, "rows": rows,
+            "meta_policy": {"training_seconds": doc.get("training", {}).get("seconds"),
+                            "training_steps": doc.get("training", {}).get("steps"),
+                            "serve_20_weights_seconds": round(serve, 3)},
+            "per_weight_rl": {"mean_training_seconds": round(mean_train, 1),
+                              "serve_20_weights_seconds": round(20 * mean_train, 1)},
+            "speedup_20_weights": round(20 * mean_train / max(serve, 1e-9), 1)}
+
+
+def comparison_table(result: dict) -> str:
+    """The comparison as a markdown table."""
+    lines = ["| weight (ore 1, ore 2, fuel) | front's best | per-weight RL: return (regret) | seconds | "
+             "meta-policy: return (regret) |", "|---|---|---|---|---|"]
+    for r in result["rows"]:
+        lines.append(f"| {', '.join(f'{x:.2f}' for x in r['w'])} | {r['best']:.3f} | "
+                     f"{r['per_weight_return']:.3f} ({r['per_weight_regret_pct']:.1f} %) | {r['seconds']:.0f} | "
+                     f"{r['meta_return']:.3f} ({r['meta_regret_pct']:.1f} %) |")
+    m, p = result["meta_policy"], result["per_weight_rl"]
+    lines += ["", f"Serving 20 counterfactual weights: meta-policy {m['serve_20_weights_seconds']:.2f} s (its one "
+              f"training: {m['training_seconds']} s); per-weight RL {p['serve_20_weights_seconds']:.0f} s (20 x "
+              f"{p['mean_training_seconds']:.0f} s, {result['steps_per_weight']} steps each); "
+              f"{result['speedup_20_weights']:.0f}x."]
+    return "\n".join(lines) + "\n"
+
+
+def bench_rows(quick: bool = False, env_id: str = "minecart-deterministic-v0") -> dict:
+    """``cred bench --meta-policy-rl``: the meta-policy's seconds to serve 20 weights and per-weight RL's
+    seconds per 1,000 training steps (500 with ``quick``), measured now."""
+    from credtorch.envs.mo_rollout import rollout_environment
+
+    torch.set_num_threads(1)
+    env = rollout_environment(env_id)
+    serve = serve_seconds(env, 20, reps=1 if quick else 3)
+    steps = 500 if quick else 1000
+    _, seconds = train_for_weight(env_id, np.full(env.feature_dim, 1.0 / env.feature_dim), steps + 500)
+    # the first 500 steps fill the replay buffer (no updates): time the whole and scale to the update steps
+    return {"env_id": env_id, "meta_policy_serve_20_weights_s": round(serve, 4),
+            "per_weight_rl_seconds_per_1000_steps": round(1000 * seconds / (steps + 500), 2),
+            "steps_timed": steps + 500}
