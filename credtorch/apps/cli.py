@@ -330,8 +330,13 @@ def cmd_run(args) -> int:
     _check_seed(args.seed)
     from credtorch.queries.acquisition import check_acquisition
 
-    acquisition = check_acquisition(args.acquisition)
+    from credtorch.belief.evidence import check_query_form
+
+    query_type, k = check_query_form(args.query_type, args.k)
+    acquisition = check_acquisition(args.acquisition, query_type)
     batch, batch_method = check_batch(args.batch), check_batch_method(args.batch_method)
+    if query_type != "pair" and batch != 1:
+        raise CredError(f"--batch asks pairs; a {query_type} is asked one a round (leave --batch out)")
     env, mdp = _load(args.map, model=args.model)
     w = check_weights(parse_weights(args.true_weights), mdp.feature_dim)
     if args.iterations < 1:
@@ -360,7 +365,7 @@ def cmd_run(args) -> int:
                    planner=args.planner, equal_band=args.equal_band,
                    design_space=space if method in DESIGNING else "", horizon=parse_horizon(args.horizon).rule,
                    diversity=args.diversity if method in ("cr", "cred", "cr-walks", "cred-walks") else "cosine",
-                   acquisition=acquisition, batch=batch, batch_method=batch_method)
+                   acquisition=acquisition, batch=batch, batch_method=batch_method, query_type=query_type, k=k)
     parse_horizon(spec.horizon).moves(mdp)  # a horizon the goal cannot be reached in fails before the run
     state = {"config": asdict_spec(spec), "log": []}
 
@@ -755,6 +760,17 @@ def acquisition_argument(p) -> None:
                         "environment design still ranks environments by mutual information)")
 
 
+def query_type_arguments(p) -> None:
+    from credtorch.belief.evidence import MAX_QUERY_OPTIONS, QUERY_TYPES
+
+    p.add_argument("--query-type", default="pair", metavar="TYPE",
+                   help="what each query asks: " + ", ".join(QUERY_TYPES) + " (default pair, the paper's: A or "
+                        "B?; choice: which of K routes is best; ranking: order K routes, best first)")
+    p.add_argument("--k", type=int, default=2, metavar="K",
+                   help=f"the routes each query shows (default 2; a pair shows 2, a choice or a ranking "
+                        f"2..{MAX_QUERY_OPTIONS}): the best K-subset of the method's candidate routes")
+
+
 def batch_arguments(p) -> None:
     from credtorch.queries.batch import BATCH_METHODS
 
@@ -835,6 +851,7 @@ def build_parser() -> argparse.ArgumentParser:
     diversity_argument(r)
     acquisition_argument(r)
     batch_arguments(r)
+    query_type_arguments(r)
     r.set_defaults(func=cmd_run)
 
     e = sub.add_parser("evaluate", help="the metrics of a run's final belief on maps")

@@ -90,10 +90,11 @@ def check_ranking(ranking, k: int) -> tuple[int, ...]:
     CredError for one that repeats or omits an option."""
     r = tuple(int(x) for x in ranking)
     if sorted(r) != list(range(k)):
+        outside = [x for x in r if not 0 <= x < k]
         repeated = sorted({x for x in r if r.count(x) > 1})
         missing = sorted(set(range(k)) - set(r))
-        why = (f"repeats {repeated[0]}" if repeated else f"omits {missing[0]}" if missing
-               else "names an option that is not shown")
+        why = (f"names {outside[0]}, not one of 0..{k - 1}" if outside else f"repeats {repeated[0]}" if repeated
+               else f"omits {missing[0]}")
         raise CredError(f"a ranking lists each of the {k} trajectories once, best first; {list(r)} {why}")
     return r
 
@@ -207,6 +208,54 @@ def query_model(name: str, likelihood: BoltzmannLikelihood = BoltzmannLikelihood
     if name == "ranking":
         return RankingModel(likelihood.temperature)
     raise CredError(f"unknown query type {name!r} (choose from {', '.join(QUERY_TYPES)})")
+
+
+#: The most trajectories one query of the loop shows (:func:`check_query_form`): a ranking's ``K!`` answers
+#: are enumerated, and the person interfaces draw each route in a colour of its own.
+MAX_QUERY_OPTIONS = MAX_RANKING_OPTIONS
+
+
+def check_query_form(query_type: str, k: int) -> tuple[str, int]:
+    """``(query_type, k)`` if the loop can ask a query of ``k`` trajectories of type ``query_type``
+    (:data:`QUERY_TYPES`): a pair shows exactly 2, a choice or a ranking ``2 <= k <=``
+    :data:`MAX_QUERY_OPTIONS`; a one-line CredError otherwise."""
+    if query_type not in QUERY_TYPES:
+        raise CredError(f"unknown query type {query_type!r} (choose from {', '.join(QUERY_TYPES)})")
+    if isinstance(k, bool) or not isinstance(k, int):
+        raise CredError(f"K, the trajectories a query shows, is a whole number, not {k!r}")
+    if k < 2:
+        raise CredError(f"a query shows K >= 2 trajectories, got K = {k}")
+    if query_type == "pair" and k != 2:
+        raise CredError(f"a pair query shows 2 trajectories, not K = {k} (ask a choice or a ranking of {k})")
+    if k > MAX_QUERY_OPTIONS:
+        raise CredError(f"a query shows at most {MAX_QUERY_OPTIONS} trajectories, got K = {k}")
+    return query_type, int(k)
+
+
+def check_answer(query_type: str, k: int, answer):
+    """The answer to a query of type ``query_type`` with ``k`` trajectories in its canonical form, or a
+    one-line CredError for an answer of another type or out of range: a pair's ``+1`` / ``-1`` / ``0``
+    (int); a choice's index ``0..k-1`` (int); a ranking's permutation of ``0..k-1``, best first (tuple)."""
+    def is_int(x) -> bool:
+        return isinstance(x, int) and not isinstance(x, bool)
+
+    if query_type == "pair":
+        if not is_int(answer) or answer not in (PREFER_A, PREFER_B, ABOUT_EQUAL):
+            raise CredError(f"a pair's answer is +1 (prefer A), -1 (prefer B) or 0 (about equal), not {answer!r}")
+        return int(answer)
+    if query_type == "choice":
+        if not is_int(answer):
+            raise CredError(f"a choice's answer is the index of one of the {k} trajectories (0..{k - 1}), "
+                            f"not {answer!r}")
+        if not 0 <= answer < k:
+            raise CredError(f"a choice names one of the {k} trajectories shown (0..{k - 1}), not {answer}")
+        return int(answer)
+    if query_type == "ranking":
+        if not isinstance(answer, (list, tuple)) or not all(is_int(x) for x in answer):
+            raise CredError(f"a ranking's answer is a list of the {k} trajectories' indices (0..{k - 1}), best "
+                            f"first, not {answer!r}")
+        return check_ranking(answer, k)
+    raise CredError(f"unknown query type {query_type!r} (choose from {', '.join(QUERY_TYPES)})")
 
 
 # -- evidence items -----------------------------------------------------------------------------------

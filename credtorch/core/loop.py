@@ -6,6 +6,7 @@
         query  = generator.propose(belief, training environment)    # RR | MBP | MBP+ED | CR | CRED
         answer = answerer.answer(query)                             # simulated or human
         belief = belief.update(query.psi, answer)                   # psi from the env the query was shown in
+                                                                    # (a choice, a ranking: Belief.observe)
         log(iteration t)
 
 :class:`PreferenceLoop` holds the stages (propose, update, record), and :meth:`PreferenceLoop.run` (what
@@ -14,8 +15,9 @@ asked for each answer. A person's session (:mod:`credtorch.apps.session`) uses t
 pushed in when the person gives it (a terminal line, a web request).
 
 Each log record holds the belief entropy, the information gain of the chosen query, a description of
-the query's environment, the two routes of the query (their states as map labels and their features),
-the answer (+1 A, -1 B, 0 about equal), and (when the true weights are known, i.e. a simulated user) the
+the query's environment, the routes of the query (their states as map labels and their features; a
+choice or a ranking of ``K`` also names its type), the answer (+1 A, -1 B, 0 about equal; a choice's index
+of the route chosen; a ranking's indices, best first), and (when the true weights are known, i.e. a simulated user) the
 three policy metrics on the training map and on every evaluation map.
 
 Random numbers: one ``torch.Generator`` shared by every stage (simulated runs: the stream the experiment's
@@ -34,6 +36,7 @@ import numpy as np
 import torch
 
 from credtorch.belief.belief import Belief
+from credtorch.belief.likelihood import BoltzmannLikelihood
 from credtorch.core.metrics import belief_entropy, policy_metrics
 from credtorch.core.types import Query, Trajectory
 from credtorch.core.users import Answerer
@@ -80,10 +83,25 @@ def describe_route(traj: Trajectory) -> dict:
 
 
 def describe_query(query: Query) -> dict:
-    """A query as JSON: routes ``a`` and ``b`` (:func:`describe_route`), its environment
-    (:func:`describe_environment`) and its information gain (nats)."""
-    return {"a": describe_route(query.a), "b": describe_route(query.b), "env": describe_environment(query.env),
-            "info_gain": float(query.info_gain)}
+    """A query as JSON. A pair: routes ``a`` and ``b`` (:func:`describe_route`), its environment
+    (:func:`describe_environment`) and its information gain (nats). A choice or a ranking of ``K``:
+    ``type`` (``"choice"`` or ``"ranking"``), ``routes`` (the ``K`` routes in order), ``env`` and
+    ``info_gain``."""
+    env, gain = describe_environment(query.env), float(query.info_gain)
+    if query.query_type == "pair":
+        return {"a": describe_route(query.a), "b": describe_route(query.b), "env": env, "info_gain": gain}
+    return {"type": query.query_type, "routes": [describe_route(r) for r in query.routes], "env": env,
+            "info_gain": gain}
+
+
+def query_type_of(description: dict) -> str:
+    """The query type of a described query (:func:`describe_query`): ``"pair"`` when it names none."""
+    return description.get("type", "pair")
+
+
+def described_routes(description: dict) -> list[dict]:
+    """The routes of a described query, in order: a pair's ``[a, b]``, a choice's or ranking's ``routes``."""
+    return list(description["routes"]) if "routes" in description else [description["a"], description["b"]]
 
 
 def psi_of(description: dict) -> torch.Tensor:
@@ -91,6 +109,28 @@ def psi_of(description: dict) -> torch.Tensor:
     a = torch.tensor(description["a"]["features"], dtype=torch.float64)
     b = torch.tensor(description["b"]["features"], dtype=torch.float64)
     return a - b
+
+
+def features_of(description: dict) -> torch.Tensor:
+    """``Phi`` of every route of a described query, in order, float64. Shape ``[K, D]``."""
+    return torch.tensor([r["features"] for r in described_routes(description)], dtype=torch.float64)
+
+
+def evidence_of(description: dict, answer, likelihood: BoltzmannLikelihood):
+    """The evidence item of ``answer`` to a described choice or ranking (:mod:`credtorch.belief.evidence`):
+    :class:`~credtorch.belief.evidence.ChoiceEvidence` (``answer`` the index chosen) or
+    :class:`~credtorch.belief.evidence.RankingEvidence` (``answer`` the indices, best first) on the routes'
+    features ``[K, D]`` (float64, as described), with the temperature of ``likelihood``."""
+    from credtorch.belief.evidence import check_answer, query_model
+
+    kind = query_type_of(description)
+    f = features_of(description)
+    return query_model(kind, likelihood).evidence(f, check_answer(kind, f.shape[0], answer))
+
+
+def answer_json(answer):
+    """An answer as a log record holds it: a pair's code or a choice's index (int), a ranking's list."""
+    return list(answer) if isinstance(answer, (list, tuple)) else int(answer)
 
 
 def describe_environment(mdp: TabularMDP) -> dict:
@@ -147,15 +187,28 @@ class PreferenceLoop:
         """The belief after the answer (+1, -1 or 0) of round ``iteration`` to a query with ``psi`` ``[D]``."""
         return belief.update(psi, answer, self.generator_for(iteration, "update"))
 
+    def learn(self, belief: Belief, description: dict, answer, iteration: int) -> Belief:
+        """The belief after ``answer`` of round ``iteration`` to the described query ``description``
+        (:func:`describe_query`) of any type: a pair's (+1, -1 or 0) by :meth:`update` with its ``psi``; a
+        choice's (the index chosen) or a ranking's (the indices, best first) as an evidence item
+        (:func:`evidence_of`) by :meth:`~credtorch.belief.belief.Belief.observe`, from the same round's
+        ``"update"`` generator."""
+        if query_type_of(description) == "pair":
+            return self.update(belief, psi_of(description), answer, iteration)
+        return belief.observe(evidence_of(description, answer, belief.likelihood),
+                              self.generator_for(iteration, "update"))
+
     def record(self, iteration: int, belief: Belief, query: dict | None = None, answer: int | None = None,
                seconds: float = 0.0) -> dict:
         """The log record of round ``iteration`` after its answer (iteration 0: the prior, no query).
-        ``query`` is the described query (:func:`describe_query`)."""
+        ``query`` is the described query (:func:`describe_query`); the record's ``query`` holds its routes (a
+        pair's ``a`` and ``b``; a choice's or ranking's ``type`` and ``routes``), its ``answer`` the answer
+        (:func:`answer_json`)."""
         rec = {"iteration": iteration, "entropy": belief_entropy(belief.samples),
                "info_gain": None if query is None else float(query["info_gain"]),
                "env": None if query is None else query["env"],
-               "query": None if query is None else {"a": query["a"], "b": query["b"]},
-               "answer": None if answer is None else int(answer),
+               "query": None if query is None else _routes_of(query),
+               "answer": None if answer is None else answer_json(answer),
                "seconds": seconds}
         if self.true_w is not None:
             rec["metrics"] = evaluate_belief(belief, self.true_w, self.maps, self.config.metric_samples)
@@ -173,6 +226,14 @@ class PreferenceLoop:
             if on_iteration is not None:
                 on_iteration(rec, belief)
 
+        if self.config.batch != 1:
+            from credtorch.queries.acquisition import query_form
+
+            kind, _ = query_form(self.generator)
+            if kind != "pair":
+                from credtorch.errors import CredError
+
+                raise CredError(f"a batch of questions asks pairs; a {kind} is asked one a round (batch 1)")
         if start_iteration == 0:
             keep(self.record(0, belief))
         if self.config.batch != 1:
@@ -189,8 +250,12 @@ class PreferenceLoop:
                 keep(rec)
                 continue
             answer = answerer.answer(query)
-            belief = self.update(belief, query.psi, answer.value, it)
-            keep(self.record(it, belief, describe_query(query), answer.value, time.perf_counter() - t0))
+            described = describe_query(query)
+            if query.query_type == "pair":
+                belief = self.update(belief, query.psi, answer.value, it)
+            else:
+                belief = self.learn(belief, described, answer.value, it)
+            keep(self.record(it, belief, described, answer.value, time.perf_counter() - t0))
         return belief, log
 
     def run_round(self, answerer: Answerer, belief: Belief, iteration: int) -> tuple[Belief, dict]:
@@ -226,6 +291,12 @@ class PreferenceLoop:
         if len(queries) < b:
             rec["note"] = f"{len(queries)} different pairs to ask about, fewer than the batch of {b}"
         return belief, rec
+
+
+def _routes_of(description: dict) -> dict:
+    if "routes" in description:
+        return {"type": description["type"], "routes": description["routes"]}
+    return {"a": description["a"], "b": description["b"]}
 
 
 #: Belief samples (evenly strided) that estimate a batch's joint information in a round's record.

@@ -1,8 +1,9 @@
 """Shared value types of the preference loop, as the paper names them.
 
 A :class:`Trajectory` ``xi`` has features ``Phi(xi)`` (shape ``[D]``); a :class:`Query` asks "do you prefer
-``A`` or ``B``?" about two trajectories shown in one environment; an :class:`Answer` is ``I = +1`` when ``A``
-is preferred and ``-1`` when ``B`` is (paper, Eq. 1). ``psi = Phi(A) - Phi(B)``.
+``A`` or ``B``?" about two trajectories shown in one environment (or, as a choice or a ranking, about
+``K >= 2`` of them); a pair's :class:`Answer` is ``I = +1`` when ``A`` is preferred and ``-1`` when ``B`` is
+(paper, Eq. 1). ``psi = Phi(A) - Phi(B)``.
 """
 
 from __future__ import annotations
@@ -54,12 +55,58 @@ class Trajectory:
 
 @dataclass(frozen=True, eq=False)
 class Query:
-    """A pairwise preference query: two trajectories shown in the environment they were planned in."""
+    """A preference query: ``K >= 2`` trajectories shown in the environment they were planned in, and what is
+    asked about them (``query_type``, :data:`credtorch.belief.evidence.QUERY_TYPES`):
+
+    ``"pair"`` (``K = 2``, the paper's)
+        "do you prefer ``A`` or ``B``?" (answers :class:`Answer` ``+1``, ``-1``, ``0``);
+    ``"choice"``
+        "which of the ``K`` is best?" (answer: the index ``k`` of the route chosen; the softmax model of
+        :class:`~credtorch.belief.evidence.ChoiceModel`);
+    ``"ranking"``
+        "order the ``K``, best first" (answer: a permutation of ``0..K-1``; Plackett-Luce,
+        :class:`~credtorch.belief.evidence.RankingModel`).
+
+    ``a`` and ``b`` are the first two trajectories (a pair's two), ``others`` the rest (``K - 2``; empty for a
+    pair), so :attr:`routes` is ``(a, b, *others)``; build a query of any ``K`` with :meth:`of`.
+    ``info_gain``: the mutual information of the query's answer and ``w`` (Eq. 2; nats).
+    """
 
     a: Trajectory
     b: Trajectory
     env: "TabularMDP"
     info_gain: float = float("nan")
+    others: tuple[Trajectory, ...] = ()
+    query_type: str = "pair"
+
+    def __post_init__(self) -> None:
+        from credtorch.belief.evidence import check_query_form
+
+        object.__setattr__(self, "others", tuple(self.others))
+        check_query_form(self.query_type, 2 + len(self.others))
+
+    @classmethod
+    def of(cls, routes, env: "TabularMDP", info_gain: float = float("nan"), query_type: str = "pair") -> "Query":
+        """The query of type ``query_type`` showing ``routes`` (``K >= 2`` trajectories, in this order)."""
+        routes = tuple(routes)
+        if len(routes) < 2:
+            raise CredError(f"a query shows K >= 2 trajectories, got K = {len(routes)}")
+        return cls(routes[0], routes[1], env, info_gain, routes[2:], query_type)
+
+    @property
+    def routes(self) -> tuple[Trajectory, ...]:
+        """The ``K`` trajectories shown, in order: ``(a, b, *others)``."""
+        return (self.a, self.b) + self.others
+
+    @property
+    def k(self) -> int:
+        """``K``, the number of trajectories shown."""
+        return 2 + len(self.others)
+
+    @property
+    def features(self) -> torch.Tensor:
+        """``Phi`` of every route, in order. Shape ``[K, D]``."""
+        return torch.stack([r.features for r in self.routes])
 
     @property
     def psi(self) -> torch.Tensor:
@@ -67,21 +114,39 @@ class Query:
         return self.a.features - self.b.features
 
     def __repr__(self) -> str:
-        """Two lines, one per route (:meth:`Trajectory.__repr__`), headed by the map and the gain."""
-        return (f"Query(on {self.env.name}, information gain {self.info_gain:.4g} nats)\n  A: {self.a!r}\n"
-                f"  B: {self.b!r}")
+        """One line per route (:meth:`Trajectory.__repr__`), headed by the map and the gain (and, for a
+        choice or a ranking, the query type)."""
+        kind = "" if self.query_type == "pair" else f"{self.query_type} of {self.k}, "
+        lines = "".join(f"\n  {route_letter(i)}: {r!r}" for i, r in enumerate(self.routes))
+        return f"Query({kind}on {self.env.name}, information gain {self.info_gain:.4g} nats){lines}"
+
+
+def route_letter(i: int) -> str:
+    """The letter that names route ``i`` (0-based) of a query: A, B, C, ..."""
+    return chr(ord("A") + i)
 
 
 @dataclass(frozen=True)
 class Answer:
-    """``+1``: the user prefers ``A``; ``-1``: prefers ``B``; ``0``: about equal (a weak preference,
-    Biyik et al. 2019, :mod:`credtorch.belief.likelihood`)."""
+    """The answer to a :class:`Query` of type ``query_type``. A pair's ``value``: ``+1``: the user prefers
+    ``A``; ``-1``: prefers ``B``; ``0``: about equal (a weak preference, Biyik et al. 2019,
+    :mod:`credtorch.belief.likelihood`). A choice's: the index (0-based) of the route chosen. A ranking's:
+    the routes' indices, best first (a tuple)."""
 
-    value: int
+    value: Any
+    query_type: str = "pair"
 
     def __post_init__(self) -> None:
-        if self.value not in (1, -1, 0):
-            raise CredError(f"an answer is +1 (prefer A), -1 (prefer B) or 0 (about equal), not {self.value!r}")
+        if self.query_type == "pair":
+            if self.value not in (1, -1, 0) or isinstance(self.value, bool):
+                raise CredError(f"an answer is +1 (prefer A), -1 (prefer B) or 0 (about equal), not {self.value!r}")
+        elif self.query_type == "choice":
+            if isinstance(self.value, bool) or not isinstance(self.value, int) or self.value < 0:
+                raise CredError(f"a choice's answer is the index of the route chosen, not {self.value!r}")
+        elif self.query_type == "ranking":
+            object.__setattr__(self, "value", tuple(int(x) for x in self.value))
+        else:
+            raise CredError(f"unknown query type {self.query_type!r}")
 
 
 def _label_text(label: Any) -> str:

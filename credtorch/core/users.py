@@ -28,7 +28,8 @@ from credtorch.errors import CredError
 class Answerer(ABC):
     @abstractmethod
     def answer(self, query: Query) -> Answer:
-        """``+1`` if trajectory A is preferred, ``-1`` if B is, ``0`` if they are about equal."""
+        """A pair: ``+1`` if trajectory A is preferred, ``-1`` if B is, ``0`` if they are about equal. A
+        choice: the index of the route chosen; a ranking: the indices, best first (:class:`Answer`)."""
 
 
 class SimulatedUser(Answerer):
@@ -50,7 +51,18 @@ class SimulatedUser(Answerer):
         self.likelihood = likelihood
 
     def answer(self, query: Query) -> Answer:
-        return Answer(self.likelihood.sample_answer(query.psi, self.true_w, self.generator))
+        """A pair's answer drawn from :meth:`~credtorch.belief.likelihood.BoltzmannLikelihood.sample_answer`
+        (as always); a choice's or a ranking's drawn from its query model's ``P(answer | true_w)``
+        (:func:`~credtorch.belief.evidence.query_model`: softmax over ``w . Phi_k / tau``, Plackett-Luce) by
+        one ``torch.multinomial`` draw from :attr:`generator`."""
+        if query.query_type == "pair":
+            return Answer(self.likelihood.sample_answer(query.psi, self.true_w, self.generator))
+        from credtorch.belief.evidence import query_model
+
+        model = query_model(query.query_type, self.likelihood)
+        lp = model.log_probs(query.features.to(torch.float64).unsqueeze(0), self.true_w.view(1, -1))  # [1, 1, R]
+        r = int(torch.multinomial(lp.view(-1).exp(), 1, generator=self.generator))
+        return Answer(model.answers(query.k)[r], query.query_type)
 
 
 def with_equal_band(likelihood: BoltzmannLikelihood, equal_band: float) -> BoltzmannLikelihood:

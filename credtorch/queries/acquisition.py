@@ -267,11 +267,39 @@ def best_pairs_by_acquisition(ro, belief, info) -> list:
     return out
 
 
-def check_acquisition(name: str) -> str:
-    """``name`` if it is an acquisition of :data:`ACQUISITIONS` that applies to pairs (what every generator
-    asks), else a one-line :class:`~credtorch.errors.CredError` listing them."""
-    get_acquisition(name).check(PairModel())
+def check_acquisition(name: str, query_type: str = "pair") -> str:
+    """``name`` if it is an acquisition of :data:`ACQUISITIONS` that applies to queries of ``query_type``
+    (pairs: what every generator asks unless told otherwise), else a one-line
+    :class:`~credtorch.errors.CredError` listing them."""
+    get_acquisition(name).check(PairModel() if query_type == "pair" else query_model(query_type))
     return name
+
+
+def with_query_type(gen, query_type: str, k: int):
+    """``gen`` asking queries of type ``query_type`` of ``k`` trajectories
+    (:func:`~credtorch.belief.evidence.check_query_form`; the generators RR, MBP, CR, also inside MBP+ED and
+    CRED): each query is the best ``k``-subset of the generator's own candidate trajectories
+    (:func:`~credtorch.queries.base.best_queries_of_rollouts`), and environment design ranks environments
+    by that query's mutual information. ``"pair"`` leaves ``gen`` as it is. A one-line CredError for a form
+    the loop cannot ask, an acquisition that does not apply to it, or ``k`` above the generator's candidate
+    trajectories per environment. Returns ``gen``."""
+    from credtorch.belief.evidence import check_query_form
+
+    query_type, k = check_query_form(query_type, k)
+    if query_type == "pair":
+        return gen
+    target = getattr(gen, "inner", gen)
+    config = getattr(target, "config", None)
+    if config is None or not hasattr(config, "info"):
+        raise CredError(f"the generator {getattr(gen, 'name', type(gen).__name__)!r} does not score candidate "
+                        "trajectories; it asks pairs only")
+    check_acquisition(config.info.acquisition, query_type)
+    have = target.budget().get("trajectories")
+    if have is not None and have < k:
+        raise CredError(f"a {query_type} of K = {k} trajectories needs at least {k} candidates; "
+                        f"{getattr(gen, 'name', 'the generator')} has {have} (lower --k, or raise --candidates)")
+    target.config = replace(config, info=replace(config.info, query_type=query_type, k=k))
+    return gen
 
 
 def with_acquisition(gen, name: str):
@@ -287,3 +315,9 @@ def with_acquisition(gen, name: str):
     target.config = replace(config, info=replace(config.info, acquisition=name))
     gen.acquisition = name
     return gen
+
+
+def query_form(gen) -> tuple[str, int]:
+    """``(query type, K)`` that ``gen`` asks (:func:`with_query_type`): ``("pair", 2)`` unless set."""
+    info = getattr(getattr(getattr(gen, "inner", gen), "config", None), "info", None)
+    return (getattr(info, "query_type", "pair"), int(getattr(info, "k", 2)))

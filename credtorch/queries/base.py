@@ -27,10 +27,16 @@ from credtorch.queries.information import distinct_pairs, most_informative, pair
 class InformationConfig:
     """``num_samples``: belief samples (evenly strided) that estimate the information gain of a pair;
     ``acquisition``: how the pair is chosen, a name of :data:`credtorch.queries.acquisition.ACQUISITIONS`
-    (the default, mutual information, is the paper's Eq. 2 and takes the fast path below)."""
+    (the default, mutual information, is the paper's Eq. 2 and takes the fast path below); ``query_type``
+    and ``k``: the kind of query asked (a pair, or a choice or ranking of ``k`` trajectories)."""
 
     num_samples: int = 5000
     acquisition: str = "mutual_information"
+    #: what the generator asks: ``"pair"`` (the paper's), or a ``"choice"`` or ``"ranking"`` of ``k``
+    #: trajectories (:func:`best_queries_of_rollouts`; set with
+    #: :func:`credtorch.queries.acquisition.with_query_type`)
+    query_type: str = "pair"
+    k: int = 2
 
 
 class QueryGenerator(ABC):
@@ -95,8 +101,11 @@ def best_pairs_of_rollouts(ro: Rollouts, belief: Belief, info: InformationConfig
 
     One information-gain call for every pair of every environment: ``[E * B (B - 1) / 2]`` pairs, in
     float32, with the near-best pairs recomputed in float64 (:func:`most_informative`), so the chosen pair
-    and its reported gain do not turn on float32 rounding.
+    and its reported gain do not turn on float32 rounding. Under an ``info`` that asks a choice or a
+    ranking, the best such query instead (:func:`best_queries_of_rollouts`).
     """
+    if info.query_type != "pair":
+        return best_queries_of_rollouts(ro, belief, info)
     if info.acquisition != "mutual_information":
         from credtorch.queries.acquisition import best_pairs_by_acquisition
 
@@ -115,4 +124,68 @@ def best_pairs_of_rollouts(ro: Rollouts, belief: Belief, info: InformationConfig
             continue
         i, j = int(pairs[k, 0]), int(pairs[k, 1])
         out.append(Query(ro.trajectory(e, i), ro.trajectory(e, j), ro.batch.mdps[e], float(gains[e, k])))
+    return out
+
+
+#: The most (candidate query, answer) pairs :func:`best_queries_of_rollouts` scores for one query: ``C(M, K)``
+#: sets of ``K`` of ``M`` trajectories times the query type's answers (``K`` for a choice, ``K!`` for a
+#: ranking), each on every belief sample.
+MAX_SCORED_ANSWERS = 200_000
+
+
+def distinct_trajectories(features: torch.Tensor) -> list[int]:
+    """Indices of the trajectories with features ``[M, D]`` that differ from every earlier one (in order,
+    the first of equals kept; equal as :func:`~credtorch.queries.information.distinct_pairs` says)."""
+    kept: list[int] = []
+    for i in range(features.shape[0]):
+        if not kept or bool(distinct_pairs(features[kept] - features[i]).all()):
+            kept.append(i)
+    return kept
+
+
+def scored_pool(m: int, query_type: str, k: int) -> int:
+    """How many of ``m`` distinct candidate trajectories :func:`best_queries_of_rollouts` scores: all of
+    them, or the first ``m'`` (the largest with ``C(m', k) * answers <=`` :data:`MAX_SCORED_ANSWERS`)."""
+    import math
+
+    answers = math.factorial(k) if query_type == "ranking" else k
+    while m > k and math.comb(m, k) * answers > MAX_SCORED_ANSWERS:
+        m -= 1
+    return m
+
+
+def best_queries_of_rollouts(ro: Rollouts, belief: Belief, info: InformationConfig) -> list[Query | None]:
+    """For each environment, the best query of type ``info.query_type`` (``"choice"`` or ``"ranking"``) of
+    ``K = info.k`` of its ``B`` rollouts by ``info.acquisition``
+    (:func:`~credtorch.queries.acquisition.best_query_among`, which decides in float64 with a tolerance): the
+    candidate queries are the ``K``-subsets of the rollouts that differ from one another
+    (:func:`distinct_trajectories`; of the first :func:`scored_pool` of them where the subsets' answers exceed
+    :data:`MAX_SCORED_ANSWERS`), their routes in rollout order. ``None`` for an environment with fewer than
+    ``K`` different trajectories. The query's ``info_gain`` is its mutual information (Eq. 2 with the query
+    type's answers), whatever the acquisition. ``B < K`` is a one-line :class:`CredError`."""
+    from credtorch.belief.evidence import query_model
+    from credtorch.queries.acquisition import acquisition_generator, best_query_among, mutual_information
+
+    E, B, D = ro.features.shape
+    k, query_type = int(info.k), info.query_type
+    if B < k:
+        raise CredError(f"a {query_type} of K = {k} trajectories needs at least {k} candidates; the generator has "
+                        f"{B} (lower --k, or raise --candidates)")
+    samples = evenly_spaced(belief.samples, info.num_samples).to(torch.float64)
+    gen = acquisition_generator(belief) if info.acquisition in ("thompson", "random") else None
+    model = query_model(query_type, belief.likelihood)
+    out: list[Query | None] = []
+    for e in range(E):
+        f = ro.features[e].to(torch.float64)  # [B, D]
+        kept = distinct_trajectories(f)
+        if len(kept) < k:
+            out.append(None)
+            continue
+        kept = kept[:scored_pool(len(kept), query_type, k)]
+        chosen, score, _ = best_query_among(f[kept], samples, k, query_type, info.acquisition, belief.likelihood,
+                                            gen)
+        idx = [kept[i] for i in chosen]
+        gain = score if info.acquisition == "mutual_information" else float(
+            mutual_information(f[idx].unsqueeze(0), samples, model)[0])
+        out.append(Query.of([ro.trajectory(e, i) for i in idx], ro.batch.mdps[e], gain, query_type))
     return out

@@ -227,7 +227,8 @@ def with_diversity(gen: QueryGenerator, rule: str) -> QueryGenerator:
 
 def make_generator(method: str, domain: str, train_env=None, planner: str = "exact",
                    design_space: str = "", horizon: str = DEFAULT_HORIZON, candidates: int = 0,
-                   diversity: str = "cosine", acquisition: str = "mutual_information") -> QueryGenerator:
+                   diversity: str = "cosine", acquisition: str = "mutual_information",
+                   query_type: str = "pair", k: int = 2) -> QueryGenerator:
     """The method's query generator; ``planner`` (``exact``, ``learned``, ``checked`` or ``dijkstra``,
     :func:`credtorch.learned.registry.make_planner`) plans its counterfactual and mean-belief routes;
     ``design_space`` (a name of :data:`DESIGN_SPACES`, ``""``: the domain's default) is where MBP+ED and
@@ -235,7 +236,9 @@ def make_generator(method: str, domain: str, train_env=None, planner: str = "exa
     every trajectory it shows, the same for every method; ``candidates`` > 0: :func:`with_candidates`;
     ``diversity``: how CR (and CRED's CR) picks its counterfactual weights, :func:`with_diversity`;
     ``acquisition``: how its pairs are chosen (:func:`credtorch.queries.acquisition.with_acquisition`; the
-    default, mutual information, leaves the generator as it was)."""
+    default, mutual information, leaves the generator as it was); ``query_type`` and ``k``: what it asks,
+    a pair (the default, as it was) or a choice or ranking of ``k`` trajectories
+    (:func:`credtorch.queries.acquisition.with_query_type`)."""
     rule = parse_horizon(horizon)  # a bad rule fails before a checkpoint is read
     if method not in FACTORIES:
         raise CredError(f"unknown method {method!r} (choose from {', '.join(ALL_METHODS)})")
@@ -251,4 +254,9 @@ def make_generator(method: str, domain: str, train_env=None, planner: str = "exa
         from credtorch.queries.acquisition import with_acquisition
 
         with_acquisition(gen, acquisition)
-    return with_diversity(with_candidates(gen, int(candidates)), diversity).with_horizon(rule)
+    gen = with_diversity(with_candidates(gen, int(candidates)), diversity).with_horizon(rule)
+    if query_type != "pair" or k != 2:
+        from credtorch.queries.acquisition import with_query_type
+
+        with_query_type(gen, query_type, k)
+    return gen

@@ -60,6 +60,9 @@ class RunSpec:
     # (credtorch.queries.batch.BATCH_METHODS)
     batch: int = 1
     batch_method: str = "greedy"
+    # what each query asks (credtorch.belief.evidence.QUERY_TYPES) and of how many trajectories
+    query_type: str = "pair"
+    k: int = 2
 
 
 #: Spec fields added after runs were stored, with the value every older run had: a stored run without
@@ -67,7 +70,7 @@ class RunSpec:
 #: horizon was a setting rolled out to the planner's bound, ``S - 1`` under ``route-cost``.
 SPEC_DEFAULTS = {"planner": "exact", "equal_band": 0.0, "design_space": "", "horizon": LEGACY_HORIZON,
                  "candidates": 0, "diversity": "cosine", "acquisition": "mutual_information", "batch": 1,
-                 "batch_method": "greedy"}
+                 "batch_method": "greedy", "query_type": "pair", "k": 2}
 
 
 def run_seeds(seed: int, user: int) -> tuple[int, int]:
@@ -101,7 +104,8 @@ def execute_run(spec: RunSpec, on_iteration: Callable | None = None,
     horizon.moves(train)  # a horizon the training map's goal cannot be reached in fails before the run
     generator = make_generator(spec.method, domain, train_env, planner=spec.planner,
                                design_space=spec.design_space, horizon=horizon, candidates=spec.candidates,
-                               diversity=spec.diversity, acquisition=spec.acquisition)
+                               diversity=spec.diversity, acquisition=spec.acquisition,
+                               query_type=spec.query_type, k=spec.k)
     design = generator.design_record() if hasattr(generator, "design_record") else None
     if design is not None and design["upper_level"] == "bo":
         networks.pop("surrogate", None)  # the surrogate decides nothing in this run
@@ -126,8 +130,10 @@ def execute_run(spec: RunSpec, on_iteration: Callable | None = None,
 def horizon_record(horizon, train, log: Sequence[dict]) -> dict:
     """What a run records of its trajectory horizon: ``{"rule", "moves" (T of the training map),
     "longest" (the most moves of any trajectory it showed)}``."""
-    shown = [len(q[k]["states"]) - 1 for rec in log if rec.get("query")
-             for q in rec.get("batch", [rec["query"]]) for k in ("a", "b")]
+    from credtorch.core.loop import described_routes
+
+    shown = [len(r["states"]) - 1 for rec in log if rec.get("query")
+             for q in rec.get("batch", [rec["query"]]) for r in described_routes(q)]
     return {"rule": str(horizon), "moves": {train.name: horizon.moves(train)},
             "longest": max(shown) if shown else None}
 
