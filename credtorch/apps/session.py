@@ -7,9 +7,11 @@ A session lives in one folder (``--session DIR``):
     what the session is (:class:`SessionConfig`: training map, method, seed, rounds, equal band, ...),
     written once (atomically) when the session starts; a resume reads it.
 ``answers.jsonl``
-    the log, one JSON object a line, appended in order: ``{"event": "answer", "round": k, "answer": "a" |
-    "b" | "equal", "query": {...}, "time": ..., "seconds": ...}`` (``query``: both routes with their states
-    and features, the environment and the information gain, :func:`credtorch.core.loop.describe_query`), and
+    the log, one JSON object a line, appended in order: ``{"event": "answer", "round": k, "answer": ...,
+    "query": {...}, "time": ..., "seconds": ...}`` (``query``: the routes with their states and features,
+    the environment and the information gain, :func:`credtorch.core.loop.describe_query`; ``answer``: for a
+    pair ``"a"`` | ``"b"`` | ``"equal"``, for a choice the index, 0-based, of the route chosen, for a ranking
+    the list of the routes' indices, best first: :func:`logged_answer`), and
     ``{"event": "undo", "round": k, "time": ...}`` taking back the answer of round ``k``. The log is the
     truth: everything else in the folder is rebuilt from it.
 ``run.json``, ``belief_samples.npy``
@@ -17,7 +19,11 @@ A session lives in one folder (``--session DIR``):
     per answer, :meth:`credtorch.core.loop.PreferenceLoop.record`) and the current belief's samples, rewritten
     atomically after every answer or undo, so that ``cred evaluate --run DIR`` works on a session folder.
 ``query_NNN.png``
-    the picture of round ``NNN``'s two routes (:meth:`Session.save_picture`).
+    the picture of round ``NNN``'s routes (:meth:`Session.save_picture`).
+
+What a question asks is the session's ``query_type`` (:class:`SessionConfig`): a pair (route A or route B,
+the paper's), a choice of the best of ``k`` routes, or a ranking of ``k`` routes, best first; a choice's and
+a ranking's answers enter the belief as evidence (:meth:`credtorch.core.loop.PreferenceLoop.learn`).
 
 Durability, after SQLite's and write-ahead logs' habits: an answer is one whole line, written with one
 ``write`` to a file opened for appending, then ``fsync``-ed, *before* the belief is updated and the next
@@ -55,8 +61,8 @@ import numpy as np
 
 from credtorch.belief.belief import Belief
 from credtorch.belief.likelihood import ABOUT_EQUAL, PREFER_A, PREFER_B, BoltzmannLikelihood
-from credtorch.core.loop import LoopConfig, PreferenceLoop, RoundSeeds, describe_query, psi_of
-from credtorch.core.types import Query
+from credtorch.core.loop import LoopConfig, PreferenceLoop, RoundSeeds, describe_query
+from credtorch.core.types import Query, route_letter
 from credtorch.errors import CredError
 from credtorch.planning.horizon import DEFAULT_HORIZON, LEGACY_HORIZON, parse_horizon
 from credtorch.safeio import fsync_folder, write_atomic
@@ -88,7 +94,10 @@ class SessionConfig:
     answers to ask for; ``equal_band``: ``delta`` of the weak-preference likelihood (0: "about equal" is
     not accepted); ``temperature``: ``tau`` of the likelihood; ``model``: the planning model; ``horizon``:
     the trajectory horizon rule of the routes shown (:mod:`credtorch.planning.horizon`; a session stored
-    before it was a setting has ``S-1``, the rule its routes were made with).
+    before it was a setting has ``S-1``, the rule its routes were made with); ``query_type`` and ``k``: what
+    each question asks (:class:`~credtorch.core.types.Query`: a ``"pair"``, ``k = 2``, as every session
+    stored before they were settings; a ``"choice"`` of one of ``k`` routes; a ``"ranking"`` of ``k`` routes,
+    best first).
     """
 
     train_map: str
@@ -99,9 +108,14 @@ class SessionConfig:
     temperature: float = 1.0
     model: str = "route-cost"
     horizon: str = DEFAULT_HORIZON
+    query_type: str = "pair"
+    k: int = 2
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "horizon", parse_horizon(self.horizon).rule)
+        from credtorch.belief.evidence import check_query_form
+
+        check_query_form(self.query_type, self.k)
         from credtorch.envs.mdp import MODELS
         from credtorch.queries.methods import METHODS
 
@@ -222,7 +236,8 @@ class Session:
         self.train = self.env.to_mdp().with_model(config.model)
         domain = self.train.meta.get("domain", "gridworld")
         parse_horizon(config.horizon).moves(self.train)  # a horizon the goal cannot be reached in: one line
-        self.loop = PreferenceLoop(make_generator(config.method, domain, self.env, horizon=config.horizon), self.train,
+        self.loop = PreferenceLoop(make_generator(config.method, domain, self.env, horizon=config.horizon,
+                                                  query_type=config.query_type, k=config.k), self.train,
                                    RoundSeeds(config.seed), LoopConfig(config.rounds))
         prior = Belief.prior(self.train.feature_dim, self.loop.generator_for(0, "prior"),
                              likelihood=config.likelihood)
@@ -345,17 +360,18 @@ class Session:
             return self._pending
 
     def submit(self, answer: Any, query_id: str | None = None) -> dict:
-        """Record the answer (``a``, ``b``, ``equal``/``=``, or a code) to the current question, durably,
-        then update the belief. ``query_id``: the :attr:`PendingQuery.id` the answer is for; another id
-        raises :class:`StaleQuery` and nothing is recorded. Returns the log record written."""
-        code = parse_answer(answer)
+        """Record the answer to the current question, durably, then update the belief: a pair's ``a``,
+        ``b``, ``equal``/``=`` or a code; a choice's index (0-based, int) of the route chosen; a ranking's
+        list of the routes' indices, best first (:func:`logged_answer`). An answer of another type, or out of
+        range, is a one-line :class:`CredError` and nothing is recorded. ``query_id``: the
+        :attr:`PendingQuery.id` the answer is for; another id raises :class:`StaleQuery` and nothing is
+        recorded. Returns the log record written."""
+        logged = logged_answer(self.config, answer)
         with self._lock:
-            if code == ABOUT_EQUAL and not self.config.likelihood.allows_equal:
-                raise CredError("'about equal' answers are off in this session (its equal band is 0)")
             pending = self.current_query()
             if query_id is not None and query_id != pending.id:
                 raise StaleQuery(f"query {query_id} is not the current one ({pending.id}): not counted")
-            event = {"event": "answer", "round": pending.round, "answer": ANSWER_WORDS[code],
+            event = {"event": "answer", "round": pending.round, "answer": logged,
                      "query": pending.description, "time": _now(), "seconds": pending.seconds}
             self._append(event)  # on disk before anything is computed from it
             self._apply(event)
@@ -379,10 +395,11 @@ class Session:
         """One log record applied to the belief (live or in replay: the same code)."""
         if event["event"] == "answer":
             k = self.num_answers + 1
-            code = ANSWER_CODES[event["answer"]]
-            belief = self.loop.update(self.belief, psi_of(event["query"]), code, k)
+            answer = answer_value(self.config, event["answer"])
+            belief = self.loop.learn(self.belief, event["query"], answer, k)
             self._beliefs.append(belief)
-            self._records.append(self.loop.record(k, belief, event["query"], code, float(event.get("seconds", 0.0))))
+            self._records.append(self.loop.record(k, belief, event["query"], answer,
+                                                  float(event.get("seconds", 0.0))))
         else:
             self._beliefs.pop()
             self._records.pop()
@@ -463,16 +480,29 @@ class Session:
             return None
         if event.get("event") == "undo":
             return event
-        if event.get("event") != "answer" or event.get("answer") not in ANSWER_CODES:
+        if event.get("event") != "answer":
+            return None
+        c = self.config
+        try:
+            answer_value(c, event.get("answer"))
+        except CredError:
             return None
         q = event.get("query")
         D = self.train.feature_dim
         try:
-            for side in ("a", "b"):
-                f = q[side]["features"]
+            if c.query_type == "pair":
+                if "routes" in q:
+                    return None
+                routes = [q["a"], q["b"]]
+            else:
+                if q["type"] != c.query_type or len(q["routes"]) != c.k:
+                    return None
+                routes = q["routes"]
+            for route in routes:
+                f = route["features"]
                 if len(f) != D or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in f):
                     return None
-                if not isinstance(q[side]["states"], list):
+                if not isinstance(route["states"], list):
                     return None
             float(q["info_gain"])
         except (KeyError, TypeError, ValueError):
@@ -493,7 +523,7 @@ class Session:
                           "iterations": c.rounds, "seed": c.seed, "test_maps": [], "user": None,
                           "metric_samples": LoopConfig().metric_samples, "model": c.model,
                           "equal_band": c.equal_band, "temperature": c.temperature, "session": FORMAT,
-                          "horizon": c.horizon,
+                          "horizon": c.horizon, "query_type": c.query_type, "k": c.k,
                           "feature_names": list(self.feature_names)},
                "log": self._records}
         write_atomic(self.folder / RUN_FILE, json.dumps(run, indent=1))
@@ -506,35 +536,48 @@ class Session:
         return self.folder / f"query_{round_:03d}.png"
 
     def present(self, pending: PendingQuery) -> dict:
-        """The question as a person reads it: ``{"id", "round", "rounds", "map", "designed", "a", "b"}``,
-        each route ``{"states", "moves", "features": [{"name", "value", "unit"}]}`` in the units of the
-        map (street features multiplied back by its ``feature_scale``), ``picture`` its file name."""
+        """The question as a person reads it: ``{"id", "round", "rounds", "map", "designed", "type", "k",
+        "picture"}`` and its routes, each ``{"states", "moves", "reached_goal", "features": [{"name",
+        "value", "unit"}]}`` in the units of the map (street features multiplied back by its
+        ``feature_scale``): a pair's as ``"a"`` and ``"b"``; a choice's or ranking's as ``"routes"``, a list
+        of ``k`` (each also with its ``"label"``, ``A``, ``B``, ``C``, ...). ``picture``: its file name."""
         mdp = pending.query.env
         units, scale = _display_units(mdp)
         out: dict[str, Any] = {"id": pending.id, "round": pending.round, "rounds": self.config.rounds,
                                "map": mdp.name, "designed": mdp is not self.train,
+                               "type": self.config.query_type, "k": pending.query.k,
                                "picture": self.picture_path(pending.round).name}
-        for side in ("a", "b"):
-            route = pending.description[side]
-            out[side] = {"states": route["states"], "moves": len(route["states"]) - 1,
-                         "reached_goal": route["reached_goal"],
-                         "features": [{"name": n, "value": v * s, "unit": u} for n, v, s, u in
-                                      zip(mdp.feature_names, route["features"], scale, units)]}
+
+        def shown(route: dict) -> dict:
+            return {"states": route["states"], "moves": len(route["states"]) - 1,
+                    "reached_goal": route["reached_goal"],
+                    "features": [{"name": n, "value": v * s, "unit": u} for n, v, s, u in
+                                 zip(mdp.feature_names, route["features"], scale, units)]}
+
+        if "routes" in pending.description:
+            out["routes"] = [{"label": route_letter(i), **shown(r)}
+                             for i, r in enumerate(pending.description["routes"])]
+        else:
+            for side in ("a", "b"):
+                out[side] = shown(pending.description[side])
         return out
 
     def save_picture(self, pending: PendingQuery) -> Path:
-        """Draw the two routes of ``pending`` on their map (:func:`credtorch.apps.viz.map_figure`: A and B in
-        two colours) to ``query_NNN.png``, atomically; returns the path."""
+        """Draw the routes of ``pending`` on their map (:func:`credtorch.apps.viz.map_figure`: route ``k`` in
+        colour ``k`` of :data:`~credtorch.apps.viz.ROUTE_COLOURS`, the legend naming each route, ``route A:
+        ...``, with its features) to ``query_NNN.png``, atomically; returns the path."""
         import matplotlib.pyplot as plt
 
         from credtorch.apps.viz import map_figure
 
         q = pending.query
         shown = self.present(pending)
-        labels = [f"route {side.upper()}: " + route_text(shown[side]) for side in ("a", "b")]
-        title = f"round {pending.round}: which route do you prefer?" + (
-            f" (designed map {q.env.name})" if shown["designed"] else "")
-        fig = map_figure(_environment_of(q.env, self.env, self.train), q.env, [q.a.states, q.b.states],
+        routes = shown_routes(shown)
+        labels = [f"route {route_letter(i)}: " + route_text(r) for i, r in enumerate(routes)]
+        ask = {"pair": "which route do you prefer?", "choice": "which route is best?",
+               "ranking": "order the routes, best first"}[self.config.query_type]
+        title = f"round {pending.round}: {ask}" + (f" (designed map {q.env.name})" if shown["designed"] else "")
+        fig = map_figure(_environment_of(q.env, self.env, self.train), q.env, [r.states for r in q.routes],
                          labels, title)
         buf = io.BytesIO()
         try:
@@ -544,6 +587,83 @@ class Session:
         path = self.picture_path(pending.round)
         write_atomic(path, buf.getvalue())
         return path
+
+
+def shown_routes(shown: dict) -> list[dict]:
+    """The routes of a presented question (:meth:`Session.present`), in order: a pair's ``[a, b]``."""
+    return shown["routes"] if "routes" in shown else [shown["a"], shown["b"]]
+
+
+def logged_answer(config: SessionConfig, answer: Any):
+    """An answer to a question of ``config``'s type, as the log records it: a pair's word (``"a"``,
+    ``"b"``, ``"equal"``; from :func:`parse_answer`), a choice's index ``0..k-1`` (int), a ranking's
+    indices, best first (a list, each route once). A one-line :class:`CredError` for an answer of another
+    type, out of range, a ranking that repeats or omits a route, or "about equal" where the equal band is 0."""
+    if config.query_type == "pair":
+        if isinstance(answer, (list, tuple)) or (isinstance(answer, int) and answer not in ANSWER_WORDS):
+            raise CredError(f"this session asks pairs: an answer is 'a', 'b' or 'equal' ('='), not {answer!r}")
+        code = parse_answer(answer)
+        if code == ABOUT_EQUAL and not config.likelihood.allows_equal:
+            raise CredError("'about equal' answers are off in this session (its equal band is 0)")
+        return ANSWER_WORDS[code]
+    from credtorch.belief.evidence import check_answer
+    from credtorch.core.loop import answer_json
+
+    try:
+        return answer_json(check_answer(config.query_type, config.k, answer))
+    except CredError as e:
+        raise CredError(f"this session asks a {config.query_type} of {config.k} routes: {e}") from None
+
+
+def answer_value(config: SessionConfig, logged: Any):
+    """A logged answer (:func:`logged_answer`) as the loop takes it
+    (:meth:`~credtorch.core.loop.PreferenceLoop.learn`): a pair's code ``+1``/``-1``/``0``, a choice's
+    index, a ranking's tuple; a one-line :class:`CredError` for one that is not an answer of this session."""
+    if config.query_type == "pair":
+        if not isinstance(logged, str) or logged not in ANSWER_CODES:
+            raise CredError(f"a pair's logged answer is 'a', 'b' or 'equal', not {logged!r}")
+        return ANSWER_CODES[logged]
+    from credtorch.belief.evidence import check_answer
+
+    return check_answer(config.query_type, config.k, logged)
+
+
+def parse_typed_answer(text: str, query_type: str, k: int):
+    """An answer to a choice or a ranking as a person types it: routes named by number (``1``..``k``) or
+    letter (``a``..), case and spaces ignored, separated by spaces or commas; a choice names one route, a
+    ranking every route once, best first (``"2 1 3"``, ``"b a c"``, ``"bac"``). Returns the answer as
+    :meth:`Session.submit` takes it (0-based: an index, or a list); a one-line :class:`CredError`
+    otherwise."""
+    words = text.replace(",", " ").split()
+    if len(words) == 1 and words[0].isalpha() and len(words[0]) > 1:
+        words = list(words[0])  # "bac"
+    last = route_letter(k - 1).lower()
+    picked = []
+    for w in words:
+        w = w.lower()
+        if w.isdigit() and 1 <= int(w) <= k:
+            picked.append(int(w) - 1)
+        elif len(w) == 1 and "a" <= w <= last:
+            picked.append(ord(w) - ord("a"))
+        else:
+            raise CredError(f"{w!r} names no route: name a route by its number 1..{k} or its letter a..{last}")
+    if query_type == "choice":
+        if len(picked) != 1:
+            raise CredError(f"name the one best route (1..{k} or a..{last}), not {len(picked)}")
+        return picked[0]
+    from credtorch.belief.evidence import check_ranking
+
+    if not picked:
+        raise CredError(f"name every route once, best first (e.g. {' '.join(str(i + 1) for i in range(k))})")
+    try:
+        return list(check_ranking(picked, k))
+    except CredError:
+        r = [x + 1 for x in picked]
+        repeated = sorted({x for x in r if r.count(x) > 1})
+        missing = sorted(set(range(1, k + 1)) - set(r))
+        why = f"repeats route {repeated[0]}" if repeated else f"omits route {missing[0]}"
+        raise CredError(f"a ranking names each of the {k} routes once, best first; {' '.join(map(str, r))} "
+                        f"{why}") from None
 
 
 def _now() -> str:
@@ -612,20 +732,29 @@ def session_config(args) -> SessionConfig:
     if stored is None:
         if args.map is None or args.method is None:
             raise CredError(f"{folder} holds no session yet: start one with --map and --method")
+        query_type = "pair" if args.query_type is None else args.query_type
         return SessionConfig(args.map, args.method, 0 if args.seed is None else args.seed,
                              DEFAULT_ROUNDS if args.rounds is None else args.rounds,
                              DEFAULT_EQUAL_BAND if args.equal_band is None else args.equal_band,
-                             horizon=DEFAULT_HORIZON if args.horizon is None else args.horizon)
+                             horizon=DEFAULT_HORIZON if args.horizon is None else args.horizon,
+                             query_type=query_type, k=default_k(query_type) if args.k is None else args.k)
     given = {"train_map": None if args.map is None else SessionConfig.map_key(args.map), "method": args.method,
              "seed": args.seed, "equal_band": args.equal_band,
-             "horizon": None if args.horizon is None else parse_horizon(args.horizon).rule}
+             "horizon": None if args.horizon is None else parse_horizon(args.horizon).rule,
+             "query_type": args.query_type, "k": args.k}
     options = {"train_map": "--map", "method": "--method", "seed": "--seed", "equal_band": "--equal-band",
-               "horizon": "--horizon"}
+               "horizon": "--horizon", "query_type": "--query-type", "k": "--k"}
     for key, value in given.items():
         if value is not None and value != getattr(stored, key):
             raise CredError(f"the session in {folder} was started with {options[key]} {getattr(stored, key)}, "
                             f"not {value}: leave {options[key]} out to resume it")
     return stored if args.rounds is None else replace(stored, rounds=args.rounds)
+
+
+def default_k(query_type: str) -> int:
+    """The routes a new session's question shows unless ``--k`` says: 2 for a pair, 3 for a choice or a
+    ranking."""
+    return 2 if query_type == "pair" else 3
 
 
 def _non_negative_int(text: str) -> int:
@@ -673,6 +802,15 @@ def add_session_arguments(p) -> None:
     p.add_argument("--equal-band", type=_band, metavar="DELTA",
                    help=f"weak-preference threshold: how much better (in reward) a route must be not to be "
                         f"'about equal' (default {DEFAULT_EQUAL_BAND}; 0 turns '=' off)")
+    from credtorch.belief.evidence import MAX_QUERY_OPTIONS, QUERY_TYPES
+
+    p.add_argument("--query-type", metavar="TYPE",
+                   help="what each question of a new session asks: " + ", ".join(QUERY_TYPES) + " (default pair: "
+                        "route A or route B?; choice: which of K routes is best; ranking: order K routes, best "
+                        "first)")
+    p.add_argument("--k", type=int, metavar="K",
+                   help=f"the routes each question of a new session shows: 2 for a pair, 2..{MAX_QUERY_OPTIONS} "
+                        "for a choice or a ranking (default 3 for those)")
     p.add_argument("--horizon", metavar="RULE",
                    help=f"the most moves of a route shown, for a new session: 2e (default: twice the goal "
                         f"eccentricity), shortest, S-1 or a number of moves")

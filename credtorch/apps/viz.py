@@ -1,7 +1,7 @@
 """Pictures of maps and routes (matplotlib figures; the caller decides where they go).
 
 Terrain colours are the paper's (Fig. 2): brick red, gravel gray, sand moccasin, grass green. Street
-graphs are drawn with osmnx; routes in blue, orange, purple, red (in that order), the start as a white
+graphs are drawn with osmnx; routes in blue, orange, purple, red, cyan, pink (in that order), the start as a white
 circle and the goal as a yellow star. The legend, below the map (outside the axes, so it never covers the
 start, the goal or a route), names the start and the goal with their states, every route with its label
 (:func:`route_label`: the weights and the route's features, by name) and, on a grid, the terrains.
@@ -24,7 +24,9 @@ from credtorch.envs.maps import Environment  # noqa: E402
 from credtorch.envs.mdp import TabularMDP  # noqa: E402
 from credtorch.envs.street import StreetGrid, StreetMap  # noqa: E402
 
-ROUTE_COLOURS = ("tab:blue", "tab:orange", "tab:purple", "tab:red")
+#: Route ``k``'s colour (a pair's A and B: blue and orange); as many as a query shows routes
+#: (:data:`credtorch.belief.evidence.MAX_QUERY_OPTIONS`).
+ROUTE_COLOURS = ("tab:blue", "tab:orange", "tab:purple", "tab:red", "tab:cyan", "tab:pink")
 
 
 def _named(names: Sequence[str], values: Sequence[float], fmt: str) -> str:

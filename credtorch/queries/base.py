@@ -130,7 +130,7 @@ def best_pairs_of_rollouts(ro: Rollouts, belief: Belief, info: InformationConfig
 #: The most (candidate query, answer) pairs :func:`best_queries_of_rollouts` scores for one query: ``C(M, K)``
 #: sets of ``K`` of ``M`` trajectories times the query type's answers (``K`` for a choice, ``K!`` for a
 #: ranking), each on every belief sample.
-MAX_SCORED_ANSWERS = 200_000
+MAX_SCORED_ANSWERS = 20_000
 
 
 def distinct_trajectories(features: torch.Tensor) -> list[int]:
