@@ -7,10 +7,33 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from credtorch.apps.session import (RUN_FILE, SAMPLES_FILE, NoQuery, PendingQuery, Session, add_session_arguments, read_config,
-                                    route_text, session_config)
+from credtorch.apps.session import (RUN_FILE, SAMPLES_FILE, NoQuery, PendingQuery, Session, add_session_arguments,
+                                    parse_typed_answer, read_config, route_text, session_config, shown_routes)
+from credtorch.core.types import route_letter
+from credtorch.errors import CredError
 
 HELP = "answer a (route A), b (route B), = (about equal), u (undo the last answer) or q (quit)"
+
+
+def help_line(query_type: str, k: int) -> str:
+    """The one line of help of a session asking ``query_type`` of ``k`` routes (a pair's: :data:`HELP`)."""
+    last = route_letter(k - 1).lower()
+    if query_type == "choice":
+        return f"answer the best route's number 1..{k} or letter a..{last}, u (undo the last answer) or q (quit)"
+    if query_type == "ranking":
+        example = " ".join(str(i + 1) for i in reversed(range(k)))
+        return (f"answer every route once, best first, by number or letter (e.g. {example}), u (undo the last "
+                "answer) or q (quit)")
+    return HELP
+
+
+def _prompt(query_type: str, k: int, round_: int) -> str:
+    last = route_letter(k - 1).lower()
+    if query_type == "choice":
+        return f"round {round_}: which route is best? [1-{k} or a-{last}/u/q] "
+    if query_type == "ranking":
+        return f"round {round_}: order the routes, best first [e.g. {' '.join(str(i + 1) for i in range(k))}/u/q] "
+    return f"round {round_}: route A or route B? [a/b/=/u/q] "
 
 
 def _print_weights(session: Session, out) -> None:
@@ -30,10 +53,12 @@ def _print_question(session: Session, pending: PendingQuery, picture: Path, out)
     out.write(f"\nround {pending.round} of {session.config.rounds}, {where} (picture: {picture})\n")
     from credtorch.apps.viz import ROUTE_COLOURS
 
-    for k, side in enumerate(("a", "b")):
-        r, colour = shown[side], ROUTE_COLOURS[k].removeprefix("tab:")
+    numbered = shown["type"] != "pair"
+    for k, r in enumerate(shown_routes(shown)):
+        colour = ROUTE_COLOURS[k].removeprefix("tab:")
         goal = "" if r["reached_goal"] else ", does not reach the goal"
-        out.write(f"  route {side.upper()} ({colour}): {r['moves']} moves{goal}; {route_text(r)}\n")
+        name = f"{k + 1} = {route_letter(k)}" if numbered else route_letter(k)
+        out.write(f"  route {name} ({colour}): {r['moves']} moves{goal}; {route_text(r)}\n")
     out.flush()
 
 
@@ -48,8 +73,10 @@ def cmd_ask(args) -> int:
             sys.stderr.write(f"cred ask: {note}\n")
         c = session.config
         state = "resumed" if stored is not None else "new"
-        out.write(f"{state} session {folder}: method {c.method} on {c.train_map}, {session.num_answers} of "
-                  f"{c.rounds} rounds answered\n{HELP}\n")
+        helped = help_line(c.query_type, c.k)
+        asks = "" if c.query_type == "pair" else f", asking a {c.query_type} of {c.k} routes"
+        out.write(f"{state} session {folder}: method {c.method} on {c.train_map}{asks}, {session.num_answers} of "
+                  f"{c.rounds} rounds answered\n{helped}\n")
         if session.num_answers:
             _print_weights(session, out)
         while not session.finished:
@@ -60,7 +87,7 @@ def cmd_ask(args) -> int:
                 return 0
             _print_question(session, pending, session.save_picture(pending), out)
             while True:
-                out.write(f"round {pending.round}: route A or route B? [a/b/=/u/q] ")
+                out.write(_prompt(c.query_type, c.k, pending.round))
                 out.flush()
                 line = inp.readline()
                 if line == "":
@@ -70,6 +97,15 @@ def cmd_ask(args) -> int:
                 if not inp.isatty():  # answers piped in: show them after the prompt, as a terminal would
                     out.write(line if line.endswith("\n") else line + "\n")
                 word = line.strip().lower()
+                if c.query_type != "pair" and word not in ("u", "q"):
+                    try:
+                        answer = parse_typed_answer(word, c.query_type, c.k)
+                    except CredError as e:  # one line, the same question again, nothing written
+                        out.write(f"{e}\n")
+                        continue
+                    session.submit(answer)
+                    _print_weights(session, out)
+                    break
                 if word in ("a", "b", "=") and (word != "=" or c.equal_band > 0):
                     session.submit(word)
                     _print_weights(session, out)
@@ -98,7 +134,9 @@ def register(groups: dict) -> None:
     p = groups["cred"].add_parser(
         "ask", help="answer preference queries yourself in this terminal (a session that survives a crash)",
         description="Each round shows two routes (a picture DIR/query_NNN.png and their features) and reads "
-                    "one answer a line: a, b, = (about equal), u (undo), q (quit). Every answer is on disk "
+                    "one answer a line: a, b, = (about equal), u (undo), q (quit). With --query-type choice it "
+                    "shows K routes (--k) and reads the best one's number or letter (2 or b); with ranking, "
+                    "every route once, best first (2 1 3). Every answer is on disk "
                     "(DIR/answers.jsonl, fsynced) before the next question; 'cred ask --session DIR' resumes.")
     add_session_arguments(p)
     p.set_defaults(func=cmd_ask)

@@ -1,9 +1,11 @@
 """``cred serve``: a person answers preference queries in a local web page.
 
 The page (``credtorch/apps/web/``: ``index.html``, ``app.js``, ``style.css``; plain HTML and JavaScript, no build
-step) shows the two routes of the current question as a picture (the session's ``query_NNN.png``,
-:meth:`credtorch.apps.session.Session.save_picture`) and as text (features with names and units), buttons
-"route A" / "about equal" / "route B" / "undo", the round, and the learned weights with their spread.
+step) shows the routes of the current question as a picture (the session's ``query_NNN.png``,
+:meth:`credtorch.apps.session.Session.save_picture`) and as text (features with names and units), the round,
+and the learned weights with their spread. A pair has buttons "route A" / "about equal" / "route B" /
+"undo"; a choice of ``K`` routes is answered by clicking the best route, then "submit"; a ranking by clicking
+the routes in order of preference (each shows its place; "reset" starts again), then "submit".
 Everything durable is the session's (:mod:`credtorch.apps.session`): the same folder, log and belief as
 ``cred ask``, so a session moves between the two; a server killed at any moment (SIGKILL included) has
 every answer it acknowledged, and ``cred serve --session DIR`` resumes it.
@@ -12,12 +14,18 @@ HTTP API (JSON; errors are ``{"error": "<one line>"}``):
 
 ``GET /api/query``
     the current question, :meth:`Session.present` with ``picture`` a URL: ``{"done": false, "id",
-    "round", "rounds", "answers", "map", "designed", "equal_allowed", "picture", "a", "b"}``, each route
-    ``{"states", "moves", "reached_goal", "features": [{"name", "value", "unit"}], "colour"}`` (the
-    route's colour in the picture, :data:`credtorch.apps.viz.ROUTE_COLOURS`). When every round is answered:
+    "round", "rounds", "answers", "map", "designed", "type", "k", "equal_allowed", "picture", "a", "b"}``,
+    each route ``{"states", "moves", "reached_goal", "features": [{"name", "value", "unit"}], "colour"}``
+    (the route's colour in the picture, :data:`credtorch.apps.viz.ROUTE_COLOURS`). ``type``: ``"pair"``, or
+    ``"choice"`` / ``"ranking"``, whose ``k`` routes are the list ``"routes"`` (each also with its
+    ``"label"``, A, B, C, ...) in place of ``"a"`` and ``"b"``. When every round is answered:
     ``{"done": true, "id": "done-<answers>", "round": null, "rounds", "answers", "message"}``.
 ``POST /api/answer``
-    body ``{"id": <the question's id>, "answer": "a" | "b" | "equal"}``; answers the question, durably
+    body ``{"id": <the question's id>, "answer": "a" | "b" | "equal"}`` (a pair); in a session that asks a
+    choice of ``k`` routes ``{"id", "choice": i}`` (``i`` the chosen route's index, ``0..k-1``), and in one
+    that asks a ranking ``{"id", "ranking": [i, j, ...]}`` (every route's index once, best first). An answer
+    of the wrong type for the session, out of range, or a ranking that repeats or omits a route is 400 and
+    nothing is recorded. Answers the question, durably
     (:meth:`Session.submit`), and returns the next question (as ``GET /api/query``). An ``id`` that is
     not the current question's (answered already: a double click, another tab; or undone) is 409 and is
     not counted; so is any answer once every round is answered.
@@ -56,7 +64,7 @@ from typing import Any, Callable
 
 from credtorch.apps.session import (ANSWER_CODES, RUN_FILE, SAMPLES_FILE, NoQuery, Session,
                                     StaleQuery, _non_negative_int, add_session_arguments, read_config,
-                               session_config)
+                                    session_config, shown_routes)
 from credtorch.errors import CredError
 
 #: Where the page's files are (package data).
@@ -123,8 +131,8 @@ class SessionApi:
                 self._drawn.add(pending.id)
         shown = s.present(pending)
         shown["picture"] = f"/pictures/{shown['picture']}?v={pending.id}"
-        for k, side in enumerate(("a", "b")):
-            shown[side]["colour"] = to_hex(ROUTE_COLOURS[k])
+        for k, route in enumerate(shown_routes(shown)):
+            route["colour"] = to_hex(ROUTE_COLOURS[k])
         shown.update(done=False, answers=pending.round - 1, equal_allowed=s.config.likelihood.allows_equal)
         return shown
 
@@ -144,9 +152,9 @@ class SessionApi:
         except NoQuery as e:
             return self._stopped(e)["id"]
 
-    def answer(self, query_id: str, answer: str) -> dict:
-        """Record ``answer`` to the question ``query_id`` (it must be the current one) and return the next
-        question."""
+    def answer(self, query_id: str, answer) -> dict:
+        """Record ``answer`` (a pair's word, a choice's index, a ranking's list: :meth:`Session.submit`) to
+        the question ``query_id`` (it must be the current one) and return the next question."""
         s = self.session
         with self._writes:
             if s.finished:
@@ -213,6 +221,37 @@ def _answer_field(data: dict) -> str:
     return word
 
 
+#: The field of ``POST /api/answer`` that holds the answer, by the session's query type.
+ANSWER_FIELDS = {"pair": "answer", "choice": "choice", "ranking": "ranking"}
+
+
+def _typed_answer(data: dict, query_type: str, k: int):
+    """The answer of a ``POST /api/answer`` body to a session of ``query_type`` (:data:`ANSWER_FIELDS`): a
+    pair's ``"answer"`` word, a choice's ``"choice"`` index, a ranking's ``"ranking"`` list; 400 for the
+    field of another type, or a value of the wrong JSON type (ranges are the session's to check)."""
+    want = ANSWER_FIELDS[query_type]
+    if want not in data:
+        sent = [f for f in ANSWER_FIELDS.values() if f in data and f != want]
+        what = "pairs" if query_type == "pair" else f"a {query_type} of {k} routes"
+        shape = {"answer": '"a" | "b" | "equal"', "choice": f"0..{k - 1}",
+                 "ranking": f"[{', '.join(str(i) for i in range(k))}] in order of preference"}[want]
+        if sent:
+            raise ApiError(400, f"this session asks {what}: send {{\"id\": ..., \"{want}\": {shape}}}, not "
+                                f"{sent[0]!r}")
+        raise ApiError(400, f"missing field {want!r}")
+    if query_type == "pair":
+        return _answer_field(data)
+    value = data[want]
+    if query_type == "choice" and (isinstance(value, bool) or not isinstance(value, int)):
+        raise ApiError(400, f"field 'choice' must be the index of a route (0..{k - 1}), not "
+                            f"{json.dumps(value)[:40]}")
+    if query_type == "ranking" and (not isinstance(value, list)
+                                    or any(isinstance(x, bool) or not isinstance(x, int) for x in value)):
+        raise ApiError(400, f"field 'ranking' must be a list of the routes' indices (0..{k - 1}), best first, "
+                            f"not {json.dumps(value)[:40]}")
+    return value
+
+
 def _log_line(text: str) -> None:
     sys.stderr.write(" ".join(f"cred serve: {text}".split()) + "\n")
     sys.stderr.flush()
@@ -256,8 +295,9 @@ def build_app(session: Session, allowed_hosts: list[str] | None = None):
 
     async def post_answer(request):
         data = await _json_object(request)
-        query_id, word = _string_field(data, "id"), _answer_field(data)
-        return await run_in_threadpool(api.answer, query_id, word)
+        c = session.config
+        query_id, answer = _string_field(data, "id"), _typed_answer(data, c.query_type, c.k)
+        return await run_in_threadpool(api.answer, query_id, answer)
 
     async def post_undo(request):
         data = await _json_object(request)
@@ -378,8 +418,9 @@ def register(groups: dict) -> None:
     """Add ``cred serve`` to the top-level subcommands."""
     p = groups["cred"].add_parser(
         "serve", help="answer preference queries yourself in a local web page (the session of cred ask)",
-        description="Serves a page that shows each round's two routes (a picture and their features) with "
-                    "buttons route A / about equal / route B / undo, the round and the learned weights. The "
+        description="Serves a page that shows each round's routes (a picture and their features) with "
+                    "buttons route A / about equal / route B / undo (with --query-type choice or ranking: the K "
+                    "routes to click, best first, and submit), the round and the learned weights. The "
                     "session folder is cred ask's: every answer is on disk (DIR/answers.jsonl, fsynced) "
                     "before the next question; 'cred serve --session DIR' or 'cred ask --session DIR' resumes.")
     add_session_arguments(p)

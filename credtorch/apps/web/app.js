@@ -6,7 +6,19 @@
 (function () {
   const $ = (id) => document.getElementById(id);
   const RETRY_MS = 1500;
-  const state = { query: null, busy: false, offline: false, retry: null };
+  const state = { query: null, busy: false, offline: false, retry: null, picked: [], pickedFor: null };
+  const ORDINALS = ["1st", "2nd", "3rd", "4th", "5th", "6th", "7th", "8th", "9th"];
+  const TITLES = {
+    pair: "Which route do you prefer?",
+    choice: "Which route is best?",
+    ranking: "Order the routes, best first",
+  };
+
+  // Whether the routes clicked so far make a whole answer (a choice: one; a ranking: every route).
+  function complete(q) {
+    if (!q || q.done || q.type === "pair") return false;
+    return q.type === "choice" ? state.picked.length === 1 : state.picked.length === q.k;
+  }
 
   class Offline extends Error {}
 
@@ -44,7 +56,9 @@
     for (const b of document.querySelectorAll("button")) {
       let off = busy || state.offline || !q;
       if (b.id === "answer-equal" && q && !q.equal_allowed) off = true;
-      if ((b.id === "undo" || b.id === "undo-finished") && q && q.answers === 0) off = true;
+      if ((b.id === "undo" || b.id === "undo-finished" || b.id === "undo-k") && q && q.answers === 0) off = true;
+      if (b.id === "submit-k" && !complete(q)) off = true;
+      if (b.id === "reset-k" && state.picked.length === 0) off = true;
       b.disabled = off;
     }
     document.body.classList.toggle("busy", busy);
@@ -73,8 +87,75 @@
     }));
   }
 
+  // The K routes of a choice or a ranking as cards to click (route i: #route-k-i).
+  function renderRoutesK(q) {
+    const box = $("routes-k");
+    box.replaceChildren(...q.routes.map((route, i) => {
+      const card = document.createElement("article");
+      card.className = "route pickable";
+      card.id = `route-k-${i}`;
+      card.dataset.index = String(i);
+      card.tabIndex = 0;
+      card.setAttribute("role", "button");
+      const h2 = document.createElement("h2");
+      const swatch = document.createElement("span");
+      swatch.className = "swatch";
+      const place = document.createElement("span");
+      place.className = "place";
+      h2.append(swatch, `Route ${route.label} `, place);
+      const moves = document.createElement("p");
+      moves.className = "moves";
+      const list = document.createElement("ul");
+      list.className = "features";
+      card.append(h2, moves, list);
+      renderRoute(card, route);
+      card.addEventListener("click", () => pick(i));
+      return card;
+    }));
+    $("k-instructions").textContent = q.type === "choice"
+      ? `Click the best of the ${q.k} routes, then Submit.`
+      : `Click the ${q.k} routes in order of preference, best first, then Submit (Reset starts again).`;
+    showPicked();
+  }
+
+  function showPicked() {
+    const q = state.query;
+    for (const card of document.querySelectorAll("#routes-k .route")) {
+      const at = state.picked.indexOf(Number(card.dataset.index));
+      card.classList.toggle("picked", at >= 0);
+      card.querySelector(".place").textContent =
+        at < 0 ? "" : q.type === "choice" ? "(best)" : `(${ORDINALS[at] || at + 1})`;
+    }
+    document.body.dataset.picked = state.picked.join(",");
+    setBusy(state.busy);
+  }
+
+  function pick(i) {
+    const q = state.query;
+    if (!q || q.done || q.type === "pair" || state.busy) return;
+    if (q.type === "choice") state.picked = [i];
+    else if (!state.picked.includes(i)) state.picked.push(i);
+    showPicked();
+  }
+
+  function resetPicked() {
+    state.picked = [];
+    showPicked();
+  }
+
+  function submitK() {
+    const q = state.query;
+    if (!complete(q)) return;
+    const body = q.type === "choice" ? { id: q.id, choice: state.picked[0] } : { id: q.id, ranking: state.picked.slice() };
+    post("/api/answer", body, "Saving your answer and computing the next question…");
+  }
+
   function render(q) {
     state.query = q;
+    if (state.pickedFor !== q.id) {  // a new question: nothing clicked yet
+      state.picked = [];
+      state.pickedFor = q.id;
+    }
     const bar = $("progress-bar");
     bar.style.width = `${Math.min(100, (100 * q.answers) / q.rounds)}%`;
     $("question").dataset.id = q.done ? "" : q.id;
@@ -92,8 +173,16 @@
       const img = $("picture");
       if (img.getAttribute("src") !== q.picture) img.src = q.picture;
       $("map-name").textContent = q.designed ? `a map designed for this question (${q.map})` : `map ${q.map}`;
-      renderRoute($("route-a"), q.a);
-      renderRoute($("route-b"), q.b);
+      $("title").textContent = TITLES[q.type] || TITLES.pair;
+      const pair = q.type === "pair" || !q.type;
+      $("pair-part").hidden = !pair;
+      $("k-part").hidden = pair;
+      if (pair) {
+        renderRoute($("route-a"), q.a);
+        renderRoute($("route-b"), q.b);
+      } else {
+        renderRoutesK(q);
+      }
     }
     setBusy(false);
   }
@@ -186,7 +275,7 @@
 
   function answer(word) {
     const q = state.query;
-    if (!q || q.done) return;
+    if (!q || q.done || (q.type && q.type !== "pair")) return;
     if (word === "equal" && !q.equal_allowed) return;
     post("/api/answer", { id: q.id, answer: word }, "Saving your answer and computing the next question…");
   }
@@ -203,9 +292,21 @@
     }
     $("undo").addEventListener("click", undo);
     $("undo-finished").addEventListener("click", undo);
+    $("undo-k").addEventListener("click", undo);
+    $("submit-k").addEventListener("click", submitK);
+    $("reset-k").addEventListener("click", resetPicked);
     document.addEventListener("keydown", (ev) => {
       if (ev.ctrlKey || ev.metaKey || ev.altKey) return;
       const key = ev.key.toLowerCase();
+      const q = state.query;
+      if (q && !q.done && q.type && q.type !== "pair") {
+        const n = Number(key);
+        if (Number.isInteger(n) && n >= 1 && n <= q.k) pick(n - 1);
+        else if (key === "enter") submitK();
+        else if (key === "r") resetPicked();
+        else if (key === "u") undo();
+        return;
+      }
       if (key === "a" || key === "b") answer(key);
       else if (key === "=") answer("equal");
       else if (key === "u") undo();
