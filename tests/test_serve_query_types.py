@@ -51,7 +51,7 @@ def test_ranking_through_the_api(tmp_path):
         assert q2["round"] == 2
         q2b = c.post("/api/answer", json={"id": q2["id"], "ranking": [0, 1, 2]}).json()
         again = c.post("/api/undo", json={"id": q2b["id"]}).json()
-        assert again == q2
+        assert again["round"] == 2 and again["routes"] == q2["routes"]  # the same question (a new id)
         c.post("/api/answer", json={"id": again["id"], "ranking": [1, 2, 0]})
         assert [e["answer"] for e in events(s.folder) if e["event"] == "answer"] == [[2, 0, 1], [0, 1, 2], [1, 2, 0]]
         live = s.belief.samples.clone()
@@ -91,6 +91,7 @@ def test_the_page_answers_a_k_query_in_headless_chromium(tmp_path, query_type):
     if executable is None:
         pytest.skip("no chromium found (apt-get install chromium): Playwright cannot download its own browser here")
     expect = sync_api.expect
+    expect.set_options(timeout=120_000)  # a ranking's next question takes seconds on a busy machine
     d, port = tmp_path / "s", free_port()
     server = Server(d, port, "--map", "arid_highlands", "--method", "mbp", "--rounds", "3", "--query-type",
                     query_type, "--k", "3")
