@@ -134,14 +134,21 @@ def network_files(method: str, domain: str, planner: str = "exact", design_space
     """The shipped checkpoints whose weights decide what ``make_generator(method, domain, planner=planner,
     design_space=design_space)`` asks: the surrogate of the design space (default: the domain's) and the
     VAE that decodes it, the grid VAE or the graph VAE (CRED); that VAE (MBP+ED); the domain's meta-policy
-    (every method that plans, under a ``learned`` or ``checked`` planner). ``{role: model.pt path}``; empty
-    for RR and exact MBP / CR."""
+    (every method that plans, under a ``learned`` or ``checked`` planner); a continuous MO domain's meta-policy
+    (MBP and CR on :mod:`credtorch.envs.mo_rollout`'s environments). ``{role: model.pt path}``; empty for RR
+    and exact MBP / CR."""
     from credtorch.nn.graph_vae import DEFAULT_CHECKPOINT as GRAPH_VAE
     from credtorch.nn.grid_vae import DEFAULT_CHECKPOINT as GRID_VAE
     from credtorch.nn.meta_policy import DEFAULT_CHECKPOINTS as META_POLICY
     from credtorch.nn.surrogate import DEFAULT_CHECKPOINTS as SURROGATE
 
     files: dict[str, Path] = {}
+    from credtorch.envs.mo_rollout import PREFIX, ROLLOUT_ENVS
+
+    if domain.startswith(PREFIX) and domain[len(PREFIX):] in ROLLOUT_ENVS and method in ("mbp", "cr"):
+        from credtorch.checkpoints import checkpoint_dir  # a continuous MO domain's meta-policy plans MBP and CR
+
+        files["mo_policy"] = checkpoint_dir("mo_policy", domain[len(PREFIX):], check=False) / "model.pt"
     if domain not in DOMAINS:
         return files
     space = resolved_design_space(domain, design_space)
