@@ -193,7 +193,7 @@ class TabularMDP:
         if dist[self.start] < 0:
             raise CredError(f"{self.name}: the goal {self.state_labels[self.goal]} cannot be reached "
                             f"from the start {self.state_labels[self.start]}")
-        dead = [s for s in range(S) if s != self.goal and not bool(self.valid[s].any())]
+        dead = [s for s in (~self.valid.any(1)).nonzero().flatten().tolist() if s != self.goal]
         if dead:
             raise CredError(f"{self.name}: state {self.state_labels[dead[0]]} has no way out")
         e = int(dist.max())  # the goal eccentricity
@@ -265,14 +265,18 @@ class TabularMDP:
     # -- structure ---------------------------------------------------------------------------------
     def hops_to_goal(self) -> torch.Tensor:
         """Fewest moves from each state to the goal (``-1`` where unreachable). Shape ``[S]``."""
-        S, A = self.next_state.shape
-        preds: list[list[int]] = [[] for _ in range(S)]
-        nxt, val = self.next_state.tolist(), self.valid.tolist()
-        for s in range(S):
-            for a in range(A):
-                if val[s][a]:
-                    preds[nxt[s][a]].append(s)
-        return torch.tensor(breadth_first_hops(preds, self.goal))
+        S = self.num_states
+        hops = torch.full((S,), -1, dtype=torch.long)
+        hops[self.goal] = 0
+        frontier = torch.zeros(S, dtype=torch.bool)
+        frontier[self.goal] = True
+        k = 0
+        while True:  # level-synchronous breadth-first search backwards from the goal
+            k += 1
+            frontier = (self.valid & frontier[self.next_state]).any(1) & (hops < 0)
+            if not bool(frontier.any()):
+                return hops
+            hops[frontier] = k
 
     def label_of(self, s: int) -> Any:
         return self.state_labels[s]
