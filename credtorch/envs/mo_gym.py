@@ -22,10 +22,21 @@ it and it yields no features. Tabular environments compiled so far (:data:`ADAPT
   nutrients of the fruit at the leaf reached on the 6th move, zero before; every episode terminates
   after 6 moves (no time limit is registered: the horizon is the longest route to the sink, 6).
 
-Not compiled: ``resource-gathering-v0`` (enemy attacks are random), ``four-room-v0`` (deterministic, but
-its state includes which shapes were collected: an adapter is all it needs), the continuous-state ones
-(``mo-mountaincar-v0``, ``mo-lunar-lander-v3``, MuJoCo, ...): asking for one is a one-line
-:class:`~credtorch.errors.CredError`.
+- ``four-room-v0`` (Barreto et al. 2017): a 13 x 13 grid of four rooms holding 12 shapes (4 squares, 4
+  triangles, 4 circles); the state is the agent's cell and one bit per shape (collected or not), as its
+  observation; actions left, up, right, down; features ``(square, triangle, circle)``: ``e_k`` on the move
+  that collects a shape of type ``k`` (entering it again yields nothing), ``(1, 1, 1)`` on the move into
+  the goal (the episode then terminates); a move into a wall or off the grid stays put. 593,921 reachable
+  states with the sink; time limit 200 moves (the registered ``max_episode_steps``). Its tasks weigh shapes
+  either way (collect some, avoid others), so its ground-truth users are not folded into the positive
+  orthant (with positive weights every optimum collects all twelve). Its size costs: compiling takes
+  about 40 s on one CPU core, and exact value iteration keeps ``T + 1 = 201`` value tables of every state per weight,
+  about 1 GB per weight in float64 (half in float32).
+
+Not compiled: the stochastic tabular ones (:data:`STOCHASTIC`: ``resource-gathering-v0``'s enemy attacks,
+``breakable-bottles-v0``, ``fishwood-v0``) and the continuous-state ones (``mo-mountaincar-v0``,
+``mo-lunar-lander-v3``, MuJoCo, ...): asking for one is a one-line :class:`~credtorch.errors.CredError`
+(saying "it is stochastic" for the former).
 
 Planning: under the ``native`` model (:mod:`credtorch.envs.mdp`): no move cost, no goal reward,
 undiscounted (``gamma = 1``: MO-Gymnasium environments define no discount, the agent chooses one; their
@@ -36,8 +47,9 @@ truncates it. Weights whose optimum never terminates (deep-sea-treasure with a n
 move then *earns* ``-w_time > 0``) are planned exactly too: their best route wanders for all ``T`` moves
 (ending on a treasure on the last move when that pays). MO-Gymnasium's objectives are all maximised, so
 the front speaks for weights in the positive orthant; the domains are registered with
-``positive_weights`` (the ground-truth users lie there: :func:`credtorch.envs.registry.ground_truth_users`)
-while the belief's prior stays the unit ball (the sign of each weight is learned too).
+``positive_weights`` (the ground-truth users lie there: :func:`credtorch.envs.registry.ground_truth_users`;
+four-room excepted, above) while the belief's prior stays the unit ball (the sign of each weight is
+learned too).
 
 Environment design: MBP+ED and CRED are not offered (no design space): deep-sea-treasure's constructor
 takes one of three fixed maps (``dst_map``), fruit-tree one of three depths; neither is a continuous box of
@@ -47,7 +59,7 @@ parameters yet. Those maps serve as test maps instead (:data:`TEST_MAPS`).
 from __future__ import annotations
 
 import warnings
-from collections import deque
+from array import array
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any, Callable
@@ -66,13 +78,15 @@ SINK_LABEL = "end"
 
 @dataclass(frozen=True)
 class Adapter:
-    """How to read and set an environment's full state (a tuple of ints) on ``env.unwrapped``, and the
-    names of its actions and features."""
+    """How to read and set an environment's full state (a tuple of ints) on ``env.unwrapped``, the names
+    of its actions and features, and whether its domain's ground-truth users weigh every objective
+    positively (``positive_weights``: objectives all to be maximised)."""
 
     get: Callable[[Any], tuple]
     set: Callable[[Any, tuple], None]
     action_labels: tuple[str, ...]
     feature_names: tuple[str, ...]
+    positive_weights: bool = True
 
 
 def _get_current(env) -> tuple:
@@ -85,13 +99,32 @@ def _set_current(env, key: tuple) -> None:
         env.terminal = False
 
 
+def _get_four_room(env) -> tuple:
+    (row, col), collected = env.state  # python ints already (the environment's own tuples)
+    return (row, col) + collected
+
+
+def _set_four_room(env, key: tuple) -> None:
+    env.state = ((key[0], key[1]), tuple(key[2:]))
+
+
 _DST = Adapter(_get_current, _set_current, ("up", "down", "left", "right"), ("treasure", "time"))
 _FRUIT = Adapter(_get_current, _set_current, ("left", "right"),
                  ("protein", "carbs", "fats", "vitamins", "minerals", "water"))
+#: four-room's state: the agent's cell and one bit per shape cell (collected or not), as its observation;
+#: its tasks weigh shapes positively or negatively (Barreto et al. 2017), so its users are not positive only
+_FOUR_ROOM = Adapter(_get_four_room, _set_four_room, ("left", "up", "right", "down"),
+                     ("square", "triangle", "circle"), positive_weights=False)
 #: Environment ids that compile, and their adapters.
 ADAPTERS: dict[str, Adapter] = {
     "deep-sea-treasure-v0": _DST, "deep-sea-treasure-concave-v0": _DST, "deep-sea-treasure-mirrored-v0": _DST,
-    "fruit-tree-v0": _FRUIT,
+    "fruit-tree-v0": _FRUIT, "four-room-v0": _FOUR_ROOM,
+}
+#: Tabular environments that are stochastic, and why: the compilation needs a deterministic MDP.
+STOCHASTIC: dict[str, str] = {
+    "resource-gathering-v0": "an enemy attacks with probability 0.1 on its cells",
+    "breakable-bottles-v0": "a bottle drops with a probability",
+    "fishwood-v0": "fish and wood are caught with a probability",
 }
 #: Default test maps of each domain (the training map itself is always evaluated too).
 TEST_MAPS: dict[str, tuple[str, ...]] = {
@@ -108,6 +141,9 @@ def _make(env_id: str):
 
     if env_id not in gymnasium.registry:
         raise CredError(f"mo:{env_id}: no such MO-Gymnasium environment")
+    if env_id in STOCHASTIC:
+        raise CredError(f"mo:{env_id} cannot be compiled to a tabular MDP: it is stochastic ({STOCHASTIC[env_id]}), "
+                        f"and the compiled MDP must be deterministic")
     if env_id not in ADAPTERS:
         raise CredError(f"mo:{env_id} cannot be compiled to a tabular MDP (no adapter for its state; the tabular "
                         f"ones are {', '.join('mo:' + k for k in ADAPTERS)})")
@@ -135,44 +171,42 @@ def compile_env(env_id: str) -> TabularMDP:
     start = adapter.get(u)
     index = {start: 0}
     order = [start]
-    trans: list[list[tuple[int | None, np.ndarray]]] = []  # per state, per action: (next index or None, reward)
-    queue = deque([start])
-    while queue:
-        key = queue.popleft()
-        row = []
+    nexts: list[int] = []  # per state and action, the next state's index (-1: terminal)
+    rewards = array("d")  # per state and action, the step's vector reward (flat)
+    D = None
+    for key in order:  # breadth-first: ``order`` grows while it is read
         for a in range(A):
             outcomes = []
             for _ in range(2):
                 adapter.set(u, key)
                 _, r, terminated, truncated, _ = u.step(a)
-                outcomes.append((bool(terminated), adapter.get(u), np.asarray(r, dtype=np.float64).copy()))
+                outcomes.append((bool(terminated), adapter.get(u), np.asarray(r, dtype=np.float64).ravel().tolist()))
             (term, nxt, r), (term2, nxt2, r2) = outcomes
-            if term != term2 or nxt != nxt2 or not np.array_equal(r, r2):
+            if term != term2 or nxt != nxt2 or r != r2:
                 raise CredError(f"mo:{env_id} cannot be compiled to a tabular MDP: a step from {key} with action "
                                 f"{a} gave two different outcomes (the environment is stochastic)")
+            if D is None:
+                D = len(r)
+                if D != len(adapter.feature_names):
+                    raise CredError(f"mo:{env_id}: its reward has {D} components, its adapter names "
+                                    f"{len(adapter.feature_names)}")
+            rewards.extend(r)
             if term:
-                row.append((None, r))
+                nexts.append(-1)
                 continue
             if nxt not in index:
                 index[nxt] = len(order)
                 order.append(nxt)
-                queue.append(nxt)
-            row.append((index[nxt], r))
-        trans.append(row)
+            nexts.append(index[nxt])
     env.close()
     S = len(order) + 1
     sink = S - 1
-    D = len(trans[0][0][1])
-    if D != len(adapter.feature_names):
-        raise CredError(f"mo:{env_id}: its reward has {D} components, its adapter names {len(adapter.feature_names)}")
-    next_state = torch.full((S, A), sink, dtype=torch.long)
-    features = torch.zeros(S, A, D, dtype=torch.float64)
+    next_state = torch.tensor(nexts, dtype=torch.long).view(S - 1, A)
+    next_state = torch.cat([torch.where(next_state < 0, sink, next_state), torch.full((1, A), sink)])
+    features = torch.cat([torch.frombuffer(rewards, dtype=torch.float64).clone().view(S - 1, A, D),
+                          torch.zeros(1, A, D, dtype=torch.float64)])
     valid = torch.ones(S, A, dtype=torch.bool)
     valid[sink] = False
-    for s, row in enumerate(trans):
-        for a, (nxt, r) in enumerate(row):
-            next_state[s, a] = sink if nxt is None else nxt
-            features[s, a] = torch.from_numpy(r)
     limit = env.spec.max_episode_steps if env.spec is not None else None
     source = "max_episode_steps"
     if not limit:
@@ -271,5 +305,5 @@ def domain_for(name: str):
     env_id = name[len(PREFIX):]
     _make(env_id).close()  # exists and has an adapter, else one line
     return Domain(name, lambda: MOGymEnvironment(env_id), test_maps=TEST_MAPS.get(env_id, (name,)), model="native",
-                  positive_weights=True,
+                  positive_weights=ADAPTERS[env_id].positive_weights,
                   description=f"MO-Gymnasium {env_id}: features {', '.join(ADAPTERS[env_id].feature_names)}")

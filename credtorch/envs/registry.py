@@ -24,8 +24,8 @@ Three ways in, all lazy (nothing is imported until a name is looked up):
   whose object is called with no arguments (and registers its domains) or is a :class:`Domain`; entry
   points are read once, when a name is not found otherwise (``cred`` in a fresh process sees them);
 - a family: a name prefix whose domains are made on demand. ``mo:<env id>`` is one
-  (:mod:`credtorch.envs.mo_gym`: ``mo:deep-sea-treasure-v0``, ``mo:fruit-tree-v0``); :func:`register_family`
-  adds others.
+  (:mod:`credtorch.envs.mo_gym`: ``mo:deep-sea-treasure-v0``, ``mo:fruit-tree-v0``, ``mo:four-room-v0``);
+  :func:`register_family` adds others.
 
 Environment design: a domain registered with ``design_space`` (``template environment -> DesignSpace``,
 :class:`~credtorch.queries.design.DesignSpace`) runs MBP+ED (BoTorch on exact planning) and CRED; CRED's
