@@ -130,11 +130,52 @@ def _register_from_entry_point():
 def test_an_entry_point_registers_lazily(monkeypatch):
     import importlib.metadata
 
-    ep = EntryPoint("ridge_ep", "tests.test_domain_registry:_register_from_entry_point", registry.ENTRY_POINT_GROUP)
+    ep = EntryPoint("ridge_ep", f"{__name__}:_register_from_entry_point", registry.ENTRY_POINT_GROUP)  # no 2nd copy
     monkeypatch.setattr(importlib.metadata, "entry_points",
                         lambda group=None: [ep] if group == registry.ENTRY_POINT_GROUP else [])
     monkeypatch.setattr(registry, "_entry_points_read", False)
     try:
         assert load_environment("ridge_ep").to_mdp().meta["domain"] == "ridge_ep"
+        assert registry.worker_registrations(["ridge_ep"]) == ()  # a worker process reads the entry points itself
     finally:
         registry.unregister_domain("ridge_ep")
+
+
+# -- registered domains in worker processes ---------------------------------------------------------------
+# registered by this module's top-level code, with a lambda: a worker process imports this module
+registry.register_domain("ridge_top", lambda: Ridge(name="ridge_top"), replace=True)
+
+
+def _ridge_fn() -> Ridge:
+    return Ridge((0.6, 0.3), "ridge_fn")
+
+
+def test_registered_domains_reach_two_workers():
+    """``ridge_top`` (registered on import of this module, with a lambda) and ``ridge_fn`` (registered inside
+    this test, with a module-level function, which pickles) run in two spawned worker processes, with the
+    same results as in this process."""
+    from credtorch.study.experiment import ExperimentSpec, run_experiments
+
+    registry.register_domain("ridge_fn", _ridge_fn, replace=True)
+    try:
+        specs = [ExperimentSpec("ridge_top", users=1, iterations=2, methods=("rr", "cr"), metric_samples=20),
+                 ExperimentSpec("ridge_fn", users=1, iterations=2, methods=("cr",), metric_samples=20)]
+        assert [r[:2] for r in registry.worker_registrations(["ridge_top", "ridge_fn"])] == \
+            [("ridge_top", "test_domain_registry"), ("ridge_fn", "test_domain_registry")]
+        spawned = run_experiments(specs, workers=2)
+        here = run_experiments(specs, workers=1)
+    finally:
+        registry.unregister_domain("ridge_fn")
+    for a, b in zip(spawned, here):
+        assert a["methods"] == b["methods"] and a["train_map"] == b["train_map"]
+        assert a["runs"] == b["runs"]
+
+
+def test_a_domain_that_cannot_reach_the_workers_is_one_line():
+    registry.register_domain("ridge_local", lambda: Ridge(name="ridge_local"), replace=True)  # in a function
+    regs = registry.worker_registrations(["ridge_local", "mo:fruit-tree-v0", "gridworld"])
+    assert [(name, pickled) for name, _, pickled in regs] == [("ridge_local", None)]  # a lambda does not pickle
+    registry.unregister_domain("ridge_local")  # as in a fresh worker process
+    with pytest.raises(CredError, match="'ridge_local' does not reach the worker processes") as e:
+        registry.apply_registrations(regs)
+    assert "\n" not in str(e.value) and "--workers 1" in str(e.value)

@@ -27,6 +27,12 @@ Three ways in, all lazy (nothing is imported until a name is looked up):
   (:mod:`credtorch.envs.mo_gym`: ``mo:deep-sea-treasure-v0``, ``mo:fruit-tree-v0``, ``mo:four-room-v0``);
   :func:`register_family` adds others.
 
+Worker processes (``cred experiment --workers N``, :mod:`credtorch.study.sweep`) find entry-point and family
+domains themselves; a domain registered by :func:`register_domain` travels with each run
+(:func:`worker_registrations`, :func:`apply_registrations`): the worker imports the module whose top-level
+code registered it (a spawned worker runs the script's top level itself), or unpickles it where its
+functions pickle; otherwise the run stops with one line.
+
 Environment design: a domain registered with ``design_space`` (``template environment -> DesignSpace``,
 :class:`~credtorch.queries.design.DesignSpace`) runs MBP+ED (BoTorch on exact planning) and CRED; CRED's
 surrogate is trained per design space and none ships for a registered one, so CRED designs by the paper's
@@ -38,6 +44,7 @@ RR, MBP and CR; asking it for MBP+ED or CRED is a one-line :class:`~credtorch.er
 from __future__ import annotations
 
 import importlib
+import sys
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, Sequence
 
@@ -88,6 +95,10 @@ class Domain:
 
 
 _DOMAINS: dict[str, Domain] = {}
+#: domains registered by :func:`register_domain` (not by an entry point): name -> (the module whose code
+#: registered it, or ``None``; whether that module's top-level code called :func:`register_domain` itself)
+_ORIGINS: dict[str, tuple[str | None, bool]] = {}
+_in_entry_point = False
 #: prefix -> resolver (``name -> Domain or None``) or ``"module:function"`` imported on first use
 _FAMILIES: dict[str, Callable[[str], Domain | None] | str] = {"mo:": "credtorch.envs.mo_gym:domain_for"}
 _entry_points_read = False
@@ -116,12 +127,80 @@ def register_domain(name: str, load: Callable[[], Any], *, maps: Mapping[str, Ca
     domain = Domain(name, load, dict(maps or {}), tuple(test_maps), design_space, model, bool(positive_weights),
                     description)
     _DOMAINS[name] = domain
+    if _in_entry_point:
+        _ORIGINS.pop(name, None)  # a worker process reads the entry points itself
+    else:
+        _ORIGINS[name] = _registering_module(sys._getframe(1))
     return domain
+
+
+def _registering_module(frame) -> tuple[str | None, bool]:
+    """The module of the code that called :func:`register_domain` (its ``frame``), and whether that code is
+    the module's top level (run again when the module is imported in another process)."""
+    return frame.f_globals.get("__name__"), frame.f_code.co_name == "<module>"
 
 
 def unregister_domain(name: str) -> None:
     """Forget a registered domain (for tests); no error when there is none."""
     _DOMAINS.pop(name, None)
+    _ORIGINS.pop(name, None)
+
+
+# -- registered domains in worker processes ------------------------------------------------------------
+#: The modules a spawned worker process runs as its main script (``multiprocessing``'s ``spawn``).
+_MAIN = ("__main__", "__mp_main__")
+
+
+def worker_registrations(names: Sequence[str]) -> tuple:
+    """What a worker process (``cred experiment --workers N``, a fresh ``spawn`` process or a Ray task) needs
+    to know the domains ``names`` that this process registered with :func:`register_domain`: per domain
+    ``(name, module, pickled)``: the module whose top-level code registered it, for the worker to import
+    (``None`` where there is none, or it is the script, which a spawned worker runs itself), and the pickled
+    :class:`Domain` (``None`` where it does not pickle, e.g. a lambda, or the module's import registers it
+    anyway). Built-in, family (``mo:``) and entry-point domains are left out: a worker finds them itself.
+    :func:`apply_registrations` is the worker's side."""
+    import pickle
+
+    out = []
+    for name in dict.fromkeys(names):
+        if name not in _DOMAINS or name not in _ORIGINS:
+            continue
+        module, direct = _ORIGINS[name]
+        module = None if module in _MAIN else module
+        pickled = None
+        if module is None or not direct:
+            try:
+                pickled = pickle.dumps(_DOMAINS[name])
+            except Exception:
+                pickled = None
+        out.append((name, module, pickled))
+    return tuple(out)
+
+
+def apply_registrations(registrations: Sequence[tuple]) -> None:
+    """In a worker process: register the domains of :func:`worker_registrations` that it does not know yet
+    (import the registering module, else unpickle the domain); a domain still unknown is a one-line
+    :class:`CredError` that says how to make it reach the workers."""
+    import pickle
+
+    for name, module, pickled in registrations:
+        problem = ""
+        if name not in _DOMAINS and module is not None:
+            try:
+                importlib.import_module(module)
+            except Exception as e:
+                problem = f"; importing {module} failed ({reason(e)})"
+        if name not in _DOMAINS and pickled is not None:
+            try:
+                _DOMAINS.setdefault(name, pickle.loads(pickled))
+            except Exception as e:
+                problem += f"; its pickled domain did not load ({reason(e)})"
+        if name not in _DOMAINS:
+            where = f"importing {module} does not register it" if module else "no module registers it on import"
+            raise CredError(f"domain {name!r} does not reach the worker processes: it does not pickle (a lambda "
+                            f"or a local function) and {where}{problem}; register it at the top level of a module "
+                            "(or of the script) or with module-level functions, use an entry point "
+                            "(credtorch.domains), or run with --workers 1")
 
 
 def register_family(prefix: str, resolve: Callable[[str], Domain | None]) -> None:
@@ -132,13 +211,14 @@ def register_family(prefix: str, resolve: Callable[[str], Domain | None]) -> Non
 
 
 def _read_entry_points() -> None:
-    global _entry_points_read
+    global _entry_points_read, _in_entry_point
     if _entry_points_read:
         return
     _entry_points_read = True
     from importlib.metadata import entry_points
 
     for ep in entry_points(group=ENTRY_POINT_GROUP):
+        _in_entry_point = True
         try:
             obj = ep.load()
             if isinstance(obj, Domain):
@@ -147,6 +227,8 @@ def _read_entry_points() -> None:
                 obj()
         except Exception as e:  # a broken plugin must not break the others: its error is named on a miss
             _entry_point_errors.append(f"entry point {ep.name!r} ({ep.value}) failed: {reason(e)}")
+        finally:
+            _in_entry_point = False
 
 
 def get_domain(name: str) -> Domain | None:

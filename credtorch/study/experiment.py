@@ -132,11 +132,16 @@ def horizon_record(horizon, train, log: Sequence[dict]) -> dict:
             "longest": max(shown) if shown else None}
 
 
-def _worker(spec: RunSpec) -> dict:
-    """One run in a worker (a pool process, a Ray task, or this process): the function every backend calls.
-    After each iteration it reports the iteration's number (:func:`credtorch.study.sweep.report_progress`)."""
+def _worker(job: "tuple[RunSpec, tuple]") -> dict:
+    """One run in a worker (a pool process, a Ray task, or this process): the function every backend calls,
+    with the run and the domains this process registered that the run needs
+    (:func:`credtorch.envs.registry.worker_registrations`, registered in the worker first). After each
+    iteration it reports the iteration's number (:func:`credtorch.study.sweep.report_progress`)."""
+    from credtorch.envs.registry import apply_registrations
     from credtorch.study.sweep import report_progress
 
+    spec, registrations = job
+    apply_registrations(registrations)
     torch.set_num_threads(1)
     result, _ = execute_run(spec, on_iteration=lambda rec, belief: report_progress(int(rec["iteration"])))
     return result
@@ -359,10 +364,25 @@ def run_experiments(specs: Sequence[ExperimentSpec], workers: int | None = None,
         show()
 
     order = sorted(todo, key=lambda n: (_SCHEDULE.get(plans[flat[n][0]][1][flat[n][1]].method, len(_SCHEDULE)), n))
-    runner.run(_worker, [(n, plans[flat[n][0]][1][flat[n][1]]) for n in order], finished,
+    registrations = _registrations(specs)
+    runner.run(_worker, [(n, (plans[flat[n][0]][1][flat[n][1]], registrations)) for n in order], finished,
                on_progress=advance if progress else None)
     return [_assemble(spec, users, res, skipped[k], stale[k])
             for k, (spec, (users, _), res) in enumerate(zip(specs, plans, results))]
+
+
+def _registrations(specs: Sequence[ExperimentSpec]) -> tuple:
+    """The registered domains the specs' maps belong to, as the workers receive them
+    (:func:`credtorch.envs.registry.worker_registrations`)."""
+    from credtorch.envs import registry
+
+    names = []
+    for spec in specs:
+        for key in (spec.domain, spec.train_map, *spec.test_maps):
+            found = registry.find_map(key) if key not in registry.RESERVED else None
+            if found is not None:
+                names.append(found[0].name)
+    return registry.worker_registrations(names)
 
 
 def _assemble(spec: ExperimentSpec, users: torch.Tensor, results: list, skipped: int, stale: int) -> dict:
