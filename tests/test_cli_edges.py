@@ -692,8 +692,11 @@ def test_maps_list_roles_are_the_default_maps(capsys):
     roles = {}
     for line in out.splitlines():
         name, domain, rest = line.split(None, 2)
-        role = next(r for r in ("extra test map", "training map", "test map") if rest.startswith(r + " "))
-        roles[name] = (domain, role)
+        role = next(r for r in ("extra test map", "training map", "test map") if rest.startswith(r))
+        if name in BUNDLED:
+            roles[name] = (domain, role)
+        else:  # a registered domain's map (mo:...), listed after the bundled ones
+            assert ":" in name or domain not in ("gridworld", "street"), line
     assert set(roles) == set(BUNDLED)
     for domain in ("gridworld", "street"):
         assert roles[DEFAULT_TRAIN_MAP[domain]] == (domain, "training map")

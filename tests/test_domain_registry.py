@@ -123,6 +123,29 @@ def test_bad_names_are_one_line(ridge):
         registry.unregister_domain("broken")
 
 
+def test_maps_list_shows_registered_domains(ridge, capsys):
+    """cred maps list: the bundled maps, then the mo: environments that compile (without importing
+    MO-Gymnasium) and the registered domains' maps with their roles."""
+    import subprocess
+    import sys
+
+    from credtorch.apps.cli import main
+
+    assert main(["maps", "list"]) == 0
+    rows = [line.split(None, 2) for line in capsys.readouterr().out.splitlines()]
+    rows = {(name, domain): rest for name, domain, rest in rows}
+    assert rows[("ridge", "ridge")].startswith("training map")
+    assert rows[("ridge_flat", "ridge")].startswith("test map")
+    assert rows[("ridge_plain", "ridge_plain")].startswith("training map")
+    assert rows[("mo:four-room-v0", "mo:four-room-v0")].startswith("training map")
+    assert rows[("mo:deep-sea-treasure-concave-v0", "mo:deep-sea-treasure-v0")].startswith("test map")
+    assert "arid_highlands" in {name for name, _ in rows}
+    code = ("import sys; from credtorch.apps.cli import main; main(['maps', 'list']); "
+            "print('gymnasium' in sys.modules, 'mo_gymnasium' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.splitlines()[-1] == "False False"
+
+
 def _register_from_entry_point():
     registry.register_domain("ridge_ep", lambda: Ridge(name="ridge_ep"), replace=True)
 

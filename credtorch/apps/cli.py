@@ -231,10 +231,12 @@ def map_role(m) -> str:
 
 def cmd_maps_list(args) -> int:
     from credtorch.envs.maps import BUNDLED
+    from credtorch.envs.registry import map_rows
 
-    width = max(len(r) for r in MAP_ROLES)
-    for m in BUNDLED.values():
-        print(f"{m.name:16} {m.domain:10} {map_role(m):{width}}  {m.description}")
+    rows = [(m.name, m.domain, map_role(m), m.description) for m in BUNDLED.values()] + map_rows()
+    widths = [max(len(r[i]) for r in rows) for i in range(3)]
+    for name, domain, role, description in rows:
+        print(f"{name:{widths[0]}} {domain:{widths[1]}} {role:{widths[2]}}  {description}".rstrip())
     return 0
 
 
@@ -801,11 +803,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     m = sub.add_parser("maps", help="bundled maps")
     msub = m.add_subparsers(dest="maps_command", required=True, parser_class=_Parser)
-    ml = msub.add_parser("list", help="list the bundled maps",
-                         description="The bundled maps: name, domain, role and source. Roles: training map (the "
-                                     "domain's default training map), test map (a default test map of cred run "
-                                     "and cred experiment), extra test map (bundled, not a default: name it with "
-                                     "--test-map).")
+    ml = msub.add_parser("list", help="list the bundled maps and the registered domains' maps",
+                         description="The bundled maps, then the maps of the registered domains (the mo: "
+                                     "environments that compile, domains registered by entry points): name, "
+                                     "domain, role and source. Roles: training map (the domain's default "
+                                     "training map), test map (a default test map of cred run and cred "
+                                     "experiment), extra test map (not a default: name it with --test-map). A "
+                                     "map that serves several domains is listed once per domain.")
     ml.set_defaults(func=cmd_maps_list)
     ms = msub.add_parser("show", help="draw a map, with the optimal route when weights are given")
     ms.add_argument("map", help=map_help)

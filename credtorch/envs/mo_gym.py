@@ -296,6 +296,20 @@ class MOGymEnvironment:
         return mdp.with_endpoints()  # a fresh copy: callers may cache things in its meta
 
 
+def listing() -> list[tuple[str, tuple[str, ...], str]]:
+    """The ``mo:`` domains that compile (:data:`ADAPTERS`), as ``(domain, test maps, description)``, without
+    importing MO-Gymnasium (:func:`credtorch.envs.registry.map_rows`)."""
+    import importlib.util
+
+    missing = "" if importlib.util.find_spec("mo_gymnasium") else " (needs the mo-gymnasium package)"
+    return [(PREFIX + env_id, TEST_MAPS.get(env_id, (PREFIX + env_id,)), _description(env_id) + missing)
+            for env_id in ADAPTERS]
+
+
+def _description(env_id: str) -> str:
+    return f"MO-Gymnasium {env_id}: features {', '.join(ADAPTERS[env_id].feature_names)}"
+
+
 def domain_for(name: str):
     """The registry's resolver of ``mo:<env id>`` (:func:`credtorch.envs.registry.register_family`): the
     domain of a tabular MO-Gymnasium environment, planned ``native``, users in the positive orthant, test
@@ -306,4 +320,4 @@ def domain_for(name: str):
     _make(env_id).close()  # exists and has an adapter, else one line
     return Domain(name, lambda: MOGymEnvironment(env_id), test_maps=TEST_MAPS.get(env_id, (name,)), model="native",
                   positive_weights=ADAPTERS[env_id].positive_weights,
-                  description=f"MO-Gymnasium {env_id}: features {', '.join(ADAPTERS[env_id].feature_names)}")
+                  description=_description(env_id))

@@ -101,6 +101,9 @@ _ORIGINS: dict[str, tuple[str | None, bool]] = {}
 _in_entry_point = False
 #: prefix -> resolver (``name -> Domain or None``) or ``"module:function"`` imported on first use
 _FAMILIES: dict[str, Callable[[str], Domain | None] | str] = {"mo:": "credtorch.envs.mo_gym:domain_for"}
+#: prefix -> ``() -> [(domain, test maps, description), ...]`` (or ``"module:function"``): the domains a
+#: family can make that ``cred maps list`` shows (without making them)
+_LISTINGS: dict[str, Callable[[], list] | str] = {"mo:": "credtorch.envs.mo_gym:listing"}
 _entry_points_read = False
 _entry_point_errors: list[str] = []
 
@@ -203,11 +206,45 @@ def apply_registrations(registrations: Sequence[tuple]) -> None:
                             "(credtorch.domains), or run with --workers 1")
 
 
-def register_family(prefix: str, resolve: Callable[[str], Domain | None]) -> None:
+def register_family(prefix: str, resolve: Callable[[str], Domain | None],
+                    listing: Callable[[], list] | None = None) -> None:
     """Domains made on demand for every name starting with ``prefix``: ``resolve(name)`` returns the
     :class:`Domain` (registered for the name on first use) or ``None`` / a :class:`CredError` for a name it
-    does not know."""
+    does not know. ``listing()``, optional, names the domains it knows without making them, as
+    ``[(domain, test maps, description), ...]`` (``cred maps list``: :func:`map_rows`)."""
     _FAMILIES[prefix] = resolve
+    if listing is not None:
+        _LISTINGS[prefix] = listing
+    else:
+        _LISTINGS.pop(prefix, None)
+
+
+def map_rows() -> list[tuple[str, str, str, str]]:
+    """The maps of the registered domains, ``(map, domain, role, description)`` per row, roles as ``cred maps
+    list`` names them: ``training map`` (the domain's own), ``test map`` (a default test map), ``extra test
+    map`` (one of its other maps). First the families' known domains (their listings; nothing is made or
+    loaded), then the domains registered by :func:`register_domain` or an entry point (read now); a map
+    that serves several domains has a row in each."""
+    rows: list[tuple[str, str, str, str]] = []
+
+    def add(domain: str, maps: Sequence[str], tests: Sequence[str], description: str) -> None:
+        rows.append((domain, domain, "training map", description))
+        for m in dict.fromkeys([*tests, *maps]):
+            if m != domain:
+                rows.append((m, domain, "test map" if m in tests else "extra test map", ""))
+
+    for prefix, listing in list(_LISTINGS.items()):
+        if isinstance(listing, str):
+            module, fn = listing.split(":")
+            listing = getattr(importlib.import_module(module), fn)
+            _LISTINGS[prefix] = listing
+        for name, tests, description in listing():
+            add(name, (), tests, description)
+    _read_entry_points()
+    for d in list(_DOMAINS.values()):
+        if not any(d.name.startswith(p) for p in _FAMILIES):
+            add(d.name, list(d.maps), d.default_test_maps, d.description)
+    return rows
 
 
 def _read_entry_points() -> None:
