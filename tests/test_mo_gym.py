@@ -125,7 +125,7 @@ def test_the_cli_refuses_in_one_line(capsys):
     assert main(["experiment", "--domain", "mo:mo-mountaincar-v0", "--out", "unused"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "cannot be compiled" in err
-    assert main(["experiment", "--domain", "mo:deep-sea-treasure-v0", "--methods", "cred", "--out", "unused"]) == 2
+    assert main(["experiment", "--domain", "mo:fruit-tree-v0", "--methods", "cred", "--out", "unused"]) == 2
     assert "offers no design space" in capsys.readouterr().err
 
 
@@ -263,3 +263,41 @@ def test_four_room_without_the_collected_shapes_fails_the_check(monkeypatch):
     assert mdp.num_states < 200
     with pytest.raises(AssertionError):
         _check_four_room(mdp, FOUR_ROOM_WEIGHTS)
+
+
+# -- deep-sea-treasure's design space: the treasures' values ----------------------------------------------
+def test_the_treasure_design_space_scales_the_treasures_only(compiled):
+    from credtorch.envs.mo_design import SCALE_RANGE, treasure_space
+    from credtorch.envs.registry import default_methods, design_space
+
+    space = design_space("mo:deep-sea-treasure-v0")
+    assert space is treasure_space("deep-sea-treasure-v0") and space.name == "dst_treasure_scale"
+    assert space.dim == 10 and space.bounds.tolist() == [[SCALE_RANGE[0]] * 10, [SCALE_RANGE[1]] * 10]
+    assert default_methods("mo:deep-sea-treasure-v0") == ("rr", "mbp", "mbp-ed", "cr", "cred")
+    base = compiled["deep-sea-treasure-v0"]
+    theta = torch.tensor([[1.0] * 10, [0.5 + 0.1 * k for k in range(10)]], dtype=torch.float64)
+    same, designed = space.environments(theta)
+    assert torch.equal(same.features, base.features) and torch.equal(same.next_state, base.next_state)
+    assert torch.equal(designed.next_state, base.next_state) and designed.horizon == 100
+    assert torch.equal(designed.features[..., 1], base.features[..., 1])  # time: the environment's own
+    found = base.features[..., 0] > 0  # the moves onto a treasure
+    k = [int(np.abs(space.values - v).argmin()) for v in base.features[..., 0][found].tolist()]  # which treasure
+    expected = torch.tensor([float(np.float32(space.values[i] * float(theta[1, i]))) for i in k],
+                            dtype=torch.float64)  # the environment's float32 reward of the scaled value
+    torch.testing.assert_close(designed.features[..., 0][found], expected, atol=0, rtol=0)
+    assert bool((designed.features[..., 0][~found] == 0).all())
+    assert designed.name.startswith("mo:deep-sea-treasure-v0 treasures ")
+    assert designed.meta["domain"] == "mo:deep-sea-treasure-v0"
+
+
+def test_mbp_ed_runs_on_deep_sea_treasure(tmp_path, capsys):
+    import json
+
+    from credtorch.apps.cli import main
+
+    out = tmp_path / "run"
+    assert main(["run", "--map", "mo:deep-sea-treasure-v0", "--method", "mbp-ed", "--true-weights", "0.6,0.3",
+                 "--iterations", "2", "--out", str(out), "--quiet"]) == 0, capsys.readouterr().err
+    run = json.loads((out / "run.json").read_text())
+    assert run["design"]["space"] == "dst_treasure_scale" and len(run["log"]) == 3
+    assert all(r["env"]["name"].startswith("mo:deep-sea-treasure-v0 treasures ") for r in run["log"][1:])

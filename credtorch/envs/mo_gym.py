@@ -51,9 +51,10 @@ the front speaks for weights in the positive orthant; the domains are registered
 four-room excepted, above) while the belief's prior stays the unit ball (the sign of each weight is
 learned too).
 
-Environment design: MBP+ED and CRED are not offered (no design space): deep-sea-treasure's constructor
-takes one of three fixed maps (``dst_map``), fruit-tree one of three depths; neither is a continuous box of
-parameters yet. Those maps serve as test maps instead (:data:`TEST_MAPS`).
+Environment design: deep-sea-treasure's three maps offer a design space (:data:`DESIGN_SPACES`,
+:mod:`credtorch.envs.mo_design`: each treasure's value scaled by a factor in ``[0.5, 1.5]``), so MBP+ED and
+CRED run there; fruit-tree (one of three fixed depths) and four-room offer none and run RR, MBP and CR.
+deep-sea-treasure's other maps serve as its test maps (:data:`TEST_MAPS`).
 """
 
 from __future__ import annotations
@@ -120,6 +121,9 @@ ADAPTERS: dict[str, Adapter] = {
     "deep-sea-treasure-v0": _DST, "deep-sea-treasure-concave-v0": _DST, "deep-sea-treasure-mirrored-v0": _DST,
     "fruit-tree-v0": _FRUIT, "four-room-v0": _FOUR_ROOM,
 }
+#: Environments with a design space (:mod:`credtorch.envs.mo_design`), and its name.
+DESIGN_SPACES: dict[str, str] = {e: "dst_treasure_scale" for e in
+                                 ("deep-sea-treasure-v0", "deep-sea-treasure-concave-v0", "deep-sea-treasure-mirrored-v0")}
 #: Tabular environments that are stochastic, and why: the compilation needs a deterministic MDP.
 STOCHASTIC: dict[str, str] = {
     "resource-gathering-v0": "an enemy attacks with probability 0.1 on its cells",
@@ -155,15 +159,19 @@ def _make(env_id: str):
         raise CredError(f"mo:{env_id}: the environment could not be made ({reason(e)})") from None
 
 
-def compile_env(env_id: str) -> TabularMDP:
+def compile_env(env_id: str, configure: Callable[[Any], None] | None = None, name: str = "") -> TabularMDP:
     """The exact tabular compilation of MO-Gymnasium's ``env_id`` (module docstring), planned under the
     ``native`` model. States: those reachable from ``reset(seed=0)``, in breadth-first order, then the sink
     (the goal, ``S - 1``). ``features[s, a]`` ``[S, A, D]`` is the step's vector reward (float32 in the
     environment, stored as float64). ``meta``: ``domain`` (``mo:<env id>``), ``env_id``, ``time_limit`` (the
-    horizon ``T``) and ``time_limit_source`` (``"max_episode_steps"`` or ``"longest route"``)."""
+    horizon ``T``) and ``time_limit_source`` (``"max_episode_steps"`` or ``"longest route"``).
+    ``configure(env.unwrapped)``, called before the reset, changes the environment (a designed one:
+    :mod:`credtorch.envs.mo_design`); ``name``: the map's name (default ``mo:<env id>``)."""
     adapter = ADAPTERS.get(env_id)
     env = _make(env_id)
     u = env.unwrapped
+    if configure is not None:
+        configure(u)
     if not hasattr(env.action_space, "n"):
         raise CredError(f"mo:{env_id} cannot be compiled to a tabular MDP: its actions are not discrete")
     A = int(env.action_space.n)
@@ -212,7 +220,7 @@ def compile_env(env_id: str) -> TabularMDP:
     if not limit:
         limit, source = _longest_route(next_state, valid, sink), "longest route"
     return TabularMDP(
-        name=PREFIX + env_id, next_state=next_state, features=features, valid=valid, start=0, goal=sink,
+        name=name or PREFIX + env_id, next_state=next_state, features=features, valid=valid, start=0, goal=sink,
         feature_names=adapter.feature_names, state_labels=[*order, SINK_LABEL],
         action_labels=adapter.action_labels,
         meta={"domain": PREFIX + env_id, "env_id": env_id, "time_limit": int(limit), "time_limit_source": source},
@@ -318,6 +326,13 @@ def domain_for(name: str):
 
     env_id = name[len(PREFIX):]
     _make(env_id).close()  # exists and has an adapter, else one line
+    design = None
+    if env_id in DESIGN_SPACES:
+        def design(template):
+            from credtorch.envs.mo_design import treasure_space
+
+            return treasure_space(env_id)
     return Domain(name, lambda: MOGymEnvironment(env_id), test_maps=TEST_MAPS.get(env_id, (name,)), model="native",
+                  design_space=design,
                   positive_weights=ADAPTERS[env_id].positive_weights,
                   description=_description(env_id))
