@@ -175,3 +175,54 @@ def test_equally_spaced_simplex_weights():
     assert (W >= 0).all() and len(np.unique(W, axis=0)) == len(W)
     for corner in np.eye(3):
         assert (np.abs(W - corner).sum(1) < 1e-12).any()
+
+
+# -- the continuous MO-Gymnasium domain and its shipped meta-policy ----------------------------------------
+pytest.importorskip("mo_gymnasium")
+
+MINECART = "mo:minecart-deterministic-v0"
+
+
+def test_cred_run_asks_counterfactual_routes_of_the_meta_policy_on_minecart(tmp_path, capsys):
+    import json
+
+    from credtorch.apps.cli import main
+
+    out = tmp_path / "run"
+    code = main(["run", "--map", MINECART, "--method", "cr", "--iterations", "2", "--true-weights", "0.6,0.3,0.1",
+                 "--seed", "0", "--out", str(out), "--quiet"])
+    assert code == 0, capsys.readouterr().err
+    run = json.loads((out / "run.json").read_text())
+    assert set(run["networks"]) == {"mo_policy"} and run["horizon"]["moves"] == {MINECART: 1000}
+    for rec in run["log"][1:]:
+        q = rec["query"]
+        assert q["a"]["features"] != q["b"]["features"]
+        assert len(q["a"]["states"]) - 1 <= 1000
+        m = rec["metrics"][MINECART]
+        assert np.isfinite(m["reward_difference_pct"]) and np.isnan(m["policy_accuracy"])
+
+
+@pytest.mark.parametrize("argv,match", [
+    (["--method", "cred"], "is run, not compiled"),
+    (["--method", "cr", "--model", "discounted"], "native"),
+])
+def test_what_does_not_apply_on_minecart_is_one_line(tmp_path, capsys, argv, match):
+    from credtorch.apps.cli import main
+
+    code = main(["run", "--map", MINECART, "--iterations", "1", "--true-weights", "0.6,0.3,0.1",
+                 "--out", str(tmp_path / "x"), *argv])
+    err = capsys.readouterr().err
+    assert code == 2 and match in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "x" / "run.json").exists()
+
+
+@pytest.mark.slow
+def test_the_shipped_meta_policy_s_recorded_front_quality_is_what_it_does():
+    """The exact check of the shipped checkpoint: its config.json's front quality, recomputed."""
+    from credtorch.envs.gym_rollout import front_quality
+    from credtorch.envs.mo_rollout import shipped_meta_policy
+
+    net, doc = shipped_meta_policy("minecart-deterministic-v0")
+    q = front_quality("minecart-deterministic-v0", net)
+    assert q["share_within_1pct"] == doc["quality"]["share_within_1pct"]
+    assert q["mean_regret_pct"] == pytest.approx(doc["quality"]["mean_regret_pct"], abs=1e-9)

@@ -305,13 +305,18 @@ class MOGymEnvironment:
 
 
 def listing() -> list[tuple[str, tuple[str, ...], str]]:
-    """The ``mo:`` domains that compile (:data:`ADAPTERS`), as ``(domain, test maps, description)``, without
+    """The ``mo:`` domains that compile (:data:`ADAPTERS`) and those that are run
+    (:data:`credtorch.envs.mo_rollout.ROLLOUT_ENVS`), as ``(domain, test maps, description)``, without
     importing MO-Gymnasium (:func:`credtorch.envs.registry.map_rows`)."""
     import importlib.util
 
     missing = "" if importlib.util.find_spec("mo_gymnasium") else " (needs the mo-gymnasium package)"
-    return [(PREFIX + env_id, TEST_MAPS.get(env_id, (PREFIX + env_id,)), _description(env_id) + missing)
+    from credtorch.envs.mo_rollout import ROLLOUT_ENVS
+
+    rows = [(PREFIX + env_id, TEST_MAPS.get(env_id, (PREFIX + env_id,)), _description(env_id) + missing)
             for env_id in ADAPTERS]
+    return rows + [(PREFIX + env_id, (PREFIX + env_id,), f"MO-Gymnasium {env_id} (continuous state, run through its "
+                    f"meta-policy): features {', '.join(names)}{missing}") for env_id, names in ROLLOUT_ENVS.items()]
 
 
 def _description(env_id: str) -> str:

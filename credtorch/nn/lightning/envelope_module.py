@@ -1,14 +1,15 @@
 """Envelope Q-learning of the weight-conditioned Q-network (:mod:`credtorch.nn.mo_q_network`).
 
 Yang, Sun and Narasimhan, "A Generalized Algorithm for Multi-Objective Reinforcement Learning and Policy
-Adaptation" (NeurIPS 2019), Algorithm 1, as morl-baselines' ``Envelope`` implements it (uniform replay
-here, no prioritised replay). Each training step
+Adaptation" (NeurIPS 2019), Algorithm 1, as morl-baselines' ``Envelope`` implements it, with its settings for minecart. Each training step
 
 1. moves each of ``num_envs`` copies of the environment one step, epsilon-greedily under its episode's
    weight ``w_e`` (drawn uniformly on the simplex, :func:`simplex_weights`, at each reset; epsilon decays
    linearly from 1 to ``final_epsilon`` over ``exploration_fraction`` of the steps), storing ``(s, a, r, s',
    terminated)`` (``r`` the vector reward ``[D]``; a time-limit truncation is not terminal);
-2. draws a minibatch of ``batch_size`` transitions and ``num_sample_w`` weights ``W`` from the simplex and
+2. draws a minibatch of ``batch_size`` transitions (prioritised replay, Schaul et al. 2016, as morl-baselines'
+   Envelope: ``P(i) ~ p_i^alpha`` with ``p_i`` the last scalarised TD error ``|w . (Q - y)|``, averaged over
+   the sampled weights, a new transition taking the highest priority so far; no importance weights) and ``num_sample_w`` weights ``W`` from the simplex and
    pairs every transition with every weight ``w in W``; the envelope target is
 
        y(s, a, w) = r + gamma (1 - terminated) Q_target(s', a*, w*),
@@ -16,7 +17,8 @@ here, no prioritised replay). Each training step
 
    (the online network picks, the target network evaluates: double Q-learning), a vector ``[D]``;
 3. minimises ``(1 - lambda) |Q(s, a, w) - y|^2 / D + lambda (w . Q(s, a, w) - w . y)^2`` (the vector loss
-   and the scalarised auxiliary loss; the homotopy ``lambda`` rises linearly from 0 to ``final_homotopy``)
+   and the scalarised auxiliary loss; the homotopy ``lambda`` rises linearly from 0 to ``final_homotopy`` over
+   ``homotopy_fraction`` of the steps)
    by Adam with the gradient norm clipped to ``max_grad_norm``; the target network copies the online one
    every ``target_update`` steps.
 
@@ -59,8 +61,12 @@ class EnvelopeConfig:
     final_epsilon: float = 0.05
     exploration_fraction: float = 0.5
     final_homotopy: float = 1.0
-    target_update: int = 200
-    max_grad_norm: float = 1.0
+    homotopy_fraction: float = 0.1
+    target_update: int = 1000
+    max_grad_norm: float = 0.1
+    per: bool = True
+    per_alpha: float = 0.6
+    per_eps: float = 1e-6
     seed: int = 0
     fixed_weight: tuple[float, ...] | None = None
 
@@ -93,6 +99,8 @@ class EnvelopeQLearning(L.LightningModule):
         self.act_buf = np.zeros(n, np.int64)
         self.rew_buf = np.zeros((n, d), np.float32)
         self.term_buf = np.zeros(n, np.float32)
+        self.priority = np.zeros(n, np.float64)  # p_i^alpha of prioritised replay
+        self.max_priority = 1.0
         self.size = self.pos = 0
         self.obs = np.stack([self._reset(e) for e in self.envs]).astype(np.float32)
         self.w = self._episode_weights(config.num_envs)
@@ -119,7 +127,8 @@ class EnvelopeQLearning(L.LightningModule):
         return 1.0 + frac * (c.final_epsilon - 1.0)
 
     def homotopy(self) -> float:
-        return self.config.final_homotopy * min(1.0, self.global_step / max(1, self.config.steps))
+        c = self.config
+        return c.final_homotopy * min(1.0, self.global_step / max(1.0, c.homotopy_fraction * c.steps))
 
     def _collect(self) -> None:
         c = self.config
@@ -131,6 +140,7 @@ class EnvelopeQLearning(L.LightningModule):
             i = self.pos
             self.obs_buf[i], self.next_buf[i], self.act_buf[i] = self.obs[e], nxt, actions[e]
             self.rew_buf[i], self.term_buf[i] = r, float(terminated)
+            self.priority[i] = self.max_priority  # a new transition: the highest priority so far
             self.pos = (self.pos + 1) % c.buffer_size
             self.size = min(self.size + 1, c.buffer_size)
             self._ret[e] += r
@@ -141,9 +151,10 @@ class EnvelopeQLearning(L.LightningModule):
                 self.w[e] = self._episode_weights(1)[0]
             self.obs[e] = nxt
 
-    def envelope_loss(self, obs, actions, rewards, next_obs, terminated, weights) -> torch.Tensor:
+    def envelope_loss(self, obs, actions, rewards, next_obs, terminated, weights, return_td: bool = False):
         """The loss of step 3 for transitions ``obs [n, obs_dim]``, ``actions [n]``, ``rewards [n, D]``,
-        ``next_obs``, ``terminated [n]`` paired with each of ``weights`` ``[m, D]`` (``n m`` terms)."""
+        ``next_obs``, ``terminated [n]`` paired with each of ``weights`` ``[m, D]`` (``n m`` terms, weight-major); with
+        ``return_td``, also the scalarised TD errors ``w . (Q - y)`` ``[m n]``."""
         n, m = obs.shape[0], weights.shape[0]
         w = weights.repeat_interleave(n, 0)  # [m n, D]: weight-major
         o, a, r = obs.repeat(m, 1), actions.repeat(m), rewards.repeat(m, 1)
@@ -164,23 +175,32 @@ class EnvelopeQLearning(L.LightningModule):
         lam = self.homotopy()
         vector = F.mse_loss(q, y)
         scalar = F.mse_loss((q * w).sum(1), (y * w).sum(1))
-        return (1.0 - lam) * vector + lam * scalar
+        loss = (1.0 - lam) * vector + lam * scalar
+        return (loss, ((q - y) * w).sum(1)) if return_td else loss
 
     def training_step(self, batch, batch_idx):
         c = self.config
         self._collect()
         if self.size < max(c.learning_starts, c.batch_size):
             return None
-        idx = self.rng.integers(0, self.size, c.batch_size)
+        if c.per:
+            p = self.priority[:self.size]
+            idx = self.rng.choice(self.size, c.batch_size, p=p / p.sum())
+        else:
+            idx = self.rng.integers(0, self.size, c.batch_size)
         t = lambda x: torch.from_numpy(x[idx])  # noqa: E731
         weights = torch.from_numpy(self._episode_weights(1 if c.fixed_weight is not None else c.num_sample_w))
-        loss = self.envelope_loss(t(self.obs_buf), t(self.act_buf), t(self.rew_buf), t(self.next_buf),
-                                  t(self.term_buf), weights)
+        loss, td = self.envelope_loss(t(self.obs_buf), t(self.act_buf), t(self.rew_buf), t(self.next_buf),
+                                      t(self.term_buf), weights, return_td=True)
         opt = self.optimizers()
         opt.zero_grad()
         self.manual_backward(loss)
         torch.nn.utils.clip_grad_norm_(self.net.parameters(), c.max_grad_norm)
         opt.step()
+        if c.per:  # the scalarised TD error, averaged over the sampled weights
+            new = (td.detach().abs().view(-1, len(idx)).mean(0).double().numpy() + c.per_eps) ** c.per_alpha
+            self.priority[idx] = new
+            self.max_priority = max(self.max_priority, float(new.max()))
         self.updates += 1
         if self.updates % c.target_update == 0:
             self.target.load_state_dict(self.net.state_dict())
