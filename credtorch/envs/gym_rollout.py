@@ -353,7 +353,8 @@ def front_quality(env_id: str, net, weights: int = 100, tolerance: float = 0.01)
     weights (:func:`equally_spaced_simplex`), the undiscounted scalarised return ``w . Phi`` of its episode
     against the front's best ``max_v w . v`` (``pareto_front(gamma=1)``, MO-Gymnasium's own); ``share_within_1pct``:
     the share with ``w . Phi >= best - tolerance |best|``; ``mean_regret_pct``: the mean of ``100 (best - w . Phi)
-    / |best|``; also the per-weight rows and the seconds the episodes took."""
+    / (best - worst)``, ``worst = min_v w . v`` over the front (the front's own range for that weight: ``|best|``
+    can be near 0); also the per-weight rows and the seconds the episodes took."""
     import time
 
     from credtorch.envs.mo_rollout import rollout_environment
@@ -365,8 +366,9 @@ def front_quality(env_id: str, net, weights: int = 100, tolerance: float = 0.01)
     seconds = time.perf_counter() - t0
     phi = np.stack([env.features_of(ep).numpy() for ep in eps])
     got = (phi * W).sum(1)
-    best = (W @ env.reference_front.T).max(1)
-    regret = 100.0 * (best - got) / np.maximum(np.abs(best), 1e-9)
+    values = W @ env.reference_front.T  # [n, K]
+    best, worst = values.max(1), values.min(1)
+    regret = 100.0 * (best - got) / np.maximum(best - worst, 1e-9)
     ok = got >= best - tolerance * np.abs(best)
     return {"env_id": env_id, "weights": int(len(W)), "tolerance": tolerance,
             "share_within_1pct": float(ok.mean()), "mean_regret_pct": float(regret.mean()),

@@ -13,8 +13,8 @@ those trainings with one forward pass per move. Two measurements, side by side:
 - :func:`bench_rows` (``cred bench --meta-policy-rl``): the same two times measured live and short: the
   meta-policy's 20 episodes, and per-weight training's seconds per 1,000 steps.
 
-Regret of a return ``R`` for weight ``w``: ``100 (best - R) / |best|`` with ``best = max_v w . v`` over the
-front (``pareto_front(gamma=1)``).
+Regret of a return ``R`` for weight ``w``: ``100 (best - R) / (best - worst)`` with ``best = max_v w . v`` and
+``worst = min_v w . v`` over the front (``pareto_front(gamma=1)``).
 """
 
 from __future__ import annotations
@@ -27,8 +27,10 @@ import torch
 
 
 def _regret(w: np.ndarray, R: float, front: np.ndarray) -> tuple[float, float]:
-    best = float((front @ w).max())
-    return best, 100.0 * (best - R) / max(abs(best), 1e-9)
+    """``(best, 100 (best - R) / (best - worst))`` over the front (as :func:`~credtorch.envs.gym_rollout.
+    front_quality`)."""
+    v = front @ w
+    return float(v.max()), 100.0 * (float(v.max()) - R) / max(float(v.max() - v.min()), 1e-9)
 
 
 def serve_seconds(env, n: int = 20, seed: int = 0, reps: int = 1) -> float:
