@@ -54,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     net_cfg = MOQConfig(int(probe.observation_space.shape[0]), int(probe.action_space.n),
                         int(probe.unwrapped.reward_space.shape[0]), d["width"], d["hidden"], a.env)
     cfg = EnvelopeConfig(steps=steps, seed=a.seed)
-    module = EnvelopeQLearning(lambda: make(a.env), net_cfg, cfg)
+    module = EnvelopeQLearning(lambda: make(a.env), net_cfg, cfg, verbose=True)
     warnings.filterwarnings("ignore", ".*does not have many workers.*")
     trainer = L.Trainer(max_steps=steps, accelerator="cpu", logger=False, enable_checkpointing=False,
                         enable_progress_bar=False, enable_model_summary=False, deterministic=True)

@@ -327,7 +327,8 @@ class DomainChoices:
 class DomainEnvironment:
     """A registered domain's map: the loaded environment, whose compiled MDP's ``meta["domain"]`` is set
     to the domain's name (so that the experiment finds the domain from the map) and checked to be a
-    :class:`~credtorch.envs.mdp.TabularMDP`. Other attributes are the environment's."""
+    :class:`~credtorch.envs.mdp.TabularMDP` (or a rollout environment, :mod:`credtorch.envs.gym_rollout`, which
+    is its own map). Other attributes are the environment's."""
 
     def __init__(self, env: Any, domain: str) -> None:
         self.env, self.domain = env, domain
@@ -337,6 +338,9 @@ class DomainEnvironment:
         from credtorch.envs.mdp import TabularMDP
 
         mdp = self.env.to_mdp()
+        if getattr(mdp, "is_rollout", False):  # an environment that is run: its own map (envs.gym_rollout)
+            mdp.meta["domain"] = self.domain
+            return mdp
         if not isinstance(mdp, TabularMDP):
             raise CredError(f"domain {self.domain!r}: to_mdp() returned {type(mdp).__name__}, not a TabularMDP")
         mdp.meta["domain"] = self.domain

@@ -82,8 +82,9 @@ class EnvelopeQLearning(L.LightningModule):
     training step is one environment step of every copy and one update (module docstring)."""
 
     def __init__(self, make_env: Callable[[], object], net_config: MOQConfig,
-                 config: EnvelopeConfig = EnvelopeConfig()) -> None:
+                 config: EnvelopeConfig = EnvelopeConfig(), verbose: bool = False) -> None:
         super().__init__()
+        self.verbose = verbose
         self.automatic_optimization = False
         self.config = config
         gen = torch.Generator().manual_seed(config.seed)
@@ -205,6 +206,11 @@ class EnvelopeQLearning(L.LightningModule):
         if self.updates % c.target_update == 0:
             self.target.load_state_dict(self.net.state_dict())
         self.last_loss = float(loss.detach())
+        if self.verbose and self.updates % 10_000 == 0:
+            recent = np.mean(self.episode_returns[-50:], axis=0) if self.episode_returns else []
+            print(f"step {self.global_step}: {len(self.episode_returns)} episodes, loss {self.last_loss:.4g}, "
+                  f"epsilon {self.epsilon():.2f}, mean return of the last 50 {np.round(recent, 3).tolist()}",
+                  flush=True)
         return None
 
     def train_dataloader(self):
