@@ -164,6 +164,9 @@ def test_any_gymnasium_environment_with_a_feature_function_runs_rr(tmp_path):
         assert q is not None and len(q.a.actions) <= 60
         with pytest.raises(CredError, match="no policy"):
             make_generator("mbp", "mountain-car-features", env)
+        from credtorch.envs.registry import default_methods
+
+        assert default_methods("mountain-car-features") == ("rr",)
     finally:
         unregister_domain("mountain-car-features")
 
@@ -226,3 +229,22 @@ def test_the_shipped_meta_policy_s_recorded_front_quality_is_what_it_does():
     q = front_quality("minecart-deterministic-v0", net)
     assert q["share_within_1pct"] == doc["quality"]["share_within_1pct"]
     assert q["mean_regret_pct"] == pytest.approx(doc["quality"]["mean_regret_pct"], abs=1e-9)
+
+
+@pytest.mark.slow
+def test_cred_bench_meta_policy_rl_prints_both_times(capsys):
+    import json
+
+    from credtorch.apps.cli import main
+
+    assert main(["bench", "--meta-policy-rl", "--quick", "--json"]) == 0
+    row = json.loads(capsys.readouterr().out)["meta_policy_rl"]
+    assert row["meta_policy_serve_20_weights_s"] > 0 and row["per_weight_rl_seconds_per_1000_steps"] > 0
+
+
+def test_maps_list_names_the_rollout_domain(capsys):
+    from credtorch.apps.cli import main
+
+    assert main(["maps", "list"]) == 0
+    line = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith(MINECART)]
+    assert line and "continuous state" in line[0]

@@ -421,4 +421,4 @@ def register_gym_domain(name: str, make: Callable[[], Any], feature_names: Seque
 
     return register_domain(name, load, model="native", positive_weights=positive_weights,
                            description=description or f"Gymnasium environment with features {', '.join(names)}",
-                           replace=replace)
+                           replace=replace, methods=("rr", "mbp", "cr") if policy is not None else ("rr",))

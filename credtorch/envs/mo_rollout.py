@@ -94,6 +94,6 @@ def domain_for(env_id: str):
 
     name = PREFIX + env_id
     return Domain(name, lambda: rollout_environment(env_id), test_maps=(name,), model="native",
-                  positive_weights=True,
+                  positive_weights=True, methods=("rr", "mbp", "cr"),
                   description=f"MO-Gymnasium {env_id} (continuous state, run through its meta-policy): features "
                               f"{', '.join(ROLLOUT_ENVS[env_id])}")

@@ -69,7 +69,9 @@ class Domain:
     map); ``design_space``: ``template environment -> DesignSpace`` or ``None``; ``model``: the planning
     model of its maps (:data:`credtorch.envs.mdp.MODELS`; ``native`` for an environment's own reward, which
     no other model may replace); ``positive_weights``: ground-truth users in the positive orthant
-    (:func:`ground_truth_users`)."""
+    (:func:`ground_truth_users`); ``methods``: the methods its maps run, where not all apply (a rollout
+    domain, :mod:`credtorch.envs.gym_rollout`: ``rr``, and ``mbp`` / ``cr`` with a policy), ``()``: all that
+    its design space allows."""
 
     name: str
     load: Callable[[], Any]
@@ -79,6 +81,7 @@ class Domain:
     model: str = "route-cost"
     positive_weights: bool = False
     description: str = ""
+    methods: tuple[str, ...] = ()
 
     @property
     def train_map(self) -> str:
@@ -111,7 +114,7 @@ _entry_point_errors: list[str] = []
 def register_domain(name: str, load: Callable[[], Any], *, maps: Mapping[str, Callable[[], Any]] | None = None,
                     test_maps: Sequence[str] = (), design_space: Callable[[Any], Any] | None = None,
                     model: str = "route-cost", positive_weights: bool = False, description: str = "",
-                    replace: bool = False) -> Domain:
+                    replace: bool = False, methods: Sequence[str] = ()) -> Domain:
     """Register a domain (module docstring; :class:`Domain` for the arguments) and return it. A name taken
     by a built-in domain, a bundled map or (unless ``replace``) another registered domain is a
     :class:`CredError`."""
@@ -128,7 +131,7 @@ def register_domain(name: str, load: Callable[[], Any], *, maps: Mapping[str, Ca
         raise CredError(f"domain {name!r}: load must be a function returning its training map")
     planning_model(model)  # an unknown model fails now
     domain = Domain(name, load, dict(maps or {}), tuple(test_maps), design_space, model, bool(positive_weights),
-                    description)
+                    description, tuple(methods))
     _DOMAINS[name] = domain
     if _in_entry_point:
         _ORIGINS.pop(name, None)  # a worker process reads the entry points itself
@@ -440,7 +443,13 @@ def check_design_space(domain: str, name: str) -> str:
 
 
 def check_methods(domain: str, methods: Sequence[str]) -> tuple[str, ...]:
-    """``methods``, or a :class:`CredError` where one designs environments in a domain without a space."""
+    """``methods``, or a :class:`CredError` where one designs environments in a domain without a space, or is
+    not among the methods a domain registered with ``methods`` runs."""
+    d = get_domain(domain) if domain not in RESERVED else None
+    if d is not None and d.methods:
+        bad = [m for m in methods if m not in d.methods]
+        if bad:
+            raise CredError(f"domain {domain!r} runs {', '.join(d.methods)}, not {', '.join(bad)}")
     if domain not in RESERVED and not has_design_space(domain):
         bad = [m for m in methods if m in DESIGNING]
         if bad:
@@ -453,6 +462,9 @@ def default_methods(domain: str) -> tuple[str, ...]:
     registered domain without a design space."""
     from credtorch.queries.methods import METHODS
 
+    d = get_domain(domain) if domain not in RESERVED else None
+    if d is not None and d.methods:
+        return tuple(d.methods)
     if domain in RESERVED or has_design_space(domain):
         return METHODS
     return tuple(m for m in METHODS if m not in DESIGNING)
