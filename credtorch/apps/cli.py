@@ -500,8 +500,16 @@ def cmd_experiment(args) -> int:
     box = _box_iterations(args.box_iterations, iterations)
     from credtorch.queries.acquisition import check_acquisition
 
-    acquisition = check_acquisition(args.acquisition)
+    from credtorch.belief.evidence import check_query_form
+
+    query_type, k = check_query_form(args.query_type, args.k)
+    acquisition = check_acquisition(args.acquisition, query_type)
     batch, batch_method = check_batch(args.batch, args.candidates), check_batch_method(args.batch_method)
+    if query_type != "pair" and batch != 1:
+        raise CredError(f"--batch asks pairs; a {query_type} is asked one a round (leave --batch out)")
+    if args.candidates and k > args.candidates:
+        raise CredError(f"--k {k} is more than the {args.candidates} candidate trajectories per query "
+                        "(--candidates)")
     out = _out_dir(args.out)
     domains = ("gridworld", "street") if args.domain == "both" else (args.domain,)
     specs, folders = [], []
@@ -512,7 +520,8 @@ def cmd_experiment(args) -> int:
                                         model=args.model, planner=args.planner, equal_band=args.equal_band,
                                         design_space=args.design_space, horizon=horizon,
                                         candidates=args.candidates, diversity=args.diversity,
-                                        acquisition=acquisition, batch=batch, batch_method=batch_method))
+                                        acquisition=acquisition, batch=batch, batch_method=batch_method,
+                                        query_type=query_type, k=k))
             folders.append(dest / f"seed{seed}" if args.seeds is not None else dest)
     for f in folders:
         f.mkdir(parents=True, exist_ok=True)
@@ -896,6 +905,7 @@ def build_parser() -> argparse.ArgumentParser:
     diversity_argument(x)
     acquisition_argument(x)
     batch_arguments(x)
+    query_type_arguments(x)
     x.add_argument("--quick", action="store_true", help="3 users, 10 iterations: a few minutes")
     x.add_argument("--out", required=True, help="results folder; each finished run is kept in "
                                                 "OUT[/DOMAIN][/seed<S>]/runs/, and the same command again "

@@ -174,10 +174,21 @@ class ExperimentSpec:
     acquisition: str = "mutual_information"  # every method's pair choice (RunSpec)
     batch: int = 1  # questions per round of every run (RunSpec)
     batch_method: str = "greedy"  # how a round's questions are chosen (RunSpec)
+    query_type: str = "pair"  # what every query asks (RunSpec)
+    k: int = 2  # the trajectories every query shows (RunSpec)
 
     def resolved(self) -> "ExperimentSpec":
+        from credtorch.belief.evidence import check_query_form
         from credtorch.envs import registry  # a registered domain's model and methods (credtorch.envs.registry)
+        from credtorch.errors import CredError
         from credtorch.queries.acquisition import check_acquisition
+
+        query_type, k = check_query_form(self.query_type, self.k)
+        if query_type != "pair" and self.batch != 1:
+            raise CredError(f"--batch asks pairs; a {query_type} is asked one a round (leave --batch out)")
+        if self.candidates and k > self.candidates:
+            raise CredError(f"--k {k} is more than the {self.candidates} candidate trajectories per query "
+                            "(--candidates)")
 
         return ExperimentSpec(self.domain, self.users, self.iterations,
                               registry.check_methods(self.domain, self.methods), self.seed,
@@ -186,8 +197,8 @@ class ExperimentSpec:
                               registry.planning_model_for(self.domain, self.model), self.planner, self.equal_band,
                               check_design_space(self.domain, self.design_space),
                               parse_horizon(self.horizon).rule, int(self.candidates), self.diversity,
-                              check_acquisition(self.acquisition), check_batch(self.batch),
-                              check_batch_method(self.batch_method))
+                              check_acquisition(self.acquisition, query_type), check_batch(self.batch),
+                              check_batch_method(self.batch_method), query_type, k)
 
 
 #: The most questions per round: a round's joint information (:func:`credtorch.queries.batch.
@@ -232,7 +243,7 @@ def plan_runs(spec: ExperimentSpec) -> tuple[torch.Tensor, list[RunSpec]]:
                     tuple(spec.test_maps), u, spec.metric_samples, spec.model, spec.planner, spec.equal_band,
                     spec.design_space if m in DESIGNING else "", spec.horizon, spec.candidates,
                     spec.diversity if m in ("cr", "cred", "cr-walks", "cred-walks") else "cosine",
-                    spec.acquisition, spec.batch, spec.batch_method)
+                    spec.acquisition, spec.batch, spec.batch_method, spec.query_type, spec.k)
             for u in range(spec.users) for m in spec.methods]
     return users, runs
 
@@ -452,6 +463,7 @@ def merge_results(parts: Sequence[dict]) -> dict:
             if p["config"].get("seed") != first["config"].get("seed"):
                 raise CredError("cannot merge results of different seeds")
             _same_design_space(p, first, "merge")
+            _same_query_form(p, first, "merge")
             for r in p["runs"]:
                 k = (r["method"], int(r["user"]))
                 if k in runs and runs[k] != r:
@@ -477,6 +489,17 @@ def _same_design_space(a: dict, b: dict, verb: str) -> None:
     da, db = (resolved_design_space(r["domain"], r["config"].get("design_space", "")) for r in (a, b))
     if da != db:
         raise CredError(f"cannot {verb} results with different design spaces: {da} and {db}")
+
+
+def _same_query_form(a: dict, b: dict, verb: str) -> None:
+    """A one-line CredError when two results asked different queries (``config["query_type"]`` and ``k``;
+    results stored before these settings asked pairs)."""
+    from credtorch.errors import CredError
+
+    fa, fb = ((r["config"].get("query_type", "pair"), int(r["config"].get("k", 2))) for r in (a, b))
+    if fa != fb:
+        raise CredError(f"cannot {verb} results of different query types: {fa[0]} of {fa[1]} and "
+                        f"{fb[0]} of {fb[1]}")
 
 
 def combine_results(parts: Sequence[dict]) -> dict:
@@ -507,6 +530,7 @@ def combine_results(parts: Sequence[dict]) -> dict:
             if merged[s][key] != first[key]:
                 raise CredError(f"cannot pool results with different {key}: {merged[s][key]!r} and {first[key]!r}")
         _same_design_space(merged[s], first, "pool")
+        _same_query_form(merged[s], first, "pool")
     n = 1 + max(int(r["user"]) for m in merged.values() for r in m["runs"])
     runs = []
     for i, s in enumerate(seeds):

@@ -54,8 +54,8 @@ from credtorch.study.report.data import (ALPHA, DOMAIN_NAMES, METHOD_COLOURS, ME
                                          metric_values)
 from credtorch.study.report.figures import (BAND_TEXT, ITERATION_LABEL, LN2, METRIC_AXIS_LABELS, METRIC_RANGES,
                                             REWARD_LINTHRESH, default_boxplot_iterations, entropy_figure,
-                                            entropy_info_gain_figure, figures_section, info_gain_figure,
-                                            learning_curve_figure, metric_boxplots, zoom_limits)
+                                            entropy_info_gain_figure, figures_section, info_gain_ceiling,
+                                            info_gain_figure, learning_curve_figure, metric_boxplots, zoom_limits)
 from credtorch.study.report.paper import PAPER_TABLE
 from credtorch.study.report.tables import budget_cell, compare_metric, horizon_note, results_table, table_metrics
 from credtorch.study.report.verdicts import (hypotheses_report, info_gain_summary, paired_test, planning_model_of,
@@ -68,5 +68,5 @@ __all__ = [
     "metric_values", "metric_curve", "log_values", "log_curve", "compare_metric", "entropy_figure",
     "info_gain_figure", "entropy_info_gain_figure", "learning_curve_figure", "default_boxplot_iterations",
     "metric_boxplots", "results_table", "convergence_iteration", "info_gain_summary", "hypotheses_report",
-    "paired_test", "figures_section", "zoom_limits", "METRIC_RANGES", "LN2",
+    "paired_test", "figures_section", "zoom_limits", "METRIC_RANGES", "LN2", "info_gain_ceiling",
 ]

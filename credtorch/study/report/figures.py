@@ -66,23 +66,38 @@ def _legend_below(fig: Figure, ms: Sequence[str]) -> None:
     fig.legend(handles=handles, loc="lower center", ncol=max(1, len(handles)), frameon=True)
 
 
-def _info_gain_ceiling(ax) -> plt.Line2D:
-    """The ln 2 ceiling of the information gain of a binary answer, as a dashed line; y from 0 to it."""
-    line = ax.axhline(LN2, color="black", ls="--", lw=1, label=f"ln 2 = {LN2:.3f} nats\n(the most one answer "
-                                                                "can give)")
-    ax.set_ylim(0.0, LN2 * 1.08)
+def info_gain_ceiling(results: dict) -> tuple[float, str]:
+    """``(nats, text)``: the most information one answer can give, ``ln`` of the number of answers of the
+    results' query form (``config["query_type"]``, ``config["k"]``; results stored before these settings
+    asked pairs): a pair ``ln 2``, a choice among K ``ln K``, a ranking of K ``ln K!``."""
+    config = results.get("config", {})
+    query_type, k = config.get("query_type", "pair"), int(config.get("k", 2))
+    if query_type == "choice":
+        return math.log(k), f"ln {k}"
+    if query_type == "ranking":
+        return math.lgamma(k + 1), f"ln {k}!"
+    return LN2, "ln 2"
+
+
+def _info_gain_ceiling(ax, results: dict) -> plt.Line2D:
+    """The ceiling of the information gain of one answer (:func:`info_gain_ceiling`), as a dashed line; y
+    from 0 to it."""
+    top, text = info_gain_ceiling(results)
+    line = ax.axhline(top, color="black", ls="--", lw=1, label=f"{text} = {top:.3f} nats\n(the most one answer "
+                                                               "can give)")
+    ax.set_ylim(0.0, top * 1.08)
     return line
 
 
 def _curve_figure(results: dict, key: str, ylabel: str, title: str) -> Figure:
     """One Fig. 3 panel: per method, the mean over users of log ``key`` per iteration as a line and
-    ± one std (``ddof=0``) over users as a shaded band (clipped to ``[0, ln 2]`` for information gain,
-    whose ceiling is drawn)."""
+    ± one std (``ddof=0``) over users as a shaded band (clipped to ``[0, ceiling]`` for information gain,
+    whose ceiling, :func:`info_gain_ceiling`, is drawn)."""
     fig, ax = plt.subplots(figsize=(7.6, 4.4))
-    clip = (0.0, LN2) if key == "info_gain" else (-math.inf, math.inf)
+    clip = (0.0, info_gain_ceiling(results)[0]) if key == "info_gain" else (-math.inf, math.inf)
     _band_panel(ax, results, lambda m: log_curve(results, m, key), ylabel, clip)
     if key == "info_gain":
-        _info_gain_ceiling(ax)
+        _info_gain_ceiling(ax, results)
     ax.set_title(f"{domain_name(results)}: {title}\nline: mean over users; {BAND_TEXT}", fontsize=10)
     _panel_legend(ax)
     fig.tight_layout()
@@ -99,8 +114,9 @@ def entropy_figure(results: dict) -> Figure:
 
 def info_gain_figure(results: dict) -> Figure:
     """Information gain (nats) of the query chosen at each iteration (1, 2, ...; none at 0): per method,
-    mean over users as a line and ± one std over users as a band clipped to ``[0, ln 2]``, with the ``ln 2``
-    ceiling of a binary answer drawn (paper Fig. 3, right)."""
+    mean over users as a line and ± one std over users as a band clipped to ``[0, ceiling]``, with the
+    ceiling of one answer drawn (:func:`info_gain_ceiling`: ``ln 2`` for the paper's pairs; paper Fig. 3,
+    right)."""
     return _curve_figure(results, "info_gain", "Information gain (nats)", "information gain of the chosen query")
 
 
@@ -109,8 +125,9 @@ def entropy_info_gain_figure(results: dict) -> Figure:
     :func:`entropy_figure` and :func:`info_gain_figure`."""
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4.4))
     _band_panel(a, results, lambda m: log_curve(results, m, "entropy"), "Belief entropy (nats)")
-    _band_panel(b, results, lambda m: log_curve(results, m, "info_gain"), "Information gain (nats)", (0.0, LN2))
-    ceiling = _info_gain_ceiling(b)
+    _band_panel(b, results, lambda m: log_curve(results, m, "info_gain"), "Information gain (nats)",
+                (0.0, info_gain_ceiling(results)[0]))
+    ceiling = _info_gain_ceiling(b, results)
     b.legend(handles=[ceiling], fontsize=8, loc="upper right")
     a.set_title("Belief entropy")
     b.set_title("Information gain of the chosen query")
@@ -299,13 +316,14 @@ def figures_section(results: dict) -> list[str]:
     shaded bands, boxes, units and scales (the same words as the figures' captions)."""
     fi = final_iteration(results)
     its = default_boxplot_iterations(fi) if fi is not None else []
+    top, ceiling = info_gain_ceiling(results)
     return ["## Figures", "",
             "- `entropy.png`: belief entropy in nats (the differential entropy of a kernel density estimate of the "
             "belief samples, so it can be negative) per iteration; iteration 0 is the prior. Line: mean over "
             "users; **shaded band: ± 1 standard deviation over users** (ddof 0).",
             f"- `info_gain.png`: information gain in nats of the query chosen at each iteration (from 1); the "
-            f"dashed line is ln 2 = {LN2:.3f} nats, the most one binary answer can give. Line: mean over users; "
-            "shaded band: ± 1 standard deviation over users, clipped to [0, ln 2].",
+            f"dashed line is {ceiling} = {top:.3f} nats, the most one answer can give. Line: mean over users; "
+            f"shaded band: ± 1 standard deviation over users, clipped to [0, {ceiling}].",
             "- `learning_curves.png`: the three metrics on the test maps per iteration, one panel each. Line: "
             "mean over the (user, test map) values; shaded band: ± 1 standard deviation over them; both clipped "
             "to the metric's range (reward difference <= 0 %, policy accuracy and Jaccard in [0, 1]). The reward "

@@ -342,6 +342,18 @@ def _design_space_note(results: dict) -> str:
     return f" Design space of MBP+ED and CRED: {name} (credtorch/queries/methods.py)." if name else ""
 
 
+def _query_type_note(results: dict) -> str:
+    """`` Every query asked a ranking of K trajectories.`` (or a choice among K) when the experiment asked one
+    (``--query-type``), else ``""`` (pairs, the paper's)."""
+    config = results.get("config") or {}
+    query_type, k = config.get("query_type", "pair"), config.get("k", 2)
+    if query_type == "choice":
+        return f" Every query asked a choice among {k} trajectories (--query-type choice --k {k})."
+    if query_type == "ranking":
+        return f" Every query asked a ranking of {k} trajectories, best first (--query-type ranking --k {k})."
+    return ""
+
+
 def planning_model_of(results: dict) -> str:
     """The planning model the runs used (``"undiscounted"`` for runs whose config names none: they planned undiscounted)."""
     return str((results.get("config") or {}).get("model", "undiscounted"))
@@ -438,7 +450,7 @@ def hypotheses_report(results: dict, h1_iterations: tuple[int, int] = (1, 10), t
              f"Train map: {results.get('train_map', '?')}; test maps: "
              f"{', '.join(results.get('test_maps', [])) or '–'}; final iteration: {fi}; methods: "
              + (", ".join(f"{method_name(m)} ({len(_runs(results, m))} users)" for m in ms) or "none") + "."
-             + _design_space_note(results)
+             + _design_space_note(results) + _query_type_note(results)
              + (" " + note if (note := horizon_note(results)) else ""),
              "",
              f"Statistics: the unit is the simulated user ({len(units)} here); a user's value is their mean over "
