@@ -75,6 +75,9 @@ def cmd_ask(args) -> int:
         state = "resumed" if stored is not None else "new"
         helped = help_line(c.query_type, c.k)
         asks = "" if c.query_type == "pair" else f", asking a {c.query_type} of {c.k} routes"
+        n = len(c.demonstrations)
+        if n:
+            asks += f", started from {n} demonstration{'s' if n > 1 else ''}"
         out.write(f"{state} session {folder}: method {c.method} on {c.train_map}{asks}, {session.num_answers} of "
                   f"{c.rounds} rounds answered\n{helped}\n")
         if session.num_answers:

@@ -350,6 +350,12 @@ def cmd_run(args) -> int:
         tm = _load(t)[1]
         if tm.feature_dim != mdp.feature_dim:
             raise CredError(f"test map {t} has {tm.feature_dim} features, the training map {mdp.feature_dim}")
+    demos = ()
+    if args.demonstrations is not None:  # checked against the map before anything is written
+        from credtorch.core.demonstrations import demonstration_trajectories, read_demonstrations
+
+        demos = read_demonstrations(args.demonstrations)
+        demonstration_trajectories(demos, mdp, parse_horizon(args.horizon).moves(mdp))
     out = _check_out_dir(args.out)
     if (out / "answers.jsonl").exists():  # a person's answers are never overwritten, not even with --force
         raise CredError(f"{out} holds a person's session (answers.jsonl): choose another --out")
@@ -365,7 +371,8 @@ def cmd_run(args) -> int:
                    planner=args.planner, equal_band=args.equal_band,
                    design_space=space if method in DESIGNING else "", horizon=parse_horizon(args.horizon).rule,
                    diversity=args.diversity if method in ("cr", "cred", "cr-walks", "cred-walks") else "cosine",
-                   acquisition=acquisition, batch=batch, batch_method=batch_method, query_type=query_type, k=k)
+                   acquisition=acquisition, batch=batch, batch_method=batch_method, query_type=query_type, k=k,
+                   demonstrations=demos)
     parse_horizon(spec.horizon).moves(mdp)  # a horizon the goal cannot be reached in fails before the run
     state = {"config": asdict_spec(spec), "log": []}
 
@@ -865,6 +872,10 @@ def build_parser() -> argparse.ArgumentParser:
     acquisition_argument(r)
     batch_arguments(r)
     query_type_arguments(r)
+    r.add_argument("--demonstrations", metavar="FILE",
+                   help="routes that start the belief before the first query, each as a demonstration: a JSON "
+                        "list of routes, each its list of states ([row, col] on a grid, node ids on a street "
+                        "map; or an object with \"states\", as cred plan --json prints)")
     r.set_defaults(func=cmd_run)
 
     e = sub.add_parser("evaluate", help="the metrics of a run's final belief on maps")

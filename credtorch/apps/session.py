@@ -61,6 +61,7 @@ import numpy as np
 
 from credtorch.belief.belief import Belief
 from credtorch.belief.likelihood import ABOUT_EQUAL, PREFER_A, PREFER_B, BoltzmannLikelihood
+from credtorch.core.demonstrations import read_demonstrations, routes_json
 from credtorch.core.loop import LoopConfig, PreferenceLoop, RoundSeeds, describe_query
 from credtorch.core.types import Query, route_letter
 from credtorch.errors import CredError
@@ -97,7 +98,9 @@ class SessionConfig:
     before it was a setting has ``S-1``, the rule its routes were made with); ``query_type`` and ``k``: what
     each question asks (:class:`~credtorch.core.types.Query`: a ``"pair"``, ``k = 2``, as every session
     stored before they were settings; a ``"choice"`` of one of ``k`` routes; a ``"ranking"`` of ``k`` routes,
-    best first).
+    best first); ``demonstrations``: routes (each its states' labels, :mod:`credtorch.core.demonstrations`)
+    that start the belief before the first question, each as a demonstration (none in a session stored
+    before they were a setting).
     """
 
     train_map: str
@@ -110,9 +113,16 @@ class SessionConfig:
     horizon: str = DEFAULT_HORIZON
     query_type: str = "pair"
     k: int = 2
+    demonstrations: tuple = ()
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "horizon", parse_horizon(self.horizon).rule)
+        from credtorch.core.demonstrations import canonical_routes
+
+        if not isinstance(self.demonstrations, (list, tuple)) or not all(
+                isinstance(r, (list, tuple)) for r in self.demonstrations):
+            raise CredError(f"the demonstrations are a list of routes, not {self.demonstrations!r:.60}")
+        object.__setattr__(self, "demonstrations", canonical_routes(self.demonstrations))
         from credtorch.belief.evidence import check_query_form
 
         check_query_form(self.query_type, self.k)
@@ -241,6 +251,19 @@ class Session:
                                    RoundSeeds(config.seed), LoopConfig(config.rounds))
         prior = Belief.prior(self.train.feature_dim, self.loop.generator_for(0, "prior"),
                              likelihood=config.likelihood)
+        if config.demonstrations:  # checked against the map (one line) before anything is written
+            from credtorch.core.demonstrations import demonstration_evidence
+
+            items = demonstration_evidence(config.demonstrations, self.train,
+                                           parse_horizon(config.horizon).moves(self.train), config.temperature)
+            prior = prior.observe(items, self.loop.generator_for(0, "demonstrations"))
+        from credtorch.envs.mdp import MDPBatch
+        from credtorch.queries.random_rollouts import RandomRollouts
+
+        if isinstance(self.loop.generator, RandomRollouts):
+            # RR's pool is drawn once, by the first proposal: from round 1's generator, as a live session
+            # draws it, also when a resume's first proposal is a later round's
+            self.loop.generator.candidate_rollouts(prior, MDPBatch.of(self.train), self.loop.generator_for(1, "propose"))
         self._beliefs: list[Belief] = [prior]  # index k: the belief after k answers
         self._records: list[dict] = [self.loop.record(0, prior)]
         self._events = 0
@@ -524,6 +547,7 @@ class Session:
                           "metric_samples": LoopConfig().metric_samples, "model": c.model,
                           "equal_band": c.equal_band, "temperature": c.temperature, "session": FORMAT,
                           "horizon": c.horizon, "query_type": c.query_type, "k": c.k,
+                          "demonstrations": routes_json(c.demonstrations),
                           "feature_names": list(self.feature_names)},
                "log": self._records}
         write_atomic(self.folder / RUN_FILE, json.dumps(run, indent=1))
@@ -733,11 +757,17 @@ def session_config(args) -> SessionConfig:
         if args.map is None or args.method is None:
             raise CredError(f"{folder} holds no session yet: start one with --map and --method")
         query_type = "pair" if args.query_type is None else args.query_type
+        demos = () if args.demonstrations is None else read_demonstrations(args.demonstrations)
         return SessionConfig(args.map, args.method, 0 if args.seed is None else args.seed,
                              DEFAULT_ROUNDS if args.rounds is None else args.rounds,
                              DEFAULT_EQUAL_BAND if args.equal_band is None else args.equal_band,
                              horizon=DEFAULT_HORIZON if args.horizon is None else args.horizon,
-                             query_type=query_type, k=default_k(query_type) if args.k is None else args.k)
+                             query_type=query_type, k=default_k(query_type) if args.k is None else args.k,
+                             demonstrations=demos)
+    if args.demonstrations is not None and read_demonstrations(args.demonstrations) != stored.demonstrations:
+        had = f"{len(stored.demonstrations)} other" if stored.demonstrations else "no"
+        raise CredError(f"the session in {folder} was started with {had} demonstrations, not those of "
+                        f"{args.demonstrations}: leave --demonstrations out to resume it")
     given = {"train_map": None if args.map is None else SessionConfig.map_key(args.map), "method": args.method,
              "seed": args.seed, "equal_band": args.equal_band,
              "horizon": None if args.horizon is None else parse_horizon(args.horizon).rule,
@@ -811,6 +841,10 @@ def add_session_arguments(p) -> None:
     p.add_argument("--k", type=int, metavar="K",
                    help=f"the routes each question of a new session shows: 2 for a pair, 2..{MAX_QUERY_OPTIONS} "
                         "for a choice or a ranking (default 3 for those)")
+    p.add_argument("--demonstrations", metavar="FILE",
+                   help="routes that start a new session's belief before the first question, each as a "
+                        "demonstration: a JSON list of routes, each its list of states ([row, col] on a grid, "
+                        "node ids on a street map; or an object with \"states\", as cred plan --json prints)")
     p.add_argument("--horizon", metavar="RULE",
                    help=f"the most moves of a route shown, for a new session: 2e (default: twice the goal "
                         f"eccentricity), shortest, S-1 or a number of moves")

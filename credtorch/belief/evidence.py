@@ -372,14 +372,50 @@ class DemonstrationLikelihood:
         if m.start == m.goal:
             raise CredError(f"{m.name}: the start is the goal, so a demonstration has no moves")
         u = _utilities(m.features, w, self.temperature)  # [S, A, N]
+        # the same recursion in exp space, rescaled every move, where no route's weight can leave float64's
+        # range (|u| * T <= 300); the log-space recursion for the other weights
+        reach = torch.where(m.valid.unsqueeze(-1), u.abs(), 0.0).amax(dim=(0, 1)) * self.horizon  # [N]
+        fast = reach <= 300.0
+        out = torch.empty(w.shape[0], dtype=w.dtype)
+        if bool(fast.any()):
+            out[fast] = self._log_partition_scaled(u[..., fast])
+        if not bool(fast.all()):
+            out[~fast] = self._log_partition_log_space(u[..., ~fast])
+        return out
+
+    def _log_partition_log_space(self, u: torch.Tensor) -> torch.Tensor:
+        """``log Z`` by the log-space recursion of :meth:`log_partition`: u ``[S, A, N]`` -> ``[N]``."""
+        m = self.mdp
         u = torch.where(m.valid.unsqueeze(-1), u, float("-inf"))
-        S, N = m.num_states, w.shape[0]
+        S, N = m.num_states, u.shape[-1]
         is_goal = torch.zeros(S, 1, dtype=torch.bool)
         is_goal[m.goal] = True
-        v = torch.where(is_goal, 0.0, float("-inf")).to(w.dtype).expand(S, N).clone()  # V_0
+        v = torch.where(is_goal, 0.0, float("-inf")).to(u.dtype).expand(S, N).clone()  # V_0
         for _ in range(self.horizon):
             v = torch.where(is_goal, v, torch.logsumexp(u + v[m.next_state], dim=1))
         return v[m.start]
+
+    def _log_partition_scaled(self, u: torch.Tensor) -> torch.Tensor:
+        """``log Z`` by the recursion in exp space over the map's valid moves (edges), ``z_t = exp(V_t) /
+        c_t``, rescaled by its largest entry every move (``log c_t`` accumulated): u ``[S, A, N]`` -> ``[N]``.
+        Exact where no route's weight leaves float64's range (the caller's ``|u| T <= 300``)."""
+        m = self.mdp
+        src, act = m.valid.nonzero(as_tuple=True)
+        keep = src != m.goal  # the goal's value stays: the route has ended
+        src, act = src[keep], act[keep]
+        dst = m.next_state[src, act]
+        e = u[src, act].exp()  # [E, N]
+        S, N = m.num_states, u.shape[-1]
+        z = torch.zeros(S, N, dtype=u.dtype)
+        z[m.goal] = 1.0
+        log_c = torch.zeros(N, dtype=u.dtype)
+        for _ in range(self.horizon):
+            nz = torch.zeros(S, N, dtype=u.dtype).index_add_(0, src, e * z[dst])
+            nz[m.goal] = z[m.goal]
+            c = nz.amax(dim=0)
+            z = nz / c
+            log_c = log_c + c.log()
+        return z[m.start].log() + log_c
 
     def features_of(self, trajectory) -> torch.Tensor:
         """``Phi(xi)`` ``[D]`` (float64) of a trajectory of the set ``T``; a one-line CredError for one that

@@ -61,13 +61,14 @@ class LoopConfig:
 @dataclass(frozen=True)
 class RoundSeeds:
     """Independent generators per round and stage from one non-negative ``seed``: stage ``"prior"``
-    (iteration 0: the prior's draws), ``"propose"`` and ``"update"`` of round ``t`` each get
+    (iteration 0: the prior's draws), ``"demonstrations"`` (iteration 0: the update by demonstrations that
+    start the belief), ``"propose"`` and ``"update"`` of round ``t`` each get
     ``torch.Generator().manual_seed(SeedSequence([seed, t, stage code]))``. Nothing carries over between
     rounds, so replaying ``k`` logged answers gives the same belief as answering them live."""
 
     seed: int
 
-    STAGES = {"prior": 0, "propose": 1, "update": 2}
+    STAGES = {"prior": 0, "propose": 1, "update": 2, "demonstrations": 3}
 
     def generator(self, iteration: int, stage: str) -> torch.Generator:
         code = self.STAGES[stage]

@@ -63,6 +63,9 @@ class RunSpec:
     # what each query asks (credtorch.belief.evidence.QUERY_TYPES) and of how many trajectories
     query_type: str = "pair"
     k: int = 2
+    # routes (each its states' labels, credtorch.core.demonstrations) that start the belief before the first
+    # query, each as a demonstration
+    demonstrations: tuple = ()
 
 
 #: Spec fields added after runs were stored, with the value every older run had: a stored run without
@@ -70,7 +73,7 @@ class RunSpec:
 #: horizon was a setting rolled out to the planner's bound, ``S - 1`` under ``route-cost``.
 SPEC_DEFAULTS = {"planner": "exact", "equal_band": 0.0, "design_space": "", "horizon": LEGACY_HORIZON,
                  "candidates": 0, "diversity": "cosine", "acquisition": "mutual_information", "batch": 1,
-                 "batch_method": "greedy", "query_type": "pair", "k": 2}
+                 "batch_method": "greedy", "query_type": "pair", "k": 2, "demonstrations": []}
 
 
 def run_seeds(seed: int, user: int) -> tuple[int, int]:
@@ -112,6 +115,11 @@ def execute_run(spec: RunSpec, on_iteration: Callable | None = None,
     if design is not None and design["note"] and notify is not None:
         notify(design["note"])
     belief = Belief.prior(train.feature_dim, rng, likelihood=likelihood)
+    if spec.demonstrations:
+        from credtorch.core.demonstrations import demonstration_evidence
+
+        items = demonstration_evidence(spec.demonstrations, train, horizon.moves(train), likelihood.temperature)
+        belief = belief.observe(items, rng)
     belief, log = active_preference_learning(
         generator, user, belief, train, rng, LoopConfig(spec.iterations, spec.metric_samples, spec.batch,
                                                                  spec.batch_method),
