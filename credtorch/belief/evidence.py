@@ -186,9 +186,21 @@ class RankingModel:
     def log_probs(self, features: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
         """features ``[P, K, D]``, w ``[N, D]`` -> ``[P, N, K!]``: Plackett-Luce of every ranking."""
         k = int(features.shape[1])
-        perms = torch.tensor(self.answers(k))  # [R, K]
+        perms = self.answers(k)  # R rankings of K
         u = _utilities(features, w, self.temperature)  # [P, K, N]
-        return plackett_luce_log_prob(u[:, perms]).transpose(-1, -2)  # [P, R, N] -> [P, N, R]
+        # log P(r) = sum_{i < K-1} u_{r_i} - logsumexp_{j >= i} u_{r_j}: each suffix's logsumexp is that of a
+        # set of options, computed once per set (2^K - 1 of them) rather than once per ranking and place
+        sets = {}
+        for r in perms:
+            for i in range(k - 1):
+                sets.setdefault(frozenset(r[i:]), len(sets))
+        lse = torch.stack([torch.logsumexp(u[:, sorted(m)], dim=1) for m in sets], dim=1)  # [P, M, N]
+        first = torch.tensor([list(r[:-1]) for r in perms])  # [R, K-1]
+        tails = torch.tensor([[sets[frozenset(r[i:])] for i in range(k - 1)] for r in perms])  # [R, K-1]
+        out = u[:, first[:, 0]] - lse[:, tails[:, 0]]  # [P, R, N]
+        for i in range(1, k - 1):
+            out = out + (u[:, first[:, i]] - lse[:, tails[:, i]])
+        return out.transpose(-1, -2)  # [P, R, N] -> [P, N, R]
 
     def evidence(self, features: torch.Tensor, answer) -> "RankingEvidence":
         return RankingEvidence(features, tuple(answer), self.temperature)
