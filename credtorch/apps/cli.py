@@ -352,6 +352,12 @@ def cmd_run(args) -> int:
         tm = _load(t)[1]
         if tm.feature_dim != mdp.feature_dim:
             raise CredError(f"test map {t} has {tm.feature_dim} features, the training map {mdp.feature_dim}")
+    demos = ()
+    if args.demonstrations is not None:  # checked against the map before anything is written
+        from credtorch.core.demonstrations import demonstration_trajectories, read_demonstrations
+
+        demos = read_demonstrations(args.demonstrations)
+        demonstration_trajectories(demos, mdp, parse_horizon(args.horizon).moves(mdp))
     out = _check_out_dir(args.out)
     if (out / "answers.jsonl").exists():  # a person's answers are never overwritten, not even with --force
         raise CredError(f"{out} holds a person's session (answers.jsonl): choose another --out")
@@ -367,7 +373,8 @@ def cmd_run(args) -> int:
                    planner=args.planner, equal_band=args.equal_band,
                    design_space=space if method in DESIGNING else "", horizon=parse_horizon(args.horizon).rule,
                    diversity=args.diversity if method in ("cr", "cred", "cr-walks", "cred-walks") else "cosine",
-                   acquisition=acquisition, batch=batch, batch_method=batch_method, query_type=query_type, k=k)
+                   acquisition=acquisition, batch=batch, batch_method=batch_method, query_type=query_type, k=k,
+                   demonstrations=demos)
     parse_horizon(spec.horizon).moves(mdp)  # a horizon the goal cannot be reached in fails before the run
     state = {"config": asdict_spec(spec), "log": []}
 
@@ -502,8 +509,16 @@ def cmd_experiment(args) -> int:
     box = _box_iterations(args.box_iterations, iterations)
     from credtorch.queries.acquisition import check_acquisition
 
-    acquisition = check_acquisition(args.acquisition)
+    from credtorch.belief.evidence import check_query_form
+
+    query_type, k = check_query_form(args.query_type, args.k)
+    acquisition = check_acquisition(args.acquisition, query_type)
     batch, batch_method = check_batch(args.batch, args.candidates), check_batch_method(args.batch_method)
+    if query_type != "pair" and batch != 1:
+        raise CredError(f"--batch asks pairs; a {query_type} is asked one a round (leave --batch out)")
+    if args.candidates and k > args.candidates:
+        raise CredError(f"--k {k} is more than the {args.candidates} candidate trajectories per query "
+                        "(--candidates)")
     out = _out_dir(args.out)
     domains = ("gridworld", "street") if args.domain == "both" else (args.domain,)
     specs, folders = [], []
@@ -514,7 +529,8 @@ def cmd_experiment(args) -> int:
                                         model=args.model, planner=args.planner, equal_band=args.equal_band,
                                         design_space=args.design_space, horizon=horizon,
                                         candidates=args.candidates, diversity=args.diversity,
-                                        acquisition=acquisition, batch=batch, batch_method=batch_method))
+                                        acquisition=acquisition, batch=batch, batch_method=batch_method,
+                                        query_type=query_type, k=k))
             folders.append(dest / f"seed{seed}" if args.seeds is not None else dest)
     for f in folders:
         f.mkdir(parents=True, exist_ok=True)
@@ -860,6 +876,10 @@ def build_parser() -> argparse.ArgumentParser:
     acquisition_argument(r)
     batch_arguments(r)
     query_type_arguments(r)
+    r.add_argument("--demonstrations", metavar="FILE",
+                   help="routes that start the belief before the first query, each as a demonstration: a JSON "
+                        "list of routes, each its list of states ([row, col] on a grid, node ids on a street "
+                        "map; or an object with \"states\", as cred plan --json prints)")
     r.set_defaults(func=cmd_run)
 
     e = sub.add_parser("evaluate", help="the metrics of a run's final belief on maps")
@@ -900,6 +920,7 @@ def build_parser() -> argparse.ArgumentParser:
     diversity_argument(x)
     acquisition_argument(x)
     batch_arguments(x)
+    query_type_arguments(x)
     x.add_argument("--quick", action="store_true", help="3 users, 10 iterations: a few minutes")
     x.add_argument("--out", required=True, help="results folder; each finished run is kept in "
                                                 "OUT[/DOMAIN][/seed<S>]/runs/, and the same command again "
