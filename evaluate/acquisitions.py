@@ -305,6 +305,14 @@ def findings(res: dict) -> list[str]:
     """Sentences of what holds (Holm p < 0.05) and what does not, with numbers."""
     out = []
     acqs = [a for a in res["settings"]["acquisitions"] if a != REFERENCE]
+    rt = res["runs"]["tests"]
+    best = {s: max(rt[s]["means"], key=lambda a: rt[s]["means"][a]["mean"]) for s in RUN_SCORES}
+    better = [(a, s) for s in RUN_SCORES for a in acqs
+              if rt[s]["vs_reference"][a]["significant"] and rt[s]["vs_reference"][a]["diff"] > 0]
+    out.append("- Full runs, highest mean: " + "; ".join(f"{LABELS[s]} {a}" for s, a in best.items()) + ". "
+               + ("No acquisition is Holm-significantly better than mutual information on any of them."
+                  if not better else "Holm-significantly better than mutual information: "
+                  + ", ".join(f"{a} on {LABELS[s]}" for a, s in better) + "."))
     for part, tests, scores in [("full runs", res["runs"]["tests"], RUN_SCORES)] + [
             (f"same beliefs after {k} RR answers", v["tests"], BELIEF_SCORES) for k, v in res["same_beliefs"].items()]:
         sig = [(a, s, tests[s]["vs_reference"][a]) for s in scores for a in acqs if tests[s]["vs_reference"][a]["significant"]]
@@ -316,8 +324,10 @@ def findings(res: dict) -> list[str]:
                           f"({t['diff']:+.3g} [{t['ci'][0]:+.3g}, {t['ci'][1]:+.3g}], Holm p {_fmt_p(t['p_holm'])})"
                           for a, s, t in sig)
         rest = len(scores) * len(acqs) - len(sig)
+        clear = [LABELS[s] for s in scores if not any(t[1] == s for t in sig)]
         out.append(f"- {part[0].upper() + part[1:]}: Holm-significant against mutual information: {words}. "
-                   f"The other {rest} comparisons are not significant.")
+                   f"The other {rest} comparisons are not significant"
+                   + (f" (none on {', '.join(clear)})." if clear else "."))
     return out
 
 
@@ -336,8 +346,12 @@ def markdown(res: dict) -> str:
              f"## Full runs: the final iteration ({st['answers']} answers)", ""]
     lines += _tables(res["runs"]["tests"], RUN_SCORES, acqs)
     fr = res["runs"]["tests"]["policy_accuracy"]["friedman"]
+    gains = {a: np.nanmean(np.asarray(res["runs"]["curves"]["info_gain"][a], dtype=float)[:, 1:]) for a in acqs}
     lines += ["", f"Friedman across the {len(acqs)} acquisitions (final policy accuracy): "
-              f"p {_fmt_p(fr['p'])}.", "", "![policy accuracy per iteration](learning_curves.png)", ""]
+              f"p {_fmt_p(fr['p'])}. Mean information gain per answer (the chosen pair's mutual information, "
+              f"nats, over users and iterations 1..{st['answers']}): "
+              + ", ".join(f"{a} {g:.3f}" for a, g in gains.items()) + ".", "",
+              "![policy accuracy per iteration](learning_curves.png)", ""]
     lines += ["## At the same beliefs", "",
               "At the beliefs after k answered random (RR) queries of each user (as `cred compare-queries`), "
               "each acquisition picks a pair among the same CR candidates. Scores of the chosen pair: its mutual "
@@ -346,7 +360,14 @@ def markdown(res: dict) -> str:
               "of the belief's mean to the true weights after the simulated answer (expectation over the "
               "true user's answer probabilities, posterior mean by reweighting the belief's samples).", ""]
     for k, v in res["same_beliefs"].items():
-        lines += [f"### After {k} answers", ""] + _tables(v["tests"], BELIEF_SCORES, acqs) + [""]
+        d = v["per_user"]["distinct_candidates"]
+        none = sum(p is None for p in v["per_user"]["psi"][REFERENCE])
+        lines += [f"### After {k} answers", "",
+                  f"Distinct routes among the {b.get('trajectories')} candidates: mean {np.mean(d):.1f} "
+                  f"(min {min(d)}, max {max(d)}) over users"
+                  + (f"; for {none} user(s) all candidates are one route, no pair can be asked, and every "
+                     "acquisition scores 0 there (a tie)." if none else "."), ""]
+        lines += _tables(v["tests"], BELIEF_SCORES, acqs) + [""]
     lines += ["## What holds", ""] + findings(res) + [""]
     return "\n".join(lines)
 
@@ -384,11 +405,16 @@ def main(argv=None) -> None:
     p.add_argument("--answers", type=int, default=15)
     p.add_argument("--seed", type=int, default=SEED)
     p.add_argument("--out", type=Path, default=ROOT / "results" / "acquisitions")
+    p.add_argument("--report-only", action="store_true",
+                   help="rewrite acquisitions.md and the figure from the stored acquisitions.json")
     a = p.parse_args(argv)
     torch.set_num_threads(1)
-    res = study(a.users, a.answers, seed=a.seed, progress=lambda s: print(s, file=sys.stderr, flush=True))
-    a.out.mkdir(parents=True, exist_ok=True)
-    (a.out / "acquisitions.json").write_text(json.dumps(res, indent=1) + "\n")
+    if a.report_only:
+        res = json.loads((a.out / "acquisitions.json").read_text())
+    else:
+        res = study(a.users, a.answers, seed=a.seed, progress=lambda s: print(s, file=sys.stderr, flush=True))
+        a.out.mkdir(parents=True, exist_ok=True)
+        (a.out / "acquisitions.json").write_text(json.dumps(res, indent=1) + "\n")
     (a.out / "acquisitions.md").write_text(markdown(res))
     figure(res, a.out / "learning_curves.png")
     print(markdown(res))
