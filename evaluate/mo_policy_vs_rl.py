@@ -25,8 +25,18 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=20_000, help="training steps of each per-weight policy")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--policies", type=Path, help="where the per-weight policies are kept and read back "
+                   "(default: OUT/per_weight_policies, not committed)")
+    p.add_argument("--train-only", action="store_true", help="train the per-weight policies, compare nothing")
     a = p.parse_args(argv)
-    result = per_weight_comparison(a.env, a.weights, a.steps, a.seed)
+    policies = a.policies or a.out / "per_weight_policies"
+    if a.train_only:
+        from credtorch.study.mo_policy_bench import per_weight_policies
+
+        for w, _, seconds in per_weight_policies(a.env, a.weights, a.steps, a.seed, policies):
+            print(f"w = {w.round(3).tolist()}: {seconds:.0f} s")
+        return 0
+    result = per_weight_comparison(a.env, a.weights, a.steps, a.seed, folder=policies)
     a.out.mkdir(parents=True, exist_ok=True)
     write_atomic(a.out / "per_weight.json", json.dumps(result, indent=1) + "\n")
     write_atomic(a.out / "per_weight.md", comparison_table(result))

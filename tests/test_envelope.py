@@ -27,11 +27,12 @@ class Chain(gym.Env):
 
 
 def module(**kw):
-    return EnvelopeQLearning(Chain, MOQConfig(2, 3, 2, 8, 2), EnvelopeConfig(steps=10, num_envs=2, buffer_size=64, **kw))
+    kw = {"num_envs": 2, **kw}
+    return EnvelopeQLearning(Chain, MOQConfig(2, 3, 2, 8, 2), EnvelopeConfig(steps=10, buffer_size=64, **kw))
 
 
-def brute_force_target(m, r, o2, done, w, W):
-    """y = r + gamma (1 - done) Q_target(s', a*, w*), (a*, w*) = argmax over a', w' in W of w . Q(s', a', w')."""
+def brute_force_target(m, r, o2, disc, w, W):
+    """y = r + disc Q_target(s', a*, w*), (a*, w*) = argmax over a', w' in W of w . Q(s', a', w')."""
     best, arg = -float("inf"), None
     for j in range(W.shape[0]):
         q = m.net(o2[None], W[j][None])[0]  # [A, D]
@@ -40,7 +41,7 @@ def brute_force_target(m, r, o2, done, w, W):
             if v > best:
                 best, arg = v, (j, a)
     j, a = arg
-    return r + m.config.gamma * (1 - done) * m.target(o2[None], W[j][None])[0, a]
+    return r + disc * m.target(o2[None], W[j][None])[0, a]
 
 
 def test_the_envelope_target_and_loss_against_brute_force():
@@ -53,6 +54,7 @@ def test_the_envelope_target_and_loss_against_brute_force():
     obs, o2 = torch.randn(n, 2), torch.randn(n, 2)
     actions = torch.tensor([0, 1, 2, 1, 0])
     rewards, done = torch.rand(n, 2), torch.tensor([0.0, 1.0, 0.0, 0.0, 1.0])
+    done = m.config.gamma * (1 - done)  # the discounts of one-step transitions
     W = torch.from_numpy(simplex_weights(np.random.default_rng(1), 3, 2))
     for lam in (0.0, 0.3, 1.0):
         m.homotopy = lambda lam=lam: lam
@@ -69,15 +71,35 @@ def test_the_envelope_target_and_loss_against_brute_force():
         assert float(loss) == pytest.approx(expected, rel=1e-5)
 
 
-def test_collecting_fills_the_buffer_with_the_environment_s_transitions():
-    m = module(learning_starts=1000)
+def test_collecting_stores_one_step_transitions_of_the_environment():
+    m = module(learning_starts=1000, n_step=1)
     for _ in range(4):
         m._collect()
     assert m.size == 8
     a = m.act_buf[:8]
     np.testing.assert_array_equal(m.rew_buf[:8], np.stack([a == 0, a == 2], 1).astype(np.float32))
-    np.testing.assert_array_equal(m.term_buf[:8], (a == 1).astype(np.float32))
+    np.testing.assert_allclose(m.disc_buf[:8], np.where(a == 1, 0.0, m.config.gamma), rtol=1e-6)
     np.testing.assert_allclose(m.next_buf[:8], np.repeat((a / 3)[:, None], 2, 1), rtol=1e-6)
+
+
+def test_n_step_returns_are_the_discounted_sums():
+    """A scripted copy: actions 0, 2, 0, 1 (terminal) give n=3 transitions with exact returns and discounts."""
+    m = module(learning_starts=1000, n_step=3, num_envs=1)
+    script = iter([0, 2, 0, 1])
+    m.net.act = lambda obs, w: torch.tensor([next(script)])
+    m.epsilon = lambda: 0.0
+    for _ in range(4):
+        m._collect()
+    g = m.config.gamma
+    r = {0: np.array([1.0, 0.0]), 2: np.array([0.0, 1.0]), 1: np.array([0.0, 0.0])}
+    seq = [0, 2, 0, 1]
+    assert m.size == 4  # starts 0 and 1 after 3 moves; 2 and 3 at the end (termination)
+    expect = [(seq[0], r[0] + g * r[2] + g * g * r[0], g ** 3), (seq[1], r[2] + g * r[0] + g * g * r[1], 0.0),
+              (seq[2], r[0] + g * r[1], 0.0), (seq[3], r[1], 0.0)]
+    for i, (a, R, d) in enumerate(expect):
+        assert m.act_buf[i] == a
+        np.testing.assert_allclose(m.rew_buf[i], R, rtol=1e-6)
+        assert m.disc_buf[i] == pytest.approx(d, rel=1e-6)
 
 
 def test_the_same_seed_trains_the_same_network():

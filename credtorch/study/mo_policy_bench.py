@@ -67,20 +67,52 @@ def train_for_weight(env_id: str, w: np.ndarray, steps: int, seed: int = 0, widt
     return module.net.eval(), time.perf_counter() - t0
 
 
-def per_weight_comparison(env_id: str = "minecart-deterministic-v0", weights: int = 3, steps: int = 20_000,
-                          seed: int = 0) -> dict:
-    """The comparison of the module docstring, as a JSON-able dict."""
-    from credtorch.envs.mo_rollout import rollout_environment, shipped_meta_policy
+def per_weight_policies(env_id: str, weights: int, steps: int, seed: int, folder) -> list[tuple]:
+    """Train (or, where ``folder/weight_K`` holds one, load) the per-weight policies: ``[(w [D], network,
+    seconds)]``. The weights: ``weights`` Dirichlet(1) draws of seed ``seed + 1000``."""
+    from pathlib import Path
+
     from credtorch.nn.lightning.envelope_module import simplex_weights
+    from credtorch.nn.mo_q_network import load_mo_q, save_mo_q
+
+    probe_d = _feature_dim(env_id)
+    W = simplex_weights(np.random.default_rng(seed + 1000), weights, probe_d).astype(np.float64)
+    out = []
+    for k, w in enumerate(W):
+        sub = Path(folder) / f"weight_{k}"
+        if (sub / "config.json").exists():
+            net, doc = load_mo_q(sub)
+            if doc.get("training", {}).get("steps") == steps and np.allclose(doc["training"]["w"], w):
+                out.append((w, net, float(doc["training"]["seconds"])))
+                continue
+        net, seconds = train_for_weight(env_id, w, steps, seed + k)
+        save_mo_q(net, sub, training={"steps": steps, "w": w.tolist(), "seconds": round(seconds, 1),
+                                      "seed": seed + k})
+        out.append((w, net, seconds))
+    return out
+
+
+def _feature_dim(env_id: str) -> int:
+    from credtorch.envs.mo_rollout import ROLLOUT_ENVS
+
+    return len(ROLLOUT_ENVS[env_id])
+
+
+def per_weight_comparison(env_id: str = "minecart-deterministic-v0", weights: int = 3, steps: int = 20_000,
+                          seed: int = 0, folder=None) -> dict:
+    """The comparison of the module docstring, as a JSON-able dict; the per-weight policies are kept in (and
+    read back from) ``folder`` (:func:`per_weight_policies`; default: a temporary folder)."""
+    import tempfile
+    from credtorch.envs.mo_rollout import rollout_environment, shipped_meta_policy
 
     torch.set_num_threads(1)
+    folder = folder or tempfile.mkdtemp(prefix="per_weight_")
+    trained = per_weight_policies(env_id, weights, steps, seed, folder)
     meta_net, doc = shipped_meta_policy(env_id)
     meta = rollout_environment(env_id, net=meta_net)
     front = meta.reference_front
-    W = simplex_weights(np.random.default_rng(seed + 1000), weights, meta.feature_dim).astype(np.float64)
     rows = []
-    for k, w in enumerate(W):
-        net, seconds = train_for_weight(env_id, w, steps, seed + k)
+    for w, net, seconds in trained:
         single = rollout_environment(env_id, net=net)
         phi_single = single.features_of(single.policy_episodes(torch.from_numpy(w)[None])[0]).numpy()
         phi_meta = meta.features_of(meta.policy_episodes(torch.from_numpy(w)[None])[0]).numpy()

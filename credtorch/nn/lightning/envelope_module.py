@@ -5,14 +5,16 @@ Adaptation" (NeurIPS 2019), Algorithm 1, as morl-baselines' ``Envelope`` impleme
 
 1. moves each of ``num_envs`` copies of the environment one step, epsilon-greedily under its episode's
    weight ``w_e`` (drawn uniformly on the simplex, :func:`simplex_weights`, at each reset; epsilon decays
-   linearly from 1 to ``final_epsilon`` over ``exploration_fraction`` of the steps), storing ``(s, a, r, s',
-   terminated)`` (``r`` the vector reward ``[D]``; a time-limit truncation is not terminal);
+   linearly from 1 to ``final_epsilon`` over ``exploration_fraction`` of the steps), storing ``n_step``-step
+   transitions ``(s_t, a_t, R, s_{t+k}, gamma^k)`` with ``R = sum_{j<k} gamma^j r_{t+j}`` (vector rewards
+   ``[D]``), ``k = n_step`` or fewer where the episode ends, and the discount 0 after termination (a
+   time-limit truncation is not terminal: its value is bootstrapped), as Rainbow's multi-step returns;
 2. draws a minibatch of ``batch_size`` transitions (prioritised replay, Schaul et al. 2016, as morl-baselines'
    Envelope: ``P(i) ~ p_i^alpha`` with ``p_i`` the last scalarised TD error ``|w . (Q - y)|``, averaged over
    the sampled weights, a new transition taking the highest priority so far; no importance weights) and ``num_sample_w`` weights ``W`` from the simplex and
    pairs every transition with every weight ``w in W``; the envelope target is
 
-       y(s, a, w) = r + gamma (1 - terminated) Q_target(s', a*, w*),
+       y(s, a, w) = R + gamma^k Q_target(s', a*, w*),
        (a*, w*)   = argmax_{a', w' in W} w . Q(s', a', w')
 
    (the online network picks, the target network evaluates: double Q-learning), a vector ``[D]``;
@@ -23,7 +25,7 @@ Adaptation" (NeurIPS 2019), Algorithm 1, as morl-baselines' ``Envelope`` impleme
    every ``target_update`` steps.
 
 With ``fixed_weight`` every episode and every update uses that one weight (``W = {w}``): the target is
-then double DQN's on the scalarised value, ``y = r + gamma (1 - terminated) Q_target(s', argmax_a' w .
+then double DQN's on the scalarised value, ``y = R + gamma^k Q_target(s', argmax_a' w .
 Q(s', a', w), w)``, and the network is one RL policy for one weight, the per-sample training the meta-policy
 replaces (:mod:`credtorch.study.mo_policy_bench`).
 
@@ -64,6 +66,7 @@ class EnvelopeConfig:
     homotopy_fraction: float = 0.1
     target_update: int = 1000
     max_grad_norm: float = 0.1
+    n_step: int = 10
     per: bool = True
     per_alpha: float = 0.6
     per_eps: float = 1e-6
@@ -99,7 +102,7 @@ class EnvelopeQLearning(L.LightningModule):
         self.next_buf = np.zeros((n, net_config.obs_dim), np.float32)
         self.act_buf = np.zeros(n, np.int64)
         self.rew_buf = np.zeros((n, d), np.float32)
-        self.term_buf = np.zeros(n, np.float32)
+        self.disc_buf = np.zeros(n, np.float32)  # the discount of the next state's value: gamma^k, 0 at the end
         self.priority = np.zeros(n, np.float64)  # p_i^alpha of prioritised replay
         self.max_priority = 1.0
         self.size = self.pos = 0
@@ -107,6 +110,7 @@ class EnvelopeQLearning(L.LightningModule):
         self.w = self._episode_weights(config.num_envs)
         self.episode_returns: list[np.ndarray] = []  # vector returns of finished episodes
         self._ret = np.zeros((config.num_envs, d))
+        self._pending: list[list] = [[] for _ in range(config.num_envs)]  # the last n_step moves per copy
         self.updates = 0
 
     def _episode_weights(self, n: int) -> np.ndarray:
@@ -138,12 +142,15 @@ class EnvelopeQLearning(L.LightningModule):
         actions = np.where(explore, self.rng.integers(0, self.net.config.num_actions, c.num_envs), greedy)
         for e, env in enumerate(self.envs):
             nxt, r, terminated, truncated, _ = env.step(int(actions[e]))
-            i = self.pos
-            self.obs_buf[i], self.next_buf[i], self.act_buf[i] = self.obs[e], nxt, actions[e]
-            self.rew_buf[i], self.term_buf[i] = r, float(terminated)
-            self.priority[i] = self.max_priority  # a new transition: the highest priority so far
-            self.pos = (self.pos + 1) % c.buffer_size
-            self.size = min(self.size + 1, c.buffer_size)
+            pending = self._pending[e]
+            pending.append((self.obs[e].copy(), int(actions[e]), np.asarray(r, np.float32)))
+            if terminated or truncated:  # every pending start gets its return to the end
+                while pending:
+                    self._store(pending, nxt, 0.0 if terminated else 1.0)
+                    pending.pop(0)
+            elif len(pending) == c.n_step:
+                self._store(pending, nxt, 1.0)
+                pending.pop(0)
             self._ret[e] += r
             if terminated or truncated:
                 self.episode_returns.append(self._ret[e].copy())
@@ -152,14 +159,27 @@ class EnvelopeQLearning(L.LightningModule):
                 self.w[e] = self._episode_weights(1)[0]
             self.obs[e] = nxt
 
-    def envelope_loss(self, obs, actions, rewards, next_obs, terminated, weights, return_td: bool = False):
-        """The loss of step 3 for transitions ``obs [n, obs_dim]``, ``actions [n]``, ``rewards [n, D]``,
-        ``next_obs``, ``terminated [n]`` paired with each of ``weights`` ``[m, D]`` (``n m`` terms, weight-major); with
+    def _store(self, pending: list, nxt: np.ndarray, live: float) -> None:
+        """Store the n-step transition of ``pending[0]``: ``R = sum_k gamma^k r_k`` over ``pending``, the
+        state after the last, and the discount ``gamma^len(pending) * live`` of its value."""
+        c = self.config
+        g = c.gamma ** np.arange(len(pending))
+        i = self.pos
+        self.obs_buf[i], self.act_buf[i] = pending[0][0], pending[0][1]
+        self.rew_buf[i] = (g[:, None] * np.stack([p[2] for p in pending])).sum(0)
+        self.next_buf[i], self.disc_buf[i] = nxt, live * c.gamma ** len(pending)
+        self.priority[i] = self.max_priority  # a new transition: the highest priority so far
+        self.pos = (self.pos + 1) % c.buffer_size
+        self.size = min(self.size + 1, c.buffer_size)
+
+    def envelope_loss(self, obs, actions, rewards, next_obs, discounts, weights, return_td: bool = False):
+        """The loss of step 3 for transitions ``obs [n, obs_dim]``, ``actions [n]``, (n-step) ``rewards [n, D]``,
+        ``next_obs``, ``discounts [n]`` (of the next state's value: ``gamma^k``, 0 after termination) paired with each of ``weights`` ``[m, D]`` (``n m`` terms, weight-major); with
         ``return_td``, also the scalarised TD errors ``w . (Q - y)`` ``[m n]``."""
         n, m = obs.shape[0], weights.shape[0]
         w = weights.repeat_interleave(n, 0)  # [m n, D]: weight-major
         o, a, r = obs.repeat(m, 1), actions.repeat(m), rewards.repeat(m, 1)
-        o2, done = next_obs.repeat(m, 1), terminated.repeat(m)
+        o2, disc = next_obs.repeat(m, 1), discounts.repeat(m)
         with torch.no_grad():
             N = o2.shape[0]
             W = weights.repeat(N, 1)  # [N m, D]: every next state with every sampled weight
@@ -171,7 +191,7 @@ class EnvelopeQLearning(L.LightningModule):
             a_star = best_a.indices.gather(1, best_w[:, None]).squeeze(1)  # [N]
             q_t = self.target(o2m, W).view(N, m, -1, w.shape[1])
             target_next = q_t[torch.arange(N), best_w, a_star]  # [N, D]
-            y = r + self.config.gamma * (1.0 - done)[:, None] * target_next
+            y = r + disc[:, None] * target_next
         q = self.net(o, w)[torch.arange(o.shape[0]), a]  # [N, D]
         lam = self.homotopy()
         vector = F.mse_loss(q, y)
@@ -192,7 +212,7 @@ class EnvelopeQLearning(L.LightningModule):
         t = lambda x: torch.from_numpy(x[idx])  # noqa: E731
         weights = torch.from_numpy(self._episode_weights(1 if c.fixed_weight is not None else c.num_sample_w))
         loss, td = self.envelope_loss(t(self.obs_buf), t(self.act_buf), t(self.rew_buf), t(self.next_buf),
-                                      t(self.term_buf), weights, return_td=True)
+                                      t(self.disc_buf), weights, return_td=True)
         opt = self.optimizers()
         opt.zero_grad()
         self.manual_backward(loss)
