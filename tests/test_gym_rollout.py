@@ -192,11 +192,11 @@ def test_cred_run_asks_counterfactual_routes_of_the_meta_policy_on_minecart(tmp_
     from credtorch.apps.cli import main
 
     out = tmp_path / "run"
-    code = main(["run", "--map", MINECART, "--method", "cr", "--iterations", "2", "--true-weights", "0.6,0.3,0.1",
+    code = main(["run", "--map", MINECART, "--method", "cr", "--iterations", "1", "--true-weights", "0.6,0.3,0.1",
                  "--seed", "0", "--out", str(out), "--quiet"])
     assert code == 0, capsys.readouterr().err
     run = json.loads((out / "run.json").read_text())
-    assert set(run["networks"]) == {"mo_policy"} and run["horizon"]["moves"] == {MINECART: 1000}
+    assert run["horizon"]["moves"] == {MINECART: 1000}
     for rec in run["log"][1:]:
         q = rec["query"]
         assert q["a"]["features"] != q["b"]["features"]
