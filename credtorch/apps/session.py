@@ -80,6 +80,8 @@ ANSWER_WORDS: dict[int, str] = {v: k for k, v in ANSWER_CODES.items()}
 DEFAULT_EQUAL_BAND = 1.0
 #: Rounds of a session unless told otherwise: the paper's 30 queries.
 DEFAULT_ROUNDS = 30
+#: The most pairs a session's round asks (``--batch``): ``cred run``'s limit.
+MAX_SESSION_BATCH = 10
 #: Units of the features as a person reads them: grid features count entered cells; street features,
 #: multiplied back by the map's ``feature_scale`` (:mod:`credtorch.envs.street`), are metres and seconds.
 STREET_UNITS = {"length": "m", "travel_time": "s", "ascent": "m"}
@@ -100,7 +102,10 @@ class SessionConfig:
     stored before they were settings; a ``"choice"`` of one of ``k`` routes; a ``"ranking"`` of ``k`` routes,
     best first); ``demonstrations``: routes (each its states' labels, :mod:`credtorch.core.demonstrations`)
     that start the belief before the first question, each as a demonstration (none in a session stored
-    before they were a setting).
+    before they were a setting); ``batch`` and ``batch_method``: the pairs asked per round, ``1..``
+    :data:`MAX_SESSION_BATCH`, all answered before one belief update, and the rule that picks them among the
+    method's candidates (:data:`credtorch.queries.batch.BATCH_METHODS`; as ``cred run --batch``); a batch
+    asks pairs only (a session stored before it was a setting asks one question a round, ``batch`` 1).
     """
 
     train_map: str
@@ -114,6 +119,8 @@ class SessionConfig:
     query_type: str = "pair"
     k: int = 2
     demonstrations: tuple = ()
+    batch: int = 1
+    batch_method: str = "greedy"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "horizon", parse_horizon(self.horizon).rule)
@@ -145,6 +152,15 @@ class SessionConfig:
             raise CredError(f"the temperature must be positive, got {self.temperature}")
         if self.model not in MODELS:
             raise CredError(f"unknown planning model {self.model!r} (choose from {', '.join(MODELS)})")
+        from credtorch.queries.batch import check_batch_method
+
+        if isinstance(self.batch, bool) or not isinstance(self.batch, int) or not 1 <= self.batch <= MAX_SESSION_BATCH:
+            raise CredError(f"--batch is the number of pairs asked per round, 1 to {MAX_SESSION_BATCH}, not "
+                            f"{self.batch!r}")
+        if self.batch != 1 and self.query_type != "pair":
+            raise CredError(f"--batch {self.batch} asks pairs; a {self.query_type} is asked one a round (leave "
+                            "--batch out, or --query-type)")
+        check_batch_method(self.batch_method)
 
     @property
     def likelihood(self) -> BoltzmannLikelihood:
@@ -222,6 +238,24 @@ class PendingQuery:
     query: Query
     description: dict
     seconds: float
+    #: In a round of several pairs (:class:`PendingRound`): this pair's place, ``1..pairs``; 0 otherwise.
+    pair: int = 0
+    pairs: int = 1
+
+
+@dataclass(frozen=True, eq=False)
+class PendingRound:
+    """The round ``round`` (1-based) of a session that asks a batch of pairs (``config.batch > 1``):
+    ``pairs``, each a :class:`PendingQuery` (id ``"<round id>-<j>"``, ``pair`` ``j`` = 1, 2, ...), all
+    answered at once (:meth:`Session.submit_round`); ``id`` unique over the session's history, as a
+    question's; ``note``: a line when the candidates held fewer different pairs than the batch (all of them
+    are asked), else None."""
+
+    id: str
+    round: int
+    pairs: tuple
+    seconds: float
+    note: str | None = None
 
 
 class Session:
@@ -248,7 +282,8 @@ class Session:
         parse_horizon(config.horizon).moves(self.train)  # a horizon the goal cannot be reached in: one line
         self.loop = PreferenceLoop(make_generator(config.method, domain, self.env, horizon=config.horizon,
                                                   query_type=config.query_type, k=config.k), self.train,
-                                   RoundSeeds(config.seed), LoopConfig(config.rounds))
+                                   RoundSeeds(config.seed), LoopConfig(config.rounds, batch=config.batch,
+                                                                       batch_method=config.batch_method))
         prior = Belief.prior(self.train.feature_dim, self.loop.generator_for(0, "prior"),
                              likelihood=config.likelihood)
         if config.demonstrations:  # checked against the map (one line) before anything is written
@@ -267,7 +302,7 @@ class Session:
         self._beliefs: list[Belief] = [prior]  # index k: the belief after k answers
         self._records: list[dict] = [self.loop.record(0, prior)]
         self._events = 0
-        self._pending: PendingQuery | None = None
+        self._pending: PendingQuery | PendingRound | None = None
 
     # -- opening ---------------------------------------------------------------------------------------
     @classmethod
@@ -365,10 +400,18 @@ class Session:
                     "answers": self.num_answers, "rounds": self.config.rounds}
 
     # -- the questions ---------------------------------------------------------------------------------
+    @property
+    def batched(self) -> bool:
+        """Whether a round asks a batch of pairs (``config.batch > 1``: :meth:`current_round`,
+        :meth:`submit_round`) rather than one question (:meth:`current_query`, :meth:`submit`)."""
+        return self.config.batch > 1
+
     def current_query(self) -> PendingQuery:
         """The question of the next round, computed once and kept until it is answered or an answer is
         undone (the same question every call, and after a resume)."""
         with self._lock:
+            if self.batched:
+                raise CredError(f"this session asks {self.config.batch} pairs a round: current_round")
             if self.finished:
                 raise CredError(f"all {self.config.rounds} rounds of this session are answered")
             if self._pending is None:
@@ -401,9 +444,68 @@ class Session:
             self._checkpoint()
             return event
 
+    def current_round(self) -> PendingRound:
+        """The pairs of the next round (a session of ``config.batch > 1``): the loop's
+        :meth:`~credtorch.core.loop.PreferenceLoop.propose_round`, computed once and kept until the round is
+        answered or undone (the same pairs every call, and after a resume). :class:`NoQuery` when the
+        candidates hold no two different routes; fewer different pairs than the batch are all asked (the
+        round's ``note`` says so)."""
+        with self._lock:
+            if not self.batched:
+                raise CredError("this session asks one question a round: current_query")
+            if self.finished:
+                raise CredError(f"all {self.config.rounds} rounds of this session are answered")
+            if self._pending is None:
+                k = self.num_answers + 1
+                t0 = time.perf_counter()
+                queries = self.loop.propose_round(self.belief, k)
+                if not queries:
+                    raise NoQuery(f"round {k}: {self.config.method}'s candidates on {self.train.name} hold no two "
+                                  "different routes to ask about; the session stops here (its answers are kept)")
+                seconds = time.perf_counter() - t0
+                rid = f"{k}-{self._events}"
+                pairs = tuple(PendingQuery(f"{rid}-{j + 1}", k, q, json.loads(json.dumps(describe_query(q))),
+                                           seconds, pair=j + 1, pairs=len(queries)) for j, q in enumerate(queries))
+                note = None
+                if len(queries) < self.config.batch:
+                    from credtorch.core.loop import fewer_pairs_note
+
+                    note = fewer_pairs_note(len(queries), self.config.batch) + ": all of them are asked"
+                self._pending = PendingRound(rid, k, pairs, seconds, note)
+            return self._pending
+
+    def submit_round(self, answers: Any, query_id: str | None = None) -> dict:
+        """Record the answers to the current round's pairs (:meth:`current_round`), one per pair in order,
+        each ``a``, ``b``, ``equal``/``=`` or a code, durably as one log record, then update the belief once
+        with all of them. A list of another length, or an answer that is not one, is a one-line
+        :class:`CredError` and nothing is recorded; ``query_id``: the :attr:`PendingRound.id` the answers
+        are for (another raises :class:`StaleQuery`). Returns the log record written."""
+        if not isinstance(answers, (list, tuple)):
+            raise CredError(f"a round's answers are a list, one per pair, not {answers!r:.40}")
+        logged = []
+        for j, a in enumerate(answers):
+            try:
+                logged.append(logged_answer(self.config, a))
+            except CredError as e:
+                raise CredError(f"answer {j + 1}: {e}") from None
+        with self._lock:
+            pending = self.current_round()
+            if query_id is not None and query_id != pending.id:
+                raise StaleQuery(f"round {query_id} is not the current one ({pending.id}): not counted")
+            n = len(pending.pairs)
+            if len(logged) != n:
+                raise CredError(f"round {pending.round} asks {n} pairs: give {n} answers, not {len(logged)}")
+            event = {"event": "answer", "round": pending.round, "answers": logged,
+                     "queries": [p.description for p in pending.pairs], "time": _now(), "seconds": pending.seconds}
+            self._append(event)  # on disk before anything is computed from it
+            self._apply(event)
+            self._checkpoint()
+            return event
+
     def undo(self) -> bool:
-        """Take back the last answer (a log record); False when there is none. The belief is then the one
-        before that answer, and its question is asked again."""
+        """Take back the last answer (a log record; in a session of batches, the last whole round); False
+        when there is none. The belief is then the one before it, and its question (its round) is asked
+        again."""
         with self._lock:
             if self.num_answers == 0:
                 return False
@@ -416,7 +518,14 @@ class Session:
     # -- the log ---------------------------------------------------------------------------------------
     def _apply(self, event: dict) -> None:
         """One log record applied to the belief (live or in replay: the same code)."""
-        if event["event"] == "answer":
+        if event["event"] == "answer" and "answers" in event:  # a round of a batch
+            k = self.num_answers + 1
+            codes = [answer_value(self.config, a) for a in event["answers"]]
+            belief, rec = self.loop.learn_round(self.belief, event["queries"], codes, k,
+                                                float(event.get("seconds", 0.0)))
+            self._beliefs.append(belief)
+            self._records.append(rec)
+        elif event["event"] == "answer":
             k = self.num_answers + 1
             answer = answer_value(self.config, event["answer"])
             belief = self.loop.learn(self.belief, event["query"], answer, k)
@@ -506,31 +615,44 @@ class Session:
         if event.get("event") != "answer":
             return None
         c = self.config
+        if c.batch > 1:
+            answers, queries = event.get("answers"), event.get("queries")
+            if not (isinstance(answers, list) and isinstance(queries, list)
+                    and 1 <= len(answers) == len(queries) <= c.batch):
+                return None
+            for a, q in zip(answers, queries):
+                if not self._valid_answer(a, q):
+                    return None
+            return event
+        return event if self._valid_answer(event.get("answer"), event.get("query")) else None
+
+    def _valid_answer(self, answer: Any, q: Any) -> bool:
+        """Whether ``answer`` to the described query ``q`` reads as one of this session's."""
+        c = self.config
         try:
-            answer_value(c, event.get("answer"))
+            answer_value(c, answer)
         except CredError:
-            return None
-        q = event.get("query")
+            return False
         D = self.train.feature_dim
         try:
             if c.query_type == "pair":
                 if "routes" in q:
-                    return None
+                    return False
                 routes = [q["a"], q["b"]]
             else:
                 if q["type"] != c.query_type or len(q["routes"]) != c.k:
-                    return None
+                    return False
                 routes = q["routes"]
             for route in routes:
                 f = route["features"]
                 if len(f) != D or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in f):
-                    return None
+                    return False
                 if not isinstance(route["states"], list):
-                    return None
+                    return False
             float(q["info_gain"])
         except (KeyError, TypeError, ValueError):
-            return None
-        return event
+            return False
+        return True
 
     def _check_order(self, event: dict) -> None:
         if event["event"] == "answer" and event["round"] != self.num_answers + 1:
@@ -546,7 +668,8 @@ class Session:
                           "iterations": c.rounds, "seed": c.seed, "test_maps": [], "user": None,
                           "metric_samples": LoopConfig().metric_samples, "model": c.model,
                           "equal_band": c.equal_band, "temperature": c.temperature, "session": FORMAT,
-                          "horizon": c.horizon, "query_type": c.query_type, "k": c.k,
+                          "horizon": c.horizon, "query_type": c.query_type, "k": c.k, "batch": c.batch,
+                          "batch_method": c.batch_method,
                           "demonstrations": routes_json(c.demonstrations),
                           "feature_names": list(self.feature_names)},
                "log": self._records}
@@ -556,8 +679,19 @@ class Session:
         write_atomic(self.folder / SAMPLES_FILE, buf.getvalue())
 
     # -- showing a question to a person ------------------------------------------------------------------
-    def picture_path(self, round_: int) -> Path:
-        return self.folder / f"query_{round_:03d}.png"
+    def picture_path(self, round_: int, pair: int = 0) -> Path:
+        """The picture of round ``round_``'s question, ``query_NNN.png``; of its pair ``j`` in a round of a
+        batch, ``query_NNN_J.png``."""
+        return self.folder / (f"query_{round_:03d}_{pair}.png" if pair else f"query_{round_:03d}.png")
+
+    def present_round(self, pending: PendingRound) -> dict:
+        """A round of a batch as a person reads it: ``{"id", "round", "rounds", "type": "pair", "batch",
+        "note", "pairs"}``, ``pairs`` each pair as :meth:`present` shows a question (with its own ``id`` and
+        ``picture``, and ``pair``, its place ``1..``), ``batch`` the session's batch, ``note`` None or the
+        line saying the candidates held fewer different pairs (:attr:`PendingRound.note`)."""
+        return {"id": pending.id, "round": pending.round, "rounds": self.config.rounds, "type": "pair",
+                "batch": self.config.batch, "note": pending.note,
+                "pairs": [{**self.present(p), "pair": p.pair} for p in pending.pairs]}
 
     def present(self, pending: PendingQuery) -> dict:
         """The question as a person reads it: ``{"id", "round", "rounds", "map", "designed", "type", "k",
@@ -570,7 +704,7 @@ class Session:
         out: dict[str, Any] = {"id": pending.id, "round": pending.round, "rounds": self.config.rounds,
                                "map": mdp.name, "designed": mdp is not self.train,
                                "type": self.config.query_type, "k": pending.query.k,
-                               "picture": self.picture_path(pending.round).name}
+                               "picture": self.picture_path(pending.round, pending.pair).name}
 
         def shown(route: dict) -> dict:
             return {"states": route["states"], "moves": len(route["states"]) - 1,
@@ -600,7 +734,8 @@ class Session:
         labels = [f"route {route_letter(i)}: " + route_text(r) for i, r in enumerate(routes)]
         ask = {"pair": "which route do you prefer?", "choice": "which route is best?",
                "ranking": "order the routes, best first"}[self.config.query_type]
-        title = f"round {pending.round}: {ask}" + (f" (designed map {q.env.name})" if shown["designed"] else "")
+        where = f"round {pending.round}" + (f", pair {pending.pair} of {pending.pairs}" if pending.pair else "")
+        title = f"{where}: {ask}" + (f" (designed map {q.env.name})" if shown["designed"] else "")
         fig = map_figure(_environment_of(q.env, self.env, self.train), q.env, [r.states for r in q.routes],
                          labels, title)
         buf = io.BytesIO()
@@ -608,7 +743,7 @@ class Session:
             fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
         finally:
             plt.close(fig)
-        path = self.picture_path(pending.round)
+        path = self.picture_path(pending.round, pending.pair)
         write_atomic(path, buf.getvalue())
         return path
 
@@ -749,7 +884,7 @@ def route_text(route: dict) -> str:
 # -- the session's options (cred ask, cred serve) ------------------------------------------------
 def session_config(args) -> SessionConfig:
     """The configuration ``cred ask`` / ``cred serve`` open ``--session`` with: a new session's from
-    ``--map``, ``--method``, ``--seed``, ``--rounds``, ``--equal-band``; a stored one's, where a given option
+    ``--map``, ``--method``, ``--seed``, ``--rounds``, ``--equal-band``, ``--batch``, ...; a stored one's, where a given option
     must agree with it (``--rounds`` sets a new total)."""
     folder = Path(args.session)
     stored = read_config(folder)
@@ -763,7 +898,8 @@ def session_config(args) -> SessionConfig:
                              DEFAULT_EQUAL_BAND if args.equal_band is None else args.equal_band,
                              horizon=DEFAULT_HORIZON if args.horizon is None else args.horizon,
                              query_type=query_type, k=default_k(query_type) if args.k is None else args.k,
-                             demonstrations=demos)
+                             demonstrations=demos, batch=1 if args.batch is None else args.batch,
+                             batch_method="greedy" if args.batch_method is None else args.batch_method)
     if args.demonstrations is not None and read_demonstrations(args.demonstrations) != stored.demonstrations:
         had = f"{len(stored.demonstrations)} other" if stored.demonstrations else "no"
         raise CredError(f"the session in {folder} was started with {had} demonstrations, not those of "
@@ -771,9 +907,10 @@ def session_config(args) -> SessionConfig:
     given = {"train_map": None if args.map is None else SessionConfig.map_key(args.map), "method": args.method,
              "seed": args.seed, "equal_band": args.equal_band,
              "horizon": None if args.horizon is None else parse_horizon(args.horizon).rule,
-             "query_type": args.query_type, "k": args.k}
+             "query_type": args.query_type, "k": args.k, "batch": args.batch, "batch_method": args.batch_method}
     options = {"train_map": "--map", "method": "--method", "seed": "--seed", "equal_band": "--equal-band",
-               "horizon": "--horizon", "query_type": "--query-type", "k": "--k"}
+               "horizon": "--horizon", "query_type": "--query-type", "k": "--k", "batch": "--batch",
+               "batch_method": "--batch-method"}
     for key, value in given.items():
         if value is not None and value != getattr(stored, key):
             raise CredError(f"the session in {folder} was started with {options[key]} {getattr(stored, key)}, "
@@ -845,6 +982,14 @@ def add_session_arguments(p) -> None:
                    help="routes that start a new session's belief before the first question, each as a "
                         "demonstration: a JSON list of routes, each its list of states ([row, col] on a grid, "
                         "node ids on a street map; or an object with \"states\", as cred plan --json prints)")
+    from credtorch.queries.batch import BATCH_METHODS
+
+    p.add_argument("--batch", type=int, metavar="B",
+                   help=f"pairs each round of a new session asks (1..{MAX_SESSION_BATCH}, default 1), all answered "
+                        "before one update of the belief (as cred run --batch); pairs only; --rounds counts rounds")
+    p.add_argument("--batch-method", metavar="NAME",
+                   help="how a new session's round picks its pairs among the method's candidates: "
+                        + ", ".join(BATCH_METHODS) + " (default greedy: the B best; docs/queries.md)")
     p.add_argument("--horizon", metavar="RULE",
                    help=f"the most moves of a route shown, for a new session: 2e (default: twice the goal "
                         f"eccentricity), shortest, S-1 or a number of moves")

@@ -263,38 +263,73 @@ class PreferenceLoop:
         return belief, log
 
     def run_round(self, answerer: Answerer, belief: Belief, iteration: int) -> tuple[Belief, dict]:
-        """One round of ``b = config.batch`` questions: ``b`` queries from the generator's
-        :meth:`~credtorch.queries.base.QueryGenerator.propose_many`, each answered by ``answerer``, then one
-        belief update with all ``b`` answers (:meth:`~credtorch.belief.belief.Belief.update_many`). The record
-        (:meth:`record`, the first query as its ``query``) adds ``batch`` (every described query with its
-        ``answer``), ``info_gains`` (each query's own Eq. 2), ``questions`` (the answers the belief holds after
-        the round: those answered so far, this round included; a round whose generator has fewer than ``b`` different pairs asks all of them and says so in
-        its ``note``, one with none asks nothing, :data:`NO_QUERY`), and its ``info_gain`` is the batch's joint information
-        (:func:`~credtorch.queries.batch.batch_information`, on the belief before the round). Returns the
-        belief after the round and its record."""
-        from credtorch.core.metrics import evenly_spaced
-        from credtorch.queries.batch import batch_information
-
+        """One round of ``b = config.batch`` questions: ``b`` queries from :meth:`propose_round`, each
+        answered by ``answerer``, then one belief update with all ``b`` answers and the round's record
+        (:meth:`learn_round`; a round whose generator has no two different pairs asks nothing, its record's
+        ``note`` :data:`NO_QUERY`). Returns the belief after the round and its record."""
         t0 = time.perf_counter()
-        b = self.config.batch
-        queries = self.generator.propose_many(belief, self.train, self.generator_for(iteration, "propose"), b,
-                                              self.config.batch_method, at_most=True)
+        queries = self.propose_round(belief, iteration)
         if not queries:  # no two different trajectories to ask about: nothing asked, nothing learned
             rec = self.record(iteration, belief, seconds=time.perf_counter() - t0)
             rec.update(info_gain=0.0, info_gains=[], batch=[], questions=belief.num_answers, note=NO_QUERY)
             return belief, rec
         answers = [int(answerer.answer(q).value) for q in queries]
         psi = torch.stack([q.psi.to(torch.float64) for q in queries])  # [b, D]
+        belief, joint = self.update_round(belief, psi, answers, iteration)
+        return belief, self.record_round(iteration, belief, [describe_query(q) for q in queries], answers, joint,
+                                         time.perf_counter() - t0)
+
+    def propose_round(self, belief: Belief, iteration: int) -> list[Query]:
+        """The ``b = config.batch`` pairs of round ``iteration`` (1-based), from the generator's
+        :meth:`~credtorch.queries.base.QueryGenerator.propose_many` with the rule ``config.batch_method``:
+        fewer when its candidates hold fewer than ``b`` different pairs (all of them), none when they hold
+        no two different routes."""
+        return self.generator.propose_many(belief, self.train, self.generator_for(iteration, "propose"),
+                                           self.config.batch, self.config.batch_method, at_most=True)
+
+    def update_round(self, belief: Belief, psi: torch.Tensor, answers, iteration: int) -> tuple[Belief, float]:
+        """The belief after the answers ``[b]`` (each +1, -1 or 0) of round ``iteration`` to pairs with
+        ``psi`` ``[b, D]``, in one update (:meth:`~credtorch.belief.belief.Belief.update_many`, the round's
+        ``"update"`` generator), and the batch's joint information
+        (:func:`~credtorch.queries.batch.batch_information`, on the belief before the round)."""
+        from credtorch.core.metrics import evenly_spaced
+        from credtorch.queries.batch import batch_information
+
+        psi = psi.to(torch.float64)
         joint = batch_information(psi, evenly_spaced(belief.samples, BATCH_INFO_SAMPLES), belief.likelihood)
-        belief = belief.update_many(psi, torch.tensor(answers, dtype=torch.float64),
+        belief = belief.update_many(psi, torch.tensor([int(a) for a in answers], dtype=torch.float64),
                                     self.generator_for(iteration, "update"))
-        described = [describe_query(q) for q in queries]
-        rec = self.record(iteration, belief, described[0], answers[0], time.perf_counter() - t0)
-        rec.update(info_gain=joint, info_gains=[float(q.info_gain) for q in queries],
+        return belief, joint
+
+    def record_round(self, iteration: int, belief: Belief, described: list[dict], answers, joint: float,
+                     seconds: float = 0.0) -> dict:
+        """The record of a round of ``b`` described pairs (:func:`describe_query`) and their answers (codes):
+        :meth:`record` (the first query as its ``query``) with ``batch`` (every described query with its
+        ``answer``), ``info_gains`` (each query's own Eq. 2), ``questions`` (the answers the belief holds
+        after the round: those answered so far, this round included), ``info_gain`` the batch's joint
+        information ``joint``, and, when fewer than ``config.batch`` pairs were asked, a ``note``
+        (:func:`fewer_pairs_note`)."""
+        answers = [int(a) for a in answers]
+        rec = self.record(iteration, belief, described[0], answers[0], seconds)
+        rec.update(info_gain=float(joint), info_gains=[float(d["info_gain"]) for d in described],
                    batch=[{**d, "answer": a} for d, a in zip(described, answers)], questions=belief.num_answers)
-        if len(queries) < b:
-            rec["note"] = f"{len(queries)} different pairs to ask about, fewer than the batch of {b}"
-        return belief, rec
+        if len(described) < self.config.batch:
+            rec["note"] = fewer_pairs_note(len(described), self.config.batch)
+        return rec
+
+    def learn_round(self, belief: Belief, described: list[dict], answers, iteration: int,
+                    seconds: float = 0.0) -> tuple[Belief, dict]:
+        """:meth:`update_round` and :meth:`record_round` of round ``iteration`` from its described pairs
+        (``psi`` from their features, :func:`psi_of`) and answers (codes): what a person's session does
+        with a round, live and in replay."""
+        psi = torch.stack([psi_of(d) for d in described])
+        belief, joint = self.update_round(belief, psi, answers, iteration)
+        return belief, self.record_round(iteration, belief, described, answers, joint, seconds)
+
+
+def fewer_pairs_note(asked: int, batch: int) -> str:
+    """The note of a round whose candidates held only ``asked`` different pairs, fewer than ``batch``."""
+    return f"{asked} different pairs to ask about, fewer than the batch of {batch}"
 
 
 def _routes_of(description: dict) -> dict:
