@@ -36,10 +36,17 @@ def _prompt(query_type: str, k: int, round_: int) -> str:
     return f"round {round_}: route A or route B? [a/b/=/u/q] "
 
 
+#: The help of a session that asks a batch of pairs a round.
+BATCH_HELP = ("answer each pair of the round a (route A), b (route B) or = (about equal); u takes back the "
+              "previous pair's answer (at a round's first pair: the whole last round), q quits")
+
+
 def _print_weights(session: Session, out) -> None:
     s = session.belief_summary()
     n = session.belief.samples.shape[0]
-    out.write(f"learned weights after {s['answers']} of {s['rounds']} answers "
+    after = (f"{s['answers']} of {s['rounds']} rounds ({session.belief.num_answers} answers)" if session.batched
+             else f"{s['answers']} of {s['rounds']} answers")
+    out.write(f"learned weights after {after} "
               f"(posterior mean +- standard deviation over {n} samples):\n")
     width = max(len(name) for name in s["feature_names"])
     for name, m, sd in zip(s["feature_names"], s["mean"], s["std"]):
@@ -50,7 +57,8 @@ def _print_weights(session: Session, out) -> None:
 def _print_question(session: Session, pending: PendingQuery, picture: Path, out) -> None:
     shown = session.present(pending)
     where = f"the designed map {shown['map']}" if shown["designed"] else f"map {shown['map']}"
-    out.write(f"\nround {pending.round} of {session.config.rounds}, {where} (picture: {picture})\n")
+    pair = f", pair {pending.pair} of {pending.pairs}" if pending.pair else ""
+    out.write(f"\nround {pending.round} of {session.config.rounds}{pair}, {where} (picture: {picture})\n")
     from credtorch.apps.viz import ROUTE_COLOURS
 
     numbered = shown["type"] != "pair"
@@ -73,8 +81,10 @@ def cmd_ask(args) -> int:
             sys.stderr.write(f"cred ask: {note}\n")
         c = session.config
         state = "resumed" if stored is not None else "new"
-        helped = help_line(c.query_type, c.k)
+        helped = BATCH_HELP if session.batched else help_line(c.query_type, c.k)
         asks = "" if c.query_type == "pair" else f", asking a {c.query_type} of {c.k} routes"
+        if session.batched:
+            asks += f", asking {c.batch} pairs a round ({c.batch_method})"
         n = len(c.demonstrations)
         if n:
             asks += f", started from {n} demonstration{'s' if n > 1 else ''}"
@@ -82,6 +92,8 @@ def cmd_ask(args) -> int:
                   f"{c.rounds} rounds answered\n{helped}\n")
         if session.num_answers:
             _print_weights(session, out)
+        if session.batched:
+            return _ask_rounds(session, folder, inp, out)
         while not session.finished:
             try:
                 pending = session.current_query()
@@ -132,6 +144,69 @@ def cmd_ask(args) -> int:
     return 0
 
 
+def _rounds(n: int) -> str:
+    return f"{n} round{'' if n == 1 else 's'}"
+
+
+def _ask_rounds(session: Session, folder: Path, inp, out) -> int:
+    """The rounds of a session that asks a batch of pairs: each pair's answer read in turn (kept in memory
+    until the round's last), then the round's answers recorded at once (:meth:`Session.submit_round`)."""
+    c = session.config
+    while not session.finished:
+        try:
+            pending = session.current_round()
+        except NoQuery as e:
+            out.write(f"{e}\n")
+            return 0
+        if pending.note:
+            out.write(f"round {pending.round}: {pending.note}\n")
+        given: list[str] = []
+        shown_for = -1
+        while len(given) < len(pending.pairs):
+            pair = pending.pairs[len(given)]
+            if shown_for != len(given):
+                _print_question(session, pair, session.save_picture(pair), out)
+                shown_for = len(given)
+            out.write(f"round {pending.round}, pair {pair.pair} of {pair.pairs}: route A or route B? [a/b/=/u/q] ")
+            out.flush()
+            line = inp.readline()
+            unsaved = (f" (the {len(given)} answer{'s' if len(given) > 1 else ''} of round {pending.round} so far "
+                       "are not saved: a round is saved when all its pairs are answered)") if given else ""
+            if line == "":
+                out.write(f"\nend of input: {_rounds(session.num_answers)} saved in {folder}{unsaved}; resume with "
+                          f"cred ask --session {folder}\n")
+                return 0
+            if not inp.isatty():
+                out.write(line if line.endswith("\n") else line + "\n")
+            word = line.strip().lower()
+            if word in ("a", "b", "=") and (word != "=" or c.equal_band > 0):
+                given.append(word)
+            elif word == "u" and given:
+                given.pop()
+                out.write(f"took back the answer to pair {len(given) + 1}; asking it again\n")
+            elif word == "u":
+                undone = len(session.log[-1].get("batch") or []) if session.num_answers else 0
+                if session.undo():
+                    out.write(f"took back the {undone} answers of round {pending.round - 1}; asking it again\n")
+                    _print_weights(session, out)
+                    break
+                out.write("nothing to undo yet\n")
+            elif word == "q":
+                out.write(f"quit: {_rounds(session.num_answers)} saved in {folder}{unsaved}; resume with "
+                          f"cred ask --session {folder}\n")
+                return 0
+            else:
+                extra = " ('=' is off: this session's equal band is 0)" if word == "=" else ""
+                out.write(f"{BATCH_HELP}{extra}\n")
+        else:
+            session.submit_round(given, pending.id)
+            _print_weights(session, out)
+    out.write(f"all {c.rounds} rounds answered: {folder}/{RUN_FILE} and {SAMPLES_FILE} hold the learned "
+              f"belief (cred evaluate --run {folder} --map MAP)\n")
+    out.flush()
+    return 0
+
+
 def register(groups: dict) -> None:
     """Add ``cred ask`` to the top-level subcommands."""
     p = groups["cred"].add_parser(
@@ -139,7 +214,9 @@ def register(groups: dict) -> None:
         description="Each round shows two routes (a picture DIR/query_NNN.png and their features) and reads "
                     "one answer a line: a, b, = (about equal), u (undo), q (quit). With --query-type choice it "
                     "shows K routes (--k) and reads the best one's number or letter (2 or b); with ranking, "
-                    "every route once, best first (2 1 3). Every answer is on disk "
+                    "every route once, best first (2 1 3). With --batch B a round shows B pairs, one after "
+                    "another, each answered a, b or =, and the belief learns from the round's B answers at once. "
+                    "Every answer is on disk "
                     "(DIR/answers.jsonl, fsynced) before the next question; 'cred ask --session DIR' resumes.")
     add_session_arguments(p)
     p.set_defaults(func=cmd_ask)
