@@ -5,7 +5,9 @@ step) shows the routes of the current question as a picture (the session's ``que
 :meth:`credtorch.apps.session.Session.save_picture`) and as text (features with names and units), the round,
 and the learned weights with their spread. A pair has buttons "route A" / "about equal" / "route B" /
 "undo"; a choice of ``K`` routes is answered by clicking the best route, then "submit"; a ranking by clicking
-the routes in order of preference (each shows its place; "reset" starts again), then "submit".
+the routes in order of preference (each shows its place; "reset" starts again), then "submit". A round of a
+batch (``--batch B``) shows its ``B`` pairs one after another, each with its picture and its buttons, and one
+"submit" for the round.
 Everything durable is the session's (:mod:`credtorch.apps.session`): the same folder, log and belief as
 ``cred ask``, so a session moves between the two; a server killed at any moment (SIGKILL included) has
 every answer it acknowledged, and ``cred serve --session DIR`` resumes it.
@@ -19,24 +21,30 @@ HTTP API (JSON; errors are ``{"error": "<one line>"}``):
     (the route's colour in the picture, :data:`credtorch.apps.viz.ROUTE_COLOURS`). ``type``: ``"pair"``, or
     ``"choice"`` / ``"ranking"``, whose ``k`` routes are the list ``"routes"`` (each also with its
     ``"label"``, A, B, C, ...) in place of ``"a"`` and ``"b"``. When every round is answered:
-    ``{"done": true, "id": "done-<answers>", "round": null, "rounds", "answers", "message"}``.
+    ``{"done": true, "id": "done-<answers>", "round": null, "rounds", "answers", "message"}``. A session
+    of batches (``--batch B``): the round, ``{"done": false, "id", "round", "rounds", "answers", "type":
+    "pair", "batch", "note", "equal_allowed", "pairs"}``, ``pairs`` its ``B`` pairs (fewer when the
+    candidates hold fewer, ``note`` then says so), each as a single question shows it (its own ``id``,
+    ``picture``, ``a`` and ``b``) with ``pair``, its place 1, 2, ...; ``answers`` counts rounds.
 ``POST /api/answer``
     body ``{"id": <the question's id>, "answer": "a" | "b" | "equal"}`` (a pair); in a session that asks a
     choice of ``k`` routes ``{"id", "choice": i}`` (``i`` the chosen route's index, ``0..k-1``), and in one
     that asks a ranking ``{"id", "ranking": [i, j, ...]}`` (every route's index once, best first). An answer
     of the wrong type for the session, out of range, or a ranking that repeats or omits a route is 400 and
-    nothing is recorded. Answers the question, durably
+    nothing is recorded. In a session of batches, ``{"id": <the round's id>, "answers": ["a" | "b" |
+    "equal", ...]}``, one answer per pair in order, all at once; another count or an unknown answer is 400
+    and nothing is recorded. Answers the question, durably
     (:meth:`Session.submit`), and returns the next question (as ``GET /api/query``). An ``id`` that is
     not the current question's (answered already: a double click, another tab; or undone) is 409 and is
     not counted; so is any answer once every round is answered.
 ``POST /api/undo``
-    body ``{"id": <the id shown>}``: takes back the last answer (:meth:`Session.undo`) and returns the
-    question asked again. An ``id`` that is not the current one, or nothing to undo, is 409.
+    body ``{"id": <the id shown>}``: takes back the last answer (:meth:`Session.undo`; in a session of
+    batches the last whole round) and returns the question asked again. An ``id`` that is not the current one, or nothing to undo, is 409.
 ``GET /api/belief``
     :meth:`Session.belief_summary`: ``{"feature_names", "mean", "std", "answers", "rounds"}`` (posterior
     mean and standard deviation of ``w``, each ``[D]``) and ``"samples"``, the number of belief samples.
 ``GET /pictures/query_NNN.png``
-    a question's picture from the session folder.
+    a question's picture from the session folder (``query_NNN_J.png``: pair ``J`` of a round of a batch).
 
 A malformed request (a body that is not JSON or not an object, a missing field, a field of the wrong type,
 an unknown answer) is 400 with a one-line reason; a POST that does not say ``Content-Type:
@@ -74,7 +82,7 @@ MAX_BODY = 16 * 1024
 DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 8765
 #: ``Host`` header names served when the server listens on a loopback address.
 LOOPBACK_NAMES = ("127.0.0.1", "localhost", "::1")
-PICTURE = re.compile(r"query_\d{3,}\.png")
+PICTURE = re.compile(r"query_\d{3,}(_\d+)?\.png")
 NO_STORE = {"Cache-Control": "no-store"}
 
 
@@ -122,17 +130,20 @@ class SessionApi:
         if s.finished:
             return self._done()
         try:
-            pending = s.current_query()
+            pending = s.current_round() if s.batched else s.current_query()
         except NoQuery as e:  # no two different routes: the session stops, its answers kept
             return self._stopped(e)
+        questions = pending.pairs if s.batched else (pending,)
         with self._draw:
-            if pending.id not in self._drawn:
-                s.save_picture(pending)
-                self._drawn.add(pending.id)
-        shown = s.present(pending)
-        shown["picture"] = f"/pictures/{shown['picture']}?v={pending.id}"
-        for k, route in enumerate(shown_routes(shown)):
-            route["colour"] = to_hex(ROUTE_COLOURS[k])
+            for q in questions:
+                if q.id not in self._drawn:
+                    s.save_picture(q)
+                    self._drawn.add(q.id)
+        shown = s.present_round(pending) if s.batched else s.present(pending)
+        for q in shown["pairs"] if s.batched else (shown,):
+            q["picture"] = f"/pictures/{q['picture']}?v={q['id']}"
+            for k, route in enumerate(shown_routes(q)):
+                route["colour"] = to_hex(ROUTE_COLOURS[k])
         shown.update(done=False, answers=pending.round - 1, equal_allowed=s.config.likelihood.allows_equal)
         return shown
 
@@ -148,13 +159,14 @@ class SessionApi:
         if s.finished:
             return self._done()["id"]
         try:
-            return s.current_query().id
+            return (s.current_round() if s.batched else s.current_query()).id
         except NoQuery as e:
             return self._stopped(e)["id"]
 
     def answer(self, query_id: str, answer) -> dict:
-        """Record ``answer`` (a pair's word, a choice's index, a ranking's list: :meth:`Session.submit`) to
-        the question ``query_id`` (it must be the current one) and return the next question."""
+        """Record ``answer`` (a pair's word, a choice's index, a ranking's list: :meth:`Session.submit`; in a
+        session of batches the list of the round's answers, :meth:`Session.submit_round`) to the question
+        (the round) ``query_id`` (it must be the current one) and return the next question."""
         s = self.session
         with self._writes:
             if s.finished:
@@ -164,7 +176,10 @@ class SessionApi:
                 raise ApiError(409, f"query {query_id} is not the current one (round {s.num_answers + 1}): "
                                     "not counted")
             try:
-                s.submit(answer, query_id)
+                if s.batched:
+                    s.submit_round(answer, query_id)
+                else:
+                    s.submit(answer, query_id)
             except StaleQuery as e:
                 raise ApiError(409, str(e)) from None
             except CredError as e:
@@ -230,6 +245,9 @@ def _typed_answer(data: dict, query_type: str, k: int):
     pair's ``"answer"`` word, a choice's ``"choice"`` index, a ranking's ``"ranking"`` list; 400 for the
     field of another type, or a value of the wrong JSON type (ranges are the session's to check)."""
     want = ANSWER_FIELDS[query_type]
+    if want not in data and "answers" in data:
+        raise ApiError(400, f"this session asks one question a round: send {{\"id\": ..., \"{want}\": ...}}, not "
+                            "'answers'")
     if want not in data:
         sent = [f for f in ANSWER_FIELDS.values() if f in data and f != want]
         what = "pairs" if query_type == "pair" else f"a {query_type} of {k} routes"
@@ -249,6 +267,26 @@ def _typed_answer(data: dict, query_type: str, k: int):
                                     or any(isinstance(x, bool) or not isinstance(x, int) for x in value)):
         raise ApiError(400, f"field 'ranking' must be a list of the routes' indices (0..{k - 1}), best first, "
                             f"not {json.dumps(value)[:40]}")
+    return value
+
+
+def _batch_answers(data: dict, batch: int) -> list[str]:
+    """The answers of a ``POST /api/answer`` body to a session of batches: ``"answers"``, a list of
+    ``"a"`` | ``"b"`` | ``"equal"``, one per pair of the round (its length is the session's to check); 400
+    for another field or a value of another JSON type."""
+    if "answers" not in data:
+        sent = [f for f in ANSWER_FIELDS.values() if f in data]
+        shape = '{"id": ..., "answers": ["a" | "b" | "equal", ...]}'
+        if sent:
+            raise ApiError(400, f"this session asks {batch} pairs a round: send {shape}, one answer per pair, not "
+                                f"{sent[0]!r}")
+        raise ApiError(400, "missing field 'answers'")
+    value = data["answers"]
+    if not isinstance(value, list):
+        raise ApiError(400, f"field 'answers' must be a list, one answer per pair, not {json.dumps(value)[:40]}")
+    for j, word in enumerate(value):
+        if not isinstance(word, str) or word not in ANSWER_CODES:
+            raise ApiError(400, f"answer {j + 1} must be 'a', 'b' or 'equal', not {json.dumps(word)[:40]}")
     return value
 
 
@@ -296,7 +334,8 @@ def build_app(session: Session, allowed_hosts: list[str] | None = None):
     async def post_answer(request):
         data = await _json_object(request)
         c = session.config
-        query_id, answer = _string_field(data, "id"), _typed_answer(data, c.query_type, c.k)
+        query_id = _string_field(data, "id")
+        answer = _batch_answers(data, c.batch) if session.batched else _typed_answer(data, c.query_type, c.k)
         return await run_in_threadpool(api.answer, query_id, answer)
 
     async def post_undo(request):
@@ -386,7 +425,8 @@ def cmd_serve(args) -> int:
         host, port = sock.getsockname()[:2]
         shown = f"[{host}]" if ":" in host else host
         c = session.config
-        print(f"{'resumed' if resumed else 'new'} session {folder}: method {c.method} on {c.train_map}, "
+        asks = f", {c.batch} pairs a round ({c.batch_method})" if session.batched else ""
+        print(f"{'resumed' if resumed else 'new'} session {folder}: method {c.method} on {c.train_map}{asks}, "
               f"{session.num_answers} of {c.rounds} rounds answered", flush=True)
         if not _is_loopback(args.host):
             print(f"listening on {args.host}: anyone who can reach this machine can answer", flush=True)
@@ -420,7 +460,8 @@ def register(groups: dict) -> None:
         "serve", help="answer preference queries yourself in a local web page (the session of cred ask)",
         description="Serves a page that shows each round's routes (a picture and their features) with "
                     "buttons route A / about equal / route B / undo (with --query-type choice or ranking: the K "
-                    "routes to click, best first, and submit), the round and the learned weights. The "
+                    "routes to click, best first, and submit; with --batch B: the round's B pairs one after "
+                    "another, each with its buttons, and one submit), the round and the learned weights. The "
                     "session folder is cred ask's: every answer is on disk (DIR/answers.jsonl, fsynced) "
                     "before the next question; 'cred serve --session DIR' or 'cred ask --session DIR' resumes.")
     add_session_arguments(p)

@@ -6,13 +6,24 @@
 (function () {
   const $ = (id) => document.getElementById(id);
   const RETRY_MS = 1500;
-  const state = { query: null, busy: false, offline: false, retry: null, picked: [], pickedFor: null };
+  const state = { query: null, busy: false, offline: false, retry: null, picked: [], pickedFor: null, chosen: [] };
+  const WORDS = { a: "route A", b: "route B", equal: "about equal" };
   const ORDINALS = ["1st", "2nd", "3rd", "4th", "5th", "6th", "7th", "8th", "9th"];
   const TITLES = {
     pair: "Which route do you prefer?",
     choice: "Which route is best?",
     ranking: "Order the routes, best first",
   };
+
+  // Whether the question is a round of a batch of pairs (q.pairs), answered all at once.
+  function batched(q) {
+    return Boolean(q && !q.done && q.pairs);
+  }
+
+  // Whether every pair of the round has an answer.
+  function roundComplete(q) {
+    return batched(q) && q.pairs.every((_, j) => Boolean(state.chosen[j]));
+  }
 
   // Whether the routes clicked so far make a whole answer (a choice: one; a ranking: every route).
   function complete(q) {
@@ -59,6 +70,9 @@
       if ((b.id === "undo" || b.id === "undo-finished" || b.id === "undo-k") && q && q.answers === 0) off = true;
       if (b.id === "submit-k" && !complete(q)) off = true;
       if (b.id === "reset-k" && state.picked.length === 0) off = true;
+      if (b.id === "undo-batch" && q && q.answers === 0) off = true;
+      if (b.id === "submit-batch" && !roundComplete(q)) off = true;
+      if (b.dataset.word === "equal" && b.dataset.pair !== undefined && q && !q.equal_allowed) off = true;
       b.disabled = off;
     }
     document.body.classList.toggle("busy", busy);
@@ -150,10 +164,100 @@
     post("/api/answer", body, "Saving your answer and computing the next question…");
   }
 
+  // A round of a batch: its pairs one after another (pair j: #batch-pair-j, its buttons #batch-j-a,
+  // #batch-j-equal, #batch-j-b), each with its picture, its two routes and its answer.
+  function renderBatch(q) {
+    const n = q.pairs.length;
+    $("batch-pairs").replaceChildren(...q.pairs.map((p, j) => {
+      const box = document.createElement("section");
+      box.className = "batch-pair";
+      box.id = `batch-pair-${j}`;
+      const h2 = document.createElement("h2");
+      const chosen = document.createElement("span");
+      chosen.className = "chosen-text";
+      h2.append(`Pair ${j + 1} of ${n} `, chosen);
+      const fig = document.createElement("figure");
+      const img = document.createElement("img");
+      img.src = p.picture;
+      img.alt = `the routes of pair ${j + 1} drawn on their map`;
+      const cap = document.createElement("figcaption");
+      cap.textContent = p.designed ? `a map designed for this question (${p.map})` : `map ${p.map}`;
+      fig.append(img, cap);
+      const routes = document.createElement("div");
+      routes.className = "routes";
+      for (const side of ["a", "b"]) {
+        const card = document.createElement("article");
+        card.className = "route";
+        const rh = document.createElement("h2");
+        const swatch = document.createElement("span");
+        swatch.className = "swatch";
+        rh.append(swatch, `Route ${side.toUpperCase()}`);
+        const moves = document.createElement("p");
+        moves.className = "moves";
+        const list = document.createElement("ul");
+        list.className = "features";
+        card.append(rh, moves, list);
+        renderRoute(card, p[side]);
+        routes.appendChild(card);
+      }
+      const buttons = document.createElement("div");
+      buttons.className = "buttons";
+      for (const word of ["a", "equal", "b"]) {
+        const b = document.createElement("button");
+        b.id = `batch-${j}-${word}`;
+        b.dataset.pair = String(j);
+        b.dataset.word = word;
+        b.textContent = WORDS[word].replace(/^./, (c) => c.toUpperCase());
+        b.addEventListener("click", () => choose(j, word));
+        buttons.appendChild(b);
+      }
+      box.append(h2, fig, routes, buttons);
+      return box;
+    }));
+    $("batch-instructions").textContent = n === 1
+      ? "Answer the pair, then Submit the round."
+      : `Answer each of the ${n} pairs, then Submit the round: the belief learns from the ${n} answers at once.`;
+    $("batch-note").hidden = !q.note;
+    $("batch-note").textContent = q.note || "";
+    showChosen();
+  }
+
+  function showChosen() {
+    const q = state.query;
+    if (!batched(q)) return;
+    q.pairs.forEach((_, j) => {
+      for (const word of ["a", "equal", "b"]) {
+        const b = $(`batch-${j}-${word}`);
+        b.classList.toggle("chosen", state.chosen[j] === word);
+        b.setAttribute("aria-pressed", String(state.chosen[j] === word));
+      }
+      $(`batch-pair-${j}`).querySelector(".chosen-text").textContent =
+        state.chosen[j] ? `(${WORDS[state.chosen[j]]})` : "";
+    });
+    document.body.dataset.chosen = q.pairs.map((_, j) => state.chosen[j] || "").join(",");
+    setBusy(state.busy);
+  }
+
+  function choose(j, word) {
+    const q = state.query;
+    if (!batched(q) || state.busy || j >= q.pairs.length) return;
+    if (word === "equal" && !q.equal_allowed) return;
+    state.chosen[j] = word;
+    showChosen();
+  }
+
+  function submitBatch() {
+    const q = state.query;
+    if (!roundComplete(q)) return;
+    post("/api/answer", { id: q.id, answers: q.pairs.map((_, j) => state.chosen[j]) },
+      "Saving the round's answers and computing the next round…");
+  }
+
   function render(q) {
     state.query = q;
     if (state.pickedFor !== q.id) {  // a new question: nothing clicked yet
       state.picked = [];
+      state.chosen = [];
       state.pickedFor = q.id;
     }
     const bar = $("progress-bar");
@@ -170,10 +274,21 @@
       $("round").textContent = `round ${q.round} of ${q.rounds}`;
       $("question").hidden = false;
       $("finished").hidden = true;
+      $("title").textContent = TITLES[q.type] || TITLES.pair;
+      const batch = batched(q);
+      $("batch-part").hidden = !batch;
+      $("single-figure").hidden = batch;
+      if (batch) {
+        $("round").textContent = `round ${q.round} of ${q.rounds}: ${q.pairs.length} pair${q.pairs.length > 1 ? "s" : ""}`;
+        $("pair-part").hidden = true;
+        $("k-part").hidden = true;
+        renderBatch(q);
+        setBusy(false);
+        return;
+      }
       const img = $("picture");
       if (img.getAttribute("src") !== q.picture) img.src = q.picture;
       $("map-name").textContent = q.designed ? `a map designed for this question (${q.map})` : `map ${q.map}`;
-      $("title").textContent = TITLES[q.type] || TITLES.pair;
       const pair = q.type === "pair" || !q.type;
       $("pair-part").hidden = !pair;
       $("k-part").hidden = pair;
@@ -275,7 +390,7 @@
 
   function answer(word) {
     const q = state.query;
-    if (!q || q.done || (q.type && q.type !== "pair")) return;
+    if (!q || q.done || batched(q) || (q.type && q.type !== "pair")) return;
     if (word === "equal" && !q.equal_allowed) return;
     post("/api/answer", { id: q.id, answer: word }, "Saving your answer and computing the next question…");
   }
@@ -295,10 +410,20 @@
     $("undo-k").addEventListener("click", undo);
     $("submit-k").addEventListener("click", submitK);
     $("reset-k").addEventListener("click", resetPicked);
+    $("submit-batch").addEventListener("click", submitBatch);
+    $("undo-batch").addEventListener("click", undo);
     document.addEventListener("keydown", (ev) => {
       if (ev.ctrlKey || ev.metaKey || ev.altKey) return;
       const key = ev.key.toLowerCase();
       const q = state.query;
+      if (batched(q)) {  // a, b, = answer the first pair not yet answered
+        const word = key === "=" ? "equal" : key;
+        const next = q.pairs.findIndex((_, j) => !state.chosen[j]);
+        if ((word === "a" || word === "b" || word === "equal") && next >= 0) choose(next, word);
+        else if (key === "enter") submitBatch();
+        else if (key === "u") undo();
+        return;
+      }
       if (q && !q.done && q.type && q.type !== "pair") {
         const n = Number(key);
         if (Number.isInteger(n) && n >= 1 && n <= q.k) pick(n - 1);
