@@ -44,7 +44,7 @@ BATCH_HELP = ("answer each pair of the round a (route A), b (route B) or = (abou
 def _print_weights(session: Session, out) -> None:
     s = session.belief_summary()
     n = session.belief.samples.shape[0]
-    after = (f"{s['answers']} of {s['rounds']} rounds ({session.belief.num_answers} answers)" if session.batched
+    after = (f"{s['answers']} of {s['rounds']} rounds ({s['questions']} answers)" if session.batched
              else f"{s['answers']} of {s['rounds']} answers")
     out.write(f"learned weights after {after} "
               f"(posterior mean +- standard deviation over {n} samples):\n")
@@ -170,8 +170,8 @@ def _ask_rounds(session: Session, folder: Path, inp, out) -> int:
             out.write(f"round {pending.round}, pair {pair.pair} of {pair.pairs}: route A or route B? [a/b/=/u/q] ")
             out.flush()
             line = inp.readline()
-            unsaved = (f" (the {len(given)} answer{'s' if len(given) > 1 else ''} of round {pending.round} so far "
-                       "are not saved: a round is saved when all its pairs are answered)") if given else ""
+            unsaved = (f" (round {pending.round}'s answers so far, {len(given)}, are not saved: a round is saved "
+                       "when all its pairs are answered)") if given else ""
             if line == "":
                 out.write(f"\nend of input: {_rounds(session.num_answers)} saved in {folder}{unsaved}; resume with "
                           f"cred ask --session {folder}\n")

@@ -393,11 +393,15 @@ class Session:
 
     def belief_summary(self) -> dict:
         """``{"feature_names", "mean", "std", "answers", "rounds"}``: the learned weights (posterior mean
-        ``[D]``) and their spread (posterior standard deviation ``[D]``) after ``answers`` answers."""
+        ``[D]``) and their spread (posterior standard deviation ``[D]``) after ``answers`` answers (rounds
+        answered); in a session of batches also ``"questions"``, the pairs those rounds answered."""
         with self._lock:
             b = self.belief
-            return {"feature_names": list(self.feature_names), "mean": b.mean().tolist(), "std": b.std().tolist(),
-                    "answers": self.num_answers, "rounds": self.config.rounds}
+            out = {"feature_names": list(self.feature_names), "mean": b.mean().tolist(), "std": b.std().tolist(),
+                   "answers": self.num_answers, "rounds": self.config.rounds}
+            if self.batched:
+                out["questions"] = sum(len(r["batch"]) for r in self._records[1:])
+            return out
 
     # -- the questions ---------------------------------------------------------------------------------
     @property

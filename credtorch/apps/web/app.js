@@ -303,8 +303,9 @@
   }
 
   function renderBelief(b) {
-    $("belief-caption").textContent =
-      `after ${b.answers} of ${b.rounds} answers (${b.samples} samples of the belief)`;
+    $("belief-caption").textContent = b.questions === undefined
+      ? `after ${b.answers} of ${b.rounds} answers (${b.samples} samples of the belief)`
+      : `after ${b.answers} of ${b.rounds} rounds, ${b.questions} answers (${b.samples} samples of the belief)`;
     const pct = (x) => Math.max(0, Math.min(100, ((x + 1) / 2) * 100));
     $("belief-rows").replaceChildren(...b.feature_names.map((name, i) => {
       const m = b.mean[i], s = b.std[i];
