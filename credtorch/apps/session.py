@@ -12,14 +12,19 @@ A session lives in one folder (``--session DIR``):
     the environment and the information gain, :func:`credtorch.core.loop.describe_query`; ``answer``: for a
     pair ``"a"`` | ``"b"`` | ``"equal"``, for a choice the index, 0-based, of the route chosen, for a ranking
     the list of the routes' indices, best first: :func:`logged_answer`), and
-    ``{"event": "undo", "round": k, "time": ...}`` taking back the answer of round ``k``. The log is the
-    truth: everything else in the folder is rebuilt from it.
+    ``{"event": "undo", "round": k, "time": ...}`` taking back the answer of round ``k``. A session that
+    asks a batch of pairs a round (``batch > 1``) has one record per round, ``{"event": "answer", "round":
+    k, "answers": [...], "queries": [{...}, ...], "time", "seconds"}`` (each pair's answer and its described
+    query, in order), written when the round's last answer is given (a round's answers given so far are
+    not durable: a crash mid-round loses them, and the round is asked again), and an undo takes back the
+    whole round. The log is the truth: everything else in the folder is rebuilt from it.
 ``run.json``, ``belief_samples.npy``
     the layout ``cred run`` writes (``"config"`` with ``"true_weights": null``, ``"log"`` with one record
     per answer, :meth:`credtorch.core.loop.PreferenceLoop.record`) and the current belief's samples, rewritten
     atomically after every answer or undo, so that ``cred evaluate --run DIR`` works on a session folder.
 ``query_NNN.png``
-    the picture of round ``NNN``'s routes (:meth:`Session.save_picture`).
+    the picture of round ``NNN``'s routes (:meth:`Session.save_picture`); ``query_NNN_J.png``: of pair ``J``
+    of a round of a batch.
 
 What a question asks is the session's ``query_type`` (:class:`SessionConfig`): a pair (route A or route B,
 the paper's), a choice of the best of ``k`` routes, or a ranking of ``k`` routes, best first; a choice's and
