@@ -413,6 +413,7 @@ def test_the_page_end_to_end_in_headless_chromium(tmp_path):
     if executable is None:
         pytest.skip("no chromium found (apt-get install chromium): Playwright cannot download its own browser here")
     expect = sync_api.expect
+    expect.set_options(timeout=120_000)  # a question takes seconds on a busy machine (the default waits 5 s)
     d, port, rounds = tmp_path / "s", free_port(), 5
     server = Server(d, port, "--map", "arid_highlands", "--method", "mbp", "--rounds", str(rounds))
     errors: list[str] = []
