@@ -46,7 +46,8 @@ def serve_seconds(env, n: int = 20, seed: int = 0, reps: int = 1) -> float:
     return best
 
 
-def train_for_weight(env_id: str, w: np.ndarray, steps: int, seed: int = 0, width: int = 128, hidden: int = 3):
+def train_for_weight(env_id: str, w: np.ndarray, steps: int, seed: int = 0, width: int = 128, hidden: int = 3,
+                     verbose: bool = False):
     """One policy for the weight ``w`` alone (module docstring): ``(network, seconds)``."""
     import lightning as L
 
@@ -59,7 +60,7 @@ def train_for_weight(env_id: str, w: np.ndarray, steps: int, seed: int = 0, widt
                     int(probe.unwrapped.reward_space.shape[0]), width, hidden, env_id)
     ec = replace(EnvelopeConfig(steps=steps, seed=seed), fixed_weight=tuple(float(x) for x in w),
                  final_homotopy=0.0)
-    module = EnvelopeQLearning(lambda: _make(env_id), cfg, ec)
+    module = EnvelopeQLearning(lambda: _make(env_id), cfg, ec, verbose=verbose)
     trainer = L.Trainer(max_steps=steps, accelerator="cpu", logger=False, enable_checkpointing=False,
                         enable_progress_bar=False, enable_model_summary=False)
     t0 = time.perf_counter()
@@ -85,7 +86,7 @@ def per_weight_policies(env_id: str, weights: int, steps: int, seed: int, folder
             if doc.get("training", {}).get("steps") == steps and np.allclose(doc["training"]["w"], w):
                 out.append((w, net, float(doc["training"]["seconds"])))
                 continue
-        net, seconds = train_for_weight(env_id, w, steps, seed + k)
+        net, seconds = train_for_weight(env_id, w, steps, seed + k, verbose=True)
         save_mo_q(net, sub, training={"steps": steps, "w": w.tolist(), "seconds": round(seconds, 1),
                                       "seed": seed + k})
         out.append((w, net, seconds))

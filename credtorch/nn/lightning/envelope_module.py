@@ -226,7 +226,7 @@ class EnvelopeQLearning(L.LightningModule):
         if self.updates % c.target_update == 0:
             self.target.load_state_dict(self.net.state_dict())
         self.last_loss = float(loss.detach())
-        if self.verbose and self.updates % 10_000 == 0:
+        if self.verbose and self.updates % 2_000 == 0:
             recent = np.mean(self.episode_returns[-50:], axis=0) if self.episode_returns else []
             print(f"step {self.global_step}: {len(self.episode_returns)} episodes, loss {self.last_loss:.4g}, "
                   f"epsilon {self.epsilon():.2f}, mean return of the last 50 {np.round(recent, 3).tolist()}",
