@@ -1,5 +1,7 @@
-"""Batch queries on GridWorld with CR: b = 1 (30 rounds) against b = 5 (6 rounds) and b = 10 (3 rounds), greedy
-and dpp, 30 questions for each of the first 5 ground-truth users of seed 0. Writes results/batch/batch.json.
+"""Batch queries on GridWorld with CR: b = 1 (30 rounds) against b = 5 (6 rounds) and b = 10 (3 rounds), with
+every batch rule of BATCH_METHODS (greedy, medoids, boundary_medoids, successive_elimination, dpp), 30 questions
+for each of the first 5 ground-truth users of seed 0. Paired by user against b = 1: two-sided Wilcoxon
+signed-rank, Holm-corrected per column over the comparisons against b = 1. Writes results/batch/batch.json.
 
     python evaluate/batch_sizes.py
 """
@@ -13,12 +15,14 @@ import torch
 from scipy.stats import wilcoxon
 
 from credtorch.envs.registry import ground_truth_users
+from credtorch.queries.batch import BATCH_METHODS
 from credtorch.queries.methods import DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP
 from credtorch.study.experiment import RunSpec, execute_run
+from credtorch.study.stats import holm
 
 torch.set_num_threads(1)  # one core; the timings are of a shared machine, CPU time is the steadier one
 QUESTIONS, USERS, SEED = 30, 5, 0
-CONFIGS = [(1, "greedy"), (5, "greedy"), (5, "dpp"), (10, "greedy"), (10, "dpp")]
+CONFIGS = [(1, "greedy")] + [(b, method) for b in (5, 10) for method in BATCH_METHODS]
 METRICS = ("reward_difference_pct", "policy_accuracy", "jaccard")
 train, tests = DEFAULT_TRAIN_MAP["gridworld"], tuple(DEFAULT_TEST_MAPS["gridworld"])
 users = ground_truth_users("gridworld", 4, seed=SEED)[:USERS]
@@ -39,6 +43,9 @@ for u in range(USERS):
                "entropy_drop_per_question": (res["log"][0]["entropy"] - res["log"][-1]["entropy"]) / asked,
                # propose + answer + update of every round, without the per-round metrics
                "learning_s": sum(r["seconds"] for r in res["log"][1:])}
+        # the time each answered question cost: the whole run's CPU time, and the rounds' own time, per question
+        row["cpu_s_per_question"] = cpu / asked
+        row["learning_s_per_question"] = row["learning_s"] / asked
         for m in METRICS:
             row[m] = float(np.mean([last[t][m] for t in tests]))
         rows.append(row)
@@ -48,20 +55,30 @@ summary = {}
 for b, method in CONFIGS:
     sel = [r for r in rows if r["batch"] == b and r["method"] == method]
     summary[f"b{b}_{method}"] = {k: float(np.mean([r[k] for r in sel])) for k in
-                                 ("questions", "wall_s", "cpu_s", "learning_s", "info_per_question", "entropy_drop_per_question",
+                                 ("questions", "wall_s", "cpu_s", "learning_s", "cpu_s_per_question", "learning_s_per_question",
+                                  "info_per_question", "entropy_drop_per_question",
                                   "final_entropy") + METRICS}
 tests_ = {}
 base = sorted([r for r in rows if r["batch"] == 1], key=lambda r: r["user"])
+COLUMNS = ("info_per_question", "entropy_drop_per_question", "wall_s", "cpu_s", "learning_s", "cpu_s_per_question",
+           "learning_s_per_question") + METRICS
 for b, method in CONFIGS[1:]:
     other = sorted([r for r in rows if r["batch"] == b and r["method"] == method], key=lambda r: r["user"])
     tests_[f"b{b}_{method}_vs_b1"] = {}
-    for k in ("info_per_question", "entropy_drop_per_question", "wall_s", "cpu_s", "learning_s") + METRICS:
+    for k in COLUMNS:
         x = np.array([r[k] for r in other]) - np.array([r[k] for r in base])
         p = float(wilcoxon(x).pvalue) if np.any(x != 0) else 1.0
         tests_[f"b{b}_{method}_vs_b1"][k] = {"mean_diff": float(x.mean()), "wilcoxon_p": p}
+# Holm over the comparisons against b = 1, per column (each column is its own family)
+for k in COLUMNS:
+    names = list(tests_)
+    for name, p_holm in zip(names, holm([tests_[n][k]["wilcoxon_p"] for n in names])):
+        tests_[name][k]["holm_p"] = float(p_holm)
 out = {"setup": {"domain": "gridworld", "method": "cr", "train": train, "tests": tests, "users": USERS,
                  "seed": SEED, "threads": 1, "questions": QUESTIONS, "configs": CONFIGS,
                  "test_metrics": "mean over the 3 test maps of the final belief (Table I metrics)",
+                 "tests": "paired by user against b = 1: two-sided Wilcoxon signed-rank (wilcoxon_p), Holm-adjusted "
+                          "per column over the comparisons against b = 1 (holm_p)",
                  "info_per_question": "sum over rounds of the batch's joint mutual information (nats) on the belief "
                                       "before the round, divided by the questions answered"},
        "runs": rows, "summary": summary, "paired_wilcoxon": tests_}
