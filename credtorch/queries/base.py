@@ -64,9 +64,15 @@ class QueryGenerator(ABC):
         """The query of each environment of ``batch``; ``None`` for an environment in which the generator's
         candidates hold no two different trajectories (no query is ever two equal routes)."""
 
+    @staticmethod
+    def as_batch(mdp):
+        """What :meth:`propose_batch` and :meth:`candidate_rollouts` take for one map: ``MDPBatch.of(mdp)``
+        (a generator of run environments, :mod:`credtorch.queries.rollout_methods`, takes its own)."""
+        return MDPBatch.of(mdp)
+
     def propose(self, belief: Belief, mdp: TabularMDP | MDPBatch, rng: torch.Generator) -> Query | None:
         """The query in ``mdp``, or ``None`` where the candidates hold no two different trajectories."""
-        return self.propose_batch(belief, MDPBatch.of(mdp), rng)[0]
+        return self.propose_batch(belief, self.as_batch(mdp), rng)[0]
 
     def candidate_rollouts(self, belief: Belief, batch: MDPBatch, rng: torch.Generator) -> Rollouts:
         """The trajectories whose pairs the generator scores in each environment of ``batch`` (features
@@ -83,7 +89,7 @@ class QueryGenerator(ABC):
         from credtorch.queries.batch import batch_of_rollouts, check_batch_method
 
         check_batch_method(method)
-        ro = self.candidate_rollouts(belief, MDPBatch.of(mdp), rng)
+        ro = self.candidate_rollouts(belief, self.as_batch(mdp), rng)
         return batch_of_rollouts(ro, belief, self.config.info, b, method, at_most)
 
 

@@ -17,6 +17,8 @@ The trajectory horizon is the environment's own time limit, the same for every m
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import torch
 
 from credtorch.belief.belief import Belief
@@ -29,25 +31,23 @@ from credtorch.queries.random_rollouts import RandomRollouts
 
 
 class _OnRollouts:
-    """What the three share: ``propose`` / ``propose_batch`` on one rollout environment."""
+    """What the three share: one rollout environment in the place of a batch of compiled maps; the base
+    class's ``propose`` and ``propose_many`` then work as they are."""
 
-    def propose(self, belief: Belief, env: RolloutEnvironment, rng: torch.Generator) -> Query | None:
-        return best_pairs_of_rollouts(self.episodes(belief, env, rng), belief, self.config.info)[0]
+    @staticmethod
+    def as_batch(env: RolloutEnvironment) -> SimpleNamespace:
+        return SimpleNamespace(mdps=[env], num_envs=1)
 
     def propose_batch(self, belief: Belief, batch, rng: torch.Generator) -> list[Query | None]:
-        return [self.propose(belief, env, rng) for env in batch.mdps]
+        return [best_pairs_of_rollouts(self.episodes(belief, env, rng), belief, self.config.info)[0]
+                for env in batch.mdps]
 
     def candidate_rollouts(self, belief: Belief, batch, rng: torch.Generator) -> EpisodeRollouts:
+        """The candidates in ``batch`` (:meth:`as_batch`) or in one environment given as it is."""
         envs = getattr(batch, "mdps", [batch])
         if len(envs) != 1:
             raise ValueError("rollout environments are asked one at a time")
         return self.episodes(belief, envs[0], rng)
-
-    def propose_many(self, belief, env, rng, b, method="greedy", at_most=False):
-        from credtorch.queries.batch import batch_of_rollouts, check_batch_method
-
-        check_batch_method(method)
-        return batch_of_rollouts(self.episodes(belief, env, rng), belief, self.config.info, b, method, at_most)
 
 
 class RolloutRandom(_OnRollouts, RandomRollouts):
