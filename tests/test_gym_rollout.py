@@ -248,3 +248,12 @@ def test_maps_list_names_the_rollout_domain(capsys):
     assert main(["maps", "list"]) == 0
     line = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith(MINECART)]
     assert line and "continuous state" in line[0]
+
+
+def test_a_batch_of_queries_on_a_rollout_environment():
+    env = line()
+    gen = make_generator("rr", "line", env)
+    belief = Belief.prior(2, torch.Generator().manual_seed(0))
+    qs = gen.propose_many(belief, env, torch.Generator().manual_seed(1), 3)
+    pairs = {tuple(sorted((tuple(q.a.features.tolist()), tuple(q.b.features.tolist())))) for q in qs}
+    assert len(qs) == 3 and len(pairs) == 3 and all(q.info_gain > 0 for q in qs)
