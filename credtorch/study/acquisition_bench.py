@@ -5,7 +5,11 @@
   Metropolis with its defaults (``am_default``: 1,000 chains, 50 kept steps, 50,000 samples), by adaptive
   Metropolis with ``N`` chains keeping one state each (``am_N``: ``N`` samples, 30 burn-in steps), and by
   SMC on ``N`` particles (``smc_N``, default :class:`~credtorch.belief.smc.SMCConfig`; the time is the mean
-  over the 30 updates of a whole run, resample-moves included, and ``smc_N_resamples`` how many there were).
+  over the 30 updates of a whole run, resample-moves included, ``smc_N_max_ms`` the slowest of them, and
+  ``smc_N_resamples`` how many there were). ``aprel_mh``: APReL's own update on the same 30 answers (one
+  Metropolis-Hastings chain over the whole dataset, 100 samples, burn-in 200, thin 20, the likelihood a
+  Python loop over answers; :mod:`credtorch.study.aprel_reference`), and ``smc_N_speedup_vs_aprel_mh`` /
+  ``smc_N_worst_speedup_vs_aprel_mh`` its time over SMC's mean / slowest update.
 - ``best_query``: the search for the best query among ``M`` = 20 or 50 trajectories (random features,
   ``d = 4``) with ``N`` = 100 or 1,000 belief samples (after 30 answers), per query type (``pair``: all
   ``M (M - 1) / 2`` pairs, ``choice3`` and ``ranking3``: all ``C(M, 3)`` sets of three) and acquisition,
@@ -26,6 +30,19 @@ from credtorch.study.bench import _best_time
 SIZES_TRAJECTORIES = (20, 50)
 SIZES_SAMPLES = (100, 1000)
 QUERY_TYPES = (("pair", 2), ("choice3", 3), ("ranking3", 3))
+
+
+def _slowest_update(n: int, psi: torch.Tensor, answers: torch.Tensor, g: torch.Generator) -> float:
+    """The slowest of the 30 SMC updates of one run on ``n`` particles (s)."""
+    from credtorch.belief import Belief, SMCConfig
+
+    s = Belief.prior(psi.shape[1], g, num_samples=n, sampler=SMCConfig())
+    worst = 0.0
+    for q in range(psi.shape[0]):
+        t = time.perf_counter()
+        s = s.update(psi[q], int(answers[q]), g)
+        worst = max(worst, time.perf_counter() - t)
+    return worst
 
 
 def query_type_benchmarks(quick: bool = False) -> dict:
@@ -61,7 +78,21 @@ def query_type_benchmarks(quick: bool = False) -> dict:
                 resamples += int(s.diagnostics["resampled"])
             times.append((time.perf_counter() - t) / 30)
         upd[f"smc_{n}_ms"] = 1000 * min(times)
+        upd[f"smc_{n}_max_ms"] = 1000 * _slowest_update(n, psi, answers, g)
         upd[f"smc_{n}_resamples"] = resamples
+    import numpy as np
+
+    from credtorch.study.aprel_reference import metropolis_hastings, pair_slates
+
+    slates, responses = pair_slates(psi.numpy(), answers.numpy().astype(int))
+    rng = np.random.default_rng(0)
+    m = before.mean().numpy()
+    start = m / np.linalg.norm(m)  # APReL starts from the previous belief's mean, normalised
+    upd["aprel_mh_ms"] = 1000 * _best_time(lambda: metropolis_hastings(slates, responses, start, rng), reps)
+    upd["aprel_mh_samples"] = 100
+    for n in SIZES_SAMPLES:
+        upd[f"smc_{n}_speedup_vs_aprel_mh"] = upd["aprel_mh_ms"] / upd[f"smc_{n}_ms"]
+        upd[f"smc_{n}_worst_speedup_vs_aprel_mh"] = upd["aprel_mh_ms"] / upd[f"smc_{n}_max_ms"]
     out["belief_update"] = upd
 
     bq: dict = {}
