@@ -87,3 +87,19 @@ def test_bad_settings_are_refused():
         metropolis_hastings(slates, responses, np.zeros(2), np.random.default_rng(0), thin=0)
     with pytest.raises(CredError):
         pair_slates(PSI, np.array([1, 0, 1, 1, 1]))
+
+
+def test_bench_updates_only_prints_the_rows_against_apr_el(capsys):
+    """``cred bench --query-types --updates-only --quick --json``: every sampler's row and the speed-ups over
+    APReL's update (numbers to read, not to assert on)."""
+    import json
+
+    from credtorch.apps.cli import main
+
+    assert main(["bench", "--query-types", "--updates-only", "--quick", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)["belief_update"]
+    for key in ("am_default_ms", "smc_100_ms", "smc_1000_max_ms", "aprel_mh_ms", "smc_100_speedup_vs_aprel_mh",
+                "smc_1000_worst_speedup_vs_aprel_mh", "am_default_speedup_vs_aprel_mh"):
+        assert rows[key] > 0, key
+    assert rows["aprel_mh_samples"] == 100
+    assert rows["smc_100_speedup_vs_aprel_mh"] == pytest.approx(rows["aprel_mh_ms"] / rows["smc_100_ms"])

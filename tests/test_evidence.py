@@ -265,3 +265,21 @@ def test_demonstrations_start_a_belief():
     mean, _ = grid_moments(lambda w: sum(i.log_likelihood(w) for i in items))
     assert float(mean[0]) > 0.1 and float(belief.mean()[0]) > 0.1
     assert torch.allclose(belief.mean(), mean, atol=0.02)
+
+
+@pytest.mark.parametrize("sampler", ["am", "smc"])
+def test_strong_demonstrations_reach_the_grid_posterior_under_both_samplers(sampler):
+    """Forty demonstrations at a low temperature put the posterior far from the prior's samples; each
+    sampler's belief after them has the grid posterior's mean and spread (adaptive Metropolis through its
+    tempered-SMC start, SMC by its stages)."""
+    from credtorch.belief import prior_for
+
+    mdp = tiny_mdp(horizon=4)
+    demo = Trajectory((0, 1, 2), (0, 1), torch.tensor([2.0, 1.0]), True)
+    items = demonstrations([demo] * 40, mdp, temperature=0.2)
+    g = torch.Generator().manual_seed(4)
+    belief = prior_for(sampler, 2, g).observe(items, g)
+    mean, cov = grid_moments(lambda w: sum(i.log_likelihood(w) for i in items))
+    sd = cov.diagonal().sqrt()
+    assert bool(((belief.mean() - mean).abs() < 0.15 * sd).all()), (belief.mean(), mean, sd)
+    assert bool(((belief.std() - sd).abs() < 0.15 * sd).all()), (belief.std(), sd)

@@ -97,3 +97,62 @@ def test_smc_agrees_with_adaptive_metropolis_at_30_answers_in_4d():
     assert bool(((ca - cs).abs() < 4 * se_cov).all()), (ca, cs, se_cov)
     # a broken SMC (the new answers ignored) is far outside that band
     assert bool(((Belief.prior(4, gs).mean() - am.mean()).abs() > 4 * se_mean).any())
+
+
+def test_evidence_the_particles_explain_badly_enters_in_stages():
+    """Sixty answers at once from the prior leave a plain reweight a few particles' worth of ESS; adaptive
+    tempering takes them in over several resample-moves and still matches the grid posterior, with the
+    particles diverse."""
+    lik = BoltzmannLikelihood()
+    g = torch.Generator().manual_seed(3)
+    true_w = torch.tensor([0.6, -0.5], dtype=torch.float64)
+    psi = torch.randn(60, 2, generator=g, dtype=torch.float64) * 3
+    answers = torch.tensor([float(lik.sample_answer(psi[i], true_w, g)) for i in range(60)])
+    prior = Belief.prior(2, g, num_samples=5000, sampler=SMCConfig())
+    belief = prior.update_many(psi, answers, g)
+    d = belief.diagnostics
+    assert d["ess_before"] < 500 and d["stages"] >= 2 and d["resampled"], d
+    axis = torch.linspace(-1, 1, 801, dtype=torch.float64)
+    pts = torch.cartesian_prod(axis, axis)
+    pts = pts[pts.norm(dim=1) <= 1]
+    p = torch.softmax(lik.log_likelihood(psi, answers, pts), 0)
+    mean = (p[:, None] * pts).sum(0)
+    cov = ((pts - mean).T * p) @ (pts - mean)
+    sd = cov.diagonal().sqrt()
+    assert bool(((belief.samples.mean(0) - mean).abs() < 0.1 * sd).all()), (belief.samples.mean(0), mean, sd)
+    assert torch.allclose(torch.cov(belief.samples.T), cov, rtol=0.25, atol=1e-4)
+    assert torch.unique(belief.samples, dim=0).shape[0] > 2500
+
+
+def test_a_stage_that_would_drop_below_the_threshold_is_cut_by_bisection():
+    """Each stage's reweight keeps the ESS at the threshold (to the bisection's precision)."""
+    from credtorch.belief.smc import ess_of, smc_update
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(2000, 1, generator=g, dtype=torch.float64)
+    seen = []
+
+    def ell(w):
+        return -200.0 * (w[:, 0] - 0.7) ** 2
+
+    def old(w):  # uniform on [0, 1]
+        inside = (w[:, 0] >= 0) & (w[:, 0] <= 1)
+        return torch.where(inside, 0.0, float("-inf")).to(w.dtype)
+
+    import credtorch.belief.smc as smc
+
+    real = smc.systematic_resample
+
+    def spy(log_w, generator, n=None):
+        seen.append(ess_of(log_w))
+        return real(log_w, generator, n)
+
+    smc.systematic_resample = spy
+    try:
+        _, moved, _, diag = smc_update(x, torch.zeros(2000, dtype=torch.float64), ell, old,
+                                       SMCConfig(ess_threshold=0.5), g)
+    finally:
+        smc.systematic_resample = real
+    assert diag["stages"] >= 2
+    assert all(abs(e - 1000.0) < 1.0 for e in seen[: diag["stages"]]), seen
+    assert abs(float(moved.mean()) - 0.7) < 0.01

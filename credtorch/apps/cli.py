@@ -336,6 +336,9 @@ def cmd_run(args) -> int:
 
     query_type, k = check_query_form(args.query_type, args.k)
     acquisition = check_acquisition(args.acquisition, query_type)
+    from credtorch.belief import check_sampler
+
+    sampler = check_sampler(args.sampler)
     batch, batch_method = check_batch(args.batch), check_batch_method(args.batch_method)
     if query_type != "pair" and batch != 1:
         raise CredError(f"--batch asks pairs; a {query_type} is asked one a round (leave --batch out)")
@@ -374,7 +377,7 @@ def cmd_run(args) -> int:
                    design_space=space if method in DESIGNING else "", horizon=parse_horizon(args.horizon).rule,
                    diversity=args.diversity if method in ("cr", "cred", "cr-walks", "cred-walks") else "cosine",
                    acquisition=acquisition, batch=batch, batch_method=batch_method, query_type=query_type, k=k,
-                   demonstrations=demos)
+                   demonstrations=demos, sampler=sampler)
     parse_horizon(spec.horizon).moves(mdp)  # a horizon the goal cannot be reached in fails before the run
     state = {"config": asdict_spec(spec), "log": []}
 
@@ -513,6 +516,9 @@ def cmd_experiment(args) -> int:
 
     query_type, k = check_query_form(args.query_type, args.k)
     acquisition = check_acquisition(args.acquisition, query_type)
+    from credtorch.belief import check_sampler
+
+    sampler = check_sampler(args.sampler)
     batch, batch_method = check_batch(args.batch, args.candidates), check_batch_method(args.batch_method)
     if query_type != "pair" and batch != 1:
         raise CredError(f"--batch asks pairs; a {query_type} is asked one a round (leave --batch out)")
@@ -530,7 +536,7 @@ def cmd_experiment(args) -> int:
                                         design_space=args.design_space, horizon=horizon,
                                         candidates=args.candidates, diversity=args.diversity,
                                         acquisition=acquisition, batch=batch, batch_method=batch_method,
-                                        query_type=query_type, k=k))
+                                        query_type=query_type, k=k, sampler=sampler))
             folders.append(dest / f"seed{seed}" if args.seeds is not None else dest)
     for f in folders:
         f.mkdir(parents=True, exist_ok=True)
@@ -646,6 +652,8 @@ def cmd_bench(args) -> int:
         bar.set_postfix_str(step, refresh=False)
         bar.update(done - bar.n)
 
+    if args.updates_only and not args.query_types:
+        raise CredError("--updates-only goes with --query-types")
     if args.scaling and args.weights < 1:
         raise CredError("--weights must be at least 1")
     if not args.max_learned_s > 0:
@@ -679,7 +687,7 @@ def cmd_bench(args) -> int:
         elif args.query_types:
             from credtorch.study.acquisition_bench import query_type_benchmarks
 
-            results = query_type_benchmarks(quick=args.quick)
+            results = query_type_benchmarks(quick=args.quick, updates_only=args.updates_only)
         elif args.meta_policy_rl:
             from credtorch.study.mo_policy_bench import bench_rows
 
@@ -782,6 +790,15 @@ def acquisition_argument(p) -> None:
                         "environment design still ranks environments by mutual information)")
 
 
+def sampler_argument(p, default: str | None = "am") -> None:
+    from credtorch.belief import SAMPLERS
+
+    p.add_argument("--sampler", default=default, metavar="NAME",
+                   help="how the belief is sampled after each answer: " + ", ".join(SAMPLERS) + " (am: adaptive "
+                        "Metropolis over every answer, the default; smc: sequential Monte Carlo, which reweights "
+                        "5,000 particles by the new answer alone: much faster with demonstrations)")
+
+
 def query_type_arguments(p) -> None:
     from credtorch.belief.evidence import MAX_QUERY_OPTIONS, QUERY_TYPES
 
@@ -874,6 +891,7 @@ def build_parser() -> argparse.ArgumentParser:
     horizon_argument(r)
     diversity_argument(r)
     acquisition_argument(r)
+    sampler_argument(r)
     batch_arguments(r)
     query_type_arguments(r)
     r.add_argument("--demonstrations", metavar="FILE",
@@ -919,6 +937,7 @@ def build_parser() -> argparse.ArgumentParser:
     candidates_argument(x)
     diversity_argument(x)
     acquisition_argument(x)
+    sampler_argument(x)
     batch_arguments(x)
     query_type_arguments(x)
     x.add_argument("--quick", action="store_true", help="3 users, 10 iterations: a few minutes")
@@ -952,6 +971,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--query-types", action="store_true",
                    help="time belief updates (adaptive Metropolis, SMC) and the best-query search of every query "
                         "type and acquisition at APReL's size (credtorch.study.acquisition_bench.py)")
+    b.add_argument("--updates-only", action="store_true",
+                   help="with --query-types: the belief updates only (adaptive Metropolis, SMC, APReL's "
+                        "Metropolis-Hastings), not the best-query search")
     b.add_argument("--meta-policy-rl", action="store_true",
                    help="on mo:minecart-deterministic-v0: the meta-policy's seconds to serve 20 counterfactual "
                         "weights against per-weight RL training's seconds per 1,000 steps "

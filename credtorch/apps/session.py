@@ -64,7 +64,7 @@ from typing import Any
 
 import numpy as np
 
-from credtorch.belief.belief import Belief
+from credtorch.belief.belief import Belief, prior_for
 from credtorch.belief.likelihood import ABOUT_EQUAL, PREFER_A, PREFER_B, BoltzmannLikelihood
 from credtorch.core.demonstrations import read_demonstrations, routes_json
 from credtorch.core.loop import LoopConfig, PreferenceLoop, RoundSeeds, describe_query
@@ -110,7 +110,9 @@ class SessionConfig:
     before they were a setting); ``batch`` and ``batch_method``: the pairs asked per round, ``1..``
     :data:`MAX_SESSION_BATCH`, all answered before one belief update, and the rule that picks them among the
     method's candidates (:data:`credtorch.queries.batch.BATCH_METHODS`; as ``cred run --batch``); a batch
-    asks pairs only (a session stored before it was a setting asks one question a round, ``batch`` 1).
+    asks pairs only (a session stored before it was a setting asks one question a round, ``batch`` 1);
+    ``sampler``: the belief's (:data:`credtorch.belief.SAMPLERS`; ``"am"`` in a session stored before it was
+    a setting).
     """
 
     train_map: str
@@ -126,6 +128,7 @@ class SessionConfig:
     demonstrations: tuple = ()
     batch: int = 1
     batch_method: str = "greedy"
+    sampler: str = "am"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "horizon", parse_horizon(self.horizon).rule)
@@ -166,6 +169,9 @@ class SessionConfig:
             raise CredError(f"--batch {self.batch} asks pairs; a {self.query_type} is asked one a round (leave "
                             "--batch out, or --query-type)")
         check_batch_method(self.batch_method)
+        from credtorch.belief import check_sampler
+
+        check_sampler(self.sampler)
 
     @property
     def likelihood(self) -> BoltzmannLikelihood:
@@ -289,8 +295,8 @@ class Session:
                                                   query_type=config.query_type, k=config.k), self.train,
                                    RoundSeeds(config.seed), LoopConfig(config.rounds, batch=config.batch,
                                                                        batch_method=config.batch_method))
-        prior = Belief.prior(self.train.feature_dim, self.loop.generator_for(0, "prior"),
-                             likelihood=config.likelihood)
+        prior = prior_for(config.sampler, self.train.feature_dim, self.loop.generator_for(0, "prior"),
+                          config.likelihood)
         if config.demonstrations:  # checked against the map (one line) before anything is written
             from credtorch.core.demonstrations import demonstration_evidence
 
@@ -678,7 +684,7 @@ class Session:
                           "metric_samples": LoopConfig().metric_samples, "model": c.model,
                           "equal_band": c.equal_band, "temperature": c.temperature, "session": FORMAT,
                           "horizon": c.horizon, "query_type": c.query_type, "k": c.k, "batch": c.batch,
-                          "batch_method": c.batch_method,
+                          "batch_method": c.batch_method, "sampler": c.sampler,
                           "demonstrations": routes_json(c.demonstrations),
                           "feature_names": list(self.feature_names)},
                "log": self._records}
@@ -908,7 +914,8 @@ def session_config(args) -> SessionConfig:
                              horizon=DEFAULT_HORIZON if args.horizon is None else args.horizon,
                              query_type=query_type, k=default_k(query_type) if args.k is None else args.k,
                              demonstrations=demos, batch=1 if args.batch is None else args.batch,
-                             batch_method="greedy" if args.batch_method is None else args.batch_method)
+                             batch_method="greedy" if args.batch_method is None else args.batch_method,
+                             sampler="am" if args.sampler is None else args.sampler)
     if args.demonstrations is not None and read_demonstrations(args.demonstrations) != stored.demonstrations:
         had = f"{len(stored.demonstrations)} other" if stored.demonstrations else "no"
         raise CredError(f"the session in {folder} was started with {had} demonstrations, not those of "
@@ -916,10 +923,11 @@ def session_config(args) -> SessionConfig:
     given = {"train_map": None if args.map is None else SessionConfig.map_key(args.map), "method": args.method,
              "seed": args.seed, "equal_band": args.equal_band,
              "horizon": None if args.horizon is None else parse_horizon(args.horizon).rule,
-             "query_type": args.query_type, "k": args.k, "batch": args.batch, "batch_method": args.batch_method}
+             "query_type": args.query_type, "k": args.k, "batch": args.batch, "batch_method": args.batch_method,
+             "sampler": args.sampler}
     options = {"train_map": "--map", "method": "--method", "seed": "--seed", "equal_band": "--equal-band",
                "horizon": "--horizon", "query_type": "--query-type", "k": "--k", "batch": "--batch",
-               "batch_method": "--batch-method"}
+               "batch_method": "--batch-method", "sampler": "--sampler"}
     for key, value in given.items():
         if value is not None and value != getattr(stored, key):
             raise CredError(f"the session in {folder} was started with {options[key]} {getattr(stored, key)}, "
@@ -999,6 +1007,12 @@ def add_session_arguments(p) -> None:
     p.add_argument("--batch-method", metavar="NAME",
                    help="how a new session's round picks its pairs among the method's candidates: "
                         + ", ".join(BATCH_METHODS) + " (default greedy: the B best; docs/queries.md)")
+    from credtorch.belief import SAMPLERS
+
+    p.add_argument("--sampler", metavar="NAME",
+                   help="how a new session's belief is sampled after each answer: " + ", ".join(SAMPLERS)
+                        + " (default am, adaptive Metropolis; smc reweights 5,000 particles by the new answer "
+                        "alone: much faster after --demonstrations)")
     p.add_argument("--horizon", metavar="RULE",
                    help=f"the most moves of a route shown, for a new session: 2e (default: twice the goal "
                         f"eccentricity), shortest, S-1 or a number of moves")

@@ -2,7 +2,8 @@
 query types and evidence (a choice among K, a ranking, a demonstration), adaptive Metropolis, sequential
 Monte Carlo, the posterior."""
 
-from credtorch.belief.belief import Belief, check_answers, log_prior, sample_unit_ball
+from credtorch.belief.belief import (SAMPLERS, Belief, check_answers, check_sampler, log_prior, prior_for,
+                                     sample_unit_ball)
 from credtorch.belief.likelihood import ABOUT_EQUAL, PREFER_A, PREFER_B, BoltzmannLikelihood
 from credtorch.belief.evidence import (ChoiceEvidence, ChoiceModel, DemonstrationEvidence, DemonstrationLikelihood,
                                        PairEvidence, PairModel, RankingEvidence, RankingModel, demonstrations,
@@ -14,4 +15,4 @@ __all__ = ["ABOUT_EQUAL", "PREFER_A", "PREFER_B", "Belief", "BoltzmannLikelihood
            "MCMCResult", "adaptive_metropolis", "check_answers", "effective_sample_size", "log_prior",
            "sample_unit_ball", "ChoiceEvidence", "ChoiceModel", "DemonstrationEvidence", "DemonstrationLikelihood",
            "PairEvidence", "PairModel", "RankingEvidence", "RankingModel", "SMCConfig", "demonstrations",
-           "query_model"]
+           "query_model", "SAMPLERS", "check_sampler", "prior_for"]

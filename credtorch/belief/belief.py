@@ -31,6 +31,7 @@ import torch
 from credtorch.belief.likelihood import ABOUT_EQUAL, PREFER_A, PREFER_B, BoltzmannLikelihood
 from credtorch.errors import CredError
 from credtorch.belief.mcmc import AdaptiveMetropolisConfig, MCMCResult, adaptive_metropolis
+from credtorch.belief.evidence import DemonstrationEvidence
 from credtorch.belief.smc import SMCConfig, smc_update
 
 
@@ -56,6 +57,31 @@ def check_answers(answers: torch.Tensor, likelihood: BoltzmannLikelihood) -> Non
     if ABOUT_EQUAL in values and not likelihood.allows_equal:
         raise CredError("an 'about equal' answer needs the weak-preference likelihood (delta > 0); this belief "
                         "has delta = 0")
+
+
+#: The samplers a run or a session names (``--sampler``): ``"am"``, adaptive Metropolis, each update a fresh
+#: sample of the whole posterior (the default); ``"smc"``, sequential Monte Carlo on :data:`SMC_PARTICLES`
+#: particles (:mod:`credtorch.belief.smc`), each update a reweight of the particles by the new evidence
+#: alone, with resample-moves when their ESS is low.
+SAMPLERS = ("am", "smc")
+#: SMC's particles: as many as the query generators' information estimates use
+#: (:attr:`credtorch.queries.base.InformationConfig.num_samples`).
+SMC_PARTICLES = 5000
+
+
+def check_sampler(name: str) -> str:
+    """``name`` if it is one of :data:`SAMPLERS`; else a one-line CredError."""
+    if name not in SAMPLERS:
+        raise CredError(f"unknown sampler {name!r} (choose from {', '.join(SAMPLERS)})")
+    return name
+
+
+def prior_for(sampler: str, dim: int, generator: torch.Generator,
+              likelihood: BoltzmannLikelihood = BoltzmannLikelihood()) -> "Belief":
+    """The prior belief a run or a session starts from under the named sampler (:data:`SAMPLERS`)."""
+    if check_sampler(sampler) == "smc":
+        return Belief.prior(dim, generator, num_samples=SMC_PARTICLES, likelihood=likelihood, sampler=SMCConfig())
+    return Belief.prior(dim, generator, likelihood=likelihood)
 
 
 @dataclass(frozen=True, eq=False)
@@ -111,7 +137,14 @@ class Belief:
     def log_posterior(self, w: torch.Tensor) -> torch.Tensor:
         """Unnormalised log posterior ``[N, D] -> [N]`` (``-inf`` outside the unit ball): the prior, the
         pairs' answers and every evidence item's log-likelihood."""
-        lp = log_prior(w) + self.likelihood.log_likelihood(self.psi, self.answers, w)
+        lp = log_prior(w)
+        inside = torch.isfinite(lp)  # the likelihoods are evaluated inside the prior's support only
+        if not bool(inside.all()):
+            out = lp.clone()
+            if bool(inside.any()):
+                out[inside] = self.log_posterior(w[inside])
+            return out
+        lp = lp + self.likelihood.log_likelihood(self.psi, self.answers, w)
         for item in self.evidence:
             lp = lp + item.log_likelihood(w)
         return lp
@@ -136,15 +169,27 @@ class Belief:
                 for item in items:
                     total = total + item.log_likelihood(w)
                 return total
-            return nxt._smc(new_loglik, generator)
+            return nxt._smc(new_loglik, self.log_posterior, generator)
+        if any(isinstance(item, DemonstrationEvidence) for item in items):
+            # chains restarted from the old samples do not reach a posterior this far from them within their
+            # burn-in (measured: after two demonstrations on a 15 x 15 map, posterior sds twice the exact
+            # ones); so they start from a tempered-SMC bridge to it (credtorch.belief.smc) from an even
+            # subset of the old samples
+            idx = torch.linspace(0, self.samples.shape[0] - 1, min(SMC_PARTICLES, self.samples.shape[0])).round().long()
+            start = self.samples[idx]
+            bridged = smc_update(start, torch.zeros(start.shape[0], dtype=torch.float64),
+                                 lambda w: sum(item.log_likelihood(w) for item in items), self.log_posterior,
+                                 SMCConfig(), generator)[0]
+            nxt = replace(nxt, samples=bridged)
         result = nxt.sample_posterior(generator)
         return replace(nxt, samples=result.samples, diagnostics={"acceptance": result.acceptance, "ess": result.ess()})
 
-    def _smc(self, new_loglik, generator: torch.Generator) -> "Belief":
-        """This belief (its evidence already extended) updated from the previous one's particles by SMC."""
+    def _smc(self, new_loglik, old_log_posterior, generator: torch.Generator) -> "Belief":
+        """This belief (its evidence already extended by the evidence of log-likelihood ``new_loglik``)
+        updated by SMC from the previous belief's particles and log posterior ``old_log_posterior``."""
         x, log_w = self.particles if self.particles is not None else (
             self.samples, torch.zeros(self.samples.shape[0], dtype=torch.float64))
-        samples, x, log_w, diag = smc_update(x, log_w, new_loglik(x), self.log_posterior, self.sampler, generator)
+        samples, x, log_w, diag = smc_update(x, log_w, new_loglik, old_log_posterior, self.sampler, generator)
         particles = None if bool((log_w == 0).all()) and samples is x else (x, log_w)
         return replace(self, samples=samples, particles=particles, diagnostics=diag)
 
@@ -167,7 +212,8 @@ class Belief:
         nxt = Belief(self.samples, psi_all, ans_all, self.likelihood, self.config, {}, self.evidence, self.sampler,
                      self.particles)
         if self.sampler is not None:
-            return nxt._smc(lambda w: self.likelihood.log_likelihood(psi_new, ans_new, w), generator)
+            return nxt._smc(lambda w: self.likelihood.log_likelihood(psi_new, ans_new, w), self.log_posterior,
+                            generator)
         result = nxt.sample_posterior(generator)
         return Belief(result.samples, psi_all, ans_all, self.likelihood, self.config,
                       {"acceptance": result.acceptance, "ess": result.ess()}, self.evidence, self.sampler)

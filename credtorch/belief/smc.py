@@ -6,14 +6,22 @@ posterior given the evidence so far. New evidence with log-likelihood ``L(w)`` c
     l_n <- l_n + L(x_n)                      (reweight: the new posterior over the old one is ``exp L``),
     ESS = (sum_n e^{l_n})^2 / sum_n e^{2 l_n},
 
-and when ``ESS < ess_threshold * N`` the particles are resampled (systematic resampling, Kitagawa 1996:
-one uniform ``U ~ U[0, 1)`` from the explicit generator, particle ``n`` copied once for each
-``(i + U) / N`` with ``i = 0..N-1`` in its slice of the cumulative weights) and then moved by
-``move_steps`` Metropolis steps that leave the new posterior invariant: the kernel of
-:func:`credtorch.belief.mcmc.adaptive_metropolis`, one chain per particle, its Gaussian proposal fixed to
-``2.4^2 / d`` times the resampled particles' covariance (no adaptation during the move, so each step is an
-exact Metropolis step). Otherwise the weighted particles are kept for the next update; the belief's
-(equally weighted) samples are then a systematic resample of them.
+and when that keeps ``ESS >= ess_threshold * N`` the weighted particles are kept for the next update; the
+belief's (equally weighted) samples are then a systematic resample of them.
+
+Otherwise the evidence enters in stages (adaptive tempering: Jasra, Stephens, Doucet and Tsagaris 2011;
+Del Moral, Doucet and Jasra 2012): with ``phi`` the fraction of ``L`` taken in so far (0 at first), the
+next stage takes the largest ``delta`` in ``(0, 1 - phi]`` whose reweight ``l_n + delta L(x_n)`` keeps
+``ESS = ess_threshold * N`` (found by bisection, 50 halvings), sets ``phi <- phi + delta``, resamples
+(systematic resampling, Kitagawa 1996: one uniform ``U ~ U[0, 1)`` from the explicit generator, particle
+``n`` copied once for each ``(i + U) / N`` with ``i = 0..N-1`` in its slice of the cumulative weights) and
+moves every particle by ``move_steps`` Metropolis steps that leave the stage's density ``old posterior x
+exp(phi L)`` invariant: the kernel of :func:`credtorch.belief.mcmc.adaptive_metropolis`, one chain per
+particle, its Gaussian proposal fixed to ``2.4^2 / d`` times the resampled particles' covariance (no
+adaptation during the move, so each step is an exact Metropolis step). Stages repeat until ``phi = 1``. So
+evidence that the old particles explain badly (a demonstration, many answers at once) never reduces them
+to a handful of copies; an answer that keeps the ESS above the threshold is one plain reweight, and one
+that does not is taken in over as many stages as it needs.
 """
 
 from __future__ import annotations
@@ -74,25 +82,52 @@ def metropolis_move(log_density: Callable[[torch.Tensor], torch.Tensor], x: torc
     return res.chains[:, -1], res.acceptance
 
 
-def smc_update(particles: torch.Tensor, log_w: torch.Tensor, new_log_likelihood: torch.Tensor,
-               log_posterior: Callable[[torch.Tensor], torch.Tensor], config: SMCConfig,
+def smc_update(particles: torch.Tensor, log_w: torch.Tensor, new_log_likelihood: Callable[[torch.Tensor], torch.Tensor],
+               old_log_posterior: Callable[[torch.Tensor], torch.Tensor], config: SMCConfig,
                generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict]:
-    """One update: particles ``[N, D]``, their log-weights ``[N]``, the new evidence's log-likelihood at them
-    ``[N]``, the new log posterior (``[M, D] -> [M]``) -> ``(samples [N, D] equally weighted, particles
-    [N, D], log-weights [N], diagnostics)``."""
-    log_w = log_w + new_log_likelihood
-    if not bool(torch.isfinite(log_w).any()):
+    """One update (module docstring): particles ``[N, D]``, their log-weights ``[N]``, the new evidence's
+    log-likelihood ``L`` (``[M, D] -> [M]``), the log posterior before it (``[M, D] -> [M]``) -> ``(samples
+    [N, D] equally weighted, particles [N, D], log-weights [N], diagnostics)``; ``diagnostics["stages"]``
+    counts the resample-moves. A stage's moves evaluate ``old_log_posterior + phi L``, each term once."""
+    ell = new_log_likelihood(particles)
+    if not bool(torch.isfinite(log_w + ell).any()):
         raise CredError("the new evidence has probability 0 under every sample of the belief")
-    log_w = normalised_log_weights(log_w)
-    ess = ess_of(log_w)
     N = particles.shape[0]
-    diag = {"sampler": "smc", "ess_before": ess, "resampled": False}
-    if ess < config.ess_threshold * N:
-        x = particles[systematic_resample(log_w, generator)]
-        x, acc = metropolis_move(log_posterior, x, config.move_steps, generator)
-        diag.update(resampled=True, acceptance=acc)
+    target = config.ess_threshold * N
+    diag: dict = {"sampler": "smc", "ess_before": ess_of(log_w + ell), "resampled": False, "stages": 0}
+    x, phi, acc = particles, 0.0, []
+    while ess_of(log_w + (1.0 - phi) * ell) < target:
+        lo, hi = 0.0, 1.0 - phi
+        for _ in range(50):
+            mid = 0.5 * (lo + hi)
+            if ess_of(log_w + mid * ell) >= target:
+                lo = mid
+            else:
+                hi = mid
+        delta = lo if lo > 0.0 else hi  # hi: impossible evidence for enough particles leaves no smaller step
+        phi = min(1.0, phi + delta)
+        idx = systematic_resample(log_w + delta * ell, generator)
+        rest = 1.0 - phi
+
+        def stage_density(w: torch.Tensor, phi: float = phi) -> torch.Tensor:
+            old = old_log_posterior(w)
+            inside = torch.isfinite(old)  # the new evidence is evaluated where the old posterior is positive
+            out = old.clone()
+            if bool(inside.any()):
+                out[inside] = old[inside] + phi * new_log_likelihood(w[inside])
+            return out
+
+        x, a = metropolis_move(stage_density, x[idx], config.move_steps, generator)
+        acc.append(a)
+        log_w = torch.zeros(N, dtype=torch.float64)
+        ell = new_log_likelihood(x) if rest > 0.0 else torch.zeros(N, dtype=torch.float64)
+        diag["stages"] += 1
+        if rest == 0.0:
+            break
+    if diag["stages"]:
+        diag.update(resampled=True, acceptance=sum(acc) / len(acc))
+    log_w = normalised_log_weights(log_w + (1.0 - phi) * ell)
+    if bool((log_w == log_w[0]).all()):  # equally weighted: the particles are the samples
         return x, x, torch.zeros(N, dtype=torch.float64), diag
-    if bool((log_w == log_w[0]).all()):  # still equally weighted: the particles are the samples
-        return particles, particles, torch.zeros(N, dtype=torch.float64), diag
-    samples = particles[systematic_resample(log_w, generator)]
-    return samples, particles, log_w, diag
+    samples = x[systematic_resample(log_w, generator)]
+    return samples, x, log_w, diag

@@ -9,7 +9,8 @@
   ``smc_N_resamples`` how many there were). ``aprel_mh``: APReL's own update on the same 30 answers (one
   Metropolis-Hastings chain over the whole dataset, 100 samples, burn-in 200, thin 20, the likelihood a
   Python loop over answers; :mod:`credtorch.study.aprel_reference`), and ``smc_N_speedup_vs_aprel_mh`` /
-  ``smc_N_worst_speedup_vs_aprel_mh`` its time over SMC's mean / slowest update.
+  ``smc_N_worst_speedup_vs_aprel_mh`` its time over SMC's mean / slowest update
+  (``am_default_speedup_vs_aprel_mh`` over adaptive Metropolis's).
 - ``best_query``: the search for the best query among ``M`` = 20 or 50 trajectories (random features,
   ``d = 4``) with ``N`` = 100 or 1,000 belief samples (after 30 answers), per query type (``pair``: all
   ``M (M - 1) / 2`` pairs, ``choice3`` and ``ranking3``: all ``C(M, 3)`` sets of three) and acquisition,
@@ -45,7 +46,8 @@ def _slowest_update(n: int, psi: torch.Tensor, answers: torch.Tensor, g: torch.G
     return worst
 
 
-def query_type_benchmarks(quick: bool = False) -> dict:
+def query_type_benchmarks(quick: bool = False, updates_only: bool = False) -> dict:
+    """The rows of the module docstring; ``updates_only``: the belief updates without the best-query search."""
     from credtorch.belief import AdaptiveMetropolisConfig, Belief, BoltzmannLikelihood, SMCConfig
     from credtorch.queries.acquisition import ACQUISITIONS, best_query_among
     from credtorch.queries.information import most_informative, pair_indices
@@ -90,10 +92,13 @@ def query_type_benchmarks(quick: bool = False) -> dict:
     start = m / np.linalg.norm(m)  # APReL starts from the previous belief's mean, normalised
     upd["aprel_mh_ms"] = 1000 * _best_time(lambda: metropolis_hastings(slates, responses, start, rng), reps)
     upd["aprel_mh_samples"] = 100
+    upd["am_default_speedup_vs_aprel_mh"] = upd["aprel_mh_ms"] / upd["am_default_ms"]
     for n in SIZES_SAMPLES:
         upd[f"smc_{n}_speedup_vs_aprel_mh"] = upd["aprel_mh_ms"] / upd[f"smc_{n}_ms"]
         upd[f"smc_{n}_worst_speedup_vs_aprel_mh"] = upd["aprel_mh_ms"] / upd[f"smc_{n}_max_ms"]
     out["belief_update"] = upd
+    if updates_only:
+        return out
 
     bq: dict = {}
     for m in SIZES_TRAJECTORIES:

@@ -19,7 +19,7 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
-from credtorch.belief.belief import Belief
+from credtorch.belief.belief import Belief, prior_for
 from credtorch.belief.likelihood import BoltzmannLikelihood
 from credtorch.core.loop import LoopConfig, active_preference_learning
 from credtorch.core.users import SimulatedUser, check_weights, ground_truth_weights, with_equal_band
@@ -66,6 +66,8 @@ class RunSpec:
     # routes (each its states' labels, credtorch.core.demonstrations) that start the belief before the first
     # query, each as a demonstration
     demonstrations: tuple = ()
+    # the belief's sampler (credtorch.belief.SAMPLERS): adaptive Metropolis or SMC
+    sampler: str = "am"
 
 
 #: Spec fields added after runs were stored, with the value every older run had: a stored run without
@@ -73,7 +75,8 @@ class RunSpec:
 #: horizon was a setting rolled out to the planner's bound, ``S - 1`` under ``route-cost``.
 SPEC_DEFAULTS = {"planner": "exact", "equal_band": 0.0, "design_space": "", "horizon": LEGACY_HORIZON,
                  "candidates": 0, "diversity": "cosine", "acquisition": "mutual_information", "batch": 1,
-                 "batch_method": "greedy", "query_type": "pair", "k": 2, "demonstrations": []}
+                 "batch_method": "greedy", "query_type": "pair", "k": 2, "demonstrations": [],
+                 "sampler": "am"}
 
 
 def run_seeds(seed: int, user: int) -> tuple[int, int]:
@@ -114,7 +117,7 @@ def execute_run(spec: RunSpec, on_iteration: Callable | None = None,
         networks.pop("surrogate", None)  # the surrogate decides nothing in this run
     if design is not None and design["note"] and notify is not None:
         notify(design["note"])
-    belief = Belief.prior(train.feature_dim, rng, likelihood=likelihood)
+    belief = prior_for(spec.sampler, train.feature_dim, rng, likelihood)
     if spec.demonstrations:
         from credtorch.core.demonstrations import demonstration_evidence
 
@@ -189,11 +192,13 @@ class ExperimentSpec:
     batch_method: str = "greedy"  # how a round's questions are chosen (RunSpec)
     query_type: str = "pair"  # what every query asks (RunSpec)
     k: int = 2  # the trajectories every query shows (RunSpec)
+    sampler: str = "am"  # the belief's sampler in every run (RunSpec)
 
     def resolved(self) -> "ExperimentSpec":
         from credtorch.belief.evidence import check_query_form
         from credtorch.envs import registry  # a registered domain's model and methods (credtorch.envs.registry)
         from credtorch.errors import CredError
+        from credtorch.belief import check_sampler
         from credtorch.queries.acquisition import check_acquisition
 
         query_type, k = check_query_form(self.query_type, self.k)
@@ -211,7 +216,7 @@ class ExperimentSpec:
                               check_design_space(self.domain, self.design_space),
                               parse_horizon(self.horizon).rule, int(self.candidates), self.diversity,
                               check_acquisition(self.acquisition, query_type), check_batch(self.batch),
-                              check_batch_method(self.batch_method), query_type, k)
+                              check_batch_method(self.batch_method), query_type, k, check_sampler(self.sampler))
 
 
 #: The most questions per round: a round's joint information (:func:`credtorch.queries.batch.
@@ -256,7 +261,8 @@ def plan_runs(spec: ExperimentSpec) -> tuple[torch.Tensor, list[RunSpec]]:
                     tuple(spec.test_maps), u, spec.metric_samples, spec.model, spec.planner, spec.equal_band,
                     spec.design_space if m in DESIGNING else "", spec.horizon, spec.candidates,
                     spec.diversity if m in ("cr", "cred", "cr-walks", "cred-walks") else "cosine",
-                    spec.acquisition, spec.batch, spec.batch_method, spec.query_type, spec.k)
+                    spec.acquisition, spec.batch, spec.batch_method, spec.query_type, spec.k,
+                    sampler=spec.sampler)
             for u in range(spec.users) for m in spec.methods]
     return users, runs
 
