@@ -283,3 +283,28 @@ def test_strong_demonstrations_reach_the_grid_posterior_under_both_samplers(samp
     sd = cov.diagonal().sqrt()
     assert bool(((belief.mean() - mean).abs() < 0.15 * sd).all()), (belief.mean(), mean, sd)
     assert bool(((belief.std() - sd).abs() < 0.15 * sd).all()), (belief.std(), sd)
+
+
+@pytest.mark.parametrize("T,tau", [(4, 1.0), (6, 0.5)])
+def test_sampled_demonstrations_have_the_exact_boltzmann_frequencies(T, tau):
+    """Sampling from P(xi | w) against every trajectory's exact probability (brute force over the set)."""
+    from collections import Counter
+
+    mdp = tiny_mdp(horizon=T)
+    lik = DemonstrationLikelihood(mdp, tau)
+    w = torch.tensor([0.6, -0.4], dtype=torch.float64)
+    every = all_trajectories(mdp, T)
+    exact = {(t.states, t.actions): float(lik.log_likelihood(t.features.view(1, -1), w.view(1, -1))[0].exp())
+             for t in every}
+    assert sum(exact.values()) == pytest.approx(1.0, abs=1e-12)
+    n = 20_000
+    drawn = lik.sample(w, n, torch.Generator().manual_seed(0))
+    counts = Counter((t.states, t.actions) for t in drawn)
+    assert set(counts) <= set(exact)
+    for key, p in exact.items():
+        se = (p * (1 - p) / n) ** 0.5
+        assert abs(counts[key] / n - p) < 5 * se + 1e-9, (key, counts[key] / n, p)
+    for t in drawn[:50]:  # each is a demonstration of the set, its features the sum of its moves'
+        assert torch.allclose(lik.features_of(t), t.features)
+    same = lik.sample(w, 30, torch.Generator().manual_seed(1))
+    assert [t.actions for t in same] == [t.actions for t in lik.sample(w, 30, torch.Generator().manual_seed(1))]

@@ -50,3 +50,17 @@ def test_best_pair_picks_the_maximum():
     assert gains.shape == (15,) and pair_indices(6).shape == (15, 2)
     assert gain == float(gains.max()) and i < j
     assert abs(float(information_gain((feats[i] - feats[j]).view(1, -1), samples)) - gain) < 1e-12
+
+
+def test_information_gain_in_blocks_is_the_gain_of_each_row(monkeypatch):
+    """Blocks of queries change the memory, not the gains (each row is its own computation)."""
+    import credtorch.queries.information as info
+
+    g = torch.Generator().manual_seed(0)
+    psi = torch.randn(1000, 4, generator=g, dtype=torch.float64) * 3
+    samples = torch.randn(700, 4, generator=g, dtype=torch.float64) * 0.4
+    whole = info.information_gain(psi, samples)
+    monkeypatch.setattr(info, "BLOCK_ELEMENTS", 700 * 37)  # blocks of 37 queries, the last one shorter
+    blocked = info.information_gain(psi, samples)
+    assert blocked.shape == whole.shape and torch.allclose(blocked, whole, rtol=0, atol=1e-12)
+    assert int(info.most_informative(psi[None], samples)[0]) == int(whole.argmax())

@@ -525,8 +525,14 @@ def cmd_experiment(args) -> int:
     if args.candidates and k > args.candidates:
         raise CredError(f"--k {k} is more than the {args.candidates} candidate trajectories per query "
                         "(--candidates)")
-    out = _out_dir(args.out)
     domains = ("gridworld", "street") if args.domain == "both" else (args.domain,)
+    if args.user_demonstrations:  # before anything is written
+        from credtorch.queries.methods import DEFAULT_TRAIN_MAP
+        from credtorch.study.experiment import check_user_demonstrations
+
+        for domain in domains:
+            check_user_demonstrations(args.user_demonstrations, domain, DEFAULT_TRAIN_MAP[domain])
+    out = _out_dir(args.out)
     specs, folders = [], []
     for domain in domains:
         dest = out / domain if len(domains) > 1 else out
@@ -536,7 +542,8 @@ def cmd_experiment(args) -> int:
                                         design_space=args.design_space, horizon=horizon,
                                         candidates=args.candidates, diversity=args.diversity,
                                         acquisition=acquisition, batch=batch, batch_method=batch_method,
-                                        query_type=query_type, k=k, sampler=sampler))
+                                        query_type=query_type, k=k, sampler=sampler,
+                                        user_demonstrations=args.user_demonstrations))
             folders.append(dest / f"seed{seed}" if args.seeds is not None else dest)
     for f in folders:
         f.mkdir(parents=True, exist_ok=True)
@@ -938,6 +945,10 @@ def build_parser() -> argparse.ArgumentParser:
     diversity_argument(x)
     acquisition_argument(x)
     sampler_argument(x)
+    x.add_argument("--user-demonstrations", type=int, default=0, metavar="N",
+                   help="demonstrations each simulated user shows before the first query, drawn from their own "
+                        "Boltzmann demonstration distribution on the training map (default 0; --sampler smc "
+                        "makes the later updates fast)")
     batch_arguments(x)
     query_type_arguments(x)
     x.add_argument("--quick", action="store_true", help="3 users, 10 iterations: a few minutes")

@@ -429,6 +429,45 @@ class DemonstrationLikelihood:
             log_c = log_c + c.log()
         return z[m.start].log() + log_c
 
+    def sample(self, w: torch.Tensor, n: int, generator: torch.Generator) -> list:
+        """``n`` demonstrations of a Boltzmann-rational demonstrator with weights ``w`` ``[D]``, drawn exactly
+        from ``P(xi | w) = exp(w . Phi(xi) / tau) / Z(w)`` over the set ``T`` (:meth:`log_partition`).
+
+        Forward sampling on the backward recursion's values: from a state ``s`` (not the goal) with ``t``
+        moves left, move ``a`` with probability ``exp(w . f(s, a) / tau + V_{t-1}(next(s, a)) - V_t(s))``,
+        stop on entering the goal. The product of these over a route is its ``P(xi | w)``. Each move is one
+        ``torch.multinomial`` draw from ``generator``. Returns :class:`~credtorch.core.types.Trajectory`
+        objects of the map."""
+        from credtorch.core.types import Trajectory
+
+        m = self.mdp
+        if m.start == m.goal:
+            raise CredError(f"{m.name}: the start is the goal, so a demonstration has no moves")
+        w = torch.as_tensor(w, dtype=torch.float64).view(1, -1)
+        u = torch.where(m.valid, _utilities(m.features, w, self.temperature)[..., 0], float("-inf"))  # [S, A]
+        S = m.num_states
+        is_goal = torch.zeros(S, dtype=torch.bool)
+        is_goal[m.goal] = True
+        v = [torch.where(is_goal, 0.0, float("-inf")).to(torch.float64)]  # V_0 .. V_T, each [S]
+        for _ in range(self.horizon):
+            v.append(torch.where(is_goal, v[-1], torch.logsumexp(u + v[-1][m.next_state], dim=1)))
+        if not bool(torch.isfinite(v[-1][m.start])):
+            raise CredError(f"{m.name}: no route reaches the goal within {self.horizon} moves")
+        out = []
+        for _ in range(int(n)):
+            s, t = int(m.start), self.horizon
+            states, actions = [s], []
+            phi = torch.zeros(m.feature_dim, dtype=torch.float64)
+            while s != m.goal:
+                logits = u[s] + v[t - 1][m.next_state[s]]  # [A]
+                a = int(torch.multinomial(torch.softmax(logits, 0), 1, generator=generator))
+                phi = phi + m.features[s, a].to(torch.float64)
+                s, t = int(m.next_state[s, a]), t - 1
+                states.append(s)
+                actions.append(a)
+            out.append(Trajectory(tuple(states), tuple(actions), phi, True, m))
+        return out
+
     def features_of(self, trajectory) -> torch.Tensor:
         """``Phi(xi)`` ``[D]`` (float64) of a trajectory of the set ``T``; a one-line CredError for one that
         is not in it (another start, an invalid or wrong move, passing the goal, not ending there, longer

@@ -27,12 +27,23 @@ def binary_entropy(p: torch.Tensor) -> torch.Tensor:
     return -(torch.xlogy(p, p) + torch.xlogy(1 - p, 1 - p))
 
 
+#: The most ``P x N`` entries :func:`information_gain` computes at once (about 16 MB per float32 temporary).
+BLOCK_ELEMENTS = 1 << 22
+
+
 def information_gain(psi: torch.Tensor, samples: torch.Tensor,
                      likelihood: BoltzmannLikelihood = BoltzmannLikelihood()) -> torch.Tensor:
     """Mutual information of every query with the weights: psi ``[P, D]``, samples ``[N, D]`` -> ``[P]``.
 
-    Computed in the samples' dtype (float32 samples are about twice as fast as float64).
+    Computed in the samples' dtype (float32 samples are about twice as fast as float64), in blocks of
+    queries of at most :data:`BLOCK_ELEMENTS` ``P x N`` entries (each query's gain is computed from its own
+    row alone, so the blocks change nothing but the memory: ``[P, N]`` temporaries of 128,520 pairs and
+    5,000 samples would take about 8 GB).
     """
+    rows = max(1, BLOCK_ELEMENTS // max(1, samples.shape[0]))
+    if psi.shape[0] > rows:
+        return torch.cat([information_gain(psi[i:i + rows], samples, likelihood)
+                          for i in range(0, psi.shape[0], rows)])
     logits = likelihood.logits(psi, samples)  # [P, N]
     n = logits.shape[1]
     sp = F.softplus(logits)  # -log(1 - p)

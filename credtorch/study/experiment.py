@@ -68,6 +68,9 @@ class RunSpec:
     demonstrations: tuple = ()
     # the belief's sampler (credtorch.belief.SAMPLERS): adaptive Metropolis or SMC
     sampler: str = "am"
+    # demonstrations the simulated user shows before the first query, drawn from their own Boltzmann
+    # demonstration distribution on the training map (credtorch.belief.evidence.DemonstrationLikelihood.sample)
+    user_demonstrations: int = 0
 
 
 #: Spec fields added after runs were stored, with the value every older run had: a stored run without
@@ -76,7 +79,13 @@ class RunSpec:
 SPEC_DEFAULTS = {"planner": "exact", "equal_band": 0.0, "design_space": "", "horizon": LEGACY_HORIZON,
                  "candidates": 0, "diversity": "cosine", "acquisition": "mutual_information", "batch": 1,
                  "batch_method": "greedy", "query_type": "pair", "k": 2, "demonstrations": [],
-                 "sampler": "am"}
+                 "sampler": "am", "user_demonstrations": 0}
+
+
+def demonstration_generator(seed: int, user: int) -> torch.Generator:
+    """The generator a simulated user's demonstrations are drawn from: its own stream, apart from
+    :func:`run_seeds`'."""
+    return torch.Generator().manual_seed(int(np.random.SeedSequence([seed, user, 2]).generate_state(1)[0]))
 
 
 def run_seeds(seed: int, user: int) -> tuple[int, int]:
@@ -88,7 +97,8 @@ def run_seeds(seed: int, user: int) -> tuple[int, int]:
 def execute_run(spec: RunSpec, on_iteration: Callable | None = None,
                 notify: Callable[[str], None] | None = None) -> tuple[dict, Belief]:
     """Run one spec; returns ``({"spec", "domain", "log", "networks", "horizon", "budget", "final_samples"}
-    (and ``"design"`` for a method that designs environments: :meth:`~credtorch.queries.design._Designer.
+    (and ``"user_demonstrations"``, the routes the simulated user showed first, where there are some; and
+    ``"design"`` for a method that designs environments: :meth:`~credtorch.queries.design._Designer.
     design_record`), final belief)``, ``final_samples`` the ``metric_samples`` evenly strided samples of the
     final belief that its last metrics were computed on ``[n, D]``; ``notify`` sees the design's note (one
     line) before the first query, where there is one,
@@ -123,6 +133,15 @@ def execute_run(spec: RunSpec, on_iteration: Callable | None = None,
 
         items = demonstration_evidence(spec.demonstrations, train, horizon.moves(train), likelihood.temperature)
         belief = belief.observe(items, rng)
+    shown = []
+    if spec.user_demonstrations:
+        from credtorch.belief.evidence import DemonstrationEvidence, DemonstrationLikelihood
+
+        lik = DemonstrationLikelihood(train, likelihood.temperature, horizon.moves(train))
+        # from their own generator, so that the user's answers are those of the same run without them
+        trajs = lik.sample(true_w, spec.user_demonstrations, demonstration_generator(spec.seed, spec.user))
+        shown = [list(t.labels()) for t in trajs]
+        belief = belief.observe([DemonstrationEvidence(t, lik) for t in trajs], rng)
     belief, log = active_preference_learning(
         generator, user, belief, train, rng, LoopConfig(spec.iterations, spec.metric_samples, spec.batch,
                                                                  spec.batch_method),
@@ -135,6 +154,8 @@ def execute_run(spec: RunSpec, on_iteration: Callable | None = None,
               "final_samples": evenly_spaced(belief.samples, spec.metric_samples).tolist()}
     if design is not None:
         result["design"] = design
+    if shown:
+        result["user_demonstrations"] = shown  # each route's states, as the map names them
     return result, belief
 
 
@@ -193,6 +214,7 @@ class ExperimentSpec:
     query_type: str = "pair"  # what every query asks (RunSpec)
     k: int = 2  # the trajectories every query shows (RunSpec)
     sampler: str = "am"  # the belief's sampler in every run (RunSpec)
+    user_demonstrations: int = 0  # demonstrations each simulated user shows first (RunSpec)
 
     def resolved(self) -> "ExperimentSpec":
         from credtorch.belief.evidence import check_query_form
@@ -216,7 +238,23 @@ class ExperimentSpec:
                               check_design_space(self.domain, self.design_space),
                               parse_horizon(self.horizon).rule, int(self.candidates), self.diversity,
                               check_acquisition(self.acquisition, query_type), check_batch(self.batch),
-                              check_batch_method(self.batch_method), query_type, k, check_sampler(self.sampler))
+                              check_batch_method(self.batch_method), query_type, k, check_sampler(self.sampler),
+                              check_user_demonstrations(self.user_demonstrations, self.domain,
+                                                        self.train_map or DEFAULT_TRAIN_MAP[self.domain]))
+
+
+def check_user_demonstrations(n: int, domain: str, train_map: str) -> int:
+    """``n`` if it is a whole number >= 0 of demonstrations each simulated user shows first, and the domain's
+    training map is compiled (a demonstration's normaliser needs its states and moves); else a one-line
+    CredError."""
+    from credtorch.errors import CredError
+
+    if isinstance(n, bool) or int(n) != n or int(n) < 0:
+        raise CredError(f"--user-demonstrations is a number of demonstrations, 0 or more, got {n}")
+    if n and getattr(load_environment(train_map).to_mdp(), "is_rollout", False):
+        raise CredError(f"--user-demonstrations needs a compiled map; {domain}'s training map {train_map} is run, "
+                        "not compiled")
+    return int(n)
 
 
 #: The most questions per round: a round's joint information (:func:`credtorch.queries.batch.
@@ -262,7 +300,7 @@ def plan_runs(spec: ExperimentSpec) -> tuple[torch.Tensor, list[RunSpec]]:
                     spec.design_space if m in DESIGNING else "", spec.horizon, spec.candidates,
                     spec.diversity if m in ("cr", "cred", "cr-walks", "cred-walks") else "cosine",
                     spec.acquisition, spec.batch, spec.batch_method, spec.query_type, spec.k,
-                    sampler=spec.sampler)
+                    sampler=spec.sampler, user_demonstrations=spec.user_demonstrations)
             for u in range(spec.users) for m in spec.methods]
     return users, runs
 
