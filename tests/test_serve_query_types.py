@@ -5,6 +5,8 @@ chromium is installed) answering a K = 3 choice and a K = 3 ranking by clicking 
 from __future__ import annotations
 
 import json
+import os
+import shutil
 from pathlib import Path
 
 import pytest
@@ -85,7 +87,7 @@ def test_choice_through_the_api_and_a_pair_refuses_a_choice(tmp_path):
 @pytest.mark.parametrize("query_type", ["choice", "ranking"])
 def test_the_page_answers_a_k_query_in_headless_chromium(tmp_path, query_type):
     """Clicks routes (a ranking: all three in order, a reset, again), submits, undoes, answers again, and
-    checks the log."""
+    checks the log. Screenshot: tmp_path, and docs/serve_<type>.png when CRED_UPDATE_SCREENSHOT=1."""
     sync_api = pytest.importorskip("playwright.sync_api", reason="the browser test needs playwright")
     executable = chromium_path()
     if executable is None:
@@ -142,7 +144,10 @@ def test_the_page_answers_a_k_query_in_headless_chromium(tmp_path, query_type):
                     page.click("#route-k-1")
                 page.click("#submit-k")
                 expect(rnd).to_have_text("round 3 of 3")
-                page.screenshot(path=str(tmp_path / f"serve_{query_type}.png"), full_page=True)
+                shot = tmp_path / f"serve_{query_type}.png"
+                page.screenshot(path=str(shot), full_page=True)
+                if os.environ.get("CRED_UPDATE_SCREENSHOT") == "1":  # docs/serve_choice.png, docs/serve_ranking.png
+                    shutil.copyfile(shot, Path(__file__).resolve().parents[1] / "docs" / shot.name)
             finally:
                 browser.close()
     finally:
