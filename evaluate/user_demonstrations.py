@@ -4,11 +4,14 @@ demonstrations drawn from their own Boltzmann demonstration distribution on the 
 ground-truth users of seed 0, 15 queries, both under ``--sampler smc`` (so only the demonstrations differ;
 the user's answers come from the same stream). Paired by user (demonstrations - none): two-sided Wilcoxon
 signed-rank, Holm-corrected per metric and iteration over the three methods; intervals from a bootstrap over
-users (10,000 resamples). Writes results/demonstrations/{demonstrations.json,demonstrations.md}.
+users (10,000 resamples). Before any query (iteration 0) every method's belief is the same, so that
+comparison is one test, not one per method. Writes results/demonstrations/{demonstrations.json,
+demonstrations.md}; ``--analyse-only`` recomputes the tests and the table from the stored runs.
 
     python evaluate/user_demonstrations.py
 """
 
+import argparse
 import json
 import time
 from pathlib import Path
@@ -32,8 +35,13 @@ OUT = Path("results/demonstrations")
 train, tests = DEFAULT_TRAIN_MAP[DOMAIN], tuple(DEFAULT_TEST_MAPS[DOMAIN])
 dim = load_environment(train).to_mdp().feature_dim
 users = ground_truth_users(DOMAIN, dim, seed=SEED)[:USERS]
+parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+parser.add_argument("--analyse-only", action="store_true", help="the tests and the table from the stored runs")
+args = parser.parse_args()
 rows = []
-for u in range(USERS):
+if args.analyse_only:
+    rows = json.loads((OUT / "demonstrations.json").read_text())["rows"]
+for u in range(0 if args.analyse_only else USERS):
     for method in METHODS:
         for d in (0, DEMOS):
             spec = RunSpec(method, train, tuple(users[u].tolist()), ITERATIONS, SEED, tests, u, sampler="smc",
@@ -62,16 +70,17 @@ comparisons = []
 for it in AT:
     for k in METRICS + ("entropy",):
         raw = []
-        for method in METHODS:
+        for method in METHODS[:1] if it == 0 else METHODS:  # before any query the methods share the belief
             a = np.array([r[f"{k}@{it}"] for r in rows if r["method"] == method and r["demonstrations"] == DEMOS])
             b = np.array([r[f"{k}@{it}"] for r in rows if r["method"] == method and r["demonstrations"] == 0])
             diff = a - b
             p = 1.0 if np.allclose(diff, 0) else float(wilcoxon(a, b).pvalue)
             raw.append(p)
-            comparisons.append({"iteration": it, "metric": k, "method": method, "with": float(a.mean()),
+            comparisons.append({"iteration": it, "metric": k, "method": "all" if it == 0 else method,
+                                "with": float(a.mean()),
                                 "without": float(b.mean()), "diff": float(diff.mean()),
                                 "ci": bootstrap_ci(diff, rng), "p": p})
-        for c, adj in zip(comparisons[-len(METHODS):], holm(raw)):
+        for c, adj in zip(comparisons[-len(raw):], holm(raw)):
             c["holm_p"] = float(adj)
 
 OUT.mkdir(parents=True, exist_ok=True)
@@ -86,10 +95,11 @@ lines = [f"# {DEMOS} demonstrations before the queries against none ({DOMAIN}, s
          "Made by `python evaluate/user_demonstrations.py`. Test-map metrics (mean over the test maps "
          f"{', '.join(tests)}) after the demonstrations alone (iteration 0), after 3 answers and at the end; "
          "with − without: mean paired difference over users [95 % bootstrap interval], Holm p over the three "
-         "methods (two-sided paired Wilcoxon).", "",
+         "methods (two-sided paired Wilcoxon; at iteration 0, before any query, the methods share the belief: one "
+         "test, its p uncorrected).", "",
          "| iteration | metric | method | with | without | with − without | Holm p |", "|---|---|---|---|---|---|---|"]
 for c in comparisons:
-    lines.append(f"| {c['iteration']} | {names[c['metric']]} | {c['method'].upper()} | {c['with']:.3f} | "
+    lines.append(f"| {c['iteration']} | {names[c['metric']]} | {c['method'].upper() if c['method'] != 'all' else 'all'} | {c['with']:.3f} | "
                  f"{c['without']:.3f} | {c['diff']:+.3f} [{c['ci'][0]:+.3f}, {c['ci'][1]:+.3f}] | "
                  f"{c['holm_p']:.2g} |")
 cpu = {d: np.mean([r["cpu_s"] for r in rows if r["demonstrations"] == d]) for d in (0, DEMOS)}

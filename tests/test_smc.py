@@ -156,3 +156,21 @@ def test_a_stage_that_would_drop_below_the_threshold_is_cut_by_bisection():
     assert diag["stages"] >= 2
     assert all(abs(e - 1000.0) < 1.0 for e in seen[: diag["stages"]]), seen
     assert abs(float(moved.mean()) - 0.7) < 0.01
+
+
+def test_a_threshold_of_one_resamples_and_moves_once():
+    """No reweight keeps an ESS of N: the whole evidence enters in one resample-move (and the loop ends)."""
+    from credtorch.belief.smc import smc_update
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(200, 1, generator=g, dtype=torch.float64)
+
+    def ell(w):
+        return -20.0 * (w[:, 0] - 0.6) ** 2
+
+    def old(w):
+        inside = (w[:, 0] >= 0) & (w[:, 0] <= 1)
+        return torch.where(inside, 0.0, float("-inf")).to(w.dtype)
+
+    _, _, log_w, diag = smc_update(x, torch.zeros(200, dtype=torch.float64), ell, old, SMCConfig(ess_threshold=1.0), g)
+    assert diag["stages"] == 1 and bool((log_w == 0).all())

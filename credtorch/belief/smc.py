@@ -104,7 +104,14 @@ def smc_update(particles: torch.Tensor, log_w: torch.Tensor, new_log_likelihood:
                 lo = mid
             else:
                 hi = mid
-        delta = lo if lo > 0.0 else hi  # hi: impossible evidence for enough particles leaves no smaller step
+        if lo > 0.0:
+            delta = lo
+        elif bool(torch.isinf(ell[torch.isfinite(log_w)]).any()):
+            delta = hi  # impossible for enough particles: the smallest step removes them, nearly unweighted
+        else:
+            delta = 1.0 - phi  # no step keeps the threshold (a threshold of 1): all of it, one resample-move
+        if phi + delta <= phi:  # a step below float64's resolution at phi
+            delta = 1.0 - phi
         phi = min(1.0, phi + delta)
         idx = systematic_resample(log_w + delta * ell, generator)
         rest = 1.0 - phi

@@ -37,8 +37,8 @@ def information_gain(psi: torch.Tensor, samples: torch.Tensor,
 
     Computed in the samples' dtype (float32 samples are about twice as fast as float64), in blocks of
     queries of at most :data:`BLOCK_ELEMENTS` ``P x N`` entries (each query's gain is computed from its own
-    row alone, so the blocks change nothing but the memory: ``[P, N]`` temporaries of 128,520 pairs and
-    5,000 samples would take about 8 GB).
+    row alone; the blocks bound the memory, ``[P, N]`` temporaries of 128,520 pairs and 5,000 samples would
+    take about 8 GB, and may move a float64 gain by a few ulps, far below :data:`TIE_ATOL`).
     """
     rows = max(1, BLOCK_ELEMENTS // max(1, samples.shape[0]))
     if psi.shape[0] > rows:

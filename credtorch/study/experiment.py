@@ -249,8 +249,8 @@ def check_user_demonstrations(n: int, domain: str, train_map: str) -> int:
     CredError."""
     from credtorch.errors import CredError
 
-    if isinstance(n, bool) or int(n) != n or int(n) < 0:
-        raise CredError(f"--user-demonstrations is a number of demonstrations, 0 or more, got {n}")
+    if isinstance(n, bool) or not isinstance(n, (int, float)) or int(n) != n or int(n) < 0:
+        raise CredError(f"--user-demonstrations is a number of demonstrations, 0 or more, got {n!r}")
     if n and getattr(load_environment(train_map).to_mdp(), "is_rollout", False):
         raise CredError(f"--user-demonstrations needs a compiled map; {domain}'s training map {train_map} is run, "
                         "not compiled")
@@ -565,13 +565,18 @@ def _same_design_space(a: dict, b: dict, verb: str) -> None:
 
 def _same_query_form(a: dict, b: dict, verb: str) -> None:
     """A one-line CredError when two results asked different queries (``config["query_type"]`` and ``k``;
-    results stored before these settings asked pairs)."""
+    results stored before these settings asked pairs), sampled their beliefs differently (``"sampler"``) or
+    started from a different number of the users' demonstrations (``"user_demonstrations"``)."""
     from credtorch.errors import CredError
 
     fa, fb = ((r["config"].get("query_type", "pair"), int(r["config"].get("k", 2))) for r in (a, b))
     if fa != fb:
         raise CredError(f"cannot {verb} results of different query types: {fa[0]} of {fa[1]} and "
                         f"{fb[0]} of {fb[1]}")
+    for key, default in (("sampler", "am"), ("user_demonstrations", 0)):  # absent: results stored before them
+        va, vb = (r["config"].get(key, default) for r in (a, b))
+        if va != vb:
+            raise CredError(f"cannot {verb} results of different {key.replace('_', ' ')}: {va} and {vb}")
 
 
 def combine_results(parts: Sequence[dict]) -> dict:
