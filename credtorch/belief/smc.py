@@ -104,7 +104,9 @@ def smc_update(particles: torch.Tensor, log_w: torch.Tensor, new_log_likelihood:
                 lo = mid
             else:
                 hi = mid
-        if lo > 0.0:
+        if config.ess_threshold >= 1.0:  # no reweight keeps an ESS of N: all of it, one resample-move
+            delta = 1.0 - phi
+        elif lo > 1e-9:  # smaller steps (rounding in the ESS) would not end the loop
             delta = lo
         elif bool(torch.isinf(ell[torch.isfinite(log_w)]).any()):
             delta = hi  # impossible for enough particles: the smallest step removes them, nearly unweighted
