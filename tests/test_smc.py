@@ -44,6 +44,16 @@ def test_smc_config_and_impossible_evidence():
     assert torch.equal(same.samples, b.samples) and same.particles is None
 
 
+def grid_posterior(lik, psi, answers, k):
+    """Mean ``[2]`` and covariance ``[2, 2]`` of the 2-D posterior on a ``k x k`` grid of the unit disk."""
+    axis = torch.linspace(-1, 1, k, dtype=torch.float64)
+    pts = torch.cartesian_prod(axis, axis)
+    pts = pts[pts.norm(dim=1) <= 1]
+    p = torch.softmax(lik.log_likelihood(psi, answers, pts), 0)
+    mean = (p[:, None] * pts).sum(0)
+    return mean, ((pts - mean).T * p) @ (pts - mean)
+
+
 @pytest.mark.parametrize("temperature", [1.0, 0.3])
 def test_smc_matches_grid_posterior_in_2d(temperature):
     lik = BoltzmannLikelihood(temperature)
@@ -53,12 +63,7 @@ def test_smc_matches_grid_posterior_in_2d(temperature):
     belief = Belief.prior(2, g, likelihood=lik, sampler=SMCConfig())
     for q in range(4):
         belief = belief.update(psi[q], int(answers[q]), g)
-    axis = torch.linspace(-1, 1, 401, dtype=torch.float64)
-    pts = torch.cartesian_prod(axis, axis)
-    pts = pts[pts.norm(dim=1) <= 1]
-    p = torch.softmax(lik.log_likelihood(psi, answers, pts), 0)
-    mean = (p[:, None] * pts).sum(0)
-    cov = ((pts - mean).T * p) @ (pts - mean)
+    mean, cov = grid_posterior(lik, psi, answers, 401)
     assert torch.allclose(belief.samples.mean(0), mean, atol=0.02)
     assert torch.allclose(torch.cov(belief.samples.T), cov, atol=0.01)
     assert bool((belief.samples.norm(dim=1) <= 1).all())
@@ -112,12 +117,7 @@ def test_evidence_the_particles_explain_badly_enters_in_stages():
     belief = prior.update_many(psi, answers, g)
     d = belief.diagnostics
     assert d["ess_before"] < 500 and d["stages"] >= 2 and d["resampled"], d
-    axis = torch.linspace(-1, 1, 801, dtype=torch.float64)
-    pts = torch.cartesian_prod(axis, axis)
-    pts = pts[pts.norm(dim=1) <= 1]
-    p = torch.softmax(lik.log_likelihood(psi, answers, pts), 0)
-    mean = (p[:, None] * pts).sum(0)
-    cov = ((pts - mean).T * p) @ (pts - mean)
+    mean, cov = grid_posterior(lik, psi, answers, 801)
     sd = cov.diagonal().sqrt()
     assert bool(((belief.samples.mean(0) - mean).abs() < 0.1 * sd).all()), (belief.samples.mean(0), mean, sd)
     assert torch.allclose(torch.cov(belief.samples.T), cov, rtol=0.25, atol=1e-4)

@@ -33,19 +33,6 @@ SIZES_SAMPLES = (100, 1000)
 QUERY_TYPES = (("pair", 2), ("choice3", 3), ("ranking3", 3))
 
 
-def _slowest_update(n: int, psi: torch.Tensor, answers: torch.Tensor, g: torch.Generator) -> float:
-    """The slowest of the 30 SMC updates of one run on ``n`` particles (s)."""
-    from credtorch.belief import Belief, SMCConfig
-
-    s = Belief.prior(psi.shape[1], g, num_samples=n, sampler=SMCConfig())
-    worst = 0.0
-    for q in range(psi.shape[0]):
-        t = time.perf_counter()
-        s = s.update(psi[q], int(answers[q]), g)
-        worst = max(worst, time.perf_counter() - t)
-    return worst
-
-
 def query_type_benchmarks(quick: bool = False, updates_only: bool = False) -> dict:
     """The rows of the module docstring; ``updates_only``: the belief updates without the best-query search."""
     from credtorch.belief import AdaptiveMetropolisConfig, Belief, BoltzmannLikelihood, SMCConfig
@@ -70,17 +57,19 @@ def query_type_benchmarks(quick: bool = False, updates_only: bool = False) -> di
         cfg = AdaptiveMetropolisConfig(num_chains=n, burn_in=30, num_steps=1)
         b = Belief.prior(4, g, config=cfg).update_many(psi[:29], answers[:29], g)
         upd[f"am_{n}_ms"] = 1000 * _best_time(lambda: b.update(psi[29], int(answers[29]), g), reps)
-        times = []
-        for _ in range(reps):
+        means, worsts = [], []
+        for _ in range(reps):  # each update timed: the run's mean and its slowest, best over the repetitions
             s = Belief.prior(4, g, num_samples=n, sampler=SMCConfig())
-            resamples = 0
-            t = time.perf_counter()
+            resamples, each = 0, []
             for q in range(30):
+                t = time.perf_counter()
                 s = s.update(psi[q], int(answers[q]), g)
+                each.append(time.perf_counter() - t)
                 resamples += int(s.diagnostics["resampled"])
-            times.append((time.perf_counter() - t) / 30)
-        upd[f"smc_{n}_ms"] = 1000 * min(times)
-        upd[f"smc_{n}_max_ms"] = 1000 * _slowest_update(n, psi, answers, g)
+            means.append(sum(each) / 30)
+            worsts.append(max(each))
+        upd[f"smc_{n}_ms"] = 1000 * min(means)
+        upd[f"smc_{n}_max_ms"] = 1000 * min(worsts)
         upd[f"smc_{n}_resamples"] = resamples
     import numpy as np
 
