@@ -12,7 +12,7 @@ gym = pytest.importorskip("gymnasium")
 from credtorch.belief.belief import Belief  # noqa: E402
 from credtorch.core.loop import LoopConfig, active_preference_learning  # noqa: E402
 from credtorch.core.users import SimulatedUser  # noqa: E402
-from credtorch.envs.gym_rollout import (Episode, RolloutEnvironment, equally_spaced_simplex,  # noqa: E402
+from credtorch.envs.gym_rollout import (Episode, RolloutEnvironment,  # noqa: E402
                                         register_gym_domain)
 from credtorch.envs.registry import unregister_domain  # noqa: E402
 from credtorch.errors import CredError  # noqa: E402
@@ -171,15 +171,6 @@ def test_any_gymnasium_environment_with_a_feature_function_runs_rr(tmp_path):
         unregister_domain("mountain-car-features")
 
 
-def test_equally_spaced_simplex_weights():
-    W = equally_spaced_simplex(3, 100)
-    assert W.shape[1] == 3 and 90 <= len(W) <= 100
-    np.testing.assert_allclose(W.sum(1), 1.0)
-    assert (W >= 0).all() and len(np.unique(W, axis=0)) == len(W)
-    for corner in np.eye(3):
-        assert (np.abs(W - corner).sum(1) < 1e-12).any()
-
-
 # -- the continuous MO-Gymnasium domain and its shipped meta-policy ----------------------------------------
 pytest.importorskip("mo_gymnasium")
 
@@ -222,12 +213,13 @@ def test_what_does_not_apply_on_minecart_is_one_line(tmp_path, capsys, argv, mat
 @pytest.mark.slow
 def test_the_shipped_meta_policy_s_recorded_front_quality_is_what_it_does():
     """The exact check of the shipped checkpoint: its config.json's front quality, recomputed."""
-    from credtorch.envs.gym_rollout import front_quality
     from credtorch.envs.mo_rollout import shipped_meta_policy
+    from credtorch.study.front import front_quality
 
     net, doc = shipped_meta_policy("minecart-deterministic-v0")
     q = front_quality("minecart-deterministic-v0", net)
-    assert q["share_within_1pct"] == doc["quality"]["share_within_1pct"]
+    for k in ("within_1pct", "within_1pct_of_attainable", "terminated"):
+        assert q[k] == doc["quality"][k]
     assert q["mean_regret_pct"] == pytest.approx(doc["quality"]["mean_regret_pct"], abs=1e-9)
 
 

@@ -31,10 +31,8 @@ limit (when ``must_terminate``).
 
 from __future__ import annotations
 
-import json
 import warnings
 from dataclasses import dataclass, field
-from pathlib import Path
 from types import SimpleNamespace
 from typing import Any, Callable, Sequence
 
@@ -111,7 +109,8 @@ class RolloutEnvironment:
     TimeLimit wrapper; episodes are capped at ``time_limit`` moves here); ``feature_names``: the ``D``
     features; ``feature_fn``: ``Episode -> Phi [D]`` (default :func:`sum_of_rewards`); ``policy``: the
     weight-conditioned policy of MBP and CR, or ``None`` (RR only); ``reference_front`` ``[K, D]``: the
-    environment's published front (undiscounted), for the metrics' record and :func:`front_quality`."""
+    environment's published front (undiscounted), for the metrics' record and :func:`credtorch.study.front.
+    front_quality`."""
 
     name: str
     make: Callable[[], Any]
@@ -329,65 +328,6 @@ def _without_bookkeeping(env):
     while isinstance(env, (TimeLimit, OrderEnforcing, PassiveEnvChecker)):
         env = env.env
     return env
-
-
-# -- the meta-policy's quality against a reference front --------------------------------------------------
-def equally_spaced_simplex(d: int, n: int) -> np.ndarray:
-    """About ``n`` weights on the probability simplex of ``R^d`` on a regular lattice (the smallest lattice
-    with at least ``n`` points, then ``n`` of them evenly strided, corners included). ``[n, d]``."""
-    from itertools import product
-
-    k = 1
-    while True:
-        pts = [c for c in product(range(k + 1), repeat=d) if sum(c) == k]
-        if len(pts) >= n:
-            break
-        k += 1
-    pts = np.asarray(sorted(pts), dtype=np.float64) / k
-    idx = np.unique(np.round(np.linspace(0, len(pts) - 1, n)).astype(int))
-    return pts[idx]
-
-
-def front_quality(env_id: str, net, weights: int = 100, tolerance: float = 0.01) -> dict:
-    """How close the meta-policy ``net`` comes to the environment's reference front: for ``weights`` simplex
-    weights (:func:`equally_spaced_simplex`), the undiscounted scalarised return ``w . Phi`` of its episode
-    against the front's best ``max_v w . v`` (``pareto_front(gamma=1)``, MO-Gymnasium's own); ``share_within_1pct``:
-    the share with ``w . Phi >= best - tolerance |best|``; ``mean_regret_pct``: the mean of ``100 (best - w . Phi)
-    / (best - worst)``, ``worst = min_v w . v`` over the front (the front's own range for that weight: ``|best|``
-    can be near 0); also the per-weight rows and the seconds the episodes took."""
-    import time
-
-    from credtorch.envs.mo_rollout import rollout_environment
-
-    env = rollout_environment(env_id, net=net)
-    W = equally_spaced_simplex(env.feature_dim, weights)
-    t0 = time.perf_counter()
-    eps = env.policy_episodes(torch.from_numpy(W))
-    seconds = time.perf_counter() - t0
-    phi = np.stack([env.features_of(ep).numpy() for ep in eps])
-    got = (phi * W).sum(1)
-    values = W @ env.reference_front.T  # [n, K]
-    best, worst = values.max(1), values.min(1)
-    regret = 100.0 * (best - got) / np.maximum(best - worst, 1e-9)
-    ok = got >= best - tolerance * np.abs(best)
-    return {"env_id": env_id, "weights": int(len(W)), "tolerance": tolerance,
-            "share_within_1pct": float(ok.mean()), "mean_regret_pct": float(regret.mean()),
-            "median_regret_pct": float(np.median(regret)), "terminated": float(np.mean([e.terminated for e in eps])),
-            "seconds": round(seconds, 3),
-            "rows": [{"w": [round(float(x), 4) for x in w], "return": float(g), "best": float(b),
-                      "moves": int(len(e.actions))} for w, g, b, e in zip(W, got, best, eps)]}
-
-
-def write_quality(folder: str | Path, quality: dict) -> None:
-    """Add ``quality`` (without its per-weight rows) to the checkpoint's config.json and write the rows to
-    ``quality.json`` beside it."""
-    from credtorch.safeio import write_atomic
-
-    folder = Path(folder)
-    doc = json.loads((folder / "config.json").read_text())
-    doc["quality"] = {k: v for k, v in quality.items() if k != "rows"}
-    write_atomic(folder / "config.json", json.dumps(doc, indent=2) + "\n")
-    write_atomic(folder / "quality.json", json.dumps(quality, indent=1) + "\n")
 
 
 def register_gym_domain(name: str, make: Callable[[], Any], feature_names: Sequence[str],

@@ -11,7 +11,7 @@ The counterfactual (CR) and mean-belief (MBP) routes come from the shipped weigh
 ``checkpoints/mo_policy/minecart-deterministic-v0`` (:mod:`credtorch.nn.mo_q_network`, trained by Envelope
 Q-learning, ``train/train_mo_policy.py``) where the paper would train one RL policy per sampled weight; RR
 runs random episodes. Its quality against MO-Gymnasium's reference front (``pareto_front(gamma=1)``) is
-measured by :func:`credtorch.envs.gym_rollout.front_quality` and recorded in the checkpoint's config.json.
+measured by :func:`credtorch.study.front.front_quality` and recorded in the checkpoint's config.json.
 
 Not offered: ``minecart-v0`` (its mines yield random amounts: the rollout check refuses stochastic
 environments), environment design (no design space).

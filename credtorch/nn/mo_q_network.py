@@ -39,7 +39,10 @@ FORMAT = "credtorch-mo-q/1"
 @dataclass(frozen=True)
 class MOQConfig:
     """``obs_dim`` observation size, ``num_actions`` ``A``, ``reward_dim`` ``D``, ``width`` units in each of
-    ``hidden`` layers; ``env_id`` the Gymnasium id it was trained on."""
+    ``hidden`` layers; ``env_id`` the Gymnasium id it was trained on; ``obs_shift`` and ``obs_scale``
+    (``[obs_dim]`` each, or ``None``: identity) standardise the observation before the first layer,
+    ``(obs - shift) / scale`` (set from the training states: minecart's speed is about 0.03 where its
+    position is about 0.5)."""
 
     obs_dim: int
     num_actions: int
@@ -47,6 +50,8 @@ class MOQConfig:
     width: int = 256
     hidden: int = 3
     env_id: str = ""
+    obs_shift: tuple[float, ...] | None = None
+    obs_scale: tuple[float, ...] | None = None
 
 
 class WeightConditionedQ(nn.Module):
@@ -62,9 +67,13 @@ class WeightConditionedQ(nn.Module):
             n_in = config.width
         layers.append(nn.Linear(n_in, config.num_actions * config.reward_dim))
         self.net = nn.Sequential(*layers)
+        shift = torch.zeros(config.obs_dim) if config.obs_shift is None else torch.tensor(config.obs_shift)
+        scale = torch.ones(config.obs_dim) if config.obs_scale is None else torch.tensor(config.obs_scale)
+        self.register_buffer("obs_shift", shift.to(torch.float32), persistent=False)
+        self.register_buffer("obs_scale", scale.to(torch.float32), persistent=False)
 
     def forward(self, obs: Tensor, w: Tensor) -> Tensor:
-        q = self.net(torch.cat([obs, w], dim=-1))
+        q = self.net(torch.cat([(obs - self.obs_shift) / self.obs_scale, w], dim=-1))
         return q.view(*obs.shape[:-1], self.config.num_actions, self.config.reward_dim)
 
     @torch.no_grad()

@@ -1,0 +1,149 @@
+"""How close a policy for a weight comes to a multi-objective environment's front: one definition of each
+measure, for the shipped meta-policies, the training scripts and the side-by-side benchmark.
+
+For ``n`` weights ``w`` drawn uniformly on the probability simplex (:func:`random_simplex`; a seeded
+Dirichlet(1, ..., 1), not a lattice) the policy's greedy episode for ``w`` is run in the environment itself
+and its features ``Phi`` (the undiscounted sums of the vector reward) give the scalarised return ``w . Phi``.
+Against a reference front ``V`` ``[K, D]`` (MO-Gymnasium's ``pareto_front(gamma=1)``, or the best
+attainable plans where that front holds unattainable points):
+
+- ``best = max_v w . v`` and ``worst = min_v w . v``, the front's range for that weight (``|best|`` can be
+  near 0, so a tolerance relative to it is ill-posed);
+- regret ``(best - w . Phi) / (best - worst)``, signed (negative where the episode beats the front), and
+  *within 1 %* where it is at most ``tolerance = 0.01``;
+- expected utility, the mean of ``w . Phi`` over the weights (Zintgraf et al. 2015's EU);
+- hypervolume (:func:`hypervolume`) of the episodes' ``Phi`` above a reference point (for minecart
+  ``(-1, -1, -200)``, morl-baselines' own), the dominated volume of the set the policy reaches;
+- the share of episodes that *terminate* (for minecart: the cart is back at the base) within the time limit.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+#: The seed of the 100 quality weights (every recorded quality uses the same weights).
+QUALITY_SEED = 2026
+#: morl-baselines' hypervolume reference point for minecart.
+MINECART_REF_POINT = (-1.0, -1.0, -200.0)
+
+
+def random_simplex(n: int, d: int, seed: int = QUALITY_SEED) -> np.ndarray:
+    """``n`` weights uniform on the probability simplex of ``R^d`` (Dirichlet(1), numpy ``default_rng(seed)``).
+    ``[n, d]`` float64."""
+    return np.random.default_rng(seed).dirichlet(np.ones(d), size=n)
+
+
+def hypervolume(points, ref) -> float:
+    """The volume of the region that some point of ``points`` ``[n, d]`` weakly dominates and that dominates
+    ``ref`` ``[d]`` (every objective maximised; points not above ``ref`` in every objective add nothing).
+    Exact, by slicing along the last objective (HSO, While et al. 2006)."""
+    P = np.asarray(points, dtype=np.float64).reshape(-1, len(ref))
+    r = np.asarray(ref, dtype=np.float64)
+    P = P[np.all(P > r, axis=1)]
+    return _hso(P, r)
+
+
+def _hso(P: np.ndarray, r: np.ndarray) -> float:
+    if len(P) == 0:
+        return 0.0
+    if P.shape[1] == 1:
+        return float(P[:, 0].max() - r[0])
+    z = np.unique(P[:, -1])[::-1]  # descending levels of the last objective
+    total = 0.0
+    for i, level in enumerate(z):
+        below = z[i + 1] if i + 1 < len(z) else r[-1]
+        total += (level - below) * _hso(P[P[:, -1] >= level][:, :-1], r[:-1])
+    return total
+
+
+def regrets(W: np.ndarray, phi: np.ndarray, front: np.ndarray) -> np.ndarray:
+    """``(best - w . Phi) / (best - worst)`` per weight (module docstring). ``W`` ``[n, D]``, ``phi`` ``[n, D]``,
+    ``front`` ``[K, D]`` -> ``[n]``."""
+    got = np.einsum("nd,nd->n", W, phi)
+    v = W @ np.asarray(front, dtype=np.float64).T
+    best, worst = v.max(1), v.min(1)
+    return (best - got) / np.maximum(best - worst, 1e-12)
+
+
+def summarise(W: np.ndarray, phi: np.ndarray, terminated, front: np.ndarray, ref_point, tolerance: float = 0.01,
+              attainable: np.ndarray | None = None) -> dict:
+    """The measures of the module docstring for episodes with features ``phi`` ``[n, D]`` for weights ``W``:
+    against ``front``, and (``attainable`` ``[K', D]``, the best plans known) against those too."""
+    reg = regrets(W, phi, front)
+    out = {"weights": int(len(W)), "tolerance": tolerance,
+           "within_1pct": int(np.sum(reg <= tolerance)), "median_regret_pct": float(100 * np.median(reg)),
+           "mean_regret_pct": float(100 * np.mean(reg)), "max_regret_pct": float(100 * np.max(reg)),
+           "expected_utility": float(np.mean(np.einsum("nd,nd->n", W, phi))),
+           "hypervolume": hypervolume(phi, ref_point), "terminated": int(np.sum(terminated))}
+    if attainable is not None:
+        # the range stays the front's, so both regrets are on one scale
+        v = W @ np.asarray(front, dtype=np.float64).T
+        rng = np.maximum(v.max(1) - v.min(1), 1e-12)
+        att = (W @ np.asarray(attainable, dtype=np.float64).T).max(1)
+        reg2 = (att - np.einsum("nd,nd->n", W, phi)) / rng
+        out["within_1pct_of_attainable"] = int(np.sum(reg2 <= tolerance))
+        out["median_regret_attainable_pct"] = float(100 * np.median(reg2))
+    return out
+
+
+def front_quality(env_id: str, net, weights: int = 100, tolerance: float = 0.01, seed: int = QUALITY_SEED) -> dict:
+    """The meta-policy ``net``'s quality on ``weights`` random simplex weights (module docstring), its greedy
+    episodes run in the MO-Gymnasium environment ``env_id`` (:func:`credtorch.envs.mo_rollout.
+    rollout_environment`) against ``pareto_front(gamma=1)`` and, for minecart, against the best plans of
+    :mod:`credtorch.planning.minecart_search`; with the per-weight rows and the seconds the episodes took."""
+    from credtorch.envs.mo_rollout import rollout_environment
+
+    env = rollout_environment(env_id, net=net)
+    W = random_simplex(weights, env.feature_dim, seed)
+    t0 = time.perf_counter()
+    eps = env.policy_episodes(torch.from_numpy(W))
+    seconds = time.perf_counter() - t0
+    phi = np.stack([env.features_of(ep).numpy() for ep in eps])
+    attainable = attainable_front(env_id)
+    out = {"env_id": env_id, "seed": seed,
+           **summarise(W, phi, [e.terminated for e in eps], env.reference_front, reference_point(env_id),
+                       tolerance, attainable),
+           "seconds": round(seconds, 3)}
+    reg = regrets(W, phi, env.reference_front)
+    out["rows"] = [{"w": [round(float(x), 4) for x in w], "phi": [round(float(x), 6) for x in p],
+                    "regret_pct": round(100 * float(g), 4), "moves": int(len(e.actions)),
+                    "terminated": bool(e.terminated)} for w, p, g, e in zip(W, phi, reg, eps)]
+    return out
+
+
+def reference_point(env_id: str) -> tuple:
+    """The hypervolume reference point of ``env_id`` (minecart: morl-baselines'; otherwise the front's
+    minimum less 1 in every objective)."""
+    if env_id.startswith("minecart"):
+        return MINECART_REF_POINT
+    from credtorch.envs.mo_rollout import reference_front
+
+    return tuple(np.asarray(reference_front(env_id)).min(0) - 1.0)
+
+
+def attainable_front(env_id: str) -> np.ndarray | None:
+    """The features ``[P, D]`` of the best plans known for ``env_id`` (minecart-deterministic-v0: the search's
+    plans from the reset state, :func:`credtorch.planning.minecart_search.reference_plans`), or ``None``."""
+    if env_id != "minecart-deterministic-v0":
+        return None
+    from credtorch.planning.minecart_search import plan_matrix, reference_plans
+
+    return plan_matrix(reference_plans())
+
+
+def write_quality(folder, quality: dict) -> None:
+    """Add ``quality`` (without its per-weight rows) to the checkpoint's config.json and write the whole of
+    it to ``quality.json`` beside it."""
+    import json
+    from pathlib import Path
+
+    from credtorch.safeio import write_atomic
+
+    folder = Path(folder)
+    doc = json.loads((folder / "config.json").read_text())
+    doc["quality"] = {k: v for k, v in quality.items() if k != "rows"}
+    write_atomic(folder / "config.json", json.dumps(doc, indent=2) + "\n")
+    write_atomic(folder / "quality.json", json.dumps(quality, indent=1) + "\n")
