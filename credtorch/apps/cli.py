@@ -699,6 +699,17 @@ def cmd_bench(args) -> int:
             from credtorch.study.mo_policy_bench import bench_rows
 
             results = {"meta_policy_rl": bench_rows(quick=args.quick)}
+        elif args.mo_front:
+            from credtorch.study.mo_front_bench import front_table, front_table_markdown, serving_costs
+
+            if args.baselines is not None and not Path(args.baselines).is_file():
+                raise CredError(f"--baselines {args.baselines}: no such file")
+            table = front_table(args.baselines)
+            if not args.json:
+                print(front_table_markdown(table), end="")
+            results = {"mo_front": {r["method"]: {k: v for k, v in r.items() if k != "method"}
+                                    for r in table["rows"]},
+                       "serving_20_weights": serving_costs()}
         else:
             results = run_benchmarks(quick=args.quick, skip_queries=args.core_only, progress=progress)
     finally:
@@ -989,6 +1000,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="on mo:minecart-deterministic-v0: the meta-policy's seconds to serve 20 counterfactual "
                         "weights against per-weight RL training's seconds per 1,000 steps "
                         "(credtorch/study/mo_policy_bench.py)")
+    b.add_argument("--mo-front", action="store_true",
+                   help="on mo:minecart-deterministic-v0: the meta-policy, search, random episodes and (with "
+                        "--baselines) morl-baselines on the same 100 random weights against the front, and the "
+                        "seconds to serve 20 weights (credtorch/study/mo_front_bench.py)")
+    b.add_argument("--baselines", metavar="JSON",
+                   help="--mo-front: evaluate/mo_reference_baselines.py's output (e.g. "
+                        "results/mo/minecart-deterministic-v0/baselines.json)")
     b.add_argument("--weights", type=int, default=100, help="--scaling: weight vectors per map (default 100)")
     b.add_argument("--max-learned-s", type=float, default=120.0, metavar="S",
                    help="--scaling: after a learned call slower than S seconds, a domain's larger maps get exact "

@@ -113,6 +113,6 @@ class PlanDistillation(L.LightningModule):
         w = draw_weights(self.gen, self.cfg.batch_size, self.data.phi.shape[2], self.cfg.edge_share)
         loss, reg, acc = self.loss(idx, w)
         if self.verbose and (self.global_step % 1000 == 0):
-            print(f"step {self.global_step:6d}  loss {float(loss):.5f}  regression {float(reg):.5f}  "
+            print(f"step {self.global_step:6d}  loss {float(loss.detach()):.5f}  regression {float(reg.detach()):.5f}  "
                   f"greedy = label {float(acc):.3f}  states {n}", flush=True)
         return loss
