@@ -118,7 +118,9 @@ def test_the_same_seed_trains_the_same_network():
 def test_served_weights_are_the_orthant_projection_normalised():
     w = torch.tensor([[2.0, -1.0, 2.0], [-1.0, -2.0, -3.0], [0.0, 0.0, 5.0]])
     s = serve_weights(w)
-    torch.testing.assert_close(s, torch.tensor([[0.5, 0.0, 0.5], [1 / 3, 1 / 3, 1 / 3], [0.0, 0.0, 1.0]]))
+    projected = torch.tensor([[0.5, 0.0, 0.5], [1 / 3, 1 / 3, 1 / 3], [0.0, 0.0, 1.0]])
+    torch.testing.assert_close(s, 0.99 * projected + 0.01 / 3)
+    torch.testing.assert_close(s.sum(-1), torch.ones(3))
 
 
 def test_greedy_actions_maximise_the_scalarised_q():

@@ -16,7 +16,8 @@ Training: :class:`credtorch.nn.lightning.envelope_module.EnvelopeQLearning`; the
 ``config.json``, ``{"format": FORMAT, "model": <MOQConfig>, "training": {...}, "quality": {...}}``), made by
 ``train/train_mo_policy.py``.
 
-Weights: the network serves weights in the positive orthant, L1-normalised (:func:`serve_weights`), the
+Weights: the network serves weights in the positive orthant, L1-normalised and mixed with 1 % of the uniform
+weight (:func:`serve_weights`), the
 weights it was trained on (MO-Gymnasium's objectives are all maximised, and the reference front speaks
 for them). A weight with a negative component is served by its projection onto the orthant.
 """
@@ -85,14 +86,23 @@ class WeightConditionedQ(nn.Module):
         return torch.einsum("nad,nd->na", q, w.to(torch.float64)).argmax(dim=1)
 
 
+#: The share of the uniform weight mixed into every served weight (:func:`serve_weights`).
+SERVE_FLOOR = 0.01
+
+
 def serve_weights(w: Tensor) -> Tensor:
     """The weights the network is asked for: ``w`` ``[..., D]`` clamped to the positive orthant and
-    L1-normalised (all-zero after clamping: uniform). Scaling a weight does not change its optimal
-    policy, so only the direction matters. Same shape, float32."""
+    L1-normalised (all-zero after clamping: uniform), then mixed with ``SERVE_FLOOR`` of the uniform
+    weight, ``(1 - 0.01) w + 0.01 / D``. Scaling a weight does not change its optimal policy, so only the
+    direction matters. The mixture keeps every objective in play: where an objective's weight is 0 (a
+    belief sample with a negative fuel weight, projected) many episodes tie (every full cart of ore is
+    worth the same however much fuel it burns) and the policy has no reason to come home; the episode
+    served instead is optimal for a weight within 1 % of it. Same shape, float32."""
     w = torch.as_tensor(w, dtype=torch.float32).clamp_min(0.0)
     total = w.sum(dim=-1, keepdim=True)
     uniform = torch.full_like(w, 1.0 / w.shape[-1])
-    return torch.where(total > 0, w / total.clamp_min(1e-12), uniform)
+    w = torch.where(total > 0, w / total.clamp_min(1e-12), uniform)
+    return (1.0 - SERVE_FLOOR) * w + SERVE_FLOOR * uniform
 
 
 def save_mo_q(net: WeightConditionedQ, folder: str | Path, **extra) -> Path:
