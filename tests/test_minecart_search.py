@@ -196,3 +196,22 @@ def test_the_search_policy_follows_its_plans_and_reaches_the_attainable_best(sim
     assert np.allclose(got, (W @ P.T).max(1), atol=1e-6)
     off = off_states(sim, states[:3], {state_key(s) for s in states})
     assert off and not ({state_key(s) for s in off} & {state_key(s) for s in states})
+
+
+def test_cred_bench_mo_front_refuses_a_missing_baselines_file(tmp_path, capsys):
+    from credtorch.apps.cli import main
+
+    assert main(["bench", "--mo-front", "--baselines", str(tmp_path / "none.json")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no such file" in err[0]
+
+
+def test_the_front_table_prints_one_row_per_method():
+    from credtorch.study.mo_front_bench import front_table_markdown
+
+    row = {"method": "x", "within_1pct": 3, "within_1pct_of_attainable": 4, "median_regret_pct": 1.0,
+           "expected_utility": 0.5, "hypervolume": 9.0, "terminated": 7, "steps": 1200, "seconds": 2.5}
+    md = front_table_markdown({"rows": [row, {**row, "method": "y", "steps": None, "seconds": None}]})
+    lines = md.strip().splitlines()
+    assert len(lines) == 4 and lines[2].startswith("| x | 3 | 4 | 1.00 | 0.5000 | 9.0 | 7 | 1,200 | 2.5 |")
+    assert lines[3].endswith("| - | - |")
