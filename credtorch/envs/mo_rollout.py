@@ -8,8 +8,9 @@ sums of its vector reward (the ores delivered at the base, ``-`` the fuel burnt)
 undiscounted scalarised return. Time limit: its registered 1,000 moves.
 
 The counterfactual (CR) and mean-belief (MBP) routes come from the shipped weight-conditioned meta-policy
-``checkpoints/mo_policy/minecart-deterministic-v0`` (:mod:`credtorch.nn.mo_q_network`, trained by Envelope
-Q-learning, ``train/train_mo_policy.py``) where the paper would train one RL policy per sampled weight; RR
+``checkpoints/mo_policy/minecart-deterministic-v0`` (:mod:`credtorch.nn.mo_q_network`, distilled from a
+search in the copied simulator, :mod:`credtorch.nn.lightning.plan_distillation`, by
+``train/train_mo_policy.py``) where the paper would train one RL policy per sampled weight; RR
 runs random episodes. Its quality against MO-Gymnasium's reference front (``pareto_front(gamma=1)``) is
 measured by :func:`credtorch.study.front.front_quality` and recorded in the checkpoint's config.json.
 

@@ -11,7 +11,9 @@ It is the network of Envelope Q-learning (Yang, Sun and Narasimhan, "A Generaliz
 Multi-Objective Reinforcement Learning and Policy Adaptation", NeurIPS 2019; the architecture of
 morl-baselines' ``Envelope``): an MLP over the concatenation of the observation ``[obs_dim]`` and the
 weight ``[D]``, ``hidden`` layers of ``width`` ReLU units, and ``A * D`` outputs reshaped to ``[A, D]``.
-Training: :class:`credtorch.nn.lightning.envelope_module.EnvelopeQLearning`; the shipped checkpoint:
+Training: by plan distillation from a search (:class:`credtorch.nn.lightning.plan_distillation.
+PlanDistillation`, where the simulator can be copied: minecart) or by Envelope Q-learning
+(:class:`credtorch.nn.lightning.envelope_module.EnvelopeQLearning`); the shipped checkpoint:
 ``checkpoints/mo_policy/<env id>/`` (``model.pt``, a state dict read with ``weights_only=True``, and
 ``config.json``, ``{"format": FORMAT, "model": <MOQConfig>, "training": {...}, "quality": {...}}``), made by
 ``train/train_mo_policy.py``.

@@ -1,7 +1,7 @@
 """The weight-conditioned meta-policy against per-weight RL on a continuous-state environment.
 
 Where no exact planner exists, the paper's counterfactual reasoning would train one RL policy per sampled
-weight. The meta-policy (:mod:`credtorch.nn.mo_q_network`, one Envelope Q-network for every weight) replaces
+weight. The meta-policy (:mod:`credtorch.nn.mo_q_network`, one Q-network for every weight) replaces
 those trainings with one forward pass per move. Two measurements, side by side:
 
 - :func:`per_weight_comparison`: for a few simplex weights, one policy trained for that weight alone (the
