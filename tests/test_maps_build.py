@@ -6,6 +6,7 @@ import contextlib
 import io
 import json
 import math
+import re
 from pathlib import Path
 
 import networkx as nx
@@ -205,7 +206,10 @@ def test_pbf_at_the_bundled_center_rebuilds_the_bundled_map(name, tmp_path):
            [(u, v, k, str(d)) for u, v, k, d in bundled.edges(keys=True, data=True)]
     extra = dict(built.graph)
     assert extra.pop("center_point")
-    assert extra == bundled.graph
+    # the provenance names the versions of the tools that built each file; the map is the same either way
+    unversioned = lambda g: {k: re.sub(r"\d+(\.\d+)+", "V", v) if k == "created_with" else v  # noqa: E731
+                             for k, v in g.items()}
+    assert unversioned(extra) == unversioned(bundled.graph)
 
 
 def test_pbf_drive_and_walk_networks(tmp_path):
