@@ -33,8 +33,9 @@ def test_the_loss_is_the_regression_and_the_margin_hinge():
     data = two_state_labels()
     m = PlanDistillation(data, MOQConfig(2, 3, 2, 8, 1), DistillConfig(margin=0.1, hinge=2.0))
     idx, w = torch.tensor([0, 1]), torch.tensor([[0.8, 0.2], [0.3, 0.7]])
-    loss, reg, acc = m.loss(idx, w)
-    q = m.net(data.obs[idx], w)
+    with torch.no_grad():
+        loss, reg, acc = m.loss(idx, w)
+        q = m.net(data.obs[idx], w)
     a_star = torch.tensor([1, 0])
     G = torch.tensor([[1.0, 0.0], [0.5, 0.5]])
     want_reg = ((q[torch.arange(2), a_star] - G) ** 2).mean()
