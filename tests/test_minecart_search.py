@@ -91,9 +91,10 @@ def _cheapest_return_by_brute_force(sim, max_moves: int, max_fuel: float):
 
 
 @pytest.mark.slow
-def test_the_trip_without_ore_is_the_cheapest_there_is(plans, sim):
-    """Brute force over every sequence of up to 8 moves: none brings the cart home for 0.26 fuel or less,
-    so the front's (0, 0, -0.26) is out of reach and the search's 0.30 is the least."""
+def test_no_trip_without_ore_is_as_cheap_as_the_front_says(plans, sim):
+    """Brute force over every sequence of up to 8 moves: none brings the cart home for 0.26 fuel or less (a
+    longer one burns at least 0.28), so the front's (0, 0, -0.26) is out of reach; the search's trip burns
+    0.30."""
     assert _cheapest_return_by_brute_force(sim, 8, 0.26) == np.inf
     empty = [p for p in plans if p.mine < 0]
     assert len(empty) == 1 and empty[0].phi[2] == pytest.approx(-0.30)
