@@ -44,9 +44,9 @@ TREE_WEIGHTS = 400
 
 
 def make(env_id: str):
-    from credtorch.planning.minecart_search import make_env
+    from credtorch.envs.mo_rollout import make_mo_env
 
-    return make_env(env_id)
+    return make_mo_env(env_id)
 
 
 #: Simulator steps taken by the labelling processes (added up by :func:`_label`).

@@ -35,7 +35,9 @@ PREFIX = "mo:"
 ROLLOUT_ENVS: dict[str, tuple[str, ...]] = {"minecart-deterministic-v0": ("ore 1", "ore 2", "fuel")}
 
 
-def _make(env_id: str):
+def make_mo_env(env_id: str):
+    """A fresh MO-Gymnasium environment ``env_id`` (``gymnasium.make``, its warnings silenced); without
+    mo-gymnasium a one-line :class:`CredError`."""
     try:
         import gymnasium
         import mo_gymnasium  # noqa: F401  (registers its environments)
@@ -48,7 +50,7 @@ def _make(env_id: str):
 
 @lru_cache(maxsize=4)
 def _front(env_id: str) -> np.ndarray:
-    env = _make(env_id)
+    env = make_mo_env(env_id)
     try:
         return np.asarray(env.unwrapped.pareto_front(gamma=1.0), dtype=np.float64)
     finally:
@@ -82,8 +84,8 @@ def rollout_environment(env_id: str, net=None) -> RolloutEnvironment:
         raise CredError(f"mo:{env_id} is not a rollout domain (those are {', '.join('mo:' + k for k in ROLLOUT_ENVS)})")
     if net is None:
         net = shipped_meta_policy(env_id)[0]
-    limit = _make(env_id).spec.max_episode_steps
-    return RolloutEnvironment(PREFIX + env_id, lambda: _make(env_id), ROLLOUT_ENVS[env_id], int(limit),
+    limit = make_mo_env(env_id).spec.max_episode_steps
+    return RolloutEnvironment(PREFIX + env_id, lambda: make_mo_env(env_id), ROLLOUT_ENVS[env_id], int(limit),
                               policy=policy_of(net), reference_front=_front(env_id), domain=PREFIX + env_id,
                               meta={"env_id": env_id})
 

@@ -27,9 +27,9 @@ from torch import Tensor
 
 def state_key(s: tuple) -> tuple:
     """A dataset key of a simulator state: position, speed, heading (as the search merges them) and load."""
-    from credtorch.planning.minecart_search import _key
+    from credtorch.planning.minecart_search import motion_key
 
-    return (*_key(s), round(float(s[3][0]), 4), round(float(s[3][1]), 4))
+    return (*motion_key(s), round(float(s[3][0]), 4), round(float(s[3][1]), 4))
 
 
 @dataclass

@@ -14,7 +14,7 @@ Every move of legs 1 and 3 costs fuel only (``-0.02`` a move, ``-0.12`` for ACCE
 does not depend on the route, so for any weight with a fuel component the best episode through mine ``m``
 with ``j`` MINE actions is the one whose two drives burn the least fuel. Each drive is found by A* over the
 simulator's own moves (LEFT, RIGHT, ACCELERATE, BRAKE, NONE: weaving between LEFT and RIGHT steers at no
-extra cost) with states merged when they agree to 1e-4 (:func:`_key`), under an admissible bound of the fuel
+extra cost) with states merged when they agree to 1e-4 (:func:`motion_key`), under an admissible bound of the fuel
 still to burn (:func:`_fuel_to_go`). Legs 1 and 3 are searched jointly over the ``arrivals`` cheapest
 arrival states at each mine. Beside the mine trips, the plan that only leaves the base and comes back.
 
@@ -44,16 +44,6 @@ MINE, LEFT, RIGHT, ACCEL, BRAKE, NONE = range(6)
 DRIVE_MOVES = (LEFT, RIGHT, ACCEL, BRAKE, NONE)
 
 
-def make_env(env_id: str = ENV_ID, **kwargs):
-    """A fresh MO-Gymnasium environment (``gymnasium.make``, warnings silenced)."""
-    import gymnasium
-    import mo_gymnasium  # noqa: F401  (registers the environments)
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        return gymnasium.make(env_id, **kwargs)
-
-
 @dataclass(frozen=True)
 class Plan:
     """An episode from the reset state: ``actions`` (ints), its features ``phi`` ``[3]`` (ore 1, ore 2, fuel:
@@ -70,7 +60,11 @@ class MinecartSimulator:
     [3] float64, terminated)``; ``snapshot()`` / ``restore(s)`` save and set the cart's state."""
 
     def __init__(self, env=None) -> None:
-        self.env = env if env is not None else make_env()
+        if env is None:
+            from credtorch.envs.mo_rollout import make_mo_env
+
+            env = make_mo_env(ENV_ID)
+        self.env = env
         self.u = self.env.unwrapped
         if not hasattr(self.u, "cart"):
             raise TypeError("MinecartSimulator needs a minecart environment")
@@ -110,7 +104,7 @@ class MinecartSimulator:
         return m, float(d[m])
 
 
-def _key(s: tuple) -> tuple:
+def motion_key(s: tuple) -> tuple:
     """States that agree to 1e-4 in position, 1e-5 in speed and 1e-2 degrees in heading are merged."""
     return (round(float(s[0][0]), 4), round(float(s[0][1]), 4), round(s[1], 5), round(s[2] % 360.0, 2), s[4])
 
@@ -143,7 +137,7 @@ def drive(sim: MinecartSimulator, start: tuple, goal, target: np.ndarray, radius
     ACCELERATE moves in a drive."""
     h0 = _fuel_to_go(sim, start, target, radius, stop)
     pq = [(h0, 0.0, 0, 0, (), start)]
-    seen = {_key(start): 0.0}
+    seen = {motion_key(start): 0.0}
     found: list[tuple[float, list, tuple]] = []
     n = 1
     while pq:
@@ -160,13 +154,13 @@ def drive(sim: MinecartSimulator, start: tuple, goal, target: np.ndarray, radius
             ns = sim.snapshot()
             ng = round(g + sim.fuel[a], 9)
             if goal(ns, term):
-                if not any(_key(ns) == _key(x[2]) for x in found):
+                if not any(motion_key(ns) == motion_key(x[2]) for x in found):
                     found.append((ng, list(moves) + [a], ns))
                     found.sort(key=lambda x: x[0])
                 continue
             if term:
                 continue
-            k = _key(ns)
+            k = motion_key(ns)
             if seen.get(k, math.inf) <= ng:
                 continue
             seen[k] = ng
@@ -208,8 +202,9 @@ def plans_from(sim: MinecartSimulator, state: tuple, arrivals: int = 3, max_acce
                        goals=arrivals, slack=0.1)
         best: dict[int, tuple[float, list]] = {}
         for fuel_out, moves_out, s_mine in stops:
-            # mine until the cart is full or the mine yields nothing more
-            s, loads = s_mine, []
+            # mine until the cart is full or the mine yields nothing more; the drive home starts from the
+            # state after the first MINE (mining does not move the cart)
+            s, loads, after_first = s_mine, [], None
             for j in range(1, 9):
                 sim.restore(s)
                 before = float(np.sum(s[3]))
@@ -218,11 +213,10 @@ def plans_from(sim: MinecartSimulator, state: tuple, arrivals: int = 3, max_acce
                 if float(np.sum(s[3])) <= before + 1e-12:
                     break
                 loads.append(j)
+                after_first = after_first or s
             if not loads:
                 continue
-            sim.restore(s_mine)
-            sim.step(MINE)
-            back = drive(sim, sim.snapshot(), lambda st, term: term, home, sim.base_radius, False, bound,
+            back = drive(sim, after_first, lambda st, term: term, home, sim.base_radius, False, bound,
                          max_accels)
             if not back:
                 continue
@@ -273,7 +267,9 @@ def replay(actions, mine: int = -1, mines: int = 0, env_id: str = ENV_ID) -> Pla
     """Run ``actions`` from the reset state in a fresh MO-Gymnasium environment (its TimeLimit included):
     the :class:`Plan` with the replayed ``Phi``. An action sequence that does not end the episode exactly
     at its last move raises ``ValueError``."""
-    env = make_env(env_id)
+    from credtorch.envs.mo_rollout import make_mo_env
+
+    env = make_mo_env(env_id)
     env.reset(seed=0)
     total = np.zeros(3)
     for t, a in enumerate(actions):

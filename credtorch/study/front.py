@@ -104,7 +104,8 @@ def front_quality(env_id: str, net, weights: int = 100, tolerance: float = 0.01,
     phi = np.stack([env.features_of(ep).numpy() for ep in eps])
     attainable = attainable_front(env_id)
     out = {"env_id": env_id, "seed": seed,
-           **summarise(W, phi, [e.terminated for e in eps], env.reference_front, reference_point(env_id),
+           **summarise(W, phi, [e.terminated for e in eps], env.reference_front,
+                       reference_point(env_id, env.reference_front),
                        tolerance, attainable),
            "seconds": round(seconds, 3)}
     reg = regrets(W, phi, env.reference_front)
@@ -114,14 +115,12 @@ def front_quality(env_id: str, net, weights: int = 100, tolerance: float = 0.01,
     return out
 
 
-def reference_point(env_id: str) -> tuple:
-    """The hypervolume reference point of ``env_id`` (minecart: morl-baselines'; otherwise the front's
-    minimum less 1 in every objective)."""
+def reference_point(env_id: str, front: np.ndarray) -> tuple:
+    """The hypervolume reference point of ``env_id`` (minecart: morl-baselines'; otherwise the minimum of
+    its ``front`` ``[K, D]`` less 1 in every objective)."""
     if env_id.startswith("minecart"):
         return MINECART_REF_POINT
-    from credtorch.envs.mo_rollout import reference_front
-
-    return tuple(np.asarray(reference_front(env_id)).min(0) - 1.0)
+    return tuple(np.asarray(front, dtype=np.float64).min(0) - 1.0)
 
 
 def attainable_front(env_id: str) -> np.ndarray | None:

@@ -27,8 +27,8 @@ import torch
 
 
 def _regret(w: np.ndarray, R: float, front: np.ndarray) -> tuple[float, float]:
-    """``(best, 100 (best - R) / (best - worst))`` over the front (as :func:`~credtorch.envs.gym_rollout.
-    front_quality`)."""
+    """``(best, 100 (best - R) / (best - worst))`` over the front (the regret of :mod:`credtorch.study.front`
+    for a return ``R``)."""
     v = front @ w
     return float(v.max()), 100.0 * (float(v.max()) - R) / max(float(v.max() - v.min()), 1e-9)
 
@@ -51,16 +51,16 @@ def train_for_weight(env_id: str, w: np.ndarray, steps: int, seed: int = 0, widt
     """One policy for the weight ``w`` alone (module docstring): ``(network, seconds)``."""
     import lightning as L
 
-    from credtorch.envs.mo_rollout import _make
+    from credtorch.envs.mo_rollout import make_mo_env
     from credtorch.nn.lightning.envelope_module import EnvelopeConfig, EnvelopeQLearning
     from credtorch.nn.mo_q_network import MOQConfig
 
-    probe = _make(env_id)
+    probe = make_mo_env(env_id)
     cfg = MOQConfig(int(probe.observation_space.shape[0]), int(probe.action_space.n),
                     int(probe.unwrapped.reward_space.shape[0]), width, hidden, env_id)
     ec = replace(EnvelopeConfig(steps=steps, seed=seed), fixed_weight=tuple(float(x) for x in w),
                  final_homotopy=0.0)
-    module = EnvelopeQLearning(lambda: _make(env_id), cfg, ec, verbose=verbose)
+    module = EnvelopeQLearning(lambda: make_mo_env(env_id), cfg, ec, verbose=verbose)
     trainer = L.Trainer(max_steps=steps, accelerator="cpu", logger=False, enable_checkpointing=False,
                         enable_progress_bar=False, enable_model_summary=False)
     t0 = time.perf_counter()

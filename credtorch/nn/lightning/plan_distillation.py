@@ -76,9 +76,6 @@ class PlanDistillation(L.LightningModule):
         self.net = WeightConditionedQ(net_config)
         self.history: list[dict] = []
 
-    def set_data(self, data: PlanLabels) -> None:
-        self.data = data
-
     def train_dataloader(self):
         return torch.utils.data.DataLoader(_Steps(), batch_size=None)
 
