@@ -65,7 +65,7 @@ import torch
 
 from credtorch.core.metrics import evenly_spaced
 from credtorch.envs.mdp import MDPBatch
-from credtorch.envs.registry import ground_truth_users
+from credtorch.core.users import ground_truth_users
 from credtorch.planning.horizon import DEFAULT_HORIZON
 from credtorch.queries.acquisition import ACQUISITIONS, DEFAULT_ACQUISITION
 from credtorch.queries.base import best_pairs_of_rollouts

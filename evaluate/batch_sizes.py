@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from scipy.stats import wilcoxon
 
-from credtorch.envs.registry import ground_truth_users
+from credtorch.core.users import ground_truth_users
 from credtorch.queries.batch import BATCH_METHODS
 from credtorch.queries.methods import DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP
 from credtorch.study.experiment import RunSpec, execute_run

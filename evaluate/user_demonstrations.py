@@ -21,7 +21,7 @@ import torch
 from scipy.stats import wilcoxon
 
 from credtorch.envs.maps import load_environment
-from credtorch.envs.registry import ground_truth_users
+from credtorch.core.users import ground_truth_users
 from credtorch.queries.methods import DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP
 from credtorch.study.experiment import RunSpec, execute_run
 from credtorch.study.stats import holm

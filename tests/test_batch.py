@@ -241,7 +241,7 @@ def test_rr_and_mbp_propose_many(grid):
 
 def test_loop_rounds_record_questions(grid):
     from credtorch.study.experiment import RunSpec, execute_run
-    from credtorch.envs.registry import ground_truth_users
+    from credtorch.core.users import ground_truth_users
 
     w = ground_truth_users("gridworld", grid.feature_dim, seed=0)[0]
     res, belief = execute_run(RunSpec("cr", "arid_highlands", tuple(w.tolist()), 2, 0, (), batch=3,

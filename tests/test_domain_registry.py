@@ -13,8 +13,8 @@ from credtorch.envs.base import Environment
 from credtorch.envs.mdp import TabularMDP
 from credtorch.envs import registry
 from credtorch.errors import CredError
-from credtorch.queries.methods import DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, METHODS, make_generator
-from credtorch.queries.design import DesignSpace
+from credtorch.queries.methods import DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, METHODS, default_methods, make_generator
+from credtorch.envs.design_space import DesignSpace
 
 
 # -- the whole domain: a map, its compilation, and a design space (under 50 lines) ----------------------
@@ -93,8 +93,8 @@ def test_design_without_a_design_space_is_one_line(ridge, method):
     with pytest.raises(CredError, match="offers no design space") as e:
         make_generator(method, "ridge_plain", load_environment("ridge_plain"))
     assert "\n" not in str(e.value)
-    assert registry.default_methods("ridge_plain") == ("rr", "mbp", "cr")
-    assert registry.default_methods("ridge") == METHODS
+    assert default_methods("ridge_plain") == ("rr", "mbp", "cr")
+    assert default_methods("ridge") == METHODS
 
 
 def test_an_experiment_spec_resolves_on_it(ridge):

@@ -319,7 +319,8 @@ def test_environment_design_gains_recomputed_independently():
     initial environment, and asked in the environment that achieved it."""
     from credtorch.envs import StreetGrid
     from credtorch.queries.counterfactual import Counterfactual, CounterfactualConfig
-    from credtorch.queries.design import EnvironmentDesign, EnvironmentDesignConfig, StreetDesignSpace
+    from credtorch.envs.design_space import StreetDesignSpace
+    from credtorch.queries.design import EnvironmentDesign, EnvironmentDesignConfig
 
     g = torch.Generator().manual_seed(4)
     belief = Belief.prior(3, g)

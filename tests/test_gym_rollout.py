@@ -164,7 +164,7 @@ def test_any_gymnasium_environment_with_a_feature_function_runs_rr(tmp_path):
         assert q is not None and len(q.a.actions) <= 60
         with pytest.raises(CredError, match="no policy"):
             make_generator("mbp", "mountain-car-features", env)
-        from credtorch.envs.registry import default_methods
+        from credtorch.queries.methods import default_methods
 
         assert default_methods("mountain-car-features") == ("rr",)
     finally:
@@ -213,7 +213,7 @@ def test_what_does_not_apply_on_minecart_is_one_line(tmp_path, capsys, argv, mat
 @pytest.mark.slow
 def test_the_shipped_meta_policy_s_recorded_front_quality_is_what_it_does():
     """The exact check of the shipped checkpoint: its config.json's front quality, recomputed."""
-    from credtorch.envs.mo_rollout import shipped_meta_policy
+    from credtorch.learned.mo_domains import shipped_meta_policy
     from credtorch.study.front import front_quality
 
     net, doc = shipped_meta_policy("minecart-deterministic-v0")

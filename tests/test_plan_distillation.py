@@ -84,7 +84,7 @@ def test_the_observation_is_standardised_by_the_config():
 @pytest.mark.slow
 def test_the_shipped_minecart_policy_serves_the_argmax_of_w_dot_q():
     pytest.importorskip("mo_gymnasium")
-    from credtorch.envs.mo_rollout import policy_of, shipped_meta_policy
+    from credtorch.learned.mo_domains import policy_of, shipped_meta_policy
     from credtorch.study.front import random_simplex
 
     net, _ = shipped_meta_policy("minecart-deterministic-v0")

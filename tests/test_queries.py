@@ -15,7 +15,8 @@ from credtorch.envs.mdp import MDPBatch
 from credtorch.planning import ValueIteration, rollout
 from credtorch.queries import information_gain
 from credtorch.queries.counterfactual import Counterfactual, CounterfactualConfig, most_diverse
-from credtorch.queries.design import EnvironmentDesign, EnvironmentDesignConfig, StreetDesignSpace
+from credtorch.envs.design_space import StreetDesignSpace
+from credtorch.queries.design import EnvironmentDesign, EnvironmentDesignConfig
 from credtorch.queries.mean_belief_policy import MeanBeliefPolicy
 from credtorch.queries.random_rollouts import RandomRollouts
 

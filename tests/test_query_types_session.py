@@ -15,7 +15,8 @@ import torch
 
 from credtorch.apps import cli
 from credtorch.apps.session import Session, SessionConfig, parse_typed_answer
-from credtorch.belief.evidence import RankingEvidence, check_answer, check_query_form
+from credtorch.belief.evidence import RankingEvidence, check_answer
+from credtorch.core.types import check_query_form
 from credtorch.core.loop import evidence_of
 from credtorch.errors import CredError
 

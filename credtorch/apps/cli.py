@@ -84,7 +84,7 @@ def _load(map_arg: str, start: str | None = None, goal: str | None = None, model
     from credtorch.envs import load_environment
     from credtorch.envs.gridworld import GridWorld
 
-    from credtorch.envs.registry import planning_model_for  # native for an environment's own reward
+    from credtorch.queries.methods import planning_model_for  # native for an environment's own reward
 
     env = load_environment(map_arg)
     mdp = env.to_mdp()
@@ -332,7 +332,7 @@ def cmd_run(args) -> int:
     _check_seed(args.seed)
     from credtorch.queries.acquisition import check_acquisition
 
-    from credtorch.belief.evidence import check_query_form
+    from credtorch.core.types import check_query_form
 
     query_type, k = check_query_form(args.query_type, args.k)
     acquisition = check_acquisition(args.acquisition, query_type)
@@ -475,7 +475,8 @@ def cmd_experiment(args) -> int:
     from credtorch.study.sweep import make_backend
 
     methods = parse_methods(args.methods) if args.methods else None
-    from credtorch.envs import registry  # a registered domain (mo:<env id>, ...) and its default methods
+    from credtorch.envs import registry  # a registered domain (mo:<env id>, ...)
+    from credtorch.queries.methods import default_methods
 
     if args.domain not in registry.RESERVED:
         registry.require_domain(args.domain)
@@ -512,7 +513,7 @@ def cmd_experiment(args) -> int:
     box = _box_iterations(args.box_iterations, iterations)
     from credtorch.queries.acquisition import check_acquisition
 
-    from credtorch.belief.evidence import check_query_form
+    from credtorch.core.types import check_query_form
 
     query_type, k = check_query_form(args.query_type, args.k)
     acquisition = check_acquisition(args.acquisition, query_type)
@@ -537,7 +538,7 @@ def cmd_experiment(args) -> int:
     for domain in domains:
         dest = out / domain if len(domains) > 1 else out
         for seed in seeds:
-            specs.append(ExperimentSpec(domain, users, iterations, methods or registry.default_methods(domain), seed,
+            specs.append(ExperimentSpec(domain, users, iterations, methods or default_methods(domain), seed,
                                         model=args.model, planner=args.planner, equal_band=args.equal_band,
                                         design_space=args.design_space, horizon=horizon,
                                         candidates=args.candidates, diversity=args.diversity,
@@ -818,7 +819,7 @@ def sampler_argument(p, default: str | None = "am") -> None:
 
 
 def query_type_arguments(p) -> None:
-    from credtorch.belief.evidence import MAX_QUERY_OPTIONS, QUERY_TYPES
+    from credtorch.core.types import MAX_QUERY_OPTIONS, QUERY_TYPES
 
     p.add_argument("--query-type", default="pair", metavar="TYPE",
                    help="what each query asks: " + ", ".join(QUERY_TYPES) + " (default pair, the paper's: A or "

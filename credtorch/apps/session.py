@@ -138,7 +138,7 @@ class SessionConfig:
                 isinstance(r, (list, tuple)) for r in self.demonstrations):
             raise CredError(f"the demonstrations are a list of routes, not {self.demonstrations!r:.60}")
         object.__setattr__(self, "demonstrations", canonical_routes(self.demonstrations))
-        from credtorch.belief.evidence import check_query_form
+        from credtorch.core.types import check_query_form
 
         check_query_form(self.query_type, self.k)
         from credtorch.envs.mdp import MODELS
@@ -986,7 +986,7 @@ def add_session_arguments(p) -> None:
     p.add_argument("--equal-band", type=_band, metavar="DELTA",
                    help=f"weak-preference threshold: how much better (in reward) a route must be not to be "
                         f"'about equal' (default {DEFAULT_EQUAL_BAND}; 0 turns '=' off)")
-    from credtorch.belief.evidence import MAX_QUERY_OPTIONS, QUERY_TYPES
+    from credtorch.core.types import MAX_QUERY_OPTIONS, QUERY_TYPES
 
     p.add_argument("--query-type", metavar="TYPE",
                    help="what each question of a new session asks: " + ", ".join(QUERY_TYPES) + " (default pair: "

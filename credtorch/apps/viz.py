@@ -25,7 +25,7 @@ from credtorch.envs.mdp import TabularMDP  # noqa: E402
 from credtorch.envs.street import StreetGrid, StreetMap  # noqa: E402
 
 #: Route ``k``'s colour (a pair's A and B: blue and orange); as many as a query shows routes
-#: (:data:`credtorch.belief.evidence.MAX_QUERY_OPTIONS`).
+#: (:data:`credtorch.core.types.MAX_QUERY_OPTIONS`).
 ROUTE_COLOURS = ("tab:blue", "tab:orange", "tab:purple", "tab:red", "tab:cyan", "tab:pink")
 
 

@@ -50,10 +50,12 @@ import torch
 import torch.nn.functional as F
 
 from credtorch.belief.likelihood import ABOUT_EQUAL, PREFER_A, PREFER_B, BoltzmannLikelihood
+from credtorch.core.types import MAX_QUERY_OPTIONS, QUERY_TYPES
 from credtorch.errors import CredError
 
-#: The most options of a ranking query whose answers are enumerated (``K!`` rankings: 720 at ``K = 6``).
-MAX_RANKING_OPTIONS = 6
+#: The most options of a ranking query whose answers are enumerated (``K!`` rankings: 720 at ``K = 6``):
+#: the most any query shows (:data:`credtorch.core.types.MAX_QUERY_OPTIONS`).
+MAX_RANKING_OPTIONS = MAX_QUERY_OPTIONS
 
 
 def _check_temperature(tau: float) -> None:
@@ -206,10 +208,6 @@ class RankingModel:
         return RankingEvidence(features, tuple(answer), self.temperature)
 
 
-#: Query models by name (what :mod:`credtorch.queries.acquisition` scores).
-QUERY_TYPES = ("pair", "choice", "ranking")
-
-
 def query_model(name: str, likelihood: BoltzmannLikelihood = BoltzmannLikelihood()):
     """The query model ``name`` of :data:`QUERY_TYPES` with the temperature (and, for the pair, the
     weak-preference ``delta``) of ``likelihood``; a one-line CredError for another name."""
@@ -220,28 +218,6 @@ def query_model(name: str, likelihood: BoltzmannLikelihood = BoltzmannLikelihood
     if name == "ranking":
         return RankingModel(likelihood.temperature)
     raise CredError(f"unknown query type {name!r} (choose from {', '.join(QUERY_TYPES)})")
-
-
-#: The most trajectories one query of the loop shows (:func:`check_query_form`): a ranking's ``K!`` answers
-#: are enumerated, and the person interfaces draw each route in a colour of its own.
-MAX_QUERY_OPTIONS = MAX_RANKING_OPTIONS
-
-
-def check_query_form(query_type: str, k: int) -> tuple[str, int]:
-    """``(query_type, k)`` if the loop can ask a query of ``k`` trajectories of type ``query_type``
-    (:data:`QUERY_TYPES`): a pair shows exactly 2, a choice or a ranking ``2 <= k <=``
-    :data:`MAX_QUERY_OPTIONS`; a one-line CredError otherwise."""
-    if query_type not in QUERY_TYPES:
-        raise CredError(f"unknown query type {query_type!r} (choose from {', '.join(QUERY_TYPES)})")
-    if isinstance(k, bool) or not isinstance(k, int):
-        raise CredError(f"K, the trajectories a query shows, is a whole number, not {k!r}")
-    if k < 2:
-        raise CredError(f"a query shows K >= 2 trajectories, got K = {k}")
-    if query_type == "pair" and k != 2:
-        raise CredError(f"a pair query shows 2 trajectories, not K = {k} (ask a choice or a ranking of {k})")
-    if k > MAX_QUERY_OPTIONS:
-        raise CredError(f"a query shows at most {MAX_QUERY_OPTIONS} trajectories, got K = {k}")
-    return query_type, int(k)
 
 
 def check_answer(query_type: str, k: int, answer):

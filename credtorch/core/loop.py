@@ -37,10 +37,10 @@ import torch
 
 from credtorch.belief.belief import Belief
 from credtorch.belief.likelihood import BoltzmannLikelihood
-from credtorch.core.metrics import belief_entropy, policy_metrics
+from credtorch.core.metrics import belief_entropy, policy_metrics, rollout_policy_metrics
 from credtorch.core.types import Query, Trajectory
 from credtorch.core.users import Answerer
-from credtorch.envs.gridworld import DEFAULT_LEGEND, TERRAINS
+from credtorch.envs.maps import describe_environment
 from credtorch.envs.mdp import TabularMDP
 from credtorch.queries.base import QueryGenerator
 
@@ -85,9 +85,9 @@ def describe_route(traj: Trajectory) -> dict:
 
 def describe_query(query: Query) -> dict:
     """A query as JSON. A pair: routes ``a`` and ``b`` (:func:`describe_route`), its environment
-    (:func:`describe_environment`) and its information gain (nats). A choice or a ranking of ``K``:
-    ``type`` (``"choice"`` or ``"ranking"``), ``routes`` (the ``K`` routes in order), ``env`` and
-    ``info_gain``."""
+    (:func:`credtorch.envs.maps.describe_environment`) and its information gain (nats). A choice or a
+    ranking of ``K``: ``type`` (``"choice"`` or ``"ranking"``), ``routes`` (the ``K`` routes in order),
+    ``env`` and ``info_gain``."""
     env, gain = describe_environment(query.env), float(query.info_gain)
     if query.query_type == "pair":
         return {"a": describe_route(query.a), "b": describe_route(query.b), "env": env, "info_gain": gain}
@@ -134,22 +134,13 @@ def answer_json(answer):
     return list(answer) if isinstance(answer, (list, tuple)) else int(answer)
 
 
-def describe_environment(mdp: TabularMDP) -> dict:
-    """A JSON description of the environment a query was shown in."""
-    if "street_params" in mdp.meta:
-        return {"domain": "street", "name": mdp.name, "street_params": list(mdp.meta["street_params"])}
-    if mdp.meta.get("domain") == "gridworld":
-        inv = {v: k for k, v in DEFAULT_LEGEND.items()}
-        rows = ["".join(inv[TERRAINS[int(i)]] for i in row) for row in mdp.meta["terrain"]]
-        return {"domain": "gridworld", "name": mdp.name, "rows": rows}
-    return {"domain": mdp.meta.get("domain", "unknown"), "name": mdp.name}
-
-
 def evaluate_belief(belief: Belief, true_w: torch.Tensor, maps: Mapping[str, TabularMDP],
                     num_samples: int = 100) -> dict[str, dict[str, float]]:
-    """The three policy metrics of the belief on each map (a rollout environment,
-    :class:`~credtorch.envs.gym_rollout.RolloutEnvironment`, computes its own with its policy)."""
-    return {name: (mdp.policy_metrics(true_w, belief.samples, num_samples) if getattr(mdp, "is_rollout", False)
+    """The three policy metrics of the belief on each map (on a rollout environment,
+    :class:`~credtorch.envs.gym_rollout.RolloutEnvironment`, by its policy: :func:`~credtorch.core.metrics.
+    rollout_policy_metrics`)."""
+    return {name: (rollout_policy_metrics(mdp, true_w, belief.samples, num_samples)
+                   if getattr(mdp, "is_rollout", False)
                    else policy_metrics(mdp, true_w, belief.samples, num_samples)).as_dict()
             for name, mdp in maps.items()}
 

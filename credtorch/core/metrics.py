@@ -157,6 +157,32 @@ def evenly_spaced(samples: torch.Tensor, n: int) -> torch.Tensor:
     return samples[torch.linspace(0, N - 1, n).round().long()]
 
 
+def rollout_policy_metrics(env, true_w: torch.Tensor, samples: torch.Tensor,
+                           num_samples: int = 100) -> PolicyMetrics:
+    """:class:`PolicyMetrics` of belief ``samples`` ``[N, D]`` against ``true_w`` ``[D]`` on a rollout
+    environment (:class:`~credtorch.envs.gym_rollout.RolloutEnvironment`, whose episodes its policy for a
+    weight runs): reward difference ``100 (w* . Phi(xi_w) - w* . Phi(xi_w*)) / |w* . Phi(xi_w*)|`` averaged
+    over ``num_samples`` evenly strided samples ``w``, where ``xi_w`` is the policy's episode for ``w`` (as
+    the tabular metric, with the policy in the place of exact planning); the paper's reward difference is
+    ``-|.|`` of it (no move cost); policy accuracy and Jaccard count states, which a continuous state does
+    not have: NaN; all NaN on an environment without a policy."""
+    est = evenly_spaced(samples.to(torch.float64), num_samples)
+    if env.policy is None:  # nothing plans for a weight here: no metric is defined
+        nan = torch.full((est.shape[0],), float("nan"), dtype=torch.float64)
+        return PolicyMetrics(float("nan"), float("nan"), float("nan"),
+                             {k: nan for k in ("reward_difference_pct", "policy_accuracy", "jaccard",
+                                               "paper_reward_difference_pct")})
+    w = torch.cat([true_w.to(torch.float64).view(1, -1), est])
+    phi = torch.stack([env.features_of(ep) for ep in env.policy_episodes(w)])  # [1 + n, D]
+    R = phi @ w[0]
+    diff = 100.0 * (R[1:] - R[0]) / R[0].abs().clamp_min(1e-9)
+    nan = torch.full_like(diff, float("nan"))
+    paper = -diff.abs()
+    return PolicyMetrics(float(diff.mean()), float("nan"), float("nan"),
+                         {"reward_difference_pct": diff, "policy_accuracy": nan, "jaccard": nan,
+                          "paper_reward_difference_pct": paper}, float(paper.mean()))
+
+
 def policy_metrics(mdp: TabularMDP, true_w: torch.Tensor, samples: torch.Tensor, num_samples: int = 100,
                    planner: Planner | None = None) -> PolicyMetrics:
     """Reward difference (%), policy accuracy and Jaccard similarity of the belief ``samples`` ``[N, D]``

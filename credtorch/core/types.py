@@ -19,6 +19,31 @@ if TYPE_CHECKING:
     from credtorch.envs.mdp import TabularMDP
 
 
+#: Query types by name (what :mod:`credtorch.belief.evidence` models and :mod:`credtorch.queries.acquisition` scores).
+QUERY_TYPES = ("pair", "choice", "ranking")
+#: The most trajectories one query of the loop shows (:func:`check_query_form`): a ranking's ``K!`` answers
+#: are enumerated (720 at 6), and the person interfaces draw each route in a colour of its own.
+MAX_QUERY_OPTIONS = 6
+
+
+def check_query_form(query_type: str, k: int) -> tuple[str, int]:
+    """``(query_type, k)`` if the loop can ask a query of ``k`` trajectories of type ``query_type``
+    (:data:`QUERY_TYPES`): a pair shows exactly 2, a choice or a ranking ``2 <= k <=``
+    :data:`MAX_QUERY_OPTIONS`; a one-line CredError otherwise."""
+    if query_type not in QUERY_TYPES:
+        raise CredError(f"unknown query type {query_type!r} (choose from {', '.join(QUERY_TYPES)})")
+    if isinstance(k, bool) or not isinstance(k, int):
+        raise CredError(f"K, the trajectories a query shows, is a whole number, not {k!r}")
+    if k < 2:
+        raise CredError(f"a query shows K >= 2 trajectories, got K = {k}")
+    if query_type == "pair" and k != 2:
+        raise CredError(f"a pair query shows 2 trajectories, not K = {k} (ask a choice or a ranking of {k})")
+    if k > MAX_QUERY_OPTIONS:
+        raise CredError(f"a query shows at most {MAX_QUERY_OPTIONS} trajectories, got K = {k}")
+    return query_type, int(k)
+
+
+
 @dataclass(frozen=True, eq=False)
 class Trajectory:
     """States (indices into ``env``) visited from the start, the actions taken, and ``Phi`` ``[D]``."""
@@ -56,7 +81,7 @@ class Trajectory:
 @dataclass(frozen=True, eq=False)
 class Query:
     """A preference query: ``K >= 2`` trajectories shown in the environment they were planned in, and what is
-    asked about them (``query_type``, :data:`credtorch.belief.evidence.QUERY_TYPES`):
+    asked about them (``query_type``, :data:`credtorch.core.types.QUERY_TYPES`):
 
     ``"pair"`` (``K = 2``, the paper's)
         "do you prefer ``A`` or ``B``?" (answers :class:`Answer` ``+1``, ``-1``, ``0``);
@@ -80,8 +105,6 @@ class Query:
     query_type: str = "pair"
 
     def __post_init__(self) -> None:
-        from credtorch.belief.evidence import check_query_form
-
         object.__setattr__(self, "others", tuple(self.others))
         check_query_form(self.query_type, 2 + len(self.others))
 

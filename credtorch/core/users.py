@@ -99,6 +99,28 @@ def ground_truth_weights(dim: int, num_users: int = 10, num_candidates: int = 10
     return torch.from_numpy(centres[order].copy())
 
 
+def ground_truth_users(domain: str, dim: int, seed: int, num_users: int = 10) -> torch.Tensor:
+    """The ground-truth users' weights ``[num_users, dim]``: :func:`ground_truth_weights`
+    (K-Means centres of 1,000 uniform unit-ball weights), or for a domain registered with
+    ``positive_weights`` the K-Means centres of the same draws folded into the positive orthant
+    (``|w|`` coordinate-wise; the centres of points in the convex positive part of the ball lie in it),
+    sorted in the same way."""
+    from credtorch.envs.registry import RESERVED, get_domain
+
+    d = get_domain(domain) if domain not in RESERVED else None
+    if d is None or not d.positive_weights:
+        return ground_truth_weights(dim, num_users=num_users, seed=seed)
+    from sklearn.cluster import KMeans
+    from threadpoolctl import threadpool_limits
+
+    g = torch.Generator().manual_seed(seed)
+    pts = sample_unit_ball(1000, dim, g).abs().numpy()
+    with threadpool_limits(limits=1):
+        km = KMeans(n_clusters=num_users, n_init=10, random_state=seed).fit(pts)
+    centres = km.cluster_centers_
+    return torch.from_numpy(centres[np.lexsort(centres.T[::-1])].copy())
+
+
 def check_weights(w: torch.Tensor, dim: int) -> torch.Tensor:
     """A weight vector of ``dim`` finite components with ``||w|| <= 1``, else a :class:`CredError`."""
     w = torch.as_tensor(w, dtype=torch.float64).reshape(-1)

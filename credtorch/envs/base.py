@@ -9,7 +9,7 @@ credtorch does with a map goes through its tabular compilation :class:`~credtorc
 - the metrics (reward difference, policy accuracy, Jaccard: :mod:`credtorch.core.metrics`) plan in the
   compiled MDP of every evaluation map;
 - environment design (MBP+ED, CRED) needs a *design space* besides: a
-  :class:`~credtorch.queries.design.DesignSpace` (a box of parameters ``theta`` ``[2, d]`` and
+  :class:`~credtorch.envs.design_space.DesignSpace` (a box of parameters ``theta`` ``[2, d]`` and
   ``environments(theta [n, d]) -> list[TabularMDP]``), given when the domain is registered
   (:func:`credtorch.envs.registry.register_domain`); a domain without one runs RR, MBP and CR, and asking
   it for MBP+ED or CRED is a one-line :class:`~credtorch.errors.CredError`.

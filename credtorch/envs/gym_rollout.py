@@ -15,7 +15,7 @@ What each method needs from it (:mod:`credtorch.queries.rollout_methods`):
   weight-conditioned meta-policy (:mod:`credtorch.nn.mo_q_network`), which replaces the paper's one RL
   policy per sampled weight; an environment without one runs RR only;
 - the metrics: the reward difference of the belief's policies against the truth's, both run by the policy
-  (:meth:`RolloutEnvironment.policy_metrics`); policy accuracy and Jaccard count states and are not defined
+  (:func:`credtorch.core.metrics.rollout_policy_metrics`); policy accuracy and Jaccard count states and are not defined
   on continuous states (NaN);
 - environment design: not offered (no design space).
 
@@ -293,30 +293,6 @@ class RolloutEnvironment:
         return out
 
     # -- the metrics ------------------------------------------------------------------------------------
-    def policy_metrics(self, true_w: torch.Tensor, samples: torch.Tensor, num_samples: int = 100):
-        """:class:`~credtorch.core.metrics.PolicyMetrics` of belief ``samples`` ``[N, D]`` against ``true_w``
-        ``[D]``: reward difference ``100 (w* . Phi(xi_w) - w* . Phi(xi_w*)) / |w* . Phi(xi_w*)|`` averaged over
-        ``num_samples`` evenly strided samples ``w``, where ``xi_w`` is the policy's episode for ``w`` (as the
-        tabular metric, with the policy in the place of exact planning); the paper's reward difference is
-        ``-|.|`` of it (no move cost); policy accuracy and Jaccard: NaN (module docstring); all NaN on an
-        environment without a policy."""
-        from credtorch.core.metrics import PolicyMetrics, evenly_spaced
-
-        est = evenly_spaced(samples.to(torch.float64), num_samples)
-        if self.policy is None:  # nothing plans for a weight here: no metric is defined
-            nan = torch.full((est.shape[0],), float("nan"), dtype=torch.float64)
-            return PolicyMetrics(float("nan"), float("nan"), float("nan"),
-                                 {k: nan for k in ("reward_difference_pct", "policy_accuracy", "jaccard",
-                                                   "paper_reward_difference_pct")})
-        w = torch.cat([true_w.to(torch.float64).view(1, -1), est])
-        phi = torch.stack([self.features_of(ep) for ep in self.policy_episodes(w)])  # [1 + n, D]
-        R = phi @ w[0]
-        diff = 100.0 * (R[1:] - R[0]) / R[0].abs().clamp_min(1e-9)
-        nan = torch.full_like(diff, float("nan"))
-        paper = -diff.abs()
-        return PolicyMetrics(float(diff.mean()), float("nan"), float("nan"),
-                             {"reward_difference_pct": diff, "policy_accuracy": nan, "jaccard": nan,
-                              "paper_reward_difference_pct": paper}, float(paper.mean()))
 
 
 def _without_bookkeeping(env):

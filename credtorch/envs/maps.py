@@ -27,8 +27,9 @@ from typing import Callable, Union
 
 import numpy as np
 
-from credtorch.envs.gridworld import GridWorld
+from credtorch.envs.gridworld import DEFAULT_LEGEND, TERRAINS, GridWorld
 from credtorch.envs.mdp import TabularMDP
+from credtorch.envs.registry import load_registered, reserve_map_names
 from credtorch.envs.street import StreetGrid, StreetMap
 from credtorch.errors import CredError
 
@@ -80,6 +81,18 @@ BUNDLED: dict[str, BundledMap] = {m.name: m for m in [
                "downtown San Francisco, 750 m around 37.795,-122.403, with elevation (OSM; cred maps build "
                "from san_francisco_downtown.graphml + sf_downtown_dem.tif)", _street("sf_central")),
 ]}
+reserve_map_names(BUNDLED)
+
+
+def describe_environment(mdp: TabularMDP) -> dict:
+    """A JSON description of the environment a query was shown in."""
+    if "street_params" in mdp.meta:
+        return {"domain": "street", "name": mdp.name, "street_params": list(mdp.meta["street_params"])}
+    if mdp.meta.get("domain") == "gridworld":
+        inv = {v: k for k, v in DEFAULT_LEGEND.items()}
+        rows = ["".join(inv[TERRAINS[int(i)]] for i in row) for row in mdp.meta["terrain"]]
+        return {"domain": "gridworld", "name": mdp.name, "rows": rows}
+    return {"domain": mdp.meta.get("domain", "unknown"), "name": mdp.name}
 
 
 def load_environment(name_or_path: str | Path) -> Environment:
@@ -88,8 +101,6 @@ def load_environment(name_or_path: str | Path) -> Environment:
     key = str(name_or_path)
     if key in BUNDLED:
         return BUNDLED[key].load()
-    from credtorch.envs.registry import load_registered  # a registered domain's map (credtorch.envs.registry)
-
     registered = load_registered(key)
     if registered is not None:
         return registered

@@ -21,7 +21,7 @@ import torch
 from credtorch.envs.mdp import TabularMDP
 from credtorch.envs.mo_gym import DESIGN_SPACES, PREFIX, _make, compile_env
 from credtorch.errors import CredError
-from credtorch.queries.design import DesignSpace
+from credtorch.envs.design_space import DesignSpace
 
 #: The range of each treasure's scale factor.
 SCALE_RANGE = (0.5, 1.5)

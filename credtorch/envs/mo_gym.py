@@ -47,7 +47,7 @@ truncates it. Weights whose optimum never terminates (deep-sea-treasure with a n
 move then *earns* ``-w_time > 0``) are planned exactly too: their best route wanders for all ``T`` moves
 (ending on a treasure on the last move when that pays). MO-Gymnasium's objectives are all maximised, so
 the front speaks for weights in the positive orthant; the domains are registered with
-``positive_weights`` (the ground-truth users lie there: :func:`credtorch.envs.registry.ground_truth_users`;
+``positive_weights`` (the ground-truth users lie there: :func:`credtorch.core.users.ground_truth_users`;
 four-room excepted, above) while the belief's prior stays the unit ball (the sign of each weight is
 learned too).
 
@@ -304,44 +304,5 @@ class MOGymEnvironment:
         return mdp.with_endpoints()  # a fresh copy: callers may cache things in its meta
 
 
-def listing() -> list[tuple[str, tuple[str, ...], str]]:
-    """The ``mo:`` domains that compile (:data:`ADAPTERS`) and those that are run
-    (:data:`credtorch.envs.mo_rollout.ROLLOUT_ENVS`), as ``(domain, test maps, description)``, without
-    importing MO-Gymnasium (:func:`credtorch.envs.registry.map_rows`)."""
-    import importlib.util
-
-    missing = "" if importlib.util.find_spec("mo_gymnasium") else " (needs the mo-gymnasium package)"
-    from credtorch.envs.mo_rollout import ROLLOUT_ENVS
-
-    rows = [(PREFIX + env_id, TEST_MAPS.get(env_id, (PREFIX + env_id,)), _description(env_id) + missing)
-            for env_id in ADAPTERS]
-    return rows + [(PREFIX + env_id, (PREFIX + env_id,), f"MO-Gymnasium {env_id} (continuous state, run through its "
-                    f"meta-policy): features {', '.join(names)}{missing}") for env_id, names in ROLLOUT_ENVS.items()]
-
-
 def _description(env_id: str) -> str:
     return f"MO-Gymnasium {env_id}: features {', '.join(ADAPTERS[env_id].feature_names)}"
-
-
-def domain_for(name: str):
-    """The registry's resolver of ``mo:<env id>`` (:func:`credtorch.envs.registry.register_family`): the
-    domain of a tabular MO-Gymnasium environment, planned ``native``, users in the positive orthant, test
-    maps :data:`TEST_MAPS`; an environment that does not exist or does not compile is a :class:`CredError`."""
-    from credtorch.envs.registry import Domain
-
-    env_id = name[len(PREFIX):]
-    from credtorch.envs import mo_rollout
-
-    if env_id in mo_rollout.ROLLOUT_ENVS:  # continuous state: run through its meta-policy
-        return mo_rollout.domain_for(env_id)
-    _make(env_id).close()  # exists and has an adapter, else one line
-    design = None
-    if env_id in DESIGN_SPACES:
-        def design(template):
-            from credtorch.envs.mo_design import treasure_space
-
-            return treasure_space(env_id)
-    return Domain(name, lambda: MOGymEnvironment(env_id), test_maps=TEST_MAPS.get(env_id, (name,)), model="native",
-                  design_space=design,
-                  positive_weights=ADAPTERS[env_id].positive_weights,
-                  description=_description(env_id))

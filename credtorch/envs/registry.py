@@ -34,7 +34,7 @@ code registered it (a spawned worker runs the script's top level itself), or unp
 functions pickle; otherwise the run stops with one line.
 
 Environment design: a domain registered with ``design_space`` (``template environment -> DesignSpace``,
-:class:`~credtorch.queries.design.DesignSpace`) runs MBP+ED (BoTorch on exact planning) and CRED; CRED's
+:class:`~credtorch.envs.design_space.DesignSpace`) runs MBP+ED (BoTorch on exact planning) and CRED; CRED's
 surrogate is trained per design space and none ships for a registered one, so CRED designs by the paper's
 Bayesian optimisation on exact planning and says so in one line (its ``note``). A domain without one runs
 RR, MBP and CR; asking it for MBP+ED or CRED is a one-line :class:`~credtorch.errors.CredError`, and
@@ -48,16 +48,12 @@ import sys
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, Sequence
 
-import torch
-
 from credtorch.errors import CredError, reason
 
 #: The entry-point group read for third-party domains.
 ENTRY_POINT_GROUP = "credtorch.domains"
 #: Names a registered domain may not take: the built-in domains and ``cred experiment --domain both``.
 RESERVED = ("gridworld", "street", "both")
-#: The methods that design environments (as :data:`credtorch.queries.methods.DESIGNING`).
-DESIGNING = ("mbp-ed", "cred", "cred-walks")
 
 
 @dataclass(frozen=True)
@@ -69,9 +65,9 @@ class Domain:
     map); ``design_space``: ``template environment -> DesignSpace`` or ``None``; ``model``: the planning
     model of its maps (:data:`credtorch.envs.mdp.MODELS`; ``native`` for an environment's own reward, which
     no other model may replace); ``positive_weights``: ground-truth users in the positive orthant
-    (:func:`ground_truth_users`); ``methods``: the methods its maps run, where not all apply (a rollout
-    domain, :mod:`credtorch.envs.gym_rollout`: ``rr``, and ``mbp`` / ``cr`` with a policy), ``()``: all that
-    its design space allows."""
+    (:func:`credtorch.core.users.ground_truth_users`); ``methods``: the methods its maps run, where not all
+    apply (a rollout domain, :mod:`credtorch.envs.gym_rollout`: ``rr``, and ``mbp`` / ``cr`` with a policy),
+    ``()``: all that its design space allows (:func:`credtorch.queries.methods.check_methods`)."""
 
     name: str
     load: Callable[[], Any]
@@ -98,15 +94,18 @@ class Domain:
 
 
 _DOMAINS: dict[str, Domain] = {}
+#: The bundled maps' names, which no domain may take (:mod:`credtorch.envs.maps` adds them when it is
+#: imported, which the package ``credtorch.envs`` does before any of its modules runs).
+_BUNDLED_NAMES: set[str] = set()
 #: domains registered by :func:`register_domain` (not by an entry point): name -> (the module whose code
 #: registered it, or ``None``; whether that module's top-level code called :func:`register_domain` itself)
 _ORIGINS: dict[str, tuple[str | None, bool]] = {}
 _in_entry_point = False
 #: prefix -> resolver (``name -> Domain or None``) or ``"module:function"`` imported on first use
-_FAMILIES: dict[str, Callable[[str], Domain | None] | str] = {"mo:": "credtorch.envs.mo_gym:domain_for"}
+_FAMILIES: dict[str, Callable[[str], Domain | None] | str] = {"mo:": "credtorch.learned.mo_domains:domain_for"}
 #: prefix -> ``() -> [(domain, test maps, description), ...]`` (or ``"module:function"``): the domains a
 #: family can make that ``cred maps list`` shows (without making them)
-_LISTINGS: dict[str, Callable[[], list] | str] = {"mo:": "credtorch.envs.mo_gym:listing"}
+_LISTINGS: dict[str, Callable[[], list] | str] = {"mo:": "credtorch.learned.mo_domains:listing"}
 _entry_points_read = False
 _entry_point_errors: list[str] = []
 
@@ -118,12 +117,11 @@ def register_domain(name: str, load: Callable[[], Any], *, maps: Mapping[str, Ca
     """Register a domain (module docstring; :class:`Domain` for the arguments) and return it. A name taken
     by a built-in domain, a bundled map or (unless ``replace``) another registered domain is a
     :class:`CredError`."""
-    from credtorch.envs.maps import BUNDLED
     from credtorch.envs.mdp import planning_model
 
     if not isinstance(name, str) or not name.strip() or name != name.strip():
         raise CredError(f"a domain's name is a non-empty string without surrounding spaces, got {name!r}")
-    if name in RESERVED or name in BUNDLED:
+    if name in RESERVED or name in _BUNDLED_NAMES:
         raise CredError(f"{name!r} is a built-in domain or bundled map: register the domain under another name")
     if name in _DOMAINS and not replace:
         raise CredError(f"domain {name!r} is registered already (pass replace=True to replace it)")
@@ -144,6 +142,11 @@ def _registering_module(frame) -> tuple[str | None, bool]:
     """The module of the code that called :func:`register_domain` (its ``frame``), and whether that code is
     the module's top level (run again when the module is imported in another process)."""
     return frame.f_globals.get("__name__"), frame.f_code.co_name == "<module>"
+
+
+def reserve_map_names(names) -> None:
+    """Refuse ``names`` (the bundled maps) as the names of registered domains."""
+    _BUNDLED_NAMES.update(str(n) for n in names)
 
 
 def unregister_domain(name: str) -> None:
@@ -426,7 +429,7 @@ def no_design_space(domain: str) -> str:
 
 
 def design_space(domain: str, template: Any = None):
-    """The registered domain's :class:`~credtorch.queries.design.DesignSpace` built on ``template`` (default:
+    """The registered domain's :class:`~credtorch.envs.design_space.DesignSpace` built on ``template`` (default:
     its training map); a one-line :class:`CredError` where it has none."""
     return _space(require_domain(domain), template)
 
@@ -440,69 +443,3 @@ def check_design_space(domain: str, name: str) -> str:
         raise CredError(f"unknown design space {name!r} for {domain} "
                         f"({'choose ' + have if have else 'it has none'})")
     return ""
-
-
-def check_methods(domain: str, methods: Sequence[str]) -> tuple[str, ...]:
-    """``methods``, or a :class:`CredError` where one designs environments in a domain without a space, or is
-    not among the methods a domain registered with ``methods`` runs."""
-    d = get_domain(domain) if domain not in RESERVED else None
-    if d is not None and d.methods:
-        bad = [m for m in methods if m not in d.methods]
-        if bad:
-            raise CredError(f"domain {domain!r} runs {', '.join(d.methods)}, not {', '.join(bad)}")
-    if domain not in RESERVED and not has_design_space(domain):
-        bad = [m for m in methods if m in DESIGNING]
-        if bad:
-            raise CredError(no_design_space(domain))
-    return tuple(methods)
-
-
-def default_methods(domain: str) -> tuple[str, ...]:
-    """The methods ``cred experiment`` runs by default: the paper's five, less environment design in a
-    registered domain without a design space."""
-    from credtorch.queries.methods import METHODS
-
-    d = get_domain(domain) if domain not in RESERVED else None
-    if d is not None and d.methods:
-        return tuple(d.methods)
-    if domain in RESERVED or has_design_space(domain):
-        return METHODS
-    return tuple(m for m in METHODS if m not in DESIGNING)
-
-
-def planning_model_for(domain: str, requested: str) -> str:
-    """The planning model of ``domain``'s maps: ``requested`` (the run's ``--model``), except that a domain
-    registered with ``native`` (an environment's own reward) plans ``native`` when the request is the default
-    ``route-cost`` or ``native``, and refuses any other in one line."""
-    d = get_domain(domain) if domain not in RESERVED else None
-    if d is None or d.model != "native":
-        return requested
-    if requested in ("route-cost", "native"):
-        return "native"
-    raise CredError(f"domain {domain!r} is planned under its own reward (planning model native); "
-                    f"--model {requested} does not apply to it")
-
-
-def ground_truth_users(domain: str, dim: int, seed: int, num_users: int = 10) -> torch.Tensor:
-    """The ground-truth users' weights ``[num_users, dim]``: :func:`credtorch.core.users.ground_truth_weights`
-    (K-Means centres of 1,000 uniform unit-ball weights), or for a domain registered with
-    ``positive_weights`` the K-Means centres of the same draws folded into the positive orthant
-    (``|w|`` coordinate-wise; the centres of points in the convex positive part of the ball lie in it),
-    sorted in the same way."""
-    from credtorch.core.users import ground_truth_weights
-
-    d = get_domain(domain) if domain not in RESERVED else None
-    if d is None or not d.positive_weights:
-        return ground_truth_weights(dim, num_users=num_users, seed=seed)
-    import numpy as np
-    from sklearn.cluster import KMeans
-    from threadpoolctl import threadpool_limits
-
-    from credtorch.belief.belief import sample_unit_ball
-
-    g = torch.Generator().manual_seed(seed)
-    pts = sample_unit_ball(1000, dim, g).abs().numpy()
-    with threadpool_limits(limits=1):
-        km = KMeans(n_clusters=num_users, n_init=10, random_state=seed).fit(pts)
-    centres = km.cluster_centers_
-    return torch.from_numpy(centres[np.lexsort(centres.T[::-1])].copy())

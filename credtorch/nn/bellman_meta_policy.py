@@ -14,7 +14,7 @@ from torch.nn import functional as F
 from credtorch.planning.problem import Problem
 
 if TYPE_CHECKING:
-    from credtorch.nn.meta_policy import MetaPolicyConfig
+    from credtorch.nn.meta_policy_config import MetaPolicyConfig
 
 
 def _bellman_conv(hidden: int, edge_dim: int) -> nn.Module:

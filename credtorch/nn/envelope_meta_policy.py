@@ -15,7 +15,7 @@ from credtorch.nn.grid_meta_policy import GridMetaPolicy
 from credtorch.planning.problem import Problem
 
 if TYPE_CHECKING:
-    from credtorch.nn.meta_policy import MetaPolicyConfig
+    from credtorch.nn.meta_policy_config import MetaPolicyConfig
 
 
 class EnvelopeMetaPolicy(GridMetaPolicy):

@@ -1,6 +1,6 @@
 """A graph VAE over small pieces of real street networks, whose latent space environment design searches.
 
-Why: the street domain's other design space (:class:`credtorch.queries.design.StreetDesignSpace`) sets the
+Why: the street domain's other design space (:class:`credtorch.envs.design_space.StreetDesignSpace`) sets the
 36 parameters of the 3 x 3 training network independently, so each street has its own elevation change
 and a loop can climb without end. Here a latent vector ``z`` decodes to a street network that looks like
 a piece of a real city (its topology, street lengths, speeds) with *node* elevations, so that the

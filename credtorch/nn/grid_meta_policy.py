@@ -17,7 +17,7 @@ from credtorch.planning.problem import Problem
 from credtorch.planning.shortest_path import distances_to
 
 if TYPE_CHECKING:
-    from credtorch.nn.meta_policy import MetaPolicyConfig
+    from credtorch.nn.meta_policy_config import MetaPolicyConfig
 
 
 #: the 4-neighbour moves between blocks of :func:`coarse_cost_to_go`, as (row, column) steps

@@ -37,7 +37,6 @@ Checkpoint format (a directory): ``model.pt`` (the state dict, read with ``weigh
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -48,60 +47,12 @@ from credtorch.checkpoints import checkpoint_dir
 from credtorch.nn.bellman_meta_policy import BellmanMetaPolicy
 from credtorch.nn.envelope_meta_policy import EnvelopeMetaPolicy
 from credtorch.nn.grid_meta_policy import GridMetaPolicy
+from credtorch.nn.meta_policy_config import MetaPolicyConfig
 from credtorch.planning.problem import Problem
-from credtorch.safeio import JsonConfig
 
 FORMAT = "credtorch.meta_policy/1"
 #: ``<checkpoints>/meta_policy/{gridworld,street}`` (:mod:`credtorch.checkpoints`; read at import)
 DEFAULT_CHECKPOINTS: Path = checkpoint_dir("meta_policy", check=False)
-DOMAINS = ("gridworld", "street")
-
-
-ARCHS = ("unet", "bellman", "envelope")
-
-
-@dataclass(frozen=True)
-class MetaPolicyConfig(JsonConfig):
-    """Sizes of a meta-policy. ``domain``: ``gridworld`` or ``street``; ``arch``: ``unet`` (grids only: a
-    U-Net with ``levels`` poolings) or ``bellman`` (message-passing steps with shared weights:
-    ``iterations``, or, with ``hop_margin >= 0``, ``max(iterations, H + hop_margin)`` where ``H`` is the
-    most hops to the goal in the map, so that the goal's information reaches every state of a map of any
-    size) or ``envelope`` (grids only: the U-Net predicting ``components`` route summaries per cell, whose
-    lower envelope in ``w`` is the cost-to-go; ``components`` is read by it alone); ``coarse`` (``unet``
-    only): ``> 0`` adds the input channel ``log rho_c`` of :func:`coarse_ratio` with blocks of this side (0,
-    as in checkpoints written before the field existed: none); ``residual`` (``unet`` with ``coarse`` only):
-    the network's output is a correction of the coarse ratio, ``rho = rho_c * exp(4 tanh(out / 4))``, and it reads no
-    input that grows with the map (:class:`GridMetaPolicy`); ``""`` (as in
-    checkpoints written before the field existed) is ``unet`` on grids and ``bellman`` on streets. ``hidden``: channel / node-state width; ``feature_names``: the features ``w``
-    weighs, in order."""
-
-    domain: str
-    feature_names: tuple[str, ...]
-    hidden: int = 32
-    levels: int = 3
-    iterations: int = 16
-    hop_margin: int = -1
-    arch: str = ""
-    components: int = 16
-    coarse: int = 0
-    residual: bool = False
-
-    def __post_init__(self) -> None:
-        if self.domain not in DOMAINS:
-            raise ValueError(f"domain must be one of {DOMAINS}, got {self.domain!r}")
-        object.__setattr__(self, "feature_names", tuple(self.feature_names))
-        if not self.arch:
-            object.__setattr__(self, "arch", "unet" if self.domain == "gridworld" else "bellman")
-        if self.arch not in ARCHS or (self.domain == "street" and self.arch != "bellman"):
-            raise ValueError(f"arch must be one of {ARCHS} ('bellman' on street graphs), got {self.arch!r}")
-        if self.hidden < 1 or self.levels < 0 or self.iterations < 1 or self.components < 1:
-            raise ValueError("hidden >= 1, levels >= 0, iterations >= 1 and components >= 1")
-        if self.coarse < 0 or (self.coarse and self.arch != "unet"):
-            raise ValueError("coarse must be >= 0, and is an input of the 'unet' network only")
-        if self.residual and not self.coarse:
-            raise ValueError("residual corrects the coarse ratio: it needs coarse > 0 (and the 'unet' network)")
-
-
 def build_meta_policy(config: MetaPolicyConfig) -> nn.Module:
     """The network of ``config.domain``."""
     return {"unet": GridMetaPolicy, "envelope": EnvelopeMetaPolicy, "bellman": BellmanMetaPolicy}[config.arch](config)

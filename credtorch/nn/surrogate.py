@@ -1,6 +1,6 @@
 """A differentiable surrogate of the planner for environment design: ``(theta, w) -> Phi``.
 
-What it predicts. For a design space (:class:`credtorch.queries.design.DesignSpace`: a box of design
+What it predicts. For a design space (:class:`credtorch.envs.design_space.DesignSpace`: a box of design
 variables ``theta`` that make environments) and reward weights ``w``, the exact planner's optimal route in
 ``env(theta)`` under ``w`` has features ``Phi*(theta, w)`` (summed along the route; the ``route-cost``
 planning model of :mod:`credtorch.envs.mdp`, value iteration, first-best action on ties). The surrogate

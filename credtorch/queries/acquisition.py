@@ -213,7 +213,7 @@ def best_query_among(features: torch.Tensor, samples: torch.Tensor, k: int = 2, 
                      likelihood: BoltzmannLikelihood = BoltzmannLikelihood(),
                      generator: torch.Generator | None = None) -> tuple[tuple[int, ...], float, torch.Tensor]:
     """The best query of ``k`` of ``M`` trajectories ``features`` ``[M, D]`` of type ``query_type``
-    (:data:`~credtorch.belief.evidence.QUERY_TYPES`) by ``acquisition``: ``(trajectory indices, score,
+    (:data:`~credtorch.core.types.QUERY_TYPES`) by ``acquisition``: ``(trajectory indices, score,
     scores [C(M, k)])`` in :func:`candidate_queries` order; sets holding two trajectories with the same
     features are never chosen."""
     from credtorch.queries.information import distinct_pairs
@@ -277,13 +277,13 @@ def check_acquisition(name: str, query_type: str = "pair") -> str:
 
 def with_query_type(gen, query_type: str, k: int):
     """``gen`` asking queries of type ``query_type`` of ``k`` trajectories
-    (:func:`~credtorch.belief.evidence.check_query_form`; the generators RR, MBP, CR, also inside MBP+ED and
+    (:func:`~credtorch.core.types.check_query_form`; the generators RR, MBP, CR, also inside MBP+ED and
     CRED): each query is the best ``k``-subset of the generator's own candidate trajectories
     (:func:`~credtorch.queries.base.best_queries_of_rollouts`), and environment design ranks environments
     by that query's mutual information. ``"pair"`` leaves ``gen`` as it is. A one-line CredError for a form
     the loop cannot ask, an acquisition that does not apply to it, or ``k`` above the generator's candidate
     trajectories per environment. Returns ``gen``."""
-    from credtorch.belief.evidence import check_query_form
+    from credtorch.core.types import check_query_form
 
     query_type, k = check_query_form(query_type, k)
     if query_type == "pair":

@@ -14,8 +14,10 @@ scrambled Sobol design, scored in one batched planning call.
 
 Design spaces (``theta`` -> environments):
 
-- :class:`StreetDesignSpace`: the 36 edge features of the 3 x 3 network directly (length, travel time,
-  elevation change of each of the 12 streets), within the training ranges, as the paper found best.
+- :class:`~credtorch.envs.design_space.StreetDesignSpace`: the 36 edge features of the 3 x 3 network
+  directly (length, travel time, elevation change of each of the 12 streets), within the training
+  ranges, as the paper found best (the interface, :class:`~credtorch.envs.design_space.DesignSpace`, and
+  the spaces that need no network lie in :mod:`credtorch.envs.design_space`).
 - :class:`GridLatentDesignSpace`: the latent space of the grid VAE (:mod:`credtorch.nn.grid_vae`); a
   latent vector decodes to per-cell terrain probabilities, whose argmax is the map. The start and goal
   are those of the training map.
@@ -33,56 +35,18 @@ leave the global state as they found it.
 from __future__ import annotations
 
 import warnings
-from abc import ABC, abstractmethod
+from abc import abstractmethod
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 
 from credtorch.belief.belief import Belief
 from credtorch.core.types import Query
 from credtorch.envs.gridworld import GridWorld
 from credtorch.envs.mdp import MDPBatch, TabularMDP
-from credtorch.envs.street import StreetGrid
+from credtorch.envs.design_space import DesignSpace
 from credtorch.queries.base import QueryGenerator
 from credtorch.queries.information import TIE_ATOL
-
-
-class DesignSpace(ABC):
-    """Environment parameters ``theta`` in a box, and the environments they make. ``name`` names the space
-    (a surrogate checkpoint of :mod:`credtorch.nn.surrogate` is stored and checked under it)."""
-
-    name: str = "design_space"
-
-    @property
-    @abstractmethod
-    def bounds(self) -> torch.Tensor:
-        """Lower and upper bounds of ``theta``. Shape ``[2, d]``."""
-
-    @abstractmethod
-    def environments(self, theta: torch.Tensor) -> list[TabularMDP]:
-        """The environment of each row of ``theta`` ``[n, d]``."""
-
-    @property
-    def dim(self) -> int:
-        return int(self.bounds.shape[1])
-
-
-class StreetDesignSpace(DesignSpace):
-    """The 36 street parameters of the 3 x 3 training network, within the training ranges."""
-
-    name = "street_params"
-
-    def __init__(self) -> None:
-        lo, hi = StreetGrid.bounds()
-        self._bounds = torch.tensor(np.stack([lo, hi]), dtype=torch.float64)
-
-    @property
-    def bounds(self) -> torch.Tensor:
-        return self._bounds
-
-    def environments(self, theta: torch.Tensor) -> list[TabularMDP]:
-        return [StreetGrid(f"designed_street_{i}", t.numpy()).to_mdp() for i, t in enumerate(theta)]
 
 
 class LatentBoxSpace(DesignSpace):
@@ -226,7 +190,7 @@ class _Designer(QueryGenerator):
         (:func:`credtorch.queries.batch.select_batch` on their ``psi``): ``greedy`` asks the best ``b``
         designed environments' queries. A batch larger than the designed queries is a one-line
         :class:`~credtorch.errors.CredError`, or, with ``at_most``, a batch of all of them."""
-        from credtorch.core.loop import describe_environment
+        from credtorch.envs.maps import describe_environment
         from credtorch.queries.batch import check_batch_method, check_batch_size, select_batch
 
         check_batch_method(method)

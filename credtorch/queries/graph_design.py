@@ -4,7 +4,7 @@ graph VAE (:mod:`credtorch.nn.graph_vae`).
 ``theta`` is a latent vector ``z`` in the box ``[-box, box]^L``; it decodes (float64, deterministically)
 to a two-way street network of 6-12 nodes with the topology, street lengths and speeds of pieces of a real
 city and *node* elevations, so that an edge ``u -> v`` changes elevation by ``elev[v] - elev[u]`` and every
-loop's elevation change is 0 (:class:`credtorch.queries.design.StreetDesignSpace` draws each street's
+loop's elevation change is 0 (:class:`credtorch.envs.design_space.StreetDesignSpace` draws each street's
 change independently, so its loops can climb without end). Start: decoded node 0 (the centre of the
 pieces the VAE was trained on); goal: the node farthest from it in hops; the decoder's repair makes the
 goal reachable (:mod:`credtorch.nn.graph_vae`).

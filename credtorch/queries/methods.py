@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from functools import lru_cache
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 from credtorch.envs import registry
 from credtorch.envs.gridworld import GridWorld
@@ -17,8 +17,8 @@ from credtorch.errors import CredError
 from credtorch.planning.horizon import DEFAULT_HORIZON, parse_horizon
 from credtorch.queries.base import QueryGenerator
 from credtorch.queries.counterfactual import Counterfactual, CounterfactualWithWalks
-from credtorch.queries.design import (DesignSpace, EnvironmentDesign, GridLatentDesignSpace,
-                                      StreetDesignSpace, SurrogateDesign)
+from credtorch.envs.design_space import DesignSpace, StreetDesignSpace
+from credtorch.queries.design import EnvironmentDesign, GridLatentDesignSpace, SurrogateDesign
 from credtorch.queries.mean_belief_policy import MeanBeliefPolicy
 from credtorch.queries.random_rollouts import RandomRollouts
 
@@ -35,6 +35,46 @@ DOMAINS = ("gridworld", "street")
 DEFAULT_TRAIN_MAP = DomainTable({"gridworld": "arid_highlands", "street": "street_3x3"}, "train_map")
 DEFAULT_TEST_MAPS = DomainTable({"gridworld": ("crossroads_pass", "coastal_village", "forest_desert"),
                                  "street": ("helsinki", "sf_north", "sf_south")}, "test_maps")
+
+
+# -- which methods a domain runs, under which planning model ---------------------------------------
+def check_methods(domain: str, methods: Sequence[str]) -> tuple[str, ...]:
+    """``methods``, or a :class:`CredError` where one designs environments in a domain without a space, or is
+    not among the methods a domain registered with ``methods`` runs."""
+    d = registry.get_domain(domain) if domain not in registry.RESERVED else None
+    if d is not None and d.methods:
+        bad = [m for m in methods if m not in d.methods]
+        if bad:
+            raise CredError(f"domain {domain!r} runs {', '.join(d.methods)}, not {', '.join(bad)}")
+    if domain not in registry.RESERVED and not registry.has_design_space(domain):
+        bad = [m for m in methods if m in DESIGNING]
+        if bad:
+            raise CredError(registry.no_design_space(domain))
+    return tuple(methods)
+
+
+def default_methods(domain: str) -> tuple[str, ...]:
+    """The methods ``cred experiment`` runs by default: the paper's five, less environment design in a
+    registered domain without a design space."""
+    d = registry.get_domain(domain) if domain not in registry.RESERVED else None
+    if d is not None and d.methods:
+        return tuple(d.methods)
+    if domain in registry.RESERVED or registry.has_design_space(domain):
+        return METHODS
+    return tuple(m for m in METHODS if m not in DESIGNING)
+
+
+def planning_model_for(domain: str, requested: str) -> str:
+    """The planning model of ``domain``'s maps: ``requested`` (the run's ``--model``), except that a domain
+    registered with ``native`` (an environment's own reward) plans ``native`` when the request is the default
+    ``route-cost`` or ``native``, and refuses any other in one line."""
+    d = registry.get_domain(domain) if domain not in registry.RESERVED else None
+    if d is None or d.model != "native":
+        return requested
+    if requested in ("route-cost", "native"):
+        return "native"
+    raise CredError(f"domain {domain!r} is planned under its own reward (planning model native); "
+                    f"--model {requested} does not apply to it")
 
 
 #: Design spaces by name (``DesignSpace.name``) and their domain; the first of a domain is its default.
@@ -252,7 +292,7 @@ def make_generator(method: str, domain: str, train_env=None, planner: str = "exa
     if getattr(train_env, "is_rollout", False):  # an environment that is run, not compiled
         return _rollout_generator(method, train_env, int(candidates), acquisition, query_type, k)
     if domain not in DOMAINS:  # a registered domain, else one line naming the known ones
-        registry.check_methods(registry.require_domain(domain).name, [method])
+        check_methods(registry.require_domain(domain).name, [method])
     from credtorch.learned.registry import make_planner
 
     check_design_space(domain, design_space)

@@ -26,7 +26,8 @@ from credtorch.core.users import SimulatedUser, check_weights, ground_truth_weig
 from credtorch.envs.maps import load_environment
 from credtorch.planning.horizon import DEFAULT_HORIZON, LEGACY_HORIZON, parse_horizon
 from credtorch.queries.methods import (ALL_METHODS, DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, DESIGNING, METHODS,
-                                       check_design_space, make_generator, network_fingerprints)
+                                       check_design_space, check_methods, make_generator, network_fingerprints,
+                                       planning_model_for)
 from credtorch.safeio import write_atomic
 
 
@@ -60,7 +61,7 @@ class RunSpec:
     # (credtorch.queries.batch.BATCH_METHODS)
     batch: int = 1
     batch_method: str = "greedy"
-    # what each query asks (credtorch.belief.evidence.QUERY_TYPES) and of how many trajectories
+    # what each query asks (credtorch.core.types.QUERY_TYPES) and of how many trajectories
     query_type: str = "pair"
     k: int = 2
     # routes (each its states' labels, credtorch.core.demonstrations) that start the belief before the first
@@ -217,8 +218,7 @@ class ExperimentSpec:
     user_demonstrations: int = 0  # demonstrations each simulated user shows first (RunSpec)
 
     def resolved(self) -> "ExperimentSpec":
-        from credtorch.belief.evidence import check_query_form
-        from credtorch.envs import registry  # a registered domain's model and methods (credtorch.envs.registry)
+        from credtorch.core.types import check_query_form
         from credtorch.errors import CredError
         from credtorch.belief import check_sampler
         from credtorch.queries.acquisition import check_acquisition
@@ -231,10 +231,10 @@ class ExperimentSpec:
                             "(--candidates)")
 
         return ExperimentSpec(self.domain, self.users, self.iterations,
-                              registry.check_methods(self.domain, self.methods), self.seed,
+                              check_methods(self.domain, self.methods), self.seed,
                               self.train_map or DEFAULT_TRAIN_MAP[self.domain],
                               self.test_maps or DEFAULT_TEST_MAPS[self.domain], self.metric_samples,
-                              registry.planning_model_for(self.domain, self.model), self.planner, self.equal_band,
+                              planning_model_for(self.domain, self.model), self.planner, self.equal_band,
                               check_design_space(self.domain, self.design_space),
                               parse_horizon(self.horizon).rule, int(self.candidates), self.diversity,
                               check_acquisition(self.acquisition, query_type), check_batch(self.batch),
@@ -291,7 +291,7 @@ def check_batch_method(name: str) -> str:
 
 def plan_runs(spec: ExperimentSpec) -> tuple[torch.Tensor, list[RunSpec]]:
     """The ground-truth users' weights and the runs of a resolved spec, in run order (users, then methods)."""
-    from credtorch.envs.registry import ground_truth_users  # ground_truth_weights, or a domain's own
+    from credtorch.core.users import ground_truth_users  # ground_truth_weights, or a domain's own
 
     dim = load_environment(spec.train_map).to_mdp().feature_dim
     users = ground_truth_users(spec.domain, dim, seed=spec.seed)[: spec.users]

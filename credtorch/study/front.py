@@ -91,10 +91,10 @@ def summarise(W: np.ndarray, phi: np.ndarray, terminated, front: np.ndarray, ref
 
 def front_quality(env_id: str, net, weights: int = 100, tolerance: float = 0.01, seed: int = QUALITY_SEED) -> dict:
     """The meta-policy ``net``'s quality on ``weights`` random simplex weights (module docstring), its greedy
-    episodes run in the MO-Gymnasium environment ``env_id`` (:func:`credtorch.envs.mo_rollout.
+    episodes run in the MO-Gymnasium environment ``env_id`` (:func:`credtorch.learned.mo_domains.
     rollout_environment`) against ``pareto_front(gamma=1)`` and, for minecart, against the best plans of
     :mod:`credtorch.planning.minecart_search`; with the per-weight rows and the seconds the episodes took."""
-    from credtorch.envs.mo_rollout import rollout_environment
+    from credtorch.learned.mo_domains import rollout_environment
 
     env = rollout_environment(env_id, net=net)
     W = random_simplex(weights, env.feature_dim, seed)

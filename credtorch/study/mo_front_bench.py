@@ -44,7 +44,7 @@ def _row(name: str, W, phi, terminated, front, ref, attainable, steps, seconds, 
 
 def front_table(baselines: str | Path | None = None, seed: int = 0) -> dict:
     """The rows of the module docstring as a JSON-able dict."""
-    from credtorch.envs.mo_rollout import rollout_environment, shipped_meta_policy
+    from credtorch.learned.mo_domains import rollout_environment, shipped_meta_policy
     from credtorch.planning.minecart_search import MinecartSimulator, SearchStats, candidate_plans, plan_matrix
     from credtorch.study.front import MINECART_REF_POINT, random_simplex
 
@@ -145,7 +145,7 @@ def _search_episode(sim, plans, w, epsilon: float, rng: np.random.Generator, tim
 def serving_costs(n: int = 20, epsilon: float = 0.25, seed: int = 0) -> dict:
     """Seconds to serve ``n`` counterfactual weights (module docstring), greedy and with random moves, by the
     shipped meta-policy and by search; with the share of each row's episodes home and its mean return."""
-    from credtorch.envs.mo_rollout import rollout_environment
+    from credtorch.learned.mo_domains import rollout_environment
     from credtorch.planning.minecart_search import MinecartSimulator, SearchStats, candidate_plans
     from credtorch.study.front import random_simplex
 

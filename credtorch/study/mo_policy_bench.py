@@ -104,7 +104,7 @@ def per_weight_comparison(env_id: str = "minecart-deterministic-v0", weights: in
     """The comparison of the module docstring, as a JSON-able dict; the per-weight policies are kept in (and
     read back from) ``folder`` (:func:`per_weight_policies`; default: a temporary folder)."""
     import tempfile
-    from credtorch.envs.mo_rollout import rollout_environment, shipped_meta_policy
+    from credtorch.learned.mo_domains import rollout_environment, shipped_meta_policy
 
     torch.set_num_threads(1)
     folder = folder or tempfile.mkdtemp(prefix="per_weight_")
@@ -152,7 +152,7 @@ def comparison_table(result: dict) -> str:
 def bench_rows(quick: bool = False, env_id: str = "minecart-deterministic-v0") -> dict:
     """``cred bench --meta-policy-rl``: the meta-policy's seconds to serve 20 weights and per-weight RL's
     seconds per 1,000 training steps (500 with ``quick``), measured now."""
-    from credtorch.envs.mo_rollout import rollout_environment
+    from credtorch.learned.mo_domains import rollout_environment
 
     torch.set_num_threads(1)
     env = rollout_environment(env_id)
