@@ -347,3 +347,27 @@ def test_a_map_without_two_different_routes_stops_the_session_and_keeps_its_answ
     assert rc == 0, err
     assert "no two different routes to ask about" in out and "route A or route B" not in out
     assert not (d / "answers.jsonl").exists() or events(d) == []
+
+
+@pytest.mark.parametrize("method,seed", [("mbp", 2), ("cr", 1)])
+def test_after_about_equal_the_next_question_is_another_pair(tmp_path, method, seed):
+    """An "about equal" answer is followed by a different pair (its routes either way round), and a resume
+    asks the same next question. On street_3x3 with these seeds the belief's most informative pair after the
+    second "equal" is the pair just called equal."""
+    config = SessionConfig("street_3x3", method, seed=seed, rounds=8)
+
+    def routes(desc):
+        return {json.dumps(desc["a"], sort_keys=True), json.dumps(desc["b"], sort_keys=True)}
+
+    with Session.open(tmp_path / "s", config) as s:
+        shown, answers = [], ["a", "equal", "b", "equal", "equal"]
+        for answer in answers:
+            q = s.current_query()
+            shown.append(routes(q.description))
+            s.submit(answer, q.id)
+        shown.append(routes(s.current_query().description))
+        nxt = s.current_query().description
+    after_equal = [i + 1 for i, a in enumerate(answers) if a == "equal"]
+    assert all(shown[i] != shown[i - 1] for i in after_equal), shown
+    with Session.open(tmp_path / "s") as again:
+        assert again.current_query().description == nxt

@@ -210,7 +210,7 @@ def _ask_rounds(session: Session, folder: Path, inp, out) -> int:
 def register(groups: dict) -> None:
     """Add ``cred ask`` to the top-level subcommands."""
     p = groups["cred"].add_parser(
-        "ask", help="answer preference queries yourself in this terminal (a session that survives a crash)",
+        "ask", help=groups["help"]["ask"],
         description="Each round shows two routes (a picture DIR/query_NNN.png and their features) and reads "
                     "one answer a line: a, b, = (about equal), u (undo), q (quit). With --query-type choice it "
                     "shows K routes (--k) and reads the best one's number or letter (2 or b); with ranking, "

@@ -10,12 +10,12 @@ import dataclasses
 import json
 import sys
 from pathlib import Path
-from typing import Any, Sequence
-
-import torch
+from typing import TYPE_CHECKING, Any, Sequence
 
 from credtorch.errors import CredError
-from credtorch.planning.horizon import parse_horizon
+
+if TYPE_CHECKING:
+    import torch
 
 
 class _Parser(argparse.ArgumentParser):
@@ -48,6 +48,8 @@ def package_version() -> str:
 
 
 def parse_weights(text: str) -> torch.Tensor:
+    import torch
+
     parts = text.replace(" ", "").split(",")
     if parts == [""]:
         raise CredError("--weights needs at least one number")
@@ -135,6 +137,7 @@ def _route_text(route: dict) -> list[str]:
 
 # -- commands ----------------------------------------------------------------------------------------
 def cmd_plan(args) -> int:
+    import torch
     from credtorch.planning.base import route_returns
     from credtorch.planning import ValueIteration, rollout
     from credtorch.core.users import check_weights
@@ -316,12 +319,16 @@ def _out_dir(text: str) -> Path:
 
 
 def _check_seed(seed: int, option: str = "--seed") -> None:
-    if seed < 0:
-        raise CredError(f"{option} must be a non-negative integer, got {seed}")
+    from credtorch.limits import check_count
+
+    check_count("--seed", seed)
 
 
 def cmd_run(args) -> int:
     import numpy as np
+
+    from credtorch.limits import check_count
+    from credtorch.planning.horizon import parse_horizon
 
     from credtorch.study.experiment import (RunSpec, check_batch, check_batch_method, execute_run,
                                             parse_methods)
@@ -332,9 +339,9 @@ def cmd_run(args) -> int:
     _check_seed(args.seed)
     from credtorch.queries.acquisition import check_acquisition
 
-    from credtorch.core.types import check_query_form
+    from credtorch.core.types import check_query_form, default_k
 
-    query_type, k = check_query_form(args.query_type, args.k)
+    query_type, k = check_query_form(args.query_type, default_k(args.query_type) if args.k is None else args.k)
     acquisition = check_acquisition(args.acquisition, query_type)
     from credtorch.belief import check_sampler
 
@@ -344,8 +351,7 @@ def cmd_run(args) -> int:
         raise CredError(f"--batch asks pairs; a {query_type} is asked one a round (leave --batch out)")
     env, mdp = _load(args.map, model=args.model)
     w = check_weights(parse_weights(args.true_weights), mdp.feature_dim)
-    if args.iterations < 1:
-        raise CredError("--iterations must be at least 1")
+    check_count("--iterations", args.iterations)
     domain = mdp.meta.get("domain", "gridworld")
     from credtorch.queries.methods import DESIGNING, check_design_space
 
@@ -417,7 +423,9 @@ def cmd_evaluate(args) -> int:
 
     if args.pictures is not None:
         pictures = _check_out_dir(args.pictures)
-    res = evaluate_run(args.run, args.map, args.samples)
+    from credtorch.limits import check_count
+
+    res = evaluate_run(args.run, args.map, check_count("--samples", args.samples))
     if args.pictures is not None:
         res["pictures"] = _learned_route_pictures(args, res, _out_dir(str(pictures)))
     if args.json:
@@ -444,6 +452,7 @@ def cmd_evaluate(args) -> int:
 def _learned_route_pictures(args, res: dict, folder: Path) -> dict:
     """``folder/<map>_learned_route.png`` per map: the belief mean's optimal route (and the true weights' when
     known); returns map name -> path."""
+    import torch
     from credtorch.apps.viz import map_figure, route_label, save_figure
 
     model = res["model"]
@@ -469,6 +478,8 @@ QUICK = {"users": 3, "iterations": 10}
 
 
 def cmd_experiment(args) -> int:
+    from credtorch.limits import check_count
+    from credtorch.planning.horizon import parse_horizon
     from credtorch.study.experiment import (ExperimentSpec, check_batch, check_batch_method,
                                             combine_results, parse_methods,
                                             run_experiments)
@@ -484,19 +495,18 @@ def cmd_experiment(args) -> int:
     iterations = args.iterations if args.iterations is not None else (QUICK["iterations"] if args.quick else 30)
     if not 1 <= users <= 10:
         raise CredError("--users must lie in 1..10 (the ground truth has 10 users)")
-    if iterations < 1:
-        raise CredError("--iterations must be at least 1")
+    check_count("--iterations", iterations)
     if args.seed is not None and args.seeds is not None:
         raise CredError("give --seed or --seeds, not both")
     seeds = args.seeds if args.seeds is not None else [0 if args.seed is None else args.seed]
-    bad = [s for s in seeds if s < 0]
-    if bad:
-        raise CredError(f"seeds must be non-negative integers, got {bad[0]}")
+    for s in seeds:
+        check_count("--seed", s)
     twice = [s for i, s in enumerate(seeds) if s in seeds[:i]]
     if twice:
         raise CredError(f"--seeds lists seed {twice[0]} more than once")
-    if args.workers is not None and args.workers < 1:
-        raise CredError("--workers must be at least 1")
+    if args.workers is not None:
+        check_count("--workers", args.workers)
+    check_count("--user-demonstrations", args.user_demonstrations)
     make_backend(args.backend, args.workers, args.ray_address)  # Ray missing, a stray --ray-address: fail now
     if args.design_space:
         from credtorch.queries.methods import DESIGN_SPACES, check_design_space
@@ -508,14 +518,14 @@ def cmd_experiment(args) -> int:
                             f"{DESIGN_SPACES[args.design_space]}")
         check_design_space(args.domain, args.design_space)
     horizon = parse_horizon(args.horizon).rule
-    if args.candidates and args.candidates < 2:
-        raise CredError(f"--candidates must be at least 2 (a query is a pair), got {args.candidates}")
+    if args.candidates:  # 0: each method's own
+        check_count("--candidates", args.candidates)
     box = _box_iterations(args.box_iterations, iterations)
     from credtorch.queries.acquisition import check_acquisition
 
-    from credtorch.core.types import check_query_form
+    from credtorch.core.types import check_query_form, default_k
 
-    query_type, k = check_query_form(args.query_type, args.k)
+    query_type, k = check_query_form(args.query_type, default_k(args.query_type) if args.k is None else args.k)
     acquisition = check_acquisition(args.acquisition, query_type)
     from credtorch.belief import check_sampler
 
@@ -662,8 +672,10 @@ def cmd_bench(args) -> int:
 
     if args.updates_only and not args.query_types:
         raise CredError("--updates-only goes with --query-types")
-    if args.scaling and args.weights < 1:
-        raise CredError("--weights must be at least 1")
+    if args.scaling:
+        from credtorch.limits import check_count
+
+        check_count("--weights", args.weights)
     if not args.max_learned_s > 0:
         raise CredError("--max-learned-s must be positive")
     try:
@@ -732,6 +744,7 @@ def cmd_bench(args) -> int:
 
 
 def cmd_compare_queries(args) -> int:
+    from credtorch.planning.horizon import parse_horizon
     from credtorch.study.compare import (check_arguments, check_distinct_seeds, compare_queries, markdown_table,
                                    pool_seeds)
     from credtorch.study.experiment import parse_methods
@@ -824,9 +837,10 @@ def query_type_arguments(p) -> None:
     p.add_argument("--query-type", default="pair", metavar="TYPE",
                    help="what each query asks: " + ", ".join(QUERY_TYPES) + " (default pair, the paper's: A or "
                         "B?; choice: which of K routes is best; ranking: order K routes, best first)")
-    p.add_argument("--k", type=int, default=2, metavar="K",
-                   help=f"the routes each query shows (default 2; a pair shows 2, a choice or a ranking "
-                        f"2..{MAX_QUERY_OPTIONS}): the best K-subset of the method's candidate routes")
+    p.add_argument("--k", type=int, metavar="K",
+                   help=f"the routes each query shows: 2 for a pair, 2..{MAX_QUERY_OPTIONS} for a choice or a "
+                        "ranking (default 2 for a pair, 3 for those): the best K-subset of the method's candidate "
+                        "routes")
 
 
 def batch_arguments(p) -> None:
@@ -848,7 +862,32 @@ def _model_argument(p) -> None:
                         "revisit a state; 'undiscounted': no move cost, routes may loop until the horizon)")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def named_command(argv: Sequence[str]) -> str:
+    """The subcommand ``argv`` names (its first word that is one, ``--threads``' value skipped), ``""`` when
+    none is named (``cred --help``, ``cred --version``, a mistyped command)."""
+    names = {*_BUILT_IN, *(name for _, name, _ in COMMAND_MODULES.values())}
+    skip = False
+    for tok in argv:
+        if skip:
+            skip = False
+        elif tok == "--threads":
+            skip = True
+        elif not tok.startswith("-"):
+            return tok if tok in names else ""
+    return ""
+
+
+#: The subcommands defined here (the others: :data:`COMMAND_MODULES`).
+_BUILT_IN = ("plan", "maps", "run", "evaluate", "experiment", "report", "bench", "compare-queries")
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The ``cred`` parser. ``command``: build that subcommand's options only (the others are listed with
+    their help: ``cred --help`` with ``""`` imports nothing that plans, torch included); ``None``: all."""
+
+    def want(name: str) -> bool:
+        return command is None or command == name
+
     p = _Parser(prog="cred", description="CRED: active preference learning with counterfactual reasoning "
                                          "and environment design.")
     p.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
@@ -858,20 +897,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     map_help = "a bundled map's name (cred maps list) or a map file (.json grid, .graphml street)"
     s = sub.add_parser("plan", help="the optimal route for given weights")
-    s.add_argument("--map", required=True, help=map_help)
-    given = s.add_mutually_exclusive_group(required=True)
-    given.add_argument("--weights", help="comma-separated weights, one per feature, norm <= 1")
-    given.add_argument("--reward", help="a learned reward: a run or session folder (cred run, cred ask) or a "
-                                        "file written by cred export; plans with its mean weights")
-    s.add_argument("--start", help="start state: 'row,col' on a grid, a node id on a street map")
-    s.add_argument("--goal", help="goal state, as --start")
-    s.add_argument("--json", action="store_true", help="print one JSON object")
-    _model_argument(s)
-    _planner_argument(s, "the planner (default exact value iteration; learned: the shipped meta-policy, "
-                         "and the JSON's planner_check gives its gap to the exact optimum; checked: the "
-                         "meta-policy checked and corrected by exact planning; dijkstra: exact shortest "
-                         "paths, route-cost model only)")
-    s.set_defaults(func=cmd_plan, model=None)  # model None: the learned reward's model, else route-cost
+    if want("plan"):
+        s.add_argument("--map", required=True, help=map_help)
+        given = s.add_mutually_exclusive_group(required=True)
+        given.add_argument("--weights", help="comma-separated weights, one per feature, norm <= 1")
+        given.add_argument("--reward", help="a learned reward: a run or session folder (cred run, cred ask) or a "
+                                            "file written by cred export; plans with its mean weights")
+        s.add_argument("--start", help="start state: 'row,col' on a grid, a node id on a street map")
+        s.add_argument("--goal", help="goal state, as --start")
+        s.add_argument("--json", action="store_true", help="print one JSON object")
+        _model_argument(s)
+        _planner_argument(s, "the planner (default exact value iteration; learned: the shipped meta-policy, "
+                             "and the JSON's planner_check gives its gap to the exact optimum; checked: the "
+                             "meta-policy checked and corrected by exact planning; dijkstra: exact shortest "
+                             "paths, route-cost model only)")
+        s.set_defaults(func=cmd_plan, model=None)  # model None: the learned reward's model, else route-cost
 
     m = sub.add_parser("maps", help="bundled maps")
     msub = m.add_subparsers(dest="maps_command", required=True, parser_class=_Parser)
@@ -882,182 +922,197 @@ def build_parser() -> argparse.ArgumentParser:
                                      "training map), test map (a default test map of cred run and cred "
                                      "experiment), extra test map (not a default: name it with --test-map). A "
                                      "map that serves several domains is listed once per domain.")
-    ml.set_defaults(func=cmd_maps_list)
+    if want("maps"):
+        ml.set_defaults(func=cmd_maps_list)
     ms = msub.add_parser("show", help="draw a map, with the optimal route when weights are given")
-    ms.add_argument("map", help=map_help)
-    ms.add_argument("--weights", help="comma-separated weights: draw the optimal route")
-    ms.add_argument("--start")
-    ms.add_argument("--goal")
-    ms.add_argument("--out", required=True, help="picture file (.png, .pdf, .svg)")
-    ms.set_defaults(func=cmd_maps_show)
+    if want("maps"):
+        ms.add_argument("map", help=map_help)
+        ms.add_argument("--weights", help="comma-separated weights: draw the optimal route")
+        ms.add_argument("--start")
+        ms.add_argument("--goal")
+        ms.add_argument("--out", required=True, help="picture file (.png, .pdf, .svg)")
+        ms.set_defaults(func=cmd_maps_show)
 
     r = sub.add_parser("run", help="one simulated user's active preference learning run")
-    r.add_argument("--map", required=True, help="training map: " + map_help)
-    r.add_argument("--method", required=True, help="rr, mbp, mbp-ed, cr or cred")
-    r.add_argument("--true-weights", required=True, help="the simulated user's weights, norm <= 1")
-    r.add_argument("--iterations", type=int, default=30)
-    r.add_argument("--seed", type=int, default=0, help="seed of the answers and the queries (>= 0; default 0)")
-    r.add_argument("--out", required=True, help="folder for run.json and belief_samples.npy (made with its "
-                                                "parents; a folder that already holds a run needs --force)")
-    r.add_argument("--force", action="store_true", help="overwrite the run already in --out")
-    r.add_argument("--test-map", action="append", help="a map to evaluate on (repeatable; default: the "
-                                                       "domain's bundled test maps)")
-    r.add_argument("--quiet", action="store_true")
-    _model_argument(r)
-    _planner_argument(r)
-    _equal_band_argument(r)
-    _design_space_argument(r)
-    horizon_argument(r)
-    diversity_argument(r)
-    acquisition_argument(r)
-    sampler_argument(r)
-    batch_arguments(r)
-    query_type_arguments(r)
-    r.add_argument("--demonstrations", metavar="FILE",
-                   help="routes that start the belief before the first query, each as a demonstration: a JSON "
-                        "list of routes, each its list of states ([row, col] on a grid, node ids on a street "
-                        "map; or an object with \"states\", as cred plan --json prints)")
-    r.set_defaults(func=cmd_run)
+    if want("run"):
+        r.add_argument("--map", required=True, help="training map: " + map_help)
+        r.add_argument("--method", required=True, help="rr, mbp, mbp-ed, cr or cred")
+        r.add_argument("--true-weights", required=True, help="the simulated user's weights, norm <= 1")
+        r.add_argument("--iterations", type=int, default=30)
+        r.add_argument("--seed", type=int, default=0, help="seed of the answers and the queries (>= 0; default 0)")
+        r.add_argument("--out", required=True, help="folder for run.json and belief_samples.npy (made with its "
+                                                    "parents; a folder that already holds a run needs --force)")
+        r.add_argument("--force", action="store_true", help="overwrite the run already in --out")
+        r.add_argument("--test-map", action="append", help="a map to evaluate on (repeatable; default: the "
+                                                           "domain's bundled test maps)")
+        r.add_argument("--quiet", action="store_true")
+        _model_argument(r)
+        _planner_argument(r)
+        _equal_band_argument(r)
+        _design_space_argument(r)
+        horizon_argument(r)
+        diversity_argument(r)
+        acquisition_argument(r)
+        sampler_argument(r)
+        batch_arguments(r)
+        query_type_arguments(r)
+        r.add_argument("--demonstrations", metavar="FILE",
+                       help="routes that start the belief before the first query, each as a demonstration: a JSON "
+                            "list of routes, each its list of states ([row, col] on a grid, node ids on a street "
+                            "map; or an object with \"states\", as cred plan --json prints)")
+        r.set_defaults(func=cmd_run)
 
     e = sub.add_parser("evaluate", help="the metrics of a run's final belief on maps")
-    e.add_argument("--run", required=True, help="a folder written by cred run, or a person's session "
-                                                "(cred ask: no true weights, so the learned reward's routes "
-                                                "instead of the metrics)")
-    e.add_argument("--map", required=True, action="append", help=map_help + " (repeatable)")
-    e.add_argument("--samples", type=int, default=100, help="belief samples per metric (>= 1; default 100)")
-    e.add_argument("--pictures", metavar="DIR", help="also draw the learned reward's route on each map: "
-                                                     "DIR/<map>_learned_route.png")
-    e.add_argument("--json", action="store_true")
-    e.set_defaults(func=cmd_evaluate)
+    if want("evaluate"):
+        e.add_argument("--run", required=True, help="a folder written by cred run, or a person's session "
+                                                    "(cred ask: no true weights, so the learned reward's routes "
+                                                    "instead of the metrics)")
+        e.add_argument("--map", required=True, action="append", help=map_help + " (repeatable)")
+        e.add_argument("--samples", type=int, default=100, help="belief samples per metric (>= 1; default 100)")
+        e.add_argument("--pictures", metavar="DIR", help="also draw the learned reward's route on each map: "
+                                                         "DIR/<map>_learned_route.png")
+        e.add_argument("--json", action="store_true")
+        e.set_defaults(func=cmd_evaluate)
 
     x = sub.add_parser("experiment", help="the paper's experiment: every method for every user")
-    from credtorch.envs.registry import DomainChoices
+    if want("experiment"):
+        from credtorch.envs.registry import DomainChoices
 
-    x.add_argument("--domain", required=True, metavar="DOMAIN", choices=DomainChoices(("gridworld", "street", "both")),
-                   help="gridworld, street, both, or a registered domain (mo:deep-sea-treasure-v0, "
-                        "mo:fruit-tree-v0, a domain of credtorch.envs.registry)")
-    x.add_argument("--users", type=int, help="ground-truth users (default 10; --quick 3)")
-    x.add_argument("--iterations", type=int, help="queries per run (default 30; --quick 10)")
-    x.add_argument("--methods", nargs="+", help="a subset of rr mbp mbp-ed cr cred")
-    x.add_argument("--seed", type=int, help="seed of the users and the runs (default 0)")
-    x.add_argument("--seeds", type=int, nargs="+", metavar="S",
-                   help="several seeds: each in OUT[/DOMAIN]/seed<S>/, pooled in OUT[/DOMAIN]/")
-    x.add_argument("--workers", type=int, help="processes, or the local Ray cluster's CPUs (default: one per "
-                                              "core)")
-    x.add_argument("--backend", choices=("process", "ray"), default="process",
-                   help="where runs execute: a process pool here (default) or Ray")
-    x.add_argument("--ray-address", metavar="ADDR",
-                   help="join this Ray cluster (default: start a local one); with --backend ray")
-    _model_argument(x)
-    _planner_argument(x)
-    _equal_band_argument(x)
-    _design_space_argument(x)
-    horizon_argument(x)
-    candidates_argument(x)
-    diversity_argument(x)
-    acquisition_argument(x)
-    sampler_argument(x)
-    x.add_argument("--user-demonstrations", type=int, default=0, metavar="N",
-                   help="demonstrations each simulated user shows before the first query, drawn from their own "
-                        "Boltzmann demonstration distribution on the training map (default 0; --sampler smc "
-                        "makes the later updates fast)")
-    batch_arguments(x)
-    query_type_arguments(x)
-    x.add_argument("--quick", action="store_true", help="3 users, 10 iterations: a few minutes")
-    x.add_argument("--out", required=True, help="results folder; each finished run is kept in "
-                                                "OUT[/DOMAIN][/seed<S>]/runs/, and the same command again "
-                                                "skips the runs found there")
-    x.add_argument("--quiet", action="store_true")
-    x.add_argument("--box-iterations", type=int, nargs="+", metavar="IT",
-                   help="iterations of the box plots (default: every 5th and the last)")
-    x.set_defaults(func=cmd_experiment)
+        x.add_argument("--domain", required=True, metavar="DOMAIN",
+                       choices=DomainChoices(("gridworld", "street", "both")),
+                       help="gridworld, street, both, or a registered domain (mo:deep-sea-treasure-v0, "
+                            "mo:fruit-tree-v0, a domain of credtorch.envs.registry)")
+        x.add_argument("--users", type=int, help="ground-truth users (default 10; --quick 3)")
+        x.add_argument("--iterations", type=int, help="queries per run (default 30; --quick 10)")
+        x.add_argument("--methods", nargs="+", help="a subset of rr mbp mbp-ed cr cred")
+        x.add_argument("--seed", type=int, help="seed of the users and the runs (default 0)")
+        x.add_argument("--seeds", type=int, nargs="+", metavar="S",
+                       help="several seeds: each in OUT[/DOMAIN]/seed<S>/, pooled in OUT[/DOMAIN]/")
+        x.add_argument("--workers", type=int, help="processes, or the local Ray cluster's CPUs (default: one per "
+                                                  "core)")
+        x.add_argument("--backend", choices=("process", "ray"), default="process",
+                       help="where runs execute: a process pool here (default) or Ray")
+        x.add_argument("--ray-address", metavar="ADDR",
+                       help="join this Ray cluster (default: start a local one); with --backend ray")
+        _model_argument(x)
+        _planner_argument(x)
+        _equal_band_argument(x)
+        _design_space_argument(x)
+        horizon_argument(x)
+        candidates_argument(x)
+        diversity_argument(x)
+        acquisition_argument(x)
+        sampler_argument(x)
+        x.add_argument("--user-demonstrations", type=int, default=0, metavar="N",
+                       help="demonstrations each simulated user shows before the first query, drawn from their own "
+                            "Boltzmann demonstration distribution on the training map (default 0; --sampler smc "
+                            "makes the later updates fast)")
+        batch_arguments(x)
+        query_type_arguments(x)
+        x.add_argument("--quick", action="store_true", help="3 users, 10 iterations: a few minutes")
+        x.add_argument("--out", required=True, help="results folder; each finished run is kept in "
+                                                    "OUT[/DOMAIN][/seed<S>]/runs/, and the same command again "
+                                                    "skips the runs found there")
+        x.add_argument("--quiet", action="store_true")
+        x.add_argument("--box-iterations", type=int, nargs="+", metavar="IT",
+                       help="iterations of the box plots (default: every 5th and the last)")
+        x.set_defaults(func=cmd_experiment)
 
     rp = sub.add_parser("report", help="figures, Table I and the hypothesis report from results.json files "
                                        "(several are merged: methods run separately are joined, different "
                                        "seeds are pooled as replicates)")
-    rp.add_argument("--results", required=True, nargs="+", help="results.json files of one domain (or "
-                                                                "results.json.gz)")
-    rp.add_argument("--out", required=True)
-    rp.add_argument("--box-iterations", type=int, nargs="+", metavar="IT",
-                    help="iterations of the box plots (default: every 5th and the last)")
-    rp.set_defaults(func=cmd_report)
+    if want("report"):
+        rp.add_argument("--results", required=True, nargs="+", help="results.json files of one domain (or "
+                                                                    "results.json.gz)")
+        rp.add_argument("--out", required=True)
+        rp.add_argument("--box-iterations", type=int, nargs="+", metavar="IT",
+                        help="iterations of the box plots (default: every 5th and the last)")
+        rp.set_defaults(func=cmd_report)
 
     b = sub.add_parser("bench", help="speed benchmarks (numbers printed)")
-    b.add_argument("--json", action="store_true")
-    b.add_argument("--quick", action="store_true", help="fewer repetitions")
-    b.add_argument("--core-only", action="store_true",
-                   help="only planning, MCMC and information gain (not the query generators)")
-    b.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
-    b.add_argument("--scaling", action="store_true",
-                   help="time against map size: exact, learned and checked planners on grids of side 15-256 and "
-                        "street graphs of about 150-5,700 nodes (credtorch/study/bench_scaling.py)")
-    b.add_argument("--query-types", action="store_true",
-                   help="time belief updates (adaptive Metropolis, SMC) and the best-query search of every query "
-                        "type and acquisition at APReL's size (credtorch.study.acquisition_bench.py)")
-    b.add_argument("--updates-only", action="store_true",
-                   help="with --query-types: the belief updates only (adaptive Metropolis, SMC, APReL's "
-                        "Metropolis-Hastings), not the best-query search")
-    b.add_argument("--meta-policy-rl", action="store_true",
-                   help="on mo:minecart-deterministic-v0: the meta-policy's seconds to serve 20 counterfactual "
-                        "weights against per-weight RL training's seconds per 1,000 steps "
-                        "(credtorch/study/mo_policy_bench.py)")
-    b.add_argument("--mo-front", action="store_true",
-                   help="on mo:minecart-deterministic-v0: the meta-policy, search, random episodes and (with "
-                        "--baselines) morl-baselines on the same 100 random weights against the front, and the "
-                        "seconds to serve 20 weights (credtorch/study/mo_front_bench.py)")
-    b.add_argument("--baselines", metavar="JSON",
-                   help="--mo-front: evaluate/mo_reference_baselines.py's output (e.g. "
-                        "results/mo/minecart-deterministic-v0/baselines.json)")
-    b.add_argument("--weights", type=int, default=100, help="--scaling: weight vectors per map (default 100)")
-    b.add_argument("--max-learned-s", type=float, default=120.0, metavar="S",
-                   help="--scaling: after a learned call slower than S seconds, a domain's larger maps get exact "
-                        "times only (default 120)")
-    b.add_argument("--domains", nargs="+", choices=("gridworld", "street"), default=["gridworld", "street"],
-                   help="--scaling: the domains to measure (default both)")
-    b.add_argument("--merge", metavar="JSON",
-                   help="--scaling: a previous --scaling --json output whose rows of the domains not measured now "
-                        "are kept (e.g. results/meta_policy/scaling.json)")
-    b.add_argument("--figure", default="scaling.png",
-                   help="--scaling: where the log-log figure goes (default scaling.png in the current folder; "
-                        "the committed one is results/meta_policy/scaling.png)")
-    b.set_defaults(func=cmd_bench)
+    if want("bench"):
+        b.add_argument("--json", action="store_true")
+        b.add_argument("--quick", action="store_true", help="fewer repetitions")
+        b.add_argument("--core-only", action="store_true",
+                       help="only planning, MCMC and information gain (not the query generators)")
+        b.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
+        b.add_argument("--scaling", action="store_true",
+                       help="time against map size: exact, learned and checked planners on grids of side 15-256 and "
+                            "street graphs of about 150-5,700 nodes (credtorch/study/bench_scaling.py)")
+        b.add_argument("--query-types", action="store_true",
+                       help="time belief updates (adaptive Metropolis, SMC) and the best-query search of every query "
+                            "type and acquisition at APReL's size (credtorch.study.acquisition_bench.py)")
+        b.add_argument("--updates-only", action="store_true",
+                       help="with --query-types: the belief updates only (adaptive Metropolis, SMC, APReL's "
+                            "Metropolis-Hastings), not the best-query search")
+        b.add_argument("--meta-policy-rl", action="store_true",
+                       help="on mo:minecart-deterministic-v0: the meta-policy's seconds to serve 20 counterfactual "
+                            "weights against per-weight RL training's seconds per 1,000 steps "
+                            "(credtorch/study/mo_policy_bench.py)")
+        b.add_argument("--mo-front", action="store_true",
+                       help="on mo:minecart-deterministic-v0: the meta-policy, search, random episodes and (with "
+                            "--baselines) morl-baselines on the same 100 random weights against the front, and the "
+                            "seconds to serve 20 weights (credtorch/study/mo_front_bench.py)")
+        b.add_argument("--baselines", metavar="JSON",
+                       help="--mo-front: evaluate/mo_reference_baselines.py's output (e.g. "
+                            "results/mo/minecart-deterministic-v0/baselines.json)")
+        b.add_argument("--weights", type=int, default=100, help="--scaling: weight vectors per map (default 100)")
+        b.add_argument("--max-learned-s", type=float, default=120.0, metavar="S",
+                       help="--scaling: after a learned call slower than S seconds, a domain's larger maps get exact "
+                            "times only (default 120)")
+        b.add_argument("--domains", nargs="+", choices=("gridworld", "street"), default=["gridworld", "street"],
+                       help="--scaling: the domains to measure (default both)")
+        b.add_argument("--merge", metavar="JSON",
+                       help="--scaling: a previous --scaling --json output whose rows of the domains not measured now "
+                            "are kept (e.g. results/meta_policy/scaling.json)")
+        b.add_argument("--figure", default="scaling.png",
+                       help="--scaling: where the log-log figure goes (default scaling.png in the current folder; "
+                            "the committed one is results/meta_policy/scaling.png)")
+        b.set_defaults(func=cmd_bench)
 
     cq = sub.add_parser("compare-queries", help="every method's query scored on the same beliefs (beliefs "
                                                 "after k answered random queries): information gain, seconds, "
                                                 "CRED vs each baseline paired over users")
-    cq.add_argument("--domain", required=True, choices=("gridworld", "street"))
-    cq.add_argument("--answers", type=int, nargs="+", default=[3, 10], metavar="K",
-                    help="answers before the comparison (default 3 10; one answer stream per user)")
-    cq.add_argument("--users", type=int, default=5, help="ground-truth users, 1..10 (default 5)")
-    cq.add_argument("--seed", type=int, nargs="+", default=[0], metavar="S",
-                    help="seed of the users, answers and queries (default 0); several seeds pool their users "
-                         "(--users per seed) into one comparison")
-    cq.add_argument("--methods", nargs="+", help="a subset of rr mbp mbp-ed cr cred (default all)")
-    cq.add_argument("--json", action="store_true", help="print the JSON result instead of a markdown table")
-    _model_argument(cq)
-    horizon_argument(cq)
-    cq.set_defaults(func=cmd_compare_queries)
-    groups = {"cred": sub, "maps": msub}
-    for name in COMMAND_MODULES:
-        _register_module(groups, name)
+    if want("compare-queries"):
+        cq.add_argument("--domain", required=True, choices=("gridworld", "street"))
+        cq.add_argument("--answers", type=int, nargs="+", default=[3, 10], metavar="K",
+                        help="answers before the comparison (default 3 10; one answer stream per user)")
+        cq.add_argument("--users", type=int, default=5, help="ground-truth users, 1..10 (default 5)")
+        cq.add_argument("--seed", type=int, nargs="+", default=[0], metavar="S",
+                        help="seed of the users, answers and queries (default 0); several seeds pool their users "
+                             "(--users per seed) into one comparison")
+        cq.add_argument("--methods", nargs="+", help="a subset of rr mbp mbp-ed cr cred (default all)")
+        cq.add_argument("--json", action="store_true", help="print the JSON result instead of a markdown table")
+        _model_argument(cq)
+        horizon_argument(cq)
+        cq.set_defaults(func=cmd_compare_queries)
+    groups = {"cred": sub, "maps": msub, "help": {name: text for _, name, text in COMMAND_MODULES.values()}}
+    for module, (group, name, text) in COMMAND_MODULES.items():
+        if want("maps" if group == "maps" else name):
+            import importlib
+
+            importlib.import_module(module).register(groups)
+        else:
+            groups[group].add_parser(name, help=text)
     return p
 
 
-#: Modules that add their own subcommands: each defines ``register(groups)``, where ``groups["cred"]`` are
-#: the top-level subparsers and ``groups["maps"]`` those of ``cred maps``; it adds parsers (their class is
-#: :class:`_Parser`) whose ``func`` default runs the command and returns the exit status.
-COMMAND_MODULES: tuple[str, ...] = (
-    "credtorch.apps.ask",           # cred ask
-    "credtorch.apps.serve",         # cred serve
-    "credtorch.apps.maps_build",    # cred maps build
-    "credtorch.apps.reward",        # cred export
-)
-
-
-def _register_module(groups: dict, name: str) -> None:
-    import importlib
-
-    importlib.import_module(name).register(groups)
+#: Modules that add their own subcommands, with the group, name and one-line help of each (the help is
+#: here, so that ``cred --help`` lists them without importing them): each defines ``register(groups)``,
+#: where ``groups["cred"]`` are the top-level subparsers, ``groups["maps"]`` those of ``cred maps`` and
+#: ``groups["help"][name]`` the help; it adds parsers (their class is :class:`_Parser`) whose ``func``
+#: default runs the command and returns the exit status.
+COMMAND_MODULES: dict[str, tuple[str, str, str]] = {
+    "credtorch.apps.ask": ("cred", "ask", "answer preference queries yourself in this terminal (a session that "
+                                          "survives a crash)"),
+    "credtorch.apps.serve": ("cred", "serve", "answer preference queries yourself in a local web page (the "
+                                              "session of cred ask)"),
+    "credtorch.apps.maps_build": ("maps", "build", "a street map from OSM data (.pbf, OSM XML or GraphML), "
+                                                   "with elevation from a GeoTIFF"),
+    "credtorch.apps.reward": ("cred", "export", "write a run's learned reward (feature names, mean, covariance, "
+                                                "quantiles, samples) for downstream planners: a JSON file and an "
+                                                ".npz beside it, no pickles"),
+}
 
 
 #: Options whose values often start with '-' (negative weights, a grid cell or coordinates off the map's
@@ -1081,10 +1136,12 @@ def _join_negative_values(argv: Sequence[str]) -> list[str]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = _join_negative_values(sys.argv[1:] if argv is None else list(argv))
-    args = build_parser().parse_args(argv)
+    args = build_parser(named_command(argv)).parse_args(argv)
     if args.threads < 1:
         sys.stderr.write("cred: error: --threads must be at least 1\n")
         return 2
+    import torch  # after parsing: cred --help and --version never import it
+
     torch.set_num_threads(args.threads)
     from credtorch.study.allocator import keep_freed_memory
 

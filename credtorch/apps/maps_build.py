@@ -246,7 +246,7 @@ def cmd_maps_build(args) -> int:
 def register(groups: dict) -> None:
     """Add ``cred maps build`` to ``groups["maps"]`` (see ``credtorch.apps.cli.COMMAND_MODULES``)."""
     b = groups["maps"].add_parser(
-        "build", help="a street map from OSM data (.pbf, OSM XML or GraphML), with elevation from a GeoTIFF",
+        "build", help=groups["help"]["build"],
         description="Build a street map in the bundled maps' conventions (speeds, travel times, start and "
                     "goal; see credtorch.apps.maps_build). Map data (c) OpenStreetMap contributors, ODbL 1.0.")
     src = b.add_mutually_exclusive_group(required=True)

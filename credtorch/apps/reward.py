@@ -397,8 +397,7 @@ def cmd_export(args) -> int:
 def register(groups: dict) -> None:
     """Adds ``cred export`` to the top-level subcommands (:data:`credtorch.apps.cli.COMMAND_MODULES`)."""
     p = groups["cred"].add_parser(
-        "export", help="write a run's learned reward (feature names, mean, covariance, quantiles, samples) "
-                       "for downstream planners: a JSON file and an .npz beside it, no pickles")
+        "export", help=groups["help"]["export"])
     p.add_argument("--run", required=True, help="a folder written by cred run or cred ask (or an exported "
                                                 "reward.json)")
     p.add_argument("--out", required=True, help="the reward file (.json); the samples go to "

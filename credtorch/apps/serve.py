@@ -457,7 +457,7 @@ def _port(text: str) -> int:
 def register(groups: dict) -> None:
     """Add ``cred serve`` to the top-level subcommands."""
     p = groups["cred"].add_parser(
-        "serve", help="answer preference queries yourself in a local web page (the session of cred ask)",
+        "serve", help=groups["help"]["serve"],
         description="Serves a page that shows each round's routes (a picture and their features) with "
                     "buttons route A / about equal / route B / undo (with --query-type choice or ranking: the K "
                     "routes to click, best first, and submit; with --batch B: the round's B pairs one after "

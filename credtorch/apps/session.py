@@ -67,8 +67,8 @@ import numpy as np
 from credtorch.belief.belief import Belief, prior_for
 from credtorch.belief.likelihood import ABOUT_EQUAL, PREFER_A, PREFER_B, BoltzmannLikelihood
 from credtorch.core.demonstrations import read_demonstrations, routes_json
-from credtorch.core.loop import LoopConfig, PreferenceLoop, RoundSeeds, describe_query
-from credtorch.core.types import Query, route_letter
+from credtorch.core.loop import LoopConfig, PreferenceLoop, RoundSeeds, answer_json, describe_query
+from credtorch.core.types import Query, default_k, route_letter
 from credtorch.errors import CredError
 from credtorch.planning.horizon import DEFAULT_HORIZON, LEGACY_HORIZON, parse_horizon
 from credtorch.safeio import fsync_folder, write_atomic
@@ -437,8 +437,37 @@ class Session:
                     raise NoQuery(f"round {k}: {self.config.method}'s candidates on {self.train.name} hold no two "
                                   "different routes to ask about; the session stops here (its answers are kept)")
                 desc = json.loads(json.dumps(describe_query(query)))  # exactly what the log will hold
+                if self._repeats_an_equal_answer(desc):
+                    query, desc = self._another_pair(k, query, desc)
                 self._pending = PendingQuery(f"{k}-{self._events}", k, query, desc, time.perf_counter() - t0)
             return self._pending
+
+    def _repeats_an_equal_answer(self, desc: dict) -> bool:
+        """Whether the described pair ``desc`` is the pair (its two routes, either way round) that the last
+        answer called "about equal": a person who found two routes equal learns nothing from seeing them
+        again, although the belief may still rate that pair the most informative."""
+        last = self._records[-1]
+        if last.get("answer") != answer_json(ABOUT_EQUAL) or not last.get("query") or "a" not in desc:
+            return False
+        q = last["query"]
+        if "a" not in q:
+            return False
+        key = lambda r: json.dumps(r, sort_keys=True)  # noqa: E731
+        return {key(q["a"]), key(q["b"])} == {key(desc["a"]), key(desc["b"])}
+
+    def _another_pair(self, k: int, query, desc: dict):
+        """The most informative of the generator's other pairs of round ``k`` (the same candidates, the same
+        seeds: a resume asks the same), or ``(query, desc)`` when it has none or cannot rank its pairs."""
+        try:
+            pairs = self.loop.generator.propose_many(self.belief, self.train, self.loop.generator_for(k, "propose"),
+                                                     2, at_most=True)
+        except CredError:
+            return query, desc
+        for other in pairs:
+            d = json.loads(json.dumps(describe_query(other)))
+            if not self._repeats_an_equal_answer(d):
+                return other, d
+        return query, desc
 
     def submit(self, answer: Any, query_id: str | None = None) -> dict:
         """Record the answer to the current question, durably, then update the belief: a pair's ``a``,
@@ -935,12 +964,6 @@ def session_config(args) -> SessionConfig:
     return stored if args.rounds is None else replace(stored, rounds=args.rounds)
 
 
-def default_k(query_type: str) -> int:
-    """The routes a new session's question shows unless ``--k`` says: 2 for a pair, 3 for a choice or a
-    ranking."""
-    return 2 if query_type == "pair" else 3
-
-
 def _non_negative_int(text: str) -> int:
     import argparse
 
@@ -953,13 +976,26 @@ def _non_negative_int(text: str) -> int:
     return v
 
 
-def _positive_int(text: str) -> int:
+def _rounds(text: str) -> int:
     import argparse
 
-    v = _non_negative_int(text)
-    if v < 1:
-        raise argparse.ArgumentTypeError("must be at least 1")
-    return v
+    from credtorch.limits import check_count
+
+    try:
+        return check_count("--rounds", _non_negative_int(text))
+    except CredError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def _seed(text: str) -> int:
+    import argparse
+
+    from credtorch.limits import check_count
+
+    try:
+        return check_count("--seed", _non_negative_int(text))
+    except CredError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def _band(text: str) -> float:
@@ -980,9 +1016,9 @@ def add_session_arguments(p) -> None:
     p.add_argument("--map", help="training map of a new session: a bundled map's name (cred maps list) or a map "
                                  "file (.json grid, .graphml street)")
     p.add_argument("--method", help="query method of a new session: rr, mbp, mbp-ed, cr or cred")
-    p.add_argument("--rounds", type=_positive_int, help=f"answers to give (default {DEFAULT_ROUNDS}; on a resume: "
+    p.add_argument("--rounds", type=_rounds, help=f"answers to give (default {DEFAULT_ROUNDS}; on a resume: "
                                                         "a new total)")
-    p.add_argument("--seed", type=_non_negative_int, help="seed of the session's queries and belief (default 0)")
+    p.add_argument("--seed", type=_seed, help="seed of the session's queries and belief (default 0)")
     p.add_argument("--equal-band", type=_band, metavar="DELTA",
                    help=f"weak-preference threshold: how much better (in reward) a route must be not to be "
                         f"'about equal' (default {DEFAULT_EQUAL_BAND}; 0 turns '=' off)")
@@ -994,7 +1030,7 @@ def add_session_arguments(p) -> None:
                         "first)")
     p.add_argument("--k", type=int, metavar="K",
                    help=f"the routes each question of a new session shows: 2 for a pair, 2..{MAX_QUERY_OPTIONS} "
-                        "for a choice or a ranking (default 3 for those)")
+                        "for a choice or a ranking (default 2 for a pair, 3 for those)")
     p.add_argument("--demonstrations", metavar="FILE",
                    help="routes that start a new session's belief before the first question, each as a "
                         "demonstration: a JSON list of routes, each its list of states ([row, col] on a grid, "

@@ -44,6 +44,12 @@ def check_query_form(query_type: str, k: int) -> tuple[str, int]:
 
 
 
+def default_k(query_type: str) -> int:
+    """The trajectories a query of ``query_type`` shows unless ``--k`` says: 2 for a pair, 3 for a choice or
+    a ranking (a choice of 2 is a pair)."""
+    return 2 if query_type == "pair" else 3
+
+
 @dataclass(frozen=True, eq=False)
 class Trajectory:
     """States (indices into ``env``) visited from the start, the actions taken, and ``Phi`` ``[D]``."""

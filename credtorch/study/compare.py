@@ -91,14 +91,12 @@ def check_arguments(domain: str, answers: Sequence[int], users: int, seed: int,
         raise CredError(f"unknown domain {domain!r} (choose from {', '.join(DOMAINS)})")
     if not 1 <= int(users) <= MAX_USERS:
         raise CredError(f"--users must lie in 1..{MAX_USERS} (the ground truth has {MAX_USERS} users), got {users}")
-    if int(seed) < 0:
-        raise CredError(f"--seed must be a non-negative integer, got {seed}")
-    ks = [int(k) for k in answers]
+    from credtorch.limits import check_count
+
+    check_count("--seed", seed)
+    ks = [check_count("--answers", k) for k in answers]
     if not ks:
         raise CredError("--answers needs at least one count")
-    bad = [k for k in ks if k < 0]
-    if bad:
-        raise CredError(f"--answers must be non-negative counts, got {bad[0]}")
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
         raise CredError(f"unknown method {unknown[0]!r} (choose from {', '.join(METHODS)})")
