@@ -85,7 +85,7 @@ def test_broken_run_folders_are_one_line(capsys, tmp_path):
 def test_evaluate_samples_must_be_positive(capsys, tmp_path, samples):
     folder = run_folder(tmp_path / "r", [-0.3, -0.6, -0.2])
     code, out, err = run(capsys, "evaluate", "--run", str(folder), "--map", "street_3x3", "--samples", samples)
-    one_line_error(code, err, f"--samples must be at least 1 (belief samples per metric), got {samples}")
+    one_line_error(code, err, f"--samples must lie in 1..100,000, got {samples}")
     assert "nan" not in out
 
 
@@ -98,9 +98,9 @@ def test_evaluate_script_errors_are_one_line(tmp_path):
 
 
 @pytest.mark.parametrize("extra, message", [
-    (["--seed", "-1"], "seeds must be non-negative integers, got -1"),
-    (["--seeds", "0", "-1"], "seeds must be non-negative integers, got -1"),
-    (["--workers", "0"], "--workers must be at least 1"),
+    (["--seed", "-1"], "--seed must lie in 0..2,147,483,647, got -1"),
+    (["--seeds", "0", "-1"], "--seed must lie in 0..2,147,483,647, got -1"),
+    (["--workers", "0"], "--workers must lie in 1..1,024, got 0"),
 ])
 def test_bad_experiment_arguments_are_one_line(capsys, tmp_path, extra, message):
     out = tmp_path / "x"
@@ -125,7 +125,7 @@ RUN = ["run", "--map", "street_3x3", "--method", "rr", "--true-weights", "-0.2,-
 
 def test_run_seed_must_be_non_negative(capsys, tmp_path):
     code, _, err = run(capsys, *RUN, "--seed", "-1", "--out", str(tmp_path / "u0"))
-    one_line_error(code, err, "--seed must be a non-negative integer, got -1")
+    one_line_error(code, err, "--seed must lie in 0..2,147,483,647, got -1")
     assert not (tmp_path / "u0").exists()
 
 

@@ -115,10 +115,10 @@ def test_cli_json_and_table(capsys):
 @pytest.mark.parametrize("argv, message", [
     (["--domain", "street", "--users", "0"], "--users must lie in 1..10"),
     (["--domain", "street", "--users", "11"], "--users must lie in 1..10"),
-    (["--domain", "street", "--answers", "3", "-1"], "--answers must be non-negative"),
+    (["--domain", "street", "--answers", "3", "-1"], "--answers must lie in 0..1,000, got -1"),
     (["--domain", "street", "--methods", "xx"], "unknown method 'xx'"),
     (["--domain", "street", "--seed", "0", "0"], "--seed values must be distinct"),
-    (["--domain", "street", "--seed", "0", "-1"], "--seed must be a non-negative integer"),
+    (["--domain", "street", "--seed", "0", "-1"], "--seed must lie in 0..2,147,483,647, got -1"),
     (["--domain", "moon"], "invalid choice: 'moon'"),
 ])
 def test_bad_input_is_one_line_exit_2(capsys, argv, message):

@@ -125,12 +125,12 @@ def test_seeds_run_each_seed_in_its_folder_and_pool_them(capsys, tmp_path):
 
 
 @pytest.mark.parametrize("extra, message", [
-    (["--seeds", "0", "-1"], "seeds must be non-negative integers, got -1"),
-    (["--seed", "-2"], "seeds must be non-negative integers, got -2"),
+    (["--seeds", "0", "-1"], "--seed must lie in 0..2,147,483,647, got -1"),
+    (["--seed", "-2"], "--seed must lie in 0..2,147,483,647, got -2"),
     (["--seeds", "1", "2", "1"], "--seeds lists seed 1 more than once"),
     (["--seed", "1", "--seeds", "2"], "give --seed or --seeds, not both"),
     (["--ray-address", "127.0.0.1:6379"], "--ray-address needs --backend ray"),
-    (["--workers", "0"], "--workers must be at least 1"),
+    (["--workers", "0"], "--workers must lie in 1..1,024, got 0"),
 ])
 def test_bad_sweep_arguments(capsys, tmp_path, extra, message):
     code, _, err = run(capsys, *TINY, "--out", str(tmp_path / "x"), *extra)

@@ -39,7 +39,7 @@ def test_a_run_observes_the_users_demonstrations_before_the_first_query():
 def test_the_experiment_carries_the_count_and_refuses_bad_input(tmp_path, capsys):
     _, runs = plan_runs(ExperimentSpec("street", users=2, user_demonstrations=3).resolved())
     assert {r.user_demonstrations for r in runs} == {3}
-    with pytest.raises(CredError, match="0 or more"):
+    with pytest.raises(CredError, match=r"--user-demonstrations must lie in 0\.\.1,000, got -1"):
         check_user_demonstrations(-1, "street", "street_3x3")
     assert check_user_demonstrations(0, "mo:minecart-deterministic-v0", "mo:minecart-deterministic-v0") == 0
     with pytest.raises(CredError, match="needs a compiled map"):
@@ -47,7 +47,7 @@ def test_the_experiment_carries_the_count_and_refuses_bad_input(tmp_path, capsys
     out = tmp_path / "x"
     assert main(["experiment", "--domain", "street", "--user-demonstrations", "-2", "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "0 or more" in err and not out.exists()
+    assert err.count("\n") == 1 and "--user-demonstrations must lie in" in err and not out.exists()
 
 
 def test_a_run_stored_before_the_setting_reads_as_none():

@@ -423,9 +423,7 @@ def cmd_evaluate(args) -> int:
 
     if args.pictures is not None:
         pictures = _check_out_dir(args.pictures)
-    from credtorch.limits import check_count
-
-    res = evaluate_run(args.run, args.map, check_count("--samples", args.samples))
+    res = evaluate_run(args.run, args.map, args.samples)  # checks --samples (credtorch.limits)
     if args.pictures is not None:
         res["pictures"] = _learned_route_pictures(args, res, _out_dir(str(pictures)))
     if args.json:
@@ -506,7 +504,6 @@ def cmd_experiment(args) -> int:
         raise CredError(f"--seeds lists seed {twice[0]} more than once")
     if args.workers is not None:
         check_count("--workers", args.workers)
-    check_count("--user-demonstrations", args.user_demonstrations)
     make_backend(args.backend, args.workers, args.ray_address)  # Ray missing, a stray --ray-address: fail now
     if args.design_space:
         from credtorch.queries.methods import DESIGN_SPACES, check_design_space

@@ -540,7 +540,8 @@ def load_san_francisco(shared_dir: str | Path | None = None) -> nx.MultiDiGraph:
 
     path = shared_osm_dir(shared_dir) / SAN_FRANCISCO_SOURCE
     if not path.is_file():
-        raise CredError(f"no such file: {path} (pass the folder holding {SAN_FRANCISCO_SOURCE})")
+        raise CredError(f"no San Francisco OSM data at {path}: it is not part of credtorch (the bundled maps do "
+                        f"not need it); pass the folder that holds {SAN_FRANCISCO_SOURCE}")
     G = ox.load_graphml(path)
     check_street_graph(G, str(path))
     return G

@@ -244,13 +244,13 @@ class ExperimentSpec:
 
 
 def check_user_demonstrations(n: int, domain: str, train_map: str) -> int:
-    """``n`` if it is a whole number >= 0 of demonstrations each simulated user shows first, and the domain's
-    training map is compiled (a demonstration's normaliser needs its states and moves); else a one-line
-    CredError."""
+    """``n`` if it is a whole number of demonstrations each simulated user shows first (within
+    :data:`credtorch.limits.BOUNDS`), and the domain's training map is compiled (a demonstration's
+    normaliser needs its states and moves); else a one-line CredError."""
     from credtorch.errors import CredError
+    from credtorch.limits import check_count
 
-    if isinstance(n, bool) or not isinstance(n, (int, float)) or int(n) != n or int(n) < 0:
-        raise CredError(f"--user-demonstrations is a number of demonstrations, 0 or more, got {n!r}")
+    n = check_count("--user-demonstrations", n)
     if n and getattr(load_environment(train_map).to_mdp(), "is_rollout", False):
         raise CredError(f"--user-demonstrations needs a compiled map; {domain}'s training map {train_map} is run, "
                         "not compiled")
@@ -727,8 +727,9 @@ def evaluate_run(run_dir, maps: Sequence[str], num_samples: int = 100) -> dict:
     from credtorch.errors import CredError
     from credtorch.core.loop import evaluate_belief
 
-    if isinstance(num_samples, bool) or int(num_samples) != num_samples or num_samples < 1:
-        raise CredError(f"--samples must be at least 1 (belief samples per metric), got {num_samples}")
+    from credtorch.limits import check_count
+
+    num_samples = check_count("--samples", num_samples)
     if not maps:
         raise CredError("name at least one map to evaluate on")
     samples, true_w, run = load_run(run_dir)
