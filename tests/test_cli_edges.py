@@ -634,9 +634,9 @@ def _short(x: float) -> bool:
 @pytest.fixture
 def terminal(monkeypatch):
     """stdout is a terminal (capsys's is not)."""
-    import credtorch.apps.cli as cli
+    import credtorch.apps.output as output
 
-    monkeypatch.setattr(cli, "_stdout_is_terminal", lambda: True)
+    monkeypatch.setattr(output, "_stdout_is_terminal", lambda: True)
 
 
 def test_plan_json_on_a_terminal_is_rounded(capsys, terminal):
@@ -650,7 +650,7 @@ def test_plan_json_on_a_terminal_is_rounded(capsys, terminal):
 
 
 def test_json_into_a_pipe_keeps_every_digit(capsys):
-    from credtorch.apps.cli import _stdout_is_terminal
+    from credtorch.apps.output import _stdout_is_terminal
 
     assert not _stdout_is_terminal()
     code, out, err = run(capsys, "plan", "--map", "arid_highlands", "--weights", "-0.5,-0.2,-0.6,-0.3", "--json")
@@ -660,10 +660,10 @@ def test_json_into_a_pipe_keeps_every_digit(capsys):
 
 
 def test_written_files_keep_every_digit_while_the_terminal_gets_six(capsys, tmp_path, monkeypatch):
-    import credtorch.apps.cli as cli
+    import credtorch.apps.output as output
 
     out = tmp_path / "u0"
-    monkeypatch.setattr(cli, "_stdout_is_terminal", lambda: True)
+    monkeypatch.setattr(output, "_stdout_is_terminal", lambda: True)
     code, _, err = run(capsys, *RUN, "--out", str(out))
     assert code == 0, err
     stored = json.loads((out / "run.json").read_text())
@@ -672,12 +672,12 @@ def test_written_files_keep_every_digit_while_the_terminal_gets_six(capsys, tmp_
     code, text, err = run(capsys, *argv)
     assert code == 0, err
     printed = json.loads(text)
-    monkeypatch.setattr(cli, "_stdout_is_terminal", lambda: False)
+    monkeypatch.setattr(output, "_stdout_is_terminal", lambda: False)
     code, text, err = run(capsys, *argv)
     assert code == 0, err
     full = json.loads(text)
     assert not all(_short(x) for x in _floats(full))
-    assert printed == cli._rounded(full) and all(_short(x) for x in _floats(printed))
+    assert printed == output._rounded(full) and all(_short(x) for x in _floats(printed))
 
 
 # -- cred maps list: the roles the commands use --------------------------------------------------------

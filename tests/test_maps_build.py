@@ -16,7 +16,7 @@ import rasterio  # cred maps build --dem needs it: where it is missing these tes
 
 from credtorch.apps import maps_build
 from credtorch.apps.cli import main
-from credtorch.envs import osm_build
+from credtorch.envs import osm_build, osm_sources
 from credtorch.envs.maps import MAP_DIR
 from credtorch.envs.street import StreetMap
 from credtorch.errors import CredError
@@ -68,7 +68,7 @@ def dem_over(path: Path, G: nx.MultiDiGraph, margin: float = 0.002,
              nodata_cols: int = 0) -> tuple[Path, float, float, float]:
     """A synthetic raster over the nodes of ``G`` with ``margin`` degrees around, 0 m in its middle;
     returns it with its west and north edges and its offset."""
-    x0, y0, x1, y1 = osm_build.data_bounds(G)
+    x0, y0, x1, y1 = osm_sources.data_bounds(G)
     west, north = x0 - margin, y1 + margin
     width = int(math.ceil((x1 + margin - west) / RES))
     height = int(math.ceil((north - (y0 - margin)) / RES))
@@ -361,20 +361,20 @@ def test_osm_xml_drive_and_walk_networks(work, grid_xml):
 
 
 def test_network_filter_rules():
-    drive = osm_build.network_filter("drive")
+    drive = osm_sources.network_filter("drive")
     assert ("highway", "", "") in drive
-    assert osm_build.way_passes({"highway": "residential"}, drive)
-    assert not osm_build.way_passes({"highway": "footway"}, drive)
-    assert not osm_build.way_passes({"highway": "residential", "access": "private"}, drive)
-    assert not osm_build.way_passes({"name": "no highway"}, drive)
-    assert not osm_build.way_passes({"highway": ["residential", "footway"]}, drive)  # every merged way
-    walk = osm_build.network_filter("walk")
-    assert osm_build.way_passes({"highway": "footway"}, walk)
-    assert not osm_build.way_passes({"highway": "motorway_link"}, walk)  # "motor" anywhere in the value
-    assert osm_build.way_passes({"highway": "residential", "foot": "yes"}, walk)
-    assert not osm_build.way_passes({"highway": "residential", "foot": "no"}, walk)
+    assert osm_sources.way_passes({"highway": "residential"}, drive)
+    assert not osm_sources.way_passes({"highway": "footway"}, drive)
+    assert not osm_sources.way_passes({"highway": "residential", "access": "private"}, drive)
+    assert not osm_sources.way_passes({"name": "no highway"}, drive)
+    assert not osm_sources.way_passes({"highway": ["residential", "footway"]}, drive)  # every merged way
+    walk = osm_sources.network_filter("walk")
+    assert osm_sources.way_passes({"highway": "footway"}, walk)
+    assert not osm_sources.way_passes({"highway": "motorway_link"}, walk)  # "motor" anywhere in the value
+    assert osm_sources.way_passes({"highway": "residential", "foot": "yes"}, walk)
+    assert not osm_sources.way_passes({"highway": "residential", "foot": "no"}, walk)
     with pytest.raises(CredError):
-        osm_build.network_filter("flying")
+        osm_sources.network_filter("flying")
 
 
 # -- the shared San Francisco data (skipped without /work/shared) ------------------------------------------
@@ -449,7 +449,7 @@ def test_bad_inputs_are_one_line_and_status_2(tmp_path, karhula_dem, grid_xml):
     garbage = {ext: tmp_path / f"bad.{ext}" for ext in ("osm.pbf", "osm", "graphml", "tif")}
     for p in garbage.values():
         p.write_text("this is not map data <\n")
-    x0, y0, x1, y1 = osm_build.data_bounds(_load(MAP_DIR / "karhula.graphml"))
+    x0, y0, x1, y1 = osm_sources.data_bounds(_load(MAP_DIR / "karhula.graphml"))
     far_dem = write_dem(tmp_path / "far.tif", 20.0, 50.0, 10, 10, 5.0)
     half_dem = dem_over(tmp_path / "half.tif", _load(MAP_DIR / "karhula.graphml"), margin=0.0,
                         nodata_cols=int((_center_of("karhula")[1] - x0) / RES))[0]

@@ -268,7 +268,7 @@ def test_four_room_without_the_collected_shapes_fails_the_check(monkeypatch):
 # -- deep-sea-treasure's design space: the treasures' values ----------------------------------------------
 def test_the_treasure_design_space_scales_the_treasures_only(compiled):
     from credtorch.envs.mo_design import SCALE_RANGE, treasure_space
-    from credtorch.envs.registry import design_space
+    from credtorch.envs.registry import registered_design_space as design_space
     from credtorch.queries.methods import default_methods
 
     space = design_space("mo:deep-sea-treasure-v0")

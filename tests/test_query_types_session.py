@@ -14,7 +14,9 @@ import pytest
 import torch
 
 from credtorch.apps import cli
-from credtorch.apps.session import Session, SessionConfig, parse_typed_answer
+from credtorch.apps.session import Session, SessionConfig
+from credtorch.apps.session_config import parse_typed_answer
+from credtorch.apps.session_view import present
 from credtorch.belief.evidence import RankingEvidence, check_answer
 from credtorch.core.types import check_query_form
 from credtorch.core.loop import evidence_of
@@ -42,7 +44,7 @@ def test_replay_and_undo_rebuild_the_live_belief(tmp_path, config, answers):
     with Session.open(tmp_path / "live", config) as s:
         q = s.current_query()
         assert q.query.k == 3 and q.query.query_type == config.query_type and len(q.description["routes"]) == 3
-        shown = s.present(q)
+        shown = present(s, q)
         assert shown["type"] == config.query_type and [r["label"] for r in shown["routes"]] == ["A", "B", "C"]
         for a in answers:
             s.submit(a)
@@ -176,7 +178,7 @@ def test_old_sessions_read_as_pairs(tmp_path):
     c = read_config(tmp_path / "s")
     assert c.query_type == "pair" and c.k == 2
     with Session.open(tmp_path / "s") as s:
-        assert s.num_answers == 1 and "a" in s.present(s.current_query())
+        assert s.num_answers == 1 and "a" in present(s, s.current_query())
 
 
 def test_cred_run_ranking_records_routes_type_and_answers(tmp_path, capsys):

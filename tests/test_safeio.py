@@ -231,7 +231,7 @@ def test_atomic_writes_get_the_mode_open_gives(tmp_path, umask, mask, mode):
     0o666 less the umask, as a file made by open() does, not mkstemp's 0o600."""
     import networkx as nx
 
-    from credtorch.apps.cli import _write_json
+    from credtorch.apps.output import _write_json
     from credtorch.safeio import current_umask, write_atomic
     from credtorch.apps.maps_build import write_graphml
 

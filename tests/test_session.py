@@ -18,7 +18,8 @@ import torch
 
 from credtorch.apps import cli
 from credtorch.apps.ask import HELP
-from credtorch.apps.session import Session, SessionConfig, StaleQuery, route_text
+from credtorch.apps.session import Session, SessionConfig, StaleQuery
+from credtorch.apps.session_view import present, route_text
 
 GRID = SessionConfig("arid_highlands", "mbp", seed=0, rounds=4)
 
@@ -277,14 +278,14 @@ def test_cred_on_a_tiny_budget(tmp_path, monkeypatch, capsys):
     assert "street_params" in first["env"] and (d / "query_002.png").exists()
     with Session.open(d) as s:
         q = s.current_query()
-        assert q.round == 2 and s.present(q)["designed"]
+        assert q.round == 2 and present(s, q)["designed"]
 
 
 def test_street_routes_are_shown_in_real_units(tmp_path):
     """A real street map's features are scaled (credtorch.envs.street): shown multiplied back, in m and s."""
     with Session.open(tmp_path / "s", SessionConfig("helsinki", "mbp", rounds=1)) as s:
         pending = s.current_query()
-        shown = s.present(pending)
+        shown = present(s, pending)
         scale = s.train.meta["feature_scale"]
         for side in ("a", "b"):
             feats = shown[side]["features"]
@@ -325,7 +326,7 @@ def test_designed_street_networks_are_shown_in_units_and_drawn_to_scale(tmp_path
 
     with Session.open(tmp_path / "s", SessionConfig("street_3x3", "cred", rounds=1)) as s:
         pending = s.current_query()
-        shown = s.present(pending)
+        shown = present(s, pending)
         assert shown["designed"]
         for side in ("a", "b"):
             assert [f["unit"] for f in shown[side]["features"]] == ["m", "s", "m"]

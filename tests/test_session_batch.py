@@ -14,7 +14,9 @@ import pytest
 import torch
 
 from credtorch.apps import cli
-from credtorch.apps.session import MAX_SESSION_BATCH, Session, SessionConfig, StaleQuery, read_config
+from credtorch.apps.session import Session, SessionConfig, StaleQuery, read_config
+from credtorch.apps.session_config import MAX_SESSION_BATCH
+from credtorch.apps.session_view import present_round
 from credtorch.errors import CredError
 
 BATCH = SessionConfig("arid_highlands", "mbp", seed=2, rounds=3, batch=2)
@@ -179,7 +181,7 @@ def test_a_round_with_fewer_pairs_asks_all_of_them_and_says_so(tmp_path, monkeyp
     with Session.open(tmp_path / "s", config) as s:
         r = s.current_round()
         assert len(r.pairs) == 1 and "1 different pairs to ask about, fewer than the batch of 3" in r.note
-        assert s.present_round(r)["note"] == r.note and len(s.present_round(r)["pairs"]) == 1
+        assert present_round(s, r)["note"] == r.note and len(present_round(s, r)["pairs"]) == 1
         with pytest.raises(CredError, match="give 1 answers, not 3"):
             s.submit_round(["a", "a", "a"])
         s.submit_round(["b"])

@@ -7,8 +7,10 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from credtorch.apps.session import (RUN_FILE, SAMPLES_FILE, NoQuery, PendingQuery, Session, add_session_arguments,
-                                    parse_typed_answer, read_config, route_text, session_config, shown_routes)
+from credtorch.apps.session import NoQuery, PendingQuery, Session
+from credtorch.apps.session_config import (RUN_FILE, SAMPLES_FILE, add_session_arguments, parse_typed_answer,
+                                           read_config, session_config)
+from credtorch.apps.session_view import present, route_text, save_picture, shown_routes
 from credtorch.core.types import route_letter
 from credtorch.errors import CredError
 
@@ -55,7 +57,7 @@ def _print_weights(session: Session, out) -> None:
 
 
 def _print_question(session: Session, pending: PendingQuery, picture: Path, out) -> None:
-    shown = session.present(pending)
+    shown = present(session, pending)
     where = f"the designed map {shown['map']}" if shown["designed"] else f"map {shown['map']}"
     pair = f", pair {pending.pair} of {pending.pairs}" if pending.pair else ""
     out.write(f"\nround {pending.round} of {session.config.rounds}{pair}, {where} (picture: {picture})\n")
@@ -100,7 +102,7 @@ def cmd_ask(args) -> int:
             except NoQuery as e:
                 out.write(f"{e}\n")
                 return 0
-            _print_question(session, pending, session.save_picture(pending), out)
+            _print_question(session, pending, save_picture(session, pending), out)
             while True:
                 out.write(_prompt(c.query_type, c.k, pending.round))
                 out.flush()
@@ -165,7 +167,7 @@ def _ask_rounds(session: Session, folder: Path, inp, out) -> int:
         while len(given) < len(pending.pairs):
             pair = pending.pairs[len(given)]
             if shown_for != len(given):
-                _print_question(session, pair, session.save_picture(pair), out)
+                _print_question(session, pair, save_picture(session, pair), out)
                 shown_for = len(given)
             out.write(f"round {pending.round}, pair {pair.pair} of {pair.pairs}: route A or route B? [a/b/=/u/q] ")
             out.flush()

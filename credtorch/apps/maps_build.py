@@ -12,10 +12,10 @@ each step), so that ``cred plan``, ``cred run`` and ``cred ask`` treat it as the
      maps), as pyrosm's network type of ``--network`` (:data:`osm_build.NETWORKS`: ``all`` is the
      bundled maps' ``all_public``; ``drive`` pyrosm's ``driving``; ``walk`` its ``walking``, every way
      two-way).
-   - ``--osm``: OSM XML (``osm_build.read_osm_xml_graph``: ``osmnx.graph_from_xml``), keeping the ways
+   - ``--osm``: OSM XML (``osm_sources.read_osm_xml_graph``: ``osmnx.graph_from_xml``), keeping the ways
      that osmnx's network type of ``--network`` selects (``all_public``, ``drive``, ``walk``: the Overpass
      filter osmnx would have downloaded with, applied to the ways' tags).
-   - ``--graphml``: an osmnx GraphML graph (``osm_build.read_graphml_network``), as it is (simplified or
+   - ``--graphml``: an osmnx GraphML graph (``osm_sources.read_graphml_network``), as it is (simplified or
      not, its own edge lengths), with the same osmnx filter on the tags it has.
 
 2. Simplification (unless osmnx simplified the graph already), ``street_count``, speeds and travel times
@@ -23,12 +23,12 @@ each step), so that ``cred plan``, ``cred run`` and ``cred ask`` treat it as the
    speed of its own traffic, ``osm_build.WAY_SPEEDS_KPH``; a GraphML file's own speeds are replaced).
 3. The map: the street node nearest ``--center`` (great circle), and the largest strongly connected
    component of the nodes within ``--radius`` metres of route length from it (steps 6-7,
-   ``osm_build.cut_at_point``). The center must lie inside the bounding box of the data, and the map must
+   ``osm_sources.cut_at_point``). The center must lie inside the bounding box of the data, and the map must
    have at least two nodes. Start and goal are then those every street map gets
    (:class:`credtorch.envs.street.StreetMap`): the node nearest the centroid, and the node farthest from
    it by route length.
 4. Elevation, where ``--dem`` names a raster (a GeoTIFF of heights in metres, any CRS): each node gets the
-   value of the raster cell that holds it (``osm_build.raster_elevations``; osmnx's
+   value of the raster cell that holds it (``osm_sources.raster_elevations``; osmnx's
    ``add_node_elevations_raster`` takes the same cell). Every node of the map must be covered (inside the
    raster, not on a nodata cell): otherwise the build stops and names how many are not, unless
    ``--drop-uncovered``, which removes the uncovered nodes from the network before step 3 (as the bundled
@@ -59,7 +59,7 @@ from typing import Any
 
 import networkx as nx
 
-from credtorch.envs import osm_build
+from credtorch.envs import osm_build, osm_sources
 from credtorch.errors import CredError
 
 #: The source options, each with the reader of :func:`read_network`.
@@ -112,7 +112,7 @@ def read_network(kind: str, path: str | Path, network: str = "all") -> tuple[nx.
     """Step 1 of the module docstring: ``(G, simplified, network_type, reader)``: the street network of the
     ``kind`` source (one of :data:`SOURCES`) at ``path``, whether osmnx simplified it already, the network
     type it was read as and the reader for ``created_with`` (``"pyrosm X"`` or ``None``)."""
-    pyrosm_type, osmnx_type, both_ways = osm_build.network_spec(network)
+    pyrosm_type, osmnx_type, both_ways = osm_sources.network_spec(network)
     path = Path(path)
     if kind == "pbf":
         import pyrosm
@@ -122,9 +122,9 @@ def read_network(kind: str, path: str | Path, network: str = "all") -> tuple[nx.
         G = osm_build.read_pbf_graph(path, pyrosm_type, oneway=not both_ways)
         return G, False, pyrosm_type, f"pyrosm {pyrosm.__version__}"
     if kind == "osm":
-        return osm_build.read_osm_xml_graph(path, network), False, osmnx_type, None
+        return osm_sources.read_osm_xml_graph(path, network), False, osmnx_type, None
     if kind == "graphml":
-        G, simplified = osm_build.read_graphml_network(path, network)
+        G, simplified = osm_sources.read_graphml_network(path, network)
         return G, simplified, osmnx_type, None
     raise CredError(f"unknown source {kind!r} (known: {', '.join(SOURCES)})")
 
@@ -139,7 +139,7 @@ def build_street_map(kind: str, path: str | Path, center: tuple[float, float], r
     network radius [m]; ``dem``: an elevation raster or ``None``; ``network``: a key of
     :data:`credtorch.envs.osm_build.NETWORKS`; ``drop_uncovered``: drop the nodes the raster does not cover
     instead of stopping; ``elevation_floor``: the artefact floor [m] or ``None``; ``candidates``: see
-    :func:`credtorch.envs.osm_build.cut_at_point`."""
+    :func:`credtorch.envs.osm_sources.cut_at_point`."""
     lat, lon = center
     radius_m = osm_build.check_radius(radius_m)
     if dem is not None and not Path(dem).is_file():
@@ -151,24 +151,24 @@ def build_street_map(kind: str, path: str | Path, center: tuple[float, float], r
 
     elevations: dict[Any, float] | None = None
     if dem is not None and drop_uncovered:
-        elevations = osm_build.raster_elevations(G, dem)
+        elevations = osm_sources.raster_elevations(G, dem)
         if len(elevations) < 2:
             raise CredError(f"the raster {dem} does not cover the data: {len(elevations)} of its "
                             f"{G.number_of_nodes()} street nodes fall on it (raster "
-                            f"{osm_build.raster_bounds_text(dem)})")
+                            f"{osm_sources.raster_bounds_text(dem)})")
         G = G.subgraph(sorted(elevations)).copy()
-    node, H = osm_build.cut_at_point(G, lat, lon, radius_m, candidates)
+    node, H = osm_sources.cut_at_point(G, lat, lon, radius_m, candidates)
 
     source = None
     if dem is not None:
         if elevations is None:
-            elevations = osm_build.raster_elevations(H, dem)
+            elevations = osm_sources.raster_elevations(H, dem)
         missing = [n for n in H.nodes if n not in elevations]
         if missing:
             how = "at all" if len(missing) == H.number_of_nodes() else (
                 f"({len(missing)} of its {H.number_of_nodes()} nodes fall outside it or on nodata cells)")
             raise CredError(f"the raster {dem} does not cover the map {how}: raster "
-                            f"{osm_build.raster_bounds_text(dem)}; use a smaller --radius, another "
+                            f"{osm_sources.raster_bounds_text(dem)}; use a smaller --radius, another "
                             f"--center or --drop-uncovered")
         nx.set_node_attributes(H, {n: float(elevations[n]) for n in H.nodes}, name="elevation")
         source = Path(dem).name

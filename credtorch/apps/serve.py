@@ -2,7 +2,7 @@
 
 The page (``credtorch/apps/web/``: ``index.html``, ``app.js``, ``style.css``; plain HTML and JavaScript, no build
 step) shows the routes of the current question as a picture (the session's ``query_NNN.png``,
-:meth:`credtorch.apps.session.Session.save_picture`) and as text (features with names and units), the round,
+:func:`credtorch.apps.session_view.save_picture`) and as text (features with names and units), the round,
 and the learned weights with their spread. A pair has buttons "route A" / "about equal" / "route B" /
 "undo"; a choice of ``K`` routes is answered by clicking the best route, then "submit"; a ranking by clicking
 the routes in order of preference (each shows its place; "reset" starts again), then "submit". A round of a
@@ -15,7 +15,7 @@ every answer it acknowledged, and ``cred serve --session DIR`` resumes it.
 HTTP API (JSON; errors are ``{"error": "<one line>"}``):
 
 ``GET /api/query``
-    the current question, :meth:`Session.present` with ``picture`` a URL: ``{"done": false, "id",
+    the current question, :func:`~credtorch.apps.session_view.present` with ``picture`` a URL: ``{"done": false, "id",
     "round", "rounds", "answers", "map", "designed", "type", "k", "equal_allowed", "picture", "a", "b"}``,
     each route ``{"states", "moves", "reached_goal", "features": [{"name", "value", "unit"}], "colour"}``
     (the route's colour in the picture, :data:`credtorch.apps.viz.ROUTE_COLOURS`). ``type``: ``"pair"``, or
@@ -70,9 +70,10 @@ import threading
 from pathlib import Path
 from typing import Any, Callable
 
-from credtorch.apps.session import (ANSWER_CODES, RUN_FILE, SAMPLES_FILE, NoQuery, Session,
-                                    StaleQuery, _non_negative_int, add_session_arguments, read_config,
-                                    session_config, shown_routes)
+from credtorch.apps.session import NoQuery, Session, StaleQuery
+from credtorch.apps.session_config import (ANSWER_CODES, RUN_FILE, SAMPLES_FILE, _non_negative_int,
+                                           add_session_arguments, read_config, session_config)
+from credtorch.apps.session_view import present, present_round, save_picture, shown_routes
 from credtorch.errors import CredError
 
 #: Where the page's files are (package data).
@@ -137,9 +138,9 @@ class SessionApi:
         with self._draw:
             for q in questions:
                 if q.id not in self._drawn:
-                    s.save_picture(q)
+                    save_picture(s, q)
                     self._drawn.add(q.id)
-        shown = s.present_round(pending) if s.batched else s.present(pending)
+        shown = present_round(s, pending) if s.batched else present(s, pending)
         for q in shown["pairs"] if s.batched else (shown,):
             q["picture"] = f"/pictures/{q['picture']}?v={q['id']}"
             for k, route in enumerate(shown_routes(q)):

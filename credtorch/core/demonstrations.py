@@ -18,6 +18,7 @@ from typing import Any, Sequence
 
 import torch
 
+from credtorch.core.types import json_label
 from credtorch.errors import CredError
 
 
@@ -85,7 +86,7 @@ def demonstration_trajectories(routes: Sequence[Sequence[Any]], mdp, moves: int)
             try:
                 states.append(mdp.index_of(label))
             except CredError:
-                raise CredError(f"{name}: {json.dumps(_jsonable(label))} is not a state of {mdp.name}") from None
+                raise CredError(f"{name}: {json.dumps(json_label(label))} is not a state of {mdp.name}") from None
         if states[0] != mdp.start:
             raise CredError(f"{name} starts at {_where(mdp, states[0])}, not at {mdp.name}'s start "
                             f"{_where(mdp, mdp.start)}")
@@ -108,10 +109,6 @@ def demonstration_trajectories(routes: Sequence[Sequence[Any]], mdp, moves: int)
     return out
 
 
-def _jsonable(label: Any) -> Any:
-    return [_jsonable(v) for v in label] if isinstance(label, tuple) else label
-
-
 def demonstration_evidence(routes: Sequence[Sequence[Any]], mdp, moves: int, temperature: float = 1.0) -> list:
     """:class:`~credtorch.belief.evidence.DemonstrationEvidence` of each route (checked by
     :func:`demonstration_trajectories`), with one likelihood of ``mdp`` whose trajectory set has at most
@@ -123,4 +120,4 @@ def demonstration_evidence(routes: Sequence[Sequence[Any]], mdp, moves: int, tem
 
 def routes_json(routes: Sequence[Sequence[Any]]) -> list:
     """Routes as JSON lists (grid labels ``[row, col]``), as a run or a session records them."""
-    return [[_jsonable(s) for s in r] for r in routes]
+    return [[json_label(s) for s in r] for r in routes]

@@ -70,7 +70,7 @@ class Trajectory:
         """The states as users name them (``[row, col]`` or node ids)."""
         if self.env is None:
             return list(self.states)
-        return [_jsonable(self.env.state_labels[s]) for s in self.states]
+        return [json_label(self.env.state_labels[s]) for s in self.states]
 
     def __repr__(self) -> str:
         """One line: ``Trajectory(28 moves, (0, 0) -> (14, 14) on arid_highlands, reaches the goal,
@@ -179,7 +179,7 @@ class Answer:
 
 
 def _label_text(label: Any) -> str:
-    label = _jsonable(label)
+    label = json_label(label)
     return f"({', '.join(map(str, label))})" if isinstance(label, list) else str(label)
 
 
@@ -189,9 +189,10 @@ def _rounded(values: torch.Tensor, limit: int = 8) -> str:
     return "[" + ", ".join(xs) + (", ..." if values.numel() > limit else "") + "]"
 
 
-def _jsonable(label: Any) -> Any:
+def json_label(label: Any) -> Any:
+    """A state label as JSON: a tuple as a list (nested), a numpy or torch scalar as a number."""
     if isinstance(label, tuple):
-        return [_jsonable(x) for x in label]
+        return [json_label(x) for x in label]
     if hasattr(label, "item"):
         return label.item()
     return label

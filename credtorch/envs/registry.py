@@ -428,7 +428,7 @@ def no_design_space(domain: str) -> str:
             "(run rr, mbp or cr, or register the domain with design_space=...)")
 
 
-def design_space(domain: str, template: Any = None):
+def registered_design_space(domain: str, template: Any = None):
     """The registered domain's :class:`~credtorch.envs.design_space.DesignSpace` built on ``template`` (default:
     its training map); a one-line :class:`CredError` where it has none."""
     return _space(require_domain(domain), template)

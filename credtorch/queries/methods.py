@@ -88,7 +88,7 @@ def design_space(domain: str, template=None, name: str | None = None, grid_vae=N
     latent space ``grid_vae_latent`` is, instead of the shipped ``checkpoints/grid_vae`` (for studies of a
     candidate; the space's fingerprint records the decoder either way)."""
     if domain not in DOMAINS:  # a registered domain's own space (credtorch.envs.registry)
-        return registry.design_space(domain, template)
+        return registry.registered_design_space(domain, template)
     name = resolved_design_space(domain, name or "")
     if name == "street_params":
         return StreetDesignSpace()

@@ -313,7 +313,8 @@ def run_file(runs_dir, run: RunSpec):
     return Path(runs_dir) / f"user{run.user}_{run.method}.json"
 
 
-def _jsonable(obj):
+def _json_round_trip(obj):
+    """``obj`` as it reads back from JSON (tuples as lists)."""
     import json
 
     return json.loads(json.dumps(obj))
@@ -334,7 +335,7 @@ def load_finished_run(runs_dir, run: RunSpec) -> dict | None:
         return None
     if not isinstance(stored, dict) or not isinstance(stored.get("spec"), dict) or "log" not in stored:
         return None
-    if {**SPEC_DEFAULTS, **stored["spec"]} != _jsonable(asdict(run)):
+    if {**SPEC_DEFAULTS, **stored["spec"]} != _json_round_trip(asdict(run)):
         return None
     if stored.get("networks", {}) != network_fingerprints(run.method, stored.get("domain", ""), run.planner,
                                                           run.design_space):
@@ -695,7 +696,7 @@ def optimal_route(mdp, weights: torch.Tensor):
     return w, ro.trajectory(0, 0)
 
 
-def describe_route(mdp, traj) -> dict:
+def route_summary(mdp, traj) -> dict:
     """A route as JSON: ``states`` (labels: ``[row, col]`` on a grid, node ids on a street map), ``moves``,
     ``reached_goal``, ``features`` (name -> the route's feature total ``Phi`` in the planner's units) and,
     on street maps, ``features_in_map_units`` (``Phi_k`` times the map's ``feature_scale``)."""
@@ -719,7 +720,7 @@ def evaluate_run(run_dir, maps: Sequence[str], num_samples: int = 100) -> dict:
          "metrics_available": bool, "note": str (only when not available),
          "model": the run's planning model, "true_weights": [D] or None,
          "learned": learned_weights(...),                                     # mean and spread, named
-         "routes": {name: describe_route(...)}}   # the optimal route of the belief mean on each map
+         "routes": {name: route_summary(...)}}   # the optimal route of the belief mean on each map
 
     The metrics (:func:`credtorch.core.loop.evaluate_belief`, ``num_samples`` evenly strided belief samples,
     ``>= 1``) need the true weights and are left out for a run without them (:func:`load_run`); the
@@ -743,7 +744,7 @@ def evaluate_run(run_dir, maps: Sequence[str], num_samples: int = 100) -> dict:
     first = next(iter(mdps.values()))
     learned = learned_weights(samples, first.feature_names)
     mean = torch.tensor(learned["mean"], dtype=torch.float64)
-    routes = {name: describe_route(mdp, optimal_route(mdp, mean)[1]) for name, mdp in mdps.items()}
+    routes = {name: route_summary(mdp, optimal_route(mdp, mean)[1]) for name, mdp in mdps.items()}
     out: dict = {"maps": {}, "metrics_available": true_w is not None, "model": model,
                  "true_weights": None if true_w is None else true_w.tolist()}
     if true_w is None:

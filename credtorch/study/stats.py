@@ -67,7 +67,8 @@ __all__ = [
 
 
 # -- reading results.json ----------------------------------------------------------------------------
-def _finite(v) -> bool:
+def is_finite_number(v) -> bool:
+    """Whether ``v`` is a finite int or float (not a bool, not None, not NaN or infinite)."""
     return v is not None and isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(float(v))
 
 
@@ -108,7 +109,7 @@ def _run_metric(run: dict, metric: str, iteration: int, maps: Sequence[str]) -> 
     e = _entries(run).get(iteration)
     mets = (e or {}).get("metrics") or {}
     v = [(mets.get(mp) or {}).get(metric) for mp in maps]
-    v = [float(x) for x in v if _finite(x)]
+    v = [float(x) for x in v if is_finite_number(x)]
     return float(np.mean(v)) if v else math.nan
 
 
@@ -143,7 +144,7 @@ def user_log_means(results: dict, method: str, key: str, iterations: Sequence[in
         v = []
         for r in by.get(u, []):
             es = _entries(r)
-            v += [float(es[i][key]) for i in iterations if i in es and _finite(es[i].get(key))]
+            v += [float(es[i][key]) for i in iterations if i in es and is_finite_number(es[i].get(key))]
         vals.append(float(np.mean(v)) if v else math.nan)
     return us, np.asarray(vals, dtype=float)
 

@@ -9,6 +9,7 @@ from typing import Sequence
 import numpy as np
 
 from credtorch.study import stats
+from credtorch.study.stats import is_finite_number
 
 
 # -- names and colours ----------------------------------------------------------------------------
@@ -85,10 +86,6 @@ def _entries(run: dict) -> dict[int, dict]:
     return {int(e["iteration"]): e for e in run.get("log", []) if e.get("iteration") is not None}
 
 
-def _finite(v) -> bool:
-    return v is not None and isinstance(v, (int, float)) and math.isfinite(float(v))
-
-
 def iterations(results: dict, method: str | None = None) -> list[int]:
     """Sorted iterations that appear in the logs of ``method``'s runs (of all runs if ``None``)."""
     runs = results.get("runs", []) if method is None else _runs(results, method)
@@ -125,7 +122,7 @@ def metric_values(results: dict, method: str, metric: str, iteration: int,
         mets = e.get("metrics") or {}
         for mp in _maps(results, maps):
             v = (mets.get(mp) or {}).get(metric)
-            if _finite(v):
+            if is_finite_number(v):
                 out.append(float(v))
     return np.asarray(out, dtype=float)
 
@@ -151,7 +148,7 @@ def log_values(results: dict, method: str, key: str, iteration: int) -> np.ndarr
     out = []
     for run in _runs(results, method):
         e = _entries(run).get(iteration)
-        if e is not None and _finite(e.get(key)):
+        if e is not None and is_finite_number(e.get(key)):
             out.append(float(e[key]))
     return np.asarray(out, dtype=float)
 

@@ -1,0 +1,448 @@
+"""``cred run``, ``cred evaluate``, ``cred experiment``, ``cred report``, ``cred bench`` and ``cred
+compare-queries``: simulated users' runs, the experiment, its report, the benchmarks."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from credtorch.apps.output import _check_out_dir, _check_seed, _out_dir, _print_json, _write_json
+from credtorch.apps.plan_commands import _load, _optimal_route, _route_text, format_learned_weights, parse_weights
+from credtorch.errors import CredError
+
+
+def cmd_run(args) -> int:
+    import numpy as np
+
+    from credtorch.limits import check_count
+    from credtorch.planning.horizon import parse_horizon
+
+    from credtorch.study.experiment import (RunSpec, check_batch, check_batch_method, execute_run,
+                                            parse_methods)
+    from credtorch.queries.methods import DEFAULT_TEST_MAPS
+    from credtorch.core.users import check_weights
+
+    method = parse_methods([args.method])[0]
+    _check_seed(args.seed)
+    from credtorch.queries.acquisition import check_acquisition
+
+    from credtorch.core.types import check_query_form, default_k
+
+    query_type, k = check_query_form(args.query_type, default_k(args.query_type) if args.k is None else args.k)
+    acquisition = check_acquisition(args.acquisition, query_type)
+    from credtorch.belief import check_sampler
+
+    sampler = check_sampler(args.sampler)
+    batch, batch_method = check_batch(args.batch), check_batch_method(args.batch_method)
+    if query_type != "pair" and batch != 1:
+        raise CredError(f"--batch asks pairs; a {query_type} is asked one a round (leave --batch out)")
+    env, mdp = _load(args.map, model=args.model)
+    w = check_weights(parse_weights(args.true_weights), mdp.feature_dim)
+    check_count("--iterations", args.iterations)
+    domain = mdp.meta.get("domain", "gridworld")
+    from credtorch.queries.methods import DESIGNING, check_design_space
+
+    space = check_design_space(domain, args.design_space)
+    tests = tuple(args.test_map) if args.test_map else DEFAULT_TEST_MAPS[domain]
+    for t in tests:  # fail before the run, not after it
+        tm = _load(t)[1]
+        if tm.feature_dim != mdp.feature_dim:
+            raise CredError(f"test map {t} has {tm.feature_dim} features, the training map {mdp.feature_dim}")
+    demos = ()
+    if args.demonstrations is not None:  # checked against the map before anything is written
+        from credtorch.core.demonstrations import demonstration_trajectories, read_demonstrations
+
+        demos = read_demonstrations(args.demonstrations)
+        demonstration_trajectories(demos, mdp, parse_horizon(args.horizon).moves(mdp))
+    out = _check_out_dir(args.out)
+    if (out / "answers.jsonl").exists():  # a person's answers are never overwritten, not even with --force
+        raise CredError(f"{out} holds a person's session (answers.jsonl): choose another --out")
+    if (out / "run.json").exists() and not args.force:
+        raise CredError(f"{out} already holds a run (run.json): choose another --out, or add --force to "
+                        "overwrite it")
+    out = _out_dir(args.out)
+    from credtorch.core.users import with_equal_band
+    from credtorch.belief.likelihood import BoltzmannLikelihood
+
+    with_equal_band(BoltzmannLikelihood(), args.equal_band)  # a bad band fails before the run
+    spec = RunSpec(method, args.map, tuple(w.tolist()), args.iterations, args.seed, tests, model=mdp.model.name,
+                   planner=args.planner, equal_band=args.equal_band,
+                   design_space=space if method in DESIGNING else "", horizon=parse_horizon(args.horizon).rule,
+                   diversity=args.diversity if method in ("cr", "cred", "cr-walks", "cred-walks") else "cosine",
+                   acquisition=acquisition, batch=batch, batch_method=batch_method, query_type=query_type, k=k,
+                   demonstrations=demos, sampler=sampler)
+    parse_horizon(spec.horizon).moves(mdp)  # a horizon the goal cannot be reached in fails before the run
+    state = {"config": asdict_spec(spec), "log": []}
+
+    def save(rec, belief):
+        state["log"].append(rec)
+        _write_json(out / "run.json", state)
+        np.save(out / "belief_samples.npy", belief.samples.numpy())
+        if not args.quiet:
+            m = rec.get("metrics", {}).get(mdp.name, {})
+            ig = "" if rec["info_gain"] is None else f" info gain {rec['info_gain']:.3f}"
+            head = f"iteration {rec['iteration']:>3}"
+            if batch > 1:
+                head = f"round {rec['iteration']:>3} ({rec.get('questions', 0)} questions answered)"
+            sys.stderr.write(f"{head}: entropy {rec['entropy']:.3f}{ig}, "
+                             f"policy accuracy on {mdp.name} {m.get('policy_accuracy', float('nan')):.3f}\n")
+
+    from credtorch.study.experiment import learned_weights
+
+    result, belief = execute_run(spec, on_iteration=save, notify=lambda note: sys.stderr.write(f"cred run: {note}\n"))
+    state.update(horizon=result["horizon"], budget=result["budget"])
+    if "design" in result:
+        state["design"] = result["design"]
+    _write_json(out / "run.json", state)
+    print(format_learned_weights(learned_weights(belief.samples, mdp.feature_names), w.tolist()))
+    print(f"wrote {out / 'run.json'} and {out / 'belief_samples.npy'}")
+    return 0
+
+
+def asdict_spec(spec) -> dict:
+    from dataclasses import asdict
+
+    return asdict(spec)
+
+
+def cmd_evaluate(args) -> int:
+    from credtorch.study.experiment import evaluate_run
+
+    if args.pictures is not None:
+        pictures = _check_out_dir(args.pictures)
+    res = evaluate_run(args.run, args.map, args.samples)  # checks --samples (credtorch.limits)
+    if args.pictures is not None:
+        res["pictures"] = _learned_route_pictures(args, res, _out_dir(str(pictures)))
+    if args.json:
+        _print_json(res)
+        return 0
+    print(format_learned_weights(res["learned"], res["true_weights"]))
+    if res["metrics_available"]:
+        for name, m in res["maps"].items():
+            print(f"{name:>18}: reward difference {m['reward_difference_pct']:8.3f} %, policy accuracy "
+                  f"{m['policy_accuracy']:.4f}, Jaccard {m['jaccard']:.4f}")
+    else:
+        print(f"metrics: {res['note']}")
+        print("the learned reward's (the belief mean's) optimal routes:")
+        for name, route in res["routes"].items():
+            first, *rest = _route_text(route)
+            print(f"{name}: {first}")
+            for line in rest:
+                print(line)
+    for path in res.get("pictures", {}).values():
+        print(f"wrote {path}")
+    return 0
+
+
+def _learned_route_pictures(args, res: dict, folder: Path) -> dict:
+    """``folder/<map>_learned_route.png`` per map: the belief mean's optimal route (and the true weights' when
+    known); returns map name -> path."""
+    import torch
+    from credtorch.apps.viz import map_figure, route_label, save_figure
+
+    model = res["model"]
+    mean = torch.tensor(res["learned"]["mean"], dtype=torch.float64)
+    out = {}
+    for m in args.map:
+        env, mdp = _load(m, model=model)
+        routes, labels = [], []
+        w, traj = _optimal_route(mdp, mean)
+        routes.append(traj.states)
+        labels.append(route_label("learned reward's route", mdp, w, traj))
+        if res["true_weights"] is not None:
+            wt, tt = _optimal_route(mdp, torch.tensor(res["true_weights"], dtype=torch.float64))
+            routes.append(tt.states)
+            labels.append(route_label("true weights' route", mdp, wt, tt))
+        path = folder / f"{mdp.name}_learned_route.png"
+        save_figure(map_figure(env, mdp, routes, labels), path)
+        out[mdp.name] = str(path)
+    return out
+
+
+QUICK = {"users": 3, "iterations": 10}
+
+
+def cmd_experiment(args) -> int:
+    from credtorch.limits import check_count
+    from credtorch.planning.horizon import parse_horizon
+    from credtorch.study.experiment import (ExperimentSpec, check_batch, check_batch_method,
+                                            combine_results, parse_methods,
+                                            run_experiments)
+    from credtorch.study.sweep import make_backend
+
+    methods = parse_methods(args.methods) if args.methods else None
+    from credtorch.envs import registry  # a registered domain (mo:<env id>, ...)
+    from credtorch.queries.methods import default_methods
+
+    if args.domain not in registry.RESERVED:
+        registry.require_domain(args.domain)
+    users = args.users if args.users is not None else (QUICK["users"] if args.quick else 10)
+    iterations = args.iterations if args.iterations is not None else (QUICK["iterations"] if args.quick else 30)
+    if not 1 <= users <= 10:
+        raise CredError("--users must lie in 1..10 (the ground truth has 10 users)")
+    check_count("--iterations", iterations)
+    if args.seed is not None and args.seeds is not None:
+        raise CredError("give --seed or --seeds, not both")
+    seeds = args.seeds if args.seeds is not None else [0 if args.seed is None else args.seed]
+    for s in seeds:
+        check_count("--seed", s)
+    twice = [s for i, s in enumerate(seeds) if s in seeds[:i]]
+    if twice:
+        raise CredError(f"--seeds lists seed {twice[0]} more than once")
+    if args.workers is not None:
+        check_count("--workers", args.workers)
+    make_backend(args.backend, args.workers, args.ray_address)  # Ray missing, a stray --ray-address: fail now
+    if args.design_space:
+        from credtorch.queries.methods import DESIGN_SPACES, check_design_space
+
+        if args.design_space not in DESIGN_SPACES:
+            raise CredError(f"unknown design space {args.design_space!r} (choose from {', '.join(DESIGN_SPACES)})")
+        if args.domain == "both":
+            raise CredError(f"--design-space {args.design_space} belongs to one domain: give --domain "
+                            f"{DESIGN_SPACES[args.design_space]}")
+        check_design_space(args.domain, args.design_space)
+    horizon = parse_horizon(args.horizon).rule
+    if args.candidates:  # 0: each method's own
+        check_count("--candidates", args.candidates)
+    box = _box_iterations(args.box_iterations, iterations)
+    from credtorch.queries.acquisition import check_acquisition
+
+    from credtorch.core.types import check_query_form, default_k
+
+    query_type, k = check_query_form(args.query_type, default_k(args.query_type) if args.k is None else args.k)
+    acquisition = check_acquisition(args.acquisition, query_type)
+    from credtorch.belief import check_sampler
+
+    sampler = check_sampler(args.sampler)
+    batch, batch_method = check_batch(args.batch, args.candidates), check_batch_method(args.batch_method)
+    if query_type != "pair" and batch != 1:
+        raise CredError(f"--batch asks pairs; a {query_type} is asked one a round (leave --batch out)")
+    if args.candidates and k > args.candidates:
+        raise CredError(f"--k {k} is more than the {args.candidates} candidate trajectories per query "
+                        "(--candidates)")
+    domains = ("gridworld", "street") if args.domain == "both" else (args.domain,)
+    if args.user_demonstrations:  # before anything is written
+        from credtorch.queries.methods import DEFAULT_TRAIN_MAP
+        from credtorch.study.experiment import check_user_demonstrations
+
+        for domain in domains:
+            check_user_demonstrations(args.user_demonstrations, domain, DEFAULT_TRAIN_MAP[domain])
+    out = _out_dir(args.out)
+    specs, folders = [], []
+    for domain in domains:
+        dest = out / domain if len(domains) > 1 else out
+        for seed in seeds:
+            specs.append(ExperimentSpec(domain, users, iterations, methods or default_methods(domain), seed,
+                                        model=args.model, planner=args.planner, equal_band=args.equal_band,
+                                        design_space=args.design_space, horizon=horizon,
+                                        candidates=args.candidates, diversity=args.diversity,
+                                        acquisition=acquisition, batch=batch, batch_method=batch_method,
+                                        query_type=query_type, k=k, sampler=sampler,
+                                        user_demonstrations=args.user_demonstrations))
+            folders.append(dest / f"seed{seed}" if args.seeds is not None else dest)
+    for f in folders:
+        f.mkdir(parents=True, exist_ok=True)
+    bar = _Progress(" + ".join(domains), disable=args.quiet)
+    try:
+        all_results = run_experiments(specs, workers=args.workers, progress=None if args.quiet else bar,
+                                      backend=args.backend,
+                                      ray_address=args.ray_address, runs_dirs=[f / "runs" for f in folders])
+    finally:
+        bar.close()
+    by_domain: dict[str, list[dict]] = {}
+    for results, dest in zip(all_results, folders):
+        timings = results.pop("_timings")
+        skipped, stale = results.pop("_skipped"), results.pop("_stale")
+        if skipped or stale:
+            again = f"; {stale} stored runs of other settings ran again" if stale else ""
+            print(f"skipped {skipped} of {len(results['runs'])} runs already finished in {dest / 'runs'}{again}")
+        _write_json(dest / "results.json", results)
+        _write_json(dest / "timings.json", {"seconds_per_iteration": timings})
+        _write_report(results, dest, box)
+        print(f"wrote {dest}/results.json, table.md, report.md and figures")
+        by_domain.setdefault(results["domain"], []).append(results)
+    if args.seeds is not None:
+        for domain, parts in by_domain.items():
+            dest = out / domain if len(domains) > 1 else out
+            pooled = combine_results(parts)
+            _write_json(dest / "results.json", pooled)
+            _write_report(pooled, dest, box)
+            print(f"wrote {dest}/results.json, table.md, report.md and figures: seeds "
+                  f"{' '.join(map(str, sorted(seeds)))} pooled")
+    return 0
+
+
+def cmd_report(args) -> int:
+    from credtorch.study.experiment import combine_results, read_results
+
+    merged = combine_results([read_results(f) for f in args.results])
+    from credtorch.study.report import final_iteration
+
+    box = _box_iterations(args.box_iterations, final_iteration(merged) or 0)
+    out = _out_dir(args.out)
+    _write_json(out / "results.json", merged)
+    _write_report(merged, out, box)
+    print(f"wrote {out}/results.json, table.md, report.md and figures")
+    return 0
+
+
+class _Progress:
+    """The experiment's progress bar on stderr (tqdm): answered queries of all runs, with whole runs done as
+    a postfix; a :data:`credtorch.study.experiment.Progress` callback. Shown from the first call (before any run
+    finishes); nothing at all when ``disable`` (``--quiet``)."""
+
+    def __init__(self, label: str, disable: bool = False):
+        self.label, self.disable, self.bar = label, disable, None
+
+    def __call__(self, done: int, total: int, runs_done: int, runs_total: int) -> None:
+        if self.disable:
+            return
+        if self.bar is None:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, desc=self.label, unit="query", file=sys.stderr, dynamic_ncols=True,
+                            postfix=f"runs {runs_done}/{runs_total}")
+        self.bar.set_postfix_str(f"runs {runs_done}/{runs_total}", refresh=False)
+        self.bar.update(done - self.bar.n)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
+def _box_iterations(values: list[int] | None, last: int) -> list[int] | None:
+    """``--box-iterations``, checked against the run length (``None``: the report's default choice)."""
+    if values is None:
+        return None
+    bad = [v for v in values if not 0 <= v <= last]
+    if bad:
+        raise CredError(f"--box-iterations must lie in 0..{last} (the runs' iterations): got {bad[0]}")
+    return sorted(set(values))
+
+
+def _write_report(results: dict, dest: Path, box_iterations: list[int] | None = None) -> None:
+    import matplotlib.pyplot as plt
+
+    from credtorch.study import report
+
+    figures = {"entropy.png": report.entropy_figure(results), "info_gain.png": report.info_gain_figure(results),
+               "metrics_boxplots.png": report.metric_boxplots(results, box_iterations)}
+    if hasattr(report, "learning_curve_figure"):
+        figures["learning_curves.png"] = report.learning_curve_figure(results)
+    for name, fig in figures.items():
+        fig.savefig(dest / name, dpi=120, bbox_inches="tight")
+        plt.close(fig)
+    (dest / "table.md").write_text(report.results_table(results))
+    (dest / "report.md").write_text(report.hypotheses_report(results))
+
+
+def cmd_bench(args) -> int:
+    from credtorch.study.bench import run_benchmarks
+
+    state: dict = {}
+
+    def progress(step: str, done: int, total: int) -> None:  # on stderr: stdout keeps the numbers (--json)
+        if args.quiet:
+            return
+        if "bar" not in state:
+            from tqdm import tqdm
+
+            state["bar"] = tqdm(total=total, desc="bench", unit="benchmark", file=sys.stderr,
+                                postfix=step)
+        bar = state["bar"]
+        bar.set_postfix_str(step, refresh=False)
+        bar.update(done - bar.n)
+
+    if args.updates_only and not args.query_types:
+        raise CredError("--updates-only goes with --query-types")
+    if args.scaling:
+        from credtorch.limits import check_count
+
+        check_count("--weights", args.weights)
+    if not args.max_learned_s > 0:
+        raise CredError("--max-learned-s must be positive")
+    try:
+        if args.scaling:
+            import time
+
+            from credtorch.study.bench_scaling import GRID_SIDES, STREET_RADII_M, merge_scaling, run_scaling, scaling_figure
+
+            previous = None
+            if args.merge is not None:  # read first: a bad file costs no benchmark
+                try:
+                    previous = json.loads(Path(args.merge).read_text())
+                except (OSError, ValueError) as e:
+                    raise CredError(f"--merge {args.merge}: not a readable JSON file ({e.__class__.__name__})") from None
+            results = run_scaling(num_weights=args.weights, repeats=1 if args.quick else 2, progress=progress,
+                                  max_learned_s=args.max_learned_s,
+                                  sides=GRID_SIDES if "gridworld" in args.domains else (),
+                                  radii=STREET_RADII_M if "street" in args.domains else ())
+            for d in args.domains:
+                results.setdefault("measured", {})[d] = (f"{time.strftime('%Y-%m-%d')}, cred bench --scaling "
+                                                         f"--domains {' '.join(args.domains)}")
+            if previous is not None:
+                results = merge_scaling(results, previous, keep=[d for d in ("gridworld", "street")
+                                                                  if d not in args.domains])
+            fig = Path(args.figure)
+            fig.parent.mkdir(parents=True, exist_ok=True)
+            scaling_figure(results, fig)
+            results["figure"] = str(fig)
+        elif args.query_types:
+            from credtorch.study.acquisition_bench import query_type_benchmarks
+
+            results = query_type_benchmarks(quick=args.quick, updates_only=args.updates_only)
+        elif args.meta_policy_rl:
+            from credtorch.study.mo_policy_bench import bench_rows
+
+            results = {"meta_policy_rl": bench_rows(quick=args.quick)}
+        elif args.mo_front:
+            from credtorch.study.mo_front_bench import front_table, front_table_markdown, serving_costs
+
+            if args.baselines is not None and not Path(args.baselines).is_file():
+                raise CredError(f"--baselines {args.baselines}: no such file")
+            table = front_table(args.baselines)
+            if not args.json:
+                print(front_table_markdown(table), end="")
+            results = {"mo_front": {r["method"]: {k: v for k, v in r.items() if k != "method"}
+                                    for r in table["rows"]},
+                       "serving_20_weights": serving_costs()}
+        else:
+            results = run_benchmarks(quick=args.quick, skip_queries=args.core_only, progress=progress)
+    finally:
+        if "bar" in state:
+            state["bar"].close()
+    if args.json:
+        _print_json(results, indent=2)
+    else:
+        def show(prefix: str, vals: dict) -> None:
+            for k, v in vals.items():
+                if isinstance(v, dict):
+                    show(f"{prefix}.{k}", v)
+                else:
+                    print(f"{prefix}.{k}: {v:.6g}" if isinstance(v, float) else f"{prefix}.{k}: {v}")
+
+        for group, vals in results.items():
+            show(group, vals)
+    return 0
+
+
+def cmd_compare_queries(args) -> int:
+    from credtorch.planning.horizon import parse_horizon
+    from credtorch.study.compare import (check_arguments, check_distinct_seeds, compare_queries, markdown_table,
+                                   pool_seeds)
+    from credtorch.study.experiment import parse_methods
+    from credtorch.queries.methods import METHODS
+
+    kwargs = {"methods": parse_methods(args.methods)} if args.methods else {}
+    for s in check_distinct_seeds(args.seed):  # every seed's arguments checked before the first (long) run
+        check_arguments(args.domain, args.answers, args.users, s, kwargs.get("methods", METHODS))
+    horizon = parse_horizon(args.horizon)
+    result = pool_seeds([compare_queries(args.domain, args.answers, args.users, s, model=args.model,
+                                         horizon=horizon.rule, **kwargs) for s in args.seed])
+    if args.json:
+        _print_json(result, indent=1)
+    else:
+        print(markdown_table(result), end="")
+    return 0
