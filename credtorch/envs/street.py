@@ -28,9 +28,8 @@ on one common footing, an edge mean of about 3 (:data:`TRAINING_FEATURE_UNIT`), 
 Why ascent is rescaled (a poorly identified feature otherwise): in the paper's units ascent is an
 order of magnitude smaller than length and time on the training network (a route's ascent about 1
 against lengths and times of 10-30), so under a weight prior uniform in the unit ball the ascent weight
-hardly changes which route a user prefers, and it was learned poorly: on the street test maps its final
-error was 0.12-0.22 against 0.05-0.13 for the others, with the wrong sign for 13-30 % of users
-(``results/route_cost`` before this change). Dividing a feature by a constant only re-parametrises the
+hardly changes which route a user prefers, and it is learned poorly (the errors measured in the paper's
+units: CHANGELOG.md, 2026-12-25). Dividing a feature by a constant only re-parametrises the
 linear reward ``w . Phi`` (the paper's model, Sec. III); what changes is that the unit-ball prior and the
 simulated users' weights (K-Means centres of unit-ball draws) now give every feature a comparable effect,
 as feature normalisation does in APReL. In raw units, too, a weight learned on 1-5 m streets would meet

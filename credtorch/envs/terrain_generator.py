@@ -10,9 +10,9 @@ worse terrain.
 
 It is deliberately low-dimensional: about six continuous factors (orientation and share of the grass, three
 positions of the main road, one of the cross road) and a few coin flips. That is what a 5-dimensional VAE
-latent can hold: with free-form noise fields, several random roads and random-walk tracks (tried first),
-the VAE reconstructs only the grass/sand layout and never decodes a road, so environment design would
-never see brick. Gravel verges make each road a three-cell band that the VAE learns to place.
+latent can hold: from free-form noise fields, several random roads and random-walk tracks the VAE
+reconstructs only the grass/sand layout and never decodes a road, so environment design would never see
+brick. Gravel verges make each road a three-cell band that the VAE learns to place.
 
 A map is drawn in layers, each over the one before (indices into :data:`credtorch.envs.gridworld.TERRAINS`:
 brick 0, gravel 1, sand 2, grass 3):

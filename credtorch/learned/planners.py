@@ -45,7 +45,7 @@
     (:func:`~credtorch.planning.shortest_path.dijkstra_cost_to_go`; the two agree to about ``1e-12``
     relative, within the tie tolerance). So the warm start is the cheaper check where the learned policy is
     nearly optimal on a small map (the 15 x 15 maps: 14 updates for 100 weights), and Dijkstra where the
-    routes are long: 100 weights on a 128 x 128 grid took 246 updates, 5.5 s, from the learned policy
+    routes are long: 100 weights on a 128 x 128 grid take 246 updates (5.5 s) from the learned policy
     against 0.69 s by Dijkstra (one thread, AMD EPYC). (3) The policy is
     greedy in the exact ``cost + D*(next)`` with value iteration's tie tolerance, so its route from *any*
     state is optimal (the epsilon-greedy MBP leaves the start's route). Among optimal actions it takes, by

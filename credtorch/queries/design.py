@@ -104,10 +104,8 @@ class GridLatentDesignSpace(LatentBoxSpace):
 class EnvironmentDesignConfig:
     """``num_initial`` Sobol environments (scored in one batched call), then ``bo_iterations`` GP-UCB steps.
 
-    Chosen by measurement (street domain, CR inside, belief after 10 answers, 2 busy cores): 10 initial +
-    6 BO steps with 40 L-BFGS iterations took 2.6-4.1 s per query for a best information gain of
-    0.57-0.59; 16 initial + 4 BO steps with 20 iterations took 1.3-1.4 s for 0.56-0.60 (CR alone: 0.55).
-    The GP's fit is the cost; a wider batched initial design is nearly free.
+    The GP's fit is the cost and a wider batched initial design is nearly free, so the defaults spend
+    the budget on initial environments (the measurement behind them: CHANGELOG.md, 2026-12-25).
 
     ``evaluate/ed_budget.py`` (results in ``results/ed_budget/``; training maps only, 5 users' beliefs after
     3 and 10 answers) measured the information gain against the budget. Street (36-D): 16+4 gives 0.356 /

@@ -4,11 +4,9 @@ Why: glibc serves allocations above its mmap threshold (128 KiB at first, adjust
 as large blocks are freed) with fresh ``mmap`` pages and gives them back on ``free``; every new block is
 then zero-filled by the kernel on first touch, one page fault per 4 KiB page. The planners allocate
 tables of ``weights x states`` floats on every Bellman update and message-passing step, so on this
-project's machines (2-core VMs) most of a street learned plan was spent in the kernel: 100 weights on the
-1,887-node Helsinki cut took 29.5 s, of which 17.4 s system time and 7.0 million page faults; with the
-settings below 11.5 s (1.0 s system, 0.4 million faults). A 128 x 128 grid: learned 4.95 s -> 4.7 s,
-checked 8.0 s -> 7.0 s, exact value iteration 1.29 s -> 0.99 s (tables above 32 MiB are still mapped
-afresh: glibc's ceiling for the threshold).
+project's machines (2-core VMs) most of a street learned plan without the settings below is spent in the
+kernel, zero-filling pages (the timings with and without: CHANGELOG.md, 2026-12-25). Tables above 32 MiB
+are still mapped afresh: glibc's ceiling for the threshold.
 
 :func:`keep_freed_memory` sets, with ``mallopt`` (glibc's documented tunables, ``man 3 mallopt``):
 ``M_MMAP_THRESHOLD`` = 32 MiB (blocks below it come from the heap, whose pages are reused), ``M_TRIM_THRESHOLD``
