@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> dict:
              "Same seed, same users; test maps at the last iteration; paired over users: mean difference "
              "checked − exact [95 % bootstrap CI], two-sided paired Wilcoxon, Holm over the rows of a domain.", ""]
     for domain, exact_path, checked_path in a.pair:
-        from credtorch.study.experiment import read_results
+        from credtorch.study.pooling import read_results
 
         rows = compare(read_results(exact_path), read_results(checked_path))
         out[domain] = rows

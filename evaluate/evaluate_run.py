@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import torch
 
 from credtorch.errors import CredError
-from credtorch.study.experiment import evaluate_run
+from credtorch.study.run_folder import evaluate_run
 
 
 @dataclass

@@ -56,7 +56,7 @@ def compare(raw: Path, graph: Path, out: Path) -> str:
     from credtorch.study.stats import bootstrap_mean_ci, paired_wilcoxon, user_log_means, user_values
 
     def per_user(path: Path) -> dict[str, list[float]]:
-        from credtorch.study.experiment import read_results
+        from credtorch.study.pooling import read_results
 
         res = read_results(path)
         out = {"info gain (it. 1-10)": user_log_means(res, "cred", "info_gain", range(1, 11))[1]}

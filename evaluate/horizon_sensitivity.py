@@ -162,9 +162,9 @@ def _results_file(folder: Path, domain: str) -> Path:
 
 def _experiment(folder: Path, domain: str) -> dict | None:
     """An experiment folder's pooled results of ``domain``: ``folder/domain/results.json[.gz]``, or else the
-    seeds' ``folder/seed<S>/domain/results.json[.gz]`` pooled (:func:`credtorch.study.experiment.
+    seeds' ``folder/seed<S>/domain/results.json[.gz]`` pooled (:func:`credtorch.study.pooling.
     combine_results`, as ``cred report`` pools them); ``None`` where neither exists."""
-    from credtorch.study.experiment import combine_results, read_results
+    from credtorch.study.pooling import combine_results, read_results
 
     if _results_file(folder, domain).exists():
         return read_results(_results_file(folder, domain))
@@ -174,7 +174,7 @@ def _experiment(folder: Path, domain: str) -> dict | None:
 
 def write_table(out: Path, experiments: dict[str, Path]) -> None:
     from credtorch.study import report
-    from credtorch.study.experiment import read_results
+    from credtorch.study.pooling import read_results
 
     data: dict = {}
     lines = ["# How the verdict moves with the setting", "",

@@ -31,7 +31,7 @@ def lines(results: dict, method: str) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from credtorch.study.experiment import read_results
+    from credtorch.study.pooling import read_results
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--results", required=True)

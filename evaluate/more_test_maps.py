@@ -48,7 +48,7 @@ def with_maps(results: dict, maps: list[str]) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     from credtorch.study import report
-    from credtorch.study.experiment import read_results
+    from credtorch.study.pooling import read_results
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--results", type=Path, required=True)

@@ -30,7 +30,7 @@ def main(argv=None) -> None:
     a = p.parse_args(argv)
     # one thread, as the CLI runs (the ground-truth users no longer depend on it, the rest of a plan may)
     torch.set_num_threads(1)
-    from credtorch.study.experiment import read_results
+    from credtorch.study.pooling import read_results
 
     res = read_results(a.results)
     # per-iteration seconds are kept beside results.json, one list per run in the same order

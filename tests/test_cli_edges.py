@@ -545,7 +545,7 @@ def _display_point(ax, x, y):
 
 def test_map_legend_names_start_goal_and_features_and_covers_nothing():
     from credtorch.envs import load_environment
-    from credtorch.study.experiment import optimal_route
+    from credtorch.study.run_folder import optimal_route
     from credtorch.apps.viz import map_figure, route_label
 
     for name, w in (("street_3x3", [-0.5, -0.5, -0.5]), ("coastal_village", [-0.4, 0.1, -0.8, 0.2])):

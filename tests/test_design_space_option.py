@@ -98,7 +98,7 @@ def test_every_design_space_names_a_domain():
 
 
 def test_results_of_different_design_spaces_are_not_merged_or_pooled():
-    from credtorch.study.experiment import combine_results
+    from credtorch.study.pooling import combine_results
 
     def part(seed, space, method):
         config = {"seed": seed, **({"design_space": space} if space is not None else {})}

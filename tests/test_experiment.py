@@ -156,7 +156,7 @@ def test_sigterm_to_experiment_stops_its_workers(tmp_path):
 
 
 def test_combine_results_pools_seeds_and_merges_parts():
-    from credtorch.study.experiment import combine_results
+    from credtorch.study.pooling import combine_results
     from credtorch.errors import CredError
 
     def part(seed, method, users, maps=("a", "b")):

@@ -45,7 +45,7 @@ def test_results_read_plain_or_gzip(tmp_path):
     import json
 
     from credtorch.errors import CredError
-    from credtorch.study.experiment import read_results
+    from credtorch.study.pooling import read_results
 
     data = {"domain": "street", "runs": [{"x": 1.5}]}
     (tmp_path / "results.json").write_text(json.dumps(data))

@@ -251,7 +251,7 @@ def test_pooled_seeds_are_separate_units():
 
 
 def test_pooled_seeds_through_combine_results():
-    from credtorch.study.experiment import combine_results
+    from credtorch.study.pooling import combine_results
 
     a = make_results(_two_methods(n_users=4, seed=1))
     b = make_results(_two_methods(n_users=4, seed=2))

@@ -71,13 +71,13 @@ def _load(map_arg: str, start: str | None = None, goal: str | None = None, model
 
 
 def _optimal_route(mdp, weights: torch.Tensor):
-    from credtorch.study.experiment import optimal_route
+    from credtorch.study.run_folder import optimal_route
 
     return optimal_route(mdp, weights)
 
 
 def format_learned_weights(learned: dict, true_weights: Sequence[float] | None = None) -> str:
-    """Lines for :func:`credtorch.study.experiment.learned_weights`: per feature, the belief mean ± its standard
+    """Lines for :func:`credtorch.study.run_folder.learned_weights`: per feature, the belief mean ± its standard
     deviation (the spread), and the true weight where it is known (a simulated user)."""
     names = learned["feature_names"]
     width = max(len(n) for n in names)
@@ -90,7 +90,7 @@ def format_learned_weights(learned: dict, true_weights: Sequence[float] | None =
 
 
 def _route_text(route: dict) -> list[str]:
-    """Lines describing :func:`credtorch.study.experiment.route_summary`: moves, ends, named features."""
+    """Lines describing :func:`credtorch.study.run_folder.route_summary`: moves, ends, named features."""
     labels = route["states"]
     lines = [f"{route['moves']} moves from {_fmt(labels[0])} to {_fmt(labels[-1])} "
              f"({'reaches' if route['reached_goal'] else 'does not reach'} the goal)"]
@@ -156,7 +156,7 @@ def cmd_plan(args) -> int:
             out["planner_check"] = check
         _print_json(out)
         return 0
-    from credtorch.study.experiment import route_summary
+    from credtorch.study.run_folder import route_summary
 
     first, *rest = _route_text(route_summary(mdp, traj))
     print(f"map {mdp.name}: {first}")

@@ -42,7 +42,7 @@ FORMAT = "credtorch.reward/1"
 #: Quantile levels an export records unless told otherwise (5 %, median, 95 %).
 DEFAULT_QUANTILES = (0.05, 0.5, 0.95)
 #: The planning model of runs whose config names none (such runs planned undiscounted; the rule
-#: of :func:`credtorch.study.experiment.evaluate_run`).
+#: of :func:`credtorch.study.run_folder.evaluate_run`).
 LEGACY_MODEL = "undiscounted"
 #: How far outside the unit ball a stored sample may lie (float rounding) before it is refused.
 BALL_TOLERANCE = 1e-9

@@ -88,7 +88,7 @@ def cmd_run(args) -> int:
             sys.stderr.write(f"{head}: entropy {rec['entropy']:.3f}{ig}, "
                              f"policy accuracy on {mdp.name} {m.get('policy_accuracy', float('nan')):.3f}\n")
 
-    from credtorch.study.experiment import learned_weights
+    from credtorch.study.run_folder import learned_weights
 
     result, belief = execute_run(spec, on_iteration=save, notify=lambda note: sys.stderr.write(f"cred run: {note}\n"))
     state.update(horizon=result["horizon"], budget=result["budget"])
@@ -107,7 +107,7 @@ def asdict_spec(spec) -> dict:
 
 
 def cmd_evaluate(args) -> int:
-    from credtorch.study.experiment import evaluate_run
+    from credtorch.study.run_folder import evaluate_run
 
     if args.pictures is not None:
         pictures = _check_out_dir(args.pictures)
@@ -166,9 +166,9 @@ QUICK = {"users": 3, "iterations": 10}
 def cmd_experiment(args) -> int:
     from credtorch.limits import check_count
     from credtorch.planning.horizon import parse_horizon
-    from credtorch.study.experiment import (ExperimentSpec, check_batch, check_batch_method,
-                                            combine_results, parse_methods,
+    from credtorch.study.experiment import (ExperimentSpec, check_batch, check_batch_method, parse_methods,
                                             run_experiments)
+    from credtorch.study.pooling import combine_results
     from credtorch.study.sweep import make_backend
 
     methods = parse_methods(args.methods) if args.methods else None
@@ -274,7 +274,7 @@ def cmd_experiment(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from credtorch.study.experiment import combine_results, read_results
+    from credtorch.study.pooling import combine_results, read_results
 
     merged = combine_results([read_results(f) for f in args.results])
     from credtorch.study.report import final_iteration

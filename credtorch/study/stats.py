@@ -12,7 +12,7 @@ Why the user is the unit
 
 Units
     A *unit* is ``(seed, user)``: ``run.get("seed")`` (``None`` for a single-seed results file) and
-    ``run["user"]``. When ``cred report`` pools several seeds (:func:`credtorch.study.experiment.
+    ``run["user"]``. When ``cred report`` pools several seeds (:func:`credtorch.study.pooling.
     combine_results`) each seed's users are distinct ground truths, so each (seed, user) is its own unit,
     even if two seeds used the same user numbers.
 
