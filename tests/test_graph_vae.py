@@ -15,9 +15,8 @@ import torch
 from credtorch.envs.mdp import MDPBatch, TabularMDP
 from credtorch.envs.street import StreetMap
 from credtorch.errors import CredError
-from credtorch.nn.graph_vae import (DEFAULT_CHECKPOINT, GraphVAE, GraphVAEConfig, StreetPiece,
-                                    canonical_piece, load_graph_vae, pair_index, piece_to_data,
-                                    sample_pieces, save_graph_vae, street_from_outputs)
+from credtorch.nn.graph_vae import DEFAULT_CHECKPOINT, GraphVAE, GraphVAEConfig, load_graph_vae, pair_index, piece_to_data, save_graph_vae, street_from_outputs
+from credtorch.nn.graph_vae_data import StreetPiece, canonical_piece, sample_pieces
 from credtorch.queries.graph_design import StreetLatentDesignSpace, load_street_latent_space
 
 torch.set_num_threads(1)
@@ -114,7 +113,7 @@ def test_decoding_keeps_probable_edges_repairs_and_picks_the_farthest_goal():
 # -- data ----------------------------------------------------------------------------------------------------
 def test_helsinki_pieces_are_canonical_held_out_and_reproducible():
     from credtorch.envs import load_environment
-    from credtorch.nn.graph_vae import _helsinki, _in_val_sector
+    from credtorch.nn.graph_vae_data import _helsinki, _in_val_sector
     from credtorch.nn.meta_policy_data import HOLDOUT_M
 
     train = sample_pieces(12, np.random.default_rng(1), "train")
@@ -143,7 +142,7 @@ def test_helsinki_pieces_are_canonical_held_out_and_reproducible():
 
 @pytest.mark.skipif(not HAVE_SF, reason="needs ../shared/data/osm")
 def test_san_francisco_pieces_have_real_elevations():
-    from credtorch.nn.graph_vae import sf_pieces
+    from credtorch.nn.graph_vae_data import sf_pieces
 
     pieces = sf_pieces(8, np.random.default_rng(0))
     assert len(pieces) == 8 and max(p.elevation.max() - p.elevation.min() for p in pieces) > 1.0

@@ -25,7 +25,8 @@ import torch
 from torch import Tensor
 from torch.nn import functional as F
 
-from credtorch.nn.graph_vae import GraphVAE, GraphVAEConfig, StreetPiece, piece_to_data
+from credtorch.nn.graph_vae import GraphVAE, GraphVAEConfig, piece_to_data
+from credtorch.nn.graph_vae_data import StreetPiece
 
 
 class GraphVAEModule(L.LightningModule):
