@@ -5,7 +5,7 @@
     python train/build_street_maps.py --maps helsinki --out-dir /tmp/maps
     python train/build_street_maps.py --maps karhula --network-type driving --center centroid --out-dir /tmp/maps
 
-All the work is in :mod:`credtorch.envs.osm_build`; see its docstring for how each map is made.
+The maps are built by :mod:`credtorch.envs.osm_maps` by the stages of :mod:`credtorch.envs.osm_build`, whose docstring says how each map is made.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import argparse
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-from credtorch.envs import osm_build
+from credtorch.envs import osm_build, osm_maps
 from credtorch.envs.maps import MAP_DIR
 
 
@@ -49,7 +49,7 @@ class Args:
 
 def main(argv: list[str] | None = None) -> None:
     a = Args.parse(argv)
-    for path in osm_build.write_maps(a.out_dir, a.maps, radius_m=a.radius_m, shared_dir=a.shared_dir,
+    for path in osm_maps.write_maps(a.out_dir, a.maps, radius_m=a.radius_m, shared_dir=a.shared_dir,
                                      keep_geometry=a.keep_geometry, network_type=a.network_type,
                                      center=a.center):
         print(f"{path} ({path.stat().st_size:,} bytes)")

@@ -34,7 +34,7 @@ each step), so that ``cred plan``, ``cred run`` and ``cred ask`` treat it as the
    ``--drop-uncovered``, which removes the uncovered nodes from the network before step 3 (as the bundled
    San Francisco graph was made). Without ``--dem``, a GraphML file's own node elevations are kept when
    every node of the map has one.
-5. The raster-artefact rule of the bundled San Francisco maps (``osm_build.floor_elevations``): node
+5. The raster-artefact rule of the bundled San Francisco maps (``osm_maps.floor_elevations``): node
    elevations below ``--elevation-floor`` (default ``osm_build.ELEVATION_FLOOR_M``, 0 m: rasters give
    values below sea level over water) are set to it (``none`` keeps them), then edge ``grade`` and
    ``grade_abs`` are computed from the node elevations. The 35 % cap on an edge's rise is applied where
@@ -59,7 +59,7 @@ from typing import Any
 
 import networkx as nx
 
-from credtorch.envs import osm_build, osm_sources
+from credtorch.envs import osm_build, osm_maps, osm_sources
 from credtorch.errors import CredError
 
 #: The source options, each with the reader of :func:`read_network`.
@@ -191,7 +191,7 @@ def build_street_map(kind: str, path: str | Path, center: tuple[float, float], r
     attrs["center_point"] = f"{lat:.7f},{lon:.7f}"
     if source is not None:
         floor = -math.inf if elevation_floor is None else float(elevation_floor)
-        osm_build.floor_elevations(H, floor)
+        osm_maps.floor_elevations(H, floor)
         attrs["elevation_source"] = source
         if elevation_floor is not None:
             attrs["elevation_floor_m"] = float(elevation_floor)

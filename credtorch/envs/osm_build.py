@@ -8,19 +8,19 @@ Five test maps ship in ``credtorch/envs/maps/`` (``train/build_street_maps.py`` 
   osmnx-style graph of all its public ways (:func:`build_pbf_graph`) and cut to a 500 m network radius
   around a central node.
 - ``san_francisco``: downtown San Francisco with real elevation, the prepared osmnx graph
-  ``<repo>/../shared/data/osm/san_francisco_downtown.graphml`` kept whole (:func:`load_san_francisco`), its
+  ``<repo>/../shared/data/osm/san_francisco_downtown.graphml`` kept whole (:func:`~credtorch.envs.osm_maps.load_san_francisco`), its
   elevations as the source has them (-23 to 115 m).
 - ``sf_north`` and ``sf_south``: two pieces of that same graph with real elevation, which share no node
-  and lie on either side of one parallel (:func:`build_sf_piece`):
+  and lie on either side of one parallel (:func:`~credtorch.envs.osm_maps.build_sf_piece`):
 
-  1. The source graph is loaded (:func:`load_san_francisco`).
+  1. The source graph is loaded (:func:`~credtorch.envs.osm_maps.load_san_francisco`).
   2. Elevation artefacts, one rule on node elevations: an ``elevation`` below
      :data:`ELEVATION_FLOOR_M` (0 m) is set to 0 m. The raster gives values below sea level over the
      water (-23 m at the waterfront, one node), where the shore is at about 0 m. Edge ``grade`` and
      ``grade_abs`` are then recomputed from the node elevations (``osmnx.elevation.add_edge_grades``).
      Nothing else is changed: per-edge grades are not capped here, and the raster's peaks over
      high-rises (115 m in the Financial District, grades above 1 on a few edges) stay.
-  3. The split (:func:`split_north_south`): the nodes sorted by latitude ``y`` (ties by node id); the
+  3. The split (:func:`~credtorch.envs.osm_maps.split_north_south`): the nodes sorted by latitude ``y`` (ties by node id); the
      first ``n // 2`` are the south half, the rest the north half. The split latitude recorded
      (``split_lat``) is the midpoint between the northernmost south node and the southernmost north one.
      Edges between the halves belong to neither.
@@ -120,7 +120,7 @@ and an osmnx GraphML file by :func:`read_graphml_network`, each keeping the ways
 filter selects (:func:`network_filter`, :data:`NETWORKS`); then :func:`prepare_network` (steps 3-4); in
 place of step 5 the street node nearest a given point (:func:`cut_at_point`), then steps 6-8; node
 elevations from a raster where given (:func:`raster_elevations`), with the San Francisco pieces' floor rule
-(:func:`floor_elevations`). Built at a bundled map's center node and radius from its extract, the map is
+(:func:`~credtorch.envs.osm_maps.floor_elevations`). Built at a bundled map's center node and radius from its extract, the map is
 the bundled one.
 
 Map data (c) OpenStreetMap contributors, available under the Open Database License (ODbL 1.0).
@@ -131,7 +131,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 import networkx as nx
 import numpy as np
@@ -176,10 +176,10 @@ CENTER_CANDIDATES = 50
 MIN_MAP_NODES = 40
 #: The file under the shared OSM data folder that ``san_francisco``, ``sf_north`` and ``sf_south`` are made from.
 SAN_FRANCISCO_SOURCE = "san_francisco_downtown.graphml"
-#: The pieces of the San Francisco graph (:func:`build_sf_piece`): map name -> half of the split.
+#: The pieces of the San Francisco graph (:func:`~credtorch.envs.osm_maps.build_sf_piece`): map name -> half of the split.
 SF_PIECES: dict[str, str] = {"sf_north": "north", "sf_south": "south"}
 #: Node elevations [m] below this are raster artefacts over the water (the shore is at about 0 m) and are
-#: set to it when the San Francisco pieces are built (:func:`floor_elevations`).
+#: set to it when the San Francisco pieces are built (:func:`~credtorch.envs.osm_maps.floor_elevations`).
 ELEVATION_FLOOR_M = 0.0
 
 #: ``cred maps build --network`` -> (pyrosm network type of a ``.pbf``, osmnx network type of OSM XML and
@@ -528,97 +528,6 @@ def _canonical_lists(G: nx.MultiDiGraph) -> nx.MultiDiGraph:
     return G
 
 
-def build_pyrosm_map(name: str, radius_m: float = DEFAULT_RADIUS_M, **kwargs: Any) -> nx.MultiDiGraph:
-    """:func:`build_pbf_graph` of the pyrosm extract of map ``name`` (``helsinki`` or ``karhula``)."""
-    return build_pbf_graph(pyrosm_extract(name), radius_m, **kwargs)
-
-
-def load_san_francisco(shared_dir: str | Path | None = None) -> nx.MultiDiGraph:
-    """The downtown San Francisco graph, whole, from the shared OSM folder (see :func:`shared_osm_dir`); it
-    must be one strongly connected component with ``length`` and ``travel_time`` on every edge."""
-    import osmnx as ox
-
-    path = shared_osm_dir(shared_dir) / SAN_FRANCISCO_SOURCE
-    if not path.is_file():
-        raise CredError(f"no San Francisco OSM data at {path}: it is not part of credtorch (the bundled maps do "
-                        f"not need it); pass the folder that holds {SAN_FRANCISCO_SOURCE}")
-    G = ox.load_graphml(path)
-    check_street_graph(G, str(path))
-    return G
-
-
-def floor_elevations(G: nx.MultiDiGraph, floor_m: float = ELEVATION_FLOOR_M) -> int:
-    """Step 2 of the San Francisco pieces (module docstring), in place: every node ``elevation`` below
-    ``floor_m`` is set to ``floor_m``, then edge ``grade``/``grade_abs`` are recomputed from the node
-    elevations. Every node must have a finite elevation. Returns how many nodes were raised."""
-    import osmnx as ox
-
-    raised = 0
-    for n, d in G.nodes(data=True):
-        if "elevation" not in d:
-            raise CredError(f"node {n} has no elevation")
-        e = float(d["elevation"])
-        if not math.isfinite(e):
-            raise CredError(f"node {n} has a non-finite elevation {e}")
-        if e < floor_m:
-            e, raised = float(floor_m), raised + 1
-        d["elevation"] = e
-    if G.number_of_edges():
-        ox.elevation.add_edge_grades(G, add_absolute=True)
-        for _, _, d in G.edges(data=True):  # numpy floats -> float, as GraphML writes them
-            d["grade"], d["grade_abs"] = float(d["grade"]), float(d["grade_abs"])
-    return raised
-
-
-def split_north_south(G: nx.MultiDiGraph) -> tuple[list[Any], list[Any], float]:
-    """Step 3 of the San Francisco pieces: ``(south, north, split_lat)``. The nodes by latitude ``y``
-    (ties by id): the first ``n // 2`` south, the rest north; ``split_lat`` halfway between the halves."""
-    order = sorted(G.nodes, key=lambda n: (float(G.nodes[n]["y"]), n))
-    if len(order) < 4:
-        raise CredError(f"a graph of {len(order)} nodes is too small to split")
-    k = len(order) // 2
-    split_lat = (float(G.nodes[order[k - 1]]["y"]) + float(G.nodes[order[k]]["y"])) / 2.0
-    return order[:k], order[k:], split_lat
-
-
-def largest_strong_component(G: nx.MultiDiGraph, nodes: Iterable[Any]) -> nx.MultiDiGraph:
-    """The largest strongly connected component of ``G`` restricted to ``nodes`` (of equally large ones,
-    the one with the smallest node id), in canonical order (:func:`canonical_graph`)."""
-    sub = G.subgraph(list(nodes))
-    components = list(nx.strongly_connected_components(sub))
-    if not components:
-        raise CredError("no nodes to take a component of")
-    best = min(components, key=lambda c: (-len(c), min(c)))
-    return canonical_graph(G.subgraph(best))
-
-
-def build_sf_piece(name: str, shared_dir: str | Path | None = None,
-                   floor_m: float = ELEVATION_FLOOR_M) -> nx.MultiDiGraph:
-    """The San Francisco piece ``name`` (one of :data:`SF_PIECES`): steps 1-4 of the module docstring."""
-    import osmnx as ox
-
-    if name not in SF_PIECES:
-        raise CredError(f"unknown San Francisco piece {name!r} (known: {', '.join(SF_PIECES)})")
-    G = load_san_francisco(shared_dir)
-    G = nx.MultiDiGraph(G)  # a private copy: elevations and grades change in place
-    floor_elevations(G, floor_m)
-    south, north, split_lat = split_north_south(G)
-    half = SF_PIECES[name]
-    H = largest_strong_component(G, north if half == "north" else south)
-    graph_attrs = {
-        "crs": G.graph.get("crs", ox.settings.default_crs),
-        "simplified": True,
-        "created_with": f"credtorch.envs.osm_build (osmnx {ox.__version__})",
-        "source": SAN_FRANCISCO_SOURCE,
-        "piece": half,
-        "split_lat": float(split_lat),
-        "elevation_floor_m": float(floor_m),
-    }
-    H = canonical_graph(H, graph_attrs)
-    check_street_graph(H, name)
-    return H
-
-
 def check_street_graph(G: nx.MultiDiGraph, what: str) -> None:
     """Raise :class:`CredError` unless ``G`` is strongly connected and every edge has numeric ``length``
     and ``travel_time``."""
@@ -630,21 +539,6 @@ def check_street_graph(G: nx.MultiDiGraph, what: str) -> None:
                 raise CredError(f"{what}: edge {u} -> {v} has no numeric '{attr}'")
 
 
-def build_map(name: str, *, radius_m: float = DEFAULT_RADIUS_M, shared_dir: str | Path | None = None,
-              keep_geometry: bool = True, **options: Any) -> nx.MultiDiGraph:
-    """The graph of bundled map ``name`` (one of :data:`MAP_NAMES`); ``options`` go to
-    :func:`build_pbf_graph` for the maps cut from a pyrosm extract."""
-    if name == "san_francisco":
-        return load_san_francisco(shared_dir)
-    if name in SF_PIECES:
-        return build_sf_piece(name, shared_dir)
-    if name in PYROSM_EXTRACTS:
-        G = build_pyrosm_map(name, radius_m, keep_geometry=keep_geometry, **options)
-        check_street_graph(G, name)
-        return G
-    raise CredError(f"unknown street map {name!r} (known: {', '.join(MAP_NAMES)})")
-
-
 def save_map(G: nx.MultiDiGraph, path: str | Path) -> Path:
     """Write ``G`` to ``path`` with ``osmnx.save_graphml``; returns the path."""
     import osmnx as ox
@@ -654,8 +548,3 @@ def save_map(G: nx.MultiDiGraph, path: str | Path) -> Path:
     return path
 
 
-def write_maps(out_dir: str | Path, names: Iterable[str] = MAP_NAMES, **kwargs: Any) -> list[Path]:
-    """Build the maps ``names`` (see :func:`build_map`, which takes ``kwargs``) and write each as
-    ``<out_dir>/<name>.graphml``; returns the paths written."""
-    out_dir = Path(out_dir)
-    return [save_map(build_map(name, **kwargs), out_dir / f"{name}.graphml") for name in names]

@@ -44,7 +44,7 @@ street network has no preferred orientation). A piece is made two-way (the decod
 two-way): an unordered pair is an edge if either direction is, with the length of the shortest such edge
 and that edge's travel time. San Francisco (``../shared/data/osm``) is not used for training: its two
 bundled test maps ``sf_north`` and ``sf_south`` are the largest strongly connected components of the two
-latitude halves of the same graph (:func:`credtorch.envs.osm_build.build_sf_piece`), together 347 of its
+latitude halves of the same graph (:func:`credtorch.envs.osm_maps.build_sf_piece`), together 347 of its
 353 nodes, so every SF piece would share streets with a test map (and the checkpoint would then depend on
 data that CI does not have). The training script reports reconstruction metrics on SF pieces (real
 elevations, never trained on) when the data is there.

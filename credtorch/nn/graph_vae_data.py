@@ -185,11 +185,11 @@ def sf_pieces(n: int, rng: np.random.Generator, max_nodes: int = 12, min_nodes: 
     """``n`` random pieces of downtown San Francisco with its real elevations (floored at 0 m as the
     bundled pieces are), for evaluation only (module docstring: they overlap the sf test maps). A
     :class:`CredError` when the shared data is absent."""
-    from credtorch.envs import osm_build
+    from credtorch.envs import osm_build, osm_maps
     from credtorch.nn.meta_policy_data import _xy
 
-    G = nx.MultiDiGraph(osm_build.load_san_francisco(shared_dir))
-    osm_build.floor_elevations(G)
+    G = nx.MultiDiGraph(osm_maps.load_san_francisco(shared_dir))
+    osm_maps.floor_elevations(G)
     nodes = sorted(G.nodes)
     pos = {m: _xy(G, m) for m in nodes}
     elev = {m: float(G.nodes[m]["elevation"]) for m in nodes}
