@@ -32,7 +32,7 @@ def pairs_of(pending) -> list[dict]:
 
 
 def test_the_limit_is_cred_runs():
-    from credtorch.study.experiment import MAX_BATCH
+    from credtorch.study.spec import MAX_BATCH
 
     assert MAX_SESSION_BATCH == MAX_BATCH == 10
 

@@ -65,9 +65,3 @@ def _out_dir(text: str) -> Path:
     except OSError as e:
         raise CredError(f"cannot create the folder {out}: {e.strerror or e}") from None
     return out
-
-
-def _check_seed(seed: int, option: str = "--seed") -> None:
-    from credtorch.limits import check_count
-
-    check_count("--seed", seed)

@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from credtorch.apps.output import _check_out_dir, _check_seed, _out_dir, _print_json, _write_json
+from credtorch.apps.output import _check_out_dir, _out_dir, _print_json, _write_json
 from credtorch.apps.plan_commands import _load, _optimal_route, _route_text, format_learned_weights, parse_weights
 from credtorch.errors import CredError
 
@@ -15,36 +15,17 @@ from credtorch.errors import CredError
 def cmd_run(args) -> int:
     import numpy as np
 
-    from credtorch.limits import check_count
-    from credtorch.planning.horizon import parse_horizon
-
-    from credtorch.study.experiment import (RunSpec, check_batch, check_batch_method, execute_run,
-                                            parse_methods)
-    from credtorch.queries.methods import DEFAULT_TEST_MAPS
     from credtorch.core.users import check_weights
+    from credtorch.planning.horizon import parse_horizon
+    from credtorch.queries.methods import DEFAULT_TEST_MAPS
+    from credtorch.study.experiment import RunSpec, execute_run
+    from credtorch.study.spec import RunSettings
 
-    method = parse_methods([args.method])[0]
-    _check_seed(args.seed)
-    from credtorch.queries.acquisition import check_acquisition
-
-    from credtorch.core.types import check_query_form, default_k
-
-    query_type, k = check_query_form(args.query_type, default_k(args.query_type) if args.k is None else args.k)
-    acquisition = check_acquisition(args.acquisition, query_type)
-    from credtorch.belief import check_sampler
-
-    sampler = check_sampler(args.sampler)
-    batch, batch_method = check_batch(args.batch), check_batch_method(args.batch_method)
-    if query_type != "pair" and batch != 1:
-        raise CredError(f"--batch asks pairs; a {query_type} is asked one a round (leave --batch out)")
-    env, mdp = _load(args.map, model=args.model)
+    settings = RunSettings.from_args(args)  # every setting checked, one line per bad value
+    env, mdp = _load(args.map, model=settings.model)
     w = check_weights(parse_weights(args.true_weights), mdp.feature_dim)
-    check_count("--iterations", args.iterations)
-    domain = mdp.meta.get("domain", "gridworld")
-    from credtorch.queries.methods import DESIGNING, check_design_space
-
-    space = check_design_space(domain, args.design_space)
-    tests = tuple(args.test_map) if args.test_map else DEFAULT_TEST_MAPS[domain]
+    settings = settings.for_domain(mdp.meta.get("domain", "gridworld"))
+    tests = tuple(args.test_map) if args.test_map else DEFAULT_TEST_MAPS[mdp.meta.get("domain", "gridworld")]
     for t in tests:  # fail before the run, not after it
         tm = _load(t)[1]
         if tm.feature_dim != mdp.feature_dim:
@@ -54,7 +35,7 @@ def cmd_run(args) -> int:
         from credtorch.core.demonstrations import demonstration_trajectories, read_demonstrations
 
         demos = read_demonstrations(args.demonstrations)
-        demonstration_trajectories(demos, mdp, parse_horizon(args.horizon).moves(mdp))
+        demonstration_trajectories(demos, mdp, parse_horizon(settings.horizon).moves(mdp))
     out = _check_out_dir(args.out)
     if (out / "answers.jsonl").exists():  # a person's answers are never overwritten, not even with --force
         raise CredError(f"{out} holds a person's session (answers.jsonl): choose another --out")
@@ -62,16 +43,12 @@ def cmd_run(args) -> int:
         raise CredError(f"{out} already holds a run (run.json): choose another --out, or add --force to "
                         "overwrite it")
     out = _out_dir(args.out)
-    from credtorch.core.users import with_equal_band
-    from credtorch.belief.likelihood import BoltzmannLikelihood
-
-    with_equal_band(BoltzmannLikelihood(), args.equal_band)  # a bad band fails before the run
-    spec = RunSpec(method, args.map, tuple(w.tolist()), args.iterations, args.seed, tests, model=mdp.model.name,
-                   planner=args.planner, equal_band=args.equal_band,
-                   design_space=space if method in DESIGNING else "", horizon=parse_horizon(args.horizon).rule,
-                   diversity=args.diversity if method in ("cr", "cred", "cr-walks", "cred-walks") else "cosine",
-                   acquisition=acquisition, batch=batch, batch_method=batch_method, query_type=query_type, k=k,
-                   demonstrations=demos, sampler=sampler)
+    batch = settings.batch
+    spec = RunSpec(settings.method, args.map, tuple(w.tolist()), settings.iterations, settings.seed, tests,
+                   model=mdp.model.name, planner=settings.planner, equal_band=settings.equal_band,
+                   design_space=settings.design_space, horizon=settings.horizon, diversity=settings.diversity,
+                   acquisition=settings.acquisition, batch=batch, batch_method=settings.batch_method,
+                   query_type=settings.query_type, k=settings.k, demonstrations=demos, sampler=settings.sampler)
     parse_horizon(spec.horizon).moves(mdp)  # a horizon the goal cannot be reached in fails before the run
     state = {"config": asdict_spec(spec), "log": []}
 
@@ -164,10 +141,11 @@ QUICK = {"users": 3, "iterations": 10}
 
 
 def cmd_experiment(args) -> int:
+    from dataclasses import replace
+
     from credtorch.limits import check_count
-    from credtorch.planning.horizon import parse_horizon
-    from credtorch.study.experiment import (ExperimentSpec, check_batch, check_batch_method, parse_methods,
-                                            run_experiments)
+    from credtorch.study.experiment import ExperimentSpec, parse_methods, run_experiments
+    from credtorch.study.spec import RunSettings
     from credtorch.study.pooling import combine_results
     from credtorch.study.sweep import make_backend
 
@@ -181,12 +159,13 @@ def cmd_experiment(args) -> int:
     iterations = args.iterations if args.iterations is not None else (QUICK["iterations"] if args.quick else 30)
     if not 1 <= users <= 10:
         raise CredError("--users must lie in 1..10 (the ground truth has 10 users)")
-    check_count("--iterations", iterations)
     if args.seed is not None and args.seeds is not None:
         raise CredError("give --seed or --seeds, not both")
     seeds = args.seeds if args.seeds is not None else [0 if args.seed is None else args.seed]
-    for s in seeds:
-        check_count("--seed", s)
+    # every setting checked, one line per bad value (each seed too)
+    settings = RunSettings.from_args(args, method=(methods or ("cr",))[0], iterations=iterations, seed=seeds[0])
+    for seed in seeds[1:]:
+        replace(settings, seed=seed)
     twice = [s for i, s in enumerate(seeds) if s in seeds[:i]]
     if twice:
         raise CredError(f"--seeds lists seed {twice[0]} more than once")
@@ -202,25 +181,7 @@ def cmd_experiment(args) -> int:
             raise CredError(f"--design-space {args.design_space} belongs to one domain: give --domain "
                             f"{DESIGN_SPACES[args.design_space]}")
         check_design_space(args.domain, args.design_space)
-    horizon = parse_horizon(args.horizon).rule
-    if args.candidates:  # 0: each method's own
-        check_count("--candidates", args.candidates)
     box = _box_iterations(args.box_iterations, iterations)
-    from credtorch.queries.acquisition import check_acquisition
-
-    from credtorch.core.types import check_query_form, default_k
-
-    query_type, k = check_query_form(args.query_type, default_k(args.query_type) if args.k is None else args.k)
-    acquisition = check_acquisition(args.acquisition, query_type)
-    from credtorch.belief import check_sampler
-
-    sampler = check_sampler(args.sampler)
-    batch, batch_method = check_batch(args.batch, args.candidates), check_batch_method(args.batch_method)
-    if query_type != "pair" and batch != 1:
-        raise CredError(f"--batch asks pairs; a {query_type} is asked one a round (leave --batch out)")
-    if args.candidates and k > args.candidates:
-        raise CredError(f"--k {k} is more than the {args.candidates} candidate trajectories per query "
-                        "(--candidates)")
     domains = ("gridworld", "street") if args.domain == "both" else (args.domain,)
     if args.user_demonstrations:  # before anything is written
         from credtorch.queries.methods import DEFAULT_TRAIN_MAP
@@ -233,13 +194,13 @@ def cmd_experiment(args) -> int:
     for domain in domains:
         dest = out / domain if len(domains) > 1 else out
         for seed in seeds:
-            specs.append(ExperimentSpec(domain, users, iterations, methods or default_methods(domain), seed,
-                                        model=args.model, planner=args.planner, equal_band=args.equal_band,
-                                        design_space=args.design_space, horizon=horizon,
-                                        candidates=args.candidates, diversity=args.diversity,
-                                        acquisition=acquisition, batch=batch, batch_method=batch_method,
-                                        query_type=query_type, k=k, sampler=sampler,
-                                        user_demonstrations=args.user_demonstrations))
+            s = settings
+            specs.append(ExperimentSpec(domain, users, s.iterations, methods or default_methods(domain), seed,
+                                        model=s.model, planner=s.planner, equal_band=s.equal_band,
+                                        design_space=s.design_space, horizon=s.horizon, candidates=s.candidates,
+                                        diversity=s.diversity, acquisition=s.acquisition, batch=s.batch,
+                                        batch_method=s.batch_method, query_type=s.query_type, k=s.k,
+                                        sampler=s.sampler, user_demonstrations=s.user_demonstrations))
             folders.append(dest / f"seed{seed}" if args.seeds is not None else dest)
     for f in folders:
         f.mkdir(parents=True, exist_ok=True)
@@ -429,18 +390,18 @@ def cmd_bench(args) -> int:
 
 
 def cmd_compare_queries(args) -> int:
-    from credtorch.planning.horizon import parse_horizon
-    from credtorch.study.compare import (check_arguments, check_distinct_seeds, compare_queries, markdown_table,
-                                   pool_seeds)
-    from credtorch.study.experiment import parse_methods
     from credtorch.queries.methods import METHODS
+    from credtorch.study.compare import (check_arguments, check_distinct_seeds, compare_queries, markdown_table,
+                                         pool_seeds)
+    from credtorch.study.experiment import parse_methods
+    from credtorch.study.spec import RunSettings
 
     kwargs = {"methods": parse_methods(args.methods)} if args.methods else {}
     for s in check_distinct_seeds(args.seed):  # every seed's arguments checked before the first (long) run
         check_arguments(args.domain, args.answers, args.users, s, kwargs.get("methods", METHODS))
-    horizon = parse_horizon(args.horizon)
-    result = pool_seeds([compare_queries(args.domain, args.answers, args.users, s, model=args.model,
-                                         horizon=horizon.rule, **kwargs) for s in args.seed])
+        settings = RunSettings(model=args.model, horizon=args.horizon, seed=s)  # as every command checks them
+    result = pool_seeds([compare_queries(args.domain, args.answers, args.users, s, model=settings.model,
+                                         horizon=settings.horizon, **kwargs) for s in args.seed])
     if args.json:
         _print_json(result, indent=1)
     else:

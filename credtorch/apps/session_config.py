@@ -15,6 +15,7 @@ from credtorch.core.types import default_k, route_letter
 from credtorch.errors import CredError
 from credtorch.planning.horizon import DEFAULT_HORIZON, LEGACY_HORIZON, parse_horizon
 from credtorch.safeio import write_atomic
+from credtorch.study.spec import MAX_BATCH
 
 
 FORMAT = "credtorch-session/1"
@@ -42,7 +43,7 @@ DEFAULT_ROUNDS = 30
 
 
 #: The most pairs a session's round asks (``--batch``): ``cred run``'s limit.
-MAX_SESSION_BATCH = 10
+MAX_SESSION_BATCH = MAX_BATCH
 
 
 # -- configuration --------------------------------------------------------------------------------------
@@ -91,41 +92,20 @@ class SessionConfig:
                 isinstance(r, (list, tuple)) for r in self.demonstrations):
             raise CredError(f"the demonstrations are a list of routes, not {self.demonstrations!r:.60}")
         object.__setattr__(self, "demonstrations", canonical_routes(self.demonstrations))
-        from credtorch.core.types import check_query_form
-
-        check_query_form(self.query_type, self.k)
-        from credtorch.envs.mdp import MODELS
         from credtorch.queries.methods import METHODS
+        from credtorch.study.spec import RunSettings
 
         if self.method not in METHODS:
             raise CredError(f"unknown method {self.method!r} (choose from {', '.join(METHODS)})")
-        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
-            raise CredError(f"the seed must be a non-negative integer, got {self.seed!r}")
         if not isinstance(self.rounds, int) or isinstance(self.rounds, bool) or self.rounds < 1:
-            raise CredError(f"the rounds must be a positive integer, got {self.rounds!r}")
-        for name in ("equal_band", "temperature"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise CredError(f"{name} must be a finite number, got {v!r}")
-        if self.equal_band < 0:
-            raise CredError(f"the equal band must be >= 0, got {self.equal_band}")
-        if self.temperature <= 0:
-            raise CredError(f"the temperature must be positive, got {self.temperature}")
-        if self.model not in MODELS:
-            raise CredError(f"unknown planning model {self.model!r} (choose from {', '.join(MODELS)})")
-        from credtorch.queries.batch import check_batch_method
-
-        if isinstance(self.batch, bool) or not isinstance(self.batch, int) or not 1 <= self.batch <= MAX_SESSION_BATCH:
-            raise CredError(f"--batch is the number of pairs asked per round, 1 to {MAX_SESSION_BATCH}, not "
-                            f"{self.batch!r}")
-        if self.batch != 1 and self.query_type != "pair":
-            raise CredError(f"--batch {self.batch} asks pairs; a {self.query_type} is asked one a round (leave "
-                            "--batch out, or --query-type)")
-        check_batch_method(self.batch_method)
-        from credtorch.belief import check_sampler
-
-        check_sampler(self.sampler)
-
+            raise CredError(f"--rounds must be a whole number of at least 1, got {self.rounds!r}")
+        v = self.temperature
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+            raise CredError(f"the temperature must be a positive finite number, got {v!r}")
+        # the settings a session shares with every run, checked where every command checks them
+        RunSettings(method=self.method, model=self.model, equal_band=self.equal_band, horizon=self.horizon,
+                    batch=self.batch, batch_method=self.batch_method, query_type=self.query_type, k=self.k,
+                    sampler=self.sampler, iterations=self.rounds, seed=self.seed)
     @property
     def likelihood(self) -> BoltzmannLikelihood:
         return BoltzmannLikelihood(float(self.temperature), delta=float(self.equal_band))
@@ -329,9 +309,7 @@ def _band(text: str) -> float:
         v = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(v) and v >= 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
-    return v
+    return v  # its range: RunSettings (credtorch.study.spec), as for every command
 
 
 def add_session_arguments(p) -> None:

@@ -217,29 +217,28 @@ class ExperimentSpec:
     user_demonstrations: int = 0  # demonstrations each simulated user shows first (RunSpec)
 
     def resolved(self) -> "ExperimentSpec":
-        from credtorch.core.types import check_query_form
-        from credtorch.errors import CredError
-        from credtorch.belief import check_sampler
-        from credtorch.queries.acquisition import check_acquisition
+        """The spec with every setting checked (:class:`credtorch.study.spec.RunSettings`, for each of its
+        methods) and its domain's defaults filled in: the training and test maps, the planning model of its
+        maps, its design space."""
+        from dataclasses import replace
 
-        query_type, k = check_query_form(self.query_type, self.k)
-        if query_type != "pair" and self.batch != 1:
-            raise CredError(f"--batch asks pairs; a {query_type} is asked one a round (leave --batch out)")
-        if self.candidates and k > self.candidates:
-            raise CredError(f"--k {k} is more than the {self.candidates} candidate trajectories per query "
-                            "(--candidates)")
+        from credtorch.study.spec import RunSettings
 
-        return ExperimentSpec(self.domain, self.users, self.iterations,
-                              check_methods(self.domain, self.methods), self.seed,
-                              self.train_map or DEFAULT_TRAIN_MAP[self.domain],
-                              self.test_maps or DEFAULT_TEST_MAPS[self.domain], self.metric_samples,
-                              planning_model_for(self.domain, self.model), self.planner, self.equal_band,
-                              check_design_space(self.domain, self.design_space),
-                              parse_horizon(self.horizon).rule, int(self.candidates), self.diversity,
-                              check_acquisition(self.acquisition, query_type), check_batch(self.batch),
-                              check_batch_method(self.batch_method), query_type, k, check_sampler(self.sampler),
-                              check_user_demonstrations(self.user_demonstrations, self.domain,
-                                                        self.train_map or DEFAULT_TRAIN_MAP[self.domain]))
+        s = RunSettings(method=self.methods[0] if self.methods else "cr", model=self.model, planner=self.planner,
+                        equal_band=self.equal_band, design_space=self.design_space, horizon=self.horizon,
+                        candidates=int(self.candidates), diversity=self.diversity, acquisition=self.acquisition,
+                        batch=self.batch, batch_method=self.batch_method, query_type=self.query_type, k=self.k,
+                        sampler=self.sampler, iterations=self.iterations, seed=self.seed,
+                        user_demonstrations=self.user_demonstrations)
+        for m in self.methods[1:]:
+            replace(s, method=m)
+        train_map = self.train_map or DEFAULT_TRAIN_MAP[self.domain]
+        return ExperimentSpec(self.domain, self.users, s.iterations, check_methods(self.domain, self.methods), s.seed,
+                              train_map, self.test_maps or DEFAULT_TEST_MAPS[self.domain], self.metric_samples,
+                              planning_model_for(self.domain, s.model), s.planner, s.equal_band,
+                              check_design_space(self.domain, s.design_space), s.horizon, s.candidates, s.diversity,
+                              s.acquisition, s.batch, s.batch_method, s.query_type, s.k, s.sampler,
+                              check_user_demonstrations(s.user_demonstrations, self.domain, train_map))
 
 
 def check_user_demonstrations(n: int, domain: str, train_map: str) -> int:
@@ -254,38 +253,6 @@ def check_user_demonstrations(n: int, domain: str, train_map: str) -> int:
         raise CredError(f"--user-demonstrations needs a compiled map; {domain}'s training map {train_map} is run, "
                         "not compiled")
     return int(n)
-
-
-#: The most questions per round: a round's joint information (:func:`credtorch.queries.batch.
-#: batch_information`) enumerates every combination of its answers, ``3^b`` with "about equal".
-MAX_BATCH = 10
-
-
-def check_batch(b: int, candidates: int = 0) -> int:
-    """``b`` if it is a whole number of questions per round, 1 to :data:`MAX_BATCH`, and (with ``candidates``
-    > 0 trajectories per query, ``--candidates``) at most their ``candidates (candidates - 1) / 2`` pairs;
-    else a one-line CredError (before anything is written). Every method's default candidates hold more
-    pairs (or designed environments) than :data:`MAX_BATCH`."""
-    from credtorch.errors import CredError
-
-    pairs = int(candidates) * (int(candidates) - 1) // 2
-    if candidates and not isinstance(b, bool) and int(b) == b and int(b) > pairs:
-        raise CredError(f"--batch {b} is larger than the {pairs} pairs of --candidates {candidates}")
-
-    if isinstance(b, bool) or int(b) != b or int(b) < 1:
-        raise CredError(f"--batch is the number of questions per round, at least 1, got {b}")
-    if int(b) > MAX_BATCH:
-        raise CredError(f"--batch {b}: at most {MAX_BATCH} questions per round (a round's joint information "
-                        "enumerates every combination of its answers)")
-    return int(b)
-
-
-def check_batch_method(name: str) -> str:
-    """``name`` if it is a batch rule of :data:`credtorch.queries.batch.BATCH_METHODS`; else a one-line
-    CredError."""
-    from credtorch.queries.batch import check_batch_method as check
-
-    return check(name)
 
 
 def plan_runs(spec: ExperimentSpec) -> tuple[torch.Tensor, list[RunSpec]]:
