@@ -30,7 +30,8 @@ def test_run_then_evaluate(capsys, tmp_path):
     assert code == 0, err
     res = json.loads(text)["maps"]
     assert set(res) == {"helsinki", "karhula"}
-    assert set(res["helsinki"]) == {"reward_difference_pct", "policy_accuracy", "jaccard", "paper_reward_difference_pct"}
+    assert set(res["helsinki"]) == {"reward_difference_pct", "policy_accuracy", "jaccard", "paper_reward_difference_pct",
+                                    "normalised_regret_pct", "paper_reward_difference_signed_pct"}
     # the evaluate/ script prints the same numbers
     import subprocess
     import sys

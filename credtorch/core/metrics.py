@@ -23,6 +23,20 @@ exact planner gives the optimal policy ``pi_est``; ``pi_gt`` is the optimal poli
   the move cost, so a learned route can have *more* ``w . Phi`` (bought with more move cost) and the inner
   difference either sign; the minus absolute value counts a deviation either way against the learned
   reward, keeps "higher is better, 0 at best", and equals the paper's value wherever that is ``<= 0``.
+- ``normalised_regret_pct = -100 (O_gt - O_est) / (O_gt - O_worst)``: the regret of the learned route under
+  the objective the true route maximises (``O``: ``R`` with the goal reward,
+  :func:`credtorch.planning.base.objective_returns`; ``O_gt`` is the optimal value at the start), divided by
+  the spread of the true user's objective over the map's routes, ``O_worst`` the lowest ``O`` among the
+  map's *reference routes* (the optimal routes of :data:`REFERENCE_WEIGHTS` weights drawn uniformly in the
+  unit ball with seed :data:`REFERENCE_SEED`, the same for every user) and the learned routes. It lies in
+  ``[-100, 0]`` by construction (no route the planner considers beats ``O_gt``; float rounding clamped),
+  and a user whose true return is near 0 cannot set the mean, as it can ``reward_difference_pct``'s (whose
+  denominator is ``|R_gt|``). 0 where every route gives the user the same (no spread). On an environment
+  that is run (:func:`rollout_policy_metrics`), ``O`` is ``w_true . Phi`` and ``O_gt``, ``O_worst`` the best
+  and the worst of the reference front's ``w_true . Phi`` (MO-Gymnasium's ``pareto_front``) and of the
+  episodes scored: the regret of the learned weights' policy normalised by the front's range.
+- ``paper_reward_difference_signed_pct = 100 (w_true . Phi_est - w_true . Phi_gt) / |w_true . Phi_gt|``: the
+  paper's formula literally, without the absolute value (either sign under ``route-cost``).
 - ``policy_accuracy``: the fraction of states (all but the goal; every state can reach it) where the
   action of ``pi_est`` is optimal for the true reward. Under a finite horizon the optimal policy depends
   on the moves left; "the optimal action at a state" is that of a route *starting* there, i.e. with the
@@ -38,13 +52,14 @@ exact planner gives the optimal policy ``pi_est``; ``pi_gt`` is the optimal poli
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass
 
 import torch
 
 from credtorch.envs.mdp import TabularMDP
 from credtorch.planning import Planner, ValueIteration, rollout
-from credtorch.planning.base import route_returns
+from credtorch.planning.base import objective_returns, route_returns
 from credtorch.planning.value_iteration import ValueIterationPolicy, greedy_actions, tie_tolerance
 
 
@@ -116,10 +131,43 @@ class PolicyMetrics:
     jaccard: float
     per_sample: dict
     paper_reward_difference_pct: float = float("nan")
+    normalised_regret_pct: float = float("nan")
+    paper_reward_difference_signed_pct: float = float("nan")
 
     def as_dict(self) -> dict[str, float]:
         return {"reward_difference_pct": self.reward_difference_pct, "policy_accuracy": self.policy_accuracy,
-                "jaccard": self.jaccard, "paper_reward_difference_pct": self.paper_reward_difference_pct}
+                "jaccard": self.jaccard, "paper_reward_difference_pct": self.paper_reward_difference_pct,
+                "normalised_regret_pct": self.normalised_regret_pct,
+                "paper_reward_difference_signed_pct": self.paper_reward_difference_signed_pct}
+
+
+#: Weights whose optimal routes are a map's reference routes (``normalised_regret_pct``'s spread), and their
+#: seed: uniform in the unit ball, the same for every map and user.
+REFERENCE_WEIGHTS = 200
+REFERENCE_SEED = 2027
+_REFERENCE_ROUTES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def reference_rollouts(mdp: TabularMDP):
+    """The optimal routes of the :data:`REFERENCE_WEIGHTS` reference weights on ``mdp`` (exact value
+    iteration, float64), computed once per map object."""
+    ro = _REFERENCE_ROUTES.get(mdp)
+    if ro is None:
+        from credtorch.belief.belief import sample_unit_ball
+
+        W = sample_unit_ball(REFERENCE_WEIGHTS, mdp.feature_dim, torch.Generator().manual_seed(REFERENCE_SEED))
+        ro = rollout(ValueIteration(torch.float64).plan(mdp, W.to(torch.float64)))
+        _REFERENCE_ROUTES[mdp] = ro
+    return ro
+
+
+def normalised_regret(R_gt: torch.Tensor, R_est: torch.Tensor, R_worst: torch.Tensor,
+                      tol: float = 0.0) -> torch.Tensor:
+    """``-100 (R_gt - R_est) / (R_gt - R_worst)`` ``[n]`` (module docstring), 0 where the spread is at most
+    ``tol``; rounding outside ``[-100, 0]`` clamped."""
+    spread = R_gt - R_worst
+    out = torch.where(spread > tol, -100.0 * (R_gt - R_est) / spread.clamp_min(1e-300), torch.zeros_like(R_est))
+    return out.clamp(min=-100.0, max=0.0)
 
 
 @dataclass(frozen=True)
@@ -171,16 +219,25 @@ def rollout_policy_metrics(env, true_w: torch.Tensor, samples: torch.Tensor,
         nan = torch.full((est.shape[0],), float("nan"), dtype=torch.float64)
         return PolicyMetrics(float("nan"), float("nan"), float("nan"),
                              {k: nan for k in ("reward_difference_pct", "policy_accuracy", "jaccard",
-                                               "paper_reward_difference_pct")})
+                                               "paper_reward_difference_pct", "normalised_regret_pct",
+                                               "paper_reward_difference_signed_pct")})
     w = torch.cat([true_w.to(torch.float64).view(1, -1), est])
     phi = torch.stack([env.features_of(ep) for ep in env.policy_episodes(w)])  # [1 + n, D]
     R = phi @ w[0]
     diff = 100.0 * (R[1:] - R[0]) / R[0].abs().clamp_min(1e-9)
     nan = torch.full_like(diff, float("nan"))
     paper = -diff.abs()
+    front = getattr(env, "reference_front", None)
+    if front is None:
+        regret = nan
+    else:
+        scored = torch.cat([torch.as_tensor(front, dtype=torch.float64) @ w[0], R])
+        regret = normalised_regret(scored.max(), R[1:], scored.min())
     return PolicyMetrics(float(diff.mean()), float("nan"), float("nan"),
                          {"reward_difference_pct": diff, "policy_accuracy": nan, "jaccard": nan,
-                          "paper_reward_difference_pct": paper}, float(paper.mean()))
+                          "paper_reward_difference_pct": paper, "normalised_regret_pct": regret,
+                          "paper_reward_difference_signed_pct": diff}, float(paper.mean()),
+                         float(regret.mean()), float(diff.mean()))
 
 
 def policy_metrics(mdp: TabularMDP, true_w: torch.Tensor, samples: torch.Tensor, num_samples: int = 100,
@@ -198,7 +255,14 @@ def policy_metrics(mdp: TabularMDP, true_w: torch.Tensor, samples: torch.Tensor,
     diff = 100.0 * (R_est - R_gt) / R_gt.abs().clamp_min(1e-9)
     # the paper's: the true reward w . Phi of the same routes, no move cost, as -|.| (module docstring)
     P = (ro.features[0].to(torch.float64) * w[0]).sum(-1)  # [1 + n]
-    paper = -(100.0 * (P[1:] - P[0]) / P[0].abs().clamp_min(1e-9)).abs()
+    signed = 100.0 * (P[1:] - P[0]) / P[0].abs().clamp_min(1e-9)
+    paper = -signed.abs()
+    # the regret normalised by the spread of the true user's return over the map's routes
+    # under the objective the true route maximises (the goal reward included)
+    O = objective_returns(ro, w[0])[0]  # [1 + n]
+    O_ref = objective_returns(reference_rollouts(mdp), w[0])[0]  # [REFERENCE_WEIGHTS]
+    regret = normalised_regret(O[0], O[1:], torch.minimum(O_ref.min(), O[1:].min()),
+                               tie_tolerance(torch.float64) * mdp.tie_scale)
     # policy accuracy at full horizon
     if not isinstance(policy, ValueIterationPolicy):
         policy = ValueIteration(torch.float64).plan(mdp, w)
@@ -217,4 +281,6 @@ def policy_metrics(mdp: TabularMDP, true_w: torch.Tensor, samples: torch.Tensor,
     jac = inter / union
     return PolicyMetrics(float(diff.mean()), float(acc.mean()), float(jac.mean()),
                          {"reward_difference_pct": diff, "policy_accuracy": acc, "jaccard": jac,
-                          "paper_reward_difference_pct": paper}, float(paper.mean()))
+                          "paper_reward_difference_pct": paper, "normalised_regret_pct": regret,
+                          "paper_reward_difference_signed_pct": signed}, float(paper.mean()),
+                         float(regret.mean()), float(signed.mean()))

@@ -173,6 +173,19 @@ def route_returns(ro: "Rollouts", weights: torch.Tensor) -> torch.Tensor:
     return (r * live * disc).sum(-1)
 
 
+
+def objective_returns(ro: "Rollouts", weights: torch.Tensor) -> torch.Tensor:
+    """What the planner maximises, for each rollout under ``weights`` (as :func:`route_returns`): its
+    return *with* the goal reward, ``sum_t gamma^t (w . f_t - c_t) + B gamma^(n - 1) [goal reached on move
+    n]``, ``B`` the map's ``goal_bonus``. The optimal route's is the optimal value at the start. Shape
+    ``[E, B]``, float64."""
+    R = route_returns(ro, weights)
+    mdp = ro.batch
+    B = torch.as_tensor(mdp.goal_bonus, dtype=torch.float64).view(-1, 1)
+    gamma = float(mdp.model.discount)
+    n = ro.length.to(torch.float64)
+    return R + B * gamma ** (n - 1).clamp_min(0) * ro.reached_goal.to(torch.float64)
+
 def random_valid_actions(batch: MDPBatch, states: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
     """An action drawn uniformly among the valid ones of each state ``[E, B]`` -> ``[E, B]``."""
     E, B = states.shape

@@ -27,11 +27,16 @@ METRIC_NAMES: dict[str, str] = {"reward_difference_pct": "Difference in Rewards 
 TABLE_HEADERS: dict[str, str] = {"reward_difference_pct": "Diff. in Rewards (↑)",
                                  "policy_accuracy": "Policy Accuracy (↑)",
                                  "jaccard": "Jaccard Similarity (↑)",
-                                 "paper_reward_difference_pct": "Paper's Diff. in Rewards (↑)"}
+                                 "paper_reward_difference_pct": "Paper's Diff. in Rewards (↑)",
+                                 "normalised_regret_pct": "Normalised Regret (↑)",
+                                 "paper_reward_difference_signed_pct": "Paper's Diff., signed"}
 #: The paper's reward difference (:mod:`credtorch.core.metrics`: ``w . Phi`` alone, no move cost), reported beside
 #: Table I's three metrics where the runs recorded it; the hypotheses are judged on :data:`METRICS` and the
 #: ranking is checked under both reward differences.
 PAPER_METRIC = "paper_reward_difference_pct"
+#: Reported beside them where the runs recorded them (:mod:`credtorch.core.metrics`): the regret normalised
+#: by the spread of each user's objective over the map's routes, and the paper's formula without ``-|.|``.
+EXTRA_METRICS: tuple[str, ...] = (PAPER_METRIC, "normalised_regret_pct", "paper_reward_difference_signed_pct")
 METRIC_DEFINITIONS: dict[str, str] = {
     "reward_difference_pct": "100 (R_est - R_gt) / |R_gt| with R the true weights' return under the planning "
                              "model (w . Phi minus the move cost every user shares), of the optimal routes of "
@@ -40,6 +45,11 @@ METRIC_DEFINITIONS: dict[str, str] = {
                   "of the same two routes without the move cost, as -|.|: under route-cost a learned route can "
                   "have more w . Phi than the true one (paying more move cost), and a deviation either way counts "
                   "against it (where the paper's value is <= 0 the two are equal)",
+    "normalised_regret_pct": "-100 (O_gt - O_est) / (O_gt - O_worst) with O the objective the true route maximises "
+                             "(the true weights' return with the goal reward), O_worst the lowest over the map's "
+                             "reference routes and the learned ones: in [-100, 0], 0 at best",
+    "paper_reward_difference_signed_pct": "the paper's formula 100 (w . Phi_est - w . Phi_gt) / |w . Phi_gt| "
+                                          "as it is, signed",
 }
 DOMAIN_NAMES: dict[str, str] = {"gridworld": "GridWorld", "street": "OpenStreetMaps"}
 

@@ -7,7 +7,7 @@ import math
 from typing import Sequence
 
 from credtorch.study import stats
-from credtorch.study.report.data import (ALPHA, METRIC_DEFINITIONS, METRICS, OURS, PAPER_METRIC, TABLE_HEADERS,
+from credtorch.study.report.data import (ALPHA, EXTRA_METRICS, METRIC_DEFINITIONS, METRICS, OURS, TABLE_HEADERS,
                                          domain_name, final_iteration, _g, _maps, method_name, methods, _p)
 from credtorch.study.stats import CONFIDENCE, N_RESAMPLES, BootstrapCI, Comparison, PairedTest
 
@@ -61,10 +61,10 @@ def compare_metric(results: dict, metric: str, iteration: int | None = None,
 
 
 def table_metrics(results: dict) -> tuple[str, ...]:
-    """Table I's columns: :data:`METRICS`, and :data:`PAPER_METRIC` when any run recorded it."""
-    has = any(PAPER_METRIC in (m or {}) for r in results.get("runs", []) for rec in r.get("log", [])[-1:]
-              for m in (rec.get("metrics") or {}).values())
-    return METRICS + ((PAPER_METRIC,) if has else ())
+    """Table I's columns: :data:`METRICS`, and those of :data:`EXTRA_METRICS` that any run recorded."""
+    recorded = {k for r in results.get("runs", []) for rec in r.get("log", [])[-1:]
+                for m in (rec.get("metrics") or {}).values() for k in (m or {})}
+    return METRICS + tuple(m for m in EXTRA_METRICS if m in recorded)
 
 
 def horizon_note(results: dict) -> str:
@@ -102,8 +102,9 @@ def results_table(results: dict, iteration: int | None = None, maps: Sequence[st
     """Markdown in the form of the paper's Table I, with the simulated user as the unit.
 
     Rows: methods; columns: difference in rewards (%), policy accuracy, Jaccard similarity, all
-    "higher is better", then the paper's difference in rewards (:data:`PAPER_METRIC`, where recorded) and
-    the candidates each method scored per query (:func:`budget_cell`, where the runs recorded them). Each cell is ``mean [low, high]``
+    "higher is better", then those of :data:`EXTRA_METRICS` (the paper's difference in rewards, the
+    normalised regret, the paper's signed; where recorded) and the candidates each method scored per query
+    (:func:`budget_cell`, where the runs recorded them). Each cell is ``mean [low, high]``
     (2 decimals): the mean over users of each user's mean over ``maps`` (default: test maps) at
     ``iteration`` (default: :func:`final_iteration`), and its 95 % percentile-bootstrap interval over users
     (``n_resamples`` resamples, ``numpy.random.default_rng(seed)``); "–" if no values. The highest mean per
