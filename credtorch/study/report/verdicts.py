@@ -13,6 +13,7 @@ from credtorch.study.report.data import (ALPHA, METHOD_ORDER, METRICS, OURS, PAP
                                          baselines, domain_name, _entries, final_iteration, _g, iterations,
                                          log_values, method_name, methods, metric_values, _p, _runs)
 from credtorch.study.report.figures import figures_section
+from credtorch.study.report.truth import equivalence_section, h2_to_truth_section
 from credtorch.study.report.paper import _paper_comparison
 from credtorch.study.report.tables import (_ci, compare_metric, _friedman_txt, horizon_note, _interval,
                                            _pairwise_txt, results_table, table_metrics)
@@ -469,9 +470,11 @@ def hypotheses_report(results: dict, h1_iterations: tuple[int, int] = (1, 10), t
         lines += [f"Not run (skipped): {', '.join(method_name(m) for m in missing)}.", ""]
     lines += _h1(results, *h1_iterations, alpha, n_resamples, seed) + [""]
     lines += _h2(results, tol, reward_tol, n_resamples, seed) + [""]
+    lines += h2_to_truth_section(results, alpha) + [""]
     lines += _h3(results, alpha, n_resamples, seed) + [""]
     lines += ["## Table I (here)", "", results_table(results, alpha=alpha, n_resamples=n_resamples,
                                                      seed=seed).rstrip(), ""]
+    lines += equivalence_section(results, table_metrics(results), alpha=alpha) + [""]
     lines += _paper_comparison(results, n_resamples, seed) + [""]
     lines += _spread(results, alpha, n_resamples, seed) + [""]
     lines += _identification(results, n_resamples, seed) + [""]
