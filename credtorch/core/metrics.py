@@ -197,6 +197,17 @@ def route_diversity(mdp: TabularMDP, weights: torch.Tensor) -> RouteDiversity:
         zero_weight_moves=int(ro.length[0, 0]), fewest_moves=int(mdp.hops_to_goal()[mdp.start]))
 
 
+def user_route_counts(mdp: TabularMDP, weights: torch.Tensor) -> tuple[int, int]:
+    """Whether a map tells users apart: of the optimal routes of ``weights`` ``[B, D]`` (exact, float64), how
+    many distinct ones there are (state sequences) and how many of the weights' routes *detour* (take more
+    moves than the map's fewest-move route from the start)."""
+    ro = rollout(ValueIteration(torch.float64).plan(mdp, weights.to(torch.float64)))
+    n = ro.length[0]
+    routes = {tuple(ro.states[0, b, : int(n[b]) + 1].tolist()) for b in range(weights.shape[0])}
+    fewest = int(mdp.hops_to_goal()[mdp.start])
+    return len(routes), int((n > fewest).sum())
+
+
 def evenly_spaced(samples: torch.Tensor, n: int) -> torch.Tensor:
     """``n`` samples at even strides through ``samples`` ``[N, D]`` (all of them if ``N <= n``)."""
     N = samples.shape[0]

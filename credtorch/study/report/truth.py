@@ -46,6 +46,42 @@ def user_iterations_to_truth(results: dict, method: str, threshold: float = H2_A
     return units, [iterations_to_truth(its, c, threshold) for c in curves], fi
 
 
+def test_map_section(results: dict) -> list[str]:
+    """The section "Do the test maps tell the users apart?": per test map, the users' distinct optimal routes
+    and how many users' routes detour (:func:`credtorch.core.metrics.user_route_counts`, the runs' true
+    weights, the runs' planning model). A map where every user takes a fewest-move route measures little."""
+    from credtorch.core.metrics import user_route_counts
+    from credtorch.envs.maps import load_environment
+    from credtorch.errors import CredError
+
+    weights = {}
+    for r in results.get("runs", []):
+        if r.get("true_weights") is not None:
+            weights.setdefault((r.get("seed"), r.get("user")), r["true_weights"])
+    model = str((results.get("config") or {}).get("model", "undiscounted"))
+    out = ["## Do the test maps tell the users apart?", "",
+           f"Per test map, the optimal routes of the {len(weights)} users' true weights (exact value iteration, "
+           f"planning model {model}): distinct routes, and users whose route takes more moves than the map's "
+           "fewest-move route (detours).", "", "| Map | Distinct routes | Detouring users |", "|---|---|---|"]
+    if not weights:
+        return out[:2] + ["No true weights in the runs."]
+    import torch
+
+    W = torch.tensor(list(weights.values()), dtype=torch.float64)
+    for name in results.get("test_maps", []):
+        try:
+            mdp = load_environment(name).to_mdp()
+            if getattr(mdp, "is_rollout", False):
+                out.append(f"| {name} | – (run, not compiled) | – |")
+                continue
+            distinct, detours = user_route_counts(mdp.with_model(model), W)
+        except (CredError, OSError, ValueError) as e:  # a map missing here, weights of another dimension
+            out.append(f"| {name} | – ({e}) | – |")
+            continue
+        out.append(f"| {name} | {distinct} | {detours}/{len(weights)} |")
+    return out
+
+
 def h2_to_truth_section(results: dict, alpha: float = ALPHA) -> list[str]:
     """The section "H2 against the ground truth" (module docstring)."""
     ms = methods(results)
@@ -55,7 +91,7 @@ def h2_to_truth_section(results: dict, alpha: float = ALPHA) -> list[str]:
            "before the analysis, credtorch/study/report/truth.py). CRED against each baseline: paired Wilcoxon "
            "signed-rank on the iterations, a censored user counted as budget + 1, Holm over the baselines.", ""]
     if OURS not in ms or len(ms) < 2 or not results.get("train_map"):
-        return out + [f"Verdict: cannot be assessed (needs CRED, a baseline and the training map's metrics)."]
+        return out + ["Verdict: cannot be assessed (needs CRED, a baseline and the training map's metrics)."]
     got = {m: user_iterations_to_truth(results, m) for m in ms}
     budget = got[OURS][2]
     out += ["| Method | Users reaching it | Within 15 | Median iteration (censored = budget + 1) | "

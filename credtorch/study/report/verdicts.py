@@ -13,7 +13,7 @@ from credtorch.study.report.data import (ALPHA, METHOD_ORDER, METRICS, OURS, PAP
                                          baselines, domain_name, _entries, final_iteration, _g, iterations,
                                          log_values, method_name, methods, metric_values, _p, _runs)
 from credtorch.study.report.figures import figures_section
-from credtorch.study.report.truth import equivalence_section, h2_to_truth_section
+from credtorch.study.report.truth import equivalence_section, h2_to_truth_section, test_map_section
 from credtorch.study.report.paper import _paper_comparison
 from credtorch.study.report.tables import (_ci, compare_metric, _friedman_txt, horizon_note, _interval,
                                            _pairwise_txt, results_table, table_metrics)
@@ -474,6 +474,7 @@ def hypotheses_report(results: dict, h1_iterations: tuple[int, int] = (1, 10), t
     lines += _h3(results, alpha, n_resamples, seed) + [""]
     lines += ["## Table I (here)", "", results_table(results, alpha=alpha, n_resamples=n_resamples,
                                                      seed=seed).rstrip(), ""]
+    lines += test_map_section(results) + [""]
     lines += equivalence_section(results, table_metrics(results), alpha=alpha) + [""]
     lines += _paper_comparison(results, n_resamples, seed) + [""]
     lines += _spread(results, alpha, n_resamples, seed) + [""]
