@@ -32,7 +32,7 @@ from typing import Any, Mapping
 import numpy as np
 import torch
 
-from credtorch.errors import CredError
+from credtorch.errors import CredError, reason
 
 #: The model file of a checkpoint folder when ``config.json`` names none.
 DEFAULT_MODEL_FILE = "model.pt"
@@ -278,7 +278,6 @@ def load_network(directory: str | Path, fmt: str, what: str, from_dict, build, h
     fit. ``what`` names the network in messages, ``hint`` says how to make a checkpoint. Every problem is a
     one-line :class:`CredError`.
     """
-    from credtorch.errors import reason
 
     d = Path(directory)
     meta = read_network_config(d, fmt, what, hint)

@@ -120,8 +120,8 @@ def test_bad_answers_are_one_line_and_write_nothing(tmp_path):
 
 
 @pytest.mark.parametrize("options, message", [
-    (("--batch", "0"), "1 to 10, not 0"),
-    (("--batch", "11"), "1 to 10, not 11"),
+    (("--batch", "0"), "at least 1, got 0"),
+    (("--batch", "11"), "at most 10 questions per round"),
     (("--batch", "2", "--query-type", "choice"), "asks pairs; a choice"),
     (("--batch", "2", "--query-type", "ranking", "--k", "3"), "asks pairs; a ranking"),
     (("--batch", "2", "--batch-method", "nope"), "unknown batch method"),

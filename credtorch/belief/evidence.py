@@ -50,7 +50,7 @@ import torch
 import torch.nn.functional as F
 
 from credtorch.belief.likelihood import ABOUT_EQUAL, PREFER_A, PREFER_B, BoltzmannLikelihood
-from credtorch.core.types import MAX_QUERY_OPTIONS, QUERY_TYPES
+from credtorch.core.types import MAX_QUERY_OPTIONS, QUERY_TYPES, Trajectory
 from credtorch.errors import CredError
 
 #: The most options of a ranking query whose answers are enumerated (``K!`` rankings: 720 at ``K = 6``):
@@ -414,8 +414,6 @@ class DemonstrationLikelihood:
         stop on entering the goal. The product of these over a route is its ``P(xi | w)``. Each move is one
         ``torch.multinomial`` draw from ``generator``. Returns :class:`~credtorch.core.types.Trajectory`
         objects of the map."""
-        from credtorch.core.types import Trajectory
-
         m = self.mdp
         if m.start == m.goal:
             raise CredError(f"{m.name}: the start is the goal, so a demonstration has no moves")

@@ -18,7 +18,8 @@ from typing import Any, Sequence
 
 import torch
 
-from credtorch.core.types import json_label
+from credtorch.belief.evidence import demonstrations
+from credtorch.core.types import Trajectory, json_label
 from credtorch.errors import CredError
 
 
@@ -73,8 +74,6 @@ def demonstration_trajectories(routes: Sequence[Sequence[Any]], mdp, moves: int)
     one-line CredError naming the demonstration and what is wrong: an empty list, a state that is not on the
     map, a start that is not the map's start, a step that is not a valid move of the map, going on after the
     goal, not ending at the goal, or more than ``moves`` moves (the horizon)."""
-    from credtorch.core.types import Trajectory
-
     if not routes:
         raise CredError("the list of demonstrations is empty (give at least one route)")
     valid, nxt = mdp.valid.tolist(), mdp.next_state.tolist()
@@ -113,8 +112,6 @@ def demonstration_evidence(routes: Sequence[Sequence[Any]], mdp, moves: int, tem
     """:class:`~credtorch.belief.evidence.DemonstrationEvidence` of each route (checked by
     :func:`demonstration_trajectories`), with one likelihood of ``mdp`` whose trajectory set has at most
     ``moves`` moves (the horizon) and temperature ``temperature``."""
-    from credtorch.belief.evidence import demonstrations
-
     return demonstrations(demonstration_trajectories(routes, mdp, moves), mdp, temperature, moves)
 
 

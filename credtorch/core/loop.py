@@ -36,13 +36,17 @@ import numpy as np
 import torch
 
 from credtorch.belief.belief import Belief
+from credtorch.belief.evidence import check_answer, query_model
 from credtorch.belief.likelihood import BoltzmannLikelihood
-from credtorch.core.metrics import belief_entropy, policy_metrics, rollout_policy_metrics
+from credtorch.core.metrics import belief_entropy, evenly_spaced, policy_metrics, rollout_policy_metrics
 from credtorch.core.types import Query, Trajectory
 from credtorch.core.users import Answerer
 from credtorch.envs.maps import describe_environment
 from credtorch.envs.mdp import TabularMDP
+from credtorch.errors import CredError
+from credtorch.queries.acquisition import query_form
 from credtorch.queries.base import QueryGenerator
+from credtorch.queries.batch import batch_information
 
 
 @dataclass(frozen=True)
@@ -122,8 +126,6 @@ def evidence_of(description: dict, answer, likelihood: BoltzmannLikelihood):
     :class:`~credtorch.belief.evidence.ChoiceEvidence` (``answer`` the index chosen) or
     :class:`~credtorch.belief.evidence.RankingEvidence` (``answer`` the indices, best first) on the routes'
     features ``[K, D]`` (float64, as described), with the temperature of ``likelihood``."""
-    from credtorch.belief.evidence import check_answer, query_model
-
     kind = query_type_of(description)
     f = features_of(description)
     return query_model(kind, likelihood).evidence(f, check_answer(kind, f.shape[0], answer))
@@ -222,12 +224,8 @@ class PreferenceLoop:
                 on_iteration(rec, belief)
 
         if self.config.batch != 1:
-            from credtorch.queries.acquisition import query_form
-
             kind, _ = query_form(self.generator)
             if kind != "pair":
-                from credtorch.errors import CredError
-
                 raise CredError(f"a batch of questions asks pairs; a {kind} is asked one a round (batch 1)")
         if start_iteration == 0:
             keep(self.record(0, belief))
@@ -283,9 +281,6 @@ class PreferenceLoop:
         ``psi`` ``[b, D]``, in one update (:meth:`~credtorch.belief.belief.Belief.update_many`, the round's
         ``"update"`` generator), and the batch's joint information
         (:func:`~credtorch.queries.batch.batch_information`, on the belief before the round)."""
-        from credtorch.core.metrics import evenly_spaced
-        from credtorch.queries.batch import batch_information
-
         psi = psi.to(torch.float64)
         joint = batch_information(psi, evenly_spaced(belief.samples, BATCH_INFO_SAMPLES), belief.likelihood)
         belief = belief.update_many(psi, torch.tensor([int(a) for a in answers], dtype=torch.float64),

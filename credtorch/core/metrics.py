@@ -57,6 +57,7 @@ from dataclasses import dataclass
 
 import torch
 
+from credtorch.belief.belief import sample_unit_ball
 from credtorch.envs.mdp import TabularMDP
 from credtorch.planning import Planner, ValueIteration, rollout
 from credtorch.planning.base import objective_returns, route_returns
@@ -153,8 +154,6 @@ def reference_rollouts(mdp: TabularMDP):
     iteration, float64), computed once per map object."""
     ro = _REFERENCE_ROUTES.get(mdp)
     if ro is None:
-        from credtorch.belief.belief import sample_unit_ball
-
         W = sample_unit_ball(REFERENCE_WEIGHTS, mdp.feature_dim, torch.Generator().manual_seed(REFERENCE_SEED))
         ro = rollout(ValueIteration(torch.float64).plan(mdp, W.to(torch.float64)))
         _REFERENCE_ROUTES[mdp] = ro

@@ -20,8 +20,10 @@ import numpy as np
 import torch
 
 from credtorch.belief.belief import sample_unit_ball
+from credtorch.belief.evidence import query_model
 from credtorch.belief.likelihood import BoltzmannLikelihood
 from credtorch.core.types import Answer, Query
+from credtorch.envs.registry import RESERVED, get_domain
 from credtorch.errors import CredError
 
 
@@ -57,7 +59,6 @@ class SimulatedUser(Answerer):
         one ``torch.multinomial`` draw from :attr:`generator`."""
         if query.query_type == "pair":
             return Answer(self.likelihood.sample_answer(query.psi, self.true_w, self.generator))
-        from credtorch.belief.evidence import query_model
 
         model = query_model(query.query_type, self.likelihood)
         lp = model.log_probs(query.features.to(torch.float64).unsqueeze(0), self.true_w.view(1, -1))  # [1, 1, R]
@@ -105,8 +106,6 @@ def ground_truth_users(domain: str, dim: int, seed: int, num_users: int = 10) ->
     ``positive_weights`` the K-Means centres of the same draws folded into the positive orthant
     (``|w|`` coordinate-wise; the centres of points in the convex positive part of the ball lie in it),
     sorted in the same way."""
-    from credtorch.envs.registry import RESERVED, get_domain
-
     d = get_domain(domain) if domain not in RESERVED else None
     if d is None or not d.positive_weights:
         return ground_truth_weights(dim, num_users=num_users, seed=seed)

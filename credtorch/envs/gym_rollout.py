@@ -40,6 +40,8 @@ import numpy as np
 import torch
 
 from credtorch.core.types import Trajectory
+from credtorch.envs.mdp import MODELS
+from credtorch.envs.registry import register_domain
 from credtorch.errors import CredError, reason
 
 #: ``feature_fn(episode) -> Phi`` ``[D]``; an :class:`Episode` holds the observations, actions and rewards.
@@ -153,8 +155,6 @@ class RolloutEnvironment:
 
     @property
     def model(self):
-        from credtorch.envs.mdp import MODELS
-
         return MODELS["native"]
 
     @property
@@ -317,8 +317,6 @@ def register_gym_domain(name: str, make: Callable[[], Any], feature_names: Seque
     most moves an episode runs (default: the environment's registered ``max_episode_steps``; one of the two
     is needed). The environment is checked once, on first load (:meth:`RolloutEnvironment.check`). Returns
     the :class:`~credtorch.envs.registry.Domain`."""
-    from credtorch.envs.registry import register_domain
-
     names = tuple(str(n) for n in feature_names)
     if not names:
         raise CredError(f"domain {name!r}: give at least one feature name")

@@ -136,6 +136,7 @@ from typing import Any
 import networkx as nx
 import numpy as np
 
+from credtorch.envs.street import default_goal, default_start
 from credtorch.errors import CredError, reason
 
 #: Bundled street maps this module builds, in build order.
@@ -343,8 +344,6 @@ def tradeoff_routes(G: nx.MultiDiGraph, start: Any = None, goal: Any = None) -> 
     neighbouring corners ``p``, ``q`` the best route for the weights under which they cost the same, a new
     corner when it costs less than them. One route means there is no length/time trade-off. ``start`` and
     ``goal`` default to those of :class:`credtorch.envs.street.StreetMap`."""
-    from credtorch.envs.street import default_goal, default_start
-
     start = default_start(G) if start is None else start
     goal = default_goal(G, start) if goal is None else goal
     if start == goal:

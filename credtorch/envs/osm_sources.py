@@ -14,6 +14,7 @@ import networkx as nx
 import numpy as np
 
 from credtorch.envs.osm_build import CENTER_CANDIDATES, NETWORKS, _present, check_radius, cut_graph
+from credtorch.envs.street import read_graphml
 from credtorch.errors import CredError, reason
 
 
@@ -129,7 +130,6 @@ def read_graphml_network(path: str | Path, network: str = "all") -> tuple[nx.Mul
     import osmnx as ox
 
     _pyrosm_type, osmnx_type, both_ways = network_spec(network)
-    from credtorch.envs.street import read_graphml
 
     path = Path(path)
     G = read_graphml(path, "GraphML file")

@@ -48,6 +48,7 @@ import sys
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, Sequence
 
+from credtorch.envs.mdp import TabularMDP, planning_model
 from credtorch.errors import CredError, reason
 
 #: The entry-point group read for third-party domains.
@@ -117,8 +118,6 @@ def register_domain(name: str, load: Callable[[], Any], *, maps: Mapping[str, Ca
     """Register a domain (module docstring; :class:`Domain` for the arguments) and return it. A name taken
     by a built-in domain, a bundled map or (unless ``replace``) another registered domain is a
     :class:`CredError`."""
-    from credtorch.envs.mdp import planning_model
-
     if not isinstance(name, str) or not name.strip() or name != name.strip():
         raise CredError(f"a domain's name is a non-empty string without surrounding spaces, got {name!r}")
     if name in RESERVED or name in _BUNDLED_NAMES:
@@ -341,8 +340,6 @@ class DomainEnvironment:
         self.name = str(getattr(env, "name", domain))
 
     def to_mdp(self):
-        from credtorch.envs.mdp import TabularMDP
-
         mdp = self.env.to_mdp()
         if getattr(mdp, "is_rollout", False):  # an environment that is run: its own map (envs.gym_rollout)
             mdp.meta["domain"] = self.domain

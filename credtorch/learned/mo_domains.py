@@ -18,19 +18,18 @@ from functools import lru_cache
 
 import torch
 
+from credtorch.checkpoints import checkpoint_dir
+from credtorch.envs.gym_rollout import RolloutEnvironment
 from credtorch.envs.mo_design import treasure_space
 from credtorch.envs.mo_gym import ADAPTERS, DESIGN_SPACES, PREFIX, TEST_MAPS, MOGymEnvironment, _description, _make
 from credtorch.envs.mo_rollout import ROLLOUT_ENVS, rollout_map
 from credtorch.envs.registry import Domain
-from credtorch.envs.gym_rollout import RolloutEnvironment
+from credtorch.nn.mo_q_network import load_mo_q, serve_weights
 
 
 @lru_cache(maxsize=4)
 def shipped_meta_policy(env_id: str):
     """The shipped meta-policy of ``env_id`` (``checkpoints/mo_policy/<env id>``) and its config.json."""
-    from credtorch.checkpoints import checkpoint_dir
-    from credtorch.nn.mo_q_network import load_mo_q
-
     return load_mo_q(checkpoint_dir("mo_policy", env_id))
 
 
@@ -38,8 +37,6 @@ def policy_of(net):
     """``policy(obs [N, obs_dim], w [N, D]) -> actions [N]`` of a :class:`~credtorch.nn.mo_q_network.
     WeightConditionedQ`: greedy in ``w . Q(s, w)`` for the served weight (:func:`~credtorch.nn.mo_q_network.
     serve_weights`)."""
-    from credtorch.nn.mo_q_network import serve_weights
-
     def policy(obs: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
         return net.act(obs.to(torch.float32), serve_weights(w))
 

@@ -37,6 +37,7 @@ from functools import lru_cache
 from dataclasses import dataclass
 
 import numpy as np
+from credtorch.envs.mo_rollout import make_mo_env
 
 ENV_ID = "minecart-deterministic-v0"
 MINE, LEFT, RIGHT, ACCEL, BRAKE, NONE = range(6)
@@ -61,8 +62,6 @@ class MinecartSimulator:
 
     def __init__(self, env=None) -> None:
         if env is None:
-            from credtorch.envs.mo_rollout import make_mo_env
-
             env = make_mo_env(ENV_ID)
         self.env = env
         self.u = self.env.unwrapped
@@ -267,8 +266,6 @@ def replay(actions, mine: int = -1, mines: int = 0, env_id: str = ENV_ID) -> Pla
     """Run ``actions`` from the reset state in a fresh MO-Gymnasium environment (its TimeLimit included):
     the :class:`Plan` with the replayed ``Phi``. An action sequence that does not end the episode exactly
     at its last move raises ``ValueError``."""
-    from credtorch.envs.mo_rollout import make_mo_env
-
     env = make_mo_env(env_id)
     env.reset(seed=0)
     total = np.zeros(3)
