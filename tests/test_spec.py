@@ -4,6 +4,8 @@ by RunSettings itself in one line, and every command that takes the setting refu
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 from credtorch.apps.cli import main
@@ -73,3 +75,12 @@ def test_for_domain_applies_the_domain_rules():
         RunSettings(method="cred", design_space="street_params").for_domain("gridworld")
     with pytest.raises(CredError, match="no design space"):
         RunSettings(method="cred").for_domain("mo:fruit-tree-v0")
+
+
+def test_a_run_spec_is_checked_by_its_settings():
+    from credtorch.study.experiment import RunSpec
+
+    spec = RunSpec("cr", "arid_highlands", (0.1, 0.2, 0.3, 0.4), 3, 0)
+    assert spec.settings().method == "cr" and spec.settings().k == 2
+    with pytest.raises(CredError, match=re.escape(message("acquisition", "nosuch"))):
+        RunSpec("cr", "arid_highlands", (0.1, 0.2, 0.3, 0.4), 3, 0, acquisition="nosuch")

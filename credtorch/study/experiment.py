@@ -28,6 +28,7 @@ from credtorch.queries.methods import (ALL_METHODS, DEFAULT_TEST_MAPS, DEFAULT_T
                                        check_design_space, check_methods, make_generator, network_fingerprints,
                                        planning_model_for)
 from credtorch.safeio import write_atomic
+from credtorch.study.spec import RunSettings
 
 
 @dataclass(frozen=True)
@@ -71,6 +72,16 @@ class RunSpec:
     # demonstrations the simulated user shows before the first query, drawn from their own Boltzmann
     # demonstration distribution on the training map (credtorch.belief.evidence.DemonstrationLikelihood.sample)
     user_demonstrations: int = 0
+
+    def __post_init__(self) -> None:
+        self.settings()  # every setting checked where every command checks it
+
+    def settings(self) -> "RunSettings":
+        """The run's settings as :class:`~credtorch.study.spec.RunSettings` (checked: a bad value is a
+        one-line :class:`~credtorch.errors.CredError`)."""
+        from dataclasses import fields
+
+        return RunSettings(**{f.name: getattr(self, f.name) for f in fields(RunSettings)})
 
 
 #: Spec fields added after runs were stored, with the value every older run had: a stored run without
@@ -221,8 +232,6 @@ class ExperimentSpec:
         methods) and its domain's defaults filled in: the training and test maps, the planning model of its
         maps, its design space."""
         from dataclasses import replace
-
-        from credtorch.study.spec import RunSettings
 
         s = RunSettings(method=self.methods[0] if self.methods else "cr", model=self.model, planner=self.planner,
                         equal_band=self.equal_band, design_space=self.design_space, horizon=self.horizon,
