@@ -57,3 +57,20 @@ def test_censored_users_count_after_the_budget():
     assert c.mean_diff == pytest.approx(np.mean(np.array([5, 10, 31, 15, 5, 10]) - [10, 20, 25, 31, 20, 30]))
     same = compare_iterations_to_truth([5, None], [5, None], budget=30)
     assert np.isnan(same.p)
+
+
+def test_holm_over_a_family_of_metrics_adjusts_every_test_together():
+    """Two metrics of two baselines each: Holm over the four p-values, not within each metric."""
+    from credtorch.study import stats
+
+    rng = np.random.default_rng(4)
+    ref = rng.normal(0.0, 1.0, 20)
+    cols = {"ref": ref, "b1": ref - 0.5 + rng.normal(0, 0.3, 20), "b2": ref + rng.normal(0, 1.0, 20)}
+    matrix = stats.UserMatrix(tuple(range(20)), ("ref", "b1", "b2"), np.stack([cols[m] for m in ("ref", "b1", "b2")], 1))
+    one = stats.compare_with_reference(matrix, "ref", n_resamples=200)
+    fam = stats.holm_over_family({"m1": one, "m2": one})
+    raw = [one.pairwise[m].p for m in ("b1", "b2")] * 2
+    want = stats.holm(raw)
+    got = [fam[met].pairwise[m].p_holm for met in ("m1", "m2") for m in ("b1", "b2")]
+    assert np.allclose(got, want)
+    assert all(g >= one.pairwise[m].p_holm - 1e-15 for g, m in zip(got, ["b1", "b2"] * 2))

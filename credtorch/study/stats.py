@@ -458,6 +458,23 @@ def compare_with_reference(matrix: UserMatrix, reference: str, alpha: float = AL
     return Comparison(matrix, reference, cis, fr, pairwise, alpha, sig, better, worse)
 
 
+def holm_over_family(comparisons: Mapping[str, Comparison]) -> dict[str, Comparison]:
+    """The comparisons of several metrics (``metric -> Comparison``, each against the same reference) with
+    Holm's correction over the whole family of their paired tests (every baseline on every metric: the
+    family a verdict resting on all of them makes) instead of within each metric; the significance flags
+    follow the new adjusted p-values."""
+    keys = [(met, m) for met, c in comparisons.items() for m in c.pairwise]
+    adj = dict(zip(keys, holm([comparisons[met].pairwise[m].p for met, m in keys])))
+    out = {}
+    for met, c in comparisons.items():
+        pairwise = {m: _with_holm(t, float(adj[(met, m)])) for m, t in c.pairwise.items()}
+        sig = bool(pairwise) and all(t.significant(c.alpha) for t in pairwise.values())
+        better = sig and all(t.mean_diff > 0 for t in pairwise.values())
+        worse = tuple(m for m, t in pairwise.items() if t.significant(c.alpha) and t.mean_diff < 0)
+        out[met] = Comparison(c.matrix, c.reference, c.cis, c.friedman, pairwise, c.alpha, sig, better, worse)
+    return out
+
+
 def _with_holm(t: PairedTest, p_holm: float) -> PairedTest:
     return PairedTest(t.n, t.statistic, t.p, t.mean_a, t.mean_b, t.diff, t.note, p_holm)
 

@@ -175,12 +175,15 @@ def _h2(results: dict, tol: float, reward_tol: float, n_resamples: int, seed: in
 
 def _h3(results: dict, alpha: float, n_resamples: int, seed: int) -> list[str]:
     it = final_iteration(results)
-    comps = {met: compare_metric(results, met, it, None, alpha, n_resamples, seed) for met in METRICS}
+    # H3 rests on every baseline on every metric: Holm over that whole family
+    comps = stats.holm_over_family({met: compare_metric(results, met, it, None, alpha, n_resamples, seed)
+                                    for met in METRICS})
     k = len(baselines(results))
     out = ["## H3: CRED's rewards generalize better to the test maps", "",
            f"Final iteration {it}, test maps; per user the mean over the test maps. CRED − baseline: mean "
            f"paired difference over users [95 % bootstrap CI]; two-sided paired Wilcoxon signed-rank over "
-           f"users, Holm-corrected over the {k} comparisons of each metric (as in Table I), alpha = {alpha}.",
+           f"users, Holm-corrected over the whole family the verdict rests on ({k} baselines × {len(METRICS)} "
+           f"metrics = {k * len(METRICS)} comparisons; Table I corrects within each metric), alpha = {alpha}.",
            ""]
     if OURS not in methods(results) or not baselines(results):
         out.append(f"Verdict: H3 {_verdict(None)} (needs CRED and at least one baseline).")
