@@ -79,8 +79,10 @@ import torch
 from torch import Tensor, nn
 
 from credtorch.checkpoints import checkpoint_dir
+from credtorch.envs.mdp import breadth_first_hops
+from credtorch.envs.street import MAX_GRADE
 from credtorch.nn.graph_vae_data import StreetPiece
-from credtorch.safeio import JsonConfig
+from credtorch.safeio import JsonConfig, load_network, read_network_config, save_network
 
 #: Where the shipped checkpoint lives (``<checkpoints>/graph_vae``, :mod:`credtorch.checkpoints`; read at import).
 DEFAULT_CHECKPOINT: Path = checkpoint_dir("graph_vae", check=False)
@@ -317,8 +319,6 @@ def _float64_copy(vae: GraphVAE) -> GraphVAE:
 def street_from_outputs(out: dict[str, np.ndarray], c: GraphVAEConfig) -> DecodedStreet:
     """One graph's decoder outputs (float64 numpy, shapes of :meth:`GraphVAE.decode` without ``B``) -> a
     :class:`DecodedStreet` (module docstring)."""
-    from credtorch.envs.street import MAX_GRADE
-
     N = c.max_nodes
     rows, cols = (t.numpy() for t in pair_index(N))
     exists = (out["node_logit"] > 0.0) | (np.arange(N) < c.min_nodes)  # [N]
@@ -367,7 +367,6 @@ def street_from_outputs(out: dict[str, np.ndarray], c: GraphVAEConfig) -> Decode
     for i, j in pairs.tolist():
         adjacency[i].append(j)
         adjacency[j].append(i)
-    from credtorch.envs.mdp import breadth_first_hops
 
     hops = breadth_first_hops(adjacency, 0)
     goal = max(range(n), key=lambda i: (hops[i], i))  # farthest in hops; ties: the larger index
@@ -380,15 +379,11 @@ def street_from_outputs(out: dict[str, np.ndarray], c: GraphVAEConfig) -> Decode
 # -- checkpoints ---------------------------------------------------------------------------------------
 def save_graph_vae(vae: GraphVAE, directory: str | Path, extra: dict[str, Any] | None = None) -> Path:
     """Write ``model.pt`` (state_dict) and ``config.json`` (config plus ``extra``) into ``directory``."""
-    from credtorch.safeio import save_network
-
     return save_network(vae, directory, FORMAT, extra)
 
 
 def read_graph_vae_config(directory: str | Path = DEFAULT_CHECKPOINT) -> dict[str, Any]:
     """The parsed ``config.json`` of a checkpoint directory (a :class:`CredError` if missing/invalid)."""
-    from credtorch.safeio import read_network_config
-
     return read_network_config(directory, FORMAT, "graph VAE", "train one with train/train_graph_vae.py")
 
 
@@ -398,7 +393,6 @@ def load_graph_vae(directory: str | Path = DEFAULT_CHECKPOINT) -> GraphVAE:
     The weights are read with ``torch.load(weights_only=True)``, so loading runs no pickled code. A
     missing, corrupt or mismatched checkpoint is a one-line :class:`CredError` naming the file.
     """
-    from credtorch.safeio import load_network
 
     vae, _ = load_network(directory, FORMAT, "graph VAE", GraphVAEConfig.from_dict, GraphVAE,
                           "train one with train/train_graph_vae.py")

@@ -14,7 +14,10 @@ from typing import Any, Sequence
 import networkx as nx
 import numpy as np
 
+from credtorch.envs import osm_build, osm_maps
+from credtorch.envs.street import MAX_GRADE, TRAINING_FEATURE_UNIT
 from credtorch.errors import CredError
+from credtorch.nn.meta_policy_data import HOLDOUT_M, _test_center, _xy, add_random_terrain, extract_graph
 
 #: Angles (degrees, counter-clockwise from east, around the bundled helsinki map's centre) of the
 #: validation sector: a piece wholly inside it is a validation piece, wholly outside it a training piece.
@@ -113,8 +116,6 @@ def canonical_piece(G: nx.MultiDiGraph, center: Any, elevation: dict[Any, float]
 def _helsinki() -> tuple[nx.MultiDiGraph, list[Any], np.ndarray, dict[Any, int]]:
     """The Helsinki extract, its nodes (sorted), their positions ``[n, 2]`` in metres relative to the
     bundled helsinki test map's centre, and node -> row."""
-    from credtorch.nn.meta_policy_data import _test_center, _xy, extract_graph
-
     G = extract_graph("helsinki")
     nodes = sorted(G.nodes)
     center = _test_center(G)
@@ -133,9 +134,6 @@ def sample_pieces(n: int, rng: np.random.Generator, split: str = "train", max_no
                   min_nodes: int = 6) -> list[StreetPiece]:
     """``n`` random pieces of the Helsinki extract of ``split`` (``"train"`` or ``"val"``, module
     docstring), each with ``min_nodes`` to ``max_nodes`` nodes, random terrain, rotation and mirroring."""
-    from credtorch.envs import osm_build
-    from credtorch.nn.meta_policy_data import HOLDOUT_M, add_random_terrain
-
     if split not in ("train", "val"):
         raise ValueError(f"split must be 'train' or 'val', got {split!r}")
     G, nodes, xy, row = _helsinki()
@@ -185,9 +183,6 @@ def sf_pieces(n: int, rng: np.random.Generator, max_nodes: int = 12, min_nodes: 
     """``n`` random pieces of downtown San Francisco with its real elevations (floored at 0 m as the
     bundled pieces are), for evaluation only (module docstring: they overlap the sf test maps). A
     :class:`CredError` when the shared data is absent."""
-    from credtorch.envs import osm_build, osm_maps
-    from credtorch.nn.meta_policy_data import _xy
-
     G = nx.MultiDiGraph(osm_maps.load_san_francisco(shared_dir))
     osm_maps.floor_elevations(G)
     nodes = sorted(G.nodes)
@@ -211,8 +206,6 @@ def sf_pieces(n: int, rng: np.random.Generator, max_nodes: int = 12, min_nodes: 
 
 def normalisation(pieces: Sequence[StreetPiece]) -> dict[str, Any]:
     """The :class:`GraphVAEConfig` normalisation fields from training pieces (see its docstring)."""
-    from credtorch.envs.street import TRAINING_FEATURE_UNIT
-
     xy = np.concatenate([p.xy[1:] for p in pieces])
     el = np.concatenate([p.elevation[1:] for p in pieces])
     ll = np.log(np.concatenate([p.length for p in pieces]).clip(min=1e-3))
@@ -237,8 +230,6 @@ def normalisation(pieces: Sequence[StreetPiece]) -> dict[str, Any]:
 # -- statistics of pieces --------------------------------------------------------------------------------
 def piece_statistics(pieces: Sequence[StreetPiece]) -> dict[str, float]:
     """Means over pieces of simple street-network statistics, to compare decoded samples with real pieces."""
-    from credtorch.envs.street import MAX_GRADE
-
     nodes = np.array([p.num_nodes for p in pieces], dtype=np.float64)
     edges = np.array([len(p.pairs) for p in pieces], dtype=np.float64)
     length = np.concatenate([p.length for p in pieces])

@@ -22,7 +22,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 from credtorch.checkpoints import checkpoint_dir
-from credtorch.safeio import JsonConfig
+from credtorch.safeio import JsonConfig, load_network, read_network_config, save_network
 
 
 #: Where the shipped checkpoint lives (``<checkpoints>/grid_vae``, :mod:`credtorch.checkpoints`; read at
@@ -173,15 +173,11 @@ class GridVAE(nn.Module):
 # -- checkpoints ---------------------------------------------------------------------------------------
 def save_grid_vae(vae: GridVAE, directory: str | Path, extra: dict[str, Any] | None = None) -> Path:
     """Write ``model.pt`` (state_dict) and ``config.json`` (config plus ``extra``) into ``directory``."""
-    from credtorch.safeio import save_network
-
     return save_network(vae, directory, FORMAT, extra)
 
 
 def read_grid_vae_config(directory: str | Path = DEFAULT_CHECKPOINT) -> dict[str, Any]:
     """The parsed ``config.json`` of a checkpoint directory (a :class:`CredError` if missing/invalid)."""
-    from credtorch.safeio import read_network_config
-
     return read_network_config(directory, FORMAT, "grid VAE", "train one with train/train_grid_vae.py")
 
 
@@ -191,7 +187,6 @@ def load_grid_vae(directory: str | Path = DEFAULT_CHECKPOINT) -> GridVAE:
     The weights are read with ``torch.load(weights_only=True)``. A missing, corrupt or mismatched
     checkpoint is a :class:`CredError` naming the file.
     """
-    from credtorch.safeio import load_network
 
     vae, _ = load_network(directory, FORMAT, "grid VAE", GridVAEConfig.from_dict, GridVAE,
                           "train one with train/train_grid_vae.py")

@@ -49,6 +49,7 @@ from credtorch.nn.envelope_meta_policy import EnvelopeMetaPolicy
 from credtorch.nn.grid_meta_policy import GridMetaPolicy
 from credtorch.nn.meta_policy_config import MetaPolicyConfig
 from credtorch.planning.problem import Problem
+from credtorch.safeio import load_network, save_network
 
 FORMAT = "credtorch.meta_policy/1"
 #: ``<checkpoints>/meta_policy/{gridworld,street}`` (:mod:`credtorch.checkpoints`; read at import)
@@ -70,8 +71,6 @@ def cost_to_go(net: nn.Module, problem: Problem) -> Tensor:
 # -- checkpoints ---------------------------------------------------------------------------------------
 def save_meta_policy(net: nn.Module, directory: str | Path, extra: dict[str, Any] | None = None) -> Path:
     """Write ``model.pt`` (state dict) and ``config.json`` (``FORMAT``, the config, and ``extra``)."""
-    from credtorch.safeio import save_network
-
     return save_network(net, directory, FORMAT, extra)
 
 
@@ -79,8 +78,6 @@ def load_meta_policy(directory: str | Path) -> tuple[nn.Module, dict[str, Any]]:
     """A checkpoint directory -> (network in eval mode, its parsed config.json). Files are read by
     :mod:`credtorch.safeio` (the state dict with ``weights_only=True``): anything missing, foreign or
     pickled is a one-line :class:`CredError`."""
-    from credtorch.safeio import load_network
-
     return load_network(directory, FORMAT, "meta-policy", MetaPolicyConfig.from_dict, build_meta_policy,
                         "train one with train/train_meta_policy.py")
 

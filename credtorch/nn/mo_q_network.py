@@ -34,6 +34,7 @@ import torch
 from torch import Tensor, nn
 
 from credtorch.errors import CredError
+from credtorch.safeio import write_atomic
 
 #: The checkpoint format this module reads and writes.
 FORMAT = "credtorch-mo-q/1"
@@ -109,8 +110,6 @@ def serve_weights(w: Tensor) -> Tensor:
 
 def save_mo_q(net: WeightConditionedQ, folder: str | Path, **extra) -> Path:
     """Write ``model.pt`` and ``config.json`` (with ``extra`` sections) into ``folder``; returns it."""
-    from credtorch.safeio import write_atomic
-
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     torch.save(net.state_dict(), folder / "model.pt")

@@ -23,12 +23,12 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from torch import Tensor
+from credtorch.nn.mo_q_network import serve_weights
+from credtorch.planning.minecart_search import motion_key, plans_from
 
 
 def state_key(s: tuple) -> tuple:
     """A dataset key of a simulator state: position, speed, heading (as the search merges them) and load."""
-    from credtorch.planning.minecart_search import motion_key
-
     return (*motion_key(s), round(float(s[3][0]), 4), round(float(s[3][1]), 4))
 
 
@@ -131,8 +131,6 @@ def label_state(sim, s: tuple, arrivals: int, extra=()) -> tuple[tuple, list]:
     """One row of :class:`PlanLabels` for simulator state ``s`` (its observation, the plans' first actions
     and features) from a new search and the ``extra`` candidates ``(actions, Phi)``; and the new search's
     plans ``[(actions, Phi)]`` (the extra ones are registered already)."""
-    from credtorch.planning.minecart_search import plans_from
-
     new = [(list(a), np.asarray(ph)) for a, ph, _, _ in plans_from(sim, s, arrivals=arrivals)]
     plans = new + [(list(a), np.asarray(ph)) for a, ph in extra]
     return (observation(sim, s), [int(a[0]) for a, _ in plans], [ph for _, ph in plans]), new
@@ -211,8 +209,6 @@ def visited_states(sim, net, weights: np.ndarray, epsilon: float, rng: np.random
     """The simulator states the network's policy visits from the reset state for each weight ``[N, D]``
     (epsilon-greedy: a uniform random action with probability ``epsilon``, drawn from ``rng``), at most
     ``time_limit`` moves an episode."""
-    from credtorch.nn.mo_q_network import serve_weights
-
     out = []
     for w in weights:
         s = sim.reset()

@@ -36,9 +36,12 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
+from credtorch.belief.belief import sample_unit_ball
 from credtorch.checkpoints import checkpoint_dir
+from credtorch.envs.mdp import MDPBatch
 from credtorch.errors import CredError
-from credtorch.safeio import JsonConfig
+from credtorch.planning import ValueIteration, rollout
+from credtorch.safeio import JsonConfig, load_network, save_network
 
 FORMAT = "credtorch.surrogate/1"
 #: ``<checkpoints>/surrogate/<space name>`` (:mod:`credtorch.checkpoints`; read at import)
@@ -114,10 +117,6 @@ def route_feature_data(space, n_envs: int, weights_per_env: int, generator: torc
     the unit ball per environment, ``phi`` the features of value iteration's optimal route of each weight in
     ``space.environments(theta)`` under the planning ``model``. ``progress(done, total)`` is called per chunk.
     """
-    from credtorch.belief.belief import sample_unit_ball
-    from credtorch.envs.mdp import MDPBatch
-    from credtorch.planning import ValueIteration, rollout
-
     lo, hi = space.bounds
     u = torch.rand(int(n_envs), space.dim, generator=generator, dtype=torch.float64)
     phis, ws = [], []
@@ -178,8 +177,6 @@ def space_fingerprint(space) -> dict[str, Any]:
 def save_surrogate(net: RouteFeatureSurrogate, space, directory: str | Path,
                    extra: dict[str, Any] | None = None) -> Path:
     """Write ``model.pt`` (state dict) and ``config.json`` (``FORMAT``, config, space fingerprint, extra)."""
-    from credtorch.safeio import save_network
-
     return save_network(net, directory, FORMAT, {"space": space_fingerprint(space), **(extra or {})})
 
 
@@ -187,8 +184,6 @@ def load_surrogate(directory: str | Path, space=None) -> tuple[RouteFeatureSurro
     """A checkpoint folder -> ``(network in eval mode, config.json)``, read by :mod:`credtorch.safeio`
     (``weights_only=True``); with ``space``, its fingerprint must equal the checkpoint's. Any problem is a
     one-line :class:`CredError`."""
-    from credtorch.safeio import load_network
-
     directory = Path(directory)
     net, meta = load_network(directory, FORMAT, "surrogate", SurrogateConfig.from_dict, RouteFeatureSurrogate,
                              "train one with train/train_surrogate.py")

@@ -52,8 +52,10 @@ import torch
 
 from credtorch.belief.evidence import MAX_RANKING_OPTIONS, PairModel, query_model
 from credtorch.belief.likelihood import BoltzmannLikelihood
+from credtorch.core.metrics import evenly_spaced
+from credtorch.core.types import Query, check_query_form
 from credtorch.errors import CredError
-from credtorch.queries.information import TIE_ATOL
+from credtorch.queries.information import TIE_ATOL, distinct_pairs, information_gain, pair_indices
 
 #: Elements of one ``[P, N, R]`` chunk: candidate queries are scored in chunks of at most this size.
 CHUNK_ELEMENTS = 1 << 22
@@ -216,8 +218,6 @@ def best_query_among(features: torch.Tensor, samples: torch.Tensor, k: int = 2, 
     (:data:`~credtorch.core.types.QUERY_TYPES`) by ``acquisition``: ``(trajectory indices, score,
     scores [C(M, k)])`` in :func:`candidate_queries` order; sets holding two trajectories with the same
     features are never chosen."""
-    from credtorch.queries.information import distinct_pairs
-
     model = query_model(query_type, likelihood)
     sets = candidate_queries(features.shape[0], k)
     f = features[sets]  # [C, k, D]
@@ -244,10 +244,6 @@ def best_pairs_by_acquisition(ro, belief, info) -> list:
     information: for each environment the best pair of its ``B`` rollouts (pairs of two different
     trajectories only) by the acquisition, in float64 on ``info.num_samples`` samples. The query's
     ``info_gain`` is still its mutual information (Eq. 2), so that runs stay comparable."""
-    from credtorch.core.metrics import evenly_spaced
-    from credtorch.queries.information import distinct_pairs, information_gain, pair_indices
-    from credtorch.core.types import Query
-
     E, B, D = ro.features.shape
     pairs = pair_indices(B)
     samples = evenly_spaced(belief.samples, info.num_samples).to(torch.float64)
@@ -283,8 +279,6 @@ def with_query_type(gen, query_type: str, k: int):
     by that query's mutual information. ``"pair"`` leaves ``gen`` as it is. A one-line CredError for a form
     the loop cannot ask, an acquisition that does not apply to it, or ``k`` above the generator's candidate
     trajectories per environment. Returns ``gen``."""
-    from credtorch.core.types import check_query_form
-
     query_type, k = check_query_form(query_type, k)
     if query_type == "pair":
         return gen

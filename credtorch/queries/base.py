@@ -14,12 +14,15 @@ from dataclasses import dataclass
 import torch
 
 from credtorch.belief.belief import Belief
+from credtorch.belief.evidence import query_model
 from credtorch.core.metrics import evenly_spaced
 from credtorch.core.types import Query
-from credtorch.errors import CredError
 from credtorch.envs.mdp import MDPBatch, TabularMDP
+from credtorch.errors import CredError
 from credtorch.planning.base import Rollouts
 from credtorch.planning.horizon import Horizon, parse_horizon
+from credtorch.queries.acquisition import acquisition_generator, best_pairs_by_acquisition, best_query_among, mutual_information
+from credtorch.queries.batch import batch_of_rollouts, check_batch_method
 from credtorch.queries.information import distinct_pairs, most_informative, pair_indices
 
 
@@ -86,8 +89,6 @@ class QueryGenerator(ABC):
         :func:`credtorch.queries.batch.batch_of_rollouts`): never two equal routes in a query, never a
         pair twice. A batch larger than the candidate pairs is a one-line :class:`CredError`, or, with
         ``at_most``, a batch of all of them (none: ``[]``)."""
-        from credtorch.queries.batch import batch_of_rollouts, check_batch_method
-
         check_batch_method(method)
         ro = self.candidate_rollouts(belief, self.as_batch(mdp), rng)
         return batch_of_rollouts(ro, belief, self.config.info, b, method, at_most)
@@ -113,8 +114,6 @@ def best_pairs_of_rollouts(ro: Rollouts, belief: Belief, info: InformationConfig
     if info.query_type != "pair":
         return best_queries_of_rollouts(ro, belief, info)
     if info.acquisition != "mutual_information":
-        from credtorch.queries.acquisition import best_pairs_by_acquisition
-
         return best_pairs_by_acquisition(ro, belief, info)
     E, B, D = ro.features.shape
     pairs = pair_indices(B)  # [P, 2]
@@ -169,9 +168,6 @@ def best_queries_of_rollouts(ro: Rollouts, belief: Belief, info: InformationConf
     :data:`MAX_SCORED_ANSWERS`), their routes in rollout order. ``None`` for an environment with fewer than
     ``K`` different trajectories. The query's ``info_gain`` is its mutual information (Eq. 2 with the query
     type's answers), whatever the acquisition. ``B < K`` is a one-line :class:`CredError`."""
-    from credtorch.belief.evidence import query_model
-    from credtorch.queries.acquisition import acquisition_generator, best_query_among, mutual_information
-
     E, B, D = ro.features.shape
     k, query_type = int(info.k), info.query_type
     if B < k:

@@ -45,7 +45,13 @@ import math
 
 import torch
 
+from credtorch.belief.evidence import PairModel
+from credtorch.belief.likelihood import ABOUT_EQUAL, PREFER_A, PREFER_B
+from credtorch.core.metrics import evenly_spaced
+from credtorch.core.types import Query
 from credtorch.errors import CredError
+from credtorch.queries.acquisition import acquisition_generator, get_acquisition
+from credtorch.queries.information import DISTINCT_ATOL, distinct_pairs, information_gain, pair_indices
 
 #: The batch selection rules (module docstring).
 BATCH_METHODS = ("greedy", "medoids", "boundary_medoids", "successive_elimination", "dpp")
@@ -263,8 +269,6 @@ def batch_information(psi: torch.Tensor, samples: torch.Tensor, likelihood) -> f
     ``I(I_1..I_b; w) = H(I_1..I_b) - sum_i E_w[H(I_i | w)]`` (answers independent given ``w``), estimated
     from ``samples`` ``[N, D]`` by enumerating all ``R^b`` answer combinations (``R`` = 2, or 3 with
     "about equal"). psi ``[b, D]``. At most ``b log 2`` (strict answers); equal to Eq. 2 for ``b = 1``."""
-    from credtorch.belief.likelihood import ABOUT_EQUAL, PREFER_A, PREFER_B
-
     answers = [PREFER_A, PREFER_B] + ([ABOUT_EQUAL] if likelihood.allows_equal else [])
     R, b = len(answers), psi.shape[0]
     if R ** b > 1 << 16:
@@ -289,8 +293,6 @@ def unique_candidates(features: torch.Tensor) -> tuple[torch.Tensor, torch.Tenso
     order) whose two trajectories differ (:func:`~credtorch.queries.information.distinct_pairs`) and that
     show a pair of routes not already shown by an earlier pair (routes with the same features are the same
     route): no query is two equal routes, and no pair is asked twice in a batch."""
-    from credtorch.queries.information import DISTINCT_ATOL, distinct_pairs, pair_indices
-
     pairs = pair_indices(features.shape[0])
     f = features.to(torch.float64)
     psi = f[pairs[:, 0]] - f[pairs[:, 1]]  # [P, D]
@@ -312,11 +314,6 @@ def candidate_scores(features: torch.Tensor, belief, info) -> torch.Tensor:
     """The acquisition scores ``[P]`` float64 of pairs of trajectories ``features`` ``[P, 2, D]``: ``info.acquisition``
     (:data:`~credtorch.queries.acquisition.ACQUISITIONS`) on ``info.num_samples`` evenly strided belief
     samples, every candidate in float64 (mutual information: Eq. 2)."""
-    from credtorch.belief.evidence import PairModel
-    from credtorch.core.metrics import evenly_spaced
-    from credtorch.queries.acquisition import acquisition_generator, get_acquisition
-    from credtorch.queries.information import information_gain
-
     samples = evenly_spaced(belief.samples, info.num_samples).to(torch.float64)
     f = features.to(torch.float64)
     if info.acquisition == "mutual_information":
@@ -330,10 +327,6 @@ def batch_of_rollouts(ro, belief, info, b: int, method: str = "greedy", at_most:
     :func:`unique_candidates`, scored by :func:`candidate_scores`, chosen by :func:`select_batch`. Each
     query's ``info_gain`` is its own mutual information (Eq. 2, float64). ``at_most``: fewer than ``b``
     candidates give a batch of all of them (none: ``[]``) instead of a :class:`CredError`."""
-    from credtorch.core.metrics import evenly_spaced
-    from credtorch.core.types import Query
-    from credtorch.queries.information import information_gain
-
     check_batch_method(method)
     pairs, psi = unique_candidates(ro.features[0])
     if at_most:

@@ -20,6 +20,7 @@ from credtorch.belief.belief import Belief
 from credtorch.core.types import Query
 from credtorch.envs.mdp import MDPBatch, TabularMDP
 from credtorch.planning import Planner, ValueIteration, rollout
+from credtorch.planning.base import RandomPolicy, Rollouts
 from credtorch.queries.base import InformationConfig, QueryGenerator, best_pairs_of_rollouts, candidate_budget
 
 
@@ -161,7 +162,6 @@ class CounterfactualWithWalks(Counterfactual):
         return w
 
     def rollouts_for_weights(self, batch: MDPBatch, w: torch.Tensor):
-        from credtorch.planning.base import RandomPolicy, Rollouts
 
         routes = rollout(self.planner.plan(batch, w), self.horizon)
         walks = rollout(RandomPolicy(batch, self.walks, torch.Generator().manual_seed(self._walk_seed)), self.horizon)

@@ -41,12 +41,16 @@ from dataclasses import dataclass
 import torch
 
 from credtorch.belief.belief import Belief
+from credtorch.core.metrics import evenly_spaced
 from credtorch.core.types import Query
-from credtorch.envs.gridworld import GridWorld
-from credtorch.envs.mdp import MDPBatch, TabularMDP
 from credtorch.envs.design_space import DesignSpace
+from credtorch.envs.gridworld import GridWorld
+from credtorch.envs.maps import describe_environment
+from credtorch.envs.mdp import MDPBatch, TabularMDP
 from credtorch.queries.base import QueryGenerator
-from credtorch.queries.information import TIE_ATOL
+from credtorch.queries.batch import check_batch_method, check_batch_size, select_batch
+from credtorch.queries.information import TIE_ATOL, information_gain, pair_indices
+from credtorch.safeio import state_sha256
 
 
 class LatentBoxSpace(DesignSpace):
@@ -81,7 +85,6 @@ class GridLatentDesignSpace(LatentBoxSpace):
     def __init__(self, vae, template: GridWorld, box: float = 2.5) -> None:
         import copy
 
-        from credtorch.safeio import state_sha256
 
         # the maps depend on the decoder's weights, the template's endpoints and its size besides theta
         self.shape = tuple(int(n) for n in template.terrain.shape)
@@ -188,9 +191,6 @@ class _Designer(QueryGenerator):
         (:func:`credtorch.queries.batch.select_batch` on their ``psi``): ``greedy`` asks the best ``b``
         designed environments' queries. A batch larger than the designed queries is a one-line
         :class:`~credtorch.errors.CredError`, or, with ``at_most``, a batch of all of them."""
-        from credtorch.envs.maps import describe_environment
-        from credtorch.queries.batch import check_batch_method, check_batch_size, select_batch
-
         check_batch_method(method)
         self.context = mdp
         found = [q for q in self.design_queries(belief, rng) if q is not None]
@@ -352,8 +352,6 @@ class SurrogateDesign(_Designer):
                        likelihood) -> torch.Tensor:
         """``F_hat``: unit-box points ``[S, d]``, counterfactual weights ``[M, D]``, belief samples
         ``[N, D]`` -> the surrogate's best-pair information gain ``[S]`` (differentiable in ``u``)."""
-        from credtorch.queries.information import information_gain, pair_indices
-
         phi = self.surrogate.features(u, weights)  # [S, M, D]
         pairs = pair_indices(weights.shape[0])
         psi = phi[:, pairs[:, 0]] - phi[:, pairs[:, 1]]  # [S, P, D]
@@ -378,8 +376,6 @@ class SurrogateDesign(_Designer):
     def candidates(self, belief: Belief, rng: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
         """Steps 1-3: ``(W, cand)``, CR's counterfactual weights ``[M, D]`` and the unit-box points
         ``[exact_checks + exact_checks // 2, d]`` to be checked exactly with them."""
-        from credtorch.core.metrics import evenly_spaced
-
         cfg = self.config
         W = self.inner.counterfactual_weights(belief, rng, getattr(self, "context", None)).to(torch.float64)  # [M, D]
         Ws = W[: cfg.surrogate_weights]  # [K, D], the most diverse first

@@ -33,6 +33,7 @@ from credtorch.envs.mdp import TabularMDP
 from credtorch.envs.street import StreetMap
 from credtorch.nn.graph_vae import DEFAULT_CHECKPOINT, GraphVAE, load_graph_vae
 from credtorch.queries.design import LatentBoxSpace
+from credtorch.safeio import state_sha256
 
 #: Half-width of the latent box. Measured on the shipped checkpoint (1,000 maps each; prior ``N(0, I)``:
 #: mean edge length 13.5 m, relief 0.63 m, 1.30 loops per map): uniform in ``[-2, 2]^8`` gives 14.7 m,
@@ -53,8 +54,6 @@ class StreetLatentDesignSpace(LatentBoxSpace):
     name = "street_graph_vae_latent"
 
     def __init__(self, vae: GraphVAE, box: float = DEFAULT_BOX) -> None:
-        from credtorch.safeio import state_sha256
-
         super().__init__(vae.config.latent_dim, box,
                          {"vae_sha256": state_sha256(vae), "model": vae.config.to_dict()})
         # decoded in float64: whether an edge exists must not turn on float32 kernels

@@ -10,17 +10,28 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Callable, Sequence
 
-from credtorch.envs import registry
+from credtorch.checkpoints import checkpoint_dir
+from credtorch.envs import load_environment, registry
+from credtorch.envs.design_space import DesignSpace, StreetDesignSpace
 from credtorch.envs.gridworld import GridWorld
+from credtorch.envs.mo_rollout import PREFIX, ROLLOUT_ENVS
 from credtorch.envs.registry import DomainTable
 from credtorch.errors import CredError
+from credtorch.learned.planners import CHECKED_PLANNER_VERSION, LEARNED_PLANNER_VERSION
+from credtorch.learned.registry import make_planner
+from credtorch.nn.graph_vae import DEFAULT_CHECKPOINT as GRAPH_VAE
+from credtorch.nn.grid_vae import DEFAULT_CHECKPOINT, DEFAULT_CHECKPOINT as GRID_VAE, load_grid_vae
+from credtorch.nn.meta_policy import DEFAULT_CHECKPOINTS as META_POLICY
+from credtorch.nn.surrogate import DEFAULT_CHECKPOINTS as SURROGATE, default_checkpoint, load_surrogate, space_fingerprint
 from credtorch.planning.horizon import DEFAULT_HORIZON, parse_horizon
+from credtorch.queries.acquisition import with_acquisition, with_query_type
 from credtorch.queries.base import QueryGenerator
-from credtorch.queries.counterfactual import Counterfactual, CounterfactualWithWalks
-from credtorch.envs.design_space import DesignSpace, StreetDesignSpace
+from credtorch.queries.counterfactual import Counterfactual, CounterfactualWithWalks, DIVERSITY_RULES
 from credtorch.queries.design import EnvironmentDesign, GridLatentDesignSpace, SurrogateDesign
+from credtorch.queries.graph_design import load_street_latent_space
 from credtorch.queries.mean_belief_policy import MeanBeliefPolicy
 from credtorch.queries.random_rollouts import RandomRollouts
+from credtorch.queries.rollout_methods import NEEDS_POLICY, ROLLOUT_FACTORIES
 
 METHODS: tuple[str, ...] = ("rr", "mbp", "mbp-ed", "cr", "cred")
 #: Generators beyond the paper's five (``cred run`` / ``cred experiment --methods`` take them; the
@@ -93,14 +104,9 @@ def design_space(domain: str, template=None, name: str | None = None, grid_vae=N
     if name == "street_params":
         return StreetDesignSpace()
     if name == "street_graph_vae_latent":
-        from credtorch.queries.graph_design import load_street_latent_space
-
         return load_street_latent_space()
-    from credtorch.nn.grid_vae import DEFAULT_CHECKPOINT, load_grid_vae
 
     if not isinstance(template, GridWorld):
-        from credtorch.envs import load_environment
-
         template = load_environment(DEFAULT_TRAIN_MAP["gridworld"])
     return GridLatentDesignSpace(load_grid_vae(grid_vae or DEFAULT_CHECKPOINT), template)
 
@@ -154,8 +160,6 @@ def surrogate_design(inner: Counterfactual, space: DesignSpace) -> SurrogateDesi
     that surrogate does not cover the space (it was trained on maps of another size, start or goal, or
     another decoder: :func:`~credtorch.nn.surrogate.space_fingerprint` differs), the paper's own upper
     level instead: :class:`EnvironmentDesign` (BO on exact planning, Algorithm 2), whose ``note`` says so."""
-    from credtorch.nn.surrogate import default_checkpoint, load_surrogate, space_fingerprint
-
     if space.name not in DESIGN_SPACES:  # a registered domain's space: no surrogate ships for it
         gen = EnvironmentDesign(inner, space)
         gen.note = (f"no surrogate is trained for design space {space.name}; environments are designed by "
@@ -177,17 +181,9 @@ def network_files(method: str, domain: str, planner: str = "exact", design_space
     (every method that plans, under a ``learned`` or ``checked`` planner); a continuous MO domain's meta-policy
     (MBP and CR on :mod:`credtorch.envs.mo_rollout`'s environments). ``{role: model.pt path}``; empty for RR
     and exact MBP / CR."""
-    from credtorch.nn.graph_vae import DEFAULT_CHECKPOINT as GRAPH_VAE
-    from credtorch.nn.grid_vae import DEFAULT_CHECKPOINT as GRID_VAE
-    from credtorch.nn.meta_policy import DEFAULT_CHECKPOINTS as META_POLICY
-    from credtorch.nn.surrogate import DEFAULT_CHECKPOINTS as SURROGATE
-
     files: dict[str, Path] = {}
-    from credtorch.envs.mo_rollout import PREFIX, ROLLOUT_ENVS
 
     if domain.startswith(PREFIX) and domain[len(PREFIX):] in ROLLOUT_ENVS and method in ("mbp", "cr"):
-        from credtorch.checkpoints import checkpoint_dir  # a continuous MO domain's meta-policy plans MBP and CR
-
         files["mo_policy"] = checkpoint_dir("mo_policy", domain[len(PREFIX):], check=False) / "model.pt"
     if domain not in DOMAINS:
         return files
@@ -212,7 +208,6 @@ def network_fingerprints(method: str, domain: str, planner: str = "exact", desig
     fp = {role: _file_sha256(path) + "+" + _file_sha256(path.parent / "config.json")
           for role, path in network_files(method, domain, planner, design_space).items()}
     if planner in ("learned", "checked") and "meta_policy" in fp:  # the planner's own code changes routes too
-        from credtorch.learned.planners import CHECKED_PLANNER_VERSION, LEARNED_PLANNER_VERSION
 
         fp[f"{planner}_planner"] = {"learned": LEARNED_PLANNER_VERSION, "checked": CHECKED_PLANNER_VERSION}[planner]
     return fp
@@ -262,7 +257,6 @@ def with_diversity(gen: QueryGenerator, rule: str) -> QueryGenerator:
     also CR inside CRED); no change for the methods without counterfactual weights."""
     from dataclasses import replace
 
-    from credtorch.queries.counterfactual import DIVERSITY_RULES
 
     if rule not in DIVERSITY_RULES:
         raise CredError(f"unknown diversity rule {rule!r} (choose from {', '.join(DIVERSITY_RULES)})")
@@ -293,20 +287,15 @@ def make_generator(method: str, domain: str, train_env=None, planner: str = "exa
         return _rollout_generator(method, train_env, int(candidates), acquisition, query_type, k)
     if domain not in DOMAINS:  # a registered domain, else one line naming the known ones
         check_methods(registry.require_domain(domain).name, [method])
-    from credtorch.learned.registry import make_planner
 
     check_design_space(domain, design_space)
     gen = FACTORIES[method](domain, train_env, make_planner(planner, domain) if planner != "exact" else None,
                             design_space)
     gen.name = method
     if acquisition != "mutual_information":
-        from credtorch.queries.acquisition import with_acquisition
-
         with_acquisition(gen, acquisition)
     gen = with_diversity(with_candidates(gen, int(candidates)), diversity).with_horizon(rule)
     if query_type != "pair" or k != 2:
-        from credtorch.queries.acquisition import with_query_type
-
         with_query_type(gen, query_type, k)
     return gen
 
@@ -315,8 +304,6 @@ def _rollout_generator(method: str, env, candidates: int, acquisition: str, quer
                        k: int = 2) -> QueryGenerator:
     """RR, MBP or CR on a rollout environment (:mod:`credtorch.queries.rollout_methods`); another method, or
     MBP / CR on an environment without a policy for a weight, is a one-line :class:`CredError`."""
-    from credtorch.queries.rollout_methods import NEEDS_POLICY, ROLLOUT_FACTORIES
-
     if method not in ROLLOUT_FACTORIES:
         raise CredError(f"{env.name} is run, not compiled: it takes {', '.join(ROLLOUT_FACTORIES)} (environment "
                         f"design needs a design space and exact planning), not {method}")
@@ -325,12 +312,8 @@ def _rollout_generator(method: str, env, candidates: int, acquisition: str, quer
     gen = ROLLOUT_FACTORIES[method]()
     gen.name = method
     if acquisition != "mutual_information":
-        from credtorch.queries.acquisition import with_acquisition
-
         with_acquisition(gen, acquisition)
     gen = with_candidates(gen, candidates)
     if query_type != "pair" or k != 2:
-        from credtorch.queries.acquisition import with_query_type
-
         with_query_type(gen, query_type, k)
     return gen
