@@ -74,10 +74,11 @@ def test_a_user_whose_return_is_near_zero_does_not_set_the_mean():
 
 
 @pytest.mark.parametrize("map_name,routes,detours", [("crossroads_pass", 7, 0), ("mill_creek", 9, 6)])
-def test_user_route_counts_match_the_test_map_table(map_name, routes, detours):
+def test_route_counts_match_the_test_map_table(map_name, routes, detours):
     """results/test_maps/routes.md (evaluate/test_map_routes.py, its own route enumeration), seed 0."""
-    from credtorch.core.metrics import user_route_counts
+    from credtorch.core.metrics import route_diversity
     from credtorch.core.users import ground_truth_weights
 
     mdp = load_mdp(map_name)
-    assert user_route_counts(mdp, ground_truth_weights(4, num_users=10, seed=0)) == (routes, detours)
+    div = route_diversity(mdp, ground_truth_weights(4, num_users=10, seed=0))
+    assert (div.distinct, div.detours) == (routes, detours)

@@ -194,7 +194,7 @@ def cmd_experiment(args) -> int:
     for domain in domains:
         dest = out / domain if len(domains) > 1 else out
         for seed in seeds:
-            s = settings
+            s = settings  # checked above
             specs.append(ExperimentSpec(domain, users, s.iterations, methods or default_methods(domain), seed,
                                         model=s.model, planner=s.planner, equal_band=s.equal_band,
                                         design_space=s.design_space, horizon=s.horizon, candidates=s.candidates,
@@ -399,7 +399,7 @@ def cmd_compare_queries(args) -> int:
     kwargs = {"methods": parse_methods(args.methods)} if args.methods else {}
     for s in check_distinct_seeds(args.seed):  # every seed's arguments checked before the first (long) run
         check_arguments(args.domain, args.answers, args.users, s, kwargs.get("methods", METHODS))
-        settings = RunSettings(model=args.model, horizon=args.horizon, seed=s)  # as every command checks them
+    settings = RunSettings(model=args.model, horizon=args.horizon)  # as every command checks them
     result = pool_seeds([compare_queries(args.domain, args.answers, args.users, s, model=settings.model,
                                          horizon=settings.horizon, **kwargs) for s in args.seed])
     if args.json:

@@ -179,6 +179,7 @@ class RouteDiversity:
     reach_share: float  # share of the weights whose optimal route reaches the goal
     zero_weight_moves: int  # moves of the optimal route of w = 0
     fewest_moves: int  # fewest moves from the start to the goal
+    detours: int = 0  # weights whose optimal route takes more moves than the fewest
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -190,21 +191,11 @@ def route_diversity(mdp: TabularMDP, weights: torch.Tensor) -> RouteDiversity:
     ro = rollout(ValueIteration(torch.float64).plan(mdp, w))
     routes = [tuple(ro.states[0, b, : int(ro.length[0, b]) + 1].tolist()) for b in range(1, w.shape[0])]
     simple = [len(set(r)) == len(r) for r in routes]
+    fewest = int(mdp.hops_to_goal()[mdp.start])
     return RouteDiversity(
         distinct=len(set(routes)), distinct_simple=len({r for r, ok in zip(routes, simple) if ok}),
         revisit_share=1.0 - sum(simple) / len(routes), reach_share=float(ro.reached_goal[0, 1:].double().mean()),
-        zero_weight_moves=int(ro.length[0, 0]), fewest_moves=int(mdp.hops_to_goal()[mdp.start]))
-
-
-def user_route_counts(mdp: TabularMDP, weights: torch.Tensor) -> tuple[int, int]:
-    """Whether a map tells users apart: of the optimal routes of ``weights`` ``[B, D]`` (exact, float64), how
-    many distinct ones there are (state sequences) and how many of the weights' routes *detour* (take more
-    moves than the map's fewest-move route from the start)."""
-    ro = rollout(ValueIteration(torch.float64).plan(mdp, weights.to(torch.float64)))
-    n = ro.length[0]
-    routes = {tuple(ro.states[0, b, : int(n[b]) + 1].tolist()) for b in range(weights.shape[0])}
-    fewest = int(mdp.hops_to_goal()[mdp.start])
-    return len(routes), int((n > fewest).sum())
+        zero_weight_moves=int(ro.length[0, 0]), fewest_moves=fewest, detours=int((ro.length[0, 1:] > fewest).sum()))
 
 
 def evenly_spaced(samples: torch.Tensor, n: int) -> torch.Tensor:

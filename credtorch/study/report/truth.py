@@ -48,9 +48,9 @@ def user_iterations_to_truth(results: dict, method: str, threshold: float = H2_A
 
 def test_map_section(results: dict) -> list[str]:
     """The section "Do the test maps tell the users apart?": per test map, the users' distinct optimal routes
-    and how many users' routes detour (:func:`credtorch.core.metrics.user_route_counts`, the runs' true
+    and how many users' routes detour (:func:`credtorch.core.metrics.route_diversity`, the runs' true
     weights, the runs' planning model). A map where every user takes a fewest-move route measures little."""
-    from credtorch.core.metrics import user_route_counts
+    from credtorch.core.metrics import route_diversity
     from credtorch.envs.maps import load_environment
     from credtorch.errors import CredError
 
@@ -71,14 +71,16 @@ def test_map_section(results: dict) -> list[str]:
     for name in results.get("test_maps", []):
         try:
             mdp = load_environment(name).to_mdp()
-            if getattr(mdp, "is_rollout", False):
-                out.append(f"| {name} | – (run, not compiled) | – |")
-                continue
-            distinct, detours = user_route_counts(mdp.with_model(model), W)
-        except (CredError, OSError, ValueError) as e:  # a map missing here, weights of another dimension
+        except (CredError, OSError) as e:  # a map missing here
             out.append(f"| {name} | – ({e}) | – |")
             continue
-        out.append(f"| {name} | {distinct} | {detours}/{len(weights)} |")
+        if getattr(mdp, "is_rollout", False):
+            out.append(f"| {name} | – (run, not compiled) | – |")
+        elif mdp.feature_dim != W.shape[1]:
+            out.append(f"| {name} | – (the runs' weights have {W.shape[1]} features, the map {mdp.feature_dim}) | – |")
+        else:
+            div = route_diversity(mdp.with_model(model), W)
+            out.append(f"| {name} | {div.distinct} | {div.detours}/{len(weights)} |")
     return out
 
 
