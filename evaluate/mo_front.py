@@ -2,6 +2,7 @@
 the seconds each way serves 20 counterfactual weights: ``front_table.json`` / ``.md`` in ``--out``.
 
     python evaluate/mo_front.py --out results/mo/minecart-deterministic-v0
+    python evaluate/mo_front.py --env mo-mountaincar-v0 --out results/mo/mo-mountaincar-v0
 
 The morl-baselines rows come from ``--out``/baselines.json when it is there (written by
 ``evaluate/mo_reference_baselines.py`` in its own environment). The same numbers print with
@@ -22,10 +23,26 @@ import torch
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--env", default="minecart-deterministic-v0")
     a = p.parse_args(argv)
-    from credtorch.study.mo_front_bench import front_table, front_table_markdown, serving_costs
+    from credtorch.study.mo_front_bench import (ENV_ID, front_table, front_table_markdown, reference_table,
+                                                serving_costs)
 
     torch.set_num_threads(1)
+    if a.env != ENV_ID:
+        table = reference_table(a.env)
+        table["machine"] = f"{platform.machine()}, {torch.get_num_threads()} torch thread, {time.strftime('%Y-%m-%d')}"
+        a.out.mkdir(parents=True, exist_ok=True)
+        (a.out / "front_table.json").write_text(json.dumps(table, indent=1) + "\n")
+        s = table["serving"]
+        md = front_table_markdown(table) + (
+            f"\nServing {s['weights']} counterfactual weights: greedy episodes, meta-policy {s['meta_greedy_s']:.2f} s, "
+            f"per-weight search {s['search_greedy_s']:.0f} s ({s['speedup_greedy']}x; the recorded seconds a weight "
+            f"times {s['weights']}); with MBP's random moves (epsilon {s['epsilon']}) the meta-policy takes "
+            f"{s['meta_epsilon_s']:.2f} s. The meta-policy's one training took {s['training_s']} s.\n")
+        (a.out / "front_table.md").write_text(md)
+        print(md, end="")
+        return 0
     table = front_table(a.out / "baselines.json")
     table["serving_20_weights"] = serving_costs()
     table["machine"] = f"{platform.machine()}, {torch.get_num_threads()} torch thread, {time.strftime('%Y-%m-%d')}"

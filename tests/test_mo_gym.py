@@ -122,7 +122,7 @@ def test_domains_resolve_and_refuse_in_one_line():
 def test_the_cli_refuses_in_one_line(capsys):
     from credtorch.apps.cli import main
 
-    assert main(["experiment", "--domain", "mo:mo-mountaincar-v0", "--out", "unused"]) == 2
+    assert main(["experiment", "--domain", "mo:mo-mountaincarcontinuous-v0", "--out", "unused"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "cannot be compiled" in err
     assert main(["experiment", "--domain", "mo:fruit-tree-v0", "--methods", "cred", "--out", "unused"]) == 2

@@ -4,13 +4,18 @@ with its measured quality.
     python train/train_mo_policy.py                         # the shipped checkpoints/mo_policy/minecart-deterministic-v0
     python train/train_mo_policy.py --rounds 0 --steps 500 --out-dir /tmp/mop    # a tiny run
     python train/train_mo_policy.py --algorithm envelope --steps 100000 --out-dir /tmp/env   # Envelope Q-learning
+    python train/train_mo_policy.py --env mo-mountaincar-v0   # the shipped checkpoints/mo_policy/mo-mountaincar-v0
 
 ``--algorithm distill`` (the default; minecart): plan distillation. The simulator is searched
 (:mod:`credtorch.planning.minecart_search`) for the best plans of every weight from every stored state; the
 states are those the search policy visits for 400 random weights, one move off them, and ``--rounds`` of
 DAgger states that the network itself visits (:mod:`credtorch.nn.plan_labels`); the network is fitted to the exact labels by
 :class:`credtorch.nn.lightning.plan_distillation.PlanDistillation` (``--steps`` updates per round, the last
-round's network kept). ``--algorithm envelope``: Envelope Q-learning from scratch
+round's network kept). ``--algorithm search`` (the default of every other environment; mountain car):
+per-weight searches of ``--weights`` training weights in the copied simulator, their plans' states labelled
+and distilled the same way (:mod:`credtorch.learned.rollout_policy`); where the environment publishes no
+Pareto front, a per-weight search of the 100 quality weights is written first as ``reference.json``, the
+front the quality is measured against. ``--algorithm envelope``: Envelope Q-learning from scratch
 (:class:`credtorch.nn.lightning.envelope_module.EnvelopeQLearning`), which needs no simulator copies.
 
 Then the quality on the 100 random quality weights (:func:`credtorch.study.front.front_quality`) is measured
@@ -34,7 +39,12 @@ from credtorch.nn.mo_q_network import MOQConfig, save_mo_q
 
 #: The shipped checkpoints' settings, per environment id.
 DEFAULTS = {"minecart-deterministic-v0": {"algorithm": "distill", "steps": 8000, "rounds": 3, "width": 256,
-                                          "hidden": 3}}
+                                          "hidden": 3},
+            "mo-mountaincar-v0": {"algorithm": "search", "steps": 15000, "rounds": 2, "width": 256, "hidden": 3,
+                                  "weights": 120}}
+#: DAgger for ``--algorithm search``: the grid of the searches from where the network left the labels (coarser
+#: than the training plans': they only need to bring the policy back).
+DAGGER_RESOLUTION = 150
 #: DAgger: weights run per round (half greedy, half with this share of random moves), the moves of each
 #: episode kept (the good plans take at most 30; an episode lost by then teaches most by its first moves off
 #: the plan) and the most new states labelled per round (the first ones visited).
@@ -160,6 +170,65 @@ def distill(env_id: str, net_cfg: MOQConfig, steps: int, rounds: int, seed: int,
     return net, training
 
 
+def search_distill(env_id: str, net_cfg: MOQConfig, steps: int, rounds: int, seed: int, workers: int,
+                   n_weights: int, time_limit: int, out: Path, verbose: bool = True):
+    """``--algorithm search`` (module docstring): ``(network, training record)``. The training plans are
+    kept in ``out/plans.json`` (reused when there: the search is most of the cost)."""
+    from credtorch.learned.rollout_policy import (RESOLUTION, confirmed, load_plans, off_table_states,
+                                                  save_plans, search_from, search_weights, simulator_for,
+                                                  train_weights)
+    from credtorch.nn.lightning.plan_distillation import DistillConfig, PlanDistillation
+    from credtorch.nn.rollout_labels import plan_labels
+
+    t0 = time.perf_counter()
+    W = train_weights(net_cfg.reward_dim, n_weights, seed + 7919)  # never the quality weights' seed
+    cache = out / "plans.json"
+    cached = cache.exists()
+    if cached:
+        plans, starts, record = load_plans(cache)
+        plans, starts = plans[:len(W)], starts[:len(W)]
+    else:
+        plans, record = search_weights(env_id, W, time_limit, RESOLUTION, workers)
+        plans, starts = confirmed(env_id, plans, time_limit), [None] * len(W)
+        out.mkdir(parents=True, exist_ok=True)
+        save_plans(cache, plans, record)
+    sim = simulator_for(env_id)
+    data = plan_labels(sim, plans, starts)
+    if verbose:
+        print(f"{len(plans)} plans searched ({len({p.phi for p in plans})} distinct features) in "
+              f"{record['wall_seconds']} s; {len(data)} labelled states ({data.core} where the label depends on "
+              "the weight)", flush=True)
+    net_cfg = replace(net_cfg, obs_shift=tuple(float(x) for x in data.obs.mean(0)),
+                      obs_scale=tuple(float(x) for x in data.obs.std(0).clamp_min(1e-6)))
+    cfg = DistillConfig(steps=steps, seed=seed, return_scale=float(time_limit))
+    fit_seconds, dagger, steps_total = 0.0, [], record["simulator_steps"]
+    for rnd in range(rounds + 1):
+        module = PlanDistillation(data, net_cfg, cfg, verbose=verbose)
+        fit_seconds += _fit(module, steps, cfg.max_grad_norm)
+        net = module.net.eval()
+        if rnd == rounds:
+            break
+        rng = np.random.default_rng(seed + 1 + rnd)
+        Wd = np.concatenate([W, rng.dirichlet(np.ones(net_cfg.reward_dim), DAGGER_WEIGHTS // 2)])
+        items = off_table_states(sim, net, Wd, set(data.keys), time_limit)
+        new, rec = search_from(env_id, items, time_limit, DAGGER_RESOLUTION, workers)
+        plans, starts = plans + new, starts + [it[2] for it in items]
+        steps_total += rec["simulator_steps"]
+        data = plan_labels(sim, plans, starts)
+        dagger.append({"round": rnd + 1, "weights": len(Wd), "left_the_labels": len(items), **rec,
+                       "states": len(data)})
+        if verbose:
+            print(f"DAgger round {rnd + 1}: {len(items)} of {len(Wd)} greedy episodes left the labelled states; "
+                  f"searched from there in {rec['search_seconds']} s; {len(data)} states", flush=True)
+    training = {"algorithm": "search + plan distillation + DAgger", **asdict(cfg), "rounds": rounds,
+                "training_weights": len(W), "resolution": RESOLUTION, "dagger_resolution": DAGGER_RESOLUTION,
+                "plans": len(plans), "distinct_plans": len({p.phi for p in plans}), "states": len(data),
+                "branch_states": data.core, "search": record, "plans_from_cache": cached, "dagger": dagger, "simulator_steps": int(steps_total),
+                "fit_seconds": round(fit_seconds, 1), "seconds": round(time.perf_counter() - t0, 1),
+                "workers": workers}
+    return net, training
+
+
 def envelope(env_id: str, net_cfg: MOQConfig, steps: int, seed: int):
     """Envelope Q-learning (module docstring): ``(network, training record)``."""
     from credtorch.nn.lightning.envelope_module import EnvelopeConfig, EnvelopeQLearning
@@ -172,10 +241,35 @@ def envelope(env_id: str, net_cfg: MOQConfig, steps: int, seed: int):
                         "updates": module.updates}
 
 
+def record_quality(env_id: str, net, out: Path, front=None) -> dict:
+    """Measure and write the quality of what the checkpoint in ``out`` serves: the network, or, where ``out``
+    holds a plan library (``plans.json``), the library with the network off its plans; the network alone is
+    recorded beside it as ``network_alone``."""
+    from credtorch.learned.rollout_policy import library_plans
+    from credtorch.study.front import front_quality, write_quality
+
+    library = library_plans(out)
+    quality = front_quality(env_id, net, front=front, library=library)
+    if library:
+        alone = front_quality(env_id, net, front=front)
+        quality["served_by"] = f"plan library ({len(library)} plans from the reset state) + network"
+        quality["network_alone"] = {k: v for k, v in alone.items() if k != "rows"}
+    write_quality(out, quality)
+    print(f"within 1 % of the front: {quality['within_1pct']} of {quality['weights']} weights "
+          f"({quality.get('within_1pct_of_attainable', '-')} of the attainable best); median regret "
+          f"{quality['median_regret_pct']:.2f} %; {quality['terminated']} episodes terminate", flush=True)
+    if library:
+        n = quality["network_alone"]
+        print(f"the network alone: {n['within_1pct']} within 1 %, median regret {n['median_regret_pct']:.2f} %, "
+              f"{n['terminated']} terminate", flush=True)
+    return quality
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--env", default="minecart-deterministic-v0", choices=tuple(DEFAULTS))
-    p.add_argument("--algorithm", choices=("distill", "envelope"))
+    p.add_argument("--algorithm", choices=("distill", "search", "envelope"))
+    p.add_argument("--weights", type=int, help="training weights searched (search)")
     p.add_argument("--steps", type=int, help="updates (per DAgger round for distill)")
     p.add_argument("--rounds", type=int, help="DAgger rounds (distill)")
     p.add_argument("--width", type=int)
@@ -193,21 +287,29 @@ def main(argv: list[str] | None = None) -> int:
     net_cfg = MOQConfig(int(probe.observation_space.shape[0]), int(probe.action_space.n),
                         int(probe.unwrapped.reward_space.shape[0]), a.width or d["width"], d["hidden"], a.env)
     t0 = time.perf_counter()
+    limit = int(probe.spec.max_episode_steps)
+    front = None
+    if algorithm == "search" or not hasattr(probe.unwrapped, "pareto_front"):
+        from credtorch.envs.mo_rollout import REFERENCE_FILE, recorded_front
+        from credtorch.study.front import write_reference
+
+        if not (out / REFERENCE_FILE).exists():
+            ref = write_reference(a.env, out, limit, workers=a.workers)
+            print(f"reference: {len(ref['phi'])} quality weights searched in {ref['search']['wall_seconds']} s "
+                  f"({ref['search']['seconds_per_weight']} s a weight)", flush=True)
+        front = recorded_front(a.env, out)
     if algorithm == "distill":
         net, training = distill(a.env, net_cfg, steps, d["rounds"] if a.rounds is None else a.rounds, a.seed,
                                 a.workers)
+    elif algorithm == "search":
+        net, training = search_distill(a.env, net_cfg, steps, d["rounds"] if a.rounds is None else a.rounds, a.seed,
+                                       a.workers, a.weights or d["weights"], limit, out)
     else:
         net, training = envelope(a.env, net_cfg, steps, a.seed)
     training["torch_threads"] = a.threads
     save_mo_q(net, out, training=training)
     print(f"trained in {time.perf_counter() - t0:.0f} s; saved {out}", flush=True)
-    from credtorch.study.front import front_quality, write_quality
-
-    quality = front_quality(a.env, net)
-    write_quality(out, quality)
-    print(f"within 1 % of the front: {quality['within_1pct']} of {quality['weights']} weights "
-          f"({quality.get('within_1pct_of_attainable', '-')} of the attainable best); median regret "
-          f"{quality['median_regret_pct']:.2f} %; {quality['terminated']} episodes home", flush=True)
+    record_quality(a.env, net, out, front)
     return 0
 
 

@@ -338,6 +338,9 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
                        help="on mo:minecart-deterministic-v0: the meta-policy, search, random episodes and (with "
                             "--baselines) morl-baselines on the same 100 random weights against the front, and the "
                             "seconds to serve 20 weights (credtorch/study/mo_front_bench.py)")
+        b.add_argument("--mo-env", default="minecart-deterministic-v0", metavar="ID",
+                       help="--mo-front: the continuous MO-Gymnasium environment (default minecart-deterministic-v0; "
+                            "mo-mountaincar-v0: against its recorded per-weight search)")
         b.add_argument("--baselines", metavar="JSON",
                        help="--mo-front: evaluate/mo_reference_baselines.py's output (e.g. "
                             "results/mo/minecart-deterministic-v0/baselines.json)")

@@ -359,16 +359,26 @@ def cmd_bench(args) -> int:
 
             results = {"meta_policy_rl": bench_rows(quick=args.quick)}
         elif args.mo_front:
-            from credtorch.study.mo_front_bench import front_table, front_table_markdown, serving_costs
+            from credtorch.envs.mo_rollout import ROLLOUT_ENVS
+            from credtorch.study.mo_front_bench import (ENV_ID, front_table, front_table_markdown, reference_table,
+                                                        serving_costs)
 
+            if args.mo_env not in ROLLOUT_ENVS:
+                raise CredError(f"--mo-env {args.mo_env}: not a continuous MO domain (those are "
+                                f"{', '.join(ROLLOUT_ENVS)})")
             if args.baselines is not None and not Path(args.baselines).is_file():
                 raise CredError(f"--baselines {args.baselines}: no such file")
-            table = front_table(args.baselines)
+            if args.mo_env == ENV_ID:
+                table = front_table(args.baselines)
+                serving = serving_costs()
+            else:
+                table = reference_table(args.mo_env)
+                serving = table["serving"]
             if not args.json:
                 print(front_table_markdown(table), end="")
             results = {"mo_front": {r["method"]: {k: v for k, v in r.items() if k != "method"}
                                     for r in table["rows"]},
-                       "serving_20_weights": serving_costs()}
+                       "serving_20_weights": serving}
         else:
             results = run_benchmarks(quick=args.quick, skip_queries=args.core_only, progress=progress)
     finally:

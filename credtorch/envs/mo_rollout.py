@@ -15,24 +15,39 @@ search in the copied simulator, :mod:`credtorch.nn.lightning.plan_distillation`,
 runs random episodes. Its quality against MO-Gymnasium's reference front (``pareto_front(gamma=1)``) is
 measured by :func:`credtorch.study.front.front_quality` and recorded in the checkpoint's config.json.
 
+``mo:mo-mountaincar-v0`` (Moore 1990; MO-Gymnasium's three-objective version): a car in a valley must rock
+itself up to the goal on the right hill; observation ``(position, velocity)``. Features ``(time, reverse,
+forward)``: ``-1`` a move (0 on the move that reaches the goal), ``-1`` for each push left, ``-1`` for each
+push right. Time limit: its registered 200 moves. MO-Gymnasium publishes no front for it, so its reference
+front is recorded beside its checkpoint (``reference.json``: a per-weight search of the 100 quality weights,
+:mod:`credtorch.learned.rollout_policy`); its meta-policy is distilled from per-weight searches in a copy of
+its simulator (:mod:`credtorch.planning.rollout_search`).
+
 Not offered: ``minecart-v0`` (its mines yield random amounts: the rollout check refuses stochastic
 environments), environment design (no design space).
 """
 
 from __future__ import annotations
 
+import json
 import warnings
 from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
 
+from credtorch.checkpoints import checkpoint_dir
 from credtorch.envs.gym_rollout import RolloutEnvironment
 from credtorch.errors import CredError
 
 PREFIX = "mo:"
 
 #: Continuous-state environment ids that run as rollout domains: their feature names.
-ROLLOUT_ENVS: dict[str, tuple[str, ...]] = {"minecart-deterministic-v0": ("ore 1", "ore 2", "fuel")}
+ROLLOUT_ENVS: dict[str, tuple[str, ...]] = {"minecart-deterministic-v0": ("ore 1", "ore 2", "fuel"),
+                                            "mo-mountaincar-v0": ("time", "reverse", "forward")}
+#: Where an environment publishes no Pareto front, the reference front is recorded beside its checkpoint
+#: (:func:`credtorch.learned.rollout_policy.write_reference`: a per-weight search of the quality weights).
+REFERENCE_FILE = "reference.json"
 
 
 def make_mo_env(env_id: str):
@@ -48,13 +63,26 @@ def make_mo_env(env_id: str):
         return gymnasium.make(env_id)
 
 
+def recorded_front(env_id: str, folder: Path | None = None) -> np.ndarray | None:
+    """The reference front ``[K, D]`` recorded in ``reference.json`` (``folder``, default the checkpoint
+    ``checkpoints/mo_policy/<env id>``): its distinct plan features; ``None`` where none is recorded."""
+    path = (folder or checkpoint_dir("mo_policy", env_id)) / REFERENCE_FILE
+    if not path.exists():
+        return None
+    doc = json.loads(path.read_text())
+    return np.unique(np.asarray(doc["phi"], dtype=np.float64), axis=0)
+
+
 @lru_cache(maxsize=4)
-def _front(env_id: str) -> np.ndarray:
+def _front(env_id: str) -> np.ndarray | None:
+    """MO-Gymnasium's ``pareto_front(gamma=1)`` of ``env_id``, else its :func:`recorded_front`."""
     env = make_mo_env(env_id)
     try:
-        return np.asarray(env.unwrapped.pareto_front(gamma=1.0), dtype=np.float64)
+        if hasattr(env.unwrapped, "pareto_front"):
+            return np.asarray(env.unwrapped.pareto_front(gamma=1.0), dtype=np.float64)
     finally:
         env.close()
+    return recorded_front(env_id)
 
 
 def rollout_map(env_id: str, policy=None) -> RolloutEnvironment:

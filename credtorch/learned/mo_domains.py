@@ -24,6 +24,7 @@ from credtorch.envs.mo_design import treasure_space
 from credtorch.envs.mo_gym import ADAPTERS, DESIGN_SPACES, PREFIX, TEST_MAPS, MOGymEnvironment, _description, _make
 from credtorch.envs.mo_rollout import ROLLOUT_ENVS, rollout_map
 from credtorch.envs.registry import Domain
+from credtorch.learned.rollout_policy import PlanLibraryPolicy, library_plans, simulator_for
 from credtorch.nn.mo_q_network import load_mo_q, serve_weights
 
 
@@ -43,11 +44,24 @@ def policy_of(net):
     return policy
 
 
-def rollout_environment(env_id: str, net=None) -> RolloutEnvironment:
-    """The map of ``mo:<env_id>``, its policy the meta-policy ``net`` (default: the shipped one)."""
+@lru_cache(maxsize=4)
+def _shipped_library(env_id: str):
+    return library_plans(checkpoint_dir("mo_policy", env_id))
+
+
+def rollout_environment(env_id: str, net=None, library=None) -> RolloutEnvironment:
+    """The map of ``mo:<env_id>``, its policy the meta-policy ``net`` (default: the shipped one). With a plan
+    library (``library``, a list of plans from the reset state; by default, for the shipped network, the
+    checkpoint's ``plans.json`` where it has one) the policy is :class:`~credtorch.learned.rollout_policy.
+    PlanLibraryPolicy`: the library's plans where they pass, the network elsewhere."""
     if env_id not in ROLLOUT_ENVS:
         return rollout_map(env_id)  # names the rollout domains in one line
-    return rollout_map(env_id, policy_of(shipped_meta_policy(env_id)[0] if net is None else net))
+    if library is None and net is None:
+        library = _shipped_library(env_id)
+    policy = policy_of(shipped_meta_policy(env_id)[0] if net is None else net)
+    if library:
+        policy = PlanLibraryPolicy(simulator_for(env_id), list(library), policy)
+    return rollout_map(env_id, policy)
 
 
 def _rollout_domain(env_id: str) -> Domain:

@@ -19,7 +19,9 @@ attainable plans where that front holds unattainable points):
 
 from __future__ import annotations
 
+import json
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -89,14 +91,26 @@ def summarise(W: np.ndarray, phi: np.ndarray, terminated, front: np.ndarray, ref
     return out
 
 
-def front_quality(env_id: str, net, weights: int = 100, tolerance: float = 0.01, seed: int = QUALITY_SEED) -> dict:
+def front_quality(env_id: str, net, weights: int = 100, tolerance: float = 0.01, seed: int = QUALITY_SEED,
+                  front: np.ndarray | None = None, library=None) -> dict:
     """The meta-policy ``net``'s quality on ``weights`` random simplex weights (module docstring), its greedy
     episodes run in the MO-Gymnasium environment ``env_id`` (:func:`credtorch.learned.mo_domains.
-    rollout_environment`) against ``pareto_front(gamma=1)`` and, for minecart, against the best plans of
-    :mod:`credtorch.planning.minecart_search`; with the per-weight rows and the seconds the episodes took."""
+    rollout_environment`) against ``front`` ``[K, D]`` (default: the environment's reference front, MO-Gymnasium's
+    ``pareto_front(gamma=1)`` or the recorded per-weight search, :func:`credtorch.envs.mo_rollout.recorded_front`)
+    and, for minecart, against the best plans of :mod:`credtorch.planning.minecart_search`; with the
+    per-weight rows and the seconds the episodes took. ``library``: a plan library served with the network
+    (:class:`credtorch.learned.rollout_policy.PlanLibraryPolicy`); ``None``: the network alone."""
+    from dataclasses import replace
+
+    from credtorch.errors import CredError
     from credtorch.learned.mo_domains import rollout_environment
 
-    env = rollout_environment(env_id, net=net)
+    env = rollout_environment(env_id, net=net, library=library or [])
+    if front is not None:
+        env = replace(env, reference_front=np.asarray(front, dtype=np.float64))
+    if env.reference_front is None:
+        raise CredError(f"{env_id}: no reference front (MO-Gymnasium publishes none and no reference.json is "
+                        f"recorded: python train/train_mo_policy.py --env {env_id} writes one)")
     W = random_simplex(weights, env.feature_dim, seed)
     t0 = time.perf_counter()
     eps = env.policy_episodes(torch.from_numpy(W))
@@ -146,3 +160,28 @@ def write_quality(folder, quality: dict) -> None:
     doc["quality"] = {k: v for k, v in quality.items() if k != "rows"}
     write_atomic(folder / "config.json", json.dumps(doc, indent=2) + "\n")
     write_atomic(folder / "quality.json", json.dumps(quality, indent=1) + "\n")
+
+
+def write_reference(env_id: str, folder: Path, time_limit: int, weights: int = 100, seed: int | None = None,
+                    resolution: int = 300, workers: int = 1, check_resolution: int = 600, check_weights: int = 5) -> dict:
+    """Search every quality weight (:func:`credtorch.study.front.random_simplex`) and write ``reference.json``
+    into ``folder``: the weights, each one's plan features and whether it terminated (the reference front is
+    their set), the search's record (the per-weight search baseline), and a finer search
+    (``check_resolution``) of the first ``check_weights`` weights with the gain it finds."""
+    from credtorch.envs.mo_rollout import REFERENCE_FILE
+    from credtorch.learned.rollout_policy import confirmed, search_weights, simulator_for
+    from credtorch.safeio import write_atomic
+
+    d = simulator_for(env_id).reward_dim
+    W = random_simplex(weights, d, QUALITY_SEED if seed is None else seed)
+    plans, record = search_weights(env_id, W, time_limit, resolution, workers)
+    plans = confirmed(env_id, plans, time_limit)
+    finer, frecord = search_weights(env_id, W[:check_weights], time_limit, check_resolution, workers)
+    gain = [float(np.dot(w, f.phi) - np.dot(w, p.phi)) for w, f, p in zip(W, finer, plans)]
+    doc = {"env_id": env_id, "seed": QUALITY_SEED if seed is None else seed, "weights": W.round(12).tolist(),
+           "phi": [list(p.phi) for p in plans], "terminated": [p.terminated for p in plans],
+           "moves": [len(p.actions) for p in plans], "search": record,
+           "finer_check": {**frecord, "gain_of_w_phi": gain, "finer_phi": [list(f.phi) for f in finer]}}
+    folder.mkdir(parents=True, exist_ok=True)
+    write_atomic(folder / REFERENCE_FILE, json.dumps(doc, indent=1) + "\n")
+    return doc

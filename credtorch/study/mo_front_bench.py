@@ -175,3 +175,69 @@ def serving_costs(n: int = 20, epsilon: float = 0.25, seed: int = 0) -> dict:
     out["speedup_greedy"] = round(out["search_greedy_s"] / max(out["meta_greedy_s"], 1e-9), 1)
     out["speedup_epsilon"] = round(out["search_epsilon_s"] / max(out["meta_epsilon_s"], 1e-9), 1)
     return out
+
+
+def reference_table(env_id: str, random_episodes: int = 2000, seed: int = 0, n_serve: int = 20,
+                    epsilon: float = 0.25) -> dict:
+    """The side-by-side of an environment with no published front (mountain car), on the 100 quality
+    weights against its recorded reference (:func:`credtorch.envs.mo_rollout.recorded_front`: a per-weight
+    search of each of them): the shipped meta-policy; the per-weight search itself (regret 0 by construction;
+    its steps and seconds as recorded); the best of ``random_episodes`` random episodes for each weight; and
+    the seconds to serve ``n_serve`` counterfactual weights by the meta-policy (greedy, and with MBP's random
+    moves) beside the per-weight search's measured seconds a weight times ``n_serve``."""
+    from credtorch.checkpoints import checkpoint_dir
+    from credtorch.envs.mo_rollout import REFERENCE_FILE
+    from credtorch.learned.mo_domains import rollout_environment, shipped_meta_policy
+    from credtorch.study.front import random_simplex, reference_point
+
+    net, doc = shipped_meta_policy(env_id)
+    env = rollout_environment(env_id)  # what the domain serves: the plan library where it has one, + network
+    alone = rollout_environment(env_id, net=net, library=[])
+    ref = json.loads((checkpoint_dir("mo_policy", env_id) / REFERENCE_FILE).read_text())
+    front = env.reference_front
+    W = np.asarray(ref["weights"], dtype=np.float64)
+    point = reference_point(env_id, front)
+    rows = []
+    t0 = time.perf_counter()
+    eps = env.policy_episodes(torch.from_numpy(W))
+    serve = time.perf_counter() - t0
+    tr = doc.get("training", {})
+    # the training's wall clock, with the search of its plans where they came from an earlier run's cache
+    train_s = tr.get("seconds", 0.0) + (tr.get("search", {}).get("wall_seconds", 0.0) if tr.get("plans_from_cache") else 0.0)
+    rows.append(_row("served: plan library + network", W, [env.features_of(e).numpy() for e in eps],
+                     [e.terminated for e in eps], front, point, None, tr.get("simulator_steps"), round(train_s, 1),
+                     f"serving the 100 weights: {serve:.2f} s"))
+    eps_alone = alone.policy_episodes(torch.from_numpy(W))
+    rows.append(_row("the network alone (search + plan distillation + DAgger)", W,
+                     [alone.features_of(e).numpy() for e in eps_alone], [e.terminated for e in eps_alone], front,
+                     point, None, tr.get("simulator_steps"), round(train_s, 1), "the same training"))
+    s = ref["search"]
+    rows.append(_row(f"per-weight search (resolution {s['resolution']})", W, ref["phi"], ref["terminated"], front,
+                     point, None, s["simulator_steps"], s["search_seconds"],
+                     f"{s['seconds_per_weight']} s a weight; the reference itself"))
+    gen = torch.Generator().manual_seed(seed)
+    t0 = time.perf_counter()
+    rand = env.random_episodes(random_episodes, gen)
+    R = np.stack([env.features_of(e).numpy() for e in rand])
+    pick = np.argmax(W @ R.T, axis=1)
+    rows.append(_row("random episodes (best of the budget)", W, R[pick], np.asarray([e.terminated for e in rand])[pick],
+                     front, point, None, int(sum(len(e.actions) for e in rand)), round(time.perf_counter() - t0, 2),
+                     f"{random_episodes} episodes, {sum(e.terminated for e in rand)} reach the goal"))
+    Ws = random_simplex(n_serve, W.shape[1], seed=seed + 77)
+    t0 = time.perf_counter()
+    env.policy_episodes(torch.from_numpy(Ws))
+    greedy = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    env.policy_episodes(torch.from_numpy(Ws), epsilon, torch.Generator().manual_seed(seed))
+    noisy = time.perf_counter() - t0
+    by_search = n_serve * s["seconds_per_weight"]
+    serving = {"weights": n_serve, "epsilon": epsilon, "meta_greedy_s": round(greedy, 3),
+               "meta_epsilon_s": round(noisy, 3), "search_greedy_s": round(by_search, 1),
+               "speedup_greedy": round(by_search / max(greedy, 1e-9), 1),
+               "training_s": round(train_s, 1),
+               "note": "search: the recorded seconds a weight times the weights; with random moves it must search "
+                       "again after every one"}
+    return {"env_id": env_id, "weights": len(W), "weights_seed": ref["seed"], "hypervolume_reference_point":
+            list(point), "reference": {k: ref["search"][k] for k in ("resolution", "horizon")},
+            "finer_check": {k: ref["finer_check"][k] for k in ("resolution", "gain_of_w_phi")},
+            "rows": rows, "serving": serving}

@@ -7,7 +7,7 @@ one weight for each (uniform on the simplex with probability ``1 - edge_share``,
 edge of it, where one objective has weight 0), labels each pair with the best plan from that state for that
 weight (first action ``a*``, features from the state on ``G``), and minimises
 
-    |Q(s, a*, w) - G|^2 / D  +  hinge * mean_{a != a*} max(0, w . Q(s, a, w) + margin - w . Q(s, a*, w))
+    |Q(s, a*, w) - G / return_scale|^2 / D  +  hinge * mean_{a != a*} max(0, w . Q(s, a, w) + margin - w . Q(s, a*, w))
 
 The first term makes ``Q(s, a*, w)`` the vector return of the plan the policy follows (the Q of Envelope
 Q-learning at its fixed point, on the planner's policy); the second is DQfD's large-margin loss (Hester et
@@ -44,6 +44,9 @@ class DistillConfig:
     edge_share: float = 0.2
     max_grad_norm: float = 1.0
     seed: int = 0
+    #: ``Q`` learns the return divided by this (1 for minecart, whose returns are about 1; the time limit for
+    #: mountain car, whose time penalty sums to -200): the greedy action does not change with it.
+    return_scale: float = 1.0
 
 
 def draw_weights(gen: torch.Generator, n: int, d: int, edge_share: float) -> torch.Tensor:
@@ -93,7 +96,7 @@ class PlanDistillation(L.LightningModule):
         q = self.net(self.data.obs[idx], w)  # [B, A, D]
         B, A, D = q.shape
         ar = torch.arange(B)
-        reg = F.mse_loss(q[ar, a_star], G.to(q.dtype))
+        reg = F.mse_loss(q[ar, a_star], (G / self.cfg.return_scale).to(q.dtype))
         s = torch.einsum("bad,bd->ba", q, w)
         s_star = s[ar, a_star]
         other = torch.ones_like(s, dtype=torch.bool)
