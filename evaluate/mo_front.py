@@ -29,32 +29,25 @@ def main(argv=None) -> int:
                                                 serving_costs)
 
     torch.set_num_threads(1)
-    if a.env != ENV_ID:
+    if a.env == ENV_ID:
+        table = front_table(a.out / "baselines.json")
+        s = table["serving_20_weights"] = serving_costs()
+        serving = (f"search {s['search_greedy_s']:.2f} s ({s['speedup_greedy']}x); with MBP's random moves (epsilon "
+                   f"{s['epsilon']}), meta-policy {s['meta_epsilon_s']:.2f} s ({s['meta_epsilon_home']} of "
+                   f"{s['weights']} home), search {s['search_epsilon_s']:.1f} s ({s['search_epsilon_searches']} "
+                   f"searches, {s['search_epsilon_home']} home; {s['speedup_epsilon']}x).")
+    else:
         table = reference_table(a.env)
-        table["machine"] = f"{platform.machine()}, {torch.get_num_threads()} torch thread, {time.strftime('%Y-%m-%d')}"
-        a.out.mkdir(parents=True, exist_ok=True)
-        (a.out / "front_table.json").write_text(json.dumps(table, indent=1) + "\n")
         s = table["serving"]
-        md = front_table_markdown(table) + (
-            f"\nServing {s['weights']} counterfactual weights: greedy episodes, meta-policy {s['meta_greedy_s']:.2f} s, "
-            f"per-weight search {s['search_greedy_s']:.0f} s ({s['speedup_greedy']}x; the recorded seconds a weight "
-            f"times {s['weights']}); with MBP's random moves (epsilon {s['epsilon']}) the meta-policy takes "
-            f"{s['meta_epsilon_s']:.2f} s. The meta-policy's one training took {s['training_s']} s.\n")
-        (a.out / "front_table.md").write_text(md)
-        print(md, end="")
-        return 0
-    table = front_table(a.out / "baselines.json")
-    table["serving_20_weights"] = serving_costs()
+        serving = (f"per-weight search {s['search_greedy_s']:.0f} s ({s['speedup_greedy']}x; the recorded seconds a "
+                   f"weight times {s['weights']}); with MBP's random moves (epsilon {s['epsilon']}) the meta-policy "
+                   f"takes {s['meta_epsilon_s']:.2f} s. The meta-policy's one training took {s['training_s']} s.")
     table["machine"] = f"{platform.machine()}, {torch.get_num_threads()} torch thread, {time.strftime('%Y-%m-%d')}"
     a.out.mkdir(parents=True, exist_ok=True)
     (a.out / "front_table.json").write_text(json.dumps(table, indent=1) + "\n")
-    s = table["serving_20_weights"]
     md = front_table_markdown(table) + (
         f"\nServing {s['weights']} counterfactual weights: greedy episodes, meta-policy {s['meta_greedy_s']:.2f} s, "
-        f"search {s['search_greedy_s']:.2f} s ({s['speedup_greedy']}x); with MBP's random moves (epsilon "
-        f"{s['epsilon']}), meta-policy {s['meta_epsilon_s']:.2f} s ({s['meta_epsilon_home']} of {s['weights']} "
-        f"home), search {s['search_epsilon_s']:.1f} s ({s['search_epsilon_searches']} searches, "
-        f"{s['search_epsilon_home']} home; {s['speedup_epsilon']}x).\n")
+        + serving + "\n")
     (a.out / "front_table.md").write_text(md)
     print(md, end="")
     return 0

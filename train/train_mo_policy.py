@@ -107,6 +107,13 @@ def _fit(module, steps: int, clip: float | None) -> float:
     return time.perf_counter() - t0
 
 
+def _standardised(net_cfg: MOQConfig, obs: torch.Tensor, floor: float) -> MOQConfig:
+    """``net_cfg`` standardising the observation by the first labelled states' mean and spread ``obs``
+    ``[S, O]`` (the spread at least ``floor``; kept in the network's config)."""
+    return replace(net_cfg, obs_shift=tuple(float(x) for x in obs.mean(0)),
+                   obs_scale=tuple(float(x) for x in obs.std(0).clamp_min(floor)))
+
+
 def distill(env_id: str, net_cfg: MOQConfig, steps: int, rounds: int, seed: int, workers: int,
             arrivals: int = 3, verbose: bool = True):
     """Plan distillation (module docstring): ``(network, training record)``."""
@@ -133,9 +140,7 @@ def distill(env_id: str, net_cfg: MOQConfig, steps: int, rounds: int, seed: int,
         print(f"{len(plans)} plans from the reset state; {len(tree)} states on the search policy's episodes, "
               f"{len(off)} one move off; labelled in {time.perf_counter() - t0:.0f} s", flush=True)
     cfg = DistillConfig(steps=steps, seed=seed)
-    # standardise the observation by the first states' spread (kept in the network's config)
-    net_cfg = replace(net_cfg, obs_shift=tuple(float(x) for x in data.obs.mean(0)),
-                      obs_scale=tuple(float(x) for x in data.obs.std(0).clamp_min(1e-3)))
+    net_cfg = _standardised(net_cfg, data.obs, 1e-3)
     fit_seconds, record = 0.0, []
     for rnd in range(rounds + 1):
         module = PlanDistillation(data, net_cfg, cfg, verbose=verbose)
@@ -198,8 +203,7 @@ def search_distill(env_id: str, net_cfg: MOQConfig, steps: int, rounds: int, see
         print(f"{len(plans)} plans searched ({len({p.phi for p in plans})} distinct features) in "
               f"{record['wall_seconds']} s; {len(data)} labelled states ({data.core} where the label depends on "
               "the weight)", flush=True)
-    net_cfg = replace(net_cfg, obs_shift=tuple(float(x) for x in data.obs.mean(0)),
-                      obs_scale=tuple(float(x) for x in data.obs.std(0).clamp_min(1e-6)))
+    net_cfg = _standardised(net_cfg, data.obs, 1e-6)
     cfg = DistillConfig(steps=steps, seed=seed, return_scale=float(time_limit))
     fit_seconds, dagger, steps_total = 0.0, [], record["simulator_steps"]
     for rnd in range(rounds + 1):
