@@ -146,3 +146,21 @@ def test_a_plan_from_a_later_state_labels_that_state_and_its_successors():
     _, _, R, _ = replay(sim, plan.actions, start)
     np.testing.assert_allclose(R.sum(0), plan.phi, atol=1e-12)
     assert len(data) == len(R)
+
+
+def test_front_regret_is_zero_for_the_brute_force_best_and_positive_below_it():
+    """The front quality's regret (credtorch.study.front.regrets) against a front of searched plans: 0 for
+    each weight's brute-force optimum, (best - got) / (best - worst) for any other episode."""
+    from credtorch.study.front import regrets
+
+    sim = Ridge()
+    W = np.random.default_rng(1).dirichlet(np.ones(3), 6)
+    front = np.array([search(sim, w, 5, 10**6).phi for w in W])
+    best = np.array([max(front @ w) for w in W])
+    for w, b in zip(W, best):
+        assert b == pytest.approx(brute_force(sim, w, 5), abs=1e-12)
+    assert np.allclose(regrets(W, front[np.argmax(W @ front.T, axis=1)], front), 0.0)
+    lazy = np.tile(replay(sim, (1,) * 5)[2].sum(0), (len(W), 1))  # never push
+    v = W @ front.T
+    want = (v.max(1) - W @ lazy[0]) / (v.max(1) - v.min(1))
+    np.testing.assert_allclose(regrets(W, lazy, front), want)
