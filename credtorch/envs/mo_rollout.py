@@ -20,8 +20,11 @@ itself up to the goal on the right hill; observation ``(position, velocity)``. F
 forward)``: ``-1`` a move (0 on the move that reaches the goal), ``-1`` for each push left, ``-1`` for each
 push right. Time limit: its registered 200 moves. MO-Gymnasium publishes no front for it, so its reference
 front is recorded beside its checkpoint (``reference.json``: a per-weight search of the 100 quality weights,
-:mod:`credtorch.learned.rollout_policy`); its meta-policy is distilled from per-weight searches in a copy of
-its simulator (:mod:`credtorch.planning.rollout_search`).
+:func:`credtorch.study.front.write_reference`); its meta-policy is distilled from per-weight searches in a copy
+of its simulator (:mod:`credtorch.planning.rollout_search`, :mod:`credtorch.learned.rollout_policy`), and
+what it serves is the searched plans' library with that network off the plans
+(:class:`credtorch.learned.rollout_policy.PlanLibraryPolicy`: the network alone is within 1 % of the
+reference for 24 of the 100 quality weights, the library for 97).
 
 Not offered: ``minecart-v0`` (its mines yield random amounts: the rollout check refuses stochastic
 environments), environment design (no design space).
@@ -46,7 +49,7 @@ PREFIX = "mo:"
 ROLLOUT_ENVS: dict[str, tuple[str, ...]] = {"minecart-deterministic-v0": ("ore 1", "ore 2", "fuel"),
                                             "mo-mountaincar-v0": ("time", "reverse", "forward")}
 #: Where an environment publishes no Pareto front, the reference front is recorded beside its checkpoint
-#: (:func:`credtorch.learned.rollout_policy.write_reference`: a per-weight search of the quality weights).
+#: (:func:`credtorch.study.front.write_reference`: a per-weight search of the quality weights).
 REFERENCE_FILE = "reference.json"
 
 
