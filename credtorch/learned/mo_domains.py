@@ -45,8 +45,12 @@ def policy_of(net):
 
 
 @lru_cache(maxsize=4)
-def _shipped_library(env_id: str):
-    return library_plans(checkpoint_dir("mo_policy", env_id))
+def _shipped_policy(env_id: str):
+    """The shipped network's policy, with the checkpoint's plan library where it has one (built once: the
+    library's plans are replayed to label their states)."""
+    policy = policy_of(shipped_meta_policy(env_id)[0])
+    library = library_plans(checkpoint_dir("mo_policy", env_id))
+    return PlanLibraryPolicy(simulator_for(env_id), library, policy) if library else policy
 
 
 def rollout_environment(env_id: str, net=None, library=None) -> RolloutEnvironment:
@@ -57,7 +61,7 @@ def rollout_environment(env_id: str, net=None, library=None) -> RolloutEnvironme
     if env_id not in ROLLOUT_ENVS:
         return rollout_map(env_id)  # names the rollout domains in one line
     if library is None and net is None:
-        library = _shipped_library(env_id)
+        return rollout_map(env_id, _shipped_policy(env_id))
     policy = policy_of(shipped_meta_policy(env_id)[0] if net is None else net)
     if library:
         policy = PlanLibraryPolicy(simulator_for(env_id), list(library), policy)

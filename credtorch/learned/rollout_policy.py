@@ -228,13 +228,15 @@ class PlanLibraryPolicy:
 
         from credtorch.nn.mo_q_network import serve_weights
 
-        out = self.fallback(obs, w).clone()
         rows = np.asarray(obs, dtype=np.float32)
         idx = torch.tensor([self.index.get(r.tobytes(), -1) for r in rows], dtype=torch.long)
         known = idx >= 0
+        out = torch.empty(len(rows), dtype=torch.long)
         if bool(known.any()):
             a, _ = self.data.labels(idx[known], serve_weights(w)[known].to(torch.float64))
             out[known] = a
+        if not bool(known.all()):  # the network only where no library plan passes
+            out[~known] = self.fallback(obs[~known], w[~known])
         return out
 
 
