@@ -22,11 +22,11 @@ Active Reward Learning" (CoRL 2019, Eq. 3), as APReL's ``SoftmaxUser`` implement
 
 (The last identity: with ``u = exp((delta - x)/tau)``, ``v = exp((delta + x)/tau)``, ``(1 + u)(1 + v) - (1 + u)
 - (1 + v) = uv - 1 = exp(2 delta / tau) - 1``.) The three probabilities sum to 1; "about equal" is most
-likely when ``x = 0`` (``P(0) = tanh(delta / (2 tau))`` there) and a strict answer now says ``x > delta``
+likely when ``x = 0`` (``P(0) = tanh(delta / (2 tau))`` there) and a strict answer then says ``x > delta``
 rather than ``x > 0``. Biyik et al. and APReL put ``delta`` on the logit scale (after the rationality
 coefficient); here it is a threshold on the reward difference, so the two agree at ``tau = 1``. With
 ``delta = 0`` the model *is* the strict one: ``P(0) = 0`` and the other two are Eq. 1 (the code takes the
-strict path then, so every result computed before weak answers existed is unchanged bit for bit).
+strict path then, whose bits are those of Eq. 1 alone).
 
 Information gain (:mod:`credtorch.queries.information`) scores queries with the binary answer model
 (:meth:`BoltzmannLikelihood.logits`) whatever ``delta``: that only affects which query is asked, never the

@@ -7,7 +7,7 @@ Simulated users answer by the Boltzmann model (:class:`~credtorch.belief.likelih
 the same object the belief uses to infer), with the features of the two trajectories in the environment
 the query was shown in. With an ``equal_band`` (``delta`` > 0, in reward units) they also answer "about
 equal", by the weak-preference model of Biyik et al. 2019 (see the likelihood module); the default, no
-band, is the paper's strict user, and draws exactly the answers it always drew. The paper's ground-truth
+band, is the paper's strict user. The paper's ground-truth
 users: the ``K = 10`` K-Means centres of 1,000 weight vectors drawn uniformly from the unit ball (paper,
 Sec. VI), seeded.
 """
@@ -53,8 +53,8 @@ class SimulatedUser(Answerer):
         self.likelihood = likelihood
 
     def answer(self, query: Query) -> Answer:
-        """A pair's answer drawn from :meth:`~credtorch.belief.likelihood.BoltzmannLikelihood.sample_answer`
-        (as always); a choice's or a ranking's drawn from its query model's ``P(answer | true_w)``
+        """A pair's answer drawn from :meth:`~credtorch.belief.likelihood.BoltzmannLikelihood.sample_answer`;
+        a choice's or a ranking's drawn from its query model's ``P(answer | true_w)``
         (:func:`~credtorch.belief.evidence.query_model`: softmax over ``w . Phi_k / tau``, Plackett-Luce) by
         one ``torch.multinomial`` draw from :attr:`generator`."""
         if query.query_type == "pair":
@@ -84,9 +84,9 @@ def ground_truth_weights(dim: int, num_users: int = 10, num_candidates: int = 10
     Centres of points in the (convex) ball lie in the ball. Sorted by their first coordinate, then the
     next, so user ``i`` is the same whatever order K-Means found them in. K-Means runs on one OpenMP
     thread: its sums are otherwise split over as many threads as torch has (``torch.set_num_threads``),
-    which moved the last bits of the centres (GridWorld's user 0 of seed 0: -0.4503355854599572 on one
-    thread, -0.45033558545995717 on two), and a run planned with other weights does not resume a stored one. One thread is what every
-    stored run was planned with.
+    which moves the last bits of the centres (GridWorld's user 0 of seed 0: -0.4503355854599572 on one
+    thread, -0.45033558545995717 on two), and a run planned with other weights does not resume a stored
+    one. The stored runs' users are the one-thread centres.
     """
     from sklearn.cluster import KMeans
     from threadpoolctl import threadpool_limits

@@ -31,7 +31,7 @@ against lengths and times of 10-30), so under a weight prior uniform in the unit
 hardly changes which route a user prefers, and it is learned poorly (the errors measured in the paper's
 units: CHANGELOG.md, 2026-12-25). Dividing a feature by a constant only re-parametrises the
 linear reward ``w . Phi`` (the paper's model, Sec. III); what changes is that the unit-ball prior and the
-simulated users' weights (K-Means centres of unit-ball draws) now give every feature a comparable effect,
+simulated users' weights (K-Means centres of unit-ball draws) give every feature a comparable effect,
 as feature normalisation does in APReL. In raw units, too, a weight learned on 1-5 m streets would meet
 80 m streets, and length (tens of metres) would drown travel time (seconds). Simulated users answer on the
 same scaled features.

@@ -53,7 +53,7 @@
     tie band, so its routes are value iteration's routes. :func:`~credtorch.learned.registry.make_planner` gives ``--planner checked``
     float32's band, as ``--planner exact`` plans in float32: near-zero weights (MBP's first belief mean)
     make many routes differ by less than float32's band and more than float64's, and with float64's band
-    the checked planner took other routes there than the exact one (every MBP run of a seed differed from
+    the checked planner takes other routes there than the exact one (every MBP run of a seed differs from
     its first query). Float32's band admits actions up to ``2e-6 B`` worse per move; the metrics plan
     with float64's. With ``ties="learned"`` it keeps
     the learned action where that is optimal: then it differs from the learned planner's route exactly

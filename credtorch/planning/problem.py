@@ -91,7 +91,7 @@ class Problem:
         if self._shifted is None:
             offsets = action_offsets(self.batch)
             if offsets is not None:  # per-action costs, and a padded table and a scratch row kept for every
-                # update (allocating and first touching them each time took a third of an update's time)
+                # update (allocating and first touching them on each update costs about a third of its time)
                 E, B, S, _ = self.cost.shape
                 P = max(abs(o) for o in offsets)
                 pad = self.cost.new_zeros(E, B, S + 2 * P)

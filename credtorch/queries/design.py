@@ -108,13 +108,7 @@ class EnvironmentDesignConfig:
     """``num_initial`` Sobol environments (scored in one batched call), then ``bo_iterations`` GP-UCB steps.
 
     The GP's fit is the cost and a wider batched initial design is nearly free, so the defaults spend
-    the budget on initial environments (the measurement behind them: CHANGELOG.md, 2026-12-25).
-
-    ``evaluate/ed_budget.py`` (results in ``results/ed_budget/``; training maps only, 5 users' beliefs after
-    3 and 10 answers) measured the information gain against the budget. Street (36-D): 16+4 gives 0.356 /
-    0.246, 16+12 gives 0.408 / 0.297 (RR at the same beliefs: 0.362 / 0.284) at about 2.6x the time, which
-    the 30-minute reproduction cannot afford. GridWorld (5-D latent): 16+4 gives 0.604 / 0.279, 48+0
-    (Sobol only) 0.604 / 0.291 in less time, 32+8 0.608 / 0.328 at 2x (RR 0.592 / 0.423).
+    the budget on initial environments; the information gain against the budget: ``results/ed_budget/``.
     """
 
     num_initial: int = 16
@@ -128,7 +122,7 @@ class EnvironmentDesignConfig:
     acqf_maxiter: int = 20
     #: BO's next point is rounded to a grid of ``1 / grid`` of the unit box (the box's width / 1000: 4 mm of
     #: street length, 0.005 of a latent unit). The GP's fit and the acquisition optimiser (L-BFGS in float64)
-    #: differ in their last bits between CPUs' vector kernels, and without rounding those bits moved the
+    #: differ in their last bits between CPUs' vector kernels, and without rounding those bits move the
     #: designed environment and, from there, the whole run; rounded, the two kernels give the same
     #: point unless an optimum lies within those bits of a grid boundary.
     grid: int = 1000

@@ -277,8 +277,8 @@ def make_generator(method: str, domain: str, train_env=None, planner: str = "exa
     every trajectory it shows, the same for every method; ``candidates`` > 0: :func:`with_candidates`;
     ``diversity``: how CR (and CRED's CR) picks its counterfactual weights, :func:`with_diversity`;
     ``acquisition``: how its pairs are chosen (:func:`credtorch.queries.acquisition.with_acquisition`; the
-    default, mutual information, leaves the generator as it was); ``query_type`` and ``k``: what it asks,
-    a pair (the default, as it was) or a choice or ranking of ``k`` trajectories
+    default, mutual information, leaves the generator unchanged); ``query_type`` and ``k``: what it asks,
+    a pair (the default) or a choice or ranking of ``k`` trajectories
     (:func:`credtorch.queries.acquisition.with_query_type`)."""
     rule = parse_horizon(horizon)  # a bad rule fails before a checkpoint is read
     if method not in FACTORIES:
