@@ -65,8 +65,7 @@ def read_demonstrations(path: str | Path) -> tuple[tuple[Any, ...], ...]:
 
 
 def _where(mdp, s: int) -> str:
-    label = mdp.state_labels[s]
-    return json.dumps(list(label) if isinstance(label, tuple) else label)
+    return json.dumps(json_label(mdp.state_labels[s]))
 
 
 def demonstration_trajectories(routes: Sequence[Sequence[Any]], mdp, moves: int) -> list:
