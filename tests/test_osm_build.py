@@ -214,6 +214,37 @@ def test_bad_inputs_are_cred_errors(tmp_path):
         osm_build.read_pbf_graph(osm_build.pyrosm_extract("karhula"), network_type="flying")
 
 
+def test_missing_san_francisco_data_is_one_line(tmp_path, monkeypatch, capsys, script):
+    """A clone without the San Francisco data: building its maps is one line naming the missing file and
+    where it goes (exit status 2 from the build script, before any map is written); the bundled maps load
+    without it."""
+    from credtorch.envs.maps import load_environment
+
+    clone = tmp_path / "clone"
+    monkeypatch.setattr(osm_build, "repo_root", lambda: clone)
+    missing = tmp_path / "shared" / "data" / "osm" / osm_build.SAN_FRANCISCO_SOURCE
+    for build in (osm_maps.load_san_francisco, lambda: osm_maps.build_map("sf_north"),
+                  lambda: osm_maps.write_maps(tmp_path / "maps", ["sf_south"])):
+        with pytest.raises(CredError) as e:
+            build()
+        message = str(e.value)
+        assert "\n" not in message and str(missing) in message and "--shared-dir" in message, message
+        assert "bundled maps do not need it" in message
+
+    out = tmp_path / "built"
+    with pytest.raises(SystemExit) as e:
+        script("train/build_street_maps.py").main(["--maps", "helsinki", "sf_north", "--out-dir", str(out),
+                                                    "--shared-dir", str(tmp_path / "elsewhere")])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert str(tmp_path / "elsewhere" / osm_build.SAN_FRANCISCO_SOURCE) in err
+    assert not out.exists() or not any(out.iterdir())
+
+    for name in osm_maps.SF_MAPS:
+        assert load_environment(name).to_mdp().num_states > 0
+
+
 # -- the San Francisco pieces with elevation -------------------------------------------------------------
 def test_sf_pieces_share_no_node_and_lie_either_side_of_the_split():
     north, south = _bundled("sf_north"), _bundled("sf_south")

@@ -6,16 +6,21 @@
     python train/build_street_maps.py --maps karhula --network-type driving --center centroid --out-dir /tmp/maps
 
 The maps are built by :mod:`credtorch.envs.osm_maps` by the stages of :mod:`credtorch.envs.osm_build`, whose docstring says how each map is made.
+``san_francisco``, ``sf_north`` and ``sf_south`` need the San Francisco source graph, which credtorch does not
+ship (``--shared-dir``, default ``<repo>/../shared/data/osm``); without it the build stops in one line,
+exit status 2, before writing any map.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 from credtorch.envs import osm_build, osm_maps
 from credtorch.envs.maps import MAP_DIR
+from credtorch.errors import CredError
 
 
 @dataclass
@@ -48,10 +53,16 @@ class Args:
 
 
 def main(argv: list[str] | None = None) -> None:
+    """Build and write the maps; a :class:`CredError` (missing data, a bad option) is one line on stderr and
+    exit status 2, as in the ``cred`` command."""
     a = Args.parse(argv)
-    for path in osm_maps.write_maps(a.out_dir, a.maps, radius_m=a.radius_m, shared_dir=a.shared_dir,
-                                     keep_geometry=a.keep_geometry, network_type=a.network_type,
-                                     center=a.center):
+    try:
+        paths = osm_maps.write_maps(a.out_dir, a.maps, radius_m=a.radius_m, shared_dir=a.shared_dir,
+                                    keep_geometry=a.keep_geometry, network_type=a.network_type, center=a.center)
+    except CredError as e:
+        print(f"build_street_maps: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
+    for path in paths:
         print(f"{path} ({path.stat().st_size:,} bytes)")
 
 

@@ -8,8 +8,10 @@ Five test maps ship in ``credtorch/envs/maps/`` (``train/build_street_maps.py`` 
   osmnx-style graph of all its public ways (:func:`build_pbf_graph`) and cut to a 500 m network radius
   around a central node.
 - ``san_francisco``: downtown San Francisco with real elevation, the prepared osmnx graph
-  ``<repo>/../shared/data/osm/san_francisco_downtown.graphml`` kept whole (:func:`~credtorch.envs.osm_maps.load_san_francisco`), its
-  elevations as the source has them (-23 to 115 m).
+  ``san_francisco_downtown.graphml`` kept whole (:func:`~credtorch.envs.osm_maps.load_san_francisco`), its
+  elevations as the source has them (-23 to 115 m). credtorch does not ship that graph: rebuilding the
+  three San Francisco maps reads it from :func:`shared_osm_dir` (default ``<repo>/../shared/data/osm``),
+  loading the bundled maps never does.
 - ``sf_north`` and ``sf_south``: two pieces of that same graph with real elevation, which share no node
   and lie on either side of one parallel (:func:`~credtorch.envs.osm_maps.build_sf_piece`):
 
@@ -445,7 +447,6 @@ def build_pbf_graph(pbf_path: str | Path, radius_m: float = DEFAULT_RADIUS_M, *,
     ``hwy_speeds``, ``way_speeds``, ``fallback_kph``: see :func:`add_speeds`; ``center``: one of
     :data:`CENTER_RULES` (``candidates`` and ``min_nodes``: see :func:`choose_center`). Without
     ``keep_geometry`` the merged edges' ``geometry`` is dropped."""
-    import osmnx as ox
     import pyrosm
 
     check_radius(radius_m)

@@ -15,21 +15,35 @@ from credtorch.envs.osm_build import (DEFAULT_RADIUS_M, ELEVATION_FLOOR_M, MAP_N
                                       check_street_graph, pyrosm_extract, save_map, shared_osm_dir)
 from credtorch.errors import CredError
 
+#: The bundled maps built from the San Francisco data (:func:`san_francisco_source`).
+SF_MAPS: tuple[str, ...] = ("san_francisco", *SF_PIECES)
+
 
 def build_pyrosm_map(name: str, radius_m: float = DEFAULT_RADIUS_M, **kwargs: Any) -> nx.MultiDiGraph:
     """:func:`build_pbf_graph` of the pyrosm extract of map ``name`` (``helsinki`` or ``karhula``)."""
     return build_pbf_graph(pyrosm_extract(name), radius_m, **kwargs)
 
 
+def san_francisco_source(shared_dir: str | Path | None = None) -> Path:
+    """The San Francisco source graph's path in the shared OSM folder (:func:`shared_osm_dir`); a one-line
+    :class:`CredError` naming the file and where to put it when it is not there. credtorch does not ship
+    it: only rebuilding ``san_francisco``, ``sf_north`` and ``sf_south`` reads it, never loading them."""
+    folder = shared_osm_dir(shared_dir)
+    path = folder / SAN_FRANCISCO_SOURCE
+    if not path.is_file():
+        raise CredError(f"no San Francisco OSM data: {path} is missing (it is not part of credtorch, and the "
+                        f"bundled maps do not need it); to build {', '.join(SF_MAPS)}, put "
+                        f"{SAN_FRANCISCO_SOURCE} in {folder} or pass the folder that holds it "
+                        f"(train/build_street_maps.py --shared-dir DIR)")
+    return path
+
+
 def load_san_francisco(shared_dir: str | Path | None = None) -> nx.MultiDiGraph:
-    """The downtown San Francisco graph, whole, from the shared OSM folder (see :func:`shared_osm_dir`); it
+    """The downtown San Francisco graph, whole, from the shared OSM folder (:func:`san_francisco_source`); it
     must be one strongly connected component with ``length`` and ``travel_time`` on every edge."""
     import osmnx as ox
 
-    path = shared_osm_dir(shared_dir) / SAN_FRANCISCO_SOURCE
-    if not path.is_file():
-        raise CredError(f"no San Francisco OSM data at {path}: it is not part of credtorch (the bundled maps do "
-                        f"not need it); pass the folder that holds {SAN_FRANCISCO_SOURCE}")
+    path = san_francisco_source(shared_dir)
     G = ox.load_graphml(path)
     check_street_graph(G, str(path))
     return G
@@ -124,6 +138,10 @@ def build_map(name: str, *, radius_m: float = DEFAULT_RADIUS_M, shared_dir: str 
 
 def write_maps(out_dir: str | Path, names: Iterable[str] = MAP_NAMES, **kwargs: Any) -> list[Path]:
     """Build the maps ``names`` (see :func:`build_map`, which takes ``kwargs``) and write each as
-    ``<out_dir>/<name>.graphml``; returns the paths written."""
+    ``<out_dir>/<name>.graphml``; returns the paths written. A map of the San Francisco data without that
+    data fails before any map is written (:func:`san_francisco_source`)."""
     out_dir = Path(out_dir)
+    names = list(names)
+    if any(name in SF_MAPS for name in names):
+        san_francisco_source(kwargs.get("shared_dir"))
     return [save_map(build_map(name, **kwargs), out_dir / f"{name}.graphml") for name in names]
