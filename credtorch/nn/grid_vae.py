@@ -39,8 +39,7 @@ class GridVAEConfig(JsonConfig):
     The defaults are the shipped model's (219,598 parameters, 0.9 MB); ``latent_dim = 5`` as the paper's
     authors used. Trained by ``train/train_grid_vae.py`` (20,000 generated maps, 20 epochs, about 12 min on
     one CPU thread), it reconstructs 0.83 of the cells of held-out generated maps (majority class: 0.35;
-    sand and grass 0.94, gravel 0.64, brick 0.56). Plain strided-conv/transposed-conv VAEs of this size
-    reached 0.72-0.82 on the same kind of maps only by ignoring roads (no decoded brick at all).
+    sand and grass 0.94, gravel 0.64, brick 0.56).
 
     Attributes:
         height, width: map shape ``H, W``.
