@@ -48,5 +48,5 @@ def load_script(path: str):
 
 @pytest.fixture(scope="session")
 def script():
-    """:func:`load_script` as a fixture: ``script("evaluate/more_test_maps.py")``."""
+    """:func:`load_script` as a fixture: ``script("evaluate/test_maps/more_maps.py")``."""
     return load_script

@@ -1,4 +1,4 @@
-"""evaluate/acquisitions.py: the acquisition study's structure and its paired statistics."""
+"""evaluate/queries/acquisitions.py: the acquisition study's structure and its paired statistics."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from credtorch.study.stats import UserMatrix, holm
 
 @pytest.fixture(scope="module")
 def acq(script):
-    return script("evaluate/acquisitions.py")
+    return script("evaluate/queries/acquisitions.py")
 
 
 @pytest.fixture(scope="module")

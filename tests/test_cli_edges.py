@@ -89,14 +89,6 @@ def test_evaluate_samples_must_be_positive(capsys, tmp_path, samples):
     assert "nan" not in out
 
 
-def test_evaluate_script_errors_are_one_line(tmp_path):
-    script = ROOT / "evaluate" / "evaluate_run.py"
-    proc = subprocess.run([sys.executable, str(script), "--run", str(tmp_path / "runs" / "nope")],
-                          capture_output=True, text=True)
-    one_line_error(proc.returncode, proc.stderr, "is not a run folder")
-    assert proc.stdout == ""
-
-
 @pytest.mark.parametrize("extra, message", [
     (["--seed", "-1"], "--seed must lie in 0..2,147,483,647, got -1"),
     (["--seeds", "0", "-1"], "--seed must lie in 0..2,147,483,647, got -1"),
@@ -213,16 +205,6 @@ def test_evaluate_with_true_weights_works_as_before(capsys, tmp_path):
     assert res["metrics_available"] and res["maps"] == expected and res["true_weights"] == [-0.3, -0.6, -0.2]
     code, out, err = run(capsys, "evaluate", "--run", str(folder), "--map", "street_3x3")
     assert "street_3x3: reward difference" in out and "(true -0.300)" in out and "not available" not in out
-
-
-def test_evaluate_script_on_a_session(tmp_path):
-    folder = run_folder(tmp_path / "session", None)
-    script = ROOT / "evaluate" / "evaluate_run.py"
-    proc = subprocess.run([sys.executable, str(script), "--run", str(folder), "--maps", "street_3x3"],
-                          capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr
-    res = json.loads(proc.stdout)
-    assert res["metrics_available"] is False and res["routes"]["street_3x3"]["reached_goal"]
 
 
 # -- --version, did you mean, .gitignore ---------------------------------------------------------------

@@ -1,4 +1,4 @@
-"""evaluate/meta_policy.py and evaluate/cost_to_go_error.py: the quality report's numbers."""
+"""evaluate/learned_planner/quality.py and cost_to_go.py: the quality report's numbers."""
 
 from __future__ import annotations
 
@@ -19,10 +19,10 @@ from tests.meta_policy_helpers import tiny_net, unit_weights
 
 
 def test_the_quality_report_pools_routes_and_resamples_maps_only_where_they_are_a_sample():
-    """``evaluate/meta_policy.summarize``: the agreement is the mean over (map, weight) units, and its
+    """``evaluate.learned_planner.quality.summarize``: the agreement is the mean over (map, weight) units, and its
     interval resamples the maps too only for a generated group (fixed maps: the weights alone vary)."""
 
-    ev = load_script("evaluate/meta_policy.py")
+    ev = load_script("evaluate/learned_planner/quality.py")
 
     def row(agreements):
         return {"agreement": float(np.mean(agreements)), "agreements": agreements, "gap_sum": 0.0, "wphi_sum": 1.0,
@@ -46,7 +46,7 @@ def test_the_quality_reports_agreement_by_distance_counts_each_state_in_its_band
 
     from credtorch.study.bench_scaling import optimal_actions
 
-    ev = load_script("evaluate/meta_policy.py")
+    ev = load_script("evaluate/learned_planner/quality.py")
     mdp = random_grid(np.random.default_rng(9), 40)  # its farthest state: 73 moves
     w = unit_weights(mdp, n=3)
     planner = LearnedPlanner(tiny_net("gridworld", mdp.feature_names, seed=2), lookahead=3, repair=False)
@@ -65,14 +65,14 @@ def test_the_quality_reports_agreement_by_distance_counts_each_state_in_its_band
 
 
 def test_the_quality_report_scores_a_coarse_network_against_the_coarse_value_iteration_alone(tmp_path):
-    """``evaluate/meta_policy.py --checkpoint`` on a network with the coarse channel: the group ``larger``
+    """``python -m evaluate.learned_planner --part quality --checkpoint`` on a network with the coarse channel: the group ``larger``
     (generated grids beyond the training sides) and the baseline of the coarse value iteration alone, whose
     ``rho`` is :func:`coarse_ratio`'s."""
     from dataclasses import replace
 
     from credtorch.nn.grid_meta_policy import coarse_ratio
 
-    ev = load_script("evaluate/meta_policy.py")
+    ev = load_script("evaluate/learned_planner/quality.py")
     net = build_meta_policy(replace(tiny_net("gridworld", ("brick", "gravel", "sand", "grass")).config, coarse=4))
     save_meta_policy(net, tmp_path / "c", {"planner": {"lookahead": 2}})
     mdp = random_grid(np.random.default_rng(5), 13)
@@ -91,13 +91,13 @@ def test_the_quality_report_scores_a_coarse_network_against_the_coarse_value_ite
 
 
 def test_the_cost_to_go_error_by_distance_is_zero_for_the_exact_ratio_and_the_factor_for_a_scaled_one():
-    """``evaluate/cost_to_go_error.errors_by_band``: a "network" that returns ``rho* = D* / (hops cbar)``
+    """``evaluate.learned_planner.cost_to_go.errors_by_band``: a "network" that returns ``rho* = D* / (hops cbar)``
     has no error in any band; one that returns ``1.1 rho*`` has relative error 0.1 in every band and an
     absolute one of 0.1 ``D* / cbar``, which grows with the distance."""
 
     from credtorch.planning.shortest_path import dijkstra_cost_to_go
 
-    mod = load_script("evaluate/cost_to_go_error.py")
+    mod = load_script("evaluate/learned_planner/cost_to_go.py")
 
     class Exact(torch.nn.Module):
         def __init__(self, factor):

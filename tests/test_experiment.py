@@ -32,15 +32,6 @@ def test_run_then_evaluate(capsys, tmp_path):
     assert set(res) == {"helsinki", "karhula"}
     assert set(res["helsinki"]) == {"reward_difference_pct", "policy_accuracy", "jaccard", "paper_reward_difference_pct",
                                     "normalised_regret_pct", "paper_reward_difference_signed_pct"}
-    # the evaluate/ script prints the same numbers
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    script = Path(__file__).resolve().parents[1] / "evaluate" / "evaluate_run.py"
-    proc = subprocess.run([sys.executable, str(script), "--run", str(out), "--maps", "helsinki", "karhula"],
-                          capture_output=True, text=True, check=True)
-    assert json.loads(proc.stdout)["maps"] == res
     # the run's last logged helsinki metrics are those of the final belief
     assert res["helsinki"]["policy_accuracy"] == pytest.approx(data["log"][-1]["metrics"]["helsinki"]["policy_accuracy"])
 

@@ -2,7 +2,7 @@
 
 Each test checks a documented formula against a value computed another way: by hand on a tiny case, by
 brute force, or from a known bound. Each was written to kill a deliberate mistake that the rest of the
-suite let through; ``evaluate/mutation_check.py`` applies those mistakes one at a time and records which
+suite let through; ``python -m evaluate.mutation`` applies those mistakes one at a time and records which
 test kills each.
 """
 

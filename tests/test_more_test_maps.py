@@ -1,4 +1,4 @@
-"""evaluate/more_test_maps.py: a map scored later from a run's final belief samples gets the numbers the
+"""evaluate/test_maps/more_maps.py: a map scored later from a run's final belief samples gets the numbers the
 run's own evaluation gave it (its routes exactly)."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import pytest
 
 from credtorch.study.experiment import ExperimentSpec, run_experiment
 
-SCRIPT = "evaluate/more_test_maps.py"
+SCRIPT = "evaluate/test_maps/more_maps.py"
 
 
 def test_rescoring_a_runs_own_test_map_gives_its_logged_metrics(script):

@@ -75,7 +75,7 @@ def test_a_user_whose_return_is_near_zero_does_not_set_the_mean():
 
 @pytest.mark.parametrize("map_name,routes,detours", [("crossroads_pass", 7, 0), ("mill_creek", 9, 6)])
 def test_route_counts_match_the_test_map_table(map_name, routes, detours):
-    """results/test_maps/routes.md (evaluate/test_map_routes.py, its own route enumeration), seed 0."""
+    """results/test_maps/routes.md (evaluate/test_maps/routes.py, its own route enumeration), seed 0."""
     from credtorch.core.metrics import route_diversity
     from credtorch.core.users import ground_truth_weights
 

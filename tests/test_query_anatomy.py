@@ -1,4 +1,5 @@
-"""evaluate/query_anatomy.py: the size and direction decomposition of a query's information gain."""
+"""evaluate/design/anatomy.py: the size and direction decomposition of a query's information gain (and the
+other parts of evaluate/design/ and evaluate/learned_planner/ it leans on)."""
 
 from __future__ import annotations
 
@@ -14,9 +15,10 @@ from credtorch.belief.likelihood import BoltzmannLikelihood
 from credtorch.queries.information import information_gain
 
 
-def _module(name: str = "query_anatomy"):
+def _module(name: str = "design/anatomy"):
     """``evaluate/<name>.py`` as a module."""
-    spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / "evaluate" / f"{name}.py")
+    spec = importlib.util.spec_from_file_location(name.replace("/", "_"),
+                                                  Path(__file__).resolve().parents[1] / "evaluate" / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
@@ -52,7 +54,7 @@ def test_bound_candidates_are_exactly_the_route_differences(n0, L, dim):
     without 0, is a candidate, with m(psi) the least L' that still holds it; and nothing else is."""
     import itertools
 
-    psi, m = _module("grid_bound").candidates(n0, L, dim)
+    psi, m = _module("design/bound").candidates(n0, L, dim)
     got = {tuple(int(x) for x in p): int(k) for p, k in zip(psi, m)}
     vecs = [v for v in itertools.product(range(L + 1), repeat=dim) if n0 <= sum(v) <= L]
     want: dict[tuple, int] = {}
@@ -78,7 +80,7 @@ def test_bound_is_above_every_real_query_of_short_routes():
     from credtorch.core.metrics import evenly_spaced
     from credtorch.core.users import ground_truth_weights
 
-    mod = _module("grid_bound")
+    mod = _module("design/bound")
     env, train = training_map("gridworld")
     belief = random_answer_beliefs(train, ground_truth_weights(4, 10, seed=0)[0], 0, 0, (3,))[3]
     psi, m = mod.candidates(28, 28, 4)
@@ -105,7 +107,7 @@ def test_design_search_asks_rr_afresh_for_every_user():
     from credtorch.study.compare import ask, compare_seeds, query_seed, random_answer_beliefs, training_map
     from credtorch.core.users import ground_truth_weights
 
-    res = _module("design_search").run("street", users=2, seed=7, variants=["rr"], answers=(3,))
+    res = _module("design/search").run("street", users=2, seed=7, variants=["rr"], answers=(3,))
     env, train = training_map("street")
     w = ground_truth_weights(train.feature_dim, 10, seed=7)
     for u in range(2):
@@ -115,7 +117,7 @@ def test_design_search_asks_rr_afresh_for_every_user():
 
 
 def test_design_search_rerun_of_one_variant_keeps_the_others(tmp_path):
-    mod = _module("design_search")
+    mod = _module("design/search")
     old = {"domain": "street", "seed": 7, "users": 2, "answers": [3], "variants": ["rr", "cr", "bo"],
            "gains": {"3": {"rr": [0.1, 0.2], "cr": [0.3, 0.4], "bo": [0.5, 0.6]}},
            "seconds": {"3": {"rr": [1, 1], "cr": [2, 2], "bo": [3, 3]}}}
@@ -133,7 +135,7 @@ def test_design_search_rerun_of_one_variant_keeps_the_others(tmp_path):
 
 def test_meta_policy_evaluation_refuses_a_negative_lookahead(tmp_path):
     with pytest.raises(SystemExit) as e:
-        _module("meta_policy").main(["--lookaheads", "-1", "--out", str(tmp_path)])
+        _module("learned_planner/quality").main(["--lookaheads", "-1", "--out", str(tmp_path)])
     assert e.value.code == 2
 
 
@@ -147,7 +149,7 @@ def test_exact_search_starts_from_the_default_design_and_only_climbs():
     from credtorch.queries.counterfactual import Counterfactual
     from credtorch.queries.design import SurrogateDesign, SurrogateDesignConfig
 
-    mod = _module("design_search")
+    mod = _module("design/search")
     space = design_space("street")
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(0)
@@ -165,7 +167,7 @@ def test_exact_search_starts_from_the_default_design_and_only_climbs():
 
 
 def test_grid_vae_reconstruction_scores_recall_and_precision_per_terrain():
-    mod = _module("grid_vae_candidate")
+    mod = _module("design/grid_vae")
 
     class Stub:  # "reconstructs" every brick cell as gravel and everything else as it is
         def one_hot(self, t):
@@ -186,7 +188,7 @@ def test_grid_vae_reconstruction_scores_recall_and_precision_per_terrain():
 
 def test_grid_vae_candidate_refuses_a_missing_checkpoint(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
-        _module("grid_vae_candidate").main(["--candidate", str(tmp_path / "none"), "--out", str(tmp_path / "o")])
+        _module("design/grid_vae").main(["--candidate", str(tmp_path / "none"), "--out", str(tmp_path / "o")])
     assert e.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no config.json" in err[0] and not (tmp_path / "o").exists()
@@ -197,7 +199,7 @@ def test_grid_bound_reads_cred_by_unit_and_only_under_its_horizon(tmp_path):
     trajectory horizon and belief horizon are the run's (the old S-1 file must not be paired with 2e RR)."""
     from credtorch.study.compare import BELIEF_HORIZON
 
-    mod = _module("grid_bound")
+    mod = _module("design/bound")
     cfg = {"horizon": {"rule": "2e", "moves": {"m": 56}}, "belief_horizon": BELIEF_HORIZON, "users": 2,
            "units": [[0, 0], [0, 1], [1, 0], [1, 1]]}
     res = {"config": cfg, "users": {"3": {"cred": [1, 2, 3, 4], "rr": [5, 6, 7, 8]}, "10": {"cred": [9, 10, 11, 12]}}}
@@ -214,7 +216,7 @@ def test_grid_bound_reads_cred_by_unit_and_only_under_its_horizon(tmp_path):
 
 
 def test_design_search_merges_only_runs_of_the_same_horizon(tmp_path):
-    mod = _module("design_search")
+    mod = _module("design/search")
     h = {"rule": "2e", "moves": {"street_3x3": 8}}
     old = {"domain": "street", "seed": 7, "users": 1, "answers": [3], "variants": ["rr", "bo"], "horizon": h,
            "belief_horizon": "2e", "gains": {"3": {"rr": [0.1], "bo": [0.2]}}, "seconds": {"3": {"rr": [1], "bo": [2]}}}

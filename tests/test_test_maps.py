@@ -1,4 +1,4 @@
-"""evaluate/test_map_routes.py and the two test maps whose users' routes differ most (``mill_creek``, ``sf_central``).
+"""evaluate/test_maps/routes.py and the two test maps whose users' routes differ most (``mill_creek``, ``sf_central``).
 
 Definitions (the script's docstring): a weight's optimal route is the state sequence of the rollout of its
 exact float64 optimal policy; routes are the same when their state sequences are identical; a route
@@ -22,7 +22,7 @@ SF_CENTRAL = "sf_central"
 
 @pytest.fixture(scope="module")
 def tmr(script):
-    return script("evaluate/test_map_routes.py")
+    return script("evaluate/test_maps/routes.py")
 
 
 def _detour_grid() -> GridWorld:

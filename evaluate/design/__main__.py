@@ -1,0 +1,3 @@
+from evaluate.design import STUDY
+
+raise SystemExit(STUDY.main())

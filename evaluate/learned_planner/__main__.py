@@ -1,0 +1,3 @@
+from evaluate.learned_planner import STUDY
+
+raise SystemExit(STUDY.main())

@@ -1,0 +1,3 @@
+from evaluate.mo import STUDY
+
+raise SystemExit(STUDY.main())

@@ -1,0 +1,3 @@
+from evaluate.mutation import STUDY
+
+raise SystemExit(STUDY.main())

@@ -1,0 +1,30 @@
+"""Queries: what to ask and how much. CR on GridWorld under each of the six acquisitions (full runs and the
+same beliefs), batches of 5 and 10 questions by every batch rule against one question a round, and three
+demonstrations before the queries against none on the street network. Writes ``results/queries/``.
+
+    python -m evaluate.queries          # every step below (about 40 min, one thread)
+    python -m evaluate.queries --list   # the steps, nothing run
+
+Parts and what they make:
+
+- ``acquisitions``: ``acquisitions/acquisitions.md`` (the tables against mutual information, full runs and
+  same beliefs), ``acquisitions.json`` and ``learning_curves.png`` (policy accuracy per answer);
+- ``batches``: ``batches/batch.json`` (every run, the means and the paired tests; ``batch.md`` is the
+  written account);
+- ``demonstrations``: ``demonstrations/demonstrations.md`` / ``.json``, with − without demonstrations per
+  metric at iterations 0, 3 and 15.
+"""
+
+from evaluate._study import Study, part
+
+_OUT = "results/queries"
+
+STUDY = Study(
+    name="queries",
+    summary="acquisitions, batch sizes and rules, demonstrations before the queries",
+    folder=f"{_OUT}/",
+    parts={"acquisitions": "acquisitions", "batches": "batches", "demonstrations": "demonstrations"},
+    steps=(part("acquisitions", "--out", f"{_OUT}/acquisitions"),
+           part("batches", "--out", f"{_OUT}/batches"),
+           part("demonstrations", "--out", f"{_OUT}/demonstrations")),
+)

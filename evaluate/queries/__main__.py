@@ -1,0 +1,3 @@
+from evaluate.queries import STUDY
+
+raise SystemExit(STUDY.main())

@@ -1,0 +1,3 @@
+from evaluate.reproduction import STUDY
+
+raise SystemExit(STUDY.main())

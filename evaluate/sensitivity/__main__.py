@@ -1,0 +1,3 @@
+from evaluate.sensitivity import STUDY
+
+raise SystemExit(STUDY.main())

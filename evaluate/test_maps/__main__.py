@@ -1,0 +1,3 @@
+from evaluate.test_maps import STUDY
+
+raise SystemExit(STUDY.main())
