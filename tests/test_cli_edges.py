@@ -246,8 +246,7 @@ def test_example_outputs_are_ignored(path):
 
 @pytest.mark.skipif(shutil.which("git") is None or not (ROOT / ".git").exists(), reason="needs a git checkout")
 def test_committed_results_are_not_ignored():
-    proc = subprocess.run(["git", "check-ignore", "-q", "--no-index", "results/route_cost/pooled/gridworld/results.json"],
-                          cwd=ROOT)
+    proc = subprocess.run(["git", "check-ignore", "-q", "--no-index", "results/fair/gridworld/table.md"], cwd=ROOT)
     assert proc.returncode == 1
 
 
