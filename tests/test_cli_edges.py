@@ -376,7 +376,7 @@ def test_bench_steps_cover_every_query_benchmark():
 
 
 def test_ed_budget_shows_progress_unless_quiet(tmp_path):
-    script = ROOT / "evaluate" / "ed_budget.py"
+    script = ROOT / "evaluate" / "design" / "ed_budget.py"
     argv = [sys.executable, str(script), "--domain", "street", "--users", "1", "--answers", "1", "--seeds", "1",
             "--budgets", "3+0"]
     proc = subprocess.run(argv, capture_output=True, text=True)

@@ -172,7 +172,7 @@ def test_ed_budget_script_on_a_tiny_budget(tmp_path):
     import sys
     from pathlib import Path
 
-    script = Path(__file__).resolve().parents[1] / "evaluate" / "ed_budget.py"
+    script = Path(__file__).resolve().parents[1] / "evaluate" / "design" / "ed_budget.py"
     out = tmp_path / "b.json"
     proc = subprocess.run([sys.executable, str(script), "--domain", "street", "--users", "1", "--answers", "1",
                            "--seeds", "1", "--budgets", "4+1", "--out", str(out)],

@@ -197,7 +197,7 @@ def test_training_script_for_a_candidate_grid_vae(tmp_path):
 def test_design_search_refuses_a_candidate_vae_without_its_surrogate_and_folder(tmp_path):
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location("design_search", ROOT / "evaluate" / "design_search.py")
+    spec = importlib.util.spec_from_file_location("design_search", ROOT / "evaluate" / "design" / "search.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     for extra in (["--domain", "gridworld"], ["--domain", "street", "--surrogate", "x", "--out", str(tmp_path)],
