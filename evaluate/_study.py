@@ -70,7 +70,8 @@ class Study:
 
     def listing(self) -> str:
         lines = [f"evaluate.{self.name}: {self.summary}", f"results folder: {self.folder}", "",
-                 "parts: " + ", ".join(self.parts), "", "steps (python -m evaluate." + self.name + " runs them in order):"]
+                 "parts: " + ", ".join(self.parts), "",
+                 f"steps (python -m evaluate.{self.name} runs them in order):"]
         lines += [f"  {s.shell(self.name)}" for s in self.steps]
         if self.notes:
             lines += [""] + [f"  {n}" for n in self.notes]

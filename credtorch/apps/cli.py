@@ -342,7 +342,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
                        help="--mo-front: the continuous MO-Gymnasium environment (default minecart-deterministic-v0; "
                             "mo-mountaincar-v0: against its recorded per-weight search)")
         b.add_argument("--baselines", metavar="JSON",
-                       help="--mo-front: evaluate/mo_reference_baselines.py's output (e.g. "
+                       help="--mo-front: the output of python -m evaluate.mo --part reference_baselines (e.g. "
                             "results/mo/minecart-deterministic-v0/baselines.json)")
         b.add_argument("--weights", type=int, default=100, help="--scaling: weight vectors per map (default 100)")
         b.add_argument("--max-learned-s", type=float, default=120.0, metavar="S",

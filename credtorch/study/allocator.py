@@ -12,8 +12,8 @@ are still mapped afresh: glibc's ceiling for the threshold.
 ``M_MMAP_THRESHOLD`` = 32 MiB (blocks below it come from the heap, whose pages are reused), ``M_TRIM_THRESHOLD``
 = 1 GiB (free memory at the heap's top is kept up to that) and ``M_TOP_PAD`` = 256 MiB (the heap grows in
 steps of that, touched only when used). Only allocation changes, never a value. The ``cred`` command,
-``train/train_meta_policy.py``, ``evaluate/meta_policy.py`` and the test suite call it; a library user may too. It is a
-no-op where the C library has no ``mallopt`` (macOS, musl) or with ``CREDTORCH_MALLOC=default``.
+``train/train_meta_policy.py``, ``evaluate/learned_planner/quality.py`` and the test suite call it; a library
+user may too. It is a no-op where the C library has no ``mallopt`` (macOS, musl) or with ``CREDTORCH_MALLOC=default``.
 """
 
 from __future__ import annotations

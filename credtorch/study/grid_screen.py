@@ -1,6 +1,6 @@
 """An exact screen of GridWorld design spaces: how informative can counterfactual queries on a 15 x 15
-map be? (``evaluate/grid_screen.py`` runs it and writes the results; ``evaluate/grid_vae_candidate.py`` screens a
-candidate grid VAE's space with it.)
+map be? (``evaluate/design/screen.py`` runs it and writes the results; ``evaluate/design/grid_vae.py``
+screens a candidate grid VAE's space with it.)
 
 At each of the first ``users`` users' beliefs after 3 and 10 random answers (seed ``seed``, as
 ``cred compare-queries`` builds them; seed 7 is the tuning seed, apart from the reported seed 0), CR's

@@ -1,4 +1,4 @@
-"""The maps the meta-policies are evaluated on (``evaluate/meta_policy.py``, ``evaluate/cost_to_go_error.py``)
+"""The maps the meta-policies are evaluated on (``evaluate/learned_planner/quality.py`` and ``cost_to_go.py``)
 and the bands of fewest moves to the goal their numbers are split by.
 
 Map groups: ``test`` (the bundled test maps), ``held_out`` (maps from the training generators with a seed

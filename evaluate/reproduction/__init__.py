@@ -10,8 +10,10 @@ Steps: ``cred experiment --domain both --seeds 0 1 2`` (10 users a seed, 30 quer
 its runs of seed 0 (``results/fair/{walks,cred_walks}/``), merged with seed 0's runs of the five
 (``with_paper_methods/``) and compared with each of them (``stats.md``: :mod:`.method_vs_paper`).
 
-Parts: ``method_vs_paper`` (one method against the paper's five in merged runs) and ``seed_runs`` (copy the
-finished runs of some methods into a new runs folder, so that ``cred experiment`` recomputes only the others).
+Parts: ``method_vs_paper`` (one method against the paper's five in merged runs), ``first_difference`` (where
+two experiments' runs of the same users part: ``street/first_difference.md``, the street runs under ``2e``
+against those made under ``S-1``) and ``seed_runs`` (copy the finished runs of some methods into a new runs
+folder, so that ``cred experiment`` recomputes only the others).
 """
 
 from evaluate._study import Study, cred, part
@@ -21,8 +23,9 @@ def _beside_the_five(method: str, folder: str) -> list:
     """``method``'s runs of seed 0, merged with seed 0's runs of the five, and the comparison (``stats.md``)."""
     steps = [cred("experiment", "--domain", "both", "--seeds", "0", "--methods", method, "--workers", "2",
                   "--out", f"results/fair/{folder}")]
-    steps += [cred("report", "--results", f"results/fair/{d}/seed0/results.json", f"results/fair/{folder}/{d}/results.json",
-                   "--out", f"results/fair/{folder}/{d}/with_paper_methods") for d in ("gridworld", "street")]
+    steps += [cred("report", "--results", f"results/fair/{d}/seed0/results.json",
+                   f"results/fair/{folder}/{d}/results.json", "--out", f"results/fair/{folder}/{d}/with_paper_methods")
+              for d in ("gridworld", "street")]
     steps.append(part("method_vs_paper", "--method", method, "--results",
                       *(f"results/fair/{folder}/{d}/with_paper_methods/results.json" for d in ("gridworld", "street")),
                       "--out", f"results/fair/{folder}/stats.md"))
@@ -33,7 +36,9 @@ STUDY = Study(
     name="reproduction",
     summary="the paper's experiment under the default horizon 2e, and CR+walks / CRED+walks beside it",
     folder="results/fair/",
-    parts={"method_vs_paper": "method_vs_paper", "seed_runs": "seed_runs"},
+    parts={"method_vs_paper": "method_vs_paper", "seed_runs": "seed_runs", "first_difference": "first_difference"},
     steps=(cred("experiment", "--domain", "both", "--seeds", "0", "1", "2", "--workers", "2", "--out", "results/fair"),
+           part("first_difference", "--seed", "0", "--old", "results/cred_surrogate/seed0/street/results.json",
+                "--new", "results/fair/street/results.json", "--out", "results/fair/street/first_difference.md"),
            *_beside_the_five("cr-walks", "walks"), *_beside_the_five("cred-walks", "cred_walks")),
 )
