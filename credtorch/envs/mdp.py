@@ -28,7 +28,7 @@ every ``||w|| <= 1`` the optimal route reaches the goal:
     ``(kappa + 1) c_max e < B``, so reaching the goal beats stopping. Preferences still matter: on a grid
     a move onto terrain ``k`` costs ``kappa - w_k`` in ``[delta, 2 + delta]``, a ratio of up to ``41``
     between terrains, so detours through preferred terrain pay (route diversity is measured in
-    ``results/planning_models.md``). It is the "per-step cost scaled to each move's features" the
+    ``results/test_maps/planning_models.md``). It is the "per-step cost scaled to each move's features" the
     model-choice study compared; the cost is the known part of the reward every user shares (the
     paper's "strong bias in the reward function towards reaching the goal").
 ``discounted``
@@ -38,7 +38,7 @@ every ``||w|| <= 1`` the optimal route reaches the goal:
     ``R_rest >= gamma^T B - c_max / (1 - gamma)``, which is positive when
     ``B > 2 c_max / ((1 - gamma) gamma^T)``; ``B`` is that bound plus 1. The price is that an extra move
     then costs more than any feature gain can repay, so routes shrink toward the fewest-hop ones
-    (measured in ``results/planning_models.md``).
+    (measured in ``results/test_maps/planning_models.md``).
 ``undiscounted`` (no move cost; kept as an option)
     ``gamma = 1``, no move cost, horizon ``T = 2 e``, ``B = 2 T c_max + 1``: every route of at most ``T``
     moves has ``|w . Phi| <= T c_max``, so goal-reaching routes win. Nothing forbids cycles: under
