@@ -176,6 +176,12 @@ def check(mutant: Mutant | None) -> dict:
 
 
 def main(argv: list[str]) -> int:
+    if any(a in ("-h", "--help") for a in argv):
+        print(__doc__)
+        return 0
+    if not all(a.isdigit() and 1 <= int(a) <= len(MUTANTS) for a in argv):
+        print(f"mutation check: the arguments are mutant numbers, 1..{len(MUTANTS)}", file=sys.stderr)
+        return 2
     chosen = [int(a) for a in argv]
     mutants = [MUTANTS[i - 1] for i in chosen] if chosen else MUTANTS
     t0 = time.perf_counter()
