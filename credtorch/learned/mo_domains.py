@@ -24,7 +24,9 @@ from credtorch.envs.mo_design import treasure_space
 from credtorch.envs.mo_gym import ADAPTERS, DESIGN_SPACES, PREFIX, TEST_MAPS, MOGymEnvironment, _description, _make
 from credtorch.envs.mo_rollout import ROLLOUT_ENVS, rollout_map
 from credtorch.envs.registry import Domain
+from credtorch.learned.minecart_design import yield_space
 from credtorch.learned.rollout_policy import PlanLibraryPolicy, library_plans, simulator_for
+from credtorch.envs.minecart_design import ENV_ID as DESIGN_ENV
 from credtorch.nn.mo_q_network import load_mo_q, serve_weights
 
 
@@ -69,12 +71,18 @@ def rollout_environment(env_id: str, net=None, library=None) -> RolloutEnvironme
 
 
 def _rollout_domain(env_id: str) -> Domain:
-    """The domain of a rollout environment: RR, MBP and CR (no design space), users in the positive orthant."""
+    """The domain of a rollout environment, users in the positive orthant: RR, MBP and CR, and on minecart
+    MBP+ED and CRED over its mines' yields (:func:`credtorch.learned.minecart_design.yield_space`, served by
+    the layout-conditioned meta-policy)."""
     name = PREFIX + env_id
+    designed = env_id == DESIGN_ENV
+    design = (lambda template: yield_space()) if designed else None
+    methods = ("rr", "mbp", "mbp-ed", "cr", "cred") if designed else ("rr", "mbp", "cr")
     return Domain(name, lambda: rollout_environment(env_id), test_maps=(name,), model="native",
-                  positive_weights=True, methods=("rr", "mbp", "cr"),
+                  positive_weights=True, methods=methods, design_space=design,
                   description=f"MO-Gymnasium {env_id} (continuous state, run through its meta-policy): features "
-                              f"{', '.join(ROLLOUT_ENVS[env_id])}")
+                              f"{', '.join(ROLLOUT_ENVS[env_id])}"
+                              + ("; designed over its mines' yields" if design else ""))
 
 
 def listing() -> list[tuple[str, tuple[str, ...], str]]:

@@ -56,16 +56,49 @@ class MOQConfig:
     env_id: str = ""
     obs_shift: tuple[float, ...] | None = None
     obs_scale: tuple[float, ...] | None = None
+    #: A layout-conditioned network (environment design): the items of the layout (``layout_items``, each
+    #: ``layout_item_dim`` numbers given to the network: minecart's mines and their yields) and the fixed
+    #: features of each item (``item_features``, ``[layout_items][k]``: the mines' positions), ``layout_scale``
+    #: dividing the given numbers; 0 items: a network of the observation and the weight only.
+    layout_items: int = 0
+    layout_item_dim: int = 0
+    item_features: tuple[tuple[float, ...], ...] | None = None
+    layout_scale: float = 1.0
+    layout_width: int = 64
+
+
+class LayoutEncoder(nn.Module):
+    """The layout's embedding ``[N, layout_width]`` from its items ``[N, items, item_dim]``: each item's given
+    numbers (divided by ``layout_scale``) beside its fixed features (the mine's position) through a shared
+    two-layer MLP, summed over the items (a Deep Sets encoder: Zaheer et al., NeurIPS 2017)."""
+
+    def __init__(self, config: MOQConfig) -> None:
+        super().__init__()
+        fixed = torch.tensor(config.item_features or [[] for _ in range(config.layout_items)], dtype=torch.float32)
+        self.register_buffer("fixed", fixed.view(config.layout_items, -1), persistent=False)
+        n_in = config.layout_item_dim + self.fixed.shape[1]
+        self.scale = float(config.layout_scale)
+        self.net = nn.Sequential(nn.Linear(n_in, config.layout_width), nn.ReLU(),
+                                 nn.Linear(config.layout_width, config.layout_width), nn.ReLU())
+
+    def forward(self, layout: Tensor) -> Tensor:
+        items = layout.to(torch.float32).reshape(*layout.shape[:-1], self.fixed.shape[0], -1) / self.scale
+        fixed = self.fixed.expand(*items.shape[:-1], -1)
+        return self.net(torch.cat([items, fixed], dim=-1)).sum(dim=-2)
 
 
 class WeightConditionedQ(nn.Module):
-    """``forward(obs [N, obs_dim], w [N, D]) -> Q [N, A, D]`` (module docstring)."""
+    """``forward(obs [N, obs_dim], w [N, D], layout [N, items * item_dim] or None) -> Q [N, A, D]`` (module
+    docstring); a layout-conditioned network (``config.layout_items > 0``) needs the layout."""
 
     def __init__(self, config: MOQConfig) -> None:
         super().__init__()
         self.config = config
         layers: list[nn.Module] = []
         n_in = config.obs_dim + config.reward_dim
+        self.layout = LayoutEncoder(config) if config.layout_items else None
+        if self.layout is not None:
+            n_in += config.layout_width
         for _ in range(config.hidden):
             layers += [nn.Linear(n_in, config.width), nn.ReLU()]
             n_in = config.width
@@ -76,16 +109,22 @@ class WeightConditionedQ(nn.Module):
         self.register_buffer("obs_shift", shift.to(torch.float32), persistent=False)
         self.register_buffer("obs_scale", scale.to(torch.float32), persistent=False)
 
-    def forward(self, obs: Tensor, w: Tensor) -> Tensor:
-        q = self.net(torch.cat([(obs - self.obs_shift) / self.obs_scale, w], dim=-1))
+    def forward(self, obs: Tensor, w: Tensor, layout: Tensor | None = None) -> Tensor:
+        parts = [(obs - self.obs_shift) / self.obs_scale, w]
+        if self.layout is not None:
+            if layout is None:
+                raise ValueError("this meta-policy is conditioned on a layout: pass one")
+            parts.append(self.layout(layout.expand(*obs.shape[:-1], -1)))
+        q = self.net(torch.cat(parts, dim=-1))
         return q.view(*obs.shape[:-1], self.config.num_actions, self.config.reward_dim)
 
     @torch.no_grad()
-    def act(self, obs: Tensor, w: Tensor) -> Tensor:
+    def act(self, obs: Tensor, w: Tensor, layout: Tensor | None = None) -> Tensor:
         """Greedy actions ``[N]`` (long) for observations ``[N, obs_dim]`` under weights ``[N, D]`` (already
-        served: :func:`serve_weights`): ``argmax_a w . Q(s, w)[a]``, scored in float64 so that the choice
-        does not turn on float32 rounding of the dot product (ties: the lowest action)."""
-        q = self(obs, w).to(torch.float64)  # [N, A, D]
+        served: :func:`serve_weights`) and, for a layout-conditioned network, layouts ``[N or 1, L]``:
+        ``argmax_a w . Q(s, w)[a]``, scored in float64 so that the choice does not turn on float32 rounding
+        of the dot product (ties: the lowest action)."""
+        q = self(obs, w, layout).to(torch.float64)  # [N, A, D]
         return torch.einsum("nad,nd->na", q, w.to(torch.float64)).argmax(dim=1)
 
 

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from torch import Tensor
+from credtorch.envs.minecart_design import delivered
 from credtorch.nn.mo_q_network import serve_weights
 from credtorch.planning.minecart_search import motion_key, plans_from
 
@@ -225,3 +226,242 @@ def visited_states(sim, net, weights: np.ndarray, epsilon: float, rng: np.random
                 break
             s = sim.snapshot()
     return out
+
+
+# -- labels under any mine yields (environment design on minecart) -------------------------------------
+@dataclass
+class LayoutPlanLabels:
+    """States labelled for every weight *and* every mine layout (:mod:`credtorch.envs.minecart_design`).
+
+    The plans from a state (:func:`credtorch.planning.minecart_search.plans_from` with ``every_load``) do not
+    depend on the yields: each is kept as its first action ``first [S, P]`` (``-1``: no plan), its fuel
+    ``fuel [S, P]``, its mine ``mine [S, P]`` (``-1``: straight home) and MINE actions ``mines [S, P]``. Under
+    yields ``y`` ``[MINES, ORES]`` its features are ``(delivered(load, y[mine], mines), fuel)``
+    (:func:`credtorch.envs.minecart_design.delivered`; straight home sells ``load``), so :meth:`labels` is
+    exact for any layout. ``obs [S, 7]`` float32, ``load [S, ORES]`` float64, ``layout [S, MINES, ORES]`` the
+    yields the state was visited under, ``keys`` its :func:`state_key` and the layout's index; the first
+    ``core`` states are on the search policy's episodes."""
+
+    obs: Tensor
+    load: Tensor
+    first: Tensor
+    fuel: Tensor
+    mine: Tensor
+    mines: Tensor
+    layout: Tensor
+    keys: list
+    core: int = 0
+
+    def __len__(self) -> int:
+        return self.obs.shape[0]
+
+    def phi(self, idx: Tensor, yields: Tensor) -> Tensor:
+        """The plans' features ``[B, P, 3]`` (float64) at states ``idx [B]`` under yields ``[B, MINES, ORES]``."""
+        mine = self.mine[idx]  # [B, P]
+        y = yields.to(torch.float64)[torch.arange(idx.shape[0])[:, None], mine.clamp_min(0)]  # [B, P, ORES]
+        load = self.load[idx][:, None, :].expand(-1, mine.shape[1], -1)
+        ore = delivered(load, y, torch.where(mine >= 0, self.mines[idx], 0))
+        return torch.cat([ore, self.fuel[idx][..., None]], dim=-1)
+
+    def labels(self, idx: Tensor, w: Tensor, yields: Tensor) -> tuple[Tensor, Tensor]:
+        """For states ``idx [B]``, weights ``w [B, 3]`` and yields ``[B, MINES, ORES]``: the best plan's first
+        action ``[B]`` and its features from the state on ``[B, 3]`` (float64; ties: the first plan)."""
+        phi = self.phi(idx, yields)
+        score = torch.einsum("bpd,bd->bp", phi, w.to(torch.float64)).masked_fill(self.first[idx] < 0, float("-inf"))
+        p = score.argmax(dim=1)
+        ar = torch.arange(idx.shape[0])
+        return self.first[idx][ar, p], phi[ar, p]
+
+    @staticmethod
+    def build(rows: list, keys: list, layouts: list) -> "LayoutPlanLabels":
+        """From rows ``(obs, load, table)`` (``table``: :func:`plan_table`'s ``(first, fuel, mine, mines)``
+        lists), their keys and the yields ``[MINES, ORES]`` each was visited under; states without a plan
+        dropped."""
+        keep = [i for i, r in enumerate(rows) if r[2][0]]
+        P = max(len(rows[i][2][0]) for i in keep)
+        S = len(keep)
+        first = torch.full((S, P), -1, dtype=torch.long)
+        mine = torch.full((S, P), -1, dtype=torch.long)
+        mines = torch.zeros((S, P), dtype=torch.long)
+        fuel = torch.zeros((S, P), dtype=torch.float64)
+        for n, i in enumerate(keep):
+            f, fu, m, j = rows[i][2]
+            first[n, :len(f)] = torch.tensor(f)
+            fuel[n, :len(f)] = torch.tensor(fu, dtype=torch.float64)
+            mine[n, :len(f)] = torch.tensor(m)
+            mines[n, :len(f)] = torch.tensor(j)
+        obs = torch.from_numpy(np.stack([rows[i][0] for i in keep]).astype(np.float32))
+        load = torch.from_numpy(np.stack([rows[i][1] for i in keep]).astype(np.float64))
+        layout = torch.from_numpy(np.stack([np.asarray(layouts[i], dtype=np.float64) for i in keep]))
+        return LayoutPlanLabels(obs, load, first, fuel, mine, mines, layout, [keys[i] for i in keep])
+
+    def merged(self, other: "LayoutPlanLabels") -> "LayoutPlanLabels":
+        P = max(self.first.shape[1], other.first.shape[1])
+
+        def pad(x, fill):
+            extra = P - x.shape[1]
+            return x if extra == 0 else torch.cat([x, torch.full((x.shape[0], extra), fill, dtype=x.dtype)], dim=1)
+
+        return LayoutPlanLabels(torch.cat([self.obs, other.obs]), torch.cat([self.load, other.load]),
+                                torch.cat([pad(self.first, -1), pad(other.first, -1)]),
+                                torch.cat([pad(self.fuel, 0.0), pad(other.fuel, 0.0)]),
+                                torch.cat([pad(self.mine, -1), pad(other.mine, -1)]),
+                                torch.cat([pad(self.mines, 0), pad(other.mines, 0)]),
+                                torch.cat([self.layout, other.layout]), self.keys + other.keys, self.core)
+
+
+def plan_table(sim, s: tuple, arrivals: int = 3) -> tuple[list, list, list, list]:
+    """The yield-independent plans from simulator state ``s`` (:func:`credtorch.planning.minecart_search.
+    plans_from` with ``every_load``) as ``(first actions, fuel, mine, MINE actions)`` lists. The plans depend
+    on the cart's motion only (its load does not steer it), so a table serves every state of the same
+    :func:`~credtorch.planning.minecart_search.motion_key`."""
+    plans = plans_from(sim, s, arrivals=arrivals, every_load=True)
+    return ([int(a[0]) for a, _, _, _ in plans], [float(ph[2]) for _, ph, _, _ in plans],
+            [int(m) for _, _, m, _ in plans], [int(j) if m >= 0 else 0 for _, _, m, j in plans])
+
+
+def table_phi(load, yields, table) -> np.ndarray:
+    """The features ``[P, 3]`` of a :func:`plan_table` from a state of cart load ``load`` ``[ORES]`` under
+    ``yields`` ``[MINES, ORES]``."""
+    first, fuel, mine, mines = table
+    if not first:
+        return np.zeros((0, 3))
+    m = torch.tensor(mine)
+    y = torch.as_tensor(np.asarray(yields, dtype=np.float64))[m.clamp_min(0)]
+    load = torch.as_tensor(np.asarray(load, dtype=np.float64)).expand(len(first), -1)
+    ore = delivered(load, y, torch.where(m >= 0, torch.tensor(mines), 0))
+    return np.concatenate([ore.numpy(), np.asarray(fuel, dtype=np.float64)[:, None]], axis=1)
+
+
+def plan_remainders(sim, plans: list) -> dict:
+    """The rest of each plan from the reset state (``plans``: :func:`credtorch.planning.minecart_search.
+    plans_from` with ``every_load``) at every state it passes, by motion: ``{motion key: [(action, fuel to go,
+    mine, MINE actions to go)]}``. Added to those states' tables (:func:`with_remainders`), they keep a plan
+    that the search policy is following among its candidates where a new search from the middle of it keeps
+    fewer stops at each mine."""
+    out: dict = {}
+    s0 = sim.reset()
+    for actions, phi, m, j in plans:
+        s, fuel, mined = s0, float(phi[2]), 0
+        for a in actions:
+            left = j - mined if m >= 0 else 0
+            out.setdefault(motion_key(s), []).append((int(a), fuel, int(m) if left > 0 else -1, int(left)))
+            sim.restore(s)
+            r, term = sim.step(int(a))
+            fuel -= float(r[2])
+            mined += int(a) == 0
+            if term:
+                break
+            s = sim.snapshot()
+    return out
+
+
+def with_remainders(table: tuple, extra: list) -> tuple:
+    """``table`` (:func:`plan_table`) with the ``extra`` rows ``(action, fuel, mine, MINE actions)``."""
+    if not extra:
+        return table
+    first, fuel, mine, mines = (list(x) for x in table)
+    for a, f, m, j in extra:
+        first.append(a)
+        fuel.append(f)
+        mine.append(m)
+        mines.append(j)
+    return first, fuel, mine, mines
+
+
+def fill_tables(sim, states: list[tuple], tables: dict, arrivals: int = 3, extras: dict | None = None) -> None:
+    """Add the :func:`plan_table` of every state of ``states`` whose motion is not in ``tables`` yet, with
+    its ``extras`` (:func:`plan_remainders`) (serial; ``train/train_minecart_design.py`` spreads it over
+    processes)."""
+    for s in states:
+        k = motion_key(s)
+        if k not in tables:
+            tables[k] = with_remainders(plan_table(sim, s, arrivals), (extras or {}).get(k, []))
+
+
+def layout_expert(sims: list, layouts: list, weights: np.ndarray, tables: dict, fill, time_limit: int = 60):
+    """The states the search policy visits from the reset state in every layout (``sims[l]`` a simulator of
+    the environment with yields ``layouts[l]``) for every weight ``[N, 3]``: at each state the first move of
+    the best plan of its :func:`plan_table` under that layout's yields. ``fill(states)`` adds the tables a
+    depth of the search needs. Returns the visited ``(layout index, state)`` pairs (breadth first, distinct),
+    the episodes' features ``[L, N, 3]`` and whether each terminated ``[L, N]``."""
+    N = len(weights)
+    phi = np.zeros((len(sims), N, 3))
+    done = np.zeros((len(sims), N), dtype=bool)
+    frontier = [(l, sim.reset(), np.arange(N), np.zeros((N, 3)), 0) for l, sim in enumerate(sims)]
+    visited, seen = [], set()
+    while frontier:
+        fill([s for _, s, _, _, _ in frontier])
+        nxt = []
+        for l, s, idx, acc, t in frontier:
+            key = (state_key(s), l)
+            if key not in seen:
+                seen.add(key)
+                visited.append((l, s))
+            table = tables[motion_key(s)]
+            if not table[0] or t >= time_limit:
+                phi[l, idx] = acc
+                continue
+            scores = weights[idx] @ table_phi(s[3], layouts[l], table).T  # [n, P]
+            first = np.asarray(table[0])[np.argmax(scores, axis=1)]
+            for a in np.unique(first):
+                sub = first == a
+                sims[l].restore(s)
+                r, term = sims[l].step(int(a))
+                if term:
+                    phi[l, idx[sub]] = acc[sub] + r
+                    done[l, idx[sub]] = True
+                else:
+                    nxt.append((l, sims[l].snapshot(), idx[sub], acc[sub] + r, t + 1))
+        frontier = nxt
+    return visited, phi, done
+
+
+def layout_off_states(sims: list, visited: list, known: set) -> list:
+    """The ``(layout index, state)`` pairs one move (each action once) off ``visited`` that are neither
+    terminal nor ``known`` (keys ``(state_key, layout index)``), in order."""
+    out = []
+    for l, s in visited:
+        for a in range(6):
+            sims[l].restore(s)
+            _, term = sims[l].step(a)
+            if term:
+                continue
+            ns = sims[l].snapshot()
+            k = (state_key(ns), l)
+            if k not in known:
+                known.add(k)
+                out.append((l, ns))
+    return out
+
+
+def layout_visited(sims: list, layouts: list, net, weights: np.ndarray, epsilon: float, rng: np.random.Generator,
+                   time_limit: int = 60) -> list:
+    """The ``(layout index, state)`` pairs a layout-conditioned network visits from the reset state, one
+    episode per layout and weight ``[N, 3]`` (weight ``n`` in layout ``n mod L``), epsilon-greedy with
+    ``epsilon`` (random moves from ``rng``), at most ``time_limit`` moves an episode."""
+    out = []
+    for n, w in enumerate(weights):
+        l = n % len(sims)
+        sim = sims[l]
+        y = torch.as_tensor(np.asarray(layouts[l], dtype=np.float64).reshape(1, -1))
+        s = sim.reset()
+        ws = serve_weights(torch.as_tensor(w)[None])
+        for _ in range(time_limit):
+            out.append((l, s))
+            if rng.random() < epsilon:
+                a = int(rng.integers(0, 6))
+            else:
+                a = int(net.act(torch.from_numpy(observation(sim, s))[None], ws, y)[0])
+            sim.restore(s)
+            _, term = sim.step(a)
+            if term:
+                break
+            s = sim.snapshot()
+    return out
+
+
+def layout_rows(sims: list, items: list, tables: dict) -> list:
+    """The rows of :meth:`LayoutPlanLabels.build` of ``(layout index, state)`` pairs whose tables are in
+    ``tables``."""
+    return [(observation(sims[l], s), np.asarray(s[3], dtype=np.float64), tables[motion_key(s)]) for l, s in items]

@@ -177,13 +177,22 @@ class SearchStats:
     seconds: float = 0.0
 
 
+#: The most MINE actions of one plan (a full cart of the default mines takes at most 2).
+MAX_MINES = 8
+
+
 def plans_from(sim: MinecartSimulator, state: tuple, arrivals: int = 3, max_accels: int = 3,
-               bound: float = 1.0) -> list[tuple[list[int], np.ndarray, int, int]]:
+               bound: float = 1.0, every_load: bool = False) -> list[tuple[list[int], np.ndarray, int, int]]:
     """The weight-independent plans from ``state`` (module docstring): for every mine and every number of
     MINE actions up to a full cart, the round trip of least fuel over the ``arrivals`` cheapest stops at the
     mine (a cart already at rest at a mine may mine there at once), and the drive straight home. Each as
     ``(actions, Phi [3] from state on, mine, MINE actions)``, ``Phi`` summed in the simulator; a state from
-    which no plan ends the episode gives ``[]``."""
+    which no plan ends the episode gives ``[]``.
+
+    With ``every_load`` the plans do not depend on what the mines yield: every mine and every count of
+    1..:data:`MAX_MINES` MINE actions is kept, whether or not the simulator's own mines would add to the
+    load (the drives and the fuel do not depend on the yields; :mod:`credtorch.envs.minecart_design` gives
+    the ore such a plan delivers under any yields)."""
     home = np.zeros(2)
     out: list[tuple[list[int], np.ndarray, int, int]] = []
     if state[5]:
@@ -204,15 +213,18 @@ def plans_from(sim: MinecartSimulator, state: tuple, arrivals: int = 3, max_acce
             # mine until the cart is full or the mine yields nothing more; the drive home starts from the
             # state after the first MINE (mining does not move the cart)
             s, loads, after_first = s_mine, [], None
-            for j in range(1, 9):
+            for j in range(1, MAX_MINES + 1):
                 sim.restore(s)
                 before = float(np.sum(s[3]))
                 sim.step(MINE)
                 s = sim.snapshot()
-                if float(np.sum(s[3])) <= before + 1e-12:
+                if not every_load and float(np.sum(s[3])) <= before + 1e-12:
                     break
                 loads.append(j)
                 after_first = after_first or s
+                if every_load:  # mining does not move the cart: one MINE gives the drive home its start
+                    loads = list(range(1, MAX_MINES + 1))
+                    break
             if not loads:
                 continue
             back = drive(sim, after_first, lambda st, term: term, home, sim.base_radius, False, bound,

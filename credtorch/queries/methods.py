@@ -31,7 +31,7 @@ from credtorch.queries.design import EnvironmentDesign, GridLatentDesignSpace, S
 from credtorch.queries.graph_design import load_street_latent_space
 from credtorch.queries.mean_belief_policy import MeanBeliefPolicy
 from credtorch.queries.random_rollouts import RandomRollouts
-from credtorch.queries.rollout_methods import NEEDS_POLICY, ROLLOUT_FACTORIES
+from credtorch.queries.rollout_methods import NEEDS_POLICY, ROLLOUT_DESIGNING, ROLLOUT_FACTORIES, RolloutDesign
 
 METHODS: tuple[str, ...] = ("rr", "mbp", "mbp-ed", "cr", "cred")
 #: Generators beyond the paper's five (``cred run`` / ``cred experiment --methods`` take them; the
@@ -284,7 +284,8 @@ def make_generator(method: str, domain: str, train_env=None, planner: str = "exa
     if method not in FACTORIES:
         raise CredError(f"unknown method {method!r} (choose from {', '.join(ALL_METHODS)})")
     if getattr(train_env, "is_rollout", False):  # an environment that is run, not compiled
-        return _rollout_generator(method, train_env, int(candidates), acquisition, query_type, k)
+        return _rollout_generator(method, train_env, int(candidates), acquisition, query_type, k, domain,
+                                  design_space)
     if domain not in DOMAINS:  # a registered domain, else one line naming the known ones
         check_methods(registry.require_domain(domain).name, [method])
 
@@ -301,15 +302,23 @@ def make_generator(method: str, domain: str, train_env=None, planner: str = "exa
 
 
 def _rollout_generator(method: str, env, candidates: int, acquisition: str, query_type: str = "pair",
-                       k: int = 2) -> QueryGenerator:
-    """RR, MBP or CR on a rollout environment (:mod:`credtorch.queries.rollout_methods`); another method, or
-    MBP / CR on an environment without a policy for a weight, is a one-line :class:`CredError`."""
-    if method not in ROLLOUT_FACTORIES:
-        raise CredError(f"{env.name} is run, not compiled: it takes {', '.join(ROLLOUT_FACTORIES)} (environment "
-                        f"design needs a design space and exact planning), not {method}")
-    if method in NEEDS_POLICY and env.policy is None:
+                       k: int = 2, domain: str = "", space: str = "") -> QueryGenerator:
+    """RR, MBP or CR on a rollout environment (:mod:`credtorch.queries.rollout_methods`), and MBP+ED and CRED
+    where the domain has a design space of rollout maps (:class:`~credtorch.queries.rollout_methods.
+    RolloutDesign`); another method, or MBP / CR on an environment without a policy for a weight, is a
+    one-line :class:`CredError`."""
+    designing = method in ROLLOUT_DESIGNING and domain and registry.has_design_space(domain)
+    if method not in ROLLOUT_FACTORIES and not designing:
+        offered = ", ".join(ROLLOUT_FACTORIES) + (", " + ", ".join(ROLLOUT_DESIGNING) if
+                                                  domain and registry.has_design_space(domain) else "")
+        raise CredError(f"{env.name} is run, not compiled: it takes {offered} (environment design needs a design "
+                        f"space of its maps), not {method}")
+    if (method in NEEDS_POLICY or designing) and env.policy is None:
         raise CredError(f"{env.name} has no policy for a weight (no meta-policy): {method} cannot run on it; rr can")
-    gen = ROLLOUT_FACTORIES[method]()
+    if designing:
+        gen = RolloutDesign(ROLLOUT_DESIGNING[method](), registry.registered_design_space(domain, env))
+    else:
+        gen = ROLLOUT_FACTORIES[method]()
     gen.name = method
     if acquisition != "mutual_information":
         with_acquisition(gen, acquisition)

@@ -22,10 +22,12 @@ from types import SimpleNamespace
 import torch
 
 from credtorch.belief.belief import Belief
+from credtorch.core.metrics import evenly_spaced
 from credtorch.core.types import Query
 from credtorch.envs.gym_rollout import EpisodeRollouts, RolloutEnvironment
 from credtorch.queries.base import best_pairs_of_rollouts
 from credtorch.queries.counterfactual import Counterfactual, most_diverse
+from credtorch.queries.design import EnvironmentDesign, EnvironmentDesignConfig, gain_of, ranked_by_gain
 from credtorch.queries.mean_belief_policy import MeanBeliefPolicy
 from credtorch.queries.random_rollouts import RandomRollouts
 
@@ -80,3 +82,58 @@ class RolloutCounterfactual(_OnRollouts, Counterfactual):
 #: The methods a rollout environment runs, by name; those needing a policy for a weight.
 ROLLOUT_FACTORIES = {"rr": RolloutRandom, "mbp": RolloutMeanBelief, "cr": RolloutCounterfactual}
 NEEDS_POLICY = ("mbp", "cr")
+
+
+class RolloutDesign(EnvironmentDesign):
+    """Environment design (the paper's Algorithm 2, BO as :class:`~credtorch.queries.design.EnvironmentDesign`)
+    around MBP or CR on rollout environments: MBP+ED and CRED where a domain's design space makes
+    :class:`~credtorch.envs.gym_rollout.RolloutEnvironment` maps (minecart's mine yields,
+    :mod:`credtorch.envs.minecart_design`).
+
+    A designed map is shown only if the space's ``check(env, weights)`` passes (where it has one): the
+    weights are the belief's mean and ``check_samples`` evenly spaced belief samples, and the check asks that
+    the policy serve each of them within 1 % of that map's exact front. Designed maps are checked in
+    decreasing order of their query's information gain; the first that passes is asked. If none passes, the
+    query is the inner generator's on the map the loop gave (``fallback``). :attr:`gate_log` records, per
+    design, how many maps were checked and rejected."""
+
+    check_samples = 4
+
+    def __init__(self, inner, space, config: EnvironmentDesignConfig = EnvironmentDesignConfig()) -> None:
+        super().__init__(inner, space, config)
+        self._envs: list = []
+        self.gate_log: list[dict] = []
+
+    def environments(self, u: torch.Tensor) -> SimpleNamespace:
+        lo, hi = self.space.bounds
+        envs = self.space.environments(lo + u * (hi - lo))
+        self._envs.extend(envs)
+        return SimpleNamespace(mdps=envs, num_envs=len(envs))
+
+    def design_queries(self, belief: Belief, rng: torch.Generator) -> list[Query | None]:
+        self._envs = []
+        queries = super().design_queries(belief, rng)
+        check = getattr(self.space, "check", None)
+        if check is None:
+            return queries
+        W = torch.cat([belief.mean().view(1, -1), evenly_spaced(belief.samples, self.check_samples)])
+        gains = torch.tensor([gain_of(q) for q in queries], dtype=torch.float64)
+        checked = rejected = 0
+        out: list[Query | None] = [None] * len(queries)
+        for i in ranked_by_gain(gains).tolist():
+            if queries[i] is None:
+                continue
+            checked += 1
+            if check(self._envs[i], W.numpy()):
+                out[i] = queries[i]
+                break
+            rejected += 1
+        fallback = all(q is None for q in out)
+        if fallback and self.context is not None:
+            out.append(self.inner.propose_batch(belief, self.inner.as_batch(self.context), rng)[0])
+        self.gate_log.append({"checked": checked, "rejected": rejected, "fallback": fallback})
+        return out
+
+
+#: Environment design on rollout environments: the inner method of each.
+ROLLOUT_DESIGNING = {"mbp-ed": RolloutMeanBelief, "cred": RolloutCounterfactual}

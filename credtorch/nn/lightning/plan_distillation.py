@@ -29,7 +29,7 @@ import torch
 from torch.nn import functional as F
 
 from credtorch.nn.mo_q_network import MOQConfig, WeightConditionedQ
-from credtorch.nn.plan_labels import PlanLabels
+from credtorch.nn.plan_labels import LayoutPlanLabels, PlanLabels
 
 
 @dataclass(frozen=True)
@@ -93,7 +93,11 @@ class PlanDistillation(L.LightningModule):
         """``(loss, regression term, share of greedy actions that are a*)`` on states ``idx`` and weights
         ``w``."""
         a_star, G = self.data.labels(idx, w)
-        q = self.net(self.data.obs[idx], w)  # [B, A, D]
+        return self.loss_of(self.net(self.data.obs[idx], w), a_star, G, w)
+
+    def loss_of(self, q: torch.Tensor, a_star: torch.Tensor, G: torch.Tensor, w: torch.Tensor):
+        """The loss (module docstring) of ``Q [B, A, D]`` against labels ``a* [B]``, ``G [B, D]`` under
+        weights ``w [B, D]``: ``(loss, regression term, share of greedy actions that are a*)``."""
         B, A, D = q.shape
         ar = torch.arange(B)
         reg = F.mse_loss(q[ar, a_star], (G / self.cfg.return_scale).to(q.dtype))
@@ -112,6 +116,39 @@ class PlanDistillation(L.LightningModule):
             idx[: B // 2] = torch.randint(0, self.data.core, (B // 2,), generator=self.gen)
         w = draw_weights(self.gen, self.cfg.batch_size, self.data.phi.shape[2], self.cfg.edge_share)
         loss, reg, acc = self.loss(idx, w)
+        if self.verbose and (self.global_step % 1000 == 0):
+            print(f"step {self.global_step:6d}  loss {float(loss.detach()):.5f}  regression {float(reg.detach()):.5f}  "
+                  f"greedy = label {float(acc):.3f}  states {n}", flush=True)
+        return loss
+
+
+def draw_layouts(gen: torch.Generator, n: int, low: float, high: float, shape: tuple[int, ...]) -> torch.Tensor:
+    """``n`` layouts ``[n, *shape]`` float64, each value uniform in ``[low, high]``, from ``gen``."""
+    return low + (high - low) * torch.rand(n, *shape, generator=gen, dtype=torch.float64)
+
+
+class LayoutPlanDistillation(PlanDistillation):
+    """:class:`PlanDistillation` of a layout-conditioned network on :class:`~credtorch.nn.plan_labels.
+    LayoutPlanLabels`: each state of a batch is labelled under the layout it was visited in (probability
+    ``own_share``) or under a layout drawn uniformly from the box ``[low, high]`` (the labels are exact under
+    any layout), and the network is given that layout."""
+
+    def __init__(self, data: LayoutPlanLabels, net_config: MOQConfig, config: DistillConfig = DistillConfig(),
+                 low: float = 0.0, high: float = 1.0, own_share: float = 0.5, verbose: bool = False) -> None:
+        super().__init__(data, net_config, config, verbose)
+        self.low, self.high, self.own_share = float(low), float(high), float(own_share)
+
+    def training_step(self, batch, batch_idx):
+        n, B = len(self.data), self.cfg.batch_size
+        idx = torch.randint(0, n, (B,), generator=self.gen)
+        if self.data.core:
+            idx[: B // 2] = torch.randint(0, self.data.core, (B // 2,), generator=self.gen)
+        w = draw_weights(self.gen, B, 3, self.cfg.edge_share)
+        y = draw_layouts(self.gen, B, self.low, self.high, tuple(self.data.layout.shape[1:]))
+        own = torch.rand(B, generator=self.gen) < self.own_share
+        y = torch.where(own[:, None, None], self.data.layout[idx], y)
+        a_star, G = self.data.labels(idx, w, y)
+        loss, reg, acc = self.loss_of(self.net(self.data.obs[idx], w, y.reshape(B, -1)), a_star, G, w)
         if self.verbose and (self.global_step % 1000 == 0):
             print(f"step {self.global_step:6d}  loss {float(loss.detach()):.5f}  regression {float(reg.detach()):.5f}  "
                   f"greedy = label {float(acc):.3f}  states {n}", flush=True)
