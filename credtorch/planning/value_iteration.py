@@ -18,7 +18,7 @@ the maximum (``tie_scale``: the goal bonus; under the ``native`` model, which ha
 :func:`greedy_actions`): two routes with the same features have the same return under every weight vector,
 but their float sums differ in the last bits depending on the order of the moves, and
 without a tolerance that rounding noise, not the weights, chose between them (on the GridWorld test maps
-it cost about 0.04 of Jaccard similarity to beliefs at the true weights; ``evaluate/metric_sensitivity.py``).
+it cost about 0.04 of Jaccard similarity to beliefs at the true weights; ``python -m evaluate.test_maps --part metric_sensitivity``).
 The tolerance is ``1e-9`` of the bonus in float64 (noise about ``1e-13``) and ``2e-6`` in float32 (noise
 up to about ``1e-4`` absolute on a 15 x 15 grid); real differences between routes are
 larger (a test compares with Dijkstra, where two routes differ by ``1.3e-3``). Use float64 where ties

@@ -98,11 +98,21 @@ class RolloutDesign(EnvironmentDesign):
     design, how many maps were checked and rejected."""
 
     check_samples = 4
+    as_batch = staticmethod(_OnRollouts.as_batch)
 
     def __init__(self, inner, space, config: EnvironmentDesignConfig = EnvironmentDesignConfig()) -> None:
         super().__init__(inner, space, config)
         self._envs: list = []
         self.gate_log: list[dict] = []
+
+    def design_record(self) -> dict:
+        """:meth:`~credtorch.queries.design._Designer.design_record` with the check's totals: designs,
+        designed maps checked and rejected, and designs that fell back to the loop's map."""
+        log = self.gate_log
+        return {**super().design_record(), "gate": {"designs": len(log),
+                                                    "checked": sum(g["checked"] for g in log),
+                                                    "rejected": sum(g["rejected"] for g in log),
+                                                    "fallbacks": sum(g["fallback"] for g in log)}}
 
     def environments(self, u: torch.Tensor) -> SimpleNamespace:
         lo, hi = self.space.bounds

@@ -1,6 +1,6 @@
 """Minecart's meta-policy side by side with every other way to a weight's policy, on the same 100 weights.
 
-``cred bench --mo-front`` (and ``evaluate/mo_front.py``, which writes ``front_table.json`` and ``.md``)
+``cred bench --mo-front`` (and ``python -m evaluate.mo --part front``, which writes ``front_table.json`` and ``.md``)
 measures on the 100 quality weights (:func:`credtorch.study.front.random_simplex`), every row's greedy
 episodes run in MO-Gymnasium, the measures of :mod:`credtorch.study.front` (within 1 % of the front's range,
 median regret, expected utility, hypervolume, episodes home), and what each row cost:
@@ -10,7 +10,7 @@ median regret, expected utility, hypervolume, episodes home), and what each row 
   weight (steps and seconds of the search, done once for every weight);
 - *random episodes*: as many uniformly random episodes as fit in the search's simulator steps, the best of
   them for each weight;
-- morl-baselines' *Envelope* and *GPI-LS*, from ``evaluate/mo_reference_baselines.py``'s JSON (trained in
+- morl-baselines' *Envelope* and *GPI-LS*, from ``python -m evaluate.mo --part reference_baselines``'s JSON (trained in
   their own environment for a wall-clock budget; their steps and seconds as recorded);
 - the *reference front* itself (MO-Gymnasium's ``pareto_front(gamma=1)``: regret 0 by definition; its
   point ``(0, 0, -0.26)`` is not attainable).
