@@ -161,3 +161,23 @@ def test_design_space_checks_its_box():
     assert space.environments(torch.full((2, 10), 0.1))[0].shape == (MINES, ORES)
     with pytest.raises(CredError):
         space.environments(torch.full((1, 10), 0.3))
+
+
+def test_delivered_is_the_environments_sequential_rule():
+    """``mine()`` once per frame, the yield scaled to the room left where it would overflow, from any load
+    within the capacity (MO-Gymnasium's ``Minecart.mine``)."""
+    def sequential(load, y, n, capacity=1.5, frames=4):
+        load = load.clone()
+        for _ in range(n * frames):
+            room, total = capacity - load.sum(), y.sum()
+            load = load + (y * room / total if total > room else y)
+        return load
+
+    g = torch.Generator().manual_seed(3)
+    for _ in range(300):
+        load = torch.rand(2, generator=g, dtype=torch.float64) * 0.75
+        y = torch.rand(2, generator=g, dtype=torch.float64) * YIELD_RANGE[1]
+        if torch.rand(1, generator=g) < 0.2:
+            y[0] = 0.0
+        n = int(torch.randint(0, MAX_MINES + 1, (1,), generator=g))
+        assert torch.allclose(delivered(load, y, torch.tensor(n)), sequential(load, y, n), atol=1e-12)

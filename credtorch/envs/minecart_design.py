@@ -76,19 +76,19 @@ def map_name(yields) -> str:
 def delivered(load: torch.Tensor, yields: torch.Tensor, mines: torch.Tensor, capacity: float = 1.5,
               frame_skip: int = 4) -> torch.Tensor:
     """The load ``[..., ORES]`` after ``mines`` ``[...]`` MINE actions at a mine yielding ``yields``
-    ``[..., ORES]``, from ``load`` ``[..., ORES]``: ``frame_skip`` calls of the environment's ``mine()`` per
-    action, each adding the yield, scaled by ``room / total`` where the yield's total exceeds the room left
-    (float64)."""
-    load = load.to(torch.float64).clone()
+    ``[..., ORES]``, from ``load`` ``[..., ORES]`` (float64). Each action runs the environment's ``mine()``
+    ``frame_skip`` times; each call adds the yield, scaled by ``room / total`` where the yield's total
+    exceeds the room left. The calls add whole yields until one no longer fits, that one fills the cart
+    and the rest add nothing, so ``n`` calls add ``y * min(n, room / total)`` (``room`` the capacity left
+    at the start): the sequential rule in closed form, equal to it up to rounding."""
+    load = load.to(torch.float64)
     y = yields.to(torch.float64)
-    calls = mines.to(torch.long) * int(frame_skip)
+    calls = (mines.to(torch.long) * int(frame_skip)).to(torch.float64)
     total = y.sum(dim=-1)
-    for t in range(int(calls.max()) if calls.numel() else 0):
-        room = capacity - load.sum(dim=-1)
-        over = total > room
-        scale = torch.where(over, room / torch.where(over, total, torch.ones_like(total)), torch.ones_like(total))
-        load = load + torch.where((t < calls)[..., None], y * scale[..., None], torch.zeros_like(y))
-    return load
+    room = (capacity - load.sum(dim=-1)).clamp_min(0.0)
+    times = torch.where(total > 0, torch.minimum(calls, room / torch.where(total > 0, total, torch.ones_like(total))),
+                        torch.zeros_like(total))
+    return load + y * times[..., None]
 
 
 class MinecartYieldSpace(DesignSpace):

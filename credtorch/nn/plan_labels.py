@@ -357,16 +357,16 @@ def plan_remainders(sim, plans: list) -> dict:
 
 
 def with_remainders(table: tuple, extra: list) -> tuple:
-    """``table`` (:func:`plan_table`) with the ``extra`` rows ``(action, fuel, mine, MINE actions)``."""
-    if not extra:
-        return table
-    first, fuel, mine, mines = (list(x) for x in table)
-    for a, f, m, j in extra:
-        first.append(a)
-        fuel.append(f)
-        mine.append(m)
-        mines.append(j)
-    return first, fuel, mine, mines
+    """``table`` (:func:`plan_table`) with the ``extra`` rows ``(action, fuel, mine, MINE actions)``, keeping of
+    the rows that agree in first action, mine and MINE actions the one that burns the least fuel (the others
+    deliver the same ore for more fuel: never better for a weight on the simplex), in first-seen order."""
+    best: dict = {}
+    for a, f, m, j in list(zip(*table)) + list(extra):
+        key = (int(a), int(m), int(j))
+        if key not in best or f > best[key] + 1e-12:
+            best[key] = float(f)
+    keys = list(best)
+    return ([k[0] for k in keys], [best[k] for k in keys], [k[1] for k in keys], [k[2] for k in keys])
 
 
 def fill_tables(sim, states: list[tuple], tables: dict, arrivals: int = 3, extras: dict | None = None) -> None:
