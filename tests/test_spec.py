@@ -1,18 +1,20 @@
-"""A run's settings are checked in one place (credtorch.study.spec.RunSettings): every bad value is refused
-by RunSettings itself in one line, and every command that takes the setting refuses it with that same line
-(exit status 2, nothing written)."""
+"""A run's settings are checked in one place (credtorch.study.spec.RunSpec): every bad value is refused by
+RunSpec itself in one line, and every command that takes the setting refuses it with that same line (exit
+status 2, nothing written); RunSpec is run.json's config, read back from old files too."""
 
 from __future__ import annotations
 
+import json
 import re
+from dataclasses import fields
 
 import pytest
 
 from credtorch.apps.cli import main
 from credtorch.errors import CredError
-from credtorch.study.spec import RunSettings
+from credtorch.study.spec import RunSpec
 
-#: (the setting, a bad value as RunSettings takes it, the option and the value as a command takes them)
+#: (the setting, a bad value as RunSpec takes it, the option and the value as a command takes them)
 BAD = [
     ("acquisition", "nosuch", "--acquisition", "nosuch"),
     ("sampler", "gibbs", "--sampler", "gibbs"),
@@ -31,14 +33,19 @@ COMMANDS = {
     "run": ["run", "--map", "arid_highlands", "--method", "cr", "--true-weights", "0.1,0.2,0.3,0.4"],
     "experiment": ["experiment", "--domain", "gridworld"],
     "ask": ["ask", "--map", "arid_highlands", "--method", "cr"],
+    "serve": ["serve", "--map", "arid_highlands", "--method", "cr", "--port", "0"],
+    "compare-queries": ["compare-queries", "--domain", "gridworld", "--answers", "1", "--users", "1"],
 }
-#: Options a command does not take (a session counts --rounds and checks --seed as it parses).
-NOT_TAKEN = {"ask": {"--iterations", "--seed", "--acquisition"}}
+#: Options a command does not take (a session counts --rounds; cred compare-queries takes the model, the
+#: horizon and seeds).
+NOT_TAKEN = {"ask": {"--iterations", "--acquisition"}, "serve": {"--iterations", "--acquisition"},
+             "compare-queries": {b[2] for b in BAD} - {"--horizon", "--seed"}}
+SESSION = ("ask", "serve")
 
 
 def message(setting: str, value) -> str:
     with pytest.raises(CredError) as e:
-        RunSettings(**{setting: value, **({"query_type": "choice"} if setting == "k" else {})})
+        RunSpec(**{setting: value, **({"query_type": "choice"} if setting == "k" else {})})
     return str(e.value)
 
 
@@ -55,7 +62,8 @@ def test_every_command_refuses_it_with_the_same_line(command, setting, value, op
         pytest.skip(f"cred {command} takes no {option}")
     folder = tmp_path / "out"
     extra = ["--query-type", "choice"] if setting == "k" else []
-    where = ["--session", str(folder)] if command == "ask" else ["--out", str(folder)]
+    where = (["--session", str(folder)] if command in SESSION else [] if command == "compare-queries"
+             else ["--out", str(folder)])
     rc = main([*COMMANDS[command], option, text, *extra, *where])
     err = capsys.readouterr().err
     assert rc == 2 and err == f"cred: error: {message(setting, value)}\n", err
@@ -63,24 +71,121 @@ def test_every_command_refuses_it_with_the_same_line(command, setting, value, op
 
 
 def test_the_settings_are_normalised():
-    s = RunSettings(query_type="ranking", horizon="s-1", equal_band=1)
+    s = RunSpec(query_type="ranking", horizon="s-1", equal_band=1)
     assert (s.k, s.horizon, s.equal_band) == (3, "S-1", 1.0)
-    assert RunSettings().k == 2
+    assert RunSpec().k == 2
 
 
 def test_for_domain_applies_the_domain_rules():
-    s = RunSettings(method="rr", design_space="", diversity="routes").for_domain("gridworld")
+    s = RunSpec(method="rr", design_space="", diversity="routes").for_domain("gridworld")
     assert s.design_space == "" and s.diversity == "cosine"  # RR designs nothing, draws no weights
     with pytest.raises(CredError, match="design space"):
-        RunSettings(method="cred", design_space="street_params").for_domain("gridworld")
+        RunSpec(method="cred", design_space="street_params").for_domain("gridworld")
     with pytest.raises(CredError, match="no design space"):
-        RunSettings(method="cred").for_domain("mo:fruit-tree-v0")
+        RunSpec(method="cred").for_domain("mo:fruit-tree-v0")
 
 
-def test_a_run_spec_is_checked_by_its_settings():
-    from credtorch.study.experiment import RunSpec
+def test_the_experiment_runs_the_same_run_spec():
+    from credtorch.study import experiment
 
+    assert experiment.RunSpec is RunSpec
     spec = RunSpec("cr", "arid_highlands", (0.1, 0.2, 0.3, 0.4), 3, 0)
-    assert spec.settings().method == "cr" and spec.settings().k == 2
+    assert spec.k == 2 and spec.test_maps == ()
     with pytest.raises(CredError, match=re.escape(message("acquisition", "nosuch"))):
         RunSpec("cr", "arid_highlands", (0.1, 0.2, 0.3, 0.4), 3, 0, acquisition="nosuch")
+
+
+@pytest.mark.parametrize("bad,match", [((0.9, 0.9), "norm <= 1"), ((float("nan"),), "finite"),
+                                       (("a",), "numbers")])
+def test_the_true_weights_are_checked_when_built(bad, match):
+    with pytest.raises(CredError, match=match):
+        RunSpec(true_weights=bad)
+
+
+def test_json_round_trip_and_old_files():
+    spec = RunSpec("cred", "arid_highlands", (0.1, -0.2, 0.3, 0.4), 3, 1, ("crossroads_pass",), 2,
+                   query_type="ranking", horizon="s-1", demonstrations=[[[0, 0], [0, 1]]])
+    data = json.loads(json.dumps(spec.to_json()))
+    assert list(data) == [f.name for f in fields(RunSpec)]  # run.json's config, in field order
+    assert RunSpec.from_json(data) == spec
+    # a run stored before the newer settings existed: their values then
+    old = {k: data[k] for k in ("method", "train_map", "true_weights", "iterations", "seed", "test_maps", "user",
+                                "metric_samples", "model")}
+    back = RunSpec.from_json(old)
+    assert (back.horizon, back.k, back.planner, back.demonstrations) == ("S-1", 2, "exact", ())
+    with pytest.raises(CredError, match="no 'colour'"):
+        RunSpec.from_json({**data, "colour": "red"})
+
+
+def test_stored_runs_read_back():
+    """Every run kept under results/ reads back as the RunSpec it was made with."""
+    from pathlib import Path
+
+    stored = sorted((Path(__file__).resolve().parents[1] / "results").glob("**/runs/*.json"))
+    for path in stored:
+        spec = json.loads(path.read_text())["spec"]
+        assert RunSpec.from_json(spec).to_json() == {**spec, "true_weights": tuple(spec["true_weights"]),
+                                                     "test_maps": tuple(spec["test_maps"]),
+                                                     "demonstrations": tuple(spec["demonstrations"])}
+
+
+def test_for_map_checks_the_settings_against_the_map():
+    from credtorch.envs import load_environment
+
+    mdp = load_environment("arid_highlands").to_mdp()
+    spec = RunSpec("rr", "arid_highlands", (0.1, 0.2, 0.3, 0.4), test_maps=None, diversity="routes").for_map(mdp)
+    assert spec.test_maps == ("crossroads_pass", "coastal_village", "forest_desert") and spec.diversity == "cosine"
+    with pytest.raises(CredError, match="the weights need 4 components for this map, got 3"):
+        RunSpec("rr", "arid_highlands", (0.1, 0.2, 0.3)).for_map(mdp)
+    with pytest.raises(CredError, match="test map street_3x3 has 3 features"):
+        RunSpec("rr", "arid_highlands", test_maps=("street_3x3",)).for_map(mdp)
+    with pytest.raises(CredError):
+        RunSpec("rr", "arid_highlands", horizon="1").for_map(mdp)  # the goal is farther than one move
+
+
+#: The options that set a RunSpec, as ``cred run`` defines them, and the commands that take each.
+SHARED = {"--map": ("run", "ask", "serve"), "--method": ("run", "ask", "serve"), "--seed": ("run", "experiment", "ask"),
+          "--equal-band": ("run", "experiment", "ask", "serve"), "--horizon": ("run", "experiment", "ask", "serve",
+                                                                               "compare-queries"),
+          "--model": ("run", "experiment", "compare-queries"), "--sampler": ("run", "experiment", "ask", "serve"),
+          "--query-type": ("run", "experiment", "ask", "serve"), "--k": ("run", "experiment", "ask", "serve"),
+          "--batch": ("run", "experiment", "ask", "serve"), "--batch-method": ("run", "experiment", "ask", "serve"),
+          "--demonstrations": ("run", "ask", "serve"), "--planner": ("run", "experiment"),
+          "--design-space": ("run", "experiment"), "--diversity": ("run", "experiment"),
+          "--acquisition": ("run", "experiment"), "--iterations": ("run", "experiment")}
+
+
+def _action(command: str, option: str):
+    from credtorch.apps.cli import build_parser
+
+    sub = next(a for a in build_parser(command)._actions if a.dest == "command").choices[command]
+    return next(a for a in sub._actions if option in a.option_strings)
+
+
+@pytest.mark.parametrize("option", list(SHARED))
+def test_every_command_defines_an_option_the_same_way(option):
+    """One definition of each option: the same type, choices, metavar and destination in every command."""
+    first = _action("run", option) if "run" in SHARED[option] else _action(SHARED[option][0], option)
+    for command in SHARED[option]:
+        a = _action(command, option)
+        assert (a.dest, a.type, a.choices, a.metavar) == (first.dest, first.type, first.choices, first.metavar), command
+
+
+def test_run_spec_of_each_command(tmp_path):
+    """``credtorch.apps.options.run_spec`` builds the same RunSpec from every command's options."""
+    from credtorch.apps.cli import build_parser
+    from credtorch.apps.options import run_spec
+
+    common = ["--horizon", "s-1", "--sampler", "smc", "--query-type", "choice"]
+    run = build_parser("run").parse_args(["run", "--map", "arid_highlands", "--method", "cr", "--true-weights",
+                                          "0.1,0.2,0.3,0.4", "--out", str(tmp_path), *common])
+    ask = build_parser("ask").parse_args(["ask", "--session", str(tmp_path), "--map", "arid_highlands",
+                                          "--method", "cr", "--rounds", "30", *common])
+    experiment = build_parser("experiment").parse_args(["experiment", "--domain", "gridworld", "--out",
+                                                        str(tmp_path), *common])
+    a, b = run_spec(run), run_spec(ask)
+    c = run_spec(experiment, method="cr", iterations=30, seed=0)
+    assert (a.horizon, a.sampler, a.k) == ("S-1", "smc", 3)
+    for other in (b, c):
+        assert (other.horizon, other.sampler, other.query_type, other.k, other.iterations, other.seed) == \
+            (a.horizon, a.sampler, a.query_type, a.k, a.iterations, a.seed)

@@ -13,6 +13,12 @@ import argparse
 import sys
 from typing import Sequence
 
+from credtorch.apps.options import (MAP_HELP, acquisition_argument, batch_arguments, candidates_argument,
+                                    demonstrations_argument, design_space_argument, diversity_argument,
+                                    equal_band_argument, horizon_argument, iterations_argument, map_argument,
+                                    method_argument, model_argument, planner_argument, query_type_arguments,
+                                    sampler_argument, seed_argument, test_map_argument, true_weights_argument,
+                                    user_demonstrations_argument)
 from credtorch.apps.plan_commands import cmd_maps_list, cmd_maps_show, cmd_plan
 from credtorch.apps.run_commands import (cmd_bench, cmd_compare_queries, cmd_evaluate, cmd_experiment, cmd_report,
                                          cmd_run)
@@ -48,105 +54,6 @@ def package_version() -> str:
         return "unknown"
 
 
-def _planner_argument(p, text: str = "plans the query generators' routes (counterfactual rollouts, the "
-                                     "mean-belief policy): exact value iteration (default), the shipped "
-                                     "meta-policy (learned), the meta-policy checked by exact planning "
-                                     "(checked), or exact shortest paths by Dijkstra (dijkstra, route-cost "
-                                     "model only; faster than value iteration on big maps); the metrics "
-                                     "always plan exactly") -> None:
-    from credtorch.learned.registry import PLANNERS
-
-    p.add_argument("--planner", choices=PLANNERS, default="exact", help=text)
-
-
-def _equal_band_argument(p) -> None:
-    p.add_argument("--equal-band", type=float, default=0.0, metavar="DELTA",
-                   help="simulated users also answer 'about equal' (Biyik et al. 2019) when the reward "
-                        "difference is within about DELTA; the belief uses the same model (default 0: strict "
-                        "answers, the paper's)")
-
-
-def _design_space_argument(p) -> None:
-    from credtorch.queries.methods import DESIGN_SPACES
-
-    p.add_argument("--design-space", default="", metavar="NAME",
-                   help="where MBP+ED and CRED design environments: " + ", ".join(
-                       f"{n} ({d})" for n, d in DESIGN_SPACES.items()) + " (default: the domain's first; the "
-                       "other methods design nothing and ignore it)")
-
-
-def horizon_argument(p) -> None:
-    """``--horizon RULE``: the trajectory horizon of every method (:mod:`credtorch.planning.horizon`)."""
-    from credtorch.planning.horizon import DEFAULT_HORIZON
-
-    p.add_argument("--horizon", default=DEFAULT_HORIZON, metavar="RULE",
-                   help="the most moves of any trajectory shown, the same for every method: 2e (default: twice "
-                        "the goal eccentricity, the paper's fixed horizon), shortest (the map's fewest-move "
-                        "count), S-1 (states minus one, the planner's own bound), or a number of moves")
-
-
-def candidates_argument(p) -> None:
-    p.add_argument("--candidates", type=int, default=0, metavar="N",
-                   help="every method scores N candidate trajectories per query: RR's pool of random walks, "
-                        "MBP's rollouts, CR's counterfactual weights (also inside MBP+ED and CRED); default: each "
-                        "method's own (RR 100, MBP 20, CR 20)")
-
-
-def diversity_argument(p) -> None:
-    p.add_argument("--diversity", choices=("cosine", "routes"), default="cosine",
-                   help="how CR and CRED pick their counterfactual weights among those drawn: cosine (the "
-                        "paper's, default) or routes (one weight per distinct optimal route first)")
-
-
-def acquisition_argument(p) -> None:
-    from credtorch.queries.acquisition import ACQUISITIONS
-
-    p.add_argument("--acquisition", default="mutual_information", metavar="NAME",
-                   help="how each query's pair is chosen among a method's candidates: "
-                        + ", ".join(ACQUISITIONS) + " (default mutual_information, the paper's; "
-                        "environment design still ranks environments by mutual information)")
-
-
-def sampler_argument(p, default: str | None = "am") -> None:
-    from credtorch.belief import SAMPLERS
-
-    p.add_argument("--sampler", default=default, metavar="NAME",
-                   help="how the belief is sampled after each answer: " + ", ".join(SAMPLERS) + " (am: adaptive "
-                        "Metropolis over every answer, the default; smc: sequential Monte Carlo, which reweights "
-                        "5,000 particles by the new answer alone: much faster with demonstrations)")
-
-
-def query_type_arguments(p) -> None:
-    from credtorch.core.types import MAX_QUERY_OPTIONS, QUERY_TYPES
-
-    p.add_argument("--query-type", default="pair", metavar="TYPE",
-                   help="what each query asks: " + ", ".join(QUERY_TYPES) + " (default pair, the paper's: A or "
-                        "B?; choice: which of K routes is best; ranking: order K routes, best first)")
-    p.add_argument("--k", type=int, metavar="K",
-                   help=f"the routes each query shows: 2 for a pair, 2..{MAX_QUERY_OPTIONS} for a choice or a "
-                        "ranking (default 2 for a pair, 3 for those): the best K-subset of the method's candidate "
-                        "routes")
-
-
-def batch_arguments(p) -> None:
-    from credtorch.queries.batch import BATCH_METHODS
-
-    p.add_argument("--batch", type=int, default=1, metavar="B",
-                   help="questions asked per round, all answered before one belief update (Biyik and Sadigh "
-                        "2018); --iterations counts rounds (default 1: one question per round, the paper's)")
-    p.add_argument("--batch-method", default="greedy", metavar="NAME",
-                   help="how a round's questions are chosen among the candidates: " + ", ".join(BATCH_METHODS)
-                        + " (default greedy: the B best; docs/queries.md)")
-
-
-def _model_argument(p) -> None:
-    from credtorch.envs.mdp import MODELS
-
-    p.add_argument("--model", choices=tuple(MODELS), default="route-cost",
-                   help="the planning model (default route-cost: every move costs (1.05 |f|), so routes never "
-                        "revisit a state; 'undiscounted': no move cost, routes may loop until the horizon)")
-
-
 def named_command(argv: Sequence[str]) -> str:
     """The subcommand ``argv`` names (its first word that is one, ``--threads``' value skipped), ``""`` when
     none is named (``cred --help``, ``cred --version``, a mistyped command)."""
@@ -180,7 +87,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
                    help="torch threads (default 1: these small tensor operations run fastest on one)")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    map_help = "a bundled map's name (cred maps list) or a map file (.json grid, .graphml street)"
+    map_help = MAP_HELP
     s = sub.add_parser("plan", help="the optimal route for given weights")
     if want("plan"):
         s.add_argument("--map", required=True, help=map_help)
@@ -191,8 +98,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         s.add_argument("--start", help="start state: 'row,col' on a grid, a node id on a street map")
         s.add_argument("--goal", help="goal state, as --start")
         s.add_argument("--json", action="store_true", help="print one JSON object")
-        _model_argument(s)
-        _planner_argument(s, "the planner (default exact value iteration; learned: the shipped meta-policy, "
+        model_argument(s)
+        planner_argument(s, "the planner (default exact value iteration; learned: the shipped meta-policy, "
                              "and the JSON's planner_check gives its gap to the exact optimum; checked: the "
                              "meta-policy checked and corrected by exact planning; dijkstra: exact shortest "
                              "paths, route-cost model only)")
@@ -220,31 +127,27 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="one simulated user's active preference learning run")
     if want("run"):
-        r.add_argument("--map", required=True, help="training map: " + map_help)
-        r.add_argument("--method", required=True, help="rr, mbp, mbp-ed, cr or cred")
-        r.add_argument("--true-weights", required=True, help="the simulated user's weights, norm <= 1")
-        r.add_argument("--iterations", type=int, default=30)
-        r.add_argument("--seed", type=int, default=0, help="seed of the answers and the queries (>= 0; default 0)")
+        map_argument(r)
+        method_argument(r)
+        true_weights_argument(r)
+        iterations_argument(r)
+        seed_argument(r)
         r.add_argument("--out", required=True, help="folder for run.json and belief_samples.npy (made with its "
                                                     "parents; a folder that already holds a run needs --force)")
         r.add_argument("--force", action="store_true", help="overwrite the run already in --out")
-        r.add_argument("--test-map", action="append", help="a map to evaluate on (repeatable; default: the "
-                                                           "domain's bundled test maps)")
+        test_map_argument(r)
         r.add_argument("--quiet", action="store_true")
-        _model_argument(r)
-        _planner_argument(r)
-        _equal_band_argument(r)
-        _design_space_argument(r)
+        model_argument(r)
+        planner_argument(r)
+        equal_band_argument(r)
+        design_space_argument(r)
         horizon_argument(r)
         diversity_argument(r)
         acquisition_argument(r)
         sampler_argument(r)
         batch_arguments(r)
         query_type_arguments(r)
-        r.add_argument("--demonstrations", metavar="FILE",
-                       help="routes that start the belief before the first query, each as a demonstration: a JSON "
-                            "list of routes, each its list of states ([row, col] on a grid, node ids on a street "
-                            "map; or an object with \"states\", as cred plan --json prints)")
+        demonstrations_argument(r)
         r.set_defaults(func=cmd_run)
 
     e = sub.add_parser("evaluate", help="the metrics of a run's final belief on maps")
@@ -268,9 +171,9 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
                        help="gridworld, street, both, or a registered domain (mo:deep-sea-treasure-v0, "
                             "mo:fruit-tree-v0, a domain of credtorch.envs.registry)")
         x.add_argument("--users", type=int, help="ground-truth users (default 10; --quick 3)")
-        x.add_argument("--iterations", type=int, help="queries per run (default 30; --quick 10)")
+        iterations_argument(x, None, "queries per run (default 30; --quick 10)")
         x.add_argument("--methods", nargs="+", help="a subset of rr mbp mbp-ed cr cred")
-        x.add_argument("--seed", type=int, help="seed of the users and the runs (default 0)")
+        seed_argument(x, None, "seed of the users and the runs (default 0)")
         x.add_argument("--seeds", type=int, nargs="+", metavar="S",
                        help="several seeds: each in OUT[/DOMAIN]/seed<S>/, pooled in OUT[/DOMAIN]/")
         x.add_argument("--workers", type=int, help="processes, or the local Ray cluster's CPUs (default: one per "
@@ -279,19 +182,16 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
                        help="where runs execute: a process pool here (default) or Ray")
         x.add_argument("--ray-address", metavar="ADDR",
                        help="join this Ray cluster (default: start a local one); with --backend ray")
-        _model_argument(x)
-        _planner_argument(x)
-        _equal_band_argument(x)
-        _design_space_argument(x)
+        model_argument(x)
+        planner_argument(x)
+        equal_band_argument(x)
+        design_space_argument(x)
         horizon_argument(x)
         candidates_argument(x)
         diversity_argument(x)
         acquisition_argument(x)
         sampler_argument(x)
-        x.add_argument("--user-demonstrations", type=int, default=0, metavar="N",
-                       help="demonstrations each simulated user shows before the first query, drawn from their own "
-                            "Boltzmann demonstration distribution on the training map (default 0; --sampler smc "
-                            "makes the later updates fast)")
+        user_demonstrations_argument(x)
         batch_arguments(x)
         query_type_arguments(x)
         x.add_argument("--quick", action="store_true", help="3 users, 10 iterations: a few minutes")
@@ -371,7 +271,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
                              "(--users per seed) into one comparison")
         cq.add_argument("--methods", nargs="+", help="a subset of rr mbp mbp-ed cr cred (default all)")
         cq.add_argument("--json", action="store_true", help="print the JSON result instead of a markdown table")
-        _model_argument(cq)
+        model_argument(cq)
         horizon_argument(cq)
         cq.set_defaults(func=cmd_compare_queries)
     groups = {"cred": sub, "maps": msub, "help": {name: text for _, name, text in COMMAND_MODULES.values()}}

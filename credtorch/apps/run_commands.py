@@ -8,34 +8,19 @@ import sys
 from pathlib import Path
 
 from credtorch.apps.output import _check_out_dir, _out_dir, _print_json, _write_json
-from credtorch.apps.plan_commands import _load, _optimal_route, _route_text, format_learned_weights, parse_weights
+from credtorch.apps.plan_commands import _load, _optimal_route, _route_text, format_learned_weights
 from credtorch.errors import CredError
 
 
 def cmd_run(args) -> int:
     import numpy as np
 
-    from credtorch.core.users import check_weights
-    from credtorch.planning.horizon import parse_horizon
-    from credtorch.queries.methods import DEFAULT_TEST_MAPS
-    from credtorch.study.experiment import RunSpec, execute_run
-    from credtorch.study.spec import RunSettings
+    from credtorch.apps.options import run_spec
+    from credtorch.study.experiment import execute_run
 
-    settings = RunSettings.from_args(args)  # every setting checked, one line per bad value
-    env, mdp = _load(args.map, model=settings.model)
-    w = check_weights(parse_weights(args.true_weights), mdp.feature_dim)
-    settings = settings.for_domain(mdp.meta.get("domain", "gridworld"))
-    tests = tuple(args.test_map) if args.test_map else DEFAULT_TEST_MAPS[mdp.meta.get("domain", "gridworld")]
-    for t in tests:  # fail before the run, not after it
-        tm = _load(t)[1]
-        if tm.feature_dim != mdp.feature_dim:
-            raise CredError(f"test map {t} has {tm.feature_dim} features, the training map {mdp.feature_dim}")
-    demos = ()
-    if args.demonstrations is not None:  # checked against the map before anything is written
-        from credtorch.core.demonstrations import demonstration_trajectories, read_demonstrations
-
-        demos = read_demonstrations(args.demonstrations)
-        demonstration_trajectories(demos, mdp, parse_horizon(settings.horizon).moves(mdp))
+    spec = run_spec(args)  # every setting checked, one line per bad value
+    env, mdp = _load(spec.train_map, model=spec.model)
+    spec = spec.for_map(mdp)  # the domain's rules; the weights, test maps, horizon and demonstrations on the map
     out = _check_out_dir(args.out)
     if (out / "answers.jsonl").exists():  # a person's answers are never overwritten, not even with --force
         raise CredError(f"{out} holds a person's session (answers.jsonl): choose another --out")
@@ -43,14 +28,8 @@ def cmd_run(args) -> int:
         raise CredError(f"{out} already holds a run (run.json): choose another --out, or add --force to "
                         "overwrite it")
     out = _out_dir(args.out)
-    batch = settings.batch
-    spec = RunSpec(settings.method, args.map, tuple(w.tolist()), settings.iterations, settings.seed, tests,
-                   model=mdp.model.name, planner=settings.planner, equal_band=settings.equal_band,
-                   design_space=settings.design_space, horizon=settings.horizon, diversity=settings.diversity,
-                   acquisition=settings.acquisition, batch=batch, batch_method=settings.batch_method,
-                   query_type=settings.query_type, k=settings.k, demonstrations=demos, sampler=settings.sampler)
-    parse_horizon(spec.horizon).moves(mdp)  # a horizon the goal cannot be reached in fails before the run
-    state = {"config": asdict_spec(spec), "log": []}
+    batch = spec.batch
+    state = {"config": spec.to_json(), "log": []}
 
     def save(rec, belief):
         state["log"].append(rec)
@@ -72,15 +51,9 @@ def cmd_run(args) -> int:
     if "design" in result:
         state["design"] = result["design"]
     _write_json(out / "run.json", state)
-    print(format_learned_weights(learned_weights(belief.samples, mdp.feature_names), w.tolist()))
+    print(format_learned_weights(learned_weights(belief.samples, mdp.feature_names), list(spec.true_weights)))
     print(f"wrote {out / 'run.json'} and {out / 'belief_samples.npy'}")
     return 0
-
-
-def asdict_spec(spec) -> dict:
-    from dataclasses import asdict
-
-    return asdict(spec)
 
 
 def cmd_evaluate(args) -> int:
@@ -143,9 +116,9 @@ QUICK = {"users": 3, "iterations": 10}
 def cmd_experiment(args) -> int:
     from dataclasses import replace
 
+    from credtorch.apps.options import run_spec
     from credtorch.limits import check_count
     from credtorch.study.experiment import ExperimentSpec, parse_methods, run_experiments
-    from credtorch.study.spec import RunSettings
     from credtorch.study.pooling import combine_results
     from credtorch.study.sweep import make_backend
 
@@ -163,7 +136,7 @@ def cmd_experiment(args) -> int:
         raise CredError("give --seed or --seeds, not both")
     seeds = args.seeds if args.seeds is not None else [0 if args.seed is None else args.seed]
     # every setting checked, one line per bad value (each seed too)
-    settings = RunSettings.from_args(args, method=(methods or ("cr",))[0], iterations=iterations, seed=seeds[0])
+    settings = run_spec(args, method=(methods or ("cr",))[0], iterations=iterations, seed=seeds[0])
     for seed in seeds[1:]:
         replace(settings, seed=seed)
     twice = [s for i, s in enumerate(seeds) if s in seeds[:i]]
@@ -172,36 +145,31 @@ def cmd_experiment(args) -> int:
     if args.workers is not None:
         check_count("--workers", args.workers)
     make_backend(args.backend, args.workers, args.ray_address)  # Ray missing, a stray --ray-address: fail now
-    if args.design_space:
-        from credtorch.queries.methods import DESIGN_SPACES, check_design_space
+    if args.design_space and args.domain == "both":  # a space of one domain
+        from credtorch.queries.methods import DESIGN_SPACES
 
         if args.design_space not in DESIGN_SPACES:
             raise CredError(f"unknown design space {args.design_space!r} (choose from {', '.join(DESIGN_SPACES)})")
-        if args.domain == "both":
-            raise CredError(f"--design-space {args.design_space} belongs to one domain: give --domain "
-                            f"{DESIGN_SPACES[args.design_space]}")
-        check_design_space(args.domain, args.design_space)
+        raise CredError(f"--design-space {args.design_space} belongs to one domain: give --domain "
+                        f"{DESIGN_SPACES[args.design_space]}")
     box = _box_iterations(args.box_iterations, iterations)
     domains = ("gridworld", "street") if args.domain == "both" else (args.domain,)
-    if args.user_demonstrations:  # before anything is written
-        from credtorch.queries.methods import DEFAULT_TRAIN_MAP
-        from credtorch.study.experiment import check_user_demonstrations
-
-        for domain in domains:
-            check_user_demonstrations(args.user_demonstrations, domain, DEFAULT_TRAIN_MAP[domain])
-    out = _out_dir(args.out)
+    out = _check_out_dir(args.out)
     specs, folders = [], []
     for domain in domains:
         dest = out / domain if len(domains) > 1 else out
         for seed in seeds:
             s = settings  # checked above
+            # resolved here, before anything is written: the domain's rules (methods, design space, model,
+            # user demonstrations on a compiled map) and maps
             specs.append(ExperimentSpec(domain, users, s.iterations, methods or default_methods(domain), seed,
                                         model=s.model, planner=s.planner, equal_band=s.equal_band,
                                         design_space=s.design_space, horizon=s.horizon, candidates=s.candidates,
                                         diversity=s.diversity, acquisition=s.acquisition, batch=s.batch,
                                         batch_method=s.batch_method, query_type=s.query_type, k=s.k,
-                                        sampler=s.sampler, user_demonstrations=s.user_demonstrations))
+                                        sampler=s.sampler, user_demonstrations=s.user_demonstrations).resolved())
             folders.append(dest / f"seed{seed}" if args.seeds is not None else dest)
+    _out_dir(args.out)
     for f in folders:
         f.mkdir(parents=True, exist_ok=True)
     bar = _Progress(" + ".join(domains), disable=args.quiet)
@@ -400,18 +368,18 @@ def cmd_bench(args) -> int:
 
 
 def cmd_compare_queries(args) -> int:
+    from credtorch.apps.options import run_spec
     from credtorch.queries.methods import METHODS
     from credtorch.study.compare import (check_arguments, check_distinct_seeds, compare_queries, markdown_table,
                                          pool_seeds)
     from credtorch.study.experiment import parse_methods
-    from credtorch.study.spec import RunSettings
 
     kwargs = {"methods": parse_methods(args.methods)} if args.methods else {}
     for s in check_distinct_seeds(args.seed):  # every seed's arguments checked before the first (long) run
         check_arguments(args.domain, args.answers, args.users, s, kwargs.get("methods", METHODS))
-    settings = RunSettings(model=args.model, horizon=args.horizon)  # as every command checks them
-    result = pool_seeds([compare_queries(args.domain, args.answers, args.users, s, model=settings.model,
-                                         horizon=settings.horizon, **kwargs) for s in args.seed])
+    spec = run_spec(args, seed=args.seed[0])  # the model and the horizon, as every command checks them
+    result = pool_seeds([compare_queries(args.domain, args.answers, args.users, s, model=spec.model,
+                                         horizon=spec.trajectory_horizon, **kwargs) for s in args.seed])
     if args.json:
         _print_json(result, indent=1)
     else:

@@ -73,7 +73,6 @@ from credtorch.core.demonstrations import routes_json
 from credtorch.core.loop import LoopConfig, PreferenceLoop, RoundSeeds, answer_json, describe_query
 from credtorch.core.types import Query
 from credtorch.errors import CredError
-from credtorch.planning.horizon import parse_horizon
 from credtorch.safeio import fsync_folder, write_atomic
 
 
@@ -143,8 +142,8 @@ class Session:
         self.env = load_environment(config.train_map)
         self.train = self.env.to_mdp().with_model(config.model)
         domain = self.train.meta.get("domain", "gridworld")
-        parse_horizon(config.horizon).moves(self.train)  # a horizon the goal cannot be reached in: one line
-        self.loop = PreferenceLoop(make_generator(config.method, domain, self.env, horizon=config.horizon,
+        config.trajectory_horizon.moves(self.train)  # a horizon the goal cannot be reached in: one line
+        self.loop = PreferenceLoop(make_generator(config.method, domain, self.env, horizon=config.trajectory_horizon,
                                                   query_type=config.query_type, k=config.k), self.train,
                                    RoundSeeds(config.seed), LoopConfig(config.rounds, batch=config.batch,
                                                                        batch_method=config.batch_method))
@@ -154,7 +153,7 @@ class Session:
             from credtorch.core.demonstrations import demonstration_evidence
 
             items = demonstration_evidence(config.demonstrations, self.train,
-                                           parse_horizon(config.horizon).moves(self.train), config.temperature)
+                                           config.trajectory_horizon.moves(self.train), config.temperature)
             prior = prior.observe(items, self.loop.generator_for(0, "demonstrations"))
         from credtorch.envs.mdp import MDPBatch
         from credtorch.queries.random_rollouts import RandomRollouts

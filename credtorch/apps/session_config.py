@@ -10,12 +10,11 @@ from pathlib import Path
 from typing import Any
 
 from credtorch.belief.likelihood import ABOUT_EQUAL, PREFER_A, PREFER_B, BoltzmannLikelihood
-from credtorch.core.demonstrations import read_demonstrations
-from credtorch.core.types import default_k, route_letter
+from credtorch.core.types import route_letter
 from credtorch.errors import CredError
-from credtorch.planning.horizon import DEFAULT_HORIZON, LEGACY_HORIZON, parse_horizon
+from credtorch.planning.horizon import DEFAULT_HORIZON, LEGACY_HORIZON, Horizon
 from credtorch.safeio import write_atomic
-from credtorch.study.spec import MAX_BATCH
+from credtorch.study.spec import MAX_BATCH, RunSpec
 
 
 FORMAT = "credtorch-session/1"
@@ -85,15 +84,7 @@ class SessionConfig:
     sampler: str = "am"
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "horizon", parse_horizon(self.horizon).rule)
-        from credtorch.core.demonstrations import canonical_routes
-
-        if not isinstance(self.demonstrations, (list, tuple)) or not all(
-                isinstance(r, (list, tuple)) for r in self.demonstrations):
-            raise CredError(f"the demonstrations are a list of routes, not {self.demonstrations!r:.60}")
-        object.__setattr__(self, "demonstrations", canonical_routes(self.demonstrations))
         from credtorch.queries.methods import METHODS
-        from credtorch.study.spec import RunSettings
 
         if self.method not in METHODS:
             raise CredError(f"unknown method {self.method!r} (choose from {', '.join(METHODS)})")
@@ -102,10 +93,18 @@ class SessionConfig:
         v = self.temperature
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
             raise CredError(f"the temperature must be a positive finite number, got {v!r}")
-        # the settings a session shares with every run, checked where every command checks them
-        RunSettings(method=self.method, model=self.model, equal_band=self.equal_band, horizon=self.horizon,
-                    batch=self.batch, batch_method=self.batch_method, query_type=self.query_type, k=self.k,
-                    sampler=self.sampler, iterations=self.rounds, seed=self.seed)
+        # the settings a session shares with every run, checked and normalised where every command's are
+        spec = RunSpec(method=self.method, train_map=self.train_map, iterations=self.rounds, seed=self.seed,
+                       model=self.model, equal_band=self.equal_band, horizon=self.horizon, batch=self.batch,
+                       batch_method=self.batch_method, query_type=self.query_type, k=self.k,
+                       demonstrations=self.demonstrations, sampler=self.sampler)
+        object.__setattr__(self, "horizon", spec.horizon)
+        object.__setattr__(self, "demonstrations", spec.demonstrations)
+
+    @property
+    def trajectory_horizon(self) -> Horizon:
+        """The horizon rule as the planners take it (:class:`~credtorch.planning.horizon.Horizon`)."""
+        return Horizon(self.horizon)
     @property
     def likelihood(self) -> BoltzmannLikelihood:
         return BoltzmannLikelihood(float(self.temperature), delta=float(self.equal_band))
@@ -233,29 +232,30 @@ def parse_typed_answer(text: str, query_type: str, k: int):
 def session_config(args) -> SessionConfig:
     """The configuration ``cred ask`` / ``cred serve`` open ``--session`` with: a new session's from
     ``--map``, ``--method``, ``--seed``, ``--rounds``, ``--equal-band``, ``--batch``, ...; a stored one's, where a given option
-    must agree with it (``--rounds`` sets a new total)."""
+    must agree with it (``--rounds`` sets a new total). Every given value is checked first, as every
+    command checks it (:func:`credtorch.apps.options.run_spec`)."""
+    from credtorch.apps.options import run_spec
+
     folder = Path(args.session)
     stored = read_config(folder)
+    # the given values, checked and normalised (the others: the RunSpec's defaults); the method by the
+    # session's own rule (SessionConfig: a person answers the paper's methods)
+    spec = run_spec(args, method="cr")
     if stored is None:
         if args.map is None or args.method is None:
             raise CredError(f"{folder} holds no session yet: start one with --map and --method")
-        query_type = "pair" if args.query_type is None else args.query_type
-        demos = () if args.demonstrations is None else read_demonstrations(args.demonstrations)
-        return SessionConfig(args.map, args.method, 0 if args.seed is None else args.seed,
-                             DEFAULT_ROUNDS if args.rounds is None else args.rounds,
+        return SessionConfig(args.map, args.method, spec.seed, DEFAULT_ROUNDS if args.rounds is None else args.rounds,
                              DEFAULT_EQUAL_BAND if args.equal_band is None else args.equal_band,
-                             horizon=DEFAULT_HORIZON if args.horizon is None else args.horizon,
-                             query_type=query_type, k=default_k(query_type) if args.k is None else args.k,
-                             demonstrations=demos, batch=1 if args.batch is None else args.batch,
-                             batch_method="greedy" if args.batch_method is None else args.batch_method,
-                             sampler="am" if args.sampler is None else args.sampler)
-    if args.demonstrations is not None and read_demonstrations(args.demonstrations) != stored.demonstrations:
+                             horizon=spec.horizon, query_type=spec.query_type, k=spec.k,
+                             demonstrations=spec.demonstrations, batch=spec.batch, batch_method=spec.batch_method,
+                             sampler=spec.sampler)
+    if args.demonstrations is not None and spec.demonstrations != stored.demonstrations:
         had = f"{len(stored.demonstrations)} other" if stored.demonstrations else "no"
         raise CredError(f"the session in {folder} was started with {had} demonstrations, not those of "
                         f"{args.demonstrations}: leave --demonstrations out to resume it")
     given = {"train_map": None if args.map is None else SessionConfig.map_key(args.map), "method": args.method,
              "seed": args.seed, "equal_band": args.equal_band,
-             "horizon": None if args.horizon is None else parse_horizon(args.horizon).rule,
+             "horizon": None if args.horizon is None else spec.horizon,
              "query_type": args.query_type, "k": args.k, "batch": args.batch, "batch_method": args.batch_method,
              "sampler": args.sampler}
     options = {"train_map": "--map", "method": "--method", "seed": "--seed", "equal_band": "--equal-band",
@@ -291,66 +291,20 @@ def _rounds(text: str) -> int:
         raise argparse.ArgumentTypeError(str(e)) from None
 
 
-def _seed(text: str) -> int:
-    import argparse
-
-    from credtorch.limits import check_count
-
-    try:
-        return check_count("--seed", _non_negative_int(text))
-    except CredError as e:
-        raise argparse.ArgumentTypeError(str(e)) from None
-
-
-def _band(text: str) -> float:
-    import argparse
-
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    return v  # its range: RunSettings (credtorch.study.spec), as for every command
-
-
 def add_session_arguments(p) -> None:
-    """The options ``cred ask`` and ``cred serve`` share: the session folder and a new session's settings."""
+    """The options ``cred ask`` and ``cred serve`` share: the session folder and a new session's settings
+    (each defined once for every command, :mod:`credtorch.apps.options`)."""
+    from credtorch.apps import options
+
     p.add_argument("--session", required=True, metavar="DIR", help="the session folder (new, or one to resume)")
-    p.add_argument("--map", help="training map of a new session: a bundled map's name (cred maps list) or a map "
-                                 "file (.json grid, .graphml street)")
-    p.add_argument("--method", help="query method of a new session: rr, mbp, mbp-ed, cr or cred")
+    options.map_argument(p, session=True)
+    options.method_argument(p, session=True)
     p.add_argument("--rounds", type=_rounds, help=f"answers to give (default {DEFAULT_ROUNDS}; on a resume: "
                                                         "a new total)")
-    p.add_argument("--seed", type=_seed, help="seed of the session's queries and belief (default 0)")
-    p.add_argument("--equal-band", type=_band, metavar="DELTA",
-                   help=f"weak-preference threshold: how much better (in reward) a route must be not to be "
-                        f"'about equal' (default {DEFAULT_EQUAL_BAND}; 0 turns '=' off)")
-    from credtorch.core.types import MAX_QUERY_OPTIONS, QUERY_TYPES
-
-    p.add_argument("--query-type", metavar="TYPE",
-                   help="what each question of a new session asks: " + ", ".join(QUERY_TYPES) + " (default pair: "
-                        "route A or route B?; choice: which of K routes is best; ranking: order K routes, best "
-                        "first)")
-    p.add_argument("--k", type=int, metavar="K",
-                   help=f"the routes each question of a new session shows: 2 for a pair, 2..{MAX_QUERY_OPTIONS} "
-                        "for a choice or a ranking (default 2 for a pair, 3 for those)")
-    p.add_argument("--demonstrations", metavar="FILE",
-                   help="routes that start a new session's belief before the first question, each as a "
-                        "demonstration: a JSON list of routes, each its list of states ([row, col] on a grid, "
-                        "node ids on a street map; or an object with \"states\", as cred plan --json prints)")
-    from credtorch.queries.batch import BATCH_METHODS
-
-    p.add_argument("--batch", type=int, metavar="B",
-                   help=f"pairs each round of a new session asks (1..{MAX_SESSION_BATCH}, default 1), all answered "
-                        "before one update of the belief (as cred run --batch); pairs only; --rounds counts rounds")
-    p.add_argument("--batch-method", metavar="NAME",
-                   help="how a new session's round picks its pairs among the method's candidates: "
-                        + ", ".join(BATCH_METHODS) + " (default greedy: the B best; docs/queries.md)")
-    from credtorch.belief import SAMPLERS
-
-    p.add_argument("--sampler", metavar="NAME",
-                   help="how a new session's belief is sampled after each answer: " + ", ".join(SAMPLERS)
-                        + " (default am, adaptive Metropolis; smc reweights 5,000 particles by the new answer "
-                        "alone: much faster after --demonstrations)")
-    p.add_argument("--horizon", metavar="RULE",
-                   help=f"the most moves of a route shown, for a new session: 2e (default: twice the goal "
-                        f"eccentricity), shortest, S-1 or a number of moves")
+    options.seed_argument(p, session=True)
+    options.equal_band_argument(p, session_default=DEFAULT_EQUAL_BAND)
+    options.query_type_arguments(p, session=True)
+    options.demonstrations_argument(p, session=True)
+    options.batch_arguments(p, session=True)
+    options.sampler_argument(p, session=True)
+    options.horizon_argument(p, session=True)

@@ -21,76 +21,14 @@ import torch
 from credtorch.belief.belief import Belief, prior_for
 from credtorch.belief.likelihood import BoltzmannLikelihood
 from credtorch.core.loop import LoopConfig, active_preference_learning
-from credtorch.core.users import SimulatedUser, check_weights, with_equal_band
+from credtorch.core.users import SimulatedUser
 from credtorch.envs.maps import load_environment
-from credtorch.planning.horizon import DEFAULT_HORIZON, LEGACY_HORIZON, parse_horizon
-from credtorch.queries.methods import (ALL_METHODS, DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, DESIGNING, METHODS,
-                                       check_design_space, check_methods, make_generator, network_fingerprints,
-                                       planning_model_for)
+from credtorch.errors import CredError
+from credtorch.planning.horizon import DEFAULT_HORIZON
+from credtorch.queries.methods import (ALL_METHODS, DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, METHODS, check_methods,
+                                       make_generator, network_fingerprints, planning_model_for)
 from credtorch.safeio import write_atomic
-from credtorch.study.spec import RunSettings
-
-
-@dataclass(frozen=True)
-class RunSpec:
-    """One simulated user's run."""
-
-    method: str
-    train_map: str
-    true_weights: tuple[float, ...]
-    iterations: int
-    seed: int
-    test_maps: tuple[str, ...] = ()
-    user: int = 0
-    metric_samples: int = 100
-    model: str = "route-cost"  # the planning model (credtorch.envs.mdp.MODELS) of every map of the run
-    planner: str = "exact"  # plans the query generators' routes (credtorch.learned.registry.PLANNERS)
-    equal_band: float = 0.0  # > 0: the user may answer "about equal" (credtorch.core.users.with_equal_band)
-    # where MBP+ED and CRED design environments (credtorch.queries.methods.DESIGN_SPACES; "": the domain's default);
-    # always "" for the methods that do not design, so their runs are shared by every design space
-    design_space: str = ""
-    # the trajectory horizon rule (credtorch.planning.horizon) that caps every trajectory the method shows
-    horizon: str = DEFAULT_HORIZON
-    # > 0: every method scores this many candidate trajectories per query (credtorch.queries.methods.with_candidates)
-    candidates: int = 0
-    # how CR and CRED pick their counterfactual weights (credtorch.queries.counterfactual.DIVERSITY_RULES)
-    diversity: str = "cosine"
-    # how each query's pair is chosen among the candidates (credtorch.queries.acquisition.ACQUISITIONS)
-    acquisition: str = "mutual_information"
-    # questions asked per round (iterations are rounds) and how a round's are chosen
-    # (credtorch.queries.batch.BATCH_METHODS)
-    batch: int = 1
-    batch_method: str = "greedy"
-    # what each query asks (credtorch.core.types.QUERY_TYPES) and of how many trajectories
-    query_type: str = "pair"
-    k: int = 2
-    # routes (each its states' labels, credtorch.core.demonstrations) that start the belief before the first
-    # query, each as a demonstration
-    demonstrations: tuple = ()
-    # the belief's sampler (credtorch.belief.SAMPLERS): adaptive Metropolis or SMC
-    sampler: str = "am"
-    # demonstrations the simulated user shows before the first query, drawn from their own Boltzmann
-    # demonstration distribution on the training map (credtorch.belief.evidence.DemonstrationLikelihood.sample)
-    user_demonstrations: int = 0
-
-    def __post_init__(self) -> None:
-        self.settings()  # every setting checked where every command checks it
-
-    def settings(self) -> "RunSettings":
-        """The run's settings as :class:`~credtorch.study.spec.RunSettings` (checked: a bad value is a
-        one-line :class:`~credtorch.errors.CredError`)."""
-        from dataclasses import fields
-
-        return RunSettings(**{f.name: getattr(self, f.name) for f in fields(RunSettings)})
-
-
-#: Spec fields added after runs were stored, with the value every older run had: a stored run without
-#: them is the same run as a spec with these values (so a rerun still resumes it). Runs stored before the
-#: horizon was a setting rolled out to the planner's bound, ``S - 1`` under ``route-cost``.
-SPEC_DEFAULTS = {"planner": "exact", "equal_band": 0.0, "design_space": "", "horizon": LEGACY_HORIZON,
-                 "candidates": 0, "diversity": "cosine", "acquisition": "mutual_information", "batch": 1,
-                 "batch_method": "greedy", "query_type": "pair", "k": 2, "demonstrations": [],
-                 "sampler": "am", "user_demonstrations": 0}
+from credtorch.study.spec import SPEC_DEFAULTS, RunSpec
 
 
 def demonstration_generator(seed: int, user: int) -> torch.Generator:
@@ -121,13 +59,17 @@ def execute_run(spec: RunSpec, on_iteration: Callable | None = None,
     train = train_env.to_mdp().with_model(spec.model)
     domain = train.meta.get("domain", "gridworld")
     test = {name: load_environment(name).to_mdp().with_model(spec.model) for name in spec.test_maps}
-    true_w = check_weights(torch.tensor(spec.true_weights), train.feature_dim)
+    # the weights are finite and in the unit ball (RunSpec); their number is the map's (RunSpec.for_map, and
+    # here for a spec that did not pass it)
+    true_w = torch.tensor(spec.true_weights).to(torch.float64)
+    if true_w.numel() != train.feature_dim:
+        raise CredError(f"the weights need {train.feature_dim} components for this map, got {true_w.numel()}")
     seed_user, seed_algo = run_seeds(spec.seed, spec.user)
-    likelihood = with_equal_band(BoltzmannLikelihood(), spec.equal_band)  # band 0: the paper's strict answers
+    likelihood = BoltzmannLikelihood(delta=spec.equal_band)  # band 0: the paper's strict answers
     user = SimulatedUser(true_w, torch.Generator().manual_seed(seed_user), likelihood)
     rng = torch.Generator().manual_seed(seed_algo)
     networks = network_fingerprints(spec.method, domain, spec.planner, spec.design_space)
-    horizon = parse_horizon(spec.horizon)
+    horizon = spec.trajectory_horizon
     horizon.moves(train)  # a horizon the training map's goal cannot be reached in fails before the run
     generator = make_generator(spec.method, domain, train_env, planner=spec.planner,
                                design_space=spec.design_space, horizon=horizon, candidates=spec.candidates,
@@ -159,7 +101,7 @@ def execute_run(spec: RunSpec, on_iteration: Callable | None = None,
         eval_maps={train.name: train, **test}, true_w=true_w, on_iteration=on_iteration)
     from credtorch.core.metrics import evenly_spaced
 
-    result = {"spec": asdict(spec), "domain": domain, "log": log, "networks": networks,
+    result = {"spec": spec.to_json(), "domain": domain, "log": log, "networks": networks,
               "horizon": horizon_record(horizon, train, log), "budget": generator.budget(),
               # the belief samples the final metrics used, so that a map added later is scored on the same ones
               "final_samples": evenly_spaced(belief.samples, spec.metric_samples).tolist()}
@@ -227,34 +169,43 @@ class ExperimentSpec:
     sampler: str = "am"  # the belief's sampler in every run (RunSpec)
     user_demonstrations: int = 0  # demonstrations each simulated user shows first (RunSpec)
 
+    def run_spec(self) -> RunSpec:
+        """The settings every run of the experiment shares, as a :class:`~credtorch.study.spec.RunSpec` (built,
+        so checked: one line per bad value); its runs are this with a method, a user and their weights
+        (:func:`plan_runs`). Its test maps are ``None`` where the experiment names none: the domain's."""
+        return RunSpec(self.methods[0] if self.methods else "cr", self.train_map, (), self.iterations, self.seed,
+                       tuple(self.test_maps) or None, 0, self.metric_samples, self.model, self.planner,
+                       self.equal_band, self.design_space, self.horizon, self.candidates, self.diversity,
+                       self.acquisition, self.batch, self.batch_method, self.query_type, self.k,
+                       sampler=self.sampler, user_demonstrations=self.user_demonstrations)
+
     def resolved(self) -> "ExperimentSpec":
-        """The spec with every setting checked (:class:`credtorch.study.spec.RunSettings`, for each of its
-        methods) and its domain's defaults filled in: the training and test maps, the planning model of its
-        maps, its design space."""
+        """The spec with every setting checked (:meth:`run_spec`, each of its methods by the run settings'
+        own check) and its domain's rules applied (:func:`credtorch.queries.methods.check_methods`, the
+        design space, the planning model of its maps, :func:`check_user_demonstrations`) and defaults
+        filled in: the training and test maps."""
         from dataclasses import replace
 
-        s = RunSettings(method=self.methods[0] if self.methods else "cr", model=self.model, planner=self.planner,
-                        equal_band=self.equal_band, design_space=self.design_space, horizon=self.horizon,
-                        candidates=int(self.candidates), diversity=self.diversity, acquisition=self.acquisition,
-                        batch=self.batch, batch_method=self.batch_method, query_type=self.query_type, k=self.k,
-                        sampler=self.sampler, iterations=self.iterations, seed=self.seed,
-                        user_demonstrations=self.user_demonstrations)
+        from credtorch.queries.methods import check_design_space
+
+        s = self.run_spec()
         for m in self.methods[1:]:
             replace(s, method=m)
-        train_map = self.train_map or DEFAULT_TRAIN_MAP[self.domain]
+        s = replace(s, train_map=s.train_map or DEFAULT_TRAIN_MAP[self.domain],
+                    test_maps=DEFAULT_TEST_MAPS[self.domain] if s.test_maps is None else s.test_maps)
         return ExperimentSpec(self.domain, self.users, s.iterations, check_methods(self.domain, self.methods), s.seed,
-                              train_map, self.test_maps or DEFAULT_TEST_MAPS[self.domain], self.metric_samples,
-                              planning_model_for(self.domain, s.model), s.planner, s.equal_band,
-                              check_design_space(self.domain, s.design_space), s.horizon, s.candidates, s.diversity,
-                              s.acquisition, s.batch, s.batch_method, s.query_type, s.k, s.sampler,
-                              check_user_demonstrations(s.user_demonstrations, self.domain, train_map))
+                              s.train_map, s.test_maps, s.metric_samples, planning_model_for(self.domain, s.model),
+                              s.planner, s.equal_band, check_design_space(self.domain, s.design_space), s.horizon,
+                              s.candidates, s.diversity, s.acquisition, s.batch, s.batch_method, s.query_type, s.k,
+                              s.sampler, check_user_demonstrations(s.user_demonstrations, self.domain, s.train_map))
 
 
 def check_user_demonstrations(n: int, domain: str, train_map: str) -> int:
     """``n`` if it is a whole number of demonstrations each simulated user shows first (within
     :data:`credtorch.limits.BOUNDS`), and the domain's training map is compiled (a demonstration's
-    normaliser needs its states and moves); else a one-line CredError."""
-    from credtorch.errors import CredError
+    normaliser needs its states and moves); else a one-line CredError. (The count of an experiment's
+    runs is checked by their :class:`~credtorch.study.spec.RunSpec`; this checks it too for its direct
+    callers.)"""
     from credtorch.limits import check_count
 
     n = check_count("--user-demonstrations", n)
@@ -268,14 +219,12 @@ def plan_runs(spec: ExperimentSpec) -> tuple[torch.Tensor, list[RunSpec]]:
     """The ground-truth users' weights and the runs of a resolved spec, in run order (users, then methods)."""
     from credtorch.core.users import ground_truth_users  # ground_truth_weights, or a domain's own
 
+    from dataclasses import replace
+
     dim = load_environment(spec.train_map).to_mdp().feature_dim
     users = ground_truth_users(spec.domain, dim, seed=spec.seed)[: spec.users]
-    runs = [RunSpec(m, spec.train_map, tuple(users[u].tolist()), spec.iterations, spec.seed,
-                    tuple(spec.test_maps), u, spec.metric_samples, spec.model, spec.planner, spec.equal_band,
-                    spec.design_space if m in DESIGNING else "", spec.horizon, spec.candidates,
-                    spec.diversity if m in ("cr", "cred", "cr-walks", "cred-walks") else "cosine",
-                    spec.acquisition, spec.batch, spec.batch_method, spec.query_type, spec.k,
-                    sampler=spec.sampler, user_demonstrations=spec.user_demonstrations)
+    shared = replace(spec.run_spec(), test_maps=tuple(spec.test_maps))
+    runs = [replace(shared, true_weights=tuple(users[u].tolist()), user=u).for_method(m)
             for u in range(spec.users) for m in spec.methods]
     return users, runs
 
@@ -310,7 +259,7 @@ def load_finished_run(runs_dir, run: RunSpec) -> dict | None:
         return None
     if not isinstance(stored, dict) or not isinstance(stored.get("spec"), dict) or "log" not in stored:
         return None
-    if {**SPEC_DEFAULTS, **stored["spec"]} != _json_round_trip(asdict(run)):
+    if {**SPEC_DEFAULTS, **stored["spec"]} != _json_round_trip(run.to_json()):
         return None
     if stored.get("networks", {}) != network_fingerprints(run.method, stored.get("domain", ""), run.planner,
                                                           run.design_space):
@@ -458,8 +407,6 @@ def run_experiment(spec: ExperimentSpec, workers: int | None = None,
 
 
 def parse_methods(names: Sequence[str]) -> tuple[str, ...]:
-    from credtorch.errors import CredError
-
     bad = [n for n in names if n not in ALL_METHODS]
     if bad:
         raise CredError(f"unknown method {bad[0]!r} (choose from {', '.join(ALL_METHODS)})")
