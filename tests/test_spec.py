@@ -28,7 +28,14 @@ BAD = [
     ("iterations", 10**20, "--iterations", str(10**20)),
     ("seed", -3, "--seed", "-3"),
     ("k", 7, "--k", "7"),
+    ("method", "nosuch", "--method", "nosuch"),
+    ("candidates", 1, "--candidates", "1"),
+    ("user_demonstrations", -2, "--user-demonstrations", "-2"),
+    ("true_weights", (0.9, 0.9, 0.9, 0.9), "--true-weights", "0.9,0.9,0.9,0.9"),
 ]
+#: Settings whose options take a fixed list (argparse refuses another value in one line, suggesting the
+#: closest); the RunSpec refuses it when built from Python.
+CHOICES = [("model", "nosuch", "--model"), ("planner", "nosuch", "--planner"), ("diversity", "nosuch", "--diversity")]
 COMMANDS = {
     "run": ["run", "--map", "arid_highlands", "--method", "cr", "--true-weights", "0.1,0.2,0.3,0.4"],
     "experiment": ["experiment", "--domain", "gridworld"],
@@ -38,7 +45,9 @@ COMMANDS = {
 }
 #: Options a command does not take (a session counts --rounds; cred compare-queries takes the model, the
 #: horizon and seeds).
-NOT_TAKEN = {"ask": {"--iterations", "--acquisition"}, "serve": {"--iterations", "--acquisition"},
+SESSION_NOT_TAKEN = {"--iterations", "--acquisition", "--candidates", "--user-demonstrations", "--true-weights"}
+NOT_TAKEN = {"run": {"--candidates", "--user-demonstrations"}, "experiment": {"--method", "--true-weights"},
+             "ask": SESSION_NOT_TAKEN, "serve": SESSION_NOT_TAKEN,
              "compare-queries": {b[2] for b in BAD} - {"--horizon", "--seed"}}
 SESSION = ("ask", "serve")
 
@@ -68,6 +77,28 @@ def test_every_command_refuses_it_with_the_same_line(command, setting, value, op
     err = capsys.readouterr().err
     assert rc == 2 and err == f"cred: error: {message(setting, value)}\n", err
     assert not folder.exists() or not any(folder.iterdir())
+
+
+@pytest.mark.parametrize("setting,value,option", CHOICES)
+def test_a_setting_of_a_fixed_list_is_refused_in_one_line(setting, value, option, capsys, tmp_path):
+    msg = message(setting, value)
+    assert "\n" not in msg and value in msg
+    folder = tmp_path / "out"
+    with pytest.raises(SystemExit) as e:  # argparse's
+        main([*COMMANDS["run"], option, value, "--out", str(folder)])
+    rc, err = e.value.code, capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and "invalid choice: 'nosuch'" in err and not folder.exists()
+
+
+@pytest.mark.parametrize("command", ["run", "experiment"])
+def test_a_design_space_of_another_domain_is_refused_by_the_domain_rules(command, capsys, tmp_path):
+    folder = tmp_path / "out"
+    args = COMMANDS[command] + (["--method", "cred"] if command == "run" else [])
+    assert main([*args, "--design-space", "street_params", "--out", str(folder)]) == 2
+    err = capsys.readouterr().err
+    with pytest.raises(CredError) as e:
+        RunSpec(method="cred", design_space="street_params").for_domain("gridworld")
+    assert err == f"cred: error: {e.value}\n" and not folder.exists()
 
 
 def test_the_settings_are_normalised():

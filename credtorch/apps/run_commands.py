@@ -135,10 +135,8 @@ def cmd_experiment(args) -> int:
     if args.seed is not None and args.seeds is not None:
         raise CredError("give --seed or --seeds, not both")
     seeds = args.seeds if args.seeds is not None else [0 if args.seed is None else args.seed]
-    # every setting checked, one line per bad value (each seed too)
+    # every setting checked, one line per bad value (each seed by its experiment's spec, below)
     settings = run_spec(args, method=(methods or ("cr",))[0], iterations=iterations, seed=seeds[0])
-    for seed in seeds[1:]:
-        replace(settings, seed=seed)
     twice = [s for i, s in enumerate(seeds) if s in seeds[:i]]
     if twice:
         raise CredError(f"--seeds lists seed {twice[0]} more than once")
@@ -159,15 +157,10 @@ def cmd_experiment(args) -> int:
     for domain in domains:
         dest = out / domain if len(domains) > 1 else out
         for seed in seeds:
-            s = settings  # checked above
             # resolved here, before anything is written: the domain's rules (methods, design space, model,
             # user demonstrations on a compiled map) and maps
-            specs.append(ExperimentSpec(domain, users, s.iterations, methods or default_methods(domain), seed,
-                                        model=s.model, planner=s.planner, equal_band=s.equal_band,
-                                        design_space=s.design_space, horizon=s.horizon, candidates=s.candidates,
-                                        diversity=s.diversity, acquisition=s.acquisition, batch=s.batch,
-                                        batch_method=s.batch_method, query_type=s.query_type, k=s.k,
-                                        sampler=s.sampler, user_demonstrations=s.user_demonstrations).resolved())
+            specs.append(ExperimentSpec.of(replace(settings, seed=seed), domain, users,
+                                           methods or default_methods(domain)).resolved())
             folders.append(dest / f"seed{seed}" if args.seeds is not None else dest)
     _out_dir(args.out)
     for f in folders:

@@ -84,10 +84,6 @@ class SessionConfig:
     sampler: str = "am"
 
     def __post_init__(self) -> None:
-        from credtorch.queries.methods import METHODS
-
-        if self.method not in METHODS:
-            raise CredError(f"unknown method {self.method!r} (choose from {', '.join(METHODS)})")
         if not isinstance(self.rounds, int) or isinstance(self.rounds, bool) or self.rounds < 1:
             raise CredError(f"--rounds must be a whole number of at least 1, got {self.rounds!r}")
         v = self.temperature
@@ -100,6 +96,10 @@ class SessionConfig:
                        demonstrations=self.demonstrations, sampler=self.sampler)
         object.__setattr__(self, "horizon", spec.horizon)
         object.__setattr__(self, "demonstrations", spec.demonstrations)
+        from credtorch.queries.methods import METHODS
+
+        if self.method not in METHODS:  # the extra methods are for simulated users' studies
+            raise CredError(f"a session asks the queries of {', '.join(METHODS)}, not {self.method}")
 
     @property
     def trajectory_horizon(self) -> Horizon:
@@ -238,9 +238,7 @@ def session_config(args) -> SessionConfig:
 
     folder = Path(args.session)
     stored = read_config(folder)
-    # the given values, checked and normalised (the others: the RunSpec's defaults); the method by the
-    # session's own rule (SessionConfig: a person answers the paper's methods)
-    spec = run_spec(args, method="cr")
+    spec = run_spec(args)  # the given values, checked and normalised (the others: the RunSpec's defaults)
     if stored is None:
         if args.map is None or args.method is None:
             raise CredError(f"{folder} holds no session yet: start one with --map and --method")

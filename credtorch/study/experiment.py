@@ -30,6 +30,11 @@ from credtorch.queries.methods import (ALL_METHODS, DEFAULT_TEST_MAPS, DEFAULT_T
 from credtorch.safeio import write_atomic
 from credtorch.study.spec import SPEC_DEFAULTS, RunSpec
 
+#: What the experiment offers, the run settings it runs (:mod:`credtorch.study.spec`) included.
+__all__ = ["RunSpec", "SPEC_DEFAULTS", "ExperimentSpec", "execute_run", "horizon_record", "demonstration_generator",
+           "run_seeds", "check_user_demonstrations", "plan_runs", "run_file", "load_finished_run", "Progress",
+           "run_experiments", "run_experiment", "parse_methods"]
+
 
 def demonstration_generator(seed: int, user: int) -> torch.Generator:
     """The generator a simulated user's demonstrations are drawn from: its own stream, apart from
@@ -169,6 +174,15 @@ class ExperimentSpec:
     sampler: str = "am"  # the belief's sampler in every run (RunSpec)
     user_demonstrations: int = 0  # demonstrations each simulated user shows first (RunSpec)
 
+    @classmethod
+    def of(cls, spec: RunSpec, domain: str, users: int = 10, methods: Sequence[str] = METHODS) -> "ExperimentSpec":
+        """Every method of ``methods`` for ``users`` ground-truth users in ``domain``, under the settings of
+        ``spec`` (whose method, user and true weights are each run's own)."""
+        return cls(domain, users, spec.iterations, tuple(methods), spec.seed, spec.train_map,
+                   tuple(spec.test_maps or ()), spec.metric_samples, spec.model, spec.planner, spec.equal_band,
+                   spec.design_space, spec.horizon, spec.candidates, spec.diversity, spec.acquisition, spec.batch,
+                   spec.batch_method, spec.query_type, spec.k, spec.sampler, spec.user_demonstrations)
+
     def run_spec(self) -> RunSpec:
         """The settings every run of the experiment shares, as a :class:`~credtorch.study.spec.RunSpec` (built,
         so checked: one line per bad value); its runs are this with a method, a user and their weights
@@ -237,13 +251,6 @@ def run_file(runs_dir, run: RunSpec):
     return Path(runs_dir) / f"user{run.user}_{run.method}.json"
 
 
-def _json_round_trip(obj):
-    """``obj`` as it reads back from JSON (tuples as lists)."""
-    import json
-
-    return json.loads(json.dumps(obj))
-
-
 def load_finished_run(runs_dir, run: RunSpec) -> dict | None:
     """The stored result of ``run`` when its file exists and holds exactly this spec, made with the networks
     that would make it now (:func:`credtorch.queries.methods.network_fingerprints`: a run of CRED stored before a
@@ -259,7 +266,10 @@ def load_finished_run(runs_dir, run: RunSpec) -> dict | None:
         return None
     if not isinstance(stored, dict) or not isinstance(stored.get("spec"), dict) or "log" not in stored:
         return None
-    if {**SPEC_DEFAULTS, **stored["spec"]} != _json_round_trip(run.to_json()):
+    try:
+        if RunSpec.from_json(stored["spec"]) != run:  # older files read with SPEC_DEFAULTS
+            return None
+    except (CredError, TypeError):  # not a spec of this version
         return None
     if stored.get("networks", {}) != network_fingerprints(run.method, stored.get("domain", ""), run.planner,
                                                           run.design_space):
