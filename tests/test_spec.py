@@ -220,3 +220,25 @@ def test_run_spec_of_each_command(tmp_path):
     for other in (b, c):
         assert (other.horizon, other.sampler, other.query_type, other.k, other.iterations, other.seed) == \
             (a.horizon, a.sampler, a.query_type, a.k, a.iterations, a.seed)
+
+
+def test_cred_run_parses_the_horizon_once(tmp_path, monkeypatch, capsys):
+    """The RunSpec parses ``--horizon``; below it the planners get the parsed rule, nothing parses it again."""
+    import credtorch.queries.base
+    import credtorch.queries.methods
+    import credtorch.study.spec
+    from credtorch.planning.horizon import Horizon
+
+    seen = []
+    for module in (credtorch.study.spec, credtorch.queries.methods, credtorch.queries.base):
+        parse = module.parse_horizon
+
+        def spy(text, parse=parse, name=module.__name__):
+            seen.append((name, isinstance(text, Horizon)))
+            return parse(text)
+
+        monkeypatch.setattr(module, "parse_horizon", spy)
+    assert main([*COMMANDS["run"][:4], "rr", *COMMANDS["run"][5:], "--iterations", "1", "--horizon", "s-1",
+                 "--out", str(tmp_path / "u"), "--quiet"]) == 0, capsys.readouterr().err
+    parsed = {name for name, given_a_rule in seen if not given_a_rule}
+    assert parsed == {"credtorch.study.spec"} and len(seen) > 1
