@@ -14,7 +14,9 @@ demonstrations' labels). What depends on the domain (which methods and design sp
 planning model of an environment's own reward, its default maps) is applied by :meth:`RunSpec.for_domain`,
 and what depends on the training map itself (the weights' length, the test maps' features, a horizon the
 goal can be reached in, demonstrations that are routes of the map) by :meth:`RunSpec.for_map`. The layers
-below take the checked values and check nothing again. :meth:`RunSpec.to_json` is run.json's ``config``
+below take the checked values (the parsed horizon, :attr:`RunSpec.trajectory_horizon`, not its text); the
+public functions among them (``make_generator``, ``execute_run``, ``compare_queries``) keep the checks their
+direct callers rely on. :meth:`RunSpec.to_json` is run.json's ``config``
 (and a stored run's ``spec``); :meth:`RunSpec.from_json` reads it back, older files included
 (:data:`SPEC_DEFAULTS`).
 
