@@ -197,7 +197,7 @@ def test_cred_run_asks_counterfactual_routes_of_the_meta_policy_on_minecart(tmp_
 
 
 @pytest.mark.parametrize("argv,match", [
-    (["--method", "cred"], "runs rr, mbp, cr, not cred"),
+    (["--method", "cr-walks"], "runs rr, mbp, mbp-ed, cr, cred, not cr-walks"),
     (["--method", "cr", "--model", "discounted"], "native"),
 ])
 def test_what_does_not_apply_on_minecart_is_one_line(tmp_path, capsys, argv, match):

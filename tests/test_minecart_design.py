@@ -181,3 +181,84 @@ def test_delivered_is_the_environments_sequential_rule():
             y[0] = 0.0
         n = int(torch.randint(0, MAX_MINES + 1, (1,), generator=g))
         assert torch.allclose(delivered(load, y, torch.tensor(n)), sequential(load, y, n), atol=1e-12)
+
+
+# -- the shipped layout-conditioned policy, and design through it --------------------------------------
+DOMAIN = "mo:minecart-deterministic-v0"
+
+
+def test_the_check_refuses_a_policy_that_does_not_serve_the_layout():
+    from credtorch.envs.gym_rollout import RolloutEnvironment
+    from credtorch.learned.minecart_design import exact_front, serves
+
+    y = default_yields()
+    idle = RolloutEnvironment(map_name(y), lambda: make_designed(y), ("ore 1", "ore 2", "fuel"), 50,
+                              policy=lambda obs, w: torch.full((obs.shape[0],), 5), reference_front=exact_front(y))
+    assert not serves(idle, np.array([[0.4, 0.4, 0.2]]))  # never leaves the base
+
+
+def _designer(method: str):
+    from credtorch.envs.registry import get_domain
+    from credtorch.queries.design import EnvironmentDesignConfig
+    from credtorch.queries.methods import make_generator
+
+    env = get_domain(DOMAIN).load()
+    gen = make_generator(method, DOMAIN, env)
+    gen.config = EnvironmentDesignConfig(num_initial=3, bo_iterations=0)
+    if hasattr(gen.inner, "config") and hasattr(gen.inner.config, "num_diverse"):
+        from dataclasses import replace
+
+        gen.inner.config = replace(gen.inner.config, num_samples=20, num_diverse=4)
+    return env, gen
+
+
+@pytest.mark.slow
+def test_a_designed_map_is_shown_only_once_checked_else_the_loop_s_map():
+    from credtorch.belief.belief import Belief
+
+    env, gen = _designer("cred")
+    belief = Belief.prior(3, torch.Generator().manual_seed(0), num_samples=400)
+    gen.space.check = lambda e, W: False
+    q = gen.propose(belief, env, torch.Generator().manual_seed(1))
+    assert q.env.name == DOMAIN and gen.gate_log[-1] == {"checked": 3, "rejected": 3, "fallback": True}
+    asked = []
+    gen.space.check = lambda e, W: (asked.append(e.name), len(asked) == 2)[1]
+    q = gen.propose(belief, env, torch.Generator().manual_seed(1))
+    assert q.env.name == asked[1] and q.env.name.startswith(DOMAIN + " yields ")
+    assert gen.gate_log[-1] == {"checked": 2, "rejected": 1, "fallback": False}
+    assert gen.design_record()["gate"] == {"designs": 2, "checked": 5, "rejected": 4, "fallbacks": 1}
+
+
+@pytest.mark.slow
+def test_the_shipped_layout_policy_s_recorded_quality_is_what_it_does():
+    from credtorch.learned.minecart_design import layout_net
+    from credtorch.study.front import layout_quality
+
+    net, doc = layout_net()
+    q = layout_quality(net, layouts=2)  # the first two of the recorded quality layouts
+    assert q["within_1pct_per_layout"] == doc["quality"]["within_1pct_per_layout"][:2]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["mbp-ed", "cred"])
+def test_cred_run_designs_minecart(method, tmp_path, capsys):
+    from credtorch.apps.cli import main
+
+    out = tmp_path / "run"
+    code = main(["run", "--map", DOMAIN, "--method", method, "--iterations", "1", "--true-weights", "0.5,0.3,0.2",
+                 "--seed", "0", "--out", str(out), "--quiet"])
+    assert code == 0, capsys.readouterr().err
+    import json
+
+    rec = json.loads((out / "run.json").read_text())["log"][1]
+    assert rec["info_gain"] > 0 and rec["query"]["a"]["features"] != rec["query"]["b"]["features"]
+    assert rec["env"]["name"].startswith(DOMAIN)
+
+
+def test_design_methods_are_refused_in_one_line_where_no_space_exists(capsys):
+    from credtorch.apps.cli import main
+
+    assert main(["run", "--map", "mo:mo-mountaincar-v0", "--method", "cred", "--true-weights", "0.5,0.3,0.2",
+                 "--out", "/tmp/never_written_run", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1

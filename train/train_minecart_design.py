@@ -20,9 +20,10 @@ LayoutPlanDistillation`):
    15 % random moves); the states it visits are labelled and added, and the network is trained again.
 
 Quality (:func:`credtorch.study.front.layout_quality`): 20 random layouts (seed 2027, never
-trained on) x 20 random weights each, every greedy episode run in MO-Gymnasium against the layout's exact
-front; and on the default layout the 100 quality weights against MO-Gymnasium's own front. Both go to
-``config.json`` and ``quality.json``.
+trained on) x 20 random weights each, every greedy episode of the network alone run in MO-Gymnasium against
+the layout's exact front, and the same episodes as a checked layout serves them (the exact plan where the
+network misses); and on the default layout the 100 quality weights against MO-Gymnasium's own front. Both
+go to ``config.json`` and ``quality.json`` (``--quality-only`` measures a checkpoint again).
 """
 
 from __future__ import annotations
@@ -204,6 +205,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=2, help="processes that search plan tables")
     p.add_argument("--quality-layouts", type=int, default=20)
     p.add_argument("--out-dir", type=Path, help="default: checkpoints/mo_policy/minecart-deterministic-v0-yields")
+    p.add_argument("--quality-only", action="store_true", help="measure the checkpoint in --out-dir again, no training")
     a = p.parse_args(argv)
     if min(a.layouts, a.weights, a.steps, a.dagger_weights, a.dagger_new, a.quality_layouts) < 1 or a.rounds < 0:
         p.error("--layouts, --weights, --steps, --dagger-weights, --dagger-new and --quality-layouts must be at "
@@ -216,11 +218,17 @@ def main(argv: list[str] | None = None) -> int:
     from credtorch.envs.mo_rollout import rollout_map
 
     out = a.out_dir or Path(__file__).resolve().parents[1] / "checkpoints" / "mo_policy" / CHECKPOINT
-    net, training = train(a.layouts, a.weights, a.steps, a.rounds, a.seed, a.workers, a.width, a.dagger_weights,
-                          a.dagger_new)
-    training["torch_threads"] = a.threads
+    if a.quality_only:
+        from credtorch.nn.mo_q_network import load_mo_q
+
+        net, doc = load_mo_q(out)
+        training = doc["training"]
+    else:
+        net, training = train(a.layouts, a.weights, a.steps, a.rounds, a.seed, a.workers, a.width,
+                              a.dagger_weights, a.dagger_new)
+        training["torch_threads"] = a.threads
     quality = layout_quality(net, layouts=a.quality_layouts)
-    env = designed_environment(default_yields(), net)
+    env = designed_environment(default_yields(), net, checked=False)  # the network alone
     W = random_simplex(100, 3)
     eps = env.policy_episodes(torch.from_numpy(W))
     phi = np.stack([env.features_of(e).numpy() for e in eps])
@@ -229,10 +237,11 @@ def main(argv: list[str] | None = None) -> int:
                                           attainable=env.reference_front)
     save_mo_q(net, out, training=training, quality=quality)
     write_quality(out, quality)
-    print(f"trained in {training['seconds']:.0f} s; designed layouts: {quality['within_1pct']} of "
+    print(f"trained in {training['seconds']:.0f} s; designed layouts, the network alone: {quality['within_1pct']} of "
           f"{quality['episodes']} episodes within 1 % of the exact front (median regret "
           f"{quality['median_regret_pct']:.2f} %, {quality['terminated']} home, {quality['layouts_fully_served']} "
-          f"of {quality['layouts']} layouts fully served); default layout: "
+          f"of {quality['layouts']} layouts fully served); checked: {quality['checked']['within_1pct']} within 1 % "
+          f"({quality['checked']['replaced']} replaced by the exact plan); default layout: "
           f"{quality['default_layout']['within_1pct']} of 100 within 1 % of MO-Gymnasium's front; saved {out}",
           flush=True)
     return 0

@@ -42,14 +42,25 @@ def _make():
     return make_mo_env(ENV_ID)
 
 
-def set_yields(env, yields) -> None:
-    """Give the mines of minecart ``env`` the yields ``[MINES, ORES]`` (normal distributions of standard
-    deviation 0, as the deterministic configuration's)."""
-    import scipy.stats
+class FixedYield:
+    """A mine's yield of one ore that never varies: what the environment reads of its distributions
+    (``rvs()``, and ``args`` ``(mean, std)`` for its ``pareto_front``), without building a frozen
+    ``scipy.stats.norm`` of standard deviation 0 (about 0.6 ms each)."""
 
+    def __init__(self, value: float) -> None:
+        self.value = float(value)
+        self.args = (self.value, 0.0)
+
+    def rvs(self) -> float:
+        return self.value
+
+
+def set_yields(env, yields) -> None:
+    """Give the mines of minecart ``env`` the yields ``[MINES, ORES]`` (:class:`FixedYield`: the deterministic
+    configuration's normal distributions of standard deviation 0 always yield their mean)."""
     y = np.asarray(yields, dtype=np.float64).reshape(MINES, ORES)
     for mine, row in zip(env.unwrapped.mines, y):
-        mine.distributions = [scipy.stats.norm(float(v), 0) for v in row]
+        mine.distributions = [FixedYield(v) for v in row]
 
 
 def make_designed(yields):

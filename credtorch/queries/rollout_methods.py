@@ -84,6 +84,12 @@ ROLLOUT_FACTORIES = {"rr": RolloutRandom, "mbp": RolloutMeanBelief, "cr": Rollou
 NEEDS_POLICY = ("mbp", "cr")
 
 
+#: The BO budget of design on rollout maps: 8 Sobol maps and 2 GP-UCB steps. Every designed map is run
+#: (CR: 20 episodes of the policy), about 0.6 s a map on minecart, so the tabular default of 16 + 4 maps
+#: takes about 12 s a query.
+ROLLOUT_DESIGN = EnvironmentDesignConfig(num_initial=8, bo_iterations=2)
+
+
 class RolloutDesign(EnvironmentDesign):
     """Environment design (the paper's Algorithm 2, BO as :class:`~credtorch.queries.design.EnvironmentDesign`)
     around MBP or CR on rollout environments: MBP+ED and CRED where a domain's design space makes
@@ -100,7 +106,8 @@ class RolloutDesign(EnvironmentDesign):
     check_samples = 4
     as_batch = staticmethod(_OnRollouts.as_batch)
 
-    def __init__(self, inner, space, config: EnvironmentDesignConfig = EnvironmentDesignConfig()) -> None:
+    def __init__(self, inner, space, config: EnvironmentDesignConfig | None = None) -> None:
+        config = ROLLOUT_DESIGN if config is None else config
         super().__init__(inner, space, config)
         self._envs: list = []
         self.gate_log: list[dict] = []

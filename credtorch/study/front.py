@@ -191,22 +191,30 @@ def layout_quality(net, layouts: int = 20, weights: int = 20, tolerance: float =
     """The quality of minecart's layout-conditioned meta-policy ``net`` (:mod:`credtorch.learned.minecart_design`)
     on ``layouts`` random layouts of its design space, ``weights`` random simplex weights each (layouts from
     ``seed``, default :data:`~credtorch.learned.minecart_design.LAYOUT_SEED`; layout ``k``'s weights from
-    ``seed + 1 + k``), each greedy episode run in the designed MO-Gymnasium environment against that layout's
-    exact front: within 1 %, median and largest regret, episodes home, and per layout its count within 1 %."""
+    ``seed + 1 + k``), each greedy episode of the network alone run in the designed MO-Gymnasium environment
+    against that layout's exact front: within 1 %, median and largest regret, episodes home, and per layout
+    its count within 1 %; ``checked``: the same episodes as a checked layout serves them
+    (:class:`~credtorch.learned.minecart_design.CheckedLayout`), and how many the check replaced."""
     from credtorch.learned.minecart_design import LAYOUT_SEED, designed_environment, random_layouts, regrets_in
 
     seed = LAYOUT_SEED if seed is None else seed
     t0 = time.perf_counter()
-    all_reg, home, per = [], 0, []
+    all_reg, home, per, checked, replaced = [], 0, [], [], 0
     for k, y in enumerate(random_layouts(layouts, seed)):
-        reg, _, eps = regrets_in(designed_environment(y, net), random_simplex(weights, 3, seed + 1 + k))
+        W = random_simplex(weights, 3, seed + 1 + k)
+        reg, _, eps = regrets_in(designed_environment(y, net, checked=False), W)
         all_reg.append(reg)
         home += sum(e.terminated for e in eps)
         per.append(int(np.sum(reg <= tolerance)))
-    reg = np.concatenate(all_reg)
+        served = designed_environment(y, net)
+        checked.append(regrets_in(served, W)[0])
+        replaced += served.replaced
+    reg, creg = np.concatenate(all_reg), np.concatenate(checked)
     return {"layouts": layouts, "weights_per_layout": weights, "seed": seed, "tolerance": tolerance,
             "episodes": int(reg.size), "within_1pct": int(np.sum(reg <= tolerance)),
             "median_regret_pct": float(100 * np.median(reg)), "max_regret_pct": float(100 * np.max(reg)),
             "terminated": int(home), "within_1pct_per_layout": per,
             "layouts_fully_served": int(sum(p == weights for p in per)),
+            "checked": {"within_1pct": int(np.sum(creg <= tolerance)), "max_regret_pct": float(100 * np.max(creg)),
+                        "replaced": int(replaced)},
             "seconds": round(time.perf_counter() - t0, 1)}
