@@ -17,7 +17,9 @@ What each method needs from it (:mod:`credtorch.queries.rollout_methods`):
 - the metrics: the reward difference of the belief's policies against the truth's, both run by the policy
   (:func:`credtorch.core.metrics.rollout_policy_metrics`); policy accuracy and Jaccard count states and are not defined
   on continuous states (NaN);
-- environment design: not offered (no design space).
+- environment design: where the domain has a design space of rollout maps (minecart's mines' yields,
+  :mod:`credtorch.envs.minecart_design`), MBP+ED and CRED by BO over it
+  (:class:`credtorch.queries.rollout_methods.RolloutDesign`); elsewhere not offered.
 
 The environment must be deterministic from its reset state (``reset(seed=reset_seed)`` every episode) for
 a trajectory shown to a person to be the trajectory its features describe; :meth:`RolloutEnvironment.check`

@@ -26,8 +26,9 @@ what it serves is the searched plans' library with that network off the plans
 (:class:`credtorch.learned.rollout_policy.PlanLibraryPolicy`: the network alone is within 1 % of the
 reference for 24 of the 100 quality weights, the library for 97).
 
-Not offered: ``minecart-v0`` (its mines yield random amounts: the rollout check refuses stochastic
-environments), environment design (no design space).
+Minecart's environment design (MBP+ED and CRED) is over its mines' yields (:mod:`credtorch.envs.minecart_design`,
+served by :mod:`credtorch.learned.minecart_design`). Not offered: ``minecart-v0`` (its mines yield random
+amounts: the rollout check refuses stochastic environments), design on mountain car (no design space).
 """
 
 from __future__ import annotations

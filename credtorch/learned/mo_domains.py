@@ -6,7 +6,8 @@ MO-Gymnasium environments as domains, tabular or run through a learned policy.
   (:func:`credtorch.envs.mo_design.treasure_space`);
 - a continuous-state environment (:data:`credtorch.envs.mo_rollout.ROLLOUT_ENVS`) is run
   (:func:`credtorch.envs.mo_rollout.rollout_map`) by its shipped weight-conditioned meta-policy
-  (``checkpoints/mo_policy/<env id>``, :mod:`credtorch.nn.mo_q_network`): RR, MBP and CR.
+  (``checkpoints/mo_policy/<env id>``, :mod:`credtorch.nn.mo_q_network`): RR, MBP and CR, and on minecart
+  MBP+ED and CRED over its mines' yields (:mod:`credtorch.learned.minecart_design`).
 
 The family lies above the networks because its continuous domains are served by one; the environments
 themselves (credtorch.envs) know nothing of networks.

@@ -12,7 +12,8 @@ trajectories by the information gain, Eq. 2, or the chosen acquisition:
   each weight's episode run by the environment's policy (the weight-conditioned meta-policy, where the
   paper trains one RL policy per weight).
 
-The trajectory horizon is the environment's own time limit, the same for every method.
+The trajectory horizon is the environment's own time limit, the same for every method. MBP+ED and CRED
+(:class:`RolloutDesign`) wrap MBP and CR in Algorithm 2 where the domain has a design space of rollout maps.
 """
 
 from __future__ import annotations
