@@ -1,5 +1,6 @@
 """MO: the multi-objective environments of MO-Gymnasium as preference-learning domains. The experiment per
-environment, minecart's and mountain car's meta-policies beside search, random episodes and morl-baselines on
+environment (minecart's also with design of its mines' yields, ``results/mo/minecart-design/``), minecart's
+and mountain car's meta-policies beside search, random episodes and morl-baselines on
 the 100 quality weights, and minecart's meta-policy against per-weight RL. Writes ``results/mo/<env>/``.
 
     python -m evaluate.mo          # every step below (needs mo-gymnasium)
@@ -31,6 +32,8 @@ STUDY = Study(
              "--methods", "rr", "mbp", "cr", "--workers", "2", "--out", f"{_OUT}/fruit-tree-v0"),
         cred("experiment", "--domain", "mo:minecart-deterministic-v0", "--users", "5", "--iterations", "10", "--seed",
              "0", "--methods", "rr", "mbp", "cr", "--out", f"{_OUT}/minecart-deterministic-v0"),
+        cred("experiment", "--domain", "mo:minecart-deterministic-v0", "--seeds", "0", "1", "2", "--users", "10",
+             "--iterations", "10", "--out", f"{_OUT}/minecart-design"),
         part("front", "--out", f"{_OUT}/minecart-deterministic-v0"),
         part("policy_vs_rl", "--out", f"{_OUT}/minecart-deterministic-v0", "--weights", "2", "--steps", "15000"),
         cred("experiment", "--domain", "mo:mo-mountaincar-v0", "--users", "5", "--iterations", "10", "--seed", "0",
