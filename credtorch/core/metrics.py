@@ -160,6 +160,18 @@ def reference_rollouts(mdp: TabularMDP):
     return ro
 
 
+def front_regrets(W, phi, front):
+    """``(best - w . Phi) / (best - worst)`` per weight, ``best`` and ``worst`` the front's for that weight
+    (:mod:`credtorch.study.front`'s regret, signed: negative where an episode beats the front). ``W``
+    ``[n, D]``, ``phi`` ``[n, D]``, ``front`` ``[K, D]`` (numpy) -> ``[n]`` float64."""
+    import numpy as np
+
+    W = np.asarray(W, dtype=np.float64)
+    v = W @ np.asarray(front, dtype=np.float64).T
+    best, worst = v.max(1), v.min(1)
+    return (best - np.einsum("nd,nd->n", W, np.asarray(phi, dtype=np.float64))) / np.maximum(best - worst, 1e-12)
+
+
 def normalised_regret(R_gt: torch.Tensor, R_est: torch.Tensor, R_worst: torch.Tensor,
                       tol: float = 0.0) -> torch.Tensor:
     """``-100 (R_gt - R_est) / (R_gt - R_worst)`` ``[n]`` (module docstring), 0 where the spread is at most

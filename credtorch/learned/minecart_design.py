@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from credtorch.checkpoints import checkpoint_dir
+from credtorch.core.metrics import front_regrets
 from credtorch.envs.gym_rollout import RolloutEnvironment
 from credtorch.envs.minecart_design import (ENV_ID, MINES, ORES, PREFIX, YIELD_RANGE, MinecartYieldSpace,
                                             make_designed, map_name)
@@ -102,8 +103,7 @@ class CheckedLayout(RolloutEnvironment):
         W = serve_weights(torch.as_tensor(weights, dtype=torch.float64)).to(torch.float64).numpy()
         phi = np.stack([self.features_of(e).numpy() for e in eps])
         v = W @ np.asarray(self.reference_front, dtype=np.float64).T  # [n, P]
-        best, worst = v.max(1), v.min(1)
-        reg = (best - np.einsum("nd,nd->n", W, phi)) / np.maximum(best - worst, 1e-12)
+        reg = front_regrets(W, phi, self.reference_front)
         bad = [i for i, e in enumerate(eps) if reg[i] > self.tolerance or not e.terminated]
         self.served += len(eps)
         self.replaced += len(bad)
@@ -160,14 +160,11 @@ def yield_space(net=None) -> MinecartYieldSpace:
 
 def regrets_in(env: RolloutEnvironment, W: np.ndarray) -> tuple[np.ndarray, np.ndarray, list]:
     """The policy's greedy episodes in ``env`` for weights ``W`` ``[n, 3]``: their regret against the exact
-    front, ``(best - w . Phi) / (best - worst)`` ``[n]`` (signed; :func:`credtorch.study.front.regrets` is the
-    same measure), features ``[n, 3]`` and episodes."""
+    front (:func:`credtorch.core.metrics.front_regrets`) ``[n]``, features ``[n, 3]`` and episodes."""
     W = np.asarray(W, dtype=np.float64)
     eps = env.policy_episodes(torch.as_tensor(W))
     phi = np.stack([env.features_of(e).numpy() for e in eps])
-    v = W @ np.asarray(env.reference_front, dtype=np.float64).T
-    best, worst = v.max(1), v.min(1)
-    return (best - np.einsum("nd,nd->n", W, phi)) / np.maximum(best - worst, 1e-12), phi, eps
+    return front_regrets(W, phi, env.reference_front), phi, eps
 
 
 def serves(env: RolloutEnvironment, W, tolerance: float = 0.01) -> bool:

@@ -26,6 +26,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from credtorch.core.metrics import front_regrets as regrets  # noqa: F401  (the measure, re-exported)
+
 #: The seed of the 100 quality weights (every recorded quality uses the same weights).
 QUALITY_SEED = 2026
 #: morl-baselines' hypervolume reference point for minecart.
@@ -59,15 +61,6 @@ def _hso(P: np.ndarray, r: np.ndarray) -> float:
         below = z[i + 1] if i + 1 < len(z) else r[-1]
         total += (level - below) * _hso(P[P[:, -1] >= level][:, :-1], r[:-1])
     return total
-
-
-def regrets(W: np.ndarray, phi: np.ndarray, front: np.ndarray) -> np.ndarray:
-    """``(best - w . Phi) / (best - worst)`` per weight (module docstring). ``W`` ``[n, D]``, ``phi`` ``[n, D]``,
-    ``front`` ``[K, D]`` -> ``[n]``."""
-    got = np.einsum("nd,nd->n", W, phi)
-    v = W @ np.asarray(front, dtype=np.float64).T
-    best, worst = v.max(1), v.min(1)
-    return (best - got) / np.maximum(best - worst, 1e-12)
 
 
 def summarise(W: np.ndarray, phi: np.ndarray, terminated, front: np.ndarray, ref_point, tolerance: float = 0.01,
