@@ -124,8 +124,11 @@ def test_table_rows_bold_and_asterisk(results):
     t = report.results_table(results)
     for name in ["RR", "MBP", "MBP+ED", "CR", "CRED"]:
         row(t, name)
-    body = [ln for ln in t.splitlines() if ln.startswith("| ") and "---" not in ln]
+    means, medians = t.split("Median [interquartile range]")
+    body = [ln for ln in means.splitlines() if ln.startswith("| ") and "---" not in ln]
     assert len(body) == 1 + 5  # header + one row per method
+    body = [ln for ln in medians.splitlines() if ln.startswith("| ") and "---" not in ln]
+    assert len(body) == 1 + 5  # and the same for the medians
     cred = row(t, "CRED")
     assert all(c.startswith("**") and c.endswith("**\\*") for c in cred), cred
     for name in ["RR", "MBP", "MBP+ED", "CR"]:
@@ -138,6 +141,40 @@ def test_table_rows_bold_and_asterisk(results):
     assert cred[1] == f"**{ci.mean:.2f} [{ci.low:.2f}, {ci.high:.2f}]**\\*"
     assert "Friedman χ² =" in t and "Holm p = 0.008" in t  # 4 x 2 / 2**10
     assert "anova" not in t.lower()
+
+
+def test_table_medians_and_interquartile_ranges():
+    """The second table gives, per method and metric, the median and the quartiles of the users' values (each
+    user's mean over the maps), computed here by hand for five users with known values."""
+    vals = [-4.0, -1.0, -3.0, -2.0, -10.0]  # user u's reward difference on both test maps
+    r = make_results(n_users=5, metric_fn=lambda m, u, it, k: (vals[u] - (m == "cred"), 0.9, 0.8))
+    t = report.results_table(r)
+    medians = t.split("Median [interquartile range]")[1]
+    # sorted -10, -4, -3, -2, -1: median -3; linear quartiles at positions 1 and 3: -4 and -2
+    assert row(medians, "RR")[0] == "-3.00 [-4.00, -2.00]"
+    assert row(medians, "CRED")[0] == "-4.00 [-5.00, -3.00]"
+    assert row(medians, "RR")[1:] == ["0.90 [0.90, 0.90]", "0.80 [0.80, 0.80]"]
+    assert row(t, "RR")[0].strip("*").startswith("-4.00 [")  # the mean is -4, the median -3
+
+
+def test_no_best_under_a_difference_of_either_sign():
+    """The paper's signed difference has no better direction: no cell of it is bold, and the ranking line
+    ranks the methods under the other reward differences only."""
+    r = make_results(n_users=4)
+    for run in r["runs"]:
+        for e in run["log"]:
+            for mp, m in e["metrics"].items():
+                m["paper_reward_difference_signed_pct"] = 5.0 if run["method"] == "cred" else -1.0
+                m["paper_reward_difference_pct"] = -abs(m["paper_reward_difference_signed_pct"])
+                m["normalised_regret_pct"] = m["reward_difference_pct"]
+    t = report.results_table(r)
+    header = [c.strip() for c in t.splitlines()[next(i for i, ln in enumerate(t.splitlines())
+                                                       if ln.startswith("| Method"))].strip("|").split("|")]
+    col = header.index("Paper's Diff., signed (±)") - 1
+    assert all("**" not in row(t, m)[col] for m in ("RR", "CRED"))
+    assert "**" in row(t, "RR")[header.index("Paper's Diff. in Rewards (↑)") - 1]  # -1 beats -5 there
+    line = report.ranking_under_both(r, 5)
+    assert "Normalised Regret: CRED >" in line and "signed" not in line.split("; under")[0]
 
 
 def test_table_constant_values_no_asterisk():
@@ -186,7 +223,8 @@ def test_table_is_reproducible_and_seeded(results):
 def test_missing_methods_skipped():
     r = make_results(methods=["cr", "cred"])
     t = report.results_table(r)
-    assert [ln.split("|")[1].strip() for ln in t.splitlines() if ln.startswith("| ")][1:] == ["CR", "CRED"]
+    means = t.split("Median [interquartile range]")[0]
+    assert [ln.split("|")[1].strip() for ln in means.splitlines() if ln.startswith("| ")][1:] == ["CR", "CRED"]
     md = report.hypotheses_report(r)
     assert "Not run (skipped): RR, MBP, MBP+ED" in md
     assert "| RR |" not in md
@@ -345,3 +383,26 @@ def test_pooled_seeds_with_the_same_user_numbers_are_separate_users():
     assert c.significant_vs_all  # 10 units: CRED better for each, p = 2 / 2**10
     md = report.hypotheses_report(pooled)
     assert "the simulated user (10 here)" in md and "| 4 (seed 1) |" in md
+
+
+def test_table_one_per_group_of_test_maps():
+    """GridWorld runs evaluated on maps of both of Table I's groups get one table per group, each over its
+    own maps (a user's value is their mean over the group's maps), the users' routes counted per map; H3
+    is judged on the first group and the comparison with the paper on the paper's maps."""
+    r = make_results(n_users=4, metric_fn=lambda m, u, it, k: (-1.0 - k, 0.9, 0.8))
+    r["test_maps"] = ["coastal_village", "mill_creek"]  # map k = 1, 2 of make_results
+    r["config"]["model"] = "route-cost"
+    for run in r["runs"]:
+        run["true_weights"] = [0.5, -0.2, -0.3, 0.1]
+        for e in run["log"]:
+            e["metrics"]["mill_creek"] = e["metrics"].pop("coastal_village")
+            e["metrics"]["coastal_village"] = e["metrics"].pop("crossroads_pass")
+    t = report.table_one(r)
+    first, second = t.split("### Table I: the paper's test maps")
+    assert first.startswith("### Table I: maps whose users' routes differ (mill_creek)")
+    assert "mill_creek 1 distinct routes, " in first and "coastal_village 1 distinct routes, 0/4 users" in second
+    assert row(first, "RR")[0] == "**-3.00 [-3.00, -3.00]**" and row(second, "RR")[0] == "**-2.00 [-2.00, -2.00]**"
+    md = report.hypotheses_report(r)
+    h3 = md.split("## H3")[1].split("##")[0]
+    assert "per user the mean over mill_creek." in h3
+    assert "the paper's test maps, coastal_village" in md

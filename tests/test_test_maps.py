@@ -85,6 +85,45 @@ def test_mill_creek_users_detour(tmr, seed):
     assert c.distinct >= 5
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_table_one_gridworld_groups(tmr, seed):
+    """Table I's first GridWorld group holds maps that tell the experiment's users apart: on each of them at
+    least 5 of each seed's 10 users detour and the 10 take at least 8 distinct routes; on the paper's three
+    test maps (their own group) every user takes a fewest-move route."""
+    from credtorch.queries.methods import DEFAULT_TEST_MAPS, TEST_MAP_GROUPS
+
+    (title, apart, paper), (_, ties, paper_ties) = TEST_MAP_GROUPS["gridworld"]
+    assert not paper and paper_ties and set(apart) == {MILL_CREEK, "water_meadows"}
+    assert set(apart) | set(ties) == set(DEFAULT_TEST_MAPS["gridworld"])
+    for name in apart:
+        mdp = load_environment(name).to_mdp()
+        c = tmr.count_routes(mdp, tmr.users(mdp.feature_dim, seed))
+        assert c.detouring_weights >= 5 and c.distinct >= 8, (name, c)
+    for name in ties:
+        mdp = load_environment(name).to_mdp()
+        assert tmr.count_routes(mdp, tmr.users(mdp.feature_dim, seed)).detouring_weights == 0, name
+
+
+def test_water_meadows_one_fewest_move_route():
+    """water_meadows runs from the middle of the west edge to the middle of the east edge: its only
+    fewest-move route is the straight road of row 7 (14 moves), so the optimal route of w = 0 is that road
+    and any other route detours; a sand lover keeps to it (sand ford, then it is the shortest), a brick
+    lover leaves it for the brick yard and the quay (2 extra moves each)."""
+    env = load_environment("water_meadows")
+    assert isinstance(env, GridWorld) and env.shape == (15, 15)
+    assert (env.start, env.goal) == ((7, 0), (7, 14))
+    mdp = env.to_mdp()
+    assert int(mdp.hops_to_goal()[mdp.start]) == 14
+    from credtorch.planning import ValueIteration, rollout
+
+    w = torch.tensor([[0.0, 0.0, 0.0, 0.0], [0.6, -0.2, -0.3, -0.3]], dtype=torch.float64)
+    ro = rollout(ValueIteration(torch.float64).plan(mdp, w))
+    road = [7 * 15 + c for c in range(15)]
+    assert ro.states[0, 0, :15].tolist() == road and int(ro.length[0, 0]) == 14
+    brick = ro.states[0, 1, : int(ro.length[0, 1]) + 1].tolist()
+    assert int(ro.length[0, 1]) > 14 and {6 * 15 + 5, 8 * 15 + 11} <= set(brick)
+
+
 def test_sf_central_loads_and_ball_weights_take_many_routes(tmr):
     """The new street test map: a piece of the San Francisco graph with raster elevation, mixed road
     classes and speeds; 200 unit-ball weights (seed 0) take at least 8 distinct optimal routes (9)."""

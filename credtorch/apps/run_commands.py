@@ -256,7 +256,7 @@ def _write_report(results: dict, dest: Path, box_iterations: list[int] | None = 
     for name, fig in figures.items():
         fig.savefig(dest / name, dpi=120, bbox_inches="tight")
         plt.close(fig)
-    (dest / "table.md").write_text(report.results_table(results))
+    (dest / "table.md").write_text(report.table_one(results))
     (dest / "report.md").write_text(report.hypotheses_report(results))
 
 

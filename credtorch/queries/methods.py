@@ -44,8 +44,21 @@ DISPLAY_NAMES = {"rr": "RR", "mbp": "MBP", "mbp-ed": "MBP+ED", "cr": "CR", "cred
 DOMAINS = ("gridworld", "street")
 #: Registered domains (credtorch.envs.registry) answer these tables too: their map, their test maps.
 DEFAULT_TRAIN_MAP = DomainTable({"gridworld": "arid_highlands", "street": "street_3x3"}, "train_map")
-DEFAULT_TEST_MAPS = DomainTable({"gridworld": ("crossroads_pass", "coastal_village", "forest_desert"),
+DEFAULT_TEST_MAPS = DomainTable({"gridworld": ("mill_creek", "water_meadows", "crossroads_pass", "coastal_village",
+                                               "forest_desert"),
                                  "street": ("helsinki", "sf_north", "sf_south")}, "test_maps")
+#: Table I's groups of test maps per domain, ``(title, maps, the paper's)``: the report gives Table I for each
+#: group the runs evaluated (a user's value is their mean over the group's maps) and judges H2 and H3 on the
+#: first. GridWorld's first group holds the maps on which the users' optimal routes differ and detour (at
+#: least 5 of each seed's 10 users detour, at least 8 distinct routes: tests/test_test_maps.py); on the paper's
+#: three test maps every user takes a fewest-move route, and they differ only in how ties among the
+#: shortest routes are broken.
+TEST_MAP_GROUPS: dict[str, tuple[tuple[str, tuple[str, ...], bool], ...]] = {
+    "gridworld": (("maps whose users' routes differ", ("mill_creek", "water_meadows"), False),
+                  ("the paper's test maps: ties among shortest routes",
+                   ("crossroads_pass", "coastal_village", "forest_desert"), True)),
+    "street": (("the paper's test maps", ("helsinki", "sf_north", "sf_south"), True),),
+}
 
 
 # -- which methods a domain runs, under which planning model ---------------------------------------

@@ -57,7 +57,8 @@ from credtorch.study.report.figures import (BAND_TEXT, ITERATION_LABEL, LN2, MET
                                             entropy_info_gain_figure, figures_section, info_gain_ceiling,
                                             info_gain_figure, learning_curve_figure, metric_boxplots, zoom_limits)
 from credtorch.study.report.paper import PAPER_TABLE
-from credtorch.study.report.tables import budget_cell, compare_metric, horizon_note, results_table, table_metrics
+from credtorch.study.report.tables import (budget_cell, compare_metric, horizon_note, results_table, route_counts,
+                                           table_metrics, table_one)
 from credtorch.study.report.verdicts import (hypotheses_report, info_gain_summary, paired_test, planning_model_of,
                                              ranking_under_both)
 from credtorch.study.stats import convergence_iteration
@@ -67,6 +68,6 @@ __all__ = [
     "method_name", "method_colour", "methods", "baselines", "iterations", "final_iteration",
     "metric_values", "metric_curve", "log_values", "log_curve", "compare_metric", "entropy_figure",
     "info_gain_figure", "entropy_info_gain_figure", "learning_curve_figure", "default_boxplot_iterations",
-    "metric_boxplots", "results_table", "convergence_iteration", "info_gain_summary", "hypotheses_report",
+    "metric_boxplots", "results_table", "table_one", "route_counts", "convergence_iteration", "info_gain_summary", "hypotheses_report",
     "paired_test", "figures_section", "zoom_limits", "METRIC_RANGES", "LN2", "info_gain_ceiling",
 ]

@@ -29,7 +29,7 @@ TABLE_HEADERS: dict[str, str] = {"reward_difference_pct": "Diff. in Rewards (↑
                                  "jaccard": "Jaccard Similarity (↑)",
                                  "paper_reward_difference_pct": "Paper's Diff. in Rewards (↑)",
                                  "normalised_regret_pct": "Normalised Regret (↑)",
-                                 "paper_reward_difference_signed_pct": "Paper's Diff., signed"}
+                                 "paper_reward_difference_signed_pct": "Paper's Diff., signed (±)"}
 #: The paper's reward difference (:mod:`credtorch.core.metrics`: ``w . Phi`` alone, no move cost), reported beside
 #: Table I's three metrics where the runs recorded it; the hypotheses are judged on :data:`METRICS` and the
 #: ranking is checked under both reward differences.
@@ -37,6 +37,9 @@ PAPER_METRIC = "paper_reward_difference_pct"
 #: Reported beside them where the runs recorded them (:mod:`credtorch.core.metrics`): the regret normalised
 #: by the spread of each user's objective over the map's routes, and the paper's formula without ``-|.|``.
 EXTRA_METRICS: tuple[str, ...] = (PAPER_METRIC, "normalised_regret_pct", "paper_reward_difference_signed_pct")
+#: Of those, the ones of either sign, where neither a higher nor a lower mean is better: no best is marked
+#: and no ranking is made under them (the paper's ``-|.|`` ranks the same deviations).
+EITHER_SIGN: tuple[str, ...] = ("paper_reward_difference_signed_pct",)
 METRIC_DEFINITIONS: dict[str, str] = {
     "reward_difference_pct": "100 (R_est - R_gt) / |R_gt| with R the true weights' return under the planning "
                              "model (w . Phi minus the move cost every user shares), of the optimal routes of "
@@ -118,6 +121,38 @@ def final_iteration(results: dict, method: str | None = None) -> int | None:
 
 def _maps(results: dict, maps: Sequence[str] | None) -> list[str]:
     return list(results.get("test_maps", [])) if maps is None else list(maps)
+
+
+def map_groups(results: dict) -> list[tuple[str, list[str], bool]]:
+    """The runs' test maps in Table I's groups (:data:`credtorch.queries.methods.TEST_MAP_GROUPS` of their
+    domain): ``(title, maps, the paper's)`` for each group with a map the runs evaluated, in the table's
+    order, then the test maps of no group ("test maps" when no group applies). Empty without test maps."""
+    from credtorch.queries.methods import TEST_MAP_GROUPS
+
+    tested = list(results.get("test_maps", []))
+    out, seen = [], set()
+    for title, maps, paper in TEST_MAP_GROUPS.get(results.get("domain"), ()):
+        got = [m for m in maps if m in tested]
+        if got:
+            out.append((title, got, paper))
+            seen.update(got)
+    rest = [m for m in tested if m not in seen]
+    if rest:
+        out.append(("other test maps" if out else "test maps", rest, False))
+    return out
+
+
+def primary_maps(results: dict) -> list[str] | None:
+    """The maps H2 and H3 are judged on: the first of :func:`map_groups` (``None``, all test maps, without
+    groups)."""
+    groups = map_groups(results)
+    return groups[0][1] if groups else None
+
+
+def paper_maps(results: dict) -> list[str] | None:
+    """The group of the paper's own test maps, what the comparison with the paper's Table I reads (``None``,
+    all test maps, where the runs evaluated none of them)."""
+    return next((maps for _, maps, paper in map_groups(results) if paper), None)
 
 
 def metric_values(results: dict, method: str, metric: str, iteration: int,

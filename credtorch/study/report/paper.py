@@ -6,6 +6,7 @@ import numpy as np
 
 from credtorch.study import stats
 from credtorch.study.report.data import (DOMAIN_NAMES, METRICS, OURS, TABLE_HEADERS, final_iteration, method_name,
+                                         paper_maps,
                                          methods, metric_values, _pm)
 from credtorch.study.report.tables import _ci
 from credtorch.study.stats import CONFIDENCE
@@ -36,7 +37,9 @@ def _paper_comparison(results: dict, n_resamples: int, seed: int) -> list[str]:
     if dom not in PAPER_TABLE:
         return out + [f"No paper numbers for domain {dom!r}."]
     it = final_iteration(results)
-    out += [f"Paper ({DOMAIN_NAMES[dom]}) vs here (test maps, iteration {it}), mean ± std over (user, map) "
+    maps = paper_maps(results)
+    where = "test maps" if maps is None else "the paper's test maps, " + ", ".join(maps)
+    out += [f"Paper ({DOMAIN_NAMES[dom]}) vs here ({where}, iteration {it}), mean ± std over (user, map) "
             "values as the paper prints them (descriptive).", "",
             "| Method | " + " | ".join(f"{TABLE_HEADERS[m]} paper | here" for m in METRICS) + " |",
             "|---|" + "---|---|" * len(METRICS)]
@@ -45,7 +48,7 @@ def _paper_comparison(results: dict, n_resamples: int, seed: int) -> list[str]:
         cells = []
         for met in METRICS:
             p = PAPER_TABLE[dom].get(m, {}).get(met)
-            v = metric_values(results, m, met, it) if it is not None else np.zeros(0)
+            v = metric_values(results, m, met, it, maps) if it is not None else np.zeros(0)
             here[(m, met)] = v
             cells += ["–" if p is None else f"{p[0]:.2f} ± {p[1]:.2f}", _pm(v)]
         out.append(f"| {method_name(m)} | " + " | ".join(cells) + " |")
@@ -63,7 +66,7 @@ def _paper_comparison(results: dict, n_resamples: int, seed: int) -> list[str]:
         ok = round(float(v.mean()), 2) >= p
         meets_all &= ok
         parts.append(f"{TABLE_HEADERS[met]} {v.mean():.2f} vs {p:.2f} ({'meets/beats' if ok else 'below'})")
-        ci = stats.bootstrap_mean_ci(stats.user_values(results, OURS, met, it)[1], n_resamples, CONFIDENCE, seed)
+        ci = stats.bootstrap_mean_ci(stats.user_values(results, OURS, met, it, maps)[1], n_resamples, CONFIDENCE, seed)
         inside.append(f"{TABLE_HEADERS[met]} {p:.2f} " + ("inside" if ci.contains(p) else "outside")
                       + f" {_ci(ci)}")
     out.append(("CRED **meets or beats** the paper's numbers on all three metrics" if meets_all else

@@ -7,8 +7,11 @@ import math
 from typing import Sequence
 
 from credtorch.study import stats
-from credtorch.study.report.data import (ALPHA, EXTRA_METRICS, METRIC_DEFINITIONS, METRICS, OURS, TABLE_HEADERS,
-                                         domain_name, final_iteration, _g, _maps, method_name, methods, _p)
+import numpy as np
+
+from credtorch.study.report.data import (ALPHA, EITHER_SIGN, EXTRA_METRICS, METRIC_DEFINITIONS, METRICS, OURS, TABLE_HEADERS,
+                                         domain_name, final_iteration, _g, map_groups, _maps, method_name, methods,
+                                         _p)
 from credtorch.study.stats import CONFIDENCE, N_RESAMPLES, BootstrapCI, Comparison, PairedTest
 
 
@@ -45,6 +48,16 @@ def _pairwise_txt(comp: Comparison, digits: int = 2) -> str:
 
 
 # -- Table I -----------------------------------------------------------------------------------------
+def _median_iqr(values: np.ndarray, digits: int = 2) -> str:
+    """``median [q1, q3]`` of the finite ``values`` (numpy's linear quantiles); "–" without values."""
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return "–"
+    q1, med, q3 = np.quantile(v, [0.25, 0.5, 0.75])
+    return f"{med:.{digits}f} [{q1:.{digits}f}, {q3:.{digits}f}]"
+
+
 def compare_metric(results: dict, metric: str, iteration: int | None = None,
                    maps: Sequence[str] | None = None, alpha: float = ALPHA, n_resamples: int = N_RESAMPLES,
                    seed: int = 0) -> Comparison:
@@ -137,7 +150,7 @@ def results_table(results: dict, iteration: int | None = None, maps: Sequence[st
     best = {}
     for met in cols:
         means = [c.mean for c in comps[met].cis.values() if c.n]
-        best[met] = max(means) if means else None
+        best[met] = max(means) if means and met not in EITHER_SIGN else None
     for m in ms:
         cells = []
         for met in cols:
@@ -151,9 +164,14 @@ def results_table(results: dict, iteration: int | None = None, maps: Sequence[st
         if budgets:
             cells.append(budget_cell(results, m))
         lines.append(f"| {method_name(m)} | " + " | ".join(cells) + " |")
+    lines += ["", "Median [interquartile range] over users of the same values:", "",
+              "| Method | " + " | ".join(TABLE_HEADERS[m] for m in cols) + " |", "|---|" + "---|" * len(cols)]
+    for m in ms:
+        lines.append(f"| {method_name(m)} | " + " | ".join(_median_iqr(comps[met].matrix.column(m)) for met in cols)
+                     + " |")
     lines.append("")
     k = len([m for m in ms if m != OURS])
-    lines.append(f"Bold: best mean. \\*: CRED differs significantly from every baseline: two-sided paired "
+    lines.append(f"Bold: best mean (none under a difference of either sign, ±). \\*: CRED differs significantly from every baseline: two-sided paired "
                  f"Wilcoxon signed-rank test over users (users as blocks), Holm-corrected over the {k} "
                  f"CRED-vs-baseline comparisons of the metric, adjusted p < {alpha}. Omnibus: Friedman's "
                  "test across all methods, users as blocks.")
@@ -174,3 +192,75 @@ def results_table(results: dict, iteration: int | None = None, maps: Sequence[st
                       + (", ".join(sig) if sig else "none") + ")")
         lines.append(s + ".")
     return "\n".join(lines) + "\n"
+
+
+# -- the test maps: do they tell the users apart? ------------------------------------------------------
+def route_counts(results: dict, maps: Sequence[str] | None = None) -> dict[str, object]:
+    """Per test map (default: every test map of the runs), the optimal routes of the runs' users' true
+    weights: ``(distinct routes, users whose route detours, users)`` by
+    :func:`credtorch.core.metrics.route_diversity` (exact value iteration under the runs' planning model;
+    a route detours when it takes more moves than the map's fewest-move route), or a string saying why
+    the map cannot be counted here. ``{}`` when the runs hold no true weights."""
+    import torch
+
+    from credtorch.core.metrics import route_diversity
+    from credtorch.envs.maps import load_environment
+    from credtorch.errors import CredError
+
+    weights = {}
+    for r in results.get("runs", []):
+        if r.get("true_weights") is not None:
+            weights.setdefault((r.get("seed"), r.get("user")), r["true_weights"])
+    if not weights:
+        return {}
+    model = str((results.get("config") or {}).get("model", "undiscounted"))
+    W = torch.tensor(list(weights.values()), dtype=torch.float64)
+    out: dict[str, object] = {}
+    for name in _maps(results, maps):
+        try:
+            mdp = load_environment(name).to_mdp()
+        except (CredError, OSError) as e:  # a map missing here
+            out[name] = str(e)
+            continue
+        if getattr(mdp, "is_rollout", False):
+            out[name] = "run, not compiled"
+        elif mdp.feature_dim != W.shape[1]:
+            out[name] = f"the runs' weights have {W.shape[1]} features, the map {mdp.feature_dim}"
+        else:
+            div = route_diversity(mdp.with_model(model), W)
+            out[name] = (div.distinct, div.detours, len(weights))
+    return out
+
+
+def route_count_text(counts: dict[str, object], maps: Sequence[str]) -> str:
+    """``"mill_creek 25 routes, 19/30 users detour; ..."`` for ``maps`` of :func:`route_counts`."""
+    parts = []
+    for m in maps:
+        c = counts.get(m)
+        if isinstance(c, tuple):
+            parts.append(f"{m} {c[0]} distinct routes, {c[1]}/{c[2]} users detour")
+        elif c is not None:
+            parts.append(f"{m} – ({c})")
+    return "; ".join(parts)
+
+
+def table_one(results: dict, iteration: int | None = None, alpha: float = ALPHA, n_resamples: int = N_RESAMPLES,
+              seed: int = 0) -> str:
+    """Table I for each group of test maps the runs evaluated (:func:`~credtorch.study.report.data.map_groups`):
+    a heading with the group's title, the users' distinct optimal routes and detours on each of its maps
+    (:func:`route_counts`), and :func:`results_table` over the group's maps (a user's value is their mean
+    over them)."""
+    groups = map_groups(results)
+    if not groups:
+        return results_table(results, iteration, None, alpha, n_resamples, seed)
+    counts = route_counts(results)
+    parts = []
+    for title, maps, _ in groups:
+        parts.append(f"### Table I: {title} ({', '.join(maps)})")
+        parts.append("")
+        text = route_count_text(counts, maps)
+        if text:
+            parts += [f"The users' optimal routes on each map (their true weights, exact planning): {text}.", ""]
+        parts.append(results_table(results, iteration, maps, alpha, n_resamples, seed).rstrip())
+        parts.append("")
+    return "\n".join(parts)

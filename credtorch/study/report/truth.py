@@ -28,7 +28,9 @@ import numpy as np
 
 from credtorch.study import stats
 from credtorch.study.inference import MARGINS, compare_iterations_to_truth, iterations_to_truth, tost_paired
-from credtorch.study.report.data import ALPHA, OURS, TABLE_HEADERS, _p, final_iteration, iterations, method_name, methods
+from credtorch.study.report.data import (ALPHA, OURS, TABLE_HEADERS, _p, final_iteration, iterations, method_name,
+                                         methods)
+from credtorch.study.report.tables import route_counts
 
 #: The training map's policy accuracy from which a user's learned reward counts as the ground truth.
 H2_ACCURACY = 0.95
@@ -48,39 +50,19 @@ def user_iterations_to_truth(results: dict, method: str, threshold: float = H2_A
 
 def test_map_section(results: dict) -> list[str]:
     """The section "Do the test maps tell the users apart?": per test map, the users' distinct optimal routes
-    and how many users' routes detour (:func:`credtorch.core.metrics.route_diversity`, the runs' true
+    and how many users' routes detour (:func:`~credtorch.study.report.tables.route_counts`: the runs' true
     weights, the runs' planning model). A map where every user takes a fewest-move route measures little."""
-    from credtorch.core.metrics import route_diversity
-    from credtorch.envs.maps import load_environment
-    from credtorch.errors import CredError
-
-    weights = {}
-    for r in results.get("runs", []):
-        if r.get("true_weights") is not None:
-            weights.setdefault((r.get("seed"), r.get("user")), r["true_weights"])
+    counts = route_counts(results)
     model = str((results.get("config") or {}).get("model", "undiscounted"))
+    n = next((c[2] for c in counts.values() if isinstance(c, tuple)), 0)
     out = ["## Do the test maps tell the users apart?", "",
-           f"Per test map, the optimal routes of the {len(weights)} users' true weights (exact value iteration, "
+           f"Per test map, the optimal routes of the {n} users' true weights (exact value iteration, "
            f"planning model {model}): distinct routes, and users whose route takes more moves than the map's "
            "fewest-move route (detours).", "", "| Map | Distinct routes | Detouring users |", "|---|---|---|"]
-    if not weights:
+    if not counts:
         return out[:2] + ["No true weights in the runs."]
-    import torch
-
-    W = torch.tensor(list(weights.values()), dtype=torch.float64)
-    for name in results.get("test_maps", []):
-        try:
-            mdp = load_environment(name).to_mdp()
-        except (CredError, OSError) as e:  # a map missing here
-            out.append(f"| {name} | – ({e}) | – |")
-            continue
-        if getattr(mdp, "is_rollout", False):
-            out.append(f"| {name} | – (run, not compiled) | – |")
-        elif mdp.feature_dim != W.shape[1]:
-            out.append(f"| {name} | – (the runs' weights have {W.shape[1]} features, the map {mdp.feature_dim}) | – |")
-        else:
-            div = route_diversity(mdp.with_model(model), W)
-            out.append(f"| {name} | {div.distinct} | {div.detours}/{len(weights)} |")
+    for name, c in counts.items():
+        out.append(f"| {name} | {c[0]} | {c[1]}/{c[2]} |" if isinstance(c, tuple) else f"| {name} | – ({c}) | – |")
     return out
 
 
@@ -140,7 +122,7 @@ def equivalence_section(results: dict, metrics, iteration: int | None = None, ma
     out = ["## Level with CRED? (equivalence, TOST)", "",
            "Two methods are *level* on a metric only where two one-sided paired t-tests over users show the "
            "difference of means within the margin set before the runs (credtorch/study/inference.py MARGINS), "
-           f"Holm over the baselines; iteration {iteration}, test maps. Otherwise a difference that is not "
+           f"Holm over the baselines; iteration {iteration}, {'test maps' if maps is None else ', '.join(maps)}. Otherwise a difference that is not "
            "significant is only that.", "",
            "| Metric (margin) | Baseline | CRED − baseline [90 % t-interval] | TOST p (Holm) | Level? |",
            "|---|---|---|---|---|"]

@@ -9,14 +9,14 @@ import math
 import numpy as np
 
 from credtorch.study import stats
-from credtorch.study.report.data import (ALPHA, METHOD_ORDER, METRICS, OURS, PAPER_METRIC, TABLE_HEADERS,
+from credtorch.study.report.data import (ALPHA, EITHER_SIGN, METHOD_ORDER, METRICS, OURS, PAPER_METRIC, TABLE_HEADERS,
                                          baselines, domain_name, _entries, final_iteration, _g, iterations,
-                                         log_values, method_name, methods, metric_values, _p, _runs)
+                                         log_values, method_name, methods, metric_values, _p, primary_maps, _runs)
 from credtorch.study.report.figures import figures_section
 from credtorch.study.report.truth import equivalence_section, h2_to_truth_section, test_map_section
 from credtorch.study.report.paper import _paper_comparison
 from credtorch.study.report.tables import (_ci, compare_metric, _friedman_txt, horizon_note, _interval,
-                                           _pairwise_txt, results_table, table_metrics)
+                                           _pairwise_txt, table_metrics, table_one)
 from credtorch.study.stats import CONFIDENCE, N_RESAMPLES, Comparison
 
 
@@ -114,12 +114,14 @@ def _h2(results: dict, tol: float, reward_tol: float, n_resamples: int, seed: in
     its = [i for i in iterations(results) if fi is not None and i <= fi]
     units = stats.all_units(results, ms)
     tols = {"policy_accuracy": tol, "reward_difference_pct": reward_tol, "jaccard": tol}
-    boots = {met: stats.bootstrap_convergence({m: stats.user_curves(results, m, met, its, units) for m in ms},
+    maps = primary_maps(results)
+    boots = {met: stats.bootstrap_convergence({m: stats.user_curves(results, m, met, its, units, maps) for m in ms},
                                               its, OURS, tols[met], n_resamples, CONFIDENCE, seed)
              for met in METRICS}
     order = ("policy_accuracy", "reward_difference_pct", "jaccard")
     out = ["## H2: CRED learns accurate rewards in fewer iterations", "",
-           "Curves: per iteration, the mean over users of each user's mean over the test maps. *Converged at* "
+           f"Curves: per iteration, the mean over users of each user's mean over {_where(results, maps)}. "
+           "*Converged at* "
            "= first iteration from which the mean curve stays within the tolerance of its final value "
            f"(policy accuracy and Jaccard ±{tol}, reward difference ±{reward_tol} percentage points), with "
            f"[a 95 % interval] from {n_resamples:,} bootstrap resamples of the users (the same resampled users "
@@ -175,12 +177,13 @@ def _h2(results: dict, tol: float, reward_tol: float, n_resamples: int, seed: in
 
 def _h3(results: dict, alpha: float, n_resamples: int, seed: int) -> list[str]:
     it = final_iteration(results)
+    maps = primary_maps(results)
     # H3 rests on every baseline on every metric: Holm over that whole family
-    comps = stats.holm_over_family({met: compare_metric(results, met, it, None, alpha, n_resamples, seed)
+    comps = stats.holm_over_family({met: compare_metric(results, met, it, maps, alpha, n_resamples, seed)
                                     for met in METRICS})
     k = len(baselines(results))
     out = ["## H3: CRED's rewards generalize better to the test maps", "",
-           f"Final iteration {it}, test maps; per user the mean over the test maps. CRED − baseline: mean "
+           f"Final iteration {it}; per user the mean over {_where(results, maps)}. CRED − baseline: mean "
            f"paired difference over users [95 % bootstrap CI]; two-sided paired Wilcoxon signed-rank over "
            f"users, Holm-corrected over the whole family the verdict rests on ({k} baselines × {len(METRICS)} "
            f"metrics = {k * len(METRICS)} comparisons; Table I corrects within each metric), alpha = {alpha}.",
@@ -230,29 +233,44 @@ def _h3(results: dict, alpha: float, n_resamples: int, seed: int) -> list[str]:
         out.append(f"Verdict: H3 {_verdict('nsd')} here ({crit}): CRED is significantly above every baseline on "
                    f"{n_sig} of 3 metrics.")
     if PAPER_METRIC in table_metrics(results):
-        out += ["", ranking_under_both(results, it, alpha, n_resamples, seed)]
+        out += ["", ranking_under_both(results, it, alpha, n_resamples, seed, maps)]
     return out
 
 
+#: The reward differences recorded beside each other (:mod:`credtorch.core.metrics`): the ranking of the
+#: methods is checked under each of them that the runs recorded.
+REWARD_DIFFERENCES: tuple[str, ...] = ("reward_difference_pct", PAPER_METRIC, "normalised_regret_pct",
+                                       "paper_reward_difference_signed_pct")
+
+
 def ranking_under_both(results: dict, iteration: int, alpha: float = ALPHA, n_resamples: int = N_RESAMPLES,
-                       seed: int = 0) -> str:
-    """One line: the methods ranked by their mean reward difference under this package's definition and
-    under the paper's (:data:`METRIC_DEFINITIONS`), whether the two rankings agree, and CRED against each
-    baseline under the paper's (paired, Holm)."""
+                       seed: int = 0, maps=None) -> str:
+    """One line: the methods ranked by their mean under each reward difference the runs recorded
+    (:data:`REWARD_DIFFERENCES`, :data:`METRIC_DEFINITIONS`) on ``maps`` (default the test maps), whether the
+    rankings agree, and CRED against each baseline under the paper's and under the normalised regret (paired,
+    Holm over the baselines)."""
+    recorded = [met for met in REWARD_DIFFERENCES if met in table_metrics(results) and met not in EITHER_SIGN]
     ranks = {}
-    for met in ("reward_difference_pct", PAPER_METRIC):
-        c = compare_metric(results, met, iteration, None, alpha, n_resamples, seed)
+    for met in recorded:
+        c = compare_metric(results, met, iteration, maps, alpha, n_resamples, seed)
         ranks[met] = (sorted((m for m in methods(results) if c.cis[m].n), key=lambda m: -c.cis[m].mean), c)
-    ours, paper = ranks["reward_difference_pct"][0], ranks[PAPER_METRIC][0]
-    c = ranks[PAPER_METRIC][1]
-    txt = (f"Ranking by reward difference (best first): {' > '.join(method_name(m) for m in ours)}; by the "
-           f"paper's: {' > '.join(method_name(m) for m in paper)}"
-           + (" (the same)" if ours == paper else " (they differ)"))
-    if c.pairwise:
-        txt += "; under the paper's, CRED − " + _pairwise_txt(c, 3)
-        if c.worse_than:
-            txt += "; significantly below " + ", ".join(method_name(b) for b in c.worse_than)
+    orders = [r[0] for r in ranks.values()]
+    txt = ("Ranking (best first) by " + "; by ".join(
+        f"{TABLE_HEADERS[met].replace(' (↑)', '')}: {' > '.join(method_name(m) for m in ranks[met][0])}"
+        for met in recorded)
+        + (" (the same under each)" if all(o == orders[0] for o in orders) else " (they differ)"))
+    for met in (PAPER_METRIC, "normalised_regret_pct"):
+        if met in ranks and ranks[met][1].pairwise:
+            c = ranks[met][1]
+            txt += f"; under {TABLE_HEADERS[met].replace(' (↑)', '')}, CRED − " + _pairwise_txt(c, 3)
+            if c.worse_than:
+                txt += "; significantly below " + ", ".join(method_name(b) for b in c.worse_than)
     return txt + "."
+
+
+def _where(results: dict, maps) -> str:
+    """``"the test maps"`` or ``"mill_creek, water_meadows"``."""
+    return "the test maps" if maps is None or list(maps) == list(results.get("test_maps", [])) else ", ".join(maps)
 
 
 def paired_test(a: np.ndarray, b: np.ndarray) -> float | None:
@@ -458,7 +476,8 @@ def hypotheses_report(results: dict, h1_iterations: tuple[int, int] = (1, 10), t
              + (" " + note if (note := horizon_note(results)) else ""),
              "",
              f"Statistics: the unit is the simulated user ({len(units)} here); a user's value is their mean over "
-             "the test maps (or over iterations, for information gain). Methods are compared paired by user "
+             f"the test maps of a group (H2 and H3: {_where(results, primary_maps(results))}; or over iterations, "
+             "for information gain). Methods are compared paired by user "
              "(a user's runs share their seeds across methods): two-sided Wilcoxon signed-rank tests of CRED "
              "against each baseline with Holm's correction over the baselines, Friedman's test across all "
              f"methods, alpha = {alpha}; intervals are 95 % percentile bootstraps over users ({n_resamples:,} "
@@ -475,10 +494,10 @@ def hypotheses_report(results: dict, h1_iterations: tuple[int, int] = (1, 10), t
     lines += _h2(results, tol, reward_tol, n_resamples, seed) + [""]
     lines += h2_to_truth_section(results, alpha) + [""]
     lines += _h3(results, alpha, n_resamples, seed) + [""]
-    lines += ["## Table I (here)", "", results_table(results, alpha=alpha, n_resamples=n_resamples,
-                                                     seed=seed).rstrip(), ""]
+    lines += ["## Table I (here)", "", table_one(results, alpha=alpha, n_resamples=n_resamples, seed=seed).rstrip(),
+              ""]
     lines += test_map_section(results) + [""]
-    lines += equivalence_section(results, table_metrics(results), alpha=alpha) + [""]
+    lines += equivalence_section(results, table_metrics(results), maps=primary_maps(results), alpha=alpha) + [""]
     lines += _paper_comparison(results, n_resamples, seed) + [""]
     lines += _spread(results, alpha, n_resamples, seed) + [""]
     lines += _identification(results, n_resamples, seed) + [""]
