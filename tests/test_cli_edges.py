@@ -682,8 +682,10 @@ def test_maps_list_roles_are_the_default_maps(capsys):
     for domain in ("gridworld", "street"):
         assert roles[DEFAULT_TRAIN_MAP[domain]] == (domain, "training map")
         assert {n for n, (d, r) in roles.items() if d == domain and r == "test map"} == set(DEFAULT_TEST_MAPS[domain])
-    for name in ("karhula", "san_francisco", "mill_creek", "sf_central"):
+    for name in ("karhula", "san_francisco", "sf_central"):
         assert roles[name][1] == "extra test map", name
+    for name in ("mill_creek", "water_meadows", "helsinki_long", "sf_central_long"):
+        assert roles[name][1] == "test map", name
 
 
 # -- default outputs go to the current folder, never into the repository ---------------------------------

@@ -326,7 +326,7 @@ def test_default_street_test_maps_are_bundled_test_maps():
     from credtorch.queries.methods import DEFAULT_TEST_MAPS
 
     names = DEFAULT_TEST_MAPS["street"]
-    assert names == ("helsinki", "sf_north", "sf_south")
+    assert names == ("helsinki_long", "sf_central_long", "helsinki", "sf_north", "sf_south")
     for name in names:
         assert BUNDLED[name].domain == "street" and BUNDLED[name].role == "test"
     for name in SF_PIECES:

@@ -13,6 +13,7 @@ import pytest
 from credtorch.apps.cli import main
 from credtorch.errors import CredError
 from credtorch.study.spec import RunSpec
+from credtorch.queries.methods import DEFAULT_TEST_MAPS
 
 #: (the setting, a bad value as RunSpec takes it, the option and the value as a command takes them)
 BAD = [
@@ -165,7 +166,8 @@ def test_for_map_checks_the_settings_against_the_map():
 
     mdp = load_environment("arid_highlands").to_mdp()
     spec = RunSpec("rr", "arid_highlands", (0.1, 0.2, 0.3, 0.4), test_maps=None, diversity="routes").for_map(mdp)
-    assert spec.test_maps == ("crossroads_pass", "coastal_village", "forest_desert") and spec.diversity == "cosine"
+    assert spec.test_maps == DEFAULT_TEST_MAPS["gridworld"] and spec.diversity == "cosine"
+    assert spec.test_maps[2:] == ("crossroads_pass", "coastal_village", "forest_desert")
     with pytest.raises(CredError, match="the weights need 4 components for this map, got 3"):
         RunSpec("rr", "arid_highlands", (0.1, 0.2, 0.3)).for_map(mdp)
     with pytest.raises(CredError, match="test map street_3x3 has 3 features"):

@@ -104,6 +104,33 @@ def test_table_one_gridworld_groups(tmr, seed):
         assert tmr.count_routes(mdp, tmr.users(mdp.feature_dim, seed)).detouring_weights == 0, name
 
 
+def test_table_one_street_groups(tmr):
+    """Table I's first street group: two real maps on which 40 unit-ball users (seed 0) take at least 8
+    distinct optimal routes (10 and 9), the bundled graphs of helsinki and sf_central between the endpoints
+    the search of evaluate/test_maps/street_features.py chose; the paper's three stay in their own group."""
+    from credtorch.envs.maps import LONG_ENDPOINTS
+    from credtorch.queries.methods import DEFAULT_TEST_MAPS, TEST_MAP_GROUPS
+
+    (_, apart, paper), (_, papers, is_paper) = TEST_MAP_GROUPS["street"]
+    assert not paper and is_paper and papers == ("helsinki", "sf_north", "sf_south")
+    assert set(apart) | set(papers) == set(DEFAULT_TEST_MAPS["street"])
+    W = tmr.ball_weights(40, 3, 0)
+    for name, want in zip(apart, (10, 9)):
+        env = load_environment(name)
+        assert (env.start, env.goal) == LONG_ENDPOINTS[name]
+        assert route_diversity(env.to_mdp(), W).distinct == want >= 8, name
+
+
+@pytest.mark.slow
+def test_long_street_endpoints_are_the_searched_ones(script):
+    """The endpoints of sf_central_long are what the documented search returns (the search itself, rerun)."""
+    from credtorch.envs.maps import LONG_ENDPOINTS
+
+    sf = script("evaluate/test_maps/street_features.py")
+    start, goal, distinct, edges = sf.most_distinct_endpoints("sf_central")
+    assert (start, goal) == LONG_ENDPOINTS["sf_central_long"] and (distinct, edges) == (9, 22)
+
+
 def test_water_meadows_one_fewest_move_route():
     """water_meadows runs from the middle of the west edge to the middle of the east edge: its only
     fewest-move route is the straight road of row 7 (14 moves), so the optimal route of w = 0 is that road

@@ -21,7 +21,10 @@ for a grid map, ``.graphml`` for a street graph. Bundled maps:
   the same San Francisco graph with elevation from the raster, built by ``cred maps build --graphml
   ../shared/data/osm/san_francisco_downtown.graphml --dem ../shared/data/osm/sf_downtown_dem.tif --center
   37.795,-122.403 --radius 750``: 200 unit-ball weights take 9 distinct optimal routes there (3 on
-  ``sf_north`` and ``sf_south``).
+  ``sf_north`` and ``sf_south``); ``helsinki_long`` and ``sf_central_long``: the graphs of ``helsinki`` and
+  ``sf_central`` between a start and a goal chosen so that users' routes differ most
+  (:data:`LONG_ENDPOINTS`): 40 unit-ball weights take 10 and 9 distinct optimal routes there (8 and 7
+  between the default endpoints).
 """
 
 from __future__ import annotations
@@ -58,8 +61,18 @@ def _grid(name: str) -> Callable[[], Environment]:
     return lambda: GridWorld.load(MAP_DIR / f"{name}.json")
 
 
-def _street(name: str) -> Callable[[], Environment]:
-    return lambda: StreetMap.load(MAP_DIR / f"{name}.graphml", name=name)
+def _street(name: str, graph: str | None = None, start=None, goal=None) -> Callable[[], Environment]:
+    """A bundled street map: ``graph``'s GraphML (default ``name``'s) with ``start`` and ``goal`` (default:
+    :mod:`credtorch.envs.street`'s rule)."""
+    return lambda: StreetMap.load(MAP_DIR / f"{graph or name}.graphml", name=name, start=start, goal=goal)
+
+
+#: The start and goal nodes of ``helsinki_long`` and ``sf_central_long``: of 300 node pairs drawn with seed 0
+#: at least 12 edges apart, the pair whose optimal routes for 40 unit-ball weights (seed 0) are the most
+#: distinct (``evaluate/test_maps/street_features.py``, ``most_distinct_endpoints``): 10 routes over 28 edges,
+#: and 9 over 22.
+LONG_ENDPOINTS: dict[str, tuple[int, int]] = {"helsinki_long": (1371708593, 2859864777),
+                                              "sf_central_long": (3931497675, 65306543)}
 
 
 BUNDLED: dict[str, BundledMap] = {m.name: m for m in [
@@ -88,6 +101,12 @@ BUNDLED: dict[str, BundledMap] = {m.name: m for m in [
     BundledMap("sf_central", "street", "test",
                "downtown San Francisco, 750 m around 37.795,-122.403, with elevation (OSM; cred maps build "
                "from san_francisco_downtown.graphml + sf_downtown_dem.tif)", _street("sf_central")),
+    BundledMap("helsinki_long", "street", "test",
+               "helsinki's graph between two nodes 28 edges apart, chosen so that users' routes differ most",
+               _street("helsinki_long", "helsinki", *LONG_ENDPOINTS["helsinki_long"])),
+    BundledMap("sf_central_long", "street", "test",
+               "sf_central's graph between two nodes 22 edges apart, chosen so that users' routes differ most",
+               _street("sf_central_long", "sf_central", *LONG_ENDPOINTS["sf_central_long"])),
 ]}
 reserve_map_names(BUNDLED)
 

@@ -43,6 +43,17 @@ steepest streets, about 31.5 %): elevation rasters sampled at both ends of a sho
 Start and goal when not given: the start is the node nearest the centroid of all node coordinates, the
 goal the node farthest from it by shortest route length (ties: the smaller position in node order).
 
+Feature sets (:data:`STREET_FEATURE_SETS`; ``StreetMap.to_mdp(feature_set=...)``): the default
+``length-time-ascent`` above; ``ascent-descent``, the paper's own set (Sec. V-A: "distance, travel time,
+and elevation changes (ascents/descents)"), adds ``descent = max(0, elevation(u) - elevation(v))`` under the
+same grade cap; ``major-roads`` adds ``major_road``, the metres of the edge when it is a major road: OSM
+``highway`` of class motorway, trunk or primary (or their ``_link``), or a speed of at least
+:data:`MAJOR_ROAD_KPH` km/h (osmnx's ``speed_kph``), 0 otherwise, a proxy of the traffic a rider shares
+the road with (OSM wiki, Key:highway: motorway, trunk and primary are a country's most important roads);
+``ascent-descent-major`` has all five. A feature beyond the default three is put on the same footing of an
+edge mean of 3 (:data:`FEATURE_UNITS`). The training network and the networks that read street
+features (the graph VAE, the planner surrogate) know the default set only.
+
 The training network ``street_3x3`` (:class:`StreetGrid`) is the paper's simplified network: a 3 x 3 grid
 of 9 nodes and 12 two-way streets; street ``i`` has length ``U[1, 5]``, travel time ``U[2, 5]`` and signed
 elevation change ``U[-1, 1]`` (ascent one way, its opposite the other way): 36 environment parameters.
@@ -75,12 +86,31 @@ TRAINING_FEATURE_SCALE: tuple[float, ...] = (1.0, 1.0, 1.0 / 12.0)
 TRAINING_FEATURE_UNIT: tuple[float, ...] = tuple(m / s for m, s in zip(TRAINING_FEATURE_MEAN, TRAINING_FEATURE_SCALE))
 
 
-def map_feature_scale(features: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """``TRAINING_FEATURE_SCALE_k * mean_k(map) / TRAINING_FEATURE_MEAN_k`` of each raw feature over the
-    valid moves (1 where the feature is 0 everywhere), so that each scaled feature's edge mean is
-    :data:`TRAINING_FEATURE_UNIT`: ``[S, A, D]``, ``[S, A]`` -> ``[D]``."""
+#: Speed from which an edge counts as a major road in the ``major_road`` feature (module docstring).
+MAJOR_ROAD_KPH = 50.0
+#: OSM ``highway`` classes of a major road (and their ``_link`` ramps).
+MAJOR_ROAD_CLASSES: frozenset = frozenset({"motorway", "trunk", "primary"})
+#: The edge mean each feature has as the planner sees it (:data:`TRAINING_FEATURE_UNIT` for the default
+#: three; 3 for the others).
+FEATURE_UNITS: dict[str, float] = {**dict(zip(STREET_FEATURES, TRAINING_FEATURE_UNIT)), "descent": 3.0,
+                                   "major_road": 3.0}
+#: The feature sets a street map compiles with (module docstring); the first is the default.
+STREET_FEATURE_SETS: dict[str, tuple[str, ...]] = {
+    "length-time-ascent": STREET_FEATURES,
+    "ascent-descent": STREET_FEATURES + ("descent",),
+    "major-roads": STREET_FEATURES + ("major_road",),
+    "ascent-descent-major": STREET_FEATURES + ("descent", "major_road"),
+}
+
+
+def map_feature_scale(features: np.ndarray, valid: np.ndarray,
+                      names: "tuple[str, ...]" = STREET_FEATURES) -> np.ndarray:
+    """``mean_k(map) / unit_k`` of each raw feature over the valid moves (1 where the feature is 0
+    everywhere), so that each scaled feature's edge mean is its :data:`FEATURE_UNITS` entry (for the default
+    three, ``TRAINING_FEATURE_SCALE_k * mean_k(map) / TRAINING_FEATURE_MEAN_k``): ``[S, A, D]``, ``[S, A]``
+    -> ``[D]``; ``names`` the ``D`` features."""
     mean = features[valid].mean(axis=0) if valid.any() else np.zeros(features.shape[-1])
-    return np.where(mean > 0, mean / np.asarray(TRAINING_FEATURE_UNIT), 1.0)
+    return np.where(mean > 0, mean / np.asarray([FEATURE_UNITS[n] for n in names]), 1.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -122,13 +152,19 @@ class StreetMap:
         object.__setattr__(self, "start", start)
         object.__setattr__(self, "goal", goal)
 
-    def to_mdp(self, feature_scale: "tuple[float, ...] | None" = None) -> TabularMDP:
-        """The MDP with features divided by ``feature_scale`` (default: this map's own, module docstring)."""
+    def to_mdp(self, feature_scale: "tuple[float, ...] | None" = None,
+               feature_set: str = "length-time-ascent") -> TabularMDP:
+        """The MDP with the features of ``feature_set`` (:data:`STREET_FEATURE_SETS`) divided by
+        ``feature_scale`` (default: this map's own, module docstring)."""
+        if feature_set not in STREET_FEATURE_SETS:
+            raise CredError(f"unknown street feature set {feature_set!r} (choose from "
+                            f"{', '.join(STREET_FEATURE_SETS)})")
+        names = STREET_FEATURE_SETS[feature_set]
         G = self.graph
         nodes = list(G.nodes)
         index = {n: i for i, n in enumerate(nodes)}
         out = [list(G.out_edges(n, keys=True, data=True)) for n in nodes]
-        S, A, D = len(nodes), max(1, max(len(o) for o in out)), len(STREET_FEATURES)
+        S, A, D = len(nodes), max(1, max(len(o) for o in out)), len(names)
         next_state = np.repeat(np.arange(S)[:, None], A, axis=1)
         valid = np.zeros((S, A), dtype=bool)
         features = np.zeros((S, A, D))
@@ -136,13 +172,13 @@ class StreetMap:
             for a, (u, v, _k, d) in enumerate(edges):
                 next_state[s, a] = index[v]
                 valid[s, a] = True
-                features[s, a] = (float(d["length"]), float(d["travel_time"]), edge_ascent(G, u, v, d))
-        scale = (map_feature_scale(features, valid) if feature_scale is None
+                features[s, a] = [EDGE_FEATURES[n](G, u, v, d) for n in names]
+        scale = (map_feature_scale(features, valid, names) if feature_scale is None
                  else np.asarray(feature_scale, dtype=np.float64))
         return TabularMDP(
             name=self.name, next_state=torch.from_numpy(next_state),
             features=torch.from_numpy(features / scale), valid=torch.from_numpy(valid),
-            start=index[self.start], goal=index[self.goal], feature_names=STREET_FEATURES,
+            start=index[self.start], goal=index[self.goal], feature_names=names,
             state_labels=nodes, meta={"domain": "street", "feature_scale": [float(x) for x in scale]},
         )
 
@@ -183,6 +219,38 @@ def edge_ascent(G: nx.MultiDiGraph, u: Any, v: Any, data: dict) -> float:
     if not math.isfinite(rise):
         raise CredError(f"edge {u} -> {v} has a non-finite elevation change")
     return min(max(0.0, rise), cap)
+
+
+def edge_descent(G: nx.MultiDiGraph, u: Any, v: Any, data: dict) -> float:
+    """``max(0, fall)`` of edge ``u -> v``: :func:`edge_ascent` of the edge run the other way (the same
+    source and grade cap)."""
+    if "elevation_change" in data:
+        data = {**data, "elevation_change": -float(data["elevation_change"])}
+    return edge_ascent(G, v, u, data)
+
+
+def edge_major_road(G: nx.MultiDiGraph, u: Any, v: Any, data: dict) -> float:
+    """The edge's ``length`` when it is a major road (module docstring: OSM ``highway`` motorway, trunk or
+    primary or their ``_link``, or ``speed_kph >= MAJOR_ROAD_KPH``), else 0. A ``highway`` may be a list
+    (osmnx merges ways): major when any of its classes is."""
+    hw = data.get("highway", "")
+    classes = hw if isinstance(hw, (list, tuple)) else str(hw).strip("[]").replace("'", "").split(",")
+    major = any(c.strip().removesuffix("_link") in MAJOR_ROAD_CLASSES for c in classes)
+    try:
+        major = major or float(data.get("speed_kph", 0.0)) >= MAJOR_ROAD_KPH
+    except (TypeError, ValueError):
+        pass
+    return float(data["length"]) if major else 0.0
+
+
+#: Each street feature of a directed edge ``u -> v`` with attributes ``data``: ``f(G, u, v, data) -> float``.
+EDGE_FEATURES: dict = {
+    "length": lambda G, u, v, d: float(d["length"]),
+    "travel_time": lambda G, u, v, d: float(d["travel_time"]),
+    "ascent": edge_ascent,
+    "descent": edge_descent,
+    "major_road": edge_major_road,
+}
 
 
 def default_start(G: nx.MultiDiGraph) -> Any:

@@ -46,18 +46,21 @@ DOMAINS = ("gridworld", "street")
 DEFAULT_TRAIN_MAP = DomainTable({"gridworld": "arid_highlands", "street": "street_3x3"}, "train_map")
 DEFAULT_TEST_MAPS = DomainTable({"gridworld": ("mill_creek", "water_meadows", "crossroads_pass", "coastal_village",
                                                "forest_desert"),
-                                 "street": ("helsinki", "sf_north", "sf_south")}, "test_maps")
+                                 "street": ("helsinki_long", "sf_central_long", "helsinki", "sf_north",
+                                            "sf_south")}, "test_maps")
 #: Table I's groups of test maps per domain, ``(title, maps, the paper's)``: the report gives Table I for each
 #: group the runs evaluated (a user's value is their mean over the group's maps) and judges H2 and H3 on the
 #: first. GridWorld's first group holds the maps on which the users' optimal routes differ and detour (at
 #: least 5 of each seed's 10 users detour, at least 8 distinct routes: tests/test_test_maps.py); on the paper's
 #: three test maps every user takes a fewest-move route, and they differ only in how ties among the
-#: shortest routes are broken.
+#: shortest routes are broken. The street domain's first group: two real maps on which 40 unit-ball users
+#: take at least 8 distinct optimal routes (10 and 9; the paper's three: 8, 1 and 3).
 TEST_MAP_GROUPS: dict[str, tuple[tuple[str, tuple[str, ...], bool], ...]] = {
     "gridworld": (("maps whose users' routes differ", ("mill_creek", "water_meadows"), False),
                   ("the paper's test maps: ties among shortest routes",
                    ("crossroads_pass", "coastal_village", "forest_desert"), True)),
-    "street": (("the paper's test maps", ("helsinki", "sf_north", "sf_south"), True),),
+    "street": (("maps whose users' routes differ most", ("helsinki_long", "sf_central_long"), False),
+               ("the paper's test maps", ("helsinki", "sf_north", "sf_south"), True)),
 }
 
 

@@ -14,7 +14,9 @@ Parts and what they make:
   ``sf_central`` added, scored from the final belief samples of ``results/fair/`` (:mod:`evaluate.reproduction`);
 - ``planning_models``: ``planning_models.md`` / ``.json``, route diversity and iteration-0 scores per planning
   model on every bundled map;
-- ``metric_sensitivity``: ``metric_sensitivity.md``, the test-map scores of beliefs ``w + eps N(0, I)``.
+- ``metric_sensitivity``: ``metric_sensitivity.md``, the test-map scores of beliefs ``w + eps N(0, I)``;
+- ``street_features``: ``street_features.md``, the distinct optimal routes of 40 unit-ball users per bundled
+  street map under each street feature set.
 """
 
 from evaluate._study import Study, part
@@ -27,7 +29,7 @@ STUDY = Study(
             "sensitivity",
     folder=f"{_OUT}/",
     parts={"routes": "routes", "more_maps": "more_maps", "planning_models": "planning_models",
-           "metric_sensitivity": "metric_sensitivity"},
+           "metric_sensitivity": "metric_sensitivity", "street_features": "street_features"},
     steps=(
         part("routes", "--out", _OUT),
         part("more_maps", "--results", "results/fair/gridworld/results.json", "--maps", "mill_creek",
@@ -36,6 +38,7 @@ STUDY = Study(
              "--out", f"{_OUT}/street.md"),
         part("planning_models", "--out", f"{_OUT}/planning_models"),
         part("metric_sensitivity", "--out", f"{_OUT}/metric_sensitivity.md"),
+        part("street_features", "--out", f"{_OUT}/street_features.md"),
     ),
     notes=("more_maps reads results/fair/<domain>/results.json (python -m evaluate.reproduction).",),
 )
