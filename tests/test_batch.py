@@ -335,3 +335,27 @@ def test_a_batch_too_large_is_one_line_and_writes_nothing(tmp_path, capsys, extr
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and message in err, err
     assert not (tmp_path / "r").exists()
+
+
+def test_batch_run_asks_exactly_its_budget(grid):
+    """A round whose candidates hold fewer than b different pairs asks what it can; the questions it could
+    not ask are asked in rounds after the last, so the run asks iterations * b questions: CR with 3
+    counterfactual weights has at most 3 pairs a round, so a budget of 2 rounds x 5 is asked in 4 rounds
+    (3 + 3 + 3 + 1), the last round asking what is left, each short round noted."""
+    from credtorch.belief.belief import Belief
+    from credtorch.core.loop import LoopConfig, PreferenceLoop
+    from credtorch.core.users import SimulatedUser
+    from credtorch.queries.counterfactual import Counterfactual, CounterfactualConfig
+
+    cr = Counterfactual(CounterfactualConfig(num_diverse=3))
+    loop = PreferenceLoop(cr, grid, torch.Generator().manual_seed(0),
+                          LoopConfig(iterations=2, metric_samples=10, batch=5))
+    user = SimulatedUser(torch.tensor([-0.45, 0.21, -0.45, 0.03], dtype=torch.float64),
+                         generator=torch.Generator().manual_seed(0))
+    belief, log = loop.run(user, Belief.prior(grid.feature_dim, torch.Generator().manual_seed(0)))
+    sizes = [len(r["batch"]) for r in log[1:]]
+    assert sum(sizes) == 10 == belief.num_answers and log[-1]["questions"] == 10
+    assert all(1 <= n <= 3 for n in sizes) and len(sizes) > 2 and log[-1]["iteration"] == len(sizes)
+    for i, (r, n) in enumerate(zip(log[1:], sizes)):
+        wanted = min(5, 10 - sum(sizes[:i]))  # a round asks for what is left of the budget, at most b
+        assert (r.get("note") == f"{n} different pairs to ask about, fewer than the batch of {wanted}") == (n < wanted)

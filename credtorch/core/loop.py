@@ -53,8 +53,10 @@ from credtorch.queries.batch import batch_information
 class LoopConfig:
     """``metric_samples`` belief samples estimate each policy metric (evenly strided through the chains).
     ``batch``: questions asked per round (:meth:`PreferenceLoop.run`), chosen by the rule ``batch_method``
-    (:data:`credtorch.queries.batch.BATCH_METHODS`); ``iterations`` counts rounds, so a run asks
-    ``iterations * batch`` questions."""
+    (:data:`credtorch.queries.batch.BATCH_METHODS`); ``iterations`` counts rounds, and a run's budget is
+    ``iterations * batch`` questions: where a round's candidates hold fewer than ``batch`` different pairs,
+    the questions it could not ask are asked in rounds after the ``iterations``-th, until the budget is
+    asked (the last round asks what is left) or a round has nothing to ask."""
 
     iterations: int = 30
     metric_samples: int = 100
@@ -215,7 +217,9 @@ class PreferenceLoop:
     def run(self, answerer: Answerer, belief: Belief, on_iteration: Callable[[dict, Belief], None] | None = None,
             start_iteration: int = 0) -> tuple[Belief, list[dict]]:
         """Rounds ``start_iteration + 1 .. config.iterations`` (and the prior's record when starting at 0);
-        the final belief and the records made, each also passed to ``on_iteration`` as it is made."""
+        the final belief and the records made, each also passed to ``on_iteration`` as it is made. With a
+        batch, rounds go on past ``config.iterations`` until the budget of ``iterations * batch`` questions
+        is asked (:class:`LoopConfig`)."""
         log: list[dict] = []
 
         def keep(rec: dict) -> None:
@@ -230,9 +234,17 @@ class PreferenceLoop:
         if start_iteration == 0:
             keep(self.record(0, belief))
         if self.config.batch != 1:
-            for it in range(start_iteration + 1, self.config.iterations + 1):
-                belief, rec = self.run_round(answerer, belief, it)
+            budget = self.config.iterations * self.config.batch
+            asked = start_iteration * self.config.batch  # a resumed run's rounds asked full batches
+            it = start_iteration
+            while asked < budget and it < budget:  # each round past the iterations-th asks at least one
+                it += 1
+                belief, rec = self.run_round(answerer, belief, it, min(self.config.batch, budget - asked))
                 keep(rec)
+                n = len(rec.get("batch") or [])
+                if n == 0 and it >= self.config.iterations:
+                    break  # nothing left to ask: the budget cannot be asked
+                asked += n
             return belief, log
         for it in range(start_iteration + 1, self.config.iterations + 1):
             t0 = time.perf_counter()
@@ -251,13 +263,15 @@ class PreferenceLoop:
             keep(self.record(it, belief, described, answer.value, time.perf_counter() - t0))
         return belief, log
 
-    def run_round(self, answerer: Answerer, belief: Belief, iteration: int) -> tuple[Belief, dict]:
-        """One round of ``b = config.batch`` questions: ``b`` queries from :meth:`propose_round`, each
+    def run_round(self, answerer: Answerer, belief: Belief, iteration: int,
+                  b: int | None = None) -> tuple[Belief, dict]:
+        """One round of ``b`` (default ``config.batch``) questions: ``b`` queries from :meth:`propose_round`, each
         answered by ``answerer``, then one belief update with all ``b`` answers and the round's record
         (:meth:`learn_round`; a round whose generator has no two different pairs asks nothing, its record's
         ``note`` :data:`NO_QUERY`). Returns the belief after the round and its record."""
         t0 = time.perf_counter()
-        queries = self.propose_round(belief, iteration)
+        b = self.config.batch if b is None else b
+        queries = self.propose_round(belief, iteration, b)
         if not queries:  # no two different trajectories to ask about: nothing asked, nothing learned
             rec = self.record(iteration, belief, seconds=time.perf_counter() - t0)
             rec.update(info_gain=0.0, info_gains=[], batch=[], questions=belief.num_answers, note=NO_QUERY)
@@ -266,15 +280,16 @@ class PreferenceLoop:
         psi = torch.stack([q.psi.to(torch.float64) for q in queries])  # [b, D]
         belief, joint = self.update_round(belief, psi, answers, iteration)
         return belief, self.record_round(iteration, belief, [describe_query(q) for q in queries], answers, joint,
-                                         time.perf_counter() - t0)
+                                         time.perf_counter() - t0, b)
 
-    def propose_round(self, belief: Belief, iteration: int) -> list[Query]:
-        """The ``b = config.batch`` pairs of round ``iteration`` (1-based), from the generator's
+    def propose_round(self, belief: Belief, iteration: int, b: int | None = None) -> list[Query]:
+        """The ``b`` (default ``config.batch``) pairs of round ``iteration`` (1-based), from the generator's
         :meth:`~credtorch.queries.base.QueryGenerator.propose_many` with the rule ``config.batch_method``:
         fewer when its candidates hold fewer than ``b`` different pairs (all of them), none when they hold
         no two different routes."""
         return self.generator.propose_many(belief, self.train, self.generator_for(iteration, "propose"),
-                                           self.config.batch, self.config.batch_method, at_most=True)
+                                           self.config.batch if b is None else b, self.config.batch_method,
+                                           at_most=True)
 
     def update_round(self, belief: Belief, psi: torch.Tensor, answers, iteration: int) -> tuple[Belief, float]:
         """The belief after the answers ``[b]`` (each +1, -1 or 0) of round ``iteration`` to pairs with
@@ -288,19 +303,20 @@ class PreferenceLoop:
         return belief, joint
 
     def record_round(self, iteration: int, belief: Belief, described: list[dict], answers, joint: float,
-                     seconds: float = 0.0) -> dict:
+                     seconds: float = 0.0, b: int | None = None) -> dict:
         """The record of a round of ``b`` described pairs (:func:`describe_query`) and their answers (codes):
         :meth:`record` (the first query as its ``query``) with ``batch`` (every described query with its
         ``answer``), ``info_gains`` (each query's own Eq. 2), ``questions`` (the answers the belief holds
         after the round: those answered so far, this round included), ``info_gain`` the batch's joint
-        information ``joint``, and, when fewer than ``config.batch`` pairs were asked, a ``note``
-        (:func:`fewer_pairs_note`)."""
+        information ``joint``, and, when fewer than the ``b`` pairs the round asked for (default
+        ``config.batch``) were asked, a ``note`` (:func:`fewer_pairs_note`)."""
         answers = [int(a) for a in answers]
         rec = self.record(iteration, belief, described[0], answers[0], seconds)
         rec.update(info_gain=float(joint), info_gains=[float(d["info_gain"]) for d in described],
                    batch=[{**d, "answer": a} for d, a in zip(described, answers)], questions=belief.num_answers)
-        if len(described) < self.config.batch:
-            rec["note"] = fewer_pairs_note(len(described), self.config.batch)
+        b = self.config.batch if b is None else b
+        if len(described) < b:
+            rec["note"] = fewer_pairs_note(len(described), b)
         return rec
 
     def learn_round(self, belief: Belief, described: list[dict], answers, iteration: int,
