@@ -248,3 +248,24 @@ def test_cr_with_walks_scores_routes_and_walks_together():
     for method in EXTRA_METHODS:
         q = make_generator(method, "gridworld", horizon="shortest").propose(belief, mdp, torch.Generator().manual_seed(9))
         assert max(len(q.a.actions), len(q.b.actions)) <= Horizon("shortest").moves(q.env)
+
+
+def test_matched_walks_score_crs_pair_budget():
+    """``cr-walks-matched`` scores 10 counterfactual routes and 10 walks, 190 pairs as CR's 20 routes, and
+    ``cred-walks-matched`` CRED's budget: its 18 checked environments x 190 pairs; its candidates hold walks
+    (more trajectories than distinct optimal routes) and routes, all within T."""
+    from credtorch.queries.methods import MATCHED_ROUTES, MATCHED_WALKS
+
+    assert MATCHED_ROUTES + MATCHED_WALKS == 20
+    cr, matched = make_generator("cr", "gridworld"), make_generator("cr-walks-matched", "gridworld")
+    assert matched.budget() == cr.budget() == {"trajectories": 20, "pairs": 190, "environments": 1}
+    assert make_generator("cred-walks-matched", "gridworld").budget() == make_generator("cred", "gridworld").budget()
+    mdp = load_environment("arid_highlands").to_mdp()
+    belief = Belief.prior(4, torch.Generator().manual_seed(7))
+    from credtorch.envs.mdp import MDPBatch
+
+    ro = matched.candidate_rollouts(belief, MDPBatch.of(mdp), torch.Generator().manual_seed(8))
+    assert ro.states.shape[1] == 20 and int(ro.length.max()) <= Horizon("2e").moves(mdp)
+    routes = {tuple(ro.states[0, i, : int(ro.length[0, i]) + 1].tolist()) for i in range(MATCHED_ROUTES)}
+    walks = [tuple(ro.states[0, i, : int(ro.length[0, i]) + 1].tolist()) for i in range(MATCHED_ROUTES, 20)]
+    assert len(routes) <= MATCHED_ROUTES and not any(w in routes for w in walks)  # the walks are not CR's routes

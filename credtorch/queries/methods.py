@@ -36,11 +36,16 @@ from credtorch.queries.rollout_methods import NEEDS_POLICY, ROLLOUT_DESIGNING, R
 METHODS: tuple[str, ...] = ("rr", "mbp", "mbp-ed", "cr", "cred")
 #: Generators beyond the paper's five (``cred run`` / ``cred experiment --methods`` take them; the
 #: experiment runs only :data:`METHODS` unless asked): CR's counterfactual routes and random walks scored
-#: together (:class:`~credtorch.queries.counterfactual.CounterfactualWithWalks`), alone and inside CRED's design.
-EXTRA_METHODS: tuple[str, ...] = ("cr-walks", "cred-walks")
+#: together (:class:`~credtorch.queries.counterfactual.CounterfactualWithWalks`), alone and inside CRED's design;
+#: and the same at CR's and CRED's own pair budget (``-matched``: 10 counterfactual routes and 10 walks, 20
+#: candidates and 190 pairs an environment, as CR's 20 routes; :data:`MATCHED_ROUTES`, :data:`MATCHED_WALKS`).
+EXTRA_METHODS: tuple[str, ...] = ("cr-walks", "cred-walks", "cr-walks-matched", "cred-walks-matched")
+#: The counterfactual routes and random walks of the ``-matched`` methods.
+MATCHED_ROUTES, MATCHED_WALKS = 10, 10
 ALL_METHODS: tuple[str, ...] = METHODS + EXTRA_METHODS
 DISPLAY_NAMES = {"rr": "RR", "mbp": "MBP", "mbp-ed": "MBP+ED", "cr": "CR", "cred": "CRED",
-                 "cr-walks": "CR+walks", "cred-walks": "CRED+walks"}
+                 "cr-walks": "CR+walks", "cred-walks": "CRED+walks", "cr-walks-matched": "CR+walks (matched)",
+                 "cred-walks-matched": "CRED+walks (matched)"}
 DOMAINS = ("gridworld", "street")
 #: Registered domains (credtorch.envs.registry) answer these tables too: their map, their test maps.
 DEFAULT_TRAIN_MAP = DomainTable({"gridworld": "arid_highlands", "street": "street_3x3"}, "train_map")
@@ -128,7 +133,7 @@ def design_space(domain: str, template=None, name: str | None = None, grid_vae=N
 
 
 #: The methods that design environments (and so depend on a design space).
-DESIGNING: tuple[str, ...] = ("mbp-ed", "cred", "cred-walks")
+DESIGNING: tuple[str, ...] = ("mbp-ed", "cred", "cred-walks", "cred-walks-matched")
 
 
 def default_design_space(domain: str) -> str:
@@ -167,7 +172,21 @@ FACTORIES: dict[str, Callable[[str, object, object, str], QueryGenerator]] = {
     "cr-walks": lambda domain, env, planner, space: CounterfactualWithWalks(planner=planner),
     "cred-walks": lambda domain, env, planner, space: surrogate_design(CounterfactualWithWalks(planner=planner),
                                                                        design_space(domain, env, space)),
+    "cr-walks-matched": lambda domain, env, planner, space: _matched_walks(planner),
+    "cred-walks-matched": lambda domain, env, planner, space: surrogate_design(_matched_walks(planner),
+                                                                               design_space(domain, env, space)),
 }
+
+
+def _matched_walks(planner) -> CounterfactualWithWalks:
+    """CR+walks at CR's pair budget: :data:`MATCHED_ROUTES` counterfactual routes (the most diverse of CR's
+    100 weights drawn) and :data:`MATCHED_WALKS` random walks, every pair of the 20 scored (190)."""
+    from dataclasses import replace
+
+    gen = CounterfactualWithWalks(planner=planner, walks=MATCHED_WALKS)
+    gen.config = replace(gen.config, num_diverse=MATCHED_ROUTES)
+    gen.name = "cr-walks-matched"
+    return gen
 
 
 def surrogate_design(inner: Counterfactual, space: DesignSpace) -> SurrogateDesign | EnvironmentDesign:
@@ -204,7 +223,7 @@ def network_files(method: str, domain: str, planner: str = "exact", design_space
     if domain not in DOMAINS:
         return files
     space = resolved_design_space(domain, design_space)
-    if method in ("cred", "cred-walks"):
+    if method in ("cred", "cred-walks", "cred-walks-matched"):
         files["surrogate"] = SURROGATE / space / "model.pt"
     if method in DESIGNING and space == "grid_vae_latent":
         files["grid_vae"] = GRID_VAE / "model.pt"

@@ -146,7 +146,7 @@ def _worker(job: "tuple[RunSpec, tuple]") -> dict:
 #: Submission order: the slowest methods first (environment design costs about 3x the others per query),
 #: so that the last runs to finish are short ones and no core idles for long at the end. Results are put
 #: back in run order, so this changes the wall time only.
-_SCHEDULE = {"cred-walks": 0, "cred": 0, "mbp-ed": 1, "rr": 2, "cr-walks": 2, "cr": 3, "mbp": 4}
+_SCHEDULE = {"cred-walks": 0, "cred-walks-matched": 0, "cred": 0, "cr-walks-matched": 2, "mbp-ed": 1, "rr": 2, "cr-walks": 2, "cr": 3, "mbp": 4}
 
 
 @dataclass(frozen=True)

@@ -58,7 +58,7 @@ def check_batch(b: int, candidates: int = 0) -> int:
 
 
 #: The methods whose counterfactual weights follow ``diversity`` (the others ignore it).
-DIVERSE = ("cr", "cred", "cr-walks", "cred-walks")
+DIVERSE = ("cr", "cred", "cr-walks", "cred-walks", "cr-walks-matched", "cred-walks-matched")
 
 
 #: Fields added after runs were stored, with the value every older run had: a stored run without them is

@@ -15,9 +15,11 @@ from credtorch.study.stats import is_finite_number
 # -- names and colours ----------------------------------------------------------------------------
 METHOD_ORDER: tuple[str, ...] = ("rr", "mbp", "mbp-ed", "cr", "cred")
 METHOD_NAMES: dict[str, str] = {"rr": "RR", "mbp": "MBP", "mbp-ed": "MBP+ED", "cr": "CR", "cred": "CRED",
-                                "cr-walks": "CR+walks", "cred-walks": "CRED+walks"}
+                                "cr-walks": "CR+walks", "cred-walks": "CRED+walks",
+                                "cr-walks-matched": "CR+walks (matched)", "cred-walks-matched": "CRED+walks (matched)"}
 METHOD_COLOURS: dict[str, str] = {"rr": "#1f77b4", "mbp": "#ff7f0e", "mbp-ed": "#2ca02c",
-                                  "cr": "#d62728", "cred": "#9467bd", "cr-walks": "#8c564b", "cred-walks": "#e377c2"}
+                                  "cr": "#d62728", "cred": "#9467bd", "cr-walks": "#8c564b", "cred-walks": "#e377c2",
+                                  "cr-walks-matched": "#bcbd22", "cred-walks-matched": "#17becf"}
 OURS = "cred"
 
 METRICS: tuple[str, ...] = ("reward_difference_pct", "policy_accuracy", "jaccard")
