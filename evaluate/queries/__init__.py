@@ -9,8 +9,8 @@ Parts and what they make:
 
 - ``acquisitions``: ``acquisitions/acquisitions.md`` (the tables against mutual information, full runs and
   same beliefs), ``acquisitions.json`` and ``learning_curves.png`` (policy accuracy per answer);
-- ``batches``: ``batches/batch.json`` (every run, the means and the paired tests; ``batch.md`` is the
-  written account);
+- ``batches``: ``batches/{gridworld,street}/batch.md`` and ``batch.json`` (every run, the means and the
+  paired tests), CR, 30 users (seeds 0-2);
 - ``demonstrations``: ``demonstrations/demonstrations.md`` / ``.json``, with − without demonstrations per
   metric at iterations 0, 3 and 15.
 """
@@ -25,6 +25,7 @@ STUDY = Study(
     folder=f"{_OUT}/",
     parts={"acquisitions": "acquisitions", "batches": "batches", "demonstrations": "demonstrations"},
     steps=(part("acquisitions", "--out", f"{_OUT}/acquisitions"),
-           part("batches", "--out", f"{_OUT}/batches"),
+           *(part("batches", "--domain", d, "--method", "cr", "--seeds", "0", "1", "2", "--users", "10",
+                  "--workers", "2", "--out", f"{_OUT}/batches/{d}") for d in ("gridworld", "street")),
            part("demonstrations", "--out", f"{_OUT}/demonstrations")),
 )
