@@ -29,7 +29,8 @@ def test_structure(acq, small, tmp_path):
     assert st["users"] == 2 and st["answers"] == 2 and st["method"] == "cr" and st["seed"] == 0
     assert st["acquisitions"] == ["mutual_information", "random"] and st["belief_answers"] == [0, 1]
     assert st["candidates_per_query"]["trajectories"] == 20 and st["horizon"]
-    assert small["units"] == [[None, 0], [None, 1]]
+    assert small["units"] == [[0, 0], [0, 1]] and st["seeds"] == [0] and st["units"] == 2  # (seed, user)
+    assert st["test_maps"] == ["mill_creek", "water_meadows"]  # the first group of the test maps
     r = small["runs"]
     for s in acq.RUN_SCORES:
         assert set(r["per_user"][s]) == {"mutual_information", "random"}
@@ -39,6 +40,9 @@ def test_structure(acq, small, tmp_path):
     for m in acq.METRICS + ("info_gain",):
         for a in st["acquisitions"]:
             assert np.asarray(r["curves"][m][a], dtype=float).shape == (2, 3)  # users x iterations 0..2
+    # H1's score: the mean information gain over iterations 1..10 (here 1..2, all there are)
+    ig = np.asarray(r["curves"]["info_gain"]["random"], dtype=float)
+    assert np.allclose(r["per_user"]["info_gain_1_10"]["random"], ig[:, 1:].mean(1))
     # the final metric is the curve's last point; the AUC the mean of iterations 1..2
     pa = np.asarray(r["curves"]["policy_accuracy"]["random"], dtype=float)
     assert np.allclose(r["per_user"]["policy_accuracy"]["random"], pa[:, -1])
@@ -105,3 +109,16 @@ def test_error_reduction_exact(acq):
     after = pt * float(((m_plus - w) ** 2).sum()) + (1 - pt) * float(((m_minus - w) ** 2).sum())
     assert acq.error_reduction(s, psi, w, lik) == pytest.approx(0.25 - after)
     assert acq.error_reduction(s, torch.zeros(2, dtype=torch.float64), w, lik) == pytest.approx(0.0)
+
+
+def test_users_of_several_seeds_are_their_own_units(acq):
+    """With seeds 0 and 1 a user is (seed, user): user 0 of each seed, the first ground-truth user of that
+    seed, paired across acquisitions within its seed."""
+    from credtorch.core.users import ground_truth_users
+
+    res = acq.study(users=1, answers=1, acquisitions=("mutual_information", "random"), belief_answers=(0,),
+                    seeds=(0, 1))
+    assert res["units"] == [[0, 0], [1, 0]]
+    assert res["settings"]["user_weights"] == [ground_truth_users("gridworld", 4, seed=s)[:1].tolist() for s in (0, 1)]
+    assert all(len(v) == 2 for v in res["runs"]["per_user"]["policy_accuracy"].values())
+    assert len(res["same_beliefs"]["0"]["per_user"]["mutual_information"]["random"]) == 2

@@ -1,8 +1,14 @@
-"""Which acquisition learns the reward best: CR on GridWorld under each of the six acquisitions
-(:data:`credtorch.queries.acquisition.ACQUISITIONS`), the simulated user as the unit.
+"""Which acquisition learns the reward best: CR (or CRED) on GridWorld (or the street domain) under each of the
+six acquisitions (:data:`credtorch.queries.acquisition.ACQUISITIONS`), the simulated user as the unit.
 
-    python -m evaluate.queries --part acquisitions       # 10 users, 15 answers; writes results/queries/acquisitions/
+    python -m evaluate.queries --part acquisitions       # CR, GridWorld, 10 users, 15 answers
+    python -m evaluate.queries --part acquisitions --domain street --seeds 0 1 2 --answers 30 --workers 2 --out DIR
     python -m evaluate.queries --part acquisitions --users 3 --answers 5 --out /tmp/acq
+
+Users: the first ``--users`` ground-truth users of each of ``--seeds``, a user being ``(seed, user)``. The
+test metrics of a run are means over the first group of the domain's test maps (the maps whose users' routes
+differ, :data:`credtorch.queries.methods.TEST_MAP_GROUPS`). Beside them, H1's score: a user's mean
+information gain over iterations 1-10.
 
 Two parts, both paired by user, each acquisition against mutual information (the paper's, Eq. 2):
 
@@ -15,12 +21,14 @@ Full runs
     the same under every acquisition, so the acquisitions differ only in which pair they pick. Recorded per
     iteration: the three policy metrics (each the mean over the test maps) and the information gain (the
     chosen pair's mutual information on the belief before the answer, whatever the acquisition).
-    Compared: each metric at the last iteration, and the *AUC* of policy accuracy, the mean of a user's
-    policy accuracy over iterations ``1..answers`` (the area under its learning curve divided by its length).
+    Compared: each metric at the last iteration, the *AUC* of policy accuracy, the mean of a user's
+    policy accuracy over iterations ``1..answers`` (the area under its learning curve divided by its length),
+    and H1's information gain (the mean of the chosen pairs' over iterations 1-10).
 
 At the same beliefs
     For each user the beliefs after ``3`` and ``10`` answered random (RR) queries
-    (:func:`credtorch.study.compare.random_answer_beliefs`, as ``cred compare-queries``). At each belief one
+    (:func:`credtorch.study.compare.random_answer_beliefs`, as ``cred compare-queries``; CR only: CRED's
+    candidates are its designed environments'). At each belief one
     set of CR candidates (its ``M`` counterfactual routes on the training map, drawn once with the query seed
     of ``cred compare-queries``, :func:`~credtorch.study.compare.query_seed`); each acquisition picks its pair
     from those same candidates, as it does in a run (:func:`credtorch.queries.base.best_pairs_of_rollouts`).
@@ -73,13 +81,16 @@ from credtorch.queries.information import information_gain
 from credtorch.queries.methods import DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, make_generator
 from credtorch.study.compare import compare_seeds, query_seed, random_answer_beliefs, training_map
 from credtorch.study.experiment import RunSpec, execute_run
-from credtorch.study.stats import UserMatrix, bootstrap_mean_ci, compare_with_reference, user_curves, user_matrix
+from credtorch.study.stats import (UserMatrix, bootstrap_mean_ci, compare_with_reference, unit_of, user_curves,
+                                   user_matrix)
 
 ROOT = Path(__file__).resolve().parents[2]
 DOMAIN, METHOD, SEED = "gridworld", "cr", 0
 METRICS = ("reward_difference_pct", "policy_accuracy", "jaccard")
-#: the compared quantities of the full runs: the metrics at the last iteration, and the AUC of policy accuracy
-RUN_SCORES = METRICS + ("policy_accuracy_auc",)
+#: the compared quantities of the full runs: the metrics at the last iteration, the AUC of policy accuracy, and
+#: H1's information gain over iterations 1-10
+RUN_SCORES = METRICS + ("policy_accuracy_auc", "info_gain_1_10")
+H1_ITERATIONS = 10
 BELIEF_SCORES = ("mutual_information", "error_reduction")
 BELIEF_ANSWERS = (3, 10)
 REFERENCE = DEFAULT_ACQUISITION
@@ -91,43 +102,73 @@ def _num(x):
 
 
 # -- full runs ---------------------------------------------------------------------------------------
-def full_runs(users: int, answers: int, acquisitions: Sequence[str], seed: int = SEED, progress=None) -> dict:
-    """CR's run of every (user, acquisition): ``{"runs": [{"method": acquisition, "user", "log", "seconds"}],
-    "test_maps", "budget", "horizon"}``, the log entries cut to what the study reads (iteration, entropy,
-    info_gain, answer, seconds, metrics), in the layout :mod:`credtorch.study.stats` reads."""
-    train, tests = DEFAULT_TRAIN_MAP[DOMAIN], tuple(DEFAULT_TEST_MAPS[DOMAIN])
-    weights = ground_truth_users(DOMAIN, 4, seed=seed)[:users]
-    runs, budget, horizon = [], None, None
-    for u in range(users):
-        for a in acquisitions:
-            spec = RunSpec(METHOD, train, tuple(weights[u].tolist()), answers, seed, tests, u, acquisition=a)
-            t0 = time.perf_counter()
-            res, _ = execute_run(spec)
-            secs = time.perf_counter() - t0
-            budget, horizon = res["budget"], res["horizon"]["rule"]
-            log = [{k: e.get(k) for k in ("iteration", "entropy", "info_gain", "answer", "seconds", "metrics")}
-                   for e in res["log"]]
-            runs.append({"method": a, "user": u, "seconds": secs, "log": log})
-            if progress is not None:
-                progress(f"user {u} {a}: {secs:.1f} s, final policy accuracy "
-                         f"{np.mean([log[-1]['metrics'][t]['policy_accuracy'] for t in tests]):.3f}")
-    return {"runs": runs, "test_maps": list(tests), "train_map": train, "budget": budget, "horizon": horizon}
+def _one_run(task) -> dict:
+    method, train, tests, weights, answers, seed, u, a = task
+    torch.set_num_threads(1)
+    spec = RunSpec(method, train, tuple(weights), answers, seed, tests, u, acquisition=a)
+    t0 = time.perf_counter()
+    res, _ = execute_run(spec)
+    secs = time.perf_counter() - t0
+    log = [{k: e.get(k) for k in ("iteration", "entropy", "info_gain", "answer", "seconds", "metrics")}
+           for e in res["log"]]
+    return {"method": a, "seed": seed, "user": u, "seconds": secs, "log": log, "budget": res["budget"],
+            "horizon": res["horizon"]["rule"]}
+
+
+def first_group(domain: str) -> list[str]:
+    """The maps the study's metrics average over: the first group of the domain's test maps."""
+    from credtorch.queries.methods import TEST_MAP_GROUPS
+
+    groups = TEST_MAP_GROUPS.get(domain, ())
+    return list(groups[0][1]) if groups else list(DEFAULT_TEST_MAPS[domain])
+
+
+def full_runs(users: int, answers: int, acquisitions: Sequence[str], seeds: Sequence[int] = (SEED,),
+              domain: str = DOMAIN, method: str = METHOD, workers: int = 1, progress=None) -> dict:
+    """The run of ``method`` for every (user, acquisition): ``{"runs": [{"method": acquisition, "seed", "user",
+    "log", "seconds"}], "test_maps", "budget", "horizon"}``, the log entries cut to what the study reads
+    (iteration, entropy, info_gain, answer, seconds, metrics), in the layout :mod:`credtorch.study.stats`
+    reads; on ``workers`` processes."""
+    train, tests = DEFAULT_TRAIN_MAP[domain], tuple(DEFAULT_TEST_MAPS[domain])
+    dim = training_map(domain)[1].feature_dim
+    tasks = [(method, train, tests, ground_truth_users(domain, dim, seed=seed)[u].tolist(), answers, seed, u, a)
+             for seed in seeds for u in range(users) for a in acquisitions]
+    if workers > 1:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(workers) as pool:
+            runs = list(pool.imap(_one_run, tasks))
+    else:
+        runs = [_one_run(t) for t in tasks]
+    maps = first_group(domain)
+    if progress is not None:
+        for r in runs:
+            progress(f"seed {r['seed']} user {r['user']} {r['method']}: {r['seconds']:.1f} s, final policy accuracy "
+                     f"{np.mean([r['log'][-1]['metrics'][t]['policy_accuracy'] for t in maps]):.3f}")
+    budget, horizon = runs[-1]["budget"], runs[-1]["horizon"]
+    for r in runs:
+        del r["budget"], r["horizon"]
+    return {"runs": runs, "test_maps": list(tests), "train_map": train, "budget": budget, "horizon": horizon,
+            "maps": maps}
 
 
 def run_values(runs: dict, acquisitions: Sequence[str], answers: int) -> dict:
-    """Per-user values ``{score: UserMatrix}`` of :data:`RUN_SCORES`, and the per-user curves
-    ``{metric or "info_gain": {acquisition: [[value at iteration 0..answers] per user]}}``."""
+    """Per-user values ``{score: UserMatrix}`` of :data:`RUN_SCORES` (the metrics over ``runs["maps"]``), and
+    the per-user curves ``{metric or "info_gain": {acquisition: [[value at iteration 0..answers] per user]}}``."""
     its = list(range(answers + 1))
-    mats = {m: user_matrix(runs, acquisitions, m, answers) for m in METRICS}
+    maps = runs.get("maps")
+    mats = {m: user_matrix(runs, acquisitions, m, answers, maps) for m in METRICS}
     units = list(mats[METRICS[0]].units)
-    curves = {m: {a: user_curves(runs, a, m, its, units) for a in acquisitions} for m in METRICS}
+    curves = {m: {a: user_curves(runs, a, m, its, units, maps) for a in acquisitions} for m in METRICS}
     auc = np.column_stack([curves["policy_accuracy"][a][:, 1:].mean(axis=1) for a in acquisitions])
     mats["policy_accuracy_auc"] = UserMatrix(tuple(units), tuple(acquisitions), auc)
     gains = {}
     for a in acquisitions:
-        by_user = {r["user"]: r for r in runs["runs"] if r["method"] == a}
-        gains[a] = np.array([[_gain(by_user.get(u[1]), i) for i in its] for u in units], dtype=float)
+        by_unit = {unit_of(r): r for r in runs["runs"] if r["method"] == a}
+        gains[a] = np.array([[_gain(by_unit.get(tuple(u)), i) for i in its] for u in units], dtype=float)
     curves["info_gain"] = gains
+    h1 = np.column_stack([np.nanmean(gains[a][:, 1:H1_ITERATIONS + 1], axis=1) for a in acquisitions])
+    mats["info_gain_1_10"] = UserMatrix(tuple(units), tuple(acquisitions), h1)
     return {"matrices": mats, "curves": curves, "units": units}
 
 
@@ -156,17 +197,17 @@ def error_reduction(samples: torch.Tensor, psi: torch.Tensor, true_w: torch.Tens
 
 
 def same_beliefs(users: int, acquisitions: Sequence[str], belief_answers: Sequence[int] = BELIEF_ANSWERS,
-                 seed: int = SEED, progress=None) -> dict:
+                 seeds: Sequence[int] = (SEED,), domain: str = DOMAIN, progress=None) -> dict:
     """Per answer count, score and acquisition, the per-user scores of the pair each acquisition picks among
     the same CR candidates at the same belief (module docstring): ``{"k": {score: {acquisition: [..]}}}``,
     plus the chosen pairs' ``psi``."""
-    env, train = training_map(DOMAIN)
-    weights = ground_truth_users(DOMAIN, train.feature_dim, seed=seed)[:users]
+    env, train = training_map(domain)
     ks = sorted(set(int(k) for k in belief_answers))
     out = {str(k): {**{s: {a: [] for a in acquisitions} for s in BELIEF_SCORES},
                     "psi": {a: [] for a in acquisitions}, "distinct_candidates": []} for k in ks}
-    gen = make_generator(METHOD, DOMAIN, env, horizon=DEFAULT_HORIZON)
-    for u in range(users):
+    gen = make_generator("cr", domain, env, horizon=DEFAULT_HORIZON)
+    for seed, u in [(s_, u_) for s_ in seeds for u_ in range(users)]:
+        weights = ground_truth_users(domain, train.feature_dim, seed=seed)
         beliefs = random_answer_beliefs(train, weights[u], seed, u, ks)
         base = compare_seeds(seed, u)[2]
         for k in ks:
@@ -188,7 +229,7 @@ def same_beliefs(users: int, acquisitions: Sequence[str], belief_answers: Sequen
                 out[str(k)]["error_reduction"][a].append(red)
                 out[str(k)]["psi"][a].append(None if psi is None else psi.tolist())
             if progress is not None:
-                progress(f"user {u} k {k}: " + "  ".join(
+                progress(f"seed {seed} user {u} k {k}: " + "  ".join(
                     f"{a} {out[str(k)]['mutual_information'][a][-1]:.3f}/{out[str(k)]['error_reduction'][a][-1]:+.4f}"
                     for a in acquisitions))
     return out
@@ -221,32 +262,39 @@ def _matrix(values: dict, acquisitions: Sequence[str]) -> UserMatrix:
 
 # -- the study ---------------------------------------------------------------------------------------
 def study(users: int = 10, answers: int = 15, acquisitions: Sequence[str] = tuple(ACQUISITIONS),
-          belief_answers: Sequence[int] = BELIEF_ANSWERS, seed: int = SEED, progress=None) -> dict:
-    """Both parts and their statistics (module docstring), as the dict written to ``acquisitions.json``."""
+          belief_answers: Sequence[int] = BELIEF_ANSWERS, seeds: Sequence[int] = (SEED,), domain: str = DOMAIN,
+          method: str = METHOD, workers: int = 1, progress=None) -> dict:
+    """Both parts and their statistics (module docstring), as the dict written to ``acquisitions.json``; the
+    same-beliefs part for CR only."""
     acquisitions = list(acquisitions)
+    seeds = [int(x) for x in seeds]
     if REFERENCE not in acquisitions:
         raise ValueError(f"the acquisitions must include the reference {REFERENCE!r}")
     t0 = time.perf_counter()
-    runs = full_runs(users, answers, acquisitions, seed, progress)
+    runs = full_runs(users, answers, acquisitions, seeds, domain, method, workers, progress)
     run_s = time.perf_counter() - t0
     vals = run_values(runs, acquisitions, answers)
-    beliefs = same_beliefs(users, acquisitions, belief_answers, seed, progress)
+    beliefs = same_beliefs(users, acquisitions, belief_answers, seeds, domain, progress) if method == "cr" else {}
     units = vals["units"]
     per_user = {s: {a: vals["matrices"][s].column(a).tolist() for a in acquisitions} for s in RUN_SCORES}
     curves = {m: {a: vals["curves"][m][a].tolist() for a in acquisitions} for m in vals["curves"]}
     curve_means = {m: {a: [_ci(bootstrap_mean_ci(vals["curves"][m][a][:, i]))
                            for i in range(answers + 1)] for a in acquisitions} for m in vals["curves"]}
+    dim = training_map(domain)[1].feature_dim
     return {
-        "settings": {"domain": DOMAIN, "method": METHOD, "train_map": runs["train_map"], "test_maps": runs["test_maps"],
+        "settings": {"domain": domain, "method": method, "train_map": runs["train_map"], "test_maps": runs["maps"],
+                     "evaluated_maps": runs["test_maps"],
                      "horizon": runs["horizon"], "candidates_per_query": runs["budget"], "users": users,
-                     "user_weights": ground_truth_users(DOMAIN, 4, seed=seed)[:users].tolist(),
-                     "ground_truth": f"ground_truth_users('{DOMAIN}', 4, seed={seed})[:{users}]", "seed": seed,
-                     "answers": answers, "acquisitions": acquisitions, "reference": REFERENCE,
+                     "seeds": seeds, "units": len(units),
+                     "user_weights": [ground_truth_users(domain, dim, seed=sd)[:users].tolist() for sd in seeds],
+                     "ground_truth": f"ground_truth_users('{domain}', {dim}, seed)[:{users}] for seed in {seeds}",
+                     "seed": seeds[0], "answers": answers, "acquisitions": acquisitions, "reference": REFERENCE,
                      "belief_answers": sorted(set(int(k) for k in belief_answers)), "belief_queries": "rr",
-                     "threads": torch.get_num_threads(), "run_seconds_total": run_s,
-                     "metrics": "each the mean over the test maps of the belief's policy metric (Table I): "
-                                "reward difference %, policy accuracy, Jaccard of the visited cells",
+                     "threads": 1, "workers": workers, "run_seconds_total": run_s,
+                     "metrics": "each the mean over the test maps named here (the first group) of the belief's "
+                                "policy metric (Table I): reward difference %, policy accuracy, Jaccard",
                      "policy_accuracy_auc": f"mean of the policy accuracy over iterations 1..{answers}",
+                     "info_gain_1_10": f"mean of the chosen pairs' information gain over iterations 1..{H1_ITERATIONS}",
                      "statistics": "per metric: 95 % percentile bootstrap over users (10,000 resamples, seed 0); "
                                    "two-sided Wilcoxon signed-rank of each acquisition against mutual information "
                                    "paired by user, Holm over the comparisons of the metric; diff = acquisition - "
@@ -264,6 +312,7 @@ def study(users: int = 10, answers: int = 15, acquisitions: Sequence[str] = tupl
 # -- report ------------------------------------------------------------------------------------------
 LABELS = {"reward_difference_pct": "reward difference %", "policy_accuracy": "policy accuracy",
           "jaccard": "Jaccard", "policy_accuracy_auc": "policy accuracy AUC",
+          "info_gain_1_10": "information gain 1-10 (nats)",
           "mutual_information": "mutual information (nats)", "error_reduction": "error reduction"}
 
 
@@ -306,14 +355,15 @@ def findings(res: dict) -> list[str]:
     out = []
     acqs = [a for a in res["settings"]["acquisitions"] if a != REFERENCE]
     rt = res["runs"]["tests"]
-    best = {s: max(rt[s]["means"], key=lambda a: rt[s]["means"][a]["mean"]) for s in RUN_SCORES}
-    better = [(a, s) for s in RUN_SCORES for a in acqs
+    scores = [s for s in RUN_SCORES if s in rt]
+    best = {s: max(rt[s]["means"], key=lambda a: rt[s]["means"][a]["mean"]) for s in scores}
+    better = [(a, s) for s in scores for a in acqs
               if rt[s]["vs_reference"][a]["significant"] and rt[s]["vs_reference"][a]["diff"] > 0]
     out.append("- Full runs, highest mean: " + "; ".join(f"{LABELS[s]} {a}" for s, a in best.items()) + ". "
                + ("No acquisition is Holm-significantly better than mutual information on any of them."
                   if not better else "Holm-significantly better than mutual information: "
                   + ", ".join(f"{a} on {LABELS[s]}" for a, s in better) + "."))
-    for part, tests, scores in [("full runs", res["runs"]["tests"], RUN_SCORES)] + [
+    for part, tests, scores in [("full runs", res["runs"]["tests"], scores)] + [
             (f"same beliefs after {k} RR answers", v["tests"], BELIEF_SCORES) for k, v in res["same_beliefs"].items()]:
         sig = [(a, s, tests[s]["vs_reference"][a]) for s in scores for a in acqs if tests[s]["vs_reference"][a]["significant"]]
         if not sig:
@@ -336,15 +386,15 @@ def markdown(res: dict) -> str:
     acqs = st["acquisitions"]
     b = st["candidates_per_query"] or {}
     lines = ["# Which acquisition learns the reward best (`python -m evaluate.queries --part acquisitions`)", "",
-             f"CR on GridWorld: trained on `{st['train_map']}`, evaluated on {', '.join(f'`{t}`' for t in st['test_maps'])} "
-             f"(each metric the mean over the three test maps); horizon `{st['horizon']}`; "
-             f"{b.get('trajectories')} counterfactual routes ({b.get('pairs')} candidate pairs) per query; "
-             f"{st['users']} simulated users ({st['ground_truth']}), seed {st['seed']}, {st['answers']} answers; "
+             f"{st.get('method', 'cr').upper()} on {st.get('domain', 'gridworld')}: trained on `{st['train_map']}`, "
+             f"metrics the mean over {', '.join(f'`{t}`' for t in st['test_maps'])}; horizon `{st['horizon']}`; "
+             f"{b.get('trajectories')} candidate trajectories ({b.get('pairs')} candidate pairs) per query; "
+             f"{st.get('units', st['users'])} simulated users ({st['ground_truth']}), {st['answers']} answers; "
              f"the runs of one user share their answer and algorithm seeds under every acquisition. "
              f"Policy accuracy AUC: {st['policy_accuracy_auc']}. Statistics: {st['statistics']}. "
              f"Every metric is better when larger (reward difference % is at most 0).", "",
              f"## Full runs: the final iteration ({st['answers']} answers)", ""]
-    lines += _tables(res["runs"]["tests"], RUN_SCORES, acqs)
+    lines += _tables(res["runs"]["tests"], [s for s in RUN_SCORES if s in res["runs"]["tests"]], acqs)
     fr = res["runs"]["tests"]["policy_accuracy"]["friedman"]
     gains = {a: np.nanmean(np.asarray(res["runs"]["curves"]["info_gain"][a], dtype=float)[:, 1:]) for a in acqs}
     lines += ["", f"Friedman across the {len(acqs)} acquisitions (final policy accuracy): "
@@ -352,6 +402,9 @@ def markdown(res: dict) -> str:
               f"nats, over users and iterations 1..{st['answers']}): "
               + ", ".join(f"{a} {g:.3f}" for a, g in gains.items()) + ".", "",
               "![policy accuracy per iteration](learning_curves.png)", ""]
+    if not res["same_beliefs"]:
+        lines += ["## What holds", ""] + findings(res) + [""]
+        return "\n".join(lines)
     lines += ["## At the same beliefs", "",
               "At the beliefs after k answered random (RR) queries of each user (as `cred compare-queries`), "
               "each acquisition picks a pair among the same CR candidates. Scores of the chosen pair: its mutual "
@@ -391,7 +444,8 @@ def figure(res: dict, path: Path) -> None:
     st = res["settings"]
     ax.set_xlabel("answers")
     ax.set_ylabel("policy accuracy (mean over test maps)")
-    ax.set_title(f"CR on GridWorld, {st['users']} users: mean and 95 % bootstrap band")
+    ax.set_title(f"{st.get('method', 'cr').upper()} on {st.get('domain', 'gridworld')}, {st.get('units', st['users'])} "
+                 "users: mean and 95 % bootstrap band")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
@@ -403,7 +457,10 @@ def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--users", type=int, default=10)
     p.add_argument("--answers", type=int, default=15)
-    p.add_argument("--seed", type=int, default=SEED)
+    p.add_argument("--seeds", type=int, nargs="+", default=[SEED], help="ground-truth user seeds")
+    p.add_argument("--domain", choices=("gridworld", "street"), default=DOMAIN)
+    p.add_argument("--method", choices=("cr", "cred"), default=METHOD)
+    p.add_argument("--workers", type=int, default=1, help="processes for the full runs (one thread each)")
     p.add_argument("--out", type=Path, default=ROOT / "results" / "queries" / "acquisitions")
     p.add_argument("--report-only", action="store_true",
                    help="rewrite acquisitions.md and the figure from the stored acquisitions.json")
@@ -412,7 +469,8 @@ def main(argv=None) -> None:
     if a.report_only:
         res = json.loads((a.out / "acquisitions.json").read_text())
     else:
-        res = study(a.users, a.answers, seed=a.seed, progress=lambda s: print(s, file=sys.stderr, flush=True))
+        res = study(a.users, a.answers, seeds=a.seeds, domain=a.domain, method=a.method, workers=a.workers,
+                    progress=lambda s: print(s, file=sys.stderr, flush=True))
         a.out.mkdir(parents=True, exist_ok=True)
         (a.out / "acquisitions.json").write_text(json.dumps(res, indent=1) + "\n")
     (a.out / "acquisitions.md").write_text(markdown(res))
