@@ -1,6 +1,6 @@
 """Test-map discrimination: what the test maps and the metrics can tell apart. How many distinct optimal
-routes the users take on each test map (the paper's three GridWorld test maps have none that detours; the new
-``mill_creek`` and ``sf_central`` have many), Table I on those maps from the runs' final beliefs, route
+routes the users take on each test map (the paper's three GridWorld test maps have none that detours;
+``mill_creek`` and ``water_meadows``, now in Table I, have many), Table I on those maps from the runs' final beliefs, route
 diversity per planning model, and the scores of beliefs placed around the truth. Writes ``results/test_maps/``.
 
     python -m evaluate.test_maps          # every step below (minutes; more_maps reads results/fair/)
@@ -10,8 +10,8 @@ Parts and what they make:
 
 - ``routes``: ``routes.md`` / ``routes.json``, distinct and detouring routes of the users and of 200 ball
   weights per test map;
-- ``more_maps``: ``gridworld.md`` / ``street.md`` (and ``.json``), Table I per test map, ``mill_creek`` and
-  ``sf_central`` added, scored from the final belief samples of ``results/fair/`` (:mod:`evaluate.reproduction`);
+- ``more_maps``: ``street.md`` (and ``.json``), Table I per test map with the extra test map ``sf_central``
+  added, scored from the final belief samples of ``results/fair/`` (:mod:`evaluate.reproduction`);
 - ``planning_models``: ``planning_models.md`` / ``.json``, route diversity and iteration-0 scores per planning
   model on every bundled map;
 - ``metric_sensitivity``: ``metric_sensitivity.md``, the test-map scores of beliefs ``w + eps N(0, I)``;
@@ -32,8 +32,6 @@ STUDY = Study(
            "metric_sensitivity": "metric_sensitivity", "street_features": "street_features"},
     steps=(
         part("routes", "--out", _OUT),
-        part("more_maps", "--results", "results/fair/gridworld/results.json", "--maps", "mill_creek",
-             "--out", f"{_OUT}/gridworld.md"),
         part("more_maps", "--results", "results/fair/street/results.json", "--maps", "sf_central",
              "--out", f"{_OUT}/street.md"),
         part("planning_models", "--out", f"{_OUT}/planning_models"),

@@ -8,15 +8,14 @@ from typing import Sequence
 
 import numpy as np
 
+from credtorch.queries.methods import DISPLAY_NAMES
 from credtorch.study import stats
 from credtorch.study.stats import is_finite_number
 
 
 # -- names and colours ----------------------------------------------------------------------------
 METHOD_ORDER: tuple[str, ...] = ("rr", "mbp", "mbp-ed", "cr", "cred")
-METHOD_NAMES: dict[str, str] = {"rr": "RR", "mbp": "MBP", "mbp-ed": "MBP+ED", "cr": "CR", "cred": "CRED",
-                                "cr-walks": "CR+walks", "cred-walks": "CRED+walks",
-                                "cr-walks-matched": "CR+walks (matched)", "cred-walks-matched": "CRED+walks (matched)"}
+METHOD_NAMES: dict[str, str] = DISPLAY_NAMES  # one table of the methods' display names (queries/methods.py)
 METHOD_COLOURS: dict[str, str] = {"rr": "#1f77b4", "mbp": "#ff7f0e", "mbp-ed": "#2ca02c",
                                   "cr": "#d62728", "cred": "#9467bd", "cr-walks": "#8c564b", "cred-walks": "#e377c2",
                                   "cr-walks-matched": "#bcbd22", "cred-walks-matched": "#17becf"}
