@@ -12,7 +12,7 @@ Each finished run can be kept on disk as it completes, so that an interrupted ex
 from __future__ import annotations
 
 import os
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import numpy as np
@@ -24,7 +24,6 @@ from credtorch.core.loop import LoopConfig, active_preference_learning
 from credtorch.core.users import SimulatedUser
 from credtorch.envs.maps import load_environment
 from credtorch.errors import CredError
-from credtorch.planning.horizon import DEFAULT_HORIZON
 from credtorch.queries.methods import (ALL_METHODS, DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, METHODS, check_methods,
                                        make_generator, network_fingerprints, planning_model_for)
 from credtorch.safeio import write_atomic
@@ -149,49 +148,87 @@ def _worker(job: "tuple[RunSpec, tuple]") -> dict:
 _SCHEDULE = {"cred-walks": 0, "cred-walks-matched": 0, "cred": 0, "cr-walks-matched": 2, "mbp-ed": 1, "rr": 2, "cr-walks": 2, "cr": 3, "mbp": 4}
 
 
-@dataclass(frozen=True)
+#: The settings of :class:`~credtorch.study.spec.RunSpec` an experiment's runs share, in results.json's
+#: ``config`` order (each run adds its method, user and true weights; an experiment shows no fixed
+#: demonstrations).
+SHARED_SETTINGS: tuple[str, ...] = ("iterations", "seed", "train_map", "test_maps", "metric_samples", "model",
+                                    "planner", "equal_band", "design_space", "horizon", "candidates", "diversity",
+                                    "acquisition", "batch", "batch_method", "query_type", "k", "sampler",
+                                    "user_demonstrations")
+
+
+@dataclass(frozen=True, init=False)
 class ExperimentSpec:
+    """Every method of ``methods`` for ``users`` ground-truth users of ``domain``, under the settings of one
+    :class:`~credtorch.study.spec.RunSpec`, ``shared`` (checked when built; its method is the first of
+    ``methods``, its user and true weights are each run's own). Built from the settings by name,
+    ``ExperimentSpec("gridworld", users=3, iterations=10)``, or from a RunSpec (:meth:`of`); the settings read
+    as attributes (``spec.iterations``; ``spec.test_maps`` is ``()`` where the domain's are meant)."""
+
     domain: str
-    users: int = 10
-    iterations: int = 30
-    methods: tuple[str, ...] = METHODS
-    seed: int = 0
-    train_map: str = ""
-    test_maps: tuple[str, ...] = field(default_factory=tuple)
-    metric_samples: int = 100
-    model: str = "route-cost"
-    planner: str = "exact"
-    equal_band: float = 0.0
-    design_space: str = ""  # of MBP+ED and CRED (RunSpec)
-    horizon: str = DEFAULT_HORIZON  # the trajectory horizon rule of every method (RunSpec)
-    candidates: int = 0  # candidate trajectories per query of every method, 0: each one's default (RunSpec)
-    diversity: str = "cosine"  # CR's and CRED's rule for counterfactual weights (RunSpec)
-    acquisition: str = "mutual_information"  # every method's pair choice (RunSpec)
-    batch: int = 1  # questions per round of every run (RunSpec)
-    batch_method: str = "greedy"  # how a round's questions are chosen (RunSpec)
-    query_type: str = "pair"  # what every query asks (RunSpec)
-    k: int = 2  # the trajectories every query shows (RunSpec)
-    sampler: str = "am"  # the belief's sampler in every run (RunSpec)
-    user_demonstrations: int = 0  # demonstrations each simulated user shows first (RunSpec)
+    users: int
+    methods: tuple[str, ...]
+    shared: RunSpec
+
+    def __init__(self, domain: str, users: int = 10, methods: Sequence[str] = METHODS,
+                 shared: RunSpec | None = None, **settings) -> None:
+        from dataclasses import replace
+
+        unknown = sorted(set(settings) - set(SHARED_SETTINGS))
+        if unknown:
+            raise TypeError(f"ExperimentSpec got an unknown setting {unknown[0]!r}")
+        methods = tuple(methods)
+        if "test_maps" in settings:  # () names none: the domain's
+            settings["test_maps"] = tuple(settings["test_maps"] or ()) or None
+        if shared is None:
+            shared = RunSpec(methods[0] if methods else "cr", **{"test_maps": None, **settings})
+        elif settings:
+            shared = replace(shared, **settings)
+        for name, value in (("domain", domain), ("users", users), ("methods", methods), ("shared", shared)):
+            object.__setattr__(self, name, value)
+
+    def __getattr__(self, name: str):
+        if name in SHARED_SETTINGS and "shared" in self.__dict__:
+            value = getattr(self.__dict__["shared"], name)
+            return tuple(value or ()) if name == "test_maps" else value
+        raise AttributeError(name)
 
     @classmethod
     def of(cls, spec: RunSpec, domain: str, users: int = 10, methods: Sequence[str] = METHODS) -> "ExperimentSpec":
         """Every method of ``methods`` for ``users`` ground-truth users in ``domain``, under the settings of
         ``spec`` (whose method, user and true weights are each run's own)."""
-        return cls(domain, users, spec.iterations, tuple(methods), spec.seed, spec.train_map,
-                   tuple(spec.test_maps or ()), spec.metric_samples, spec.model, spec.planner, spec.equal_band,
-                   spec.design_space, spec.horizon, spec.candidates, spec.diversity, spec.acquisition, spec.batch,
-                   spec.batch_method, spec.query_type, spec.k, spec.sampler, spec.user_demonstrations)
+        from dataclasses import replace
+
+        methods = tuple(methods)
+        return cls(domain, users, methods, replace(spec, method=methods[0] if methods else spec.method,
+                                                   true_weights=(), user=0, demonstrations=(),
+                                                   test_maps=tuple(spec.test_maps or ()) or None))
+
+    @classmethod
+    def from_config(cls, config: dict) -> "ExperimentSpec":
+        """The spec a results.json ``config`` records (:meth:`config`; a setting missing from an older file
+        takes the value its runs had, :data:`~credtorch.study.spec.SPEC_DEFAULTS`)."""
+        from credtorch.study.spec import SPEC_DEFAULTS
+
+        cfg = {**{k: v for k, v in SPEC_DEFAULTS.items() if k in SHARED_SETTINGS}, **config}
+        settings = {k: tuple(cfg[k]) if isinstance(cfg[k], list) else cfg[k] for k in SHARED_SETTINGS if k in cfg}
+        return cls(cfg["domain"], cfg.get("users", 10), tuple(cfg.get("methods", METHODS)), **settings)
+
+    def config(self) -> dict:
+        """The settings as results.json's ``config`` holds them: ``domain``, ``users``, the shared settings
+        and ``methods``, flat (the order of the files written before the settings were one RunSpec)."""
+        out = {"domain": self.domain, "users": self.users}
+        for name in SHARED_SETTINGS:
+            out[name] = list(getattr(self, name)) if name == "test_maps" else getattr(self, name)
+            if name == "iterations":
+                out["methods"] = list(self.methods)
+        return out
 
     def run_spec(self) -> RunSpec:
         """The settings every run of the experiment shares, as a :class:`~credtorch.study.spec.RunSpec` (built,
         so checked: one line per bad value); its runs are this with a method, a user and their weights
         (:func:`plan_runs`). Its test maps are ``None`` where the experiment names none: the domain's."""
-        return RunSpec(self.methods[0] if self.methods else "cr", self.train_map, (), self.iterations, self.seed,
-                       tuple(self.test_maps) or None, 0, self.metric_samples, self.model, self.planner,
-                       self.equal_band, self.design_space, self.horizon, self.candidates, self.diversity,
-                       self.acquisition, self.batch, self.batch_method, self.query_type, self.k,
-                       sampler=self.sampler, user_demonstrations=self.user_demonstrations)
+        return self.shared
 
     def resolved(self) -> "ExperimentSpec":
         """The spec with every setting checked (:meth:`run_spec`, each of its methods by the run settings'
@@ -207,11 +244,10 @@ class ExperimentSpec:
             replace(s, method=m)
         s = replace(s, train_map=s.train_map or DEFAULT_TRAIN_MAP[self.domain],
                     test_maps=DEFAULT_TEST_MAPS[self.domain] if s.test_maps is None else s.test_maps)
-        return ExperimentSpec(self.domain, self.users, s.iterations, check_methods(self.domain, self.methods), s.seed,
-                              s.train_map, s.test_maps, s.metric_samples, planning_model_for(self.domain, s.model),
-                              s.planner, s.equal_band, check_design_space(self.domain, s.design_space), s.horizon,
-                              s.candidates, s.diversity, s.acquisition, s.batch, s.batch_method, s.query_type, s.k,
-                              s.sampler, check_user_demonstrations(s.user_demonstrations, self.domain, s.train_map))
+        s = replace(s, model=planning_model_for(self.domain, s.model),
+                    design_space=check_design_space(self.domain, s.design_space),
+                    user_demonstrations=check_user_demonstrations(s.user_demonstrations, self.domain, s.train_map))
+        return ExperimentSpec(self.domain, self.users, check_methods(self.domain, self.methods), s)
 
 
 def check_user_demonstrations(n: int, domain: str, train_map: str) -> int:
@@ -401,7 +437,7 @@ def _assemble(spec: ExperimentSpec, users: torch.Tensor, results: list, skipped:
                          **{k: r[k] for k in ("horizon", "budget", "final_samples") if k in r}})
     return {"domain": spec.domain, "train_map": spec.train_map, "test_maps": list(spec.test_maps),
             "methods": [m for m in ALL_METHODS if m in spec.methods],
-            "config": {**asdict(spec), "users_weights": users.tolist()},
+            "config": {**spec.config(), "users_weights": users.tolist()},
             "runs": out_runs, "_timings": timings, "_skipped": skipped, "_stale": stale}
 
 

@@ -12,14 +12,14 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import asdict, fields
+from dataclasses import asdict
 from pathlib import Path
 
 import torch
 
 from credtorch.queries.methods import network_fingerprints
 from credtorch.safeio import write_atomic
-from credtorch.study.experiment import SPEC_DEFAULTS, ExperimentSpec, plan_runs, run_file
+from credtorch.study.experiment import ExperimentSpec, plan_runs, run_file
 
 
 def main(argv=None) -> None:
@@ -36,9 +36,7 @@ def main(argv=None) -> None:
     # per-iteration seconds are kept beside results.json, one list per run in the same order
     seconds = json.loads((a.results.parent / "timings.json").read_text())["seconds_per_iteration"]
     # the experiment's own run specs (what its resume logic compares), from the stored config
-    cfg = {**SPEC_DEFAULTS, **res["config"]}
-    spec = ExperimentSpec(**{f.name: (tuple(cfg[f.name]) if isinstance(cfg[f.name], list) else cfg[f.name])
-                             for f in fields(ExperimentSpec)})
+    spec = ExperimentSpec.from_config(res["config"])
     runs = {(r.user, r.method): r for r in plan_runs(spec.resolved())[1]}
     a.runs_dir.mkdir(parents=True, exist_ok=True)
     n = 0

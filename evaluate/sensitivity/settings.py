@@ -122,13 +122,17 @@ def compare_rows(out: Path, domain: str, setting: str) -> dict:
 
 
 def experiment_rows(results: dict) -> dict:
-    """Per method the test-map metrics at the final iteration (mean over users) and CRED − best baseline."""
+    """Per method the metrics on the paper's test maps at the final iteration (mean over users) and CRED − best
+    baseline. The paper's test maps: every setting's runs were evaluated on them (the maps whose users' routes
+    differ joined the default test maps after some of the settings' runs were made), so the rows compare."""
     from credtorch.study import report
+    from credtorch.study.report.data import paper_maps
 
     it = report.final_iteration(results)
-    out: dict = {"iteration": it, "metrics": {}, "cred_vs_best": {}, "users": {}}
+    maps = paper_maps(results)
+    out: dict = {"iteration": it, "metrics": {}, "cred_vs_best": {}, "users": {}, "maps": maps}
     for met in report.table_metrics(results):
-        c = report.compare_metric(results, met, it)
+        c = report.compare_metric(results, met, it, maps)
         out["metrics"][met] = {m: c.cis[m].mean for m in c.cis if c.cis[m].n}
         out["users"] = {m: c.cis[m].n for m in c.cis}
         if c.pairwise:
@@ -179,7 +183,8 @@ def write_table(out: Path, experiments: dict[str, Path]) -> None:
     lines = ["# How the verdict moves with the setting", "",
              "Information gain (nats) of each method's query at the same beliefs (`cred compare-queries`: the "
              "users of seeds 0-2, beliefs after 3 and 10 random answers made with 2e walks, the same in every "
-             "row), and the experiment's test-map metrics at iteration 30 (3 seeds pooled, 30 users). "
+             "row), and the experiment's metrics on the paper's test maps at iteration 30 (3 seeds pooled, 30 "
+             "users; the paper's maps because every setting's runs were evaluated on them). "
              "CRED − best: CRED minus the baseline with the best mean, Holm p over CRED's comparisons with "
              "every baseline (paired Wilcoxon over users). Budget rows: under 2e, only the named method's "
              "candidates changed; CRED and the other baselines are the 2e rows'. (a / b users): users of the "
