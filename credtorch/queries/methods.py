@@ -69,6 +69,12 @@ TEST_MAP_GROUPS: dict[str, tuple[tuple[str, tuple[str, ...], bool], ...]] = {
 }
 
 
+def paper_test_maps(domain: str) -> tuple[str, ...]:
+    """The paper's own test maps of ``domain`` (its group of :data:`TEST_MAP_GROUPS`; the domain's test maps
+    where none is the paper's): what the studies measured before the other maps joined keep reading."""
+    return next((maps for _, maps, paper in TEST_MAP_GROUPS.get(domain, ()) if paper), tuple(DEFAULT_TEST_MAPS[domain]))
+
+
 # -- which methods a domain runs, under which planning model ---------------------------------------
 def check_methods(domain: str, methods: Sequence[str]) -> tuple[str, ...]:
     """``methods``, or a :class:`CredError` where one designs environments in a domain without a space, or is

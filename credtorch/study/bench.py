@@ -13,7 +13,7 @@ Each figure is the best of a few repetitions (the least disturbed by other work 
   the 3 x 3 street network, at a belief after 10 answers (``cred_grid15_s`` is one CRED query on the 15 x 15
   training map).
 - ``reproduction``: seconds of one loop iteration (query, answer, belief update, entropy, metrics on
-  the training and the three test maps) per method and domain, and from them an estimate of the whole
+  the training and the paper's three test maps) per method and domain, and from them an estimate of the whole
   reproduction (10 users x 30 iterations x 5 methods x 2 domains) spread over the machine's cores.
   The measured wall time of a real run is in the README.
 
@@ -114,7 +114,7 @@ def _query_benchmarks(reps: int, step: Callable[[str], None] = lambda name: None
     from credtorch.belief import Belief
     from credtorch.envs import load_environment
     from credtorch.core.loop import LoopConfig, active_preference_learning
-    from credtorch.queries.methods import DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, METHODS, make_generator
+    from credtorch.queries.methods import DEFAULT_TRAIN_MAP, METHODS, make_generator, paper_test_maps
     from credtorch.core.users import SimulatedUser
 
     queries: dict = {}
@@ -122,7 +122,7 @@ def _query_benchmarks(reps: int, step: Callable[[str], None] = lambda name: None
     for domain, tag in (("gridworld", "grid15"), ("street", "street3x3")):
         env = load_environment(DEFAULT_TRAIN_MAP[domain])
         train = env.to_mdp()
-        tests = {n: load_environment(n).to_mdp() for n in DEFAULT_TEST_MAPS[domain]}
+        tests = {n: load_environment(n).to_mdp() for n in paper_test_maps(domain)}
         g = torch.Generator().manual_seed(1)
         true_w = torch.full((train.feature_dim,), -0.5, dtype=torch.float64)
         psi = torch.randint(-4, 5, (10, train.feature_dim), generator=g).double()

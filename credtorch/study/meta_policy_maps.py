@@ -1,10 +1,10 @@
 """The maps the meta-policies are evaluated on (``evaluate/learned_planner/quality.py`` and ``cost_to_go.py``)
 and the bands of fewest moves to the goal their numbers are split by.
 
-Map groups: ``test`` (the bundled test maps), ``held_out`` (maps from the training generators with a seed
-no training run uses), ``other_sizes`` (grids of sides 96 and 128, start and goal in opposite corners; the
-bundled ``san_francisco`` map and a 900 m cut of the unsimplified Helsinki extract), and on grids
-``larger`` (generated maps of sides 80-128 with random start and goal, from another seed).
+Map groups: ``test`` (the paper's test maps, :func:`credtorch.queries.methods.paper_test_maps`),
+``held_out`` (maps from the training generators with a seed no training run uses), ``other_sizes`` (grids
+of sides 96 and 128, start and goal in opposite corners; the bundled ``san_francisco`` map and a 900 m cut
+of the unsimplified Helsinki extract), and on grids ``larger`` (generated maps of sides 80-128 with random start and goal, from another seed).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import torch
 
 from credtorch.envs import load_mdp
 from credtorch.nn.meta_policy_data import GRID_SIZES, random_grid, random_street
-from credtorch.queries.methods import DEFAULT_TEST_MAPS
+from credtorch.queries.methods import paper_test_maps
 from credtorch.study.bench_scaling import grid_maps, street_maps
 
 HELD_OUT_SEED = 987_654  # no training run draws from it
@@ -26,7 +26,7 @@ LARGER_SIDES = (80, 96, 112, 128)
 def maps_of(domain: str, held_out: int, larger: int = 0) -> dict[str, list]:
     """The map groups of ``domain`` (module docstring): ``held_out`` and ``larger`` generated maps."""
     rng = np.random.default_rng(HELD_OUT_SEED)
-    groups = {"test": [load_mdp(n) for n in DEFAULT_TEST_MAPS[domain]]}
+    groups = {"test": [load_mdp(n) for n in paper_test_maps(domain)]}
     if domain == "gridworld":
         groups["held_out"] = [random_grid(rng, int(rng.choice(GRID_SIZES)), f"held{i}") for i in range(held_out)]
         groups["other_sizes"] = grid_maps((96, 128), seed=HELD_OUT_SEED)

@@ -22,7 +22,7 @@ from scipy.stats import wilcoxon
 
 from credtorch.envs.maps import load_environment
 from credtorch.core.users import ground_truth_users
-from credtorch.queries.methods import DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP
+from credtorch.queries.methods import DEFAULT_TRAIN_MAP, paper_test_maps
 from credtorch.study.experiment import RunSpec, execute_run
 from credtorch.study.stats import holm
 
@@ -108,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=Path("results/queries/demonstrations"))
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
-    train, tests = DEFAULT_TRAIN_MAP[DOMAIN], tuple(DEFAULT_TEST_MAPS[DOMAIN])
+    train, tests = DEFAULT_TRAIN_MAP[DOMAIN], paper_test_maps(DOMAIN)
     dim = load_environment(train).to_mdp().feature_dim
     users = ground_truth_users(DOMAIN, dim, seed=SEED)[:USERS]
     if args.analyse_only:

@@ -25,7 +25,7 @@ import torch
 from credtorch.core.metrics import policy_metrics
 from credtorch.core.users import ground_truth_weights
 from credtorch.envs import load_environment
-from credtorch.queries.methods import DEFAULT_TEST_MAPS
+from credtorch.queries.methods import paper_test_maps
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -43,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
         print(line, flush=True)
     for domain, dim in (("gridworld", 4), ("street", 3)):
         users = ground_truth_weights(dim, num_users=10, seed=args.seed)
-        maps = [load_environment(n).to_mdp() for n in DEFAULT_TEST_MAPS[domain]]
+        maps = [load_environment(n).to_mdp() for n in paper_test_maps(domain)]
         for eps in args.eps:
             rd, acc, jac, tie_jac = [], [], [], []
             for mdp in maps:
