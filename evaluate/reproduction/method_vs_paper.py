@@ -1,5 +1,5 @@
 """One method against the paper's five in the same runs: information gain over queries 1-10 and the test-map
-metrics at the final iteration, paired by user, Holm over the five comparisons.
+metrics at the final iteration (per group of test maps), paired by user, Holm over the five comparisons.
 
     python -m evaluate.reproduction --part method_vs_paper --method cr-walks \\
         --results results/fair/walks/gridworld/with_paper_methods/results.json
@@ -18,12 +18,17 @@ from pathlib import Path
 
 
 def lines(results: dict, method: str) -> list[str]:
+    """The measures' lines: information gain, then each one-signed Table I metric on each group of test maps
+    (:func:`credtorch.study.report.data.map_groups`; a user's value is their mean over the group's maps)."""
     from credtorch.study import report, stats
+    from credtorch.study.report.data import EITHER_SIGN, map_groups
 
     ms = report.methods(results)
     it = report.final_iteration(results)
     measures = [("info gain, queries 1-10", stats.log_matrix(results, ms, "info_gain", list(range(1, 11))))]
-    measures += [(report.TABLE_HEADERS[m], stats.user_matrix(results, ms, m, it)) for m in report.table_metrics(results)]
+    groups = map_groups(results) or [("test maps", None, False)]
+    measures += [(f"{report.TABLE_HEADERS[m]}, {title}", stats.user_matrix(results, ms, m, it, maps))
+                 for title, maps, _ in groups for m in report.table_metrics(results) if m not in EITHER_SIGN]
     out = []
     for name, matrix in measures:
         c = stats.compare_with_reference(matrix, method)
