@@ -44,7 +44,9 @@ def one_run(task) -> dict:
     res, _ = execute_run(spec)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     last = res["log"][-1]["metrics"]
-    asked = res["log"][-1].get("questions", QUESTIONS) if b > 1 else len(res["log"]) - 1
+    # the questions answered: a round with no two different routes to ask about (CR's counterfactual routes
+    # all alike once the belief is narrow) asks none, at b = 1 as in a batch
+    asked = sum(len(r.get("batch") or []) if b > 1 else int(r.get("answer") is not None) for r in res["log"][1:])
     row = {"seed": seed, "user": u, "batch": b, "method": rule, "rounds": len(res["log"]) - 1, "questions": asked,
            "wall_s": wall, "cpu_s": cpu,
            "info_per_question": sum(r["info_gain"] or 0.0 for r in res["log"][1:]) / asked,
