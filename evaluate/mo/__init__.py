@@ -30,6 +30,8 @@ STUDY = Study(
              "--workers", "1", "--out", f"{_OUT}/deep-sea-treasure-v0"),
         cred("experiment", "--domain", "mo:fruit-tree-v0", "--users", "5", "--iterations", "15", "--seed", "0",
              "--methods", "rr", "mbp", "cr", "--workers", "2", "--out", f"{_OUT}/fruit-tree-v0"),
+        cred("experiment", "--domain", "mo:fruit-tree-v0", "--seeds", "0", "1", "2", "--users", "10", "--iterations",
+             "15", "--methods", "rr", "mbp", "cr", "--workers", "2", "--out", f"{_OUT}/fruit-tree-v0/users30"),
         cred("experiment", "--domain", "mo:minecart-deterministic-v0", "--users", "5", "--iterations", "10", "--seed",
              "0", "--methods", "rr", "mbp", "cr", "--out", f"{_OUT}/minecart-deterministic-v0"),
         cred("experiment", "--domain", "mo:minecart-deterministic-v0", "--seeds", "0", "1", "2", "--users", "10",
@@ -38,6 +40,9 @@ STUDY = Study(
         part("policy_vs_rl", "--out", f"{_OUT}/minecart-deterministic-v0", "--weights", "2", "--steps", "15000"),
         cred("experiment", "--domain", "mo:mo-mountaincar-v0", "--users", "5", "--iterations", "10", "--seed", "0",
              "--methods", "rr", "mbp", "cr", "--out", f"{_OUT}/mo-mountaincar-v0"),
+        cred("experiment", "--domain", "mo:mo-mountaincar-v0", "--seeds", "0", "1", "2", "--users", "10",
+             "--iterations", "10", "--methods", "rr", "mbp", "cr", "--workers", "2",
+             "--out", f"{_OUT}/mo-mountaincar-v0/users30"),
         part("front", "--env", "mo-mountaincar-v0", "--out", f"{_OUT}/mo-mountaincar-v0"),
     ),
     notes=("reference_baselines (morl-baselines' agents, results/mo/minecart-deterministic-v0/baselines.json) runs "
