@@ -69,6 +69,13 @@ TEST_MAP_GROUPS: dict[str, tuple[tuple[str, tuple[str, ...], bool], ...]] = {
 }
 
 
+def first_test_maps(domain: str) -> tuple[str, ...]:
+    """The first group of :data:`TEST_MAP_GROUPS` of ``domain`` (the maps whose users' routes differ; the
+    domain's test maps where it has no groups): what H2, H3 and the side studies' metrics average over."""
+    groups = TEST_MAP_GROUPS.get(domain, ())
+    return tuple(groups[0][1]) if groups else tuple(DEFAULT_TEST_MAPS[domain])
+
+
 def paper_test_maps(domain: str) -> tuple[str, ...]:
     """The paper's own test maps of ``domain`` (its group of :data:`TEST_MAP_GROUPS`; the domain's test maps
     where none is the paper's): what the studies measured before the other maps joined keep reading."""
@@ -229,7 +236,7 @@ def network_files(method: str, domain: str, planner: str = "exact", design_space
     if domain not in DOMAINS:
         return files
     space = resolved_design_space(domain, design_space)
-    if method in ("cred", "cred-walks", "cred-walks-matched"):
+    if method in DESIGNING and method != "mbp-ed":  # CRED and its variants design by the surrogate
         files["surrogate"] = SURROGATE / space / "model.pt"
     if method in DESIGNING and space == "grid_vae_latent":
         files["grid_vae"] = GRID_VAE / "model.pt"

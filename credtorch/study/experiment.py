@@ -12,7 +12,7 @@ Each finished run can be kept on disk as it completes, so that an interrupted ex
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable, Sequence
 
 import numpy as np
@@ -172,8 +172,6 @@ class ExperimentSpec:
 
     def __init__(self, domain: str, users: int = 10, methods: Sequence[str] = METHODS,
                  shared: RunSpec | None = None, **settings) -> None:
-        from dataclasses import replace
-
         unknown = sorted(set(settings) - set(SHARED_SETTINGS))
         if unknown:
             raise TypeError(f"ExperimentSpec got an unknown setting {unknown[0]!r}")
@@ -197,8 +195,6 @@ class ExperimentSpec:
     def of(cls, spec: RunSpec, domain: str, users: int = 10, methods: Sequence[str] = METHODS) -> "ExperimentSpec":
         """Every method of ``methods`` for ``users`` ground-truth users in ``domain``, under the settings of
         ``spec`` (whose method, user and true weights are each run's own)."""
-        from dataclasses import replace
-
         methods = tuple(methods)
         return cls(domain, users, methods, replace(spec, method=methods[0] if methods else spec.method,
                                                    true_weights=(), user=0, demonstrations=(),
@@ -235,8 +231,6 @@ class ExperimentSpec:
         own check) and its domain's rules applied (:func:`credtorch.queries.methods.check_methods`, the
         design space, the planning model of its maps, :func:`check_user_demonstrations`) and defaults
         filled in: the training and test maps."""
-        from dataclasses import replace
-
         from credtorch.queries.methods import check_design_space
 
         s = self.run_spec()
@@ -268,9 +262,6 @@ def check_user_demonstrations(n: int, domain: str, train_map: str) -> int:
 def plan_runs(spec: ExperimentSpec) -> tuple[torch.Tensor, list[RunSpec]]:
     """The ground-truth users' weights and the runs of a resolved spec, in run order (users, then methods)."""
     from credtorch.core.users import ground_truth_users  # ground_truth_weights, or a domain's own
-
-    from dataclasses import replace
-
     dim = load_environment(spec.train_map).to_mdp().feature_dim
     users = ground_truth_users(spec.domain, dim, seed=spec.seed)[: spec.users]
     shared = replace(spec.run_spec(), test_maps=tuple(spec.test_maps))

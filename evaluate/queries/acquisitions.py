@@ -78,7 +78,7 @@ from credtorch.planning.horizon import DEFAULT_HORIZON
 from credtorch.queries.acquisition import ACQUISITIONS, DEFAULT_ACQUISITION
 from credtorch.queries.base import best_pairs_of_rollouts
 from credtorch.queries.information import information_gain
-from credtorch.queries.methods import DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, make_generator
+from credtorch.queries.methods import DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, first_test_maps, make_generator
 from credtorch.study.compare import compare_seeds, query_seed, random_answer_beliefs, training_map
 from credtorch.study.experiment import RunSpec, execute_run
 from credtorch.study.stats import (UserMatrix, bootstrap_mean_ci, compare_with_reference, unit_of, user_curves,
@@ -115,14 +115,6 @@ def _one_run(task) -> dict:
             "horizon": res["horizon"]["rule"]}
 
 
-def first_group(domain: str) -> list[str]:
-    """The maps the study's metrics average over: the first group of the domain's test maps."""
-    from credtorch.queries.methods import TEST_MAP_GROUPS
-
-    groups = TEST_MAP_GROUPS.get(domain, ())
-    return list(groups[0][1]) if groups else list(DEFAULT_TEST_MAPS[domain])
-
-
 def full_runs(users: int, answers: int, acquisitions: Sequence[str], seeds: Sequence[int] = (SEED,),
               domain: str = DOMAIN, method: str = METHOD, workers: int = 1, progress=None) -> dict:
     """The run of ``method`` for every (user, acquisition): ``{"runs": [{"method": acquisition, "seed", "user",
@@ -140,7 +132,7 @@ def full_runs(users: int, answers: int, acquisitions: Sequence[str], seeds: Sequ
             runs = list(pool.imap(_one_run, tasks))
     else:
         runs = [_one_run(t) for t in tasks]
-    maps = first_group(domain)
+    maps = list(first_test_maps(domain))
     if progress is not None:
         for r in runs:
             progress(f"seed {r['seed']} user {r['user']} {r['method']}: {r['seconds']:.1f} s, final policy accuracy "

@@ -23,7 +23,7 @@ from scipy.stats import wilcoxon
 from credtorch.core.users import ground_truth_users
 from credtorch.envs.maps import load_environment
 from credtorch.queries.batch import BATCH_METHODS
-from credtorch.queries.methods import DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP
+from credtorch.queries.methods import DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, first_test_maps, paper_test_maps
 from credtorch.study.experiment import RunSpec, execute_run
 from credtorch.study.stats import holm
 
@@ -66,14 +66,10 @@ def one_run(task) -> dict:
 def runs(method: str, domain: str, seeds, users: int, workers: int = 1) -> tuple[list[dict], dict]:
     """Every run (:func:`one_run`) of the users of ``seeds`` (``users`` each) under every setting of
     :data:`CONFIGS`, on ``workers`` processes; and the map groups the metrics average over."""
-    from credtorch.queries.methods import TEST_MAP_GROUPS
-
     train, tests = DEFAULT_TRAIN_MAP[domain], tuple(DEFAULT_TEST_MAPS[domain])
-    table = TEST_MAP_GROUPS.get(domain, ())
-    groups = {"first": list(table[0][1]) if table else list(tests)}
-    paper = next((maps for _, maps, is_paper in table if is_paper), None)
-    if paper and list(paper) != groups["first"]:
-        groups["paper_maps"] = list(paper)
+    groups = {"first": list(first_test_maps(domain))}
+    if list(paper_test_maps(domain)) != groups["first"]:
+        groups["paper_maps"] = list(paper_test_maps(domain))
     dim = load_environment(train).to_mdp().feature_dim
     tasks = [(method, train, tests, groups, seed, u, ws[u].tolist(), b, rule)
              for seed in seeds for ws in [ground_truth_users(domain, dim, seed=seed)[:users]]

@@ -8,7 +8,7 @@ from typing import Sequence
 
 import numpy as np
 
-from credtorch.queries.methods import DISPLAY_NAMES
+from credtorch.queries.methods import DISPLAY_NAMES, TEST_MAP_GROUPS
 from credtorch.study import stats
 from credtorch.study.stats import is_finite_number
 
@@ -128,8 +128,6 @@ def map_groups(results: dict) -> list[tuple[str, list[str], bool]]:
     """The runs' test maps in Table I's groups (:data:`credtorch.queries.methods.TEST_MAP_GROUPS` of their
     domain): ``(title, maps, the paper's)`` for each group with a map the runs evaluated, in the table's
     order, then the test maps of no group ("test maps" when no group applies). Empty without test maps."""
-    from credtorch.queries.methods import TEST_MAP_GROUPS
-
     tested = list(results.get("test_maps", []))
     out, seen = [], set()
     for title, maps, paper in TEST_MAP_GROUPS.get(results.get("domain"), ()):

@@ -245,15 +245,15 @@ def route_count_text(counts: dict[str, object], maps: Sequence[str]) -> str:
 
 
 def table_one(results: dict, iteration: int | None = None, alpha: float = ALPHA, n_resamples: int = N_RESAMPLES,
-              seed: int = 0) -> str:
+              seed: int = 0, counts: dict | None = None) -> str:
     """Table I for each group of test maps the runs evaluated (:func:`~credtorch.study.report.data.map_groups`):
     a heading with the group's title, the users' distinct optimal routes and detours on each of its maps
     (:func:`route_counts`), and :func:`results_table` over the group's maps (a user's value is their mean
-    over them)."""
+    over them); ``counts``: :func:`route_counts` where the caller has them."""
     groups = map_groups(results)
     if not groups:
         return results_table(results, iteration, None, alpha, n_resamples, seed)
-    counts = route_counts(results)
+    counts = route_counts(results) if counts is None else counts
     parts = []
     for title, maps, _ in groups:
         parts.append(f"### Table I: {title} ({', '.join(maps)})")

@@ -48,11 +48,11 @@ def user_iterations_to_truth(results: dict, method: str, threshold: float = H2_A
     return units, [iterations_to_truth(its, c, threshold) for c in curves], fi
 
 
-def test_map_section(results: dict) -> list[str]:
+def test_map_section(results: dict, counts: dict | None = None) -> list[str]:
     """The section "Do the test maps tell the users apart?": per test map, the users' distinct optimal routes
     and how many users' routes detour (:func:`~credtorch.study.report.tables.route_counts`: the runs' true
     weights, the runs' planning model). A map where every user takes a fewest-move route measures little."""
-    counts = route_counts(results)
+    counts = route_counts(results) if counts is None else counts
     model = str((results.get("config") or {}).get("model", "undiscounted"))
     n = next((c[2] for c in counts.values() if isinstance(c, tuple)), 0)
     out = ["## Do the test maps tell the users apart?", "",

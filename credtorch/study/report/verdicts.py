@@ -9,14 +9,14 @@ import math
 import numpy as np
 
 from credtorch.study import stats
-from credtorch.study.report.data import (ALPHA, EITHER_SIGN, METHOD_ORDER, METRICS, OURS, PAPER_METRIC, TABLE_HEADERS,
+from credtorch.study.report.data import (ALPHA, METHOD_ORDER, METRICS, OURS, PAPER_METRIC, TABLE_HEADERS,
                                          baselines, domain_name, _entries, final_iteration, _g, iterations,
                                          log_values, method_name, methods, metric_values, _p, primary_maps, _runs)
 from credtorch.study.report.figures import figures_section
 from credtorch.study.report.truth import equivalence_section, h2_to_truth_section, test_map_section
 from credtorch.study.report.paper import _paper_comparison
 from credtorch.study.report.tables import (_ci, compare_metric, _friedman_txt, horizon_note, _interval,
-                                           _pairwise_txt, table_metrics, table_one)
+                                           _pairwise_txt, route_counts, table_metrics, table_one)
 from credtorch.study.stats import CONFIDENCE, N_RESAMPLES, Comparison
 
 
@@ -237,10 +237,9 @@ def _h3(results: dict, alpha: float, n_resamples: int, seed: int) -> list[str]:
     return out
 
 
-#: The reward differences recorded beside each other (:mod:`credtorch.core.metrics`): the ranking of the
-#: methods is checked under each of them that the runs recorded.
-REWARD_DIFFERENCES: tuple[str, ...] = ("reward_difference_pct", PAPER_METRIC, "normalised_regret_pct",
-                                       "paper_reward_difference_signed_pct")
+#: The one-signed reward differences (:mod:`credtorch.core.metrics`; the paper's signed formula, of either sign,
+#: ranks nothing): the ranking of the methods is checked under each of them that the runs recorded.
+REWARD_DIFFERENCES: tuple[str, ...] = ("reward_difference_pct", PAPER_METRIC, "normalised_regret_pct")
 
 
 def ranking_under_both(results: dict, iteration: int, alpha: float = ALPHA, n_resamples: int = N_RESAMPLES,
@@ -249,7 +248,7 @@ def ranking_under_both(results: dict, iteration: int, alpha: float = ALPHA, n_re
     (:data:`REWARD_DIFFERENCES`, :data:`METRIC_DEFINITIONS`) on ``maps`` (default the test maps), whether the
     rankings agree, and CRED against each baseline under the paper's and under the normalised regret (paired,
     Holm over the baselines)."""
-    recorded = [met for met in REWARD_DIFFERENCES if met in table_metrics(results) and met not in EITHER_SIGN]
+    recorded = [met for met in REWARD_DIFFERENCES if met in table_metrics(results)]
     ranks = {}
     for met in recorded:
         c = compare_metric(results, met, iteration, maps, alpha, n_resamples, seed)
@@ -494,9 +493,10 @@ def hypotheses_report(results: dict, h1_iterations: tuple[int, int] = (1, 10), t
     lines += _h2(results, tol, reward_tol, n_resamples, seed) + [""]
     lines += h2_to_truth_section(results, alpha) + [""]
     lines += _h3(results, alpha, n_resamples, seed) + [""]
-    lines += ["## Table I (here)", "", table_one(results, alpha=alpha, n_resamples=n_resamples, seed=seed).rstrip(),
-              ""]
-    lines += test_map_section(results) + [""]
+    counts = route_counts(results)  # the users' routes on every test map, for Table I and its section
+    lines += ["## Table I (here)", "", table_one(results, alpha=alpha, n_resamples=n_resamples, seed=seed,
+                                                 counts=counts).rstrip(), ""]
+    lines += test_map_section(results, counts) + [""]
     lines += equivalence_section(results, table_metrics(results), maps=primary_maps(results), alpha=alpha) + [""]
     lines += _paper_comparison(results, n_resamples, seed) + [""]
     lines += _spread(results, alpha, n_resamples, seed) + [""]
