@@ -262,3 +262,24 @@ def test_design_methods_are_refused_in_one_line_where_no_space_exists(capsys):
                  "--out", "/tmp/never_written_run", "--quiet"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1
+
+
+def test_reused_environments_run_as_fresh_ones(layouts):
+    """Designed maps share one pool of environments: a map's episodes after another layout used the pool are
+    the episodes of environments made fresh for it (same moves, same rewards, same ending)."""
+    from credtorch.envs.minecart_design import DesignedMaker
+    from credtorch.learned.minecart_design import designed_environment
+
+    w = torch.tensor([[0.2, 0.7, 0.1], [0.6, 0.3, 0.1], [0.1, 0.1, 0.8]], dtype=torch.float64)
+    gen = torch.Generator().manual_seed(3)
+    DesignedMaker._idle.clear()
+    fresh = designed_environment(layouts[0], checked=False).policy_episodes(w, 0.3, gen)
+    DesignedMaker._idle.clear()
+    designed_environment(layouts[1], checked=False).policy_episodes(w)  # leaves its environments in the pool
+    assert DesignedMaker._idle
+    again = designed_environment(layouts[0], checked=False)
+    for _ in range(2):  # the map's second run reuses the environments of its first
+        reused = again.policy_episodes(w, 0.3, torch.Generator().manual_seed(3))
+        for a, b in zip(fresh, reused):
+            assert np.array_equal(a.actions, b.actions) and np.array_equal(a.rewards, b.rewards)
+            assert np.array_equal(a.observations, b.observations) and a.terminated == b.terminated

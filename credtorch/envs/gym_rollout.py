@@ -178,6 +178,35 @@ class RolloutEnvironment:
                             "space)")
         return env
 
+    #: Environments kept for reuse between :meth:`run` calls (at most this many; the rest are closed).
+    idle_limit = 128
+
+    def _take(self, n: int) -> list:
+        """``n`` environments: idle ones first (every episode starts with ``reset(seed=reset_seed)``, which
+        restores a deterministic environment's reset state, so a reused one runs as a fresh one does), then
+        new ones. Making minecart costs about 35 ms (its mines build frozen scipy distributions), more than
+        a whole greedy episode."""
+        idle = self.__dict__.setdefault("_idle", [])
+        got = [idle.pop() for _ in range(min(n, len(idle)))]
+        return got + [self._new() for _ in range(n - len(got))]
+
+    def _give_back(self, envs: list) -> None:
+        """Keep ``envs`` for the next :meth:`run`; a ``make`` with a ``give_back(envs)`` method of its own
+        (one pool shared by many maps, e.g. designed layouts) takes them instead."""
+        if hasattr(self.make, "give_back"):
+            self.make.give_back(envs)
+            return
+        idle = self.__dict__.setdefault("_idle", [])
+        room = max(0, self.idle_limit - len(idle))
+        idle.extend(envs[:room])
+        for e in envs[room:]:
+            e.close()
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state.pop("_idle", None)  # live environments stay in their process
+        return state
+
     def features_of(self, episode: Episode) -> torch.Tensor:
         """``Phi`` of an episode, checked: ``[D]`` float64, finite."""
         try:
@@ -196,7 +225,7 @@ class RolloutEnvironment:
     def run(self, actor: Callable[[np.ndarray, np.ndarray], np.ndarray], n: int) -> list[Episode]:
         """``n`` episodes in lock-step from the reset state, ``actor(obs [m, obs_dim], live [m] indices) ->
         actions [m]`` choosing the moves of the ``m`` live episodes; at most ``time_limit`` moves each."""
-        made = [self._new() for _ in range(n)]
+        made = self._take(n)
         obs = [[np.asarray(e.reset(seed=self.reset_seed)[0], dtype=np.float32)] for e in made]
         envs = [_without_bookkeeping(e) for e in made]  # the time limit is applied here
         acts: list[list[int]] = [[] for _ in range(n)]
@@ -218,8 +247,7 @@ class RolloutEnvironment:
                 elif not truncated:
                     still.append(i)
             live = still
-        for e in made:
-            e.close()
+        self._give_back(made)
         return [Episode(np.stack(obs[i]), np.asarray(acts[i], dtype=np.int64),
                         np.stack(rews[i]) if rews[i] else np.zeros((0, 1)), term[i]) for i in range(n)]
 

@@ -63,11 +63,34 @@ def set_yields(env, yields) -> None:
         mine.distributions = [FixedYield(v) for v in row]
 
 
+class DesignedMaker:
+    """``make()`` of a designed map: a ``minecart-deterministic-v0`` whose mines yield ``yields`` ``[MINES,
+    ORES]``. Every designed map draws from one pool of environments (:meth:`give_back` returns them; a
+    reused one gets this map's yields and is reset before every episode, which restores the cart), since
+    making one costs about 35 ms (its mines build frozen scipy distributions, and a copy rebuilds them too)."""
+
+    _idle: list = []
+    idle_limit = 128
+
+    def __init__(self, yields) -> None:
+        self.yields = np.asarray(yields, dtype=np.float64).reshape(MINES, ORES).copy()
+
+    def __call__(self):
+        env = DesignedMaker._idle.pop() if DesignedMaker._idle else _make()
+        set_yields(env, self.yields)
+        return env
+
+    def give_back(self, envs) -> None:
+        room = max(0, self.idle_limit - len(DesignedMaker._idle))
+        DesignedMaker._idle.extend(envs[:room])
+        for e in envs[room:]:
+            e.close()
+
+
 def make_designed(yields):
-    """A fresh ``minecart-deterministic-v0`` whose mines yield ``yields`` ``[MINES, ORES]``."""
-    env = _make()
-    set_yields(env, yields)
-    return env
+    """A ``minecart-deterministic-v0`` whose mines yield ``yields`` ``[MINES, ORES]`` (from the designed maps'
+    pool: :class:`DesignedMaker`)."""
+    return DesignedMaker(yields)()
 
 
 def default_yields() -> np.ndarray:

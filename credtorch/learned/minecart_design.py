@@ -27,7 +27,7 @@ from credtorch.checkpoints import checkpoint_dir
 from credtorch.core.metrics import front_regrets
 from credtorch.envs.gym_rollout import RolloutEnvironment
 from credtorch.envs.minecart_design import (ENV_ID, MINES, ORES, PREFIX, YIELD_RANGE, MinecartYieldSpace,
-                                            make_designed, map_name)
+                                            DesignedMaker, map_name)
 from credtorch.envs.mo_rollout import ROLLOUT_ENVS
 from credtorch.nn.mo_q_network import load_mo_q, serve_weights
 
@@ -146,7 +146,7 @@ def designed_environment(yields, net=None, checked: bool = True) -> RolloutEnvir
     y = np.asarray(yields, dtype=np.float64).reshape(MINES, ORES).copy()
     net = layout_net()[0] if net is None else net
     kind = CheckedLayout if checked else RolloutEnvironment
-    return kind(map_name(y), lambda: make_designed(y), ROLLOUT_ENVS[ENV_ID], TIME_LIMIT,
+    return kind(map_name(y), DesignedMaker(y), ROLLOUT_ENVS[ENV_ID], TIME_LIMIT,
                 policy=layout_policy(net, y), reference_front=exact_front(y), domain=PREFIX + ENV_ID,
                 meta={"env_id": ENV_ID, "yields": y.reshape(-1).tolist()})
 
