@@ -46,7 +46,7 @@ def run_folder(path: Path, true_weights="absent", n: int = 400, seed: int = 0) -
     g = torch.Generator().manual_seed(seed)
     centre = torch.tensor([-0.3, -0.6, -0.2], dtype=torch.float64)
     samples = centre + 0.1 * sample_unit_ball(n, 3, g)
-    config = {"method": "rr", "train_map": "street_3x3", "iterations": 0, "seed": 0, "test_maps": [],
+    config = {"method": "rr", "train_map": "street_3x3", "iterations": 1, "seed": 0, "test_maps": [],
               "model": "route-cost"}
     if true_weights != "absent":
         config["true_weights"] = true_weights
@@ -57,12 +57,12 @@ def run_folder(path: Path, true_weights="absent", n: int = 400, seed: int = 0) -
 
 # -- one line and exit 2 -----------------------------------------------------------------------------
 @pytest.mark.parametrize("weights, message", [
-    ("-0.3,-0.6,-0.2", "'true_weights' must be a list of 3 numbers or null"),
-    ([0.1, 0.2], "'true_weights' has 2 components, the belief samples 3"),
-    ([0.1, 0.2, 0.3, 0.4], "'true_weights' has 4 components"),
+    ("-0.3,-0.6,-0.2", "run.json's settings: the weights must be numbers"),
+    ([0.1, 0.2], "run.json's true weights have 2 components, the belief samples 3"),
+    ([0.1, 0.2, 0.3, 0.4], "true weights have 4 components"),
     ([0.9, 0.9, 0.9], "norm <= 1"),
-    ([True, 0.0, 0.0], "must be a list of 3 numbers"),
-    ({"a": 1}, "must be a list of 3 numbers"),
+    ([True, 0.0, 0.0], "the weights must be numbers"),
+    ({"a": 1}, "the weights must be numbers"),
 ])
 def test_bad_true_weights_are_one_line(capsys, tmp_path, weights, message):
     folder = run_folder(tmp_path / "r", weights)

@@ -149,6 +149,25 @@ def test_json_round_trip_and_old_files():
         RunSpec.from_json({**data, "colour": "red"})
 
 
+def test_a_session_s_run_file_reads_back_as_its_settings(tmp_path):
+    """A person's session writes run.json's config as a run's settings (no true weights, no simulated user)
+    beside its own extras; it reads back as the session's RunSpec, and a file naming no planning model is a
+    run of the undiscounted model that preceded the setting."""
+    from credtorch.apps.session import Session
+    from credtorch.apps.session_config import SessionConfig
+    from credtorch.study.spec import read_run_config
+
+    with Session.open(tmp_path / "s", SessionConfig("street_3x3", "cr", seed=2, query_type="choice", k=3)) as s:
+        pass
+    config = json.loads((tmp_path / "s" / "run.json").read_text())["config"]
+    spec, extras = read_run_config(config)
+    assert spec == s.config.spec and spec.true_weights == () and (spec.query_type, spec.k, spec.seed) == ("choice", 3, 2)
+    assert set(extras) == {"temperature", "session", "feature_names"}
+    assert read_run_config({"method": "rr", "train_map": "street_3x3"})[0].model == "undiscounted"
+    with pytest.raises(CredError, match="unknown method"):
+        read_run_config({**config, "method": "nope"})
+
+
 def test_stored_runs_read_back():
     """Every run kept under results/ reads back as the RunSpec it was made with."""
     from pathlib import Path

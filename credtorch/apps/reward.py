@@ -36,14 +36,12 @@ import torch
 from credtorch import safeio
 from credtorch.errors import CredError
 from credtorch.safeio import write_atomic
+from credtorch.study.spec import read_run_config
 
 #: ``"format"`` of an exported reward file.
 FORMAT = "credtorch.reward/1"
 #: Quantile levels an export records unless told otherwise (5 %, median, 95 %).
 DEFAULT_QUANTILES = (0.05, 0.5, 0.95)
-#: The planning model of runs whose config names none (such runs planned undiscounted; the rule
-#: of :func:`credtorch.study.run_folder.evaluate_run`).
-LEGACY_MODEL = "undiscounted"
 #: How far outside the unit ball a stored sample may lie (float rounding) before it is refused.
 BALL_TOLERANCE = 1e-9
 
@@ -238,8 +236,9 @@ def load_reward(path: str | Path) -> RewardModel:
     Run folder: ``run.json`` (``{"config": {...}, "log": [...]}`` as ``cred run`` writes, or a person's
     session, ``"true_weights": null``) and ``belief_samples.npy`` ``[N, D]``. The feature names are the
     config's ``feature_names`` if it has them, else those of its ``train_map`` (loaded); the number of
-    answers is the number of log records with an answer; the planning model is the config's ``model``
-    (``"undiscounted"`` for runs that name none, as ``cred evaluate``)."""
+    answers is the number of log records with an answer; the settings are read as every command reads
+    them (:func:`credtorch.study.spec.read_run_config`: the planning model ``"undiscounted"`` for runs
+    that name none)."""
     p = Path(path)
     if not p.exists():
         raise CredError(f"no such run folder or reward file: {p}")
@@ -267,14 +266,12 @@ def _load_run_folder(folder: Path, run: dict | None = None, run_file: Path | Non
         raise CredError(f"{run_file}: not a run record (needs a \"config\" object and a \"log\" list)")
     if not all(isinstance(rec, dict) for rec in log):
         raise CredError(f"{run_file}: every log record must be a JSON object")
-    train_map = config.get("train_map")
-    if train_map is not None and not isinstance(train_map, str):
-        raise CredError(f"{run_file}: \"train_map\" must be a map name or path, got {train_map!r}")
-    model = config.get("model", LEGACY_MODEL)
-    if not isinstance(model, str):
-        raise CredError(f"{run_file}: \"model\" must be a planning model's name, got {model!r}")
-    method = config.get("method")
-    names = config.get("feature_names")
+    try:
+        spec, extras = read_run_config(config)  # the settings checked as every command checks them
+    except CredError as e:
+        raise CredError(f"{run_file}: {e}") from None
+    train_map, model = spec.train_map or None, spec.model
+    names = extras.get("feature_names")
     if names is None:
         names = _train_map_features(train_map, run_file)
     elif not isinstance(names, list):
@@ -285,7 +282,7 @@ def _load_run_folder(folder: Path, run: dict | None = None, run_file: Path | Non
     samples = safeio.load_npy(samples_file)
     answers = sum(1 for rec in log if rec.get("answer") is not None)
     return RewardModel(tuple(names), check_samples(samples, len(names), f"{samples_file}: "), answers, train_map,
-                       model, method if isinstance(method, str) else None, source=str(folder))
+                       model, spec.method if "method" in config else None, source=str(folder))
 
 
 def _train_map_features(train_map: str | None, run_file: Path) -> tuple[str, ...]:

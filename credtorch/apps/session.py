@@ -560,13 +560,10 @@ class Session:
         """``run.json`` and ``belief_samples.npy`` of the current belief, each written atomically."""
 
         c = self.config
-        run = {"config": {"method": c.method, "train_map": c.train_map, "true_weights": None,
-                          "iterations": c.rounds, "seed": c.seed, "test_maps": [], "user": None,
-                          "metric_samples": LoopConfig().metric_samples, "model": c.model,
-                          "equal_band": c.equal_band, "temperature": c.temperature, "session": FORMAT,
-                          "horizon": c.horizon, "query_type": c.query_type, "k": c.k, "batch": c.batch,
-                          "batch_method": c.batch_method, "sampler": c.sampler,
-                          "demonstrations": routes_json(c.demonstrations),
+        # a run's settings as cred run writes them (read back by credtorch.study.spec.read_run_config)
+        run = {"config": {**c.spec.to_json(), "true_weights": None, "user": None,
+                          "metric_samples": LoopConfig().metric_samples, "temperature": c.temperature,
+                          "session": FORMAT, "demonstrations": routes_json(c.demonstrations),
                           "feature_names": list(self.feature_names)},
                "log": self._records}
         write_atomic(self.folder / RUN_FILE, json.dumps(run, indent=1))

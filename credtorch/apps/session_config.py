@@ -96,15 +96,23 @@ class SessionConfig:
                        demonstrations=self.demonstrations, sampler=self.sampler)
         object.__setattr__(self, "horizon", spec.horizon)
         object.__setattr__(self, "demonstrations", spec.demonstrations)
+        object.__setattr__(self, "_spec", spec)
         from credtorch.queries.methods import METHODS
 
         if self.method not in METHODS:  # the extra methods are for simulated users' studies
             raise CredError(f"a session asks the queries of {', '.join(METHODS)}, not {self.method}")
 
     @property
+    def spec(self) -> RunSpec:
+        """The session's settings as every run's (:class:`~credtorch.study.spec.RunSpec`: ``rounds`` its
+        ``iterations``; no true weights), checked when the configuration was made."""
+        return self._spec
+
+    @property
     def trajectory_horizon(self) -> Horizon:
         """The horizon rule as the planners take it (:class:`~credtorch.planning.horizon.Horizon`)."""
-        return Horizon(self.horizon)
+        return self.spec.trajectory_horizon
+
     @property
     def likelihood(self) -> BoltzmannLikelihood:
         return BoltzmannLikelihood(float(self.temperature), delta=float(self.equal_band))

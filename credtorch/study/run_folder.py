@@ -5,7 +5,7 @@ maps (:func:`evaluate_run`, ``cred evaluate``)."""
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 import torch
@@ -14,6 +14,9 @@ from credtorch.belief.belief import Belief
 from credtorch.core.users import check_weights
 from credtorch.envs.maps import load_environment
 
+if TYPE_CHECKING:
+    from credtorch.study.spec import RunSpec
+
 
 def _bad_run(run_dir, what: str):
     from credtorch.errors import CredError
@@ -21,19 +24,21 @@ def _bad_run(run_dir, what: str):
     return CredError(f"{run_dir}: {what}")
 
 
-def load_run(run_dir) -> tuple[torch.Tensor, torch.Tensor | None, dict]:
+def load_run(run_dir) -> tuple[torch.Tensor, torch.Tensor | None, "RunSpec", dict]:
     """A run folder: final belief samples ``[N, D]``, true weights ``[D]`` (``None`` when run.json's
-    ``config.true_weights`` is null or absent), and run.json.
+    ``config.true_weights`` is null or absent), the run's settings (:func:`credtorch.study.spec.
+    read_run_config`) and run.json.
 
     Written by ``cred run`` (a simulated user: the true weights are known) or by a person's session
     (``cred ask``: ``"true_weights": null``), both as ``run.json`` (``{"config": {...}, "log": [...]}``) and
     ``belief_samples.npy``. A missing file, an unreadable one, samples that are not a finite ``[N, D]`` array
-    with ``N, D >= 1``, or true weights that are not null and not ``D`` finite numbers of norm ``<= 1`` are a
-    :class:`CredError` naming the problem."""
+    with ``N, D >= 1``, settings that are not a run's (true weights that are not null and not ``D`` finite
+    numbers of norm ``<= 1``, among others) are a :class:`CredError` naming the problem."""
     import json
     from pathlib import Path
 
     from credtorch.errors import CredError
+    from credtorch.study.spec import read_run_config
 
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
@@ -53,21 +58,16 @@ def load_run(run_dir) -> tuple[torch.Tensor, torch.Tensor | None, dict]:
     samples = torch.from_numpy(np.ascontiguousarray(arr, dtype=np.float64))
     if not bool(torch.isfinite(samples).all()):
         raise _bad_run(run_dir, "belief_samples.npy holds values that are not finite")
-    raw = run["config"].get("true_weights")
-    dim = samples.shape[1]
-    if raw is None:
-        return samples, None, run
-    if (not isinstance(raw, list) or not raw
-            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in raw)):
-        raise _bad_run(run_dir, f"run.json's 'true_weights' must be a list of {dim} numbers or null, got "
-                                f"{json.dumps(raw)[:60]}")
-    if len(raw) != dim:
-        raise _bad_run(run_dir, f"run.json's 'true_weights' has {len(raw)} components, the belief samples {dim}")
     try:
-        true_w = check_weights(torch.tensor(raw, dtype=torch.float64), dim)
+        spec, _ = read_run_config(run["config"])  # the settings checked as every command checks them
     except CredError as e:
-        raise _bad_run(run_dir, f"run.json's 'true_weights': {e}") from None
-    return samples, true_w, run
+        raise _bad_run(run_dir, f"run.json's settings: {e}") from None
+    if not spec.true_weights:  # a person's session
+        return samples, None, spec, run
+    if len(spec.true_weights) != samples.shape[1]:
+        raise _bad_run(run_dir, f"run.json's true weights have {len(spec.true_weights)} components, the belief "
+                                f"samples {samples.shape[1]}")
+    return samples, torch.tensor(spec.true_weights, dtype=torch.float64), spec, run
 
 
 def learned_weights(samples: torch.Tensor, feature_names: Sequence[str]) -> dict:
@@ -127,8 +127,8 @@ def evaluate_run(run_dir, maps: Sequence[str], num_samples: int = 100) -> dict:
     num_samples = check_count("--samples", num_samples)
     if not maps:
         raise CredError("name at least one map to evaluate on")
-    samples, true_w, run = load_run(run_dir)
-    model = run["config"].get("model", "undiscounted")  # a run whose config names no model planned undiscounted
+    samples, true_w, spec, run = load_run(run_dir)
+    model = spec.model
     mdps = {}
     for m in maps:
         mdp = load_environment(m).to_mdp().with_model(model)

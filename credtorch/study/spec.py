@@ -63,9 +63,9 @@ DIVERSE = ("cr", "cred", "cr-walks", "cred-walks", "cr-walks-matched", "cred-wal
 
 #: Fields added after runs were stored, with the value every older run had: a stored run without them is
 #: the same run as a spec with these values (so a rerun still resumes it, and an old run.json still
-#: loads). Runs stored before the horizon was a setting rolled out to the planner's bound, ``S - 1`` under
-#: ``route-cost``.
-SPEC_DEFAULTS = {"planner": "exact", "equal_band": 0.0, "design_space": "", "horizon": LEGACY_HORIZON,
+#: loads). Runs stored before the planning model was a setting planned undiscounted; runs stored before the
+#: horizon was a setting rolled out to the planner's bound, ``S - 1`` under ``route-cost``.
+SPEC_DEFAULTS = {"model": "undiscounted", "planner": "exact", "equal_band": 0.0, "design_space": "", "horizon": LEGACY_HORIZON,
                  "candidates": 0, "diversity": "cosine", "acquisition": "mutual_information", "batch": 1,
                  "batch_method": "greedy", "query_type": "pair", "k": 2, "demonstrations": [],
                  "sampler": "am", "user_demonstrations": 0}
@@ -260,6 +260,27 @@ class RunSpec:
             if isinstance(values.get(key), list):
                 values[key] = tuple(values[key])
         return cls(**values)
+
+
+#: What run.json's ``config`` holds beside a :class:`RunSpec`'s fields: a person's session (``cred ask``,
+#: ``cred serve``) records its likelihood's temperature, its session format and the map's feature names.
+RUN_EXTRAS = ("temperature", "session", "feature_names")
+
+
+def read_run_config(config) -> tuple[RunSpec, dict]:
+    """run.json's ``config`` (written by ``cred run``, ``cred experiment`` or a person's session) as ``(spec,
+    extras)``: the :class:`RunSpec` it records (checked, older files included: :meth:`RunSpec.from_json`)
+    and its :data:`RUN_EXTRAS`. A session has no true weights (``"true_weights": null``: the spec's ``()``)
+    and no simulated user (``"user": null``: 0). A one-line CredError for anything that is not a run's
+    settings. A ``null`` training map (a run file that names its features instead) is ``""``."""
+    if not isinstance(config, dict):
+        raise CredError(f"a run's settings are a JSON object, not {config!r:.60}")
+    extras = {k: config[k] for k in RUN_EXTRAS if k in config}
+    values = {k: v for k, v in config.items() if k not in RUN_EXTRAS}
+    for key, none in (("true_weights", ()), ("user", 0), ("train_map", "")):
+        if key in values and values[key] is None:
+            values[key] = none
+    return RunSpec.from_json(values), extras
 
 
 def _checked_weights(w) -> tuple[float, ...]:
