@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import replace
+from typing import Sequence
 
 import numpy as np
 import torch
@@ -131,6 +132,93 @@ def per_weight_comparison(env_id: str = "minecart-deterministic-v0", weights: in
             "per_weight_rl": {"mean_training_seconds": round(mean_train, 1),
                               "serve_20_weights_seconds": round(20 * mean_train, 1)},
             "speedup_20_weights": round(20 * mean_train / max(serve, 1e-9), 1)}
+
+
+def fine_tune_for_weight(net, env_id: str, w: np.ndarray, steps: int, seed: int = 0, return_scale: float = 1.0,
+                         epsilon: float = 0.1):
+    """The paper's proposal for its limitation (its conclusion: "a single policy that can be quickly fine-tuned
+    for different reward weights"): the meta-policy ``net`` trained on for the one weight ``w`` by the
+    per-weight RL of :func:`train_for_weight` (double DQN on the scalarised value, undiscounted as the
+    distilled network's values are, rewards divided by ``return_scale`` as in its training, epsilon from
+    ``epsilon`` down to 0.05): ``(network, seconds)``. ``steps`` update steps after 500 that fill the replay
+    buffer."""
+    import lightning as L
+
+    from credtorch.envs.mo_rollout import make_mo_env
+    from credtorch.nn.lightning.envelope_module import EnvelopeConfig, EnvelopeQLearning
+
+    total = steps + 500
+    ec = replace(EnvelopeConfig(steps=total, seed=seed, gamma=1.0, learning_starts=500), final_homotopy=0.0,
+                 fixed_weight=tuple(float(x) for x in w), initial_epsilon=epsilon, final_epsilon=0.05,
+                 reward_scale=1.0 / return_scale)
+    module = EnvelopeQLearning(lambda: make_mo_env(env_id), net.config, ec, init_net=net)
+    trainer = L.Trainer(max_steps=total, accelerator="cpu", logger=False, enable_checkpointing=False,
+                        enable_progress_bar=False, enable_model_summary=False)
+    t0 = time.perf_counter()
+    trainer.fit(module)
+    return module.net.eval(), time.perf_counter() - t0
+
+
+def fine_tuning_comparison(env_id: str = "mo-mountaincar-v0", weights: int = 8, steps: Sequence[int] = (1000, 4000),
+                           seed: int = 0) -> dict:
+    """Whether a short per-weight fine-tuning brings the network alone to the front where it misses it.
+    The weights: the first ``weights`` quality weights (:func:`credtorch.study.front.random_simplex`) whose
+    greedy episode under the shipped network alone is more than 1 % of the front's range from the front's
+    best. For each, the network alone fine-tuned for it (:func:`fine_tune_for_weight`, each of ``steps``)
+    and, as the cost of the same quality from nothing, per-weight RL from scratch for the largest of
+    ``steps`` (:func:`train_for_weight`, its settings as in :func:`per_weight_comparison`); every greedy
+    episode run in MO-Gymnasium, regret in % of the front's range for the served weight."""
+    from credtorch.learned.mo_domains import rollout_environment, shipped_meta_policy
+    from credtorch.nn.mo_q_network import serve_weights
+    from credtorch.study.front import random_simplex
+
+    torch.set_num_threads(1)
+    net, doc = shipped_meta_policy(env_id)
+    scale = float(doc.get("training", {}).get("return_scale", 1.0))
+    alone = rollout_environment(env_id, net=net)
+    front = alone.reference_front
+    W = random_simplex(100, alone.feature_dim)
+    served = serve_weights(torch.from_numpy(W)).double().numpy()
+
+    def regret(env, w):
+        phi = env.features_of(env.policy_episodes(torch.from_numpy(w)[None])[0]).numpy()
+        return _regret(w, float(phi @ w), front)[1]
+
+    missed = [k for k in range(len(W)) if regret(alone, served[k]) > 1.0][:weights]
+    rows = []
+    for k in missed:
+        w = served[k]
+        row = {"weight_index": k, "w": [round(float(x), 4) for x in W[k]], "network_alone_regret_pct": regret(alone, w)}
+        for n in steps:
+            tuned, sec = fine_tune_for_weight(net, env_id, w, n, seed + k, scale)
+            row[f"fine_tuned_{n}"] = {"regret_pct": regret(rollout_environment(env_id, net=tuned), w),
+                                      "seconds": round(sec, 1)}
+        single, sec = train_for_weight(env_id, w, max(steps) + 500, seed + k)
+        row[f"scratch_{max(steps)}"] = {"regret_pct": regret(rollout_environment(env_id, net=single), w),
+                                        "seconds": round(sec, 1)}
+        rows.append(row)
+        print(f"weight {k}: {row}", flush=True)
+    return {"env_id": env_id, "steps": list(steps), "threads": 1, "tolerance_pct": 1.0, "rows": rows,
+            "missed_of_first": missed[-1] + 1 if missed else 0}
+
+
+def fine_tuning_table(result: dict) -> str:
+    """The fine-tuning comparison as a markdown table, with how many of its weights each way reaches 1 %."""
+    steps = result["steps"]
+    head = ("| quality weight | network alone | " + " | ".join(f"fine-tuned {n} steps" for n in steps)
+            + f" | per-weight RL from scratch, {max(steps)} steps |")
+    lines = [head, "|---" * (3 + len(steps)) + "|"]
+    for r in result["rows"]:
+        cells = [f"{r[f'fine_tuned_{n}']['regret_pct']:.2f} % ({r[f'fine_tuned_{n}']['seconds']:.0f} s)" for n in steps]
+        sc = r[f"scratch_{max(steps)}"]
+        lines.append(f"| {r['weight_index']} ({', '.join(f'{x:.2f}' for x in r['w'])}) | "
+                     f"{r['network_alone_regret_pct']:.2f} % | " + " | ".join(cells)
+                     + f" | {sc['regret_pct']:.2f} % ({sc['seconds']:.0f} s) |")
+    ok = lambda key: sum(r[key]["regret_pct"] <= result["tolerance_pct"] for r in result["rows"])  # noqa: E731
+    lines += ["", "Within 1 % of the front's range: " + ", ".join(
+        [f"fine-tuned {n} steps {ok(f'fine_tuned_{n}')} of {len(result['rows'])}" for n in steps]
+        + [f"from scratch {ok(f'scratch_{max(steps)}')} of {len(result['rows'])}"]) + "."]
+    return "\n".join(lines) + "\n"
 
 
 def comparison_table(result: dict) -> str:

@@ -12,6 +12,8 @@ Parts and what they make (docs/environments.md has the tables):
   morl-baselines' agents, and the seconds to serve 20 counterfactual weights;
 - ``policy_vs_rl``: ``per_weight.md`` / ``.json``, a policy trained for each of a few weights against the
   meta-policy;
+- ``fine_tuning``: ``fine_tuning.md`` / ``.json``, mountain car's network fine-tuned for weights it misses,
+  beside per-weight RL from scratch;
 - ``reference_baselines``: ``baselines.json``, morl-baselines' Envelope and GPI-LS on minecart, run in a
   virtual environment of their own (the module's docstring), so not a step here.
 """
@@ -24,7 +26,8 @@ STUDY = Study(
     name="mo",
     summary="MO-Gymnasium environments: the experiment, the served policies' fronts, per-weight RL",
     folder=f"{_OUT}/",
-    parts={"front": "front", "policy_vs_rl": "policy_vs_rl", "reference_baselines": "reference_baselines"},
+    parts={"front": "front", "policy_vs_rl": "policy_vs_rl", "fine_tuning": "fine_tuning",
+           "reference_baselines": "reference_baselines"},
     steps=(
         cred("experiment", "--domain", "mo:deep-sea-treasure-v0", "--users", "5", "--iterations", "15", "--seed", "0",
              "--workers", "1", "--out", f"{_OUT}/deep-sea-treasure-v0"),
@@ -44,6 +47,7 @@ STUDY = Study(
              "--iterations", "10", "--methods", "rr", "mbp", "cr", "--workers", "2",
              "--out", f"{_OUT}/mo-mountaincar-v0/users30"),
         part("front", "--env", "mo-mountaincar-v0", "--out", f"{_OUT}/mo-mountaincar-v0"),
+        part("fine_tuning", "--out", f"{_OUT}/mo-mountaincar-v0"),
     ),
     notes=("reference_baselines (morl-baselines' agents, results/mo/minecart-deterministic-v0/baselines.json) runs "
            "in its own virtual environment: python -m evaluate.mo --part reference_baselines --seconds 900 --out "

@@ -24,7 +24,8 @@ Adaptation" (NeurIPS 2019), Algorithm 1, as morl-baselines' ``Envelope`` impleme
    by Adam with the gradient norm clipped to ``max_grad_norm``; the target network copies the online one
    every ``target_update`` steps.
 
-With ``fixed_weight`` every episode and every update uses that one weight (``W = {w}``): the target is
+With ``init_net`` the training starts from a copy of that trained network (fine-tuning; ``initial_epsilon``
+below 1 and ``reward_scale`` the network's own return scale). With ``fixed_weight`` every episode and every update uses that one weight (``W = {w}``): the target is
 then double DQN's on the scalarised value, ``y = R + gamma^k Q_target(s', argmax_a' w .
 Q(s', a', w), w)``, and the network is one RL policy for one weight, the per-sample training the meta-policy
 replaces (:mod:`credtorch.study.mo_policy_bench`).
@@ -72,6 +73,12 @@ class EnvelopeConfig:
     per_eps: float = 1e-6
     seed: int = 0
     fixed_weight: tuple[float, ...] | None = None
+    #: Epsilon at the first step (it decays linearly to ``final_epsilon``): 1 from scratch; a fine-tuning of a
+    #: trained network starts lower.
+    initial_epsilon: float = 1.0
+    #: Each reward is multiplied by this before it is stored (a network distilled from returns divided by
+    #: the time limit is fine-tuned on the same scale).
+    reward_scale: float = 1.0
 
 
 def simplex_weights(rng: np.random.Generator, n: int, d: int) -> np.ndarray:
@@ -85,15 +92,19 @@ class EnvelopeQLearning(L.LightningModule):
     training step is one environment step of every copy and one update (module docstring)."""
 
     def __init__(self, make_env: Callable[[], object], net_config: MOQConfig,
-                 config: EnvelopeConfig = EnvelopeConfig(), verbose: bool = False) -> None:
+                 config: EnvelopeConfig = EnvelopeConfig(), verbose: bool = False,
+                 init_net: WeightConditionedQ | None = None) -> None:
         super().__init__()
         self.verbose = verbose
         self.automatic_optimization = False
         self.config = config
         gen = torch.Generator().manual_seed(config.seed)
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(int(torch.randint(0, 2**31 - 1, (1,), generator=gen)))
-            self.net = WeightConditionedQ(net_config)
+        if init_net is not None:  # fine-tuning: a copy of a trained network is trained on
+            self.net = copy.deepcopy(init_net).train().requires_grad_(True)
+        else:
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(int(torch.randint(0, 2**31 - 1, (1,), generator=gen)))
+                self.net = WeightConditionedQ(net_config)
         self.target = copy.deepcopy(self.net).requires_grad_(False)
         self.rng = np.random.default_rng(config.seed)
         self.envs = [make_env() for _ in range(config.num_envs)]
@@ -129,7 +140,7 @@ class EnvelopeQLearning(L.LightningModule):
     def epsilon(self) -> float:
         c = self.config
         frac = min(1.0, self.global_step / max(1.0, c.exploration_fraction * c.steps))
-        return 1.0 + frac * (c.final_epsilon - 1.0)
+        return c.initial_epsilon + frac * (c.final_epsilon - c.initial_epsilon)
 
     def homotopy(self) -> float:
         c = self.config
@@ -166,7 +177,7 @@ class EnvelopeQLearning(L.LightningModule):
         g = c.gamma ** np.arange(len(pending))
         i = self.pos
         self.obs_buf[i], self.act_buf[i] = pending[0][0], pending[0][1]
-        self.rew_buf[i] = (g[:, None] * np.stack([p[2] for p in pending])).sum(0)
+        self.rew_buf[i] = c.reward_scale * (g[:, None] * np.stack([p[2] for p in pending])).sum(0)
         self.next_buf[i], self.disc_buf[i] = nxt, live * c.gamma ** len(pending)
         self.priority[i] = self.max_priority  # a new transition: the highest priority so far
         self.pos = (self.pos + 1) % c.buffer_size
