@@ -142,3 +142,24 @@ def test_checkpoint_round_trip_and_a_bad_folder(tmp_path):
         assert torch.equal(v, back.state_dict()[k])
     with pytest.raises(CredError, match="no meta-policy checkpoint"):
         load_mo_q(tmp_path / "none")
+
+
+def test_fine_tuning_starts_from_a_copy_of_the_trained_network_on_its_scale():
+    """``init_net``: the module trains a copy (the given network is left as it was), epsilon starts at
+    ``initial_epsilon``, and stored rewards are multiplied by ``reward_scale``."""
+    torch.manual_seed(0)
+    trained = WeightConditionedQ(MOQConfig(2, 3, 2, 8, 2))
+    before = {k: v.clone() for k, v in trained.state_dict().items()}
+    m = EnvelopeQLearning(Chain, trained.config, EnvelopeConfig(steps=10, buffer_size=64, num_envs=2, n_step=1,
+                                                                learning_starts=1000, initial_epsilon=0.2,
+                                                                reward_scale=0.5), init_net=trained)
+    assert m.net is not trained and all(torch.equal(v, m.net.state_dict()[k]) for k, v in before.items())
+    assert m.epsilon() == pytest.approx(0.2)
+    for _ in range(3):
+        m._collect()
+    a = m.act_buf[:6]
+    np.testing.assert_array_equal(m.rew_buf[:6], 0.5 * np.stack([a == 0, a == 2], 1).astype(np.float32))
+    with torch.no_grad():
+        for p in m.net.parameters():
+            p.add_(1.0)
+    assert all(torch.equal(v, trained.state_dict()[k]) for k, v in before.items())
