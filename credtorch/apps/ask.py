@@ -11,6 +11,7 @@ from credtorch.apps.session import NoQuery, PendingQuery, Session
 from credtorch.apps.session_config import (RUN_FILE, SAMPLES_FILE, add_session_arguments, parse_typed_answer,
                                            read_config, session_config)
 from credtorch.apps.session_view import present, route_text, save_picture, shown_routes
+from credtorch.apps.viz import ROUTE_COLOURS
 from credtorch.core.types import route_letter
 from credtorch.errors import CredError
 
@@ -61,7 +62,6 @@ def _print_question(session: Session, pending: PendingQuery, picture: Path, out)
     where = f"the designed map {shown['map']}" if shown["designed"] else f"map {shown['map']}"
     pair = f", pair {pending.pair} of {pending.pairs}" if pending.pair else ""
     out.write(f"\nround {pending.round} of {session.config.rounds}{pair}, {where} (picture: {picture})\n")
-    from credtorch.apps.viz import ROUTE_COLOURS
 
     numbered = shown["type"] != "pair"
     for k, r in enumerate(shown_routes(shown)):

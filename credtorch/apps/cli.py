@@ -23,6 +23,7 @@ from credtorch.apps.plan_commands import cmd_maps_list, cmd_maps_show, cmd_plan
 from credtorch.apps.run_commands import (cmd_bench, cmd_compare_queries, cmd_evaluate, cmd_experiment, cmd_report,
                                          cmd_run)
 from credtorch.errors import CredError
+from credtorch.study.allocator import keep_freed_memory
 
 
 class _Parser(argparse.ArgumentParser):
@@ -164,7 +165,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 
     x = sub.add_parser("experiment", help="the paper's experiment: every method for every user")
     if want("experiment"):
-        from credtorch.envs.registry import DomainChoices
+        from credtorch.envs.registry import DomainChoices  # lazy: keeps 'cred --help' from importing torch
 
         x.add_argument("--domain", required=True, metavar="DOMAIN",
                        choices=DomainChoices(("gridworld", "street", "both")),
@@ -331,8 +332,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     import torch  # after parsing: cred --help and --version never import it
 
     torch.set_num_threads(args.threads)
-    from credtorch.study.allocator import keep_freed_memory
-
     keep_freed_memory()  # fewer page faults in the planners' big tables (credtorch/study/allocator.py)
     try:
         return int(args.func(args) or 0)

@@ -60,7 +60,9 @@ from typing import Any
 import networkx as nx
 
 from credtorch.envs import osm_build, osm_maps, osm_sources
+from credtorch.envs.street import StreetMap
 from credtorch.errors import CredError
+from credtorch.safeio import write_atomic
 
 #: The source options, each with the reader of :func:`read_network`.
 SOURCES: tuple[str, ...] = ("pbf", "osm", "graphml")
@@ -115,7 +117,7 @@ def read_network(kind: str, path: str | Path, network: str = "all") -> tuple[nx.
     pyrosm_type, osmnx_type, both_ways = osm_sources.network_spec(network)
     path = Path(path)
     if kind == "pbf":
-        import pyrosm
+        import pyrosm  # lazy: heavy package pyrosm, imported only when used
 
         if not path.is_file():
             raise CredError(f"no such OSM PBF file: {path}")
@@ -184,7 +186,7 @@ def build_street_map(kind: str, path: str | Path, center: tuple[float, float], r
                 d.pop("grade", None)
                 d.pop("grade_abs", None)
     if dem is not None:
-        import rasterio
+        import rasterio  # lazy: heavy package rasterio, imported only when used
 
         reader = ", ".join(t for t in (reader, f"rasterio {rasterio.__version__}") if t)
     attrs = osm_build.cut_graph_attrs(Path(path).name, network_type, node, radius_m, reader)
@@ -206,8 +208,6 @@ def write_graphml(G: nx.MultiDiGraph, out: str | Path) -> Path:
     import locale
     import tempfile
 
-    from credtorch.safeio import write_atomic
-
     out = Path(out)
     with tempfile.TemporaryDirectory(prefix="cred-maps-build-") as tmp:
         text = osm_build.save_map(G, Path(tmp) / "map.graphml").read_text(encoding="utf-8")
@@ -220,8 +220,6 @@ def write_graphml(G: nx.MultiDiGraph, out: str | Path) -> Path:
 
 # -- the command ---------------------------------------------------------------------------------------
 def cmd_maps_build(args) -> int:
-    from credtorch.envs.street import StreetMap
-
     kind, path = next((k, getattr(args, k)) for k in SOURCES if getattr(args, k) is not None)
     center = parse_center(args.center)
     radius = osm_build.check_radius(args.radius)

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 from types import SimpleNamespace
 
+from credtorch.apps.plan_commands import parse_weights
+
 MAP_HELP = "a bundled map's name (cred maps list) or a map file (.json grid, .graphml street)"
 
 
@@ -57,7 +59,7 @@ def planner_argument(p, text: str = "plans the query generators' routes (counter
                                     "(checked), or exact shortest paths by Dijkstra (dijkstra, route-cost "
                                     "model only; faster than value iteration on big maps); the metrics "
                                     "always plan exactly") -> None:
-    from credtorch.learned.registry import PLANNERS
+    from credtorch.learned.registry import PLANNERS  # lazy: keeps 'cred --help' from importing torch
 
     p.add_argument("--planner", choices=PLANNERS, default="exact", help=text)
 
@@ -76,7 +78,7 @@ def equal_band_argument(p, session_default: float | None = None) -> None:
 
 
 def design_space_argument(p) -> None:
-    from credtorch.queries.methods import DESIGN_SPACES
+    from credtorch.queries.methods import DESIGN_SPACES  # lazy: keeps 'cred --help' from importing torch
 
     p.add_argument("--design-space", default="", metavar="NAME",
                    help="where MBP+ED and CRED design environments: " + ", ".join(
@@ -86,7 +88,7 @@ def design_space_argument(p) -> None:
 
 def horizon_argument(p, session: bool = False) -> None:
     """``--horizon RULE``: the trajectory horizon of every method (:mod:`credtorch.planning.horizon`)."""
-    from credtorch.planning.horizon import DEFAULT_HORIZON
+    from credtorch.planning.horizon import DEFAULT_HORIZON  # lazy: keeps 'cred --help' from importing torch
 
     if session:
         p.add_argument("--horizon", metavar="RULE",
@@ -113,7 +115,7 @@ def diversity_argument(p) -> None:
 
 
 def acquisition_argument(p) -> None:
-    from credtorch.queries.acquisition import ACQUISITIONS
+    from credtorch.queries.acquisition import ACQUISITIONS  # lazy: keeps 'cred --help' from importing torch
 
     p.add_argument("--acquisition", default="mutual_information", metavar="NAME",
                    help="how each query's pair is chosen among a method's candidates: "
@@ -122,7 +124,7 @@ def acquisition_argument(p) -> None:
 
 
 def sampler_argument(p, session: bool = False) -> None:
-    from credtorch.belief import SAMPLERS
+    from credtorch.belief import SAMPLERS  # lazy: keeps 'cred --help' from importing torch
 
     if session:
         text = ("how a new session's belief is sampled after each answer: " + ", ".join(SAMPLERS)
@@ -136,7 +138,7 @@ def sampler_argument(p, session: bool = False) -> None:
 
 
 def query_type_arguments(p, session: bool = False) -> None:
-    from credtorch.core.types import MAX_QUERY_OPTIONS, QUERY_TYPES
+    from credtorch.core.types import MAX_QUERY_OPTIONS, QUERY_TYPES  # lazy: keeps 'cred --help' from importing torch
 
     if session:
         p.add_argument("--query-type", metavar="TYPE",
@@ -155,8 +157,8 @@ def query_type_arguments(p, session: bool = False) -> None:
 
 
 def batch_arguments(p, session: bool = False) -> None:
-    from credtorch.queries.batch import BATCH_METHODS
-    from credtorch.study.spec import MAX_BATCH
+    from credtorch.queries.batch import BATCH_METHODS  # lazy: keeps 'cred --help' from importing torch
+    from credtorch.study.spec import MAX_BATCH  # lazy: keeps 'cred --help' from importing torch
 
     if session:
         p.add_argument("--batch", type=int, metavar="B",
@@ -176,7 +178,7 @@ def batch_arguments(p, session: bool = False) -> None:
 
 
 def model_argument(p) -> None:
-    from credtorch.envs.mdp import MODELS
+    from credtorch.envs.mdp import MODELS  # lazy: keeps 'cred --help' from importing torch
 
     p.add_argument("--model", choices=tuple(MODELS), default="route-cost",
                    help="the planning model (default route-cost: every move costs (1.05 |f|), so routes never "
@@ -208,19 +210,17 @@ def run_spec(args, **given):
     given: the domain's), ``--demonstrations`` the routes its file holds, a session's ``--rounds`` the
     iterations; the others go by their names. Every value is checked by the RunSpec (one line per bad
     value)."""
-    from credtorch.study.spec import RunSpec
+    from credtorch.study.spec import RunSpec  # lazy: keeps 'cred --help' from importing torch
 
     values = dict(given)
     if getattr(args, "map", None) is not None:
         values.setdefault("train_map", args.map)
     if getattr(args, "true_weights", None) is not None and "true_weights" not in values:
-        from credtorch.apps.plan_commands import parse_weights
-
         values["true_weights"] = tuple(parse_weights(args.true_weights).tolist())
     if hasattr(args, "test_map"):
         values.setdefault("test_maps", tuple(args.test_map) if args.test_map else None)
     if getattr(args, "demonstrations", None) is not None and "demonstrations" not in values:
-        from credtorch.core.demonstrations import read_demonstrations
+        from credtorch.core.demonstrations import read_demonstrations  # lazy: keeps 'cred --help' from importing torch
 
         values["demonstrations"] = read_demonstrations(args.demonstrations)
     if getattr(args, "rounds", None) is not None:

@@ -41,7 +41,7 @@ def _print_json(data: Any, indent: int | None = None) -> None:
 
 
 def _write_json(path: Path, data) -> None:
-    from credtorch.safeio import write_atomic
+    from credtorch.safeio import write_atomic  # lazy: keeps 'cred --help' from importing torch
 
     write_atomic(path, json.dumps(data, indent=1))  # an interrupted run never leaves half a file
 

@@ -49,13 +49,13 @@ def parse_state(mdp, text: str) -> int:
 
 
 def _load(map_arg: str, start: str | None = None, goal: str | None = None, model: str = "route-cost"):
-    from credtorch.envs import load_environment
-    from credtorch.envs.gridworld import GridWorld
-
-    from credtorch.queries.methods import planning_model_for  # native for an environment's own reward
+    from credtorch.envs import load_environment  # lazy: keeps 'cred --help' from importing torch
+    from credtorch.envs.gridworld import GridWorld  # lazy: keeps 'cred --help' from importing torch
+    from credtorch.queries.methods import planning_model_for  # lazy: keeps 'cred --help' from importing torch
 
     env = load_environment(map_arg)
     mdp = env.to_mdp()
+    # planning_model_for: native for an environment's own reward
     mdp = mdp.with_model(planning_model_for(mdp.meta.get("domain", ""), model))
     if start is not None or goal is not None:
         s = parse_state(mdp, start) if start is not None else None
@@ -71,7 +71,7 @@ def _load(map_arg: str, start: str | None = None, goal: str | None = None, model
 
 
 def _optimal_route(mdp, weights: torch.Tensor):
-    from credtorch.study.run_folder import optimal_route
+    from credtorch.study.run_folder import optimal_route  # lazy: keeps 'cred --help' from importing torch
 
     return optimal_route(mdp, weights)
 
@@ -104,13 +104,13 @@ def _route_text(route: dict) -> list[str]:
 # -- commands ----------------------------------------------------------------------------------------
 def cmd_plan(args) -> int:
     import torch
-    from credtorch.planning.base import route_returns
-    from credtorch.planning import ValueIteration, rollout
-    from credtorch.core.users import check_weights
+    from credtorch.planning.base import route_returns  # lazy: keeps 'cred --help' from importing torch
+    from credtorch.planning import ValueIteration, rollout  # lazy: keeps 'cred --help' from importing torch
+    from credtorch.core.users import check_weights  # lazy: keeps 'cred --help' from importing torch
 
     reward_model = None
     if args.reward is not None:
-        from credtorch.apps.reward import load_reward
+        from credtorch.apps.reward import load_reward  # lazy: keeps 'cred --help' from importing torch
 
         reward_model = load_reward(args.reward)
     model_name = args.model or (reward_model.model if reward_model is not None else "route-cost")
@@ -121,7 +121,7 @@ def cmd_plan(args) -> int:
     if args.planner == "exact":
         planner = ValueIteration(torch.float64)
     else:
-        from credtorch.learned.registry import make_planner
+        from credtorch.learned.registry import make_planner  # lazy: keeps 'cred --help' from importing torch
 
         planner = make_planner(args.planner, domain)
     policy = planner.plan(mdp, w.view(1, -1))
@@ -156,7 +156,7 @@ def cmd_plan(args) -> int:
             out["planner_check"] = check
         _print_json(out)
         return 0
-    from credtorch.study.run_folder import route_summary
+    from credtorch.study.run_folder import route_summary  # lazy: keeps 'cred --help' from importing torch
 
     first, *rest = _route_text(route_summary(mdp, traj))
     print(f"map {mdp.name}: {first}")
@@ -189,7 +189,8 @@ MAP_ROLES = ("training map", "test map", "extra test map")
 
 def map_role(m) -> str:
     """The role of a :class:`~credtorch.envs.maps.BundledMap` as the commands use it (:data:`MAP_ROLES`)."""
-    from credtorch.queries.methods import DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP
+    from credtorch.queries.methods import (DEFAULT_TEST_MAPS,
+                                           DEFAULT_TRAIN_MAP)  # lazy: keeps 'cred --help' from importing torch
 
     if DEFAULT_TRAIN_MAP.get(m.domain) == m.name:
         return MAP_ROLES[0]
@@ -199,8 +200,8 @@ def map_role(m) -> str:
 
 
 def cmd_maps_list(args) -> int:
-    from credtorch.envs.maps import BUNDLED
-    from credtorch.envs.registry import map_rows
+    from credtorch.envs.maps import BUNDLED  # lazy: keeps 'cred --help' from importing torch
+    from credtorch.envs.registry import map_rows  # lazy: keeps 'cred --help' from importing torch
 
     rows = [(m.name, m.domain, map_role(m), m.description) for m in BUNDLED.values()] + map_rows()
     widths = [max(len(r[i]) for r in rows) for i in range(3)]
@@ -216,7 +217,7 @@ def cmd_maps_show(args) -> int:
     if not out.parent.exists():
         raise CredError(f"the folder {out.parent} does not exist")
     env, mdp = _load(args.map, args.start, args.goal)
-    from credtorch.apps.viz import map_figure, route_label, save_figure
+    from credtorch.apps.viz import map_figure, route_label, save_figure  # lazy: keeps 'cred --help' from importing torch
 
     routes, labels = [], []
     if args.weights is not None:

@@ -34,7 +34,12 @@ import numpy as np
 import torch
 
 from credtorch import safeio
+from credtorch.core.users import check_weights
+from credtorch.envs.maps import load_environment
+from credtorch.envs.mdp import TabularMDP, planning_model
 from credtorch.errors import CredError
+from credtorch.planning import ValueIteration, rollout
+from credtorch.planning.base import Planner
 from credtorch.safeio import write_atomic
 from credtorch.study.spec import read_run_config
 
@@ -71,8 +76,6 @@ class RewardModel:
     source: str | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
-        from credtorch.envs.mdp import planning_model
-
         names = tuple(self.feature_names)
         if not names or not all(isinstance(n, str) and n for n in names) or len(set(names)) != len(names):
             raise CredError(f"{self._where()}feature names must be distinct non-empty strings, got {list(names)}")
@@ -145,8 +148,6 @@ class RewardModel:
     def weights_for(self, mdp) -> torch.Tensor:
         """``w_mean`` for planning on ``mdp`` (a :class:`~credtorch.envs.mdp.TabularMDP`), after
         :meth:`check_features`. Shape ``[D]`` float64."""
-        from credtorch.core.users import check_weights
-
         self.check_features(mdp)
         return check_weights(self.mean, mdp.feature_dim)
 
@@ -154,9 +155,6 @@ class RewardModel:
         """The :class:`~credtorch.envs.mdp.TabularMDP` of ``map_`` (a bundled map's name, a map file's
         path, an environment, or a ``TabularMDP``) under planning model ``model`` (default: the reward's
         own, :attr:`model`)."""
-        from credtorch.envs.maps import load_environment
-        from credtorch.envs.mdp import TabularMDP
-
         if isinstance(map_, TabularMDP):
             mdp = map_
         elif isinstance(map_, (str, Path)):
@@ -175,9 +173,6 @@ class RewardModel:
         model). ``planner`` is any :class:`~credtorch.planning.base.Planner` (default: exact value
         iteration in float64, as ``cred plan``). The map must weigh the reward's features
         (:meth:`check_features`)."""
-        from credtorch.planning import ValueIteration, rollout
-        from credtorch.planning.base import Planner
-
         mdp = self.as_mdp(map_, model)
         w = self.weights_for(mdp)
         if planner is None:
@@ -287,8 +282,6 @@ def _load_run_folder(folder: Path, run: dict | None = None, run_file: Path | Non
 
 def _train_map_features(train_map: str | None, run_file: Path) -> tuple[str, ...]:
     """The feature names of the run's training map (the map is loaded: one definition of its features)."""
-    from credtorch.envs.maps import load_environment
-
     if not train_map:
         raise CredError(f"{run_file}: names neither its feature names nor its training map")
     try:

@@ -7,16 +7,18 @@ import json
 import sys
 from pathlib import Path
 
+from credtorch.apps.options import run_spec
 from credtorch.apps.output import _check_out_dir, _out_dir, _print_json, _write_json
 from credtorch.apps.plan_commands import _load, _optimal_route, _route_text, format_learned_weights
 from credtorch.errors import CredError
+from credtorch.limits import check_count
+from credtorch.study.sweep import make_backend
 
 
 def cmd_run(args) -> int:
     import numpy as np
 
-    from credtorch.apps.options import run_spec
-    from credtorch.study.experiment import execute_run
+    from credtorch.study.experiment import execute_run  # lazy: keeps 'cred --help' from importing torch
 
     spec = run_spec(args)  # every setting checked, one line per bad value
     env, mdp = _load(spec.train_map, model=spec.model)
@@ -44,7 +46,7 @@ def cmd_run(args) -> int:
             sys.stderr.write(f"{head}: entropy {rec['entropy']:.3f}{ig}, "
                              f"policy accuracy on {mdp.name} {m.get('policy_accuracy', float('nan')):.3f}\n")
 
-    from credtorch.study.run_folder import learned_weights
+    from credtorch.study.run_folder import learned_weights  # lazy: keeps 'cred --help' from importing torch
 
     result, belief = execute_run(spec, on_iteration=save, notify=lambda note: sys.stderr.write(f"cred run: {note}\n"))
     state.update(horizon=result["horizon"], budget=result["budget"])
@@ -57,7 +59,7 @@ def cmd_run(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
-    from credtorch.study.run_folder import evaluate_run
+    from credtorch.study.run_folder import evaluate_run  # lazy: keeps 'cred --help' from importing torch
 
     if args.pictures is not None:
         pictures = _check_out_dir(args.pictures)
@@ -89,7 +91,7 @@ def _learned_route_pictures(args, res: dict, folder: Path) -> dict:
     """``folder/<map>_learned_route.png`` per map: the belief mean's optimal route (and the true weights' when
     known); returns map name -> path."""
     import torch
-    from credtorch.apps.viz import map_figure, route_label, save_figure
+    from credtorch.apps.viz import map_figure, route_label, save_figure  # lazy: keeps 'cred --help' from importing torch
 
     model = res["model"]
     mean = torch.tensor(res["learned"]["mean"], dtype=torch.float64)
@@ -116,17 +118,15 @@ QUICK = {"users": 3, "iterations": 10}
 def cmd_experiment(args) -> int:
     from dataclasses import replace
 
-    from credtorch.apps.options import run_spec
-    from credtorch.limits import check_count
-    from credtorch.study.experiment import ExperimentSpec, parse_methods, run_experiments
-    from credtorch.study.pooling import combine_results
-    from credtorch.study.sweep import make_backend
+    from credtorch.study.experiment import (ExperimentSpec, parse_methods,
+                                            run_experiments)  # lazy: keeps 'cred --help' from importing torch
+    from credtorch.study.pooling import combine_results  # lazy: keeps 'cred --help' from importing torch
 
     methods = parse_methods(args.methods) if args.methods else None
-    from credtorch.envs import registry  # a registered domain (mo:<env id>, ...)
-    from credtorch.queries.methods import default_methods
+    from credtorch.envs import registry  # lazy: keeps 'cred --help' from importing torch
+    from credtorch.queries.methods import default_methods  # lazy: keeps 'cred --help' from importing torch
 
-    if args.domain not in registry.RESERVED:
+    if args.domain not in registry.RESERVED:  # a registered domain (mo:<env id>, ...)
         registry.require_domain(args.domain)
     users = args.users if args.users is not None else (QUICK["users"] if args.quick else 10)
     iterations = args.iterations if args.iterations is not None else (QUICK["iterations"] if args.quick else 30)
@@ -144,7 +144,7 @@ def cmd_experiment(args) -> int:
         check_count("--workers", args.workers)
     make_backend(args.backend, args.workers, args.ray_address)  # Ray missing, a stray --ray-address: fail now
     if args.design_space and args.domain == "both":  # a space of one domain
-        from credtorch.queries.methods import DESIGN_SPACES
+        from credtorch.queries.methods import DESIGN_SPACES  # lazy: keeps 'cred --help' from importing torch
 
         if args.design_space not in DESIGN_SPACES:
             raise CredError(f"unknown design space {args.design_space!r} (choose from {', '.join(DESIGN_SPACES)})")
@@ -196,10 +196,10 @@ def cmd_experiment(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from credtorch.study.pooling import combine_results, read_results
+    from credtorch.study.pooling import combine_results, read_results  # lazy: keeps 'cred --help' from importing torch
 
     merged = combine_results([read_results(f) for f in args.results])
-    from credtorch.study.report import final_iteration
+    from credtorch.study.report import final_iteration  # lazy: keeps 'cred --help' from importing torch
 
     box = _box_iterations(args.box_iterations, final_iteration(merged) or 0)
     out = _out_dir(args.out)
@@ -247,7 +247,7 @@ def _box_iterations(values: list[int] | None, last: int) -> list[int] | None:
 def _write_report(results: dict, dest: Path, box_iterations: list[int] | None = None) -> None:
     import matplotlib.pyplot as plt
 
-    from credtorch.study import report
+    from credtorch.study import report  # lazy: keeps 'cred --help' from importing torch
 
     figures = {"entropy.png": report.entropy_figure(results), "info_gain.png": report.info_gain_figure(results),
                "metrics_boxplots.png": report.metric_boxplots(results, box_iterations)}
@@ -261,7 +261,7 @@ def _write_report(results: dict, dest: Path, box_iterations: list[int] | None = 
 
 
 def cmd_bench(args) -> int:
-    from credtorch.study.bench import run_benchmarks
+    from credtorch.study.bench import run_benchmarks  # lazy: keeps 'cred --help' from importing torch
 
     state: dict = {}
 
@@ -280,8 +280,6 @@ def cmd_bench(args) -> int:
     if args.updates_only and not args.query_types:
         raise CredError("--updates-only goes with --query-types")
     if args.scaling:
-        from credtorch.limits import check_count
-
         check_count("--weights", args.weights)
     if not args.max_learned_s > 0:
         raise CredError("--max-learned-s must be positive")
@@ -289,7 +287,8 @@ def cmd_bench(args) -> int:
         if args.scaling:
             import time
 
-            from credtorch.study.bench_scaling import GRID_SIDES, STREET_RADII_M, merge_scaling, run_scaling, scaling_figure
+            from credtorch.study.bench_scaling import (GRID_SIDES, STREET_RADII_M, merge_scaling, run_scaling,
+                                                       scaling_figure)  # lazy: keeps 'cred --help' from importing torch
 
             previous = None
             if args.merge is not None:  # read first: a bad file costs no benchmark
@@ -312,17 +311,17 @@ def cmd_bench(args) -> int:
             scaling_figure(results, fig)
             results["figure"] = str(fig)
         elif args.query_types:
-            from credtorch.study.acquisition_bench import query_type_benchmarks
+            from credtorch.study.acquisition_bench import query_type_benchmarks  # lazy: keeps 'cred --help' from importing torch
 
             results = query_type_benchmarks(quick=args.quick, updates_only=args.updates_only)
         elif args.meta_policy_rl:
-            from credtorch.study.mo_policy_bench import bench_rows
+            from credtorch.study.mo_policy_bench import bench_rows  # lazy: keeps 'cred --help' from importing torch
 
             results = {"meta_policy_rl": bench_rows(quick=args.quick)}
         elif args.mo_front:
-            from credtorch.envs.mo_rollout import ROLLOUT_ENVS
+            from credtorch.envs.mo_rollout import ROLLOUT_ENVS  # lazy: keeps 'cred --help' from importing torch
             from credtorch.study.mo_front_bench import (ENV_ID, front_table, front_table_markdown, reference_table,
-                                                        serving_costs)
+                                                        serving_costs)  # lazy: keeps 'cred --help' from importing torch
 
             if args.mo_env not in ROLLOUT_ENVS:
                 raise CredError(f"--mo-env {args.mo_env}: not a continuous MO domain (those are "
@@ -361,11 +360,10 @@ def cmd_bench(args) -> int:
 
 
 def cmd_compare_queries(args) -> int:
-    from credtorch.apps.options import run_spec
-    from credtorch.queries.methods import METHODS
+    from credtorch.queries.methods import METHODS  # lazy: keeps 'cred --help' from importing torch
     from credtorch.study.compare import (check_arguments, check_distinct_seeds, compare_queries, markdown_table,
-                                         pool_seeds)
-    from credtorch.study.experiment import parse_methods
+                                         pool_seeds)  # lazy: keeps 'cred --help' from importing torch
+    from credtorch.study.experiment import parse_methods  # lazy: keeps 'cred --help' from importing torch
 
     kwargs = {"methods": parse_methods(args.methods)} if args.methods else {}
     for s in check_distinct_seeds(args.seed):  # every seed's arguments checked before the first (long) run

@@ -74,6 +74,7 @@ from credtorch.apps.session import NoQuery, Session, StaleQuery
 from credtorch.apps.session_config import (ANSWER_CODES, RUN_FILE, SAMPLES_FILE, _non_negative_int,
                                            add_session_arguments, read_config, session_config)
 from credtorch.apps.session_view import present, present_round, save_picture, shown_routes
+from credtorch.apps.viz import ROUTE_COLOURS
 from credtorch.errors import CredError
 
 #: Where the page's files are (package data).
@@ -124,8 +125,6 @@ class SessionApi:
         """The current question (computed when needed, its picture drawn once per question), or the
         finished state (module docstring)."""
         from matplotlib.colors import to_hex
-
-        from credtorch.apps.viz import ROUTE_COLOURS
 
         s = self.session
         if s.finished:

@@ -69,10 +69,14 @@ from credtorch.apps.session_config import (CONFIG_FILE, FORMAT, LOCK_FILE, LOG_F
                                            read_config)
 from credtorch.belief.belief import Belief, prior_for
 from credtorch.belief.likelihood import ABOUT_EQUAL
-from credtorch.core.demonstrations import routes_json
-from credtorch.core.loop import LoopConfig, PreferenceLoop, RoundSeeds, answer_json, describe_query
+from credtorch.core.demonstrations import demonstration_evidence, routes_json
+from credtorch.core.loop import LoopConfig, PreferenceLoop, RoundSeeds, answer_json, describe_query, fewer_pairs_note
 from credtorch.core.types import Query
+from credtorch.envs import load_environment
+from credtorch.envs.mdp import MDPBatch
 from credtorch.errors import CredError
+from credtorch.queries.methods import make_generator
+from credtorch.queries.random_rollouts import RandomRollouts
 from credtorch.safeio import fsync_folder, write_atomic
 
 
@@ -130,9 +134,6 @@ class Session:
     """
 
     def __init__(self, folder: Path, config: SessionConfig, lock_fd: int | None) -> None:
-        from credtorch.envs import load_environment
-        from credtorch.queries.methods import make_generator
-
         self.folder = folder
         self.config = config
         self.notices: list[str] = []
@@ -150,13 +151,9 @@ class Session:
         prior = prior_for(config.sampler, self.train.feature_dim, self.loop.generator_for(0, "prior"),
                           config.likelihood)
         if config.demonstrations:  # checked against the map (one line) before anything is written
-            from credtorch.core.demonstrations import demonstration_evidence
-
             items = demonstration_evidence(config.demonstrations, self.train,
                                            config.trajectory_horizon.moves(self.train), config.temperature)
             prior = prior.observe(items, self.loop.generator_for(0, "demonstrations"))
-        from credtorch.envs.mdp import MDPBatch
-        from credtorch.queries.random_rollouts import RandomRollouts
 
         if isinstance(self.loop.generator, RandomRollouts):
             # RR's pool is drawn once, by the first proposal: from round 1's generator, as a live session
@@ -364,8 +361,6 @@ class Session:
                                            seconds, pair=j + 1, pairs=len(queries)) for j, q in enumerate(queries))
                 note = None
                 if len(queries) < self.config.batch:
-                    from credtorch.core.loop import fewer_pairs_note
-
                     note = fewer_pairs_note(len(queries), self.config.batch) + ": all of them are asked"
                 self._pending = PendingRound(rid, k, pairs, seconds, note)
             return self._pending

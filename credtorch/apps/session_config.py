@@ -9,10 +9,17 @@ from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
+from credtorch.apps import options
+from credtorch.apps.options import run_spec
+from credtorch.belief.evidence import check_answer, check_ranking
 from credtorch.belief.likelihood import ABOUT_EQUAL, PREFER_A, PREFER_B, BoltzmannLikelihood
+from credtorch.core.loop import answer_json
 from credtorch.core.types import route_letter
+from credtorch.envs.maps import BUNDLED
 from credtorch.errors import CredError
+from credtorch.limits import check_count
 from credtorch.planning.horizon import DEFAULT_HORIZON, LEGACY_HORIZON, Horizon
+from credtorch.queries.methods import METHODS
 from credtorch.safeio import write_atomic
 from credtorch.study.spec import MAX_BATCH, RunSpec
 
@@ -97,7 +104,6 @@ class SessionConfig:
         object.__setattr__(self, "horizon", spec.horizon)
         object.__setattr__(self, "demonstrations", spec.demonstrations)
         object.__setattr__(self, "_spec", spec)
-        from credtorch.queries.methods import METHODS
 
         if self.method not in METHODS:  # the extra methods are for simulated users' studies
             raise CredError(f"a session asks the queries of {', '.join(METHODS)}, not {self.method}")
@@ -121,8 +127,6 @@ class SessionConfig:
     def map_key(map_arg: str) -> str:
         """How a session names its map: a bundled name as it is, a file as an absolute path (so that a
         resume from another folder finds it)."""
-        from credtorch.envs.maps import BUNDLED
-
         return map_arg if map_arg in BUNDLED else str(Path(map_arg).expanduser().resolve())
 
 
@@ -176,8 +180,6 @@ def logged_answer(config: SessionConfig, answer: Any):
         if code == ABOUT_EQUAL and not config.likelihood.allows_equal:
             raise CredError("'about equal' answers are off in this session (its equal band is 0)")
         return ANSWER_WORDS[code]
-    from credtorch.belief.evidence import check_answer
-    from credtorch.core.loop import answer_json
 
     try:
         return answer_json(check_answer(config.query_type, config.k, answer))
@@ -193,7 +195,6 @@ def answer_value(config: SessionConfig, logged: Any):
         if not isinstance(logged, str) or logged not in ANSWER_CODES:
             raise CredError(f"a pair's logged answer is 'a', 'b' or 'equal', not {logged!r}")
         return ANSWER_CODES[logged]
-    from credtorch.belief.evidence import check_answer
 
     return check_answer(config.query_type, config.k, logged)
 
@@ -221,7 +222,6 @@ def parse_typed_answer(text: str, query_type: str, k: int):
         if len(picked) != 1:
             raise CredError(f"name the one best route (1..{k} or a..{last}), not {len(picked)}")
         return picked[0]
-    from credtorch.belief.evidence import check_ranking
 
     if not picked:
         raise CredError(f"name every route once, best first (e.g. {' '.join(str(i + 1) for i in range(k))})")
@@ -242,8 +242,6 @@ def session_config(args) -> SessionConfig:
     ``--map``, ``--method``, ``--seed``, ``--rounds``, ``--equal-band``, ``--batch``, ...; a stored one's, where a given option
     must agree with it (``--rounds`` sets a new total). Every given value is checked first, as every
     command checks it (:func:`credtorch.apps.options.run_spec`)."""
-    from credtorch.apps.options import run_spec
-
     folder = Path(args.session)
     stored = read_config(folder)
     spec = run_spec(args)  # the given values, checked and normalised (the others: the RunSpec's defaults)
@@ -264,13 +262,13 @@ def session_config(args) -> SessionConfig:
              "horizon": None if args.horizon is None else spec.horizon,
              "query_type": args.query_type, "k": args.k, "batch": args.batch, "batch_method": args.batch_method,
              "sampler": args.sampler}
-    options = {"train_map": "--map", "method": "--method", "seed": "--seed", "equal_band": "--equal-band",
-               "horizon": "--horizon", "query_type": "--query-type", "k": "--k", "batch": "--batch",
-               "batch_method": "--batch-method", "sampler": "--sampler"}
+    flags = {"train_map": "--map", "method": "--method", "seed": "--seed", "equal_band": "--equal-band",
+             "horizon": "--horizon", "query_type": "--query-type", "k": "--k", "batch": "--batch",
+             "batch_method": "--batch-method", "sampler": "--sampler"}
     for key, value in given.items():
         if value is not None and value != getattr(stored, key):
-            raise CredError(f"the session in {folder} was started with {options[key]} {getattr(stored, key)}, "
-                            f"not {value}: leave {options[key]} out to resume it")
+            raise CredError(f"the session in {folder} was started with {flags[key]} {getattr(stored, key)}, "
+                            f"not {value}: leave {flags[key]} out to resume it")
     return stored if args.rounds is None else replace(stored, rounds=args.rounds)
 
 
@@ -289,8 +287,6 @@ def _non_negative_int(text: str) -> int:
 def _rounds(text: str) -> int:
     import argparse
 
-    from credtorch.limits import check_count
-
     try:
         return check_count("--rounds", _non_negative_int(text))
     except CredError as e:
@@ -300,8 +296,6 @@ def _rounds(text: str) -> int:
 def add_session_arguments(p) -> None:
     """The options ``cred ask`` and ``cred serve`` share: the session folder and a new session's settings
     (each defined once for every command, :mod:`credtorch.apps.options`)."""
-    from credtorch.apps import options
-
     p.add_argument("--session", required=True, metavar="DIR", help="the session folder (new, or one to resume)")
     options.map_argument(p, session=True)
     options.method_argument(p, session=True)

@@ -10,7 +10,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from credtorch.apps.viz import map_figure
 from credtorch.core.types import route_letter
+from credtorch.envs.gridworld import GridWorld
+from credtorch.envs.street import StreetGrid
 from credtorch.safeio import write_atomic
 
 if TYPE_CHECKING:
@@ -37,9 +40,6 @@ def _display_units(mdp) -> tuple[list[str], list[float]]:
 def _environment_of(mdp, train_env, train_mdp):
     """The environment to draw a query's MDP on: the training map, or a designed grid / street network
     rebuilt from the MDP's own description."""
-    from credtorch.envs.gridworld import GridWorld
-    from credtorch.envs.street import StreetGrid
-
     if mdp is train_mdp:
         return train_env
     if mdp.meta.get("domain") == "gridworld":
@@ -110,8 +110,6 @@ def save_picture(session: "Session", pending: "PendingQuery") -> Path:
     colour ``k`` of :data:`~credtorch.apps.viz.ROUTE_COLOURS`, the legend naming each route, ``route A:
     ...``, with its features) to ``query_NNN.png``, atomically; returns the path."""
     import matplotlib.pyplot as plt
-
-    from credtorch.apps.viz import map_figure
 
     q = pending.query
     shown = present(session, pending)

@@ -165,7 +165,7 @@ def _scale_bar(ax) -> None:
 
 
 def _street_figure(env: StreetMap | StreetGrid, mdp: TabularMDP, routes, labels, title) -> plt.Figure:
-    import osmnx as ox
+    import osmnx as ox  # lazy: heavy package osmnx, imported only when used
 
     G = env.to_graph() if isinstance(env, StreetGrid) else env.graph
     if isinstance(env, StreetGrid):  # drawn to scale, each street labelled with its length

@@ -138,10 +138,10 @@ TEST_MAPS: dict[str, tuple[str, ...]] = {
 
 def _make(env_id: str):
     try:
-        import mo_gymnasium
+        import mo_gymnasium  # lazy: optional package mo-gymnasium
     except ImportError:
         raise CredError("MO-Gymnasium domains need the mo-gymnasium package (pip install mo-gymnasium)") from None
-    import gymnasium
+    import gymnasium  # lazy: optional package gymnasium
 
     if env_id not in gymnasium.registry:
         raise CredError(f"mo:{env_id}: no such MO-Gymnasium environment")

@@ -58,8 +58,8 @@ def make_mo_env(env_id: str):
     """A fresh MO-Gymnasium environment ``env_id`` (``gymnasium.make``, its warnings silenced); without
     mo-gymnasium a one-line :class:`CredError`."""
     try:
-        import gymnasium
-        import mo_gymnasium  # noqa: F401  (registers its environments)
+        import gymnasium  # lazy: optional package gymnasium
+        import mo_gymnasium  # noqa: F401  # lazy: optional package mo-gymnasium (registers its environments)
     except ImportError:
         raise CredError("MO-Gymnasium domains need the mo-gymnasium package (pip install mo-gymnasium)") from None
     with warnings.catch_warnings():

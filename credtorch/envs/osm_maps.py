@@ -41,7 +41,7 @@ def san_francisco_source(shared_dir: str | Path | None = None) -> Path:
 def load_san_francisco(shared_dir: str | Path | None = None) -> nx.MultiDiGraph:
     """The downtown San Francisco graph, whole, from the shared OSM folder (:func:`san_francisco_source`); it
     must be one strongly connected component with ``length`` and ``travel_time`` on every edge."""
-    import osmnx as ox
+    import osmnx as ox  # lazy: heavy package osmnx, imported only when used
 
     path = san_francisco_source(shared_dir)
     G = ox.load_graphml(path)
@@ -53,7 +53,7 @@ def floor_elevations(G: nx.MultiDiGraph, floor_m: float = ELEVATION_FLOOR_M) -> 
     """Step 2 of the San Francisco pieces (module docstring), in place: every node ``elevation`` below
     ``floor_m`` is set to ``floor_m``, then edge ``grade``/``grade_abs`` are recomputed from the node
     elevations. Every node must have a finite elevation. Returns how many nodes were raised."""
-    import osmnx as ox
+    import osmnx as ox  # lazy: heavy package osmnx, imported only when used
 
     raised = 0
     for n, d in G.nodes(data=True):
@@ -97,7 +97,7 @@ def largest_strong_component(G: nx.MultiDiGraph, nodes: Iterable[Any]) -> nx.Mul
 def build_sf_piece(name: str, shared_dir: str | Path | None = None,
                    floor_m: float = ELEVATION_FLOOR_M) -> nx.MultiDiGraph:
     """The San Francisco piece ``name`` (one of :data:`SF_PIECES`): steps 1-4 of the module docstring."""
-    import osmnx as ox
+    import osmnx as ox  # lazy: heavy package osmnx, imported only when used
 
     if name not in SF_PIECES:
         raise CredError(f"unknown San Francisco piece {name!r} (known: {', '.join(SF_PIECES)})")

@@ -26,7 +26,7 @@ def network_filter(osmnx_type: str) -> tuple[tuple[str, str, str], ...]:
     as :func:`re.search` does."""
     import re
 
-    from osmnx import _overpass
+    from osmnx import _overpass  # lazy: heavy package osmnx, imported only when used
 
     try:
         text = _overpass._get_network_filter(osmnx_type)
@@ -96,7 +96,7 @@ def read_osm_xml_graph(path: str | Path, network: str = "all") -> nx.MultiDiGrap
     with osmnx's node and edge attributes and great-circle edge lengths [m], then the ways that osmnx's
     network type :data:`NETWORKS` ``[network]`` would not have downloaded removed (:func:`filter_network`;
     the tags it needs are read for it and dropped after). ``network``: a key of :data:`NETWORKS`."""
-    import osmnx as ox
+    import osmnx as ox  # lazy: heavy package osmnx, imported only when used
 
     _pyrosm_type, osmnx_type, both_ways = network_spec(network)
     path = Path(path)
@@ -127,7 +127,7 @@ def read_graphml_network(path: str | Path, network: str = "all") -> tuple[nx.Mul
     attribute ``simplified``). It must be in longitude/latitude (EPSG:4326) with edge ``length`` [m]; edges
     failing osmnx's filter of :data:`NETWORKS` ``[network]`` are removed (:func:`filter_network`, on the tags
     the file has), and a walking network is made two-way (:func:`two_way`)."""
-    import osmnx as ox
+    import osmnx as ox  # lazy: heavy package osmnx, imported only when used
 
     _pyrosm_type, osmnx_type, both_ways = network_spec(network)
 
@@ -172,7 +172,7 @@ def data_bounds(G: nx.MultiDiGraph) -> tuple[float, float, float, float]:
 def nodes_by_distance(G: nx.MultiDiGraph, lat: float, lon: float) -> tuple[list[Any], np.ndarray]:
     """The nodes of ``G`` by great-circle distance [m] from ``(lat, lon)`` (``osmnx.distance.great_circle``),
     nearest first, ties by node id, and those distances. Shapes ``[N]``, ``[N]``."""
-    import osmnx as ox
+    import osmnx as ox  # lazy: heavy package osmnx, imported only when used
 
     nodes = sorted(G.nodes)
     ys = np.array([float(G.nodes[n]["y"]) for n in nodes])
@@ -218,9 +218,9 @@ def raster_elevations(G: nx.MultiDiGraph, raster_path: str | Path, band: int = 1
     has another. Returns ``{node: elevation}`` for the covered nodes only (osmnx's function would give
     nodes outside the extent of a raster without a nodata value 0 m, and assumes the graph's CRS)."""
     try:
-        import rasterio
-        import rasterio.transform
-        import rasterio.warp
+        import rasterio  # lazy: heavy package rasterio, imported only when used
+        import rasterio.transform  # lazy: heavy package rasterio, imported only when used
+        import rasterio.warp  # lazy: heavy package rasterio, imported only when used
     except ImportError:
         raise CredError("elevation from a raster needs the package rasterio: pip install rasterio") from None
 
@@ -260,7 +260,7 @@ def raster_elevations(G: nx.MultiDiGraph, raster_path: str | Path, band: int = 1
 
 def raster_bounds_text(raster_path: str | Path) -> str:
     """The extent of a raster in its own CRS, for messages: ``"x a to b, y c to d (CRS)"``."""
-    import rasterio
+    import rasterio  # lazy: heavy package rasterio, imported only when used
 
     with rasterio.open(raster_path) as src:
         b = src.bounds

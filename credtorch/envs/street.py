@@ -196,7 +196,7 @@ def read_graphml(path: str | Path, what: str = "map file") -> nx.MultiDiGraph:
     path = Path(path)
     if not path.is_file():
         raise CredError(f"no such {what}: {path}")
-    import osmnx as ox  # imported here: osmnx is slow to import and only GraphML needs it
+    import osmnx as ox  # lazy: heavy package osmnx, imported only when used (only GraphML needs it)
 
     try:
         G = ox.load_graphml(path)

@@ -34,7 +34,10 @@ from typing import Callable
 
 import numpy as np
 
+from credtorch.envs.mo_rollout import make_mo_env
 from credtorch.errors import CredError
+from credtorch.nn.mo_q_network import serve_weights
+from credtorch.nn.rollout_labels import plan_labels
 from credtorch.planning.rollout_search import (ClassicControlSimulator, MountainCarSimulator, RolloutPlan,
                                                SearchStats, search)
 from credtorch.safeio import write_atomic
@@ -54,8 +57,6 @@ def simulator_for(env_id):
         return env_id()
     if env_id in SIMULATORS:
         return SIMULATORS[env_id]()
-    from credtorch.envs.mo_rollout import make_mo_env
-
     return ClassicControlSimulator(lambda: make_mo_env(env_id))
 
 
@@ -99,8 +100,6 @@ def confirmed(env_id: str, plans: list[RolloutPlan], time_limit: int) -> list[Ro
     """``plans`` with their features from a replay in a fresh MO-Gymnasium environment (its own ``step``,
     capped at ``time_limit`` moves); a plan whose replay differs from the search's sums is a :class:`CredError`
     (the environment is not what the simulator says)."""
-    from credtorch.envs.mo_rollout import make_mo_env
-
     out = []
     for p in plans:
         env = make_mo_env(env_id)
@@ -150,8 +149,6 @@ def off_table_states(sim, net, W: np.ndarray, known: set, time_limit: int) -> li
     reset state, and the first state it reaches that is not ``known`` (a key set of labelled states):
     ``[(weight, moves so far, (state, obs))]``, one at most per weight."""
     import torch
-
-    from credtorch.nn.mo_q_network import serve_weights
 
     out = []
     for w in W:
@@ -216,8 +213,6 @@ class PlanLibraryPolicy:
     (:func:`credtorch.nn.mo_q_network.serve_weights`)."""
 
     def __init__(self, sim, plans: list[RolloutPlan], fallback) -> None:
-        from credtorch.nn.rollout_labels import plan_labels
-
         self.data = plan_labels(sim, plans)
         self.index = {row.tobytes(): i for i, row in enumerate(self.data.obs.numpy())}
         self.fallback = fallback
@@ -225,8 +220,6 @@ class PlanLibraryPolicy:
 
     def __call__(self, obs, w):
         import torch
-
-        from credtorch.nn.mo_q_network import serve_weights
 
         rows = np.asarray(obs, dtype=np.float32)
         idx = torch.tensor([self.index.get(r.tobytes(), -1) for r in rows], dtype=torch.long)

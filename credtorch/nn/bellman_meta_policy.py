@@ -20,7 +20,7 @@ if TYPE_CHECKING:
 def _bellman_conv(hidden: int, edge_dim: int) -> nn.Module:
     """A PyG ``MessagePassing`` layer with ``min`` aggregation whose message along an edge is
     ``MLP([h_j, e])``, ``j`` the edge's source in ``edge_index`` (here: the edge's head)."""
-    from torch_geometric.nn import MessagePassing
+    from torch_geometric.nn import MessagePassing  # lazy: optional package torch_geometric
 
     class BellmanConv(MessagePassing):
         def __init__(self) -> None:

@@ -185,7 +185,7 @@ def piece_to_data(piece: StreetPiece, config: GraphVAEConfig):
         adj: ``[1, P]`` float (1: edge); pair_mask: ``[1, P]`` bool (both nodes exist);
         edge_target: ``[1, P, 2]`` (0 where there is no edge).
     """
-    from torch_geometric.data import Data
+    from torch_geometric.data import Data  # lazy: optional package torch_geometric
 
     c, N, n = config, config.max_nodes, piece.num_nodes
     if not c.min_nodes <= n <= N:
@@ -248,7 +248,7 @@ class GraphVAE(nn.Module):
 
     def __init__(self, config: GraphVAEConfig = GraphVAEConfig()) -> None:
         super().__init__()
-        from torch_geometric.nn import GINEConv
+        from torch_geometric.nn import GINEConv  # lazy: optional package torch_geometric
 
         self.config = c = config
         N, H = c.max_nodes, c.hidden
@@ -273,7 +273,7 @@ class GraphVAE(nn.Module):
 
     def encode(self, batch) -> tuple[Tensor, Tensor]:
         """A PyG ``Batch`` -> ``(mu, logvar)``, each ``[B, L]`` (``logvar`` clamped to ``[-12, 8]``)."""
-        from torch_geometric.utils import to_dense_batch
+        from torch_geometric.utils import to_dense_batch  # lazy: optional package torch_geometric
 
         h = torch.relu(self.embed(batch.x))  # [n_total, H]
         for conv in self.convs:

@@ -70,7 +70,7 @@ class MinecartSimulator:
         self.u.reset(seed=0)
         self.frame_skip = int(self.u.frame_skip)
         self.mine_pos = np.stack([np.asarray(m.pos, dtype=np.float64) for m in self.u.mines])
-        from mo_gymnasium.envs.minecart import minecart as mc
+        from mo_gymnasium.envs.minecart import minecart as mc  # lazy: optional package mo-gymnasium
 
         self.mc = mc
         self.mine_radius = mc.MINE_RADIUS * mc.MINE_SCALE * mc.CART_SCALE

@@ -39,6 +39,7 @@ from typing import Callable, Protocol
 
 import numpy as np
 
+from credtorch.envs.mo_rollout import make_mo_env
 from credtorch.errors import CredError
 
 
@@ -130,8 +131,6 @@ class MountainCarSimulator:
     steps: int = 0
 
     def __post_init__(self) -> None:
-        from credtorch.envs.mo_rollout import make_mo_env
-
         env = make_mo_env("mo-mountaincar-v0")
         u = env.unwrapped
         if getattr(u, "reward_dim", 3) != 3:

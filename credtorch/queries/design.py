@@ -206,7 +206,7 @@ class _Designer(QueryGenerator):
     def sobol(self, n: int, rng: torch.Generator) -> tuple[int, torch.Tensor]:
         """``(seed, U)``: a seed drawn from ``rng`` and ``n`` scrambled-Sobol points of the unit box from it,
         ``[n, d]`` float64."""
-        from botorch.utils.sampling import draw_sobol_samples
+        from botorch.utils.sampling import draw_sobol_samples  # lazy: heavy package botorch, imported only when used
 
         seed = int(torch.randint(0, 2 ** 31 - 1, (1,), generator=rng))
         d = self.space.dim
@@ -242,11 +242,11 @@ class EnvironmentDesign(_Designer):
         return self.config.num_initial + self.config.bo_iterations
 
     def design_queries(self, belief: Belief, rng: torch.Generator) -> list[Query | None]:
-        from botorch.acquisition import UpperConfidenceBound
-        from botorch.fit import fit_gpytorch_mll
-        from botorch.models import SingleTaskGP
-        from botorch.optim import optimize_acqf
-        from gpytorch.mlls import ExactMarginalLogLikelihood
+        from botorch.acquisition import UpperConfidenceBound  # lazy: heavy package botorch, imported only when used
+        from botorch.fit import fit_gpytorch_mll  # lazy: heavy package botorch, imported only when used
+        from botorch.models import SingleTaskGP  # lazy: heavy package botorch, imported only when used
+        from botorch.optim import optimize_acqf  # lazy: heavy package botorch, imported only when used
+        from gpytorch.mlls import ExactMarginalLogLikelihood  # lazy: heavy package gpytorch, imported only when used
 
         cfg = self.config
         d = self.space.dim

@@ -26,6 +26,10 @@ import time
 
 import torch
 
+from credtorch.belief import AdaptiveMetropolisConfig, Belief, BoltzmannLikelihood, SMCConfig
+from credtorch.queries.acquisition import ACQUISITIONS, best_query_among
+from credtorch.queries.information import most_informative, pair_indices
+from credtorch.study.aprel_reference import metropolis_hastings, pair_slates
 from credtorch.study.bench import _best_time
 
 SIZES_TRAJECTORIES = (20, 50)
@@ -35,10 +39,6 @@ QUERY_TYPES = (("pair", 2), ("choice3", 3), ("ranking3", 3))
 
 def query_type_benchmarks(quick: bool = False, updates_only: bool = False) -> dict:
     """The rows of the module docstring; ``updates_only``: the belief updates without the best-query search."""
-    from credtorch.belief import AdaptiveMetropolisConfig, Belief, BoltzmannLikelihood, SMCConfig
-    from credtorch.queries.acquisition import ACQUISITIONS, best_query_among
-    from credtorch.queries.information import most_informative, pair_indices
-
     reps = 1 if quick else 3
     g = torch.Generator().manual_seed(0)
     lik = BoltzmannLikelihood()
@@ -72,8 +72,6 @@ def query_type_benchmarks(quick: bool = False, updates_only: bool = False) -> di
         upd[f"smc_{n}_max_ms"] = 1000 * min(worsts)
         upd[f"smc_{n}_resamples"] = resamples
     import numpy as np
-
-    from credtorch.study.aprel_reference import metropolis_hastings, pair_slates
 
     slates, responses = pair_slates(psi.numpy(), answers.numpy().astype(int))
     rng = np.random.default_rng(0)

@@ -31,6 +31,14 @@ from typing import Callable
 
 import torch
 
+from credtorch.belief import Belief, sample_unit_ball
+from credtorch.core.loop import LoopConfig, active_preference_learning
+from credtorch.core.users import SimulatedUser
+from credtorch.envs import load_environment, load_mdp
+from credtorch.planning import ValueIteration, rollout
+from credtorch.queries import information_gain
+from credtorch.queries.methods import DEFAULT_TRAIN_MAP, METHODS, make_generator, paper_test_maps
+
 
 def _best_time(fn: Callable[[], object], repeats: int) -> float:
     fn()  # warm-up
@@ -50,17 +58,10 @@ CORE_STEPS = ("value iteration", "MCMC", "information gain")
 
 def query_steps() -> list[str]:
     """The query benchmarks' steps, in the order they run: ``"<method> <domain>"``."""
-    from credtorch.queries.methods import METHODS
-
     return [f"{method} {domain}" for domain in ("gridworld", "street") for method in METHODS]
 
 
 def run_benchmarks(quick: bool = False, skip_queries: bool = False, progress: ProgressFn | None = None) -> dict:
-    from credtorch.belief import Belief, sample_unit_ball
-    from credtorch.envs import load_mdp
-    from credtorch.planning import ValueIteration, rollout
-    from credtorch.queries import information_gain
-
     steps = list(CORE_STEPS) + ([] if skip_queries else query_steps())
     counter = {"done": 0}
 
@@ -111,12 +112,6 @@ def run_benchmarks(quick: bool = False, skip_queries: bool = False, progress: Pr
 
 
 def _query_benchmarks(reps: int, step: Callable[[str], None] = lambda name: None) -> tuple[dict, dict]:
-    from credtorch.belief import Belief
-    from credtorch.envs import load_environment
-    from credtorch.core.loop import LoopConfig, active_preference_learning
-    from credtorch.queries.methods import DEFAULT_TRAIN_MAP, METHODS, make_generator, paper_test_maps
-    from credtorch.core.users import SimulatedUser
-
     queries: dict = {}
     per_iteration: dict = {}
     for domain, tag in (("gridworld", "grid15"), ("street", "street3x3")):

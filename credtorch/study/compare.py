@@ -58,15 +58,19 @@ import numpy as np
 import torch
 
 from credtorch.belief.belief import Belief
+from credtorch.core.users import SimulatedUser, ground_truth_weights
+from credtorch.envs import load_environment
 from credtorch.errors import CredError
+from credtorch.limits import check_count
 from credtorch.planning.horizon import DEFAULT_HORIZON, parse_horizon
 from credtorch.queries.design import gain_of
-from credtorch.queries.methods import DEFAULT_TRAIN_MAP, DOMAINS, METHODS, make_generator
+from credtorch.queries.methods import DEFAULT_TRAIN_MAP, DISPLAY_NAMES, DOMAINS, METHODS, make_generator
+from credtorch.queries.random_rollouts import RandomRollouts
+from credtorch.study.stats import UserMatrix, bootstrap_mean_ci, compare_with_reference
 
 #: The horizon of the random (RR) queries that make the compared beliefs, whatever horizon the methods
 #: are compared under, so that comparisons under several horizons share their beliefs.
 BELIEF_HORIZON = DEFAULT_HORIZON
-from credtorch.core.users import SimulatedUser, ground_truth_weights
 
 REFERENCE = "cred"
 MAX_USERS = 10  # the ground truth has ten users
@@ -91,7 +95,6 @@ def check_arguments(domain: str, answers: Sequence[int], users: int, seed: int,
         raise CredError(f"unknown domain {domain!r} (choose from {', '.join(DOMAINS)})")
     if not 1 <= int(users) <= MAX_USERS:
         raise CredError(f"--users must lie in 1..{MAX_USERS} (the ground truth has {MAX_USERS} users), got {users}")
-    from credtorch.limits import check_count
 
     check_count("--seed", seed)
     ks = [check_count("--answers", k) for k in answers]
@@ -107,8 +110,6 @@ def check_arguments(domain: str, answers: Sequence[int], users: int, seed: int,
 
 def training_map(domain: str, model: str = "route-cost"):
     """``(environment, MDP)`` of the domain's training map under ``model``."""
-    from credtorch.envs import load_environment
-
     env = load_environment(DEFAULT_TRAIN_MAP[domain])
     return env, env.to_mdp().with_model(model)
 
@@ -117,8 +118,6 @@ def random_answer_beliefs(train, true_w: torch.Tensor, seed: int, user: int,
                           answers: Sequence[int]) -> dict[int, Belief]:
     """The user's beliefs after each count in ``answers`` of answered RR queries on ``train``: one answer
     stream, cut at each count (``{k: Belief}``; ``k = 0`` is the prior)."""
-    from credtorch.queries.random_rollouts import RandomRollouts
-
     seed_answers, seed_belief, _ = compare_seeds(seed, user)
     answerer = SimulatedUser(true_w, torch.Generator().manual_seed(seed_answers))
     rng = torch.Generator().manual_seed(seed_belief)
@@ -164,8 +163,6 @@ def _none_if_nan(x: float):
 def paired_tests(gains: dict[str, list[float]], reference: str = REFERENCE) -> dict[str, dict]:
     """``reference`` against every other method of ``gains`` (per-user lists in user order), paired over
     users, Holm over the baselines (:func:`credtorch.study.stats.compare_with_reference`)."""
-    from credtorch.study.stats import UserMatrix, compare_with_reference
-
     if reference not in gains:
         return {}
     methods = tuple(gains)
@@ -197,8 +194,8 @@ def compare_queries(domain: str, answers: Sequence[int] = (3, 10), users: int = 
     rule.moves(train)  # a horizon the goal cannot be reached in: one line, before the first query
     weights = ground_truth_weights(train.feature_dim, 10, seed=int(seed))[: int(users)]
     if any(m in ("mbp-ed", "cred") for m in methods):  # import BoTorch before the first timed call
-        import botorch.models  # noqa: F401
-        import botorch.optim  # noqa: F401
+        import botorch.models  # noqa: F401  # lazy: heavy package botorch, imported only when used
+        import botorch.optim  # noqa: F401  # lazy: heavy package botorch, imported only when used
     rows = list(methods) + list(variants)
     makers = {**{m: m for m in methods}, **variants}
     gains = {k: {m: [] for m in rows} for k in ks}
@@ -292,9 +289,6 @@ def _fmt_p(p) -> str:
 def markdown_table(result: dict, with_ci: bool = True) -> str:
     """Method, mean information gain at each answer count (with the 95 % bootstrap interval over users),
     mean seconds per query, and CRED - baseline: mean difference, paired Wilcoxon p and Holm p."""
-    from credtorch.queries.methods import DISPLAY_NAMES
-    from credtorch.study.stats import bootstrap_mean_ci
-
     ks = list(result["answers"])
     methods = result["config"]["methods"]
     head = ["method"] + [f"info gain after {k} answers" for k in ks] + ["seconds / query"]

@@ -19,15 +19,22 @@ import numpy as np
 import torch
 
 from credtorch.belief.belief import Belief, prior_for
+from credtorch.belief.evidence import DemonstrationEvidence, DemonstrationLikelihood
 from credtorch.belief.likelihood import BoltzmannLikelihood
-from credtorch.core.loop import LoopConfig, active_preference_learning
-from credtorch.core.users import SimulatedUser
+from credtorch.core.demonstrations import demonstration_evidence
+from credtorch.core.loop import LoopConfig, active_preference_learning, described_routes
+from credtorch.core.metrics import evenly_spaced
+from credtorch.core.users import SimulatedUser, ground_truth_users
+from credtorch.envs import registry
 from credtorch.envs.maps import load_environment
+from credtorch.envs.registry import apply_registrations
 from credtorch.errors import CredError
-from credtorch.queries.methods import (ALL_METHODS, DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, METHODS, check_methods,
-                                       make_generator, network_fingerprints, planning_model_for)
+from credtorch.limits import check_count
+from credtorch.queries.methods import (ALL_METHODS, DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, METHODS, check_design_space,
+                                       check_methods, make_generator, network_fingerprints, planning_model_for)
 from credtorch.safeio import write_atomic
 from credtorch.study.spec import SPEC_DEFAULTS, RunSpec
+from credtorch.study.sweep import make_backend, report_progress
 
 #: What the experiment offers, the run settings it runs (:mod:`credtorch.study.spec`) included.
 __all__ = ["RunSpec", "SPEC_DEFAULTS", "ExperimentSpec", "execute_run", "horizon_record", "demonstration_generator",
@@ -86,14 +93,10 @@ def execute_run(spec: RunSpec, on_iteration: Callable | None = None,
         notify(design["note"])
     belief = prior_for(spec.sampler, train.feature_dim, rng, likelihood)
     if spec.demonstrations:
-        from credtorch.core.demonstrations import demonstration_evidence
-
         items = demonstration_evidence(spec.demonstrations, train, horizon.moves(train), likelihood.temperature)
         belief = belief.observe(items, rng)
     shown = []
     if spec.user_demonstrations:
-        from credtorch.belief.evidence import DemonstrationEvidence, DemonstrationLikelihood
-
         lik = DemonstrationLikelihood(train, likelihood.temperature, horizon.moves(train))
         # from their own generator, so that the user's answers are those of the same run without them
         trajs = lik.sample(true_w, spec.user_demonstrations, demonstration_generator(spec.seed, spec.user))
@@ -103,7 +106,6 @@ def execute_run(spec: RunSpec, on_iteration: Callable | None = None,
         generator, user, belief, train, rng, LoopConfig(spec.iterations, spec.metric_samples, spec.batch,
                                                                  spec.batch_method),
         eval_maps={train.name: train, **test}, true_w=true_w, on_iteration=on_iteration)
-    from credtorch.core.metrics import evenly_spaced
 
     result = {"spec": spec.to_json(), "domain": domain, "log": log, "networks": networks,
               "horizon": horizon_record(horizon, train, log), "budget": generator.budget(),
@@ -119,8 +121,6 @@ def execute_run(spec: RunSpec, on_iteration: Callable | None = None,
 def horizon_record(horizon, train, log: Sequence[dict]) -> dict:
     """What a run records of its trajectory horizon: ``{"rule", "moves" (T of the training map),
     "longest" (the most moves of any trajectory it showed)}``."""
-    from credtorch.core.loop import described_routes
-
     shown = [len(r["states"]) - 1 for rec in log if rec.get("query")
              for q in rec.get("batch", [rec["query"]]) for r in described_routes(q)]
     return {"rule": str(horizon), "moves": {train.name: horizon.moves(train)},
@@ -132,9 +132,6 @@ def _worker(job: "tuple[RunSpec, tuple]") -> dict:
     with the run and the domains this process registered that the run needs
     (:func:`credtorch.envs.registry.worker_registrations`, registered in the worker first). After each
     iteration it reports the iteration's number (:func:`credtorch.study.sweep.report_progress`)."""
-    from credtorch.envs.registry import apply_registrations
-    from credtorch.study.sweep import report_progress
-
     spec, registrations = job
     apply_registrations(registrations)
     torch.set_num_threads(1)
@@ -204,8 +201,6 @@ class ExperimentSpec:
     def from_config(cls, config: dict) -> "ExperimentSpec":
         """The spec a results.json ``config`` records (:meth:`config`; a setting missing from an older file
         takes the value its runs had, :data:`~credtorch.study.spec.SPEC_DEFAULTS`)."""
-        from credtorch.study.spec import SPEC_DEFAULTS
-
         cfg = {**{k: v for k, v in SPEC_DEFAULTS.items() if k in SHARED_SETTINGS}, **config}
         settings = {k: tuple(cfg[k]) if isinstance(cfg[k], list) else cfg[k] for k in SHARED_SETTINGS if k in cfg}
         return cls(cfg["domain"], cfg.get("users", 10), tuple(cfg.get("methods", METHODS)), **settings)
@@ -231,8 +226,6 @@ class ExperimentSpec:
         own check) and its domain's rules applied (:func:`credtorch.queries.methods.check_methods`, the
         design space, the planning model of its maps, :func:`check_user_demonstrations`) and defaults
         filled in: the training and test maps."""
-        from credtorch.queries.methods import check_design_space
-
         s = self.run_spec()
         for m in self.methods[1:]:
             replace(s, method=m)
@@ -250,8 +243,6 @@ def check_user_demonstrations(n: int, domain: str, train_map: str) -> int:
     normaliser needs its states and moves); else a one-line CredError. (The count of an experiment's
     runs is checked by their :class:`~credtorch.study.spec.RunSpec`; this checks it too for its direct
     callers.)"""
-    from credtorch.limits import check_count
-
     n = check_count("--user-demonstrations", n)
     if n and getattr(load_environment(train_map).to_mdp(), "is_rollout", False):
         raise CredError(f"--user-demonstrations needs a compiled map; {domain}'s training map {train_map} is run, "
@@ -261,9 +252,8 @@ def check_user_demonstrations(n: int, domain: str, train_map: str) -> int:
 
 def plan_runs(spec: ExperimentSpec) -> tuple[torch.Tensor, list[RunSpec]]:
     """The ground-truth users' weights and the runs of a resolved spec, in run order (users, then methods)."""
-    from credtorch.core.users import ground_truth_users  # ground_truth_weights, or a domain's own
     dim = load_environment(spec.train_map).to_mdp().feature_dim
-    users = ground_truth_users(spec.domain, dim, seed=spec.seed)[: spec.users]
+    users = ground_truth_users(spec.domain, dim, seed=spec.seed)[: spec.users]  # ground_truth_weights or a domain's own
     shared = replace(spec.run_spec(), test_maps=tuple(spec.test_maps))
     runs = [replace(shared, true_weights=tuple(users[u].tolist()), user=u).for_method(m)
             for u in range(spec.users) for m in spec.methods]
@@ -331,8 +321,6 @@ def run_experiments(specs: Sequence[ExperimentSpec], workers: int | None = None,
     counts all its iterations whatever messages were lost.
     """
     import json
-
-    from credtorch.study.sweep import make_backend
 
     if runs_dirs is not None and len(runs_dirs) != len(specs):
         raise ValueError("one runs folder per spec")
@@ -405,8 +393,6 @@ def run_experiments(specs: Sequence[ExperimentSpec], workers: int | None = None,
 def _registrations(specs: Sequence[ExperimentSpec]) -> tuple:
     """The registered domains the specs' maps belong to, as the workers receive them
     (:func:`credtorch.envs.registry.worker_registrations`)."""
-    from credtorch.envs import registry
-
     names = []
     for spec in specs:
         for key in (spec.domain, spec.train_map, *spec.test_maps):

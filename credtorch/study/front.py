@@ -27,6 +27,13 @@ import numpy as np
 import torch
 
 from credtorch.core.metrics import front_regrets as regrets  # noqa: F401  (the measure, re-exported)
+from credtorch.envs.mo_rollout import REFERENCE_FILE
+from credtorch.errors import CredError
+from credtorch.learned.minecart_design import LAYOUT_SEED, designed_environment, random_layouts, regrets_in
+from credtorch.learned.mo_domains import rollout_environment
+from credtorch.learned.rollout_policy import confirmed, search_weights, simulator_for
+from credtorch.planning.minecart_search import plan_matrix, reference_plans
+from credtorch.safeio import write_atomic
 
 #: The seed of the 100 quality weights (every recorded quality uses the same weights).
 QUALITY_SEED = 2026
@@ -95,9 +102,6 @@ def front_quality(env_id: str, net, weights: int = 100, tolerance: float = 0.01,
     (:class:`credtorch.learned.rollout_policy.PlanLibraryPolicy`); ``None``: the network alone."""
     from dataclasses import replace
 
-    from credtorch.errors import CredError
-    from credtorch.learned.mo_domains import rollout_environment
-
     env = rollout_environment(env_id, net=net, library=library or [])
     if front is not None:
         env = replace(env, reference_front=np.asarray(front, dtype=np.float64))
@@ -135,8 +139,6 @@ def attainable_front(env_id: str) -> np.ndarray | None:
     plans from the reset state, :func:`credtorch.planning.minecart_search.reference_plans`), or ``None``."""
     if env_id != "minecart-deterministic-v0":
         return None
-    from credtorch.planning.minecart_search import plan_matrix, reference_plans
-
     return plan_matrix(reference_plans())
 
 
@@ -145,8 +147,6 @@ def write_quality(folder, quality: dict) -> None:
     it to ``quality.json`` beside it."""
     import json
     from pathlib import Path
-
-    from credtorch.safeio import write_atomic
 
     folder = Path(folder)
     doc = json.loads((folder / "config.json").read_text())
@@ -161,10 +161,6 @@ def write_reference(env_id: str, folder: Path, time_limit: int, weights: int = 1
     into ``folder``: the weights, each one's plan features and whether it terminated (the reference front is
     their set), the search's record (the per-weight search baseline), and a finer search
     (``check_resolution``) of the first ``check_weights`` weights with the gain it finds."""
-    from credtorch.envs.mo_rollout import REFERENCE_FILE
-    from credtorch.learned.rollout_policy import confirmed, search_weights, simulator_for
-    from credtorch.safeio import write_atomic
-
     d = simulator_for(env_id).reward_dim
     W = random_simplex(weights, d, QUALITY_SEED if seed is None else seed)
     plans, record = search_weights(env_id, W, time_limit, resolution, workers)
@@ -188,8 +184,6 @@ def layout_quality(net, layouts: int = 20, weights: int = 20, tolerance: float =
     against that layout's exact front: within 1 %, median and largest regret, episodes home, and per layout
     its count within 1 %; ``checked``: the same episodes as a checked layout serves them
     (:class:`~credtorch.learned.minecart_design.CheckedLayout`), and how many the check replaced."""
-    from credtorch.learned.minecart_design import LAYOUT_SEED, designed_environment, random_layouts, regrets_in
-
     seed = LAYOUT_SEED if seed is None else seed
     t0 = time.perf_counter()
     all_reg, home, per, checked, replaced = [], 0, [], [], 0

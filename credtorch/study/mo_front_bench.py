@@ -30,12 +30,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from credtorch.checkpoints import checkpoint_dir
+from credtorch.envs.mo_rollout import REFERENCE_FILE
+from credtorch.learned.mo_domains import rollout_environment, shipped_meta_policy
+from credtorch.planning.minecart_search import (MinecartSimulator, SearchStats, best_plan, candidate_plans, plan_matrix,
+                                                plans_from)
+from credtorch.study.front import MINECART_REF_POINT, random_simplex, reference_point, summarise
+
 ENV_ID = "minecart-deterministic-v0"
 
 
 def _row(name: str, W, phi, terminated, front, ref, attainable, steps, seconds, note: str = "") -> dict:
-    from credtorch.study.front import summarise
-
     return {"method": name, **summarise(W, np.asarray(phi, dtype=np.float64), terminated, front, ref, 0.01,
                                         attainable),
             "steps": None if steps is None else int(steps), "seconds": None if seconds is None else float(seconds),
@@ -44,10 +49,6 @@ def _row(name: str, W, phi, terminated, front, ref, attainable, steps, seconds, 
 
 def front_table(baselines: str | Path | None = None, seed: int = 0) -> dict:
     """The rows of the module docstring as a JSON-able dict."""
-    from credtorch.learned.mo_domains import rollout_environment, shipped_meta_policy
-    from credtorch.planning.minecart_search import MinecartSimulator, SearchStats, candidate_plans, plan_matrix
-    from credtorch.study.front import MINECART_REF_POINT, random_simplex
-
     net, doc = shipped_meta_policy(ENV_ID)
     env = rollout_environment(ENV_ID, net=net)
     front = env.reference_front
@@ -110,8 +111,6 @@ def _search_episode(sim, plans, w, epsilon: float, rng: np.random.Generator, tim
     """One episode of search for weight ``w``: the best reset-state plan, followed; after every random move
     (probability ``epsilon``) a new search from where it leads (:func:`credtorch.planning.minecart_search.
     plans_from`). ``(Phi, terminated, searches)``."""
-    from credtorch.planning.minecart_search import best_plan, plans_from
-
     s = sim.reset()
     queue = list(best_plan(plans, w).actions)
     total, searches = np.zeros(3), 0
@@ -145,10 +144,6 @@ def _search_episode(sim, plans, w, epsilon: float, rng: np.random.Generator, tim
 def serving_costs(n: int = 20, epsilon: float = 0.25, seed: int = 0) -> dict:
     """Seconds to serve ``n`` counterfactual weights (module docstring), greedy and with random moves, by the
     shipped meta-policy and by search; with the share of each row's episodes home and its mean return."""
-    from credtorch.learned.mo_domains import rollout_environment
-    from credtorch.planning.minecart_search import MinecartSimulator, SearchStats, candidate_plans
-    from credtorch.study.front import random_simplex
-
     W = random_simplex(n, 3, seed=seed + 77)
     env = rollout_environment(ENV_ID)
     out = {"weights": n, "epsilon": epsilon}
@@ -185,11 +180,6 @@ def reference_table(env_id: str, random_episodes: int = 2000, seed: int = 0, n_s
     its steps and seconds as recorded); the best of ``random_episodes`` random episodes for each weight; and
     the seconds to serve ``n_serve`` counterfactual weights by the meta-policy (greedy, and with MBP's random
     moves) beside the per-weight search's measured seconds a weight times ``n_serve``."""
-    from credtorch.checkpoints import checkpoint_dir
-    from credtorch.envs.mo_rollout import REFERENCE_FILE
-    from credtorch.learned.mo_domains import rollout_environment, shipped_meta_policy
-    from credtorch.study.front import random_simplex, reference_point
-
     net, doc = shipped_meta_policy(env_id)
     env = rollout_environment(env_id)  # what the domain serves: the plan library where it has one, + network
     alone = rollout_environment(env_id, net=net, library=[])

@@ -6,7 +6,8 @@ from __future__ import annotations
 
 from typing import Sequence
 
-from credtorch.queries.methods import ALL_METHODS
+from credtorch.errors import CredError
+from credtorch.queries.methods import ALL_METHODS, resolved_design_space
 
 
 def read_results(path) -> dict:
@@ -17,8 +18,6 @@ def read_results(path) -> dict:
     import gzip
     import json
     from pathlib import Path
-
-    from credtorch.errors import CredError
 
     path = Path(path)
     if not path.exists() and path.with_name(path.name + ".gz").exists():
@@ -40,8 +39,6 @@ def merge_results(parts: Sequence[dict]) -> dict:
 
     Runs are keyed by (method, user); a pair present twice must be identical, as the same seed makes it.
     """
-    from credtorch.errors import CredError
-
     if not parts:
         raise CredError("no results to merge")
     first = parts[0]
@@ -73,10 +70,6 @@ def merge_results(parts: Sequence[dict]) -> dict:
 def _same_design_space(a: dict, b: dict, verb: str) -> None:
     """A one-line CredError when two results' MBP+ED and CRED designed in different spaces (``""`` is the
     domain's default space by name)."""
-    from credtorch.errors import CredError
-
-    from credtorch.queries.methods import resolved_design_space
-
     da, db = (resolved_design_space(r["domain"], r["config"].get("design_space", "")) for r in (a, b))
     if da != db:
         raise CredError(f"cannot {verb} results with different design spaces: {da} and {db}")
@@ -86,8 +79,6 @@ def _same_query_form(a: dict, b: dict, verb: str) -> None:
     """A one-line CredError when two results asked different queries (``config["query_type"]`` and ``k``;
     results stored before these settings asked pairs), sampled their beliefs differently (``"sampler"``) or
     started from a different number of the users' demonstrations (``"user_demonstrations"``)."""
-    from credtorch.errors import CredError
-
     fa, fb = ((r["config"].get("query_type", "pair"), int(r["config"].get("k", 2))) for r in (a, b))
     if fa != fb:
         raise CredError(f"cannot {verb} results of different query types: {fa[0]} of {fa[1]} and "
@@ -106,8 +97,6 @@ def combine_results(parts: Sequence[dict]) -> dict:
     ``i``-th seed (seeds in increasing order) becomes user ``i * n + u``, with ``n`` one more than the
     largest user index of any seed, and keeps its ``seed``. ``config["seeds"]`` lists the pooled seeds.
     """
-    from credtorch.errors import CredError
-
     if not parts:
         raise CredError("no results to merge")
     by_seed: dict = {}

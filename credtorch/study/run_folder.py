@@ -5,22 +5,22 @@ maps (:func:`evaluate_run`, ``cred evaluate``)."""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Sequence
+from typing import Sequence
 
 import numpy as np
 import torch
 
 from credtorch.belief.belief import Belief
+from credtorch.core.loop import evaluate_belief
 from credtorch.core.users import check_weights
 from credtorch.envs.maps import load_environment
-
-if TYPE_CHECKING:
-    from credtorch.study.spec import RunSpec
+from credtorch.errors import CredError
+from credtorch.limits import check_count
+from credtorch.planning import ValueIteration, rollout
+from credtorch.study.spec import RunSpec, read_run_config
 
 
 def _bad_run(run_dir, what: str):
-    from credtorch.errors import CredError
-
     return CredError(f"{run_dir}: {what}")
 
 
@@ -36,9 +36,6 @@ def load_run(run_dir) -> tuple[torch.Tensor, torch.Tensor | None, "RunSpec", dic
     numbers of norm ``<= 1``, among others) are a :class:`CredError` naming the problem."""
     import json
     from pathlib import Path
-
-    from credtorch.errors import CredError
-    from credtorch.study.spec import read_run_config
 
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
@@ -83,8 +80,6 @@ def learned_weights(samples: torch.Tensor, feature_names: Sequence[str]) -> dict
 def optimal_route(mdp, weights: torch.Tensor):
     """``(w, trajectory)``: the checked weights ``[D]`` and the optimal route under them (exact value
     iteration in float64, greedy rollout from the MDP's start): :class:`credtorch.core.types.Trajectory`."""
-    from credtorch.planning import ValueIteration, rollout
-
     w = check_weights(weights, mdp.feature_dim)
     ro = rollout(ValueIteration(torch.float64).plan(mdp, w.view(1, -1)))
     return w, ro.trajectory(0, 0)
@@ -119,11 +114,6 @@ def evaluate_run(run_dir, maps: Sequence[str], num_samples: int = 100) -> dict:
     The metrics (:func:`credtorch.core.loop.evaluate_belief`, ``num_samples`` evenly strided belief samples,
     ``>= 1``) need the true weights and are left out for a run without them (:func:`load_run`); the
     learned reward's routes are there either way. Feature names are those of the first map."""
-    from credtorch.errors import CredError
-    from credtorch.core.loop import evaluate_belief
-
-    from credtorch.limits import check_count
-
     num_samples = check_count("--samples", num_samples)
     if not maps:
         raise CredError("name at least one map to evaluate on")

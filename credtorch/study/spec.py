@@ -32,8 +32,21 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, fields, replace
 
+from credtorch.belief import check_sampler
+from credtorch.core.demonstrations import canonical_routes, demonstration_trajectories
+from credtorch.core.types import check_query_form, default_k
+from credtorch.core.users import check_weights
+from credtorch.envs.maps import load_environment
+from credtorch.envs.mdp import MODELS
 from credtorch.errors import CredError
+from credtorch.learned.registry import PLANNERS
+from credtorch.limits import check_count
 from credtorch.planning.horizon import DEFAULT_HORIZON, LEGACY_HORIZON, Horizon, parse_horizon
+from credtorch.queries.acquisition import check_acquisition
+from credtorch.queries.batch import check_batch_method
+from credtorch.queries.counterfactual import DIVERSITY_RULES
+from credtorch.queries.methods import (ALL_METHODS, DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, DESIGNING, check_design_space,
+                                       check_methods, planning_model_for)
 
 #: The most questions per round: a round's joint information (:func:`credtorch.queries.batch.
 #: batch_information`) enumerates every combination of its answers, ``3^b`` with "about equal".
@@ -113,17 +126,6 @@ class RunSpec:
     user_demonstrations: int = 0
 
     def __post_init__(self) -> None:
-        from credtorch.belief import check_sampler
-        from credtorch.core.demonstrations import canonical_routes
-        from credtorch.core.types import check_query_form, default_k
-        from credtorch.envs.mdp import MODELS
-        from credtorch.learned.registry import PLANNERS
-        from credtorch.limits import check_count
-        from credtorch.queries.acquisition import check_acquisition
-        from credtorch.queries.batch import check_batch_method
-        from credtorch.queries.counterfactual import DIVERSITY_RULES
-        from credtorch.queries.methods import ALL_METHODS
-
         def put(name: str, value) -> None:
             object.__setattr__(self, name, value)
 
@@ -194,9 +196,6 @@ class RunSpec:
         diversity rule ``cosine`` for a method that draws no counterfactual weights, the planning model its
         maps are planned under (:func:`credtorch.queries.methods.planning_model_for`), the domain's training
         map where none is named and its test maps where ``test_maps`` is ``None``."""
-        from credtorch.queries.methods import (DEFAULT_TEST_MAPS, DEFAULT_TRAIN_MAP, check_design_space, check_methods,
-                                               planning_model_for)
-
         check_methods(domain, [self.method])
         return replace(self, design_space=check_design_space(domain, self.design_space),
                        model=planning_model_for(domain, self.model),
@@ -209,8 +208,6 @@ class RunSpec:
         for the others, so that their runs are shared by every space), its diversity rule only for a method
         that draws counterfactual weights (``cosine`` for the others). The design space is the one
         :meth:`for_domain` checked."""
-        from credtorch.queries.methods import DESIGNING
-
         return replace(self, method=method, design_space=self.design_space if method in DESIGNING else "",
                        diversity=self.diversity if method in DIVERSE else "cosine")
 
@@ -220,8 +217,6 @@ class RunSpec:
         true weights are not one per feature of the map, a test map has other features, the horizon is
         too short for the map's goal, a demonstration is not a route of the map, or the simulated user
         demonstrates on a map that is run, not compiled (a demonstration's normaliser needs its states)."""
-        from credtorch.envs.maps import load_environment
-
         domain = mdp.meta.get("domain", "gridworld")
         spec = replace(self.for_domain(domain), model=mdp.model.name)
         if spec.true_weights and len(spec.true_weights) != mdp.feature_dim:
@@ -233,8 +228,6 @@ class RunSpec:
                 raise CredError(f"test map {t} has {tm.feature_dim} features, the training map {mdp.feature_dim}")
         moves = spec.trajectory_horizon.moves(mdp)  # a horizon the goal cannot be reached in: one line
         if spec.demonstrations:
-            from credtorch.core.demonstrations import demonstration_trajectories
-
             demonstration_trajectories(spec.demonstrations, mdp, moves)
         if spec.user_demonstrations and getattr(mdp, "is_rollout", False):
             raise CredError(f"--user-demonstrations needs a compiled map; {domain}'s training map {spec.train_map} is "
@@ -287,8 +280,6 @@ def _checked_weights(w) -> tuple[float, ...]:
     """``w`` as a tuple if its numbers are finite and ``||w|| <= 1`` (:func:`credtorch.core.users.check_weights`;
     their number is checked against the map by :meth:`RunSpec.for_map`), else a one-line CredError."""
     import torch
-
-    from credtorch.core.users import check_weights
 
     if isinstance(w, str) or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in w):
         raise CredError(f"the weights must be numbers, got {w!r:.60}")

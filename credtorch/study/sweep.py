@@ -205,7 +205,7 @@ def _stop(pool, graceful: bool) -> None:
 def import_ray():
     """The ``ray`` module, or :class:`CredError` when it is not installed."""
     try:
-        import ray
+        import ray  # lazy: optional package ray
     except ImportError:
         raise CredError(RAY_MISSING) from None
     return ray
@@ -241,7 +241,7 @@ class RayBackend(Backend):
 
     def run(self, fn, jobs, on_result, on_progress=None):
         ray = import_ray()
-        from ray.exceptions import WorkerCrashedError
+        from ray.exceptions import WorkerCrashedError  # lazy: optional package ray
 
         with _SigtermAsExit():
             started = self._init(ray)
@@ -249,7 +249,7 @@ class RayBackend(Backend):
             progress = None
             try:
                 if on_progress is not None:
-                    from ray.util.queue import Queue
+                    from ray.util.queue import Queue  # lazy: optional package ray
 
                     progress = Queue(actor_options={"num_cpus": 0})  # takes no CPU from the runs
 

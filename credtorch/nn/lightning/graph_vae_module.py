@@ -109,7 +109,7 @@ class GraphVAEModule(L.LightningModule):
         """
         import copy
 
-        from torch_geometric.data import Batch
+        from torch_geometric.data import Batch  # lazy: optional package torch_geometric
 
         was_training = self.vae.training
         self.vae.eval()

@@ -6,9 +6,12 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
-from credtorch.study import stats
 import numpy as np
 
+from credtorch.core.metrics import route_diversity
+from credtorch.envs.maps import load_environment
+from credtorch.errors import CredError
+from credtorch.study import stats
 from credtorch.study.report.data import (ALPHA, EITHER_SIGN, EXTRA_METRICS, METRIC_DEFINITIONS, METRICS, OURS, TABLE_HEADERS,
                                          domain_name, final_iteration, _g, map_groups, _maps, method_name, methods,
                                          _p)
@@ -202,10 +205,6 @@ def route_counts(results: dict, maps: Sequence[str] | None = None) -> dict[str, 
     a route detours when it takes more moves than the map's fewest-move route), or a string saying why
     the map cannot be counted here. ``{}`` when the runs hold no true weights."""
     import torch
-
-    from credtorch.core.metrics import route_diversity
-    from credtorch.envs.maps import load_environment
-    from credtorch.errors import CredError
 
     weights = {}
     for r in results.get("runs", []):

@@ -8,6 +8,8 @@ import math
 
 import numpy as np
 
+from credtorch.envs.gridworld import TERRAINS
+from credtorch.envs.street import STREET_FEATURES
 from credtorch.study import stats
 from credtorch.study.report.data import (ALPHA, METHOD_ORDER, METRICS, OURS, PAPER_METRIC, TABLE_HEADERS,
                                          baselines, domain_name, _entries, final_iteration, _g, iterations,
@@ -349,9 +351,6 @@ def _spread(results: dict, alpha: float, n_resamples: int, seed: int, bad: float
 
 
 def _feature_names(results: dict, dim: int) -> list[str]:
-    from credtorch.envs.gridworld import TERRAINS
-    from credtorch.envs.street import STREET_FEATURES
-
     names = {"gridworld": list(TERRAINS), "street": list(STREET_FEATURES)}.get(results.get("domain"), [])
     return names if len(names) == dim else [f"w{k}" for k in range(dim)]
 
