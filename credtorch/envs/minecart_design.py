@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from credtorch.envs.design_space import DesignSpace
+from credtorch.envs.mo_rollout import make_mo_env
 from credtorch.errors import CredError
 
 ENV_ID = "minecart-deterministic-v0"
@@ -37,8 +38,6 @@ MINES, ORES = 5, 2
 
 
 def _make():
-    from credtorch.envs.mo_rollout import make_mo_env
-
     return make_mo_env(ENV_ID)
 
 

@@ -30,6 +30,8 @@ from credtorch.envs.minecart_design import (ENV_ID, MINES, ORES, PREFIX, YIELD_R
                                             DesignedMaker, map_name)
 from credtorch.envs.mo_rollout import ROLLOUT_ENVS
 from credtorch.nn.mo_q_network import load_mo_q, serve_weights
+from credtorch.nn.plan_labels import table_phi
+from credtorch.planning.minecart_search import MinecartSimulator, plans_from
 
 #: The layout-conditioned checkpoint's folder name under ``checkpoints/mo_policy``.
 CHECKPOINT = ENV_ID + "-yields"
@@ -45,8 +47,6 @@ def reset_plans() -> tuple:
     """The yield-independent plans from the reset state (:func:`credtorch.planning.minecart_search.plans_from`
     with ``every_load``, ``ARRIVALS`` stops a mine), as ``(actions, fuel, mine, MINE actions)`` (once per
     process, about 1 s)."""
-    from credtorch.planning.minecart_search import MinecartSimulator, plans_from
-
     sim = MinecartSimulator()
     return tuple((tuple(a), float(ph[2]), int(m), int(j) if m >= 0 else 0)
                  for a, ph, m, j in plans_from(sim, sim.reset(), arrivals=ARRIVALS, every_load=True))
@@ -61,8 +61,6 @@ def reset_table() -> tuple:
 def exact_front(yields) -> np.ndarray:
     """The features ``[P, 3]`` of the reset state's plans under ``yields`` ``[MINES, ORES]`` (module
     docstring): the best of them for a weight is that weight's optimum within the plan family."""
-    from credtorch.nn.plan_labels import table_phi
-
     return table_phi(np.zeros(ORES), np.asarray(yields, dtype=np.float64).reshape(MINES, ORES), reset_table())
 
 

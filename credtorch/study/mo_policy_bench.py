@@ -19,12 +19,21 @@ Regret of a return ``R`` for weight ``w``: ``100 (best - R) / (best - worst)`` w
 
 from __future__ import annotations
 
+import tempfile
 import time
 from dataclasses import replace
+from pathlib import Path
 from typing import Sequence
 
+import lightning as L
 import numpy as np
 import torch
+
+from credtorch.envs.mo_rollout import ROLLOUT_ENVS, make_mo_env
+from credtorch.learned.mo_domains import rollout_environment, shipped_meta_policy
+from credtorch.nn.lightning.envelope_module import EnvelopeConfig, EnvelopeQLearning, simplex_weights
+from credtorch.nn.mo_q_network import MOQConfig, load_mo_q, save_mo_q, serve_weights
+from credtorch.study.front import random_simplex
 
 
 def _regret(w: np.ndarray, R: float, front: np.ndarray) -> tuple[float, float]:
@@ -36,8 +45,6 @@ def _regret(w: np.ndarray, R: float, front: np.ndarray) -> tuple[float, float]:
 
 def serve_seconds(env, n: int = 20, seed: int = 0, reps: int = 1) -> float:
     """Seconds for the environment's policy to run the episodes of ``n`` simplex weights (best of ``reps``)."""
-    from credtorch.nn.lightning.envelope_module import simplex_weights
-
     W = torch.from_numpy(simplex_weights(np.random.default_rng(seed), n, env.feature_dim)).double()
     best = float("inf")
     for _ in range(reps):
@@ -50,11 +57,7 @@ def serve_seconds(env, n: int = 20, seed: int = 0, reps: int = 1) -> float:
 def train_for_weight(env_id: str, w: np.ndarray, steps: int, seed: int = 0, width: int = 128, hidden: int = 3,
                      verbose: bool = False):
     """One policy for the weight ``w`` alone (module docstring): ``(network, seconds)``."""
-    import lightning as L
 
-    from credtorch.envs.mo_rollout import make_mo_env
-    from credtorch.nn.lightning.envelope_module import EnvelopeConfig, EnvelopeQLearning
-    from credtorch.nn.mo_q_network import MOQConfig
 
     probe = make_mo_env(env_id)
     cfg = MOQConfig(int(probe.observation_space.shape[0]), int(probe.action_space.n),
@@ -72,10 +75,7 @@ def train_for_weight(env_id: str, w: np.ndarray, steps: int, seed: int = 0, widt
 def per_weight_policies(env_id: str, weights: int, steps: int, seed: int, folder) -> list[tuple]:
     """Train (or, where ``folder/weight_K`` holds one, load) the per-weight policies: ``[(w [D], network,
     seconds)]``. The weights: ``weights`` Dirichlet(1) draws of seed ``seed + 1000``."""
-    from pathlib import Path
 
-    from credtorch.nn.lightning.envelope_module import simplex_weights
-    from credtorch.nn.mo_q_network import load_mo_q, save_mo_q
 
     probe_d = _feature_dim(env_id)
     W = simplex_weights(np.random.default_rng(seed + 1000), weights, probe_d).astype(np.float64)
@@ -95,7 +95,6 @@ def per_weight_policies(env_id: str, weights: int, steps: int, seed: int, folder
 
 
 def _feature_dim(env_id: str) -> int:
-    from credtorch.envs.mo_rollout import ROLLOUT_ENVS
 
     return len(ROLLOUT_ENVS[env_id])
 
@@ -104,9 +103,6 @@ def per_weight_comparison(env_id: str = "minecart-deterministic-v0", weights: in
                           seed: int = 0, folder=None) -> dict:
     """The comparison of the module docstring, as a JSON-able dict; the per-weight policies are kept in (and
     read back from) ``folder`` (:func:`per_weight_policies`; default: a temporary folder)."""
-    import tempfile
-    from credtorch.learned.mo_domains import rollout_environment, shipped_meta_policy
-
     torch.set_num_threads(1)
     folder = folder or tempfile.mkdtemp(prefix="per_weight_")
     trained = per_weight_policies(env_id, weights, steps, seed, folder)
@@ -142,10 +138,7 @@ def fine_tune_for_weight(net, env_id: str, w: np.ndarray, steps: int, seed: int 
     distilled network's values are, rewards divided by ``return_scale`` as in its training, epsilon from
     ``epsilon`` down to 0.05): ``(network, seconds)``. ``steps`` update steps after 500 that fill the replay
     buffer."""
-    import lightning as L
 
-    from credtorch.envs.mo_rollout import make_mo_env
-    from credtorch.nn.lightning.envelope_module import EnvelopeConfig, EnvelopeQLearning
 
     total = steps + 500
     ec = replace(EnvelopeConfig(steps=total, seed=seed, gamma=1.0, learning_starts=500), final_homotopy=0.0,
@@ -168,10 +161,6 @@ def fine_tuning_comparison(env_id: str = "mo-mountaincar-v0", weights: int = 8, 
     and, as the cost of the same quality from nothing, per-weight RL from scratch for the largest of
     ``steps`` (:func:`train_for_weight`, its settings as in :func:`per_weight_comparison`); every greedy
     episode run in MO-Gymnasium, regret in % of the front's range for the served weight."""
-    from credtorch.learned.mo_domains import rollout_environment, shipped_meta_policy
-    from credtorch.nn.mo_q_network import serve_weights
-    from credtorch.study.front import random_simplex
-
     torch.set_num_threads(1)
     net, doc = shipped_meta_policy(env_id)
     scale = float(doc.get("training", {}).get("return_scale", 1.0))
@@ -240,8 +229,6 @@ def comparison_table(result: dict) -> str:
 def bench_rows(quick: bool = False, env_id: str = "minecart-deterministic-v0") -> dict:
     """``cred bench --meta-policy-rl``: the meta-policy's seconds to serve 20 weights and per-weight RL's
     seconds per 1,000 training steps (500 with ``quick``), measured now."""
-    from credtorch.learned.mo_domains import rollout_environment
-
     torch.set_num_threads(1)
     env = rollout_environment(env_id)
     serve = serve_seconds(env, 20, reps=1 if quick else 3)
