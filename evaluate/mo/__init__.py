@@ -38,7 +38,7 @@ STUDY = Study(
         cred("experiment", "--domain", "mo:minecart-deterministic-v0", "--users", "5", "--iterations", "10", "--seed",
              "0", "--methods", "rr", "mbp", "cr", "--out", f"{_OUT}/minecart-deterministic-v0"),
         cred("experiment", "--domain", "mo:minecart-deterministic-v0", "--seeds", "0", "1", "2", "--users", "10",
-             "--iterations", "10", "--out", f"{_OUT}/minecart-design"),
+             "--iterations", "30", "--workers", "2", "--out", f"{_OUT}/minecart-design"),
         part("front", "--out", f"{_OUT}/minecart-deterministic-v0"),
         part("policy_vs_rl", "--out", f"{_OUT}/minecart-deterministic-v0", "--weights", "2", "--steps", "15000"),
         cred("experiment", "--domain", "mo:mo-mountaincar-v0", "--users", "5", "--iterations", "10", "--seed", "0",
