@@ -5,6 +5,8 @@ turns reward weights into trajectories; a belief over weights is updated from pa
 generators pick the most informative pair of trajectories by mutual information.
 """
 
+import importlib
+
 from credtorch.errors import CredError
 
 __all__ = ["CredError", "RewardModel", "load_planner", "load_reward"]
@@ -17,8 +19,6 @@ def __getattr__(name: str):
     """``credtorch.load_planner``, ``credtorch.load_reward`` and ``credtorch.RewardModel``, imported on first
     use (so that ``import credtorch`` stays light)."""
     if name in _LAZY:
-        import importlib
-
         return getattr(importlib.import_module(_LAZY[name]), name)
     raise AttributeError(f"module 'credtorch' has no attribute {name!r}")
 __version__ = "0.1.0"

@@ -20,12 +20,15 @@ exits with status 2. Nothing here writes.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import re
+import tempfile
 import threading
 import warnings
 import zipfile
+from dataclasses import asdict, fields
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -46,14 +49,10 @@ class JsonConfig:
     to tuples; an unknown key is an error, so a config of another version is not half read)."""
 
     def to_dict(self) -> dict[str, Any]:
-        from dataclasses import asdict
-
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(self).items()}
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]):
-        from dataclasses import fields
-
         unknown = set(data) - {f.name for f in fields(cls)}
         if unknown:
             raise ValueError(f"unknown {cls.__name__} fields: {sorted(unknown)}")
@@ -256,8 +255,6 @@ def read_network_config(directory: str | Path, fmt: str, what: str, hint: str = 
     d = Path(directory)
     path = d / "config.json"
     if not path.is_file():
-        import os
-
         where = os.environ.get("CREDTORCH_CHECKPOINTS", "").strip()
         via = f" (CREDTORCH_CHECKPOINTS={where} has none)" if where else ""
         raise CredError(f"{what} checkpoint {d}: no config.json there{via}" + (f" ({hint})" if hint else ""))
@@ -301,8 +298,6 @@ def load_network(directory: str | Path, fmt: str, what: str, from_dict, build, h
 def state_sha256(module: torch.nn.Module) -> str:
     """SHA-256 of a module's state dict (names and raw tensor bytes, in name order): what identifies a
     decoder a design space or a surrogate depends on."""
-    import hashlib
-
     h = hashlib.sha256()
     for k, v in sorted(module.state_dict().items()):
         h.update(k.encode())
@@ -334,8 +329,6 @@ def write_atomic(path, text: str | bytes) -> None:
     """``text`` (UTF-8) or bytes to ``path`` so that a crash at any moment leaves the old file or the new one, never half of
     one: a temporary file in the same folder, flushed and fsynced, then ``os.replace``. The file gets the mode
     ``open()`` would give a new one (``0o666`` less the umask), not ``mkstemp``'s ``0o600``."""
-    import tempfile
-
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:

@@ -10,6 +10,8 @@ Errors a user can cause are :class:`~credtorch.errors.CredError`: one line on st
 from __future__ import annotations
 
 import argparse
+import difflib
+import importlib
 import sys
 from typing import Sequence
 
@@ -36,8 +38,6 @@ class _Parser(argparse.ArgumentParser):
 
     def _check_value(self, action, value):  # argparse's hook for choices (subcommands included)
         if action.choices is not None and value not in action.choices:
-            import difflib
-
             names = [str(c) for c in action.choices]
             close = difflib.get_close_matches(str(value), names, n=1, cutoff=0.6)
             hint = f"; did you mean {close[0]!r}?" if close else ""
@@ -47,7 +47,7 @@ class _Parser(argparse.ArgumentParser):
 
 def package_version() -> str:
     """credtorch's installed version (``importlib.metadata``), or ``"unknown"`` when it is not installed."""
-    from importlib.metadata import PackageNotFoundError, version
+    from importlib.metadata import PackageNotFoundError, version  # lazy: keeps 'cred --help' fast
 
     try:
         return version("credtorch")
@@ -278,8 +278,6 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     groups = {"cred": sub, "maps": msub, "help": {name: text for _, name, text in COMMAND_MODULES.values()}}
     for module, (group, name, text) in COMMAND_MODULES.items():
         if want("maps" if group == "maps" else name):
-            import importlib
-
             importlib.import_module(module).register(groups)
         else:
             groups[group].add_parser(name, help=text)

@@ -53,7 +53,9 @@ status 2. Map data (c) OpenStreetMap contributors, ODbL 1.0.
 
 from __future__ import annotations
 
+import locale
 import math
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -205,9 +207,6 @@ def build_street_map(kind: str, path: str | Path, center: tuple[float, float], r
 def write_graphml(G: nx.MultiDiGraph, out: str | Path) -> Path:
     """``G`` as osmnx GraphML (``osm_build.save_map``) at ``out``, atomically
     (:func:`credtorch.safeio.write_atomic`): written beside, then renamed over ``out``."""
-    import locale
-    import tempfile
-
     out = Path(out)
     with tempfile.TemporaryDirectory(prefix="cred-maps-build-") as tmp:
         text = osm_build.save_map(G, Path(tmp) / "map.graphml").read_text(encoding="utf-8")

@@ -14,7 +14,7 @@ if TYPE_CHECKING:
 
 
 def parse_weights(text: str) -> torch.Tensor:
-    import torch
+    import torch  # lazy: keeps 'cred --help' fast
 
     parts = text.replace(" ", "").split(",")
     if parts == [""]:
@@ -103,7 +103,7 @@ def _route_text(route: dict) -> list[str]:
 
 # -- commands ----------------------------------------------------------------------------------------
 def cmd_plan(args) -> int:
-    import torch
+    import torch  # lazy: keeps 'cred --help' fast
     from credtorch.planning.base import route_returns  # lazy: keeps 'cred --help' from importing torch
     from credtorch.planning import ValueIteration, rollout  # lazy: keeps 'cred --help' from importing torch
     from credtorch.core.users import check_weights  # lazy: keeps 'cred --help' from importing torch

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 import sys
+import time
+from dataclasses import replace
 from pathlib import Path
 
 from credtorch.apps.options import run_spec
@@ -16,7 +18,7 @@ from credtorch.study.sweep import make_backend
 
 
 def cmd_run(args) -> int:
-    import numpy as np
+    import numpy as np  # lazy: keeps 'cred --help' fast
 
     from credtorch.study.experiment import execute_run  # lazy: keeps 'cred --help' from importing torch
 
@@ -90,7 +92,7 @@ def cmd_evaluate(args) -> int:
 def _learned_route_pictures(args, res: dict, folder: Path) -> dict:
     """``folder/<map>_learned_route.png`` per map: the belief mean's optimal route (and the true weights' when
     known); returns map name -> path."""
-    import torch
+    import torch  # lazy: keeps 'cred --help' fast
     from credtorch.apps.viz import map_figure, route_label, save_figure  # lazy: keeps 'cred --help' from importing torch
 
     model = res["model"]
@@ -116,8 +118,6 @@ QUICK = {"users": 3, "iterations": 10}
 
 
 def cmd_experiment(args) -> int:
-    from dataclasses import replace
-
     from credtorch.study.experiment import (ExperimentSpec, parse_methods,
                                             run_experiments)  # lazy: keeps 'cred --help' from importing torch
     from credtorch.study.pooling import combine_results  # lazy: keeps 'cred --help' from importing torch
@@ -221,7 +221,7 @@ class _Progress:
         if self.disable:
             return
         if self.bar is None:
-            from tqdm import tqdm
+            from tqdm import tqdm  # lazy: keeps 'cred --help' fast
 
             self.bar = tqdm(total=total, desc=self.label, unit="query", file=sys.stderr, dynamic_ncols=True,
                             postfix=f"runs {runs_done}/{runs_total}")
@@ -245,7 +245,7 @@ def _box_iterations(values: list[int] | None, last: int) -> list[int] | None:
 
 
 def _write_report(results: dict, dest: Path, box_iterations: list[int] | None = None) -> None:
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: keeps 'cred --help' fast
 
     from credtorch.study import report  # lazy: keeps 'cred --help' from importing torch
 
@@ -269,7 +269,7 @@ def cmd_bench(args) -> int:
         if args.quiet:
             return
         if "bar" not in state:
-            from tqdm import tqdm
+            from tqdm import tqdm  # lazy: keeps 'cred --help' fast
 
             state["bar"] = tqdm(total=total, desc="bench", unit="benchmark", file=sys.stderr,
                                 postfix=step)
@@ -285,8 +285,6 @@ def cmd_bench(args) -> int:
         raise CredError("--max-learned-s must be positive")
     try:
         if args.scaling:
-            import time
-
             from credtorch.study.bench_scaling import (GRID_SIDES, STREET_RADII_M, merge_scaling, run_scaling,
                                                        scaling_figure)  # lazy: keeps 'cred --help' from importing torch
 

@@ -63,12 +63,18 @@ question count once.
 
 from __future__ import annotations
 
+import argparse
+import importlib.util
+import ipaddress
 import json
 import re
+import socket
 import sys
 import threading
 from pathlib import Path
 from typing import Any, Callable
+
+from matplotlib.colors import to_hex
 
 from credtorch.apps.session import NoQuery, Session, StaleQuery
 from credtorch.apps.session_config import (ANSWER_CODES, RUN_FILE, SAMPLES_FILE, _non_negative_int,
@@ -124,8 +130,6 @@ class SessionApi:
     def query(self) -> dict:
         """The current question (computed when needed, its picture drawn once per question), or the
         finished state (module docstring)."""
-        from matplotlib.colors import to_hex
-
         s = self.session
         if s.finished:
             return self._done()
@@ -299,14 +303,14 @@ def build_app(session: Session, allowed_hosts: list[str] | None = None):
     """The Starlette application of the page and the API (module docstring) over an open ``session``.
     ``allowed_hosts``: the ``Host`` names served (None: any; :func:`cmd_serve` passes
     :data:`LOOPBACK_NAMES` when it listens on a loopback address)."""
-    from starlette.applications import Starlette
-    from starlette.concurrency import run_in_threadpool
-    from starlette.exceptions import HTTPException
-    from starlette.middleware import Middleware
-    from starlette.middleware.trustedhost import TrustedHostMiddleware
-    from starlette.responses import FileResponse, JSONResponse
-    from starlette.routing import Mount, Route
-    from starlette.staticfiles import StaticFiles
+    from starlette.applications import Starlette  # lazy: optional package starlette
+    from starlette.concurrency import run_in_threadpool  # lazy: optional package starlette
+    from starlette.exceptions import HTTPException  # lazy: optional package starlette
+    from starlette.middleware import Middleware  # lazy: optional package starlette
+    from starlette.middleware.trustedhost import TrustedHostMiddleware  # lazy: optional package starlette
+    from starlette.responses import FileResponse, JSONResponse  # lazy: optional package starlette
+    from starlette.routing import Mount, Route  # lazy: optional package starlette
+    from starlette.staticfiles import StaticFiles  # lazy: optional package starlette
 
     api = SessionApi(session)
 
@@ -374,8 +378,6 @@ def build_app(session: Session, allowed_hosts: list[str] | None = None):
 # -- cred serve --------------------------------------------------------------------------------------------
 def listen(host: str, port: int):
     """A socket bound to ``host:port`` (``port`` 0: a free one), or a :class:`CredError` saying why not."""
-    import socket
-
     try:
         family, kind, proto, _, address = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM,
                                                              flags=socket.AI_PASSIVE)[0]
@@ -392,8 +394,6 @@ def listen(host: str, port: int):
 
 
 def _is_loopback(host: str) -> bool:
-    import ipaddress
-
     if host == "localhost":
         return True
     try:
@@ -404,12 +404,10 @@ def _is_loopback(host: str) -> bool:
 
 def cmd_serve(args) -> int:
     """``cred serve``: the page and its API on ``--host:--port`` until Ctrl-C."""
-    import importlib.util
-
     missing = [name for name in ("starlette", "uvicorn") if importlib.util.find_spec(name) is None]
     if missing:
         raise CredError(f"cred serve needs {' and '.join(missing)}: pip install starlette uvicorn")
-    import uvicorn
+    import uvicorn  # lazy: optional package uvicorn
     folder = Path(args.session)
     resumed = read_config(folder) is not None
     config = session_config(args)
@@ -446,8 +444,6 @@ def cmd_serve(args) -> int:
 
 
 def _port(text: str) -> int:
-    import argparse
-
     v = _non_negative_int(text)
     if v > 65535:
         raise argparse.ArgumentTypeError(f"a port is 0..65535, got {v}")

@@ -576,7 +576,7 @@ def _now() -> str:
 def _lock(folder: Path) -> int:
     fd = os.open(folder / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
     try:
-        import fcntl
+        import fcntl  # lazy: POSIX only
     except ImportError:  # pragma: no cover - not POSIX: no lock
         return fd
     try:

@@ -3,6 +3,7 @@ and how answers are spelt: what :class:`~credtorch.apps.session.Session` opens a
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 from dataclasses import asdict, dataclass, fields, replace
@@ -273,8 +274,6 @@ def session_config(args) -> SessionConfig:
 
 
 def _non_negative_int(text: str) -> int:
-    import argparse
-
     try:
         v = int(text)
     except ValueError:
@@ -285,8 +284,6 @@ def _non_negative_int(text: str) -> int:
 
 
 def _rounds(text: str) -> int:
-    import argparse
-
     try:
         return check_count("--rounds", _non_negative_int(text))
     except CredError as e:

@@ -8,6 +8,7 @@ import io
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import matplotlib.pyplot as plt
 import numpy as np
 
 from credtorch.apps.viz import map_figure
@@ -109,8 +110,6 @@ def save_picture(session: "Session", pending: "PendingQuery") -> Path:
     """Draw the routes of ``pending`` on their map (:func:`credtorch.apps.viz.map_figure`: route ``k`` in
     colour ``k`` of :data:`~credtorch.apps.viz.ROUTE_COLOURS`, the legend naming each route, ``route A:
     ...``, with its features) to ``query_NNN.png``, atomically; returns the path."""
-    import matplotlib.pyplot as plt
-
     q = pending.query
     shown = present(session, pending)
     routes = shown_routes(shown)

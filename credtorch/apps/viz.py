@@ -16,8 +16,10 @@ import matplotlib
 matplotlib.use("Agg")  # headless: figures are written to files, never shown
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.colors import ListedColormap  # noqa: E402
+import networkx as nx  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
+from matplotlib.transforms import ScaledTranslation  # noqa: E402
 
 from credtorch.envs.gridworld import TERRAIN_COLOURS, TERRAINS, GridWorld  # noqa: E402
 from credtorch.envs.maps import Environment  # noqa: E402
@@ -70,8 +72,6 @@ def _legend_below(ax, handles: list, ncol: int) -> None:
 def _route_legend(fig: plt.Figure, ax) -> None:
     """The routes' labels, one per row, right under the map's own legend (start, goal, terrains), and a
     layout that leaves room for both, so a plain ``savefig`` shows everything."""
-    from matplotlib.transforms import ScaledTranslation
-
     handles, labels = ax.get_legend_handles_labels()  # the routes: only they carry labels
     if handles:
         first = ax.get_legend()
@@ -126,8 +126,6 @@ def to_scale_positions(G) -> dict:
     shortest-path lengths, started from the network's lattice and scaled by least squares so that one
     drawn unit is one metre. A network of arbitrary street lengths has no exact drawing; the layout keeps
     the drawn lengths close to the real ones (``drawn_lengths`` measures how close)."""
-    import networkx as nx
-
     U = nx.Graph()
     for u, v, d in G.edges(data=True):
         if u != v and (not U.has_edge(u, v) or d["length"] < U[u][v]["length"]):

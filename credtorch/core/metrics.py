@@ -55,6 +55,7 @@ import math
 import weakref
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from credtorch.belief.belief import sample_unit_ball
@@ -164,8 +165,6 @@ def front_regrets(W, phi, front):
     """``(best - w . Phi) / (best - worst)`` per weight, ``best`` and ``worst`` the front's for that weight
     (:mod:`credtorch.study.front`'s regret, signed: negative where an episode beats the front). ``W``
     ``[n, D]``, ``phi`` ``[n, D]``, ``front`` ``[K, D]`` (numpy) -> ``[n]`` float64."""
-    import numpy as np
-
     W = np.asarray(W, dtype=np.float64)
     v = W @ np.asarray(front, dtype=np.float64).T
     best, worst = v.max(1), v.min(1)

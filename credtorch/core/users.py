@@ -14,10 +14,14 @@ Sec. VI), seeded.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
+from dataclasses import replace
 
 import numpy as np
 import torch
+from sklearn.cluster import KMeans
+from threadpoolctl import threadpool_limits
 
 from credtorch.belief.belief import sample_unit_ball
 from credtorch.belief.evidence import query_model
@@ -69,9 +73,6 @@ class SimulatedUser(Answerer):
 def with_equal_band(likelihood: BoltzmannLikelihood, equal_band: float) -> BoltzmannLikelihood:
     """``likelihood`` with the weak-preference threshold ``delta = equal_band``; a :class:`CredError` for a
     negative or non-finite band (it comes from the command line)."""
-    import math
-    from dataclasses import replace
-
     if not (math.isfinite(equal_band) and equal_band >= 0):
         raise CredError(f"the equal band must be a finite number >= 0, got {equal_band}")
     return replace(likelihood, delta=float(equal_band))
@@ -88,9 +89,6 @@ def ground_truth_weights(dim: int, num_users: int = 10, num_candidates: int = 10
     thread, -0.45033558545995717 on two), and a run planned with other weights does not resume a stored
     one. The stored runs' users are the one-thread centres.
     """
-    from sklearn.cluster import KMeans
-    from threadpoolctl import threadpool_limits
-
     g = torch.Generator().manual_seed(seed)
     pts = sample_unit_ball(num_candidates, dim, g).numpy()
     with threadpool_limits(limits=1):
@@ -109,9 +107,6 @@ def ground_truth_users(domain: str, dim: int, seed: int, num_users: int = 10) ->
     d = get_domain(domain) if domain not in RESERVED else None
     if d is None or not d.positive_weights:
         return ground_truth_weights(dim, num_users=num_users, seed=seed)
-    from sklearn.cluster import KMeans
-    from threadpoolctl import threadpool_limits
-
     g = torch.Generator().manual_seed(seed)
     pts = sample_unit_ball(1000, dim, g).abs().numpy()
     with threadpool_limits(limits=1):

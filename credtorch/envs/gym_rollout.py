@@ -329,7 +329,7 @@ def _without_bookkeeping(env):
     """``env`` without Gymnasium's outer bookkeeping wrappers (``TimeLimit``, ``OrderEnforcing``,
     ``PassiveEnvChecker``: the time limit is applied by :meth:`RolloutEnvironment.run`, and the other two only
     check), keeping every other wrapper a user put on it."""
-    from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker, TimeLimit
+    from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker, TimeLimit  # lazy: optional package gymnasium
 
     while isinstance(env, (TimeLimit, OrderEnforcing, PassiveEnvChecker)):
         env = env.env

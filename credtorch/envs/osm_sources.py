@@ -7,6 +7,7 @@ GeoTIFF raster. The bundled maps' own rules (speeds, the cut, canonical order) a
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 from typing import Any, Iterable
 
@@ -24,8 +25,6 @@ def network_filter(osmnx_type: str) -> tuple[tuple[str, str, str], ...]:
     ``""`` (the tag must be present), ``"~"`` (its value must match the regular expression ``pattern``) or
     ``"!~"`` (it must be absent or not match). Overpass matches a regular expression anywhere in the value,
     as :func:`re.search` does."""
-    import re
-
     from osmnx import _overpass  # lazy: heavy package osmnx, imported only when used
 
     try:
@@ -48,8 +47,6 @@ def way_passes(data: dict, rules: Iterable[tuple[str, str, str]]) -> bool:
     """Whether an edge's tags ``data`` pass every rule of :func:`network_filter`. An edge merged from
     several ways holds a list of their values: it passes a ``"~"`` rule when every value matches and a
     ``"!~"`` rule when none does (every merged way passes)."""
-    import re
-
     for key, op, pat in rules:
         value = data.get(key)
         values = [str(v) for v in (value if isinstance(value, (list, tuple, set)) else [value]) if _present(v)]

@@ -44,6 +44,7 @@ RR, MBP and CR; asking it for MBP+ED or CRED is a one-line :class:`~credtorch.er
 from __future__ import annotations
 
 import importlib
+import pickle
 import sys
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping, Sequence
@@ -167,8 +168,6 @@ def worker_registrations(names: Sequence[str]) -> tuple:
     :class:`Domain` (``None`` where it does not pickle, e.g. a lambda, or the module's import registers it
     anyway). Built-in, family (``mo:``) and entry-point domains are left out: a worker finds them itself.
     :func:`apply_registrations` is the worker's side."""
-    import pickle
-
     out = []
     for name in dict.fromkeys(names):
         if name not in _DOMAINS or name not in _ORIGINS:
@@ -189,8 +188,6 @@ def apply_registrations(registrations: Sequence[tuple]) -> None:
     """In a worker process: register the domains of :func:`worker_registrations` that it does not know yet
     (import the registering module, else unpickle the domain); a domain still unknown is a one-line
     :class:`CredError` that says how to make it reach the workers."""
-    import pickle
-
     for name, module, pickled in registrations:
         problem = ""
         if name not in _DOMAINS and module is not None:
@@ -257,7 +254,7 @@ def _read_entry_points() -> None:
     if _entry_points_read:
         return
     _entry_points_read = True
-    from importlib.metadata import entry_points
+    from importlib.metadata import entry_points  # lazy: a test monkeypatches importlib.metadata.entry_points
 
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         _in_entry_point = True

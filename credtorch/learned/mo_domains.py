@@ -15,6 +15,7 @@ themselves (credtorch.envs) know nothing of networks.
 
 from __future__ import annotations
 
+import importlib.util
 from functools import lru_cache
 
 import torch
@@ -90,8 +91,6 @@ def listing() -> list[tuple[str, tuple[str, ...], str]]:
     """The ``mo:`` domains that compile (:data:`~credtorch.envs.mo_gym.ADAPTERS`) and those that are run
     (:data:`credtorch.envs.mo_rollout.ROLLOUT_ENVS`), as ``(domain, test maps, description)``, without
     importing MO-Gymnasium (:func:`credtorch.envs.registry.map_rows`)."""
-    import importlib.util
-
     missing = "" if importlib.util.find_spec("mo_gymnasium") else " (needs the mo-gymnasium package)"
 
     rows = [(PREFIX + env_id, TEST_MAPS.get(env_id, (PREFIX + env_id,)), _description(env_id) + missing)

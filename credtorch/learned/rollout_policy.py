@@ -28,11 +28,13 @@ guarantee.
 from __future__ import annotations
 
 import json
+import multiprocessing as mp
 import time
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
+import torch
 
 from credtorch.envs.mo_rollout import make_mo_env
 from credtorch.errors import CredError
@@ -61,8 +63,6 @@ def simulator_for(env_id):
 
 
 def _search_chunk(env_id, W: np.ndarray, horizon: int, resolution: int):
-    import torch
-
     torch.set_num_threads(1)
     sim = simulator_for(env_id)
     stats = SearchStats()
@@ -80,8 +80,6 @@ def search_weights(env_id, W: np.ndarray, horizon: int, resolution: int = RESOLU
         parts = [_search_chunk(env_id, W, horizon, resolution)]
         idx = [np.arange(len(W))]
     else:
-        import multiprocessing as mp
-
         idx = [np.arange(i, len(W), workers) for i in range(workers)]
         with mp.get_context("spawn").Pool(workers) as pool:
             parts = pool.starmap(_search_chunk, [(env_id, W[i], horizon, resolution) for i in idx])
@@ -148,8 +146,6 @@ def off_table_states(sim, net, W: np.ndarray, known: set, time_limit: int) -> li
     """DAgger (Ross et al. 2011): for each weight of ``W`` ``[n, D]``, the network's greedy episode from the
     reset state, and the first state it reaches that is not ``known`` (a key set of labelled states):
     ``[(weight, moves so far, (state, obs))]``, one at most per weight."""
-    import torch
-
     out = []
     for w in W:
         state, obs = sim.reset()
@@ -167,8 +163,6 @@ def off_table_states(sim, net, W: np.ndarray, known: set, time_limit: int) -> li
 
 
 def _search_from_chunk(env_id, items, time_limit: int, resolution: int):
-    import torch
-
     torch.set_num_threads(1)
     sim = simulator_for(env_id)
     stats = SearchStats()
@@ -186,8 +180,6 @@ def search_from(env_id, items: list, time_limit: int, resolution: int, workers: 
     if len(chunks) == 1:
         parts = [_search_from_chunk(env_id, chunks[0], time_limit, resolution)]
     else:
-        import multiprocessing as mp
-
         with mp.get_context("spawn").Pool(len(chunks)) as pool:
             parts = pool.starmap(_search_from_chunk, [(env_id, c, time_limit, resolution) for c in chunks])
     plans: list = [None] * len(items)
@@ -219,8 +211,6 @@ class PlanLibraryPolicy:
         self.plans = len(plans)
 
     def __call__(self, obs, w):
-        import torch
-
         rows = np.asarray(obs, dtype=np.float32)
         idx = torch.tensor([self.index.get(r.tobytes(), -1) for r in rows], dtype=torch.long)
         known = idx >= 0

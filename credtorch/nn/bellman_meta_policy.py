@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
+from torch.utils.checkpoint import checkpoint
 
 from credtorch.planning.problem import Problem
 
@@ -171,8 +172,6 @@ class BellmanMetaPolicy(nn.Module):
     def _forward_dense(self, problem: Problem, T: Tensor) -> Tensor:
         """:meth:`forward` on the dense action tables, map by map and in chunks of weights (``T`` ``[E]``:
         each map's step count)."""
-        from torch.utils.checkpoint import checkpoint
-
         E, B, S, A = problem.cost.shape
         batch = problem.batch
         node = self._node_inputs(problem)

@@ -68,6 +68,7 @@ plus what the training script adds (its arguments and held-out metrics).
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -311,8 +312,6 @@ class GraphVAE(nn.Module):
 
 
 def _float64_copy(vae: GraphVAE) -> GraphVAE:
-    import copy
-
     return copy.deepcopy(vae).double().eval()
 
 

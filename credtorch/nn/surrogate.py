@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from scipy.stats import spearmanr
 from torch import Tensor, nn
 
 from credtorch.belief.belief import sample_unit_ball
@@ -156,8 +157,6 @@ def feature_errors(net: RouteFeatureSurrogate, data: dict[str, Tensor]) -> dict[
 
 def spearman(a: Tensor, b: Tensor) -> float:
     """Spearman rank correlation of two vectors ``[n]`` (average ranks on ties; nan if either is constant)."""
-    from scipy.stats import spearmanr
-
     r = spearmanr(a.detach().cpu().numpy(), b.detach().cpu().numpy()).statistic
     return float(r) if r == r else math.nan
 

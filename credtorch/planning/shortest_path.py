@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
 from torch import Tensor
 
 from credtorch.envs.mdp import MDPBatch, TabularMDP
@@ -64,9 +66,6 @@ def distances_to(n: int, src: Tensor, dst: Tensor, cost: Tensor, goal: int) -> T
     (they never shorten a route), parallel moves keep their cheapest cost, and the weightings run as
     disjoint copies, up to ``CHUNK_STATES`` nodes per call (module docstring). Each distance is
     ``fl(c_1 + fl(c_2 + ...))`` summed from the goal back, as a Bellman update of the cost-to-go sums it."""
-    from scipy.sparse import csr_matrix
-    from scipy.sparse.csgraph import dijkstra
-
     nb = cost.shape[0]
     out = torch.full((nb, n), float("inf"), dtype=torch.float64)
     keep = src != dst

@@ -8,6 +8,7 @@ in one planning call.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
@@ -151,8 +152,6 @@ def distinct_trajectories(features: torch.Tensor) -> list[int]:
 def scored_pool(m: int, query_type: str, k: int) -> int:
     """How many of ``m`` distinct candidate trajectories :func:`best_queries_of_rollouts` scores: all of
     them, or the first ``m'`` (the largest with ``C(m', k) * answers <=`` :data:`MAX_SCORED_ANSWERS`)."""
-    import math
-
     answers = math.factorial(k) if query_type == "ranking" else k
     while m > k and math.comb(m, k) * answers > MAX_SCORED_ANSWERS:
         m -= 1

@@ -43,7 +43,9 @@ from __future__ import annotations
 import itertools
 import math
 
+import numpy as np
 import torch
+from scipy.optimize import linprog
 
 from credtorch.belief.evidence import PairModel
 from credtorch.belief.likelihood import ABOUT_EQUAL, PREFER_A, PREFER_B
@@ -150,9 +152,6 @@ def hull_vertices(x: torch.Tensor) -> torch.Tensor:
     """Which rows of ``x`` ``[M, D]`` are vertices of their convex hull: bool ``[M]``. A row is a vertex when
     it is not a convex combination of the other rows that differ from it (LP feasibility, HiGHS); of equal
     rows only the first can be a vertex."""
-    import numpy as np
-    from scipy.optimize import linprog
-
     X = x.to(torch.float64).numpy()
     M = X.shape[0]
     out = torch.zeros(M, dtype=torch.bool)

@@ -34,6 +34,7 @@ leave the global state as they found it.
 
 from __future__ import annotations
 
+import copy
 import warnings
 from abc import abstractmethod
 from dataclasses import dataclass
@@ -83,9 +84,6 @@ class GridLatentDesignSpace(LatentBoxSpace):
     name = "grid_vae_latent"
 
     def __init__(self, vae, template: GridWorld, box: float = 2.5) -> None:
-        import copy
-
-
         # the maps depend on the decoder's weights, the template's endpoints and its size besides theta
         self.shape = tuple(int(n) for n in template.terrain.shape)
         source = {"vae_sha256": state_sha256(vae), "start": list(map(int, template.start)),
@@ -333,8 +331,6 @@ class SurrogateDesign(_Designer):
 
     def __init__(self, inner, space: DesignSpace, surrogate,
                  config: SurrogateDesignConfig = SurrogateDesignConfig()) -> None:
-        import copy
-
         if not hasattr(inner, "counterfactual_weights"):
             raise TypeError("SurrogateDesign needs a counterfactual inner generator (CR)")
         super().__init__(inner, space, config)

@@ -6,6 +6,9 @@ factories, one per method, keeps the choice in one place.
 
 from __future__ import annotations
 
+import hashlib
+import os
+from dataclasses import replace
 from functools import lru_cache
 from pathlib import Path
 from typing import Callable, Sequence
@@ -194,8 +197,6 @@ FACTORIES: dict[str, Callable[[str, object, object, str], QueryGenerator]] = {
 def _matched_walks(planner) -> CounterfactualWithWalks:
     """CR+walks at CR's pair budget: :data:`MATCHED_ROUTES` counterfactual routes (the most diverse of CR's
     100 weights drawn) and :data:`MATCHED_WALKS` random walks, every pair of the 20 scored (190)."""
-    from dataclasses import replace
-
     gen = CounterfactualWithWalks(planner=planner, walks=MATCHED_WALKS)
     gen.config = replace(gen.config, num_diverse=MATCHED_ROUTES)
     gen.name = "cr-walks-matched"
@@ -262,8 +263,6 @@ def network_fingerprints(method: str, domain: str, planner: str = "exact", desig
 
 
 def _file_sha256(path) -> str:
-    import os
-
     try:
         st = os.stat(path)
     except OSError:
@@ -273,8 +272,6 @@ def _file_sha256(path) -> str:
 
 @lru_cache(maxsize=64)
 def _sha256_cached(path: str, mtime_ns: int, size: int) -> str:
-    import hashlib
-
     with open(path, "rb") as f:
         return hashlib.sha256(f.read()).hexdigest()
 
@@ -284,8 +281,6 @@ def with_candidates(gen: QueryGenerator, n: int) -> QueryGenerator:
     random rollouts, MBP's epsilon-greedy rollouts, CR's counterfactual weights (``M``; ``N`` raised to ``M``
     where it is smaller), also inside MBP+ED and CRED. ``n <= 0`` leaves ``gen`` as it is. For comparisons
     at a matched candidate budget (RR's 100 walks against CR's 20 routes by default)."""
-    from dataclasses import replace
-
     if n <= 0:
         return gen
     if n < 2:
@@ -303,9 +298,6 @@ def with_candidates(gen: QueryGenerator, n: int) -> QueryGenerator:
 def with_diversity(gen: QueryGenerator, rule: str) -> QueryGenerator:
     """``gen`` with CR's diversity rule ``rule`` (:data:`~credtorch.queries.counterfactual.DIVERSITY_RULES`;
     also CR inside CRED); no change for the methods without counterfactual weights."""
-    from dataclasses import replace
-
-
     if rule not in DIVERSITY_RULES:
         raise CredError(f"unknown diversity rule {rule!r} (choose from {', '.join(DIVERSITY_RULES)})")
     target = getattr(gen, "inner", gen)

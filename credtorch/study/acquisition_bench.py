@@ -24,6 +24,7 @@ import os
 import platform
 import time
 
+import numpy as np
 import torch
 
 from credtorch.belief import AdaptiveMetropolisConfig, Belief, BoltzmannLikelihood, SMCConfig
@@ -71,8 +72,6 @@ def query_type_benchmarks(quick: bool = False, updates_only: bool = False) -> di
         upd[f"smc_{n}_ms"] = 1000 * min(means)
         upd[f"smc_{n}_max_ms"] = 1000 * min(worsts)
         upd[f"smc_{n}_resamples"] = resamples
-    import numpy as np
-
     slates, responses = pair_slates(psi.numpy(), answers.numpy().astype(int))
     rng = np.random.default_rng(0)
     m = before.mean().numpy()

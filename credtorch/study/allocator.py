@@ -18,6 +18,8 @@ user may too. It is a no-op where the C library has no ``mallopt`` (macOS, musl)
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import os
 
 #: glibc's ``mallopt`` parameter numbers (``malloc.h``)
@@ -36,9 +38,6 @@ def keep_freed_memory() -> bool:
     if os.environ.get("CREDTORCH_MALLOC", "") == "default":
         return _done
     try:
-        import ctypes
-        import ctypes.util
-
         name = ctypes.util.find_library("c")
         mallopt = getattr(ctypes.CDLL(name), "mallopt", None) if name else None
     except OSError:

@@ -51,6 +51,7 @@ Result shape (keys of ``answers``/``users``/``tests`` are the answer counts as s
 from __future__ import annotations
 
 import math
+import sys
 import time
 from typing import Sequence
 
@@ -229,8 +230,6 @@ def compare_queries_pooled(domain: str, answers: Sequence[int], users: int, seed
                            label: str = "", **kwargs) -> dict:
     """:func:`compare_queries` for each of ``seeds`` (its other arguments ``kwargs``), pooled by
     :func:`pool_seeds`; with a ``label``, a progress line on stderr (``label: seed S user U k K method``)."""
-    import sys
-
     def run(s: int) -> dict:
         progress = None if not label else (
             lambda u, k, m: sys.stderr.write(f"\r{label}: seed {s} user {u} k {k} {m:12}"))

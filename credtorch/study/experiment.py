@@ -11,8 +11,10 @@ Each finished run can be kept on disk as it completes, so that an interrupted ex
 
 from __future__ import annotations
 
+import json
 import os
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
@@ -263,8 +265,6 @@ def plan_runs(spec: ExperimentSpec) -> tuple[torch.Tensor, list[RunSpec]]:
 # -- finished runs on disk (resume) ------------------------------------------------------------------
 def run_file(runs_dir, run: RunSpec):
     """Where a finished run is kept: ``RUNS_DIR/user<U>_<method>.json``."""
-    from pathlib import Path
-
     return Path(runs_dir) / f"user{run.user}_{run.method}.json"
 
 
@@ -274,8 +274,6 @@ def load_finished_run(runs_dir, run: RunSpec) -> dict | None:
     new surrogate, or a checked run before a new meta-policy, is stale and runs again), else None. A run
     without recorded ``networks`` (stored before they were recorded) is stale when its method uses any
     network: which ones made it is unknown."""
-    import json
-
     path = run_file(runs_dir, run)
     try:
         stored = json.loads(path.read_text())
@@ -320,8 +318,6 @@ def run_experiments(specs: Sequence[ExperimentSpec], workers: int | None = None,
     happen (:func:`credtorch.study.sweep.report_progress`); a run's count never goes back, and a finished run
     counts all its iterations whatever messages were lost.
     """
-    import json
-
     if runs_dirs is not None and len(runs_dirs) != len(specs):
         raise ValueError("one runs folder per spec")
     runner = make_backend(backend, workers, ray_address)

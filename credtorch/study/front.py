@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -100,8 +101,6 @@ def front_quality(env_id: str, net, weights: int = 100, tolerance: float = 0.01,
     and, for minecart, against the best plans of :mod:`credtorch.planning.minecart_search`; with the
     per-weight rows and the seconds the episodes took. ``library``: a plan library served with the network
     (:class:`credtorch.learned.rollout_policy.PlanLibraryPolicy`); ``None``: the network alone."""
-    from dataclasses import replace
-
     env = rollout_environment(env_id, net=net, library=library or [])
     if front is not None:
         env = replace(env, reference_front=np.asarray(front, dtype=np.float64))
@@ -145,9 +144,6 @@ def attainable_front(env_id: str) -> np.ndarray | None:
 def write_quality(folder, quality: dict) -> None:
     """Add ``quality`` (without its per-weight rows) to the checkpoint's config.json and write the whole of
     it to ``quality.json`` beside it."""
-    import json
-    from pathlib import Path
-
     folder = Path(folder)
     doc = json.loads((folder / "config.json").read_text())
     doc["quality"] = {k: v for k, v in quality.items() if k != "rows"}

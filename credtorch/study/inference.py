@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
+from scipy import stats as st
 
 from credtorch.study.stats import ALPHA
 
@@ -58,8 +59,6 @@ def tost_paired(a: Sequence[float], b: Sequence[float], margin: float, alpha: fl
     dropped) within ``(-margin, +margin)`` (module docstring). Fewer than 2 pairs, or a margin that is not
     positive and finite: a ``ValueError``. Differences that are all equal have no spread: equivalent
     exactly when that difference lies inside the margins (p 0 or 1)."""
-    from scipy import stats as st
-
     if not (isinstance(margin, (int, float)) and math.isfinite(margin) and margin > 0):
         raise ValueError(f"the equivalence margin must be a positive number, got {margin!r}")
     x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
@@ -117,8 +116,6 @@ class IterationComparison:
 def compare_iterations_to_truth(a: Sequence[int | None], b: Sequence[int | None], budget: int) -> IterationComparison:
     """Paired comparison of two methods' :func:`iterations_to_truth` over the same users (module
     docstring): a censored user counts as ``budget + 1``."""
-    from scipy import stats as st
-
     if len(a) != len(b):
         raise ValueError(f"paired users of different counts: {len(a)} and {len(b)}")
     x = np.array([budget + 1 if v is None else v for v in a], dtype=float)

@@ -4,6 +4,9 @@ seeds pooled as replicates (:func:`combine_results`)."""
 
 from __future__ import annotations
 
+import gzip
+import json
+from pathlib import Path
 from typing import Sequence
 
 from credtorch.errors import CredError
@@ -15,10 +18,6 @@ def read_results(path) -> dict:
     (``results.json.gz``, as the committed results are kept; a path ``X`` that does not exist is read from
     ``X.gz`` where that exists); a missing or unreadable file is a one-line
     :class:`~credtorch.errors.CredError`."""
-    import gzip
-    import json
-    from pathlib import Path
-
     path = Path(path)
     if not path.exists() and path.with_name(path.name + ".gz").exists():
         path = path.with_name(path.name + ".gz")

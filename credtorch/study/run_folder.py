@@ -5,6 +5,8 @@ maps (:func:`evaluate_run`, ``cred evaluate``)."""
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from typing import Sequence
 
 import numpy as np
@@ -34,9 +36,6 @@ def load_run(run_dir) -> tuple[torch.Tensor, torch.Tensor | None, "RunSpec", dic
     ``belief_samples.npy``. A missing file, an unreadable one, samples that are not a finite ``[N, D]`` array
     with ``N, D >= 1``, settings that are not a run's (true weights that are not null and not ``D`` finite
     numbers of norm ``<= 1``, among others) are a :class:`CredError` naming the problem."""
-    import json
-    from pathlib import Path
-
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise CredError(f"{run_dir} is not a run folder (no such folder)")

@@ -32,6 +32,8 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, fields, replace
 
+import torch
+
 from credtorch.belief import check_sampler
 from credtorch.core.demonstrations import canonical_routes, demonstration_trajectories
 from credtorch.core.types import check_query_form, default_k
@@ -279,8 +281,6 @@ def read_run_config(config) -> tuple[RunSpec, dict]:
 def _checked_weights(w) -> tuple[float, ...]:
     """``w`` as a tuple if its numbers are finite and ``||w|| <= 1`` (:func:`credtorch.core.users.check_weights`;
     their number is checked against the map by :meth:`RunSpec.for_map`), else a one-line CredError."""
-    import torch
-
     if isinstance(w, str) or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in w):
         raise CredError(f"the weights must be numbers, got {w!r:.60}")
     values = tuple(w)

@@ -28,6 +28,7 @@ Either way SIGTERM to the calling process stops the sweep and its workers (it be
 from __future__ import annotations
 
 import os
+import queue as queue_module
 import signal
 import sys
 import threading
@@ -129,10 +130,9 @@ class ProcessBackend(Backend):
             for i, arg in jobs:
                 on_result(i, _run_job(fn, i, arg, send))
             return
-        import multiprocessing as mp
-        import queue as queue_module
-        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-        from concurrent.futures.process import BrokenProcessPool
+        import multiprocessing as mp  # lazy: keeps 'cred --help' fast
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait  # lazy: keeps 'cred --help' fast
+        from concurrent.futures.process import BrokenProcessPool  # lazy: keeps 'cred --help' fast
 
         ctx = mp.get_context("spawn")
         pending = list(jobs)
@@ -226,7 +226,7 @@ class RayBackend(Backend):
         """Connects or starts a cluster; True when this sweep started it (and so shuts it down)."""
         if ray.is_initialized():
             return False
-        import logging
+        import logging  # lazy: keeps 'cred --help' fast
 
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # never phone home
         try:

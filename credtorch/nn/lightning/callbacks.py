@@ -3,9 +3,11 @@ validation pass outside a fit."""
 
 from __future__ import annotations
 
+import time
 from typing import Any, Sequence
 
 import lightning as L
+from lightning.pytorch.callbacks import EarlyStopping
 
 
 class EpochHistory(L.Callback):
@@ -46,10 +48,6 @@ def fit_best_epoch(module: L.LightningModule, loader, val_loader, history: Epoch
     after ``patience`` epochs without a lower ``history.monitor``, then load the best epoch's state (which
     ``history`` kept) into ``getattr(module, history.attr)``: early stopping ends past the best.
     ``gradient_clip_val``: clip the gradients' global norm to it (Lightning's). Returns the fit's seconds."""
-    import time
-
-    from lightning.pytorch.callbacks import EarlyStopping
-
     trainer = L.Trainer(accelerator="cpu", devices=1, max_epochs=epochs, logger=False,
                         enable_checkpointing=False, enable_progress_bar=progress_bar,
                         enable_model_summary=False, num_sanity_val_steps=0, deterministic=True,

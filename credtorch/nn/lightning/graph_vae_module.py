@@ -18,9 +18,11 @@ absent node is never decoded as an edge). ``beta_t`` ramps linearly from 0 to ``
 
 from __future__ import annotations
 
+import copy
 from typing import Any, Sequence
 
 import lightning as L
+import networkx as nx
 import torch
 from torch import Tensor
 from torch.nn import functional as F
@@ -107,8 +109,6 @@ class GraphVAEModule(L.LightningModule):
           after the repair (1 by construction); ``loop_ascent_max_abs``: the largest ``|sum of elevation
           changes|`` around any cycle of a cycle basis of the decoded maps (m).
         """
-        import copy
-
         from torch_geometric.data import Batch  # lazy: optional package torch_geometric
 
         was_training = self.vae.training
@@ -192,8 +192,6 @@ class GraphVAEModule(L.LightningModule):
 
 def _reaches(street) -> bool:
     """Whether the goal of a :class:`~credtorch.nn.graph_vae.DecodedStreet` is reachable from node 0."""
-    import networkx as nx
-
     G = street.to_graph()
     return street.goal in nx.descendants(G, 0) | {0}
 
@@ -201,8 +199,6 @@ def _reaches(street) -> bool:
 def loop_ascent_error(street) -> float:
     """The largest ``|sum of elevation changes|`` (m) around the cycles of a cycle basis of a decoded
     street's directed graph (each cycle followed in one direction), 0 for a tree."""
-    import networkx as nx
-
     G = street.to_graph()
     worst = 0.0
     for cycle in nx.cycle_basis(nx.Graph(G)):

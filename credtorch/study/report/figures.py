@@ -9,9 +9,11 @@ from typing import Sequence
 import matplotlib
 
 matplotlib.use("Agg")  # headless
+from matplotlib import cbook  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.ticker import FixedLocator, FuncFormatter  # noqa: E402
 import numpy as np  # noqa: E402
 
 from credtorch.study.report.data import (  # noqa: E402
@@ -139,8 +141,6 @@ def entropy_info_gain_figure(results: dict) -> Figure:
 
 def _symlog_axis(ax) -> None:
     """A symlog y scale, linear within :data:`REWARD_LINTHRESH` of 0, ticks written as plain numbers."""
-    from matplotlib.ticker import FixedLocator, FuncFormatter
-
     ax.set_yscale("symlog", linthresh=REWARD_LINTHRESH)
     steps = [m * 10.0 ** e for e in range(-1, 5) for m in (1, 2.5, 5)]  # 0.1, 0.25, 0.5, 1, 2.5, ...
     ax.yaxis.set_major_locator(FixedLocator([0.0] + [-REWARD_LINTHRESH * x for x in steps if x >= 0.25]))
@@ -204,8 +204,6 @@ def default_boxplot_iterations(last: int) -> list[int]:
 def _boxes(ax, results: dict, metric: str, its: Sequence[int], ms: Sequence[str], k: int,
            maps: Sequence[str] | None) -> list[tuple[float, float]]:
     """One box per (iteration, method) on ``ax``; returns each box's whisker range ``(low, high)``."""
-    from matplotlib import cbook
-
     spans = []
     for g, it in enumerate(its):
         for j, m in enumerate(ms):

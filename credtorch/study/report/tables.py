@@ -7,6 +7,7 @@ import math
 from typing import Sequence
 
 import numpy as np
+import torch
 
 from credtorch.core.metrics import route_diversity
 from credtorch.envs.maps import load_environment
@@ -204,8 +205,6 @@ def route_counts(results: dict, maps: Sequence[str] | None = None) -> dict[str, 
     :func:`credtorch.core.metrics.route_diversity` (exact value iteration under the runs' planning model;
     a route detours when it takes more moves than the map's fewest-move route), or a string saying why
     the map cannot be counted here. ``{}`` when the runs hold no true weights."""
-    import torch
-
     weights = {}
     for r in results.get("runs", []):
         if r.get("true_weights") is not None:
