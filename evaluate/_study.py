@@ -12,6 +12,7 @@ that write its results folder, each a part with its arguments, a ``cred`` comman
 from __future__ import annotations
 
 import importlib
+import json
 import shlex
 import subprocess
 import sys
@@ -19,6 +20,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def write_result(out: Path, stem: str, result: dict, table: str) -> None:
+    """A part's result in ``out``: ``<stem>.json`` (``result``) and ``<stem>.md`` (``table``, also printed),
+    each written atomically."""
+    from credtorch.safeio import write_atomic  # lazy: keeps --list from importing torch
+
+    out.mkdir(parents=True, exist_ok=True)
+    write_atomic(out / f"{stem}.json", json.dumps(result, indent=1) + "\n")
+    write_atomic(out / f"{stem}.md", table)
+    print(table, end="")
 
 
 @dataclass(frozen=True)

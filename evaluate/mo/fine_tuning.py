@@ -11,11 +11,10 @@ per-weight RL from scratch at the same budget).
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
-from credtorch.safeio import write_atomic
 from credtorch.study.mo_policy_bench import fine_tuning_comparison, fine_tuning_table
+from evaluate._study import write_result
 
 
 def main(argv=None) -> int:
@@ -27,10 +26,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, required=True)
     a = p.parse_args(argv)
     result = fine_tuning_comparison(a.env, a.weights, tuple(a.steps), a.seed)
-    a.out.mkdir(parents=True, exist_ok=True)
-    write_atomic(a.out / "fine_tuning.json", json.dumps(result, indent=1) + "\n")
-    write_atomic(a.out / "fine_tuning.md", fine_tuning_table(result))
-    print(fine_tuning_table(result), end="")
+    write_result(a.out, "fine_tuning", result, fine_tuning_table(result))
     return 0
 
 

@@ -11,11 +11,10 @@ quality, from its config.json and quality.json).
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
-from credtorch.safeio import write_atomic
 from credtorch.study.mo_policy_bench import comparison_table, per_weight_comparison
+from evaluate._study import write_result
 
 
 def main(argv=None) -> int:
@@ -37,10 +36,7 @@ def main(argv=None) -> int:
             print(f"w = {w.round(3).tolist()}: {seconds:.0f} s")
         return 0
     result = per_weight_comparison(a.env, a.weights, a.steps, a.seed, folder=policies)
-    a.out.mkdir(parents=True, exist_ok=True)
-    write_atomic(a.out / "per_weight.json", json.dumps(result, indent=1) + "\n")
-    write_atomic(a.out / "per_weight.md", comparison_table(result))
-    print(comparison_table(result), end="")
+    write_result(a.out, "per_weight", result, comparison_table(result))
     return 0
 
 
