@@ -10,7 +10,7 @@ Parts and what they make:
 - ``acquisitions``: ``acquisitions/acquisitions.md`` (the tables against mutual information, full runs and
   same beliefs), ``acquisitions.json`` and ``learning_curves.png`` (policy accuracy per answer): CR on
   GridWorld, 10 users of seed 0; and ``acquisitions/{gridworld,street}_30_users/``, 30 users (seeds 0-2);
-  ``acquisitions/gridworld_cred_30_users/``, the same on CRED;
+  ``acquisitions/{gridworld,street}_cred_30_users/``, the same on CRED;
 - ``batches``: ``batches/{gridworld,street}/batch.md`` and ``batch.json`` (every run, the means and the
   paired tests), CR, 30 users (seeds 0-2);
 - ``demonstrations``: ``demonstrations/demonstrations.md`` / ``.json``, with − without demonstrations per
@@ -29,8 +29,9 @@ STUDY = Study(
     steps=(part("acquisitions", "--out", f"{_OUT}/acquisitions"),
            *(part("acquisitions", "--domain", d, "--seeds", "0", "1", "2", "--users", "10", "--answers", "15",
                   "--workers", "2", "--out", f"{_OUT}/acquisitions/{d}_30_users") for d in ("gridworld", "street")),
-           part("acquisitions", "--domain", "gridworld", "--method", "cred", "--seeds", "0", "1", "2", "--users", "10",
-                "--answers", "15", "--workers", "2", "--out", f"{_OUT}/acquisitions/gridworld_cred_30_users"),
+           *(part("acquisitions", "--domain", d, "--method", "cred", "--seeds", "0", "1", "2", "--users", "10",
+                  "--answers", "15", "--workers", "2", "--out", f"{_OUT}/acquisitions/{d}_cred_30_users")
+             for d in ("gridworld", "street")),
            *(part("batches", "--domain", d, "--method", "cr", "--seeds", "0", "1", "2", "--users", "10",
                   "--workers", "2", "--out", f"{_OUT}/batches/{d}") for d in ("gridworld", "street")),
            part("demonstrations", "--out", f"{_OUT}/demonstrations")),
