@@ -272,11 +272,11 @@ def test_reused_environments_run_as_fresh_ones(layouts):
 
     w = torch.tensor([[0.2, 0.7, 0.1], [0.6, 0.3, 0.1], [0.1, 0.1, 0.8]], dtype=torch.float64)
     gen = torch.Generator().manual_seed(3)
-    DesignedMaker._idle.clear()
+    DesignedMaker.pool.idle.clear()
     fresh = designed_environment(layouts[0], checked=False).policy_episodes(w, 0.3, gen)
-    DesignedMaker._idle.clear()
+    DesignedMaker.pool.idle.clear()
     designed_environment(layouts[1], checked=False).policy_episodes(w)  # leaves its environments in the pool
-    assert DesignedMaker._idle
+    assert DesignedMaker.pool.idle
     again = designed_environment(layouts[0], checked=False)
     for _ in range(2):  # the map's second run reuses the environments of its first
         reused = again.policy_episodes(w, 0.3, torch.Generator().manual_seed(3))

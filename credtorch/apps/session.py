@@ -556,8 +556,7 @@ class Session:
 
         c = self.config
         # a run's settings as cred run writes them (read back by credtorch.study.spec.read_run_config)
-        run = {"config": {**c.spec.to_json(), "true_weights": None, "user": None,
-                          "metric_samples": LoopConfig().metric_samples, "temperature": c.temperature,
+        run = {"config": {**c.spec.to_json(), "true_weights": None, "user": None, "temperature": c.temperature,
                           "session": FORMAT, "demonstrations": routes_json(c.demonstrations),
                           "feature_names": list(self.feature_names)},
                "log": self._records}

@@ -178,29 +178,23 @@ class RolloutEnvironment:
                             "space)")
         return env
 
-    #: Environments kept for reuse between :meth:`run` calls (at most this many; the rest are closed).
-    idle_limit = 128
+    def _pool(self) -> "EnvironmentPool":
+        """Where this map's environments wait between :meth:`run` calls: its ``make``'s own pool where it has
+        one (one pool shared by many maps, e.g. designed layouts), else the map's."""
+        own = getattr(self.make, "pool", None)
+        return own if own is not None else self.__dict__.setdefault("_idle", EnvironmentPool())
 
     def _take(self, n: int) -> list:
         """``n`` environments: idle ones first (every episode starts with ``reset(seed=reset_seed)``, which
         restores a deterministic environment's reset state, so a reused one runs as a fresh one does), then
         new ones. Making minecart costs about 35 ms (its mines build frozen scipy distributions), more than
         a whole greedy episode."""
-        idle = self.__dict__.setdefault("_idle", [])
-        got = [idle.pop() for _ in range(min(n, len(idle)))]
+        pool = self._pool()
+        got = [env for env in (pool.pop() for _ in range(n)) if env is not None]
+        if hasattr(self.make, "prepare"):
+            for env in got:
+                self.make.prepare(env)
         return got + [self._new() for _ in range(n - len(got))]
-
-    def _give_back(self, envs: list) -> None:
-        """Keep ``envs`` for the next :meth:`run`; a ``make`` with a ``give_back(envs)`` method of its own
-        (one pool shared by many maps, e.g. designed layouts) takes them instead."""
-        if hasattr(self.make, "give_back"):
-            self.make.give_back(envs)
-            return
-        idle = self.__dict__.setdefault("_idle", [])
-        room = max(0, self.idle_limit - len(idle))
-        idle.extend(envs[:room])
-        for e in envs[room:]:
-            e.close()
 
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)
@@ -247,7 +241,7 @@ class RolloutEnvironment:
                 elif not truncated:
                     still.append(i)
             live = still
-        self._give_back(made)
+        self._pool().put(made)
         return [Episode(np.stack(obs[i]), np.asarray(acts[i], dtype=np.int64),
                         np.stack(rews[i]) if rews[i] else np.zeros((0, 1)), term[i]) for i in range(n)]
 
@@ -323,6 +317,24 @@ class RolloutEnvironment:
         return out
 
     # -- the metrics ------------------------------------------------------------------------------------
+
+
+class EnvironmentPool:
+    """Made environments kept for reuse (at most ``limit``; the rest are closed when given back)."""
+
+    def __init__(self, limit: int = 128) -> None:
+        self.idle: list = []
+        self.limit = limit
+
+    def pop(self):
+        """An idle environment, or ``None`` when there is none."""
+        return self.idle.pop() if self.idle else None
+
+    def put(self, envs: list) -> None:
+        room = max(0, self.limit - len(self.idle))
+        self.idle.extend(envs[:room])
+        for e in envs[room:]:
+            e.close()
 
 
 def _without_bookkeeping(env):

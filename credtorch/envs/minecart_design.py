@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from credtorch.envs.design_space import DesignSpace
+from credtorch.envs.gym_rollout import EnvironmentPool
 from credtorch.envs.mo_rollout import make_mo_env
 from credtorch.errors import CredError
 
@@ -64,26 +65,23 @@ def set_yields(env, yields) -> None:
 
 class DesignedMaker:
     """``make()`` of a designed map: a ``minecart-deterministic-v0`` whose mines yield ``yields`` ``[MINES,
-    ORES]``. Every designed map draws from one pool of environments (:meth:`give_back` returns them; a
-    reused one gets this map's yields and is reset before every episode, which restores the cart), since
-    making one costs about 35 ms (its mines build frozen scipy distributions, and a copy rebuilds them too)."""
+    ORES]``. Every designed map draws from one :attr:`pool` (a reused environment gets this map's yields,
+    :meth:`prepare`, and is reset before every episode, which restores the cart), since making one costs
+    about 35 ms (its mines build frozen scipy distributions, and a copy rebuilds them too)."""
 
-    _idle: list = []
-    idle_limit = 128
+    pool = EnvironmentPool()
 
     def __init__(self, yields) -> None:
         self.yields = np.asarray(yields, dtype=np.float64).reshape(MINES, ORES).copy()
 
     def __call__(self):
-        env = DesignedMaker._idle.pop() if DesignedMaker._idle else _make()
-        set_yields(env, self.yields)
+        env = self.pool.pop()
+        env = _make() if env is None else env
+        self.prepare(env)
         return env
 
-    def give_back(self, envs) -> None:
-        room = max(0, self.idle_limit - len(DesignedMaker._idle))
-        DesignedMaker._idle.extend(envs[:room])
-        for e in envs[room:]:
-            e.close()
+    def prepare(self, env) -> None:
+        set_yields(env, self.yields)
 
 
 def make_designed(yields):

@@ -57,8 +57,6 @@ def serve_seconds(env, n: int = 20, seed: int = 0, reps: int = 1) -> float:
 def train_for_weight(env_id: str, w: np.ndarray, steps: int, seed: int = 0, width: int = 128, hidden: int = 3,
                      verbose: bool = False):
     """One policy for the weight ``w`` alone (module docstring): ``(network, seconds)``."""
-
-
     probe = make_mo_env(env_id)
     cfg = MOQConfig(int(probe.observation_space.shape[0]), int(probe.action_space.n),
                     int(probe.unwrapped.reward_space.shape[0]), width, hidden, env_id)
@@ -75,8 +73,6 @@ def train_for_weight(env_id: str, w: np.ndarray, steps: int, seed: int = 0, widt
 def per_weight_policies(env_id: str, weights: int, steps: int, seed: int, folder) -> list[tuple]:
     """Train (or, where ``folder/weight_K`` holds one, load) the per-weight policies: ``[(w [D], network,
     seconds)]``. The weights: ``weights`` Dirichlet(1) draws of seed ``seed + 1000``."""
-
-
     probe_d = _feature_dim(env_id)
     W = simplex_weights(np.random.default_rng(seed + 1000), weights, probe_d).astype(np.float64)
     out = []
@@ -138,8 +134,6 @@ def fine_tune_for_weight(net, env_id: str, w: np.ndarray, steps: int, seed: int 
     distilled network's values are, rewards divided by ``return_scale`` as in its training, epsilon from
     ``epsilon`` down to 0.05): ``(network, seconds)``. ``steps`` update steps after 500 that fill the replay
     buffer."""
-
-
     total = steps + 500
     ec = replace(EnvelopeConfig(steps=total, seed=seed, gamma=1.0, learning_starts=500), final_homotopy=0.0,
                  fixed_weight=tuple(float(x) for x in w), initial_epsilon=epsilon, final_epsilon=0.05,
@@ -173,11 +167,18 @@ def fine_tuning_comparison(env_id: str = "mo-mountaincar-v0", weights: int = 8, 
         phi = env.features_of(env.policy_episodes(torch.from_numpy(w)[None])[0]).numpy()
         return _regret(w, float(phi @ w), front)[1]
 
-    missed = [k for k in range(len(W)) if regret(alone, served[k]) > 1.0][:weights]
+    alone_regret = {}
+    for k in range(len(W)):  # the first ``weights`` the network alone misses
+        if len(alone_regret) == weights:
+            break
+        r = regret(alone, served[k])
+        if r > 1.0:
+            alone_regret[k] = r
+    missed = list(alone_regret)
     rows = []
     for k in missed:
         w = served[k]
-        row = {"weight_index": k, "w": [round(float(x), 4) for x in W[k]], "network_alone_regret_pct": regret(alone, w)}
+        row = {"weight_index": k, "w": [round(float(x), 4) for x in W[k]], "network_alone_regret_pct": alone_regret[k]}
         for n in steps:
             tuned, sec = fine_tune_for_weight(net, env_id, w, n, seed + k, scale)
             row[f"fine_tuned_{n}"] = {"regret_pct": regret(rollout_environment(env_id, net=tuned), w),

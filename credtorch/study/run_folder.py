@@ -26,7 +26,7 @@ def _bad_run(run_dir, what: str):
     return CredError(f"{run_dir}: {what}")
 
 
-def load_run(run_dir) -> tuple[torch.Tensor, torch.Tensor | None, "RunSpec", dict]:
+def load_run(run_dir) -> tuple[torch.Tensor, torch.Tensor | None, RunSpec, dict]:
     """A run folder: final belief samples ``[N, D]``, true weights ``[D]`` (``None`` when run.json's
     ``config.true_weights`` is null or absent), the run's settings (:func:`credtorch.study.spec.
     read_run_config`) and run.json.
